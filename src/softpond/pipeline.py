@@ -206,10 +206,13 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
                 ground = height_at(scene.terrain_height, scene.terrain_extent, pos[:, 0], pos[:, 2])
             out = shade_water(frag, scene, refr, refl, time, terrain_height=ground)
             pix = frag["pixels"]
-            color[pix] = out["color"]
+            for j in range(3):
+                color[pix, j] = out["color"][j]
             mask[pix] = 1.0
-            for k, arr in per_pixel.items():
-                arr[pix] = out[k].reshape(pix.size, -1)
+            for k, arr in per_pixel.items():  # channels-first rows into the (H*W, k) stages
+                rows = out[k].reshape(-1, pix.size)
+                for j in range(arr.shape[1]):
+                    arr[pix, j] = rows[j]
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
 
     def map_stage(res: PassResult | None, kind: str):

@@ -55,18 +55,29 @@ def wave_offsets(velocity0, velocity1, time: float) -> tuple[np.ndarray, np.ndar
     return out[0], out[1]
 
 
+def _columns(a, F):
+    """(P, k) -> (k, P) contiguous in dtype F: one row per component.
+
+    The shader works on rows (channels first) because NumPy runs several times faster over
+    contiguous 1-D rows than over the strided columns of (P, k) arrays; elementwise IEEE
+    operations give the same bits in either layout.
+    """
+    return np.ascontiguousarray(np.asarray(a).T, dtype=F)
+
+
 def _dot3(a, b):
-    return (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]) + a[:, 2] * b[:, 2]
+    """Row-wise dot product of (3, P) vectors (or (3, 1) constants), in a fixed order."""
+    return (a[0] * b[0] + a[1] * b[1]) + a[2] * b[2]
 
 
 def _normalize(v):
     n = np.sqrt(_dot3(v, v))
-    return v / np.maximum(n, v.dtype.type(1e-30))[:, None]
+    return v / np.maximum(n, v.dtype.type(1e-30))
 
 
 def to_tangent(v):
-    """World (x, y, z) -> tangent (x, -z, y) for the demo's TBN (see module docs)."""
-    return np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
+    """World (x, y, z) -> tangent (x, -z, y) for the demo's TBN (see module docs); (3, P)."""
+    return np.stack([v[0], -v[2], v[1]])
 
 
 def saturate(x):
@@ -96,14 +107,18 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     world, ``uv`` (P,2) with ``uv_dx``/``uv_dy``, ``clip`` (P,4) the interpolated clip position
     (the demo's ``projTexC = posH``), ``size`` (W, H) of the target. refraction_map / reflection_map: Textures of the maps.
     terrain_height: optional (P,) terrain height below each pixel (for ``depth_falloff``).
-    Returns per-pixel stages: ``wave_normal``, ``projected_uv``, ``perturbation``, ``fresnel``,
-    ``specular``, ``reflect_color``, ``refract_color``, ``color`` (the final water colour).
+    Returns per-pixel stages, channels first ((k, P) arrays, ``fresnel`` (P,)): ``wave_normal``,
+    ``projected_uv``, ``perturbation``, ``fresnel``, ``specular``, ``reflect_color``,
+    ``refract_color``, ``color`` (the final water colour).
     """
     w = scene.water
     F = np.float64 if scene.render.precision == "float64" else np.float32
     light = scene.light
     mtrl = w.material
     rs = scene.render
+
+    def const3(c):  # a constant colour or vector as a (3, 1) column, broadcast over the rows
+        return np.asarray(c, dtype=F).reshape(3, 1)
 
     # 1-2: scrolling wave normal maps, averaged normal
     off0, off1 = (o.astype(F) for o in wave_offsets(w.wave_velocity0, w.wave_velocity1, time))
@@ -112,48 +127,47 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     duv_dx = frag["uv_dx"] * tex_scale
     duv_dy = frag["uv_dy"] * tex_scale
     kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=duv_dx, uv_dy=duv_dy)
-    n0 = sample(w.wave_map0, uv + off0, **kw)[:, :3].astype(F) * F(2.0) - F(1.0)
-    n1 = sample(w.wave_map1, uv + off1, **kw)[:, :3].astype(F) * F(2.0) - F(1.0)
+    n0 = _columns(sample(w.wave_map0, uv + off0, **kw)[:, :3], F) * F(2.0) - F(1.0)
+    n1 = _columns(sample(w.wave_map1, uv + off1, **kw)[:, :3], F) * F(2.0) - F(1.0)
     normal = _normalize(F(0.5) * (n0 + n1))
 
     # vectors in tangent space
-    eye = np.asarray(scene.camera.eye, dtype=F)
-    to_eye = _normalize(to_tangent(eye[None, :] - frag["position"].astype(F)))
-    light_vec = _normalize(to_tangent(-np.asarray(light.direction, dtype=F)[None, :]))
-    light_vec = np.broadcast_to(light_vec, normal.shape)
+    eye = const3(scene.camera.eye)
+    position = _columns(frag["position"], F)
+    to_eye = _normalize(to_tangent(eye - position))
+    light_vec = _normalize(to_tangent(-const3(light.direction)))
 
     # 3: Phong specular
     ln = _dot3(light_vec, normal)
     s = np.maximum(ln, F(0.0))
-    r = F(2.0) * ln[:, None] * normal - light_vec  # reflect(-L, n)
+    r = F(2.0) * ln * normal - light_vec  # reflect(-L, n)
     spec_t = detmath.pow(np.maximum(_dot3(r, to_eye), F(0.0)), F(mtrl.spec_power))
     spec_t = np.where(s <= F(0.0), F(0.0), spec_t).astype(F)
 
     # 4: projective texture coordinates
-    clip = frag["clip"].astype(F)
-    inv_w = F(1.0) / clip[:, 3]
-    u = F(0.5) * (clip[:, 0] * inv_w) + F(0.5)
-    v = F(-0.5) * (clip[:, 1] * inv_w) + F(0.5)
-    proj_uv = np.stack([u, v], axis=1)
+    clip = _columns(frag["clip"], F)
+    inv_w = F(1.0) / clip[3]
+    u = F(0.5) * (clip[0] * inv_w) + F(0.5)
+    v = F(-0.5) * (clip[1] * inv_w) + F(0.5)
 
     # 5: ripple perturbation with the v-edge modulation
     v_perturb_mod = F(1.0) - detmath.ipow(np.abs(v), 10)
     ripple = np.asarray(w.ripple_scale, dtype=F)
-    perturb = np.stack([normal[:, 0] * ripple[0], normal[:, 2] * ripple[1] * v_perturb_mod], axis=1)
+    perturb = np.stack([normal[0] * ripple[0], normal[2] * ripple[1] * v_perturb_mod])
 
     # 6: map lookups at the perturbed coordinates
-    look = proj_uv + perturb
+    look = np.stack([u + perturb[0], v + perturb[1]], axis=1)
     map_kw = dict(filter=rs.map_filter, address="clamp")
     if rs.map_filter == "trilinear":
         # The maps cover the screen: one output pixel steps 1/W in u and 1/H in v.
         out_w, out_h = frag["size"]
         map_kw["uv_dx"] = np.broadcast_to(np.array([1.0 / out_w, 0.0], F), look.shape)
         map_kw["uv_dy"] = np.broadcast_to(np.array([0.0, 1.0 / out_h], F), look.shape)
-    reflect_col = sample(reflection_map, look, **map_kw)[:, :3].astype(F)
-    refract_col = sample(refraction_map, look, **map_kw)[:, :3].astype(F)
+    reflect_col = _columns(sample(reflection_map, look, **map_kw)[:, :3], F)
+    refract_col = _columns(sample(refraction_map, look, **map_kw)[:, :3], F)
     if w.murk > 0.0:  # impurities: particles in the water tint what is seen through it
         murk = F(w.murk)
-        refract_col = (F(1.0) - murk) * refract_col + murk * np.asarray(w.impurity_color, dtype=F)
+        refract_col = (F(1.0) - murk) * refract_col + murk * const3(w.impurity_color)
 
     # 7: Fresnel weight, with the optional per-pixel bias and falloffs
     bias = np.full(u.shape, F(w.refract_bias), dtype=F)
@@ -164,29 +178,26 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
         depth = np.maximum(F(w.height) - terrain_height.astype(F), F(0.0))
         refract_wt = refract_wt / (F(1.0) + F(w.depth_falloff) * depth)
     if w.distance_falloff > 0.0:
-        d = eye[None, :] - frag["position"].astype(F)
+        d = eye - position
         dist = np.sqrt(_dot3(d, d))
         refract_wt = refract_wt / (F(1.0) + F(w.distance_falloff) * dist)
 
     # 8: lerp, material, lighting
     # lerp(reflect, refract, w) as (1 - w)·a + w·b: exact at w = 0 and w = 1, so the Fresnel
     # extremes show one map bit for bit (a + w·(b - a) can miss b by an ulp at w = 1).
-    wt = refract_wt[:, None]
+    wt = refract_wt
     col = (F(1.0) - wt) * reflect_col + wt * refract_col
-    l_amb = np.asarray(light.ambient, dtype=F)
-    l_dif = np.asarray(light.diffuse, dtype=F)
-    l_spec = np.asarray(light.spec, dtype=F)
-    ambient = np.asarray(mtrl.ambient, dtype=F) * col * l_amb
-    diffuse_mtrl = np.asarray(mtrl.diffuse, dtype=F) * col
-    specular = spec_t[:, None] * (np.asarray(mtrl.spec, dtype=F) * l_spec)
+    ambient = const3(mtrl.ambient) * col * const3(light.ambient)
+    diffuse_mtrl = const3(mtrl.diffuse) * col
+    specular = spec_t * (const3(mtrl.spec) * const3(light.spec))
     if w.profile == "luna-demo":
-        color = diffuse_mtrl * l_dif + specular
+        color = diffuse_mtrl * const3(light.diffuse) + specular
     else:
-        color = (ambient + s[:, None] * diffuse_mtrl * l_dif) + specular
+        color = (ambient + s * diffuse_mtrl * const3(light.diffuse)) + specular
 
     return {
         "wave_normal": normal,
-        "projected_uv": proj_uv,
+        "projected_uv": np.stack([u, v]),
         "perturbation": perturb,
         "fresnel": refract_wt.astype(F),
         "specular": specular.astype(F),
