@@ -238,7 +238,7 @@ class _nullcontext:
     (dict(map_size=(3,)), "map_size"),
     (dict(size=(8192, 8192), map_size=(8192, 8192)), "GiB"),
     (dict(size=(4000, 4000), supersample=4), "GiB"),
-    (dict(supersample=3), "supersample"),
+    (dict(supersample=5), "supersample"),
     (dict(precision="float16"), "precision"),
 ])
 def test_bad_render_settings_are_refused_before_allocating(scene, kwargs, needle):

@@ -121,7 +121,7 @@ def quality_configs(quick: bool, size: int) -> list[dict]:
     scales = [0.125, 0.25, 0.5, 1.0, 2.0] if not quick else [0.125, 0.5, 1.0, 2.0]
     out = [dict(base, map_scale=s) for s in scales]
     out += [dict(base, map_filter=f) for f in ("nearest", "trilinear")]
-    out += [dict(base, supersample=s) for s in ((2, 4) if not quick else (2,))]
+    out += [dict(base, supersample=s) for s in ((2, 3, 4) if not quick else (2, 3))]
     out += [dict(base, terrain=t) for t in ((65, 257, 513) if not quick else (65, 257))]
     out += [dict(base, precision="float64")]
     out += [dict(base, map_scale=0.5, supersample=2), dict(base, map_scale=2.0, supersample=2)]

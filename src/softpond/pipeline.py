@@ -87,8 +87,9 @@ def _map_scissor(proj_uv: np.ndarray, ripple, map_size) -> tuple[int, int, int, 
     footprint, clamped to the map."""
     w, h = map_size
     r = np.abs(np.asarray(ripple, dtype=np.float64))
-    lo = proj_uv.min(axis=0).astype(np.float64) - r
-    hi = proj_uv.max(axis=0).astype(np.float64) + r
+    # per column: NumPy's min over axis 0 of an (P, 2) array is ten times slower
+    lo = np.array([proj_uv[:, 0].min(), proj_uv[:, 1].min()], dtype=np.float64) - r
+    hi = np.array([proj_uv[:, 0].max(), proj_uv[:, 1].max()], dtype=np.float64) + r
     x0 = max(0, math.floor(lo[0] * w) - 1)
     y0 = max(0, math.floor(lo[1] * h) - 1)
     x1 = min(w, math.floor(hi[0] * w) + 2)
@@ -135,8 +136,8 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
     if isinstance(time, bool) or not isinstance(time, (int, float)) or not math.isfinite(time):
         raise ValueError(f"time must be a finite number of seconds, got {time!r}")
     rs = scene.render
-    if rs.supersample not in (1, 2, 4):
-        raise ValueError(f"supersample must be 1, 2 or 4, got {rs.supersample!r}")
+    if rs.supersample not in (1, 2, 3, 4):
+        raise ValueError(f"supersample must be 1, 2, 3 or 4, got {rs.supersample!r}")
     if rs.derivatives not in DERIVATIVES:
         raise ValueError(f"derivatives must be one of {DERIVATIVES}, got {rs.derivatives!r}")
     if rs.map_format not in ("unorm8", "float32"):

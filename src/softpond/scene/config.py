@@ -202,7 +202,7 @@ SCHEMA = {
         "clip_reflection": _bool,
         "derivatives": _choice("quad", "analytic"),
         "map_format": _choice("unorm8", "float32"),
-        "supersample": _choice(1, 2, 4),
+        "supersample": _choice(1, 2, 3, 4),
         "precision": _choice("float32", "float64"),
         "wave_filter": _choice("nearest", "bilinear", "trilinear"),
         "depth": _choice("d3d", "gl"),

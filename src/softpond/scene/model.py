@@ -126,7 +126,7 @@ class RenderSettings:
     depth: str = "d3d"  # clip-space z convention
     derivatives: str = "quad"  # texture-LOD derivatives: "quad" (2x2, as GPUs) or "analytic"
     map_format: str = "unorm8"  # reflection/refraction maps stored as 8 bit (as GPUs) or "float32"
-    supersample: int = 1  # samples per axis of the main pass (1, 2 or 4), box-filtered down
+    supersample: int = 1  # samples per axis of the main pass (1 to 4), box-filtered down
     precision: str = "float32"  # water shader arithmetic: "float32" (as a GPU) or "float64"
 
 
