@@ -43,35 +43,74 @@ SKY_DEFAULTS = {
 }
 
 
+# In-place ops on the temporaries below save passes over memory; each still computes the same
+# float32 values in the same order as the plain expression in its comment.
+
+
 def _smoothstep(e0, e1, x):
-    t = np.clip((x - F32(e0)) / F32(e1 - e0), F32(0.0), F32(1.0))
-    return t * t * (F32(3.0) - F32(2.0) * t)
+    t = x - F32(e0)  # t = clip((x - e0) / (e1 - e0), 0, 1)
+    t /= F32(e1 - e0)
+    np.clip(t, F32(0.0), F32(1.0), out=t)
+    s = F32(2.0) * t  # t * t * (3 - 2 t)
+    np.subtract(F32(3.0), s, out=s)
+    t *= t
+    t *= s
+    return t
 
 
-def _lerp(a, b, t):
-    return a + (b - a) * t
+def _lerp(a, b, t, out=None):
+    d = b - a  # a + (b - a) * t
+    d = np.multiply(d, t, out=d) if d.shape == np.broadcast_shapes(d.shape, np.shape(t)) else d * t
+    return np.add(a, d, out=d if out is None else out)
+
+
+# The shaders work channels first: a colour or vector is a (3, P) array of contiguous rows, a
+# weight a (P,) row, a constant colour a (3, 1) column. Whole-row ufuncs on contiguous memory
+# are several times faster than (P, 3) arrays broadcast against (P, 1) weights or strided
+# v[:, 0] columns, and the elementwise float32 results (hence the bits) are the same.
+
+
+def _channels(a: np.ndarray) -> np.ndarray:
+    """(P, k) fragment values as (k, P) contiguous float32 rows (one copy, also of strided slices)."""
+    return np.ascontiguousarray(a.T, dtype=F32)
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:
-    n = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
-    return v / np.maximum(n, F32(1e-20))[:, None]
+    """(3, P) vectors scaled to unit length (a zero vector stays zero)."""
+    n = v[0] * v[0]  # sqrt(v0 v0 + v1 v1 + v2 v2), at least 1e-20
+    n += v[1] * v[1]
+    n += v[2] * v[2]
+    np.sqrt(n, out=n)
+    np.maximum(n, F32(1e-20), out=n)
+    return v / n
 
 
 def _vec3(c) -> np.ndarray:
-    return np.asarray(np.broadcast_to(np.asarray(c, dtype=np.float64), (3,)), dtype=F32)
+    """A constant colour (3 numbers or 1) as a (3, 1) float32 column, broadcast along P."""
+    return np.asarray(np.broadcast_to(np.asarray(c, dtype=np.float64), (3,)), dtype=F32)[:, None]
+
+
+def _rows(p: int) -> np.ndarray:
+    """The (P, 3) float32 result; its transpose takes the last (3, P) op's output, so the
+    layout goes back to one row per fragment without an extra copy."""
+    return np.empty((p, 3), dtype=F32)
 
 
 def _lit(color: np.ndarray, normal: np.ndarray, scene: Scene, k_a) -> np.ndarray:
-    n = _normalize(normal.astype(F32))
+    """(P, 3) ``color * (ambient * k_a + diffuse * max(n . -L, 0))`` of (3, P) colour and normal."""
+    n = _normalize(normal)
     d = np.asarray(scene.light.direction, dtype=np.float64)
     to_light = (-d / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])).astype(F32)
-    ndl = np.maximum(n[:, 0] * to_light[0] + n[:, 1] * to_light[1] + n[:, 2] * to_light[2], F32(0.0))
-    light = _vec3(scene.light.ambient) * k_a + _vec3(scene.light.diffuse) * ndl[:, None]
-    return color * light
+    ndl = np.maximum(n[0] * to_light[0] + n[1] * to_light[1] + n[2] * to_light[2], F32(0.0))
+    light = _vec3(scene.light.diffuse) * ndl  # ambient * k_a + diffuse * ndl
+    np.add(_vec3(scene.light.ambient) * k_a, light, out=light)
+    out = _rows(ndl.shape[0])
+    np.multiply(color, light, out=out.T)
+    return out
 
 
 def _tex(scene: Scene, name: str, frag: dict, attr: str, tile) -> np.ndarray:
-    """Trilinear, wrapped sample of ``scene.textures[name]`` at ``frag[attr] * tile``, RGB."""
+    """Trilinear, wrapped sample of ``scene.textures[name]`` at ``frag[attr] * tile``, RGB (3, P)."""
     c = sample(
         scene.textures[name],
         frag[attr] * tile,
@@ -80,7 +119,7 @@ def _tex(scene: Scene, name: str, frag: dict, attr: str, tile) -> np.ndarray:
         uv_dx=frag[attr + "_dx"] * tile,
         uv_dy=frag[attr + "_dy"] * tile,
     )
-    return c[:, :3].astype(F32, copy=False)
+    return c[:, :3].astype(F32, copy=False).T
 
 
 @lru_cache(maxsize=8)
@@ -94,49 +133,53 @@ def _stacked(*textures: Texture) -> Texture:
 
 
 def _terrain_layers(scene: Scene, frag: dict):
-    """The sand, grass and rock samples (trilinear, wrapped, tiled uv) of a terrain fragment."""
+    """The sand, grass and rock samples (trilinear, wrapped, tiled uv) of a terrain fragment, (3, P)."""
     texs = [scene.textures[k] for k in ("sand", "grass", "rock")]
     if len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3:
         uv = frag["uv"] * TERRAIN_TILE
         c = sample(_stacked(*texs), uv, filter="trilinear", address="wrap",
-                   uv_dx=frag["uv_dx"] * TERRAIN_TILE, uv_dy=frag["uv_dy"] * TERRAIN_TILE)
-        return c[:, 0:3], c[:, 3:6], c[:, 6:9]
+                   uv_dx=frag["uv_dx"] * TERRAIN_TILE, uv_dy=frag["uv_dy"] * TERRAIN_TILE).T
+        return c[0:3], c[3:6], c[6:9]
     return tuple(_tex(scene, k, frag, "uv", TERRAIN_TILE) for k in ("sand", "grass", "rock"))
 
 
 def _terrain(frag: dict, scene: Scene) -> np.ndarray:
-    y = frag["position"][:, 1]
-    n = _normalize(frag["normal"].astype(F32))
+    y = np.ascontiguousarray(frag["position"][:, 1])
+    n = _normalize(_channels(frag["normal"]))
     w = F32(scene.water.height)
     sand, grass, rock = _terrain_layers(scene, frag)
-    mud = _smoothstep(w - 0.3, w - 3.0, y)[:, None]
+    mud = _smoothstep(w - 0.3, w - 3.0, y)
     sand = sand * _lerp(F32(1.0), _vec3(MUD_TINT), mud)
-    grass_w = _smoothstep(w + 1.0, w + 3.0, y)[:, None]
-    rock_w = np.maximum(_smoothstep(w + 24.0, w + 38.0, y), _smoothstep(0.82, 0.66, n[:, 1]) * (F32(1.0) - mud[:, 0]))
-    color = _lerp(_lerp(sand, grass, grass_w), rock, rock_w[:, None])
+    grass_w = _smoothstep(w + 1.0, w + 3.0, y)
+    rock_w = np.maximum(_smoothstep(w + 24.0, w + 38.0, y), _smoothstep(0.82, 0.66, n[1]) * (F32(1.0) - mud))
+    color = _lerp(_lerp(sand, grass, grass_w), rock, rock_w)
     return _lit(color, n, scene, TERRAIN_AMBIENT)
 
 
 def _column(frag: dict, scene: Scene) -> np.ndarray:
-    return _lit(_tex(scene, "stone", frag, "uv", COLUMN_TILE), frag["normal"], scene, COLUMN_AMBIENT)
+    return _lit(_tex(scene, "stone", frag, "uv", COLUMN_TILE), _channels(frag["normal"]), scene, COLUMN_AMBIENT)
 
 
 def _sky(frag: dict, scene: Scene) -> np.ndarray:
     p = {**SKY_DEFAULTS, **scene.sky}
-    d = _normalize(frag["direction"].astype(F32))
-    up = d[:, 1]
+    d = _normalize(_channels(frag["direction"]))
+    up = d[1]
     t = F32(1.0) - np.clip(up, F32(0.0), F32(1.0))
-    t = (F32(1.0) - t * t * t)[:, None]  # quick rise above the horizon, then slowly to the zenith
+    t = F32(1.0) - t * t * t  # quick rise above the horizon, then slowly to the zenith
     sky = _lerp(_vec3(p["horizon"]), _vec3(p["zenith"]), t)
     inv = F32(1.0) / np.maximum(up, F32(0.02))
     scale = F32(p["cloud_scale"])
-    uv = np.stack([d[:, 0] * inv * scale, d[:, 2] * inv * scale], axis=1)
+    uv = np.empty((up.shape[0], 2), dtype=F32)  # the sampler's (P, 2), filled column by column
+    np.multiply(d[0] * inv, scale, out=uv[:, 0])
+    np.multiply(d[2] * inv, scale, out=uv[:, 1])
     density = sample(scene.textures["clouds"], uv, filter="bilinear", address="wrap")[:, 0]
     lo, hi = p["cloud_cover"]
     cover = _smoothstep(lo, hi, density) * _smoothstep(0.03, 0.3, up) * F32(0.85)
-    sky = _lerp(sky, _vec3(p["cloud_color"]), cover[:, None])
-    below = _smoothstep(0.0, -0.12, up)[:, None]
-    return _lerp(sky, _vec3(p["haze"]), below).astype(F32, copy=False)
+    sky = _lerp(sky, _vec3(p["cloud_color"]), cover)
+    below = _smoothstep(0.0, -0.12, up)
+    out = _rows(up.shape[0])
+    _lerp(sky, _vec3(p["haze"]), below, out=out.T)
+    return out
 
 
 SHADERS = {"terrain": _terrain, "column": _column, "sky": _sky}
