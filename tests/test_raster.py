@@ -136,6 +136,25 @@ def tilted_quad():
     return mvp, clip_of(corners, mvp), uv, np.array([[0, 2, 1], [1, 2, 3]], np.int32)
 
 
+def test_interpolation_refuses_pixels_of_other_meshes():
+    """Every per-pixel function names the problem when a pixel shows no triangle of the mesh."""
+    mvp, pos, uv, tris = tilted_quad()
+    vis, _ = rasterize(pos, tris, (64, 48))
+    drawn, empty = pixels_of(vis), np.flatnonzero(vis.tri_id.ravel() < 0)
+    assert drawn.size and empty.size
+    np.testing.assert_array_equal(pixels_of(vis, 1, 1), np.flatnonzero(vis.tri_id.ravel() == 1))
+    mixed = np.sort(np.concatenate([drawn[:50], empty[:1]]))
+    db = np.zeros((mixed.size, 4), np.float32)
+    for call in (lambda: interpolate(vis, uv, tris, mixed),
+                 lambda: interpolate(vis, uv, tris[:1], pixels_of(vis)),  # pixels of triangle 1 too
+                 lambda: bary_derivatives(vis, pos, tris, mixed),
+                 lambda: interpolate_derivatives(vis, uv, tris, mixed, db)):
+        with pytest.raises(ValueError, match="must all show a triangle of this mesh"):
+            call()
+    with pytest.raises(ValueError, match="out of range"):
+        interpolate(vis, uv, tris, np.array([vis.tri_id.size]))
+
+
 def test_perspective_correct_interpolation_on_tilted_quad():
     """uv interpolated on a tilted quad matches the ray-plane intersection to 1e-5."""
     mvp, pos, uv, tris = tilted_quad()

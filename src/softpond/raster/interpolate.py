@@ -26,12 +26,20 @@ from .rasterize import Visibility
 
 
 @njit(cache=True, parallel=True)
-def _interp_kernel(flat, tri_id, bary, id_offset, tris, attr, out):
-    """``tri_id`` (H*W,) and ``bary`` (H*W, 2) are flat views: no index arithmetic per pixel."""
+def _interp_kernel(flat, tri_id, bary, id_offset, tris, attr, out, bad):
+    """``tri_id`` (H*W,) and ``bary`` (H*W, 2) are flat views: no index arithmetic per pixel.
+
+    A pixel that does not show a triangle of ``tris`` sets ``bad[0]`` (the caller raises) and is
+    skipped: checking here costs nothing, a gather of the ids beforehand a pass over memory.
+    """
     k = attr.shape[1]
+    n_tris = tris.shape[0]
     for p in prange(flat.shape[0]):
         q = flat[p]
         t = tri_id[q] - id_offset
+        if t < 0 or t >= n_tris:
+            bad[0] = 1
+            continue
         b0 = bary[q, 0]
         b1 = bary[q, 1]
         b2 = np.float32(1.0) - b0 - b1
@@ -41,7 +49,7 @@ def _interp_kernel(flat, tri_id, bary, id_offset, tris, attr, out):
 
 
 @njit(cache=True, parallel=True)
-def _bary_db_kernel(flat, tri_id, id_offset, tris, pos, quad, out):
+def _bary_db_kernel(flat, tri_id, id_offset, tris, pos, quad, out, bad):
     height, width = tri_id.shape
     sxn = 2.0 / width  # d(ndc x)/d(pixel x)
     syn = -2.0 / height  # d(ndc y)/d(pixel y), y down
@@ -55,6 +63,9 @@ def _bary_db_kernel(flat, tri_id, id_offset, tris, pos, quad, out):
             y += 1
         x = q - y * width
         t = tri_id[y, x] - id_offset
+        if t < 0 or t >= tris.shape[0]:
+            bad[0] = 1
+            continue
         i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
         x0, y0, w0 = np.float64(pos[i0, 0]), np.float64(pos[i0, 1]), np.float64(pos[i0, 3])
         x1, y1, w1 = np.float64(pos[i1, 0]), np.float64(pos[i1, 1]), np.float64(pos[i1, 3])
@@ -105,10 +116,13 @@ def _bary_db_kernel(flat, tri_id, id_offset, tris, pos, quad, out):
 
 
 @njit(cache=True, parallel=True)
-def _attr_db_kernel(flat, tri_id, id_offset, tris, attr, bary_db, out_dx, out_dy):
+def _attr_db_kernel(flat, tri_id, id_offset, tris, attr, bary_db, out_dx, out_dy, bad):
     k = attr.shape[1]
     for p in prange(flat.shape[0]):
         t = tri_id[flat[p]] - id_offset
+        if t < 0 or t >= tris.shape[0]:
+            bad[0] = 1
+            continue
         i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
         for c in range(k):
             d0 = attr[i0, c] - attr[i2, c]
@@ -117,15 +131,28 @@ def _attr_db_kernel(flat, tri_id, id_offset, tris, attr, bary_db, out_dx, out_dy
             out_dy[p, c] = bary_db[p, 1] * d0 + bary_db[p, 3] * d1
 
 
+@njit(cache=True)
+def _pixels_kernel(ids, lo, hi):
+    """Flat indices of ids in [lo, hi), in order: a counting pass, then a filling pass."""
+    n = 0
+    for q in range(ids.shape[0]):
+        if ids[q] >= lo and ids[q] < hi:
+            n += 1
+    out = np.empty(n, dtype=np.int64)
+    j = 0
+    for q in range(ids.shape[0]):
+        if ids[q] >= lo and ids[q] < hi:
+            out[j] = q
+            j += 1
+    return out
+
+
 def pixels_of(vis: Visibility, id_offset: int = 0, count: int | None = None) -> np.ndarray:
     """Flat indices (int64, row-major) of the pixels whose triangle id is in
     ``[id_offset, id_offset + count)`` (any drawn pixel when ``count`` is None)."""
-    ids = vis.tri_id.ravel()
     if count is None:
-        sel = ids >= 0
-    else:
-        sel = (ids >= id_offset) & (ids < id_offset + count)
-    return np.flatnonzero(sel).astype(np.int64)
+        return _pixels_kernel(vis.tri_id.reshape(-1), 0, np.iinfo(np.int32).max)
+    return _pixels_kernel(vis.tri_id.reshape(-1), int(id_offset), int(id_offset) + int(count))
 
 
 def _check(vis, attributes, triangles, pixels, id_offset):
@@ -149,13 +176,15 @@ def _check(vis, attributes, triangles, pixels, id_offset):
         pixels = np.asarray(pixels, dtype=np.int64)
         if pixels.ndim != 1:
             raise ValueError(f"pixels must be a 1-D array of flat pixel indices, got {pixels.shape}")
-        if pixels.size:
-            if pixels.min() < 0 or pixels.max() >= vis.tri_id.size:
-                raise ValueError("pixels index out of range of the visibility buffer")
-            ids = vis.tri_id.ravel()[pixels] - id_offset
-            if ids.min() < 0 or ids.max() >= t.shape[0]:
-                raise ValueError("pixels must all show a triangle of this mesh (tri_id in its id range)")
+        if pixels.size and (pixels.min() < 0 or pixels.max() >= vis.tri_id.size):
+            raise ValueError("pixels index out of range of the visibility buffer")
     return np.ascontiguousarray(a), np.ascontiguousarray(t), pixels
+
+
+def _raise_if_bad(bad: np.ndarray) -> None:
+    """The kernels flag pixels whose triangle id is not in the mesh's range (see _interp_kernel)."""
+    if bad[0]:
+        raise ValueError("pixels must all show a triangle of this mesh (tri_id in its id range)")
 
 
 def interpolate(vis: Visibility, attributes, triangles, pixels=None, *, id_offset: int = 0) -> np.ndarray:
@@ -167,7 +196,9 @@ def interpolate(vis: Visibility, attributes, triangles, pixels=None, *, id_offse
     a, t, pixels = _check(vis, attributes, triangles, pixels, id_offset)
     out = np.empty((pixels.shape[0], a.shape[1]), dtype=np.float32)
     if pixels.size:
-        _interp_kernel(pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(id_offset), t, a, out)
+        bad = np.zeros(1, np.uint8)
+        _interp_kernel(pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(id_offset), t, a, out, bad)
+        _raise_if_bad(bad)
     return out
 
 
@@ -189,7 +220,9 @@ def bary_derivatives(vis: Visibility, positions, triangles, pixels, *, id_offset
     _, t, pixels = _check(vis, np.zeros((pos.shape[0], 1), np.float32), triangles, pixels, id_offset)
     out = np.empty((pixels.shape[0], 4), dtype=np.float32)
     if pixels.size:
-        _bary_db_kernel(pixels, vis.tri_id, np.int32(id_offset), t, np.ascontiguousarray(pos), mode == "quad", out)
+        bad = np.zeros(1, np.uint8)
+        _bary_db_kernel(pixels, vis.tri_id, np.int32(id_offset), t, np.ascontiguousarray(pos), mode == "quad", out, bad)
+        _raise_if_bad(bad)
     return out
 
 
@@ -202,5 +235,7 @@ def interpolate_derivatives(vis: Visibility, attributes, triangles, pixels, bary
     dx = np.empty((pixels.shape[0], a.shape[1]), dtype=np.float32)
     dy = np.empty_like(dx)
     if pixels.size:
-        _attr_db_kernel(pixels, vis.tri_id.reshape(-1), np.int32(id_offset), t, a, bary_db, dx, dy)
+        bad = np.zeros(1, np.uint8)
+        _attr_db_kernel(pixels, vis.tri_id.reshape(-1), np.int32(id_offset), t, a, bary_db, dx, dy, bad)
+        _raise_if_bad(bad)
     return dx, dy
