@@ -2,7 +2,8 @@
 
 ``softpond render [SCENE.toml] [--time T] [--size WxH] [-o OUT.png] [--stages DIR]`` renders a
 frame (the embedded default scene without a file). Bad input ends with a one-line error and
-exit code 2, never a traceback; outputs are written atomically.
+exit code 2, never a traceback; outputs are written atomically, PNGs at a fast zlib level
+(``image.FAST_PNG``: same pixels, a somewhat larger file).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def _progress(msg: str, quiet: bool) -> None:
 
 
 def cmd_render(args) -> int:
-    from .image import contact_sheet, stage_preview, write_npy, write_png
+    from .image import FAST_PNG, contact_sheet, stage_preview, write_npy, write_png
     from .pipeline import render
     from .scene import default_scene, load_scene
 
@@ -56,17 +57,17 @@ def cmd_render(args) -> int:
     _progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
     frame = render(scene, time=args.time, **overrides)
     _progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
-    write_png(args.output, frame.final)
+    write_png(args.output, frame.final, FAST_PNG)
     _progress(f"softpond: wrote {args.output}", args.quiet)
     if args.stages:
         out = Path(args.stages)
         previews = {}
         for k, (name, arr) in enumerate(frame.stages.items(), 1):
             previews[name] = stage_preview(name, arr)
-            write_png(out / f"{name}.png", previews[name])
+            write_png(out / f"{name}.png", previews[name], FAST_PNG)
             write_npy(out / f"{name}.npy", arr)
             _progress(f"softpond: stage {k}/{len(frame.stages)} {name}", args.quiet)
-        write_png(out / "contact_sheet.png", contact_sheet(previews))
+        write_png(out / "contact_sheet.png", contact_sheet(previews), FAST_PNG)
         _progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {out}", args.quiet)
     return 0
 

@@ -8,12 +8,13 @@ float64 in a fixed order, so they are bit-reproducible; numba compiles them with
 LLVM may not contract or reorder them.
 
 Each function exists once, as a scalar ``@njit`` kernel (``log2_s``, ``exp2_s``, ``pow_s``,
-``sin_s``, ``cos_s``) that numba kernels call directly, wrapped once as a float64 ufunc for NumPy
-callers (``log2``, ``exp2``, ``pow``, ``sin``, ``cos``, ``tan``); the shader-rate ones
-(log2, exp2, pow) are parallel ufuncs, which is deterministic because each element is
-computed on its own. The NumPy wrappers return the
-dtype of their (promoted) input, so float32 shading stays float32: the float64 result is rounded
-once to float32, which keeps the error within 1 float32 ulp of the true value.
+``sin_s``, ``cos_s``) that numba kernels call directly, and is mapped over float64 arrays for
+NumPy callers (``log2``, ``exp2``, ``pow``, ``sin``, ``cos``, ``tan``) by a small cached
+``@njit`` loop; the shader-rate ones (log2, exp2, pow) loop with ``prange``, which is
+deterministic because each element is computed on its own. The NumPy wrappers broadcast like
+ufuncs and return the dtype of their (promoted) input, so float32 shading stays float32: the
+float64 result is rounded once to float32, which keeps the error within 1 float32 ulp of the
+true value.
 
 Accuracy against numpy's float64 functions is tested in ``tests/test_detmath.py`` (a few float64
 ulp, i.e. far below float32 resolution).
@@ -24,7 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, vectorize
+from numba import njit, prange
 
 _LN2 = 0.6931471805599453094
 _INV_LN2 = 1.4426950408889634074
@@ -176,29 +177,49 @@ def cos_s(x: float) -> float:
     return _sin_poly(r)
 
 
-@vectorize(["float64(float64)"], target="parallel", cache=True)
-def _log2_u(x):
-    return log2_s(x)
+# --- NumPy wrappers -----------------------------------------------------------------------------
+#
+# The NumPy-facing functions run the scalar kernels above over flattened float64 arrays with
+# small cached ``@njit`` loops. (They used to be ``@vectorize`` ufuncs: numba caches only the
+# element kernel of a ufunc, not the ufunc wrapper around it, so building five of them cost
+# ~0.4 s of LLVM work at every import, while a cached ``@njit`` loop loads in milliseconds, on
+# first use.) Every element is computed on its own by the same scalar kernel, so the bits are
+# those of the scalar functions whatever the thread count; the shader-rate ones (log2, exp2,
+# pow) run their loop with ``prange``, sin/cos (scene generation, cameras) are sequential.
+# A length-1 operand of ``_pow_k`` stands for a broadcast scalar, so ``pow(array, scalar)``
+# needs no broadcast copy.
 
 
-@vectorize(["float64(float64)"], target="parallel", cache=True)
-def _exp2_u(x):
-    return exp2_s(x)
+@njit(cache=True, parallel=True)
+def _log2_k(x, out):
+    for i in prange(out.shape[0]):
+        out[i] = log2_s(x[i])
 
 
-@vectorize(["float64(float64, float64)"], target="parallel", cache=True)
-def _pow_u(x, y):
-    return pow_s(x, y)
+@njit(cache=True, parallel=True)
+def _exp2_k(x, out):
+    for i in prange(out.shape[0]):
+        out[i] = exp2_s(x[i])
 
 
-@vectorize(["float64(float64)"], cache=True)
-def _sin_u(x):
-    return sin_s(x)
+@njit(cache=True, parallel=True)
+def _pow_k(x, y, out):
+    sx = 0 if x.shape[0] == 1 else 1  # stride 0: a broadcast scalar
+    sy = 0 if y.shape[0] == 1 else 1
+    for i in prange(out.shape[0]):
+        out[i] = pow_s(x[i * sx], y[i * sy])
 
 
-@vectorize(["float64(float64)"], cache=True)
-def _cos_u(x):
-    return cos_s(x)
+@njit(cache=True)
+def _sin_k(x, out):
+    for i in range(out.shape[0]):
+        out[i] = sin_s(x[i])
+
+
+@njit(cache=True)
+def _cos_k(x, out):
+    for i in range(out.shape[0]):
+        out[i] = cos_s(x[i])
 
 
 def _result_dtype(*args) -> np.dtype:
@@ -206,42 +227,84 @@ def _result_dtype(*args) -> np.dtype:
     return dt if dt in (np.float32, np.float64) else np.dtype(np.float64)
 
 
-def _call(ufunc, *args):
-    dt = _result_dtype(*args)
-    out = ufunc(*[np.asarray(a, dtype=np.float64) for a in args])
-    return np.asarray(out).astype(dt, copy=False)
+def _flat(a: np.ndarray) -> np.ndarray:
+    """The C-order elements of ``a`` as a contiguous 1-D array (a view when ``a`` is C-contiguous)."""
+    return np.ascontiguousarray(a).reshape(-1)
+
+
+def _map1(kernel, x) -> np.ndarray:
+    """float64 ``kernel`` applied elementwise to ``x``, laid out as a ufunc would (order K)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.flags.c_contiguous:
+        out = np.empty(x.shape)
+        kernel(x.reshape(-1), out.reshape(-1))
+        return out
+    out = np.empty_like(x)  # order K, as a ufunc allocates its output
+    flat = np.empty(x.size)
+    kernel(_flat(x), flat)
+    out[...] = flat.reshape(x.shape)
+    return out
+
+
+def _map2(kernel, x, y) -> np.ndarray:
+    """float64 ``kernel`` applied elementwise to ``x`` and ``y`` broadcast against each other."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    shape = np.broadcast_shapes(x.shape, y.shape)
+    n = math.prod(shape)
+    full = [a for a in (x, y) if a.shape == shape]
+    out = np.empty_like(full[0]) if full else np.empty(shape)  # order K, as a ufunc's output
+
+    def operand(a):
+        # same size as the result: broadcasting only adds unit dimensions, the C order is the same
+        if a.size == n or a.size == 1:
+            return _flat(a)
+        return _flat(np.broadcast_to(a, shape))
+
+    if n == 0:
+        return out
+    if out.flags.c_contiguous:
+        kernel(operand(x), operand(y), out.reshape(-1))
+    else:
+        flat = np.empty(n)
+        kernel(operand(x), operand(y), flat)
+        out[...] = flat.reshape(shape)
+    return out
+
+
+def _as_result(out: np.ndarray, dt: np.dtype):
+    return out.astype(dt, copy=False)
 
 
 def log2(x):
     """Deterministic log2 (dtype of ``x``; float64 for integers)."""
-    return _call(_log2_u, x)
+    return _as_result(_map1(_log2_k, x), _result_dtype(x))
 
 
 def exp2(x):
     """Deterministic 2**x."""
-    return _call(_exp2_u, x)
+    return _as_result(_map1(_exp2_k, x), _result_dtype(x))
 
 
 def pow(x, y):  # noqa: A001 - the shader's name
-    """Deterministic x**y for x >= 0, HLSL semantics (see ``pow_s``)."""
-    return _call(_pow_u, x, y)
+    """Deterministic x**y for x >= 0, HLSL semantics (see ``pow_s``); x and y broadcast."""
+    return _as_result(_map2(_pow_k, x, y), _result_dtype(x, y))
 
 
 def sin(x):
     """Deterministic sine."""
-    return _call(_sin_u, x)
+    return _as_result(_map1(_sin_k, x), _result_dtype(x))
 
 
 def cos(x):
     """Deterministic cosine."""
-    return _call(_cos_u, x)
+    return _as_result(_map1(_cos_k, x), _result_dtype(x))
 
 
 def tan(x):
     """Deterministic tangent, sin/cos rounded once per call."""
     dt = _result_dtype(x)
-    x64 = np.asarray(x, dtype=np.float64)
-    return (_sin_u(x64) / _cos_u(x64)).astype(dt, copy=False)
+    return (_map1(_sin_k, x) / _map1(_cos_k, x)).astype(dt, copy=False)
 
 
 def ipow(x, n: int):

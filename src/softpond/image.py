@@ -50,16 +50,25 @@ def atomic_write_bytes(path, data: bytes) -> None:
         raise
 
 
-def png_bytes(rgb8: np.ndarray) -> bytes:
+# zlib levels: Pillow's default (6) for files kept in the repository (docs, goldens); FAST_PNG
+# (1) where the write is on the clock, e.g. ``softpond render``: a 512 x 512 frame takes about a
+# quarter of the time (~20 ms instead of ~80) for a file ~10% larger. The pixels are the same at
+# any level (what the goldens hash is the decoded pixels, docs/reproducibility.md).
+DEFAULT_PNG = -1
+FAST_PNG = 1
+
+
+def png_bytes(rgb8: np.ndarray, compress_level: int = DEFAULT_PNG) -> bytes:
     buf = io.BytesIO()
-    Image.fromarray(rgb8).save(buf, format="PNG")
+    Image.fromarray(rgb8).save(buf, format="PNG", compress_level=compress_level)
     return buf.getvalue()
 
 
-def write_png(path, image: np.ndarray) -> None:
-    """Write a float image (H, W), (H, W, 3) or a uint8 one as PNG, atomically."""
+def write_png(path, image: np.ndarray, compress_level: int = DEFAULT_PNG) -> None:
+    """Write a float image (H, W), (H, W, 3) or a uint8 one as PNG, atomically
+    (``compress_level``: the zlib level, see ``FAST_PNG``)."""
     arr = image if image.dtype == np.uint8 else to_unorm8(image)
-    atomic_write_bytes(path, png_bytes(arr))
+    atomic_write_bytes(path, png_bytes(arr, compress_level))
 
 
 def write_npy(path, array: np.ndarray) -> None:

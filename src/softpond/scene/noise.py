@@ -8,7 +8,8 @@ normal maps of paper §2.3, layer textures, clouds) is built from this noise. Re
   ``tex_scale`` times over the water grid);
 - deterministic: lattice gradients come from the raw output of ``np.random.PCG64(...)``
   (uniform doubles, pure integer arithmetic), angles are turned into unit vectors with
-  ``detmath.cos/sin``; the rest is +, -, *, floor in float64 in a fixed order (FACTS §5);
+  ``detmath.cos/sin``; the rest is +, -, *, floor in float64 in a fixed order (FACTS §5), per
+  point in a numba kernel (no fastmath);
 - smooth: Perlin's quintic fade 6t^5 - 15t^4 + 10t^3 (C2 continuous, so normals computed from
   the height field are continuous too).
 
@@ -19,6 +20,7 @@ the same domain.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from .. import detmath
 
@@ -33,8 +35,48 @@ def lattice_gradients(period: tuple[int, int], seed: int, octave: int = 0) -> np
     return np.stack([detmath.cos(angle), detmath.sin(angle)], axis=-1)
 
 
-def _fade(t: np.ndarray) -> np.ndarray:
+_SQRT2 = 1.4142135623730951  # np.sqrt(2.0), correctly rounded
+_INT64_MIN = -9223372036854775808
+
+
+@njit(cache=True)
+def _fade(t: float) -> float:
     return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+
+
+@njit(cache=True)
+def _cell(f: float, n: int) -> int:
+    """The lattice column (or row) of the floored coordinate ``f``, wrapped into [0, n).
+
+    Coordinates that are not finite or beyond the int64 range get the index x86 NumPy's
+    ``astype(int64)`` gives them (INT64_MIN, then wrapped): their noise is NaN, or that of a
+    fixed cell, as it always was; and no index can leave the lattice.
+    """
+    k = int(f) if -9.223372036854775808e18 <= f < 9.223372036854775808e18 else _INT64_MIN
+    # Python's (floored) modulo, in [0, n) like np.mod; an integer division, so skipped when
+    # k is already in range (points inside one period, e.g. all of ``fbm_image``'s).
+    return k if 0 <= k < n else k % n
+
+
+@njit(cache=True)
+def _gradient_noise_kernel(x, y, gx, gy, px, py, out):
+    """Gradient noise at the points (x[p], y[p]) of the (py, px) lattice with gradient
+    components gx, gy (flat, row j at j * px), into out[p]; see ``gradient_noise``."""
+    for p in range(out.shape[0]):
+        xf, yf = np.floor(x[p]), np.floor(y[p])  # float64 (math.floor would give an int64)
+        fx, fy = x[p] - xf, y[p] - yf
+        i0, j0 = _cell(xf, px), _cell(yf, py)
+        i1 = 0 if i0 + 1 == px else i0 + 1
+        j1 = 0 if j0 + 1 == py else j0 + 1
+        k00, k10, k01, k11 = j0 * px + i0, j0 * px + i1, j1 * px + i0, j1 * px + i1
+        n00 = gx[k00] * fx + gy[k00] * fy
+        n10 = gx[k10] * (fx - 1.0) + gy[k10] * fy
+        n01 = gx[k01] * fx + gy[k01] * (fy - 1.0)
+        n11 = gx[k11] * (fx - 1.0) + gy[k11] * (fy - 1.0)
+        u, v = _fade(fx), _fade(fy)
+        a = n00 + (n10 - n00) * u
+        b = n01 + (n11 - n01) * u
+        out[p] = (a + (b - a) * v) * _SQRT2
 
 
 def gradient_noise(x, y, grads: np.ndarray) -> np.ndarray:
@@ -42,30 +84,24 @@ def gradient_noise(x, y, grads: np.ndarray) -> np.ndarray:
 
     ``grads`` is a (py, px, 2) lattice (``lattice_gradients``): the result at (x + px, y) and at
     (x, y + py) is the same as at (x, y) (bit-exact when the coordinates are exactly
-    representable). Range about [-1, 1] (scaled by sqrt 2). float64.
+    representable). Range about [-1, 1] (scaled by sqrt 2). float64, of the broadcast shape of
+    x and y.
+
+    Per point: ``(i, j)`` the cell of ``floor(x, y)`` (wrapped), ``(fx, fy)`` the position in
+    it, ``n_ab`` the dot product of the gradient at corner (i+a, j+b) with the offset from it
+    (``gx * dx + gy * dy``), blended by the quintic fade of fx, then of fy, times sqrt 2. The
+    kernel evaluates exactly these float64 operations in this order (no fastmath, no
+    contraction), one point at a time: it used to be the same formula on whole arrays in NumPy,
+    which made some 30 passes over memory per octave (about half the default scene's build).
     """
-    x = np.asarray(x, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
     py, px = grads.shape[:2]
-    xf, yf = np.floor(x), np.floor(y)
-    fx, fy = x - xf, y - yf
-    i0 = np.mod(xf.astype(np.int64), px)
-    j0 = np.mod(yf.astype(np.int64), py)
-    i1 = np.where(i0 + 1 == px, 0, i0 + 1)
-    j1 = np.where(j0 + 1 == py, 0, j0 + 1)
-
-    def corner(j, i, dx, dy):
-        g = grads[j, i]
-        return g[..., 0] * dx + g[..., 1] * dy
-
-    n00 = corner(j0, i0, fx, fy)
-    n10 = corner(j0, i1, fx - 1.0, fy)
-    n01 = corner(j1, i0, fx, fy - 1.0)
-    n11 = corner(j1, i1, fx - 1.0, fy - 1.0)
-    u, v = _fade(fx), _fade(fy)
-    a = n00 + (n10 - n00) * u
-    b = n01 + (n11 - n01) * u
-    return (a + (b - a) * v) * np.sqrt(2.0)
+    gx = np.ascontiguousarray(grads[..., 0], dtype=np.float64).reshape(-1)
+    gy = np.ascontiguousarray(grads[..., 1], dtype=np.float64).reshape(-1)
+    out = np.empty(x.shape)
+    flat = [np.ascontiguousarray(a).reshape(-1) for a in (x, y)]
+    _gradient_noise_kernel(flat[0], flat[1], gx, gy, int(px), int(py), out.reshape(-1))
+    return out if out.ndim else out[()]  # a NumPy scalar for scalar input, as array arithmetic gives
 
 
 def fbm(x, y, period: tuple[int, int], seed: int, octaves: int = 5, gain: float = 0.5) -> np.ndarray:
