@@ -208,8 +208,8 @@ def test_shared_edge_doubles_tell_a_crack_from_a_fold():
     # two triangles on the same side of their shared edge 0-1, same winding: a real overlap
     pos = np.array([[-0.5, -0.5, 0.5, 1], [0.5, -0.5, 0.5, 1], [0.0, 0.5, 0.5, 1], [0.1, 0.4, 0.5, 1]], np.float32)
     bad = np.array([[0, 1, 2], [0, 1, 3]], np.int32)
-    edge, flipped, other = stress._shared_edge_doubles(pos, bad, (32, 32), "d3d")
-    assert edge > 0 and flipped == 0 and other == 0
+    edge, other = stress._shared_edge_doubles(pos, bad, (32, 32), "d3d")
+    assert edge > 0 and other == 0
     good = np.array([[0, 1, 2], [1, 0, 3]], np.int32)  # opposite windings: a fold, not a crack
     assert stress._shared_edge_doubles(pos, good, (32, 32), "d3d")[0] == 0
     res = stress.CaseResult(stress.demo_case())
@@ -324,9 +324,10 @@ def test_a_user_cut_across_a_huge_coordinate_spread_does_not_crash():
     assert st_.triangles == 1
 
 
-@pytest.mark.xfail(strict=True, reason="rasterize._scan_kernel skips a flipped fan piece of a clipped polygon "
-                                       "(KNOWN_ISSUES fan_flip)")
 def test_neighbours_of_a_near_clipped_sliver_do_not_overlap():
+    """Snapping crosses two edges of the second triangle's near-clipped polygon (a bow-tie):
+    its flipped fan piece must be a hole, not skipped, or the other piece covers a pixel of the
+    neighbour across their shared edge."""
     pos = [[-0.005293750204145908, 0.0040980069898068905, -0.15030214190483093, -0.1482822299003601],
            [-0.004905362147837877, 0.00520104868337512, 0.1338854879140854, 0.13586750626564026],
            [-0.004015619400888681, 0.002944021252915263, -0.14699110388755798, -0.14497163891792297],

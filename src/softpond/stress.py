@@ -57,10 +57,7 @@ DOCUMENTED_ERRORS = {
     "up_parallel": re.compile(r"^camera up vector is parallel to the view direction$"),
 }
 # Checks that fail because of a core bug (strict-xfail test + proposed fix in docs/stability.md).
-KNOWN_ISSUES = {
-    "fan_flip": "rasterize._scan_kernel skips a fan piece of a clipped polygon whose snapped winding "
-                "flipped; the other pieces then reach across the polygon's edge onto its neighbour",
-}
+KNOWN_ISSUES: dict[str, str] = {}  # none open: the five found so far are fixed (docs/stability.md)
 BARY_SLACK = 0.5  # covered pixels' barycentrics must lie in [-0.5, 1.5] (snapping moves <= 1/512 px)
 
 WATER_H = 2.0  # the default scene's water height (unit scale)
@@ -385,8 +382,8 @@ def _outcodes(clip: np.ndarray, size, depth: str) -> np.ndarray:
 
 
 def _zero_w_hazard(clip: np.ndarray, tris: np.ndarray, size, depth: str) -> np.ndarray:
-    """Triangles that reach a division by w = 0 in the rasterizer (KNOWN_ISSUES
-    ``raster_zero_division``): a vertex at (0, 0, 0, 0), inside every fixed plane, or
+    """Triangles that reach a division by w = 0 in the rasterizer (check
+    ``raster_zero_division``, a core bug now fixed): a vertex at (0, 0, 0, 0), inside every fixed plane, or
     coordinates spanning more than 1e15 (the canonical edge point rounds to the far end)."""
     d = clip.astype(np.float64)
     origin = ~_outcodes(clip, size, depth) & (d[:, 3] == 0.0)
@@ -474,16 +471,6 @@ def _fan_areas(pts: np.ndarray) -> np.ndarray:
     return d[:-1, 0] * d[1:, 1] - d[1:, 0] * d[:-1, 1]
 
 
-def _fan_flips(clip: np.ndarray, tri: np.ndarray, size, depth: str) -> bool:
-    """Whether the rasterizer's fan of this triangle's clipped polygon has a piece whose
-    snapped winding disagrees with the polygon's (KNOWN_ISSUES ``fan_flip``)."""
-    poly = _replay_polygon(clip, tri, size, depth)
-    if poly is None:
-        return False
-    areas = _fan_areas(poly[1])
-    return bool(np.any((areas != 0) & ((areas > 0) != (areas.sum() > 0))))
-
-
 def _snap_flipped(clip: np.ndarray, tri: np.ndarray, size, depth: str) -> bool:
     """Whether 24.8 snapping turned the triangle's screen winding around (or folded its
     clipped polygon): it is then front-facing in the snapped image though not in the float one."""
@@ -494,7 +481,7 @@ def _snap_flipped(clip: np.ndarray, tri: np.ndarray, size, depth: str) -> bool:
     return bool((sn.sum() > 0) != (fl > 0) or np.any((sn != 0) & ((sn > 0) != (sn.sum() > 0))))
 
 
-def _shared_edge_doubles(clip: np.ndarray, tris: np.ndarray, size, depth: str) -> tuple[int, int, int]:
+def _shared_edge_doubles(clip: np.ndarray, tris: np.ndarray, size, depth: str) -> tuple[int, int]:
     """(pixels covered twice across a shared edge, pixels covered twice otherwise).
 
     Two triangles that share an edge and keep the same winding after snapping lie on opposite
@@ -502,9 +489,8 @@ def _shared_edge_doubles(clip: np.ndarray, tris: np.ndarray, size, depth: str) -
     Other overlaps come from snapping itself: an edge-on mesh is a band of slivers thinner
     than 1/256 px, which the 24.8 snapping folds (a sliver flips, or non-neighbours collapse
     onto one sub-pixel row); D3D11's rules make a GPU fold them the same way.
-    Returns (shared-edge doubles, of which explained by a flipped fan piece of a clipped
-    triangle (KNOWN_ISSUES ``fan_flip``), folds). Per triangle, so only called once a
-    double-covered pixel has been seen.
+    Returns (shared-edge doubles, folds). Per triangle, so only called once a double-covered
+    pixel has been seen.
     """
     cover: dict[int, list[int]] = {}
     winding = np.zeros(tris.shape[0], np.int8)
@@ -518,8 +504,7 @@ def _shared_edge_doubles(clip: np.ndarray, tris: np.ndarray, size, depth: str) -
         vis = v_cw if s_cw.pixels_written else v_ccw
         for q in np.flatnonzero(vis.tri_id.ravel() >= 0):
             cover.setdefault(int(q), []).append(t)
-    edge = flipped = other = 0
-    flips: dict[int, bool] = {}
+    edge = other = 0
     for ts in cover.values():
         if len(ts) < 2:
             continue
@@ -529,17 +514,13 @@ def _shared_edge_doubles(clip: np.ndarray, tris: np.ndarray, size, depth: str) -
             other += 1
             continue
         edge += 1
-        for t in {t for pair in pairs for t in pair}:
-            if t not in flips:
-                flips[t] = _fan_flips(clip, tris[t], size, depth)
-        flipped += all(flips[i] or flips[j] for i, j in pairs)
-    return edge, flipped, other
+    return edge, other
 
 
 def _extrapolated(clip: np.ndarray, tri: np.ndarray, vis, x: int, y: int) -> bool:
     """Whether pixel (x, y)'s centre lies outside the unsnapped triangle too (its float64
     barycentrics are out of range): then only snapping made it covered and the weights
-    extrapolate (KNOWN_ISSUES ``sliver_bary``), rather than being wrong for a centre inside."""
+    extrapolate (check ``sliver_bary``, a core bug now fixed), rather than being wrong for a centre inside."""
     with np.errstate(all="ignore"):
         b = _bary64(clip.astype(np.float64), tri[None, :], np.array([y * vis.width + x]), (vis.width, vis.height))[0]
     return not (np.all(np.isfinite(b)) and b.min() >= -BARY_SLACK and b.max() <= 1.0 + BARY_SLACK)
@@ -606,12 +587,9 @@ def check_raster(res: CaseResult, name: str, clip, tris, size, *, depth="d3d", c
         if single and st.pixels_written != covered.sum():
             _, twice = _double_pixels(clip, tris, size, depth)
             near = tris[_covering(clip, tris, size, depth, twice)]
-            edge, flipped, folded = _shared_edge_doubles(clip, near, size, depth)
-            if flipped:
-                res.fail("fan_flip", f"{name}: {flipped} pixels covered twice across a shared edge "
-                                     "next to a clipped triangle with a flipped fan piece")
-            if edge > flipped:
-                res.fail("watertight", f"{name}: {edge - flipped} pixels covered twice across a shared edge")
+            edge, folded = _shared_edge_doubles(clip, near, size, depth)
+            if edge:
+                res.fail("watertight", f"{name}: {edge} pixels covered twice across a shared edge")
             res.folded += folded
         if outline is not None:
             ref, _ = _fragments(clip, outline, size, depth, "none")

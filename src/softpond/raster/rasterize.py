@@ -166,8 +166,8 @@ def _row_span(e, dx, px0, lo, hi):
 
 @njit(cache=True)
 def _scan_triangle(
-    X0, Y0, X1, Y1, X2, Y2, f, z0, z1, z2, iw0, iw1, iw2, vb, cuts, n_cuts, out_id, scissor, band,
-    n_bands, depth_func, depth_write, tri_id, bary, depth,
+    X0, Y0, X1, Y1, X2, Y2, f, z0, z1, z2, iw0, iw1, iw2, vb, cuts, n_cuts, holes, n_holes, out_id,
+    scissor, band, n_bands, depth_func, depth_write, tri_id, bary, depth,
 ):
     """Scan one snapped triangle of positive area over the rows this thread owns.
 
@@ -177,7 +177,9 @@ def _scan_triangle(
     pixel of snapping (falling back to the snapped ones where the unsnapped triangle is
     degenerate or flipped). ``vb`` (3, 3): each vertex's barycentrics in the original
     triangle. ``cuts[:n_cuts]`` are extra edges (Xa, Ya, Xb, Yb, bias) a pixel must also be
-    inside: the user clip planes' cut lines (see ``_user_cuts``). Returns the pixels written.
+    inside: the user clip planes' cut lines (see ``_user_cuts``). ``holes[:n_holes]`` are
+    triangles (3 such edges each) a pixel must be outside: the flipped fan pieces of a clipped
+    polygon (see ``_fan_holes``). Returns the pixels written.
     """
     area = (X1 - X0) * (Y2 - Y0) - (X2 - X0) * (Y1 - Y0)
     fx0, fy0, fx1, fy1, fx2, fy2 = f[0], f[1], f[2], f[3], f[4], f[5]
@@ -235,6 +237,19 @@ def _scan_triangle(
                 for q in range(n_cuts):
                     ec = (cuts[q, 2] - cuts[q, 0]) * (sy - cuts[q, 1]) - (cuts[q, 3] - cuts[q, 1]) * (qx - cuts[q, 0])
                     if ec + cuts[q, 4] <= 0:
+                        inside = False
+                        break
+            if inside and n_holes > 0:
+                qx = px * SUBPIXEL + half
+                for q in range(n_holes):
+                    in_hole = True
+                    for k in range(3):
+                        eh = (holes[q, k, 2] - holes[q, k, 0]) * (sy - holes[q, k, 1]) - (
+                            holes[q, k, 3] - holes[q, k, 1]) * (qx - holes[q, k, 0])
+                        if eh + holes[q, k, 4] <= 0:
+                            in_hole = False
+                            break
+                    if in_hole:
                         inside = False
                         break
             if inside:
@@ -394,6 +409,37 @@ def _triangle_kernel(tris, outcode, vx, vy, cull, status):
                 status[t] = st | (_SWAP if area < 0 else 0)
 
 
+@njit(cache=True)
+def _fan_holes(PX, PY, n, total, holes):
+    """The flipped pieces of a snapped polygon's fan from vertex 0, as holes; their count.
+
+    A clipped polygon is convex, but snapping its vertices to 1/256 px can dent it or, for a
+    sliver, cross two of its edges (a bow-tie). The fan from vertex 0 then has pieces whose
+    orientation is opposite to the polygon's. The polygon is the signed sum of its fan pieces
+    (the winding-number rule), so the region to cover is the pieces of the polygon's
+    orientation minus the flipped ones: each flipped piece becomes a hole the others must not
+    cover. Skipping it instead would leave the other pieces reaching across the polygon's own
+    edge onto its neighbour's pixels. A hole's edges use the top-left rule of its positive
+    orientation, which decides a pixel on a shared edge as the neighbour on that side does.
+    """
+    m = 0
+    for k in range(1, n - 1):
+        a = (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
+        if a == 0 or (a > 0) == (total > 0):
+            continue
+        j1, j2 = (k, k + 1) if a > 0 else (k + 1, k)
+        for e in range(3):  # edges 1->2, 2->0, 0->1, as _scan_triangle's e0, e1, e2
+            ia = (0, j1, j2)[(e + 1) % 3]
+            ib = (0, j1, j2)[(e + 2) % 3]
+            holes[m, e, 0] = PX[ia]
+            holes[m, e, 1] = PY[ia]
+            holes[m, e, 2] = PX[ib]
+            holes[m, e, 3] = PY[ib]
+            holes[m, e, 4] = 1 if _edge_is_top_left(PX[ia], PY[ia], PX[ib], PY[ib]) else 0
+        m += 1
+    return m
+
+
 @njit(cache=True, parallel=True)
 def _scan_kernel(
     pos, tris, planes, width, height, cull, depth_gl, status, vx, vy, vf, vz, viw, scissor,
@@ -414,6 +460,7 @@ def _scan_kernel(
         PW = np.empty(MAX_POLY)
         vb = np.empty((3, 3))
         cuts = np.zeros((MAX_USER_PLANES, 5), dtype=np.int64)
+        holes = np.zeros((MAX_POLY, 3, 5), dtype=np.int64)
         tv = np.empty((3, 4))
         pt = np.empty(4)
         fixed = planes[:N_FIXED_PLANES]
@@ -438,7 +485,7 @@ def _scan_kernel(
                 scan_stats[band, _S_PIXELS] += _scan_triangle(
                     vx[i0], vy[i0], vx[i1], vy[i1], vx[i2], vy[i2], pf,
                     vz[i0], vz[i1], vz[i2], viw[i0], viw[i1], viw[i2],
-                    swapped if swap else ident, cuts, n_cuts, out_id, scissor, band, n_bands,
+                    swapped if swap else ident, cuts, n_cuts, holes, 0, out_id, scissor, band, n_bands,
                     depth_func, depth_write, tri_id, bary, depth,
                 )
             elif st == _NEEDS_CLIP:
@@ -476,10 +523,10 @@ def _scan_kernel(
                     scan_stats[band, _S_CLIP_CULLED] += 1
                     continue
                 scan_stats[band, _S_CLIP_DRAWN] += 1
+                n_holes = _fan_holes(PX, PY, n, total, holes)
                 for k in range(1, n - 1):
                     a = (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
-                    # A fan piece whose snapped orientation disagrees with the polygon's, or
-                    # that snapped to zero area, covers no pixel centre of the polygon: skip.
+                    # Zero-area pieces cover nothing; flipped ones are holes (_fan_holes).
                     if a == 0 or (a > 0) != (total > 0):
                         continue
                     j1, j2 = (k, k + 1) if a > 0 else (k + 1, k)
@@ -501,7 +548,8 @@ def _scan_kernel(
                     scan_stats[band, _S_PIXELS] += _scan_triangle(
                         PX[0], PY[0], PX[j1], PY[j1], PX[j2], PY[j2], pf,
                         PZ[0], PZ[j1], PZ[j2], PW[0], PW[j1], PW[j2],
-                        vb, cuts, n_cuts, out_id, scissor, band, n_bands, depth_func, depth_write, tri_id, bary, depth,
+                        vb, cuts, n_cuts, holes, n_holes, out_id, scissor, band, n_bands, depth_func, depth_write,
+                        tri_id, bary, depth,
                     )
 
 
