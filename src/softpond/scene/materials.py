@@ -48,6 +48,8 @@ SKY_DEFAULTS = {
 
 
 def _smoothstep(e0, e1, x):
+    if F32(e1 - e0) == 0:  # edges that float32 cannot tell apart (a water height of 1e15): a step
+        return (x >= F32(e0)).astype(F32)
     t = x - F32(e0)  # t = clip((x - e0) / (e1 - e0), 0, 1)
     t /= F32(e1 - e0)
     np.clip(t, F32(0.0), F32(1.0), out=t)
