@@ -523,3 +523,21 @@ def test_fast_kernel_gives_the_general_kernels_bits(address, filt):
     fast = S._linear_fast_kernel(*args)
     general = S._linear_kernel(*args, False, np.zeros(3, np.float32))
     assert fast.tobytes() == general.tobytes()
+
+
+def test_lod_log2_is_accurate_and_exact_at_powers_of_two():
+    """The LOD's float32 log2 (``sampler._half_log2``) against numpy's float64 log2."""
+    from softpond.texture.sampler import _half_log2
+
+    rng = np.random.default_rng(7)
+    x = np.concatenate([
+        np.float32(2.0) ** np.arange(-149, 128, dtype=np.float32),  # subnormals to the largest power
+        (rng.random(3000) * 10.0 ** rng.uniform(-44, 38, 3000)).astype(np.float32),
+    ])
+    x = x[np.isfinite(x) & (x > 0)]
+    got = np.array([_half_log2(v) for v in x], dtype=np.float64)
+    np.testing.assert_allclose(got, 0.5 * np.log2(x.astype(np.float64)), rtol=0, atol=4e-6)
+    powers = np.float32(2.0) ** np.arange(-149, 128, dtype=np.float32)
+    assert all(_half_log2(p) == np.float32(0.5 * k) for p, k in zip(powers, range(-149, 128)))
+    assert _half_log2(np.float32(0.0)) == -np.inf and _half_log2(np.float32(np.inf)) == np.inf
+    assert _half_log2(np.float32(np.nan)) == -np.inf  # no footprint: the LOD clamps to level 0

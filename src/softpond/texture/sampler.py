@@ -19,7 +19,9 @@ Rules implemented (D3D11.3 functional spec, §7.18 "Texture Sampling"):
 - level of detail ("LOD Calculations", isotropic): with texel-space derivatives,
   ``rho = max(|(du/dx W, dv/dx H)|, |(du/dy W, dv/dy H)|)``, ``lambda = log2(rho) + bias``
   clamped to ``[0, nlevels - 1]`` (LOD <= 0 is magnification; all our filters are the same
-  for min and mag). log2 is ``softpond.detmath.log2_s`` so the bits do not depend on libm;
+  for min and mag). ``log2(rho)`` is taken as ``0.5 log2(rho^2)`` by ``_half_log2``, float32
+  bit operations and a short series (no libm, so the bits do not depend on the CPU), accurate
+  to 2e-6 (a few float32 ulp): far finer than the 8 fractional LOD bits the spec asks for;
 - mip filter ("Mipmap Selection"): ``nearest``/``bilinear`` use level 0, or with an explicit
   ``lod`` the nearest level ``floor(lod + bias + 0.5)`` (D3D MIP_POINT; halves round up);
   ``trilinear`` blends the bilinear samples of levels ``floor(lambda)`` and
@@ -46,7 +48,6 @@ import numbers
 import numpy as np
 from numba import njit, prange
 
-from softpond.detmath import log2_s
 
 from .texture import Texture
 
@@ -157,6 +158,58 @@ def _tap(packed, o, c, border):
     return packed[o + c]
 
 
+_LN2_INV2 = np.float32(0.5 / np.log(2.0))  # log2(r) = 0.5 log2(r^2) = ln(r^2) / (2 ln 2)
+_SQRT2 = np.float32(np.sqrt(2.0))
+_TWO24 = np.float32(2.0**24)
+
+
+@njit(cache=True)
+def _f32_bits(x):
+    """The IEEE bits of a float32 as int32 (its own function: numba reinterprets only a
+    variable with a single definition)."""
+    return np.float32(x).view(np.int32)
+
+
+@njit(cache=True)
+def _f32_from_bits(i):
+    return np.int32(i).view(np.float32)
+
+
+@njit(cache=True, inline="always")
+def _half_log2(x):
+    """0.5 * log2(x) of a float32 x >= 0, in float32 (-inf at 0), to 2e-6 absolute.
+
+    The LOD needs log2 of the footprint length; taking it of the squared length saves the two
+    square roots. Bit tricks and a short odd series in float32 — the precision GPUs spend on
+    LOD (the D3D11 spec asks for 8 fractional bits) — instead of the float64 ``detmath.log2_s``,
+    which is exact to float64 and three times the cost per pixel. Only +, -, *, / and integer
+    bit operations, in a fixed order: the same bits on every CPU.
+    """
+    if not (x > _F0):
+        return np.float32(-np.inf)
+    if x == np.inf:
+        return x
+    tiny = x < np.float32(1.1754944e-38)  # subnormal: scale into the normal range first
+    xn = np.float32(x * _TWO24) if tiny else np.float32(x)
+    i = _f32_bits(xn)
+    e = ((i >> 23) & 0xFF) - (151 if tiny else 127)
+    m = _f32_from_bits((i & 0x7FFFFF) | 0x3F800000)  # the mantissa, in [1, 2)
+    if m > _SQRT2:
+        m = m * _HALF
+        e += 1
+    # ln(m) = 2 atanh(s), s = (m - 1) / (m + 1), |s| <= 0.1716: s (1 + z/3 + z^2/5 + ...)
+    s = (m - _F1) / (m + _F1)
+    z = s * s
+    p = np.float32(1.0 / 11.0)
+    p = p * z + np.float32(1.0 / 9.0)
+    p = p * z + np.float32(1.0 / 7.0)
+    p = p * z + np.float32(1.0 / 5.0)
+    p = p * z + np.float32(1.0 / 3.0)
+    p = p * z + _F1
+    ln_m = np.float32(2.0) * s * p
+    return np.float32(e) * _HALF + ln_m * _LN2_INV2
+
+
 @njit(cache=True)
 def _lambda(dudx, dvdx, dudy, dvdy, wf, hf, bias):
     """Unclamped isotropic LOD, float32: log2(max(|d/dx|, |d/dy|) in texels) + bias."""
@@ -164,10 +217,10 @@ def _lambda(dudx, dvdx, dudy, dvdy, wf, hf, bias):
     bx = dvdx * hf
     ay = dudy * wf
     by = dvdy * hf
-    lx = np.sqrt(ax * ax + bx * bx)
-    ly = np.sqrt(ay * ay + by * by)
-    rho = lx if lx >= ly else ly
-    return np.float32(log2_s(np.float64(rho))) + bias
+    lx = ax * ax + bx * bx
+    ly = ay * ay + by * by
+    rho2 = lx if lx >= ly else ly
+    return _half_log2(rho2) + bias
 
 
 @njit(cache=True)
