@@ -266,7 +266,7 @@ def _lod_kernel(uv_dx, uv_dy, wf, hf, bias, lmax, clamp):
 def _point_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, au, av, border):
     """Nearest filter; level 0, or per pixel the MIP_POINT level of ``lod + bias``."""
     n = uv.shape[0]
-    out = np.empty((n, nc), dtype=np.float32)
+    out = np.empty((nc, n), dtype=np.float32)  # channels first, see sample()
     nmax = offsets.shape[0] - 1
     lmax = np.float32(nmax)
     lod_stride = np.int64(1) if lod.shape[0] > 1 else np.int64(0)  # scalar lod: stride 0
@@ -279,10 +279,10 @@ def _point_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, au, av, b
         if x >= 0 and y >= 0:
             o = offsets[k] + (y * w + x) * nc
             for c in range(nc):
-                out[p, c] = packed[o + c]
+                out[c, p] = packed[o + c]
         else:
             for c in range(nc):
-                out[p, c] = border[c]
+                out[c, p] = border[c]
     return out
 
 
@@ -298,7 +298,7 @@ def _linear_kernel(
     because a per-load border branch halves the speed.
     """
     n = uv.shape[0]
-    out = np.empty((n, nc), dtype=np.float32)
+    out = np.empty((nc, n), dtype=np.float32)  # channels first, see sample()
     nmax = offsets.shape[0] - 1
     lmax = np.float32(nmax)
     wf = np.float32(widths[0])
@@ -338,7 +338,7 @@ def _linear_kernel(
                     s1 = jb * (ja * packed[q00 + c] + a1 * packed[q10 + c]) + b1 * (
                         ja * packed[q01 + c] + a1 * packed[q11 + c]
                     )
-                    out[p, c] = g * s0 + f * s1
+                    out[c, p] = g * s0 + f * s1
             else:
                 for c in range(nc):
                     s0 = ib * (
@@ -349,15 +349,15 @@ def _linear_kernel(
                     ) + b1 * (
                         ja * _tap(packed, q01, c, border) + a1 * _tap(packed, q11, c, border)
                     )
-                    out[p, c] = g * s0 + f * s1
+                    out[c, p] = g * s0 + f * s1
         elif inside:
             for c in range(nc):
-                out[p, c] = ib * (ia * packed[o00 + c] + a * packed[o10 + c]) + b * (
+                out[c, p] = ib * (ia * packed[o00 + c] + a * packed[o10 + c]) + b * (
                     ia * packed[o01 + c] + a * packed[o11 + c]
                 )
         else:
             for c in range(nc):
-                out[p, c] = ib * (
+                out[c, p] = ib * (
                     ia * _tap(packed, o00, c, border) + a * _tap(packed, o10, c, border)
                 ) + b * (ia * _tap(packed, o01, c, border) + a * _tap(packed, o11, c, border))
     return out
@@ -379,9 +379,9 @@ def _bilerp_into(packed, base, w, h, nc, u, v, au, av, out, p, g, first):
     for c in range(nc):
         s = ib * (ia * packed[o00 + c] + a * packed[o10 + c]) + b * (ia * packed[o01 + c] + a * packed[o11 + c])
         if first:
-            out[p, c] = g * s
+            out[c, p] = g * s
         else:
-            out[p, c] = out[p, c] + g * s
+            out[c, p] = out[c, p] + g * s
 
 
 @njit(cache=True, parallel=True)
@@ -389,7 +389,7 @@ def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, uv_
     """``_linear_kernel`` for the common case — no border addressing, unquantized weights —
     with the same arithmetic in the same order (so the same bits), minus the per-tap checks."""
     n = uv.shape[0]
-    out = np.empty((n, nc), dtype=np.float32)
+    out = np.empty((nc, n), dtype=np.float32)  # channels first, see sample()
     nmax = offsets.shape[0] - 1
     lmax = np.float32(nmax)
     wf = np.float32(widths[0])
@@ -534,6 +534,9 @@ def sample(
 ) -> np.ndarray:
     """Sample ``tex`` at ``uv`` (P, 2) -> (P, C) float32 (rules in the module docstring).
 
+    The result is the transpose of a C-contiguous (C, P) array: each channel ``out[:, c]`` is
+    one contiguous row, as the vectorized shaders want it.
+
     filter: "nearest", "bilinear" or "trilinear". address: "wrap", "clamp", "mirror",
     "border", or a pair (address_u, address_v). border_color: C (or 4) numbers, default 0.
     lod: scalar or (P,) explicit LOD (HLSL SampleLevel); nearest/bilinear then use the nearest
@@ -585,20 +588,22 @@ def sample(
         lod_mode = _LOD_NONE
         bias = np.float32(0.0)
 
+    # The kernels store channels first, (C, P): shaders work on whole channel rows, which
+    # ``out[:, c]`` of the returned (P, C) view (its transpose) gives without a copy.
     if filt == FILTERS["nearest"]:
         return _point_kernel(
             tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, uv, lod_arr, bias,
             au, av, border,
-        )
+        ).T
     if not quantize_weights and au != ADDRESS_MODES["border"] and av != ADDRESS_MODES["border"]:
         return _linear_fast_kernel(
             tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, uv, lod_arr, bias,
             dx, dy, lod_mode, filt == FILTERS["trilinear"], au, av,
-        )
+        ).T
     return _linear_kernel(
         tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, uv, lod_arr, bias,
         dx, dy, lod_mode, filt == FILTERS["trilinear"], au, av, bool(quantize_weights), border,
-    )
+    ).T
 
 
 def projective_uv(clip) -> np.ndarray:
