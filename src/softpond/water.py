@@ -65,19 +65,36 @@ def _columns(a, F):
     return np.ascontiguousarray(np.asarray(a).T, dtype=F)
 
 
+# Where a temporary is the shader's own, the steps below update it in place (``x *= 2``, not
+# ``x = x * 2``): each fresh (3, P) array costs page faults on first touch, which on these
+# machines take longer than the arithmetic. The operations and their order are those of the
+# plain expressions in the comments, so the bits are the same.
+
+
 def _dot3(a, b):
     """Row-wise dot product of (3, P) vectors (or (3, 1) constants), in a fixed order."""
-    return (a[0] * b[0] + a[1] * b[1]) + a[2] * b[2]
+    d = a[0] * b[0]  # (a0 b0 + a1 b1) + a2 b2
+    d += a[1] * b[1]
+    d += a[2] * b[2]
+    return d
 
 
 def _normalize(v):
-    n = np.sqrt(_dot3(v, v))
-    return v / np.maximum(n, v.dtype.type(1e-30))
+    """v / max(|v|, 1e-30) row-wise, in place (``v`` is a temporary of the shader)."""
+    n = _dot3(v, v)
+    np.sqrt(n, out=n)
+    np.maximum(n, v.dtype.type(1e-30), out=n)
+    v /= n
+    return v
 
 
 def to_tangent(v):
     """World (x, y, z) -> tangent (x, -z, y) for the demo's TBN (see module docs); (3, P)."""
-    return np.stack([v[0], -v[2], v[1]])
+    out = np.empty_like(v)
+    out[0] = v[0]
+    np.negative(v[2], out=out[1])
+    out[2] = v[1]
+    return out
 
 
 def saturate(x):
@@ -123,13 +140,19 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     # 1-2: scrolling wave normal maps, averaged normal
     off0, off1 = (o.astype(F) for o in wave_offsets(w.wave_velocity0, w.wave_velocity1, time))
     tex_scale = F(w.tex_scale)
-    uv = frag["uv"].astype(F) * tex_scale
+    uv = frag["uv"].astype(F, copy=False) * tex_scale
     duv_dx = frag["uv_dx"] * tex_scale
     duv_dy = frag["uv_dy"] * tex_scale
     kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=duv_dx, uv_dy=duv_dy)
-    n0 = _columns(sample(w.wave_map0, uv + off0, **kw)[:, :3], F) * F(2.0) - F(1.0)
-    n1 = _columns(sample(w.wave_map1, uv + off1, **kw)[:, :3], F) * F(2.0) - F(1.0)
-    normal = _normalize(F(0.5) * (n0 + n1))
+    n0 = _columns(sample(w.wave_map0, uv + off0, **kw)[:, :3], F)
+    n0 *= F(2.0)  # n0 = 2 texel - 1
+    n0 -= F(1.0)
+    n1 = _columns(sample(w.wave_map1, uv + off1, **kw)[:, :3], F)
+    n1 *= F(2.0)
+    n1 -= F(1.0)
+    n0 += n1  # normal = normalize(0.5 (n0 + n1))
+    n0 *= F(0.5)
+    normal = _normalize(n0)
 
     # vectors in tangent space
     eye = const3(scene.camera.eye)
@@ -140,9 +163,11 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     # 3: Phong specular
     ln = _dot3(light_vec, normal)
     s = np.maximum(ln, F(0.0))
-    r = F(2.0) * ln * normal - light_vec  # reflect(-L, n)
-    spec_t = detmath.pow(np.maximum(_dot3(r, to_eye), F(0.0)), F(mtrl.spec_power))
-    spec_t = np.where(s <= F(0.0), F(0.0), spec_t).astype(F)
+    r = (F(2.0) * ln) * normal  # reflect(-L, n) = 2 (L.n) n - L
+    r -= light_vec
+    r_dot_eye = np.maximum(_dot3(r, to_eye), F(0.0))
+    spec_t = detmath.pow(r_dot_eye, F(mtrl.spec_power)).astype(F, copy=False)
+    spec_t[s <= F(0.0)] = F(0.0)
 
     # 4: projective texture coordinates
     clip = _columns(frag["clip"], F)
@@ -186,22 +211,29 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     # lerp(reflect, refract, w) as (1 - w)·a + w·b: exact at w = 0 and w = 1, so the Fresnel
     # extremes show one map bit for bit (a + w·(b - a) can miss b by an ulp at w = 1).
     wt = refract_wt
-    col = (F(1.0) - wt) * reflect_col + wt * refract_col
-    ambient = const3(mtrl.ambient) * col * const3(light.ambient)
-    diffuse_mtrl = const3(mtrl.diffuse) * col
+    col = (F(1.0) - wt) * reflect_col
+    col += wt * refract_col
     specular = spec_t * (const3(mtrl.spec) * const3(light.spec))
+    diffuse_mtrl = const3(mtrl.diffuse) * col
     if w.profile == "luna-demo":
-        color = diffuse_mtrl * const3(light.diffuse) + specular
+        color = diffuse_mtrl  # diffuse_mtrl * diffuse + specular
+        color *= const3(light.diffuse)
+        color += specular
     else:
-        color = (ambient + s * diffuse_mtrl * const3(light.diffuse)) + specular
+        color = const3(mtrl.ambient) * col  # (ambient + s * diffuse_mtrl * diffuse) + specular
+        color *= const3(light.ambient)
+        diffuse_mtrl *= s
+        diffuse_mtrl *= const3(light.diffuse)
+        color += diffuse_mtrl
+        color += specular
 
     return {
         "wave_normal": normal,
         "projected_uv": np.stack([u, v]),
         "perturbation": perturb,
-        "fresnel": refract_wt.astype(F),
-        "specular": specular.astype(F),
+        "fresnel": refract_wt.astype(F, copy=False),
+        "specular": specular.astype(F, copy=False),
         "reflect_color": reflect_col,
         "refract_color": refract_col,
-        "color": color.astype(F),
+        "color": color.astype(F, copy=False),
     }
