@@ -121,7 +121,7 @@ def _map_pass(name, scene, meshes, matrix, map_size, clip_plane, flip_cull, scis
                             clip_plane=clip_plane, flip_cull=flip_cull, scissor=scissor, skip=skip)
     shade_pass(result, meshes, scene)
     if scene.render.map_format == "unorm8":  # stored as a GPU's RGBA8 target stores it
-        result.color = to_unorm8(result.color).astype(np.float32) / np.float32(255.0)
+        result.color = np.divide(to_unorm8(result.color), np.float32(255.0), dtype=np.float32)
     return result
 
 

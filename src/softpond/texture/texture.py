@@ -146,7 +146,7 @@ class Texture:
             raise ValueError(f"name must be a str, got {type(name).__name__}")
         if not isinstance(mipmaps, (bool, np.bool_)):
             raise ValueError(f"mipmaps must be a bool, got {mipmaps!r}")
-        levels = mip_chain(data) if mipmaps else [_as_level0(data).copy()]
+        levels = mip_chain(data) if mipmaps else [_as_level0(data)]  # copied into `packed` below
         sizes = [lv.size for lv in levels]
         offsets = np.zeros(len(levels), dtype=np.int64)
         if len(levels) > 1:
