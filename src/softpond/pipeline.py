@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .passes import CLEAR_COLOR, PassResult, fragments, plan_passes, rasterize_pass, shade_pass
+from .passes import CLEAR_COLOR, PassResult, fragment_blocks, fragments, plan_passes, rasterize_pass, shade_pass
 from .image import to_unorm8
 from .raster import DERIVATIVES, interpolate
 from .scene.config import check_buffer_budget, check_override
@@ -200,7 +200,7 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
     if water_visible:
         refr = Texture(maps["refraction"].color, mipmaps=rs.map_filter == "trilinear", name="refraction_map")
         refl = Texture(maps["reflection"].color, mipmaps=rs.map_filter == "trilinear", name="reflection_map")
-        for frag in water_frags:
+        for frag in (block for f in water_frags for block in fragment_blocks(f)):
             ground = None
             if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
                 pos = frag["position"]
