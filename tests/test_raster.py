@@ -412,3 +412,23 @@ def test_bad_input_names_the_argument(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         rasterize(args.pop("positions"), args.pop("triangles"), args.pop("size"), **args)
+
+
+def test_scatter_rows_puts_channel_rows_at_flat_pixels():
+    from softpond.raster import scatter_rows
+
+    rng = np.random.default_rng(3)
+    pixels = rng.choice(50, 20, replace=False).astype(np.int64)
+    rows = rng.random((3, 20))  # float64 rows into a float32 image: rounded once, like assignment
+    dst = np.zeros((50, 3), np.float32)
+    scatter_rows(dst, pixels, rows)
+    expect = np.zeros((50, 3), np.float32)
+    expect[pixels] = rows.T
+    np.testing.assert_array_equal(dst, expect)
+    one = np.zeros((50, 1), np.float32)
+    scatter_rows(one, pixels, rows[0])  # a (P,) row for a one-channel stage
+    np.testing.assert_array_equal(one[pixels, 0], rows[0].astype(np.float32))
+    with pytest.raises(ValueError, match="dst must have shape"):
+        scatter_rows(np.zeros((50, 2), np.float32), pixels, rows)
+    with pytest.raises(ValueError, match="out of range"):
+        scatter_rows(dst, np.array([0, 50]), rows[:, :2])

@@ -22,7 +22,7 @@ import numpy as np
 
 from .passes import CLEAR_COLOR, PassResult, fragment_blocks, fragments, plan_passes, rasterize_pass, shade_pass
 from .image import to_unorm8
-from .raster import DERIVATIVES, interpolate
+from .raster import DERIVATIVES, interpolate, scatter_rows
 from .scene.config import check_buffer_budget, check_override
 from .scene.model import Scene
 from .scene.terrain import height_at
@@ -207,13 +207,10 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
                 ground = height_at(scene.terrain_height, scene.terrain_extent, pos[:, 0], pos[:, 2])
             out = shade_water(frag, scene, refr, refl, time, terrain_height=ground)
             pix = frag["pixels"]
-            for j in range(3):
-                color[pix, j] = out["color"][j]
+            scatter_rows(color, pix, out["color"])
             mask[pix] = 1.0
             for k, arr in per_pixel.items():  # channels-first rows into the (H*W, k) stages
-                rows = out[k].reshape(-1, pix.size)
-                for j in range(arr.shape[1]):
-                    arr[pix, j] = rows[j]
+                scatter_rows(arr, pix, out[k])
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
 
     def map_stage(res: PassResult | None, kind: str):

@@ -6,10 +6,12 @@ into per-pixel attributes. Module docs: ``clip`` (clipping, guard band), ``raste
 fill rule, draw order), ``interpolate`` (attributes, analytic derivatives).
 """
 
-from .interpolate import DERIVATIVES, bary_derivatives, interpolate, interpolate_derivatives, pixels_of
+from .interpolate import (
+    DERIVATIVES, bary_derivatives, interpolate, interpolate_derivatives, pixels_of, scatter_rows,
+)
 from .rasterize import CULL_MODES, DEPTH_TESTS, RasterStats, Visibility, draw, rasterize
 
 __all__ = [
     "CULL_MODES", "DEPTH_TESTS", "DERIVATIVES", "RasterStats", "Visibility", "bary_derivatives", "draw",
-    "interpolate", "interpolate_derivatives", "pixels_of", "rasterize",
+    "interpolate", "interpolate_derivatives", "pixels_of", "rasterize", "scatter_rows",
 ]

@@ -147,6 +147,30 @@ def _pixels_kernel(ids, lo, hi):
     return out
 
 
+@njit(cache=True, parallel=True)
+def _scatter_kernel(dst, pixels, rows):
+    k = rows.shape[0]
+    for i in prange(pixels.shape[0]):
+        q = pixels[i]
+        for j in range(k):
+            dst[q, j] = rows[j, i]
+
+
+def scatter_rows(dst: np.ndarray, pixels: np.ndarray, rows: np.ndarray) -> None:
+    """``dst[pixels[i], j] = rows[j, i]``: channels-first per-pixel values (k, P) into a
+    (H*W, k) image at flat pixel indices (distinct, in range: ``pixels_of`` gives such).
+
+    The inverse of reading fragments: how shaders' rows become full-frame stages. Each pixel
+    is written once, so the parallel loop is deterministic.
+    """
+    rows = np.ascontiguousarray(np.asarray(rows, dtype=dst.dtype).reshape(-1, pixels.shape[0]))
+    if dst.ndim != 2 or dst.shape[1] != rows.shape[0]:
+        raise ValueError(f"dst must have shape (N, {rows.shape[0]}), got {dst.shape}")
+    if pixels.size and (pixels.min() < 0 or pixels.max() >= dst.shape[0]):
+        raise ValueError("pixels index out of range of dst")
+    _scatter_kernel(dst, np.ascontiguousarray(pixels, dtype=np.int64), rows)
+
+
 def pixels_of(vis: Visibility, id_offset: int = 0, count: int | None = None) -> np.ndarray:
     """Flat indices (int64, row-major) of the pixels whose triangle id is in
     ``[id_offset, id_offset + count)`` (any drawn pixel when ``count`` is None)."""
