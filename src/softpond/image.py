@@ -22,8 +22,8 @@ from PIL import Image, ImageDraw
 
 def to_unorm8(x: np.ndarray) -> np.ndarray:
     """float -> uint8: clamp to [0, 1], ×255, +0.5, truncate (NaN -> 0)."""
-    x = np.nan_to_num(np.asarray(x, dtype=np.float32), nan=0.0)  # a copy, updated in place:
-    np.maximum(x, np.float32(0.0), out=x)  # min(max(x, 0), 1) * 255 + 0.5
+    x = np.array(x, dtype=np.float32)  # a copy, updated in place:
+    np.fmax(x, np.float32(0.0), out=x)  # min(max(x, 0), 1) * 255 + 0.5; fmax takes NaN to 0
     np.minimum(x, np.float32(1.0), out=x)
     x *= np.float32(255.0)
     x += np.float32(0.5)

@@ -33,7 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import linalg
-from .raster import RasterStats, Visibility, bary_derivatives, draw, interpolate, interpolate_derivatives, pixels_of
+from .raster import (
+    RasterStats, Visibility, bary_derivatives, draw, interpolate, interpolate_derivatives, pixels_of, scatter_rows,
+)
 from .scene import materials
 from .scene.model import Mesh, Scene
 
@@ -264,7 +266,7 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
         pixels = pixels_of(result.vis, result.offsets[mesh.name], mesh.indices.shape[0])
         for i in range(0, pixels.shape[0], SHADE_BLOCK):
             frag = fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
-            color[frag["pixels"]] = materials.shade(mesh.material, frag, scene)
+            scatter_rows(color, frag["pixels"], materials.shade(mesh.material, frag, scene).T)
     result.color = color.reshape(h, w, 3)
     result.ms["shade"] = (time.perf_counter() - t0) * 1e3
     return result.color

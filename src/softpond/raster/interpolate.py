@@ -163,7 +163,7 @@ def scatter_rows(dst: np.ndarray, pixels: np.ndarray, rows: np.ndarray) -> None:
     The inverse of reading fragments: how shaders' rows become full-frame stages. Each pixel
     is written once, so the parallel loop is deterministic.
     """
-    rows = np.ascontiguousarray(np.asarray(rows, dtype=dst.dtype).reshape(-1, pixels.shape[0]))
+    rows = np.asarray(rows, dtype=dst.dtype).reshape(-1, pixels.shape[0])  # any strides: no copy
     if dst.ndim != 2 or dst.shape[1] != rows.shape[0]:
         raise ValueError(f"dst must have shape (N, {rows.shape[0]}), got {dst.shape}")
     if pixels.size and (pixels.min() < 0 or pixels.max() >= dst.shape[0]):
