@@ -165,6 +165,25 @@ def _row_span(e, dx, px0, lo, hi):
 
 
 @njit(cache=True)
+def _in_holes(holes, n_holes, qx, qy):
+    """Whether the sub-pixel point (qx, qy) is inside one of the hole triangles (``_fan_holes``).
+
+    Its own function, outside the scan loop, because it runs only for the rare polygons with
+    holes, and inlined it would double the scan kernel's compile time.
+    """
+    for q in range(n_holes):
+        inside = True
+        for k in range(3):
+            e = (holes[q, k, 2] - holes[q, k, 0]) * (qy - holes[q, k, 1]) - (holes[q, k, 3] - holes[q, k, 1]) * (qx - holes[q, k, 0])
+            if e + holes[q, k, 4] <= 0:
+                inside = False
+                break
+        if inside:
+            return True
+    return False
+
+
+@njit(cache=True)
 def _scan_triangle(
     X0, Y0, X1, Y1, X2, Y2, f, z0, z1, z2, iw0, iw1, iw2, vb, cuts, n_cuts, holes, n_holes, out_id,
     scissor, band, n_bands, depth_func, depth_write, tri_id, bary, depth,
@@ -240,18 +259,7 @@ def _scan_triangle(
                         inside = False
                         break
             if inside and n_holes > 0:
-                qx = px * SUBPIXEL + half
-                for q in range(n_holes):
-                    in_hole = True
-                    for k in range(3):
-                        eh = (holes[q, k, 2] - holes[q, k, 0]) * (sy - holes[q, k, 1]) - (
-                            holes[q, k, 3] - holes[q, k, 1]) * (qx - holes[q, k, 0])
-                        if eh + holes[q, k, 4] <= 0:
-                            in_hole = False
-                            break
-                    if in_hole:
-                        inside = False
-                        break
+                inside = not _in_holes(holes, n_holes, px * SUBPIXEL + half, sy)
             if inside:
                 cx = px + 0.5
                 l0 = ((fx2 - fx1) * (cy - fy1) - (fy2 - fy1) * (cx - fx1)) * inv_farea
