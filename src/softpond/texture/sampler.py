@@ -618,14 +618,13 @@ def projective_uv(clip) -> np.ndarray:
         raise ValueError(f"clip must have shape (P, 4), got {c.shape}")
     if c.dtype.kind != "f":
         raise ValueError(f"clip must be a float array, got dtype {c.dtype}")
-    c = c.astype(np.float64, copy=False)
-    w = c[:, 3]
+    w = c[:, 3].astype(np.float64)  # x / w with x widened exactly to float64 by the division
     if not np.isfinite(c).all() or np.any(w == 0.0):
         raise ValueError("clip must be finite with w != 0")
-    out = np.empty((c.shape[0], 2), dtype=np.float64)
+    out = np.empty((c.shape[0], 2), dtype=np.float32)  # each value rounded once, on assignment
     out[:, 0] = 0.5 * (c[:, 0] / w) + 0.5
     out[:, 1] = -0.5 * (c[:, 1] / w) + 0.5
-    return out.astype(np.float32)
+    return out
 
 
 def sample_projective(tex, clip, **kw) -> np.ndarray:
