@@ -86,6 +86,22 @@ def _time_frames(scene, repeats: int, **overrides) -> tuple[float, object]:
     return statistics.median(times) * 1e3, frame
 
 
+def _time_alternating(scene, repeats: int, *variants: dict) -> list[tuple[float, object]]:
+    """``_time_frames`` of several override sets, their frames interleaved (a, b, a, b, ...):
+    on a shared machine the load drifts over seconds, and timing one variant after the other
+    would hand that drift to the comparison."""
+    from .pipeline import render
+
+    frames = [render(scene, **v) for v in variants]  # warm-up
+    times: list[list[float]] = [[] for _ in variants]
+    for _ in range(repeats):
+        for k, v in enumerate(variants):
+            t0 = time.perf_counter()
+            frames[k] = render(scene, **v)
+            times[k].append(time.perf_counter() - t0)
+    return [(statistics.median(t) * 1e3, f) for t, f in zip(times, frames)]
+
+
 def _errors(ref: np.ndarray, img: np.ndarray) -> dict:
     d = img.astype(np.float64) - ref.astype(np.float64)
     mse = float(np.mean(d * d))
@@ -203,7 +219,7 @@ def run(quick: bool = False, repeats: int | None = None, progress: bool = True, 
     t0 = time.perf_counter()
     render(size=(64, 64))
     first_frame_s = time.perf_counter() - t0
-    ref_ms, ref_frame = _time_frames(_scene_for(REFERENCE, size), 1)
+    ref_ms, ref_frame = _time_frames(_scene_for(REFERENCE, size), 1 if quick else 3)
     ref = ref_frame.final
     bar.step("reference")
 
@@ -218,8 +234,7 @@ def run(quick: bool = False, repeats: int | None = None, progress: bool = True, 
     base = default_scene()
     for label, cam in SKIP_CAMERAS.items():
         scene = dataclasses.replace(base, camera=cam, render=dataclasses.replace(base.render, size=(size, size)))
-        on, frame = _time_frames(scene, repeats, skip=True)
-        off, _ = _time_frames(scene, repeats, skip=False)
+        (on, frame), (off, _) = _time_alternating(scene, repeats, {"skip": True}, {"skip": False})
         frac = frame.stats["water_pixels"] / (size * size)
         skip.append({"view": label, "water_fraction": round(frac, 3), "ms_skip_on": round(on, 2), "ms_skip_off": round(off, 2)})
         bar.step(f"skip {label}")
