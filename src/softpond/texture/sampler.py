@@ -62,8 +62,7 @@ FILTERS = {"nearest": 0, "bilinear": 1, "trilinear": 2}
 ADDRESS_MODES = {"wrap": 0, "clamp": 1, "mirror": 2, "border": 3}
 
 _LOD_NONE = 0  # level 0
-_LOD_GIVEN = 1  # lod array (length 1 or P) + bias
-_LOD_DERIV = 2  # from uv derivatives + bias
+_LOD_GIVEN = 1  # lod array (length 1 or P) + bias; derivatives become such an array first
 
 
 # --------------------------------------------------------------------------- numba kernels
@@ -233,13 +232,11 @@ def _clamp_lod(lam, lmax):
 
 
 @njit(cache=True, inline="always")
-def _pixel_lod(p, lod_mode, lod, lod_stride, bias, uv_dx, uv_dy, wf, hf, lmax):
-    """Pixel p's clamped LOD: 0 (mode 0), the given ``lod`` + bias (1), or from derivatives (2)."""
+def _pixel_lod(p, lod_mode, lod, lod_stride, bias, lmax):
+    """Pixel p's clamped LOD: 0 (mode 0) or the given ``lod`` + bias (mode 1)."""
     lam = _F0
     if lod_mode == 1:
         lam = lod[np.int64(p) * lod_stride] + bias
-    elif lod_mode == 2:
-        lam = _lambda(uv_dx[p, 0], uv_dx[p, 1], uv_dy[p, 0], uv_dy[p, 1], wf, hf, bias)
     return _clamp_lod(lam, lmax)
 
 
@@ -288,12 +285,11 @@ def _point_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, au, av, b
 
 @njit(cache=True, parallel=True)
 def _linear_kernel(
-    packed, offsets, widths, heights, nc, uv, lod, bias, uv_dx, uv_dy, lod_mode, trilinear,
-    au, av, quant, border,
+    packed, offsets, widths, heights, nc, uv, lod, bias, lod_mode, trilinear, au, av, quant, border,
 ):
     """Bilinear (MIP_POINT level) or trilinear filter; one pass over the P pixels.
 
-    lod_mode 0: level 0; 1: ``lod`` (length 1 or P) + bias; 2: from uv_dx, uv_dy + bias.
+    lod_mode 0: level 0; 1: ``lod`` (length 1 or P) + bias.
     The channel loops are written out (fast path: all taps inside; slow path: border taps)
     because a per-load border branch halves the speed.
     """
@@ -301,13 +297,11 @@ def _linear_kernel(
     out = np.empty((nc, n), dtype=np.float32)  # channels first, see sample()
     nmax = offsets.shape[0] - 1
     lmax = np.float32(nmax)
-    wf = np.float32(widths[0])
-    hf = np.float32(heights[0])
     lod_stride = np.int64(1) if lod.shape[0] > 1 else np.int64(0)  # scalar lod: stride 0
     for p in prange(n):
         u = uv[p, 0]
         v = uv[p, 1]
-        lam = _pixel_lod(p, lod_mode, lod, lod_stride, bias, uv_dx, uv_dy, wf, hf, lmax)
+        lam = _pixel_lod(p, lod_mode, lod, lod_stride, bias, lmax)
         f = _F0
         if trilinear:
             if quant:
@@ -385,15 +379,13 @@ def _bilerp_into(packed, base, w, h, nc, u, v, au, av, out, p, g, first):
 
 
 @njit(cache=True, parallel=True)
-def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, uv_dx, uv_dy, lod_mode, trilinear, au, av):
+def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, lod_mode, trilinear, au, av):
     """``_linear_kernel`` for the common case — no border addressing, unquantized weights —
     with the same arithmetic in the same order (so the same bits), minus the per-tap checks."""
     n = uv.shape[0]
     out = np.empty((nc, n), dtype=np.float32)  # channels first, see sample()
     nmax = offsets.shape[0] - 1
     lmax = np.float32(nmax)
-    wf = np.float32(widths[0])
-    hf = np.float32(heights[0])
     lod_stride = np.int64(1) if lod.shape[0] > 1 else np.int64(0)
     if lod_mode == 0 and not trilinear:  # plain bilinear of level 0: no LOD work at all
         base, w, h = offsets[0], widths[0], heights[0]
@@ -403,7 +395,7 @@ def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, uv_
     for p in prange(n):
         u = uv[p, 0]
         v = uv[p, 1]
-        lam = _pixel_lod(p, lod_mode, lod, lod_stride, bias, uv_dx, uv_dy, wf, hf, lmax)
+        lam = _pixel_lod(p, lod_mode, lod, lod_stride, bias, lmax)
         if trilinear:
             fl = np.floor(lam)
             f = lam - fl
@@ -559,7 +551,6 @@ def sample(
     if not isinstance(quantize_weights, (bool, np.bool_)):
         raise ValueError(f"quantize_weights must be a bool, got {quantize_weights!r}")
 
-    dx = dy = np.zeros((1, 2), dtype=np.float32)  # unused unless lod_mode is _LOD_DERIV
     lod_arr = np.zeros(1, dtype=np.float32)
     if lod is not None:
         if uv_dx is not None or uv_dy is not None:
@@ -577,11 +568,15 @@ def sample(
             raise ValueError(f"{missing} is required: uv_dx and uv_dy go together")
         dx, dy = _as_derivs(tex, uv_dx, uv_dy, n)  # validated for every filter
         if filt == FILTERS["trilinear"]:
-            lod_mode = _LOD_DERIV
+            # The LOD in a pass of its own, then sampled as a given LOD (bias included): the
+            # same bits, in about two thirds of the time, because the LOD loop has no
+            # gathers and runs in SIMD, which it cannot inside the filtering loop.
+            lod_arr = _lod_kernel(dx, dy, np.float32(tex.width), np.float32(tex.height), bias,
+                                  np.float32(tex.nlevels - 1), True)
+            lod_mode = _LOD_GIVEN
         else:  # nearest/bilinear: level 0 (mip-point lookups take lod=compute_lod(...))
-            dx = dy = np.zeros((1, 2), dtype=np.float32)
             lod_mode = _LOD_NONE
-            bias = np.float32(0.0)
+        bias = np.float32(0.0)
     else:
         if filt == FILTERS["trilinear"]:
             raise ValueError("filter='trilinear' needs lod or both uv_dx and uv_dy")
@@ -598,11 +593,11 @@ def sample(
     if not quantize_weights and au != ADDRESS_MODES["border"] and av != ADDRESS_MODES["border"]:
         return _linear_fast_kernel(
             tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, uv, lod_arr, bias,
-            dx, dy, lod_mode, filt == FILTERS["trilinear"], au, av,
+            lod_mode, filt == FILTERS["trilinear"], au, av,
         ).T
     return _linear_kernel(
         tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, uv, lod_arr, bias,
-        dx, dy, lod_mode, filt == FILTERS["trilinear"], au, av, bool(quantize_weights), border,
+        lod_mode, filt == FILTERS["trilinear"], au, av, bool(quantize_weights), border,
     ).T
 
 
