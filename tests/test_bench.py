@@ -22,7 +22,7 @@ def test_quality_configs_vary_every_knob_and_are_unique():
     cfgs = bench.quality_configs(quick=True, size=256)
     keys = {tuple(sorted(c.items())) for c in cfgs}
     assert len(keys) == len(cfgs)
-    for knob in ("map_scale", "map_filter", "supersample", "terrain", "precision"):
+    for knob in ("map_scale", "map_filter", "supersample", "terrain", "precision", "lod_bias"):
         assert len({c[knob] for c in cfgs}) > 1, knob
     assert min(c["map_scale"] for c in cfgs) == 0.125 and max(c["map_scale"] for c in cfgs) == 2.0
 

@@ -105,6 +105,8 @@ def test_render_round_trip(tmp_path):
         "map_filter": "nearest",
         "wave_filter": "bilinear",
         "depth": "gl",
+        "lod_bias": -0.5,
+        "supersample": 3,
     }
     render = load_scene(_write(tmp_path, {"render": r})).render
     for k, v in r.items():
@@ -226,6 +228,7 @@ def test_nan_and_inf(tmp_path, text, where):
     [
         ("[camera]\nfov_y_deg = 180\n", "[camera] fov_y_deg: expected a number in (0, 180), got 180"),
         ("[camera]\nfov_y_deg = 0\n", "[camera] fov_y_deg:"),
+        ("[render]\nlod_bias = -17\n", "[render] lod_bias: expected a number in [-16, 16], got -17"),
         ("[camera]\nnear = 0\n", "[camera] near: expected a number > 0"),
         ("[camera]\nnear = 10\nfar = 5\n", "[camera] far: expected near < far"),
         ("[camera]\nnear = 20000\n", "[camera] near: expected near < far"),

@@ -191,3 +191,23 @@ def test_a_corrupted_stage_fails(kits, work):
 def test_port_reports_a_missing_kit(tmp_path):
     proc = run_port(tmp_path / "nothing", tmp_path / "out", check=False)
     assert proc.returncode != 0 and "manifest.json" in proc.stderr
+
+
+def test_the_lod_bias_reaches_the_port_and_matters(work):
+    """``lod_bias`` is a sampler state of the kit: a port applying it agrees with softpond, one
+    that ignores it (the kit edited back to 0 for the port) does not."""
+    from softpond.pipeline import apply_overrides
+
+    scene, t, _ = export.resolve_case("fig5_perturbed")
+    kit = work / "lod_bias" / "kit"
+    export.write_kit(apply_overrides(scene, lod_bias=-1.0), t, kit, label="lod_bias")
+    assert json.loads((kit / "manifest.json").read_text())["textures"]["sand"]["sampler"]["lod_bias"] == -1.0
+    out = work / "lod_bias" / "gl"
+    run_port(kit, out)
+    rep, text = report_of(kit, out)
+    assert rep["passed"], text
+    ignored = _edited_kit(kit, work / "lod_bias" / "kit_ignored", lambda m: m["render"].update(lod_bias=0.0))
+    out0 = work / "lod_bias" / "gl_ignored"
+    run_port(ignored, out0)
+    rep0, text0 = report_of(ignored, out0)
+    assert not rep0["passed"], text0

@@ -246,6 +246,18 @@ def test_bad_render_settings_are_refused_before_allocating(scene, kwargs, needle
         softpond.render(scene, **kwargs)
 
 
+def test_a_negative_lod_bias_sharpens_the_textures(scene):
+    """lod_bias is added to every mip-mapped lookup's LOD: -1 picks finer levels (more texture
+    contrast in the scene and the wave normals), and 0 is the default frame bit for bit."""
+    small = dataclasses.replace(scene, render=dataclasses.replace(scene.render, size=(96, 96)))
+    base, sharp = softpond.render(small), softpond.render(small, lod_bias=-1.0)
+    assert np.array_equal(softpond.render(small, lod_bias=0.0).final, base.final)
+    for stage in ("scene", "wave_normal"):
+        assert not np.array_equal(sharp[stage], base[stage]), stage
+    mask = base["water_mask"] > 0
+    assert sharp["wave_normal"][mask].std(axis=0).sum() > base["wave_normal"][mask].std(axis=0).sum()
+
+
 def test_supersampling_box_filters_the_final_image(scene):
     from softpond.pipeline import box_downsample
 

@@ -216,6 +216,7 @@ class Renderer:
         set_uniform(prog, "u_to_light", mats["to_light"])
         set_uniform(prog, "u_light_ambient", light["ambient"])
         set_uniform(prog, "u_light_diffuse", light["diffuse"])
+        set_uniform(prog, "u_lod_bias", self.m["render"].get("lod_bias", 0.0))
         if material == "terrain":
             t = mats["terrain"]
             set_uniform(prog, "u_tile", t["tile"])

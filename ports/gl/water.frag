@@ -15,6 +15,7 @@ uniform sampler2D u_terrain_height; // depth_falloff: the height field, texelFet
 uniform float u_tex_scale;
 uniform vec2 u_wave_offset0;
 uniform vec2 u_wave_offset1;
+uniform float u_lod_bias;  // RenderSettings.lod_bias, added to the wave maps' LOD
 uniform vec3 u_eye;
 uniform vec3 u_light_dir;
 uniform vec3 u_light_ambient;
@@ -84,8 +85,8 @@ float height_at(vec2 xz) {  // softpond/scene/terrain.py height_at: bilinear, cl
 void main() {
     // 1-2: scrolling wave normal maps, averaged normal
     vec2 uv = v_uv * u_tex_scale;
-    vec3 n0 = texture(u_wave_map0, uv + u_wave_offset0).rgb * 2.0 - 1.0;
-    vec3 n1 = texture(u_wave_map1, uv + u_wave_offset1).rgb * 2.0 - 1.0;
+    vec3 n0 = texture(u_wave_map0, uv + u_wave_offset0, u_lod_bias).rgb * 2.0 - 1.0;
+    vec3 n1 = texture(u_wave_map1, uv + u_wave_offset1, u_lod_bias).rgb * 2.0 - 1.0;
     vec3 normal = normalize_eps(0.5 * (n0 + n1), 1e-30);
 
     vec3 to_eye = normalize_eps(to_tangent(u_eye - v_world), 1e-30);

@@ -5,13 +5,15 @@ are side by side; times are medians of ``repeats`` runs after a warm-up run, and
 compile or cache load is timed apart as ``first_frame_s``):
 
 - **quality sweep**: map resolution (1/8 to 2x the output), map filter (nearest, bilinear,
-  trilinear over the maps' mips), supersampling (1, 2, 4 per axis), terrain mesh resolution,
-  float32 or float64 shading; each configuration's time and its error against the reference,
+  trilinear over the maps' mips), supersampling (1 to 4 per axis), terrain mesh resolution,
+  float32 or float64 shading, the texture LOD bias; each configuration's time and its error
+  against the reference,
   the highest setting of the same frame (maps 2x, 4x4 supersampling, float64): RMSE, max abs,
   PSNR, and FLIP mean where ``flip-evaluator`` is installed. The Pareto front (no other
   configuration both faster and more accurate) is marked.
 - **skip savings**: frames with the water off-screen and filling about 5 %, 30 % and 100 % of
-  the view, each timed with skipping on and off (the images are identical; tests check it).
+  the view, each timed with skipping on and off, frames alternating (the images are
+  identical; tests check it).
 - **scaling**: time against output resolution and against terrain triangle count, with the
   exponent of a least-squares fit of log time on log size.
 - **llvmpipe**: the same frame through the reference GL port (``ports/gl``) on Mesa llvmpipe,
@@ -133,7 +135,8 @@ def resampled_heights(n: int) -> np.ndarray:
 
 def quality_configs(quick: bool, size: int) -> list[dict]:
     """One-knob-at-a-time variations of the base setting, plus a few combinations."""
-    base = {"map_scale": 1.0, "map_filter": "bilinear", "supersample": 1, "terrain": 129, "precision": "float32"}
+    base = {"map_scale": 1.0, "map_filter": "bilinear", "supersample": 1, "terrain": 129, "precision": "float32",
+            "lod_bias": 0.0}
     scales = [0.125, 0.25, 0.5, 1.0, 2.0] if not quick else [0.125, 0.5, 1.0, 2.0]
     out = [dict(base, map_scale=s) for s in scales]
     out += [dict(base, map_filter=f) for f in ("nearest", "trilinear")]
@@ -141,6 +144,10 @@ def quality_configs(quick: bool, size: int) -> list[dict]:
     out += [dict(base, terrain=t) for t in ((65, 257, 513) if not quick else (65, 257))]
     out += [dict(base, precision="float64")]
     out += [dict(base, map_scale=0.5, supersample=2), dict(base, map_scale=2.0, supersample=2)]
+    # A negative texture LOD bias: the isotropic LOD (the longer footprint axis) blurs the wave
+    # normals of the obliquely seen pond more than the 4x4 reference's samples average them.
+    out += [dict(base, lod_bias=-1.0), dict(base, supersample=2, lod_bias=-1.0)]
+    out += [] if quick else [dict(base, supersample=2, lod_bias=-0.5)]
     seen, uniq = set(), []
     for c in out:
         key = tuple(sorted(c.items()))
@@ -150,7 +157,8 @@ def quality_configs(quick: bool, size: int) -> list[dict]:
     return uniq
 
 
-REFERENCE = {"map_scale": 2.0, "map_filter": "bilinear", "supersample": 4, "terrain": 129, "precision": "float64"}
+REFERENCE = {"map_scale": 2.0, "map_filter": "bilinear", "supersample": 4, "terrain": 129, "precision": "float64",
+             "lod_bias": 0.0}
 
 
 def _scene_for(cfg: dict, size: int):
@@ -158,7 +166,8 @@ def _scene_for(cfg: dict, size: int):
     scene = default_scene(terrain_heights=terrain)
     m = max(1, int(round(size * cfg["map_scale"])))
     render = dataclasses.replace(scene.render, size=(size, size), map_size=(m, m), map_filter=cfg["map_filter"],
-                                 supersample=cfg["supersample"], precision=cfg["precision"])
+                                 supersample=cfg["supersample"], precision=cfg["precision"],
+                                 lod_bias=cfg.get("lod_bias", 0.0))
     return dataclasses.replace(scene, render=render)
 
 
@@ -263,7 +272,7 @@ def run(quick: bool = False, repeats: int | None = None, progress: bool = True, 
     import numba
 
     full = next(r for r in rows if r["map_scale"] == 1.0 and r["supersample"] == 1 and r["terrain"] == 129
-                and r["map_filter"] == "bilinear" and r["precision"] == "float32")
+                and r["map_filter"] == "bilinear" and r["precision"] == "float32" and r["lod_bias"] == 0.0)
     result = {
         "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "numba_threads": numba.get_num_threads(),
                     "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
@@ -310,14 +319,14 @@ def markdown(result: dict) -> str:
         "",
         "### Run time against error (* = Pareto front)",
         "",
-        "| maps | filter | supersample | terrain | precision | ms | RMSE | max abs | PSNR dB | FLIP mean |",
-        "| ---: | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
+        "| maps | filter | supersample | terrain | precision | LOD bias | ms | RMSE | max abs | PSNR dB | FLIP mean |",
+        "| ---: | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in sorted(result["quality"], key=lambda r: r["ms"]):
         flip = "-" if r.get("flip_mean") is None else f"{r['flip_mean']:.4f}"
         star = " *" if r["pareto"] else ""
         lines.append(f"| {r['map_scale']}x | {r['map_filter']} | {r['supersample']} | {r['terrain']}² | {r['precision']} | "
-                     f"{r['ms']}{star} | {r['rmse']:.4f} | {r['max_abs']:.3f} | {r['psnr']:.1f} | {flip} |")
+                     f"{r.get('lod_bias', 0.0):g} | {r['ms']}{star} | {r['rmse']:.4f} | {r['max_abs']:.3f} | {r['psnr']:.1f} | {flip} |")
     lines += ["", "### What skipping saves", "", "| view | water share | skip on ms | skip off ms | on/off |",
               "| --- | ---: | ---: | ---: | ---: |"]
     for s in result["skip"]:
@@ -349,7 +358,7 @@ def write_outputs(result: dict, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "bench.json", json.dumps(result, indent=1).encode())
     buf = io.StringIO()
-    fields = ["map_scale", "map_filter", "supersample", "terrain", "precision", "ms", "rmse", "max_abs", "psnr", "flip_mean", "pareto"]
+    fields = ["map_scale", "map_filter", "supersample", "terrain", "precision", "lod_bias", "ms", "rmse", "max_abs", "psnr", "flip_mean", "pareto"]
     w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     w.writeheader()
     w.writerows(result["quality"])

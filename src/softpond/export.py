@@ -227,6 +227,8 @@ def _sampler_table(scene) -> dict[str, dict]:
         "terrain_height": dict(filter="bilinear", address="clamp", coords="world (x, z) over terrain_extent",
                                note="texel centres on the grid vertices: height_at() in scene/terrain.py"),
     }
+    for name in ("sand", "grass", "rock", "stone", "wave_map0", "wave_map1"):
+        table[name]["lod_bias"] = _f(rs.lod_bias)  # added to the LOD (D3D MipLODBias, GLSL texture's bias)
     for name, s in table.items():
         if s["filter"] in ("bilinear", "nearest") and "note" not in s:
             s["note"] = "level 0 only (no mip filter)"
@@ -466,7 +468,7 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
         size=[int(w), int(h)], map_size=[int(mw), int(mh)], clip_z=rs.depth, conventions=CONVENTIONS,
         draw_order=[m.name for m in scene.meshes], meshes=meshes, textures=textures, passes=passes,
         materials=materials, water=water, stages=stages,
-        render=dict(skip=bool(rs.skip), map_filter=rs.map_filter, wave_filter=rs.wave_filter,
+        render=dict(skip=bool(rs.skip), map_filter=rs.map_filter, wave_filter=rs.wave_filter, lod_bias=_f(rs.lod_bias),
                     clip_method=rs.clip_method, clip_offset=_f(rs.clip_offset), clip_refraction=bool(rs.clip_refraction),
                     map_scissor=None if frame.stats.get("map_scissor") is None else [int(v) for v in frame.stats["map_scissor"]]),
         water_pixels=int(frame.stats.get("water_pixels", 0)),

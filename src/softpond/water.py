@@ -5,7 +5,8 @@ Step by step, with the paper's names (FACTS §1 gives the demo's shader):
 1. wave map offsets: two normal maps scroll at ``wave_velocity0/1`` (§2.3); the offsets are
    ``frac(velocity·t)``, computed in float64 so that large times keep their precision (the
    maps wrap, so dropping whole repeats changes nothing);
-2. averaged normal: ``normalT = normalize(0.5·(n0 + n1))`` with ``n = 2·texel - 1``;
+2. averaged normal: ``normalT = normalize(0.5·(n0 + n1))`` with ``n = 2·texel - 1`` (the maps
+   sampled with ``RenderSettings.wave_filter``, trilinear by default, ``lod_bias`` added to the LOD);
 3. Phong specular: ``r = reflect(-L, n)``, ``t = pow(max(r·toEye, 0), spec_power)``, zero where
    ``s = max(L·n, 0)`` is zero;
 4. projective texture coordinates (§3): ``u = 0.5·x/w + 0.5``, ``v = -0.5·y/w + 0.5``;
@@ -143,7 +144,7 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     uv = frag["uv"].astype(F, copy=False) * tex_scale
     duv_dx = frag["uv_dx"] * tex_scale
     duv_dy = frag["uv_dy"] * tex_scale
-    kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=duv_dx, uv_dy=duv_dy)
+    kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=duv_dx, uv_dy=duv_dy, lod_bias=rs.lod_bias)
     n0 = _columns(sample(w.wave_map0, uv + off0, **kw)[:, :3], F)
     n0 *= F(2.0)  # n0 = 2 texel - 1
     n0 -= F(1.0)

@@ -205,6 +205,7 @@ SCHEMA = {
         "supersample": _choice(1, 2, 3, 4),
         "precision": _choice("float32", "float64"),
         "wave_filter": _choice("nearest", "bilinear", "trilinear"),
+        "lod_bias": _number(-16.0, 16.0),
         "depth": _choice("d3d", "gl"),
     },
     "terrain": {"heightmap": _path, "min_height": _finite, "max_height": _finite, "textures": _TEXTURES},

@@ -120,6 +120,7 @@ def _tex(scene: Scene, name: str, frag: dict, attr: str, tile) -> np.ndarray:
         address="wrap",
         uv_dx=frag[attr + "_dx"] * tile,
         uv_dy=frag[attr + "_dy"] * tile,
+        lod_bias=scene.render.lod_bias,
     )
     return c[:, :3].astype(F32, copy=False).T
 
@@ -140,7 +141,8 @@ def _terrain_layers(scene: Scene, frag: dict):
     if len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3:
         uv = frag["uv"] * TERRAIN_TILE
         c = sample(_stacked(*texs), uv, filter="trilinear", address="wrap",
-                   uv_dx=frag["uv_dx"] * TERRAIN_TILE, uv_dy=frag["uv_dy"] * TERRAIN_TILE).T
+                   uv_dx=frag["uv_dx"] * TERRAIN_TILE, uv_dy=frag["uv_dy"] * TERRAIN_TILE,
+                   lod_bias=scene.render.lod_bias).T
         return c[0:3], c[3:6], c[6:9]
     return tuple(_tex(scene, k, frag, "uv", TERRAIN_TILE) for k in ("sand", "grass", "rock"))
 

@@ -123,6 +123,7 @@ class RenderSettings:
     skip: bool = True  # skip work the frame does not need (must not change a pixel)
     map_filter: str = "bilinear"  # sampler of the reflection/refraction maps
     wave_filter: str = "trilinear"  # sampler of the wave normal maps
+    lod_bias: float = 0.0  # D3D MipLODBias of the wave maps' and material textures' lookups
     depth: str = "d3d"  # clip-space z convention
     derivatives: str = "quad"  # texture-LOD derivatives: "quad" (2x2, as GPUs) or "analytic"
     map_format: str = "unorm8"  # reflection/refraction maps stored as 8 bit (as GPUs) or "float32"
