@@ -165,17 +165,29 @@ def _row_span(e, dx, px0, lo, hi):
 
 
 @njit(cache=True)
-def _in_holes(holes, n_holes, qx, qy):
-    """Whether the sub-pixel point (qx, qy) is inside one of the hole triangles (``_fan_holes``).
+def _inside_extra(cuts, n_cuts, holes, n_holes, qx, qy):
+    """Whether the sub-pixel point (qx, qy) passes the extra edges of ``_scan_triangle``: inside
+    every cut edge (``_user_cuts``) and outside every hole triangle (``_fan_holes``).
 
-    Its own function, outside the scan loop, because it runs only for the rare polygons with
-    holes, and inlined it would double the scan kernel's compile time.
+    Its own function, behind one test in the scan loop, because it runs only for the few
+    triangles a user plane cuts or whose clipped polygon has holes; written in the loop, each
+    of its loops made LLVM version the whole pixel loop, doubling the kernel's compile time.
     """
+    for q in range(n_cuts):
+        ec = (cuts[q, 2] - cuts[q, 0]) * (qy - cuts[q, 1]) - (cuts[q, 3] - cuts[q, 1]) * (qx - cuts[q, 0])
+        if ec + cuts[q, 4] <= 0:
+            return False
+    return not _in_holes(holes, n_holes, qx, qy)
+
+
+@njit(cache=True)
+def _in_holes(holes, n_holes, qx, qy):
+    """Whether the sub-pixel point (qx, qy) is inside one of the hole triangles (``_fan_holes``)."""
     for q in range(n_holes):
         inside = True
-        for k in range(3):
-            e = (holes[q, k, 2] - holes[q, k, 0]) * (qy - holes[q, k, 1]) - (holes[q, k, 3] - holes[q, k, 1]) * (qx - holes[q, k, 0])
-            if e + holes[q, k, 4] <= 0:
+        for r in range(3 * q, 3 * q + 3):  # its three edges, rows laid out as ``cuts``
+            e = (holes[r, 2] - holes[r, 0]) * (qy - holes[r, 1]) - (holes[r, 3] - holes[r, 1]) * (qx - holes[r, 0])
+            if e + holes[r, 4] <= 0:
                 inside = False
                 break
         if inside:
@@ -229,6 +241,7 @@ def _scan_triangle(
     dx1 = -(Y0 - Y2) * SUBPIXEL
     dx2 = -(Y1 - Y0) * SUBPIXEL
     written = 0
+    n_extra = n_cuts + n_holes
     sx = px0 * SUBPIXEL + half
     for py in range(py0, py1 + 1):
         if ((py >> BAND_SHIFT) % n_bands) != band:
@@ -251,15 +264,8 @@ def _scan_triangle(
             e2 += k * dx2
         for px in range(lo, hi + 1):
             inside = e0 > 0 and e1 > 0 and e2 > 0
-            if inside and n_cuts > 0:
-                qx = px * SUBPIXEL + half
-                for q in range(n_cuts):
-                    ec = (cuts[q, 2] - cuts[q, 0]) * (sy - cuts[q, 1]) - (cuts[q, 3] - cuts[q, 1]) * (qx - cuts[q, 0])
-                    if ec + cuts[q, 4] <= 0:
-                        inside = False
-                        break
-            if inside and n_holes > 0:
-                inside = not _in_holes(holes, n_holes, px * SUBPIXEL + half, sy)
+            if inside and n_extra > 0:
+                inside = _inside_extra(cuts, n_cuts, holes, n_holes, px * SUBPIXEL + half, sy)
             if inside:
                 cx = px + 0.5
                 l0 = ((fx2 - fx1) * (cy - fy1) - (fy2 - fy1) * (cx - fx1)) * inv_farea
@@ -439,11 +445,12 @@ def _fan_holes(PX, PY, n, total, holes):
         for e in range(3):  # edges 1->2, 2->0, 0->1, as _scan_triangle's e0, e1, e2
             ia = (0, j1, j2)[(e + 1) % 3]
             ib = (0, j1, j2)[(e + 2) % 3]
-            holes[m, e, 0] = PX[ia]
-            holes[m, e, 1] = PY[ia]
-            holes[m, e, 2] = PX[ib]
-            holes[m, e, 3] = PY[ib]
-            holes[m, e, 4] = 1 if _edge_is_top_left(PX[ia], PY[ia], PX[ib], PY[ib]) else 0
+            r = 3 * m + e
+            holes[r, 0] = PX[ia]
+            holes[r, 1] = PY[ia]
+            holes[r, 2] = PX[ib]
+            holes[r, 3] = PY[ib]
+            holes[r, 4] = 1 if _edge_is_top_left(PX[ia], PY[ia], PX[ib], PY[ib]) else 0
         m += 1
     return m
 
@@ -468,7 +475,11 @@ def _scan_kernel(
         PW = np.empty(MAX_POLY)
         vb = np.empty((3, 3))
         cuts = np.zeros((MAX_USER_PLANES, 5), dtype=np.int64)
-        holes = np.zeros((MAX_POLY, 3, 5), dtype=np.int64)
+        holes = np.zeros((3 * MAX_POLY, 5), dtype=np.int64)
+        # One type per argument at both _scan_triangle calls (a literal 0 or the prange index's
+        # uint64 would make numba compile the big function once per combination).
+        no_holes = np.int64(0)
+        band64 = np.int64(band)
         tv = np.empty((3, 4))
         pt = np.empty(4)
         fixed = planes[:N_FIXED_PLANES]
@@ -493,7 +504,7 @@ def _scan_kernel(
                 scan_stats[band, _S_PIXELS] += _scan_triangle(
                     vx[i0], vy[i0], vx[i1], vy[i1], vx[i2], vy[i2], pf,
                     vz[i0], vz[i1], vz[i2], viw[i0], viw[i1], viw[i2],
-                    swapped if swap else ident, cuts, n_cuts, holes, 0, out_id, scissor, band, n_bands,
+                    swapped if swap else ident, cuts, n_cuts, holes, no_holes, out_id, scissor, band64, n_bands,
                     depth_func, depth_write, tri_id, bary, depth,
                 )
             elif st == _NEEDS_CLIP:
@@ -556,7 +567,7 @@ def _scan_kernel(
                     scan_stats[band, _S_PIXELS] += _scan_triangle(
                         PX[0], PY[0], PX[j1], PY[j1], PX[j2], PY[j2], pf,
                         PZ[0], PZ[j1], PZ[j2], PW[0], PW[j1], PW[j2],
-                        vb, cuts, n_cuts, holes, n_holes, out_id, scissor, band, n_bands, depth_func, depth_write,
+                        vb, cuts, n_cuts, holes, n_holes, out_id, scissor, band64, n_bands, depth_func, depth_write,
                         tri_id, bary, depth,
                     )
 
