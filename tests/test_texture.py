@@ -517,9 +517,8 @@ def test_fast_kernel_gives_the_general_kernels_bits(address, filt):
     dy = (rng.random((3000, 2)) * 0.05).astype(np.float32)
     au = av = S.ADDRESS_MODES[address]
     tri = filt == "trilinear"
-    mode = 1 if tri else 0
     lod = S.compute_lod(t, dx, dy) if tri else np.zeros(1, np.float32)
-    args = (t.packed, t.offsets, t.widths, t.heights, t.channels, uv, lod, np.float32(0.3), mode, tri, au, av)
+    args = (t.packed, t.offsets, t.widths, t.heights, t.channels, uv, lod, np.float32(0.3), tri, au, av)
     fast = S._linear_fast_kernel(*args)
     general = S._linear_kernel(*args, False, np.zeros(3, np.float32))
     assert fast.tobytes() == general.tobytes()

@@ -48,6 +48,7 @@ import numbers
 import numpy as np
 from numba import njit, prange
 
+from softpond.detmath import _INV_LN2
 
 from .texture import Texture
 
@@ -61,8 +62,6 @@ _XMAX = np.float32(2.0**40)
 FILTERS = {"nearest": 0, "bilinear": 1, "trilinear": 2}
 ADDRESS_MODES = {"wrap": 0, "clamp": 1, "mirror": 2, "border": 3}
 
-_LOD_NONE = 0  # level 0
-_LOD_GIVEN = 1  # lod array (length 1 or P) + bias; derivatives become such an array first
 
 
 # --------------------------------------------------------------------------- numba kernels
@@ -157,7 +156,7 @@ def _tap(packed, o, c, border):
     return packed[o + c]
 
 
-_LN2_INV2 = np.float32(0.5 / np.log(2.0))  # log2(r) = 0.5 log2(r^2) = ln(r^2) / (2 ln 2)
+_LN2_INV2 = np.float32(0.5 * _INV_LN2)  # log2(r) = 0.5 log2(r^2) = ln(r^2) / (2 ln 2)
 _SQRT2 = np.float32(np.sqrt(2.0))
 _TWO24 = np.float32(2.0**24)
 
@@ -232,12 +231,9 @@ def _clamp_lod(lam, lmax):
 
 
 @njit(cache=True, inline="always")
-def _pixel_lod(p, lod_mode, lod, lod_stride, bias, lmax):
-    """Pixel p's clamped LOD: 0 (mode 0) or the given ``lod`` + bias (mode 1)."""
-    lam = _F0
-    if lod_mode == 1:
-        lam = lod[np.int64(p) * lod_stride] + bias
-    return _clamp_lod(lam, lmax)
+def _pixel_lod(p, lod, lod_stride, bias, lmax):
+    """Pixel p's clamped LOD ``lod[p] + bias`` (``lod_stride`` 0: one LOD for all pixels)."""
+    return _clamp_lod(lod[np.int64(p) * lod_stride] + bias, lmax)
 
 
 @njit(cache=True)
@@ -268,7 +264,7 @@ def _point_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, au, av, b
     lmax = np.float32(nmax)
     lod_stride = np.int64(1) if lod.shape[0] > 1 else np.int64(0)  # scalar lod: stride 0
     for p in prange(n):
-        k = _mip_point(_clamp_lod(lod[np.int64(p) * lod_stride] + bias, lmax), nmax)
+        k = _mip_point(_pixel_lod(p, lod, lod_stride, bias, lmax), nmax)
         w = widths[k]
         h = heights[k]
         x = _address(_to_index(uv[p, 0] * np.float32(w)), w, au)
@@ -285,11 +281,11 @@ def _point_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, au, av, b
 
 @njit(cache=True, parallel=True)
 def _linear_kernel(
-    packed, offsets, widths, heights, nc, uv, lod, bias, lod_mode, trilinear, au, av, quant, border,
+    packed, offsets, widths, heights, nc, uv, lod, bias, trilinear, au, av, quant, border,
 ):
     """Bilinear (MIP_POINT level) or trilinear filter; one pass over the P pixels.
 
-    lod_mode 0: level 0; 1: ``lod`` (length 1 or P) + bias.
+    The LOD is ``lod`` (length 1 or P) + bias; ``sample`` makes derivatives such an array.
     The channel loops are written out (fast path: all taps inside; slow path: border taps)
     because a per-load border branch halves the speed.
     """
@@ -301,7 +297,7 @@ def _linear_kernel(
     for p in prange(n):
         u = uv[p, 0]
         v = uv[p, 1]
-        lam = _pixel_lod(p, lod_mode, lod, lod_stride, bias, lmax)
+        lam = _pixel_lod(p, lod, lod_stride, bias, lmax)
         f = _F0
         if trilinear:
             if quant:
@@ -379,7 +375,7 @@ def _bilerp_into(packed, base, w, h, nc, u, v, au, av, out, p, g, first):
 
 
 @njit(cache=True, parallel=True)
-def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, lod_mode, trilinear, au, av):
+def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, trilinear, au, av):
     """``_linear_kernel`` for the common case — no border addressing, unquantized weights —
     with the same arithmetic in the same order (so the same bits), minus the per-tap checks."""
     n = uv.shape[0]
@@ -387,15 +383,16 @@ def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, lod
     nmax = offsets.shape[0] - 1
     lmax = np.float32(nmax)
     lod_stride = np.int64(1) if lod.shape[0] > 1 else np.int64(0)
-    if lod_mode == 0 and not trilinear:  # plain bilinear of level 0: no LOD work at all
-        base, w, h = offsets[0], widths[0], heights[0]
+    if not trilinear and lod.shape[0] == 1:  # bilinear of one level for all: no per-pixel LOD
+        k = _mip_point(_pixel_lod(0, lod, lod_stride, bias, lmax), nmax)
+        base, w, h = offsets[k], widths[k], heights[k]
         for p in prange(n):
             _bilerp_into(packed, base, w, h, nc, uv[p, 0], uv[p, 1], au, av, out, p, _F1, True)
         return out
     for p in prange(n):
         u = uv[p, 0]
         v = uv[p, 1]
-        lam = _pixel_lod(p, lod_mode, lod, lod_stride, bias, lmax)
+        lam = _pixel_lod(p, lod, lod_stride, bias, lmax)
         if trilinear:
             fl = np.floor(lam)
             f = lam - fl
@@ -561,7 +558,6 @@ def sample(
             lod_arr = _as_float_array(lod, "lod", f"() or ({n},)", 1, None)
             if lod_arr.shape[0] != n:
                 raise ValueError(f"lod must have shape () or ({n},), got {lod_arr.shape}")
-        lod_mode = _LOD_GIVEN
     elif uv_dx is not None or uv_dy is not None:
         if uv_dx is None or uv_dy is None:
             missing = "uv_dx" if uv_dx is None else "uv_dy"
@@ -573,15 +569,12 @@ def sample(
             # gathers and runs in SIMD, which it cannot inside the filtering loop.
             lod_arr = _lod_kernel(dx, dy, np.float32(tex.width), np.float32(tex.height), bias,
                                   np.float32(tex.nlevels - 1), True)
-            lod_mode = _LOD_GIVEN
-        else:  # nearest/bilinear: level 0 (mip-point lookups take lod=compute_lod(...))
-            lod_mode = _LOD_NONE
+        # nearest/bilinear: level 0, LOD 0 (mip-point lookups take lod=compute_lod(...))
         bias = np.float32(0.0)
     else:
         if filt == FILTERS["trilinear"]:
             raise ValueError("filter='trilinear' needs lod or both uv_dx and uv_dy")
-        lod_mode = _LOD_NONE
-        bias = np.float32(0.0)
+        bias = np.float32(0.0)  # level 0: LOD 0
 
     # The kernels store channels first, (C, P): shaders work on whole channel rows, which
     # ``out[:, c]`` of the returned (P, C) view (its transpose) gives without a copy.
@@ -593,11 +586,11 @@ def sample(
     if not quantize_weights and au != ADDRESS_MODES["border"] and av != ADDRESS_MODES["border"]:
         return _linear_fast_kernel(
             tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, uv, lod_arr, bias,
-            lod_mode, filt == FILTERS["trilinear"], au, av,
+            filt == FILTERS["trilinear"], au, av,
         ).T
     return _linear_kernel(
         tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, uv, lod_arr, bias,
-        lod_mode, filt == FILTERS["trilinear"], au, av, bool(quantize_weights), border,
+        filt == FILTERS["trilinear"], au, av, bool(quantize_weights), border,
     ).T
 
 
