@@ -37,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import detmath
+from .raster import channel_rows
 from .scene.model import Scene
 from .texture import sample
 
@@ -54,16 +55,6 @@ def wave_offsets(velocity0, velocity1, time: float) -> tuple[np.ndarray, np.ndar
         v = np.asarray(vel, dtype=np.float64) * float(time)
         out.append(np.fmod(v, 1.0).astype(F32))
     return out[0], out[1]
-
-
-def _columns(a, F):
-    """(P, k) -> (k, P) contiguous in dtype F: one row per component.
-
-    The shader works on rows (channels first) because NumPy runs several times faster over
-    contiguous 1-D rows than over the strided columns of (P, k) arrays; elementwise IEEE
-    operations give the same bits in either layout.
-    """
-    return np.ascontiguousarray(np.asarray(a).T, dtype=F)
 
 
 # Where a temporary is the shader's own, the steps below update it in place (``x *= 2``, not
@@ -145,10 +136,10 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     duv_dx = frag["uv_dx"] * tex_scale
     duv_dy = frag["uv_dy"] * tex_scale
     kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=duv_dx, uv_dy=duv_dy, lod_bias=rs.lod_bias)
-    n0 = _columns(sample(w.wave_map0, uv + off0, **kw)[:, :3], F)
+    n0 = channel_rows(sample(w.wave_map0, uv + off0, **kw)[:, :3], F)
     n0 *= F(2.0)  # n0 = 2 texel - 1
     n0 -= F(1.0)
-    n1 = _columns(sample(w.wave_map1, uv + off1, **kw)[:, :3], F)
+    n1 = channel_rows(sample(w.wave_map1, uv + off1, **kw)[:, :3], F)
     n1 *= F(2.0)
     n1 -= F(1.0)
     n0 += n1  # normal = normalize(0.5 (n0 + n1))
@@ -157,7 +148,7 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
 
     # vectors in tangent space
     eye = const3(scene.camera.eye)
-    position = _columns(frag["position"], F)
+    position = channel_rows(frag["position"], F)
     to_eye = _normalize(to_tangent(eye - position))
     light_vec = _normalize(to_tangent(-const3(light.direction)))
 
@@ -171,7 +162,7 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     spec_t[s <= F(0.0)] = F(0.0)
 
     # 4: projective texture coordinates
-    clip = _columns(frag["clip"], F)
+    clip = channel_rows(frag["clip"], F)
     inv_w = F(1.0) / clip[3]
     u = F(0.5) * (clip[0] * inv_w) + F(0.5)
     v = F(-0.5) * (clip[1] * inv_w) + F(0.5)
@@ -189,8 +180,8 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
         out_w, out_h = frag["size"]
         map_kw["uv_dx"] = np.broadcast_to(np.array([1.0 / out_w, 0.0], F), look.shape)
         map_kw["uv_dy"] = np.broadcast_to(np.array([0.0, 1.0 / out_h], F), look.shape)
-    reflect_col = _columns(sample(reflection_map, look, **map_kw)[:, :3], F)
-    refract_col = _columns(sample(refraction_map, look, **map_kw)[:, :3], F)
+    reflect_col = channel_rows(sample(reflection_map, look, **map_kw)[:, :3], F)
+    refract_col = channel_rows(sample(refraction_map, look, **map_kw)[:, :3], F)
     if w.murk > 0.0:  # impurities: particles in the water tint what is seen through it
         murk = F(w.murk)
         refract_col = (F(1.0) - murk) * refract_col + murk * const3(w.impurity_color)

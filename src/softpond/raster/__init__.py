@@ -7,11 +7,11 @@ fill rule, draw order), ``interpolate`` (attributes, analytic derivatives).
 """
 
 from .interpolate import (
-    DERIVATIVES, bary_derivatives, interpolate, interpolate_derivatives, pixels_of, scatter_rows,
+    DERIVATIVES, bary_derivatives, channel_rows, interpolate, interpolate_derivatives, pixels_of, scatter_rows,
 )
 from .rasterize import CULL_MODES, DEPTH_TESTS, RasterStats, Visibility, draw, rasterize
 
 __all__ = [
-    "CULL_MODES", "DEPTH_TESTS", "DERIVATIVES", "RasterStats", "Visibility", "bary_derivatives", "draw",
+    "CULL_MODES", "DEPTH_TESTS", "DERIVATIVES", "RasterStats", "Visibility", "bary_derivatives", "channel_rows", "draw",
     "interpolate", "interpolate_derivatives", "pixels_of", "rasterize", "scatter_rows",
 ]

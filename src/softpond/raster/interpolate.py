@@ -147,6 +147,17 @@ def _pixels_kernel(ids, lo, hi):
     return out
 
 
+def channel_rows(values, dtype=np.float32) -> np.ndarray:
+    """(P, k) per-pixel values as (k, P) C-contiguous rows in ``dtype``: one row per channel.
+
+    Vectorized shaders work on rows because NumPy runs several times faster over contiguous
+    1-D rows than over the strided columns of (P, k) arrays; elementwise IEEE operations give
+    the same bits in either layout. No copy when the transpose already is such rows (as the
+    sampler's results are); ``scatter_rows`` is the way back into an image.
+    """
+    return np.ascontiguousarray(np.asarray(values).T, dtype=dtype)
+
+
 @njit(cache=True, parallel=True)
 def _scatter_kernel(dst, pixels, rows):
     k = rows.shape[0]

@@ -22,6 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..raster import channel_rows
 from ..texture import Texture, sample
 from .model import Scene
 from .noise import fbm_image
@@ -70,11 +71,6 @@ def _lerp(a, b, t, out=None):
 # weight a (P,) row, a constant colour a (3, 1) column. Whole-row ufuncs on contiguous memory
 # are several times faster than (P, 3) arrays broadcast against (P, 1) weights or strided
 # v[:, 0] columns, and the elementwise float32 results (hence the bits) are the same.
-
-
-def _channels(a: np.ndarray) -> np.ndarray:
-    """(P, k) fragment values as (k, P) contiguous float32 rows (one copy, also of strided slices)."""
-    return np.ascontiguousarray(a.T, dtype=F32)
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:
@@ -149,7 +145,7 @@ def _terrain_layers(scene: Scene, frag: dict):
 
 def _terrain(frag: dict, scene: Scene) -> np.ndarray:
     y = np.ascontiguousarray(frag["position"][:, 1])
-    n = _normalize(_channels(frag["normal"]))
+    n = _normalize(channel_rows(frag["normal"]))
     w = F32(scene.water.height)
     sand, grass, rock = _terrain_layers(scene, frag)
     mud = _smoothstep(w - 0.3, w - 3.0, y)
@@ -161,12 +157,12 @@ def _terrain(frag: dict, scene: Scene) -> np.ndarray:
 
 
 def _column(frag: dict, scene: Scene) -> np.ndarray:
-    return _lit(_tex(scene, "stone", frag, "uv", COLUMN_TILE), _channels(frag["normal"]), scene, COLUMN_AMBIENT)
+    return _lit(_tex(scene, "stone", frag, "uv", COLUMN_TILE), channel_rows(frag["normal"]), scene, COLUMN_AMBIENT)
 
 
 def _sky(frag: dict, scene: Scene) -> np.ndarray:
     p = {**SKY_DEFAULTS, **scene.sky}
-    d = _normalize(_channels(frag["direction"]))
+    d = _normalize(channel_rows(frag["direction"]))
     up = d[1]
     t = F32(1.0) - np.clip(up, F32(0.0), F32(1.0))
     t = F32(1.0) - t * t * t  # quick rise above the horizon, then slowly to the zenith
