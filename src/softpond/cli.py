@@ -2,8 +2,9 @@
 
 ``softpond render [SCENE.toml] [--time T] [--size WxH] [-o OUT.png] [--stages DIR]`` renders a
 frame (the embedded default scene without a file). Bad input ends with a one-line error and
-exit code 2, never a traceback; outputs are written atomically, PNGs at a fast zlib level
-(``image.FAST_PNG``: same pixels, a somewhat larger file).
+exit code 2, never a traceback. Output paths are validated before any work, the PNG is written
+atomically and the stage folder is switched as a whole (``outputs``; docs/reproducibility.md,
+"Outputs"); PNGs at a fast zlib level (``image.FAST_PNG``: same pixels, a somewhat larger file).
 """
 
 from __future__ import annotations
@@ -44,11 +45,31 @@ def _progress(msg: str, quiet: bool) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+def _is_stage_folder(folder: Path) -> bool:
+    """A folder ``render --stages`` wrote: only ``*.png``/``*.npy`` files and the temporaries of
+    a killed write, with its ``contact_sheet.png`` (it is replaced as a whole)."""
+    from .outputs import is_temporary
+
+    ok = all(e.is_file() and not e.is_symlink() and (e.suffix in (".png", ".npy") or is_temporary(e.name))
+             for e in folder.iterdir())
+    return ok and (folder / "contact_sheet.png").is_file()
+
+
 def cmd_render(args) -> int:
-    from .image import FAST_PNG, contact_sheet, stage_preview, write_npy, write_png
+    from .image import FAST_PNG, contact_sheet, npy_bytes, png_bytes, stage_preview, write_png
+    from .outputs import AtomicSet, file_target, inside, set_target
     from .pipeline import render
     from .scene import default_scene, load_scene
 
+    # Every output path first, before any work (docs/reproducibility.md, "Outputs").
+    output = file_target(args.output, "-o")
+    stages = None
+    if args.stages is not None:
+        stages = set_target(args.stages, "--stages", recognise=_is_stage_folder, what="stage")
+        if output == stages or inside(output, stages):
+            raise CliError(f"-o: {args.output} is inside --stages {args.stages}, which is replaced as a whole")
+    if args.scene and output == Path(args.scene).resolve():
+        raise CliError(f"-o: {args.output} is the scene file being read")
     scene = load_scene(args.scene) if args.scene else default_scene()
     overrides = {}
     if args.size:
@@ -57,18 +78,18 @@ def cmd_render(args) -> int:
     _progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
     frame = render(scene, time=args.time, **overrides)
     _progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
-    write_png(args.output, frame.final, FAST_PNG)
+    write_png(output, frame.final, FAST_PNG)
     _progress(f"softpond: wrote {args.output}", args.quiet)
-    if args.stages:
-        out = Path(args.stages)
+    if stages is not None:
         previews = {}
-        for k, (name, arr) in enumerate(frame.stages.items(), 1):
-            previews[name] = stage_preview(name, arr)
-            write_png(out / f"{name}.png", previews[name], FAST_PNG)
-            write_npy(out / f"{name}.npy", arr)
-            _progress(f"softpond: stage {k}/{len(frame.stages)} {name}", args.quiet)
-        write_png(out / "contact_sheet.png", contact_sheet(previews), FAST_PNG)
-        _progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {out}", args.quiet)
+        with AtomicSet(stages) as out:  # built beside the folder, switched with it in one step
+            for k, (name, arr) in enumerate(frame.stages.items(), 1):
+                previews[name] = stage_preview(name, arr)
+                out.write(f"{name}.png", png_bytes(previews[name], FAST_PNG))
+                out.write(f"{name}.npy", npy_bytes(arr))
+                _progress(f"softpond: stage {k}/{len(frame.stages)} {name}", args.quiet)
+            out.write("contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG))
+        _progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {args.stages}", args.quiet)
     return 0
 
 

@@ -4,17 +4,15 @@ UNORM conversion (D3D11/Vulkan, FACTS §3): clamp to [0, 1], multiply by 255, ad
 truncate. Colours are stored as they are computed (linear values, no sRGB encoding), as the
 demo's D3D9 render targets did.
 
-Nothing is half-written: every file goes to a temporary name in the same folder first and is
-renamed over the target (``os.replace`` is atomic on POSIX), so an interrupted write leaves the
-old file or none.
+Nothing is half-written: every file goes to a temporary name in the same folder first, is
+fsynced and renamed over the target (``outputs.write_file``), so an interrupted write leaves the
+old file or none; sets of files (a stage folder) are switched as a whole (``outputs.AtomicSet``,
+docs/reproducibility.md).
 """
 
 from __future__ import annotations
 
 import io
-import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw
@@ -30,27 +28,11 @@ def to_unorm8(x: np.ndarray) -> np.ndarray:
     return x.astype(np.uint8)
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def atomic_write_bytes(path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    """Write a file atomically and durably (``outputs.write_file``: temporary, fsync, rename)."""
+    from .outputs import write_file
+
+    write_file(path, data)
 
 
 # zlib levels: Pillow's default (6) for files kept in the repository (docs, goldens); FAST_PNG
@@ -74,10 +56,15 @@ def write_png(path, image: np.ndarray, compress_level: int = DEFAULT_PNG) -> Non
     atomic_write_bytes(path, png_bytes(arr, compress_level))
 
 
-def write_npy(path, array: np.ndarray) -> None:
+def npy_bytes(array: np.ndarray) -> bytes:
+    """The ``.npy`` file of an array (C order, no pickle)."""
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
-    atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def write_npy(path, array: np.ndarray) -> None:
+    atomic_write_bytes(path, npy_bytes(array))
 
 
 def stage_preview(name: str, arr: np.ndarray) -> np.ndarray:
