@@ -168,7 +168,7 @@ def test_missing_scene_file(tmp_path):
     "text, where",
     [
         ("[cameras]\nfov_y_deg = 40\n", "unknown table [cameras]"),
-        ("title = 'pond'\n", "unknown table [title]"),
+        ("title = 'pond'\n", "unknown top-level key title"),
         ("[water]\nspeed = 1\n", "[water] speed: unknown key"),
         ("[water.material]\nshininess = 3\n", "[water.material] shininess: unknown key"),
         ("[terrain]\ntextures = {moss = 'a.png'}\n", "[terrain.textures] moss: unknown key"),
@@ -226,7 +226,7 @@ def test_nan_and_inf(tmp_path, text, where):
 @pytest.mark.parametrize(
     "text, where",
     [
-        ("[camera]\nfov_y_deg = 180\n", "[camera] fov_y_deg: expected a number in (0, 180), got 180"),
+        ("[camera]\nfov_y_deg = 180\n", "[camera] fov_y_deg: expected a number in [5.72958e-05, 180), got 180"),
         ("[camera]\nfov_y_deg = 0\n", "[camera] fov_y_deg:"),
         ("[render]\nlod_bias = -17\n", "[render] lod_bias: expected a number in [-16, 16], got -17"),
         ("[camera]\nnear = 0\n", "[camera] near: expected a number > 0"),

@@ -19,6 +19,7 @@ d = 35 outwards and fBm detail growing with distance from the water line.
 
 from __future__ import annotations
 
+import io
 import warnings
 from functools import lru_cache
 from pathlib import Path
@@ -27,6 +28,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from . import SceneError
+from .files import MAX_IMAGE_BYTES, read_regular_file
 from .mesh import grid_mesh
 from .model import Mesh
 from .noise import fbm
@@ -74,10 +76,11 @@ def read_gray(path, what: str, min_side: int = 1, max_side: int = MAX_HEIGHTMAP_
     """
     path = Path(path)
     too_big = f"{path}: {what} must be {min_side}..{max_side} pixels per side"
+    data = read_regular_file(path, what, MAX_IMAGE_BYTES)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # the size is checked below
-            with Image.open(path) as im:
+            with Image.open(io.BytesIO(data)) as im:
                 if max(im.size) > max_side:  # from the header, before decoding anything
                     raise SceneError(f"{too_big}, got {im.size[0]}x{im.size[1]}")
                 im.load()
@@ -85,8 +88,6 @@ def read_gray(path, what: str, min_side: int = 1, max_side: int = MAX_HEIGHTMAP_
                 a = np.asarray(im)
     except Image.DecompressionBombError:  # PIL refuses huge headers before we can look
         raise SceneError(too_big) from None
-    except FileNotFoundError:
-        raise SceneError(f"{path}: {what} file not found") from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
         raise SceneError(f"{path}: {what} is not a readable image ({type(e).__name__})") from None
     if mode == "L":
