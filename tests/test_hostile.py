@@ -84,7 +84,85 @@ def test_malformed_toml(tmp_path, capsys, text):
 def test_scene_file_that_is_not_text_or_not_a_file(tmp_path, capsys):
     (tmp_path / "scene.toml").write_bytes(b"\xff\xfe[water]\x00")
     assert_one_line_error(*run(["render", str(tmp_path / "scene.toml"), "-q"], capsys), "malformed TOML")
-    assert_one_line_error(*run(["render", str(tmp_path), "-q"], capsys), "cannot read the scene file")
+    assert_one_line_error(*run(["render", str(tmp_path), "-q"], capsys), "must be a regular file, got a folder")
+
+
+def softpond_process(args, timeout=120, **kw):
+    """``softpond ARGS`` in a real process, killed if it outlives ``timeout`` (a hang fails)."""
+    env = {**os.environ, "PYTHONPATH": str(Path(softpond.__file__).resolve().parents[1])}
+    return subprocess.run([sys.executable, "-m", "softpond.cli", *args], capture_output=True, text=True,
+                          env=env, timeout=timeout, stdin=subprocess.DEVNULL, **kw)
+
+
+def assert_process_error(p, *needles):
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and "Traceback" not in p.stderr and len(lines) == 1, p.stderr[-2000:]
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+
+
+@pytest.mark.parametrize("node", ["/dev/zero", "fifo"])
+def test_a_scene_that_is_a_device_or_a_fifo_is_refused_without_blocking(tmp_path, node):
+    # /dev/zero used to be read without bound (GBs, then MemoryError), a FIFO without a writer
+    # blocked forever in open(): the process must end at once with a one-line error.
+    if node == "fifo":
+        node = str(tmp_path / "scene.toml")
+        os.mkfifo(node)
+    p = softpond_process(["render", node, "-q", "-o", str(tmp_path / "o.png")], timeout=60)
+    assert_process_error(p, node, "must be a regular file")
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_an_image_that_is_a_fifo_is_refused_without_blocking(tmp_path):
+    os.mkfifo(tmp_path / "sand.png")
+    (tmp_path / "scene.toml").write_text('[terrain]\ntextures = {sand = "sand.png"}\n')
+    p = softpond_process(["render", str(tmp_path / "scene.toml"), "-q", "-o", str(tmp_path / "o.png")], timeout=60)
+    assert_process_error(p, "scene.toml: [terrain.textures] sand", "sand.png", "FIFO")
+
+
+def test_an_oversized_scene_file_is_refused_before_parsing(tmp_path, capsys):
+    from softpond.scene.config import MAX_SCENE_BYTES
+
+    big = tmp_path / "scene.toml"
+    big.write_text('[water]\nprofile = "' + "a" * MAX_SCENE_BYTES + '"\n')
+    assert_one_line_error(*run(["render", str(big), "-q"], capsys), "scene.toml", "bytes")
+
+
+@pytest.mark.parametrize("text, needles", [
+    ("[water]\nheight = 1" + "0" * 400 + "\n", ["[water] height", "magnitude at most"]),  # was OverflowError
+    ("[water]\nheight = 1" + "0" * 5000 + "\n", ["scene.toml", "malformed TOML"]),  # beyond int's digits
+    ("x = " + "[" * 5000 + "]" * 5000 + "\n", ["scene.toml", "malformed TOML", "nested"]),  # was RecursionError
+    ("[water]\nprofile = '" + "x" * 900_000 + "'\n", ["[water] profile", "characters)"]),  # not echoed whole
+    ('[water]\n"bad\\nkey\\u001b[31m" = 1\n', ["[water] 'bad\\nkey\\x1b[31m'", "unknown key"]),
+    ('["\\u001b]0;pwned\\u0007"]\nx = 1\n', ["unknown table", "\\x1b"]),
+    ('heightmap = "h.png"\n', ["unknown top-level key heightmap", "did you mean [terrain] heightmap"]),
+    ("[camera]\nnear = 1e-15\nfar = 1e15\n", ["[camera] far", "far / near"]),  # was "matrix is singular"
+    ("[camera]\nfov_y_deg = 1e-300\n", ["[camera] fov_y_deg"]),  # was "matrix is singular"
+    ("[camera]\nnear = 1e-15\nfar = 1e-5\n[render]\ndepth = 'gl'\n", ["[camera] near", "raise near"]),
+    ("[water]\ngrid = [1, 128]\n", ["[water] grid"]),
+    ("[water]\nspacing = 0\n", ["[water] spacing"]),
+])
+def test_scene_files_that_used_to_crash_or_flood(tmp_path, capsys, text, needles):
+    code, err = render_toml(tmp_path, text, capsys)
+    assert_one_line_error(code, err, *needles)
+    assert len(err[0]) < 400 and "\x1b" not in err[0] and "\x07" not in err[0], err[0][:500]
+    assert not (tmp_path / "out.png").exists()
+
+
+def test_a_missing_texture_names_the_scene_file_and_key(tmp_path, capsys):
+    code, err = render_toml(tmp_path, '[terrain]\ntextures = {rock = "nope.png"}\n', capsys)
+    assert_one_line_error(code, err, "scene.toml: [terrain.textures] rock", "nope.png", "not found")
+
+
+@pytest.mark.parametrize("camera", [
+    dict(near=1e-5, far=1e5), dict(near=1.0, far=1e10), dict(near=1e5, far=1e15),
+    dict(fov_y_deg=5.73e-5), dict(fov_y_deg=179.999999), dict(near=1e-10, far=1.0),
+])
+@pytest.mark.parametrize("render", [dict(), dict(depth="gl", clip_method="oblique")])
+def test_cameras_at_the_documented_bounds_render_finite_frames(camera, render):
+    frame = softpond.render(size=(16, 16), **camera, **render)
+    for name, stage in frame.stages.items():
+        assert np.isfinite(stage).all(), name
 
 
 @pytest.mark.parametrize("text, key", [
@@ -276,3 +354,64 @@ def test_render_overrides_are_validated_like_scene_files(overrides):
     key = next(iter(overrides))
     with pytest.raises(ValueError, match=key):
         softpond.render(size=(16, 16), time=1e10 if key == "wave_velocity0" else 0.0, **overrides)
+
+
+def test_a_water_override_moves_the_drawn_water_too():
+    # render(height=10) used to move the clip plane, the mirror and the shading but not the
+    # water mesh (0.45 off in final); grid and spacing were accepted and ignored
+    from softpond.scene import Water, default_scene
+
+    for change in (dict(height=10.0), dict(grid=(64, 96)), dict(spacing=0.5), dict(height=3.0, spacing=2.0)):
+        by_override = softpond.render(size=(48, 48), **change)
+        from_file = softpond.render(default_scene(water=Water(**change)), size=(48, 48))
+        assert np.array_equal(by_override.final, from_file.final), change
+        assert not np.array_equal(by_override.final, softpond.render(size=(48, 48)).final), change
+
+
+@pytest.mark.parametrize("overrides, error, needle", [
+    (dict(grid=(-5, -5)), ValueError, "grid"),
+    (dict(grid=(4, 4.5)), ValueError, "grid"),
+    (dict(spacing=float("nan")), ValueError, "spacing"),
+    (dict(material=5), TypeError, "material"),
+    (dict(material=dict(shininess=3)), ValueError, "material"),
+    (dict(material=dict(spec_power=-1)), ValueError, "material"),
+    (dict(wave_map0=np.zeros((4, 4, 3))), TypeError, "wave_map0"),
+    (dict(bias_map="map.png"), TypeError, "bias_map"),
+    (dict(near=20000.0), ValueError, "near"),
+    (dict(far=1e15), ValueError, "far"),
+    (dict(up=(54.0, -21.0, 62.0)), ValueError, "up"),  # parallel to target - eye
+    (dict(fov_y=1e-300), ValueError, "fov_y"),
+    (dict(fov_y=0.5, fov_y_deg=30.0), ValueError, "fov_y_deg"),
+    (dict(supersample=np.float64(2.0)), ValueError, "supersample"),
+    (dict(skip=np.int64(1)), ValueError, "skip"),
+])
+def test_python_overrides_take_effect_or_are_refused_naming_the_key(overrides, error, needle):
+    with pytest.raises(error, match=needle):
+        softpond.render(size=(16, 16), **overrides)
+
+
+@pytest.mark.parametrize("t", [10**400, 10**5000, float("inf"), "1.0", None, True], ids=["1e400", "1e5000", "inf", "str", "None", "True"])
+def test_a_time_that_is_not_a_finite_number_is_refused(t):
+    with pytest.raises(ValueError, match="time must be a finite number"):
+        softpond.render(size=(8, 8), time=t)
+
+
+def test_numpy_scalars_are_numbers():
+    plain = softpond.render(size=(16, 16), refract_power=1.0, supersample=2, time=1.5, material=dict(spec_power=50.0))
+    numpy = softpond.render(size=(np.int64(16), np.int64(16)), refract_power=np.float32(1.0),
+                            supersample=np.int64(2), time=np.float64(1.5), material=dict(spec_power=np.int32(50)))
+    assert np.array_equal(plain.final, numpy.final)
+    assert np.array_equal(softpond.render(size=(16, 16), fov_y_deg=30.0).final,
+                          softpond.render(size=(16, 16), fov_y=float(np.pi / 6)).final)
+
+
+def test_every_settings_field_has_an_override_check():
+    # one check per field: a field added to the model without one fails here, not silently
+    import dataclasses
+
+    from softpond.scene import Camera, Light, RenderSettings, Water
+    from softpond.scene.config import OVERRIDES
+
+    for section, cls in (("camera", Camera), ("light", Light), ("water", Water), ("render", RenderSettings)):
+        fields = {f.name for f in dataclasses.fields(cls)}
+        assert fields <= set(OVERRIDES[section]), (section, fields - set(OVERRIDES[section]))

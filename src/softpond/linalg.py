@@ -86,13 +86,17 @@ def _adjugate(m) -> np.ndarray:
     return adj
 
 
+class SingularMatrix(ValueError):
+    """A matrix has no inverse in float64 (its determinant is 0 or not finite)."""
+
+
 def inverse(m) -> np.ndarray:
-    """Inverse by the adjugate (cofactors), deterministic; ValueError if singular."""
+    """Inverse by the adjugate (cofactors), deterministic; SingularMatrix if singular."""
     m = _as_mat(m)
     adj = _adjugate(m)
     d = ((m[0, 0] * adj[0, 0] + m[0, 1] * adj[1, 0]) + m[0, 2] * adj[2, 0]) + m[0, 3] * adj[3, 0]
     if not np.isfinite(d) or d == 0.0:
-        raise ValueError("matrix is singular and has no inverse")
+        raise SingularMatrix("matrix is singular and has no inverse")
     return adj / d
 
 

@@ -121,6 +121,17 @@ def plan_passes(scene: Scene, size: tuple[int, int], map_size: tuple[int, int]) 
     the near plane of an oblique projection instead, which needs the camera on the plane's
     negative side, i.e. above the water; below it, the user plane is used.
     """
+    try:
+        return _plan_passes(scene, size, map_size)
+    except linalg.SingularMatrix:
+        cam = scene.camera
+        raise ValueError(
+            f"[camera] near = {cam.near!r}: too close for this camera (eye {list(cam.eye)!r}, far {cam.far!r}): "
+            "the world -> clip matrix of the maps has no float64 inverse, so the water plane cannot "
+            "be carried into clip space; raise near (docs/stability.md, \"Cameras\")") from None
+
+
+def _plan_passes(scene: Scene, size: tuple[int, int], map_size: tuple[int, int]) -> dict[str, PassPlan]:
     rs = scene.render
     view, proj = camera_matrices(scene, size)
     _, map_proj = camera_matrices(scene, map_size)

@@ -23,7 +23,8 @@ import numpy as np
 from .passes import CLEAR_COLOR, PassResult, fragment_blocks, fragments, plan_passes, rasterize_pass, shade_pass
 from .image import to_unorm8
 from .raster import DERIVATIVES, interpolate, scatter_rows
-from .scene.config import check_buffer_budget, check_override
+from .scene.config import camera_problem, check_buffer_budget, check_override, show_value
+from .scene.mesh import water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
 from .texture import Texture, projective_uv
@@ -58,15 +59,26 @@ class Frame:
 
 
 _SECTIONS = ("render", "water", "camera", "light")
+# Water fields the water mesh is built from (scene.mesh.water_mesh): an override of one of them
+# rebuilds the mesh, so the plane that is clipped, mirrored and shaded is the plane that is drawn.
+_WATER_MESH_FIELDS = ("height", "grid", "spacing")
 
 
 def apply_overrides(scene: Scene, **overrides) -> Scene:
     """A copy of ``scene`` with fields of its render/water/camera/light settings replaced.
 
-    ``render(size=(256, 256), ripple_scale=(0, 0))``: each key must name exactly one field.
+    ``render(size=(256, 256), ripple_scale=(0, 0))``: each key must name exactly one field, and
+    each value is checked as the scene file's (``scene.config.OVERRIDES``; NumPy scalars are
+    numbers): every override takes full effect or is refused with a ValueError/TypeError that
+    names it. ``fov_y_deg`` is accepted beside ``fov_y`` (radians), as in scene files.
     """
     if not overrides:
         return scene
+    if "fov_y_deg" in overrides:
+        if "fov_y" in overrides:
+            raise ValueError("render overrides fov_y and fov_y_deg: give one of them")
+        deg = check_override("camera", "fov_y_deg", overrides.pop("fov_y_deg"))
+        overrides["fov_y"] = deg * (math.pi / 180.0)
     parts = {name: getattr(scene, name) for name in _SECTIONS}
     changes: dict[str, dict] = {name: {} for name in _SECTIONS}
     for key, value in overrides.items():
@@ -76,9 +88,15 @@ def apply_overrides(scene: Scene, **overrides) -> Scene:
         if len(owners) > 1:
             raise ValueError(f"ambiguous render override {key!r} (in {', '.join(owners)})")
         changes[owners[0]][key] = check_override(owners[0], key, value)
-    return dataclasses.replace(
-        scene, **{n: dataclasses.replace(parts[n], **changes[n]) for n in _SECTIONS if changes[n]}
-    )
+    new = {n: dataclasses.replace(parts[n], **changes[n]) for n in _SECTIONS if changes[n]}
+    if changes["camera"]:
+        problem = camera_problem(new["camera"], changes["camera"])
+        if problem:
+            raise ValueError(f"render override {problem[0]} ([camera]): {problem[1]}")
+    meshes = scene.meshes
+    if any(k in changes["water"] for k in _WATER_MESH_FIELDS):
+        meshes = [water_mesh(new["water"]) if m.material == "water" else m for m in scene.meshes]
+    return dataclasses.replace(scene, meshes=meshes, **new)
 
 
 def _map_scissor(proj_uv: np.ndarray, ripple, map_size) -> tuple[int, int, int, int]:
@@ -103,6 +121,19 @@ def _check_size(name: str, value) -> tuple[int, int]:
     if not ok:
         raise ValueError(f"{name} must be (width, height) with integers in 1..8192, got {value!r}")
     return int(value[0]), int(value[1])
+
+
+def check_time(time) -> float:
+    """``time`` as a float of seconds; ValueError naming it unless a finite real number (NumPy
+    scalars too; an integer too large for a float, such as 10**400, is refused, not overflowed)."""
+    ok = isinstance(time, (int, float, np.integer, np.floating)) and not isinstance(time, (bool, np.bool_))
+    try:
+        t = float(time) if ok else math.nan
+    except OverflowError:
+        t = math.nan
+    if not math.isfinite(t):
+        raise ValueError(f"time must be a finite number of seconds, got {show_value(time)}")
+    return t
 
 
 def box_downsample(img: np.ndarray, k: int) -> np.ndarray:
@@ -133,8 +164,7 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
 
         scene = default_scene()
     scene = apply_overrides(scene, **overrides)
-    if isinstance(time, bool) or not isinstance(time, (int, float)) or not math.isfinite(time):
-        raise ValueError(f"time must be a finite number of seconds, got {time!r}")
+    time = check_time(time)
     rs = scene.render
     if rs.supersample not in (1, 2, 3, 4):
         raise ValueError(f"supersample must be 1, 2, 3 or 4, got {rs.supersample!r}")
