@@ -317,8 +317,8 @@ def test_an_interrupted_update_leaves_the_old_goldens_intact(small_goldens, monk
     _nudged(monkeypatch, "water", "refract_power")  # so that every file would change
     if phase == "writing":  # the first staged file is written, then the writer dies
         monkeypatch.setattr(golden, "_write", _interrupt_after(1, golden._write))
-    else:  # every file staged; the first is renamed into place, then the commit dies
-        monkeypatch.setattr(golden, "_replace", _interrupt_after(1, golden._replace))
+    else:  # every file staged; the commit (the switch of the folders) dies
+        monkeypatch.setattr(golden, "_commit", _interrupt_after(0, golden._commit))
     with pytest.raises(KeyboardInterrupt):
         golden.update(SMALL_CASES, golden_dir=small_goldens, out=io.StringIO())
     assert _snapshot(small_goldens) == before  # same files, same bytes, no temporaries

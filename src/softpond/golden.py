@@ -20,10 +20,11 @@ What "by how much" can say is limited by what is stored (docs/reproducibility.md
   change of min, max, mean and of the non-zero count.
 
 ``softpond golden update [CASE...]`` re-renders on purpose and prints what changed. It is
-atomic as a whole: every new file is first written into a staging folder inside the golden
-folder; only when all are written are they renamed into place, the manifest last, and an error
-or interrupt during the renames puts the old files back. Cases whose bits did not change keep
-their files untouched (no churn from a different zlib).
+atomic as a whole (docs/reproducibility.md, "Outputs"): the new golden folder is built beside
+the old one (new files written, the others hard-linked), fsynced, and switched with it in one
+step (``outputs.AtomicSet``), so a kill at any instant leaves the old goldens or the new ones,
+and the next run removes the leftovers. Cases whose bits did not change keep their files
+untouched (same inode and bytes; no churn from a different zlib).
 
 Nothing here is on a path whose bits reach a golden: hashing, summaries and reports may use any
 numpy function.
@@ -36,9 +37,7 @@ import io
 import json
 import math
 import os
-import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,7 +47,7 @@ import numpy as np
 MANIFEST = "manifest.json"
 FORMAT = "softpond-golden/1"
 THUMB = 16  # thumbnail blocks per axis
-STAGING_PREFIX = ".golden-update-"
+STAGING_PREFIX = ".golden-update-"  # staging folders of softpond before the atomic switch
 DEFAULT_GOLDEN_DIR = "golden"
 DEFAULT_DIFF_DIR = "out/golden-diff"
 HASH_DEFINITION = (
@@ -469,8 +468,11 @@ def _report_case(rendered: Rendered, entry: dict, result: dict, golden_dir: Path
 def check(names=(), golden_dir=DEFAULT_GOLDEN_DIR, diff_dir=DEFAULT_DIFF_DIR, out=None, cases=CASES) -> int:
     """Render the cases and compare them with the goldens: 0 if every hash matches, else 1."""
     out = sys.stdout if out is None else out
+    from .outputs import remove_debris
+
     golden_dir = Path(golden_dir)
     selected = select(names, cases)
+    remove_debris(Path(os.path.realpath(golden_dir)))  # what a killed update left beside it
     manifest = load_manifest(golden_dir)
     failed = []
     t_all = time.perf_counter()
@@ -512,16 +514,14 @@ def check(names=(), golden_dir=DEFAULT_GOLDEN_DIR, diff_dir=DEFAULT_DIFF_DIR, ou
 
 # -- update -------------------------------------------------------------------------------------
 
-def _write(path: Path, data: bytes) -> None:
-    """Write one staged file (atomically; tests replace this to simulate an interruption)."""
-    from .image import atomic_write_bytes
-
-    atomic_write_bytes(path, data)
+def _write(staged, name: str, data: bytes) -> None:
+    """Write one file of the new golden folder (tests replace this to interrupt the writing)."""
+    staged.write(name, data)
 
 
-def _replace(src: Path, dst: Path) -> None:
-    """Move one staged file into place (tests replace this to interrupt the commit)."""
-    os.replace(src, dst)
+def _commit(staged) -> None:
+    """Switch the new golden folder in, in one step (tests replace this to interrupt it)."""
+    staged.commit()
 
 
 def _npz_bytes(thumbs: dict) -> bytes:
@@ -579,27 +579,8 @@ def _describe_change(old: dict | None, new: dict, golden_dir: Path) -> str | Non
     return "; ".join(parts)
 
 
-def _commit(staged: list[tuple[Path, Path]], backup_dir: Path) -> None:
-    """Rename staged files over their targets in order; on any error put the old ones back."""
-    done: list[tuple[Path, Path | None]] = []
-    try:
-        for k, (src, dst) in enumerate(staged):
-            bak = None
-            if dst.exists():
-                bak = backup_dir / f"{k}.bak"
-                try:
-                    os.link(dst, bak)
-                except OSError:
-                    shutil.copy2(dst, bak)
-            _replace(src, dst)
-            done.append((dst, bak))
-    except BaseException:
-        for dst, bak in reversed(done):
-            if bak is not None:
-                os.replace(bak, dst)
-            else:
-                dst.unlink(missing_ok=True)
-        raise
+def _is_golden_folder(folder: Path) -> bool:
+    return (folder / MANIFEST).is_file()
 
 
 def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES) -> int:
@@ -609,13 +590,14 @@ def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES) -> in
 
     import numba
 
+    from .outputs import AtomicSet, set_target
+
     out = sys.stdout if out is None else out
-    golden_dir = Path(golden_dir)
+    shown = golden_dir
     selected = select(names, cases)
+    # validated before any rendering; removes what a killed update left beside it
+    golden_dir = set_target(golden_dir, "--golden-dir", recognise=_is_golden_folder, what="golden")
     old = load_manifest(golden_dir, required=False)
-    golden_dir.mkdir(parents=True, exist_ok=True)
-    for stale in golden_dir.glob(STAGING_PREFIX + "*"):  # left by a killed update
-        shutil.rmtree(stale, ignore_errors=True)
     known = {c.name for c in cases}
     new_cases: dict[str, dict] = {}
     # full update: the manifest holds exactly the defined cases; partial: the others stay
@@ -641,34 +623,32 @@ def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES) -> in
         "cases": new_cases,
     }
     removed = [n for n in old["cases"] if n not in new_cases]
-    staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=golden_dir))
-    try:
-        staged: list[tuple[Path, Path]] = []
-        for n, r in renders.items():
-            if _describe_change(old["cases"].get(n), r.entry, golden_dir) is None:
-                continue  # same bits: keep the stored files byte for byte
-            for fname, data in ((r.entry["png"], png_bytes(r.rgb8)), (r.entry["thumbnails"], _npz_bytes(r.thumbs))):
-                _write(staging / fname, data)
-                staged.append((staging / fname, golden_dir / fname))
-        manifest_data = _manifest_bytes(manifest)
-        old_path = golden_dir / MANIFEST
-        if not old_path.exists() or old_path.read_bytes() != manifest_data:
-            _write(staging / MANIFEST, manifest_data)
-            staged.append((staging / MANIFEST, old_path))  # last: the commit point
-        backups = staging / "backup"
-        backups.mkdir()
-        _commit(staged, backups)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     referenced = {e[k] for e in new_cases.values() for k in ("png", "thumbnails")}
+    gone = {old["cases"][n].get(k) for n in removed for k in ("png", "thumbnails")} - referenced - {None}
+    # The new folder is built whole beside the old one and switched with it in one step
+    # (outputs.AtomicSet): a kill at any instant leaves the old goldens or the new ones.
+    new_files: dict[str, bytes] = {}
+    for n, r in renders.items():
+        if _describe_change(old["cases"].get(n), r.entry, golden_dir) is None:
+            continue  # same bits: keep the stored files byte for byte
+        new_files[r.entry["png"]] = png_bytes(r.rgb8)
+        new_files[r.entry["thumbnails"]] = _npz_bytes(r.thumbs)
+    manifest_data = _manifest_bytes(manifest)
+    old_path = golden_dir / MANIFEST
+    if not old_path.exists() or old_path.read_bytes() != manifest_data:
+        new_files[MANIFEST] = manifest_data
+    stale_staging = [p.name for p in golden_dir.glob(STAGING_PREFIX + "*")] if golden_dir.is_dir() else []
+    if new_files or gone or stale_staging:
+        with AtomicSet(golden_dir) as staged:
+            for fname, data in new_files.items():
+                _write(staged, fname, data)
+            if golden_dir.is_dir():  # everything else the folder holds comes along unchanged
+                staged.keep_tree(golden_dir, skip=set(new_files) | gone | set(stale_staging))
+            _commit(staged)
     for n in removed:
-        for k in ("png", "thumbnails"):
-            f = old["cases"][n].get(k)
-            if f and f not in referenced:
-                (golden_dir / f).unlink(missing_ok=True)
         print(f"golden: {n}: removed (no longer defined)", file=out)
     n_changed = sum(not c.endswith(": unchanged") for c in changes)
-    print(f"golden: updated {golden_dir}: {n_changed} of {len(selected)} cases changed"
+    print(f"golden: updated {shown}: {n_changed} of {len(selected)} cases changed"
           + (f", {len(removed)} removed" if removed else ""), file=out)
     return 0
 

@@ -335,6 +335,7 @@ class AtomicSet:
         self.target = Path(target)
         self.mode = mode
         self.tmp: Path | None = None
+        self.done = False
         self._dirs: set[Path] = set()
 
     def __enter__(self) -> "AtomicSet":
@@ -364,6 +365,11 @@ class AtomicSet:
                 d = d.parent
         return dest
 
+    def _mkdir(self, rel) -> None:
+        d = self._dest(rel)
+        d.mkdir(exist_ok=True)
+        self._dirs.add(d)
+
     def write(self, rel, data: bytes) -> None:
         """Write one file of the new set (fsynced)."""
         dest = self._dest(rel)
@@ -373,6 +379,28 @@ class AtomicSet:
             _write_fd(fd, data)
         finally:
             os.close(fd)
+
+    def keep_tree(self, src, skip=()) -> None:
+        """Carry everything of the folder ``src`` over (``keep``), except the top-level names in
+        ``skip`` and temporaries."""
+        src = Path(src)
+        for root, dirs, files in os.walk(src):
+            rel_root = Path(root).relative_to(src)
+            if rel_root == Path("."):
+                dirs[:] = [d for d in dirs if d not in skip and not is_temporary(d)]
+                files = [f for f in files if f not in skip and not is_temporary(f)]
+            for f in files:
+                p = Path(root) / f
+                if p.is_symlink():
+                    dest = self._dest(rel_root / f)
+                    os.symlink(os.readlink(p), dest)
+                else:
+                    self.keep(rel_root / f, p)
+            for d in dirs:
+                if (Path(root) / d).is_symlink():
+                    os.symlink(os.readlink(Path(root) / d), self._dest(rel_root / d))
+                else:
+                    self._mkdir(rel_root / d)  # the folder itself, even when empty
 
     def keep(self, rel, src) -> None:
         """Carry a file of the old set over unchanged: a hard link (same bytes, same mtime), a copy
@@ -389,7 +417,11 @@ class AtomicSet:
             finally:
                 os.close(fd)
 
-    def _commit(self) -> None:
+    def commit(self) -> None:
+        """Switch the new set in (once; the end of the ``with`` block does it otherwise)."""
+        if self.done:
+            return
+        self.done = True
         for d in sorted(self._dirs, key=lambda p: len(p.parts), reverse=True):
             _fsync_dir(d)
         parent = self.target.parent
@@ -410,6 +442,6 @@ class AtomicSet:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
-            self._commit()
-            return
-        shutil.rmtree(self.tmp, ignore_errors=True)
+            self.commit()
+        elif not self.done:
+            shutil.rmtree(self.tmp, ignore_errors=True)
