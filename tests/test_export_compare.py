@@ -214,23 +214,26 @@ def test_a_kit_agrees_with_itself_exactly(kit, tmp_path, capsys):
     assert cli_main(["compare", str(out), str(test), "--profile", "exact", "--no-flip"]) == 0
     text = capsys.readouterr().out
     assert "result: PASS" in text and "profile exact" in text
-    assert cli_main(["compare", str(out), str(out), "--no-flip"]) == 0  # a kit is a valid TEST too
+    shutil.copytree(out, tmp_path / "kit_copy")
+    assert cli_main(["compare", str(out), str(tmp_path / "kit_copy"), "--no-flip"]) == 0  # a kit is a valid TEST too
+    assert cli_main(["compare", str(out), str(out), "--no-flip"]) == 2  # but not the REFERENCE itself
 
 
 def test_json_report(kit, tmp_path, capsys):
-    out, *_ = kit
-    test = _copy_stages(out, tmp_path / "same", ["final", "refraction_map", "wave_normal"])
+    out, m, *_ = kit
+    test = _copy_stages(out, tmp_path / "same", [n for n in m["stages"] if n != "specular"])
     capsys.readouterr()
     assert cli_main(["compare", str(out), str(test), "--json", "--no-flip"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["passed"] and set(report["stages"]) == {"final", "refraction_map", "wave_normal"}
+    assert report["passed"] and set(report["stages"]) == set(m["stages"]) - {"specular"}
     assert report["stages"]["final"]["max_abs"] == 0 and report["stages"]["final"]["psnr"] == "inf"
     assert report["stages"]["final"]["gated"] and not report["stages"]["wave_normal"]["gated"]
-    assert "scene" in report["missing"] and report["profile"]["name"] == "gpu-8bit"
+    assert report["missing"] == ["specular"] and report["profile"]["name"] == "gpu-8bit"  # reports only: not a failure
 
 
 def _perturbed(kit_dir, dest, stage, fn):
-    test = _copy_stages(kit_dir, dest, [stage])
+    """Every stage of the kit, one of them changed by ``fn``."""
+    test = _copy_stages(kit_dir, dest)
     a = np.load(test / "stages" / f"{stage}.npy")
     write_npy(test / "stages" / f"{stage}.npy", fn(a.copy()).astype(np.float32))
     return test
@@ -283,19 +286,23 @@ def test_intermediate_stages_report_but_do_not_decide(kit, tmp_path):
     test = _copy_stages(out, tmp_path / "t", ["final", "wave_normal"])
     wn = np.load(test / "stages/wave_normal.npy")
     write_npy(test / "stages/wave_normal.npy", wn * 0.9)
-    rep = compare.run(out, test, flip=False)
+    only = ["final", "wave_normal"]
+    rep = compare.run(out, test, flip=False, stages=only)
     assert rep["passed"] and not rep["stages"]["wave_normal"]["passed"]
-    assert not compare.run(out, test, flip=False, gate_all=True)["passed"]
-    assert not compare.run(out, test, "exact", flip=False)["passed"]
+    assert not compare.run(out, test, flip=False, gate_all=True, stages=only)["passed"]
+    assert not compare.run(out, test, "exact", flip=False, stages=only)["passed"]
 
 
 def test_png_stages_compare_as_8_bit(kit, tmp_path):
     out, *_ = kit
-    test = _copy_stages(out, tmp_path / "png", ["final", "refraction_map", "wave_normal"], ext=".png")
-    rep = compare.run(out, test, "exact", flip=False)
+    only = ["final", "refraction_map", "wave_normal"]
+    test = _copy_stages(out, tmp_path / "png", only, ext=".png")
+    rep = compare.run(out, test, "exact", flip=False, stages=only[:2])
     assert rep["passed"] and rep["stages"]["final"]["quantized"]
-    assert rep["stages"]["wave_normal"]["note"]  # a preview is not the value: not compared
-    assert compare.run(out, test, flip=False)["passed"]
+    rep = compare.run(out, test, flip=False, stages=only)
+    assert rep["passed"] and rep["stages"]["wave_normal"]["note"]  # a preview is not the value: not compared
+    rep = compare.run(out, test, "exact", flip=False, stages=only)  # where every stage decides, it cannot pass
+    assert not rep["passed"] and not rep["stages"]["wave_normal"]["passed"]
 
 
 def test_images_and_heatmap(kit, tmp_path):
@@ -333,11 +340,11 @@ def test_bad_input_exits_2(kit, tmp_path, capsys):
     assert e.value.code == 2
 
 
-def test_shape_mismatch_fails(kit, tmp_path):
+def test_shape_mismatch_is_bad_input(kit, tmp_path):
     out, *_ = kit
     test = _perturbed(out, tmp_path / "s", "final", lambda a: a[:-1])
-    r = compare.run(out, test, flip=False)
-    assert not r["passed"] and "shape" in r["stages"]["final"]["reasons"][0]
+    with pytest.raises(compare.CompareError, match=r"final\.npy: shape \[71, 96, 3\] differs from the reference's \[72, 96, 3\]"):
+        compare.run(out, test, flip=False)
 
 
 def test_flip_metrics(kit, tmp_path):

@@ -103,6 +103,7 @@ class StageResult:
     domain_pixels: int = 0
     masked_pixels: int = 0
     counted_pixels: int = 0
+    nonfinite_pixels: int = 0  # of TEST, over the whole stage (any channel NaN or +-inf): a failure
     max_abs: float = 0.0
     rmse: float = 0.0
     psnr: float = math.inf
@@ -121,34 +122,106 @@ class StageResult:
 # --------------------------------------------------------------------------- loading
 
 
+class CompareError(ValueError):
+    """An input that cannot be compared: one line naming the file (or option) and the reason;
+    ``cli.main`` prints it and exits 2 (docs/porting.md, "Exit codes")."""
+
+
+def _npy_reason(path: Path, e: Exception) -> str:
+    """Why a .npy did not load, in words: a short file is 'truncated' with what its header says."""
+    text = str(e).splitlines()[0] if str(e) else type(e).__name__
+    try:
+        with open(path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _, dtype = read(f)
+            have = path.stat().st_size - f.tell()
+        need = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if dtype.hasobject:
+            return f"{list(shape)} {dtype}: pickled Python objects, not loaded (allow_pickle stays off)"
+        if have < need:
+            return f"truncated: the header says {list(shape)} {dtype} ({need} bytes of data), the file holds {have}"
+    except Exception:  # noqa: BLE001 - best effort: the header itself is broken; numpy's text says how
+        pass
+    if isinstance(e, EOFError) or "EOF" in text or "mmap length" in text or "not fully written" in text:
+        return f"truncated ({text})"
+    if "pickle" in text or "Python objects" in text:
+        return f"pickled objects, not loaded (allow_pickle stays off): {text}"
+    return f"unreadable .npy ({text})"
+
+
+def _load_npy(path) -> np.ndarray:
+    """A .npy through a read-only map first (a header that promises more than the file holds is
+    caught before anything is allocated), then copied; CompareError naming the file otherwise."""
+    path = Path(path)
+    if path.is_dir():
+        raise CompareError(f"{path}: is a directory, expected a .npy file")
+    try:
+        mm = np.load(path, mmap_mode="r", allow_pickle=False)
+        return np.array(mm)
+    except FileNotFoundError:
+        raise CompareError(f"{path}: missing") from None
+    except (OSError, ValueError, EOFError) as e:
+        raise CompareError(f"{path}: {_npy_reason(path, e)}") from None
+
+
+def _image_shape_ok(a: np.ndarray) -> bool:
+    return a.ndim in (2, 3) and a.shape[0] >= 1 and a.shape[1] >= 1 and (a.ndim == 2 or 1 <= a.shape[2] <= 4)
+
+
 def _read_image(path: Path):
-    """(array, from_png): .npy as float32 (uint8 as UNORM), .png as uint8 (H, W) or (H, W, 3)."""
+    """(array, eight_bit): a .npy as float32, or uint8 when it holds 8-bit values (uint8, or
+    another integer type within 0..255); a .png as uint8 (H, W) or (H, W, 3).
+
+    CompareError (exit 2) naming the file for what cannot be compared: unreadable or truncated
+    files, pickled objects, a shape that is not (H, W) or (H, W, C) with C in 1..4 and H, W >= 1,
+    a dtype that is not a real number (bool, complex, structured, strings), integers outside
+    0..255. Non-finite values load as they are: in a port's output they are a failure, decided
+    by ``compare_arrays``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise CompareError(f"{path}: is a directory, expected a .npy or .png file")
     if path.suffix == ".npy":
-        try:
-            a = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise ValueError(f"{path}: unreadable .npy ({e})") from None
+        a = _load_npy(path)
+        if not _image_shape_ok(a):
+            raise CompareError(f"{path}: shape {list(a.shape)} is not an image: expected (H, W) or (H, W, C), C in 1..4")
+        if a.dtype.kind == "b" or a.dtype.kind not in "fiu":
+            raise CompareError(f"{path}: dtype {a.dtype} is not an image's: write float32 (or uint8 for 8-bit values)")
         if a.dtype == np.uint8:
             return a, True
-        if a.dtype.kind not in "fiu":
-            raise ValueError(f"{path}: expected a numeric array, got dtype {a.dtype}")
+        if a.dtype.kind in "iu":
+            lo, hi = int(a.min()), int(a.max())
+            if lo < 0 or hi > 255:
+                raise CompareError(f"{path}: {a.dtype} values {lo}..{hi} outside 0..255: integers are 8-bit values "
+                                   "(write float32 for other values)")
+            return a.astype(np.uint8), True
         return a.astype(np.float32), False
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     try:
         with Image.open(path) as im:
             im = im.convert("L") if im.mode in ("L", "I;16", "I", "1") else im.convert("RGB")
-            return np.asarray(im), True
-    except (OSError, UnidentifiedImageError) as e:
-        raise ValueError(f"{path}: unreadable image ({e})") from None
+            a = np.asarray(im)
+    except FileNotFoundError:
+        raise CompareError(f"{path}: missing") from None
+    except Exception as e:  # noqa: BLE001 - PIL raises OSError, SyntaxError, ValueError, struct.error ...
+        raise CompareError(f"{path}: unreadable image ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+    if not _image_shape_ok(a):
+        raise CompareError(f"{path}: image of shape {list(a.shape)} is empty")
+    return a, True
 
 
 def _stage_file(folder: Path, name: str) -> Path | None:
+    """TEST's file of a stage: ``stages/<name>.npy`` or ``.png``, then ``<name>.*`` at the top
+    (a .npy first). Something of that name that is not a file is an error, not an absence."""
     for base in (folder / "stages", folder):
         for ext in (".npy", ".png"):
             p = base / f"{name}{ext}"
             if p.is_file():
                 return p
+            if p.exists():
+                raise CompareError(f"{p}: is {'a directory' if p.is_dir() else 'not a regular file'}, expected a file")
     return None
 
 
@@ -202,7 +275,7 @@ def edge_mask(tri_id: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 def _pass_triangles(kit: Path, manifest: dict, pass_entry: dict) -> np.ndarray:
     parts, base = [], 0
     for m in pass_entry["meshes"]:
-        idx = np.load(kit / manifest["meshes"][m["name"]]["arrays"]["indices"]["npy"]).astype(np.int64)
+        idx = _load_npy(kit / manifest["meshes"][m["name"]]["arrays"]["indices"]["npy"]).astype(np.int64)
         parts.append(idx + base)
         base += manifest["meshes"][m["name"]]["vertices"]
     return np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)
@@ -215,7 +288,11 @@ def kit_masks(kit, manifest: dict | None = None) -> dict[str, np.ndarray]:
     by_pass = {}
     for p in manifest["passes"]:
         if p.get("tri_id"):
-            by_pass[p["name"]] = edge_mask(np.load(kit / p["tri_id"]), _pass_triangles(kit, manifest, p))
+            tri_id, triangles = _load_npy(kit / p["tri_id"]), _pass_triangles(kit, manifest, p)
+            if tri_id.ndim != 2 or tri_id.dtype.kind not in "iu" or tri_id.size and not (
+                    -1 <= tri_id.min() and tri_id.max() < len(triangles)):
+                raise CompareError(f"{kit / p['tri_id']}: expected (H, W) integer triangle ids in -1..{len(triangles) - 1}")
+            by_pass[p["name"]] = edge_mask(tri_id, triangles)
     masks = {}
     for name, info in manifest["stages"].items():
         src = info.get("source_pass", STAGE_INFO.get(name, ("", "main", ""))[1])
@@ -227,8 +304,8 @@ def kit_masks(kit, manifest: dict | None = None) -> dict[str, np.ndarray]:
     stages = manifest["stages"]
     maps = [by_pass[n] for n in ("refraction", "reflection") if n in by_pass]
     if main is not None and maps and "projected_uv" in stages and "perturbation" in stages:
-        look = np.load(kit / stages["projected_uv"]["npy"]) + np.load(kit / stages["perturbation"]["npy"])
-        water = np.load(kit / stages["water_mask"]["npy"]) > 0 if "water_mask" in stages else np.ones(main.shape, bool)
+        look = _load_npy(kit / stages["projected_uv"]["npy"]) + _load_npy(kit / stages["perturbation"]["npy"])
+        water = _load_npy(kit / stages["water_mask"]["npy"]) > 0 if "water_mask" in stages else np.ones(main.shape, bool)
         mw, mh = manifest["map_size"]
         reach = {"nearest": (0, 0), "bilinear": (0, 1), "trilinear": (-1, 2)}[manifest["water"].get("map_filter", "bilinear")]
         sampled = np.zeros(main.shape, bool)
@@ -271,17 +348,29 @@ def _flip(ref01: np.ndarray, test01: np.ndarray):
 
 def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=False, test_png=False,
                    domain=None, mask=None, flip=True):
-    """Compare one stage -> (StageResult, per-pixel max channel difference in 1/255 or None)."""
+    """Compare one stage -> (StageResult, per-pixel max channel difference in 1/255 or None).
+
+    Any non-finite value of TEST fails the stage, whatever its kind, profile or region
+    (docs/porting.md, "Exit codes"): it decides even where the profile only reports the kind,
+    and its pixels count as beyond every tolerance. Shapes that cannot agree: CompareError.
+    """
     kind = kind or STAGE_INFO.get(name, ("color",))[0]
     res = StageResult(name=name, kind=kind, shape=list(np.shape(ref)), gated=kind in profile.gate)
     pair = _harmonize(ref, test, test_png)
     if pair is None:
-        res.passed = False
-        res.reasons.append(f"shape {list(np.shape(test))} differs from the reference's {list(np.shape(ref))}")
-        return res, None
+        raise CompareError(f"{name}: shape {list(np.shape(test))} differs from the reference's {list(np.shape(ref))}")
     r, t = pair
+    bad_px = np.zeros(r.shape[:2], bool) if test_png else ~np.isfinite(t).all(axis=2)
+    res.nonfinite_pixels = int(bad_px.sum())
+    if res.nonfinite_pixels:
+        res.gated = True
+        res.passed = False
+        res.reasons.append(f"{res.nonfinite_pixels} pixels non-finite (NaN or inf)")
     if kind != "color" and (ref_png or test_png):
         res.note = "not compared: a PNG preview of a non-colour stage is not its value (write .npy)"
+        if res.gated:
+            res.passed = False
+            res.reasons.append("a PNG preview cannot decide: write .npy")
         return res, None
     quant = kind == "color" and (profile.quantize or ref_png or test_png)
     if quant:
@@ -301,9 +390,9 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
     res.counted_pixels = int(counted.sum())
 
     with np.errstate(invalid="ignore"):
-        d = np.abs(rf - tf)
-    d = np.where(np.isnan(rf) & np.isnan(tf), 0.0, d)
-    d = np.where(np.isnan(d), np.inf, d)
+        diff = rf - tf
+    diff[bad_px] = np.inf  # quantization took NaN to 0 and -inf to 0: they stay beyond everything
+    d = np.abs(diff)
     dmax = d.max(axis=2)
     lsb = dmax * 255.0
     if profile.exact:
@@ -314,7 +403,7 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
                     == t.view(np.uint8 if t.dtype.itemsize == 1 else f"u{t.dtype.itemsize}"))
         else:
             same = rf == tf
-        bad = ~same.all(axis=2) & dom
+        bad = (~same.all(axis=2) | bad_px) & dom
         res.share_beyond = float(bad.sum() / max(res.counted_pixels, 1))
         if bad.any():
             res.passed = False
@@ -322,15 +411,16 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
     if res.counted_pixels:
         dc = dmax[counted]
         res.max_abs = float(dc.max())
-        sq = (rf - tf)[counted]
-        mse = float(np.mean(np.where(np.isfinite(sq), sq * sq, np.inf)))
+        sq = diff[counted]
+        mse = float(np.mean(sq * sq))
         res.rmse = math.sqrt(mse)
-        res.psnr = math.inf if mse == 0 else 10.0 * math.log10(1.0 / mse)
+        # zero error: inf ("identical"); a non-finite error: -inf, never log10(0)
+        res.psnr = math.inf if mse == 0 else (10.0 * math.log10(1.0 / mse) if math.isfinite(mse) else -math.inf)
         eps = 1e-6
         res.share_within_2 = float(np.mean(lsb[counted] <= 2.0 + eps))
         if not profile.exact:
             res.share_beyond = float(np.mean(lsb[counted] > profile.tolerance + eps))
-    if flip and kind == "color" and r.shape[2] == 3 and res.counted_pixels:
+    if flip and kind == "color" and r.shape[2] == 3 and res.counted_pixels and not res.nonfinite_pixels:
         # uncounted pixels (outside the domain, masked) take the reference's value, so that
         # FLIP's spatial filters do not spread their differences onto counted neighbours
         fm = _flip(np.clip(rf, 0, 1), np.clip(np.where(counted[..., None], tf, rf), 0, 1))
@@ -383,7 +473,7 @@ def heatmap_rgb(heat: np.ndarray, tolerance: int) -> np.ndarray:
 def _domains(ref_dir: Path, test_dir: Path, manifest: dict) -> dict[str, np.ndarray]:
     water = None
     if "water_mask" in manifest["stages"]:
-        water = np.load(ref_dir / manifest["stages"]["water_mask"]["npy"]) > 0
+        water = _load_npy(ref_dir / manifest["stages"]["water_mask"]["npy"]) > 0
         p = _stage_file(test_dir, "water_mask")
         if p is not None:
             t, png = _read_image(p)
@@ -395,40 +485,111 @@ def _domains(ref_dir: Path, test_dir: Path, manifest: dict) -> dict[str, np.ndar
     return {**{n: water for n in WATER_STAGES}, "scene": ~water}
 
 
+def _kit_manifest(ref_dir: Path) -> dict:
+    """The kit's manifest, with the part every comparison reads checked (CompareError otherwise)."""
+    path = ref_dir / "manifest.json"
+    try:
+        manifest = load_manifest(ref_dir)
+    except AttributeError:  # JSON, but not an object
+        raise CompareError(f"{path}: not a softpond port kit (not a JSON object)") from None
+    st = manifest.get("stages")
+    if not (isinstance(st, dict) and st and all(isinstance(v, dict) and isinstance(v.get("npy"), str) for v in st.values())):
+        raise CompareError(f"{path}: malformed: 'stages' must name every stage's 'npy' file")
+    return manifest
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.samefile(b)
+    except OSError:
+        return False
+
+
+def _check_reference(path: Path, ref: np.ndarray, eight_bit: bool) -> None:
+    if not eight_bit:
+        bad = int((~np.isfinite(_as_hwc(ref)).all(axis=2)).sum())
+        if bad:
+            raise CompareError(f"{path}: the reference has {bad} non-finite pixels: a reference must be finite")
+
+
+def _shape_error(test_path, test, ref_path, ref) -> CompareError:
+    return CompareError(f"{test_path}: shape {list(test.shape)} differs from the reference's {list(ref.shape)} ({ref_path})")
+
+
 def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_dir=None, flip=True, edge=True):
+    """A kit against a port's output, stage by stage -> (results by stage, stages not in TEST).
+
+    Every input is read and checked before anything is compared (CompareError: exit 2). A
+    deciding stage missing from TEST is a failing result; a stage that only reports is listed
+    in ``missing``.
+    """
     ref_dir, test_dir = Path(ref_dir), Path(test_dir)
-    manifest = load_manifest(ref_dir)
-    names = list(manifest["stages"]) if stages is None else list(stages)
+    manifest = _kit_manifest(ref_dir)
+    kinds = {n: v.get("kind") or STAGE_INFO.get(n, ("data",))[0] for n, v in manifest["stages"].items()}
+    names = list(manifest["stages"]) if stages is None else list(dict.fromkeys(stages))
     unknown = [n for n in names if n not in manifest["stages"]]
     if unknown:
-        raise ValueError(f"--stages: {', '.join(unknown)} not in the reference kit (has {', '.join(manifest['stages'])})")
-    masks = kit_masks(ref_dir, manifest) if (profile.edge_mask and edge) else {}
-    domains = _domains(ref_dir, test_dir, manifest)
-    results, missing = {}, []
+        raise CompareError(f"--stages: {', '.join(unknown)} not in the reference kit (has {', '.join(manifest['stages'])})")
+    if not any(kinds[n] in profile.gate for n in names):
+        raise CompareError(f"--stages: none of {', '.join(names)} decides under profile {profile.name} "
+                           f"(kinds {', '.join(profile.gate)}): add one, or pass --gate-all")
+    refs, tests, missing = {}, {}, []
     for name in names:
+        rp = ref_dir / manifest["stages"][name]["npy"]
+        refs[name] = (rp, *_read_image(rp))
+        _check_reference(*refs[name])
         tp = _stage_file(test_dir, name)
         if tp is None:
             missing.append(name)
             continue
-        ref = np.load(ref_dir / manifest["stages"][name]["npy"]).astype(np.float32)
-        test, png = _read_image(tp)
-        kind = manifest["stages"][name].get("kind") or STAGE_INFO.get(name, ("data",))[0]
-        res, heat = compare_arrays(name, ref, test, profile, kind=kind, test_png=png,
+        if _same_file(rp, tp):
+            raise CompareError(f"TEST: {tp} is the REFERENCE's own file: nothing would be compared")
+        tests[name] = (tp, *_read_image(tp))
+        if _harmonize(refs[name][1], tests[name][1], tests[name][2]) is None:
+            raise _shape_error(tp, tests[name][1], rp, refs[name][1])
+    if not tests:
+        raise CompareError(f"TEST: {test_dir} has none of the reference's stages (stages/<name>.npy or .png)")
+    try:
+        masks = kit_masks(ref_dir, manifest) if (profile.edge_mask and edge) else {}
+        domains = _domains(ref_dir, test_dir, manifest)
+    except CompareError:
+        raise
+    except (KeyError, TypeError, IndexError, ValueError) as e:
+        raise CompareError(f"REFERENCE: {ref_dir} is not a consistent kit (manifest.json or the arrays it names: "
+                           f"{type(e).__name__} {e})") from None
+    for what, by_name in (("edge mask", masks), ("water mask", domains)):
+        for name in tests:
+            if name in by_name and np.shape(by_name[name]) != refs[name][1].shape[:2]:
+                raise CompareError(f"REFERENCE: {ref_dir}: the {what} for {name} is {list(np.shape(by_name[name]))}, "
+                                   f"the stage {list(refs[name][1].shape[:2])}")
+    results = {}
+    for name in names:
+        rp, ref, ref8 = refs[name]
+        if name not in tests:
+            if kinds[name] in profile.gate:
+                results[name] = StageResult(name=name, kind=kinds[name], shape=list(ref.shape), passed=False,
+                                            note="not in TEST (stages/<name>.npy or .png)",
+                                            reasons=["a deciding stage is missing"])
+            continue
+        tp, test, test8 = tests[name]
+        res, heat = compare_arrays(name, ref, test, profile, kind=kinds[name], ref_png=ref8, test_png=test8,
                                    domain=domains.get(name), mask=masks.get(name), flip=flip)
         results[name] = res
         if heatmap_dir is not None and heat is not None:
             write_png(Path(heatmap_dir) / f"{name}_diff.png", heatmap_rgb(heat, max(profile.tolerance, 1)))
-    if not results:
-        raise ValueError(f"TEST: {test_dir} has none of the reference's stages (stages/<name>.npy or .png)")
-    if not any(r.gated for r in results.values()):
-        raise ValueError(f"TEST: {test_dir} has none of the stages that decide ({', '.join(profile.gate)} kinds)")
     return results, missing
 
 
 def compare_images(ref_path, test_path, profile: Profile, *, heatmap=None, flip=True):
-    ref, rpng = _read_image(Path(ref_path))
-    test, tpng = _read_image(Path(test_path))
-    name = Path(ref_path).stem
+    ref_path, test_path = Path(ref_path), Path(test_path)
+    if _same_file(ref_path, test_path):
+        raise CompareError(f"TEST: {test_path} is the REFERENCE itself: nothing would be compared")
+    ref, rpng = _read_image(ref_path)
+    _check_reference(ref_path, ref, rpng)
+    test, tpng = _read_image(test_path)
+    if _harmonize(ref, test, tpng) is None:
+        raise _shape_error(test_path, test, ref_path, ref)
+    name = ref_path.stem
     kind = STAGE_INFO.get(name, ("color",))[0]
     if kind != "color" and (rpng or tpng):
         kind = "color"
@@ -443,28 +604,40 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
         gate_all=False):
     """Compare -> report dict (``passed``, ``stages``: name -> StageResult as dict, ``missing``)."""
     if profile not in PROFILES:
-        raise ValueError(f"--profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
+        raise CompareError(f"--profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
     prof = PROFILES[profile]
     if gate_all:
         prof = replace(prof, gate=("color", "unit", "data"))
     if tolerance is not None:
         if prof.exact:
-            raise ValueError("--tolerance: the exact profile has none")
+            raise CompareError("--tolerance: the exact profile has none")
+        if not 0 <= int(tolerance) <= 255:
+            raise CompareError(f"--tolerance: expected 0..255 (units of 1/255), got {tolerance}")
         prof = replace(prof, tolerance=int(tolerance))
+    if stages is not None and not list(stages):
+        raise CompareError("--stages: no stage named")
     ref, tst = Path(reference), Path(test)
     for p, what in ((ref, "REFERENCE"), (tst, "TEST")):
         if not p.exists():
-            raise ValueError(f"{what}: {p} does not exist")
+            raise CompareError(f"{what}: {p} does not exist")
     if ref.is_dir() != tst.is_dir():
-        raise ValueError("REFERENCE and TEST must both be images or both be folders")
+        raise CompareError("REFERENCE and TEST must both be images or both be folders")
+    if ref.is_dir() and _same_file(ref, tst):
+        raise CompareError(f"TEST: {tst} is the REFERENCE folder itself: nothing would be compared")
+    if heatmap is not None:
+        hm = Path(heatmap)
+        if ref.is_dir() and hm.exists() and not hm.is_dir():
+            raise CompareError(f"--heatmap: {hm} is a file; comparing folders it names the folder the heat-maps go to")
+        if not ref.is_dir() and hm.is_dir():
+            raise CompareError(f"--heatmap: {hm} is a folder; comparing two images it names the PNG to write")
     if ref.is_dir():
         results, missing = compare_dirs(ref, tst, prof, stages=stages, heatmap_dir=heatmap, flip=flip, edge=edge)
     else:
         for p, what in ((ref, "REFERENCE"), (tst, "TEST")):
             if p.suffix not in (".png", ".npy"):
-                raise ValueError(f"{what}: {p} is not a .png or .npy image")
+                raise CompareError(f"{what}: {p} is not a .png or .npy image")
         if stages:
-            raise ValueError("--stages: only for folders")
+            raise CompareError("--stages: only for folders")
         results, missing = compare_images(ref, tst, prof, heatmap=heatmap, flip=flip)
     return dict(
         reference=str(ref), test=str(tst), profile=asdict(prof),
@@ -491,12 +664,13 @@ def format_report(report: dict) -> str:
     lines = [head, cols]
     for n, r in report["stages"].items():
         if r["note"]:
-            lines.append(f"{n:<16} {r['kind']:<5} {r['note']}")
+            fail = "" if r["passed"] or not r["gated"] else "  FAIL: " + "; ".join(r["reasons"])
+            lines.append(f"{n:<16} {r['kind']:<5} {r['note']}{fail}")
             continue
         flip = "-" if r["flip_mean"] is None else f"{r['flip_mean']:.3f}/{r['flip_p95']:.3f}/{r['flip_p99']:.3f}"
         maxd = f"{r['max_abs'] * 255:.1f}/255" if r["kind"] != "data" else f"{r['max_abs']:.2e}"
         masked = f"{100 * r['masked_pixels'] / max(r['domain_pixels'], 1):.1f}%"
-        psnr = "inf" if math.isinf(r["psnr"]) else f"{r['psnr']:.1f}"
+        psnr = f"{r['psnr']:.1f}" if math.isfinite(r["psnr"]) else ("inf" if r["psnr"] > 0 else "-inf")
         verdict = "pass" if r["passed"] else "FAIL: " + "; ".join(r["reasons"])
         if not r["gated"]:
             verdict = "(info) " + ("within" if r["passed"] else "beyond: " + "; ".join(r["reasons"]))
@@ -505,7 +679,8 @@ def format_report(report: dict) -> str:
     if report["missing"]:
         lines.append(f"not in TEST (not compared): {', '.join(report['missing'])}")
     gated = sum(r["gated"] for r in report["stages"].values())
-    lines.append(f"result: {'PASS' if report['passed'] else 'FAIL'} ({len(report['stages'])} stages compared, "
+    compared = sum(not r["note"] for r in report["stages"].values())
+    lines.append(f"result: {'PASS' if report['passed'] else 'FAIL'} ({compared} stages compared, "
                  f"{gated} decide: kinds {', '.join(p['gate'])})")
     return "\n".join(lines)
 
@@ -521,11 +696,11 @@ def _json_safe(o):
 
 
 def cmd_compare(args) -> int:
-    stages = None if not args.stages else [s.strip() for s in args.stages.split(",") if s.strip()]
+    stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
     report = run(args.reference, args.test, args.profile, tolerance=args.tolerance, stages=stages,
                  heatmap=args.heatmap, flip=not args.no_flip, edge=not args.no_edge_mask, gate_all=args.gate_all)
     if args.json:
-        print(json.dumps(_json_safe(report), indent=1))
+        print(json.dumps(_json_safe(report), indent=1, allow_nan=False))  # inf as "inf": JSON has no NaN
     else:
         print(format_report(report))
     return 0 if report["passed"] else 1
