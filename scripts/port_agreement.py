@@ -1,17 +1,24 @@
 #!/usr/bin/env python
-"""Measure how closely the GL port (ports/gl/render.py) agrees with softpond, per stage.
+"""Measure how closely a GPU port (ports/gl, ports/wgpu or another) agrees with softpond, per stage.
 
 For every golden case (or those named): ``softpond export CASE`` into a temporary folder, run
-the GL port on it (Mesa llvmpipe through EGL here; a GPU where there is one), and
-``softpond compare`` it under the ``gpu-8bit`` profile. Prints, per stage over all cases, the
-worst share of counted pixels within 2/255, the worst share beyond the profile's tolerance,
-the largest FLIP mean (colour stages, when flip-evaluator is installed), the largest max abs
-difference, and the share of pixels the edge mask removes; then the cases that fail.
-docs/porting.md quotes its output.
+the port on it (``--port gl``: ports/gl on Mesa llvmpipe through EGL; ``--port wgpu``:
+ports/wgpu on the Vulkan adapter, lavapipe here; ``--port PATH``: any script that takes ``KIT
+OUT``), and ``softpond compare`` it under the ``gpu-8bit`` profile. Every case is run, also
+after one fails (a port that crashes counts as a failing case). Prints a line per case (pass
+or the failing stages), then per stage over all cases the mean and worst share of counted
+pixels within 2/255, the worst share beyond the profile's tolerance, the mean and largest FLIP
+mean (colour stages, when flip-evaluator is installed), the largest max abs difference and the
+share of pixels the edge mask removes; then the cases that fail. ``--per-case`` adds a table of
+every case and stage. docs/porting.md quotes its output. Exit 0 when every case passes, 1 if
+any fails.
 
-    python scripts/port_agreement.py [CASE ...] [--map-format unorm8|float32]
-        [--positions matrix|clip] [--y-flip readback|projection] [--no-edge-mask]
+    python scripts/port_agreement.py [CASE ...] [--port gl|wgpu|PATH] [--map-format unorm8|float32]
+        [--positions matrix|clip] [--y-flip readback|projection] [--port-args ARGS] [--no-edge-mask] [--per-case]
         [--json OUT.json] [--keep DIR]
+
+``--map-format``, ``--positions`` and ``--y-flip`` are the GL port's options (passed on only to
+it, or to PATH when given).
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -31,22 +39,51 @@ sys.path.insert(0, str(ROOT / "src"))
 from softpond import compare, export, golden  # noqa: E402
 
 
+PORTS = {"gl": ROOT / "ports" / "gl" / "render.py", "wgpu": ROOT / "ports" / "wgpu" / "render.py"}
+GL_OPTIONS = ("map_format", "positions", "y_flip")
+
+
+def port_command(args) -> list[str]:
+    """The port's command line up to KIT OUT, and its extra options after."""
+    script = PORTS.get(args.port, Path(args.port))
+    if not script.is_file():
+        raise SystemExit(f"port_agreement: --port: {script} not found (gl, wgpu or a path to a port script)")
+    return [sys.executable, str(script)]
+
+
+def port_options(args) -> list[str]:
+    opts = []
+    for key in GL_OPTIONS:
+        value = getattr(args, key)
+        if value is not None:
+            opts += ["--" + key.replace("_", "-"), value]
+    return opts + shlex.split(args.port_args or "")
+
+
+def failed_report(name: str, why: str) -> dict:
+    return {"passed": False, "stages": {}, "error": why, "seconds": {"export": 0.0, "port": 0.0, "compare": 0.0},
+            "renderer": None}
+
+
 def run_case(name: str, work: Path, args) -> dict:
-    kit, out = work / name / "kit", work / name / "gl"
+    kit, out = work / name / "kit", work / name / args.port_label
     scene, t, label = export.resolve_case(name)
     t0 = time.perf_counter()
     export.write_kit(scene, t, kit, label=label)
     t1 = time.perf_counter()
-    cmd = [sys.executable, str(ROOT / "ports" / "gl" / "render.py"), str(kit), str(out),
-           "--map-format", args.map_format, "--positions", args.positions, "--y-flip", args.y_flip]
+    cmd = port_command(args) + [str(kit), str(out)] + port_options(args)
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise SystemExit(f"port_agreement: {name}: the GL port failed:\n{proc.stderr}")
+        last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+        return failed_report(name, f"the port exited {proc.returncode}: {last}")
     t2 = time.perf_counter()
     report = compare.run(kit, out, "gpu-8bit", edge=not args.no_edge_mask)
     t3 = time.perf_counter()
     report["seconds"] = {"export": t1 - t0, "port": t2 - t1, "compare": t3 - t2}
-    report["renderer"] = json.loads((out / "port.json").read_text())["renderer"]
+    try:
+        report["renderer"] = json.loads((out / "port.json").read_text())["renderer"]
+    except (OSError, ValueError, KeyError):
+        report["renderer"] = None
     return report
 
 
@@ -104,16 +141,43 @@ def markdown(table: dict[str, dict], tolerance: int) -> str:
     return "\n".join(lines)
 
 
+def per_case_markdown(reports: dict[str, dict]) -> str:
+    """Every case and stage: within 2/255, beyond the tolerance, FLIP mean (colour stages), pass."""
+    stages = []
+    for rep in reports.values():
+        stages += [s for s in rep["stages"] if s not in stages]
+    lines = ["| case | " + " | ".join(f"`{s}`" for s in stages) + " |", "| --- |" + " --- |" * len(stages)]
+    for case, rep in reports.items():
+        cells = []
+        for s in stages:
+            r = rep["stages"].get(s)
+            if r is None or r["note"]:
+                cells.append("-" if r is None else r["note"])
+                continue
+            flip = "" if r["flip_mean"] is None else f", FLIP {r['flip_mean']:.4f}"
+            mark = "" if r["passed"] else (" **fail**" if r["gated"] else " (beyond)")
+            cells.append(f"{100 * r['share_within_2']:.2f}% / {100 * r['share_beyond']:.3f}%{flip}{mark}")
+        lines.append(f"| {case}{'' if rep['passed'] else ' (' + (rep.get('error') or 'fails') + ')'} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", help="golden case names (default: all)")
-    ap.add_argument("--map-format", choices=("unorm8", "float32"), default="unorm8")
-    ap.add_argument("--positions", choices=("matrix", "clip"), default="matrix")
-    ap.add_argument("--y-flip", choices=("readback", "projection"), default="readback")
+    ap.add_argument("--port", default="gl", help="gl, wgpu, or the path of a port script taking KIT OUT (default gl)")
+    ap.add_argument("--map-format", choices=("unorm8", "float32"), help="GL port option (its default: unorm8)")
+    ap.add_argument("--positions", choices=("matrix", "clip"), help="GL port option (its default: matrix)")
+    ap.add_argument("--y-flip", choices=("readback", "projection"), help="GL port option (its default: readback)")
+    ap.add_argument("--port-args", help="more options for the port, one string (e.g. '--clip discard' for ports/wgpu)")
     ap.add_argument("--no-edge-mask", action="store_true")
+    ap.add_argument("--per-case", action="store_true", help="also print a table of every case and stage")
     ap.add_argument("--json", help="write every report here")
     ap.add_argument("--keep", help="keep the kits and port outputs in this folder")
     args = ap.parse_args(argv)
+    if args.port == "wgpu" and any(getattr(args, k) is not None for k in GL_OPTIONS):
+        ap.error("--map-format, --positions and --y-flip are options of the GL port, not of ports/wgpu")
+    args.port_label = args.port if args.port in PORTS else "port"
+    port_command(args)  # a bad --port is reported before any work
     names = [c.name for c in golden.select(args.cases)]
     os.environ.setdefault("EGL_PLATFORM", "surfaceless")
     with tempfile.TemporaryDirectory(prefix="port-agreement-") as tmp:
@@ -124,17 +188,23 @@ def main(argv=None) -> int:
             reports[name] = run_case(name, work, args)
             rep = reports[name]
             bad = [s for s, r in rep["stages"].items() if not r["passed"] and r["gated"]]
+            if rep.get("error"):
+                bad = [rep["error"]]
             print(f"{name:<22} {'pass' if rep['passed'] else 'FAIL ' + ', '.join(bad)}  "
                   f"(export {rep['seconds']['export']:.1f} s, port {rep['seconds']['port']:.1f} s, "
                   f"compare {rep['seconds']['compare']:.1f} s)", file=sys.stderr)
         elapsed = time.perf_counter() - t0
     table = summarize(reports)
-    renderer = next(iter(reports.values()))["renderer"] if reports else "-"
+    renderer = next((r["renderer"] for r in reports.values() if r.get("renderer")), "-")
     tol = compare.PROFILES["gpu-8bit"].tolerance
-    print(f"GL port on {renderer}, maps {args.map_format}, positions {args.positions}, y flip {args.y_flip}, "
+    opts = " ".join(port_options(args)) or "its defaults"
+    print(f"port {args.port} on {renderer}, options: {opts}, "
           f"edge mask {'off' if args.no_edge_mask else 'on'}, {len(reports)} cases, "
           f"FLIP {'on' if compare._flip_available() else 'not installed'} ({elapsed:.0f} s)\n")
     print(markdown(table, tol))
+    if args.per_case:
+        print()
+        print(per_case_markdown(reports))
     failed = [n for n, r in reports.items() if not r["passed"]]
     print(f"\ncases failing gpu-8bit: {', '.join(failed) if failed else 'none'}")
     info = {s: r["failed"] for s, r in table.items() if not r["gated"] and r["failed"]}
@@ -143,7 +213,7 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(compare._json_safe(dict(
             renderer=renderer, options=vars(args), summary=table, reports=reports)), indent=1, default=str))
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
