@@ -368,7 +368,6 @@ class Renderer:
     def material_uniform(self, material: str):
         mats = self.m["materials"]
         light = mats["light"]
-        lod_bias = float(self.m.get("render", {}).get("lod_bias", 0.0))
         if material in ("terrain", "column"):
             t = mats[material]
             params = [t["tile"], t["ambient_k"], mats["water_height"], 0.0]
@@ -382,7 +381,6 @@ class Renderer:
         if material in MATERIAL_TEXTURES and MATERIAL_TEXTURES[material][0] != "clouds":
             # the per-texture bias of the kit (the same lod_bias for every lit material's texture)
             params[3] = self.texture(MATERIAL_TEXTURES[material][0])[1][1]
-        del lod_bias
         vals = f32(mats["to_light"]) + f32(light["ambient"]) + f32(light["diffuse"]) + f32(mud) + f32(params)
         for row in sky:
             vals += f32(row)
