@@ -127,6 +127,15 @@ def test_non_finite_outside_the_counted_pixels_fails(kit, tmp_path, capsys):
     assert not rep["passed"] and rep["stages"]["final"]["nonfinite_pixels"] == int(mask.sum())
 
 
+def test_float64_beyond_float32_is_non_finite(kit, tmp_path, capsys):
+    test = _port(kit, tmp_path / "t")
+    fi = np.load(test / "stages/final.npy").astype(np.float64)
+    fi[0, :5] = 1e300  # finite as float64, inf as the float32 a GPU stage is
+    write_npy(test / "stages/final.npy", fi)
+    rc, out, _ = _cli(capsys, kit, test)
+    assert rc == 1 and "5 pixels non-finite" in out
+
+
 def test_a_faithful_port_passes_and_identical_psnr_is_inf(kit, tmp_path, capsys):
     test = _port(kit, tmp_path / "t")
     for profile in ("gpu-8bit", "exact"):
@@ -309,8 +318,9 @@ def test_the_reference_is_not_its_own_test(kit, tmp_path, capsys):
 
 def test_bad_options_are_exit_2_before_any_work(kit, tmp_path, capsys):
     test = _port(kit, tmp_path / "t")
-    for args in (["--stages", ","], ["--stages", "wave_normal"], ["--tolerance", "-1"], ["--tolerance", "256"],
-                 ["--heatmap", str(kit / "manifest.json")]):
+    for args in (["--stages", ","], ["--stages", ""], ["--stages", "wave_normal"], ["--tolerance", "-1"],
+                 ["--tolerance", "256"], ["--heatmap", str(kit / "manifest.json")],
+                 ["--heatmap", str(kit / "manifest.json" / "diff")]):
         rc, out, err = _cli(capsys, kit, test, *args)
         assert rc == 2 and out == "", (args, out)
         _one_error_line(err)

@@ -2,8 +2,8 @@
 
 REFERENCE and TEST are two images (``.png`` or ``.npy``), or two folders: REFERENCE a port kit
 (``softpond export``) and TEST a port's output (``stages/<stage>.npy`` or ``.png``, the layout
-``ports/gl/render.py`` writes; a kit works too). Folders are compared stage by stage, every stage
-present on both sides.
+``ports/gl/render.py`` writes; a kit works too). Folders are compared stage by stage: every
+stage of the kit (or those ``--stages`` names) that TEST has; a deciding stage TEST lacks fails.
 
 Per stage, over the *counted* pixels (the stage's domain minus the edge mask):
 
@@ -46,7 +46,11 @@ Profiles (``PROFILES``; docs/porting.md says why):
   compared in their own units against the same absolute tolerance and reported, because a
   GPU's LOD from quad differences moves them legitimately (``--gate-all`` lets them decide).
 
-Exit code: 0 every deciding stage passes, 1 one fails, 2 bad input (cli.main).
+Exit codes (docs/porting.md, "Exit codes"): 0 every deciding stage passes; 1 the port's output
+fails: a deciding stage beyond the profile, any non-finite value in a compared stage of TEST
+(every profile, kind and region), or a deciding stage missing from TEST; 2 an input that cannot
+be compared (``CompareError``, one line with the path and the reason, raised before anything is
+compared; ``cli.main`` maps it to 2).
 """
 
 from __future__ import annotations
@@ -196,7 +200,8 @@ def _read_image(path: Path):
                 raise CompareError(f"{path}: {a.dtype} values {lo}..{hi} outside 0..255: integers are 8-bit values "
                                    "(write float32 for other values)")
             return a.astype(np.uint8), True
-        return a.astype(np.float32), False
+        with np.errstate(over="ignore"):  # beyond float32: inf, a non-finite value of the stage
+            return a.astype(np.float32), False
     from PIL import Image
 
     try:
@@ -628,6 +633,11 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
         hm = Path(heatmap)
         if ref.is_dir() and hm.exists() and not hm.is_dir():
             raise CompareError(f"--heatmap: {hm} is a file; comparing folders it names the folder the heat-maps go to")
+        if ref.is_dir():
+            try:
+                hm.mkdir(parents=True, exist_ok=True)  # now, not after the comparison: an unwritable place is bad input
+            except OSError as e:
+                raise CompareError(f"--heatmap: {hm}: cannot create the folder ({e.strerror or e})") from None
         if not ref.is_dir() and hm.is_dir():
             raise CompareError(f"--heatmap: {hm} is a folder; comparing two images it names the PNG to write")
     if ref.is_dir():
