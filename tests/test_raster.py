@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from softpond import linalg
 from softpond.raster import bary_derivatives, draw, interpolate, interpolate_derivatives, pixels_of, rasterize
-from softpond.raster.rasterize import Visibility
+from softpond.raster.rasterize import BARY_EPS, Visibility
 
 SETTINGS = settings(max_examples=25, deadline=None)
 
@@ -253,6 +253,65 @@ def test_triangle_crossing_w_zero_matches_homogeneous_test():
     assert expect.sum() > 200
     assert diff.sum() <= 0.02 * expect.sum()
     assert not np.any(diff & (margin > 0.05))
+
+
+# An edge-on water triangle (every vertex at clip y = -2.13e-4) crossing the near plane, seen
+# from an eye on its plane with fov 1e-3 in a 7x1 target (stress seed 424242, case 1955). The
+# pixel row's centres lie 4e-5 px outside the unsnapped polygon (its height: 0.02 px), so their
+# screen weights are slightly negative, and the near-plane vertices' 1/w is 480x the others':
+# the old perspective division cancelled to 1e-12 of its terms and gave weights of 1.45e12.
+GRAZING_SLIVER = np.array([
+    [347.0028076171875, -0.00021320246742106974, 2.413952350616455, 2.418977975845337],
+    [109.52860260009766, -0.00021320246742106974, -0.024675587192177773, -0.01964975893497467],
+    [-120.10989379882812, -0.00021320246742106974, 1.6102157831192017, 1.6152414083480835],
+], np.float32)
+
+
+def all_barycentrics(vis):
+    """(P, 3) float64 b0, b1, 1 - b0 - b1 of the drawn pixels (as the stress check takes them)."""
+    b = vis.bary[vis.tri_id >= 0].astype(np.float64)
+    return np.concatenate([b, 1.0 - b.sum(axis=1, keepdims=True)], axis=1)
+
+
+def test_grazing_sliver_weights_and_interpolation_stay_in_range():
+    tris = np.array([[0, 1, 2]], np.int32)
+    vis, stats = rasterize(GRAZING_SLIVER, tris, (7, 1), depth_test="always")
+    assert stats.clipped == 1 and stats.pixels_written == 7
+    b = all_barycentrics(vis)
+    # the negative part outweighed the slack and was dropped: weights of the triangle's edge
+    assert b.min() >= -2.0**-24 and b.max() <= 1.0, b
+    np.testing.assert_array_equal(b[:, 1], 0.0)
+    # what the shaders see: an attribute stays within its vertex values (up to float32)
+    attr = np.array([[0.0, 10.0], [1.0, -5.0], [2.0, 3.0]], np.float32)
+    got = interpolate(vis, attr, tris)
+    assert np.all(got >= attr.min(axis=0) - 1e-5) and np.all(got <= attr.max(axis=0) + 1e-5), got
+
+
+def test_random_grazing_slivers_keep_barycentrics_within_the_stated_bound():
+    """Attack of the bound: edge-on triangles (one clip y for all three vertices, so a band
+    that only snapping makes cover a centre) across the near plane, 1/w ratios up to 1e5 and
+    vertices behind the eye, in tiny targets and both depth conventions. The code before the
+    bound gave weights up to 6.7e13 in 9 of these 57 drawn triangles; now the worst is 3e-8."""
+    rng = np.random.default_rng(12)
+    tris = np.array([[0, 1, 2]], np.int32)
+    worst, drawn = 0.0, 0
+    for k in range(1000):
+        depth = ("d3d", "gl")[k % 2]
+        w = 10.0 ** rng.uniform(-4.0, 1.0, 3) * rng.choice([1.0, 1.0, -1.0], 3)
+        near = 10.0 ** rng.uniform(-5.0, -1.0)
+        z = w - near if depth == "d3d" else w - 2.0 * near
+        x = rng.uniform(-1.0, 1.0, 3) * 10.0 ** rng.uniform(-1.0, 3.0)
+        y = np.full(3, rng.uniform(-1.0, 1.0) * 10.0 ** rng.uniform(-7.0, -2.0))
+        pos = np.stack([x, y, z, w], 1).astype(np.float32)
+        size = (int(rng.integers(1, 10)), int(rng.integers(1, 4)))
+        vis, _ = rasterize(pos, tris, size, depth=depth, depth_test="always")
+        if (vis.tri_id >= 0).any():
+            drawn += 1
+            b = all_barycentrics(vis)
+            assert np.isfinite(b).all()
+            worst = max(worst, -b.min(), b.max() - 1.0)
+    assert drawn > 50
+    assert worst <= BARY_EPS, worst
 
 
 def test_huge_triangle_covers_the_viewport():

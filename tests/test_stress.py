@@ -294,7 +294,35 @@ def test_sliver_barycentrics_stay_bounded():
     assert st_.pixels_written == 1
     b = vis.bary[vis.tri_id >= 0][0].astype(np.float64)
     b = np.append(b, 1 - b.sum())
-    assert b.min() >= -stress.BARY_SLACK and b.max() <= 1 + stress.BARY_SLACK, b
+    assert b.min() >= -stress.BARY_EPS and b.max() <= 1 + stress.BARY_EPS, b
+
+
+def test_the_grazing_sliver_of_issue_12_keeps_every_invariant():
+    """Seed 424242, case 1955: eye on the water plane looking along it, fov 1e-3, near 0.005,
+    7x1 output, oblique clipping. An edge-on water triangle across the near plane had
+    barycentrics of 1.45e12 (perspective weights whose sum cancelled)."""
+    res = stress.check_case(stress.random_case(424242, 1955))
+    assert not res.failures, res.failures
+    assert res.error is None
+
+
+@pytest.mark.parametrize("b0, ok", [(-0.0100, True), (-0.0102, False), (1.0101, True), (1.0103, False)])
+def test_bary_check_holds_the_rasterizer_to_its_bound(monkeypatch, b0, ok):
+    """The check fails just past BARY_EPS (0.0101), wherever the weight is out of range."""
+    assert 0.0101 < stress.BARY_EPS < 0.0102
+    real = stress._fragments
+
+    def shifted(*args, **kw):
+        vis, st_ = real(*args, **kw)
+        ys, xs = np.nonzero(vis.tri_id >= 0)
+        vis.bary[ys[0], xs[0]] = (b0, 0.0)  # b2 = 1 - b0 lies within the bound when b0 does
+        return vis, st_
+
+    monkeypatch.setattr(stress, "_fragments", shifted)
+    pos = np.array([[-0.5, -0.5, 0.5, 1], [0.5, -0.5, 0.5, 1], [0.0, 0.5, 0.5, 1]], np.float32)
+    res = stress.CaseResult(stress.demo_case())
+    stress.check_raster(res, "one", pos, np.array([[0, 1, 2]], np.int32), (16, 16))
+    assert [c for c, _ in res.failures] == ([] if ok else ["bary_range"]), res.failures
 
 
 def test_a_cut_thinner_than_a_subpixel_is_complementary():

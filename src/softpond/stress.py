@@ -23,7 +23,8 @@ hypothesis (a picker over ``st.data()`` in ``tests/test_stress.py``, which shrin
   as a GPU's would, the pixels are counted in ``CaseResult.folded``), clip complementarity of the case's terrain against its water plane (Vulkan's
   criterion: p and -p cover the unclipped pixels exactly once), and the same on a planar grid
   with zero-width and sliver columns crossing w = 0 and on a soup of degenerate triangles;
-- barycentrics of covered pixels bounded (``BARY_SLACK``), raster statistics that add up.
+- barycentrics of covered pixels finite and within [-eps, 1 + eps] (``BARY_EPS``, the bound the
+  rasterizer guarantees by construction), raster statistics that add up.
 
 Failures of a check named in ``KNOWN_ISSUES`` are core bugs with a strict-xfail test and a
 proposed fix (docs/stability.md); they are counted apart so the long run stays usable while
@@ -47,6 +48,7 @@ from . import linalg
 from .passes import camera_matrices, fragments, water_plane_world
 from .raster import rasterize
 from .raster.clip import MAX_POLY, clip_polygon, fixed_planes
+from .raster.rasterize import BARY_EPS as RASTER_BARY_EPS
 from .scene import default_scene
 from .scene.model import Camera, Light, Scene
 from .scene.terrain import height_at
@@ -58,7 +60,9 @@ DOCUMENTED_ERRORS = {
 }
 # Checks that fail because of a core bug (strict-xfail test + proposed fix in docs/stability.md).
 KNOWN_ISSUES: dict[str, str] = {}  # none open: the five found so far are fixed (docs/stability.md)
-BARY_SLACK = 0.5  # covered pixels' barycentrics must lie in [-0.5, 1.5] (snapping moves <= 1/512 px)
+# Every covered pixel's b0, b1 and 1 - b0 - b1 must lie in [-BARY_EPS, 1 + BARY_EPS] (about 0.0101;
+# raster.rasterize guarantees it for any input, docs/stability.md "Bounded barycentrics").
+BARY_EPS = RASTER_BARY_EPS
 
 WATER_H = 2.0  # the default scene's water height (unit scale)
 CAMERAS = ("anywhere", "on_plane", "above_eps", "below_eps", "down", "up", "parallel", "inside_terrain")
@@ -517,15 +521,6 @@ def _shared_edge_doubles(clip: np.ndarray, tris: np.ndarray, size, depth: str) -
     return edge, other
 
 
-def _extrapolated(clip: np.ndarray, tri: np.ndarray, vis, x: int, y: int) -> bool:
-    """Whether pixel (x, y)'s centre lies outside the unsnapped triangle too (its float64
-    barycentrics are out of range): then only snapping made it covered and the weights
-    extrapolate (check ``sliver_bary``, a core bug now fixed), rather than being wrong for a centre inside."""
-    with np.errstate(all="ignore"):
-        b = _bary64(clip.astype(np.float64), tri[None, :], np.array([y * vis.width + x]), (vis.width, vis.height))[0]
-    return not (np.all(np.isfinite(b)) and b.min() >= -BARY_SLACK and b.max() <= 1.0 + BARY_SLACK)
-
-
 def _fragments(clip, tris, size, depth, cull, plane=None):
     return rasterize(clip, tris, size, depth=depth, cull=cull, depth_test="always", clip_planes=plane)
 
@@ -568,11 +563,7 @@ def check_raster(res: CaseResult, name: str, clip, tris, size, *, depth="d3d", c
             res.fail("raster_stats", f"{name}: triangle counts do not add up: {st}")
         finite = np.isfinite(vis.bary).all(axis=2) & np.isfinite(vis.depth)
         if not finite.all():
-            # a sliver's extrapolated weights can overflow to inf - inf = NaN (sliver_bary)
-            bad = np.argwhere(~finite)
-            known = all(vis.tri_id[y, x] >= 0 and _extrapolated(clip, tris[vis.tri_id[y, x]], vis, x, y) for y, x in bad)
-            res.fail("sliver_bary" if known else "raster_finite",
-                     f"{name}: {len(bad)} pixels with non-finite barycentrics or depth")
+            res.fail("raster_finite", f"{name}: {np.count_nonzero(~finite)} pixels with non-finite barycentrics or depth")
         if vis.depth.min() < 0.0 or vis.depth.max() > 1.0:
             res.fail("raster_depth", f"{name}: depth outside [0, 1]")
         if covered.any():
@@ -580,10 +571,10 @@ def check_raster(res: CaseResult, name: str, clip, tris, size, *, depth="d3d", c
             b = np.concatenate([b, 1.0 - b.sum(axis=2, keepdims=True)], axis=2)
             off = np.maximum(-b.min(axis=2), b.max(axis=2) - 1.0)
             off[~covered | ~finite] = 0.0
-            if off.max() > BARY_SLACK:
+            if off.max() > BARY_EPS:
                 y, x = np.unravel_index(np.argmax(off), off.shape)
-                check = "sliver_bary" if _extrapolated(clip, tris[vis.tri_id[y, x]], vis, x, y) else "bary_range"
-                res.fail(check, f"{name}: a barycentric is {off.max():.3g} outside [0, 1] at ({x}, {y})")
+                res.fail("bary_range", f"{name}: a barycentric is {off.max():.3g} outside [0, 1] at ({x}, {y}), "
+                                       f"more than BARY_EPS = {BARY_EPS:.4g}")
         if single and st.pixels_written != covered.sum():
             _, twice = _double_pixels(clip, tris, size, depth)
             near = tris[_covering(clip, tris, size, depth, twice)]

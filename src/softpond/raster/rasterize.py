@@ -58,7 +58,12 @@ DEPTH_TESTS = {"less": 0, "less-equal": 1, "always": 2}
 # setup status codes
 _REJECTED, _READY, _NEEDS_CLIP, _NONFINITE, _DEGENERATE, _CULLED, _USER_CUT = 0, 1, 2, 3, 4, 5, 6
 _SWAP = 8  # status flag: scan with v1 and v2 swapped
-_WEIGHT_SLACK = 0.01  # unsnapped weights below -0.01 at a covered centre: use the snapped ones
+_WEIGHT_SLACK = 0.01  # screen weights below -0.01 at a covered centre: the snapped ones; and the
+# perspective weights' negative part at most 0.01 of their positive part (_scan_triangle)
+# Every barycentric the scan writes, b0, b1 and b2 = 1 - b0 - b1, lies in [-BARY_EPS, 1 + BARY_EPS]:
+# s / (1 - s) from the slack s (_scan_triangle), 2^-22 for the float64 rounding and the two float32
+# roundings of the stored pair (docs/stability.md, "Bounded barycentrics").
+BARY_EPS = _WEIGHT_SLACK / (1.0 - _WEIGHT_SLACK) + 2.0**-22
 _NONFINITE_BIT = 1 << 31
 _FIXED_MASK = (1 << N_FIXED_PLANES) - 1
 # per-thread counters filled by the scan
@@ -73,7 +78,9 @@ class Visibility:
     tri_id: (H, W) int32, the id of the triangle seen at each pixel (``id_offset`` + index), -1
         where nothing was drawn.
     bary: (H, W, 2) float32, perspective-correct barycentrics (b0, b1) of the pixel centre in
-        that triangle; b2 = 1 - b0 - b1.
+        that triangle; b2 = 1 - b0 - b1. All three lie in [-BARY_EPS, 1 + BARY_EPS] at every
+        drawn pixel, and in [0, 1] (b2 within 2^-24) where the centre is inside the unsnapped
+        triangle.
     depth: (H, W) float32 window depth in [0, 1], 1 where cleared.
     """
 
@@ -282,11 +289,27 @@ def _scan_triangle(
                 zf = np.float32(z)
                 d = depth[py, px]
                 if depth_func == 2 or (depth_func == 0 and zf < d) or (depth_func == 1 and zf <= d):
+                    # Perspective weights b_i = q_i / sum q_j, q_i = l_i / w_i. A centre that
+                    # only snapping covers has a small negative l_i, which a much larger 1/w_i
+                    # can amplify until it cancels the sum (the weights then blow up). So the
+                    # negative part may be at most _WEIGHT_SLACK of the positive part, else it
+                    # is dropped (the centre clamped onto the triangle's edge): every weight is
+                    # then in [-s/(1-s), 1 + s/(1-s)], s = _WEIGHT_SLACK, by construction, and
+                    # in [0, 1] wherever the centre is inside (docs/stability.md, "Bounded
+                    # barycentrics"). Pixels within the bound keep their operations and bits.
                     q0 = l0 * iw0
                     q1 = l1 * iw1
                     q2 = l2 * iw2
                     qs = (q0 + q1) + q2
-                    if not (qs > 0.0):  # slightly negative weights against very different 1/w
+                    qn = (min(q0, 0.0) + min(q1, 0.0)) + min(q2, 0.0)
+                    if -qn > _WEIGHT_SLACK * (qs - qn):
+                        q0 = max(q0, 0.0)
+                        q1 = max(q1, 0.0)
+                        q2 = max(q2, 0.0)
+                        qs = (q0 + q1) + q2
+                    if not (qs > 0.0 and qs < np.inf):  # underflow, or an overflowing weight
+                        # the snapped weights (e_i - bias_i) / area: >= 0 exactly (a covered
+                        # centre), summing to 1, finite times the 1/w of any float32 w > 0
                         q0 = (e0 - b0) * inv_area * iw0
                         q1 = (e1 - b1) * inv_area * iw1
                         q2 = (e2 - b2) * inv_area * iw2
