@@ -177,7 +177,7 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
     out_size = _check_size("size", rs.size)
     size = (out_size[0] * rs.supersample, out_size[1] * rs.supersample)  # the main pass
     map_size = _check_size("map_size", rs.map_size or rs.size)
-    check_buffer_budget(size, map_size)  # refuse before allocating what the machine can't hold
+    check_buffer_budget(out_size, map_size, rs.supersample)  # refuse before allocating what the machine can't hold
     skip = rs.skip
     ms: dict[str, float] = {}
     skipped: list[str] = []

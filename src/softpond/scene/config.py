@@ -54,8 +54,14 @@ from .model import Light, RenderSettings, Scene, Water
 from .terrain import TERRAIN_EXTENT, load_heightmap, read_gray
 
 MAX_SIDE = 8192
-MAX_BUFFER_BYTES = 8 * 2**30
-BYTES_PER_PIXEL = 64  # estimate: colour, depth and per-pixel attribute buffers of one target
+MAX_BUFFER_BYTES = 16 * 2**30  # the peak, within the 24 GiB of the machines this project runs on
+# Peak memory per pixel, from ``python scripts/measure_memory.py`` (docs/stability.md, "Memory")
+# with a margin of about a quarter over the measurement: a main-pass pixel (its visibility,
+# attributes, shading temporaries and stages), a map pixel (each of the two maps), and what
+# ``--stages`` adds per output pixel (previews, the contact sheet, the encoded files).
+BYTES_PER_MAIN_PIXEL = 200  # measured 160-170
+BYTES_PER_MAP_PIXEL = 100  # measured 37-83 (the maps' peak overlaps the main pass's in part)
+BYTES_PER_STAGES_PIXEL = 32  # measured at most 1 (writing a stage needs less than shading it)
 DEFAULT_HEIGHT_RANGE = (-6.0, 40.0)  # a heightmap's [min_height, max_height] unless given
 
 
@@ -352,14 +358,20 @@ def _check_table(src: str, name: str, table, schema: dict) -> dict:
     return out
 
 
-def check_buffer_budget(size: tuple[int, int], map_size: tuple[int, int] | None) -> int:
-    """Estimated bytes of the output and the two map targets; ValueError above MAX_BUFFER_BYTES."""
+def check_buffer_budget(size: tuple[int, int], map_size: tuple[int, int] | None, supersample: int = 1,
+                        stages: bool = False) -> int:
+    """Bytes a render of output ``size`` needs at its peak (main pass at ``supersample`` x
+    ``supersample`` samples per pixel, two maps of ``map_size`` or the output size, ``stages``
+    written too); ValueError above ``MAX_BUFFER_BYTES``, before anything is allocated."""
     mw, mh = size if map_size is None else map_size
-    need = (size[0] * size[1] + 2 * mw * mh) * BYTES_PER_PIXEL
+    main_px = size[0] * size[1] * supersample * supersample
+    need = main_px * BYTES_PER_MAIN_PIXEL + 2 * mw * mh * BYTES_PER_MAP_PIXEL
+    need += main_px * BYTES_PER_STAGES_PIXEL if stages else 0
     if need > MAX_BUFFER_BYTES:
+        ss = f" at {supersample}x{supersample} samples" if supersample > 1 else ""
         raise ValueError(
-            f"output {size[0]}x{size[1]} and maps {mw}x{mh} need ~{need / 2**30:.1f} GiB of buffers, "
-            f"more than {MAX_BUFFER_BYTES / 2**30:.0f} GiB"
+            f"output {size[0]}x{size[1]}{ss} and maps {mw}x{mh}{' with every stage' if stages else ''} "
+            f"need ~{need / 2**30:.1f} GiB, more than {MAX_BUFFER_BYTES / 2**30:.0f} GiB"
         )
     return need
 
@@ -462,7 +474,7 @@ def load_scene(path) -> Scene:
 
     r = t["render"]
     try:
-        check_buffer_budget(r.get("size", RenderSettings().size), r.get("map_size"))
+        check_buffer_budget(r.get("size", RenderSettings().size), r.get("map_size"), r.get("supersample", 1))
     except ValueError as e:
         raise SceneError(f"{src}: [render] {'map_size' if 'map_size' in r else 'size'}: {e}") from None
     camera = _camera(src, t["camera"])
