@@ -52,7 +52,7 @@ print(" ".join(hashlib.sha256(y.tobytes()).hexdigest() for y in ys))
 
 def test_the_reduced_cpu_environment_has_teeth():
     """numpy's float32 transcendentals give other bits with the dispatch targets disabled: the
-    reduced-CPU run of .ci/run would catch one of them on a golden path (FACTS §5)."""
+    reduced-CPU run of .ci/run would catch one of them on a golden path (docs/reference.md, "CPU reproducibility hazards")."""
     import subprocess
     import sys
 

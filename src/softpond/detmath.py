@@ -1,7 +1,8 @@
 """Deterministic transcendental functions: the same bits on every CPU.
 
 numpy's ``power``/``exp``/``log``/``sin``/``cos`` dispatch on CPU features and differ by a few
-ulp between AVX-512 and baseline code paths, and libm may pick CPU-specific variants (FACTS §5).
+ulp between AVX-512 and baseline code paths, and libm may pick CPU-specific variants
+(docs/reference.md, "CPU reproducibility hazards").
 Everything whose bits can reach a golden stage uses these instead. They are built from +, -, *,
 /, ``frexp`` and ``ldexp`` only (all exact or correctly rounded under IEEE 754), evaluated in
 float64 in a fixed order, so they are bit-reproducible; numba compiles them without fastmath, so

@@ -9,8 +9,8 @@ Conventions (docs/conventions.md states them once for the whole project):
   (``D3DXPlaneTransform``): ``P' = P · (M⁻¹)ᵀ``.
 
 Every product is written out as a sum in a fixed order in float64 (never ``@``/``np.dot``, whose
-BLAS kernels pick CPU-specific, FMA-using code paths: FACTS §5), so the bits do not depend on
-the machine. Matrices are small: plain Python loops over 4x4 are fine; point transforms are
+BLAS kernels pick CPU-specific, FMA-using code paths: docs/reference.md, "CPU reproducibility
+hazards"), so the bits do not depend on the machine. Matrices are small: plain Python loops over 4x4 are fine; point transforms are
 vectorized over the points.
 """
 

@@ -1,6 +1,7 @@
 """The water shader (paper §2.3-§4), vectorized over the water's pixels, float32.
 
-Step by step, with the paper's names (FACTS §1 gives the demo's shader):
+Step by step, with the paper's names (docs/reference.md, "The original demo", gives the
+demo's shader):
 
 1. wave map offsets: two normal maps scroll at ``wave_velocity0/1`` (§2.3); the offsets are
    ``frac(velocity·t)``, computed in float64 so that large times keep their precision (the
@@ -24,8 +25,8 @@ vector (x, y, z) is (x, -z, y) in tangent space and ``normalT.xz`` is the normal
 The paper's extensions (§2.3, §4 notes), off by default: an impurity layer (``murk`` blends
 the refracted colour towards ``impurity_color``), a per-pixel bias map, and refraction weights
 that fall off with water depth and viewing distance. ``profile="luna-demo"`` reproduces the
-original demo's final colour instead (FACTS §1 step 6): the ambient term is computed but not
-added, and the diffuse term is not scaled by ``s``.
+original demo's final colour instead (docs/reference.md, "The original demo", step 6): the
+ambient term is computed but not added, and the diffuse term is not scaled by ``s``.
 
 Bit-reproducibility: only +, -, *, /, sqrt, min/max and ``detmath`` (pow), in a fixed order.
 Arithmetic is float32 as on a GPU; ``RenderSettings.precision = "float64"`` runs the same steps

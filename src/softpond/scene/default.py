@@ -3,8 +3,8 @@
 Meshes, in draw order: ``terrain`` (basin, shores, hills), ``columns`` (standing in the water,
 paper Figure 3), ``sky`` (dome), ``water`` (the demo's 128 x 128 grid at y = 2, drawn last as in
 the paper's pass structure). Water, light and render settings are the demo's (the dataclass
-defaults of ``model``, FACTS §1); the wave normal maps of §2.3 and the material textures are
-generated. The generators are pure and cached, so repeated calls are cheap; the cached arrays
+defaults of ``model``; docs/reference.md, "The original demo"); the wave normal maps of §2.3
+and the material textures are generated. The generators are pure and cached, so repeated calls are cheap; the cached arrays
 are read-only and shared between scenes (each scene gets its own Mesh objects).
 
 Default camera: from above the south-west shore, across the pond towards the north-east

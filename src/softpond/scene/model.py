@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-# Demo values from FACTS §1 (Luna's Pond Water demo).
+# Demo values (docs/reference.md, "The original demo").
 DEMO_LIGHT_DIR = (0.0, -1.0, -3.0)
 DEMO_WAVE_VELOCITY0 = (0.09, 0.06)
 DEMO_WAVE_VELOCITY1 = (-0.05, 0.08)

@@ -8,7 +8,8 @@ normal maps of paper §2.3, layer textures, clouds) is built from this noise. Re
   ``tex_scale`` times over the water grid);
 - deterministic: lattice gradients come from the raw output of ``np.random.PCG64(...)``
   (uniform doubles, pure integer arithmetic), angles are turned into unit vectors with
-  ``detmath.cos/sin``; the rest is +, -, *, floor in float64 in a fixed order (FACTS §5), per
+  ``detmath.cos/sin``; the rest is +, -, *, floor in float64 in a fixed order
+  (docs/reference.md, "CPU reproducibility hazards"), per
   point in a numba kernel (no fastmath);
 - smooth: Perlin's quintic fade 6t^5 - 15t^4 + 10t^3 (C2 continuous, so normals computed from
   the height field are continuous too).
