@@ -314,6 +314,29 @@ def test_random_grazing_slivers_keep_barycentrics_within_the_stated_bound():
     assert worst <= BARY_EPS, worst
 
 
+def test_an_overflowed_one_over_w_keeps_the_weights_finite_and_bounded():
+    """The scan's last resort, called directly (a clipped vertex at w < 1e-308 has 1/w = inf,
+    which no float32 input reaches in one step): with 1/w0 = inf both perspective sums are
+    infinite, and the weights must still come out finite and in [0, 1] (the snapped
+    screen-space ones), not inf * 0 = NaN."""
+    import importlib
+
+    scan = importlib.import_module("softpond.raster.rasterize")._scan_triangle
+    w, h = 8, 4
+    tri_id = np.full((h, w), -1, np.int32)
+    bary = np.zeros((h, w, 2), np.float32)
+    depth = np.ones((h, w), np.float32)
+    X = np.array([0, 8 * 256, 0], np.int64)  # screen (0, 0), (8, 0), (0, 4): clockwise, y down
+    Y = np.array([0, 0, 4 * 256], np.int64)
+    f = np.array([0.0, 0.0, 8.0, 0.0, 0.0, 4.0])
+    n = scan(X[0], Y[0], X[1], Y[1], X[2], Y[2], f, 0.5, 0.5, 0.5, np.inf, 1.0, 1.0, np.eye(3),
+             np.zeros((8, 5), np.int64), 0, np.zeros((48, 5), np.int64), 0, np.int32(0),
+             np.array([0, 0, w, h], np.int64), 0, 1, 2, True, tri_id, bary, depth)
+    assert n == 16 and (tri_id == 0).sum() == 16
+    b = all_barycentrics(Visibility(tri_id, bary, depth))
+    assert np.isfinite(b).all() and b.min() >= -2.0**-24 and b.max() <= 1.0, b
+
+
 def test_huge_triangle_covers_the_viewport():
     pos = np.array([[-1e7, -1e7, 0.5, 1], [1e7, -1e7, 0.5, 1], [0, 1e7, 0.5, 1]], np.float32)
     tris = np.array([[0, 2, 1]], np.int32)

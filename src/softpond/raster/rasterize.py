@@ -309,11 +309,17 @@ def _scan_triangle(
                         qs = (q0 + q1) + q2
                     if not (qs > 0.0 and qs < np.inf):  # underflow, or an overflowing weight
                         # the snapped weights (e_i - bias_i) / area: >= 0 exactly (a covered
-                        # centre), summing to 1, finite times the 1/w of any float32 w > 0
-                        q0 = (e0 - b0) * inv_area * iw0
-                        q1 = (e1 - b1) * inv_area * iw1
-                        q2 = (e2 - b2) * inv_area * iw2
+                        # centre), summing to 1
+                        a0 = (e0 - b0) * inv_area
+                        a1 = (e1 - b1) * inv_area
+                        a2 = (e2 - b2) * inv_area
+                        q0 = a0 * iw0
+                        q1 = a1 * iw1
+                        q2 = a2 * iw2
                         qs = (q0 + q1) + q2
+                        if not (qs > 0.0 and qs < np.inf):  # a 1/w overflowed (w < 1e-308)
+                            q0, q1, q2 = a0, a1, a2  # the snapped screen-space weights
+                            qs = (q0 + q1) + q2
                     s = 1.0 / qs
                     q0 *= s
                     q1 *= s
