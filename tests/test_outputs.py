@@ -30,7 +30,6 @@ import pytest
 import softpond
 from softpond import golden
 from softpond.cli import main as cli_main
-from softpond.outputs import is_temporary
 
 ENV = {**os.environ, "PYTHONPATH": str(Path(softpond.__file__).resolve().parents[1])}
 for _k in ("SOFTPOND_FAULT_AT", "SOFTPOND_FAULT_TRACE", "SOFTPOND_NO_EXCHANGE"):
@@ -67,7 +66,8 @@ def debris(*folders: Path) -> list[str]:
     found = []
     for f in folders:
         if f.is_dir():
-            found += [f"{f.name}/{e}" for e in os.listdir(f) if is_temporary(e) or e.startswith(".golden-update-")]
+            found += [f"{f.name}/{e}" for e in os.listdir(f)
+                      if (e.startswith(".") and e.endswith(".tmp")) or e.startswith(".golden-update-")]
     return sorted(found)
 
 
