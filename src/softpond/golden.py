@@ -104,7 +104,7 @@ CASES: tuple[Case, ...] = (
     _c("depth_falloff", "refraction weight falling off with water depth", depth_falloff=0.35),
     _c("distance_falloff", "refraction weight falling off with viewing distance",
        distance_falloff=0.03),
-    _c("luna_demo", "profile luna-demo: the original shader's final colour (FACTS §1 step 6)",
+    _c("luna_demo", "profile luna-demo: the original demo's final colour, its ambient term never added",
        profile="luna-demo"),
     _c("clip_user_plane", "clip method user-plane (the paper's clip plane) near the shore",
        clip_method="user-plane", **SHORE_CAMERA),

@@ -1,7 +1,7 @@
 """Images out: float -> UNORM8 as a GPU writes it, atomic PNG/NPY files, stage previews.
 
-UNORM conversion (D3D11/Vulkan, FACTS §3): clamp to [0, 1], multiply by 255, add 0.5,
-truncate. Colours are stored as they are computed (linear values, no sRGB encoding), as the
+UNORM conversion (D3D11/Vulkan; docs/reference.md, "Rasterization and sampling rules"):
+clamp to [0, 1], multiply by 255, add 0.5, truncate. Colours are stored as they are computed (linear values, no sRGB encoding), as the
 demo's D3D9 render targets did.
 
 Nothing is half-written: every file goes to a temporary name in the same folder first, is
