@@ -369,16 +369,40 @@ aligned); then the raw arrays in C order, array `k` at byte `12 + n + offset`.
 def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, progress=None) -> dict:
     """Render ``scene`` at ``time`` (unless ``frame`` is given) and write the kit to ``out_dir``.
 
-    Returns the manifest. The manifest is written last, so a folder with a manifest is complete.
+    Returns the manifest. The kit is built whole beside ``out_dir`` and switched with it in one
+    step (``outputs.AtomicSet``, docs/reproducibility.md "Outputs"): a kill at any instant leaves
+    the old kit or the new one.
     """
     from . import render
+    from .image import npy_bytes, png_bytes, to_unorm8
+    from .outputs import AtomicSet, set_target
 
     say = progress or (lambda msg: None)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"DIR: {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / "manifest.json").is_file():
-        raise ValueError(f"DIR: {out} is not empty and not a port kit; refusing to write into it")
+    shown = out_dir
+    out = set_target(out_dir, "DIR", recognise=lambda d: (d / "manifest.json").is_file(), what="port kit")
+    kit = AtomicSet(out).__enter__()
+
+    def write_npy(path, a):
+        kit.write(path.relative_to(out), npy_bytes(a))
+
+    def write_png(path, img):
+        kit.write(path.relative_to(out), png_bytes(img if img.dtype == np.uint8 else to_unorm8(img)))
+
+    def atomic_write_bytes(path, data):
+        kit.write(path.relative_to(out), data)
+
+    try:
+        manifest = _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes)
+    except BaseException:
+        kit.__exit__(*sys.exc_info())
+        raise
+    kit.__exit__(None, None, None)
+    say(f"softpond: wrote the kit to {shown}")
+    return manifest
+
+
+def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes) -> dict:
+    from . import render
     if frame is None:
         t0 = _time.perf_counter()
         frame = render(scene, time=time)
@@ -482,7 +506,7 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
                 f"({p['clip_method']}), cull: {culls}; writes {p['output']}")
 
     readme = README.format(
-        label=label, version=__version__, dirname=out.name or str(out), width=w, height=h, map_width=mw, map_height=mh,
+        label=label, version=__version__, dirname=Path(shown).name or str(shown), width=w, height=h, map_width=mw, map_height=mh,
         time=f"{time:g}", depth=rs.depth,
         conventions="\n".join(f"- **{k}**: {v}" for k, v in CONVENTIONS.items()),
         passes="\n".join(pass_line(p) for p in passes),
@@ -490,7 +514,6 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
     )
     atomic_write_bytes(out / "README.md", readme.encode())
     atomic_write_bytes(out / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
-    say(f"softpond: wrote the kit to {out}")
     return manifest
 
 
