@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import stages as stage_table
 from .passes import CLEAR_COLOR, PassResult, fragment_blocks, fragments, plan_passes, rasterize_pass, shade_pass
 from .image import to_unorm8
 from .raster import DERIVATIVES, interpolate, scatter_rows
@@ -30,23 +31,13 @@ from .scene.terrain import height_at
 from .texture import Texture, projective_uv
 from .water import saturate, shade_water
 
-STAGES = (
-    "refraction_map", "refraction_depth", "reflection_map", "reflection_depth", "scene", "depth",
-    "water_mask", "wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color",
-    "fresnel", "specular", "final",
-)
-
-
 @dataclass
 class Frame:
     """A rendered frame: ``final`` (H, W, 3) float32 in [0, 1], every stage, and stats.
 
-    Stages (``Frame.stages[name]``, float32 arrays, per-water-pixel ones zero elsewhere; with
-    ``supersample = k`` the main-pass stages are at k times the output size, ``final`` is not):
-    refraction_map / reflection_map (map H, W, 3) and their depths, scene (the main pass
-    without water), depth (main pass), water_mask, wave_normal (tangent space), projected_uv,
-    perturbation, refract_color / reflect_color (the perturbed lookups), fresnel (the refraction
-    weight), specular, final.
+    ``Frame.stages[name]`` (or ``frame[name]``): float32 arrays, in the order and with the
+    meanings of ``softpond.stages.STAGES``; the per-water-pixel ones are zero elsewhere. With
+    ``supersample = k`` the main-pass stages are at k times the output size, ``final`` is not.
     """
 
     final: np.ndarray
@@ -222,9 +213,7 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
     ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
     h, w = size[1], size[0]
     color = scene_color.reshape(-1, 3).copy()
-    per_pixel = {k: np.zeros((h * w, c), np.float32) for k, c in
-                 (("wave_normal", 3), ("projected_uv", 2), ("perturbation", 2), ("refract_color", 3),
-                  ("reflect_color", 3), ("fresnel", 1), ("specular", 3))}
+    per_pixel = {k: np.zeros((h * w, stage_table.BY_NAME[k].depth), np.float32) for k in stage_table.WATER_STAGES}
     mask = np.zeros(h * w, np.float32)
     t0 = _time.perf_counter()
     if water_visible:
@@ -262,6 +251,7 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
         **{k: (v.reshape(h, w) if v.shape[1] == 1 else v.reshape(h, w, -1)) for k, v in per_pixel.items()},
         "final": final,
     }
+    assert tuple(stages) == stage_table.NAMES  # the table's order is the frame's
     passes = {"main": main, **{k: v for k, v in maps.items() if v is not None}}
     stats = {
         "ms": {**ms, "total": (_time.perf_counter() - t_start) * 1e3},
