@@ -325,6 +325,23 @@ def test_bary_check_holds_the_rasterizer_to_its_bound(monkeypatch, b0, ok):
     assert [c for c, _ in res.failures] == ([] if ok else ["bary_range"]), res.failures
 
 
+def test_every_pass_of_the_frame_is_held_to_the_bound():
+    """check_case checks the frame's own visibility buffers too, not only its re-rasterized
+    geometry: a pass with a weight past the bound, or a NaN, is reported by name."""
+    frame = softpond.render(stress.build_scene(stress.demo_case()))
+    assert set(frame.passes) >= {"main"}
+    res = stress.CaseResult(stress.demo_case())
+    for name, ps in frame.passes.items():
+        stress.check_visibility(res, name, ps.vis)
+    assert not res.failures, res.failures
+    vis = frame.passes["main"].vis
+    ys, xs = np.nonzero(vis.tri_id >= 0)
+    vis.bary[ys[0], xs[0]] = (1.02, 0.0)
+    vis.bary[ys[1], xs[1]] = (np.nan, 0.0)
+    stress.check_visibility(res, "main", vis)
+    assert sorted(c for c, _ in res.failures) == ["bary_range", "raster_finite"], res.failures
+
+
 def test_a_cut_thinner_than_a_subpixel_is_complementary():
     pos = [[-0.75, 0.75, 0.5, 1.0], [-0.625, -0.75, 0.5, 1.0], [0.75, 0.625, 0.5, 1.0]]  # 66 pixels
     plane = np.array([-1.0, 0.0, 0.0, 0.75 - 1e-5])  # shaves 1e-5 NDC off the right corner

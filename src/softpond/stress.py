@@ -23,8 +23,9 @@ hypothesis (a picker over ``st.data()`` in ``tests/test_stress.py``, which shrin
   as a GPU's would, the pixels are counted in ``CaseResult.folded``), clip complementarity of the case's terrain against its water plane (Vulkan's
   criterion: p and -p cover the unclipped pixels exactly once), and the same on a planar grid
   with zero-width and sliver columns crossing w = 0 and on a soup of degenerate triangles;
-- barycentrics of covered pixels finite and within [-eps, 1 + eps] (``BARY_EPS``, the bound the
-  rasterizer guarantees by construction), raster statistics that add up.
+- barycentrics of covered pixels, in every pass of the frame and every raster check, finite and
+  within [-eps, 1 + eps] (``BARY_EPS``, the bound the rasterizer guarantees by construction);
+  raster statistics that add up.
 
 Failures of a check named in ``KNOWN_ISSUES`` are core bugs with a strict-xfail test and a
 proposed fix (docs/stability.md); they are counted apart so the long run stays usable while
@@ -537,6 +538,26 @@ def _complementary(clip, tris, size, depth, cull, plane, full=None) -> tuple[boo
     return bool(ok), f"p and -p cover {sa.pixels_written} + {sb.pixels_written} fragments of {sf.pixels_written}"
 
 
+def check_visibility(res: CaseResult, name: str, vis) -> None:
+    """A visibility buffer's invariants: barycentrics and depth finite, depth in [0, 1], and at
+    every drawn pixel b0, b1 and 1 - b0 - b1 within [-BARY_EPS, 1 + BARY_EPS]."""
+    covered = vis.tri_id >= 0
+    finite = np.isfinite(vis.bary).all(axis=2) & np.isfinite(vis.depth)
+    if not finite.all():
+        res.fail("raster_finite", f"{name}: {np.count_nonzero(~finite)} pixels with non-finite barycentrics or depth")
+    if vis.depth.size and (vis.depth.min() < 0.0 or vis.depth.max() > 1.0):
+        res.fail("raster_depth", f"{name}: depth outside [0, 1]")
+    if covered.any():
+        b = vis.bary.astype(np.float64)
+        b = np.concatenate([b, 1.0 - b.sum(axis=2, keepdims=True)], axis=2)
+        off = np.maximum(-b.min(axis=2), b.max(axis=2) - 1.0)
+        off[~covered | ~finite] = 0.0
+        if off.max() > BARY_EPS:
+            y, x = np.unravel_index(np.argmax(off), off.shape)
+            res.fail("bary_range", f"{name}: a barycentric is {off.max():.3g} outside [0, 1] at ({x}, {y}), "
+                                   f"more than BARY_EPS = {BARY_EPS:.4g}")
+
+
 def check_raster(res: CaseResult, name: str, clip, tris, size, *, depth="d3d", cull="none",
                  outline=None, plane=None, single=False) -> None:
     """Raster invariants of one clip-space triangle set drawn with depth test "always".
@@ -561,20 +582,7 @@ def check_raster(res: CaseResult, name: str, clip, tris, size, *, depth="d3d", c
         covered = vis.tri_id >= 0
         if st.drawn + st.rejected + st.culled + st.degenerate + st.discarded_nonfinite != st.triangles:
             res.fail("raster_stats", f"{name}: triangle counts do not add up: {st}")
-        finite = np.isfinite(vis.bary).all(axis=2) & np.isfinite(vis.depth)
-        if not finite.all():
-            res.fail("raster_finite", f"{name}: {np.count_nonzero(~finite)} pixels with non-finite barycentrics or depth")
-        if vis.depth.min() < 0.0 or vis.depth.max() > 1.0:
-            res.fail("raster_depth", f"{name}: depth outside [0, 1]")
-        if covered.any():
-            b = vis.bary.astype(np.float64)
-            b = np.concatenate([b, 1.0 - b.sum(axis=2, keepdims=True)], axis=2)
-            off = np.maximum(-b.min(axis=2), b.max(axis=2) - 1.0)
-            off[~covered | ~finite] = 0.0
-            if off.max() > BARY_EPS:
-                y, x = np.unravel_index(np.argmax(off), off.shape)
-                res.fail("bary_range", f"{name}: a barycentric is {off.max():.3g} outside [0, 1] at ({x}, {y}), "
-                                       f"more than BARY_EPS = {BARY_EPS:.4g}")
+        check_visibility(res, name, vis)
         if single and st.pixels_written != covered.sum():
             _, twice = _double_pixels(clip, tris, size, depth)
             near = tris[_covering(clip, tris, size, depth, twice)]
@@ -718,6 +726,8 @@ def _check_frame(res: CaseResult, scene: Scene, frame) -> None:
         a = frame.stages[name]
         if a.size and (a.min() < 0.0 or a.max() > 1.0):
             res.fail("range", f"stage {name} outside [0, 1]: [{a.min():.6g}, {a.max():.6g}]")
+    for name, ps in frame.passes.items():  # every buffer the frame was shaded from
+        check_visibility(res, f"{name} pass", ps.vis)
     mask = frame.stages["water_mask"] > 0
     if np.any(frame.stages["fresnel"][~mask] != 0.0):
         res.fail("range", "fresnel is non-zero off the water")
