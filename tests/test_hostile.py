@@ -233,7 +233,7 @@ def test_values_at_the_magnitude_bounds_render_finite_frames(tmp_path, text):
     ("[render]\nsize = [100000, 100]\n", "[render] size"),
     ("[render]\nsize = [64, 64]\nmap_size = [0, 0]\n", "[render] map_size"),
     ("[render]\nsize = [8192, 8192]\n", "GiB"),  # each side allowed, the buffers are not
-    ("[render]\nsize = [64, 64]\nmap_size = [8192, 8192]\n", "GiB"),
+    ("[render]\nsize = [6000, 6000]\nmap_size = [8192, 8192]\n", "GiB"),
 ])
 def test_bad_sizes_in_the_scene_are_refused_before_allocating(tmp_path, capsys, no_allocation, text, key):
     assert_one_line_error(*render_toml(tmp_path, text, capsys), key)
