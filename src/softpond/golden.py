@@ -48,7 +48,11 @@ MANIFEST = "manifest.json"
 FORMAT = "softpond-golden/1"
 THUMB = 16  # thumbnail blocks per axis
 STAGING_PREFIX = ".golden-update-"  # staging folders of softpond before the atomic switch
-DEFAULT_GOLDEN_DIR = "golden"
+# The repository's golden folder when softpond runs from its source tree (an editable install or
+# ``python -m softpond``), so that ``softpond golden check`` means the same from any directory;
+# "golden" under the current directory otherwise (an installed wheel has no goldens of its own).
+_TREE_GOLDEN = Path(__file__).resolve().parents[2] / "golden"
+DEFAULT_GOLDEN_DIR = str(_TREE_GOLDEN) if (_TREE_GOLDEN / "manifest.json").is_file() else "golden"
 DEFAULT_DIFF_DIR = "out/golden-diff"
 HASH_DEFINITION = (
     "stage: sha256 of the C-contiguous little-endian bytes of the array (float32), shape and "
@@ -680,13 +684,13 @@ def register(subparsers) -> None:
     sub = g.add_subparsers(dest="golden_command", required=True)
     c = sub.add_parser("check", help="render the golden cases and compare their hashes (exit 1 if any differs)")
     c.add_argument("cases", nargs="*", metavar="CASE", help="case names (default: all)")
-    c.add_argument("--golden-dir", default=DEFAULT_GOLDEN_DIR, help="folder of manifest.json (default: golden)")
+    c.add_argument("--golden-dir", default=DEFAULT_GOLDEN_DIR, help=f"folder of manifest.json (default: {DEFAULT_GOLDEN_DIR})")
     c.add_argument("--diff-dir", default=DEFAULT_DIFF_DIR,
                    help=f"where diff images of failing cases go (default: {DEFAULT_DIFF_DIR})")
     c.set_defaults(func=_cmd_check)
     u = sub.add_parser("update", help="re-render golden cases on purpose and store them (atomically)")
     u.add_argument("cases", nargs="*", metavar="CASE", help="case names (default: all)")
-    u.add_argument("--golden-dir", default=DEFAULT_GOLDEN_DIR, help="folder of manifest.json (default: golden)")
+    u.add_argument("--golden-dir", default=DEFAULT_GOLDEN_DIR, help=f"folder of manifest.json (default: {DEFAULT_GOLDEN_DIR})")
     u.set_defaults(func=_cmd_update)
     ls = sub.add_parser("list", help="list the golden cases and their settings")
     ls.set_defaults(func=_cmd_list)
