@@ -379,6 +379,9 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
 
     say = progress or (lambda msg: None)
     shown = out_dir
+    parent = Path(out_dir).absolute().parent
+    if not parent.exists():  # DIR is created with its parents, as before the atomic switch
+        parent.mkdir(parents=True)
     out = set_target(out_dir, "DIR", recognise=lambda d: (d / "manifest.json").is_file(), what="port kit")
     kit = AtomicSet(out).__enter__()
 
