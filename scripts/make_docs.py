@@ -120,7 +120,7 @@ def leaked_pixels(frame: softpond.Frame, scene=None) -> dict[str, np.ndarray]:
         if mesh.material == "water" or mesh.name not in res.clip:
             continue
         frag = fragments(res, mesh)
-        out[mesh.name] = frag["pixels"][frag["position"][:, 1] < limit]
+        out[mesh.name] = frag.pixels[frag.position[:, 1] < limit]
     return out
 
 

@@ -65,9 +65,9 @@ def lod_difference(case: str, work: Path, port) -> dict:
     water = next(m for m in scene.meshes if m.material == "water")
     frag = fragments(frame.passes["main"], water)
     ts = np.float32(scene.water.tex_scale)
-    lod_sp = compute_lod(scene.water.wave_map0, frag["uv_dx"] * ts, frag["uv_dy"] * ts)
+    lod_sp = compute_lod(scene.water.wave_map0, frag.dx["uv"] * ts, frag.dy["uv"] * ts)
     w, h = scene.render.size
-    ys, xs = frag["pixels"] // w, frag["pixels"] % w
+    ys, xs = frag.pixels // w, frag.pixels % w
 
     ctx = port.create_context()
     r = port.Renderer(ctx, port.Kit(kit))
@@ -94,9 +94,9 @@ def lod_difference(case: str, work: Path, port) -> dict:
     seen = lod[ys, xs, 2] > 0
     d = lod[ys, xs, 0][seen] - lod_sp[seen]
     gl_dy = np.hypot(grad[ys, xs, 2], grad[ys, xs, 3])[seen]
-    sp_dy = np.hypot(frag["uv_dy"][:, 0] * ts, frag["uv_dy"][:, 1] * ts)[seen]
+    sp_dy = np.hypot(frag.dy["uv"][:, 0] * ts, frag.dy["uv"][:, 1] * ts)[seen]
     gl_dx = np.hypot(grad[ys, xs, 0], grad[ys, xs, 1])[seen]
-    sp_dx = np.hypot(frag["uv_dx"][:, 0] * ts, frag["uv_dx"][:, 1] * ts)[seen]
+    sp_dx = np.hypot(frag.dx["uv"][:, 0] * ts, frag.dx["uv"][:, 1] * ts)[seen]
     pct = (1, 5, 50, 95, 99)
     return dict(
         case=case, renderer=ctx.info["GL_RENDERER"], pixels=int(seen.sum()),

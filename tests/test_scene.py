@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from softpond.passes import Fragments
 from softpond.scene import SceneError, Water, default_scene
 from softpond.scene.materials import SKY_DEFAULTS, material_textures, shade
 from softpond.scene.mesh import face_normals, grid_mesh, prism_mesh, sky_dome, vertex_normals, water_mesh
@@ -230,14 +231,12 @@ def _frag(p: int, rng, y=None):
     if y is not None:
         pos[:, 1] = y
     d = rng.uniform(-0.01, 0.01, size=(p, 2)).astype(np.float32)
-    return {
-        "position": pos,
+    attributes = {
         "normal": n * 3.0,  # not renormalized by the rasterizer
         "uv": rng.uniform(-1, 2, size=(p, 2)).astype(np.float32),
-        "uv_dx": d,
-        "uv_dy": d[:, ::-1].copy(),
         "direction": rng.normal(size=(p, 3)).astype(np.float32),
     }
+    return Fragments(np.arange(p), pos, attributes, {"uv": d}, {"uv": d[:, ::-1].copy()}, (p, 1))
 
 
 @pytest.mark.parametrize("material", ["terrain", "column", "sky"])
@@ -246,32 +245,32 @@ def test_materials_finite_nonnegative(scene, material):
     out = shade(material, _frag(500, rng), scene)
     assert out.shape == (500, 3) and out.dtype == np.float32
     assert np.all(np.isfinite(out)) and out.min() >= 0.0 and out.max() > 0.05
-    assert shade(material, {k: v[:0] for k, v in _frag(3, rng).items()}, scene).shape == (0, 3)
+    assert shade(material, _frag(0, rng), scene).shape == (0, 3)
 
 
 def test_terrain_floor_is_darker_mud(scene):
     rng = np.random.default_rng(2)
     f = _frag(200, rng)
-    f["normal"][:] = [0.0, 1.0, 0.0]
-    f["position"][:, 1] = W + 0.5
+    f.attributes["normal"][:] = [0.0, 1.0, 0.0]
+    f.position[:, 1] = W + 0.5
     beach = shade("terrain", f, scene)
-    f["position"][:, 1] = W - 5.0
+    f.position[:, 1] = W - 5.0
     floor = shade("terrain", f, scene)
     assert np.all(floor.sum(1) < 0.8 * beach.sum(1))
 
 
 def test_terrain_is_lit_by_the_light(scene):
     f = _frag(2, np.random.default_rng(3), y=W + 5.0)
-    f["uv"][1] = f["uv"][0]
-    f["uv_dx"][1], f["uv_dy"][1] = f["uv_dx"][0], f["uv_dy"][0]
-    f["normal"][:] = [[0.0, 1.0, 0.0], [0.0, 1.0, 3.0]]  # the second faces the light (dir 0,-1,-3)
+    f.attributes["uv"][1] = f.attributes["uv"][0]
+    f.dx["uv"][1], f.dy["uv"][1] = f.dx["uv"][0], f.dy["uv"][0]
+    f.attributes["normal"][:] = [[0.0, 1.0, 0.0], [0.0, 1.0, 3.0]]  # the second faces the light (dir 0,-1,-3)
     lit = shade("terrain", f, scene)
     assert np.all(lit[1] > lit[0])
 
 
 def test_sky_gradient_and_haze(scene):
     d = np.array([[0, 1, 0], [1, 0.001, 0], [0, -1, 0], [1, -1, 1]], np.float32)
-    out = shade("sky", {"direction": d, "position": d * 5000}, scene)
+    out = shade("sky", Fragments(np.arange(4), d * 5000, {"direction": d}, {}, {}, (4, 1)), scene)
     zenith, horizon = out[0], out[1]
     assert zenith[2] - zenith[0] > horizon[2] - horizon[0]  # bluer up high
     assert np.allclose(out[2:], SKY_DEFAULTS["haze"], atol=1e-6)

@@ -53,7 +53,7 @@ class PassResult:
     offsets: dict[str, int]  # mesh name -> id offset in vis.tri_id
     stats: RasterStats
     skipped: list[str] = field(default_factory=list)  # meshes culled as a whole
-    color: np.ndarray | None = None  # (H, W, 3) float32 once shaded
+    color: np.ndarray | None = None  # (H, W, 3) float32, for the maps: as stored (map_format)
     ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -210,44 +210,81 @@ def rasterize_pass(
     return result
 
 
-def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
-              derivatives: str = "quad") -> dict[str, np.ndarray]:
-    """Interpolated attributes of ``mesh`` at its pixels in a pass (``materials.shade`` input).
+@dataclass
+class Fragments:
+    """A mesh's interpolated attributes at the pixels it covers in a pass: the inputs of its
+    pixel shader (``materials.shade``, ``water.shade_water``). Per-pixel arrays are (P, k).
 
-    Adds ``position`` (world, unmirrored) and, for 2-component attributes, ``<name>_dx`` and
-    ``<name>_dy`` screen derivatives for mip selection. ``frag["pixels"]`` are the flat indices.
+    ``position``: world position, unmirrored (a reflection is lit as the real object is);
+    ``attributes``: the mesh's per-vertex attributes by name (``uv``, ``normal``, ...);
+    ``dx``/``dy``: the screen derivatives of the 2-component attributes (for the texture LOD);
+    ``clip``: the interpolated clip position, the demo's ``projTexC = posH`` (water only);
+    ``size``: the pass's target (W, H).
+    """
+
+    pixels: np.ndarray  # (P,) flat pixel indices in the pass's target
+    position: np.ndarray
+    attributes: dict[str, np.ndarray]
+    dx: dict[str, np.ndarray]
+    dy: dict[str, np.ndarray]
+    size: tuple[int, int]
+    clip: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return self.pixels.shape[0]
+
+    def blocks(self, n: int) -> list[Fragments]:
+        """Consecutive blocks of at most ``n`` pixels (views). Shading is elementwise per
+        pixel, so shading the blocks gives the bits of shading the whole."""
+        if len(self) <= n:
+            return [self]
+
+        def cut(d, i):
+            return {k: v[i:i + n] for k, v in d.items()}
+
+        return [Fragments(self.pixels[i:i + n], self.position[i:i + n], cut(self.attributes, i), cut(self.dx, i),
+                          cut(self.dy, i), self.size, None if self.clip is None else self.clip[i:i + n])
+                for i in range(0, len(self), n)]
+
+
+def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
+              derivatives: str = "quad", clip: bool = False) -> Fragments:
+    """``mesh``'s fragments in a pass: all the pixels it covers, or ``pixels`` (flat indices).
+
+    ``clip``: also interpolate the clip position (the water's projective texture coordinate).
     """
     off = result.offsets[mesh.name]
     if pixels is None:
         pixels = pixels_of(result.vis, off, mesh.indices.shape[0])
     # One interpolation over all attributes at once (a (N, K) table), then split by name.
-    names = ["position"] + list(mesh.attributes)
+    names = list(mesh.attributes)
     columns = [mesh.positions.astype(np.float32)] + [
         np.asarray(a, dtype=np.float32).reshape(a.shape[0], -1) for a in mesh.attributes.values()
     ]
     widths = [c.shape[1] for c in columns]
     table = np.concatenate(columns, axis=1)
     values = interpolate(result.vis, table, mesh.indices, pixels, id_offset=off)
-    frag = {"pixels": pixels}
-    col = 0
-    uv_like = []
-    for name, width in zip(names, widths):
-        frag[name] = values[:, col:col + width]
-        if width == 2 and name != "position":
+    attributes, uv_like, col = {}, [], 3
+    for name, width in zip(names, widths[1:]):
+        attributes[name] = values[:, col:col + width]
+        if width == 2:
             uv_like.append((name, col))
         col += width
+    dx, dy = {}, {}
     if uv_like and pixels.size:
         db = bary_derivatives(result.vis, result.clip[mesh.name], mesh.indices, pixels, id_offset=off,
                               mode=derivatives)
         sel = np.concatenate([table[:, c:c + 2] for _, c in uv_like], axis=1)
-        dx, dy = interpolate_derivatives(result.vis, sel, mesh.indices, pixels, db, id_offset=off)
+        ddx, ddy = interpolate_derivatives(result.vis, sel, mesh.indices, pixels, db, id_offset=off)
         for j, (name, _) in enumerate(uv_like):
-            frag[name + "_dx"] = dx[:, 2 * j:2 * j + 2]
-            frag[name + "_dy"] = dy[:, 2 * j:2 * j + 2]
-    elif uv_like:
+            dx[name], dy[name] = ddx[:, 2 * j:2 * j + 2], ddy[:, 2 * j:2 * j + 2]
+    else:
         for name, _ in uv_like:
-            frag[name + "_dx"] = frag[name + "_dy"] = np.zeros((0, 2), np.float32)
-    return frag
+            dx[name] = dy[name] = np.zeros((0, 2), np.float32)
+    clip_pos = None
+    if clip:
+        clip_pos = interpolate(result.vis, result.clip[mesh.name], mesh.indices, pixels, id_offset=off)
+    return Fragments(pixels, values[:, 0:3], attributes, dx, dy, (result.vis.width, result.vis.height), clip_pos)
 
 
 # Pixels per shading call. Shading is elementwise per pixel, so blocks give the same bits as
@@ -256,17 +293,9 @@ def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
 SHADE_BLOCK = 32768
 
 
-def fragment_blocks(frag: dict) -> list[dict]:
-    """``frag`` cut into blocks of at most SHADE_BLOCK pixels (views of its per-pixel arrays)."""
-    n = frag["pixels"].shape[0]
-    if n <= SHADE_BLOCK:
-        return [frag]
-    per_pixel = [k for k, v in frag.items() if isinstance(v, np.ndarray) and v.shape[:1] == (n,)]
-    return [{**frag, **{k: frag[k][i:i + SHADE_BLOCK] for k in per_pixel}} for i in range(0, n, SHADE_BLOCK)]
-
-
 def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("water",)) -> np.ndarray:
-    """Shade every drawn mesh's pixels with its material; the rest keeps the clear colour."""
+    """(H, W, 3) float32: every drawn mesh's pixels shaded with its material, the rest the
+    clear colour (the water, excluded, is shaded by the water shader)."""
     t0 = time.perf_counter()
     h, w = result.vis.tri_id.shape
     color = np.empty((h * w, 3), dtype=np.float32)
@@ -277,7 +306,6 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
         pixels = pixels_of(result.vis, result.offsets[mesh.name], mesh.indices.shape[0])
         for i in range(0, pixels.shape[0], SHADE_BLOCK):
             frag = fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
-            scatter_rows(color, frag["pixels"], materials.shade(mesh.material, frag, scene).T)
-    result.color = color.reshape(h, w, 3)
+            scatter_rows(color, frag.pixels, materials.shade(mesh.material, frag, scene).T)
     result.ms["shade"] = (time.perf_counter() - t0) * 1e3
-    return result.color
+    return color.reshape(h, w, 3)

@@ -21,10 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import stages as stage_table
-from .passes import CLEAR_COLOR, PassResult, fragment_blocks, fragments, plan_passes, rasterize_pass, shade_pass
 from .image import to_unorm8
-from .raster import DERIVATIVES, interpolate, scatter_rows
-from .scene.config import camera_problem, check_buffer_budget, check_override, show_value
+from .passes import (
+    CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, fragments, plan_passes, rasterize_pass, shade_pass,
+)
+from .raster import scatter_rows
+from .scene.config import camera_problem, check_buffer_budget, check_override, check_scene, show_value
 from .scene.mesh import water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
@@ -106,14 +108,6 @@ def _map_scissor(proj_uv: np.ndarray, ripple, map_size) -> tuple[int, int, int, 
     return x0, y0, max(x0, x1), max(y0, y1)
 
 
-def _check_size(name: str, value) -> tuple[int, int]:
-    ok = isinstance(value, (tuple, list)) and len(value) == 2 and all(
-        isinstance(v, (int, np.integer)) and not isinstance(v, bool) and 1 <= v <= 8192 for v in value)
-    if not ok:
-        raise ValueError(f"{name} must be (width, height) with integers in 1..8192, got {value!r}")
-    return int(value[0]), int(value[1])
-
-
 def check_time(time) -> float:
     """``time`` as a float of seconds; ValueError naming it unless a finite real number (NumPy
     scalars too; an integer too large for a float, such as 10**400, is refused, not overflowed)."""
@@ -138,129 +132,164 @@ def box_downsample(img: np.ndarray, k: int) -> np.ndarray:
     return acc * img.dtype.type(1.0 / (k * k))
 
 
-def _map_pass(name, scene, meshes, matrix, map_size, clip_plane, flip_cull, scissor, skip) -> PassResult:
-    result = rasterize_pass(name, meshes, matrix, map_size, depth=scene.render.depth,
-                            clip_plane=clip_plane, flip_cull=flip_cull, scissor=scissor, skip=skip)
-    shade_pass(result, meshes, scene)
-    if scene.render.map_format == "unorm8":  # stored as a GPU's RGBA8 target stores it
-        result.color = np.divide(to_unorm8(result.color), np.float32(255.0), dtype=np.float32)
-    return result
+@dataclass(frozen=True)
+class Sizes:
+    """The frame's targets: ``output`` (W, H), the main pass at ``supersample`` samples per
+    output pixel and axis, the two maps (their own size, or the output's)."""
+
+    output: tuple[int, int]
+    main: tuple[int, int]
+    maps: tuple[int, int]
+
+    @staticmethod
+    def of(rs) -> Sizes:
+        k = rs.supersample
+        return Sizes(tuple(rs.size), (rs.size[0] * k, rs.size[1] * k), tuple(rs.map_size or rs.size))
+
+
+@dataclass
+class WaterPixels:
+    """What the water shader wrote into the main pass's pixels: the colour of every pixel (the
+    scene's where there is no water), the water mask and the per-water-pixel stages."""
+
+    color: np.ndarray  # (H*W, 3)
+    mask: np.ndarray  # (H*W,)
+    stages: dict[str, np.ndarray]  # name -> (H*W, k), zero off the water
+
+
+def _visible_water(main: PassResult, scene: Scene) -> list[Fragments]:
+    """The fragments of every water mesh the main pass drew, with their clip positions."""
+    frags = []
+    for mesh in scene.meshes:
+        if mesh.material == "water" and mesh.name in main.clip:
+            frag = fragments(main, mesh, derivatives=scene.render.derivatives, clip=True)
+            if len(frag):
+                frags.append(frag)
+    return frags
+
+
+def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassResult]:
+    """The refraction and reflection maps (paper §2.1, §2.2), each stored as its target stores
+    it (``map_format``: 8 bits per channel as a GPU's RGBA8 target, or float32)."""
+    maps = {}
+    for name in ("refraction", "reflection"):
+        plan = plans[name]
+        t0 = _time.perf_counter()
+        result = rasterize_pass(name, plan.meshes, plan.matrix, sizes.maps, depth=scene.render.depth,
+                                clip_plane=plan.clip_plane, flip_cull=plan.flip_cull, scissor=scissor,
+                                skip=scene.render.skip)
+        color = shade_pass(result, plan.meshes, scene)
+        if scene.render.map_format == "unorm8":
+            color = np.divide(to_unorm8(color), np.float32(255.0), dtype=np.float32)
+        result.color = color
+        result.ms["total"] = (_time.perf_counter() - t0) * 1e3
+        maps[name] = result
+    return maps
+
+
+def _shade_water(water: list[Fragments], maps: dict[str, PassResult], scene_color: np.ndarray, scene: Scene,
+                 time: float) -> WaterPixels:
+    """The water shader (paper §2.3-§4) over the visible water, block by block, into full-frame
+    stages; without water, the scene's colours and all-zero stages."""
+    n = scene_color.shape[0] * scene_color.shape[1]
+    out = WaterPixels(scene_color.reshape(-1, 3).copy(), np.zeros(n, np.float32),
+                      {k: np.zeros((n, stage_table.BY_NAME[k].depth), np.float32) for k in stage_table.WATER_STAGES})
+    if not water:
+        return out
+    trilinear = scene.render.map_filter == "trilinear"
+    refr = Texture(maps["refraction"].color, mipmaps=trilinear, name="refraction_map")
+    refl = Texture(maps["reflection"].color, mipmaps=trilinear, name="reflection_map")
+    for frag in (block for f in water for block in f.blocks(SHADE_BLOCK)):
+        ground = None
+        if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
+            ground = height_at(scene.terrain_height, scene.terrain_extent, frag.position[:, 0], frag.position[:, 2])
+        shaded = shade_water(frag, scene, refr, refl, time, terrain_height=ground)
+        scatter_rows(out.color, frag.pixels, shaded["color"])
+        out.mask[frag.pixels] = 1.0
+        for k, arr in out.stages.items():  # channels-first rows into the (H*W, k) stages
+            scatter_rows(arr, frag.pixels, shaded[k])
+    return out
+
+
+def _map_stages(name: str, result: PassResult | None, size: tuple[int, int]) -> dict[str, np.ndarray]:
+    """A map and its depth; a map that was not rendered is its cleared target."""
+    w, h = size
+    if result is None:
+        return {f"{name}_map": np.broadcast_to(np.asarray(CLEAR_COLOR, np.float32), (h, w, 3)).copy(),
+                f"{name}_depth": np.ones((h, w), np.float32)}
+    return {f"{name}_map": result.color, f"{name}_depth": result.vis.depth}
 
 
 def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
-    """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds."""
+    """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds.
+
+    ``overrides``: fields of the scene's camera, light, water or render settings by name
+    (``apply_overrides``). The steps, in the order of the module docstring: main-pass
+    visibility, the visible water, the two maps inside the water's scissor, the main pass's
+    materials, the water shader, the stages.
+    """
     t_start = _time.perf_counter()
     if scene is None:
-        from .scene import default_scene
+        from .scene import default_scene  # the procedural scene is built only when asked for
 
         scene = default_scene()
     scene = apply_overrides(scene, **overrides)
+    check_scene(scene)
     time = check_time(time)
-    rs = scene.render
-    if rs.supersample not in (1, 2, 3, 4):
-        raise ValueError(f"supersample must be 1, 2, 3 or 4, got {rs.supersample!r}")
-    if rs.derivatives not in DERIVATIVES:
-        raise ValueError(f"derivatives must be one of {DERIVATIVES}, got {rs.derivatives!r}")
-    if rs.map_format not in ("unorm8", "float32"):
-        raise ValueError(f"map_format must be 'unorm8' or 'float32', got {rs.map_format!r}")
-    if rs.precision not in ("float32", "float64"):
-        raise ValueError(f"precision must be 'float32' or 'float64', got {rs.precision!r}")
-    out_size = _check_size("size", rs.size)
-    size = (out_size[0] * rs.supersample, out_size[1] * rs.supersample)  # the main pass
-    map_size = _check_size("map_size", rs.map_size or rs.size)
-    check_buffer_budget(out_size, map_size, rs.supersample)  # refuse before allocating what the machine can't hold
-    skip = rs.skip
+    rs, sizes = scene.render, Sizes.of(scene.render)
+    check_buffer_budget(sizes.output, sizes.maps, rs.supersample)  # before allocating anything
+    plans = plan_passes(scene, sizes.main, sizes.maps)
     ms: dict[str, float] = {}
-    skipped: list[str] = []
 
-    plans = plan_passes(scene, size, map_size)
-    scene_meshes = plans["refraction"].meshes
-    water_meshes = [m for m in plans["main"].meshes if m.material == "water"]
-
-    # Main pass visibility: the scene, then the water (paper §2, last step).
-    main = rasterize_pass("main", plans["main"].meshes, plans["main"].matrix, size, depth=rs.depth, skip=skip)
+    # 1. Main-pass visibility: the scene, then the water (paper §2, last step).
+    main = rasterize_pass("main", plans["main"].meshes, plans["main"].matrix, sizes.main, depth=rs.depth, skip=rs.skip)
     ms["main_raster"] = main.ms["raster"]
-    water_frags = []
-    for mesh in water_meshes:
-        if mesh.name in main.clip:
-            frag = fragments(main, mesh, derivatives=rs.derivatives)
-            if frag["pixels"].size:
-                frag["clip"] = interpolate(main.vis, main.clip[mesh.name], mesh.indices, frag["pixels"],
-                                           id_offset=main.offsets[mesh.name])
-                frag["size"] = size
-                water_frags.append(frag)
-    water_visible = bool(water_frags)
+    water = _visible_water(main, scene)
 
-    # The maps (paper §2.1, §2.2), only where the visible water samples them.
-    maps: dict[str, PassResult | None] = {"refraction": None, "reflection": None}
-    scissor = None
-    if water_visible or not skip:
-        if skip:
-            uv_all = np.concatenate([projective_uv(f["clip"]) for f in water_frags])
-            scissor = _map_scissor(uv_all, scene.water.ripple_scale, map_size)
-        for name in ("refraction", "reflection"):
-            plan = plans[name]
-            t0 = _time.perf_counter()
-            maps[name] = _map_pass(name, scene, plan.meshes, plan.matrix, map_size, plan.clip_plane,
-                                   plan.flip_cull, scissor, skip)
-            ms[name + "_map"] = (_time.perf_counter() - t0) * 1e3
+    # 2. The maps (paper §2.1, §2.2), only where the visible water samples them when skipping.
+    maps: dict[str, PassResult] = {}
+    scissor, skipped = None, []
+    if water or not rs.skip:
+        if rs.skip:
+            uv = np.concatenate([projective_uv(f.clip) for f in water])
+            scissor = _map_scissor(uv, scene.water.ripple_scale, sizes.maps)
+        maps = _render_maps(scene, plans, sizes, scissor)
+        ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
     else:
         skipped += ["refraction_map", "reflection_map", "water_shader"]
 
-    # Main pass shading and the water shader (paper §2.3-§4).
+    # 3. The main pass's materials, then 4. the water shader (paper §2.3-§4).
     t0 = _time.perf_counter()
-    scene_color = shade_pass(main, scene_meshes, scene)
+    scene_color = shade_pass(main, plans["refraction"].meshes, scene)
     ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
-    h, w = size[1], size[0]
-    color = scene_color.reshape(-1, 3).copy()
-    per_pixel = {k: np.zeros((h * w, stage_table.BY_NAME[k].depth), np.float32) for k in stage_table.WATER_STAGES}
-    mask = np.zeros(h * w, np.float32)
     t0 = _time.perf_counter()
-    if water_visible:
-        refr = Texture(maps["refraction"].color, mipmaps=rs.map_filter == "trilinear", name="refraction_map")
-        refl = Texture(maps["reflection"].color, mipmaps=rs.map_filter == "trilinear", name="reflection_map")
-        for frag in (block for f in water_frags for block in fragment_blocks(f)):
-            ground = None
-            if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
-                pos = frag["position"]
-                ground = height_at(scene.terrain_height, scene.terrain_extent, pos[:, 0], pos[:, 2])
-            out = shade_water(frag, scene, refr, refl, time, terrain_height=ground)
-            pix = frag["pixels"]
-            scatter_rows(color, pix, out["color"])
-            mask[pix] = 1.0
-            for k, arr in per_pixel.items():  # channels-first rows into the (H*W, k) stages
-                scatter_rows(arr, pix, out[k])
+    shaded = _shade_water(water, maps, scene_color, scene, time)
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
 
-    def map_stage(res: PassResult | None, kind: str):
-        if res is None:
-            if kind == "color":
-                return np.broadcast_to(np.asarray(CLEAR_COLOR, np.float32), (map_size[1], map_size[0], 3)).copy()
-            return np.ones((map_size[1], map_size[0]), np.float32)
-        return res.color if kind == "color" else res.vis.depth
-
-    final = saturate(box_downsample(color.reshape(h, w, 3), rs.supersample))
+    # 5. The stages, in the table's order.
+    w, h = sizes.main
+    final = saturate(box_downsample(shaded.color.reshape(h, w, 3), rs.supersample))
     stages = {
-        "refraction_map": map_stage(maps["refraction"], "color"),
-        "refraction_depth": map_stage(maps["refraction"], "depth"),
-        "reflection_map": map_stage(maps["reflection"], "color"),
-        "reflection_depth": map_stage(maps["reflection"], "depth"),
+        **_map_stages("refraction", maps.get("refraction"), sizes.maps),
+        **_map_stages("reflection", maps.get("reflection"), sizes.maps),
         "scene": scene_color,
         "depth": main.vis.depth,
-        "water_mask": mask.reshape(h, w),
-        **{k: (v.reshape(h, w) if v.shape[1] == 1 else v.reshape(h, w, -1)) for k, v in per_pixel.items()},
+        "water_mask": shaded.mask.reshape(h, w),
+        **{k: v.reshape(h, w) if v.shape[1] == 1 else v.reshape(h, w, -1) for k, v in shaded.stages.items()},
         "final": final,
     }
     assert tuple(stages) == stage_table.NAMES  # the table's order is the frame's
-    passes = {"main": main, **{k: v for k, v in maps.items() if v is not None}}
+    passes = {"main": main, **maps}
+    if scissor is not None:
+        skipped += [f"{name}_map:outside the scissor {list(scissor)}" for name in maps]
     stats = {
         "ms": {**ms, "total": (_time.perf_counter() - t_start) * 1e3},
         "skipped": skipped + [f"{p.name}:{m}" for p in passes.values() for m in p.skipped],
         "raster": {p.name: dataclasses.asdict(p.stats) for p in passes.values()},
-        "water_pixels": int(mask.sum()),
-        "size": out_size,
-        "internal_size": size,
-        "map_size": map_size,
+        "water_pixels": int(shaded.mask.sum()),
+        "size": sizes.output,
+        "internal_size": sizes.main,
+        "map_size": sizes.maps,
         "map_scissor": scissor,  # None: the whole map
     }
     return Frame(final=final, stages=stages, stats=stats, passes=passes)

@@ -57,7 +57,7 @@ from .texture import Texture, sample
 
 # The ValueErrors a valid-looking stress input may legitimately end with, by reason.
 DOCUMENTED_ERRORS = {
-    "up_parallel": re.compile(r"^camera up vector is parallel to the view direction$"),
+    "up_parallel": re.compile(r"^scene\.camera\.up: expected a vector not parallel to target - eye, got "),
 }
 # Checks that fail because of a core bug (strict-xfail test + proposed fix in docs/stability.md).
 KNOWN_ISSUES: dict[str, str] = {}  # none open: the five found so far are fixed (docs/stability.md)
@@ -870,7 +870,7 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     if water.name not in main.clip or scene.render.precision != "float32" or scene.render.supersample != 1:
         return out
     frag = fragments(main, water)
-    pix = frag["pixels"]
+    pix = frag.pixels
     if pix.size == 0:
         return out
     rs, wp, cam = scene.render, scene.water, scene.camera
@@ -912,7 +912,7 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     pos64 = interp(water.positions)
     eye = np.asarray(cam.eye, np.float64)
     dist = np.sqrt(((eye - pos64) ** 2).sum(axis=1))
-    put("position_rel", np.sqrt(((frag["position"] - pos64) ** 2).sum(axis=1)) / dist)
+    put("position_rel", np.sqrt(((frag.position - pos64) ** 2).sum(axis=1)) / dist)
 
     w, h = size
     py, px = np.divmod(pix, w)
@@ -923,9 +923,9 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     from .water import wave_offsets
 
     tex_scale = np.float32(wp.tex_scale)
-    kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=frag["uv_dx"] * tex_scale, uv_dy=frag["uv_dy"] * tex_scale)
+    kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=frag.dx["uv"] * tex_scale, uv_dy=frag.dy["uv"] * tex_scale)
     off0, off1 = wave_offsets(wp.wave_velocity0, wp.wave_velocity1, time)
-    uv32 = frag["uv"] * tex_scale
+    uv32 = frag.attributes["uv"] * tex_scale
     n0 = sample(wp.wave_map0, uv32 + off0, **kw)[:, :3].astype(np.float64) * 2.0 - 1.0
     n1 = sample(wp.wave_map1, uv32 + off1, **kw)[:, :3].astype(np.float64) * 2.0 - 1.0
     avg = 0.5 * (n0 + n1)
@@ -975,7 +975,7 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
         refr = st["refract_color"].reshape(-1, 3)[pix].astype(np.float64)
     bias = np.full(pix.shape, wp.refract_bias, np.float64)
     if wp.bias_map is not None:
-        bias = bias + wp.bias_map_scale * sample(wp.bias_map, frag["uv"], filter="bilinear", address="clamp")[:, 0]
+        bias = bias + wp.bias_map_scale * sample(wp.bias_map, frag.attributes["uv"], filter="bilinear", address="clamp")[:, 0]
     cos_t = np.maximum((to_eye * normal).sum(axis=1), 0.0)
     p = wp.refract_power
     wt = np.clip(bias + (1.0 if p == 0 else cos_t ** p), 0.0, 1.0)

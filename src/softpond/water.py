@@ -109,13 +109,14 @@ def fresnel_weight(cos_theta, refract_bias, refract_power):
     return saturate(np.asarray(refract_bias, dtype=F) + detmath.pow(c, F(refract_power)))
 
 
-def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: float,
+def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
                 terrain_height=None) -> dict[str, np.ndarray]:
     """Shade the water's pixels.
 
-    frag: the water mesh's fragments in the main pass (``passes.fragments``): ``position`` (P,3)
-    world, ``uv`` (P,2) with ``uv_dx``/``uv_dy``, ``clip`` (P,4) the interpolated clip position
-    (the demo's ``projTexC = posH``), ``size`` (W, H) of the target. refraction_map / reflection_map: Textures of the maps.
+    frag: the water mesh's fragments in the main pass (``passes.Fragments``): ``position`` (P,3)
+    world, ``attributes["uv"]`` (P,2) with its derivatives ``dx["uv"]``/``dy["uv"]``, ``clip``
+    (P,4) the interpolated clip position (the demo's ``projTexC = posH``), ``size`` (W, H) of
+    the target. refraction_map / reflection_map: Textures of the maps.
     terrain_height: optional (P,) terrain height below each pixel (for ``depth_falloff``).
     Returns per-pixel stages, channels first ((k, P) arrays, ``fresnel`` (P,)): ``wave_normal``,
     ``projected_uv``, ``perturbation``, ``fresnel``, ``specular``, ``reflect_color``,
@@ -133,9 +134,9 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     # 1-2: scrolling wave normal maps, averaged normal
     off0, off1 = (o.astype(F) for o in wave_offsets(w.wave_velocity0, w.wave_velocity1, time))
     tex_scale = F(w.tex_scale)
-    uv = frag["uv"].astype(F, copy=False) * tex_scale
-    duv_dx = frag["uv_dx"] * tex_scale
-    duv_dy = frag["uv_dy"] * tex_scale
+    uv = frag.attributes["uv"].astype(F, copy=False) * tex_scale
+    duv_dx = frag.dx["uv"] * tex_scale
+    duv_dy = frag.dy["uv"] * tex_scale
     kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=duv_dx, uv_dy=duv_dy, lod_bias=rs.lod_bias)
     n0 = channel_rows(sample(w.wave_map0, uv + off0, **kw)[:, :3], F)
     n0 *= F(2.0)  # n0 = 2 texel - 1
@@ -149,7 +150,7 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
 
     # vectors in tangent space
     eye = const3(scene.camera.eye)
-    position = channel_rows(frag["position"], F)
+    position = channel_rows(frag.position, F)
     to_eye = _normalize(to_tangent(eye - position))
     light_vec = _normalize(to_tangent(-const3(light.direction)))
 
@@ -163,7 +164,7 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     spec_t[s <= F(0.0)] = F(0.0)
 
     # 4: projective texture coordinates
-    clip = channel_rows(frag["clip"], F)
+    clip = channel_rows(frag.clip, F)
     inv_w = F(1.0) / clip[3]
     u = F(0.5) * (clip[0] * inv_w) + F(0.5)
     v = F(-0.5) * (clip[1] * inv_w) + F(0.5)
@@ -178,7 +179,7 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     map_kw = dict(filter=rs.map_filter, address="clamp")
     if rs.map_filter == "trilinear":
         # The maps cover the screen: one output pixel steps 1/W in u and 1/H in v.
-        out_w, out_h = frag["size"]
+        out_w, out_h = frag.size
         map_kw["uv_dx"] = np.broadcast_to(np.array([1.0 / out_w, 0.0], F), look.shape)
         map_kw["uv_dy"] = np.broadcast_to(np.array([0.0, 1.0 / out_h], F), look.shape)
     reflect_col = channel_rows(sample(reflection_map, look, **map_kw)[:, :3], F)
@@ -190,7 +191,7 @@ def shade_water(frag: dict, scene: Scene, refraction_map, reflection_map, time: 
     # 7: Fresnel weight, with the optional per-pixel bias and falloffs
     bias = np.full(u.shape, F(w.refract_bias), dtype=F)
     if w.bias_map is not None:
-        bias = bias + F(w.bias_map_scale) * sample(w.bias_map, frag["uv"], filter="bilinear", address="clamp")[:, 0].astype(F)
+        bias = bias + F(w.bias_map_scale) * sample(w.bias_map, frag.attributes["uv"], filter="bilinear", address="clamp")[:, 0].astype(F)
     refract_wt = fresnel_weight(_dot3(to_eye, normal), bias, w.refract_power)
     if w.depth_falloff > 0.0 and terrain_height is not None:
         depth = np.maximum(F(w.height) - terrain_height.astype(F), F(0.0))

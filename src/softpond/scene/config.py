@@ -46,6 +46,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from .. import linalg
+from ..raster import DERIVATIVES
 from ..texture import Texture
 from . import SceneError
 from .default import DEFAULT_CAMERA, default_scene
@@ -266,7 +267,7 @@ SCHEMA = {
         "skip": _bool,
         "map_filter": _choice("nearest", "bilinear", "trilinear"),
         "clip_reflection": _bool,
-        "derivatives": _choice("quad", "analytic"),
+        "derivatives": _choice(*DERIVATIVES),
         "map_format": _choice("unorm8", "float32"),
         "supersample": _choice(1, 2, 3, 4),
         "precision": _choice("float32", "float64"),
@@ -337,6 +338,24 @@ def check_override(section: str, key: str, value):
     except _Bad as e:
         error = TypeError if isinstance(e, _WrongKind) else SceneError
         raise error(f"render override {key} ([{section}]): expected {e.expected}, got {show_value(value)}") from None
+
+
+def check_scene(scene) -> None:
+    """Hold a whole scene's settings to the same checks (``render()`` calls it: a ``Scene`` built
+    in Python, ``RenderSettings(supersample=7)``, gets the scene file's message)."""
+    for section, checks in OVERRIDES.items():
+        part = getattr(scene, section)
+        for key, check in checks.items():
+            if hasattr(part, key):
+                value = getattr(part, key)
+                try:
+                    check(value)
+                except _Bad as e:
+                    error = TypeError if isinstance(e, _WrongKind) else SceneError
+                    raise error(f"scene.{section}.{key}: expected {e.expected}, got {show_value(value)}") from None
+    problem = camera_problem(scene.camera)
+    if problem:
+        raise SceneError(f"scene.camera.{problem[0]}: {problem[1]}")
 
 
 def _check_table(src: str, name: str, table, schema: dict) -> dict:

@@ -10,10 +10,10 @@ Lit materials use per-pixel diffuse lighting of the directional light (as in [Lu
 interpolated normal. Layer weights are smoothstep polynomials; everything is float32 with
 +, -, *, /, sqrt only (no transcendental functions), so the bits are machine independent.
 
-``shade(material, frag, scene)`` gets ``frag``: the interpolated mesh attributes by name (P, k),
-``position`` (P, 3), and ``<name>_dx``/``<name>_dy`` screen derivatives of 2-component ones.
-Reads: terrain: position, normal, uv, uv_dx, uv_dy; column: normal, uv, uv_dx, uv_dy;
-sky: direction.
+``shade(material, frag, scene)`` gets ``frag``, a ``passes.Fragments``: the interpolated mesh
+attributes by name (P, k), ``position`` (P, 3), and the screen derivatives ``dx``/``dy`` of the
+2-component ones. Reads: terrain: position, normal, uv and its derivatives; column: normal, uv
+and its derivatives; sky: direction.
 """
 
 from __future__ import annotations
@@ -107,15 +107,15 @@ def _lit(color: np.ndarray, normal: np.ndarray, scene: Scene, k_a) -> np.ndarray
     return out
 
 
-def _tex(scene: Scene, name: str, frag: dict, attr: str, tile) -> np.ndarray:
-    """Trilinear, wrapped sample of ``scene.textures[name]`` at ``frag[attr] * tile``, RGB (3, P)."""
+def _tex(scene: Scene, name: str, frag, attr: str, tile) -> np.ndarray:
+    """Trilinear, wrapped sample of ``scene.textures[name]`` at ``frag.attributes[attr] * tile``, RGB (3, P)."""
     c = sample(
         scene.textures[name],
-        frag[attr] * tile,
+        frag.attributes[attr] * tile,
         filter="trilinear",
         address="wrap",
-        uv_dx=frag[attr + "_dx"] * tile,
-        uv_dy=frag[attr + "_dy"] * tile,
+        uv_dx=frag.dx[attr] * tile,
+        uv_dy=frag.dy[attr] * tile,
         lod_bias=scene.render.lod_bias,
     )
     return c[:, :3].astype(F32, copy=False).T
@@ -131,21 +131,21 @@ def _stacked(*textures: Texture) -> Texture:
     return Texture(np.concatenate([t.levels[0][..., :3] for t in textures], axis=-1), mipmaps=True, name="stack")
 
 
-def _terrain_layers(scene: Scene, frag: dict):
+def _terrain_layers(scene: Scene, frag):
     """The sand, grass and rock samples (trilinear, wrapped, tiled uv) of a terrain fragment, (3, P)."""
     texs = [scene.textures[k] for k in ("sand", "grass", "rock")]
     if len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3:
-        uv = frag["uv"] * TERRAIN_TILE
+        uv = frag.attributes["uv"] * TERRAIN_TILE
         c = sample(_stacked(*texs), uv, filter="trilinear", address="wrap",
-                   uv_dx=frag["uv_dx"] * TERRAIN_TILE, uv_dy=frag["uv_dy"] * TERRAIN_TILE,
+                   uv_dx=frag.dx["uv"] * TERRAIN_TILE, uv_dy=frag.dy["uv"] * TERRAIN_TILE,
                    lod_bias=scene.render.lod_bias).T
         return c[0:3], c[3:6], c[6:9]
     return tuple(_tex(scene, k, frag, "uv", TERRAIN_TILE) for k in ("sand", "grass", "rock"))
 
 
-def _terrain(frag: dict, scene: Scene) -> np.ndarray:
-    y = np.ascontiguousarray(frag["position"][:, 1])
-    n = _normalize(channel_rows(frag["normal"]))
+def _terrain(frag, scene: Scene) -> np.ndarray:
+    y = np.ascontiguousarray(frag.position[:, 1])
+    n = _normalize(channel_rows(frag.attributes["normal"]))
     w = F32(scene.water.height)
     sand, grass, rock = _terrain_layers(scene, frag)
     mud = _smoothstep(w - 0.3, w - 3.0, y)
@@ -156,13 +156,14 @@ def _terrain(frag: dict, scene: Scene) -> np.ndarray:
     return _lit(color, n, scene, TERRAIN_AMBIENT)
 
 
-def _column(frag: dict, scene: Scene) -> np.ndarray:
-    return _lit(_tex(scene, "stone", frag, "uv", COLUMN_TILE), channel_rows(frag["normal"]), scene, COLUMN_AMBIENT)
+def _column(frag, scene: Scene) -> np.ndarray:
+    return _lit(_tex(scene, "stone", frag, "uv", COLUMN_TILE), channel_rows(frag.attributes["normal"]), scene,
+                COLUMN_AMBIENT)
 
 
-def _sky(frag: dict, scene: Scene) -> np.ndarray:
+def _sky(frag, scene: Scene) -> np.ndarray:
     p = {**SKY_DEFAULTS, **scene.sky}
-    d = _normalize(channel_rows(frag["direction"]))
+    d = _normalize(channel_rows(frag.attributes["direction"]))
     up = d[1]
     t = F32(1.0) - np.clip(up, F32(0.0), F32(1.0))
     t = F32(1.0) - t * t * t  # quick rise above the horizon, then slowly to the zenith
@@ -185,13 +186,13 @@ def _sky(frag: dict, scene: Scene) -> np.ndarray:
 SHADERS = {"terrain": _terrain, "column": _column, "sky": _sky}
 
 
-def shade(material: str, frag: dict[str, np.ndarray], scene: Scene) -> np.ndarray:
-    """(P, 3) float32 linear RGB of ``material`` at P fragments (module docstring for ``frag``)."""
+def shade(material: str, frag, scene: Scene) -> np.ndarray:
+    """(P, 3) float32 linear RGB of ``material`` at P fragments (``passes.Fragments``)."""
     try:
         shader = SHADERS[material]
     except KeyError:
         raise ValueError(f"no shader for material {material!r} (have {sorted(SHADERS)})") from None
-    if len(frag["position"]) == 0:
+    if len(frag) == 0:
         return np.zeros((0, 3), dtype=F32)
     return shader(frag, scene)
 
