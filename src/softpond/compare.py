@@ -63,11 +63,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import STAGE_INFO, load_manifest
+from .export import load_manifest
+from .stages import BY_NAME, MAP_SAMPLED, WATER_STAGES
 from .image import to_unorm8, write_png
 
-WATER_STAGES = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
-MAP_SAMPLED = ("refract_color", "reflect_color", "final")
 
 
 @dataclass(frozen=True)
@@ -300,7 +299,7 @@ def kit_masks(kit, manifest: dict | None = None) -> dict[str, np.ndarray]:
             by_pass[p["name"]] = edge_mask(tri_id, triangles)
     masks = {}
     for name, info in manifest["stages"].items():
-        src = info.get("source_pass", STAGE_INFO.get(name, ("", "main", ""))[1])
+        src = info.get("source_pass", BY_NAME[name].source if name in BY_NAME else "main")
         if src == "water":
             src = "main"
         if src in by_pass:
@@ -359,7 +358,7 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
     (docs/porting.md, "Exit codes"): it decides even where the profile only reports the kind,
     and its pixels count as beyond every tolerance. Shapes that cannot agree: CompareError.
     """
-    kind = kind or STAGE_INFO.get(name, ("color",))[0]
+    kind = kind or (BY_NAME[name].kind if name in BY_NAME else "color")
     res = StageResult(name=name, kind=kind, shape=list(np.shape(ref)), gated=kind in profile.gate)
     pair = _harmonize(ref, test, test_png)
     if pair is None:
@@ -530,7 +529,7 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
     """
     ref_dir, test_dir = Path(ref_dir), Path(test_dir)
     manifest = _kit_manifest(ref_dir)
-    kinds = {n: v.get("kind") or STAGE_INFO.get(n, ("data",))[0] for n, v in manifest["stages"].items()}
+    kinds = {n: v.get("kind") or (BY_NAME[n].kind if n in BY_NAME else "data") for n, v in manifest["stages"].items()}
     names = list(manifest["stages"]) if stages is None else list(dict.fromkeys(stages))
     unknown = [n for n in names if n not in manifest["stages"]]
     if unknown:
@@ -595,7 +594,7 @@ def compare_images(ref_path, test_path, profile: Profile, *, heatmap=None, flip=
     if _harmonize(ref, test, tpng) is None:
         raise _shape_error(test_path, test, ref_path, ref)
     name = ref_path.stem
-    kind = STAGE_INFO.get(name, ("color",))[0]
+    kind = BY_NAME[name].kind if name in BY_NAME else "color"
     if kind != "color" and (rpng or tpng):
         kind = "color"
     res, heat = compare_arrays(name, ref, test, profile, kind=kind, ref_png=rpng, test_png=tpng, flip=flip)
