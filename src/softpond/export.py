@@ -33,32 +33,20 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, linalg
+from . import stages as _stages
 from .image import atomic_write_bytes, stage_preview, write_npy, write_png
 
 KIT_FORMAT = "softpond-port-kit"
 KIT_VERSION = 1
 BIN_MAGIC = b"SPKBIN01"
 
-# name -> (kind, pass whose visibility it comes from, what it is). Kinds (softpond.compare):
-# "color" a colour image a GPU writes to an 8-bit target; "unit" a [0, 1] intermediate;
-# "data" vectors, coordinates and depths, compared in their own units.
-STAGE_INFO: dict[str, tuple[str, str, str]] = {
-    "refraction_map": ("color", "refraction", "the refraction pass's colour target (paper §2.1)"),
-    "refraction_depth": ("data", "refraction", "its window depth, 1 where cleared"),
-    "reflection_map": ("color", "reflection", "the reflection pass's colour target (paper §2.2)"),
-    "reflection_depth": ("data", "reflection", "its window depth, 1 where cleared"),
-    "scene": ("color", "main", "the main pass without the water (clear colour where the water is)"),
-    "depth": ("data", "main", "the main pass's window depth (water included)"),
-    "water_mask": ("unit", "main", "1 where the water is visible"),
-    "wave_normal": ("data", "water", "normalT, the averaged wave normal in tangent space"),
-    "projected_uv": ("data", "water", "the projective texture coordinates (u, v), v down"),
-    "perturbation": ("data", "water", "perturbVec, the ripple offset added to projected_uv"),
-    "refract_color": ("unit", "water", "the refraction map sampled at the perturbed coordinates"),
-    "reflect_color": ("unit", "water", "the reflection map sampled at the perturbed coordinates"),
-    "fresnel": ("unit", "water", "refractWt, the refraction weight"),
-    "specular": ("unit", "water", "the specular term t * mtrl.spec * light.spec"),
-    "final": ("color", "water", "the frame: the scene with the shaded water, saturated"),
-}
+# name -> (kind, pass whose visibility it comes from, what it is): derived from the single table
+# of stages (``softpond.stages``), which the manifest's ``stages`` and docs/spec.md also follow.
+STAGE_INFO: dict[str, tuple[str, str, str]] = {st.name: (st.kind, st.source, st.meaning) for st in _stages.STAGES}
+
+# docs/spec.md, the port specification: the kit's README.md carries it (when softpond runs from
+# its source tree; an installed wheel has no docs/ and the README says where to find it).
+SPEC_PATH = Path(__file__).resolve().parents[2] / "docs" / "spec.md"
 
 CONVENTIONS = {
     "arrays": "little-endian; .npy is NumPy format 1.0 (C order); float32 unless stated, indices int32",
@@ -225,7 +213,10 @@ def _sampler_table(scene) -> dict[str, dict]:
         "wave_map1": dict(filter=rs.wave_filter, address="wrap", coords="water uv * tex_scale + wave_offset1"),
         "bias_map": dict(filter="bilinear", address="clamp", coords="water uv", note="level 0 only"),
         "terrain_height": dict(filter="bilinear", address="clamp", coords="world (x, z) over terrain_extent",
-                               note="texel centres on the grid vertices: height_at() in scene/terrain.py"),
+                               orientation="row j is z = z0 + j (z1 - z0)/(rows - 1), column i is x = x0 + i (x1 - x0)/(columns - 1)",
+                               note="one texel per grid vertex: (u, v) = ((fx + 0.5)/columns, (fz + 0.5)/rows) with "
+                                    "fx = clamp((x - x0)/(x1 - x0) (columns - 1), 0, columns - 1), fz likewise "
+                                    "(README: The water shader)"),
     }
     for name in ("sand", "grass", "rock", "stone", "wave_map0", "wave_map1"):
         table[name]["lod_bias"] = _f(rs.lod_bias)  # added to the LOD (D3D MipLODBias, GLSL texture's bias)
@@ -233,6 +224,24 @@ def _sampler_table(scene) -> dict[str, dict]:
         if s["filter"] in ("bilinear", "nearest") and "note" not in s:
             s["note"] = "level 0 only (no mip filter)"
     return table
+
+
+def _map_samplers(scene) -> dict[str, dict]:
+    """The samplers of the two maps, which the port renders itself (README: Samplers)."""
+    rs = scene.render
+    out = {}
+    for name in ("refraction_map", "reflection_map"):
+        s = dict(filter=rs.map_filter, address="clamp", coords="look = projected_uv + perturbation", lod_bias=0.0,
+                 stored_as=rs.map_format)
+        if rs.map_filter == "trilinear":
+            s["lod_derivatives"] = "d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H), (W, H) the main target's size"
+            s["mips"] = ("softpond's box filter (README: Samplers, Mips) of the map as stored "
+                         f"({'its 8-bit values / 255' if rs.map_format == 'unorm8' else 'float32'}), "
+                         "summed in float64, each level rounded to float32")
+        else:
+            s["note"] = "level 0 only (no mip filter)"
+        out[name] = s
+    return out
 
 
 def _texture_list(scene) -> dict:
@@ -277,6 +286,8 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
             "trilinear maps only: d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H) with (W, H) the output size"
         ),
         tbn="T = (1, 0, 0), B = (0, 0, -1), N = (0, 1, 0): world (x, y, z) is (x, -z, y) in tangent space",
+        formulas="README.md: the port specification (docs/spec.md): The water shader",
+        uv_range="the water mesh's uv is in [0, 1] over the grid; tex_scale tiles the wave maps, the bias map uses it unscaled",
     )
     mats = dict(
         water_height=_f(w.height),
@@ -287,7 +298,7 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
                      mud_tint=_f(np.asarray(materials.MUD_TINT, np.float32)), textures=["sand", "grass", "rock"]),
         column=dict(tile=_f(materials.COLUMN_TILE), ambient_k=_f(materials.COLUMN_AMBIENT), textures=["stone"]),
         sky={k: (_f(np.asarray(v, np.float32)) if not isinstance(v, str) else v) for k, v in scene.sky.items()},
-        formulas="softpond/scene/materials.py (the GLSL in ports/gl/ follows it line by line)",
+        formulas="README.md: the port specification (docs/spec.md): lighting, terrain, column and sky shaders",
     )
     mats["sky"]["textures"] = ["clouds"]
     return water, mats
@@ -300,7 +311,12 @@ Written by `softpond export` (softpond {version}): everything a GPU port needs t
 frame exactly as softpond did, and softpond's result of every stage. Every value and file is in
 `manifest.json`; this file says what they are. Arrays are little-endian; `.npy` is NumPy's
 format (a short text header, then raw C-order data: most languages have a reader, and it is
-simple to parse by hand). Check a port with `softpond compare {dirname} PORT_OUT`.
+simple to parse by hand). Check a port, from any directory, with
+
+    softpond compare {kit_path} PORT_OUT
+
+(`softpond compare KIT_DIR PORT_OUT`: this folder and the port's output folder). Every formula
+the port needs is in the port specification at the end of this file (softpond's `docs/spec.md`).
 
 Frame: {width}x{height}, maps {map_width}x{map_height}, time {time} s, clip-space z `{depth}`.
 
@@ -338,19 +354,25 @@ Each pass: `target` size, `viewport` `[x, y, w, h]` (the whole target), `depth_r
 wins a tie), `world_to_clip` (`M`), `clip_plane` (in clip space, `null` for none),
 `clip_method`, and the meshes in draw order with their `cull`, `id_offset` and files. Shading
 always uses the unmirrored world position and normal, also in the mirrored reflection pass.
+Clears cover the whole target (they do not obey the scissor). A pass with `drawn: false` was
+skipped (no water pixel is visible): its target is cleared and nothing is drawn, so its stages
+hold the clear colour and depth 1. The water is drawn last in the main pass, depth-tested, and
+writes depth (the `depth` stage includes it); `scene` is that pass's colour with the water's
+pixels left at the clear colour (Passes, in the specification below).
 
 {passes}
 
 ## Shaders (manifest `materials`, `water`)
 
-`materials`: the constants of the terrain, column and sky shaders (`softpond/scene/materials.py`);
-`water`: the water shader's uniforms at this time (`softpond/water.py`). Samplers per texture
-are in `textures.<name>.sampler`.
+`materials`: the constants of the terrain, column and sky shaders; `water`: the water shader's
+uniforms at this time. Their formulas, in operation order, are in the specification below.
+Samplers: per texture in `textures.<name>.sampler`, for the two maps the port renders in
+`map_samplers.<map>`; how every mip level was built is in the specification (Samplers).
 
 ## Stages (manifest `stages`)
 
-| stage | kind | what |
-| --- | --- | --- |
+| stage | source | kind | what |
+| --- | --- | --- | --- |
 {stages}
 
 Kinds (how `softpond compare` treats them): `color` images a GPU writes to an 8-bit target;
@@ -364,6 +386,24 @@ stages are zero outside the water.
 `<f4` float32, `<i4` int32, `<f8` float64; padded with spaces so the data starts 16-byte
 aligned); then the raw arrays in C order, array `k` at byte `12 + n + offset`.
 """
+
+
+def _shell_quote(path: str) -> str:
+    import shlex
+
+    return shlex.quote(path)
+
+
+def spec_for_kit() -> str:
+    """The port specification (docs/spec.md) as the last part of the kit's README.md, its
+    headings one level down; a pointer to it where softpond has no source tree."""
+    try:
+        text = SPEC_PATH.read_text()
+    except OSError:
+        return (f"## The port specification\n\nNot found beside this softpond ({SPEC_PATH}): it is "
+                f"`docs/spec.md` in softpond {__version__}'s source tree.\n")
+    lines = [("#" + line) if line.startswith("#") else line for line in text.splitlines()]
+    return "\n".join(lines) + "\n"
 
 
 def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, progress=None) -> dict:
@@ -480,10 +520,12 @@ def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png,
     # stages
     stages = {}
     for name, arr in frame.stages.items():
+        st = _stages.BY_NAME.get(name)
         kind, pass_name, what = STAGE_INFO.get(name, ("data", "main", ""))
         write_npy(out / f"stages/{name}.npy", np.asarray(arr, dtype=np.float32))
         write_png(out / f"stages/{name}.png", stage_preview(name, arr))
         stages[name] = dict(kind=kind, source_pass=pass_name, description=what, shape=list(arr.shape),
+                            channels=list(st.channels) if st else [], paper=st.paper if st else "",
                             npy=f"stages/{name}.npy", png=f"stages/{name}.png")
     say(f"softpond: wrote {len(stages)} stages")
 
@@ -494,7 +536,7 @@ def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png,
         format=KIT_FORMAT, version=KIT_VERSION, softpond_version=__version__, case=label, time=float(time),
         size=[int(w), int(h)], map_size=[int(mw), int(mh)], clip_z=rs.depth, conventions=CONVENTIONS,
         draw_order=[m.name for m in scene.meshes], meshes=meshes, textures=textures, passes=passes,
-        materials=materials, water=water, stages=stages,
+        materials=materials, water=water, stages=stages, map_samplers=_map_samplers(scene),
         render=dict(skip=bool(rs.skip), map_filter=rs.map_filter, wave_filter=rs.wave_filter, lod_bias=_f(rs.lod_bias),
                     clip_method=rs.clip_method, clip_offset=_f(rs.clip_offset), clip_refraction=bool(rs.clip_refraction),
                     map_scissor=None if frame.stats.get("map_scissor") is None else [int(v) for v in frame.stats["map_scissor"]]),
@@ -504,17 +546,18 @@ def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png,
     def pass_line(p):
         plane = "none" if p["clip_plane"] is None else "(" + ", ".join(f"{v:.6g}" for v in p["clip_plane"]) + ")"
         culls = ", ".join(f"{m['name']} {m['cull']}" for m in p["meshes"])
-        return (f"- `{p['name']}`{'' if p['drawn'] else ' (not drawn: the water is not visible)'}: "
+        return (f"- `{p['name']}`{'' if p['drawn'] else ' (not drawn: the water is not visible; cleared, nothing drawn)'}: "
                 f"{p['target']['width']}x{p['target']['height']}, scissor {p['scissor']}, clip plane {plane} "
                 f"({p['clip_method']}), cull: {culls}; writes {p['output']}")
 
     readme = README.format(
-        label=label, version=__version__, dirname=Path(shown).name or str(shown), width=w, height=h, map_width=mw, map_height=mh,
+        label=label, version=__version__, width=w, height=h, map_width=mw, map_height=mh,
         time=f"{time:g}", depth=rs.depth,
         conventions="\n".join(f"- **{k}**: {v}" for k, v in CONVENTIONS.items()),
         passes="\n".join(pass_line(p) for p in passes),
-        stages="\n".join(f"| `{n}` | {s['kind']} | {s['description']} |" for n, s in stages.items()),
-    )
+        stages="\n".join(f"| `{n}` | {s['source_pass']} | {s['kind']} | {s['description']} |" for n, s in stages.items()),
+        kit_path=_shell_quote(str(Path(shown).absolute())),
+    ) + "\n" + spec_for_kit()
     atomic_write_bytes(out / "README.md", readme.encode())
     atomic_write_bytes(out / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
     return manifest
