@@ -48,71 +48,87 @@ def _interp_kernel(flat, tri_id, bary, id_offset, tris, attr, out, bad):
             out[p, c] = (b0 * attr[i0, c] + b1 * attr[i1, c]) + b2 * attr[i2, c]
 
 
+@njit(cache=True, inline="always")
+def bary_db_px(x, y, width, height, pos, i0, i1, i2, quad):
+    """(d b0/dx, d b0/dy, d b1/dx, d b1/dy) as float32 at pixel (x, y) of a width x height
+    target, for the triangle (i0, i1, i2) of clip positions ``pos`` (see the module docstring).
+
+    The one definition of the derivatives: ``bary_derivatives`` and the compiled shaders
+    (``softpond.compiled``) both call it, so their bits are the same.
+    """
+    sxn = 2.0 / width  # d(ndc x)/d(pixel x)
+    syn = -2.0 / height  # d(ndc y)/d(pixel y), y down
+    x0, y0, w0 = np.float64(pos[i0, 0]), np.float64(pos[i0, 1]), np.float64(pos[i0, 3])
+    x1, y1, w1 = np.float64(pos[i1, 0]), np.float64(pos[i1, 1]), np.float64(pos[i1, 3])
+    x2, y2, w2 = np.float64(pos[i2, 0]), np.float64(pos[i2, 1]), np.float64(pos[i2, 3])
+    # Rows of adj(M), M = [[x0 x1 x2], [y0 y1 y2], [w0 w1 w2]]: L_i = A_i x + B_i y + C_i.
+    A0, B0, C0 = y1 * w2 - y2 * w1, x2 * w1 - x1 * w2, x1 * y2 - x2 * y1
+    A1, B1, C1 = y2 * w0 - y0 * w2, x0 * w2 - x2 * w0, x2 * y0 - x0 * y2
+    A2, B2, C2 = y0 * w1 - y1 * w0, x1 * w0 - x0 * w1, x0 * y1 - x1 * y0
+    if quad:
+        # Coarse 2x2-quad differences, as GPUs take them: the triangle's barycentrics at
+        # the quad's top-left, top-right and bottom-left centres (helper pixels outside
+        # the triangle extrapolate its plane, as a GPU's helper lanes do).
+        qx = x - (x & 1)
+        qy = y - (y & 1)
+        xa = (qx + 0.5) * sxn - 1.0
+        xb = (qx + 1.5) * sxn - 1.0
+        ya = 1.0 - (qy + 0.5) * (2.0 / height)
+        yb = 1.0 - (qy + 1.5) * (2.0 / height)
+        Sa = ((A0 + A1) + A2) * xa + ((B0 + B1) + B2) * ya + ((C0 + C1) + C2)
+        Sx = ((A0 + A1) + A2) * xb + ((B0 + B1) + B2) * ya + ((C0 + C1) + C2)
+        Sy = ((A0 + A1) + A2) * xa + ((B0 + B1) + B2) * yb + ((C0 + C1) + C2)
+        if np.isfinite(Sa) and np.isfinite(Sx) and np.isfinite(Sy) and Sa * Sx > 0.0 and Sa * Sy > 0.0:
+            b0a = ((A0 * xa + B0 * ya) + C0) / Sa
+            b1a = ((A1 * xa + B1 * ya) + C1) / Sa
+            return (np.float32(((A0 * xb + B0 * ya) + C0) / Sx - b0a),
+                    np.float32(((A0 * xa + B0 * yb) + C0) / Sy - b0a),
+                    np.float32(((A1 * xb + B1 * ya) + C1) / Sx - b1a),
+                    np.float32(((A1 * xa + B1 * yb) + C1) / Sy - b1a))
+        # the quad straddles the triangle plane's horizon: no finite difference; analytic
+    xn = (x + 0.5) * sxn - 1.0
+    yn = 1.0 - (y + 0.5) * (2.0 / height)
+    L0 = (A0 * xn + B0 * yn) + C0
+    L1 = (A1 * xn + B1 * yn) + C1
+    L2 = (A2 * xn + B2 * yn) + C2
+    S = (L0 + L1) + L2
+    if S == 0.0 or not np.isfinite(S):
+        return np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0)
+    SA = (A0 + A1) + A2
+    SB = (B0 + B1) + B2
+    inv2 = 1.0 / (S * S)
+    return (np.float32((A0 * S - L0 * SA) * inv2 * sxn),
+            np.float32((B0 * S - L0 * SB) * inv2 * syn),
+            np.float32((A1 * S - L1 * SA) * inv2 * sxn),
+            np.float32((B1 * S - L1 * SB) * inv2 * syn))
+
+
+@njit(cache=True, inline="always")
+def pixel_xy(q, width, inv_width):
+    """(x, y) of flat pixel index q, without an integer division (``inv_width`` = 1.0 / width)."""
+    y = np.int64(np.float64(q) * inv_width)  # q // width without an integer division
+    if y * width > q:
+        y -= 1
+    elif (y + 1) * width <= q:
+        y += 1
+    return q - y * width, y
+
+
 @njit(cache=True, parallel=True)
 def _bary_db_kernel(flat, tri_id, id_offset, tris, pos, quad, out, bad):
     height, width = tri_id.shape
-    sxn = 2.0 / width  # d(ndc x)/d(pixel x)
-    syn = -2.0 / height  # d(ndc y)/d(pixel y), y down
     inv_width = 1.0 / width
     for p in prange(flat.shape[0]):
-        q = flat[p]
-        y = np.int64(np.float64(q) * inv_width)  # q // width without an integer division
-        if y * width > q:
-            y -= 1
-        elif (y + 1) * width <= q:
-            y += 1
-        x = q - y * width
+        x, y = pixel_xy(flat[p], width, inv_width)
         t = tri_id[y, x] - id_offset
         if t < 0 or t >= tris.shape[0]:
             bad[0] = 1
             continue
-        i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
-        x0, y0, w0 = np.float64(pos[i0, 0]), np.float64(pos[i0, 1]), np.float64(pos[i0, 3])
-        x1, y1, w1 = np.float64(pos[i1, 0]), np.float64(pos[i1, 1]), np.float64(pos[i1, 3])
-        x2, y2, w2 = np.float64(pos[i2, 0]), np.float64(pos[i2, 1]), np.float64(pos[i2, 3])
-        # Rows of adj(M), M = [[x0 x1 x2], [y0 y1 y2], [w0 w1 w2]]: L_i = A_i x + B_i y + C_i.
-        A0, B0, C0 = y1 * w2 - y2 * w1, x2 * w1 - x1 * w2, x1 * y2 - x2 * y1
-        A1, B1, C1 = y2 * w0 - y0 * w2, x0 * w2 - x2 * w0, x2 * y0 - x0 * y2
-        A2, B2, C2 = y0 * w1 - y1 * w0, x1 * w0 - x0 * w1, x0 * y1 - x1 * y0
-        if quad:
-            # Coarse 2x2-quad differences, as GPUs take them: the triangle's barycentrics at
-            # the quad's top-left, top-right and bottom-left centres (helper pixels outside
-            # the triangle extrapolate its plane, as a GPU's helper lanes do).
-            qx = x - (x & 1)
-            qy = y - (y & 1)
-            xa = (qx + 0.5) * sxn - 1.0
-            xb = (qx + 1.5) * sxn - 1.0
-            ya = 1.0 - (qy + 0.5) * (2.0 / height)
-            yb = 1.0 - (qy + 1.5) * (2.0 / height)
-            Sa = ((A0 + A1) + A2) * xa + ((B0 + B1) + B2) * ya + ((C0 + C1) + C2)
-            Sx = ((A0 + A1) + A2) * xb + ((B0 + B1) + B2) * ya + ((C0 + C1) + C2)
-            Sy = ((A0 + A1) + A2) * xa + ((B0 + B1) + B2) * yb + ((C0 + C1) + C2)
-            if np.isfinite(Sa) and np.isfinite(Sx) and np.isfinite(Sy) and Sa * Sx > 0.0 and Sa * Sy > 0.0:
-                b0a = ((A0 * xa + B0 * ya) + C0) / Sa
-                b1a = ((A1 * xa + B1 * ya) + C1) / Sa
-                out[p, 0] = np.float32(((A0 * xb + B0 * ya) + C0) / Sx - b0a)
-                out[p, 1] = np.float32(((A0 * xa + B0 * yb) + C0) / Sy - b0a)
-                out[p, 2] = np.float32(((A1 * xb + B1 * ya) + C1) / Sx - b1a)
-                out[p, 3] = np.float32(((A1 * xa + B1 * yb) + C1) / Sy - b1a)
-                continue
-            # the quad straddles the triangle plane's horizon: no finite difference; analytic
-        xn = (x + 0.5) * sxn - 1.0
-        yn = 1.0 - (y + 0.5) * (2.0 / height)
-        L0 = (A0 * xn + B0 * yn) + C0
-        L1 = (A1 * xn + B1 * yn) + C1
-        L2 = (A2 * xn + B2 * yn) + C2
-        S = (L0 + L1) + L2
-        if S == 0.0 or not np.isfinite(S):
-            for c in range(4):
-                out[p, c] = 0.0
-            continue
-        SA = (A0 + A1) + A2
-        SB = (B0 + B1) + B2
-        inv2 = 1.0 / (S * S)
-        out[p, 0] = np.float32((A0 * S - L0 * SA) * inv2 * sxn)
-        out[p, 1] = np.float32((B0 * S - L0 * SB) * inv2 * syn)
-        out[p, 2] = np.float32((A1 * S - L1 * SA) * inv2 * sxn)
-        out[p, 3] = np.float32((B1 * S - L1 * SB) * inv2 * syn)
+        d0, d1, d2, d3 = bary_db_px(x, y, width, height, pos, tris[t, 0], tris[t, 1], tris[t, 2], quad)
+        out[p, 0] = d0
+        out[p, 1] = d1
+        out[p, 2] = d2
+        out[p, 3] = d3
 
 
 @njit(cache=True, parallel=True)

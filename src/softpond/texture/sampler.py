@@ -374,6 +374,28 @@ def _bilerp_into(packed, base, w, h, nc, u, v, au, av, out, p, g, first):
             out[c, p] = out[c, p] + g * s
 
 
+@njit(cache=True, inline="always")
+def linear_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av, out, p):
+    """One pixel of ``_linear_fast_kernel``: ``out[:, p]`` = the bilinear (MIP_POINT level of
+    ``lam``) or trilinear sample at (u, v), ``lam`` the clamped LOD (``_pixel_lod``).
+
+    The one definition of the unbordered, unquantized linear filter: the sampler's kernel and
+    the compiled shaders (``softpond.compiled``) both call it, so their bits are the same.
+    """
+    if trilinear:
+        fl = np.floor(lam)
+        f = lam - fl
+        k = np.int64(fl)
+        if f > _F0:
+            # g * s0 + f * s1, accumulated in that order
+            _bilerp_into(packed, offsets[k], widths[k], heights[k], nc, u, v, au, av, out, p, _F1 - f, True)
+            _bilerp_into(packed, offsets[k + 1], widths[k + 1], heights[k + 1], nc, u, v, au, av, out, p, f, False)
+            return
+    else:
+        k = _mip_point(lam, offsets.shape[0] - 1)
+    _bilerp_into(packed, offsets[k], widths[k], heights[k], nc, u, v, au, av, out, p, _F1, True)
+
+
 @njit(cache=True, parallel=True)
 def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, trilinear, au, av):
     """``_linear_kernel`` for the common case — no border addressing, unquantized weights —
@@ -390,21 +412,8 @@ def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, tri
             _bilerp_into(packed, base, w, h, nc, uv[p, 0], uv[p, 1], au, av, out, p, _F1, True)
         return out
     for p in prange(n):
-        u = uv[p, 0]
-        v = uv[p, 1]
         lam = _pixel_lod(p, lod, lod_stride, bias, lmax)
-        if trilinear:
-            fl = np.floor(lam)
-            f = lam - fl
-            k = np.int64(fl)
-            if f > _F0:
-                # g * s0 + f * s1, accumulated in that order
-                _bilerp_into(packed, offsets[k], widths[k], heights[k], nc, u, v, au, av, out, p, _F1 - f, True)
-                _bilerp_into(packed, offsets[k + 1], widths[k + 1], heights[k + 1], nc, u, v, au, av, out, p, f, False)
-                continue
-        else:
-            k = _mip_point(lam, nmax)
-        _bilerp_into(packed, offsets[k], widths[k], heights[k], nc, u, v, au, av, out, p, _F1, True)
+        linear_px(packed, offsets, widths, heights, nc, uv[p, 0], uv[p, 1], lam, trilinear, au, av, out, p)
     return out
 
 
