@@ -3,6 +3,7 @@
 
     python ports/gl/render.py EXPORT_DIR OUT_DIR [--map-format unorm8|float32]
         [--positions matrix|clip] [--y-flip readback|projection] [--shader-dir DIR]
+        [--backend egl|default] [--renderer TEXT]
 
 reads a port kit (``softpond export CASE EXPORT_DIR``), renders the refraction pass, the
 reflection pass and the main pass with the water, and writes every stage to
@@ -12,8 +13,17 @@ reflection pass and the main pass with the water, and writes every stage to
 
 It needs numpy, moderngl and (for the PNGs) Pillow -- not softpond: it is the example to copy
 for a port of your own, in any language. It runs headless through EGL (Mesa llvmpipe with
-``EGL_PLATFORM=surfaceless``, or a GPU's EGL driver) and falls back to moderngl's default
-context.
+``EGL_PLATFORM=surfaceless``, or a GPU's EGL driver), or through moderngl's default context
+with ``--backend default``; it never falls back from one to the other, names the renderer it
+got (stderr and ``port.json``) and, with ``--renderer TEXT``, refuses any renderer whose name
+lacks TEXT. Exit codes: 0 done, 2 a kit it cannot render (a sampler mode it does not map, an
+unknown filter: named by its manifest key, before any GL work), 3 no context or not the
+renderer asked for.
+
+The GL objects (textures, samplers, render targets, framebuffers, buffers, vertex arrays,
+programs, timer queries) are made once per kit, reused by every ``Renderer.render()`` and freed
+by ``Renderer.release()`` (or ``with Renderer(...)``). ``render(read_back=False)`` returns the
+GPU time of each pass from GL timer queries (``GL_TIME_ELAPSED``).
 
 How the kit's conventions (D3D, as the paper) are met in GL (ports/gl/README.md has the table):
 
@@ -35,8 +45,11 @@ How the kit's conventions (D3D, as the paper) are met in GL (ports/gl/README.md 
   z remap (the space the kit's plane lives in), ``GL_CLIP_DISTANCE0`` enabled in the passes
   that have one;
 - textures: float32 (``GL_RGB32F``), every mip level uploaded from the kit (softpond's box
-  filter), never ``glGenerateMipmap``; samplers from the kit (trilinear + wrap for the terrain
-  and wave maps, bilinear level 0 for clouds and the bias map, bilinear + clamp for the maps);
+  filter), never ``glGenerateMipmap``; one GL sampler object per texture from the kit's
+  ``textures.<name>.sampler``: ``wrap`` is ``GL_REPEAT``, ``clamp`` ``GL_CLAMP_TO_EDGE``,
+  ``border`` ``GL_CLAMP_TO_BORDER`` with the sampler's ``border_color`` (0 by default, as
+  softpond's); ``mirror`` is refused (moderngl cannot set ``GL_MIRRORED_REPEAT``), as are
+  ``border`` on one axis only, unknown modes and filters;
 - targets: the maps and the frame are RGBA8 (``--map-format float32`` keeps the maps in float
   as softpond does), depth 24-bit, cleared to white and 1.
 """
@@ -56,6 +69,17 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 CLIP_DISTANCE0 = 0x3000  # GL_CLIP_DISTANCE0 (moderngl has no flag for it)
 WATER_OUTPUTS = 6  # final + 5 debug targets (water.frag)
+FILTERS = ("nearest", "bilinear", "trilinear")  # softpond's (texture/sampler.py)
+ADDRESS = {"wrap": "repeat", "clamp": "clamp-to-edge", "border": "clamp-to-border"}  # softpond's -> GL
+UNMAPPED = {"mirror": "moderngl cannot set GL_MIRRORED_REPEAT, and this port does not emulate it"}
+
+
+class Refused(Exception):
+    """A kit this port cannot render as it says: exit 2, one line naming the manifest key."""
+
+
+class NoContext(Exception):
+    """No OpenGL 3.3 context of the kind asked for: exit 3."""
 
 
 # --------------------------------------------------------------------------- the kit
@@ -83,17 +107,79 @@ class Kit:
 # --------------------------------------------------------------------------- GL helpers
 
 
-def create_context():
+def create_context(backend: str = "egl", renderer: str | None = None):
+    """An OpenGL 3.3 context from ``backend`` only ("egl": headless, ``EGL_PLATFORM=surfaceless``
+    unless set; "default": moderngl's default, GLX on Linux). Never another: NoContext says
+    what failed. ``renderer``: a text the GL_RENDERER string must contain (case-insensitive)."""
     import moderngl
 
-    os.environ.setdefault("EGL_PLATFORM", "surfaceless")
-    errors = []
-    for kw in ({"backend": "egl"}, {}):
-        try:
-            return moderngl.create_standalone_context(require=330, **kw)
-        except Exception as e:  # noqa: BLE001 - try the next backend, report all
-            errors.append(f"{kw or 'default'}: {e}")
-    raise RuntimeError("no OpenGL 3.3 context: " + "; ".join(errors))
+    if backend not in ("egl", "default"):
+        raise NoContext(f"--backend: {backend!r} is not one of ['egl', 'default']")
+    if backend == "egl":
+        os.environ.setdefault("EGL_PLATFORM", "surfaceless")
+    try:
+        ctx = moderngl.create_standalone_context(require=330, **({"backend": "egl"} if backend == "egl" else {}))
+    except Exception as e:  # noqa: BLE001 - any failure: no context of this kind
+        raise NoContext(f"no OpenGL 3.3 context through {backend} ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
+                        " and no fallback to another backend") from None
+    found = ctx.info.get("GL_RENDERER", "?")
+    if renderer is not None and renderer.lower() not in found.lower():
+        ctx.release()
+        raise NoContext(f"--renderer {renderer!r}: the {backend} context's renderer is {found!r}")
+    return ctx
+
+
+def sampler_state(kit: "Kit", name: str) -> dict:
+    """The kit's sampler of texture ``name`` (``textures.<name>.sampler``) as GL state, or Refused."""
+    info = kit.m.get("textures", {}).get(name)
+    if info is None:
+        raise Refused(f"textures.{name}: missing from the kit's manifest")
+    return _gl_sampler(info.get("sampler", {}), f"textures.{name}.sampler", len(info.get("levels", [])))
+
+
+def _gl_sampler(s: dict, key: str, nlevels: int) -> dict:
+    filt = s.get("filter")
+    if filt not in FILTERS:
+        raise Refused(f"{key}.filter: {filt!r} is not one of {list(FILTERS)}")
+    address = s.get("address")
+    pair = [address, address] if isinstance(address, str) else address
+    if not isinstance(pair, list) or len(pair) != 2:
+        raise Refused(f"{key}.address: {address!r} is neither a mode nor a pair (u, v)")
+    for axis, mode in zip("uv", pair):
+        if mode in UNMAPPED:
+            raise Refused(f"{key}.address: {mode!r} ({axis}) is not mapped by this port ({UNMAPPED[mode]}); "
+                          f"use one of {sorted(ADDRESS)}")
+        if mode not in ADDRESS:
+            raise Refused(f"{key}.address: {mode!r} ({axis}) is not one of {sorted(ADDRESS) + sorted(UNMAPPED)}")
+    if ("border" in pair) and pair[0] != pair[1]:
+        raise Refused(f"{key}.address: {pair!r}: border on one axis only is not mapped by this port "
+                      "(moderngl sets GL_CLAMP_TO_BORDER on both)")
+    bias = s.get("lod_bias", 0.0)
+    if isinstance(bias, bool) or not isinstance(bias, (int, float)) or not np.isfinite(bias):
+        raise Refused(f"{key}.lod_bias: {bias!r} is not a finite number")
+    border = s.get("border_color", [0.0, 0.0, 0.0, 0.0])
+    if not (isinstance(border, list) and len(border) in (1, 3, 4)
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in border)):
+        raise Refused(f"{key}.border_color: {border!r} is not 1, 3 or 4 finite numbers")
+    border = (list(border) * 4)[:4] if len(border) == 1 else list(border) + [0.0] * (4 - len(border))
+    return dict(filter=filt, mips=filt == "trilinear" and nlevels > 1, wrap=[ADDRESS[m] for m in pair],
+                border_color=[float(v) for v in border], lod_bias=float(bias))
+
+
+def check_kit(kit: "Kit") -> None:
+    """Everything this port would refuse, before any GL work (Refused)."""
+    for name in kit.m.get("textures", {}):
+        sampler_state(kit, name)
+    w = kit.m.get("water", {})
+    if w.get("map_filter") not in FILTERS:
+        raise Refused(f"water.map_filter: {w.get('map_filter')!r} is not one of {list(FILTERS)}")
+    for name, s in kit.m.get("map_samplers", {}).items():
+        st = _gl_sampler(s, f"map_samplers.{name}", 1)
+        if st["wrap"] != ["clamp-to-edge", "clamp-to-edge"] or st["filter"] != w["map_filter"]:
+            raise Refused(f"map_samplers.{name}: {s.get('filter')!r}/{s.get('address')!r}: this port samples its maps "
+                          "with water.map_filter and clamp only")
+    if w.get("profile") not in ("paper", "luna-demo"):
+        raise Refused(f"water.profile: {w.get('profile')!r} is not one of ['paper', 'luna-demo']")
 
 
 def shader_source(name: str, defines: list[str], shader_dir: Path, *, libs=("common.glsl",)) -> str:
@@ -121,12 +207,12 @@ def upload_matrix(prog, name: str, m_row_vector) -> None:
 
 
 class Textures:
-    """The kit's textures as GL textures with the kit's mip levels and sampler state."""
+    """The kit's textures as GL textures with the kit's mip levels, and a GL sampler object each."""
 
     def __init__(self, ctx, kit: Kit):
         import moderngl
 
-        self.ctx, self.kit, self.tex = ctx, kit, {}
+        self.ctx, self.kit, self.tex, self.samplers = ctx, kit, {}, {}
         self.moderngl = moderngl
 
     def get(self, name: str):
@@ -134,26 +220,36 @@ class Textures:
             return self.tex[name]
         mgl = self.moderngl
         info = self.kit.m["textures"][name]
-        samp = info["sampler"]
+        st = sampler_state(self.kit, name)
         levels = info["levels"]
-        use_mips = samp["filter"] == "trilinear" and len(levels) > 1
         lv0 = self.kit.array(levels[0]["npy"])
         h, w, c = lv0.shape
         tex = self.ctx.texture((w, h), c, np.ascontiguousarray(lv0, "<f4").tobytes(), dtype="f4")
-        if use_mips:
+        if st["mips"]:
             tex.build_mipmaps(0, len(levels) - 1)  # allocates the chain; every level is then replaced
             for lv in levels[1:]:
                 data = np.ascontiguousarray(self.kit.array(lv["npy"]), "<f4")
                 tex.write(data.tobytes(), level=lv["level"])
-            tex.filter = (mgl.LINEAR_MIPMAP_LINEAR, mgl.LINEAR)
+        flt = mgl.NEAREST if st["filter"] == "nearest" else mgl.LINEAR
+        samp = self.ctx.sampler(filter=(mgl.LINEAR_MIPMAP_LINEAR if st["mips"] else flt, flt), anisotropy=1.0,
+                                min_lod=0.0, max_lod=float(len(levels) - 1) if st["mips"] else 0.0)
+        if st["wrap"][0] == "clamp-to-border":
+            samp.border_color = tuple(st["border_color"])  # GL_CLAMP_TO_BORDER on both axes
         else:
-            flt = mgl.NEAREST if samp["filter"] == "nearest" else mgl.LINEAR
-            tex.filter = (flt, flt)
-        wrap = samp["address"] == "wrap"
-        tex.repeat_x = tex.repeat_y = wrap  # False: CLAMP_TO_EDGE
-        tex.anisotropy = 1.0
-        self.tex[name] = tex
+            samp.repeat_x = st["wrap"][0] == "repeat"  # False: GL_CLAMP_TO_EDGE
+            samp.repeat_y = st["wrap"][1] == "repeat"
+        self.tex[name], self.samplers[name] = tex, samp
         return tex
+
+    def use(self, name: str, unit: int) -> None:
+        self.get(name).use(unit)
+        self.samplers[name].use(unit)
+
+    def release(self) -> None:
+        for obj in (*self.tex.values(), *self.samplers.values()):
+            obj.release()
+        self.tex.clear()
+        self.samplers.clear()
 
 
 # --------------------------------------------------------------------------- the renderer
@@ -167,7 +263,33 @@ class Renderer:
         self.textures = Textures(ctx, kit)
         self.d3d_z = self.m["clip_z"] == "d3d"
         self.meshes = {name: kit.mesh(name) for name in self.m["meshes"]}
-        self.programs = {}
+        self.programs, self.vaos, self.buffers = {}, {}, []
+        self.targets = None  # made by the first render(), reused by the next ones
+        self.queries = {k: ctx.query(time=True) for k in ("refraction_map", "reflection_map", "main")}
+        self.timings = {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+    def release(self) -> None:
+        """Free every GL object this renderer made (the context stays the caller's)."""
+        objects = [*self.vaos.values(), *self.buffers, *self.programs.values()]
+        if self.targets is not None:
+            objects += self.targets["all"]
+        for obj in objects:
+            obj.release()
+        for q in self.queries.values():  # moderngl 5.13 has no Query.release: freed with the context
+            if hasattr(q, "release"):
+                q.release()
+        self.vaos.clear()
+        self.buffers.clear()
+        self.programs.clear()
+        self.queries.clear()
+        self.targets = None
+        self.textures.release()
 
     # -- programs and vertex arrays
 
@@ -207,7 +329,7 @@ class Renderer:
 
     def _bind(self, prog, uniform: str, tex_name: str, unit: int) -> None:
         if uniform in prog:
-            self.textures.get(tex_name).use(unit)
+            self.textures.use(tex_name, unit)
             prog[uniform].value = unit
 
     def _material_uniforms(self, prog, material: str) -> None:
@@ -257,6 +379,13 @@ class Renderer:
                 self._bind(prog, uniform, tex, unit)
 
     def vertex_array(self, prog, mesh_name: str, clip_rel: str | None):
+        """The mesh's vertex array for ``prog`` (made once: buffers and all)."""
+        key = (id(prog), mesh_name, clip_rel if self.positions == "clip" else None)
+        if key not in self.vaos:
+            self.vaos[key] = self._make_vertex_array(prog, mesh_name, clip_rel)
+        return self.vaos[key]
+
+    def _make_vertex_array(self, prog, mesh_name: str, clip_rel: str | None):
         arrays = self.meshes[mesh_name]
         attrs = [("in_position", arrays["positions"])]
         for key, attr in (("normal", "in_normal"), ("uv", "in_uv"), ("direction", "in_direction")):
@@ -269,7 +398,9 @@ class Renderer:
             if attr in prog:
                 a = np.ascontiguousarray(a, "<f4")
                 content.append((self.ctx.buffer(a.tobytes()), f"{a.shape[1]}f", attr))
+                self.buffers.append(content[-1][0])
         ibo = self.ctx.buffer(np.ascontiguousarray(arrays["indices"], "<i4").tobytes())
+        self.buffers.append(ibo)
         return self.ctx.vertex_array(prog, content, index_buffer=ibo, index_element_size=4)
 
     # -- passes
@@ -289,6 +420,35 @@ class Renderer:
 
     def _target(self, w: int, h: int, fmt: str):
         return self.ctx.texture((w, h), 4, dtype="f4" if fmt == "float32" else "f1")
+
+    def _make_targets(self) -> dict:
+        """Every render target and framebuffer of the frame, made once per kit."""
+        mgl = self.textures.moderngl
+        passes = {p["name"]: p for p in self.m["passes"]}
+        t, made = {}, []
+        for name in ("refraction", "reflection"):
+            w, h = passes[name]["target"]["width"], passes[name]["target"]["height"]
+            color, depth = self._target(w, h, self.map_format), self.ctx.depth_texture((w, h))
+            flt = mgl.NEAREST if self.m["water"]["map_filter"] == "nearest" else mgl.LINEAR
+            color.filter = (flt, flt)
+            if self.m["water"]["map_filter"] == "trilinear":
+                color.build_mipmaps()  # allocates the chain; rebuilt after each pass
+                color.filter = (mgl.LINEAR_MIPMAP_LINEAR, mgl.LINEAR)
+            color.repeat_x = color.repeat_y = False  # CLAMP_TO_EDGE (the maps' sampler)
+            fbo = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+            t[name] = (color, depth, fbo)
+            made += [fbo, color, depth]
+        main = passes["main"]
+        w, h = main["target"]["width"], main["target"]["height"]
+        color, depth = self._target(w, h, "unorm8"), self.ctx.depth_texture((w, h))
+        debug = [self._target(w, h, "float32") for _ in range(WATER_OUTPUTS - 1)]
+        scene_fbo = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        water_fbo = self.ctx.framebuffer(color_attachments=[color, *debug], depth_attachment=depth)
+        debug_fbos = [self.ctx.framebuffer(color_attachments=[d]) for d in debug]
+        t["main"] = (color, depth, scene_fbo, water_fbo, debug, debug_fbos)
+        made += [scene_fbo, water_fbo, *debug_fbos, color, depth, *debug]
+        t["all"] = made
+        return t
 
     def _draw_meshes(self, p: dict, materials_filter) -> None:
         for entry in p["meshes"]:
@@ -327,35 +487,27 @@ class Renderer:
             self.ctx.disable_direct(CLIP_DISTANCE0)
 
     def map_pass(self, p: dict):
-        w, h = p["target"]["width"], p["target"]["height"]
-        color = self._target(w, h, self.map_format)
-        depth = self.ctx.depth_texture((w, h))
-        fbo = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        color, depth, fbo = self.targets[p["name"]]
         self._begin(fbo, p)
-        if p["drawn"]:
+        if p["drawn"]:  # drawn: false -- cleared, nothing drawn (docs/spec.md, Passes)
             self._draw_meshes(p, lambda mat: mat != "water")
         self.ctx.disable_direct(CLIP_DISTANCE0)
         fbo.scissor = None
-        self.ctx.finish()
-        color.filter = (self.textures.moderngl.LINEAR, self.textures.moderngl.LINEAR)
-        if self.m["water"]["map_filter"] == "nearest":
-            color.filter = (self.textures.moderngl.NEAREST, self.textures.moderngl.NEAREST)
-        color.repeat_x = color.repeat_y = False  # CLAMP_TO_EDGE
         if self.m["water"]["map_filter"] == "trilinear":
             color.build_mipmaps()  # GL's own mips of its own map (softpond: box filter of its map)
-            color.filter = (self.textures.moderngl.LINEAR_MIPMAP_LINEAR, self.textures.moderngl.LINEAR)
         return color, depth
 
     def render(self, read_back: bool = True) -> dict[str, np.ndarray]:
         """All passes; the stages as arrays. ``read_back=False`` (benchmarks) reads nothing back
-        and returns ``self.timings`` instead: seconds per pass, each ended by glFinish."""
+        and returns ``self.timings`` instead: GPU seconds per pass from timer queries."""
+        if self.targets is None:
+            self.targets = self._make_targets()
         passes = {p["name"]: p for p in self.m["passes"]}
         stages = {}
-        t0 = time.perf_counter()
-        self.refract_tex, rdepth = self.map_pass(passes["refraction"])
-        t1 = time.perf_counter()
-        self.reflect_tex, ldepth = self.map_pass(passes["reflection"])
-        t2 = time.perf_counter()
+        with self.queries["refraction_map"]:
+            self.refract_tex, rdepth = self.map_pass(passes["refraction"])
+        with self.queries["reflection_map"]:
+            self.reflect_tex, ldepth = self.map_pass(passes["reflection"])
         if read_back:
             stages["refraction_map"] = read_texture(self.refract_tex, self.map_format, not self.flipped)
             stages["refraction_depth"] = read_depth(rdepth, not self.flipped)
@@ -364,24 +516,21 @@ class Renderer:
 
         main = passes["main"]
         w, h = main["target"]["width"], main["target"]["height"]
-        color = self._target(w, h, "unorm8")
-        depth = self.ctx.depth_texture((w, h))
-        debug = [self._target(w, h, "float32") for _ in range(WATER_OUTPUTS - 1)]
-        scene_fbo = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
-        water_fbo = self.ctx.framebuffer(color_attachments=[color, *debug], depth_attachment=depth)
-        t3 = time.perf_counter()
-        self._begin(scene_fbo, main)
-        self._draw_meshes(main, lambda mat: mat != "water")
-        if read_back:
-            stages["scene"] = read_texture(color, "unorm8", not self.flipped)[..., :3]
-        for tex in debug:  # the debug targets start at 0; the final target keeps the scene
-            self.ctx.framebuffer(color_attachments=[tex]).clear(0.0, 0.0, 0.0, 0.0)
-        water_fbo.use()
-        water_fbo.viewport = (0, 0, w, h)
-        self._draw_meshes(main, lambda mat: mat == "water")
-        self.ctx.finish()
+        color, depth, scene_fbo, water_fbo, debug, debug_fbos = self.targets["main"]
+        with self.queries["main"]:
+            self._begin(scene_fbo, main)
+            self._draw_meshes(main, lambda mat: mat != "water")
+            if read_back:
+                stages["scene"] = read_texture(color, "unorm8", not self.flipped)[..., :3]
+            for f in debug_fbos:  # the debug targets start at 0; the final target keeps the scene
+                f.clear(0.0, 0.0, 0.0, 0.0)
+            water_fbo.use()
+            water_fbo.viewport = (0, 0, w, h)
+            self._draw_meshes(main, lambda mat: mat == "water")
+        # GPU seconds per pass (waits for the GPU). moderngl reads the 32-bit result: 2^32 - 1 ns
+        # is its "no result" (llvmpipe's first query of a context) and is reported as None.
+        self.timings = {k: (None if q.elapsed >= 0xFFFFFFFF else q.elapsed * 1e-9) for k, q in self.queries.items()}
         if not read_back:
-            self.timings = {"refraction_map": t1 - t0, "reflection_map": t2 - t1, "main": time.perf_counter() - t3}
             return self.timings
         stages["final"] = read_texture(color, "unorm8", not self.flipped)[..., :3]
         stages["depth"] = read_depth(depth, not self.flipped)
@@ -476,15 +625,34 @@ def main(argv=None) -> int:
                     help="render in GL's orientation and flip the rows when reading back (default), or flip y in "
                          "the projection so that GL's rows are the kit's (then GL's tie rule matches D3D's)")
     ap.add_argument("--shader-dir", default=str(HERE), help="folder of the GLSL files (default: next to this script)")
+    ap.add_argument("--backend", choices=("egl", "default"), default="egl",
+                    help="the context: EGL, headless (default), or moderngl's default (GLX); never the other")
+    ap.add_argument("--renderer", default=None, metavar="TEXT",
+                    help="refuse (exit 3) a context whose GL_RENDERER does not contain TEXT, e.g. NVIDIA or llvmpipe")
     args = ap.parse_args(argv)
     kit = Kit(args.export_dir)
-    ctx = create_context()
-    renderer = Renderer(ctx, kit, map_format=args.map_format, positions=args.positions, y_flip=args.y_flip,
-                        shader_dir=args.shader_dir)
-    stages = renderer.render()
+    try:
+        check_kit(kit)  # every refusal before any GL work
+    except Refused as e:
+        print(f"render.py: {e}", file=sys.stderr)
+        return 2
+    try:
+        ctx = create_context(args.backend, args.renderer)
+    except NoContext as e:
+        print(f"render.py: {e}", file=sys.stderr)
+        return 3
+    with Renderer(ctx, kit, map_format=args.map_format, positions=args.positions, y_flip=args.y_flip,
+                  shader_dir=args.shader_dir) as renderer:
+        print(f"render.py: renderer: {ctx.info['GL_RENDERER']} ({ctx.info['GL_VENDOR']}, {ctx.info['GL_VERSION']}, "
+              f"{args.backend})", file=sys.stderr)
+        stages = renderer.render()
+        gpu_ms = {k: None if v is None else round(v * 1e3, 3) for k, v in renderer.timings.items()}
     info = dict(port="softpond ports/gl (GLSL 330, moderngl)", renderer=ctx.info["GL_RENDERER"],
-                gl_version=ctx.info["GL_VERSION"], map_format=args.map_format, positions=args.positions, y_flip=args.y_flip,
-                case=kit.m.get("case"), stages=sorted(stages))
+                vendor=ctx.info["GL_VENDOR"], gl_version=ctx.info["GL_VERSION"], backend=args.backend,
+                map_format=args.map_format, positions=args.positions, y_flip=args.y_flip,
+                case=kit.m.get("case"), stages=sorted(stages), gpu_ms=gpu_ms,
+                gpu_ms_note="GL_TIME_ELAPSED per pass of this run, read-backs of the map and scene stages included")
+    ctx.release()
     write_stages(Path(args.out_dir), stages, info)
     print(f"render.py: {info['renderer']}: wrote {len(stages)} stages to {args.out_dir}", file=sys.stderr)
     return 0

@@ -345,12 +345,15 @@ def markdown(result: dict) -> str:
         if "error" in llvm:
             lines += ["", f"llvmpipe comparison: {llvm['error']}"]
             continue
-        lines += ["", f"### Against Mesa llvmpipe (the reference GL port), {llvm['size']}²", "",
+        label = llvm.get("gl_label") or ("llvmpipe" if "llvmpipe" in llvm["renderer"].lower() else llvm["renderer"])
+        title = "Mesa llvmpipe" if label == "llvmpipe" else label
+        gl_ms = lambda r: r.get("gl_ms", r.get("llvmpipe_ms"))  # noqa: E731 - older bench.json files
+        lines += ["", f"### Against {title} (the reference GL port), {llvm['size']}²", "",
                   f"{llvm['renderer']}; the default frame, median of {llvm['repeats']}.", "",
-                  "| stage | softpond ms | llvmpipe ms | ratio |", "| --- | ---: | ---: | ---: |"]
+                  f"| stage | softpond ms | {label} ms | ratio |", "| --- | ---: | ---: | ---: |"]
         for s in llvm["stages"]:
-            lines.append(f"| {s['stage']} | {s['softpond_ms']} | {s['llvmpipe_ms']} | {s['ratio']} |")
-        lines.append(f"| **frame** | {llvm['softpond_ms']} | {llvm['llvmpipe_ms']} | {llvm['frame_ratio']} |")
+            lines.append(f"| {s['stage']} | {s['softpond_ms']} | {gl_ms(s)} | {s['ratio']} |")
+        lines.append(f"| **frame** | {llvm['softpond_ms']} | {gl_ms(llvm)} | {llvm['frame_ratio']} |")
     return "\n".join(lines)
 
 

@@ -1,9 +1,10 @@
-"""The same frame through softpond and through the reference GL port on Mesa llvmpipe.
+"""The same frame through softpond and through the reference GL port (Mesa llvmpipe, or a GPU).
 
 The frame is exported as a port kit (``softpond.export``), rendered by ``ports/gl/render.py``
-(moderngl, EGL surfaceless) with ``read_back=False`` so that only the passes are timed (each
-ended by glFinish), and by ``softpond.render``; both in this process, alternately, median of
-``repeats`` after a warm-up. Stages compared: the refraction map pass, the reflection map pass,
+(moderngl, EGL) with ``read_back=False`` so that only the passes are timed (GPU time from GL
+timer queries per pass; the frame's wall time around it), and by ``softpond.render``; both in
+this process, alternately, median of ``repeats`` after a warm-up. The GL side is labelled by
+the renderer the context reports (``gl_label``), not assumed to be llvmpipe. Stages compared: the refraction map pass, the reflection map pass,
 and the main pass with the water (softpond: main raster + main shading + water shader).
 
 The GL port lives in the repository (``ports/gl``), not in the installed package: it is found
@@ -30,6 +31,14 @@ def load_port():
     return module
 
 
+def gl_label(renderer: str) -> str:
+    """A short name for a GL_RENDERER string: "llvmpipe" for Mesa's, else its first words."""
+    if "llvmpipe" in renderer.lower():
+        return "llvmpipe"
+    short = renderer.split("/")[0].split("(")[0].strip()
+    return short or "GL"
+
+
 def compare_frame(scene, size: int, repeats: int, time_s: float = 0.0) -> dict:
     from .export import write_kit
     from .pipeline import apply_overrides, render
@@ -53,12 +62,18 @@ def compare_frame(scene, size: int, repeats: int, time_s: float = 0.0) -> dict:
                        "reflection_map": ms.get("reflection_map", 0.0) / 1e3,
                        "main": (ms["main_raster"] + ms["main_shade"] + ms["water_shader"]) / 1e3,
                        "total": ms["total"] / 1e3})
+        renderer.release()
     med = lambda rows, k: statistics.median(r[k] for r in rows) * 1e3  # noqa: E731
+    renderer_name = ctx.info.get("GL_RENDERER", "?")
+    ctx.release()
+    label = gl_label(renderer_name)
     stages = []
-    for k, label in (("refraction_map", "refraction map pass"), ("reflection_map", "reflection map pass"),
-                     ("main", "main pass + water")):
+    for k, name in (("refraction_map", "refraction map pass"), ("reflection_map", "reflection map pass"),
+                    ("main", "main pass + water")):
         a, b = med(sp, k), med(gl, k)
-        stages.append({"stage": label, "softpond_ms": round(a, 2), "llvmpipe_ms": round(b, 2), "ratio": round(a / b, 2)})
+        # "llvmpipe_ms" kept for readers of older bench.json files: the GL side whatever its renderer
+        stages.append({"stage": name, "softpond_ms": round(a, 2), "gl_ms": round(b, 2), "llvmpipe_ms": round(b, 2),
+                       "ratio": round(a / b, 2)})
     a, b = med(sp, "total"), med(gl, "total")
-    return {"renderer": ctx.info.get("GL_RENDERER", "?"), "size": size, "repeats": repeats, "stages": stages,
-            "softpond_ms": round(a, 2), "llvmpipe_ms": round(b, 2), "frame_ratio": round(a / b, 2)}
+    return {"renderer": renderer_name, "gl_label": label, "size": size, "repeats": repeats, "stages": stages,
+            "softpond_ms": round(a, 2), "gl_ms": round(b, 2), "llvmpipe_ms": round(b, 2), "frame_ratio": round(a / b, 2)}
