@@ -471,7 +471,8 @@ def fill_sections(text: str, values: dict[str, str]) -> str:
 
 API_MODULES = (
     ("softpond", ("render", "Frame")),
-    ("softpond.pipeline", ("apply_overrides", "STAGES")),
+    ("softpond.pipeline", ("apply_overrides", "Sizes")),
+    ("softpond.stages", None),
     ("softpond.scene", None),
     ("softpond.passes", None),
     ("softpond.water", None),

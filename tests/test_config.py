@@ -294,3 +294,25 @@ def test_bad_image_files_name_the_file(tmp_path, key, problem):
     msg = str(e.value)
     assert str(p) in msg and "\n" not in msg
     assert {"missing": "not found", "not_image": "not a readable image", "wrong_kind": "image mode"}[problem] in msg
+
+
+def test_the_scene_file_reference_is_generated_from_the_model():
+    # docs/scenes.md lists every key of SCHEMA (derived from the model's fields) and is what
+    # scripts/make_scene_docs.py writes: a key added, removed or re-bounded without it fails
+    import importlib.util
+    from pathlib import Path
+
+    from softpond.scene.config import SCHEMA
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_scene_docs.py"
+    spec = importlib.util.spec_from_file_location("make_scene_docs", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main(["--check"]) == 0
+    text = (script.parents[1] / "docs" / "scenes.md").read_text()
+    for table, keys in SCHEMA.items():
+        for key, check in keys.items():
+            if isinstance(check, dict):
+                assert f"## [{table}.{key}]" in text
+                continue
+            assert f"| `{key}` | {check.desc} |" in text, (table, key)

@@ -26,7 +26,8 @@ from .passes import (
     CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, fragments, plan_passes, rasterize_pass, shade_pass,
 )
 from .raster import scatter_rows
-from .scene.config import camera_problem, check_buffer_budget, check_override, check_scene, show_value
+from .scene.checks import show_value
+from .scene.config import camera_problem, check_buffer_budget, check_override, check_scene
 from .scene.mesh import water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at

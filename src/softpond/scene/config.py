@@ -1,40 +1,29 @@
 """Scene files: TOML overrides of the default scene, strictly validated.
 
-A scene file may set any of these tables (every key optional, defaults from ``default_scene``):
-
-    [camera]   eye, target, up (3 numbers), fov_y_deg, near, far
-    [light]    direction (3 numbers), ambient, diffuse, spec (a number or 3 numbers >= 0)
-    [water]    height, grid (2 integers), spacing, refract_bias, refract_power,
-               ripple_scale (2 numbers), tex_scale,
-               wave_velocity0, wave_velocity1, profile ("paper" | "luna-demo"),
-               impurity_color, murk, bias_map (grayscale PNG), bias_map_scale,
-               depth_falloff, distance_falloff
-    [water.material]  ambient, diffuse, spec, spec_power
-    [render]   size = [W, H], map_size = [W, H], clip_refraction, clip_reflection,
-               clip_method ("user-plane" | "oblique"), clip_offset, skip, map_filter,
-               wave_filter, lod_bias, depth ("d3d" | "gl"), derivatives, map_format,
-               supersample, precision
-    [terrain]  heightmap (8/16-bit grayscale PNG), min_height, max_height,
-               textures = {sand = ..., grass = ..., rock = ..., stone = ...} (PNG paths)
-    [objects]  columns (bool)
+A scene file may set the tables ``[camera]``, ``[light]``, ``[water]`` (with
+``[water.material]``), ``[render]``, ``[terrain]`` and ``[objects]``; every key is optional,
+with its default from ``default_scene``. docs/scenes.md lists every key with what it expects
+and its default, generated from ``SCHEMA`` (``python scripts/make_scene_docs.py``), which is
+itself derived from the scene model: each field of ``model.Camera``, ``Light``, ``Water`` and
+``RenderSettings`` names its check (``model.setting``, ``checks.py``), and scene files,
+``render()`` overrides (``OVERRIDES``) and whole ``Scene`` objects (``check_scene``) are held
+to the same one.
 
 Relative paths resolve against the folder of the TOML file. Any problem raises ``SceneError``
 with a one-line message naming the file and the key (``scene.toml: [water] refract_power:
 expected a number >= 0, got 'abc'``) or the offending image file; values and keys are shown
-escaped and shortened (``_show``), so a hostile file cannot flood or garble the terminal. The
-scene file and every image must be regular files (a FIFO, a device or a folder is refused before
-it is opened for reading, so nothing blocks or reads without bound), the scene file at most
-``MAX_SCENE_BYTES``; TOML that nests deeper than Python's parser can follow, or integers longer
-than Python converts, are refused as malformed. Booleans are not numbers,
-NaN and infinities are refused, so are magnitudes beyond ``MAX_MAGNITUDE`` (1e15) and
-direction vectors shorter than ``MIN_LENGTH``, cameras narrower than ``MIN_FOV_Y`` or with
-``far / near`` above ``MAX_FAR_NEAR`` (docs/stability.md says why), and render sizes
-whose buffers would need more than ``MAX_BUFFER_BYTES`` (or textures whose header claims more
-than ``MAX_SIDE`` pixels per side) are refused before anything is allocated.
+escaped and shortened (``checks.show_value``), so a hostile file cannot flood or garble the
+terminal. The scene file and every image must be regular files (a FIFO, a device or a folder
+is refused before it is opened for reading, so nothing blocks or reads without bound), the
+scene file at most ``MAX_SCENE_BYTES``; TOML that nests deeper than Python's parser can
+follow, or integers longer than Python converts, are refused as malformed. Render sizes whose
+buffers would need more than ``MAX_BUFFER_BYTES`` (or textures whose header claims more than
+``MAX_SIDE`` pixels per side) are refused before anything is allocated.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 import tomllib
@@ -46,15 +35,14 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from .. import linalg
-from ..raster import DERIVATIVES
 from ..texture import Texture
-from . import SceneError
+from . import SceneError, checks
+from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
 from .files import MAX_IMAGE_BYTES, read_regular_file
-from .model import Light, RenderSettings, Scene, Water
+from .model import Camera, Light, Material, RenderSettings, Scene, Water
 from .terrain import TERRAIN_EXTENT, load_heightmap, read_gray
 
-MAX_SIDE = 8192
 MAX_BUFFER_BYTES = 16 * 2**30  # the peak, within the 24 GiB of the machines this project runs on
 # Peak memory per pixel, from ``python scripts/measure_memory.py`` (docs/stability.md, "Memory")
 # with a margin of about a quarter over the measurement: a main-pass pixel (its visibility,
@@ -66,30 +54,7 @@ BYTES_PER_STAGES_PIXEL = 32  # measured at most 1 (writing a stage needs less th
 DEFAULT_HEIGHT_RANGE = (-6.0, 40.0)  # a heightmap's [min_height, max_height] unless given
 
 
-# Numbers beyond this magnitude are refused: positions become float32 and colours are
-# multiplied in float32 (1e15 squared is still finite there, 1e300 is already inf, and inf * 0
-# is NaN); below MIN_LENGTH a direction's squared length underflows to 0 (docs/stability.md).
-MAX_MAGNITUDE = 1e15
-MIN_LENGTH = 1e-15
-# The camera's lens (docs/stability.md, "Cameras"): the passes invert W·V·P in float64 to carry
-# the water plane into clip space. When near/far falls towards float64's epsilon, the
-# projection's z and w columns agree to the last bit and the inverse is lost to cancellation
-# (near 1e-15, far 1e15 is singular); a field of view of 1e-300 rad makes 1/tan overflow.
-# Inside these bounds every stress case renders finite frames (tests/test_hostile.py).
-MIN_FOV_Y = 1e-6  # radians
-MAX_FAR_NEAR = 1e10
 MAX_SCENE_BYTES = 1 << 20  # a scene file is a few hundred bytes; 1 MiB is generous
-MAX_WATER_GRID = 2049  # water grid vertices per axis, as for heightmaps
-
-
-def show_value(value, limit: int = 60) -> str:
-    """``repr(value)`` escaped and cut to ``limit`` characters, for one-line error messages."""
-    try:
-        text = repr(value)
-    except ValueError:  # an int past Python's digit limit for str()
-        text = f"<an integer of {value.bit_length()} bits>"
-    text = text.encode("ascii", "backslashreplace").decode("ascii")
-    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 def _key(name: str) -> str:
@@ -98,235 +63,46 @@ def _key(name: str) -> str:
     return name if plain else show_value(name, 40)
 
 
-class _Bad(Exception):
-    """A value does not fit its key: ``expected`` says what would."""
-
-    def __init__(self, expected: str):
-        super().__init__(expected)
-        self.expected = expected
+# The settings sections of a Scene and their classes; every field names its check (model.setting).
+SECTIONS = {"camera": Camera, "light": Light, "water": Water, "render": RenderSettings}
 
 
-class _TooBig(_Bad):
-    """A finite number beyond ``MAX_MAGNITUDE``."""
+def _field_checks(cls, in_file: bool) -> dict:
+    """name -> check of ``cls``'s fields: as Python passes them, or as a scene file gives them."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        check, file = f.metadata["check"], f.metadata["file"]
+        if not in_file:
+            out[f.name] = check
+        elif file is True:
+            out[f.name] = _field_checks(Material, True) if f.name == "material" else check
+        elif file is not False:
+            out[f.name] = file
+    return out
 
 
-class _WrongKind(_Bad):
-    """An object of the wrong kind where a Python override wants one (a TypeError there)."""
-
-
-def _is_num(v) -> bool:
-    """A real number: Python's or NumPy's int or float, not a bool."""
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
-def _number(lo=None, hi=None, lo_open=False, hi_open=False):
-    if lo is not None and hi is not None:
-        desc = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-    elif lo is not None:
-        desc = f"a number {'>' if lo_open else '>='} {lo:g}"
-    else:
-        desc = "a finite number"
-
-    def check(v):
-        if not _is_num(v):
-            raise _Bad(desc)
-        if _is_int(v) and abs(int(v)) > MAX_MAGNITUDE:  # before float(): 10**400 overflows it
-            raise _TooBig(f"{desc} of magnitude at most {MAX_MAGNITUDE:g}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise _Bad(desc)
-        if abs(v) > MAX_MAGNITUDE:
-            raise _TooBig(f"{desc} of magnitude at most {MAX_MAGNITUDE:g}")
-        if lo is not None and (v < lo or (lo_open and v == lo)):
-            raise _Bad(desc)
-        if hi is not None and (v > hi or (hi_open and v == hi)):
-            raise _Bad(desc)
-        return v
-
-    check.desc = desc
-    return check
-
-
-def _vector(n: int, elem=None, nonzero=False):
-    elem = elem or _number()
-    desc = f"a list of {n} numbers" + ("" if elem.desc == "a finite number" else f", each {elem.desc}")
-    desc += ", not all zero" if nonzero else ""
-
-    def check(v):
-        if not isinstance(v, (list, tuple)) or len(v) != n:  # TOML lists; tuples from Python
-            raise _Bad(desc)
-        try:
-            out = tuple(elem(x) for x in v)
-        except _TooBig:
-            raise _TooBig(f"{desc}, each of magnitude at most {MAX_MAGNITUDE:g}") from None
-        except _Bad:
-            raise _Bad(desc) from None
-        if nonzero and not any(out):
-            raise _Bad(desc)
-        if nonzero and max(abs(x) for x in out) < MIN_LENGTH:
-            raise _Bad(f"{desc}, of length at least {MIN_LENGTH:g}")
-        return out
-
-    return check
-
-
-def _color(v):
-    """A number (gray) or 3 numbers, each >= 0."""
-    elem = _number(0.0)
-    try:
-        return (elem(v),) * 3 if not isinstance(v, (list, tuple)) else _vector(3, elem)(v)
-    except _Bad as e:
-        raise _Bad("a number >= 0 or a list of 3 numbers >= 0"
-                   + (f", of magnitude at most {MAX_MAGNITUDE:g}" if isinstance(e, _TooBig) else "")) from None
-
-
-def _int_pair(lo: int, hi: int):
-    desc = f"a list of 2 integers in {lo}..{hi}"
-
-    def check(v):
-        if not isinstance(v, (list, tuple)) or len(v) != 2:
-            raise _Bad(desc)
-        if not all(_is_int(x) and lo <= x <= hi for x in v):
-            raise _Bad(desc)
-        return (int(v[0]), int(v[1]))
-
-    check.desc = desc
-    return check
-
-
-_size = _int_pair(1, MAX_SIDE)
-
-
-def _choice(*options):
-    desc = "one of " + ", ".join(repr(o) for o in options)
-
-    def check(v):
-        if isinstance(v, np.generic) and not isinstance(v, np.bool_):
-            v = v.item()  # np.int64(2) is the integer 2
-        if isinstance(v, bool) or type(v) not in {type(o) for o in options} or v not in options:
-            raise _Bad(desc)
-        return v
-
-    return check
-
-
-def _bool(v):
-    if not isinstance(v, bool):
-        raise _Bad("true or false")
-    return v
-
-
-def _path(v):
-    if not isinstance(v, str) or not v:
-        raise _Bad("a file path (a non-empty string)")
-    return v
-
-
-_finite, _nonneg, _unit = _number(), _number(0.0), _number(0.0, 1.0)
-_MATERIAL = {"ambient": _color, "diffuse": _color, "spec": _color, "spec_power": _nonneg}
-_TEXTURES = {name: _path for name in ("sand", "grass", "rock", "stone")}
-SCHEMA = {
-    "camera": {
-        "eye": _vector(3),
-        "target": _vector(3),
-        "up": _vector(3, nonzero=True),
-        "fov_y_deg": _number(math.degrees(MIN_FOV_Y), 180.0, hi_open=True),
-        "near": _number(0.0, lo_open=True),
-        "far": _number(0.0, lo_open=True),
-    },
-    "light": {"direction": _vector(3, nonzero=True), "ambient": _color, "diffuse": _color, "spec": _color},
-    "water": {
-        "height": _finite,
-        "grid": _int_pair(2, MAX_WATER_GRID),
-        "spacing": _number(0.0, lo_open=True),
-        "refract_bias": _finite,
-        "refract_power": _nonneg,
-        "ripple_scale": _vector(2, _unit),
-        "tex_scale": _number(0.0, lo_open=True),
-        "wave_velocity0": _vector(2),
-        "wave_velocity1": _vector(2),
-        "profile": _choice("paper", "luna-demo"),
-        "impurity_color": _vector(3, _unit),
-        "murk": _unit,
-        "bias_map": _path,
-        "bias_map_scale": _finite,
-        "depth_falloff": _nonneg,
-        "distance_falloff": _nonneg,
-        "material": _MATERIAL,
-    },
-    "render": {
-        "size": _size,
-        "map_size": _size,
-        "clip_refraction": _bool,
-        "clip_method": _choice("user-plane", "oblique"),
-        "clip_offset": _finite,
-        "skip": _bool,
-        "map_filter": _choice("nearest", "bilinear", "trilinear"),
-        "clip_reflection": _bool,
-        "derivatives": _choice(*DERIVATIVES),
-        "map_format": _choice("unorm8", "float32"),
-        "supersample": _choice(1, 2, 3, 4),
-        "precision": _choice("float32", "float64"),
-        "wave_filter": _choice("nearest", "bilinear", "trilinear"),
-        "lod_bias": _number(-16.0, 16.0),
-        "depth": _choice("d3d", "gl"),
-    },
-    "terrain": {"heightmap": _path, "min_height": _finite, "max_height": _finite, "textures": _TEXTURES},
-    "objects": {"columns": _bool},
+# The scene file's tables and keys: the model's fields, plus the keys that only files have
+# (the field of view in degrees; the terrain and objects a file may replace).
+SCHEMA = {name: _field_checks(cls, True) for name, cls in SECTIONS.items()}
+SCHEMA["camera"]["fov_y_deg"] = checks.number(math.degrees(checks.MIN_FOV_Y), 180.0, hi_open=True)
+SCHEMA["terrain"] = {"heightmap": checks.path, "min_height": checks.finite, "max_height": checks.finite,
+                     "textures": {name: checks.path for name in ("sand", "grass", "rock", "stone")}}
+SCHEMA["objects"] = {"columns": checks.boolean}
+# Defaults and meanings of the keys that only files have (the model's fields carry their own).
+FILE_KEYS = {
+    ("camera", "fov_y_deg"): (math.degrees(Camera().fov_y), "vertical field of view in degrees (Python: fov_y, radians)"),
+    ("terrain", "heightmap"): (None, "an 8- or 16-bit grayscale PNG, mapped linearly to min_height..max_height "
+                                     "over the terrain's fixed extent x, z in -128..128; image row 0 is the far "
+                                     "(+z) edge, column 0 the -x edge; at least 2 and at most 2049 pixels per side"),
+    ("terrain", "min_height"): (DEFAULT_HEIGHT_RANGE[0], "world height of the heightmap's 0 (only with heightmap)"),
+    ("terrain", "max_height"): (DEFAULT_HEIGHT_RANGE[1], "world height of its white (only with heightmap)"),
+    ("objects", "columns"): (True, "whether the stone columns stand in the pond"),
+    **{("terrain.textures", k): (None, f"the {k} texture: an 8-bit gray/RGB(A) PNG (default: generated)")
+       for k in ("sand", "grass", "rock", "stone")},
 }
-
-
-def _texture(optional: bool):
-    desc = "a softpond.texture.Texture" + (" or None" if optional else "")
-
-    def check(v):
-        if v is None and optional:
-            return None
-        if not isinstance(v, Texture):
-            raise _WrongKind(desc)
-        return v
-
-    check.desc = desc
-    return check
-
-
-def _material(v):
-    """A ``Material``, or a dict of its fields checked like ``[water.material]``."""
-    from .model import Material
-
-    if isinstance(v, Material):
-        v = {f: getattr(v, f) for f in _MATERIAL}
-    if not isinstance(v, dict):
-        raise _WrongKind("a softpond.scene.Material or a dict of " + ", ".join(_MATERIAL))
-    unknown = [k for k in v if k not in _MATERIAL]
-    if unknown:
-        raise _Bad(f"a Material's fields ({', '.join(_MATERIAL)}), not {show_value(unknown[0])}")
-    return replace(Material(), **{k: _MATERIAL[k](x) for k, x in v.items()})
-
-
-def _optional(check):
-    def optional(v):
-        return None if v is None else check(v)
-
-    optional.desc = f"{check.desc} or None"
-    return optional
-
-
-# The fields of Camera, Light, Water and RenderSettings that a ``render()`` override may set,
-# with the check of each: the scene file's, plus the Python-side names (``fov_y`` in radians
-# beside the file's ``fov_y_deg``) and the objects a file names by path (textures, material).
-# tests/test_hostile.py checks that every field of those dataclasses is here.
-OVERRIDES = {
-    "camera": {**SCHEMA["camera"], "fov_y": _number(MIN_FOV_Y, math.pi, hi_open=True)},
-    "light": SCHEMA["light"],
-    "water": {**SCHEMA["water"], "material": _material, "bias_map": _texture(True),
-              "wave_map0": _texture(False), "wave_map1": _texture(False)},
-    "render": {**SCHEMA["render"], "map_size": _optional(_size)},
-}
+# What ``render(**overrides)`` and a Python-built Scene are held to: every field's own check.
+OVERRIDES = {name: _field_checks(cls, False) for name, cls in SECTIONS.items()}
+OVERRIDES["camera"]["fov_y_deg"] = SCHEMA["camera"]["fov_y_deg"]  # render(fov_y_deg=...) as in files
 
 
 def check_override(section: str, key: str, value):
@@ -335,8 +111,8 @@ def check_override(section: str, key: str, value):
     check = OVERRIDES[section][key]
     try:
         return check(value)
-    except _Bad as e:
-        error = TypeError if isinstance(e, _WrongKind) else SceneError
+    except checks.Bad as e:
+        error = TypeError if isinstance(e, checks.WrongKind) else SceneError
         raise error(f"render override {key} ([{section}]): expected {e.expected}, got {show_value(value)}") from None
 
 
@@ -350,8 +126,8 @@ def check_scene(scene) -> None:
                 value = getattr(part, key)
                 try:
                     check(value)
-                except _Bad as e:
-                    error = TypeError if isinstance(e, _WrongKind) else SceneError
+                except checks.Bad as e:
+                    error = TypeError if isinstance(e, checks.WrongKind) else SceneError
                     raise error(f"scene.{section}.{key}: expected {e.expected}, got {show_value(value)}") from None
     problem = camera_problem(scene.camera)
     if problem:
@@ -372,7 +148,7 @@ def _check_table(src: str, name: str, table, schema: dict) -> dict:
             continue
         try:
             out[key] = check(value)
-        except _Bad as e:
+        except checks.Bad as e:
             raise SceneError(f"{src}: [{name}] {key}: expected {e.expected}, got {show_value(value)}") from None
     return out
 
@@ -431,8 +207,8 @@ def camera_problem(cam, given=()) -> tuple[str, str] | None:
 
     if not cam.near < cam.far:
         return blame("far", "near"), f"expected near < far, got near={cam.near!r}, far={cam.far!r}"
-    if cam.far > MAX_FAR_NEAR * cam.near:
-        return blame("far", "near"), (f"expected far / near <= {MAX_FAR_NEAR:g} (docs/stability.md), "
+    if cam.far > checks.MAX_FAR_NEAR * cam.near:
+        return blame("far", "near"), (f"expected far / near <= {checks.MAX_FAR_NEAR:g} (docs/stability.md), "
                                       f"got near={cam.near!r}, far={cam.far!r}")
     view = np.subtract(cam.target, cam.eye, dtype=np.float64)
     up = np.asarray(cam.up, dtype=np.float64)

@@ -12,10 +12,13 @@ D3D9 default, ``D3DCULL_CCW`` culls counter-clockwise).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+
+from ..raster import DERIVATIVES
+from . import checks
 
 # Demo values (docs/reference.md, "The original demo").
 DEMO_LIGHT_DIR = (0.0, -1.0, -3.0)
@@ -50,85 +53,137 @@ class Mesh:
         return p.min(axis=0), p.max(axis=0)
 
 
+def setting(default, check, doc: str, *, file=True, factory=None):
+    """A settings field: its default, the check every value is held to (``scene.checks``), and
+    what it means. ``file``: how a scene file gives it: True (the same check), False (Python
+    only), or another check (a bias map is a path in a file, a ``Texture`` in Python)."""
+    meta = {"check": check, "doc": doc, "file": file}
+    if factory is not None:
+        return field(default_factory=factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _texture(optional=False):
+    from ..texture import Texture  # the texture package imports nothing of the scene's
+
+    return checks.instance(Texture, "a softpond.texture.Texture", optional)
+
+
 @dataclass
 class Camera:
-    """A perspective camera: eye, target and up in world space; vertical field of view in
-    radians; near and far plane distances (the demo's lens: pi/4, 1, 15000)."""
+    """A perspective camera (the demo's lens: pi/4, 1, 15000)."""
 
     # The default view: from above the south-west shore across the pond (scene/default.py).
-    eye: tuple[float, float, float] = (-46.0, 21.0, -52.0)
-    target: tuple[float, float, float] = (8.0, 0.0, 10.0)
-    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
-    fov_y: float = float(np.pi / 4)  # radians (the demo: pi/4)
-    near: float = 1.0
-    far: float = 15000.0
+    eye: tuple[float, float, float] = setting((-46.0, 21.0, -52.0), checks.vector(3), "eye position, world space")
+    target: tuple[float, float, float] = setting((8.0, 0.0, 10.0), checks.vector(3), "the point looked at")
+    up: tuple[float, float, float] = setting((0.0, 1.0, 0.0), checks.vector(3, nonzero=True),
+                                             "up direction, not parallel to target - eye")
+    fov_y: float = setting(float(np.pi / 4), checks.number(checks.MIN_FOV_Y, np.pi, hi_open=True),
+                           "vertical field of view in radians (scene files: fov_y_deg, in degrees)", file=False)
+    near: float = setting(1.0, checks.positive, "near plane distance (far / near at most 1e10)")
+    far: float = setting(15000.0, checks.positive, "far plane distance, > near")
 
 
 @dataclass
 class Light:
     """Directional light; ``direction`` is the way the light travels (the demo's dirW)."""
 
-    direction: tuple[float, float, float] = DEMO_LIGHT_DIR
-    ambient: tuple[float, float, float] = (0.8, 0.8, 0.8)
-    diffuse: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    spec: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    direction: tuple[float, float, float] = setting(DEMO_LIGHT_DIR, checks.vector(3, nonzero=True),
+                                                    "the way the light travels")
+    ambient: tuple[float, float, float] = setting((0.8, 0.8, 0.8), checks.color, "ambient colour")
+    diffuse: tuple[float, float, float] = setting((1.0, 1.0, 1.0), checks.color, "diffuse colour")
+    spec: tuple[float, float, float] = setting((1.0, 1.0, 1.0), checks.color, "specular colour")
 
 
 @dataclass
 class Material:
     """The water's material: ambient, diffuse and specular colours and the Phong exponent."""
 
-    ambient: tuple[float, float, float] = (0.4, 0.4, 0.4)
-    diffuse: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    spec: tuple[float, float, float] = (0.6, 0.6, 0.6)
-    spec_power: float = 200.0
+    ambient: tuple[float, float, float] = setting((0.4, 0.4, 0.4), checks.color, "ambient reflectance")
+    diffuse: tuple[float, float, float] = setting((1.0, 1.0, 1.0), checks.color, "diffuse reflectance")
+    spec: tuple[float, float, float] = setting((0.6, 0.6, 0.6), checks.color, "specular reflectance")
+    spec_power: float = setting(200.0, checks.non_negative, "Phong exponent of the specular term")
+
+
+@checks._described("a softpond.scene.Material or a dict of its fields")
+def _material(v):
+    """A ``Material``, or a dict of its fields, each held to its own check."""
+    if isinstance(v, Material):
+        v = {f.name: getattr(v, f.name) for f in fields(Material)}
+    if not isinstance(v, dict):
+        raise checks.WrongKind(_material.desc)
+    own = {f.name: f.metadata["check"] for f in fields(Material)}
+    unknown = [k for k in v if k not in own]
+    if unknown:
+        raise checks.Bad(f"a Material's fields ({', '.join(own)}), not {checks.show_value(unknown[0])}")
+    return Material(**{k: own[k](x) for k, x in v.items()})
 
 
 @dataclass
 class Water:
     """The water plane and its shader parameters (paper §2-§4; defaults from the demo)."""
 
-    height: float = 2.0  # world y of the plane (the demo: translate(0, 2, 0))
-    grid: tuple[int, int] = (128, 128)  # vertices along x and z
-    spacing: float = 1.0
-    tex_scale: float = 10.0  # the mesh uv covers this many wave-map repeats
-    wave_velocity0: tuple[float, float] = DEMO_WAVE_VELOCITY0  # wave map offsets, uv per second
-    wave_velocity1: tuple[float, float] = DEMO_WAVE_VELOCITY1
-    refract_bias: float = 0.1
-    refract_power: float = 2.0
-    ripple_scale: tuple[float, float] = (0.06, 0.03)
-    material: Material = field(default_factory=Material)
-    profile: str = "paper"  # or "luna-demo": the original shader, quirk included
+    height: float = setting(2.0, checks.finite, "world y of the plane (the demo: translate(0, 2, 0))")
+    grid: tuple[int, int] = setting((128, 128), checks.int_pair(2, checks.MAX_WATER_GRID),
+                                    "vertices of the water grid along x and z")
+    spacing: float = setting(1.0, checks.positive, "distance between the grid's vertices")
+    tex_scale: float = setting(10.0, checks.positive, "the mesh uv covers this many wave-map repeats")
+    wave_velocity0: tuple[float, float] = setting(DEMO_WAVE_VELOCITY0, checks.vector(2),
+                                                  "wave map offset 0, uv per second (paper §3)")
+    wave_velocity1: tuple[float, float] = setting(DEMO_WAVE_VELOCITY1, checks.vector(2),
+                                                  "wave map offset 1, uv per second")
+    refract_bias: float = setting(0.1, checks.finite, "refract bias of the Fresnel weight (paper §4)")
+    refract_power: float = setting(2.0, checks.non_negative, "refract power of the Fresnel weight (paper §4)")
+    ripple_scale: tuple[float, float] = setting((0.06, 0.03), checks.vector(2, checks.unit),
+                                                "ripple scale: the perturbation per normal component (paper §3)")
+    material: Material = setting(None, _material, "the water's material ([water.material] in a file)",
+                                 factory=Material)
+    profile: str = setting("paper", checks.choice("paper", "luna-demo"),
+                           "the paper's shader, or the original demo's final colour (quirk included)")
     # The paper's extensions (all off by default):
-    impurity_color: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    murk: float = 0.0  # 0..1, how much the impurity colour replaces the refracted colour
-    bias_map: Any = None  # Texture (grayscale) stretched over the water, or None
-    bias_map_scale: float = 1.0  # bias = refract_bias + bias_map_scale * map
-    depth_falloff: float = 0.0  # refraction weight *= 1 / (1 + depth_falloff * water depth)
-    distance_falloff: float = 0.0  # refraction weight *= 1 / (1 + distance_falloff * distance)
-    wave_map0: Any = None  # Texture of tangent-space normals encoded n*0.5+0.5
-    wave_map1: Any = None
+    impurity_color: tuple[float, float, float] = setting((0.0, 0.0, 0.0), checks.vector(3, checks.unit),
+                                                         "colour of the impurities (paper §2.3)")
+    murk: float = setting(0.0, checks.unit, "how much the impurity colour replaces the refracted colour")
+    bias_map: Any = setting(None, _texture(optional=True), "a grayscale map stretched over the water: "
+                            "bias = refract_bias + bias_map_scale * map (a file: a PNG path)", file=checks.path)
+    bias_map_scale: float = setting(1.0, checks.finite, "scale of the bias map")
+    depth_falloff: float = setting(0.0, checks.non_negative,
+                                   "refraction weight *= 1 / (1 + depth_falloff * water depth)")
+    distance_falloff: float = setting(0.0, checks.non_negative,
+                                      "refraction weight *= 1 / (1 + distance_falloff * distance)")
+    wave_map0: Any = setting(None, _texture(), "Texture of tangent-space normals encoded n*0.5+0.5", file=False)
+    wave_map1: Any = setting(None, _texture(), "the second wave map", file=False)
 
 
 @dataclass
 class RenderSettings:
     """How a frame is rendered: sizes, clipping, skipping, samplers, precision (see the fields)."""
 
-    size: tuple[int, int] = (512, 512)  # output (width, height)
-    map_size: tuple[int, int] | None = None  # refraction/reflection maps; None = output size
-    clip_refraction: bool = True  # the demo clips geometry above the water in the refraction pass
-    clip_reflection: bool = True  # off only to show what the clip is for (paper Figure 3b)
-    clip_method: str = "user-plane"  # or "oblique" (Lengyel's oblique near plane)
-    clip_offset: float = 0.0  # plane moved by this (world units) before clipping
-    skip: bool = True  # skip work the frame does not need (must not change a pixel)
-    map_filter: str = "bilinear"  # sampler of the reflection/refraction maps
-    wave_filter: str = "trilinear"  # sampler of the wave normal maps
-    lod_bias: float = 0.0  # D3D MipLODBias of the wave maps' and material textures' lookups
-    depth: str = "d3d"  # clip-space z convention
-    derivatives: str = "quad"  # texture-LOD derivatives: "quad" (2x2, as GPUs) or "analytic"
-    map_format: str = "unorm8"  # reflection/refraction maps stored as 8 bit (as GPUs) or "float32"
-    supersample: int = 1  # samples per axis of the main pass (1 to 4), box-filtered down
-    precision: str = "float32"  # water shader arithmetic: "float32" (as a GPU) or "float64"
+    size: tuple[int, int] = setting((512, 512), checks.size, "output (width, height)")
+    map_size: tuple[int, int] | None = setting(None, checks.optional(checks.size),
+                                               "refraction/reflection maps (width, height); none: the output's")
+    clip_refraction: bool = setting(True, checks.boolean,
+                                    "clip the refraction pass at the water plane (the demo does)")
+    clip_reflection: bool = setting(True, checks.boolean,
+                                    "clip the reflection pass (off only to show what it is for, Figure 3b)")
+    clip_method: str = setting("user-plane", checks.choice("user-plane", "oblique"),
+                               "the paper's user clip plane, or Lengyel's oblique near plane")
+    clip_offset: float = setting(0.0, checks.finite, "the clip plane moved by this (world units)")
+    skip: bool = setting(True, checks.boolean, "skip work the frame does not need (never changes final)")
+    map_filter: str = setting("bilinear", checks.choice("nearest", "bilinear", "trilinear"),
+                              "sampler of the reflection/refraction maps")
+    wave_filter: str = setting("trilinear", checks.choice("nearest", "bilinear", "trilinear"),
+                               "sampler of the wave normal maps")
+    lod_bias: float = setting(0.0, checks.number(-16.0, 16.0),
+                              "D3D MipLODBias of the wave maps' and material textures' lookups")
+    depth: str = setting("d3d", checks.choice("d3d", "gl"), "clip-space z convention (0..w or -w..w)")
+    derivatives: str = setting("quad", checks.choice(*DERIVATIVES),
+                               "texture-LOD derivatives: 2x2 quads as GPUs take them, or exact")
+    map_format: str = setting("unorm8", checks.choice("unorm8", "float32"),
+                              "how the maps are stored: 8 bits per channel as GPUs, or float32")
+    supersample: int = setting(1, checks.choice(1, 2, 3, 4), "samples per axis of the main pass, box-filtered down")
+    precision: str = setting("float32", checks.choice("float32", "float64"),
+                             "water shader arithmetic: float32 as a GPU, or float64")
 
 
 @dataclass
