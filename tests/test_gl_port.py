@@ -211,3 +211,139 @@ def test_the_lod_bias_reaches_the_port_and_matters(work):
     run_port(ignored, out0)
     rep0, text0 = report_of(ignored, out0)
     assert not rep0["passed"], text0
+
+
+def _edited_shaders(work, tag, file, old, new):
+    """The port's GLSL with one documented rule broken (``old`` replaced by ``new``)."""
+    shaders = work / f"shaders_{tag}"
+    shutil.copytree(PORT_DIR, shaders, ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+    src = (shaders / file).read_text()
+    assert src.count(old) == 1, (file, old)
+    (shaders / file).write_text(src.replace(old, new))
+    return shaders
+
+
+def test_a_port_that_ignores_the_murk_blend_fails(kits, work):
+    """docs/spec.md, The water shader: refract_color is taken after the murk blend."""
+    kit = kits("murk")
+    shaders = _edited_shaders(work, "nomurk", "water.frag",
+                              "if (u_murk > 0.0) refract_col = (1.0 - u_murk) * refract_col + u_murk * u_impurity_color;", "")
+    out = work / "nomurk" / "gl"
+    run_port(kit, out, "--shader-dir", str(shaders))
+    rep, text = report_of(kit, out)
+    assert not rep["passed"] and not rep["stages"]["final"]["passed"], text
+    assert rep["stages"]["refraction_map"]["passed"] and not rep["stages"]["refract_color"]["passed"], text
+
+
+def test_a_port_that_ignores_the_mud_tint_fails(kits, work):
+    """docs/spec.md, The terrain shader: the sand is darkened towards MUD_TINT under the water,
+    which is what the refraction map shows."""
+    kit = kits("fig5_perturbed")
+    shaders = _edited_shaders(work, "nomud", "terrain.frag", "sand = sand * lerp3(vec3(1.0), u_mud_tint, mud);", "")
+    out = work / "nomud" / "gl"
+    run_port(kit, out, "--shader-dir", str(shaders))
+    rep, text = report_of(kit, out)
+    assert not rep["passed"] and not rep["stages"]["refraction_map"]["passed"], text
+
+
+def test_a_port_that_clamps_what_the_kit_wraps_fails(kits, work):
+    """docs/spec.md, Samplers: the wave maps and the material textures wrap. A port that turns
+    every mode into clamp-to-edge (as this one once did for all but wrap) fails."""
+    kit = kits("fig5_perturbed")
+
+    def clamp(m):
+        for tex in m["textures"].values():
+            tex["sampler"]["address"] = "clamp"
+
+    bad = _edited_kit(kit, work / "clamped" / "kit", clamp)
+    out = work / "clamped" / "gl"
+    run_port(bad, out)
+    rep, text = report_of(kit, out)
+    assert not rep["passed"] and not rep["stages"]["final"]["passed"], text
+    assert not rep["stages"]["scene"]["passed"], text  # the tiled terrain textures too
+
+
+def _last_line(proc):
+    lines = proc.stderr.strip().splitlines()
+    return lines[-1] if lines else ""
+
+
+@pytest.mark.parametrize("texture, address, expect", [
+    ("sand", "mirror", "textures.sand.sampler.address: 'mirror' (u) is not mapped by this port"),
+    ("wave_map0", ["wrap", "border"], "textures.wave_map0.sampler.address: ['wrap', 'border']: border on one axis"),
+    ("clouds", "mirror_once", "textures.clouds.sampler.address: 'mirror_once' (u) is not one of"),
+    ("rock", 7, "textures.rock.sampler.address: 7 is neither a mode nor a pair"),
+])
+def test_unmapped_address_modes_are_refused_before_any_work(kits, work, texture, address, expect):
+    kit = kits("fig5_perturbed")
+    tag = f"{texture}_{address if isinstance(address, str) else '_'.join(map(str, address)) if isinstance(address, list) else address}"
+    bad = _edited_kit(kit, work / "refuse" / tag / "kit",
+                      lambda m: m["textures"][texture]["sampler"].update(address=address))
+    out = work / "refuse" / tag / "gl"
+    proc = run_port(bad, out, check=False)
+    assert proc.returncode == 2 and expect in _last_line(proc), proc.stderr
+    assert "renderer:" not in proc.stderr and not out.exists()  # refused before a context was made
+
+
+@pytest.mark.parametrize("edit, expect", [
+    (lambda m: m["textures"]["rock"]["sampler"].update(filter="anisotropic"), "textures.rock.sampler.filter: 'anisotropic'"),
+    (lambda m: m["textures"]["stone"]["sampler"].update(lod_bias="big"), "textures.stone.sampler.lod_bias: 'big'"),
+    (lambda m: m["water"].update(map_filter="cubic"), "water.map_filter: 'cubic'"),
+    (lambda m: m["map_samplers"]["reflection_map"].update(address="wrap"), "map_samplers.reflection_map"),
+])
+def test_unknown_filters_and_biases_are_refused(kits, work, edit, expect):
+    kit = kits("fig5_perturbed")
+    tag = expect.split(":")[0].replace(".", "_")
+    bad = _edited_kit(kit, work / "refuse_f" / tag / "kit", edit)
+    proc = run_port(bad, work / "refuse_f" / tag / "gl", check=False)
+    assert proc.returncode == 2 and expect in _last_line(proc), proc.stderr
+
+
+def test_border_is_mapped_to_clamp_to_border(kits, work):
+    """softpond's ``border`` (border colour 0 by default) is GL's CLAMP_TO_BORDER: the port
+    renders it (softpond's stages were made with wrap, so only its sampler state is checked)."""
+    spec = importlib.util.spec_from_file_location("softpond_gl_port_b", PORT)
+    port = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(port)
+    kit = kits("fig5_perturbed")
+    bad = _edited_kit(kit, work / "border" / "kit", lambda m: m["textures"]["sand"]["sampler"].update(address="border"))
+    st = port.sampler_state(port.Kit(bad), "sand")
+    assert st["wrap"] == ["clamp-to-border", "clamp-to-border"] and st["border_color"] == [0.0, 0.0, 0.0, 0.0]
+    assert run_port(bad, work / "border" / "gl").returncode == 0
+
+
+def test_no_silent_fallback_to_another_renderer(kits, work):
+    kit = kits("fig5_perturbed")
+    out = work / "renderer" / "gl"
+    proc = run_port(kit, out, "--renderer", "no-such-gpu-9000", check=False)
+    line = _last_line(proc)
+    assert proc.returncode == 3 and "--renderer 'no-such-gpu-9000'" in line and "renderer is '" in line, proc.stderr
+    assert not out.exists()
+    ok = run_port(kit, out)
+    info = json.loads((out / "port.json").read_text())
+    assert info["backend"] == "egl" and info["renderer"] and f"renderer: {info['renderer']}" in ok.stderr
+    assert set(info["gpu_ms"]) == {"refraction_map", "reflection_map", "main"}
+
+
+def test_targets_are_made_once_and_released(kits):
+    """Renderer.render() reuses one set of GL objects per kit (it once allocated new targets and
+    framebuffers, five of them RGBA32F, on every call and never freed them)."""
+    spec = importlib.util.spec_from_file_location("softpond_gl_port_t", PORT)
+    port = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(port)
+    ctx = port.create_context()
+    try:
+        r = port.Renderer(ctx, port.Kit(kits("fig5_perturbed")))
+        first = r.render()
+        objects = [id(o) for o in r.targets["all"]], len(r.vaos), len(r.buffers)
+        for _ in range(2):
+            timings = r.render(read_back=False)
+            assert all(v is None or 0.0 < v < 60.0 for v in timings.values()), timings
+        again = r.render()
+        assert ([id(o) for o in r.targets["all"]], len(r.vaos), len(r.buffers)) == objects
+        for name in first:
+            assert np.array_equal(first[name], again[name]), name
+        r.release()
+        assert r.targets is None and not r.vaos and not r.buffers and not r.textures.tex
+    finally:
+        ctx.release()

@@ -1,0 +1,185 @@
+"""docs/spec.md, the port specification, against the code it specifies (scripts/spec_fingerprints.py).
+
+When test_the_spec_matches_the_code fails after a change to a shader, a sampler or a pass: re-read
+the spec section the message names, correct it, then `python scripts/spec_fingerprints.py
+--update` records the new fingerprints.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import linecache
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "docs" / "spec.md"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("spec_fingerprints", ROOT / "scripts" / "spec_fingerprints.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("spec_fingerprints", module)
+    spec.loader.exec_module(module)
+    return module
+
+
+sf = _load()
+
+
+def test_the_spec_matches_the_code():
+    found = sf.problems(SPEC.read_text())
+    assert not found, "\n".join(found)
+
+
+def test_every_formula_module_is_fingerprinted():
+    names = {n for n, _ in sf.markers(SPEC.read_text())}
+    for must in ("softpond.scene.materials._terrain", "softpond.scene.materials._sky", "softpond.scene.materials._lit",
+                 "softpond.scene.materials._column", "softpond.water.shade_water", "softpond.water.fresnel_weight",
+                 "softpond.scene.terrain.height_at", "softpond.texture.texture.mip_chain", "softpond.passes._plan_passes"):
+        assert must in names, must
+
+
+def test_script_exits_0_on_the_spec_and_1_on_a_stale_one(tmp_path):
+    ok = subprocess.run([sys.executable, str(ROOT / "scripts" / "spec_fingerprints.py")], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    stale = tmp_path / "spec.md"
+    stale.write_text(SPEC.read_text().replace(f"sha256:{sf.fingerprint('softpond.water.shade_water')}", "sha256:0123"))
+    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "spec_fingerprints.py"), "--spec", str(stale)],
+                         capture_output=True, text=True)
+    assert bad.returncode == 1 and "softpond.water.shade_water: stale" in bad.stderr, bad.stderr
+    fixed = subprocess.run([sys.executable, str(ROOT / "scripts" / "spec_fingerprints.py"), "--spec", str(stale), "--update"],
+                           capture_output=True, text=True)
+    assert fixed.returncode == 0 and stale.read_text() == SPEC.read_text(), fixed.stderr
+
+
+def _probe(tmp_path, body: str, name: str):
+    """A real module on disk (a shader's stand-in) that the spec can fingerprint."""
+    (tmp_path / f"{name}.py").write_text(body)
+    sys.path.insert(0, str(tmp_path))
+    try:
+        linecache.clearcache()
+        sys.modules.pop(name, None)
+        importlib.invalidate_caches()
+        importlib.import_module(name)
+    finally:
+        sys.path.remove(str(tmp_path))
+
+
+def test_a_formula_or_literal_changed_in_the_code_fails_until_the_spec_follows(tmp_path):
+    name = "specprobe_shader"
+    _probe(tmp_path, "K = 0.25\n\ndef shade(x):\n    return x * K + 0.3\n", name)
+    spec = (f"<!-- spec-of: {name}.shade sha256:{sf.fingerprint(name + '.shade')} -->\n\n"
+            "| name | value | source |\n| --- | --- | --- |\n"
+            f"| `K` | `0.25` | `{name}.K` |\n| offset | `0.3` | `{name}.shade` |\n"
+            f"{sf.STAGES_BEGIN}\n{sf.stage_table()}\n{sf.STAGES_END}\n")
+    assert sf.problems(spec) == []
+    # the operation order changes, the numbers do not: only the fingerprint sees it
+    _probe(tmp_path, "K = 0.25\n\ndef shade(x):\n    return 0.3 + x * K\n", name)
+    assert any("stale" in p for p in sf.problems(spec)), sf.problems(spec)
+    # a literal changes: the fingerprint, the stated literal and the unstated one all fail
+    _probe(tmp_path, "K = 0.25\n\ndef shade(x):\n    return x * K + 0.35\n", name)
+    found = sf.problems(sf.update(spec))
+    assert any("0.3 is not a literal" in p for p in found) and any("[0.35]" in p for p in found), found
+    # a module constant changes
+    _probe(tmp_path, "K = 0.5\n\ndef shade(x):\n    return x * K + 0.3\n", name)
+    assert any("constant K: spec says 0.25" in p for p in sf.problems(sf.update(spec))), sf.problems(sf.update(spec))
+    sys.modules.pop(name, None)
+
+
+@pytest.mark.parametrize("old, new, expect", [
+    ("| `TERRAIN_TILE` | `16.0` |", "| `TERRAIN_TILE` | `8.0` |", "constant TERRAIN_TILE: spec says 8.0"),
+    ("| `MUD_TINT` | `(0.50, 0.45, 0.36)` |", "| `MUD_TINT` | `(0.50, 0.45)` |", "constant MUD_TINT"),
+    ("| cloud opacity | `0.85` | `softpond.scene.materials._sky` |\n", "", "[0.85] are not in the constants table"),
+    ("| rock heights | `(24.0, 38.0)` |", "| rock heights | `(24.0, 36.0)` |", "36.0 is not a literal of softpond.scene.materials._terrain"),
+])
+def test_a_spec_that_states_a_wrong_number_fails(old, new, expect):
+    text = SPEC.read_text()
+    assert old in text
+    found = sf.problems(text.replace(old, new))
+    assert any(expect in p for p in found), found
+
+
+def test_the_stage_table_is_softpond_stages():
+    from softpond import stages
+
+    text = SPEC.read_text()
+    block = sf.stage_block(text)
+    for st in stages.STAGES:
+        assert f"| `{st.name}` | {st.source} |" in block and st.meaning in block
+    edited = text.replace("| `scene` | main |", "| `scene` | water |")
+    assert any("stage table differs" in p for p in sf.problems(edited))
+
+
+@pytest.fixture(scope="module")
+def kit(tmp_path_factory):
+    from softpond.export import resolve_case, write_kit
+
+    root = tmp_path_factory.mktemp("speckit")
+    scene, t, label = resolve_case("default", size=(40, 30))
+    manifest = write_kit(scene, t, root / "kit", label=label)
+    return root / "kit", manifest
+
+
+def test_the_kit_readme_carries_the_spec(kit):
+    path, _ = kit
+    readme = (path / "README.md").read_text()
+    spec = SPEC.read_text()
+    for line in spec.splitlines():
+        if line.startswith("#"):
+            assert "#" + line in readme, line  # every section, one heading level down
+    body = spec.split("## Notation", 1)[1]
+    assert body in readme.replace("### ", "## ")
+    assert f"softpond compare {path.absolute()} PORT_OUT" in readme
+
+
+def test_the_manifest_follows_the_stage_table_and_names_the_maps_samplers(kit):
+    from softpond import stages
+    from softpond.export import STAGE_INFO
+
+    _, m = kit
+    for name, entry in m["stages"].items():
+        st = stages.BY_NAME[name]
+        assert (entry["kind"], entry["source_pass"], entry["description"]) == (st.kind, st.source, st.meaning)
+        assert STAGE_INFO[name] == (st.kind, st.source, st.meaning)
+        assert entry["channels"] == list(st.channels)
+    for name in ("refraction_map", "reflection_map"):
+        s = m["map_samplers"][name]
+        assert s["filter"] == m["render"]["map_filter"] and s["address"] == "clamp"
+    assert "docs/spec.md" in m["materials"]["formulas"] and "docs/spec.md" in m["water"]["formulas"]
+
+
+def test_the_readme_command_works_from_any_directory(kit, tmp_path):
+    path, _ = kit
+    port_out = tmp_path / "port_out"
+    shutil.copytree(path / "stages", port_out / "stages")  # a port that reproduces softpond exactly
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    line = next(ln.strip() for ln in (path / "README.md").read_text().splitlines() if ln.strip().startswith("softpond compare /"))
+    argv = line.split()[:-1] + [str(port_out)]  # PORT_OUT
+    proc = subprocess.run(argv, cwd=elsewhere, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_python_m_softpond_runs_from_a_source_tree(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    proc = subprocess.run([sys.executable, "-m", "softpond", "golden", "list"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0 and "fig5_perturbed" in proc.stdout, proc.stderr
+    bad = subprocess.run([sys.executable, "-m", "softpond", "export", "no_such_case", str(tmp_path / "k")], cwd=tmp_path,
+                         env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and "CASE: 'no_such_case'" in bad.stderr, bad.stderr
+
+
+def test_golden_check_does_not_depend_on_the_current_directory(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "softpond", "golden", "check", "murk", "--diff-dir", str(tmp_path / "d")],
+                          cwd=tmp_path, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert not (tmp_path / "golden").exists()
