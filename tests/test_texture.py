@@ -540,3 +540,47 @@ def test_lod_log2_is_accurate_and_exact_at_powers_of_two():
     assert all(_half_log2(p) == np.float32(0.5 * k) for p, k in zip(powers, range(-149, 128)))
     assert _half_log2(np.float32(0.0)) == -np.inf and _half_log2(np.float32(np.inf)) == np.inf
     assert _half_log2(np.float32(np.nan)) == -np.inf  # no footprint: the LOD clamps to level 0
+
+
+# ---------------------------------------------------------------------------- samplers as data
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    (dict(filter="anisotropic"), "filter"),
+    (dict(address="repeat"), "address"),
+    (dict(address=("wrap", "bogus")), "address"),
+    (dict(lod_bias=float("nan")), "lod_bias"),
+    (dict(border_color=(0, 0, 0)), "border_color"),
+    (dict(border_color=(0, 0, float("inf"), 1)), "border_color"),
+])
+def test_a_sampler_is_validated_when_made(kwargs, needle):
+    from softpond.texture import Sampler
+
+    with pytest.raises(ValueError, match=needle):
+        Sampler(**kwargs)
+
+
+def test_a_sampler_samples_as_its_state_says():
+    from softpond.texture import Sampler
+
+    rng = np.random.default_rng(4)
+    tex = Texture(rng.random((16, 8, 3), dtype=np.float32), mipmaps=True)
+    uv = rng.uniform(-1.5, 2.5, (200, 2)).astype(np.float32)
+    d = rng.uniform(-0.2, 0.2, (200, 2)).astype(np.float32)
+    s = Sampler("trilinear", ("mirror", "border"), -0.5, (0.25, 0.5, 0.75, 1.0))
+    assert s.address == ("mirror", "border") and Sampler(address="clamp").address == ("clamp", "clamp")
+    got = s.sample(tex, uv, uv_dx=d, uv_dy=d[:, ::-1])
+    want = sample(tex, uv, filter="trilinear", address=("mirror", "border"), border_color=(0.25, 0.5, 0.75),
+                  uv_dx=d, uv_dy=d[:, ::-1], lod_bias=-0.5)
+    assert np.array_equal(got, want)
+    assert s.describe()["address_v"] == "border"
+
+
+def test_every_texture_of_the_scene_has_its_sampler():
+    from softpond.scene import default_scene
+    from softpond.scene.samplers import samplers
+
+    scene = default_scene()
+    table = samplers(scene.render)
+    assert set(scene.textures) | {"wave_map0", "wave_map1", "bias_map", "refraction_map", "reflection_map"} == set(table)
+    assert table["wave_map0"].filter == scene.render.wave_filter and table["refraction_map"].address == ("clamp", "clamp")

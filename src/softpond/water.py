@@ -40,7 +40,7 @@ import numpy as np
 from . import detmath
 from .raster import channel_rows
 from .scene.model import Scene
-from .texture import sample
+from .scene.samplers import samplers
 
 F32 = np.float32
 
@@ -137,11 +137,11 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     uv = frag.attributes["uv"].astype(F, copy=False) * tex_scale
     duv_dx = frag.dx["uv"] * tex_scale
     duv_dy = frag.dy["uv"] * tex_scale
-    kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=duv_dx, uv_dy=duv_dy, lod_bias=rs.lod_bias)
-    n0 = channel_rows(sample(w.wave_map0, uv + off0, **kw)[:, :3], F)
+    use = samplers(rs)  # every lookup through its sampler (scene.samplers)
+    n0 = channel_rows(use["wave_map0"].sample(w.wave_map0, uv + off0, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
     n0 *= F(2.0)  # n0 = 2 texel - 1
     n0 -= F(1.0)
-    n1 = channel_rows(sample(w.wave_map1, uv + off1, **kw)[:, :3], F)
+    n1 = channel_rows(use["wave_map1"].sample(w.wave_map1, uv + off1, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
     n1 *= F(2.0)
     n1 -= F(1.0)
     n0 += n1  # normal = normalize(0.5 (n0 + n1))
@@ -176,14 +176,14 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
 
     # 6: map lookups at the perturbed coordinates
     look = np.stack([u + perturb[0], v + perturb[1]], axis=1)
-    map_kw = dict(filter=rs.map_filter, address="clamp")
+    map_kw = {}
     if rs.map_filter == "trilinear":
         # The maps cover the screen: one output pixel steps 1/W in u and 1/H in v.
         out_w, out_h = frag.size
         map_kw["uv_dx"] = np.broadcast_to(np.array([1.0 / out_w, 0.0], F), look.shape)
         map_kw["uv_dy"] = np.broadcast_to(np.array([0.0, 1.0 / out_h], F), look.shape)
-    reflect_col = channel_rows(sample(reflection_map, look, **map_kw)[:, :3], F)
-    refract_col = channel_rows(sample(refraction_map, look, **map_kw)[:, :3], F)
+    reflect_col = channel_rows(use["reflection_map"].sample(reflection_map, look, **map_kw)[:, :3], F)
+    refract_col = channel_rows(use["refraction_map"].sample(refraction_map, look, **map_kw)[:, :3], F)
     if w.murk > 0.0:  # impurities: particles in the water tint what is seen through it
         murk = F(w.murk)
         refract_col = (F(1.0) - murk) * refract_col + murk * const3(w.impurity_color)
@@ -191,7 +191,8 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     # 7: Fresnel weight, with the optional per-pixel bias and falloffs
     bias = np.full(u.shape, F(w.refract_bias), dtype=F)
     if w.bias_map is not None:
-        bias = bias + F(w.bias_map_scale) * sample(w.bias_map, frag.attributes["uv"], filter="bilinear", address="clamp")[:, 0].astype(F)
+        bias_texel = use["bias_map"].sample(w.bias_map, frag.attributes["uv"])[:, 0]
+        bias = bias + F(w.bias_map_scale) * bias_texel.astype(F)
     refract_wt = fresnel_weight(_dot3(to_eye, normal), bias, w.refract_power)
     if w.depth_falloff > 0.0 and terrain_height is not None:
         depth = np.maximum(F(w.height) - terrain_height.astype(F), F(0.0))

@@ -23,9 +23,10 @@ from functools import lru_cache
 import numpy as np
 
 from ..raster import channel_rows
-from ..texture import Texture, sample
+from ..texture import Texture
 from .model import Scene
 from .noise import fbm_image
+from .samplers import TERRAIN_LAYERS, samplers
 
 F32 = np.float32
 TERRAIN_TILE = F32(16.0)  # layer textures repeat 16 times over the terrain
@@ -108,16 +109,10 @@ def _lit(color: np.ndarray, normal: np.ndarray, scene: Scene, k_a) -> np.ndarray
 
 
 def _tex(scene: Scene, name: str, frag, attr: str, tile) -> np.ndarray:
-    """Trilinear, wrapped sample of ``scene.textures[name]`` at ``frag.attributes[attr] * tile``, RGB (3, P)."""
-    c = sample(
-        scene.textures[name],
-        frag.attributes[attr] * tile,
-        filter="trilinear",
-        address="wrap",
-        uv_dx=frag.dx[attr] * tile,
-        uv_dy=frag.dy[attr] * tile,
-        lod_bias=scene.render.lod_bias,
-    )
+    """``scene.textures[name]`` through its sampler (``scene.samplers``: trilinear, wrapped) at
+    ``frag.attributes[attr] * tile``, RGB (3, P)."""
+    c = samplers(scene.render)[name].sample(
+        scene.textures[name], frag.attributes[attr] * tile, uv_dx=frag.dx[attr] * tile, uv_dy=frag.dy[attr] * tile)
     return c[:, :3].astype(F32, copy=False).T
 
 
@@ -133,14 +128,15 @@ def _stacked(*textures: Texture) -> Texture:
 
 def _terrain_layers(scene: Scene, frag):
     """The sand, grass and rock samples (trilinear, wrapped, tiled uv) of a terrain fragment, (3, P)."""
-    texs = [scene.textures[k] for k in ("sand", "grass", "rock")]
-    if len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3:
+    texs = [scene.textures[k] for k in TERRAIN_LAYERS]
+    layer_samplers = {samplers(scene.render)[k] for k in TERRAIN_LAYERS}
+    same_size = len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3
+    if same_size and len(layer_samplers) == 1:
         uv = frag.attributes["uv"] * TERRAIN_TILE
-        c = sample(_stacked(*texs), uv, filter="trilinear", address="wrap",
-                   uv_dx=frag.dx["uv"] * TERRAIN_TILE, uv_dy=frag.dy["uv"] * TERRAIN_TILE,
-                   lod_bias=scene.render.lod_bias).T
+        c = layer_samplers.pop().sample(_stacked(*texs), uv, uv_dx=frag.dx["uv"] * TERRAIN_TILE,
+                                        uv_dy=frag.dy["uv"] * TERRAIN_TILE).T
         return c[0:3], c[3:6], c[6:9]
-    return tuple(_tex(scene, k, frag, "uv", TERRAIN_TILE) for k in ("sand", "grass", "rock"))
+    return tuple(_tex(scene, k, frag, "uv", TERRAIN_TILE) for k in TERRAIN_LAYERS)
 
 
 def _terrain(frag, scene: Scene) -> np.ndarray:
@@ -173,7 +169,7 @@ def _sky(frag, scene: Scene) -> np.ndarray:
     uv = np.empty((up.shape[0], 2), dtype=F32)  # the sampler's (P, 2), filled column by column
     np.multiply(d[0] * inv, scale, out=uv[:, 0])
     np.multiply(d[2] * inv, scale, out=uv[:, 1])
-    density = sample(scene.textures["clouds"], uv, filter="bilinear", address="wrap")[:, 0]
+    density = samplers(scene.render)["clouds"].sample(scene.textures["clouds"], uv)[:, 0]
     lo, hi = p["cloud_cover"]
     cover = _smoothstep(lo, hi, density) * _smoothstep(0.03, 0.3, up) * F32(0.85)
     sky = _lerp(sky, _vec3(p["cloud_color"]), cover)

@@ -44,6 +44,7 @@ Coordinates must be finite; beyond +-2^40 texels they are clamped before the int
 from __future__ import annotations
 
 import numbers
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
@@ -601,6 +602,44 @@ def sample(
         tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, uv, lod_arr, bias,
         filt == FILTERS["trilinear"], au, av, bool(quantize_weights), border,
     ).T
+
+
+@dataclass(frozen=True)
+class Sampler:
+    """A sampler's state, as data: filter, address mode per axis, LOD bias, border colour.
+
+    What a GPU sampler object holds (D3D11_SAMPLER_DESC, VkSamplerCreateInfo): the scene holds
+    one per texture use (``scene.samplers``), the shaders sample through it, and the port kit
+    exports the same values, so a port reads the sampler softpond used. ``address`` may be
+    given as one mode for both axes; it is stored as the pair (u, v). Validated on creation.
+    """
+
+    filter: str = "bilinear"  # noqa: A003 - the sampler-state name
+    address: tuple[str, str] = ("wrap", "wrap")
+    lod_bias: float = 0.0
+    border_color: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if not isinstance(self.filter, str) or self.filter not in FILTERS:
+            raise ValueError(f"Sampler filter must be one of {list(FILTERS)}, got {self.filter!r}")
+        address = (self.address, self.address) if isinstance(self.address, str) else tuple(self.address)
+        _address_pair(address)  # raises naming the bad mode
+        object.__setattr__(self, "address", address)
+        object.__setattr__(self, "lod_bias", float(_as_scalar(self.lod_bias, "Sampler lod_bias")))
+        border = tuple(float(c) for c in self.border_color)
+        if len(border) != 4 or not all(np.isfinite(border)):
+            raise ValueError(f"Sampler border_color must be 4 finite numbers, got {self.border_color!r}")
+        object.__setattr__(self, "border_color", border)
+
+    def sample(self, tex, uv, *, uv_dx=None, uv_dy=None, lod=None) -> np.ndarray:
+        """``sample(tex, uv, ...)`` with this sampler's state -> (P, C) float32."""
+        return sample(tex, uv, filter=self.filter, address=self.address, border_color=self.border_color,
+                      uv_dx=uv_dx, uv_dy=uv_dy, lod=lod, lod_bias=self.lod_bias)
+
+    def describe(self) -> dict:
+        """The state as plain data (the port kit's ``sampler`` entries)."""
+        return {"filter": self.filter, "address_u": self.address[0], "address_v": self.address[1],
+                "lod_bias": self.lod_bias, "border_color": list(self.border_color)}
 
 
 def projective_uv(clip) -> np.ndarray:

@@ -1,0 +1,37 @@
+"""The sampler of every texture use in a frame: one table, read by the shaders and the port kit.
+
+A texture is sampled the same way wherever it is used, and a port must set its samplers to the
+same state; so the state lives here once, derived from the render settings (``wave_filter``,
+``map_filter``, ``lod_bias``) and the demo's choices (docs/reference.md, "The original demo":
+the maps clamp, the wave maps wrap):
+
+| use | filter | address | LOD bias |
+| --- | --- | --- | --- |
+| sand, grass, rock (terrain), stone (columns) | trilinear | wrap | ``lod_bias`` |
+| clouds (sky) | bilinear, level 0 | wrap | - |
+| wave_map0, wave_map1 (paper §3) | ``wave_filter`` | wrap | ``lod_bias`` |
+| bias_map | bilinear, level 0 | clamp | - |
+| refraction_map, reflection_map (paper §2.1, §2.2) | ``map_filter`` | clamp | 0 |
+"""
+
+from __future__ import annotations
+
+from ..texture import Sampler
+
+TERRAIN_LAYERS = ("sand", "grass", "rock")
+
+
+def samplers(render) -> dict[str, Sampler]:
+    """Texture use -> its ``Sampler``, for a scene's ``RenderSettings`` (module docstring)."""
+    textured = Sampler("trilinear", "wrap", render.lod_bias)
+    wave = Sampler(render.wave_filter, "wrap", render.lod_bias)
+    the_map = Sampler(render.map_filter, "clamp")
+    return {
+        **{name: textured for name in (*TERRAIN_LAYERS, "stone")},
+        "clouds": Sampler("bilinear", "wrap"),
+        "wave_map0": wave,
+        "wave_map1": wave,
+        "bias_map": Sampler("bilinear", "clamp"),
+        "refraction_map": the_map,
+        "reflection_map": the_map,
+    }
