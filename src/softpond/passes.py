@@ -36,6 +36,7 @@ from . import linalg
 from .raster import (
     RasterStats, Visibility, bary_derivatives, draw, interpolate, interpolate_derivatives, pixels_of, scatter_rows,
 )
+from .compiled import materials as compiled_materials
 from .scene import materials
 from .scene.model import Mesh, Scene
 
@@ -247,6 +248,15 @@ class Fragments:
                 for i in range(0, len(self), n)]
 
 
+def attribute_table(mesh: Mesh) -> tuple[np.ndarray, list[int]]:
+    """The mesh's per-vertex inputs as one (N, K) float32 table — positions, then each
+    attribute's columns in order — and the column counts; the compiled shaders read the same table."""
+    columns = [mesh.positions.astype(np.float32)] + [
+        np.asarray(a, dtype=np.float32).reshape(a.shape[0], -1) for a in mesh.attributes.values()
+    ]
+    return np.ascontiguousarray(np.concatenate(columns, axis=1)), [c.shape[1] for c in columns]
+
+
 def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
               derivatives: str = "quad", clip: bool = False) -> Fragments:
     """``mesh``'s fragments in a pass: all the pixels it covers, or ``pixels`` (flat indices).
@@ -258,11 +268,7 @@ def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
         pixels = pixels_of(result.vis, off, mesh.indices.shape[0])
     # One interpolation over all attributes at once (a (N, K) table), then split by name.
     names = list(mesh.attributes)
-    columns = [mesh.positions.astype(np.float32)] + [
-        np.asarray(a, dtype=np.float32).reshape(a.shape[0], -1) for a in mesh.attributes.values()
-    ]
-    widths = [c.shape[1] for c in columns]
-    table = np.concatenate(columns, axis=1)
+    table, widths = attribute_table(mesh)
     values = interpolate(result.vis, table, mesh.indices, pixels, id_offset=off)
     attributes, uv_like, col = {}, [], 3
     for name, width in zip(names, widths[1:]):
@@ -293,9 +299,16 @@ def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
 SHADE_BLOCK = 32768
 
 
+def shading(scene: Scene) -> str:
+    """Which per-pixel path runs (``RenderSettings.shading``): "compiled" (the default,
+    ``softpond.compiled``) or "numpy" (the reference shaders)."""
+    return getattr(scene.render, "shading", "compiled")
+
+
 def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("water",)) -> np.ndarray:
     """(H, W, 3) float32: every drawn mesh's pixels shaded with its material, the rest the
-    clear colour (the water, excluded, is shaded by the water shader)."""
+    clear colour (the water, excluded, is shaded by the water shader). With ``shading`` =
+    "compiled", a mesh the compiled kernels cover is shaded by its kernel (the same bits)."""
     t0 = time.perf_counter()
     h, w = result.vis.tri_id.shape
     color = np.empty((h * w, 3), dtype=np.float32)
@@ -304,6 +317,10 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
         if mesh.material in exclude or mesh.name not in result.clip:
             continue
         pixels = pixels_of(result.vis, result.offsets[mesh.name], mesh.indices.shape[0])
+        if (shading(scene) == "compiled" and compiled_materials.supports(mesh.material, mesh, scene)
+                and (pixels.size == 0 or compiled_materials.shade(mesh.material, result, mesh,
+                                                                   attribute_table(mesh)[0], pixels, scene, color))):
+            continue
         for i in range(0, pixels.shape[0], SHADE_BLOCK):
             frag = fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
             scatter_rows(color, frag.pixels, materials.shade(mesh.material, frag, scene).T)

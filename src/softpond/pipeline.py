@@ -22,10 +22,12 @@ import numpy as np
 
 from . import stages as stage_table
 from .image import to_unorm8
+from .compiled import water as compiled_water
 from .passes import (
-    CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, fragments, plan_passes, rasterize_pass, shade_pass,
+    CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, plan_passes, rasterize_pass,
+    shade_pass, shading,
 )
-from .raster import scatter_rows
+from .raster import interpolate, pixels_of, scatter_rows
 from .scene.checks import show_value
 from .scene.config import camera_problem, check_buffer_budget, check_override, check_scene
 from .scene.mesh import water_mesh
@@ -158,15 +160,36 @@ class WaterPixels:
     stages: dict[str, np.ndarray]  # name -> (H*W, k), zero off the water
 
 
-def _visible_water(main: PassResult, scene: Scene) -> list[Fragments]:
+@dataclass
+class VisibleWater:
+    """A water mesh's pixels in the main pass and their interpolated clip positions (for the
+    maps' scissor); ``frag`` its full fragments, made only for the NumPy shader."""
+
+    mesh: object
+    pixels: np.ndarray
+    clip: np.ndarray
+    frag: Fragments | None = None
+
+    def __len__(self) -> int:
+        return self.pixels.shape[0]
+
+
+def _visible_water(main: PassResult, scene: Scene) -> list[VisibleWater]:
     """The fragments of every water mesh the main pass drew, with their clip positions."""
-    frags = []
+    out = []
+    compiled = shading(scene) == "compiled" and compiled_water.supports(scene)
     for mesh in scene.meshes:
         if mesh.material == "water" and mesh.name in main.clip:
+            if compiled:
+                pixels = pixels_of(main.vis, main.offsets[mesh.name], mesh.indices.shape[0])
+                if pixels.size:
+                    clip = interpolate(main.vis, main.clip[mesh.name], mesh.indices, pixels, id_offset=main.offsets[mesh.name])
+                    out.append(VisibleWater(mesh, pixels, clip))
+                continue
             frag = fragments(main, mesh, derivatives=scene.render.derivatives, clip=True)
             if len(frag):
-                frags.append(frag)
-    return frags
+                out.append(VisibleWater(mesh, frag.pixels, frag.clip, frag))
+    return out
 
 
 def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassResult]:
@@ -188,10 +211,12 @@ def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassRe
     return maps
 
 
-def _shade_water(water: list[Fragments], maps: dict[str, PassResult], scene_color: np.ndarray, scene: Scene,
-                 time: float) -> WaterPixels:
+def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_color: np.ndarray, scene: Scene,
+                 time: float, main: PassResult | None = None) -> WaterPixels:
     """The water shader (paper §2.3-§4) over the visible water, block by block, into full-frame
-    stages; without water, the scene's colours and all-zero stages."""
+    stages; without water, the scene's colours and all-zero stages. With ``shading`` =
+    "compiled" the kernel of ``softpond.compiled.water`` shades where it covers the settings
+    (the same bits); else, or where a lookup coordinate is not finite, ``water.shade_water``."""
     n = scene_color.shape[0] * scene_color.shape[1]
     out = WaterPixels(scene_color.reshape(-1, 3).copy(), np.zeros(n, np.float32),
                       {k: np.zeros((n, stage_table.BY_NAME[k].depth), np.float32) for k in stage_table.WATER_STAGES})
@@ -200,15 +225,21 @@ def _shade_water(water: list[Fragments], maps: dict[str, PassResult], scene_colo
     trilinear = scene.render.map_filter == "trilinear"
     refr = Texture(maps["refraction"].color, mipmaps=trilinear, name="refraction_map")
     refl = Texture(maps["reflection"].color, mipmaps=trilinear, name="reflection_map")
-    for frag in (block for f in water for block in f.blocks(SHADE_BLOCK)):
-        ground = None
-        if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
-            ground = height_at(scene.terrain_height, scene.terrain_extent, frag.position[:, 0], frag.position[:, 2])
-        shaded = shade_water(frag, scene, refr, refl, time, terrain_height=ground)
-        scatter_rows(out.color, frag.pixels, shaded["color"])
-        out.mask[frag.pixels] = 1.0
-        for k, arr in out.stages.items():  # channels-first rows into the (H*W, k) stages
-            scatter_rows(arr, frag.pixels, shaded[k])
+    for vw in water:
+        if vw.frag is None:
+            if compiled_water.shade(main, vw.mesh, attribute_table(vw.mesh)[0], vw.pixels, scene, refl, refr, time,
+                                    out.color, out.mask, out.stages):
+                continue
+            vw.frag = fragments(main, vw.mesh, vw.pixels, derivatives=scene.render.derivatives, clip=True)
+        for frag in vw.frag.blocks(SHADE_BLOCK):
+            ground = None
+            if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
+                ground = height_at(scene.terrain_height, scene.terrain_extent, frag.position[:, 0], frag.position[:, 2])
+            shaded = shade_water(frag, scene, refr, refl, time, terrain_height=ground)
+            scatter_rows(out.color, frag.pixels, shaded["color"])
+            out.mask[frag.pixels] = 1.0
+            for k, arr in out.stages.items():  # channels-first rows into the (H*W, k) stages
+                scatter_rows(arr, frag.pixels, shaded[k])
     return out
 
 
@@ -264,7 +295,7 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
     scene_color = shade_pass(main, plans["refraction"].meshes, scene)
     ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
     t0 = _time.perf_counter()
-    shaded = _shade_water(water, maps, scene_color, scene, time)
+    shaded = _shade_water(water, maps, scene_color, scene, time, main)
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
 
     # 5. The stages, in the table's order.

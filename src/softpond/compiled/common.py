@@ -1,0 +1,107 @@
+"""Scalar building blocks of the compiled shaders (issue 15): NumPy's float32 semantics, one
+value at a time.
+
+The compiled path (``softpond.compiled``) runs each material's pixel shader as one numba loop
+over its pixels. To give the bits of the NumPy reference (``scene.materials``, ``water``) it
+calls the same scalar kernels for the shared steps (``raster.interpolate.bary_db_px``,
+``texture.sampler.linear_px``, ``detmath.pow_s``) and writes the rest with the helpers below,
+which reproduce NumPy's elementwise rules exactly:
+
+- ``fmax``/``fmin``: ``np.maximum``/``np.minimum`` (NaN propagates; on a tie, including
+  -0 against +0, the second operand);
+- ``fclip``: ``np.clip`` (a tie keeps the value, so ``clip(-0, 0, 1)`` is -0);
+- ``interp``: ``raster.interpolate``'s ``(b0 f0 + b1 f1) + b2 f2``;
+- ``smoothstep``: ``materials._smoothstep`` with its constants prepared by ``ss_consts``.
+
+All arithmetic is float32 (every constant is cast: a Python float would promote to float64),
+no fastmath, so LLVM neither contracts ``a * b + c`` into a fused multiply-add nor reorders.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..texture.sampler import _clamp_lod, _lambda
+
+F32 = np.float32
+_F0 = np.float32(0.0)
+_F1 = np.float32(1.0)
+_F2 = np.float32(2.0)
+_F3 = np.float32(3.0)
+
+
+@njit(cache=True, inline="always")
+def fmax(a, b):
+    """``np.maximum(a, b)`` of two float32 values."""
+    return a if (a > b or a != a) else b
+
+
+@njit(cache=True, inline="always")
+def fmin(a, b):
+    """``np.minimum(a, b)`` of two float32 values."""
+    return a if (a < b or a != a) else b
+
+
+@njit(cache=True, inline="always")
+def fclip(x, lo, hi):
+    """``np.clip(x, lo, hi)`` of a float32 value."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@njit(cache=True, inline="always")
+def interp(table, i0, i1, i2, b0, b1, b2, c):
+    """Column ``c`` of ``table`` at the pixel, as ``raster.interpolate`` computes it."""
+    return (b0 * table[i0, c] + b1 * table[i1, c]) + b2 * table[i2, c]
+
+
+@njit(cache=True, inline="always")
+def interp_d(table, i0, i1, i2, db0, db1, db2, db3, c):
+    """(d/dx, d/dy) of column ``c``, as ``raster.interpolate_derivatives`` computes them."""
+    d0 = table[i0, c] - table[i2, c]
+    d1 = table[i1, c] - table[i2, c]
+    return db0 * d0 + db2 * d1, db1 * d0 + db3 * d1
+
+
+@njit(cache=True, inline="always")
+def normalize(x, y, z, eps):
+    """``v / max(sqrt((x x + y y) + z z), eps)`` (the shaders' ``_normalize``)."""
+    n = np.sqrt((x * x + y * y) + z * z)
+    n = fmax(n, eps)
+    return x / n, y / n, z / n
+
+
+@njit(cache=True, inline="always")
+def smoothstep(x, e0, width, step):
+    """``materials._smoothstep``: ``t = clip((x - e0) / width, 0, 1)``, ``(t t) (3 - 2 t)``;
+    ``step`` (edges float32 cannot tell apart): ``x >= e0`` as 0 or 1."""
+    if step:
+        return _F1 if x >= e0 else _F0
+    t = (x - e0) / width
+    t = fclip(t, _F0, _F1)
+    s = _F3 - _F2 * t
+    return (t * t) * s
+
+
+def ss_consts(e0, e1) -> tuple:
+    """The float32 constants ``smoothstep`` takes for edges ``e0``, ``e1``, computed with the
+    NumPy shader's own expressions (``F32(e0)``, ``F32(e1 - e0)`` in the edges' own types)."""
+    width = F32(e1 - e0)
+    return F32(e0), width if width != 0 else F32(1.0), bool(width == 0)
+
+
+@njit(cache=True, inline="always")
+def lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax):
+    """The clamped LOD ``sample`` uses for a trilinear lookup with derivatives: the LOD pass
+    (``_lod_kernel``: ``_lambda`` + bias, clamped), then the filter's ``_pixel_lod`` (+ 0, clamped)."""
+    lam = _clamp_lod(_lambda(dudx, dvdx, dudy, dvdy, wf, hf, bias), lmax)
+    return _clamp_lod(lam + _F0, lmax)
+
+
+def tex_args(tex) -> tuple:
+    """A ``Texture`` as the kernels take it: (packed, offsets, widths, heights, channels, lmax)."""
+    return tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, F32(tex.nlevels - 1)

@@ -1,0 +1,214 @@
+"""The scene's materials (``scene.materials``: terrain, column, sky) as compiled kernels.
+
+One kernel per material loops over the material's pixels in chunks (``prange``, each pixel
+written by one iteration, so any thread count gives the same bits). Per pixel it does what the
+reference does in full-frame passes, in the same order: ``fragments`` (interpolation, the
+barycentric derivatives and the uv derivatives), the texture lookups through the sampler's own
+``linear_px``, then the shader's float32 arithmetic, operation for operation as in
+``scene/materials.py`` (docs/performance.md, "The compiled path").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ..raster.interpolate import bary_db_px, pixel_xy
+from ..scene import materials as ref
+from .common import F32, fclip, fmax, interp, interp_d, lod, normalize, smoothstep, ss_consts, tex_args
+from ..texture.sampler import linear_px
+
+CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
+_F0 = np.float32(0.0)
+_F1 = np.float32(1.0)
+_EPS = np.float32(1e-20)
+_WRAP = 0
+
+
+@njit(cache=True, inline="always")
+def _corner(q, tri_id, bary, off, tris):
+    t = tri_id[q] - off
+    b0 = bary[q, 0]
+    b1 = bary[q, 1]
+    b2 = _F1 - b0 - b1
+    return tris[t, 0], tris[t, 1], tris[t, 2], b0, b1, b2
+
+
+@njit(cache=True, inline="always")
+def _lit(r, g, b, nx, ny, nz, lit, out, q):
+    """``materials._lit``: ``colour * (ambient k_a + diffuse max(n . L, 0))``; ``lit`` rows:
+    to_light, ambient * k_a, diffuse."""
+    nx, ny, nz = normalize(nx, ny, nz, _EPS)
+    ndl = fmax((nx * lit[0, 0] + ny * lit[0, 1]) + nz * lit[0, 2], _F0)
+    out[q, 0] = r * (lit[1, 0] + lit[2, 0] * ndl)
+    out[q, 1] = g * (lit[1, 1] + lit[2, 1] * ndl)
+    out[q, 2] = b * (lit[1, 2] + lit[2, 2] * ndl)
+
+
+@njit(cache=True, parallel=True)
+def _textured_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cols,
+                     packed, offsets, widths, heights, nc, lmax, tile, bias, ss, tint, lit, terrain, out, bad):
+    """Terrain (``terrain`` true: the stacked sand/grass/rock layers) or column (stone): one
+    trilinear, wrapped lookup at ``uv * tile`` with its derivatives, then the shader.
+    ``cols``: the table columns of y, normal, uv."""
+    n = pixels.shape[0]
+    inv_width = 1.0 / width
+    wf = np.float32(widths[0])
+    hf = np.float32(heights[0])
+    for ci in prange((n + CHUNK - 1) // CHUNK):
+        tmp = np.empty((nc, CHUNK), dtype=np.float32)
+        for j in range(min(CHUNK, n - ci * CHUNK)):
+            q = pixels[ci * CHUNK + j]
+            i0, i1, i2, b0, b1, b2 = _corner(q, tri_id, bary, off, tris)
+            x, y = pixel_xy(q, width, inv_width)
+            db0, db1, db2, db3 = bary_db_px(x, y, width, height, clip, i0, i1, i2, quad)
+            cu = cols[2]
+            u = interp(table, i0, i1, i2, b0, b1, b2, cu) * tile
+            v = interp(table, i0, i1, i2, b0, b1, b2, cu + 1) * tile
+            dudx, dudy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, cu)
+            dvdx, dvdy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, cu + 1)
+            dudx = dudx * tile
+            dvdx = dvdx * tile
+            dudy = dudy * tile
+            dvdy = dvdy * tile
+            if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(dudx) and np.isfinite(dvdx)
+                    and np.isfinite(dudy) and np.isfinite(dvdy)):
+                bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
+                continue
+            lam = lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax)
+            linear_px(packed, offsets, widths, heights, nc, u, v, lam, True, _WRAP, _WRAP, tmp, j)
+            cn = cols[1]
+            nx = interp(table, i0, i1, i2, b0, b1, b2, cn)
+            ny = interp(table, i0, i1, i2, b0, b1, b2, cn + 1)
+            nz = interp(table, i0, i1, i2, b0, b1, b2, cn + 2)
+            if not terrain:
+                _lit(tmp[0, j], tmp[1, j], tmp[2, j], nx, ny, nz, lit, out, q)
+                continue
+            py = interp(table, i0, i1, i2, b0, b1, b2, cols[0])
+            nx, ny, nz = normalize(nx, ny, nz, _EPS)
+            mud = smoothstep(py, ss[0, 0], ss[0, 1], ss[0, 2] != 0)
+            grass_w = smoothstep(py, ss[1, 0], ss[1, 1], ss[1, 2] != 0)
+            rock_w = fmax(smoothstep(py, ss[2, 0], ss[2, 1], ss[2, 2] != 0),
+                          smoothstep(ny, ss[3, 0], ss[3, 1], ss[3, 2] != 0) * (_F1 - mud))
+            r0 = tmp[0, j] * (_F1 + tint[0] * mud)  # sand * lerp(1, MUD_TINT, mud)
+            g0 = tmp[1, j] * (_F1 + tint[1] * mud)
+            bb0 = tmp[2, j] * (_F1 + tint[2] * mud)
+            r0 = r0 + (tmp[3, j] - r0) * grass_w  # lerp(sand, grass, grass_w)
+            g0 = g0 + (tmp[4, j] - g0) * grass_w
+            bb0 = bb0 + (tmp[5, j] - bb0) * grass_w
+            r0 = r0 + (tmp[6, j] - r0) * rock_w  # lerp(., rock, rock_w)
+            g0 = g0 + (tmp[7, j] - g0) * rock_w
+            bb0 = bb0 + (tmp[8, j] - bb0) * rock_w
+            _lit(r0, g0, bb0, nx, ny, nz, lit, out, q)
+
+
+@njit(cache=True, inline="always")
+def _lerp_c(a, b, t):
+    return a + (b - a) * t
+
+
+@njit(cache=True, parallel=True)
+def _sky_kernel(pixels, tri_id, bary, off, tris, table, col, packed, offsets, widths, heights, nc, ss, sky,
+                scale, out, bad):
+    """``materials._sky``; ``sky`` rows: horizon, zenith - horizon, cloud colour, haze."""
+    n = pixels.shape[0]
+    for ci in prange((n + CHUNK - 1) // CHUNK):
+        tmp = np.empty((nc, CHUNK), dtype=np.float32)
+        for j in range(min(CHUNK, n - ci * CHUNK)):
+            q = pixels[ci * CHUNK + j]
+            i0, i1, i2, b0, b1, b2 = _corner(q, tri_id, bary, off, tris)
+            dx, up, dz = normalize(interp(table, i0, i1, i2, b0, b1, b2, col),
+                                   interp(table, i0, i1, i2, b0, b1, b2, col + 1),
+                                   interp(table, i0, i1, i2, b0, b1, b2, col + 2), _EPS)
+            t = _F1 - fclip(up, _F0, _F1)
+            t = _F1 - (t * t) * t
+            inv = _F1 / fmax(up, np.float32(0.02))
+            u = (dx * inv) * scale
+            v = (dz * inv) * scale
+            if not (np.isfinite(u) and np.isfinite(v)):
+                bad[0] = 1
+                continue
+            linear_px(packed, offsets, widths, heights, nc, u, v, _F0, False, _WRAP, _WRAP, tmp, j)
+            cover = (smoothstep(tmp[0, j], ss[0, 0], ss[0, 1], ss[0, 2] != 0)
+                     * smoothstep(up, ss[1, 0], ss[1, 1], ss[1, 2] != 0)) * np.float32(0.85)
+            below = smoothstep(up, ss[2, 0], ss[2, 1], ss[2, 2] != 0)
+            for c in range(3):
+                s = sky[0, c] + sky[1, c] * t
+                s = _lerp_c(s, sky[2, c], cover)
+                out[q, c] = _lerp_c(s, sky[3, c], below)
+
+
+def _ss(*edges) -> np.ndarray:
+    return np.array([ss_consts(e0, e1) for e0, e1 in edges], dtype=np.float32)
+
+
+def _lit_rows(scene, k_a) -> np.ndarray:
+    """``materials._lit``'s constants with its own expressions: to_light, ambient * k_a, diffuse."""
+    d = np.asarray(scene.light.direction, dtype=np.float64)
+    to_light = (-d / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])).astype(F32)
+    return np.stack([to_light, (ref._vec3(scene.light.ambient) * k_a)[:, 0], ref._vec3(scene.light.diffuse)[:, 0]])
+
+
+def _layers(scene):
+    texs = [scene.textures[k] for k in ("sand", "grass", "rock")]
+    if len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3:
+        return ref._stacked(*texs)
+    return None
+
+
+def supports(material: str, mesh, scene) -> bool:
+    """Whether the compiled kernel covers this mesh (else the NumPy shader runs)."""
+    attrs = mesh.attributes
+    if material == "terrain":
+        return _layers(scene) is not None and "uv" in attrs and "normal" in attrs
+    if material == "column":
+        return scene.textures["stone"].channels >= 3 and "uv" in attrs and "normal" in attrs
+    if material == "sky":
+        return "direction" in attrs
+    return False
+
+
+def columns(mesh) -> dict[str, int]:
+    """The column of each attribute in ``passes.fragments``' table (positions first)."""
+    out, col = {}, 3
+    for name, a in mesh.attributes.items():
+        out[name] = col
+        col += int(np.prod(a.shape[1:], dtype=np.int64)) if a.ndim > 1 else 1
+    return out
+
+
+def shade(material: str, result, mesh, table, pixels, scene, out) -> bool:
+    """Shade ``pixels`` of ``mesh`` in the pass ``result`` into ``out`` ((H*W, 3) float32);
+    False if a lookup coordinate was not finite (the caller then runs the NumPy shader, whose
+    sampler reports it)."""
+    bad = np.zeros(1, np.uint8)
+    vis = result.vis
+    h, w = vis.tri_id.shape
+    tri_id = vis.tri_id.reshape(-1)
+    bary = vis.bary.reshape(-1, 2)
+    off = np.int32(result.offsets[mesh.name])
+    tris = np.ascontiguousarray(mesh.indices, dtype=np.int32)
+    cols = columns(mesh)
+    if material == "sky":
+        p = {**ref.SKY_DEFAULTS, **scene.sky}
+        lo, hi = p["cloud_cover"]
+        sky = np.stack([ref._vec3(p["horizon"])[:, 0], (ref._vec3(p["zenith"]) - ref._vec3(p["horizon"]))[:, 0],
+                        ref._vec3(p["cloud_color"])[:, 0], ref._vec3(p["haze"])[:, 0]])
+        packed, offsets, widths, heights, nc, _ = tex_args(scene.textures["clouds"])
+        _sky_kernel(pixels, tri_id, bary, off, tris, table, np.int64(cols["direction"]), packed, offsets, widths,
+                    heights, np.int64(nc), _ss((lo, hi), (0.03, 0.3), (0.0, -0.12)), sky,
+                    F32(p["cloud_scale"]), out, bad)
+        return not bad[0]
+    terrain = material == "terrain"
+    tex = _layers(scene) if terrain else scene.textures["stone"]
+    packed, offsets, widths, heights, nc, lmax = tex_args(tex)
+    wh = F32(scene.water.height)
+    ss = _ss((wh - 0.3, wh - 3.0), (wh + 1.0, wh + 3.0), (wh + 24.0, wh + 38.0), (0.82, 0.66))
+    tint = (ref._vec3(ref.MUD_TINT) - F32(1.0))[:, 0]  # lerp(1, tint, mud) = 1 + (tint - 1) mud
+    k_a = ref.TERRAIN_AMBIENT if terrain else ref.COLUMN_AMBIENT
+    tile = ref.TERRAIN_TILE if terrain else ref.COLUMN_TILE
+    cols_arr = np.array([1, cols["normal"], cols["uv"]], dtype=np.int64)
+    _textured_kernel(pixels, tri_id, bary, off, tris, table, result.clip[mesh.name], np.int64(w), np.int64(h),
+                     scene.render.derivatives == "quad", cols_arr, packed, offsets, widths, heights, np.int64(nc),
+                     lmax, tile, F32(scene.render.lod_bias), ss, tint, _lit_rows(scene, k_a), terrain, out, bad)
+    return not bad[0]

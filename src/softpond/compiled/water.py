@@ -1,0 +1,259 @@
+"""The water shader (paper §2.3-§4, ``softpond.water.shade_water``) as one compiled kernel.
+
+Per water pixel, in the reference's order: interpolation of the uv, the world position and the
+clip position, the uv derivatives, the two wave-map lookups (the sampler's ``linear_px``), the
+averaged normal, Phong specular (``detmath.pow_s``), projective coordinates, the ripple
+perturbation, the two map lookups, the Fresnel weight and its falloffs, the final colour; the
+stages are written straight into the frame's arrays. Each pixel is written by one iteration,
+so the bits do not depend on the thread count. ``supports`` names what falls back to the
+NumPy shader: float64 precision, a nearest-filtered wave map, the depth falloff.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .. import detmath, water as ref
+from ..raster.interpolate import bary_db_px, pixel_xy
+from ..texture.sampler import linear_px
+from .common import F32, fmax, fmin, interp, interp_d, lod, normalize, tex_args
+
+CHUNK = 256
+_F0 = np.float32(0.0)
+_F1 = np.float32(1.0)
+_F2 = np.float32(2.0)
+_HALF = np.float32(0.5)
+_EPS = np.float32(1e-30)
+_WRAP = 0
+_CLAMP = 1
+
+
+@njit(cache=True, inline="always")
+def _finite4(a, b, c, d):
+    return np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d)
+
+
+@njit(cache=True, parallel=True)
+def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cu,
+                  w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap,
+                  k, v3, out, mask, st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec, bad):
+    """``k``: float32 scalars (see ``_constants``); ``v3``: float32 (3,) rows (same)."""
+    n = pixels.shape[0]
+    inv_width = 1.0 / width
+    p0, o0, wd0, h0, nc0, lm0 = w0
+    p1, o1, wd1, h1, nc1, lm1 = w1
+    pr, orr, wr, hr, ncr, lmr = m_refl
+    pf, of, wff, hf, ncf, lmf = m_refr
+    pb, ob, wb, hb, ncb, lmb = bmap
+    ts = k[0]
+    for ci in prange((n + CHUNK - 1) // CHUNK):
+        t0 = np.empty((nc0, CHUNK), dtype=np.float32)
+        t1 = np.empty((nc1, CHUNK), dtype=np.float32)
+        tr = np.empty((ncr, CHUNK), dtype=np.float32)
+        tf = np.empty((ncf, CHUNK), dtype=np.float32)
+        tb = np.empty((ncb, CHUNK), dtype=np.float32)
+        for j in range(min(CHUNK, n - ci * CHUNK)):
+            q = pixels[ci * CHUNK + j]
+            t = tri_id[q] - off
+            b0 = bary[q, 0]
+            b1 = bary[q, 1]
+            b2 = _F1 - b0 - b1
+            i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
+            x, y = pixel_xy(q, width, inv_width)
+            db0, db1, db2, db3 = bary_db_px(x, y, width, height, clip, i0, i1, i2, quad)
+            ua = interp(table, i0, i1, i2, b0, b1, b2, cu)
+            va = interp(table, i0, i1, i2, b0, b1, b2, cu + 1)
+            dudx, dudy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, cu)
+            dvdx, dvdy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, cu + 1)
+            # 1-2: the scrolling wave maps, the averaged normal
+            u = ua * ts
+            v = va * ts
+            dudx = dudx * ts
+            dvdx = dvdx * ts
+            dudy = dudy * ts
+            dvdy = dvdy * ts
+            if not (_finite4(u, v, dudx, dvdx) and np.isfinite(dudy) and np.isfinite(dvdy)):
+                bad[0] = 1
+                continue
+            if wave_tri:
+                lam0 = lod(dudx, dvdx, dudy, dvdy, np.float32(wd0[0]), np.float32(h0[0]), k[1], lm0)
+                lam1 = lod(dudx, dvdx, dudy, dvdy, np.float32(wd1[0]), np.float32(h1[0]), k[1], lm1)
+            else:
+                lam0 = _F0
+                lam1 = _F0
+            linear_px(p0, o0, wd0, h0, nc0, u + k[2], v + k[3], lam0, wave_tri, _WRAP, _WRAP, t0, j)
+            linear_px(p1, o1, wd1, h1, nc1, u + k[4], v + k[5], lam1, wave_tri, _WRAP, _WRAP, t1, j)
+            nx = ((t0[0, j] * _F2 - _F1) + (t1[0, j] * _F2 - _F1)) * _HALF
+            ny = ((t0[1, j] * _F2 - _F1) + (t1[1, j] * _F2 - _F1)) * _HALF
+            nz = ((t0[2, j] * _F2 - _F1) + (t1[2, j] * _F2 - _F1)) * _HALF
+            nx, ny, nz = normalize(nx, ny, nz, _EPS)
+            # to the eye, in tangent space (x, -z, y)
+            px = interp(table, i0, i1, i2, b0, b1, b2, 0)
+            py = interp(table, i0, i1, i2, b0, b1, b2, 1)
+            pz = interp(table, i0, i1, i2, b0, b1, b2, 2)
+            ex = v3[0, 0] - px
+            ey = v3[0, 1] - py
+            ez = v3[0, 2] - pz
+            tx, ty, tz = normalize(ex, -ez, ey, _EPS)
+            # 3: Phong specular
+            lx, ly, lz = v3[1, 0], v3[1, 1], v3[1, 2]
+            ln = (lx * nx + ly * ny) + lz * nz
+            s = fmax(ln, _F0)
+            rx = (_F2 * ln) * nx - lx
+            ry = (_F2 * ln) * ny - ly
+            rz = (_F2 * ln) * nz - lz
+            r_eye = fmax((rx * tx + ry * ty) + rz * tz, _F0)
+            spec_t = np.float32(detmath.pow_s(np.float64(r_eye), np.float64(k[6])))
+            if s <= _F0:
+                spec_t = _F0
+            # 4: projective texture coordinates
+            cx = interp(clip, i0, i1, i2, b0, b1, b2, 0)
+            cy = interp(clip, i0, i1, i2, b0, b1, b2, 1)
+            cw = interp(clip, i0, i1, i2, b0, b1, b2, 3)
+            inv_w = _F1 / cw
+            pu = _HALF * (cx * inv_w) + _HALF
+            pv = np.float32(-0.5) * (cy * inv_w) + _HALF
+            # 5: ripple perturbation, v-edge modulation 1 - |v|^10 (detmath.ipow's order)
+            av = np.abs(pv)
+            a2 = _F1 * (av * av)
+            a8 = (av * av) * (av * av)
+            a8 = a8 * a8
+            vpm = _F1 - a2 * a8
+            du = nx * k[7]
+            dv = (nz * k[8]) * vpm
+            # 6: map lookups
+            lu = pu + du
+            lv = pv + dv
+            if not (np.isfinite(lu) and np.isfinite(lv)):
+                bad[0] = 1
+                continue
+            linear_px(pr, orr, wr, hr, ncr, lu, lv, k[9], map_tri, _CLAMP, _CLAMP, tr, j)
+            linear_px(pf, of, wff, hf, ncf, lu, lv, k[10], map_tri, _CLAMP, _CLAMP, tf, j)
+            fr = tf[0, j]
+            fg = tf[1, j]
+            fb = tf[2, j]
+            if k[17] > _F0:  # murk
+                om = _F1 - k[11]
+                fr = om * fr + v3[2, 0]
+                fg = om * fg + v3[2, 1]
+                fb = om * fb + v3[2, 2]
+            # 7: Fresnel weight
+            bias = k[12]
+            if use_bmap:
+                if not (np.isfinite(ua) and np.isfinite(va)):
+                    bad[0] = 1
+                    continue
+                linear_px(pb, ob, wb, hb, ncb, ua, va, _F0, False, _CLAMP, _CLAMP, tb, j)
+                bias = bias + k[13] * tb[0, j]
+            c = fmax((tx * nx + ty * ny) + tz * nz, _F0)
+            wt = bias + np.float32(detmath.pow_s(np.float64(c), np.float64(k[14])))
+            wt = fmin(fmax(wt, _F0), _F1)
+            if k[15] > _F0:  # distance falloff
+                dist = np.sqrt((ex * ex + ey * ey) + ez * ez)
+                wt = wt / (_F1 + k[15] * dist)
+            # 8: lerp, material, lighting
+            iw = _F1 - wt
+            cr = iw * tr[0, j] + wt * fr
+            cg = iw * tr[1, j] + wt * fg
+            cb = iw * tr[2, j] + wt * fb
+            sr = spec_t * v3[3, 0]
+            sg = spec_t * v3[3, 1]
+            sb = spec_t * v3[3, 2]
+            dr = v3[4, 0] * cr
+            dg = v3[4, 1] * cg
+            dbb = v3[4, 2] * cb
+            if k[16] > _F0:  # luna-demo: diffuse_mtrl * light.diffuse + specular
+                out[q, 0] = dr * v3[5, 0] + sr
+                out[q, 1] = dg * v3[5, 1] + sg
+                out[q, 2] = dbb * v3[5, 2] + sb
+            else:  # (ambient_mtrl * col * light.ambient + s * diffuse_mtrl * light.diffuse) + specular
+                out[q, 0] = ((v3[6, 0] * cr) * v3[7, 0] + (dr * s) * v3[5, 0]) + sr
+                out[q, 1] = ((v3[6, 1] * cg) * v3[7, 1] + (dg * s) * v3[5, 1]) + sg
+                out[q, 2] = ((v3[6, 2] * cb) * v3[7, 2] + (dbb * s) * v3[5, 2]) + sb
+            mask[q] = _F1
+            if st_normal.shape[0] == 0:
+                continue
+            st_normal[q, 0] = nx
+            st_normal[q, 1] = ny
+            st_normal[q, 2] = nz
+            st_puv[q, 0] = pu
+            st_puv[q, 1] = pv
+            st_pert[q, 0] = du
+            st_pert[q, 1] = dv
+            st_refr[q, 0] = fr
+            st_refr[q, 1] = fg
+            st_refr[q, 2] = fb
+            st_refl[q, 0] = tr[0, j]
+            st_refl[q, 1] = tr[1, j]
+            st_refl[q, 2] = tr[2, j]
+            st_fres[q, 0] = wt
+            st_spec[q, 0] = sr
+            st_spec[q, 1] = sg
+            st_spec[q, 2] = sb
+
+
+def supports(scene) -> bool:
+    """Whether the compiled kernel covers this scene's water (else ``water.shade_water`` runs)."""
+    w, rs = scene.water, scene.render
+    return (rs.precision == "float32" and rs.wave_filter in ("bilinear", "trilinear")
+            and rs.map_filter in ("bilinear", "trilinear") and not w.depth_falloff > 0.0
+            and all(t is not None and t.channels >= 3 for t in (w.wave_map0, w.wave_map1))
+            and (w.bias_map is None or w.bias_map.channels >= 1))
+
+
+def _constants(scene, time, refl, refr, out_size):
+    """The kernel's constants, each computed with the NumPy shader's own expressions."""
+    w, rs, light, mtrl = scene.water, scene.render, scene.light, scene.water.material
+    off0, off1 = ref.wave_offsets(w.wave_velocity0, w.wave_velocity1, time)
+
+    def c3(v):
+        return np.asarray(v, dtype=F32).reshape(3, 1)
+
+    light_vec = ref._normalize(ref.to_tangent(-c3(light.direction)))
+    ripple = np.asarray(w.ripple_scale, dtype=F32)
+    map_lod = [F32(0.0), F32(0.0)]
+    if rs.map_filter == "trilinear":
+        out_w, out_h = out_size
+        dx = np.array([1.0 / out_w, 0.0], F32)
+        dy = np.array([0.0, 1.0 / out_h], F32)
+        from ..texture import compute_lod
+
+        map_lod = [compute_lod(t, dx[None], dy[None])[0] for t in (refl, refr)]
+    murk = F32(w.murk)
+    k = np.array([w.tex_scale, rs.lod_bias, off0[0], off0[1], off1[0], off1[1], mtrl.spec_power, ripple[0],
+                  ripple[1], map_lod[0], map_lod[1], murk, w.refract_bias,
+                  w.bias_map_scale, w.refract_power, w.distance_falloff if w.distance_falloff > 0.0 else 0.0,
+                  1.0 if w.profile == "luna-demo" else 0.0, 1.0 if w.murk > 0.0 else 0.0], dtype=F32)
+    v3 = np.stack([c3(scene.camera.eye)[:, 0], light_vec[:, 0], (murk * c3(w.impurity_color))[:, 0],
+                   (c3(mtrl.spec) * c3(light.spec))[:, 0], c3(mtrl.diffuse)[:, 0], c3(light.diffuse)[:, 0],
+                   c3(mtrl.ambient)[:, 0], c3(light.ambient)[:, 0]]).astype(F32)
+    return k, v3
+
+
+def shade(result, mesh, table, pixels, scene, refl, refr, time, out, mask, stages) -> bool:
+    """Shade the water mesh's ``pixels`` of the main pass into ``out``/``mask``/``stages``
+    (full-frame, (H*W, k)); ``stages`` None: the colour only. False if some lookup coordinate
+    was not finite (the caller then runs the NumPy shader, which reports it)."""
+    vis = result.vis
+    h, w = vis.tri_id.shape
+    rs = scene.render
+    k, v3 = _constants(scene, time, refl, refr, (w, h))
+    cols = {}
+    col = 3
+    for name, a in mesh.attributes.items():
+        cols[name] = col
+        col += a.shape[1] if a.ndim > 1 else 1
+    bm = scene.water.bias_map
+    bmap = tex_args(bm if bm is not None else refl)
+    empty = np.zeros((0, 3), F32)
+    st = stages or {}
+    names = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
+    arrs = [st.get(name, empty) for name in names]
+    bad = np.zeros(1, np.uint8)
+    _water_kernel(pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(result.offsets[mesh.name]),
+                  np.ascontiguousarray(mesh.indices, dtype=np.int32), table, result.clip[mesh.name], np.int64(w),
+                  np.int64(h), rs.derivatives == "quad", np.int64(cols["uv"]), tex_args(scene.water.wave_map0),
+                  tex_args(scene.water.wave_map1), rs.wave_filter == "trilinear", tex_args(refl), tex_args(refr),
+                  rs.map_filter == "trilinear", bmap, bm is not None, k, v3, out, mask, *arrs, bad)
+    return not bad[0]
