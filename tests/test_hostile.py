@@ -415,3 +415,56 @@ def test_every_settings_field_has_an_override_check():
     for section, cls in (("camera", Camera), ("light", Light), ("water", Water), ("render", RenderSettings)):
         fields = {f.name for f in dataclasses.fields(cls)}
         assert fields <= set(OVERRIDES[section]), (section, fields - set(OVERRIDES[section]))
+
+
+# ---------------------------------------------------------------------------- command line: --set, -o, --no-skip
+
+
+@pytest.mark.parametrize("sets, needles", [
+    (["water.ripple_scale=2"], ["--set: [water] ripple_scale", "each a number in [0, 1]"]),
+    (["water.bogus=1"], ["--set: [water] bogus", "unknown key"]),
+    (["ripple_scale=1"], ["--set ripple_scale", "TABLE.KEY"]),
+    (["water.murk"], ["--set", "TABLE.KEY=VALUE"]),
+    (["water.murk="], ["--set", "TABLE.KEY=VALUE"]),
+    (["render.size=[1, 2, 3]"], ["--set: [render] size"]),
+    (["camera.near=1e-15", "camera.far=1e15"], ["--set", "far / near"]),
+    (["heightmap=x.png"], ["--set heightmap", "TABLE.KEY"]),
+    (["water.profile=\x1b[31mred"], ["--set water.profile", "is not a TOML value", "\\x1b"]),
+])
+def test_set_is_validated_like_the_scene_file_and_names_itself(tmp_path, capsys, sets, needles):
+    argv = ["render", "-q", "--size", "8x8", "-o", str(tmp_path / "o.png")]
+    for s in sets:
+        argv += ["--set", s]
+    code, err = run(argv, capsys)
+    assert_one_line_error(code, err, *needles)
+    assert "\x1b" not in err[0] and not (tmp_path / "o.png").exists()
+
+
+def test_set_takes_effect_like_the_scene_file(tmp_path, capsys):
+    scene = tmp_path / "s.toml"
+    scene.write_text("[water]\nripple_scale = [0.1, 0.05]\n[render]\nclip_method = 'oblique'\nsize = [40, 32]\n")
+    by_file, by_set, both = (tmp_path / n for n in ("file.png", "set.png", "both.png"))
+    assert run(["render", str(scene), "-q", "-o", str(by_file)], capsys)[0] == 0
+    assert run(["render", "-q", "-o", str(by_set), "--set", "water.ripple_scale=0.1,0.05",
+                "--set", "render.clip_method=oblique", "--set", "render.size=[40, 32]"], capsys)[0] == 0
+    # --set applies over the file's values
+    assert run(["render", str(scene), "-q", "-o", str(both), "--set", "water.ripple_scale=[0, 0]"], capsys)[0] == 0
+    a, b, c = (np.asarray(Image.open(p)) for p in (by_file, by_set, both))
+    assert a.shape == (32, 40, 3) and np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+@pytest.mark.parametrize("name", ["final.exr", "final.jpg", "final", "final.png.tmp"])
+def test_output_must_be_named_png(tmp_path, capsys, name):
+    # -o final.exr used to write PNG data under that name
+    assert_one_line_error(*run(["render", "-q", "--size", "8x8", "-o", str(tmp_path / name)], capsys), "-o", ".png")
+    assert not list(tmp_path.iterdir())
+
+
+def test_no_skip_renders_whole_maps_and_the_same_frame(tmp_path, capsys):
+    skipped, whole = tmp_path / "skipped", tmp_path / "whole"
+    assert run(["render", "-q", "--size", "48x48", "-o", str(tmp_path / "a.png"), "--stages", str(skipped)], capsys)[0] == 0
+    assert run(["render", "-q", "--size", "48x48", "-o", str(tmp_path / "b.png"), "--stages", str(whole),
+                "--no-skip"], capsys)[0] == 0
+    assert np.array_equal(np.load(skipped / "final.npy"), np.load(whole / "final.npy"))
+    part, full = np.load(skipped / "refraction_map.npy"), np.load(whole / "refraction_map.npy")
+    assert np.all(part == 1.0, axis=-1).sum() > np.all(full == 1.0, axis=-1).sum()  # white outside the scissor

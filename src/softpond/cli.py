@@ -1,7 +1,7 @@
 """The ``softpond`` command line.
 
-``softpond render [SCENE.toml] [--time T] [--size WxH] [-o OUT.png] [--stages DIR]`` renders a
-frame (the embedded default scene without a file). Bad input ends with a one-line error and
+``softpond render [SCENE.toml] [--set TABLE.KEY=VALUE ...] [--time T] [--size WxH] [-o OUT.png]
+[--stages DIR] [--no-skip]`` renders a frame (the embedded default scene without a file). Bad input ends with a one-line error and
 exit code 2, never a traceback. Output paths are validated before any work, the PNG is written
 atomically and the stage folder is switched as a whole (``outputs``; docs/reproducibility.md,
 "Outputs"); PNGs at a fast zlib level (``image.FAST_PNG``: same pixels, a somewhat larger file).
@@ -62,6 +62,9 @@ def cmd_render(args) -> int:
     from .scene import default_scene, load_scene
 
     # Every output path first, before any work (docs/reproducibility.md, "Outputs").
+    if not str(args.output).lower().endswith(".png"):
+        raise CliError(f"-o: {args.output!r} must name a .png file (softpond render writes PNG; "
+                       "float stages are the .npy files of --stages)")
     output = file_target(args.output, "-o")
     stages = None
     if args.stages is not None:
@@ -70,16 +73,21 @@ def cmd_render(args) -> int:
             raise CliError(f"-o: {args.output} is inside --stages {args.stages}, which is replaced as a whole")
     if args.scene and output == Path(args.scene).resolve():
         raise CliError(f"-o: {args.output} is the scene file being read")
-    scene = load_scene(args.scene) if args.scene else default_scene()
+    scene = load_scene(args.scene, args.set) if args.scene or args.set else default_scene()
     overrides = {}
     if args.size:
         overrides["size"] = args.size
+    if args.no_skip:
+        overrides["skip"] = False
     t0 = time.perf_counter()
     _progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
     frame = render(scene, time=args.time, **overrides)
     _progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
     write_png(output, frame.final, FAST_PNG)
     _progress(f"softpond: wrote {args.output}", args.quiet)
+    if stages is not None and frame.stats["map_scissor"] is not None:
+        _progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
+                  "the texels the water samples (white outside); --no-skip renders them whole", args.quiet)
     if stages is not None:
         previews = {}
         with AtomicSet(stages) as out:  # built beside the folder, switched with it in one step
@@ -109,7 +117,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scene", nargs="?", help="scene TOML file (default: the embedded scene)")
     r.add_argument("--time", type=_parse_time, default=0.0, help="time in seconds (wave map offsets)")
     r.add_argument("--size", type=_parse_size, help="output size WxH (default from the scene: 512x512)")
-    r.add_argument("-o", "--output", default="pond.png", help="output PNG (default pond.png)")
+    r.add_argument("-o", "--output", default="pond.png", help="output PNG (default pond.png; must end in .png)")
+    r.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="set a scene key as a scene file would (TOML value; repeatable), e.g. "
+                        "--set water.ripple_scale=0.1,0.05 --set render.clip_method=oblique (docs/scenes.md)")
+    r.add_argument("--no-skip", action="store_true",
+                   help="render everything, skipping nothing: whole maps in --stages (the frame is the same)")
     r.add_argument("--stages", help="also write every stage (PNG + float32 .npy) and a contact sheet here")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     r.set_defaults(func=cmd_render)

@@ -236,19 +236,64 @@ def _camera(src: str, c: dict):
     return cam
 
 
-def load_scene(path) -> Scene:
-    """The default scene with the overrides of the TOML file at ``path`` (module docstring)."""
-    path = Path(path)
-    src = str(path)
-    data = read_regular_file(path, "scene", MAX_SCENE_BYTES)
-    try:
-        doc = tomllib.loads(data.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise SceneError(f"{src}: malformed TOML: {show_value(' '.join(str(e).split()), 200)}") from None
-    except ValueError as e:  # an integer of more digits than Python converts (sys.int_info)
-        raise SceneError(f"{src}: malformed TOML: {show_value(' '.join(str(e).split()), 200)}") from None
-    except RecursionError:
-        raise SceneError(f"{src}: malformed TOML: nested deeper than the parser can follow") from None
+def parse_set(text: str) -> dict:
+    """``--set water.ripple_scale=[0.1, 0.05]`` as a one-key TOML document ({"water": {...}}).
+
+    The value is TOML (``0.1``, ``[0.1, 0.05]``, ``true``, ``"oblique"``); for the command
+    line's sake, a list may drop its brackets (``0.1,0.05``) and a word its quotes
+    (``oblique``). SceneError naming ``--set`` and the key when it cannot be read.
+    """
+    key, sep, value = text.partition("=")
+    path = key.strip().split(".")
+    if not sep or not all(path) or not value.strip():
+        raise SceneError(f"--set {show_value(text)}: expected TABLE.KEY=VALUE, e.g. water.murk=0.3")
+    for candidate in (value, f"[{value}]", f'"{value.strip()}"'):
+        try:
+            parsed = tomllib.loads(f"v = {candidate}")["v"]
+            break
+        except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+            continue
+    else:
+        raise SceneError(f"--set {_key(key)}: {show_value(value)} is not a TOML value")
+    if len(path) == 1:
+        raise SceneError(f"--set {_key(key)}: expected TABLE.KEY (tables: {', '.join(SCHEMA)})")
+    doc: dict = {}
+    node = doc
+    for part in path[:-1]:
+        node = node.setdefault(part, {})
+    node[path[-1]] = parsed
+    return doc
+
+
+def _merge(into: dict, doc: dict) -> dict:
+    for k, v in doc.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
+    return into
+
+
+def load_scene(path=None, sets=()) -> Scene:
+    """The default scene with the overrides of the TOML file at ``path`` (module docstring),
+    then those of ``sets`` (``--set`` texts, ``parse_set``), each checked on its own first so
+    that an error names ``--set`` rather than the file."""
+    sets = [parse_set(t) for t in sets]
+    for one in sets:
+        _check_doc("--set", one)
+    if path is None:
+        doc = {}
+        src, base = "--set", Path.cwd()
+    else:
+        path = Path(path)
+        src, base = str(path), path.parent
+        doc = _read_toml(path)
+    for one in sets:
+        _merge(doc, one)
+    return _scene_from(doc, src, base)
+
+
+def _check_doc(src: str, doc: dict) -> dict:
     for name, value in doc.items():
         if name in SCHEMA:
             continue
@@ -256,8 +301,26 @@ def load_scene(path) -> Scene:
         hint = f"; did you mean [{where[0]}] {name}?" if where else ""
         what = f"unknown table [{_key(name)}]" if isinstance(value, dict) else f"unknown top-level key {_key(name)}"
         raise SceneError(f"{src}: {what} (a scene file has the tables {', '.join(SCHEMA)}){hint}")
-    t = {name: _check_table(src, name, doc.get(name, {}), schema) for name, schema in SCHEMA.items()}
-    base = path.parent
+    return {name: _check_table(src, name, doc.get(name, {}), schema) for name, schema in SCHEMA.items()}
+
+
+def _read_toml(path: Path) -> dict:
+    src = str(path)
+    data = read_regular_file(path, "scene", MAX_SCENE_BYTES)
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise SceneError(f"{src}: malformed TOML: {show_value(' '.join(str(e).split()), 200)}") from None
+    except ValueError as e:  # an integer of more digits than Python converts (sys.int_info)
+        raise SceneError(f"{src}: malformed TOML: {show_value(' '.join(str(e).split()), 200)}") from None
+    except RecursionError:
+        raise SceneError(f"{src}: malformed TOML: nested deeper than the parser can follow") from None
+
+
+def _scene_from(doc: dict, src: str, base: Path) -> Scene:
+    """The default scene with a TOML document's values (``src`` names it in errors; relative
+    paths resolve against ``base``)."""
+    t = _check_doc(src, doc)
 
     def load(where: str, reader, p: str, *args):
         """``reader`` on the path the key names, relative to the scene file; an error names both."""
