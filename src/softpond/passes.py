@@ -152,7 +152,8 @@ def _plan_passes(scene: Scene, size: tuple[int, int], map_size: tuple[int, int])
             method = "oblique"
         elif clipped:
             clip_plane, method = linalg.transform_plane(plane_w, map_vp), "user-plane"
-        plans[name] = PassPlan(name, map_size, matrix, clip_plane, method, scene_meshes, world is not None)
+        flip = world is not None and rs.flip_reflection_cull  # the mirror reverses windings
+        plans[name] = PassPlan(name, map_size, matrix, clip_plane, method, scene_meshes, flip)
     plans["main"] = PassPlan("main", size, linalg.mul(view, proj), None, "none", scene_meshes + water_meshes, False)
     return plans
 

@@ -166,6 +166,9 @@ class RenderSettings:
                                     "clip the refraction pass at the water plane (the demo does)")
     clip_reflection: bool = setting(True, checks.boolean,
                                     "clip the reflection pass (off only to show what it is for, Figure 3b)")
+    flip_reflection_cull: bool = setting(True, checks.boolean,
+                                         "flip culling in the reflection pass, as the mirror reverses every "
+                                         "winding (off only to show what the flip is for)")
     clip_method: str = setting("user-plane", checks.choice("user-plane", "oblique"),
                                "the paper's user clip plane, or Lengyel's oblique near plane")
     clip_offset: float = setting(0.0, checks.finite, "the clip plane moved by this (world units)")
