@@ -56,6 +56,7 @@ class PassResult:
     skipped: list[str] = field(default_factory=list)  # meshes culled as a whole
     color: np.ndarray | None = None  # (H, W, 3) float32, for the maps: as stored (map_format)
     ms: dict[str, float] = field(default_factory=dict)
+    shaded_by: dict[str, str] = field(default_factory=dict)  # mesh name -> "compiled" or "numpy"
 
 
 def water_plane_world(scene: Scene, offset: float = 0.0) -> np.ndarray:
@@ -303,7 +304,7 @@ SHADE_BLOCK = 32768
 def shading(scene: Scene) -> str:
     """Which per-pixel path runs (``RenderSettings.shading``): "compiled" (the default,
     ``softpond.compiled``) or "numpy" (the reference shaders)."""
-    return getattr(scene.render, "shading", "compiled")
+    return scene.render.shading
 
 
 def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("water",)) -> np.ndarray:
@@ -321,7 +322,9 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
         if (shading(scene) == "compiled" and compiled_materials.supports(mesh.material, mesh, scene)
                 and (pixels.size == 0 or compiled_materials.shade(mesh.material, result, mesh,
                                                                    attribute_table(mesh)[0], pixels, scene, color))):
+            result.shaded_by[mesh.name] = "compiled"
             continue
+        result.shaded_by[mesh.name] = "numpy"
         for i in range(0, pixels.shape[0], SHADE_BLOCK):
             frag = fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
             scatter_rows(color, frag.pixels, materials.shade(mesh.material, frag, scene).T)

@@ -229,8 +229,10 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
         if vw.frag is None:
             if compiled_water.shade(main, vw.mesh, attribute_table(vw.mesh)[0], vw.pixels, scene, refl, refr, time,
                                     out.color, out.mask, out.stages):
+                main.shaded_by[vw.mesh.name] = "compiled"
                 continue
             vw.frag = fragments(main, vw.mesh, vw.pixels, derivatives=scene.render.derivatives, clip=True)
+        main.shaded_by[vw.mesh.name] = "numpy"
         for frag in vw.frag.blocks(SHADE_BLOCK):
             ground = None
             if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
@@ -323,5 +325,6 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
         "internal_size": sizes.main,
         "map_size": sizes.maps,
         "map_scissor": scissor,  # None: the whole map
+        "shaded_by": {p.name: dict(p.shaded_by) for p in passes.values()},  # RenderSettings.shading
     }
     return Frame(final=final, stages=stages, stats=stats, passes=passes)

@@ -16,7 +16,8 @@ from numba import njit, prange
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene import materials as ref
 from .common import F32, fclip, fmax, interp, interp_d, lod, normalize, smoothstep, ss_consts, tex_args
-from ..texture.sampler import linear_px
+from ..scene.samplers import TERRAIN_LAYERS, samplers
+from ..texture.sampler import Sampler, linear_px
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
@@ -156,9 +157,21 @@ def _layers(scene):
     return None
 
 
+def _samplers_as_built(render) -> bool:
+    """The kernels are built for the sampler table's states (``scene.samplers``): trilinear,
+    wrapped layers and stone with the settings' LOD bias, bilinear wrapped clouds. A table that
+    says otherwise sends the materials to the NumPy shaders."""
+    use = samplers(render)
+    textured = Sampler("trilinear", "wrap", render.lod_bias)
+    return (all(use[k] == textured for k in (*TERRAIN_LAYERS, "stone"))
+            and use["clouds"] == Sampler("bilinear", "wrap"))
+
+
 def supports(material: str, mesh, scene) -> bool:
     """Whether the compiled kernel covers this mesh (else the NumPy shader runs)."""
     attrs = mesh.attributes
+    if not _samplers_as_built(scene.render):
+        return False
     if material == "terrain":
         return _layers(scene) is not None and "uv" in attrs and "normal" in attrs
     if material == "column":

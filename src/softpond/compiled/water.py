@@ -16,7 +16,8 @@ from numba import njit, prange
 
 from .. import detmath, water as ref
 from ..raster.interpolate import bary_db_px, pixel_xy
-from ..texture.sampler import linear_px
+from ..scene.samplers import samplers
+from ..texture.sampler import Sampler, linear_px
 from .common import F32, fmax, fmin, interp, interp_d, lod, normalize, tex_args
 
 CHUNK = 256
@@ -196,6 +197,11 @@ def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, q
 def supports(scene) -> bool:
     """Whether the compiled kernel covers this scene's water (else ``water.shade_water`` runs)."""
     w, rs = scene.water, scene.render
+    use = samplers(rs)  # the kernel is built for the table's states (scene.samplers)
+    if not (use["wave_map0"] == use["wave_map1"] == Sampler(rs.wave_filter, "wrap", rs.lod_bias)
+            and use["refraction_map"] == use["reflection_map"] == Sampler(rs.map_filter, "clamp")
+            and use["bias_map"] == Sampler("bilinear", "clamp")):
+        return False
     return (rs.precision == "float32" and rs.wave_filter in ("bilinear", "trilinear")
             and rs.map_filter in ("bilinear", "trilinear") and not w.depth_falloff > 0.0
             and all(t is not None and t.channels >= 3 for t in (w.wave_map0, w.wave_map1))

@@ -187,6 +187,9 @@ class RenderSettings:
     supersample: int = setting(1, checks.choice(1, 2, 3, 4), "samples per axis of the main pass, box-filtered down")
     precision: str = setting("float32", checks.choice("float32", "float64"),
                              "water shader arithmetic: float32 as a GPU, or float64")
+    shading: str = setting("compiled", checks.choice("compiled", "numpy"),
+                           "per-pixel path: one compiled loop per material (softpond.compiled), or the "
+                           "NumPy reference shaders; the same bits")
 
 
 @dataclass

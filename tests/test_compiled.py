@@ -1,0 +1,137 @@
+"""The compiled per-pixel path (softpond.compiled, issue 15) against the NumPy reference shaders:
+the same bits for every stage, on every golden case, on random stress cases, with one numba
+thread or several; the setting that picks the path; the fallbacks."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from softpond import golden, stress
+from softpond.pipeline import render
+
+
+def _diff_stages(a, b) -> list[str]:
+    assert tuple(a.stages) == tuple(b.stages)
+    return [k for k in a.stages if a.stages[k].dtype != b.stages[k].dtype
+            or a.stages[k].shape != b.stages[k].shape or a.stages[k].tobytes() != b.stages[k].tobytes()]
+
+
+@pytest.mark.parametrize("name", golden.case_names())
+def test_golden_case_same_bits_on_both_paths(name):
+    (case,) = golden.select([name])
+    scene, t = golden.case_scene(case)
+    ref = render(scene, time=t, shading="numpy")
+    fast = render(scene, time=t, shading="compiled")
+    assert _diff_stages(ref, fast) == []
+    assert all(v == "numpy" for p in ref.stats["shaded_by"].values() for v in p.values())
+
+
+def test_default_frame_runs_the_compiled_kernels():
+    frame = render(size=(64, 48))
+    by = frame.stats["shaded_by"]
+    assert set(by) == {"main", "refraction", "reflection"}
+    assert all(v == "compiled" for p in by.values() for v in p.values()), by
+    assert by["main"]["water"] == "compiled"
+
+
+def test_unsupported_settings_fall_back_with_the_same_bits():
+    # float64 water, nearest wave maps, the depth falloff: the NumPy water shader runs
+    for settings in ({"precision": "float64"}, {"wave_filter": "nearest"}, {"depth_falloff": 0.3}):
+        ref = render(size=(48, 40), shading="numpy", **settings)
+        fast = render(size=(48, 40), **settings)
+        assert fast.stats["shaded_by"]["main"]["water"] == "numpy", settings
+        assert fast.stats["shaded_by"]["main"]["terrain"] == "compiled", settings
+        assert _diff_stages(ref, fast) == [], settings
+
+
+def test_shading_setting_is_checked_before_any_work():
+    with pytest.raises(ValueError, match="shading"):
+        render(size=(8, 8), shading="fast")
+    with pytest.raises(ValueError, match="shading"):
+        render(size=(8, 8), shading=1)
+
+
+STRESS_SEED = int(os.environ.get("SOFTPOND_COMPILED_SEED", "20261215"))
+STRESS_CASES = int(os.environ.get("SOFTPOND_COMPILED_CASES", "100"))
+
+
+def test_stress_cases_same_bits_on_both_paths():
+    """Random stress frames (extreme cameras, scales, filters, precision, supersampling, maps):
+    every stage has the same bits on both paths, or both raise the same error."""
+    compared = 0
+    failures = []
+    for i in range(STRESS_CASES):
+        case = stress.random_case(STRESS_SEED, i)
+        scene = stress.build_scene(case)
+        try:
+            ref = render(scene, time=case.time, shading="numpy")
+        except ValueError as e:
+            with pytest.raises(ValueError) as got:
+                render(scene, time=case.time, shading="compiled")
+            assert str(got.value) == str(e), case.describe()
+            continue
+        fast = render(scene, time=case.time, shading="compiled")
+        compared += 1
+        diff = _diff_stages(ref, fast)
+        if diff:
+            failures.append(f"{case.describe()}: {diff}")
+    assert failures == []
+    assert compared >= STRESS_CASES // 2
+
+
+_HASHES = """
+import json, sys
+from softpond import golden
+from softpond.pipeline import render
+frame = render(size=(96, 80), time=2.5, supersample=int(sys.argv[1]))
+print(json.dumps({k: golden.stage_hash(v) for k, v in frame.stages.items()}))
+"""
+
+
+@pytest.mark.parametrize("supersample", [1, 2])
+def test_bits_do_not_depend_on_the_thread_count(supersample):
+    runs = {}
+    for threads in ("1", "2"):
+        env = {**os.environ, "NUMBA_NUM_THREADS": threads}
+        out = subprocess.run([sys.executable, "-c", _HASHES, str(supersample)], env=env, capture_output=True,
+                             text=True, check=True).stdout
+        runs[threads] = json.loads(out.strip().splitlines()[-1])
+    assert runs["1"] == runs["2"]
+    here = render(size=(96, 80), time=2.5, supersample=supersample, shading="numpy")
+    assert runs["1"] == {k: golden.stage_hash(v) for k, v in here.stages.items()}
+
+
+def test_non_finite_lookup_is_flagged_for_the_reference():
+    """A lookup coordinate the sampler would refuse (not finite): the kernel flags it, so the
+    caller runs the reference shader, whose sampler reports it, instead of shading garbage."""
+    from softpond.compiled import materials as cm, water as cw
+    from softpond.passes import attribute_table
+    from softpond.texture import Texture
+
+    scene, t = golden.case_scene(golden.select(["default"])[0])
+    frame = render(scene, time=t, size=(32, 32), skip=False)
+    main = frame.passes["main"]
+    by_name = {m.name: m for m in scene.meshes}
+    maps = [Texture(frame.passes[k].color, mipmaps=False) for k in ("reflection", "refraction")]
+    for name in ("water", "terrain"):
+        mesh = by_name[name]
+        table = attribute_table(mesh)[0]
+        pixels = np.flatnonzero((main.vis.tri_id.reshape(-1) >= main.offsets[name])
+                                & (main.vis.tri_id.reshape(-1) < main.offsets[name] + mesh.indices.shape[0]))
+        assert pixels.size
+        for poison in (False, True):
+            tab = table.copy()
+            if poison:
+                tab[:, cm.columns(mesh)["uv"]] = np.inf
+            out = np.zeros((32 * 32, 3), np.float32)
+            if name == "water":
+                ok = cw.shade(main, mesh, tab, pixels, scene, *maps, t, out, np.zeros(32 * 32, np.float32), None)
+            else:
+                ok = cm.shade("terrain", main, mesh, tab, pixels, scene, out)
+            assert ok is (not poison), (name, poison)
