@@ -60,6 +60,7 @@ TIME = 0.0  # seconds: the wave maps' scroll offsets are zero
 LEAK_MARGIN = 0.05  # world units: "below the water" means y < height - this (float32 slack)
 MARK_AT = (0.60, 0.80)  # the marked water pixel x of Figures 2 and 4, as fractions of W, H
 MURK = dict(murk=0.6, impurity_color=(0.12, 0.30, 0.22))  # the impurity example (§2.3)
+BIG_RIPPLE = (0.6, 0.3)  # ten times the demo's ripple scale (§3)
 # Figure 7: (label, power p, bias b, colour)
 FRESNEL_CURVES = (
     ("p=1 b=0 (Fig. 6)", 1.0, 0.0, (150, 150, 150)),
@@ -96,6 +97,10 @@ def render_frames() -> dict[str, softpond.Frame]:
         # Figure 3b again, with the terrain drawn two-sided: culling no longer hides the
         # mirrored pond floor, and only the clip plane would keep it out
         "two_sided": softpond.render(two_sided_terrain(scene), TIME, **base, clip_reflection=False),
+        # the reflection pass without its cull flip: the mirror has reversed every winding
+        "no_flip": softpond.render(scene, TIME, **base, flip_reflection_cull=False),
+        # ripples far too strong: the lookups leave the objects and run off the maps
+        "big_ripple": softpond.render(scene, TIME, **base, ripple_scale=BIG_RIPPLE),
     }
 
 
@@ -325,6 +330,12 @@ def make_images(frames: dict) -> dict[str, np.ndarray]:
     img["refract_color.png"] = pv("refract_color", d["refract_color"])
     img["reflect_color.png"] = pv("reflect_color", d["reflect_color"])
     img["fig5_clean.png"] = pv("final", clean.final)
+    big = frames["big_ripple"]
+    img["big_ripple_final.png"] = pv("final", big.final)
+    img["big_ripple_refract.png"] = pv("refract_color", big["refract_color"])
+    no_flip = frames["no_flip"]
+    img["no_flip_reflection_map.png"] = pv("reflection_map", no_flip["reflection_map"])
+    img["no_flip_final.png"] = pv("final", no_flip.final)
 
     # §4 Fresnel, Figures 6 and 7, §5 the result
     img["fig6_fresnel.png"] = figure6()
@@ -401,6 +412,8 @@ def sections(frames: dict) -> dict[str, str]:
                          f"and perturbVec.y (v) {float(pv_.min()):.4f} to {float(pv_.max()):.4f} "
                          f"(ripple_scale = {tuple(wt.ripple_scale)}); the image shows 0.5 + 0.5·perturbVec / "
                          f"{float(np.abs(d['perturbation']).max()):.4f} in red (u) and green (v)."),
+        "no-flip": no_flip_text(frames),
+        "big-ripple": big_ripple_text(frames),
         "murk": (f"The impurity image is the same frame with `murk={MURK['murk']:g}, "
                  f"impurity_color={MURK['impurity_color']}`."),
         "parameters": parameter_table(scene),
@@ -410,6 +423,28 @@ def sections(frames: dict) -> dict[str, str]:
                           + ("the reflection dominates." if f.mean() < 0.5 else "the refraction dominates.")),
     }
     return numbers
+
+
+def no_flip_text(frames) -> str:
+    d, nf = frames["default"], frames["no_flip"]
+    mask = d["water_mask"] > 0
+    map_changed = np.any(nf["reflection_map"] != d["reflection_map"], axis=-1)
+    changed = np.any(nf.final != d.final, axis=-1)
+    return (f"Without the flip (`flip_reflection_cull=False`), {int(map_changed.sum())} of the "
+            f"{map_changed.size} reflection-map pixels change, and {int(changed[mask].sum())} of the "
+            f"{int(mask.sum())} water pixels of the frame.")
+
+
+def big_ripple_text(frames) -> str:
+    mask = frames["default"]["water_mask"] > 0
+
+    def off_map(frame):
+        look = frame["projected_uv"][mask] + frame["perturbation"][mask]
+        return int(np.any((look < 0.0) | (look > 1.0), axis=-1).sum())
+
+    return (f"With `ripple_scale={BIG_RIPPLE}`, ten times the demo's, {off_map(frames['big_ripple'])} of the "
+            f"{int(mask.sum())} water pixels look up the maps outside [0, 1] (clamped to the edge row or "
+            f"column), against {off_map(frames['default'])} at the demo's scale.")
 
 
 def parameter_table(scene) -> str:

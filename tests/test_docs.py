@@ -188,3 +188,25 @@ def test_index_links_every_page_and_the_readme_links_the_index():
         assert page in targets, page
     readme = {t for _, _, t in make_docs.links((ROOT / "README.md").read_text())}
     assert "docs/index.md" in readme
+
+
+def test_the_walkthroughs_command_gives_the_walkthroughs_pictures(tmp_path):
+    # the student's complaint: the page's own command gave maps scissored white where the
+    # figures were whole. The command is taken from the page and run as a real process.
+    import os
+    import shlex
+    import subprocess
+
+    text = (DOCS / "walkthrough.md").read_text()
+    block = re.search(r"```sh\n(softpond render [^\n#]*)", text)
+    assert block, "walkthrough.md: no softpond render command in a sh block"
+    argv = shlex.split(block.group(1))
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    subprocess.run([sys.executable, "-m", "softpond.cli", *argv[1:], "-q"], cwd=tmp_path, env=env, check=True,
+                   timeout=600)
+    stages = tmp_path / argv[argv.index("--stages") + 1]
+    shown_as = {"reflection_map": "fig3c_clip", "projected_uv": "projected_uv", "wave_normal": "wave_normal",
+                "perturbation": "perturbation", "refract_color": "refract_color", "reflect_color": "reflect_color",
+                "final": "final"}
+    for stage, image in shown_as.items():
+        assert np.array_equal(_pixels(stages / f"{stage}.png"), _pixels(DOCS / "img" / f"{image}.png")), stage
