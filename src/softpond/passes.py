@@ -18,11 +18,13 @@ Shading uses the *unmirrored* world positions and normals even in the reflection
 reflection shows the object as lit in the real world (the mirror moves where it lands on
 screen, not how it is lit).
 
-Skipping (``RenderSettings.skip``), none of which changes a pixel of the result: meshes whose
-bounding box lies wholly outside one frustum plane or the pass's clip plane are not drawn (the
-rasterizer would reject every triangle anyway; their id ranges stay reserved so the triangle-id
-buffers are bit-identical), and a map pass can be limited to a scissor rectangle (the texels
-the water samples, computed by ``render``).
+Skipping (``RenderSettings.skip``), none of which changes a pixel of the frame's ``final``
+image: meshes whose bounding box lies wholly outside one frustum plane or the pass's clip plane
+are not drawn (the rasterizer would reject every triangle anyway; their id ranges stay reserved
+so the triangle-id buffers are bit-identical), and a map pass can be limited to a scissor
+rectangle (the texels the water samples, computed by ``render``). The map *stages* then hold
+the clear colour outside the scissor; ``skip=False`` (``softpond render --no-skip``) renders
+them whole, and ``Frame.stats["skipped"]`` lists every skip and scissor that applied.
 """
 
 from __future__ import annotations
