@@ -298,14 +298,14 @@ def test_bad_image_files_name_the_file(tmp_path, key, problem):
 
 def test_the_scene_file_reference_is_generated_from_the_model():
     # docs/scenes.md lists every key of SCHEMA (derived from the model's fields) and is what
-    # scripts/make_scene_docs.py writes: a key added, removed or re-bounded without it fails
+    # scripts/make_reference_pages.py writes: a key added, removed or re-bounded without it fails
     import importlib.util
     from pathlib import Path
 
     from softpond.scene.config import SCHEMA
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "make_scene_docs.py"
-    spec = importlib.util.spec_from_file_location("make_scene_docs", script)
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_reference_pages.py"
+    spec = importlib.util.spec_from_file_location("make_reference_pages", script)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert module.main(["--check"]) == 0

@@ -267,3 +267,15 @@ def test_supersampling_box_filters_the_final_image(scene):
     small = dataclasses.replace(scene, render=dataclasses.replace(scene.render, size=(48, 48)))
     ss = softpond.render(small, supersample=2)
     assert ss.final.shape == (48, 48, 3) and ss["depth"].shape == (96, 96)
+
+
+def test_the_contact_sheet_keeps_each_stages_aspect_ratio():
+    # a 1024x768 frame was squeezed into square tiles
+    from softpond.image import contact_sheet
+
+    wide = np.full((30, 120, 3), 200, np.uint8)
+    sheet = contact_sheet({"wide": wide, "square": np.full((10, 10, 3), 100, np.uint8)}, tile=60, columns=2)
+    cell = sheet[14:74, 0:60]  # below the label
+    rows = np.where(np.all(cell == 200, axis=(1, 2)))[0]
+    assert rows.size == 15 and np.all(np.all(cell[:, :, :] == 200, axis=-1).sum(axis=1)[rows] == 60)
+    assert np.all(sheet[14:74, 60:120] == 100)

@@ -320,3 +320,19 @@ def test_columns_left_out_where_the_ground_is_high():
     assert "columns" not in [m.name for m in default_scene(terrain_heights=np.full((5, 5), 30.0, np.float32)).meshes]
     low = default_scene(terrain_heights=np.full((5, 5), -3.0, np.float32)).meshes
     assert low[1].name == "columns" and low[1].positions[:, 1].min() == np.float32(-4.5)
+
+
+def test_textures_may_be_given_as_arrays():
+    # default_scene(textures={"sand": ndarray}) failed with AttributeError: 'width'
+    from softpond.texture import Texture
+
+    rng = np.random.default_rng(9)
+    rgb = rng.random((16, 8, 3), dtype=np.float32)
+    as_array = default_scene(textures={"sand": rgb, "rock": (rgb * 255).astype(np.uint8)[..., 0]})
+    as_texture = default_scene(textures={"sand": Texture(rgb, mipmaps=True)})
+    assert np.array_equal(as_array.textures["sand"].levels[-1], as_texture.textures["sand"].levels[-1])
+    assert as_array.textures["rock"].channels == 3
+    for bad, error in (("sand.png", TypeError), (np.zeros((4, 4, 2)), TypeError), (np.full((4, 4, 3), 2.0), ValueError),
+                       (np.zeros((4, 4, 3), complex), TypeError)):
+        with pytest.raises(error, match="textures\\['sand'\\]"):
+            default_scene(textures={"sand": bad})

@@ -68,15 +68,19 @@ def write_npy(path, array: np.ndarray) -> None:
 
 
 def stage_preview(name: str, arr: np.ndarray) -> np.ndarray:
-    """A stage as an RGB uint8 picture: colours as they are, vectors as 0.5 + 0.5·v,
-    perturbations magnified around grey, depths stretched over their range."""
+    """A stage as an RGB uint8 picture, encoded as its row of ``softpond.stages.STAGES`` says
+    (``Stage.preview``, described in ``stages.PREVIEWS`` and docs/stages.md); any other array
+    as it is. One channel is grey, two are red and green."""
+    from .stages import BY_NAME
+
+    encoding = BY_NAME[name].preview if name in BY_NAME else "as is"
     a = np.asarray(arr, dtype=np.float32)
-    if name.endswith("depth"):
+    if encoding == "depth":
         lo, hi = float(a.min()), float(a[a < 1.0].max()) if np.any(a < 1.0) else 1.0
         a = (a - lo) / max(hi - lo, 1e-12)
-    elif name == "wave_normal":
+    elif encoding == "vector":
         a = np.where(np.any(a != 0, axis=-1, keepdims=True), 0.5 * a + 0.5, 0.0)
-    elif name == "perturbation":
+    elif encoding == "signed":
         scale = max(float(np.abs(a).max()), 1e-12)
         a = 0.5 + 0.5 * a / scale
     if a.ndim == 2:
@@ -87,15 +91,19 @@ def stage_preview(name: str, arr: np.ndarray) -> np.ndarray:
 
 
 def contact_sheet(previews: dict[str, np.ndarray], tile: int = 256, columns: int = 4) -> np.ndarray:
-    """Tile named previews into one labelled sheet (uint8 RGB)."""
+    """Tile named previews into one labelled sheet (uint8 RGB). Each preview keeps its aspect
+    ratio: it is scaled (nearest) to fit a ``tile`` x ``tile`` cell and centred in it."""
     names = list(previews)
     rows = (len(names) + columns - 1) // columns
     label = 14
     sheet = Image.new("RGB", (columns * tile, rows * (tile + label)), (32, 32, 32))
     draw = ImageDraw.Draw(sheet)
     for k, name in enumerate(names):
-        img = Image.fromarray(previews[name]).resize((tile, tile), Image.NEAREST)
+        h, w = previews[name].shape[:2]
+        scale = tile / max(w, h)
+        fit = (max(1, round(w * scale)), max(1, round(h * scale)))
+        img = Image.fromarray(previews[name]).resize(fit, Image.NEAREST)
         x, y = (k % columns) * tile, (k // columns) * (tile + label)
-        sheet.paste(img, (x, y + label))
+        sheet.paste(img, (x + (tile - fit[0]) // 2, y + label + (tile - fit[1]) // 2))
         draw.text((x + 3, y + 1), name, fill=(230, 230, 230))
     return np.asarray(sheet)

@@ -23,7 +23,7 @@ PREVIEWS = {
     "as is": "the values, clamped to [0, 1] (one channel as grey)",
     "depth": "stretched per frame: (d - min) / (largest d below 1 - min); cleared pixels white",
     "vector": "0.5 + 0.5 v per channel; black where the vector is zero (no water)",
-    "signed": "0.5 + 0.5 v / max|v|, scaled per frame so the largest offset reaches 0 or 1",
+    "signed": "0.5 + 0.5 v / m per channel, m the largest absolute value in the frame (scaled per frame)",
     "uv": "(u, v, 0) as red and green, clamped to [0, 1]",
 }
 

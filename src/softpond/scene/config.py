@@ -3,7 +3,7 @@
 A scene file may set the tables ``[camera]``, ``[light]``, ``[water]`` (with
 ``[water.material]``), ``[render]``, ``[terrain]`` and ``[objects]``; every key is optional,
 with its default from ``default_scene``. docs/scenes.md lists every key with what it expects
-and its default, generated from ``SCHEMA`` (``python scripts/make_scene_docs.py``), which is
+and its default, generated from ``SCHEMA`` (``python scripts/make_reference_pages.py``), which is
 itself derived from the scene model: each field of ``model.Camera``, ``Light``, ``Water`` and
 ``RenderSettings`` names its check (``model.setting``, ``checks.py``), and scene files,
 ``render()`` overrides (``OVERRIDES``) and whole ``Scene`` objects (``check_scene``) are held

@@ -18,6 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..texture import Texture
 from .materials import SKY_DEFAULTS, material_textures
 from .mesh import sky_dome, water_mesh
 from .model import Camera, Light, Mesh, RenderSettings, Scene, Water
@@ -44,6 +45,29 @@ def _landscape(heights_key: bytes | None, shape: tuple[int, int], extent, column
         meshes.append(cols)
     meshes.append(sky_dome(SKY_RADIUS))
     return tuple(_frozen(m) for m in meshes)
+
+
+def _as_textures(textures: dict) -> dict:
+    """Replacement material textures: a ``Texture``, or an image array, (H, W) gray or (H, W, 3|4)
+    colour, float in [0, 1] or uint8 (mipmapped like the file textures); TypeError otherwise."""
+    out = {}
+    for name, t in textures.items():
+        if isinstance(t, Texture):
+            out[name] = t
+            continue
+        a = np.asarray(t) if isinstance(t, np.ndarray) else None
+        ok = a is not None and a.ndim in (2, 3) and (a.ndim == 2 or a.shape[2] in (1, 3, 4)) and min(a.shape[:2]) >= 1
+        if not ok or a.dtype.kind not in "fu":
+            raise TypeError(f"textures[{name!r}]: expected a softpond.texture.Texture or an image array "
+                            f"(H, W) or (H, W, 3|4), float in [0, 1] or uint8, got {type(t).__name__}"
+                            + (f" {a.shape} {a.dtype}" if a is not None else ""))
+        f = a.astype(np.float32) / np.float32(255.0) if a.dtype == np.uint8 else a.astype(np.float32)
+        if not np.isfinite(f).all() or f.min() < 0.0 or f.max() > 1.0:
+            raise ValueError(f"textures[{name!r}]: values must be finite and in [0, 1]")
+        f = f[..., None] if f.ndim == 2 else f
+        f = np.repeat(f, 3, axis=-1) if f.shape[2] == 1 else f[..., :3]
+        out[name] = Texture(np.ascontiguousarray(f), mipmaps=True, name=name)
+    return out
 
 
 def default_scene(
@@ -80,7 +104,7 @@ def default_scene(
                         wave_map1=water.wave_map1 if water.wave_map1 is not None else w1)
     return Scene(
         meshes=[*(replace(m, attributes=dict(m.attributes)) for m in land), _frozen(water_mesh(water))],
-        textures={**material_textures(), **(textures or {})},
+        textures={**material_textures(), **_as_textures(textures or {})},
         camera=replace(DEFAULT_CAMERA) if camera is None else camera,
         light=Light() if light is None else light,
         water=water,
