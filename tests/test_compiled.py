@@ -135,3 +135,23 @@ def test_non_finite_lookup_is_flagged_for_the_reference():
             else:
                 ok = cm.shade("terrain", main, mesh, tab, pixels, scene, out)
             assert ok is (not poison), (name, poison)
+
+
+@pytest.mark.parametrize("shading", ["compiled", "numpy"])
+def test_stages_on_demand_same_bits_whatever_else_is_asked(shading):
+    full = render(size=(64, 48), time=1.5, shading=shading)
+    assert tuple(full.stages) == tuple(s for s in full.stages)  # "all" is the default
+    plain = render(size=(64, 48), time=1.5, shading=shading, stages=None)
+    assert list(plain.stages) == ["final"]
+    assert plain.final.tobytes() == full.final.tobytes()
+    for ask in (["fresnel"], ["specular", "wave_normal"], ["perturbation", "refract_color", "depth"]):
+        part = render(size=(64, 48), time=1.5, shading=shading, stages=ask)
+        assert list(part.stages) == [k for k in full.stages if k in ask or k == "final"]
+        for k, v in part.stages.items():
+            assert v.tobytes() == full.stages[k].tobytes(), (ask, k)
+
+
+def test_stages_argument_is_checked_before_any_work():
+    for bad, word in (("some", "stages must be"), (["final", "nope"], "unknown stage 'nope'"), (3, "stages must be")):
+        with pytest.raises(ValueError, match=word):
+            render(size=(8, 8), stages=bad)

@@ -81,7 +81,7 @@ def cmd_render(args) -> int:
         overrides["skip"] = False
     t0 = time.perf_counter()
     _progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
-    frame = render(scene, time=args.time, **overrides)
+    frame = render(scene, time=args.time, stages="all" if stages is not None else None, **overrides)
     _progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
     write_png(output, frame.final, FAST_PNG)
     _progress(f"softpond: wrote {args.output}", args.quiet)

@@ -29,7 +29,7 @@ from .passes import (
 )
 from .raster import interpolate, pixels_of, scatter_rows
 from .scene.checks import show_value
-from .scene.config import camera_problem, check_buffer_budget, check_override, check_scene
+from .scene.validate import camera_problem, check_buffer_budget, check_override, check_scene
 from .scene.mesh import water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
@@ -64,7 +64,7 @@ def apply_overrides(scene: Scene, **overrides) -> Scene:
     """A copy of ``scene`` with fields of its render/water/camera/light settings replaced.
 
     ``render(size=(256, 256), ripple_scale=(0, 0))``: each key must name exactly one field, and
-    each value is checked as the scene file's (``scene.config.OVERRIDES``; NumPy scalars are
+    each value is checked as the scene file's (``scene.validate.OVERRIDES``; NumPy scalars are
     numbers): every override takes full effect or is refused with a ValueError/TypeError that
     names it. ``fov_y_deg`` is accepted beside ``fov_y`` (radians), as in scene files.
     """
@@ -212,14 +212,14 @@ def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassRe
 
 
 def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_color: np.ndarray, scene: Scene,
-                 time: float, main: PassResult | None = None) -> WaterPixels:
+                 time: float, main: PassResult | None = None, wanted=stage_table.WATER_STAGES) -> WaterPixels:
     """The water shader (paper §2.3-§4) over the visible water, block by block, into full-frame
     stages; without water, the scene's colours and all-zero stages. With ``shading`` =
     "compiled" the kernel of ``softpond.compiled.water`` shades where it covers the settings
     (the same bits); else, or where a lookup coordinate is not finite, ``water.shade_water``."""
     n = scene_color.shape[0] * scene_color.shape[1]
     out = WaterPixels(scene_color.reshape(-1, 3).copy(), np.zeros(n, np.float32),
-                      {k: np.zeros((n, stage_table.BY_NAME[k].depth), np.float32) for k in stage_table.WATER_STAGES})
+                      {k: np.zeros((n, stage_table.BY_NAME[k].depth), np.float32) for k in wanted})
     if not water:
         return out
     trilinear = scene.render.map_filter == "trilinear"
@@ -228,7 +228,7 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     for vw in water:
         if vw.frag is None:
             if compiled_water.shade(main, vw.mesh, attribute_table(vw.mesh)[0], vw.pixels, scene, refl, refr, time,
-                                    out.color, out.mask, out.stages):
+                                    out.color, out.mask, out.stages if out.stages else None):
                 main.shaded_by[vw.mesh.name] = "compiled"
                 continue
             vw.frag = fragments(main, vw.mesh, vw.pixels, derivatives=scene.render.derivatives, clip=True)
@@ -254,8 +254,29 @@ def _map_stages(name: str, result: PassResult | None, size: tuple[int, int]) -> 
     return {f"{name}_map": result.color, f"{name}_depth": result.vis.depth}
 
 
-def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
+def check_stages(stages) -> tuple[str, ...]:
+    """The stage names ``render(stages=...)`` asks for, in the table's order (``final`` always):
+    ``"all"`` (every stage), None (``final`` only) or an iterable of names; ValueError naming
+    an unknown one."""
+    if isinstance(stages, str) and stages == "all":
+        return stage_table.NAMES
+    if stages is None:
+        return ("final",)
+    if isinstance(stages, str) or not hasattr(stages, "__iter__"):
+        raise ValueError(f"stages must be 'all', None or an iterable of stage names, got {show_value(stages)}")
+    names = list(stages)
+    unknown = [n for n in names if not isinstance(n, str) or n not in stage_table.BY_NAME]
+    if unknown:
+        raise ValueError(f"stages: unknown stage {show_value(unknown[0])} (have {', '.join(stage_table.NAMES)})")
+    return tuple(n for n in stage_table.NAMES if n in names or n == "final")
+
+
+def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **overrides) -> Frame:
     """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds.
+
+    ``stages``: which of ``softpond.stages.STAGES`` the frame keeps (``check_stages``): "all"
+    (the default), None (``final`` only) or names; the water shader then writes only those
+    (a stage's bits never depend on which others were asked for).
 
     ``overrides``: fields of the scene's camera, light, water or render settings by name
     (``apply_overrides``). The steps, in the order of the module docstring: main-pass
@@ -267,6 +288,7 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
         from .scene import default_scene  # the procedural scene is built only when asked for
 
         scene = default_scene()
+    wanted = check_stages(stages)
     scene = apply_overrides(scene, **overrides)
     check_scene(scene)
     time = check_time(time)
@@ -297,7 +319,8 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
     scene_color = shade_pass(main, plans["refraction"].meshes, scene)
     ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
     t0 = _time.perf_counter()
-    shaded = _shade_water(water, maps, scene_color, scene, time, main)
+    shaded = _shade_water(water, maps, scene_color, scene, time, main,
+                          tuple(k for k in stage_table.WATER_STAGES if k in wanted))
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
 
     # 5. The stages, in the table's order.
@@ -312,7 +335,8 @@ def render(scene: Scene | None = None, time: float = 0.0, **overrides) -> Frame:
         **{k: v.reshape(h, w) if v.shape[1] == 1 else v.reshape(h, w, -1) for k, v in shaded.stages.items()},
         "final": final,
     }
-    assert tuple(stages) == stage_table.NAMES  # the table's order is the frame's
+    assert tuple(k for k in stages if k in wanted) == wanted  # the table's order is the frame's
+    stages = {k: stages[k] for k in wanted}
     passes = {"main": main, **maps}
     if scissor is not None:
         skipped += [f"{name}_map:outside the scissor {list(scissor)}" for name in maps]

@@ -173,25 +173,30 @@ def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, q
                 out[q, 1] = ((v3[6, 1] * cg) * v3[7, 1] + (dg * s) * v3[5, 1]) + sg
                 out[q, 2] = ((v3[6, 2] * cb) * v3[7, 2] + (dbb * s) * v3[5, 2]) + sb
             mask[q] = _F1
-            if st_normal.shape[0] == 0:
-                continue
-            st_normal[q, 0] = nx
-            st_normal[q, 1] = ny
-            st_normal[q, 2] = nz
-            st_puv[q, 0] = pu
-            st_puv[q, 1] = pv
-            st_pert[q, 0] = du
-            st_pert[q, 1] = dv
-            st_refr[q, 0] = fr
-            st_refr[q, 1] = fg
-            st_refr[q, 2] = fb
-            st_refl[q, 0] = tr[0, j]
-            st_refl[q, 1] = tr[1, j]
-            st_refl[q, 2] = tr[2, j]
-            st_fres[q, 0] = wt
-            st_spec[q, 0] = sr
-            st_spec[q, 1] = sg
-            st_spec[q, 2] = sb
+            if st_normal.shape[0]:  # each stage only where the frame asks for it
+                st_normal[q, 0] = nx
+                st_normal[q, 1] = ny
+                st_normal[q, 2] = nz
+            if st_puv.shape[0]:
+                st_puv[q, 0] = pu
+                st_puv[q, 1] = pv
+            if st_pert.shape[0]:
+                st_pert[q, 0] = du
+                st_pert[q, 1] = dv
+            if st_refr.shape[0]:
+                st_refr[q, 0] = fr
+                st_refr[q, 1] = fg
+                st_refr[q, 2] = fb
+            if st_refl.shape[0]:
+                st_refl[q, 0] = tr[0, j]
+                st_refl[q, 1] = tr[1, j]
+                st_refl[q, 2] = tr[2, j]
+            if st_fres.shape[0]:
+                st_fres[q, 0] = wt
+            if st_spec.shape[0]:
+                st_spec[q, 0] = sr
+                st_spec[q, 1] = sg
+                st_spec[q, 2] = sb
 
 
 def supports(scene) -> bool:
@@ -239,7 +244,8 @@ def _constants(scene, time, refl, refr, out_size):
 
 def shade(result, mesh, table, pixels, scene, refl, refr, time, out, mask, stages) -> bool:
     """Shade the water mesh's ``pixels`` of the main pass into ``out``/``mask``/``stages``
-    (full-frame, (H*W, k)); ``stages`` None: the colour only. False if some lookup coordinate
+    (full-frame, (H*W, k)); ``stages`` None or a subset of the water stages: the colour and
+    those only. False if some lookup coordinate
     was not finite (the caller then runs the NumPy shader, which reports it)."""
     vis = result.vis
     h, w = vis.tri_id.shape

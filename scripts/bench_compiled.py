@@ -1,0 +1,117 @@
+#!/usr/bin/env python
+"""The compiled per-pixel path (issue 15) against the NumPy shaders and Mesa llvmpipe.
+
+For each size, in one process and alternating frame by frame (absolute times on shared
+machines drift): the default frame with ``shading="numpy"``, with ``shading="compiled"``, and
+the same frame through the GL port on llvmpipe (``softpond.glbench``, read-back off), median of
+``--repeats`` after a warm-up, per stage. Then the compiled frame at 1 and 2 numba threads
+(one subprocess each, ``NUMBA_NUM_THREADS``), whose stage hashes must be equal.
+
+    python scripts/bench_compiled.py [--sizes 512 1024] [--repeats 7] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+
+from softpond.pipeline import apply_overrides, render  # noqa: E402
+from softpond.scene import default_scene  # noqa: E402
+
+STAGES = (("refraction_map", "refraction map pass"), ("reflection_map", "reflection map pass"),
+          ("main", "main pass + water"), ("total", "frame"))
+
+
+def _stages(frame) -> dict:
+    ms = frame.stats["ms"]
+    return {"refraction_map": ms.get("refraction_map", 0.0), "reflection_map": ms.get("reflection_map", 0.0),
+            "main": ms["main_raster"] + ms["main_shade"] + ms["water_shader"], "total": ms["total"]}
+
+
+def compare(size: int, repeats: int) -> dict:
+    from softpond.export import write_kit
+    from softpond.glbench import load_port
+
+    scene = apply_overrides(default_scene(), size=(size, size))
+    rows = {"numpy": [], "compiled": [], "llvmpipe": []}
+    port = load_port()
+    ctx = port.create_context()
+    with tempfile.TemporaryDirectory() as tmp:
+        write_kit(scene, 0.0, Path(tmp) / "kit", label="bench")
+        gl = port.Renderer(ctx, port.Kit(Path(tmp) / "kit"))
+        gl.render(read_back=False)
+        for mode in ("numpy", "compiled"):
+            render(scene, shading=mode)
+        for _ in range(repeats):
+            for mode in ("numpy", "compiled"):
+                rows[mode].append(_stages(render(scene, shading=mode)))
+            t0 = time.perf_counter()
+            r = dict(gl.render(read_back=False))
+            r = {k: v * 1e3 for k, v in r.items() if k in ("refraction_map", "reflection_map", "main")}
+            r["total"] = (time.perf_counter() - t0) * 1e3
+            rows["llvmpipe"].append(r)
+    med = {m: {k: statistics.median(r[k] for r in rs) for k, _ in STAGES} for m, rs in rows.items()}
+    return {"size": size, "repeats": repeats, "renderer": ctx.info.get("GL_RENDERER", "?"), "ms": med}
+
+
+_CHILD = """
+import json, statistics, sys, time
+from softpond import golden
+from softpond.pipeline import render
+size, repeats = int(sys.argv[1]), int(sys.argv[2])
+frame = render(size=(size, size))
+ts = []
+for _ in range(repeats):
+    t0 = time.perf_counter(); frame = render(size=(size, size)); ts.append(time.perf_counter() - t0)
+print(json.dumps({"ms": statistics.median(ts) * 1e3,
+                  "hashes": {k: golden.stage_hash(v) for k, v in frame.stages.items()}}))
+"""
+
+
+def threads(size: int, repeats: int) -> dict:
+    out = {}
+    for n in (1, 2):
+        env = {**os.environ, "NUMBA_NUM_THREADS": str(n)}
+        res = subprocess.run([sys.executable, "-c", _CHILD, str(size), str(repeats)], env=env, check=True,
+                             capture_output=True, text=True).stdout
+        out[n] = json.loads(res.strip().splitlines()[-1])
+    return {"size": size, "ms_1": out[1]["ms"], "ms_2": out[2]["ms"], "speedup": out[1]["ms"] / out[2]["ms"],
+            "same_bits": out[1]["hashes"] == out[2]["hashes"]}
+
+
+def markdown(result: dict) -> str:
+    lines = ["| size | stage | numpy ms | compiled ms | llvmpipe ms | compiled / llvmpipe | numpy / compiled |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
+    for c in result["compare"]:
+        for key, label in STAGES:
+            n, f, g = (c["ms"][m][key] for m in ("numpy", "compiled", "llvmpipe"))
+            lines.append(f"| {c['size']}² | {label} | {n:.1f} | {f:.1f} | {g:.1f} | {f / g:.2f} | {n / f:.2f} |")
+    t = result["threads"]
+    lines += ["", f"Compiled frame at {t['size']}², numba threads 1 / 2: {t['ms_1']:.1f} / {t['ms_2']:.1f} ms, "
+              f"speed-up {t['speedup']:.2f}x, same stage bits: {t['same_bits']}."]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[512, 1024])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    result = {"compare": [compare(s, args.repeats) for s in args.sizes], "threads": threads(args.sizes[0], args.repeats),
+              "cpus": os.cpu_count()}
+    print(json.dumps(result, indent=1) if args.json else markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
