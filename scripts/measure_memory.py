@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", type=int, nargs=2, default=(512, 1024), help="two square output sizes")
     ap.add_argument("--json", help="write the measurements here")
     args = ap.parse_args(argv)
-    from softpond.scene import config
+    from softpond.scene import validate as config
 
     a, b = args.sizes
     rows = {}

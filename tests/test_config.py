@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from softpond.scene import SceneError, load_scene
-from softpond.scene.config import MAX_BUFFER_BYTES, check_buffer_budget
+from softpond.scene.validate import MAX_BUFFER_BYTES, check_buffer_budget
 from softpond.scene.default import DEFAULT_CAMERA
 
 

@@ -410,7 +410,7 @@ def test_every_settings_field_has_an_override_check():
     import dataclasses
 
     from softpond.scene import Camera, Light, RenderSettings, Water
-    from softpond.scene.config import OVERRIDES
+    from softpond.scene.validate import OVERRIDES
 
     for section, cls in (("camera", Camera), ("light", Light), ("water", Water), ("render", RenderSettings)):
         fields = {f.name for f in dataclasses.fields(cls)}
@@ -468,3 +468,20 @@ def test_no_skip_renders_whole_maps_and_the_same_frame(tmp_path, capsys):
     assert np.array_equal(np.load(skipped / "final.npy"), np.load(whole / "final.npy"))
     part, full = np.load(skipped / "refraction_map.npy"), np.load(whole / "refraction_map.npy")
     assert np.all(part == 1.0, axis=-1).sum() > np.all(full == 1.0, axis=-1).sum()  # white outside the scissor
+
+
+def test_a_scene_built_in_python_is_held_to_the_same_checks():
+    # RenderSettings(supersample=7) built by hand bypasses the file and the overrides
+    import dataclasses
+
+    from softpond.scene import Camera, RenderSettings, default_scene
+
+    for scene, needle in ((default_scene(render=RenderSettings(supersample=7)), "scene.render.supersample"),
+                          (default_scene(render=RenderSettings(map_filter="cubic")), "scene.render.map_filter"),
+                          (default_scene(camera=Camera(near=10.0, far=5.0)), "scene.camera.far")):
+        with pytest.raises(ValueError, match=needle):
+            softpond.render(scene)
+    scene = default_scene()
+    scene = dataclasses.replace(scene, water=dataclasses.replace(scene.water, wave_map0="waves.png"))
+    with pytest.raises(TypeError, match="scene.water.wave_map0"):
+        softpond.render(scene)

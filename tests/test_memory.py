@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from softpond.scene import config
+from softpond.scene import validate as config
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "measure_memory.py"
 

@@ -4,7 +4,7 @@ A check is a callable that returns the value in its canonical form (a float, a t
 raises ``Bad`` with what would fit (``expected``); its ``desc`` is the same sentence, which the
 scene file reference (docs/scenes.md) prints. The scene model (``model.py``) names the check of
 every field, and scene files, ``render()`` overrides and ``Scene`` objects built in Python are
-all held to it (``config.py``).
+all held to it (``validate.py``, ``config.py``).
 
 The bounds and why (docs/stability.md): numbers beyond ``MAX_MAGNITUDE`` overflow float32
 arithmetic (1e15² is still finite in float32, 1e300 is inf, and inf · 0 is NaN); below

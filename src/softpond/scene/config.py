@@ -40,17 +40,10 @@ from . import SceneError, checks
 from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
 from .files import MAX_IMAGE_BYTES, read_regular_file
-from .model import Camera, Light, Material, RenderSettings, Scene, Water
+from .model import Camera, Light, RenderSettings, Scene, Water
+from .validate import FOV_Y_DEG, SECTIONS, camera_problem, check_buffer_budget, field_checks
 from .terrain import TERRAIN_EXTENT, load_heightmap, read_gray
 
-MAX_BUFFER_BYTES = 16 * 2**30  # the peak, within the 24 GiB of the machines this project runs on
-# Peak memory per pixel, from ``python scripts/measure_memory.py`` (docs/stability.md, "Memory")
-# with a margin of about a quarter over the measurement: a main-pass pixel (its visibility,
-# attributes, shading temporaries and stages), a map pixel (each of the two maps), and what
-# ``--stages`` adds per output pixel (previews, the contact sheet, the encoded files).
-BYTES_PER_MAIN_PIXEL = 200  # measured 160-170
-BYTES_PER_MAP_PIXEL = 100  # measured 37-83 (the maps' peak overlaps the main pass's in part)
-BYTES_PER_STAGES_PIXEL = 32  # measured at most 1 (writing a stage needs less than shading it)
 DEFAULT_HEIGHT_RANGE = (-6.0, 40.0)  # a heightmap's [min_height, max_height] unless given
 
 
@@ -63,28 +56,10 @@ def _key(name: str) -> str:
     return name if plain else show_value(name, 40)
 
 
-# The settings sections of a Scene and their classes; every field names its check (model.setting).
-SECTIONS = {"camera": Camera, "light": Light, "water": Water, "render": RenderSettings}
-
-
-def _field_checks(cls, in_file: bool) -> dict:
-    """name -> check of ``cls``'s fields: as Python passes them, or as a scene file gives them."""
-    out = {}
-    for f in dataclasses.fields(cls):
-        check, file = f.metadata["check"], f.metadata["file"]
-        if not in_file:
-            out[f.name] = check
-        elif file is True:
-            out[f.name] = _field_checks(Material, True) if f.name == "material" else check
-        elif file is not False:
-            out[f.name] = file
-    return out
-
-
 # The scene file's tables and keys: the model's fields, plus the keys that only files have
 # (the field of view in degrees; the terrain and objects a file may replace).
-SCHEMA = {name: _field_checks(cls, True) for name, cls in SECTIONS.items()}
-SCHEMA["camera"]["fov_y_deg"] = checks.number(math.degrees(checks.MIN_FOV_Y), 180.0, hi_open=True)
+SCHEMA = {name: field_checks(cls, True) for name, cls in SECTIONS.items()}
+SCHEMA["camera"]["fov_y_deg"] = FOV_Y_DEG
 SCHEMA["terrain"] = {"heightmap": checks.path, "min_height": checks.finite, "max_height": checks.finite,
                      "textures": {name: checks.path for name in ("sand", "grass", "rock", "stone")}}
 SCHEMA["objects"] = {"columns": checks.boolean}
@@ -100,40 +75,6 @@ FILE_KEYS = {
     **{("terrain.textures", k): (None, f"the {k} texture: an 8-bit gray/RGB(A) PNG (default: generated)")
        for k in ("sand", "grass", "rock", "stone")},
 }
-# What ``render(**overrides)`` and a Python-built Scene are held to: every field's own check.
-OVERRIDES = {name: _field_checks(cls, False) for name, cls in SECTIONS.items()}
-OVERRIDES["camera"]["fov_y_deg"] = SCHEMA["camera"]["fov_y_deg"]  # render(fov_y_deg=...) as in files
-
-
-def check_override(section: str, key: str, value):
-    """Validate a ``render(**overrides)`` value of ``scene.<section>.<key>`` like a scene file's
-    (``SceneError``, a ValueError; ``TypeError`` for an object of the wrong kind)."""
-    check = OVERRIDES[section][key]
-    try:
-        return check(value)
-    except checks.Bad as e:
-        error = TypeError if isinstance(e, checks.WrongKind) else SceneError
-        raise error(f"render override {key} ([{section}]): expected {e.expected}, got {show_value(value)}") from None
-
-
-def check_scene(scene) -> None:
-    """Hold a whole scene's settings to the same checks (``render()`` calls it: a ``Scene`` built
-    in Python, ``RenderSettings(supersample=7)``, gets the scene file's message)."""
-    for section, checks in OVERRIDES.items():
-        part = getattr(scene, section)
-        for key, check in checks.items():
-            if hasattr(part, key):
-                value = getattr(part, key)
-                try:
-                    check(value)
-                except checks.Bad as e:
-                    error = TypeError if isinstance(e, checks.WrongKind) else SceneError
-                    raise error(f"scene.{section}.{key}: expected {e.expected}, got {show_value(value)}") from None
-    problem = camera_problem(scene.camera)
-    if problem:
-        raise SceneError(f"scene.camera.{problem[0]}: {problem[1]}")
-
-
 def _check_table(src: str, name: str, table, schema: dict) -> dict:
     """Validated copy of a TOML table; nested schemas (dicts) are sub-tables."""
     if not isinstance(table, dict):
@@ -151,24 +92,6 @@ def _check_table(src: str, name: str, table, schema: dict) -> dict:
         except checks.Bad as e:
             raise SceneError(f"{src}: [{name}] {key}: expected {e.expected}, got {show_value(value)}") from None
     return out
-
-
-def check_buffer_budget(size: tuple[int, int], map_size: tuple[int, int] | None, supersample: int = 1,
-                        stages: bool = False) -> int:
-    """Bytes a render of output ``size`` needs at its peak (main pass at ``supersample`` x
-    ``supersample`` samples per pixel, two maps of ``map_size`` or the output size, ``stages``
-    written too); ValueError above ``MAX_BUFFER_BYTES``, before anything is allocated."""
-    mw, mh = size if map_size is None else map_size
-    main_px = size[0] * size[1] * supersample * supersample
-    need = main_px * BYTES_PER_MAIN_PIXEL + 2 * mw * mh * BYTES_PER_MAP_PIXEL
-    need += main_px * BYTES_PER_STAGES_PIXEL if stages else 0
-    if need > MAX_BUFFER_BYTES:
-        ss = f" at {supersample}x{supersample} samples" if supersample > 1 else ""
-        raise ValueError(
-            f"output {size[0]}x{size[1]}{ss} and maps {mw}x{mh}{' with every stage' if stages else ''} "
-            f"need ~{need / 2**30:.1f} GiB, more than {MAX_BUFFER_BYTES / 2**30:.0f} GiB"
-        )
-    return need
 
 
 def _read_rgb(path: Path, what: str) -> Texture:
@@ -194,36 +117,6 @@ def _read_rgb(path: Path, what: str) -> Texture:
     if a is None:
         raise SceneError(f"{path}: {what} must be an 8-bit gray/RGB(A) image, got image mode {mode!r}")
     return Texture(a.astype(np.float32) / np.float32(255.0), mipmaps=True, name=path.stem)
-
-
-def camera_problem(cam, given=()) -> tuple[str, str] | None:
-    """What is wrong with a camera as a whole, as (key, "expected ..."), or None.
-
-    The checks that involve several keys (near < far and their ratio, up not parallel to the
-    view); ``given`` names the keys the user set, so the message blames one of those.
-    """
-    def blame(*keys):
-        return next((k for k in keys if k in given), keys[0])
-
-    if not cam.near < cam.far:
-        return blame("far", "near"), f"expected near < far, got near={cam.near!r}, far={cam.far!r}"
-    if cam.far > checks.MAX_FAR_NEAR * cam.near:
-        return blame("far", "near"), (f"expected far / near <= {checks.MAX_FAR_NEAR:g} (docs/stability.md), "
-                                      f"got near={cam.near!r}, far={cam.far!r}")
-    view = np.subtract(cam.target, cam.eye, dtype=np.float64)
-    up = np.asarray(cam.up, dtype=np.float64)
-    if not np.any(view):
-        return blame("target", "eye"), f"expected a point different from eye, got {show_value(list(cam.target))}"
-    cr = linalg.cross(up, view)
-    parallel = not np.sqrt(linalg.dot3(cr, cr)) > 1e-9 * np.sqrt(linalg.dot3(up, up) * linalg.dot3(view, view))
-    if not parallel:
-        try:  # the renderer's own test too (absolute: a very short up vector fails it)
-            linalg.look_at_lh(cam.eye, cam.target, cam.up)
-        except ValueError:
-            parallel = True
-    if parallel:
-        return "up", f"expected a vector not parallel to target - eye, got {show_value(list(cam.up))}"
-    return None
 
 
 def _camera(src: str, c: dict):

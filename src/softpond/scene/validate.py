@@ -1,0 +1,133 @@
+"""Holding a scene to its checks: ``render()`` overrides, whole ``Scene`` objects, cameras,
+and the memory a render needs.
+
+Each field of the settings (``model.Camera``, ``Light``, ``Water``, ``RenderSettings``) names its
+check (``model.setting``; the checks are ``checks.py``). This module applies them to what Python
+passes (``check_override``, ``check_scene``), adds the checks that involve several keys
+(``camera_problem``), and refuses a render whose peak memory would not fit
+(``check_buffer_budget``). Scene files (``config.py``) are held to the same checks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .. import linalg
+from . import SceneError, checks
+from .checks import show_value
+from .model import Camera, Light, Material, RenderSettings, Water
+
+MAX_BUFFER_BYTES = 16 * 2**30  # the peak, within the 24 GiB of the machines this project runs on
+# Peak memory per pixel, from ``python scripts/measure_memory.py`` (docs/stability.md, "Memory")
+# with a margin of about a quarter over the measurement: a main-pass pixel (its visibility,
+# attributes, shading temporaries and stages), a map pixel (each of the two maps), and what
+# ``--stages`` adds per output pixel (previews, the contact sheet, the encoded files).
+BYTES_PER_MAIN_PIXEL = 200  # measured 160-170
+BYTES_PER_MAP_PIXEL = 100  # measured 37-83 (the maps' peak overlaps the main pass's in part)
+BYTES_PER_STAGES_PIXEL = 32  # measured at most 1 (writing a stage needs less than shading it)
+
+
+# The settings sections of a Scene and their classes; every field names its check (model.setting).
+SECTIONS = {"camera": Camera, "light": Light, "water": Water, "render": RenderSettings}
+
+
+def field_checks(cls, in_file: bool) -> dict:
+    """name -> check of ``cls``'s fields: as Python passes them, or as a scene file gives them."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        check, file = f.metadata["check"], f.metadata["file"]
+        if not in_file:
+            out[f.name] = check
+        elif file is True:
+            out[f.name] = field_checks(Material, True) if f.name == "material" else check
+        elif file is not False:
+            out[f.name] = file
+    return out
+
+
+# What ``render(**overrides)`` and a Python-built Scene are held to: every field's own check.
+OVERRIDES = {name: field_checks(cls, False) for name, cls in SECTIONS.items()}
+# The field of view in degrees, as scene files give it (``render(fov_y_deg=...)`` too).
+FOV_Y_DEG = checks.number(float(np.degrees(checks.MIN_FOV_Y)), 180.0, hi_open=True)
+OVERRIDES["camera"]["fov_y_deg"] = FOV_Y_DEG
+
+
+def check_override(section: str, key: str, value):
+    """Validate a ``render(**overrides)`` value of ``scene.<section>.<key>`` like a scene file's
+    (``SceneError``, a ValueError; ``TypeError`` for an object of the wrong kind)."""
+    check = OVERRIDES[section][key]
+    try:
+        return check(value)
+    except checks.Bad as e:
+        error = TypeError if isinstance(e, checks.WrongKind) else SceneError
+        raise error(f"render override {key} ([{section}]): expected {e.expected}, got {show_value(value)}") from None
+
+
+def check_scene(scene) -> None:
+    """Hold a whole scene's settings to the same checks (``render()`` calls it: a ``Scene`` built
+    in Python, ``RenderSettings(supersample=7)``, gets the scene file's message)."""
+    for section, section_checks in OVERRIDES.items():
+        part = getattr(scene, section)
+        for key, check in section_checks.items():
+            if hasattr(part, key):
+                value = getattr(part, key)
+                try:
+                    check(value)
+                except checks.Bad as e:
+                    error = TypeError if isinstance(e, checks.WrongKind) else SceneError
+                    raise error(f"scene.{section}.{key}: expected {e.expected}, got {show_value(value)}") from None
+    problem = camera_problem(scene.camera)
+    if problem:
+        raise SceneError(f"scene.camera.{problem[0]}: {problem[1]}")
+
+
+def check_buffer_budget(size: tuple[int, int], map_size: tuple[int, int] | None, supersample: int = 1,
+                        stages: bool = False) -> int:
+    """Bytes a render of output ``size`` needs at its peak (main pass at ``supersample`` x
+    ``supersample`` samples per pixel, two maps of ``map_size`` or the output size, ``stages``
+    written too); ValueError above ``MAX_BUFFER_BYTES``, before anything is allocated."""
+    mw, mh = size if map_size is None else map_size
+    main_px = size[0] * size[1] * supersample * supersample
+    need = main_px * BYTES_PER_MAIN_PIXEL + 2 * mw * mh * BYTES_PER_MAP_PIXEL
+    need += main_px * BYTES_PER_STAGES_PIXEL if stages else 0
+    if need > MAX_BUFFER_BYTES:
+        ss = f" at {supersample}x{supersample} samples" if supersample > 1 else ""
+        raise ValueError(
+            f"output {size[0]}x{size[1]}{ss} and maps {mw}x{mh}{' with every stage' if stages else ''} "
+            f"need ~{need / 2**30:.1f} GiB, more than {MAX_BUFFER_BYTES / 2**30:.0f} GiB"
+        )
+    return need
+
+
+def camera_problem(cam, given=()) -> tuple[str, str] | None:
+    """What is wrong with a camera as a whole, as (key, "expected ..."), or None.
+
+    The checks that involve several keys (near < far and their ratio, up not parallel to the
+    view); ``given`` names the keys the user set, so the message blames one of those.
+    """
+    def blame(*keys):
+        return next((k for k in keys if k in given), keys[0])
+
+    if not cam.near < cam.far:
+        return blame("far", "near"), f"expected near < far, got near={cam.near!r}, far={cam.far!r}"
+    if cam.far > checks.MAX_FAR_NEAR * cam.near:
+        return blame("far", "near"), (f"expected far / near <= {checks.MAX_FAR_NEAR:g} (docs/stability.md), "
+                                      f"got near={cam.near!r}, far={cam.far!r}")
+    view = np.subtract(cam.target, cam.eye, dtype=np.float64)
+    up = np.asarray(cam.up, dtype=np.float64)
+    if not np.any(view):
+        return blame("target", "eye"), f"expected a point different from eye, got {show_value(list(cam.target))}"
+    cr = linalg.cross(up, view)
+    parallel = not np.sqrt(linalg.dot3(cr, cr)) > 1e-9 * np.sqrt(linalg.dot3(up, up) * linalg.dot3(view, view))
+    if not parallel:
+        try:  # the renderer's own test too (absolute: a very short up vector fails it)
+            linalg.look_at_lh(cam.eye, cam.target, cam.up)
+        except ValueError:
+            parallel = True
+    if parallel:
+        return "up", f"expected a vector not parallel to target - eye, got {show_value(list(cam.up))}"
+    return None
+
+
