@@ -306,6 +306,19 @@ def test_the_grazing_sliver_of_issue_12_keeps_every_invariant():
     assert res.error is None
 
 
+def test_the_bound_keeps_exact_weights_across_a_clipped_polygons_inner_edges():
+    """Seed 0, case 925 (a 1e5 world seen along the water, near-clipped grazing triangles): a
+    centre just across the inner edge of a fan piece has a negative weight in that piece, but it
+    is inside the original triangle, where the extrapolation is exact. Dropping the piece's
+    negative weight there moved its barycentrics by 0.014; the float64 reference must still
+    agree to float32 accuracy on every pixel inside its triangle."""
+    case = stress.random_case(0, 925)
+    scene = stress.build_scene(case)
+    frame = softpond.render(scene, time=case.time)
+    m = stress.precision(frame, scene, case.time)
+    assert m["bary" + stress.WELL] < 1e-4, m["bary" + stress.WELL]
+
+
 @pytest.mark.parametrize("b0, ok", [(-0.0100, True), (-0.0102, False), (1.0101, True), (1.0103, False)])
 def test_bary_check_holds_the_rasterizer_to_its_bound(monkeypatch, b0, ok):
     """The check fails just past BARY_EPS (0.0101), wherever the weight is out of range."""

@@ -203,6 +203,23 @@ def _in_holes(holes, n_holes, qx, qy):
 
 
 @njit(cache=True)
+def _outside_original(q0, q1, q2, vb):
+    """Whether the perspective weights ``q`` of a scanned piece, carried into the original
+    triangle (``vb``: the piece's vertices' barycentrics in it), have a negative part above
+    _WEIGHT_SLACK of their positive part: the centre is then outside the original triangle
+    itself, not just across an inner edge of a clipped polygon's fan (``_scan_triangle``)."""
+    neg = 0.0
+    pos = 0.0
+    for c in range(3):
+        n = (q0 * vb[0, c] + q1 * vb[1, c]) + q2 * vb[2, c]
+        if n < 0.0:
+            neg -= n
+        else:
+            pos += n
+    return not (neg <= _WEIGHT_SLACK * pos)
+
+
+@njit(cache=True)
 def _scan_triangle(
     X0, Y0, X1, Y1, X2, Y2, f, z0, z1, z2, iw0, iw1, iw2, vb, cuts, n_cuts, holes, n_holes, out_id,
     scissor, band, n_bands, depth_func, depth_write, tri_id, bary, depth,
@@ -292,8 +309,10 @@ def _scan_triangle(
                     # Perspective weights b_i = q_i / sum q_j, q_i = l_i / w_i. A centre that
                     # only snapping covers has a small negative l_i, which a much larger 1/w_i
                     # can amplify until it cancels the sum (the weights then blow up). So the
-                    # negative part may be at most _WEIGHT_SLACK of the positive part, else it
-                    # is dropped (the centre clamped onto the triangle's edge): every weight is
+                    # negative part may be at most _WEIGHT_SLACK of the positive part, in this
+                    # piece's weights or else in the original triangle's (a fan piece of a
+                    # clipped polygon extrapolates exactly across its inner edges); past both it
+                    # is dropped (the centre clamped onto the piece's edge). Every weight is
                     # then in [-s/(1-s), 1 + s/(1-s)], s = _WEIGHT_SLACK, by construction, and
                     # in [0, 1] wherever the centre is inside (docs/stability.md, "Bounded
                     # barycentrics"). Pixels within the bound keep their operations and bits.
@@ -302,7 +321,7 @@ def _scan_triangle(
                     q2 = l2 * iw2
                     qs = (q0 + q1) + q2
                     qn = (min(q0, 0.0) + min(q1, 0.0)) + min(q2, 0.0)
-                    if -qn > _WEIGHT_SLACK * (qs - qn):
+                    if -qn > _WEIGHT_SLACK * (qs - qn) and _outside_original(q0, q1, q2, vb):
                         q0 = max(q0, 0.0)
                         q1 = max(q1, 0.0)
                         q2 = max(q2, 0.0)
