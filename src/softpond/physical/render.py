@@ -1,0 +1,310 @@
+"""``render_physical``: the Pond Water frame with its water ray traced (docs/physics.md).
+
+The technique (``softpond.render``) renders the frame; then, for every water pixel of its main
+pass, the same surface point (the fragment's interpolated position) and the same perturbed
+normal (its ``wave_normal`` stage, brought from tangent to world space) start two rays: the
+mirror reflection and the Snell refraction (index of refraction ``ior``), weighted by the exact
+unpolarized Fresnel reflectance R. Each ray's closest hit in a BVH of the scene's triangles
+(terrain, columns, sky dome) is shaded with the material shaders of the passes
+(``scene.materials.shade``) on a ``passes.Fragments`` built from the hit triangle's
+barycentrics, with texture derivatives from ray differentials. The water colour is then the
+water shader's formula (paper §4, ``water.shade_water`` step 8) with the traced colours and
+``1 - R`` in place of the maps and the refraction weight, so the only differences from the
+technique are the three approximations the study separates (``components``).
+
+A camera below the water plane: the technique culls the water's back face; the physical
+frame draws it (the water mesh two-sided) and looks up through it from index ``ior`` into air,
+with total internal reflection beyond the critical angle.
+
+Bit-reproducible: the rays in float64 without fastmath, per pixel (``physical.trace``); the
+shading in the float32 NumPy of the passes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import linalg
+from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, fragments
+from ..pipeline import apply_overrides, box_downsample, check_time, render
+from ..scene import materials
+from ..scene.model import Scene
+from ..water import saturate
+from . import bvh as bvh_mod
+from .optics import WATER_IOR
+from .trace import trace_water
+
+F32 = np.float32
+COMPONENTS = ("reflect", "refract", "fresnel")
+# name, channels, meaning (docs/physics.md, "Stages")
+STAGES = (
+    ("physical_reflect", 3, "the colour the reflected ray hits (sky, terrain, columns)"),
+    ("physical_refract", 3, "the colour the Snell-refracted ray hits, after the murk blend"),
+    ("physical_fresnel", 1, "the refraction weight 1 - R, R the exact dielectric Fresnel reflectance"),
+    ("physical_final", 3, "the frame with the physical water (the components chosen), saturated"),
+    ("error_reflect", 1, "max over channels |physical_reflect - reflect_color| on the water"),
+    ("error_refract", 1, "max over channels |physical_refract - refract_color| on the water"),
+    ("error_fresnel", 1, "|physical_fresnel - fresnel| on the water"),
+    ("error_final", 1, "max over channels |physical_final - final|"),
+)
+STAGE_NAMES = tuple(s[0] for s in STAGES)
+
+
+@dataclass
+class PhysicalFrame:
+    """A physical frame: ``final`` (the physical_final stage), ``stages`` (the technique's, in
+    the order of ``softpond.stages``, then ``STAGE_NAMES``), ``stats`` (the technique's, with
+    a ``physical`` entry), the technique's ``Frame`` and the per-water-pixel ``rays``."""
+
+    final: np.ndarray
+    stages: dict[str, np.ndarray]
+    stats: dict = field(default_factory=dict)
+    technique: object = None
+    rays: dict = field(default_factory=dict)
+    passes: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.stages[name]
+
+
+def _check_ior(ior) -> float:
+    ok = isinstance(ior, (int, float, np.integer, np.floating)) and not isinstance(ior, (bool, np.bool_))
+    v = float(ior) if ok else math.nan
+    if not (math.isfinite(v) and 1.0 <= v <= 4.0):
+        raise ValueError(f"ior must be a number in [1, 4] (water 1.333), got {ior!r}")
+    return v
+
+
+def _check_components(components) -> tuple[str, ...]:
+    if isinstance(components, str):
+        components = (components,)
+    try:
+        comps = tuple(components)
+    except TypeError:
+        raise ValueError(f"components must be a subset of {list(COMPONENTS)}, got {components!r}") from None
+    bad = [c for c in comps if c not in COMPONENTS]
+    if bad:
+        raise ValueError(f"components: unknown component {bad[0]!r} (have {', '.join(COMPONENTS)})")
+    return tuple(c for c in COMPONENTS if c in comps)
+
+
+def _check_normal_scale(s) -> float | None:
+    if s is None:
+        return None
+    ok = isinstance(s, (int, float, np.integer, np.floating)) and not isinstance(s, (bool, np.bool_))
+    v = float(s) if ok else math.nan
+    if not (math.isfinite(v) and 0.0 <= v <= 100.0):
+        raise ValueError(f"normal_scale must be None or a number in [0, 100], got {s!r}")
+    return v
+
+
+def _interp(table: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """(S, K) float64 attributes at barycentrics, as (b0 f0 + b1 f1) + b2 f2."""
+    t = table.astype(np.float64)
+    b0 = (1.0 - b1) - b2
+    return (b0[:, None] * t[tri[:, 0]] + b1[:, None] * t[tri[:, 1]]) + b2[:, None] * t[tri[:, 2]]
+
+
+def _shade_rays(scene: Scene, meshes, offsets, tree, hit, tb, dirs, diff_b, diff_ok, size) -> np.ndarray:
+    """(P, 3) float32: each ray's hit shaded by its mesh's material shader; a ray that leaves
+    the scene sees the sky in its direction (or the clear colour without a sky); no ray (total
+    internal reflection) black."""
+    p = hit.shape[0]
+    color = np.zeros((p, 3), F32)
+    gid = np.where(hit >= 0, tree.tri_id[np.maximum(hit, 0)], -1)
+    for mesh in meshes:
+        off, n_t = offsets[mesh.name], mesh.indices.shape[0]
+        sel = np.nonzero((gid >= off) & (gid < off + n_t))[0]
+        if sel.size == 0:
+            continue
+        tri = mesh.indices[gid[sel] - off].astype(np.int64)
+        table, widths = attribute_table(mesh)
+        vals = _interp(table, tri, tb[sel, 1], tb[sel, 2]).astype(F32)
+        attributes, dx, dy, col = {}, {}, {}, 3
+        for name, width in zip(mesh.attributes, widths[1:]):
+            attributes[name] = vals[:, col:col + width]
+            if width == 2:  # ray differentials: the attribute at the half-pixel offsets
+                at = [_interp(table[:, col:col + 2], tri, diff_b[sel, k, 0], diff_b[sel, k, 1]) for k in range(4)]
+                okx = (diff_ok[sel, 0] & diff_ok[sel, 1])[:, None]
+                oky = (diff_ok[sel, 2] & diff_ok[sel, 3])[:, None]
+                dx[name] = np.where(okx, at[0] - at[1], 0.0).astype(F32)
+                dy[name] = np.where(oky, at[2] - at[3], 0.0).astype(F32)
+            col += width
+        frag = Fragments(sel, vals[:, 0:3], attributes, dx, dy, size)
+        color[sel] = materials.shade(mesh.material, frag, scene)
+    miss = np.nonzero(hit == -1)[0]
+    if miss.size:
+        if any(m.material == "sky" for m in meshes):
+            d = dirs[miss].astype(F32)
+            frag = Fragments(miss, d, {"direction": d}, {}, {}, size)
+            color[miss] = materials.shade("sky", frag, scene)
+        else:
+            color[miss] = np.asarray(CLEAR_COLOR, F32)
+    return color
+
+
+def _water_colour(scene: Scene, reflect_col, refract_col, wt, normal_t, specular) -> np.ndarray:
+    """(P, 3) float32: the water shader's step 8 (``water.shade_water``) on the given colours
+    and refraction weight: lerp, material, lighting, specular, per ``water.profile``."""
+    w, light = scene.water, scene.light
+    mtrl = w.material
+    wt = wt.astype(F32)[:, None]
+    col = (F32(1.0) - wt) * reflect_col
+    col += wt * refract_col
+    c3 = lambda c: np.asarray(c, F32).reshape(1, 3)  # noqa: E731
+    diffuse_mtrl = c3(mtrl.diffuse) * col
+    if w.profile == "luna-demo":
+        color = diffuse_mtrl * c3(light.diffuse)
+        color += specular
+        return color
+    ld = -np.asarray(light.direction, np.float64)
+    lt = np.array([ld[0], -ld[2], ld[1]]) / math.sqrt(float(ld[0] * ld[0] + ld[1] * ld[1] + ld[2] * ld[2]))
+    lt = lt.astype(F32)
+    ln = (normal_t[:, 0] * lt[0] + normal_t[:, 1] * lt[1]) + normal_t[:, 2] * lt[2]
+    s = np.maximum(ln, F32(0.0))[:, None]
+    color = c3(mtrl.ambient) * col
+    color *= c3(light.ambient)
+    diffuse_mtrl *= s
+    diffuse_mtrl *= c3(light.diffuse)
+    color += diffuse_mtrl
+    color += specular
+    return color
+
+
+def _two_sided_water(scene: Scene) -> Scene:
+    meshes = [dataclasses.replace(m, cull="none") if m.material == "water" else m for m in scene.meshes]
+    return dataclasses.replace(scene, meshes=meshes)
+
+
+def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float = WATER_IOR,
+                    components=COMPONENTS, normal_scale: float | None = None, **overrides) -> PhysicalFrame:
+    """The frame of ``softpond.render(scene, time, **overrides)`` with its water ray traced.
+
+    ``ior``: the water's index of refraction (air is 1). ``components``: which of the
+    technique's approximations are replaced by physics in ``physical_final`` (all by default;
+    the study switches one at a time): ``"reflect"`` the reflection map lookup by the traced
+    reflected ray, ``"refract"`` the offset refraction map lookup by the Snell ray,
+    ``"fresnel"`` ``bias + cos^power`` by ``1 - R``. The physical_reflect/refract/fresnel
+    stages are always the physical ones. ``normal_scale``: None (the technique's normal as it
+    is) or s, the normal's horizontal part scaled by s and renormalized (0: a flat mirror).
+    """
+    t_start = _time.perf_counter()
+    ior = _check_ior(ior)
+    comps = _check_components(components)
+    nscale = _check_normal_scale(normal_scale)
+    if scene is None:
+        from ..scene import default_scene
+
+        scene = default_scene()
+    scene = apply_overrides(scene, **overrides)
+    time = check_time(time)
+    frame = render(scene, time)
+    below = scene.camera.eye[1] < scene.water.height
+    wscene = _two_sided_water(scene) if below else scene
+    wframe = render(wscene, time) if below else frame
+    t_rays = _time.perf_counter()
+    main = wframe.passes["main"]
+    mw, mh = main.vis.width, main.vis.height
+    n_all = mw * mh
+    pixels, points = [], []
+    for mesh in wscene.meshes:
+        if mesh.material == "water" and mesh.name in main.clip:
+            frag = fragments(main, mesh, derivatives=wscene.render.derivatives)
+            pixels.append(frag.pixels)
+            points.append(frag.position)
+    pixels = np.concatenate(pixels) if pixels else np.zeros(0, np.int64)
+    points = np.concatenate(points).astype(np.float64) if len(pixels) else np.zeros((0, 3))
+    normal_t = np.ascontiguousarray(wframe.stages["wave_normal"].reshape(-1, 3)[pixels])
+    n_world = np.stack([normal_t[:, 0], normal_t[:, 2], -normal_t[:, 1]], axis=1).astype(np.float64)
+    if nscale is not None:
+        n_world[:, 0] *= nscale
+        n_world[:, 2] *= nscale
+
+    view, proj = camera_matrices(scene, (mw, mh))
+    eye = np.asarray(scene.camera.eye, np.float64)
+    fwd, right, up = view[:3, 2].copy(), view[:3, 0].copy(), view[:3, 1].copy()
+    rel = points - eye
+    depth = (rel[:, 0] * fwd[0] + rel[:, 1] * fwd[1]) + rel[:, 2] * fwd[2]
+    centre = rel / np.where(depth > 0.0, depth, 1.0)[:, None]
+    step_x = right * ((2.0 / mw) / proj[0, 0])
+    step_y = up * (-(2.0 / mh) / proj[1, 1])
+    n1, n2 = (ior, 1.0) if below else (1.0, ior)
+    side = -1.0 if below else 1.0
+
+    others = [m for m in wscene.meshes if m.material != "water"]
+    tree = bvh_mod.build(others, main.offsets)
+    p = pixels.shape[0]
+    hit = np.empty((p, 2), np.int64)
+    tb = np.empty((p, 2, 3))
+    dirs = np.empty((p, 2, 3))
+    refl = np.empty(p)
+    flags = np.empty(p, np.int64)
+    diff_b = np.empty((p, 2, 4, 2))
+    diff_ok = np.empty((p, 2, 4), np.bool_)
+    if p:
+        trace_water(np.ascontiguousarray(points), eye, np.ascontiguousarray(centre), step_x, step_y,
+                    np.ascontiguousarray(n_world), n1, n2, float(scene.water.height), side,
+                    tree.lo, tree.hi, tree.left, tree.start, tree.count, tree.tris, tree.cull, tree.tri_id,
+                    hit, tb, dirs, refl, flags, diff_b, diff_ok)
+    ms_trace = (_time.perf_counter() - t_rays) * 1e3
+    t_shade = _time.perf_counter()
+    size = (mw, mh)
+    cols = [_shade_rays(wscene, others, main.offsets, tree, hit[:, j], tb[:, j], dirs[:, j],
+                        diff_b[:, j], diff_ok[:, j], size) for j in range(2)]
+    phys_reflect, phys_refract = cols
+    w = scene.water
+    if w.murk > 0.0:
+        murk = F32(w.murk)
+        phys_refract = (F32(1.0) - murk) * phys_refract + murk * np.asarray(w.impurity_color, F32).reshape(1, 3)
+    phys_wt = (1.0 - refl).astype(F32)
+
+    tech = frame.stages
+
+    def at(name, k):
+        return tech[name].reshape(n_all, k)[pixels] if not below else np.zeros((p, k), F32)
+
+    reflect_col = phys_reflect if "reflect" in comps else at("reflect_color", 3)
+    refract_col = phys_refract if "refract" in comps else at("refract_color", 3)
+    wt = phys_wt if "fresnel" in comps else at("fresnel", 1)[:, 0]
+    specular = wframe.stages["specular"].reshape(n_all, 3)[pixels]
+    water_col = _water_colour(scene, reflect_col, refract_col, wt, normal_t, specular)
+
+    color = wframe.stages["scene"].reshape(n_all, 3).copy()
+    color[pixels] = water_col
+    final = saturate(box_downsample(color.reshape(mh, mw, 3), scene.render.supersample)).astype(F32)
+
+    def full(rows, k):
+        out = np.zeros((n_all, k), F32)
+        out[pixels] = rows.reshape(p, k)
+        return out.reshape(mh, mw, k) if k > 1 else out.reshape(mh, mw)
+
+    stages = dict(tech)
+    stages["physical_reflect"] = full(phys_reflect, 3)
+    stages["physical_refract"] = full(phys_refract, 3)
+    stages["physical_fresnel"] = full(phys_wt, 1)
+    stages["physical_final"] = final
+    stages["error_reflect"] = np.abs(stages["physical_reflect"] - tech["reflect_color"]).max(axis=2)
+    stages["error_refract"] = np.abs(stages["physical_refract"] - tech["refract_color"]).max(axis=2)
+    err_f = np.abs(stages["physical_fresnel"] - tech["fresnel"])
+    if not below:
+        err_f[tech["water_mask"] == 0] = 0.0
+    stages["error_fresnel"] = err_f.astype(F32)
+    stages["error_final"] = np.abs(final - tech["final"]).max(axis=2)
+    ms = (_time.perf_counter() - t_shade) * 1e3
+    stats = dict(frame.stats)
+    stats["physical"] = {
+        "ior": ior, "components": list(comps), "normal_scale": nscale, "camera_below_water": below,
+        "water_pixels": int(p), "total_internal_reflection": int(np.count_nonzero(hit[:, 1] == -2)),
+        "flat_normal_used": int(np.count_nonzero(flags)),
+        "missed": [int(np.count_nonzero(hit[:, j] == -1)) for j in range(2)],
+        "bvh_nodes": int(tree.lo.shape[0]), "triangles": int(tree.tris.shape[0]),
+        "ms": {"trace": ms_trace, "shade": ms, "total": (_time.perf_counter() - t_start) * 1e3},
+    }
+    rays = {"pixels": pixels, "points": points, "normals": n_world, "hit": hit, "t": tb[:, :, 0],
+            "bary": tb[:, :, 1:], "dirs": dirs, "reflectance": refl}
+    return PhysicalFrame(final, stages, stats, frame, rays, wframe.passes)
