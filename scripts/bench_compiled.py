@@ -50,10 +50,10 @@ def compare(size: int, repeats: int) -> dict:
         gl = port.Renderer(ctx, port.Kit(Path(tmp) / "kit"))
         gl.render(read_back=False)
         for mode in ("numpy", "compiled"):
-            render(scene, shading=mode)
+            render(scene, shading=mode, stages=None)
         for _ in range(repeats):
-            for mode in ("numpy", "compiled"):
-                rows[mode].append(_stages(render(scene, shading=mode)))
+            for mode in ("numpy", "compiled"):  # a plain render: what final needs
+                rows[mode].append(_stages(render(scene, shading=mode, stages=None)))
             t0 = time.perf_counter()
             r = dict(gl.render(read_back=False))
             r = {k: v * 1e3 for k, v in r.items() if k in ("refraction_map", "reflection_map", "main")}
@@ -71,7 +71,7 @@ size, repeats = int(sys.argv[1]), int(sys.argv[2])
 frame = render(size=(size, size))
 ts = []
 for _ in range(repeats):
-    t0 = time.perf_counter(); frame = render(size=(size, size)); ts.append(time.perf_counter() - t0)
+    t0 = time.perf_counter(); render(size=(size, size), stages=None); ts.append(time.perf_counter() - t0)
 print(json.dumps({"ms": statistics.median(ts) * 1e3,
                   "hashes": {k: golden.stage_hash(v) for k, v in frame.stages.items()}}))
 """
@@ -106,11 +106,45 @@ def main() -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[512, 1024])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--write-doc", metavar="MD", help="write the tables into this page's generated section")
     args = ap.parse_args()
     result = {"compare": [compare(s, args.repeats) for s in args.sizes], "threads": threads(args.sizes[0], args.repeats),
               "cpus": os.cpu_count()}
-    print(json.dumps(result, indent=1) if args.json else markdown(result))
+    text = markdown(result)
+    print(json.dumps(result, indent=1) if args.json else text)
+    if args.write_doc:
+        write_doc(Path(args.write_doc), result, text)
     return 0
+
+
+def write_doc(path: Path, result: dict, table: str) -> None:
+    """Replace the page's ``bench_compiled`` section (markers kept) with this run's tables."""
+    import platform
+
+    import numba
+    import numpy as np
+
+    begin, end = "<!-- bench_compiled:begin -->", "<!-- bench_compiled:end -->"
+    body = "\n".join([
+        begin,
+        "## The compiled path against the NumPy shaders and llvmpipe (`scripts/bench_compiled.py`)",
+        "",
+        f"Machine: {result['cpus']} cores, numba threads {numba.config.NUMBA_NUM_THREADS}; Python "
+        f"{platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}; "
+        f"{result['compare'][0]['renderer']}. Default frame, a plain render (`stages=None`), median of "
+        f"{result['compare'][0]['repeats']} alternating runs after a warm-up, all three in one process.",
+        "",
+        table,
+        "",
+        "Rerun: `python scripts/bench_compiled.py --write-doc docs/performance.md`.",
+        end,
+    ])
+    text = path.read_text()
+    if begin in text and end in text:
+        text = text[:text.index(begin)] + body + text[text.index(end) + len(end):]
+    else:
+        text = text.rstrip("\n") + "\n\n" + body + "\n"
+    path.write_text(text)
 
 
 if __name__ == "__main__":
