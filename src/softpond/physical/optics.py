@@ -66,9 +66,9 @@ def _fresnel_many(c, n1, n2, out):
 
 def fresnel(cos_i, n1: float = AIR_IOR, n2: float = WATER_IOR) -> np.ndarray:
     """The exact unpolarized Fresnel reflectance at incidence cosines ``cos_i`` (array or number)."""
-    c = np.ascontiguousarray(np.asarray(cos_i, dtype=np.float64))
+    c = np.asarray(cos_i, dtype=np.float64)
     out = np.empty(c.size, np.float64)
-    _fresnel_many(c.reshape(-1), float(n1), float(n2), out)
+    _fresnel_many(np.ascontiguousarray(c.reshape(-1)), float(n1), float(n2), out)
     return out.reshape(c.shape)
 
 
