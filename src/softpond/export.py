@@ -199,47 +199,56 @@ def _f(v):
     return float(a) if a.ndim == 0 else a.tolist()
 
 
-def _sampler_table(scene) -> dict[str, dict]:
-    from .scene import materials
+def _sampler_entry(sampler, **about) -> dict:
+    """A kit ``sampler`` entry: the ``texture.Sampler`` state the shaders used, plus how the
+    coordinates are made (``about``)."""
+    u, v = sampler.address
+    entry = dict(filter=sampler.filter, address=u if u == v else [u, v], lod_bias=_f(sampler.lod_bias))
+    if "border" in sampler.address:
+        entry["border_color"] = _f(sampler.border_color)
+    if sampler.filter in ("bilinear", "nearest"):
+        entry["note"] = "level 0 only (no mip filter)"
+    return {**entry, **about}
 
-    rs = scene.render
+
+def _sampler_table(scene) -> dict[str, dict]:
+    """Every texture's sampler, from the one table the shaders sample through (scene.samplers)."""
+    from .scene import materials
+    from .scene.samplers import samplers
+
+    use = samplers(scene.render)
+    terrain = dict(coords="terrain uv * TERRAIN_TILE", tile=_f(materials.TERRAIN_TILE))
     table = {
-        "sand": dict(filter="trilinear", address="wrap", coords="terrain uv * TERRAIN_TILE", tile=_f(materials.TERRAIN_TILE)),
-        "grass": dict(filter="trilinear", address="wrap", coords="terrain uv * TERRAIN_TILE", tile=_f(materials.TERRAIN_TILE)),
-        "rock": dict(filter="trilinear", address="wrap", coords="terrain uv * TERRAIN_TILE", tile=_f(materials.TERRAIN_TILE)),
-        "stone": dict(filter="trilinear", address="wrap", coords="column uv * COLUMN_TILE", tile=_f(materials.COLUMN_TILE)),
-        "clouds": dict(filter="bilinear", address="wrap", coords="sky cloud-plane uv", note="level 0 only (no mip filter)"),
-        "wave_map0": dict(filter=rs.wave_filter, address="wrap", coords="water uv * tex_scale + wave_offset0"),
-        "wave_map1": dict(filter=rs.wave_filter, address="wrap", coords="water uv * tex_scale + wave_offset1"),
-        "bias_map": dict(filter="bilinear", address="clamp", coords="water uv", note="level 0 only"),
+        **{name: _sampler_entry(use[name], **terrain) for name in ("sand", "grass", "rock")},
+        "stone": _sampler_entry(use["stone"], coords="column uv * COLUMN_TILE", tile=_f(materials.COLUMN_TILE)),
+        "clouds": _sampler_entry(use["clouds"], coords="sky cloud-plane uv"),
+        "wave_map0": _sampler_entry(use["wave_map0"], coords="water uv * tex_scale + wave_offset0"),
+        "wave_map1": _sampler_entry(use["wave_map1"], coords="water uv * tex_scale + wave_offset1"),
+        "bias_map": _sampler_entry(use["bias_map"], coords="water uv"),
+        # not a shader's texture: the terrain's height field, read by the water's depth falloff
         "terrain_height": dict(filter="bilinear", address="clamp", coords="world (x, z) over terrain_extent",
                                orientation="row j is z = z0 + j (z1 - z0)/(rows - 1), column i is x = x0 + i (x1 - x0)/(columns - 1)",
                                note="one texel per grid vertex: (u, v) = ((fx + 0.5)/columns, (fz + 0.5)/rows) with "
                                     "fx = clamp((x - x0)/(x1 - x0) (columns - 1), 0, columns - 1), fz likewise "
                                     "(README: The water shader)"),
     }
-    for name in ("sand", "grass", "rock", "stone", "wave_map0", "wave_map1"):
-        table[name]["lod_bias"] = _f(rs.lod_bias)  # added to the LOD (D3D MipLODBias, GLSL texture's bias)
-    for name, s in table.items():
-        if s["filter"] in ("bilinear", "nearest") and "note" not in s:
-            s["note"] = "level 0 only (no mip filter)"
     return table
 
 
 def _map_samplers(scene) -> dict[str, dict]:
     """The samplers of the two maps, which the port renders itself (README: Samplers)."""
+    from .scene.samplers import samplers
+
     rs = scene.render
+    use = samplers(rs)
     out = {}
     for name in ("refraction_map", "reflection_map"):
-        s = dict(filter=rs.map_filter, address="clamp", coords="look = projected_uv + perturbation", lod_bias=0.0,
-                 stored_as=rs.map_format)
-        if rs.map_filter == "trilinear":
+        s = _sampler_entry(use[name], coords="look = projected_uv + perturbation", stored_as=rs.map_format)
+        if use[name].filter == "trilinear":
             s["lod_derivatives"] = "d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H), (W, H) the main target's size"
             s["mips"] = ("softpond's box filter (README: Samplers, Mips) of the map as stored "
                          f"({'its 8-bit values / 255' if rs.map_format == 'unorm8' else 'float32'}), "
                          "summed in float64, each level rounded to float32")
-        else:
-            s["note"] = "level 0 only (no mip filter)"
         out[name] = s
     return out
 
