@@ -139,6 +139,20 @@ CASES: tuple[Case, ...] = (
        "perturbation artefacts)", clip_offset=-0.2, **FIG3_CAMERA),
 )
 
+# -- physical reference cases (softpond.physical, docs/physics.md) ------------------------------
+# Rendered by ``render_physical`` (render_case below), which keeps every stage of the technique
+# and adds the physical_* and error_* stages; their settings are ordinary render overrides.
+PHYSICAL_CASES: tuple[Case, ...] = (
+    _c("physical_default", "physical reference: the default view, reflected and Snell-refracted rays traced, "
+       "exact Fresnel (ior 1.333)", 0.0),
+    _c("physical_grazing", "physical reference at a grazing view (eye 2 above the water): Fresnel "
+       "reflectance near 1", eye=[-58.0, 4.0, -50.0], target=[20.0, 2.5, 20.0]),
+    _c("physical_underwater", "physical reference from under the water: the surface drawn two-sided, "
+       "total internal reflection beyond 48.6 degrees", eye=[-10.0, 0.5, -10.0], target=[10.0, 2.5, 10.0]),
+)
+PHYSICAL_CASE_NAMES = frozenset(c.name for c in PHYSICAL_CASES)
+CASES = CASES + PHYSICAL_CASES
+
 
 def _radial_bias_map(n: int = 64) -> np.ndarray:
     """(n, n, 1) float32: squared distance from the centre, saturated (0 in the middle of the
@@ -202,6 +216,10 @@ def render_case(case: Case):
     from .pipeline import render
 
     scene, t = case_scene(case)
+    if case.name in PHYSICAL_CASE_NAMES:
+        from .physical import render_physical
+
+        return render_physical(scene, time=t)
     return render(scene, time=t)
 
 
