@@ -176,3 +176,13 @@ def test_bits_do_not_depend_on_the_thread_count():
         assert p.returncode == 0, p.stderr
         out.append(json.loads(p.stdout.strip().splitlines()[-1]))
     assert out[0] == out[1]
+
+
+def test_cli_render_physical_writes_the_physical_stages(tmp_path):
+    out, stages = tmp_path / "p.png", tmp_path / "st"
+    p = subprocess.run([sys.executable, "-m", "softpond", "render", "--physical", "--size", "64x48", "-o", str(out),
+                        "--stages", str(stages), "-q"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    arr = np.load(stages / "physical_final.npy")
+    assert arr.shape == (48, 64, 3) and np.isfinite(arr).all()
+    assert (stages / "error_final.png").is_file() and out.is_file()

@@ -81,7 +81,12 @@ def cmd_render(args) -> int:
         overrides["skip"] = False
     t0 = time.perf_counter()
     _progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
-    frame = render(scene, time=args.time, stages="all" if stages is not None else None, **overrides)
+    if args.physical:  # the water ray traced (softpond.physical, docs/physics.md)
+        from .physical import render_physical
+
+        frame = render_physical(scene, time=args.time, **overrides)
+    else:
+        frame = render(scene, time=args.time, stages="all" if stages is not None else None, **overrides)
     _progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
     write_png(output, frame.final, FAST_PNG)
     _progress(f"softpond: wrote {args.output}", args.quiet)
@@ -123,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "--set water.ripple_scale=0.1,0.05 --set render.clip_method=oblique (docs/scenes.md)")
     r.add_argument("--no-skip", action="store_true",
                    help="render everything, skipping nothing: whole maps in --stages (the frame is the same)")
+    r.add_argument("--physical", action="store_true",
+                   help="ray trace the water: Snell refraction, exact Fresnel (docs/physics.md); the physical "
+                        "and error stages join --stages")
     r.add_argument("--stages", help="also write every stage (PNG + float32 .npy) and a contact sheet here")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     r.set_defaults(func=cmd_render)
