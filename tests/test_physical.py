@@ -186,3 +186,14 @@ def test_cli_render_physical_writes_the_physical_stages(tmp_path):
     arr = np.load(stages / "physical_final.npy")
     assert arr.shape == (48, 64, 3) and np.isfinite(arr).all()
     assert (stages / "error_final.png").is_file() and out.is_file()
+
+
+def test_bench_reports_the_technique_against_physics():
+    from softpond import bench
+
+    ph = bench.physics_error(48, {"rmse": 0.01, "flip_mean": 0.02})
+    assert ph["rmse"] > 0.0 and set(ph["components"]) == {"reflect", "refract", "fresnel"}
+    md = "\n".join(bench._physics_markdown(ph))
+    assert "technique: against the physical reference" in md and f"{ph['rmse']:.4f}" in md
+    assert "| settings: against the high-quality technique | 0.0100 | 0.0200 |" in md
+    assert bench._physics_markdown(None) == []

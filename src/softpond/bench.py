@@ -291,7 +291,44 @@ def run(quick: bool = False, repeats: int | None = None, progress: bool = True, 
         "llvmpipe": llvm,
         "frame_ratio_vs_llvmpipe": None if not llvm else llvm[0].get("frame_ratio"),
     }
+    result["physics"] = physics_error(size, full)  # issue 18: the technique's own error
     return result
+
+
+def physics_error(size: int, default_row: dict | None = None) -> dict:
+    """The technique's own error (default settings) against the physical reference of the same
+    frame (``softpond.physical``, docs/physics.md), whole and with each approximation replaced
+    alone, beside the default settings' error against the high-quality reference (``default_row``),
+    so a user sees which error dominates."""
+    from .physical import COMPONENTS, render_physical
+
+    scene = default_scene()
+    t0 = time.perf_counter()
+    phys = render_physical(scene, 0.0, size=(size, size))
+    ms = (time.perf_counter() - t0) * 1e3
+    out = {"size": size, "physical_frame_ms": round(ms, 2), **_errors(phys.final, phys.technique.final),
+           "components": {}}
+    for c in COMPONENTS:
+        part = render_physical(scene, 0.0, size=(size, size), components=(c,))
+        out["components"][c] = _errors(phys.final, part.final).get("flip_mean")
+    if default_row is not None:
+        out["settings_vs_reference"] = {k: default_row.get(k) for k in ("rmse", "flip_mean")}
+    return out
+
+
+def _physics_markdown(ph: dict | None) -> list[str]:
+    if not ph:
+        return []
+    f = lambda x: "-" if x is None else f"{x:.4f}"  # noqa: E731
+    sv = ph.get("settings_vs_reference") or {}
+    return ["", f"### The technique against physics, {ph['size']}²", "",
+            "The default frame against its physical reference (`softpond render --physical`, docs/physics.md; "
+            f"{ph['physical_frame_ms']} ms), beside the default settings against the high-quality reference above.", "",
+            "| error of the default frame | RMSE | FLIP mean |", "| --- | ---: | ---: |",
+            f"| settings: against the high-quality technique | {f(sv.get('rmse'))} | {f(sv.get('flip_mean'))} |",
+            f"| technique: against the physical reference | {f(ph['rmse'])} | {f(ph['flip_mean'])} |", "",
+            "What remains (FLIP against the physical frame) when one approximation alone is replaced by physics, the "
+            "others as the technique has them; the lower, the more of the error that one carries: " + ", ".join(f"{k} {f(v)}" for k, v in ph["components"].items()) + "."]
 
 
 def llvmpipe_comparison(scene, size: int, repeats: int) -> dict:
@@ -354,6 +391,7 @@ def markdown(result: dict) -> str:
         for s in llvm["stages"]:
             lines.append(f"| {s['stage']} | {s['softpond_ms']} | {gl_ms(s)} | {s['ratio']} |")
         lines.append(f"| **frame** | {llvm['softpond_ms']} | {gl_ms(llvm)} | {llvm['frame_ratio']} |")
+    lines += _physics_markdown(result.get("physics"))
     return "\n".join(lines)
 
 
