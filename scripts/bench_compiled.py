@@ -3,7 +3,7 @@
 
 For each size, in one process and alternating frame by frame (absolute times on shared
 machines drift): the default frame with ``shading="numpy"``, with ``shading="compiled"``, and
-the same frame through the GL port on llvmpipe (``softpond.glbench``, read-back off), median of
+the same frame through the GL port on llvmpipe (``softpond.tools.glbench``, read-back off), median of
 ``--repeats`` after a warm-up, per stage. Then the compiled frame at 1 and 2 numba threads
 (one subprocess each, ``NUMBA_NUM_THREADS``), whose stage hashes must be equal.
 
@@ -38,8 +38,8 @@ def _stages(frame) -> dict:
 
 
 def compare(size: int, repeats: int) -> dict:
-    from softpond.export import write_kit
-    from softpond.glbench import load_port
+    from softpond.tools.export import write_kit
+    from softpond.tools.glbench import load_port
 
     scene = apply_overrides(default_scene(), size=(size, size))
     rows = {"numpy": [], "compiled": [], "llvmpipe": []}
@@ -65,7 +65,7 @@ def compare(size: int, repeats: int) -> dict:
 
 _CHILD = """
 import json, statistics, sys, time
-from softpond import golden
+from softpond.tools import golden
 from softpond.pipeline import render
 size, repeats = int(sys.argv[1]), int(sys.argv[2])
 frame = render(size=(size, size))

@@ -21,7 +21,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
-from softpond.bench import fit_exponent  # noqa: E402
+from softpond.tools.bench import fit_exponent  # noqa: E402
 from softpond.physical import render_physical  # noqa: E402
 from softpond.scene import default_scene  # noqa: E402
 

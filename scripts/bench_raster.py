@@ -173,7 +173,7 @@ def timed(fn, warmup: int, repeats: int) -> float:
 
 
 def write_doc(path, result) -> None:
-    from softpond.docpage import replace_section
+    from softpond.tools.docpage import replace_section
 
     m = result["machine"]
     lines = [

@@ -15,7 +15,7 @@ Nothing in docs/ is drawn by hand:
   built-in bitmap font, no matplotlib) from curves computed by ``softpond.water.fresnel_weight``
   and ``softpond.detmath``;
 - the numbers in docs/walkthrough.md (worked examples, pixel counts) are written into its
-  generated sections, ``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->`` (``softpond.docpage``);
+  generated sections, ``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->`` (``softpond.tools.docpage``);
 - docs/api.md is generated from the docstrings and signatures of the public API.
 
 Every link from docs/*.md into ``src/`` is verified: the file must exist and a link whose text
@@ -479,10 +479,10 @@ _BEGIN = re.compile(r"<!-- ([\w-]+):begin -->")
 
 
 def fill_sections(text: str, values: dict[str, str]) -> str:
-    """``text`` with each generated section replaced (``softpond.docpage``'s format,
+    """``text`` with each generated section replaced (``softpond.tools.docpage``'s format,
     ``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->``). The page must have exactly the known
     sections, each once: a misspelt marker is an error, never a section appended at the end."""
-    from softpond.docpage import replace_section
+    from softpond.tools.docpage import replace_section
 
     names = _BEGIN.findall(text)
     unknown = sorted(set(names) - set(values))

@@ -36,7 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
-from softpond import compare, export, golden  # noqa: E402
+from softpond.tools import compare, export, golden  # noqa: E402
 
 
 PORTS = {"gl": ROOT / "ports" / "gl" / "render.py", "wgpu": ROOT / "ports" / "wgpu" / "render.py"}

@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
-from softpond import export  # noqa: E402
+from softpond.tools import export  # noqa: E402
 from softpond.passes import fragments  # noqa: E402
 from softpond.pipeline import render  # noqa: E402
 from softpond.raster import Visibility, draw  # noqa: E402

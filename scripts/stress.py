@@ -1,12 +1,12 @@
 """The long stress run: ``python scripts/stress.py --cases N --seed S [--max-seconds T]``.
 
-Renders N hostile cases (``softpond.stress``: cameras on and next to the water plane, extreme
+Renders N hostile cases (``softpond.tools.stress``: cameras on and next to the water plane, extreme
 parameters, world scales 1e-3..1e5, near/far up to 1e7, degenerate geometry, odd textures) and
 checks every invariant. Stops early at ``--max-seconds``. Prints a progress line to stderr,
 each failure with the command that reproduces it, and as the last line exactly
 ``stress: N cases, F failures`` (N the cases run). Exit code 1 if F > 0.
 
-Failures of a check in ``softpond.stress.KNOWN_ISSUES`` (core bugs with a strict-xfail test and
+Failures of a check in ``softpond.tools.stress.KNOWN_ISSUES`` (core bugs with a strict-xfail test and
 a proposed fix, docs/stability.md) are listed and counted apart, not in F; ``--strict`` counts
 them too. ``--precision`` adds the float32-vs-float64 study (docs/stability.md's tables):
 the largest error per stage, the case it arises in, and the largest error per decade of world
@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from softpond import stress  # noqa: E402
+from softpond.tools import stress  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -115,7 +115,7 @@ def _run(args) -> int:
 def _precision_report(worst, by_scale, by_ratio) -> None:
     well = stress.WELL
     print("\nfloat32 vs float64, largest |error| per stage over the water pixels "
-          f"(all pixels; '{well[1:]}': well-conditioned pixels only, see softpond.stress.precision):")
+          f"(all pixels; '{well[1:]}': well-conditioned pixels only, see softpond.tools.stress.precision):")
     print(f"| stage | all pixels | {well[1:]} | case of the {well[1:]} maximum |")
     print("| --- | --- | --- | --- |")
     for stage in stress.PRECISION_STAGES:

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from softpond import bench
+from softpond.tools import bench
 
 
 def test_pareto_front_marks_only_undominated_rows():

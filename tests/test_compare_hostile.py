@@ -17,7 +17,7 @@ import sys
 import numpy as np
 import pytest
 
-from softpond import compare, export
+from softpond.tools import compare, export
 from softpond.cli import main as cli_main
 from softpond.image import write_npy, write_png
 

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from softpond import golden, stress
+from softpond.tools import golden, stress
 from softpond.pipeline import render
 
 
@@ -87,7 +87,7 @@ def test_stress_cases_same_bits_on_both_paths():
 
 _HASHES = """
 import json, sys
-from softpond import golden
+from softpond.tools import golden
 from softpond.pipeline import render
 frame = render(size=(96, 80), time=2.5, supersample=int(sys.argv[1]))
 print(json.dumps({k: golden.stage_hash(v) for k, v in frame.stages.items()}))

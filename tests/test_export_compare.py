@@ -11,7 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
-from softpond import compare, export, linalg
+from softpond import linalg
+
+from softpond.tools import compare, export
 from softpond.cli import main as cli_main
 from softpond.image import to_unorm8, write_npy, write_png
 from softpond.water import wave_offsets
@@ -198,7 +200,7 @@ def test_every_golden_case_resolves():
     for name in export.golden_case_names():
         scene, t, label = export.resolve_case(name)
         assert label == name and np.isfinite(t)
-    from softpond import golden
+    from softpond.tools import golden
 
     case = golden.select(["murk"])[0]
     scene, t, _ = export.resolve_case("murk")

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from softpond import compare, export, golden
+from softpond.tools import compare, export, golden
 
 ROOT = Path(__file__).resolve().parents[1]
 PORT_DIR = ROOT / "ports" / "gl"

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from softpond import golden
+from softpond.tools import golden
 from softpond.cli import main as cli_main
 
 GOLDEN_DIR = Path(__file__).resolve().parent.parent / "golden"
@@ -84,7 +84,9 @@ def test_the_suite_has_the_cases_the_contract_names():
         "camera_top_down", "camera_just_above", "camera_underwater", "water_offscreen", "low_res_maps",
     }
     assert required <= names
-    keys = [json.dumps([c.time, c.settings], sort_keys=True) for c in golden.CASES]
+    # a physical case renders the ray-traced water, not the technique's: part of what it renders
+    keys = [json.dumps([c.name in golden.PHYSICAL_CASE_NAMES, c.time, c.settings], sort_keys=True)
+            for c in golden.CASES]
     assert len(set(keys)) == len(keys), "two cases render the same thing"
 
 

@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 import softpond
-from softpond import golden
+from softpond.tools import golden
 from softpond.cli import main as cli_main
 
 ENV = {**os.environ, "PYTHONPATH": str(Path(softpond.__file__).resolve().parents[1])}

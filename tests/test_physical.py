@@ -189,7 +189,7 @@ def test_cli_render_physical_writes_the_physical_stages(tmp_path):
 
 
 def test_bench_reports_the_technique_against_physics():
-    from softpond import bench
+    from softpond.tools import bench
 
     ph = bench.physics_error(48, {"rmse": 0.01, "flip_mean": 0.02})
     assert ph["rmse"] > 0.0 and set(ph["components"]) == {"reflect", "refract", "fresnel"}

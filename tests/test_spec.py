@@ -120,7 +120,7 @@ def test_the_stage_table_is_softpond_stages():
 
 @pytest.fixture(scope="module")
 def kit(tmp_path_factory):
-    from softpond.export import resolve_case, write_kit
+    from softpond.tools.export import resolve_case, write_kit
 
     root = tmp_path_factory.mktemp("speckit")
     scene, t, label = resolve_case("default", size=(40, 30))
@@ -142,7 +142,7 @@ def test_the_kit_readme_carries_the_spec(kit):
 
 def test_the_manifest_follows_the_stage_table_and_names_the_maps_samplers(kit):
     from softpond import stages
-    from softpond.export import STAGE_INFO
+    from softpond.tools.export import STAGE_INFO
 
     _, m = kit
     for name, entry in m["stages"].items():

@@ -1,6 +1,6 @@
 """The stress suite, fast part (the long run is ``python scripts/stress.py --cases N --seed S``).
 
-Every case goes through ``softpond.stress.check_case``: no exception but the documented
+Every case goes through ``softpond.tools.stress.check_case``: no exception but the documented
 ValueErrors, every stage finite, outputs in [0, 1], Fresnel weight in [0, 1], the mirror
 symmetric about the plane, watertight and complementary rasterization of the case's own
 clip-space triangles. Hypothesis draws cases from the same distribution as the long run; the
@@ -18,7 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import softpond
-from softpond import linalg, stress
+from softpond import linalg
+from softpond.tools import stress
 from softpond.passes import camera_matrices
 from softpond.raster import rasterize
 

@@ -10,39 +10,11 @@ atomically and the stage folder is switched as a whole (``outputs``; docs/reprod
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
 
-
-class CliError(Exception):
-    """A user error: printed as one line, exit code 2."""
-
-
-def _parse_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size: expected WxH, e.g. 512x512, got {text!r}") from None
-    if not (1 <= w <= 8192 and 1 <= h <= 8192):
-        raise argparse.ArgumentTypeError(f"--size: width and height must be in 1..8192, got {text!r}")
-    return w, h
-
-
-def _parse_time(text: str) -> float:
-    try:
-        t = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--time: expected seconds, got {text!r}") from None
-    if not math.isfinite(t):
-        raise argparse.ArgumentTypeError(f"--time: must be finite, got {text!r}")
-    return t
-
-
-def _progress(msg: str, quiet: bool) -> None:
-    if not quiet:
-        print(msg, file=sys.stderr, flush=True)
+from .cliargs import CliError, parse_size, parse_time, progress
 
 
 def _is_stage_folder(folder: Path) -> bool:
@@ -80,18 +52,18 @@ def cmd_render(args) -> int:
     if args.no_skip:
         overrides["skip"] = False
     t0 = time.perf_counter()
-    _progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
+    progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
     if args.physical:  # the water ray traced (softpond.physical, docs/physics.md)
         from .physical import render_physical
 
         frame = render_physical(scene, time=args.time, **overrides)
     else:
         frame = render(scene, time=args.time, stages="all" if stages is not None else None, **overrides)
-    _progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
+    progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
     write_png(output, frame.final, FAST_PNG)
-    _progress(f"softpond: wrote {args.output}", args.quiet)
+    progress(f"softpond: wrote {args.output}", args.quiet)
     if stages is not None and frame.stats["map_scissor"] is not None:
-        _progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
+        progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
                   "the texels the water samples (white outside); --no-skip renders them whole", args.quiet)
     if stages is not None:
         previews = {}
@@ -100,15 +72,17 @@ def cmd_render(args) -> int:
                 previews[name] = stage_preview(name, arr)
                 out.write(f"{name}.png", png_bytes(previews[name], FAST_PNG))
                 out.write(f"{name}.npy", npy_bytes(arr))
-                _progress(f"softpond: stage {k}/{len(frame.stages)} {name}", args.quiet)
+                progress(f"softpond: stage {k}/{len(frame.stages)} {name}", args.quiet)
             out.write("contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG))
-        _progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {args.stages}", args.quiet)
+        progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {args.stages}", args.quiet)
     return 0
 
 
 # Subcommands defined in their own modules: each has ``register(subparsers)`` that adds its
 # parser and sets ``func`` (returning the exit code). One line here per command module.
-COMMAND_MODULES: tuple[str, ...] = ("softpond.export", "softpond.compare", "softpond.golden", "softpond.bench")
+COMMAND_MODULES: tuple[str, ...] = (
+    "softpond.tools.export", "softpond.tools.compare", "softpond.tools.golden", "softpond.tools.bench",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -120,8 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
         importlib.import_module(module).register(sub)
     r = sub.add_parser("render", help="render a frame to PNG")
     r.add_argument("scene", nargs="?", help="scene TOML file (default: the embedded scene)")
-    r.add_argument("--time", type=_parse_time, default=0.0, help="time in seconds (wave map offsets)")
-    r.add_argument("--size", type=_parse_size, help="output size WxH (default from the scene: 512x512)")
+    r.add_argument("--time", type=parse_time, default=0.0, help="time in seconds (wave map offsets)")
+    r.add_argument("--size", type=parse_size, help="output size WxH (default from the scene: 512x512)")
     r.add_argument("-o", "--output", default="pond.png", help="output PNG (default pond.png; must end in .png)")
     r.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="set a scene key as a scene file would (TOML value; repeatable), e.g. "

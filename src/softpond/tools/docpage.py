@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .image import atomic_write_bytes
+from ..image import atomic_write_bytes
 
 
 def replace_section(path, name: str, body: str, title: str = "") -> None:

@@ -146,9 +146,9 @@ PHYSICAL_CASES: tuple[Case, ...] = (
     _c("physical_default", "physical reference: the default view, reflected and Snell-refracted rays traced, "
        "exact Fresnel (ior 1.333)", 0.0),
     _c("physical_grazing", "physical reference at a grazing view (eye 2 above the water): Fresnel "
-       "reflectance near 1", eye=[-58.0, 4.0, -50.0], target=[20.0, 2.5, 20.0]),
+       "reflectance near 1", 0.5, eye=[-58.0, 4.0, -50.0], target=[20.0, 2.5, 20.0]),
     _c("physical_underwater", "physical reference from under the water: the surface drawn two-sided, "
-       "total internal reflection beyond 48.6 degrees", eye=[-10.0, 0.5, -10.0], target=[10.0, 2.5, 10.0]),
+       "total internal reflection beyond 48.6 degrees", 2.0, eye=[-10.0, 0.5, -10.0], target=[10.0, 2.5, 10.0]),
 )
 PHYSICAL_CASE_NAMES = frozenset(c.name for c in PHYSICAL_CASES)
 CASES = CASES + PHYSICAL_CASES
@@ -184,7 +184,7 @@ def select(names, cases=CASES) -> list[Case]:
 
 
 def _overrides(settings: dict) -> dict:
-    from .texture import Texture
+    from ..texture import Texture
 
     out = {}
     for key, value in settings.items():
@@ -200,24 +200,24 @@ def _overrides(settings: dict) -> dict:
 
 def _scene_for(case: Case):
     """The scene a case starts from (tests replace this to change a constant)."""
-    from .scene import default_scene
+    from ..scene import default_scene
 
     return default_scene()
 
 
 def case_scene(case: Case):
     """The case's scene with its settings applied, and its time: ``(scene, time)``."""
-    from .pipeline import apply_overrides
+    from ..pipeline import apply_overrides
 
     return apply_overrides(_scene_for(case), **_overrides(case.settings)), float(case.time)
 
 
 def render_case(case: Case):
-    from .pipeline import render
+    from ..pipeline import render
 
     scene, t = case_scene(case)
     if case.name in PHYSICAL_CASE_NAMES:
-        from .physical import render_physical
+        from ..physical import render_physical
 
         return render_physical(scene, time=t)
     return render(scene, time=t)
@@ -288,7 +288,7 @@ class Rendered:
 
 
 def render_and_hash(case: Case, with_summaries: bool = True) -> Rendered:
-    from .image import to_unorm8
+    from ..image import to_unorm8
 
     t0 = time.perf_counter()
     frame = render_case(case)
@@ -406,7 +406,7 @@ def compare(rendered: Rendered, entry: dict) -> dict:
 
 def _report_case(rendered: Rendered, entry: dict, result: dict, golden_dir: Path, diff_dir: Path | None,
                  out) -> None:
-    from .image import stage_preview, to_unorm8, write_npy, write_png
+    from ..image import stage_preview, to_unorm8, write_npy, write_png
 
     name = rendered.case.name
     frame = rendered.frame
@@ -464,7 +464,7 @@ def _report_case(rendered: Rendered, entry: dict, result: dict, golden_dir: Path
     if diff_dir is None:
         return
     # The diff image: golden | current | 8-bit difference, then where each stage changed.
-    from .image import contact_sheet
+    from ..image import contact_sheet
 
     tiles = {}
     if golden_rgb is not None:
@@ -490,7 +490,7 @@ def _report_case(rendered: Rendered, entry: dict, result: dict, golden_dir: Path
 def check(names=(), golden_dir=DEFAULT_GOLDEN_DIR, diff_dir=DEFAULT_DIFF_DIR, out=None, cases=CASES) -> int:
     """Render the cases and compare them with the goldens: 0 if every hash matches, else 1."""
     out = sys.stdout if out is None else out
-    from .outputs import remove_debris
+    from ..outputs import remove_debris
 
     golden_dir = Path(golden_dir)
     selected = select(names, cases)
@@ -607,12 +607,12 @@ def _is_golden_folder(folder: Path) -> bool:
 
 def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES) -> int:
     """Re-render the cases and store them as the goldens (atomically); prints what changed."""
-    from . import __version__
-    from .image import png_bytes
+    from .. import __version__
+    from ..image import png_bytes
 
     import numba
 
-    from .outputs import AtomicSet, set_target
+    from ..outputs import AtomicSet, set_target
 
     out = sys.stdout if out is None else out
     shown = golden_dir

@@ -40,9 +40,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .image import atomic_write_bytes
-from .scene import default_scene
-from .scene.model import Camera
+from ..image import atomic_write_bytes
+from ..scene import default_scene
+from ..scene.model import Camera
 
 
 def _cpu_name() -> str:
@@ -77,7 +77,7 @@ class Progress:
 
 
 def _time_frames(scene, repeats: int, **overrides) -> tuple[float, object]:
-    from .pipeline import render
+    from ..pipeline import render
 
     frame = render(scene, **overrides)  # warm-up
     times = []
@@ -92,7 +92,7 @@ def _time_alternating(scene, repeats: int, *variants: dict) -> list[tuple[float,
     """``_time_frames`` of several override sets, their frames interleaved (a, b, a, b, ...):
     on a shared machine the load drifts over seconds, and timing one variant after the other
     would hand that drift to the comparison."""
-    from .pipeline import render
+    from ..pipeline import render
 
     frames = [render(scene, **v) for v in variants]  # warm-up
     times: list[list[float]] = [[] for _ in variants]
@@ -124,7 +124,7 @@ def _errors(ref: np.ndarray, img: np.ndarray) -> dict:
 
 def resampled_heights(n: int) -> np.ndarray:
     """The default terrain's height field resampled to n x n vertices (bilinear)."""
-    from .scene.terrain import TERRAIN_EXTENT, height_at, procedural_heights
+    from ..scene.terrain import TERRAIN_EXTENT, height_at, procedural_heights
 
     x0, z0, x1, z1 = TERRAIN_EXTENT
     xs = np.linspace(x0, x1, n)
@@ -215,7 +215,7 @@ def cli_times() -> dict:
 
 
 def run(quick: bool = False, repeats: int | None = None, progress: bool = True, llvmpipe: bool = True) -> dict:
-    from .pipeline import render
+    from ..pipeline import render
 
     size = 256 if quick else 512
     repeats = repeats or (3 if quick else 7)
@@ -300,7 +300,7 @@ def physics_error(size: int, default_row: dict | None = None) -> dict:
     frame (``softpond.physical``, docs/physics.md), whole and with each approximation replaced
     alone, beside the default settings' error against the high-quality reference (``default_row``),
     so a user sees which error dominates."""
-    from .physical import COMPONENTS, render_physical
+    from ..physical import COMPONENTS, render_physical
 
     scene = default_scene()
     t0 = time.perf_counter()

@@ -64,8 +64,8 @@ from pathlib import Path
 import numpy as np
 
 from .export import load_manifest
-from .stages import BY_NAME, MAP_SAMPLED, WATER_STAGES
-from .image import to_unorm8, write_png
+from ..stages import BY_NAME, MAP_SAMPLED, WATER_STAGES
+from ..image import to_unorm8, write_png
 
 
 
@@ -732,8 +732,3 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_compare)
 
-
-if __name__ == "__main__":  # pragma: no cover
-    from .cli import main
-
-    sys.exit(main(["compare", *sys.argv[1:]]))

@@ -41,7 +41,7 @@ def gl_label(renderer: str) -> str:
 
 def compare_frame(scene, size: int, repeats: int, time_s: float = 0.0) -> dict:
     from .export import write_kit
-    from .pipeline import apply_overrides, render
+    from ..pipeline import apply_overrides, render
 
     port = load_port()
     scene = apply_overrides(scene, size=(size, size))

@@ -32,9 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, linalg
-from . import stages as _stages
-from .image import atomic_write_bytes, stage_preview, write_npy, write_png
+from .. import __version__, linalg
+from ..cliargs import parse_size, parse_time, progress
+from .. import stages as _stages
+from ..image import atomic_write_bytes, stage_preview, write_npy, write_png
 
 KIT_FORMAT = "softpond-port-kit"
 KIT_VERSION = 1
@@ -144,8 +145,8 @@ def _golden_case(name: str):
 def resolve_case(case: str, time: float | None = None, size=None):
     """CASE -> (scene, time, label): a golden case name, a scene TOML path, or ``default`` (the
     embedded scene; the golden case of that name when there is one)."""
-    from .pipeline import apply_overrides
-    from .scene import default_scene, load_scene
+    from ..pipeline import apply_overrides
+    from ..scene import default_scene, load_scene
 
     found = None if case.endswith(".toml") else _golden_case(case)
     if found is not None:
@@ -173,7 +174,7 @@ def resolve_case(case: str, time: float | None = None, size=None):
 def pass_setups(scene, frame) -> list[dict]:
     """The three passes as ``pipeline.render`` drew them (``passes.plan_passes``): matrix,
     clip plane, culls, scissor, and the clip positions the kit's meshes get through them."""
-    from .passes import plan_passes
+    from ..passes import plan_passes
 
     st = frame.stats
     plans = plan_passes(scene, tuple(st["internal_size"]), tuple(st["map_size"]))
@@ -213,8 +214,8 @@ def _sampler_entry(sampler, **about) -> dict:
 
 def _sampler_table(scene) -> dict[str, dict]:
     """Every texture's sampler, from the one table the shaders sample through (scene.samplers)."""
-    from .scene import materials
-    from .scene.samplers import samplers
+    from ..scene import materials
+    from ..scene.samplers import samplers
 
     use = samplers(scene.render)
     terrain = dict(coords="terrain uv * TERRAIN_TILE", tile=_f(materials.TERRAIN_TILE))
@@ -237,7 +238,7 @@ def _sampler_table(scene) -> dict[str, dict]:
 
 def _map_samplers(scene) -> dict[str, dict]:
     """The samplers of the two maps, which the port renders itself (README: Samplers)."""
-    from .scene.samplers import samplers
+    from ..scene.samplers import samplers
 
     rs = scene.render
     use = samplers(rs)
@@ -254,7 +255,7 @@ def _map_samplers(scene) -> dict[str, dict]:
 
 
 def _texture_list(scene) -> dict:
-    from .texture import Texture
+    from ..texture import Texture
 
     out = dict(scene.textures)
     out["wave_map0"] = scene.water.wave_map0
@@ -268,8 +269,8 @@ def _texture_list(scene) -> dict:
 
 def _uniforms(scene, time: float) -> tuple[dict, dict]:
     """The water shader's uniforms at ``time`` and the material shaders' constants."""
-    from .scene import materials
-    from .water import wave_offsets
+    from ..scene import materials
+    from ..water import wave_offsets
 
     w, light, rs = scene.water, scene.light, scene.render
     off0, off1 = wave_offsets(w.wave_velocity0, w.wave_velocity1, time)
@@ -422,9 +423,9 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
     step (``outputs.AtomicSet``, docs/reproducibility.md "Outputs"): a kill at any instant leaves
     the old kit or the new one.
     """
-    from . import render
-    from .image import npy_bytes, png_bytes, to_unorm8
-    from .outputs import AtomicSet, set_target
+    from .. import render
+    from ..image import npy_bytes, png_bytes, to_unorm8
+    from ..outputs import AtomicSet, set_target
 
     say = progress or (lambda msg: None)
     shown = out_dir
@@ -454,7 +455,7 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
 
 
 def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes) -> dict:
-    from . import render
+    from .. import render
     if frame is None:
         t0 = _time.perf_counter()
         frame = render(scene, time=time)
@@ -590,30 +591,21 @@ def load_manifest(kit_dir) -> dict:
 
 
 def cmd_export(args) -> int:
-    from .cli import _progress
-
     scene, t, label = resolve_case(args.case, args.time, args.size)
-    _progress(f"softpond: exporting {label} at t={t:g} s, {scene.render.size[0]}x{scene.render.size[1]} ...", args.quiet)
-    write_kit(scene, t, args.dir, label=label, progress=lambda m: _progress(m, args.quiet))
+    progress(f"softpond: exporting {label} at t={t:g} s, {scene.render.size[0]}x{scene.render.size[1]} ...", args.quiet)
+    write_kit(scene, t, args.dir, label=label, progress=lambda m: progress(m, args.quiet))
     return 0
 
 
 def register(subparsers) -> None:
-    from .cli import _parse_size, _parse_time
-
     p = subparsers.add_parser(
         "export", help="write a port kit: meshes, textures, passes, uniforms and every stage",
         description="Write everything a GPU port needs to render the same frame, and softpond's stages, to DIR.",
     )
     p.add_argument("case", metavar="CASE", help="a golden case name, a scene .toml file, or 'default'")
     p.add_argument("dir", metavar="DIR", help="output folder (created; an existing kit is overwritten)")
-    p.add_argument("--time", type=_parse_time, default=None, help="time in seconds (default: the case's, 0 for files)")
-    p.add_argument("--size", type=_parse_size, default=None, help="output size WxH (default: the case's)")
+    p.add_argument("--time", type=parse_time, default=None, help="time in seconds (default: the case's, 0 for files)")
+    p.add_argument("--size", type=parse_size, default=None, help="output size WxH (default: the case's)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_export)
 
-
-if __name__ == "__main__":  # pragma: no cover
-    from .cli import main
-
-    sys.exit(main(["export", *sys.argv[1:]]))

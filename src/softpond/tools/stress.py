@@ -45,15 +45,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import linalg
-from .passes import camera_matrices, fragments, water_plane_world
-from .raster import rasterize
-from .raster.clip import MAX_POLY, clip_polygon, fixed_planes
-from .raster.rasterize import BARY_EPS as RASTER_BARY_EPS
-from .scene import default_scene
-from .scene.model import Camera, Light, Scene
-from .scene.terrain import height_at
-from .texture import Texture, sample
+from .. import linalg
+from ..passes import camera_matrices, fragments, water_plane_world
+from ..raster import rasterize
+from ..raster.clip import MAX_POLY, clip_polygon, fixed_planes
+from ..raster.rasterize import BARY_EPS as RASTER_BARY_EPS
+from ..scene import default_scene
+from ..scene.model import Camera, Light, Scene
+from ..scene.terrain import height_at
+from ..texture import Texture, sample
 
 # The ValueErrors a valid-looking stress input may legitimately end with, by reason.
 DOCUMENTED_ERRORS = {
@@ -689,7 +689,7 @@ def stress_soup(rng) -> tuple[np.ndarray, np.ndarray]:
 
 def check_case(case: Case, precision_study: bool = False) -> CaseResult:
     """Render ``case`` and check every invariant (module docstring); never raises."""
-    from .pipeline import render
+    from ..pipeline import render
 
     res = CaseResult(case)
     try:
@@ -920,7 +920,7 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     put("projected_uv_px", np.abs(st["projected_uv"].reshape(-1, 2)[pix] - uv_true) * np.array([w, h]))
 
     # wave normals: the float32 samples, normalized in float64; the coordinates in float64
-    from .water import wave_offsets
+    from ..water import wave_offsets
 
     tex_scale = np.float32(wp.tex_scale)
     kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=frag.dx["uv"] * tex_scale, uv_dy=frag.dy["uv"] * tex_scale)
