@@ -5,6 +5,9 @@
 exit code 2, never a traceback. Output paths are validated before any work, the PNG is written
 atomically and the stage folder is switched as a whole (``outputs``; docs/reproducibility.md,
 "Outputs"); PNGs at a fast zlib level (``image.FAST_PNG``: same pixels, a somewhat larger file).
+
+The render command imports the pipeline inside ``cmd_render``: building the parser (``softpond
+--help``, an argument error) must stay free of numba's start-up.
 """
 
 from __future__ import annotations

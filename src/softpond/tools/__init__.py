@@ -13,4 +13,10 @@ knows nothing of these; each tool is a client of the core's modules, and the com
 - ``stress``: hostile cases and the invariants every frame keeps, with the float64 oracle of the
   precision study (``scripts/stress.py``);
 - ``docpage``: generated sections of the docs pages.
+
+The tools import the core inside the functions that run it, on purpose: the command line
+builds every subcommand's parser at start (``softpond --help``, a mistyped option), and that
+must not import numba and the pipeline, which take a second; each command imports what it runs.
+Optional packages (moderngl, flip-evaluator, matplotlib) are imported where they are used, so a
+tool without them still runs what does not need them.
 """
