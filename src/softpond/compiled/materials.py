@@ -15,15 +15,17 @@ from numba import njit, prange
 
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene import materials as ref
-from .common import F32, fclip, fmax, interp, interp_d, lod, normalize, smoothstep, ss_consts, tex_args
+from .common import F32, fclip, fmax, interp, interp_d, lod, normalize, sample_px, smoothstep, ss_consts, tex_args
 from ..scene.samplers import TERRAIN_LAYERS, samplers
-from ..texture.sampler import Sampler, linear_px
+from ..texture.sampler import Sampler
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 _EPS = np.float32(1e-20)
-_WRAP = 0
+_WRAP = np.int64(0)  # address mode (sampler.ADDRESS_MODES), typed as sample_px takes it
+_MIPS = np.bool_(True)  # typed bool: sample_px's one specialization
+_NO_MIPS = np.bool_(False)
 
 
 @njit(cache=True, inline="always")
@@ -51,15 +53,26 @@ def _textured_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height
                      packed, offsets, widths, heights, nc, lmax, tile, bias, ss, tint, lit, terrain, out, bad):
     """Terrain (``terrain`` true: the stacked sand/grass/rock layers) or column (stone): one
     trilinear, wrapped lookup at ``uv * tile`` with its derivatives, then the shader.
-    ``cols``: the table columns of y, normal, uv."""
+    ``cols``: the table columns of y, normal, uv. Only the chunk loop is parallel; its body is
+    a serial function of its own, compiled once outside numba's parfor passes."""
     n = pixels.shape[0]
+    for ci in prange((n + CHUNK - 1) // CHUNK):
+        _textured_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), pixels, tri_id, bary, off, tris, table, clip, width,
+                        height, quad, cols, packed, offsets, widths, heights, nc, lmax, tile, bias, ss, tint, lit,
+                        terrain, out, bad)
+
+
+@njit(cache=True)
+def _textured_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cols,
+                    packed, offsets, widths, heights, nc, lmax, tile, bias, ss, tint, lit, terrain, out, bad):
+    """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_textured_kernel``."""
     inv_width = 1.0 / width
     wf = np.float32(widths[0])
     hf = np.float32(heights[0])
-    for ci in prange((n + CHUNK - 1) // CHUNK):
+    if True:
         tmp = np.empty((nc, CHUNK), dtype=np.float32)
-        for j in range(min(CHUNK, n - ci * CHUNK)):
-            q = pixels[ci * CHUNK + j]
+        for j in range(stop - start):
+            q = pixels[start + j]
             i0, i1, i2, b0, b1, b2 = _corner(q, tri_id, bary, off, tris)
             x, y = pixel_xy(q, width, inv_width)
             db0, db1, db2, db3 = bary_db_px(x, y, width, height, clip, i0, i1, i2, quad)
@@ -77,7 +90,7 @@ def _textured_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height
                 bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
                 continue
             lam = lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax)
-            linear_px(packed, offsets, widths, heights, nc, u, v, lam, True, _WRAP, _WRAP, tmp, j)
+            sample_px(packed, offsets, widths, heights, nc, u, v, lam, _MIPS, _WRAP, _WRAP, tmp, j)
             cn = cols[1]
             nx = interp(table, i0, i1, i2, b0, b1, b2, cn)
             ny = interp(table, i0, i1, i2, b0, b1, b2, cn + 1)
@@ -114,9 +127,18 @@ def _sky_kernel(pixels, tri_id, bary, off, tris, table, col, packed, offsets, wi
     """``materials._sky``; ``sky`` rows: horizon, zenith - horizon, cloud colour, haze."""
     n = pixels.shape[0]
     for ci in prange((n + CHUNK - 1) // CHUNK):
+        _sky_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), pixels, tri_id, bary, off, tris, table, col, packed,
+                   offsets, widths, heights, nc, ss, sky, scale, out, bad)
+
+
+@njit(cache=True)
+def _sky_chunk(start, stop, pixels, tri_id, bary, off, tris, table, col, packed, offsets, widths, heights, nc, ss,
+               sky, scale, out, bad):
+    """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_sky_kernel``."""
+    if True:
         tmp = np.empty((nc, CHUNK), dtype=np.float32)
-        for j in range(min(CHUNK, n - ci * CHUNK)):
-            q = pixels[ci * CHUNK + j]
+        for j in range(stop - start):
+            q = pixels[start + j]
             i0, i1, i2, b0, b1, b2 = _corner(q, tri_id, bary, off, tris)
             dx, up, dz = normalize(interp(table, i0, i1, i2, b0, b1, b2, col),
                                    interp(table, i0, i1, i2, b0, b1, b2, col + 1),
@@ -129,7 +151,7 @@ def _sky_kernel(pixels, tri_id, bary, off, tris, table, col, packed, offsets, wi
             if not (np.isfinite(u) and np.isfinite(v)):
                 bad[0] = 1
                 continue
-            linear_px(packed, offsets, widths, heights, nc, u, v, _F0, False, _WRAP, _WRAP, tmp, j)
+            sample_px(packed, offsets, widths, heights, nc, u, v, _F0, _NO_MIPS, _WRAP, _WRAP, tmp, j)
             cover = (smoothstep(tmp[0, j], ss[0, 0], ss[0, 1], ss[0, 2] != 0)
                      * smoothstep(up, ss[1, 0], ss[1, 1], ss[1, 2] != 0)) * np.float32(0.85)
             below = smoothstep(up, ss[2, 0], ss[2, 1], ss[2, 2] != 0)

@@ -17,8 +17,8 @@ from numba import njit, prange
 from .. import detmath, water as ref
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import samplers
-from ..texture.sampler import Sampler, linear_px
-from .common import F32, fmax, fmin, interp, interp_d, lod, normalize, tex_args
+from ..texture.sampler import Sampler
+from .common import F32, fmax, fmin, interp, interp_d, lod, normalize, sample_px, tex_args
 
 CHUNK = 256
 _F0 = np.float32(0.0)
@@ -26,8 +26,9 @@ _F1 = np.float32(1.0)
 _F2 = np.float32(2.0)
 _HALF = np.float32(0.5)
 _EPS = np.float32(1e-30)
-_WRAP = 0
-_CLAMP = 1
+_WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as sample_px takes them
+_CLAMP = np.int64(1)
+_NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
 
 
 @njit(cache=True, inline="always")
@@ -39,8 +40,22 @@ def _finite4(a, b, c, d):
 def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cu,
                   w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap,
                   k, v3, out, mask, st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec, bad):
-    """``k``: float32 scalars (see ``_constants``); ``v3``: float32 (3,) rows (same)."""
+    """``k``: float32 scalars (see ``_constants``); ``v3``: float32 (3,) rows (same).
+
+    Only the chunk loop is parallel; the chunk's body is its own (serial) function, which
+    numba compiles once, outside the parfor passes (a third of the cold compile time)."""
     n = pixels.shape[0]
+    for ci in prange((n + CHUNK - 1) // CHUNK):
+        _water_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), pixels, tri_id, bary, off, tris, table, clip,
+                     width, height, quad, cu, w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap,
+                     k, v3, out, mask, st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec, bad)
+
+
+@njit(cache=True)
+def _water_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cu,
+                 w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap,
+                 k, v3, out, mask, st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec, bad):
+    """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_water_kernel``."""
     inv_width = 1.0 / width
     p0, o0, wd0, h0, nc0, lm0 = w0
     p1, o1, wd1, h1, nc1, lm1 = w1
@@ -48,14 +63,14 @@ def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, q
     pf, of, wff, hf, ncf, lmf = m_refr
     pb, ob, wb, hb, ncb, lmb = bmap
     ts = k[0]
-    for ci in prange((n + CHUNK - 1) // CHUNK):
+    if True:
         t0 = np.empty((nc0, CHUNK), dtype=np.float32)
         t1 = np.empty((nc1, CHUNK), dtype=np.float32)
         tr = np.empty((ncr, CHUNK), dtype=np.float32)
         tf = np.empty((ncf, CHUNK), dtype=np.float32)
         tb = np.empty((ncb, CHUNK), dtype=np.float32)
-        for j in range(min(CHUNK, n - ci * CHUNK)):
-            q = pixels[ci * CHUNK + j]
+        for j in range(stop - start):
+            q = pixels[start + j]
             t = tri_id[q] - off
             b0 = bary[q, 0]
             b1 = bary[q, 1]
@@ -83,8 +98,8 @@ def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, q
             else:
                 lam0 = _F0
                 lam1 = _F0
-            linear_px(p0, o0, wd0, h0, nc0, u + k[2], v + k[3], lam0, wave_tri, _WRAP, _WRAP, t0, j)
-            linear_px(p1, o1, wd1, h1, nc1, u + k[4], v + k[5], lam1, wave_tri, _WRAP, _WRAP, t1, j)
+            sample_px(p0, o0, wd0, h0, nc0, u + k[2], v + k[3], lam0, wave_tri, _WRAP, _WRAP, t0, j)
+            sample_px(p1, o1, wd1, h1, nc1, u + k[4], v + k[5], lam1, wave_tri, _WRAP, _WRAP, t1, j)
             nx = ((t0[0, j] * _F2 - _F1) + (t1[0, j] * _F2 - _F1)) * _HALF
             ny = ((t0[1, j] * _F2 - _F1) + (t1[1, j] * _F2 - _F1)) * _HALF
             nz = ((t0[2, j] * _F2 - _F1) + (t1[2, j] * _F2 - _F1)) * _HALF
@@ -129,8 +144,8 @@ def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, q
             if not (np.isfinite(lu) and np.isfinite(lv)):
                 bad[0] = 1
                 continue
-            linear_px(pr, orr, wr, hr, ncr, lu, lv, k[9], map_tri, _CLAMP, _CLAMP, tr, j)
-            linear_px(pf, of, wff, hf, ncf, lu, lv, k[10], map_tri, _CLAMP, _CLAMP, tf, j)
+            sample_px(pr, orr, wr, hr, ncr, lu, lv, k[9], map_tri, _CLAMP, _CLAMP, tr, j)
+            sample_px(pf, of, wff, hf, ncf, lu, lv, k[10], map_tri, _CLAMP, _CLAMP, tf, j)
             fr = tf[0, j]
             fg = tf[1, j]
             fb = tf[2, j]
@@ -145,7 +160,7 @@ def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, q
                 if not (np.isfinite(ua) and np.isfinite(va)):
                     bad[0] = 1
                     continue
-                linear_px(pb, ob, wb, hb, ncb, ua, va, _F0, False, _CLAMP, _CLAMP, tb, j)
+                sample_px(pb, ob, wb, hb, ncb, ua, va, _F0, _NO_MIPS, _CLAMP, _CLAMP, tb, j)
                 bias = bias + k[13] * tb[0, j]
             c = fmax((tx * nx + ty * ny) + tz * nz, _F0)
             wt = bias + np.float32(detmath.pow_s(np.float64(c), np.float64(k[14])))
