@@ -307,6 +307,24 @@ def test_the_grazing_sliver_of_issue_12_keeps_every_invariant():
     assert res.error is None
 
 
+def test_barycentric_derivatives_stay_finite_where_a_planes_horizon_crosses_the_pixel():
+    """Seed 7204, case 416 (a 52666-scaled world seen along the water, fov 1.41): water pixels next
+    to a triangle crossing w = 0 edge-on had NaN/inf uv derivatives (the analytic derivative's S²
+    underflowed, 0 · inf), and the sampler refused them: ``ValueError: uv_dy must be finite``."""
+    res = stress.check_case(stress.random_case(7204, 416))
+    assert res.error is None, res.error
+    assert not res.failures, res.failures
+
+
+def test_bounded_derivatives_keep_finite_values_and_clamp_the_rest():
+    from softpond.raster.interpolate import DB_LIMIT, _bounded
+
+    for v in (0.0, -0.0, 1e-30, -3.5, 1e19, -DB_LIMIT):
+        assert np.float32(v).tobytes() == np.float32(_bounded(v)).tobytes()
+    assert _bounded(float("nan")) == 0.0 and _bounded(float("inf")) == np.float32(DB_LIMIT)
+    assert _bounded(-1e300) == np.float32(-DB_LIMIT)
+
+
 def test_the_bound_keeps_exact_weights_across_a_clipped_polygons_inner_edges():
     """Seed 0, case 925 (a 1e5 world seen along the water, near-clipped grazing triangles): a
     centre just across the inner edge of a fan piece has a negative weight in that piece, but it

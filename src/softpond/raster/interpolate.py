@@ -48,6 +48,27 @@ def _interp_kernel(flat, tri_id, bary, id_offset, tris, attr, out, bad):
             out[p, c] = (b0 * attr[i0, c] + b1 * attr[i1, c]) + b2 * attr[i2, c]
 
 
+# A barycentric derivative beyond this selects the coarsest mip level of any texture as surely
+# as infinity does (2^64 texels per pixel); clamping there keeps every result finite.
+DB_LIMIT = 18446744073709551616.0  # 2^64
+
+
+@njit(cache=True, inline="always")
+def _bounded(v):
+    """``v`` rounded to float32, NaN as 0 and magnitudes beyond ``DB_LIMIT`` clamped to it.
+
+    Where a triangle's plane has its horizon across the pixel, the analytic derivative's S²
+    underflows (0 · inf is NaN) or a quotient overflows; every finite value within the limit
+    keeps its bits (docs/stability.md, "Non-finite barycentric derivatives")."""
+    if v != v:
+        return np.float32(0.0)
+    if v > DB_LIMIT:
+        v = DB_LIMIT
+    elif v < -DB_LIMIT:
+        v = -DB_LIMIT
+    return np.float32(v)
+
+
 @njit(cache=True, inline="always")
 def bary_db_px(x, y, width, height, pos, i0, i1, i2, quad):
     """(d b0/dx, d b0/dy, d b1/dx, d b1/dy) as float32 at pixel (x, y) of a width x height
@@ -81,10 +102,10 @@ def bary_db_px(x, y, width, height, pos, i0, i1, i2, quad):
         if np.isfinite(Sa) and np.isfinite(Sx) and np.isfinite(Sy) and Sa * Sx > 0.0 and Sa * Sy > 0.0:
             b0a = ((A0 * xa + B0 * ya) + C0) / Sa
             b1a = ((A1 * xa + B1 * ya) + C1) / Sa
-            return (np.float32(((A0 * xb + B0 * ya) + C0) / Sx - b0a),
-                    np.float32(((A0 * xa + B0 * yb) + C0) / Sy - b0a),
-                    np.float32(((A1 * xb + B1 * ya) + C1) / Sx - b1a),
-                    np.float32(((A1 * xa + B1 * yb) + C1) / Sy - b1a))
+            return (_bounded(((A0 * xb + B0 * ya) + C0) / Sx - b0a),
+                    _bounded(((A0 * xa + B0 * yb) + C0) / Sy - b0a),
+                    _bounded(((A1 * xb + B1 * ya) + C1) / Sx - b1a),
+                    _bounded(((A1 * xa + B1 * yb) + C1) / Sy - b1a))
         # the quad straddles the triangle plane's horizon: no finite difference; analytic
     xn = (x + 0.5) * sxn - 1.0
     yn = 1.0 - (y + 0.5) * (2.0 / height)
@@ -97,10 +118,10 @@ def bary_db_px(x, y, width, height, pos, i0, i1, i2, quad):
     SA = (A0 + A1) + A2
     SB = (B0 + B1) + B2
     inv2 = 1.0 / (S * S)
-    return (np.float32((A0 * S - L0 * SA) * inv2 * sxn),
-            np.float32((B0 * S - L0 * SB) * inv2 * syn),
-            np.float32((A1 * S - L1 * SA) * inv2 * sxn),
-            np.float32((B1 * S - L1 * SB) * inv2 * syn))
+    return (_bounded((A0 * S - L0 * SA) * inv2 * sxn),
+            _bounded((B0 * S - L0 * SB) * inv2 * syn),
+            _bounded((A1 * S - L1 * SA) * inv2 * sxn),
+            _bounded((B1 * S - L1 * SB) * inv2 * syn))
 
 
 @njit(cache=True, inline="always")
