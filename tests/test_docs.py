@@ -210,3 +210,24 @@ def test_the_walkthroughs_command_gives_the_walkthroughs_pictures(tmp_path):
                 "final": "final"}
     for stage, image in shown_as.items():
         assert np.array_equal(_pixels(stages / f"{stage}.png"), _pixels(DOCS / "img" / f"{image}.png")), stage
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/walkthrough.md"])
+def test_the_python_examples_run_and_say_what_they_return(page):
+    # every ```python block of the page runs as written; a comment "(H, W, 3) float32" after an
+    # expression is checked against what the expression returns
+    import softpond  # noqa: F401  (the examples import it themselves)
+
+    text = (ROOT / page).read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert blocks, f"{page}: no python example"
+    for block in blocks:
+        names: dict = {}
+        for line in block.splitlines():
+            code, _, comment = line.partition("#")
+            if not code.strip():
+                continue
+            value = eval(code, names) if not re.match(r"\s*(import|from)\b|\w+\s*=", code) else exec(code, names)
+            shape = re.match(r"\s*\((\d+), (\d+), (\d+)\) float32", comment)
+            if shape:
+                assert value.shape == tuple(int(v) for v in shape.groups()) and value.dtype == np.float32, line
