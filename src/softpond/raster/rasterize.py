@@ -508,9 +508,23 @@ def _scan_kernel(
     pos, tris, planes, width, height, cull, depth_gl, status, vx, vy, vf, vz, viw, scissor,
     depth_func, depth_write, id_offset, n_bands, tri_id, bary, depth, scan_stats,
 ):
+    """One band of rows per parallel iteration. The band's work is a serial function of its
+    own (``_scan_band``), so numba's parfor passes see only this loop (it halves the cold
+    compile time; the arithmetic is the same)."""
+    for band in prange(n_bands):
+        _scan_band(np.int64(band), pos, tris, planes, width, height, cull, depth_gl, status, vx, vy, vf, vz, viw,
+                   scissor, depth_func, depth_write, id_offset, n_bands, tri_id, bary, depth, scan_stats)
+
+
+@njit(cache=True)
+def _scan_band(
+    band, pos, tris, planes, width, height, cull, depth_gl, status, vx, vy, vf, vz, viw, scissor,
+    depth_func, depth_write, id_offset, n_bands, tri_id, bary, depth, scan_stats,
+):
+    """The triangles of one draw, in order, over the rows of ``band`` (``_scan_kernel``)."""
     ident = np.eye(3)
     swapped = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
-    for band in prange(n_bands):
+    if True:
         poly = np.empty((MAX_POLY, 4))
         pbary = np.empty((MAX_POLY, 3))
         tmp_poly = np.empty((MAX_POLY, 4))
