@@ -520,12 +520,14 @@ def _shape_error(test_path, test, ref_path, ref) -> CompareError:
     return CompareError(f"{test_path}: shape {list(test.shape)} differs from the reference's {list(ref.shape)} ({ref_path})")
 
 
-def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_dir=None, flip=True, edge=True):
+def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_dir=None, flip=True, edge=True,
+                 arrays=None):
     """A kit against a port's output, stage by stage -> (results by stage, stages not in TEST).
 
     Every input is read and checked before anything is compared (CompareError: exit 2). A
     deciding stage missing from TEST is a failing result; a stage that only reports is listed
-    in ``missing``.
+    in ``missing``. ``arrays`` (a dict), when given, receives per stage (reference, test or
+    None, heat or None): what the HTML report shows (``report.compare_html``).
     """
     ref_dir, test_dir = Path(ref_dir), Path(test_dir)
     manifest = _kit_manifest(ref_dir)
@@ -570,6 +572,8 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
     for name in names:
         rp, ref, ref8 = refs[name]
         if name not in tests:
+            if arrays is not None:
+                arrays[name] = (ref, None, None)
             if kinds[name] in profile.gate:
                 results[name] = StageResult(name=name, kind=kinds[name], shape=list(ref.shape), passed=False,
                                             note="not in TEST (stages/<name>.npy or .png)",
@@ -579,12 +583,14 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
         res, heat = compare_arrays(name, ref, test, profile, kind=kinds[name], ref_png=ref8, test_png=test8,
                                    domain=domains.get(name), mask=masks.get(name), flip=flip)
         results[name] = res
+        if arrays is not None:
+            arrays[name] = (ref, test, heat)
         if heatmap_dir is not None and heat is not None:
             write_png(Path(heatmap_dir) / f"{name}_diff.png", heatmap_rgb(heat, max(profile.tolerance, 1)))
     return results, missing
 
 
-def compare_images(ref_path, test_path, profile: Profile, *, heatmap=None, flip=True):
+def compare_images(ref_path, test_path, profile: Profile, *, heatmap=None, flip=True, arrays=None):
     ref_path, test_path = Path(ref_path), Path(test_path)
     if _same_file(ref_path, test_path):
         raise CompareError(f"TEST: {test_path} is the REFERENCE itself: nothing would be compared")
@@ -599,14 +605,17 @@ def compare_images(ref_path, test_path, profile: Profile, *, heatmap=None, flip=
         kind = "color"
     res, heat = compare_arrays(name, ref, test, profile, kind=kind, ref_png=rpng, test_png=tpng, flip=flip)
     res.gated = True  # one image: it is the verdict
+    if arrays is not None:
+        arrays[name] = (ref, test, heat)
     if heatmap is not None and heat is not None:
         write_png(heatmap, heatmap_rgb(heat, max(profile.tolerance, 1)))
     return {name: res}, []
 
 
 def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, heatmap=None, flip=True, edge=True,
-        gate_all=False):
-    """Compare -> report dict (``passed``, ``stages``: name -> StageResult as dict, ``missing``)."""
+        gate_all=False, arrays=None):
+    """Compare -> report dict (``passed``, ``stages``: name -> StageResult as dict, ``missing``);
+    ``arrays``: a dict to receive each stage's (reference, test, heat) arrays (``compare_dirs``)."""
     if profile not in PROFILES:
         raise CompareError(f"--profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
     prof = PROFILES[profile]
@@ -640,14 +649,15 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
         if not ref.is_dir() and hm.is_dir():
             raise CompareError(f"--heatmap: {hm} is a folder; comparing two images it names the PNG to write")
     if ref.is_dir():
-        results, missing = compare_dirs(ref, tst, prof, stages=stages, heatmap_dir=heatmap, flip=flip, edge=edge)
+        results, missing = compare_dirs(ref, tst, prof, stages=stages, heatmap_dir=heatmap, flip=flip, edge=edge,
+                                        arrays=arrays)
     else:
         for p, what in ((ref, "REFERENCE"), (tst, "TEST")):
             if p.suffix not in (".png", ".npy"):
                 raise CompareError(f"{what}: {p} is not a .png or .npy image")
         if stages:
             raise CompareError("--stages: only for folders")
-        results, missing = compare_images(ref, tst, prof, heatmap=heatmap, flip=flip)
+        results, missing = compare_images(ref, tst, prof, heatmap=heatmap, flip=flip, arrays=arrays)
     return dict(
         reference=str(ref), test=str(tst), profile=asdict(prof),
         edge_mask=bool(prof.edge_mask and edge and ref.is_dir()),
@@ -706,8 +716,20 @@ def _json_safe(o):
 
 def cmd_compare(args) -> int:
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
+    html_path, arrays = None, None
+    if args.html is not None:  # checked before anything is compared
+        from . import report as html_report
+
+        try:
+            html_path, arrays = html_report.check_html_target(args.html), {}
+        except ValueError as e:
+            raise CompareError(str(e)) from None
     report = run(args.reference, args.test, args.profile, tolerance=args.tolerance, stages=stages,
-                 heatmap=args.heatmap, flip=not args.no_flip, edge=not args.no_edge_mask, gate_all=args.gate_all)
+                 heatmap=args.heatmap, flip=not args.no_flip, edge=not args.no_edge_mask, gate_all=args.gate_all,
+                 arrays=arrays)
+    if html_path is not None:
+        html_report.write_report(html_path, html_report.compare_html(
+            report, html_report.compare_images_for(report, arrays)))
     if args.json:
         print(json.dumps(_json_safe(report), indent=1, allow_nan=False))  # inf as "inf": JSON has no NaN
     else:
@@ -730,5 +752,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-flip", action="store_true", help="skip FLIP even when flip-evaluator is installed")
     p.add_argument("--gate-all", action="store_true", help="let every stage decide, not only the profile's kinds")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--html", default=None, metavar="REPORT.html",
+                   help="also write a self-contained HTML report: images side by side, a toggle, the metrics")
     p.set_defaults(func=cmd_compare)
 

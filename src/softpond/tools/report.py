@@ -1,0 +1,424 @@
+"""HTML reports (``--html REPORT.html``) for ``softpond compare``, ``golden check`` and ``bench``.
+
+docs/porting.md, "Comparing a port": people judge images by looking at them. Each report is one
+self-contained file: every image is embedded as a base64 PNG data URI (no network, it opens from
+a file), thumbnails scaled down to at most ``MAX_WIDTH`` pixels wide. Per stage it shows the
+reference, the test and a diff heat map side by side, and a toggle between reference and test
+made of radio buttons and the CSS ``:checked`` selector (it works without JavaScript); a small
+inline script adds a swipe slider and records, on ``<body>``, how many images decoded
+(``data-images-decoded``, images with ``naturalWidth > 0``, against ``data-images-total``), which
+tests/test_report.py reads back from headless Chromium (``headless``). The tables are plain
+HTML and read the same without JavaScript.
+
+Everything here is a pure function from a report dict and images to a string, except
+``write_report`` (atomic, ``image.atomic_write_bytes``) and ``headless`` (runs a browser).
+Nothing here is on a path whose bits matter.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+MAX_WIDTH = 512  # the widest embedded image, in pixels
+ROW_WIDTH = 256  # the side-by-side thumbnails
+BROWSERS = ("chromium", "chromium-browser", "google-chrome")
+
+CSS = """
+body{font:14px/1.4 system-ui,sans-serif;margin:1.2em;background:#fafafa;color:#222}
+h1{font-size:1.4em;margin:.2em 0}h2{font-size:1.1em;margin:.8em 0 .3em}
+table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}
+th{background:#eee}td.l,th.l{text-align:left}
+.pass{color:#176317}.fail{color:#b00020;font-weight:bold}.info{color:#666}
+#summary{font-size:1.2em;padding:.4em .6em;border-radius:4px;display:inline-block}
+#summary.pass{background:#dff3df}#summary.fail{background:#fde0e0}
+.row{display:flex;gap:8px;flex-wrap:wrap;align-items:flex-start}
+figure{margin:0}figcaption{font-size:12px;color:#555}
+img{image-rendering:pixelated;border:1px solid #999;background:#333}
+section.stage{border-top:1px solid #ddd;margin-top:.8em}
+.toggle{margin-top:6px}.toggle input{margin-left:.6em}.toggle .stack{position:relative;display:block;width:fit-content;margin-top:4px}
+.toggle .stack .b{display:none}
+.toggle input.tb:checked~.stack .b{display:block}.toggle input.tb:checked~.stack .a{display:none}
+.toggle .swipe{display:none;width:300px}
+.js .toggle .swipe{display:inline-block}
+.toggle .stack.swiping .a{display:block}
+.toggle .stack.swiping .b{display:block;position:absolute;left:0;top:0}
+"""
+
+# Sets data-images-decoded on <body> once the page has loaded, and wires the swipe sliders.
+SCRIPT = """
+window.addEventListener('load', function () {
+  var imgs = document.images, ok = 0;
+  for (var i = 0; i < imgs.length; i++) if (imgs[i].complete && imgs[i].naturalWidth > 0) ok++;
+  document.body.setAttribute('data-images-decoded', String(ok));
+  document.body.setAttribute('data-images-total', String(imgs.length));
+  document.body.classList.add('js');
+  document.querySelectorAll('.toggle').forEach(function (t) {
+    var r = t.querySelector('.swipe'), s = t.querySelector('.stack'), b = s.querySelector('.b');
+    if (!r || !b) return;
+    r.addEventListener('input', function () {
+      s.classList.add('swiping');
+      b.style.clipPath = 'inset(0 0 0 ' + r.value + '%)';
+    });
+  });
+});
+"""
+
+
+# --------------------------------------------------------------------------- images
+
+
+def as_rgb8(arr: np.ndarray, name: str = "") -> np.ndarray:
+    """An image to show: uint8 as it is (grey and two channels made RGB), a float stage through
+    its preview (``image.stage_preview``, the encoding of its row of ``stages.STAGES``)."""
+    from ..image import stage_preview
+
+    a = np.asarray(arr)
+    if a.dtype != np.uint8:
+        return stage_preview(name, np.nan_to_num(a.astype(np.float32), nan=0.0, posinf=1.0, neginf=0.0))
+    if a.ndim == 2:
+        a = a[..., None]
+    if a.shape[2] == 1:
+        a = np.repeat(a, 3, axis=2)
+    elif a.shape[2] == 2:
+        a = np.concatenate([a, np.zeros(a.shape[:2] + (1,), np.uint8)], axis=2)
+    return np.ascontiguousarray(a[..., :3])
+
+
+def png_data_uri(rgb8: np.ndarray, max_width: int = MAX_WIDTH) -> str:
+    """A base64 PNG data URI of an RGB uint8 image, scaled down (box filter) to at most
+    ``max_width`` pixels wide."""
+    from PIL import Image
+
+    im = Image.fromarray(np.ascontiguousarray(rgb8, dtype=np.uint8))
+    if im.width > max_width:
+        im = im.resize((max_width, max(1, round(im.height * max_width / im.width))), Image.BOX)
+    buf = io.BytesIO()
+    im.save(buf, format="PNG", optimize=False, compress_level=9)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def png_bytes_uri(data: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+
+
+def _img(uri: str, alt: str, cls: str = "", width: int | None = None) -> str:
+    w = f' width="{width}"' if width else ""
+    c = f' class="{cls}"' if cls else ""
+    return f'<img{c} alt="{html.escape(alt)}" src="{uri}"{w}>'
+
+
+def _figure(uri: str, caption: str, width: int) -> str:
+    return f"<figure>{_img(uri, caption, width=width)}<figcaption>{html.escape(caption)}</figcaption></figure>"
+
+
+def _disp_width(rgb8: np.ndarray, limit: int) -> int:
+    """Display width: small stages enlarged (pixelated) up to ``limit``."""
+    w = rgb8.shape[1]
+    return limit if w < limit else min(w, limit)
+
+
+def toggle(key: str, a_uri: str, b_uri: str, a_label: str, b_label: str, width: int) -> str:
+    """Reference/test toggle: two radio buttons and CSS ``:checked`` (no JavaScript needed); the
+    inline script adds a swipe slider on top."""
+    k = html.escape(key)
+    return (f'<div class="toggle"><b>toggle</b>'
+            f'<input type="radio" class="ta" name="t-{k}" id="t-{k}-a" checked><label for="t-{k}-a">{html.escape(a_label)}</label>'
+            f'<input type="radio" class="tb" name="t-{k}" id="t-{k}-b"><label for="t-{k}-b">{html.escape(b_label)}</label>'
+            f' <input type="range" class="swipe" min="0" max="100" value="50" title="swipe">'
+            f'<div class="stack">{_img(a_uri, a_label, "a", width)}{_img(b_uri, b_label, "b", width)}</div></div>')
+
+
+def stage_images(key: str, ref: np.ndarray, test: np.ndarray | None, diff: np.ndarray | None,
+                 labels=("reference", "test", "diff")) -> str:
+    """The side-by-side row (reference | test | diff) and the toggle of one stage (RGB uint8)."""
+    w = _disp_width(ref, ROW_WIDTH)
+    ru = png_data_uri(ref, ROW_WIDTH)
+    parts = [_figure(ru, labels[0], w)]
+    if test is not None:
+        parts.append(_figure(png_data_uri(test, ROW_WIDTH), labels[1], w))
+    if diff is not None:
+        parts.append(_figure(png_data_uri(diff, ROW_WIDTH), labels[2], w))
+    out = f'<div class="row">{"".join(parts)}</div>'
+    if test is not None:
+        big = _disp_width(ref, MAX_WIDTH)
+        out += toggle(key, png_data_uri(ref), png_data_uri(test), labels[0], labels[1], big)
+    return out
+
+
+# --------------------------------------------------------------------------- page
+
+
+def page(title: str, passed: bool | None, summary: str, body: str, attrs: dict | None = None) -> str:
+    """One HTML document: the summary paragraph ``#summary`` carries ``data-passed`` (what the
+    tests compare with the JSON), ``<body>`` the report's kind and the decoded-image count."""
+    verdict = "" if passed is None else ("pass" if passed else "fail")
+    extra = "".join(f' data-{k}="{html.escape(str(v))}"' for k, v in (attrs or {}).items())
+    passed_attr = "" if passed is None else f' data-passed="{"true" if passed else "false"}"'
+    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+            f"<style>{CSS}</style></head>\n<body{extra}>\n<h1>{html.escape(title)}</h1>\n"
+            f'<p id="summary" class="{verdict}"{passed_attr}>{html.escape(summary)}</p>\n{body}\n'
+            f"<script>{SCRIPT}</script>\n</body></html>\n")
+
+
+def _table(head: list[str], rows: list[list[str]], left: int = 1, cls: str = "") -> str:
+    """A table; cells are HTML already (escape before); the first ``left`` columns left-aligned."""
+    h = "".join(f'<th class="l">{c}</th>' if i < left else f"<th>{c}</th>" for i, c in enumerate(head))
+    body = "".join("<tr>" + "".join(f'<td class="l">{c}</td>' if i < left else f"<td>{c}</td>"
+                                    for i, c in enumerate(r)) + "</tr>" for r in rows)
+    c = f' class="{cls}"' if cls else ""
+    return f"<table{c}><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _num(x, fmt: str = ".3g") -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, str):
+        return html.escape(x)
+    if isinstance(x, float) and not math.isfinite(x):
+        return "inf" if x > 0 else ("-inf" if x < 0 else "nan")
+    return format(x, fmt)
+
+
+def write_report(path, text: str) -> None:
+    """Write the report atomically (``image.atomic_write_bytes``)."""
+    from ..image import atomic_write_bytes
+
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def check_html_target(path, option: str = "--html") -> Path:
+    """Validate an ``--html`` path before any work (a ValueError naming the option otherwise)."""
+    p = Path(path)
+    if p.suffix.lower() not in (".html", ".htm"):
+        raise ValueError(f"{option}: {path!r} must name an .html file")
+    if p.is_dir():
+        raise ValueError(f"{option}: {path} is a directory")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"{option}: {parent} does not exist (the report's folder must)")
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"{option}: {parent} is not writable")
+    return p
+
+
+# --------------------------------------------------------------------------- compare
+
+
+def compare_html(report: dict, images: dict) -> str:
+    """The report of ``softpond compare`` (``compare.run``'s dict) with per-stage images:
+    ``images[name] = (reference RGB8, test RGB8 or None, diff heat map RGB8 or None)``."""
+    p = report["profile"]
+    stages = report["stages"]
+    failed = [n for n, r in stages.items() if r["gated"] and not r["passed"]]
+    summary = (f"{'PASS' if report['passed'] else 'FAIL'}: {sum(not r['note'] for r in stages.values())} stages "
+               f"compared, {sum(r['gated'] for r in stages.values())} decide"
+               + (f"; failing: {', '.join(failed)}" if failed else ""))
+    thresholds = _table(["profile", "tolerance", "max share beyond", "FLIP mean max", "FLIP p99 max", "edge mask",
+                         "deciding kinds"],
+                        [[html.escape(p["name"]), "exact" if p["exact"] else f"{p['tolerance']}/255",
+                          f"{100 * p['max_share_beyond']:g}%", _num(p["flip_mean_max"]), _num(p["flip_p99_max"]),
+                          "on" if report["edge_mask"] else "off", html.escape(", ".join(p["gate"]))]], cls="thresholds")
+    rows = []
+    for n, r in stages.items():
+        if r["gated"]:
+            verdict = f'<span class="{"pass" if r["passed"] else "fail"}">{"pass" if r["passed"] else "FAIL"}</span>'
+        else:
+            verdict = f'<span class="info">info: {"within" if r["passed"] else "beyond"}</span>'
+        why = html.escape("; ".join(r["reasons"]) or r["note"])
+        maxd = "-" if r["note"] else (f"{r['max_abs'] * 255:.1f}/255" if r["kind"] != "data" else f"{r['max_abs']:.2e}")
+        rows.append([f'<a href="#stage-{html.escape(n)}">{html.escape(n)}</a>', html.escape(r["kind"]),
+                     "yes" if r["gated"] else "no", str(r["counted_pixels"]), str(r["masked_pixels"]), maxd,
+                     _num(r["rmse"], ".2e"), _num(r["psnr"], ".1f"), f"{100 * r['share_beyond']:.3f}%",
+                     f"{100 * r['share_within_2']:.2f}%", _num(r["flip_mean"], ".4f"), _num(r["flip_p99"], ".4f"),
+                     f'<span data-stage="{html.escape(n)}" data-result="{"pass" if r["passed"] else "fail"}">'
+                     f"{verdict}</span>", why])
+    metrics = _table(["stage", "kind", "decides", "pixels", "masked", "max |d|", "RMSE", "PSNR", "beyond k",
+                      "within 2/255", "FLIP mean", "FLIP p99", "result", "why"], rows, cls="metrics")
+    missing = (f"<p>Not in TEST (not compared): {html.escape(', '.join(report['missing']))}</p>"
+               if report["missing"] else "")
+    # what to look at first, above the tables: the failing stages, else the final frame
+    first = failed or [n for n in ("final",) if n in images]
+    order = [n for n in first if n in images] + [n for n in stages if n in images and n not in first]
+    sections = []
+    for n in order:
+        r = stages[n]
+        ref, test, diff = images[n]
+        cls = "pass" if r["passed"] else ("fail" if r["gated"] else "info")
+        sections.append(f'<section class="stage" id="stage-{html.escape(n)}"><h2>{html.escape(n)} '
+                        f'<span class="{cls}">{cls if cls != "fail" else "FAIL"}</span></h2>'
+                        f"{stage_images(n, ref, test, diff)}</section>")
+    top, rest = "".join(sections[:len(first)]), "".join(sections[len(first):])
+    legend = ("<p>Diff heat map: black identical; blue up to the tolerance; orange to red beyond it (red from "
+              "32/255); grey the edge mask; dark grey outside the stage's domain.</p>")
+    body = (f"<p>REFERENCE {html.escape(report['reference'])}<br>TEST {html.escape(report['test'])}</p>"
+            f"{legend}{top}<h2>Thresholds</h2>{thresholds}<h2>Metrics</h2>{metrics}{missing}{rest}")
+    return page("softpond compare", report["passed"], summary, body,
+                {"report": "compare", "failed-stages": ",".join(failed)})
+
+
+def compare_images_for(report: dict, arrays: dict) -> dict:
+    """Per-stage RGB8 images of ``compare.run(..., arrays=...)``'s raw arrays
+    (``arrays[name] = (reference, test or None, heat or None)``)."""
+    from .compare import heatmap_rgb
+
+    tol = max(int(report["profile"]["tolerance"]), 1)
+    out = {}
+    for name, (ref, test, heat) in arrays.items():
+        out[name] = (as_rgb8(ref, name), None if test is None else as_rgb8(test, name),
+                     None if heat is None else heatmap_rgb(heat, tol))
+    return out
+
+
+# --------------------------------------------------------------------------- golden
+
+
+def golden_html(records: list[dict], golden_dir: str) -> str:
+    """The report of ``softpond golden check``: ``records`` as ``golden.check(records=...)``
+    fills them (name, description, ok, problems, differing stages with their block maps, the
+    golden and current 8-bit images)."""
+    failed = [r["name"] for r in records if not r["ok"]]
+    summary = (f"{'PASS' if not failed else 'FAIL'}: {len(records) - len(failed)} of {len(records)} cases match"
+               + (f"; differ: {', '.join(failed)}" if failed else ""))
+    rows = []
+    for r in records:
+        st = "; ".join(html.escape(s if why is None else f"{s} ({why})") for s, why in r["stages"]) or "-"
+        rows.append([f'<a href="#case-{html.escape(r["name"])}">{html.escape(r["name"])}</a>',
+                     f'<span data-case="{html.escape(r["name"])}" data-result="{"pass" if r["ok"] else "fail"}" '
+                     f'class="{"pass" if r["ok"] else "fail"}">{"match" if r["ok"] else "DIFFER"}</span>',
+                     st, html.escape(r.get("final8", "") or "-"), html.escape("; ".join(r["problems"]) or "-"),
+                     html.escape(r["description"])])
+    table = _table(["case", "result", "stages that differ", "final image at 8 bits", "problems", "description"],
+                   rows, left=6, cls="metrics")
+    sections = []
+    for r in records:
+        cls = "pass" if r["ok"] else "fail"
+        parts = [f'<section class="stage" id="case-{html.escape(r["name"])}"><h2>{html.escape(r["name"])} '
+                 f'<span class="{cls}">{"match" if r["ok"] else "DIFFER"}</span></h2>']
+        golden, current, diff = r.get("golden"), r.get("current"), r.get("diff")
+        if current is not None:
+            ref = golden if golden is not None else current
+            parts.append(stage_images(f"{r['name']}-final", ref, current if golden is not None else None, diff,
+                                      labels=("golden", "current", "8-bit |d|")))
+        for s, (old, new, blocks) in r.get("stage_maps", {}).items():
+            parts.append(f"<h3>{html.escape(s)}: 16 x 16 block means (golden, current) and their change</h3>")
+            parts.append(stage_images(f"{r['name']}-{s}", old, new, blocks,
+                                      labels=("golden blocks", "current blocks", "block |d|")))
+        parts.append("</section>")
+        sections.append("".join(parts))
+    body = (f"<p>Golden folder {html.escape(str(golden_dir))}. A stage's golden is its float32 hash, a 16 x 16 "
+            "thumbnail of block means and the final image at 8 bits (docs/reproducibility.md).</p>"
+            f"{table}{''.join(sections)}")
+    return page("softpond golden check", not failed, summary, body,
+                {"report": "golden", "failed-cases": ",".join(failed)})
+
+
+def block_rgb(thumb: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """A 16 x 16 block-mean thumbnail as RGB8: its first three channels scaled from [lo, hi]."""
+    a = np.asarray(thumb, dtype=np.float64)
+    a = a[..., None] if a.ndim == 2 else a
+    a = (a - lo) / (hi - lo) if hi > lo else np.zeros_like(a)
+    a = np.clip(np.nan_to_num(a, nan=0.0), 0.0, 1.0)
+    if a.shape[2] == 1:
+        a = np.repeat(a, 3, axis=2)
+    elif a.shape[2] == 2:
+        a = np.concatenate([a, np.zeros(a.shape[:2] + (1,))], axis=2)
+    return (a[..., :3] * 255.0 + 0.5).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------- bench
+
+
+def bench_html(result: dict, pareto_png: bytes | None) -> str:
+    """The report of ``softpond bench``: the Pareto plot (``pareto.png``, when matplotlib made
+    it), the quality table with the Pareto front marked, skipping, scaling and llvmpipe."""
+    m = result["machine"]
+    rows = []
+    for r in sorted(result["quality"], key=lambda r: r["ms"]):
+        rows.append([f"{r['map_scale']}x", html.escape(str(r["map_filter"])), str(r["supersample"]), f"{r['terrain']}²",
+                     html.escape(str(r["precision"])), _num(r.get("lod_bias", 0.0), "g"),
+                     f"{r['ms']}" + (' <b class="pass">*</b>' if r["pareto"] else ""),
+                     _num(r["rmse"], ".4f"), _num(r["max_abs"], ".3f"), _num(r["psnr"], ".1f"),
+                     _num(r.get("flip_mean"), ".4f")])
+    n_front = sum(r["pareto"] for r in result["quality"])
+    quality = _table(["maps", "filter", "supersample", "terrain", "precision", "LOD bias", "ms", "RMSE", "max abs",
+                      "PSNR dB", "FLIP mean"], rows, left=2, cls="quality")
+    plot = (_img(png_bytes_uri(pareto_png), "Pareto plot: run time against error") if pareto_png
+            else "<p>(no Pareto plot: matplotlib is not installed, <code>pip install softpond[plot]</code>)</p>")
+    skip = _table(["view", "water share", "skip on ms", "skip off ms", "on/off"],
+                  [[html.escape(s["view"]), f"{s['water_fraction']:.1%}", str(s["ms_skip_on"]), str(s["ms_skip_off"]),
+                    f"{s['ms_skip_on'] / s['ms_skip_off']:.2f}"] for s in result["skip"]])
+    sc = result["scaling"]
+    scaling = (_table(["output", "ms"], [[f"{r['size']}²", str(r["ms"])] for r in sc["by_resolution"]])
+               + f"<p>Fitted exponent in pixels: {sc['pixels_exponent']}.</p>"
+               + _table(["terrain", "triangles", "ms"], [[f"{r['terrain']}²", str(r["triangles"]), str(r["ms"])]
+                                                       for r in sc["by_triangles"]])
+               + f"<p>Fitted exponent in terrain triangles: {sc['triangles_exponent']}.</p>")
+    llvm_parts = []
+    for llvm in result.get("llvmpipe") or []:
+        if "error" in llvm:
+            llvm_parts.append(f"<p>llvmpipe comparison at {llvm.get('size')}²: {html.escape(llvm['error'])}</p>")
+            continue
+        label = llvm.get("gl_label") or "llvmpipe"
+        gl_ms = lambda r: r.get("gl_ms", r.get("llvmpipe_ms"))  # noqa: E731 - older bench.json files
+        trs = [[html.escape(s["stage"]), str(s["softpond_ms"]), str(gl_ms(s)), str(s["ratio"])] for s in llvm["stages"]]
+        trs.append(["<b>frame</b>", str(llvm["softpond_ms"]), str(gl_ms(llvm)), str(llvm["frame_ratio"])])
+        llvm_parts.append(f"<h3>Against {html.escape(llvm['renderer'])}, {llvm['size']}²</h3>"
+                          + _table(["stage", "softpond ms", f"{html.escape(label)} ms", "ratio"], trs, cls="llvmpipe"))
+    llvm_html = "".join(llvm_parts) or "<p>llvmpipe comparison not run (--no-llvmpipe).</p>"
+    summary = (f"{len(result['quality'])} configurations at {result['size']}², {n_front} on the Pareto front; "
+               f"default frame {result['default_frame_ms']} ms")
+    body = (f"<p>Machine: {html.escape(m['cpu'])}, {m['cores']} cores (numba threads {m['numba_threads']}); "
+            f"Python {m['python']}, numpy {m['numpy']}, numba {m['numba']}. Median of {result['repeats']} frames; "
+            f"reference (maps 2x, 4x4 supersampling, float64): {result['reference']['ms']} ms.</p>"
+            f"<h2>Run time against error (* = Pareto front)</h2>{plot}{quality}"
+            f"<h2>What skipping saves</h2>{skip}<h2>Scaling</h2>{scaling}<h2>llvmpipe</h2>{llvm_html}")
+    return page("softpond bench", None, summary, body, {"report": "bench", "pareto": n_front,
+                                                         "configurations": len(result["quality"])})
+
+
+# --------------------------------------------------------------------------- browser
+
+
+def find_browser() -> str | None:
+    """A Chromium on PATH (Debian's ``chromium``), or None; nothing is ever downloaded."""
+    for name in BROWSERS:
+        p = shutil.which(name)
+        if p:
+            return p
+    return None
+
+
+def headless(report: Path, screenshot: Path | None = None, size=(1200, 900), timeout: float = 120.0,
+             browser: str | None = None) -> str:
+    """Open a report in headless Chromium: the DOM after the page's scripts ran (``--dump-dom``),
+    and a screenshot PNG when asked. RuntimeError when no browser is installed or it fails."""
+    browser = browser or find_browser()
+    if browser is None:
+        raise RuntimeError("no Chromium on PATH (Debian: apt-get install chromium)")
+    url = Path(report).resolve().as_uri()
+    base = [browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+            "--no-first-run", "--disable-extensions", "--hide-scrollbars", f"--window-size={size[0]},{size[1]}"]
+    profile = Path(report).resolve().parent / ".chromium-profile"
+    base.append(f"--user-data-dir={profile}")
+    try:
+        dom = subprocess.run(base + ["--virtual-time-budget=5000", "--dump-dom", url], capture_output=True,
+                             text=True, timeout=timeout)
+        if dom.returncode != 0 or not dom.stdout.strip():
+            raise RuntimeError(f"{browser} --dump-dom {url}: exit {dom.returncode}: {dom.stderr.strip()[-400:]}")
+        if screenshot is not None:
+            shot = subprocess.run(base + [f"--screenshot={Path(screenshot).resolve()}", url], capture_output=True,
+                                  text=True, timeout=timeout)
+            if shot.returncode != 0 or not Path(screenshot).is_file():
+                raise RuntimeError(f"{browser} --screenshot {url}: exit {shot.returncode}: {shot.stderr.strip()[-400:]}")
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+    return dom.stdout
