@@ -487,8 +487,56 @@ def _report_case(rendered: Rendered, entry: dict, result: dict, golden_dir: Path
     print(f"  diff image: {Path(diff_dir) / f'{name}.png'} (current stages as .npy in {case_dir}/)", file=out)
 
 
-def check(names=(), golden_dir=DEFAULT_GOLDEN_DIR, diff_dir=DEFAULT_DIFF_DIR, out=None, cases=CASES) -> int:
-    """Render the cases and compare them with the goldens: 0 if every hash matches, else 1."""
+def _record(rendered: Rendered, entry: dict, result: dict, ok: bool, golden_dir: Path) -> dict:
+    """What the HTML report (``report.golden_html``) shows of one checked case: the golden and
+    current 8-bit images and their difference, and per differing stage the stored 16 x 16
+    block means beside the current ones and their change."""
+    from .report import block_rgb
+
+    rec = {"name": rendered.case.name, "description": entry.get("description", rendered.case.description),
+           "ok": ok, "problems": list(result["problems"]), "stages": list(result["stages"]),
+           "current": rendered.rgb8, "golden": None, "diff": None, "final8": "", "stage_maps": {}}
+    if ok:
+        return rec
+    try:
+        golden_rgb = _read_png(golden_dir / entry.get("png", _png_name(rendered.case.name)))
+    except (OSError, ValueError):
+        golden_rgb = None
+    if golden_rgb is not None and golden_rgb.shape == rendered.rgb8.shape:
+        d8 = np.abs(golden_rgb.astype(np.int16) - rendered.rgb8.astype(np.int16)).max(axis=-1)
+        m = int(d8.max())
+        rec["golden"] = golden_rgb
+        rec["diff"] = np.repeat(np.minimum(d8 * (255 // m if m else 1), 255).astype(np.uint8)[..., None], 3, -1)
+        rec["final8"] = f"{int(np.count_nonzero(d8))} of {d8.size} pixels differ, max |d| {m}/255"
+    thumbs = _read_thumbs(golden_dir / entry.get("thumbnails", _npz_name(rendered.case.name)))
+    for stage, why in result["stages"]:
+        if why is not None or stage not in rendered.frame.stages or stage not in thumbs:
+            continue
+        new, old = thumbnail(rendered.frame.stages[stage]), thumbs[stage]
+        if new.shape != old.shape:
+            continue
+        both = np.concatenate([old.ravel(), new.ravel()])
+        both = both[np.isfinite(both)]
+        lo, hi = (float(both.min()), float(both.max())) if both.size else (0.0, 1.0)
+        d = np.abs(np.nan_to_num(new - old, nan=np.inf))
+        d = d.max(axis=tuple(range(2, d.ndim))) if d.ndim > 2 else d
+        rec["stage_maps"][stage] = (block_rgb(old, lo, hi), block_rgb(new, lo, hi),
+                                    block_rgb(d, 0.0, float(d.max()) if d.max() > 0 else 1.0))
+    return rec
+
+
+def _bar(items, quiet: bool, desc: str):
+    """A tqdm progress bar on stderr, silent when stderr is not a terminal or with -q."""
+    from tqdm import tqdm
+
+    return tqdm(items, desc=desc, unit="case", file=sys.stderr, leave=False,
+                disable=quiet or not sys.stderr.isatty())
+
+
+def check(names=(), golden_dir=DEFAULT_GOLDEN_DIR, diff_dir=DEFAULT_DIFF_DIR, out=None, cases=CASES,
+          records=None, quiet=False) -> int:
+    """Render the cases and compare them with the goldens: 0 if every hash matches, else 1.
+    ``records`` (a list), when given, receives what the HTML report shows of each case."""
     out = sys.stdout if out is None else out
     from ..outputs import remove_debris
 
@@ -498,12 +546,15 @@ def check(names=(), golden_dir=DEFAULT_GOLDEN_DIR, diff_dir=DEFAULT_DIFF_DIR, ou
     manifest = load_manifest(golden_dir)
     failed = []
     t_all = time.perf_counter()
-    for case in selected:
+    for case in _bar(selected, quiet, "golden check"):
         entry = manifest["cases"].get(case.name)
         if entry is None:
             print(f"golden: {case.name}: FAIL: no golden in {golden_dir / MANIFEST} "
                   f"(create it with `softpond golden update {case.name}`)", file=out)
             failed.append(case.name)
+            if records is not None:
+                records.append({"name": case.name, "description": case.description, "ok": False, "stages": [],
+                                "problems": [f"no golden in {golden_dir / MANIFEST}"], "current": None})
             continue
         rendered = render_and_hash(case, with_summaries=False)
         result = compare(rendered, entry)
@@ -518,6 +569,8 @@ def check(names=(), golden_dir=DEFAULT_GOLDEN_DIR, diff_dir=DEFAULT_DIFF_DIR, ou
             except (OSError, ValueError) as e:
                 result["problems"].append(f"{png_path}: cannot be read ({str(e).splitlines()[0]})")
                 ok = False
+        if records is not None:
+            records.append(_record(rendered, entry, result, ok, golden_dir))
         if ok:
             print(f"golden: {case.name}: ok ({rendered.seconds:.2f} s)", file=out)
             continue
@@ -605,7 +658,7 @@ def _is_golden_folder(folder: Path) -> bool:
     return (folder / MANIFEST).is_file()
 
 
-def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES) -> int:
+def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES, quiet=False) -> int:
     """Re-render the cases and store them as the goldens (atomically); prints what changed."""
     from .. import __version__
     from ..image import png_bytes
@@ -626,7 +679,7 @@ def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES) -> in
     keep = [] if not names else [n for n in old["cases"] if n not in {c.name for c in selected}]
     changes: list[str] = []
     renders = {}
-    for case in selected:
+    for case in _bar(selected, quiet, "golden update"):
         r = render_and_hash(case)
         renders[case.name] = r
         change = _describe_change(old["cases"].get(case.name), r.entry, golden_dir)
@@ -686,11 +739,18 @@ def list_cases(out=None, cases=CASES) -> int:
 # -- command line -------------------------------------------------------------------------------
 
 def _cmd_check(args) -> int:
-    return check(args.cases, golden_dir=args.golden_dir, diff_dir=args.diff_dir)
+    from . import report
+
+    html = report.check_html_target(args.html) if args.html else None  # before any rendering
+    records = [] if html else None
+    code = check(args.cases, golden_dir=args.golden_dir, diff_dir=args.diff_dir, records=records, quiet=args.quiet)
+    if html:
+        report.write_report(html, report.golden_html(records, args.golden_dir))
+    return code
 
 
 def _cmd_update(args) -> int:
-    return update(args.cases, golden_dir=args.golden_dir)
+    return update(args.cases, golden_dir=args.golden_dir, quiet=args.quiet)
 
 
 def _cmd_list(args) -> int:
@@ -705,10 +765,14 @@ def register(subparsers) -> None:
     c.add_argument("--golden-dir", default=DEFAULT_GOLDEN_DIR, help=f"folder of manifest.json (default: {DEFAULT_GOLDEN_DIR})")
     c.add_argument("--diff-dir", default=DEFAULT_DIFF_DIR,
                    help=f"where diff images of failing cases go (default: {DEFAULT_DIFF_DIR})")
+    c.add_argument("--html", default=None, metavar="REPORT.html",
+                   help="also write a self-contained HTML report: golden and current images, what differs")
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=_cmd_check)
     u = sub.add_parser("update", help="re-render golden cases on purpose and store them (atomically)")
     u.add_argument("cases", nargs="*", metavar="CASE", help="case names (default: all)")
     u.add_argument("--golden-dir", default=DEFAULT_GOLDEN_DIR, help=f"folder of manifest.json (default: {DEFAULT_GOLDEN_DIR})")
+    u.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     u.set_defaults(func=_cmd_update)
     ls = sub.add_parser("list", help="list the golden cases and their settings")
     ls.set_defaults(func=_cmd_list)
