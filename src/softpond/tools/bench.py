@@ -57,23 +57,21 @@ def _cpu_name() -> str:
 
 
 class Progress:
-    """A one-line progress bar on stderr (quiet when stderr is not a terminal, unless forced)."""
+    """The sweep's progress bar: tqdm on stderr, silent when stderr is not a terminal or
+    ``enabled`` is false (``--json``, ``-q``)."""
 
     def __init__(self, total: int, enabled: bool):
-        self.total, self.done, self.enabled = total, 0, enabled
-        self.t0 = time.perf_counter()
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc="bench", unit="step", file=sys.stderr, leave=False,
+                        disable=not enabled or not sys.stderr.isatty())
 
     def step(self, label: str) -> None:
-        self.done += 1
-        if self.enabled:
-            frac = self.done / self.total
-            bar = "#" * int(30 * frac)
-            print(f"\r[{bar:<30}] {self.done}/{self.total} {time.perf_counter() - self.t0:6.1f}s {label[:40]:<40}",
-                  end="", file=sys.stderr, flush=True)
+        self.bar.set_postfix_str(label[:40], refresh=False)
+        self.bar.update(1)
 
     def close(self) -> None:
-        if self.enabled:
-            print(file=sys.stderr)
+        self.bar.close()
 
 
 def _time_frames(scene, repeats: int, **overrides) -> tuple[float, object]:
@@ -405,13 +403,20 @@ def write_outputs(result: dict, out: Path) -> None:
     w.writerows(result["quality"])
     atomic_write_bytes(out / "quality.csv", buf.getvalue().encode())
     atomic_write_bytes(out / "bench.md", (markdown(result) + "\n").encode())
+    data = pareto_png(result)
+    if data is not None:
+        atomic_write_bytes(out / "pareto.png", data)
+
+
+def pareto_png(result: dict) -> bytes | None:
+    """The Pareto plot (run time against error) as PNG bytes; None without matplotlib."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        return
+        return None
     fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
     rows = result["quality"]
     ax.scatter([r["ms"] for r in rows], [r["rmse"] for r in rows], c=["C3" if r["pareto"] else "C0" for r in rows])
@@ -425,13 +430,21 @@ def write_outputs(result: dict, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(buf, format="png")
     plt.close(fig)
-    atomic_write_bytes(out / "pareto.png", buf.getvalue())
+    return buf.getvalue()
 
 
 def cmd_bench(args) -> int:
-    result = run(quick=args.quick, repeats=args.repeats, progress=not args.json, llvmpipe=not args.no_llvmpipe)
+    html = None
+    if args.html:  # checked before the sweep
+        from . import report
+
+        html = report.check_html_target(args.html)
+    result = run(quick=args.quick, repeats=args.repeats, progress=not (args.json or args.quiet),
+                 llvmpipe=not args.no_llvmpipe)
     if args.out:
         write_outputs(result, Path(args.out))
+    if html:
+        report.write_report(html, report.bench_html(result, pareto_png(result)))
     if args.write_doc:
         sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
         from .docpage import replace_section
@@ -452,4 +465,7 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--write-doc", metavar="MD", help="write the tables into this page's generated section")
     p.add_argument("--no-llvmpipe", action="store_true", help="skip the llvmpipe comparison")
+    p.add_argument("--html", default=None, metavar="REPORT.html",
+                   help="also write a self-contained HTML report: the Pareto plot and every table")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench)

@@ -375,7 +375,7 @@ def bench_html(result: dict, pareto_png: bytes | None) -> str:
                           + _table(["stage", "softpond ms", f"{html.escape(label)} ms", "ratio"], trs, cls="llvmpipe"))
     llvm_html = "".join(llvm_parts) or "<p>llvmpipe comparison not run (--no-llvmpipe).</p>"
     summary = (f"{len(result['quality'])} configurations at {result['size']}², {n_front} on the Pareto front; "
-               f"default frame {result['default_frame_ms']} ms")
+               f"default frame {result.get('default_frame_ms', '-')} ms")
     body = (f"<p>Machine: {html.escape(m['cpu'])}, {m['cores']} cores (numba threads {m['numba_threads']}); "
             f"Python {m['python']}, numpy {m['numpy']}, numba {m['numba']}. Median of {result['repeats']} frames; "
             f"reference (maps 2x, 4x4 supersampling, float64): {result['reference']['ms']} ms.</p>"
