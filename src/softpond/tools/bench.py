@@ -75,8 +75,12 @@ class Progress:
 
 
 def _time_frames(scene, repeats: int, **overrides) -> tuple[float, object]:
+    """Median ms of ``repeats`` frames after a warm-up, and the last frame. A plain render
+    (``stages=None``, what ``final`` needs) unless ``overrides`` ask for stages: the sweep
+    reads only ``final`` and the stats, and timing stage copies nobody reads would inflate it."""
     from ..pipeline import render
 
+    overrides.setdefault("stages", None)
     frame = render(scene, **overrides)  # warm-up
     times = []
     for _ in range(repeats):
@@ -92,6 +96,7 @@ def _time_alternating(scene, repeats: int, *variants: dict) -> list[tuple[float,
     would hand that drift to the comparison."""
     from ..pipeline import render
 
+    variants = tuple({"stages": None, **v} for v in variants)  # plain renders, as _time_frames
     frames = [render(scene, **v) for v in variants]  # warm-up
     times: list[list[float]] = [[] for _ in variants]
     for _ in range(repeats):
@@ -243,7 +248,8 @@ def run(quick: bool = False, repeats: int | None = None, progress: bool = True, 
         scene = dataclasses.replace(base, camera=cam, render=dataclasses.replace(base.render, size=(size, size)))
         (on, frame), (off, _) = _time_alternating(scene, repeats, {"skip": True}, {"skip": False})
         frac = frame.stats["water_pixels"] / (size * size)
-        skip.append({"view": label, "water_fraction": round(frac, 3), "ms_skip_on": round(on, 2), "ms_skip_off": round(off, 2)})
+        skip.append({"view": label, "water_fraction": round(frac, 3), "ms_skip_on": round(on, 2), "ms_skip_off": round(off, 2),
+                     "shading": scene.render.shading})
         bar.step(f"skip {label}")
 
     by_res = []
@@ -279,6 +285,7 @@ def run(quick: bool = False, repeats: int | None = None, progress: bool = True, 
         "quality": rows,
         "pareto": [r for r in rows if r["pareto"]],
         "skip": skip,
+        "skip_target": skip_target(skip),
         "scaling": {
             "by_resolution": by_res, "by_triangles": by_tris,
             "pixels_exponent": round(fit_exponent([r["pixels"] for r in by_res], [r["ms"] for r in by_res]), 3),
@@ -291,6 +298,17 @@ def run(quick: bool = False, repeats: int | None = None, progress: bool = True, 
     }
     result["physics"] = physics_error(size, full)  # issue 18: the technique's own error
     return result
+
+
+def skip_target(skip: list[dict]) -> dict | None:
+    """Issue 15's skipping target from the skip rows: the ~5 % frame (skip on) should cost at
+    most the off-screen frame plus 25 % of (the ~100 % frame - the off-screen frame), i.e. the
+    map passes' cost follows the water on screen. None when a row is missing."""
+    by = {r["view"]: r["ms_skip_on"] for r in skip}
+    if not all(k in by for k in ("off-screen", "~5%", "~100%")):
+        return None
+    bound = by["off-screen"] + 0.25 * (by["~100%"] - by["off-screen"])
+    return {"ms_5": by["~5%"], "bound_ms": round(bound, 2), "met": by["~5%"] <= bound}
 
 
 def physics_error(size: int, default_row: dict | None = None) -> dict:
@@ -367,6 +385,11 @@ def markdown(result: dict) -> str:
     for s in result["skip"]:
         lines.append(f"| {s['view']} | {s['water_fraction']:.1%} | {s['ms_skip_on']} | {s['ms_skip_off']} | "
                      f"{s['ms_skip_on'] / s['ms_skip_off']:.2f} |")
+    tgt = result.get("skip_target")
+    if tgt:
+        lines += ["", f"Issue 15's target, ~5 % frame <= off-screen + 25 % of (~100 % - off-screen), skip on, "
+                  f"{result['skip'][0].get('shading', '?')} shading: {tgt['ms_5']} ms against {tgt['bound_ms']} ms, "
+                  f"{'met' if tgt['met'] else 'not met'}."]
     sc = result["scaling"]
     lines += ["", "### Scaling", "", "| output | ms |", "| ---: | ---: |"]
     lines += [f"| {r['size']}² | {r['ms']} |" for r in sc["by_resolution"]]

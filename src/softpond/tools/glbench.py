@@ -50,13 +50,13 @@ def compare_frame(scene, size: int, repeats: int, time_s: float = 0.0) -> dict:
         write_kit(scene, time_s, Path(tmp) / "kit", label="bench")
         renderer = port.Renderer(ctx, port.Kit(Path(tmp) / "kit"))
         renderer.render(read_back=False)  # warm-up: compiles the shaders, uploads the meshes
-        render(scene, time=time_s)
+        render(scene, time=time_s, stages=None)  # a plain render: what final needs, as the GL port draws
         gl, sp = [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
             gl.append(dict(renderer.render(read_back=False), total=None))
             gl[-1]["total"] = time.perf_counter() - t0
-            frame = render(scene, time=time_s)
+            frame = render(scene, time=time_s, stages=None)
             ms = frame.stats["ms"]
             sp.append({"refraction_map": ms.get("refraction_map", 0.0) / 1e3,
                        "reflection_map": ms.get("reflection_map", 0.0) / 1e3,
