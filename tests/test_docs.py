@@ -70,7 +70,7 @@ def test_every_image_is_linked_and_every_link_has_an_image():
         for is_image, _, target in make_docs.links(md.read_text()):
             if is_image:
                 linked.add((md.parent / target).resolve())
-    files = {p.resolve() for p in (DOCS / "img").glob("*")}
+    files = {p.resolve() for p in (DOCS / "img").rglob("*") if p.is_file()}  # img/physics/ too (physics.md)
     assert not linked - files, f"images linked but missing: {sorted(map(str, linked - files))}"
     assert not files - linked, f"images nobody links: {sorted(map(str, files - linked))}"
 

@@ -1,5 +1,5 @@
 """A bounding volume hierarchy over the scene's triangles, and closest-hit ray queries
-(docs/physics.md, "The ray tracer").
+(docs/physics.md, "The physical frame").
 
 Built in NumPy (median split of the centroids along the widest axis, stable sorts, so the tree
 is a function of the input alone), traversed in numba in float64. A triangle is hit as its mesh

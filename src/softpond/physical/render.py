@@ -41,7 +41,7 @@ from .trace import trace_water
 
 F32 = np.float32
 COMPONENTS = ("reflect", "refract", "fresnel")
-# name, channels, meaning (docs/physics.md, "Stages")
+# name, channels, meaning (docs/physics.md, "The physical frame")
 STAGES = (
     ("physical_reflect", 3, "the colour the reflected ray hits (sky, terrain, columns)"),
     ("physical_refract", 3, "the colour the Snell-refracted ray hits, after the murk blend"),

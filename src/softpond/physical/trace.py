@@ -1,4 +1,4 @@
-"""The per-pixel ray kernel of the physical water (docs/physics.md, "The ray tracer").
+"""The per-pixel ray kernel of the physical water (docs/physics.md, "The physical frame").
 
 For every water pixel: the surface point and normal the technique used, the reflected ray and
 the Snell-refracted ray, the exact Fresnel reflectance, the closest hit of each ray in the BVH,
