@@ -79,9 +79,9 @@ def broken_golden(src: Path, dest: Path, case: str, stage: str = BROKEN_STAGE) -
     return dest
 
 
-def softpond(*args: str) -> subprocess.CompletedProcess:
+def softpond(*args: str, cwd=None) -> subprocess.CompletedProcess:
     """The softpond command line in a subprocess (this interpreter's softpond)."""
-    return subprocess.run([sys.executable, "-m", "softpond", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "softpond", *args], capture_output=True, text=True, cwd=cwd)
 
 
 def compare_reports(work: Path) -> dict:
@@ -92,7 +92,8 @@ def compare_reports(work: Path) -> dict:
     for label, broken in (("pass", None), ("fail", BROKEN_STAGE)):
         test = port_output(kit, work / f"port_{label}", broken)
         html = work / f"compare_{label}.html"
-        proc = softpond("compare", str(kit), str(test), "--html", str(html), "--json")
+        # run in the work folder with relative paths: the report shows "kit", not a temporary path
+        proc = softpond("compare", kit.name, test.name, "--html", html.name, "--json", cwd=work)
         out[label] = (html, json.loads(proc.stdout), proc.returncode)
     return out
 
