@@ -1,7 +1,7 @@
 """The ``softpond`` command line.
 
 ``softpond render [SCENE.toml] [--set TABLE.KEY=VALUE ...] [--time T] [--size WxH] [-o OUT.png]
-[--stages DIR] [--no-skip]`` renders a frame (the embedded default scene without a file). Bad input ends with a one-line error and
+[--stages DIR [--format npy|exr|both]] [--no-skip]`` renders a frame (the embedded default scene without a file). Bad input ends with a one-line error and
 exit code 2, never a traceback. Output paths are validated before any work, the PNG is written
 atomically and the stage folder is switched as a whole (``outputs``; docs/reproducibility.md,
 "Outputs"); PNGs at a fast zlib level (``image.FAST_PNG``: same pixels, a somewhat larger file).
@@ -20,18 +20,21 @@ from pathlib import Path
 from .cliargs import CliError, parse_size, parse_time, progress
 
 
+STAGE_FORMATS = ("npy", "exr", "both")  # --format: the float stages' files (PNG previews always)
+
+
 def _is_stage_folder(folder: Path) -> bool:
-    """A folder ``render --stages`` wrote: only ``*.png``/``*.npy`` files and the temporaries of
-    a killed write, with its ``contact_sheet.png`` (it is replaced as a whole)."""
+    """A folder ``render --stages`` wrote: only ``*.png``/``*.npy``/``*.exr`` files and the
+    temporaries of a killed write, with its ``contact_sheet.png`` (it is replaced as a whole)."""
     from .outputs import is_temporary
 
-    ok = all(e.is_file() and not e.is_symlink() and (e.suffix in (".png", ".npy") or is_temporary(e.name))
+    ok = all(e.is_file() and not e.is_symlink() and (e.suffix in (".png", ".npy", ".exr") or is_temporary(e.name))
              for e in folder.iterdir())
     return ok and (folder / "contact_sheet.png").is_file()
 
 
 def cmd_render(args) -> int:
-    from .image import FAST_PNG, contact_sheet, npy_bytes, png_bytes, stage_preview, write_png
+    from .image import FAST_PNG, contact_sheet, exr_bytes, npy_bytes, png_bytes, stage_preview, write_png
     from .outputs import AtomicSet, file_target, inside, set_target
     from .pipeline import render
     from .scene import default_scene, load_scene
@@ -41,6 +44,14 @@ def cmd_render(args) -> int:
         raise CliError(f"-o: {args.output!r} must name a .png file (softpond render writes PNG; "
                        "float stages are the .npy files of --stages)")
     output = file_target(args.output, "-o")
+    fmt = args.format or "npy"
+    if args.format is not None and args.stages is None:
+        raise CliError(f"--format {args.format}: only with --stages (it says how the float stages are written)")
+    if fmt in ("exr", "both"):
+        try:
+            import OpenEXR  # noqa: F401 - the optional extra, checked before any work
+        except ImportError:
+            raise CliError(f"--format {fmt}: needs the openexr package (pip install 'softpond[exr]')") from None
     stages = None
     if args.stages is not None:
         stages = set_target(args.stages, "--stages", recognise=_is_stage_folder, what="stage")
@@ -74,7 +85,10 @@ def cmd_render(args) -> int:
             for k, (name, arr) in enumerate(frame.stages.items(), 1):
                 previews[name] = stage_preview(name, arr)
                 out.write(f"{name}.png", png_bytes(previews[name], FAST_PNG))
-                out.write(f"{name}.npy", npy_bytes(arr))
+                if fmt in ("npy", "both"):
+                    out.write(f"{name}.npy", npy_bytes(arr))
+                if fmt in ("exr", "both"):  # the stage's channel names (image.exr_channel_names)
+                    out.write(f"{name}.exr", exr_bytes(name, arr))
                 progress(f"softpond: stage {k}/{len(frame.stages)} {name}", args.quiet)
             out.write("contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG))
         progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {args.stages}", args.quiet)
@@ -109,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ray trace the water: Snell refraction, exact Fresnel (docs/physics.md); the physical "
                         "and error stages join --stages")
     r.add_argument("--stages", help="also write every stage (PNG + float32 .npy) and a contact sheet here")
+    r.add_argument("--format", choices=STAGE_FORMATS, default=None,
+                   help="the float stages of --stages as .npy (default), OpenEXR .exr (softpond[exr]) or both")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     r.set_defaults(func=cmd_render)
     return p

@@ -1,4 +1,4 @@
-"""Images out: float -> UNORM8 as a GPU writes it, atomic PNG/NPY files, stage previews.
+"""Images out: float -> UNORM8 as a GPU writes it, atomic PNG/NPY/EXR files, stage previews.
 
 UNORM conversion (D3D11/Vulkan; docs/reference.md, "Rasterization and sampling rules"):
 clamp to [0, 1], multiply by 255, add 0.5, truncate. Colours are stored as they are computed (linear values, no sRGB encoding), as the
@@ -65,6 +65,75 @@ def npy_bytes(array: np.ndarray) -> bytes:
 
 def write_npy(path, array: np.ndarray) -> None:
     atomic_write_bytes(path, npy_bytes(array))
+
+
+# OpenEXR (optional extra ``softpond[exr]``): float stages for float image viewers (tev, Nuke,
+# OpenImageIO's iv). docs/stages.md: a stage's channels are its row of ``stages.STAGES``.
+EXR_ATTR_STAGE, EXR_ATTR_CHANNELS = "softpond_stage", "softpond_channels"
+
+
+def exr_channel_names(name: str, depth: int) -> tuple[str, ...]:
+    """The EXR channel names of a stage with ``depth`` channels: r, g, b as R, G, B (what every
+    viewer shows as colour), a single channel as Y (shown grey), other channels by the stage
+    table's names (x, y, z; u, v); a stage not in the table: R, G, B / Y / c0, c1, ..."""
+    from .stages import BY_NAME
+
+    stage = BY_NAME.get(name)
+    names = stage.channels if stage is not None and stage.depth == depth else None
+    if names is None:
+        names = ("r", "g", "b") if depth == 3 else tuple(f"c{k}" for k in range(depth)) if depth > 1 else ()
+    if not names:
+        return ("Y",)
+    return tuple(c.upper() if names == ("r", "g", "b") else c for c in names)
+
+
+def _openexr():
+    try:
+        import OpenEXR
+    except ImportError:
+        raise ImportError("OpenEXR output needs the openexr package: pip install 'softpond[exr]'") from None
+    return OpenEXR
+
+
+def exr_bytes(name: str, array: np.ndarray) -> bytes:
+    """A float32 stage as a scanline OpenEXR file (ZIP, lossless: every float32 bit kept, NaN
+    payloads included), one FLOAT channel per stage channel (``exr_channel_names``); the stage's
+    name and its channel order are header attributes."""
+    import tempfile
+    from pathlib import Path
+
+    OpenEXR = _openexr()
+    a = np.asarray(array)
+    if a.dtype != np.float32 or a.ndim not in (2, 3):
+        raise ValueError(f"{name}: EXR stages are float32 (H, W) or (H, W, C), got {a.dtype} {list(a.shape)}")
+    planes = a[..., None] if a.ndim == 2 else a
+    names = exr_channel_names(name, planes.shape[2])
+    channels = {c: np.ascontiguousarray(planes[..., k]) for k, c in enumerate(names)}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              EXR_ATTR_STAGE: name, EXR_ATTR_CHANNELS: ",".join(names)}
+    with tempfile.TemporaryDirectory() as tmp:  # the binding writes files, not buffers
+        path = Path(tmp) / "stage.exr"
+        with OpenEXR.File(header, channels) as f:
+            f.write(str(path))
+        return path.read_bytes()
+
+
+def read_exr(path) -> np.ndarray:
+    """A stage written by ``exr_bytes``: float32 (H, W) for one channel, else (H, W, C) in the
+    stage's channel order. ValueError naming the file when it is not such an EXR."""
+    OpenEXR = _openexr()
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            # copied inside: closing the file empties the binding's header and channel dicts
+            header = dict(f.header())
+            channels = {k: np.array(v.pixels, dtype=np.float32, copy=True) for k, v in f.channels().items()}
+    except Exception as e:  # noqa: BLE001 - the binding raises RuntimeError and others
+        raise ValueError(f"{path}: not a readable OpenEXR file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+    order = str(header.get(EXR_ATTR_CHANNELS, "")).split(",")
+    if set(order) != set(channels):
+        raise ValueError(f"{path}: channels {sorted(channels)} do not match its {EXR_ATTR_CHANNELS} attribute {order}")
+    planes = [channels[c] for c in order]
+    return planes[0].copy() if len(planes) == 1 else np.stack(planes, axis=-1)
 
 
 def stage_preview(name: str, arr: np.ndarray) -> np.ndarray:
