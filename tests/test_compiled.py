@@ -155,3 +155,38 @@ def test_stages_argument_is_checked_before_any_work():
     for bad, word in (("some", "stages must be"), (["final", "nope"], "unknown stage 'nope'"), (3, "stages must be")):
         with pytest.raises(ValueError, match=word):
             render(size=(8, 8), stages=bad)
+
+
+def test_scissor_rejection_keeps_the_bits_inside_and_the_clear_outside():
+    """Triangles outside the scissor are rejected in setup (raster._triangle_kernel, issue 15):
+    inside the scissor the buffers are those of the unscissored draw bit for bit, outside they
+    hold the clear values, and the rejected triangles are counted (the counts still add up)."""
+    from softpond.raster import rasterize
+
+    rng = np.random.default_rng(15)
+    w, h = 96, 80
+    n = 600
+    pos = np.empty((3 * n, 4), np.float32)
+    pos[:, 3] = rng.uniform(0.2, 3.0, 3 * n)
+    pos[:, 0:2] = rng.uniform(-1.4, 1.4, (3 * n, 2)) * pos[:, 3:4]  # some off-screen, in the guard band
+    pos[:, 2] = rng.uniform(0.0, 1.0, 3 * n) * pos[:, 3]
+    centres = np.repeat(rng.uniform(-1.2, 1.2, (n, 2)), 3, axis=0) * pos[:, 3:4]
+    pos[:, 0:2] = (centres + 0.15 * (pos[:, 0:2] - centres)).astype(np.float32)  # small triangles
+    tris = np.arange(3 * n, dtype=np.int32).reshape(n, 3)
+    plane = np.array([[0.0, 1.0, 0.0, 0.2]])  # a user plane: cut triangles take the scan's other path
+    full, s_full = rasterize(pos, tris, (w, h), clip_planes=plane)
+    assert s_full.clipped > 0 and s_full.drawn > 0
+    corners = rng.integers(0, 97, (24, 4))
+    scissors = [(min(a, c), min(b, d) * h // 96, max(a, c), max(b, d) * h // 96) for a, b, c, d in corners]
+    for sc in scissors + [(0, 60, 96, 80), (95, 79, 96, 80), (-5, -5, 200, 200), (30, 30, 30, 50)]:
+        vis, st = rasterize(pos, tris, (w, h), clip_planes=plane, scissor=sc)
+        inside = np.zeros((h, w), bool)
+        inside[max(sc[1], 0):sc[3], max(sc[0], 0):sc[2]] = True
+        assert np.array_equal(vis.tri_id[inside], full.tri_id[inside])
+        assert vis.bary[inside].tobytes() == full.bary[inside].tobytes()
+        assert vis.depth[inside].tobytes() == full.depth[inside].tobytes()
+        assert np.all(vis.tri_id[~inside] == -1) and np.all(vis.depth[~inside] == 1.0)
+        assert st.drawn + st.rejected + st.culled + st.degenerate + st.discarded_nonfinite == n
+        assert int((vis.tri_id >= 0).sum()) <= st.pixels_written <= s_full.pixels_written
+        if not inside.all():
+            assert st.rejected > s_full.rejected, sc  # the scissor rejected some in setup

@@ -56,7 +56,7 @@ CULL_MODES = {"none": 0, "cw": 1, "ccw": 2}
 DEPTH_TESTS = {"less": 0, "less-equal": 1, "always": 2}
 
 # setup status codes
-_REJECTED, _READY, _NEEDS_CLIP, _NONFINITE, _DEGENERATE, _CULLED, _USER_CUT = 0, 1, 2, 3, 4, 5, 6
+_REJECTED, _READY, _NEEDS_CLIP, _NONFINITE, _DEGENERATE, _CULLED, _USER_CUT, _SCISSORED = 0, 1, 2, 3, 4, 5, 6, 7
 _SWAP = 8  # status flag: scan with v1 and v2 swapped
 _WEIGHT_SLACK = 0.01  # screen weights below -0.01 at a covered centre: the snapped ones; and the
 # perspective weights' negative part at most 0.01 of their positive part (_scan_triangle)
@@ -113,7 +113,7 @@ class RasterStats:
     triangles: int = 0
     drawn: int = 0  # reached the scan (unclipped, or clipped to a non-empty polygon)
     clipped: int = 0  # needed clipping (of these, some may be drawn)
-    rejected: int = 0  # outside a plane (trivially, or clipped away entirely)
+    rejected: int = 0  # outside a plane (trivially, or clipped away entirely) or the scissor's pixel centres
     culled: int = 0
     degenerate: int = 0  # zero area after snapping
     discarded_nonfinite: int = 0  # NaN/Inf position or clip distance
@@ -444,12 +444,31 @@ def _vertex_kernel(pos, planes, width, height, depth_gl, outcode, vx, vy, vf, vz
             viw[i] = iw
 
 
+@njit(cache=True)
+def _outside_scissor(X0, Y0, X1, Y1, X2, Y2, scissor):
+    """Whether the snapped triangle's bounding box holds pixel centres, none of them inside
+    ``scissor`` (the viewport, or less): ``_scan_triangle``'s candidate rows and columns,
+    computed the same way, are then empty, so the scan would write nothing (user cuts and holes
+    only remove pixels). A box between pixel centres is not "outside": it is drawn, covering none."""
+    half = SUBPIXEL // 2
+    px0 = (min(X0, min(X1, X2)) - half + SUBPIXEL - 1) // SUBPIXEL
+    px1 = (max(X0, max(X1, X2)) - half) // SUBPIXEL
+    py0 = (min(Y0, min(Y1, Y2)) - half + SUBPIXEL - 1) // SUBPIXEL
+    py1 = (max(Y0, max(Y1, Y2)) - half) // SUBPIXEL
+    if px0 > px1 or py0 > py1:
+        return False
+    return max(scissor[0], px0) > min(scissor[2] - 1, px1) or max(scissor[1], py0) > min(scissor[3] - 1, py1)
+
+
 @njit(cache=True, parallel=True)
-def _triangle_kernel(tris, outcode, vx, vy, cull, status):
+def _triangle_kernel(tris, outcode, vx, vy, cull, scissor, status):
     """Per triangle: discard, reject, send to clipping, cull, or mark ready (+ orientation).
 
     status: _READY / _USER_CUT with bit 3 set when v1 and v2 must be swapped for a positive
-    area (the scan's orientation), or one of the other codes.
+    area (the scan's orientation), or one of the other codes. A triangle no fixed plane cuts
+    whose bounding box holds no pixel centre of the scissor is rejected here (``_SCISSORED``),
+    before the scan: a map pass limited to the water's scissor then costs the triangles that
+    reach it, not every band's setup of every triangle (issue 15).
     """
     for t in prange(tris.shape[0]):
         i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
@@ -466,6 +485,8 @@ def _triangle_kernel(tris, outcode, vx, vy, cull, status):
                 status[t] = _DEGENERATE
             elif (cull == 1 and area > 0) or (cull == 2 and area < 0):
                 status[t] = _CULLED
+            elif _outside_scissor(vx[i0], vy[i0], vx[i1], vy[i1], vx[i2], vy[i2], scissor):
+                status[t] = _SCISSORED
             else:
                 st = _USER_CUT if (c0 | c1 | c2) else _READY
                 status[t] = st | (_SWAP if area < 0 else 0)
@@ -731,21 +752,21 @@ def draw(
     viw = np.zeros(n, dtype=np.float64)
     _vertex_kernel(positions, planes, width, height, depth_gl, outcode, vx, vy, vf, vz, viw)
     status = np.zeros(m, dtype=np.int8)
-    _triangle_kernel(triangles, outcode, vx, vy, CULL_MODES[cull], status)
+    _triangle_kernel(triangles, outcode, vx, vy, CULL_MODES[cull], sc, status)
     n_bands = max(1, numba.get_num_threads())
     scan_stats = np.zeros((n_bands, _N_SCAN_STATS), dtype=np.int64)
     if sc[0] < sc[2] and sc[1] < sc[3]:
         _scan_kernel(positions, triangles, planes, width, height, CULL_MODES[cull], depth_gl,
                      status, vx, vy, vf, vz, viw, sc, DEPTH_TESTS[depth_test], bool(depth_write),
                      int(id_offset), n_bands, vis.tri_id, vis.bary, vis.depth, scan_stats)
-    counts = np.bincount(status & 7, minlength=7)
+    counts = np.bincount(status & 7, minlength=8)
     # every band clips every clipped triangle: band 0's clip counters are the triangle counts
     clip_row = scan_stats[0]
     return RasterStats(
         triangles=m,
         drawn=int(counts[_READY] + counts[_USER_CUT] + clip_row[_S_CLIP_DRAWN]),
         clipped=int(counts[_NEEDS_CLIP] + counts[_USER_CUT]),
-        rejected=int(counts[_REJECTED] + clip_row[_S_CLIP_GONE]),
+        rejected=int(counts[_REJECTED] + counts[_SCISSORED] + clip_row[_S_CLIP_GONE]),
         culled=int(counts[_CULLED] + clip_row[_S_CLIP_CULLED]),
         degenerate=int(counts[_DEGENERATE] + clip_row[_S_CLIP_DEGENERATE]),
         discarded_nonfinite=int(counts[_NONFINITE]),
