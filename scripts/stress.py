@@ -2,8 +2,8 @@
 
 Renders N hostile cases (``softpond.tools.stress``: cameras on and next to the water plane, extreme
 parameters, world scales 1e-3..1e5, near/far up to 1e7, degenerate geometry, odd textures) and
-checks every invariant. Stops early at ``--max-seconds``. Prints a progress line to stderr,
-each failure with the command that reproduces it, and as the last line exactly
+checks every invariant. Stops early at ``--max-seconds``. Shows a progress bar on stderr
+(tqdm; silent when stderr is not a terminal and with ``-q``), prints each failure with the command that reproduces it, and as the last line exactly
 ``stress: N cases, F failures`` (N the cases run). Exit code 1 if F > 0.
 
 Failures of a check in ``softpond.tools.stress.KNOWN_ISSUES`` (core bugs with a strict-xfail test and
@@ -35,6 +35,7 @@ def main(argv=None) -> int:
     p.add_argument("--index", type=int, help="run only case INDEX of the stream, verbosely (a reproduction)")
     p.add_argument("--precision", action="store_true", help="also run the float32 vs float64 study")
     p.add_argument("--strict", action="store_true", help="count known core issues as failures")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.add_argument("--threads", type=int, default=1,
                    help="numba threads (default 1: bits do not depend on it, and small frames run faster)")
     args = p.parse_args(argv)
@@ -53,8 +54,11 @@ def main(argv=None) -> int:
 
 def _run(args) -> int:
     indices = [args.index] if args.index is not None else range(args.cases)
+    from tqdm import tqdm
+
     t0 = time.perf_counter()
-    last_progress = t0
+    bar = tqdm(total=len(indices), desc="stress", unit="case", file=sys.stderr, leave=False,
+               disable=args.quiet or args.index is not None or not sys.stderr.isatty())
     n = failures = 0
     known = collections.Counter()
     known_where: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
@@ -76,8 +80,8 @@ def _run(args) -> int:
         if bad:
             failures += 1
             for check, msg in bad:
-                print(f"FAIL [{check}] {msg}\n  {case.describe()}\n  reproduce: python scripts/stress.py "
-                      f"--seed {args.seed} --index {i}")
+                bar.write(f"FAIL [{check}] {msg}\n  {case.describe()}\n  reproduce: python scripts/stress.py "
+                          f"--seed {args.seed} --index {i}", file=sys.stdout)  # above the bar
         if res.folded:
             folds[0] += res.folded
             folds[1] += 1
@@ -96,10 +100,9 @@ def _run(args) -> int:
             kr = (stage, math.floor(math.log10(case.far / case.near) + 1e-9))
             by_scale[ks] = max(by_scale.get(ks, 0.0), err)
             by_ratio[kr] = max(by_ratio.get(kr, 0.0), err)
-        now = time.perf_counter()
-        if now - last_progress > 10.0:
-            last_progress = now
-            print(f"stress: {n}/{len(indices)} cases, {failures} failures, {now - t0:.0f} s", file=sys.stderr, flush=True)
+        bar.set_postfix_str(f"{failures} failures", refresh=False)
+        bar.update(1)
+    bar.close()
     if args.precision and worst:
         _precision_report(worst, by_scale, by_ratio)
     for check, count in sorted(known.items()):
