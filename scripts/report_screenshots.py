@@ -7,7 +7,7 @@ render target's v axis, docs/porting.md); ``softpond compare --html`` on both (a
 subprocess, the command a user runs), each report opened in headless Chromium
 (``softpond.tools.report.headless``) and screenshotted.
 
-    python scripts/report_screenshots.py            # writes docs/img/report_pass.png, report_fail.png
+    python scripts/report_screenshots.py            # writes docs/img/reports/compare_pass.png, compare_fail.png
     python scripts/report_screenshots.py --out DIR  # elsewhere
 
 Needs Debian's ``chromium`` on PATH (nothing is downloaded).
@@ -100,7 +100,9 @@ def compare_reports(work: Path) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(ROOT / "docs" / "img"), help="folder of the screenshots (default docs/img)")
+    # a folder of its own: docs/img holds exactly what scripts/make_docs.py makes (tests/test_docs.py)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "reports"),
+                    help="folder of the screenshots (default docs/img/reports)")
     args = ap.parse_args(argv)
     from softpond.tools.report import find_browser, headless
 
@@ -116,7 +118,7 @@ def main(argv=None) -> int:
             if code != expect or rep["passed"] != (label == "pass"):
                 print(f"report_screenshots: the {label}ing port exited {code}", file=sys.stderr)
                 return 1
-            shot = out / f"report_{label}.png"
+            shot = out / f"compare_{label}.png"
             headless(html, Path(tmp) / shot.name, size=WINDOW)
             from softpond.image import atomic_write_bytes
 
