@@ -22,7 +22,7 @@ from pathlib import Path
 
 
 def load_port():
-    path = Path(os.environ.get("SOFTPOND_GL_PORT") or Path(__file__).resolve().parents[2] / "ports" / "gl" / "render.py")
+    path = Path(os.environ.get("SOFTPOND_GL_PORT") or Path(__file__).resolve().parents[3] / "ports" / "gl" / "render.py")
     if not path.is_file():
         raise ImportError(f"no GL port at {path} (set SOFTPOND_GL_PORT to ports/gl/render.py)")
     spec = importlib.util.spec_from_file_location("softpond_gl_port", path)
