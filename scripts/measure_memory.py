@@ -5,8 +5,9 @@
 
 Each measurement is its own process (``softpond render`` through ``cli.main``): it first renders
 a 32 x 32 frame with the same settings (numba's compiled code, the scene's caches and NumPy's
-import are then resident), records its peak resident set (``ru_maxrss``), renders the measured
-frame and records the peak again. The growth between two sizes, divided by the growth in
+import are then resident), resets the process's peak resident set (Linux ``/proc/self/clear_refs``;
+a compilation's peak would otherwise hide the render's), renders the measured frame and reads
+the peak (``VmHWM``). The growth between two sizes, divided by the growth in
 pixels, is the memory one more pixel costs; fixed costs cancel. Configurations:
 
 - ``plain``: ``softpond render -o OUT.png`` (maps at the output size);
@@ -29,7 +30,7 @@ import tempfile
 from pathlib import Path
 
 CHILD = r"""
-import json, resource, sys, tempfile
+import json, sys, tempfile
 from pathlib import Path
 from softpond.cli import main
 size, scene, stages = int(sys.argv[1]), sys.argv[2], sys.argv[3] == "1"
@@ -39,11 +40,18 @@ def run(n):
     if stages:
         argv += ["--stages", str(tmp / f"s{n}")]
     assert main(argv) == 0
+def peak():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) * 1024
 run(32)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+# Reset the peak resident set (Linux: write 5 to clear_refs), so that the peak measured next is
+# the render's own, not that of the warm-up's compilation (numba's LLVM can need more).
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")
+before = peak()
 run(size)
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"before": before, "after": after}))
+print(json.dumps({"before": before, "after": peak()}))
 """
 
 CONFIGS = {

@@ -24,12 +24,16 @@ def measure():
     return module
 
 
-@pytest.mark.parametrize("scene_text, supersample", [("", 1), ("[render]\nsupersample = 2\n", 2)])
-def test_the_peak_memory_of_a_render_is_within_the_budget(measure, scene_text, supersample):
+@pytest.mark.parametrize("scene_text, supersample, stages", [
+    ("", 1, False), ("[render]\nsupersample = 2\n", 2, False), ("", 1, True),
+    ("[render]\nshading = 'numpy'\n", 1, True),
+])
+def test_the_peak_memory_of_a_render_is_within_the_budget(measure, scene_text, supersample, stages):
     a, b = 256, 640
-    growth = measure.peak(b, scene_text, False) - measure.peak(a, scene_text, False)
+    growth = measure.peak(b, scene_text, stages) - measure.peak(a, scene_text, stages)
     extra_main, extra_map = (b * b - a * a) * supersample**2, 2 * (b * b - a * a)
     budget = extra_main * config.BYTES_PER_MAIN_PIXEL + extra_map * config.BYTES_PER_MAP_PIXEL
+    budget += (b * b - a * a) * config.BYTES_PER_STAGES_PIXEL if stages else 0
     assert 0 < growth <= budget, (growth, budget)
 
 

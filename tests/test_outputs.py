@@ -119,7 +119,7 @@ def test_a_fifo_a_device_and_links_to_them_are_refused_and_left_alone(tmp_path, 
     ("file", ["--stages", "{t}/f"], "--stages"),
     ("photos", ["--stages", "{t}/photos"], "not a stage folder"),
     (None, ["--stages", "{t}/missing/st"], "does not exist"),
-    (None, ["-o", "{t}/st", "--stages", "{t}/st"], "inside --stages"),
+    ("dir", ["-o", "{t}/d/o.png", "--stages", "{t}/d"], "inside --stages"),
 ])
 def test_bad_output_paths_fail_before_any_work(tmp_path, capsys, make, argv, needle):
     t = tmp_path

@@ -40,10 +40,10 @@ def cmd_render(args) -> int:
     from .scene import default_scene, load_scene
 
     # Every output path first, before any work (docs/reproducibility.md, "Outputs").
-    if not str(args.output).lower().endswith(".png"):
+    output = file_target(args.output, "-o")
+    if output.suffix.lower() != ".png":  # a name that promises another format gets none
         raise CliError(f"-o: {args.output!r} must name a .png file (softpond render writes PNG; "
                        "float stages are the .npy files of --stages)")
-    output = file_target(args.output, "-o")
     fmt = args.format or "npy"
     if args.format is not None and args.stages is None:
         raise CliError(f"--format {args.format}: only with --stages (it says how the float stages are written)")

@@ -293,7 +293,8 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     check_scene(scene)
     time = check_time(time)
     rs, sizes = scene.render, Sizes.of(scene.render)
-    check_buffer_budget(sizes.output, sizes.maps, rs.supersample)  # before allocating anything
+    # before allocating anything; kept stages cost memory of their own (docs/stability.md, "Memory")
+    check_buffer_budget(sizes.output, sizes.maps, rs.supersample, stages=wanted != ("final",))
     plans = plan_passes(scene, sizes.main, sizes.maps)
     ms: dict[str, float] = {}
 

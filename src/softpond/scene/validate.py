@@ -23,10 +23,11 @@ MAX_BUFFER_BYTES = 16 * 2**30  # the peak, within the 24 GiB of the machines thi
 # Peak memory per pixel, from ``python scripts/measure_memory.py`` (docs/stability.md, "Memory")
 # with a margin of about a quarter over the measurement: a main-pass pixel (its visibility,
 # attributes, shading temporaries and stages), a map pixel (each of the two maps), and what
-# ``--stages`` adds per output pixel (previews, the contact sheet, the encoded files).
-BYTES_PER_MAIN_PIXEL = 200  # measured 160-170
-BYTES_PER_MAP_PIXEL = 100  # measured 37-83 (the maps' peak overlaps the main pass's in part)
-BYTES_PER_STAGES_PIXEL = 32  # measured at most 1 (writing a stage needs less than shading it)
+# keeping every stage adds per output pixel (with ``--stages``: previews, the contact sheet,
+# the encoded files).
+BYTES_PER_MAIN_PIXEL = 200  # measured 160-170 on the NumPy shading path, 85 on the compiled one
+BYTES_PER_MAP_PIXEL = 100  # measured 28-83 (the maps' peak overlaps the main pass's in part)
+BYTES_PER_STAGES_PIXEL = 140  # measured 107: every stage kept, previewed and written
 
 
 # The settings sections of a Scene and their classes; every field names its check (model.setting).

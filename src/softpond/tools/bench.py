@@ -207,7 +207,7 @@ def cli_times() -> dict:
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        src = str(Path(__file__).resolve().parents[1])  # this softpond, installed or not
+        src = str(Path(__file__).resolve().parents[2])  # this softpond, installed or not
         env = dict(os.environ, NUMBA_CACHE_DIR=tmp, PYTHONPATH=os.pathsep.join(filter(None, [src, os.environ.get("PYTHONPATH")])))
         cmd = [sys.executable, "-m", "softpond.cli", "render", "-q", "-o", os.path.join(tmp, "pond.png")]
         for label in ("cold_s", "warm_s"):
@@ -469,7 +469,7 @@ def cmd_bench(args) -> int:
     if html:
         report.write_report(html, report.bench_html(result, pareto_png(result)))
     if args.write_doc:
-        sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+        sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "scripts"))
         from .docpage import replace_section
 
         replace_section(args.write_doc, "bench", markdown(result) + f"\n\nRerun: `softpond bench{' --quick' if args.quick else ''} --write-doc {args.write_doc}`.", title="Performance")

@@ -47,7 +47,7 @@ STAGE_INFO: dict[str, tuple[str, str, str]] = {st.name: (st.kind, st.source, st.
 
 # docs/spec.md, the port specification: the kit's README.md carries it (when softpond runs from
 # its source tree; an installed wheel has no docs/ and the README says where to find it).
-SPEC_PATH = Path(__file__).resolve().parents[2] / "docs" / "spec.md"
+SPEC_PATH = Path(__file__).resolve().parents[3] / "docs" / "spec.md"
 
 CONVENTIONS = {
     "arrays": "little-endian; .npy is NumPy format 1.0 (C order); float32 unless stated, indices int32",

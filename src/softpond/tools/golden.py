@@ -51,7 +51,7 @@ STAGING_PREFIX = ".golden-update-"  # staging folders of softpond before the ato
 # The repository's golden folder when softpond runs from its source tree (an editable install or
 # ``python -m softpond``), so that ``softpond golden check`` means the same from any directory;
 # "golden" under the current directory otherwise (an installed wheel has no goldens of its own).
-_TREE_GOLDEN = Path(__file__).resolve().parents[2] / "golden"
+_TREE_GOLDEN = Path(__file__).resolve().parents[3] / "golden"
 DEFAULT_GOLDEN_DIR = str(_TREE_GOLDEN) if (_TREE_GOLDEN / "manifest.json").is_file() else "golden"
 DEFAULT_DIFF_DIR = "out/golden-diff"
 HASH_DEFINITION = (
