@@ -1,6 +1,6 @@
 """HTML reports (``--html REPORT.html``) for ``softpond compare``, ``golden check`` and ``bench``.
 
-docs/porting.md, "Comparing a port": people judge images by looking at them. Each report is one
+docs/porting.md (its first section, on `softpond compare`): people judge images by looking at them. Each report is one
 self-contained file: every image is embedded as a base64 PNG data URI (no network, it opens from
 a file), thumbnails scaled down to at most ``MAX_WIDTH`` pixels wide. Per stage it shows the
 reference, the test and a diff heat map side by side, and a toggle between reference and test
