@@ -179,7 +179,9 @@ def test_python_m_softpond_runs_from_a_source_tree(tmp_path):
 
 
 def test_golden_check_does_not_depend_on_the_current_directory(tmp_path):
+    # the source tree's softpond (CI may have installed a wheel, which carries no goldens)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
     proc = subprocess.run([sys.executable, "-m", "softpond", "golden", "check", "murk", "--diff-dir", str(tmp_path / "d")],
-                          cwd=tmp_path, capture_output=True, text=True)
+                          cwd=tmp_path, capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert not (tmp_path / "golden").exists()
