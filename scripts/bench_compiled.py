@@ -5,7 +5,8 @@ For each size, in one process and alternating frame by frame (absolute times on 
 machines drift): the default frame with ``shading="numpy"``, with ``shading="compiled"``, and
 the same frame through the GL port on llvmpipe (``softpond.tools.glbench``, read-back off), median of
 ``--repeats`` after a warm-up, per stage. Then the compiled frame at 1 and 2 numba threads
-(one subprocess each, ``NUMBA_NUM_THREADS``), whose stage hashes must be equal.
+(one subprocess each, ``NUMBA_NUM_THREADS``), whose stage hashes must be equal. And the skip
+views of ``softpond bench`` with skipping on (issue 15's skipping target).
 
     python scripts/bench_compiled.py [--sizes 512 1024] [--repeats 7] [--json]
 """
@@ -63,6 +64,30 @@ def compare(size: int, repeats: int) -> dict:
     return {"size": size, "repeats": repeats, "renderer": ctx.info.get("GL_RENDERER", "?"), "ms": med}
 
 
+def skipping(size: int, repeats: int) -> dict:
+    """``softpond bench``'s skip views (water off-screen, ~5 %, ~30 %, ~100 %) on the compiled
+    path with skipping on, frames alternating view by view; and issue 15's target from them."""
+    import dataclasses
+
+    from softpond.tools.bench import SKIP_CAMERAS, skip_target
+
+    base = default_scene()
+    scenes = {k: dataclasses.replace(base, camera=c, render=dataclasses.replace(base.render, size=(size, size)))
+              for k, c in SKIP_CAMERAS.items()}
+    times: dict[str, list[float]] = {k: [] for k in scenes}
+    fracs = {}
+    for k, sc in scenes.items():  # warm-up
+        fracs[k] = render(sc, stages=None).stats["water_pixels"] / (size * size)
+    for _ in range(repeats):
+        for k, sc in scenes.items():
+            t0 = time.perf_counter()
+            render(sc, stages=None)
+            times[k].append((time.perf_counter() - t0) * 1e3)
+    rows = [{"view": k, "water_fraction": round(fracs[k], 3), "ms_skip_on": round(statistics.median(v), 2)}
+            for k, v in times.items()]
+    return {"size": size, "rows": rows, "target": skip_target(rows)}
+
+
 _CHILD = """
 import json, statistics, sys, time
 from softpond.tools import golden
@@ -95,6 +120,15 @@ def markdown(result: dict) -> str:
         for key, label in STAGES:
             n, f, g = (c["ms"][m][key] for m in ("numpy", "compiled", "llvmpipe"))
             lines.append(f"| {c['size']}² | {label} | {n:.1f} | {f:.1f} | {g:.1f} | {f / g:.2f} | {n / f:.2f} |")
+    sk = result.get("skip")
+    if sk:
+        lines += ["", f"Skipping on, compiled, {sk['size']}² (`softpond bench`'s views): "
+                  + ", ".join(f"{r['view']} ({r['water_fraction']:.1%} water) {r['ms_skip_on']:.1f} ms" for r in sk["rows"])
+                  + "."]
+        tg = sk["target"]
+        if tg:
+            lines += [f"Issue 15's target, ~5 % <= off-screen + 25 % of (~100 % - off-screen): {tg['ms_5']:.1f} ms "
+                      f"against {tg['bound_ms']:.1f} ms, {'met' if tg['met'] else 'not met'}."]
     t = result["threads"]
     lines += ["", f"Compiled frame at {t['size']}², numba threads 1 / 2: {t['ms_1']:.1f} / {t['ms_2']:.1f} ms, "
               f"speed-up {t['speedup']:.2f}x, same stage bits: {t['same_bits']}."]
@@ -108,8 +142,8 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--write-doc", metavar="MD", help="write the tables into this page's generated section")
     args = ap.parse_args()
-    result = {"compare": [compare(s, args.repeats) for s in args.sizes], "threads": threads(args.sizes[0], args.repeats),
-              "cpus": os.cpu_count()}
+    result = {"compare": [compare(s, args.repeats) for s in args.sizes], "skip": skipping(args.sizes[0], args.repeats),
+              "threads": threads(args.sizes[0], args.repeats), "cpus": os.cpu_count()}
     text = markdown(result)
     print(json.dumps(result, indent=1) if args.json else text)
     if args.write_doc:

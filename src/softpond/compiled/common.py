@@ -31,19 +31,19 @@ _F2 = np.float32(2.0)
 _F3 = np.float32(3.0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def fmax(a, b):
     """``np.maximum(a, b)`` of two float32 values."""
     return a if (a > b or a != a) else b
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def fmin(a, b):
     """``np.minimum(a, b)`` of two float32 values."""
     return a if (a < b or a != a) else b
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def fclip(x, lo, hi):
     """``np.clip(x, lo, hi)`` of a float32 value."""
     if x < lo:
@@ -53,13 +53,13 @@ def fclip(x, lo, hi):
     return x
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def interp(table, i0, i1, i2, b0, b1, b2, c):
     """Column ``c`` of ``table`` at the pixel, as ``raster.interpolate`` computes it."""
     return (b0 * table[i0, c] + b1 * table[i1, c]) + b2 * table[i2, c]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def interp_d(table, i0, i1, i2, db0, db1, db2, db3, c):
     """(d/dx, d/dy) of column ``c``, as ``raster.interpolate_derivatives`` computes them."""
     d0 = table[i0, c] - table[i2, c]
@@ -67,7 +67,7 @@ def interp_d(table, i0, i1, i2, db0, db1, db2, db3, c):
     return db0 * d0 + db2 * d1, db1 * d0 + db3 * d1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def normalize(x, y, z, eps):
     """``v / max(sqrt((x x + y y) + z z), eps)`` (the shaders' ``_normalize``)."""
     n = np.sqrt((x * x + y * y) + z * z)
@@ -75,7 +75,7 @@ def normalize(x, y, z, eps):
     return x / n, y / n, z / n
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def smoothstep(x, e0, width, step):
     """``materials._smoothstep``: ``t = clip((x - e0) / width, 0, 1)``, ``(t t) (3 - 2 t)``;
     ``step`` (edges float32 cannot tell apart): ``x >= e0`` as 0 or 1."""
@@ -94,7 +94,7 @@ def ss_consts(e0, e1) -> tuple:
     return F32(e0), width if width != 0 else F32(1.0), bool(width == 0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax):
     """The clamped LOD ``sample`` uses for a trilinear lookup with derivatives: the LOD pass
     (``_lod_kernel``: ``_lambda`` + bias, clamped), then the filter's ``_pixel_lod`` (+ 0, clamped)."""

@@ -28,7 +28,7 @@ _MIPS = np.bool_(True)  # typed bool: sample_px's one specialization
 _NO_MIPS = np.bool_(False)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _corner(q, tri_id, bary, off, tris):
     t = tri_id[q] - off
     b0 = bary[q, 0]
@@ -37,7 +37,7 @@ def _corner(q, tri_id, bary, off, tris):
     return tris[t, 0], tris[t, 1], tris[t, 2], b0, b1, b2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _lit(r, g, b, nx, ny, nz, lit, out, q):
     """``materials._lit``: ``colour * (ambient k_a + diffuse max(n . L, 0))``; ``lit`` rows:
     to_light, ambient * k_a, diffuse."""
@@ -116,7 +116,7 @@ def _textured_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, w
             _lit(r0, g0, bb0, nx, ny, nz, lit, out, q)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _lerp_c(a, b, t):
     return a + (b - a) * t
 

@@ -28,10 +28,11 @@ _HALF = np.float32(0.5)
 _EPS = np.float32(1e-30)
 _WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as sample_px takes them
 _CLAMP = np.int64(1)
+_X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, typed int64 as interp's others
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _finite4(a, b, c, d):
     return np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d)
 
@@ -105,9 +106,9 @@ def _water_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, widt
             nz = ((t0[2, j] * _F2 - _F1) + (t1[2, j] * _F2 - _F1)) * _HALF
             nx, ny, nz = normalize(nx, ny, nz, _EPS)
             # to the eye, in tangent space (x, -z, y)
-            px = interp(table, i0, i1, i2, b0, b1, b2, 0)
-            py = interp(table, i0, i1, i2, b0, b1, b2, 1)
-            pz = interp(table, i0, i1, i2, b0, b1, b2, 2)
+            px = interp(table, i0, i1, i2, b0, b1, b2, _X)
+            py = interp(table, i0, i1, i2, b0, b1, b2, _Y)
+            pz = interp(table, i0, i1, i2, b0, b1, b2, _Z)
             ex = v3[0, 0] - px
             ey = v3[0, 1] - py
             ez = v3[0, 2] - pz
@@ -124,9 +125,9 @@ def _water_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, widt
             if s <= _F0:
                 spec_t = _F0
             # 4: projective texture coordinates
-            cx = interp(clip, i0, i1, i2, b0, b1, b2, 0)
-            cy = interp(clip, i0, i1, i2, b0, b1, b2, 1)
-            cw = interp(clip, i0, i1, i2, b0, b1, b2, 3)
+            cx = interp(clip, i0, i1, i2, b0, b1, b2, _X)
+            cy = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
+            cw = interp(clip, i0, i1, i2, b0, b1, b2, _W)
             inv_w = _F1 / cw
             pu = _HALF * (cx * inv_w) + _HALF
             pv = np.float32(-0.5) * (cy * inv_w) + _HALF
