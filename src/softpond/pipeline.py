@@ -192,6 +192,12 @@ def _visible_water(main: PassResult, scene: Scene) -> list[VisibleWater]:
     return out
 
 
+# The clear colour is a unorm8 value (255/255): stored as RGBA8 it keeps its bits, so a scissored
+# map converts only its scissor (issue 15).
+_CLEAR_IS_UNORM8 = bool(np.all(np.divide(to_unorm8(np.asarray(CLEAR_COLOR, np.float32)), np.float32(255.0),
+                                         dtype=np.float32) == np.asarray(CLEAR_COLOR, np.float32)))
+
+
 def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassResult]:
     """The refraction and reflection maps (paper §2.1, §2.2), each stored as its target stores
     it (``map_format``: 8 bits per channel as a GPU's RGBA8 target, or float32)."""
@@ -204,7 +210,11 @@ def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassRe
                                 skip=scene.render.skip)
         color = shade_pass(result, plan.meshes, scene)
         if scene.render.map_format == "unorm8":
-            color = np.divide(to_unorm8(color), np.float32(255.0), dtype=np.float32)
+            if scissor is not None and _CLEAR_IS_UNORM8:  # outside the scissor: the clear colour, unchanged by it
+                x0, y0, x1, y1 = scissor
+                color[y0:y1, x0:x1] = np.divide(to_unorm8(color[y0:y1, x0:x1]), np.float32(255.0), dtype=np.float32)
+            else:
+                color = np.divide(to_unorm8(color), np.float32(255.0), dtype=np.float32)
         result.color = color
         result.ms["total"] = (_time.perf_counter() - t0) * 1e3
         maps[name] = result
