@@ -94,23 +94,29 @@ from softpond.tools import golden
 from softpond.pipeline import render
 size, repeats = int(sys.argv[1]), int(sys.argv[2])
 frame = render(size=(size, size))
-ts = []
+ts, cs = [], []
 for _ in range(repeats):
-    t0 = time.perf_counter(); render(size=(size, size), stages=None); ts.append(time.perf_counter() - t0)
-print(json.dumps({"ms": statistics.median(ts) * 1e3,
+    t0, c0 = time.perf_counter(), time.process_time()
+    render(size=(size, size), stages=None)
+    ts.append(time.perf_counter() - t0); cs.append(time.process_time() - c0)
+print(json.dumps({"ms": statistics.median(ts) * 1e3, "cpu_ms": statistics.median(cs) * 1e3,
                   "hashes": {k: golden.stage_hash(v) for k, v in frame.stages.items()}}))
 """
 
 
 def threads(size: int, repeats: int) -> dict:
+    """The compiled frame with 1 and 2 numba threads (softpond's OMP_WAIT_POLICY=PASSIVE), and
+    with 2 threads spinning at the barriers (OMP_WAIT_POLICY=ACTIVE, OpenMP's default)."""
     out = {}
-    for n in (1, 2):
-        env = {**os.environ, "NUMBA_NUM_THREADS": str(n)}
+    for key, n, wait in ((1, 1, "PASSIVE"), (2, 2, "PASSIVE"), ("2_spin", 2, "ACTIVE")):
+        env = {**os.environ, "NUMBA_NUM_THREADS": str(n), "OMP_WAIT_POLICY": wait}
         res = subprocess.run([sys.executable, "-c", _CHILD, str(size), str(repeats)], env=env, check=True,
                              capture_output=True, text=True).stdout
-        out[n] = json.loads(res.strip().splitlines()[-1])
-    return {"size": size, "ms_1": out[1]["ms"], "ms_2": out[2]["ms"], "speedup": out[1]["ms"] / out[2]["ms"],
-            "same_bits": out[1]["hashes"] == out[2]["hashes"]}
+        out[key] = json.loads(res.strip().splitlines()[-1])
+    return {"size": size, "ms_1": out[1]["ms"], "ms_2": out[2]["ms"], "ms_2_spinning": out["2_spin"]["ms"],
+            "cpu_ms_1": out[1]["cpu_ms"], "cpu_ms_2": out[2]["cpu_ms"], "cpu_ms_2_spinning": out["2_spin"]["cpu_ms"],
+            "speedup": out[1]["ms"] / out[2]["ms"],
+            "same_bits": out[1]["hashes"] == out[2]["hashes"] == out["2_spin"]["hashes"]}
 
 
 def markdown(result: dict) -> str:
@@ -130,8 +136,11 @@ def markdown(result: dict) -> str:
             lines += [f"Issue 15's target, ~5 % <= off-screen + 25 % of (~100 % - off-screen): {tg['ms_5']:.1f} ms "
                       f"against {tg['bound_ms']:.1f} ms, {'met' if tg['met'] else 'not met'}."]
     t = result["threads"]
-    lines += ["", f"Compiled frame at {t['size']}², numba threads 1 / 2: {t['ms_1']:.1f} / {t['ms_2']:.1f} ms, "
-              f"speed-up {t['speedup']:.2f}x, same stage bits: {t['same_bits']}."]
+    nan = float("nan")
+    lines += ["", f"Compiled frame at {t['size']}², numba threads 1 / 2: {t['ms_1']:.1f} / {t['ms_2']:.1f} ms "
+              f"(CPU {t.get('cpu_ms_1', nan):.0f} / {t.get('cpu_ms_2', nan):.0f} ms), speed-up {t['speedup']:.2f}x; "
+              f"2 threads spinning at the barriers (OMP_WAIT_POLICY=ACTIVE): {t.get('ms_2_spinning', nan):.1f} ms "
+              f"(CPU {t.get('cpu_ms_2_spinning', nan):.0f} ms); same stage bits: {t['same_bits']}."]
     return "\n".join(lines)
 
 
