@@ -21,10 +21,12 @@ SOURCES = sorted(
 
 
 def headings(page: Path) -> list[str]:
-    """A page's headings, and the first cells of its tables' rows (a row can be cited too)."""
+    """A page's headings, the first cells of its tables' rows and its run-in headings (a
+    paragraph that starts with ``**Threads.**``): each can be cited."""
     lines = page.read_text().splitlines()
     return ([line.lstrip("#").strip() for line in lines if line.startswith("#")]
-            + [line.split("|")[1].strip() for line in lines if line.startswith("|") and line.count("|") > 2])
+            + [line.split("|")[1].strip() for line in lines if line.startswith("|") and line.count("|") > 2]
+            + [m.group(1) for line in lines for m in [re.match(r"\*\*([^*]+?)\.?\*\*", line)] if m])
 
 
 def paper_sections() -> set[str]:
