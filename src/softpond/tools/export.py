@@ -267,6 +267,27 @@ def _texture_list(scene) -> dict:
     return out
 
 
+def _settings(obj, skip=()) -> dict:
+    """A settings dataclass's fields as plain data: numbers exact (``_f``), integers and strings
+    as they are, nested settings (the water's material) as tables."""
+    import dataclasses
+
+    out = {}
+    for f in dataclasses.fields(obj):
+        if f.name in skip:
+            continue
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            out[f.name] = _settings(v)
+        elif isinstance(v, str) or v is None:
+            out[f.name] = v
+        elif isinstance(v, tuple) and all(isinstance(x, int) for x in v):
+            out[f.name] = list(v)
+        else:
+            out[f.name] = _f(v)
+    return out
+
+
 def _uniforms(scene, time: float) -> tuple[dict, dict]:
     """The water shader's uniforms at ``time`` and the material shaders' constants."""
     from ..scene import materials
@@ -276,20 +297,19 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
     off0, off1 = wave_offsets(w.wave_velocity0, w.wave_velocity1, time)
     d = np.asarray(light.direction, dtype=np.float64)
     to_light = (-d / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])).astype(np.float32)
-    light_u = dict(direction=_f(light.direction), ambient=_f(light.ambient), diffuse=_f(light.diffuse), spec=_f(light.spec))
+    light_u = _settings(light)
     water = dict(
         time=float(time),
-        height=_f(w.height), tex_scale=_f(np.float32(w.tex_scale)),
+        # every field of the scene's Water, as the model declares them (a new option is exported
+        # by being a field); the textures are in ``textures`` and named here
+        **_settings(w, skip=("wave_map0", "wave_map1", "bias_map")),
+    )
+    water.update(
+        tex_scale=_f(np.float32(w.tex_scale)),  # the shader's float32 value
         wave_offset0=_f(off0), wave_offset1=_f(off1),
         wave_offsets_rule="frac(velocity * time) per axis, in float64, then rounded to float32",
-        wave_velocity0=_f(w.wave_velocity0), wave_velocity1=_f(w.wave_velocity1),
-        refract_bias=_f(w.refract_bias), refract_power=_f(w.refract_power), ripple_scale=_f(w.ripple_scale),
-        material=dict(ambient=_f(w.material.ambient), diffuse=_f(w.material.diffuse), spec=_f(w.material.spec),
-                      spec_power=_f(w.material.spec_power)),
-        light=light_u, eye=_f(scene.camera.eye), profile=w.profile,
-        murk=_f(w.murk), impurity_color=_f(w.impurity_color),
-        bias_map="bias_map" if w.bias_map is not None else None, bias_map_scale=_f(w.bias_map_scale),
-        depth_falloff=_f(w.depth_falloff), distance_falloff=_f(w.distance_falloff),
+        light=light_u, eye=_f(scene.camera.eye),
+        bias_map="bias_map" if w.bias_map is not None else None,
         terrain_extent=_f(scene.terrain_extent),
         map_filter=rs.map_filter, wave_filter=rs.wave_filter,
         map_lod_derivatives=(
