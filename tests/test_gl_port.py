@@ -42,27 +42,15 @@ def _gl_unavailable() -> str | None:
 
 
 REASON = _gl_unavailable()
-pytestmark = pytest.mark.skipif(REASON is not None, reason=f"GL port not runnable: {REASON}")
+# Outside CI a machine without GL skips these tests; in CI (CI=true, which .ci/run sets) they
+# run, so a missing GL driver fails them instead of passing CI with nothing checked.
+pytestmark = pytest.mark.skipif(REASON is not None and os.environ.get("CI", "").lower() != "true",
+                                reason=f"GL port not runnable: {REASON}")
 
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
     return tmp_path_factory.mktemp("gl_port")
-
-
-@pytest.fixture(scope="module")
-def kits(work):
-    """case -> exported kit folder (each case exported once per module)."""
-    made = {}
-
-    def get(case):
-        if case not in made:
-            scene, t, label = export.resolve_case(case)
-            export.write_kit(scene, t, work / case / "kit", label=label)
-            made[case] = work / case / "kit"
-        return made[case]
-
-    return get
 
 
 def run_port(kit, out, *args, check=True):

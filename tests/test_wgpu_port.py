@@ -63,21 +63,6 @@ def work(tmp_path_factory):
     return tmp_path_factory.mktemp("wgpu_port")
 
 
-@pytest.fixture(scope="module")
-def kits(work):
-    """case -> exported kit folder (each case exported once per module)."""
-    made = {}
-
-    def get(case):
-        if case not in made:
-            scene, t, label = export.resolve_case(case)
-            export.write_kit(scene, t, work / case / "kit", label=label)
-            made[case] = work / case / "kit"
-        return made[case]
-
-    return get
-
-
 def run_port(kit, out, *args, check=True):
     proc = subprocess.run([sys.executable, str(PORT), str(kit), str(out), *args], capture_output=True, text=True)
     if check:
