@@ -485,3 +485,18 @@ def test_a_scene_built_in_python_is_held_to_the_same_checks():
     scene = dataclasses.replace(scene, water=dataclasses.replace(scene.water, wave_map0="waves.png"))
     with pytest.raises(TypeError, match="scene.water.wave_map0"):
         softpond.render(scene)
+
+
+def test_a_path_given_by_set_is_relative_to_the_current_folder(tmp_path, capsys, monkeypatch):
+    # with a scene file elsewhere, a --set path must not be looked up beside the scene file
+    (tmp_path / "scenes").mkdir()
+    scene = tmp_path / "scenes" / "s.toml"
+    scene.write_text("[render]\nsize = [16, 16]\n")
+    Image.fromarray(np.full((8, 8, 3), 200, np.uint8)).save(tmp_path / "sand.png")
+    monkeypatch.chdir(tmp_path)
+    code, err = run(["render", str(scene), "-q", "-o", str(tmp_path / "o.png"), "--set", "terrain.textures.sand=sand.png"],
+                    capsys)
+    assert code == 0, err
+    code, err = run(["render", str(scene), "-q", "-o", str(tmp_path / "o.png"), "--set", "terrain.textures.sand=nope.png"],
+                    capsys)
+    assert_one_line_error(code, err, str(tmp_path / "nope.png"), "not found")

@@ -158,6 +158,19 @@ def parse_set(text: str) -> dict:
     return doc
 
 
+def _paths_from_cwd(doc: dict, schema=None) -> dict:
+    """A ``--set`` document with its file paths made absolute: a path typed on the command line
+    is relative to the current folder, not to the scene file's."""
+    schema = SCHEMA if schema is None else schema
+    for key, value in doc.items():
+        check = schema.get(key) if isinstance(schema, dict) else None
+        if isinstance(value, dict) and isinstance(check, dict):
+            _paths_from_cwd(value, check)
+        elif check is checks.path and isinstance(value, str) and value:
+            doc[key] = str(Path(value).expanduser().absolute())
+    return doc
+
+
 def _merge(into: dict, doc: dict) -> dict:
     for k, v in doc.items():
         if isinstance(v, dict) and isinstance(into.get(k), dict):
@@ -171,7 +184,7 @@ def load_scene(path=None, sets=()) -> Scene:
     """The default scene with the overrides of the TOML file at ``path`` (module docstring),
     then those of ``sets`` (``--set`` texts, ``parse_set``), each checked on its own first so
     that an error names ``--set`` rather than the file."""
-    sets = [parse_set(t) for t in sets]
+    sets = [_paths_from_cwd(parse_set(t)) for t in sets]
     for one in sets:
         _check_doc("--set", one)
     if path is None:
