@@ -105,18 +105,19 @@ print(json.dumps({"ms": statistics.median(ts) * 1e3, "cpu_ms": statistics.median
 
 
 def threads(size: int, repeats: int) -> dict:
-    """The compiled frame with 1 and 2 numba threads (softpond's OMP_WAIT_POLICY=PASSIVE), and
-    with 2 threads spinning at the barriers (OMP_WAIT_POLICY=ACTIVE, OpenMP's default)."""
+    """The compiled frame with 1 and 2 numba threads (OpenMP's default wait policy, threads
+    spinning at the barriers), and with 2 threads sleeping there (OMP_WAIT_POLICY=PASSIVE,
+    which helps where the cores are shared; docs/performance.md, "Threads")."""
     out = {}
-    for key, n, wait in ((1, 1, "PASSIVE"), (2, 2, "PASSIVE"), ("2_spin", 2, "ACTIVE")):
+    for key, n, wait in ((1, 1, "ACTIVE"), (2, 2, "ACTIVE"), ("2_passive", 2, "PASSIVE")):
         env = {**os.environ, "NUMBA_NUM_THREADS": str(n), "OMP_WAIT_POLICY": wait}
         res = subprocess.run([sys.executable, "-c", _CHILD, str(size), str(repeats)], env=env, check=True,
                              capture_output=True, text=True).stdout
         out[key] = json.loads(res.strip().splitlines()[-1])
-    return {"size": size, "ms_1": out[1]["ms"], "ms_2": out[2]["ms"], "ms_2_spinning": out["2_spin"]["ms"],
-            "cpu_ms_1": out[1]["cpu_ms"], "cpu_ms_2": out[2]["cpu_ms"], "cpu_ms_2_spinning": out["2_spin"]["cpu_ms"],
+    return {"size": size, "ms_1": out[1]["ms"], "ms_2": out[2]["ms"], "ms_2_passive": out["2_passive"]["ms"],
+            "cpu_ms_1": out[1]["cpu_ms"], "cpu_ms_2": out[2]["cpu_ms"], "cpu_ms_2_passive": out["2_passive"]["cpu_ms"],
             "speedup": out[1]["ms"] / out[2]["ms"],
-            "same_bits": out[1]["hashes"] == out[2]["hashes"] == out["2_spin"]["hashes"]}
+            "same_bits": out[1]["hashes"] == out[2]["hashes"] == out["2_passive"]["hashes"]}
 
 
 def markdown(result: dict) -> str:
@@ -139,8 +140,8 @@ def markdown(result: dict) -> str:
     nan = float("nan")
     lines += ["", f"Compiled frame at {t['size']}², numba threads 1 / 2: {t['ms_1']:.1f} / {t['ms_2']:.1f} ms "
               f"(CPU {t.get('cpu_ms_1', nan):.0f} / {t.get('cpu_ms_2', nan):.0f} ms), speed-up {t['speedup']:.2f}x; "
-              f"2 threads spinning at the barriers (OMP_WAIT_POLICY=ACTIVE): {t.get('ms_2_spinning', nan):.1f} ms "
-              f"(CPU {t.get('cpu_ms_2_spinning', nan):.0f} ms); same stage bits: {t['same_bits']}."]
+              f"2 threads sleeping at the barriers (OMP_WAIT_POLICY=PASSIVE): {t.get('ms_2_passive', nan):.1f} ms "
+              f"(CPU {t.get('cpu_ms_2_passive', nan):.0f} ms); same stage bits: {t['same_bits']}."]
     return "\n".join(lines)
 
 

@@ -8,15 +8,6 @@ clip -> rasterize -> interpolate -> sample -> shade) -> ``water`` (the water sha
 
 __version__ = "0.1.0"
 
-import os as _os
-
-# numba's OpenMP thread pool spins at the end of each parallel kernel by default; a frame runs
-# dozens of short kernels, and on a machine whose cores are shared the spinning threads take
-# the cores from the ones still working: 2 threads ran the main pass's rasterization 5x slower
-# than 1 (docs/performance.md, "Threads"). Sleeping at the barrier instead changes no bit (no
-# kernel's result depends on the thread count). Set before numba loads OpenMP; a user's value wins.
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-from .pipeline import Frame, render  # noqa: E402
+from .pipeline import Frame, render
 
 __all__ = ["Frame", "render", "__version__"]
