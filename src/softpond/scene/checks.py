@@ -53,7 +53,7 @@ def show_value(value, limit: int = 60) -> str:
     return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
-def _described(desc: str):
+def described(desc: str):
     def attach(check):
         check.desc = desc
         return check
@@ -79,7 +79,7 @@ def number(lo=None, hi=None, lo_open=False, hi_open=False):
     else:
         desc = "a finite number"
 
-    @_described(desc)
+    @described(desc)
     def check(v):
         if not is_number(v):
             raise Bad(desc)
@@ -105,7 +105,7 @@ def vector(n: int, elem=None, nonzero=False):
     desc = f"a list of {n} numbers" + ("" if elem.desc == "a finite number" else f", each {elem.desc}")
     desc += ", not all zero" if nonzero else ""
 
-    @_described(desc)
+    @described(desc)
     def check(v):
         if not isinstance(v, (list, tuple)) or len(v) != n:
             raise Bad(desc)
@@ -124,7 +124,7 @@ def vector(n: int, elem=None, nonzero=False):
     return check
 
 
-@_described("a number >= 0 or a list of 3 numbers >= 0 (a number: grey)")
+@described("a number >= 0 or a list of 3 numbers >= 0 (a number: grey)")
 def color(v):
     elem = number(0.0)
     try:
@@ -136,7 +136,7 @@ def color(v):
 def int_pair(lo: int, hi: int):
     desc = f"a list of 2 integers in {lo}..{hi}"
 
-    @_described(desc)
+    @described(desc)
     def check(v):
         if not isinstance(v, (list, tuple)) or len(v) != 2 or not all(is_integer(x) and lo <= x <= hi for x in v):
             raise Bad(desc)
@@ -148,7 +148,7 @@ def int_pair(lo: int, hi: int):
 def choice(*options):
     desc = "one of " + ", ".join(repr(o) for o in options)
 
-    @_described(desc)
+    @described(desc)
     def check(v):
         if isinstance(v, np.generic) and not isinstance(v, np.bool_):
             v = v.item()  # np.int64(2) is the integer 2
@@ -160,14 +160,14 @@ def choice(*options):
     return check
 
 
-@_described("true or false")
+@described("true or false")
 def boolean(v):
     if not isinstance(v, bool):
         raise Bad(boolean.desc)
     return v
 
 
-@_described("a file path (a non-empty string)")
+@described("a file path (a non-empty string)")
 def path(v):
     if not isinstance(v, str) or not v:
         raise Bad(path.desc)
@@ -178,7 +178,7 @@ def instance(cls, what: str, optional: bool = False):
     """An object of ``cls`` (``what`` names it), or None when ``optional``."""
     desc = what + (" or None" if optional else "")
 
-    @_described(desc)
+    @described(desc)
     def check(v):
         if v is None and optional:
             return None
@@ -190,7 +190,7 @@ def instance(cls, what: str, optional: bool = False):
 
 
 def optional(check):
-    @_described(f"{check.desc}, or None")
+    @described(f"{check.desc}, or None")
     def maybe(v):
         return None if v is None else check(v)
 

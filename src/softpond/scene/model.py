@@ -105,7 +105,7 @@ class Material:
     spec_power: float = setting(200.0, checks.non_negative, "Phong exponent of the specular term")
 
 
-@checks._described("a softpond.scene.Material or a dict of its fields")
+@checks.described("a softpond.scene.Material or a dict of its fields")
 def _material(v):
     """A ``Material``, or a dict of its fields, each held to its own check."""
     if isinstance(v, Material):
