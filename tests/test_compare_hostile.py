@@ -19,7 +19,7 @@ import pytest
 
 from softpond.tools import compare, export
 from softpond.cli import main as cli_main
-from softpond.image import write_npy, write_png
+from softpond.image import write_npy
 
 SIZE = (48, 36)
 

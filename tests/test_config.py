@@ -130,7 +130,7 @@ def test_terrain_and_objects_round_trip(tmp_path):
 def test_paths_resolve_against_the_toml_folder(tmp_path, monkeypatch):
     (tmp_path / "sub").mkdir()
     _gray(tmp_path / "sub" / "hm.png")
-    p = _write(tmp_path / "sub", {"terrain": {"heightmap": "hm.png"}})
+    _write(tmp_path / "sub", {"terrain": {"heightmap": "hm.png"}})
     monkeypatch.chdir(tmp_path)
     assert load_scene("sub/scene.toml").terrain_height.shape == (8, 8)
 

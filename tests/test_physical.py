@@ -4,7 +4,6 @@ against brute force, bad input, and bit-reproducibility across thread counts."""
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import linalg
 from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, fragments
 from ..pipeline import apply_overrides, box_downsample, check_time, render
 from ..scene import materials

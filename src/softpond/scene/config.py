@@ -23,7 +23,6 @@ buffers would need more than ``MAX_BUFFER_BYTES`` (or textures whose header clai
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import math
 import tomllib
@@ -34,7 +33,6 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from .. import linalg
 from ..texture import Texture
 from . import SceneError, checks
 from .checks import MAX_SIDE, show_value

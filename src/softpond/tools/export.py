@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import struct
-import sys
 import time as _time
 from pathlib import Path
 
@@ -35,7 +34,7 @@ import numpy as np
 from .. import __version__, linalg
 from ..cliargs import parse_size, parse_time, progress
 from .. import stages as _stages
-from ..image import atomic_write_bytes, stage_preview, write_npy, write_png
+from ..image import stage_preview
 
 KIT_FORMAT = "softpond-port-kit"
 KIT_VERSION = 1
@@ -443,7 +442,6 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
     step (``outputs.AtomicSet``, docs/reproducibility.md "Outputs"): a kill at any instant leaves
     the old kit or the new one.
     """
-    from .. import render
     from ..image import npy_bytes, png_bytes, to_unorm8
     from ..outputs import AtomicSet, set_target
 
@@ -453,23 +451,18 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
     if not parent.exists():  # DIR is created with its parents, as before the atomic switch
         parent.mkdir(parents=True)
     out = set_target(out_dir, "DIR", recognise=lambda d: (d / "manifest.json").is_file(), what="port kit")
-    kit = AtomicSet(out).__enter__()
+    with AtomicSet(out) as kit:  # switched with DIR on success, removed on any exception
 
-    def write_npy(path, a):
-        kit.write(path.relative_to(out), npy_bytes(a))
+        def write_npy(path, a):
+            kit.write(path.relative_to(out), npy_bytes(a))
 
-    def write_png(path, img):
-        kit.write(path.relative_to(out), png_bytes(img if img.dtype == np.uint8 else to_unorm8(img)))
+        def write_png(path, img):
+            kit.write(path.relative_to(out), png_bytes(img if img.dtype == np.uint8 else to_unorm8(img)))
 
-    def atomic_write_bytes(path, data):
-        kit.write(path.relative_to(out), data)
+        def atomic_write_bytes(path, data):
+            kit.write(path.relative_to(out), data)
 
-    try:
         manifest = _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes)
-    except BaseException:
-        kit.__exit__(*sys.exc_info())
-        raise
-    kit.__exit__(None, None, None)
     say(f"softpond: wrote the kit to {shown}")
     return manifest
 
