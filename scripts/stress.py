@@ -97,7 +97,7 @@ def _run(args) -> int:
             if err > worst.get(stage, (-1.0,))[0]:
                 worst[stage] = (err, i, case.describe())
             ks = (stage, math.floor(math.log10(case.scale) + 1e-9))
-            kr = (stage, math.floor(math.log10(case.far / case.near) + 1e-9))
+            kr = (stage, math.floor(math.log10(case.settings['far'] / case.settings['near']) + 1e-9))
             by_scale[ks] = max(by_scale.get(ks, 0.0), err)
             by_ratio[kr] = max(by_ratio.get(kr, 0.0), err)
         bar.set_postfix_str(f"{failures} failures", refresh=False)

@@ -21,6 +21,7 @@ import softpond
 from softpond import linalg
 from softpond.tools import stress
 from softpond.passes import camera_matrices
+from softpond.scene import Material
 from softpond.raster import rasterize
 
 
@@ -121,9 +122,10 @@ def test_nearly_straight_down_renders():
     dict(ripple_scale=(0.0, 0.0)), dict(ripple_scale=(1.0, 1.0)),
     dict(refract_power=0.0), dict(refract_power=1000.0),
     dict(refract_bias=-10.0), dict(refract_bias=10.0),
-    dict(spec_power=0.0), dict(spec_power=1e4),
+    dict(material=Material(spec_power=0.0)), dict(material=Material(spec_power=1e4)),
     dict(time=1e7), dict(time=-1e7),
-    dict(ripple_scale=(1.0, 1.0), refract_power=1000.0, refract_bias=-10.0, spec_power=1e4, time=1e7),
+    dict(ripple_scale=(1.0, 1.0), refract_power=1000.0, refract_bias=-10.0, material=Material(spec_power=1e4),
+         time=1e7),
 ])
 def test_extreme_parameters(changes):
     check(**changes)
@@ -149,8 +151,9 @@ def test_extreme_parameters_give_the_limits_of_the_formulas():
 @pytest.mark.parametrize("scale", [1e-3, 1e5])
 def test_world_scale_does_not_change_what_is_seen(scale):
     base = stress.demo_case()
-    scaled = stress.demo_case(scale=scale, eye=tuple(v * scale for v in base.eye),
-                              target=tuple(v * scale for v in base.target), near=base.near * scale, far=base.far * scale)
+    cam = stress.build_scene(base).camera
+    scaled = stress.demo_case(scale=scale, eye=tuple(v * scale for v in cam.eye),
+                              target=tuple(v * scale for v in cam.target), near=cam.near * scale, far=cam.far * scale)
     assert_no_new_failures(stress.check_case(scaled))
     f1 = softpond.render(stress.build_scene(base))
     fs = softpond.render(stress.build_scene(scaled))
@@ -192,16 +195,16 @@ def test_zero_wave_normal_stays_zero_and_finite():
 def test_degenerate_geometry_keeps_the_raster_invariants(seed):
     case = stress.demo_case(texture_seed=seed, near=10.0 ** -(seed % 3))
     scene = stress.build_scene(case)
-    view, proj = camera_matrices(scene, case.size)
+    view, proj = camera_matrices(scene, scene.render.size)
     vp = linalg.mul(view, proj)
     rng = np.random.default_rng(seed)
     res = stress.CaseResult(case)
-    clip, tris, outline = stress.stress_grid(case, vp, rng)
+    clip, tris, outline = stress.stress_grid(scene.camera, vp, rng)
     assert np.any(clip[:, 3] < 0) and np.any(clip[:, 3] > 0)  # it straddles w = 0
     plane = linalg.transform_plane((0.0, -1.0, 0.0, H), vp)
-    stress.check_raster(res, "grid", clip, tris, case.size, outline=outline, single=True, plane=plane)
+    stress.check_raster(res, "grid", clip, tris, scene.render.size, outline=outline, single=True, plane=plane)
     soup, soup_tris = stress.stress_soup(rng)
-    stress.check_raster(res, "soup", soup, soup_tris, case.size, plane=plane)
+    stress.check_raster(res, "soup", soup, soup_tris, scene.render.size, plane=plane)
     assert_no_new_failures(res)
 
 
@@ -419,3 +422,14 @@ def test_every_known_issue_has_a_strict_xfail_here():
     text = Path(__file__).read_text()
     for name in stress.KNOWN_ISSUES:
         assert f"KNOWN_ISSUES {name}" in text, name
+
+
+def test_case_settings_are_the_models_fields():
+    """A stress case's settings are the scene model's fields by their override names, so a
+    field renamed in the model cannot drift from the stress tool: an unknown name is refused."""
+    case = stress.random_case(0, 1)
+    scene = stress.build_scene(case)
+    assert scene.camera.eye == case.settings["eye"] and scene.light.direction == case.settings["direction"]
+    assert scene.water.material.spec_power == case.settings["material"].spec_power
+    with pytest.raises(ValueError, match="light_dir"):
+        stress.build_scene(stress.demo_case(light_dir=(0.0, -1.0, 0.0)))

@@ -29,7 +29,7 @@ from .passes import (
 )
 from .raster import interpolate, pixels_of, scatter_rows
 from .scene.checks import show_value
-from .scene.validate import camera_problem, check_buffer_budget, check_override, check_scene
+from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check_override, check_scene
 from .scene.mesh import water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
@@ -55,9 +55,21 @@ class Frame:
 
 
 _SECTIONS = ("render", "water", "camera", "light")
+_FIELDS = {name: frozenset(f.name for f in dataclasses.fields(SECTIONS[name])) for name in _SECTIONS}
 # Water fields the water mesh is built from (scene.mesh.water_mesh): an override of one of them
 # rebuilds the mesh, so the plane that is clipped, mirrored and shaded is the plane that is drawn.
 _WATER_MESH_FIELDS = ("height", "grid", "spacing")
+
+
+def override_section(key: str) -> str:
+    """The section of the scene (``render``, ``water``, ``camera``, ``light``) whose field a
+    ``render()`` override names; ValueError when no section, or more than one, has it."""
+    owners = [n for n in _SECTIONS if key in _FIELDS[n]]
+    if not owners:
+        raise ValueError(f"unknown render override {show_value(key)}")
+    if len(owners) > 1:
+        raise ValueError(f"ambiguous render override {key!r} (in {', '.join(owners)})")
+    return owners[0]
 
 
 def apply_overrides(scene: Scene, **overrides) -> Scene:
@@ -78,12 +90,8 @@ def apply_overrides(scene: Scene, **overrides) -> Scene:
     parts = {name: getattr(scene, name) for name in _SECTIONS}
     changes: dict[str, dict] = {name: {} for name in _SECTIONS}
     for key, value in overrides.items():
-        owners = [n for n in _SECTIONS if key in {f.name for f in dataclasses.fields(parts[n])}]
-        if not owners:
-            raise ValueError(f"unknown render override {key!r}")
-        if len(owners) > 1:
-            raise ValueError(f"ambiguous render override {key!r} (in {', '.join(owners)})")
-        changes[owners[0]][key] = check_override(owners[0], key, value)
+        owner = override_section(key)
+        changes[owner][key] = check_override(owner, key, value)
     new = {n: dataclasses.replace(parts[n], **changes[n]) for n in _SECTIONS if changes[n]}
     if changes["camera"]:
         problem = camera_problem(new["camera"], changes["camera"])

@@ -50,8 +50,9 @@ from ..passes import camera_matrices, fragments, water_plane_world
 from ..raster import rasterize
 from ..raster.clip import MAX_POLY, clip_polygon, fixed_planes
 from ..raster.rasterize import BARY_EPS as RASTER_BARY_EPS
+from ..pipeline import override_section, render
 from ..scene import default_scene
-from ..scene.model import Camera, Light, Scene
+from ..scene.model import Camera, Material, Scene
 from ..scene.terrain import height_at
 from ..texture import Texture, sample
 
@@ -92,54 +93,46 @@ class RandomPicker:
 
 @dataclass(frozen=True)
 class Case:
-    """One stress frame; world coordinates are final (already scaled by ``scale``)."""
+    """One stress frame: the default pond scaled by ``scale`` with ``settings`` applied.
+
+    ``settings`` are fields of the scene model by the names ``render()`` takes as overrides
+    (``eye``, ``near``, ``size``, ``refract_power``, ``direction`` of the light, the water's
+    ``material``, ...; ``pipeline.override_section`` says whose each is), in world coordinates
+    that are final (already scaled). They are not checked when the scene is built: ``render``
+    checks them as it checks any scene (``scene.validate.check_scene``), which is what a stress
+    case tests. The other fields say what the stress tool makes itself: the camera's kind, the
+    textures, the expected error.
+    """
 
     index: int
-    camera: str
+    camera: str  # the kind of camera placement (CAMERAS), "demo" for the default one
     scale: float
-    eye: tuple[float, float, float]
-    target: tuple[float, float, float]
-    up: tuple[float, float, float]
-    fov_y: float
-    near: float
-    far: float
-    size: tuple[int, int]
-    map_size: tuple[int, int] | None
     time: float
-    ripple_scale: tuple[float, float]
-    refract_power: float
-    refract_bias: float
-    spec_power: float
-    light_dir: tuple[float, float, float]
-    murk: float
-    depth_falloff: float
-    distance_falloff: float
-    profile: str
-    depth: str
-    clip_method: str
-    clip_offset: float
-    map_filter: str
-    wave_filter: str
-    skip: bool
-    supersample: int
-    precision: str
-    wave_maps: str
-    material_maps: str
-    bias_map: bool
-    texture_seed: int
+    settings: dict = field(default_factory=dict, hash=False)
+    wave_maps: str = "default"  # TEXTURE_KINDS
+    material_maps: str = "default"  # "default", "1x1", "npot"
+    bias_map: bool = False
+    texture_seed: int = 0
     expect_error: str | None = None  # a key of DOCUMENTED_ERRORS the input must raise
 
     def describe(self) -> str:
-        f = lambda v: f"{v:.6g}"  # noqa: E731
-        vec = lambda v: "(" + ", ".join(f(x) for x in v) + ")"  # noqa: E731
-        return (f"case {self.index}: camera={self.camera} scale={f(self.scale)} eye={vec(self.eye)} "
-                f"target={vec(self.target)} up={vec(self.up)} near={f(self.near)} far={f(self.far)} "
-                f"fov={f(self.fov_y)} size={self.size} map_size={self.map_size} time={f(self.time)} "
-                f"ripple={vec(self.ripple_scale)} power={f(self.refract_power)} bias={f(self.refract_bias)} "
-                f"spec={f(self.spec_power)} depth={self.depth} clip={self.clip_method} "
-                f"filters={self.map_filter}/{self.wave_filter} skip={self.skip} ss={self.supersample} "
-                f"{self.precision} textures="
-                f"{self.wave_maps}/{self.material_maps}")
+        return (f"case {self.index}: camera={self.camera} scale={_show(self.scale)} time={_show(self.time)} "
+                + " ".join(f"{k}={_show(v)}" for k, v in self.settings.items())
+                + f" textures={self.wave_maps}/{self.material_maps}" + (" bias_map" if self.bias_map else ""))
+
+
+def _show(v) -> str:
+    """A setting as ``describe`` prints it: numbers to 6 digits, vectors in parentheses, the
+    fields of a settings object that differ from its defaults."""
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, tuple):
+        return "(" + ", ".join(_show(x) for x in v) + ")"
+    if dataclasses.is_dataclass(v):
+        own = type(v)()
+        return "{" + ", ".join(f"{f.name}={_show(getattr(v, f.name))}" for f in dataclasses.fields(v)
+                               if getattr(v, f.name) != getattr(own, f.name)) + "}"
+    return str(v)
 
 
 def _extreme(pick, lo: float, hi: float, typical: float) -> float:
@@ -227,28 +220,33 @@ def make_case(pick, index: int = 0) -> Case:
         light = tuple(pick.uniform(-1.0, 1.0) for _ in range(3))
         if not any(light):
             light = (0.0, -1.0, 0.0)
+    settings = {
+        "eye": eye, "target": target, "up": up,
+        "fov_y": pick.choice((math.pi / 4, 1e-3, 3.1, pick.uniform(0.05, 3.0))),
+        "near": near, "far": far, "size": size, "map_size": map_size,
+    }
+    time = pick.choice((0.0, 1e7, -1e7, pick.uniform(-1e7, 1e7), pick.uniform(0.0, 10.0)))
+    settings.update({  # the order of the draws is the order of the long run's streams: keep it
+        "ripple_scale": (_extreme(pick, 0.0, 1.0, 0.06), _extreme(pick, 0.0, 1.0, 0.03)),
+        "refract_power": _extreme(pick, 0.0, 1000.0, 2.0),
+        "refract_bias": _extreme(pick, -10.0, 10.0, 0.1),
+        "material": Material(spec_power=_extreme(pick, 0.0, 1e4, 200.0)),
+        "direction": light,
+        "murk": pick.choice((0.0, 1.0, pick.uniform(0.0, 1.0))),
+        "depth_falloff": pick.choice((0.0, 0.0, pick.uniform(0.0, 10.0) / scale)),
+        "distance_falloff": pick.choice((0.0, 0.0, pick.uniform(0.0, 10.0) / scale)),
+        "profile": pick.choice(("paper", "luna-demo")),
+        "depth": pick.choice(("d3d", "gl")),
+        "clip_method": pick.choice(("user-plane", "oblique")),
+        "clip_offset": pick.choice((0.0, 0.0, pick.uniform(-1.0, 1.0) * scale)),
+        "map_filter": pick.choice(("nearest", "bilinear", "trilinear")),
+        "wave_filter": pick.choice(("nearest", "bilinear", "trilinear")),
+        "skip": pick.choice((True, False)),
+        "supersample": pick.choice((1, 1, 1, 2)),
+        "precision": pick.choice(("float32", "float32", "float32", "float64")),
+    })
     return Case(
-        index=index, camera=kind, scale=scale, eye=eye, target=target, up=up,
-        fov_y=pick.choice((math.pi / 4, 1e-3, 3.1, pick.uniform(0.05, 3.0))),
-        near=near, far=far, size=size, map_size=map_size,
-        time=pick.choice((0.0, 1e7, -1e7, pick.uniform(-1e7, 1e7), pick.uniform(0.0, 10.0))),
-        ripple_scale=(_extreme(pick, 0.0, 1.0, 0.06), _extreme(pick, 0.0, 1.0, 0.03)),
-        refract_power=_extreme(pick, 0.0, 1000.0, 2.0),
-        refract_bias=_extreme(pick, -10.0, 10.0, 0.1),
-        spec_power=_extreme(pick, 0.0, 1e4, 200.0),
-        light_dir=light,
-        murk=pick.choice((0.0, 1.0, pick.uniform(0.0, 1.0))),
-        depth_falloff=pick.choice((0.0, 0.0, pick.uniform(0.0, 10.0) / scale)),
-        distance_falloff=pick.choice((0.0, 0.0, pick.uniform(0.0, 10.0) / scale)),
-        profile=pick.choice(("paper", "luna-demo")),
-        depth=pick.choice(("d3d", "gl")),
-        clip_method=pick.choice(("user-plane", "oblique")),
-        clip_offset=pick.choice((0.0, 0.0, pick.uniform(-1.0, 1.0) * scale)),
-        map_filter=pick.choice(("nearest", "bilinear", "trilinear")),
-        wave_filter=pick.choice(("nearest", "bilinear", "trilinear")),
-        skip=pick.choice((True, False)),
-        supersample=pick.choice((1, 1, 1, 2)),
-        precision=pick.choice(("float32", "float32", "float32", "float64")),
+        index=index, camera=kind, scale=scale, time=time, settings=settings,
         wave_maps=pick.choice(TEXTURE_KINDS),
         material_maps=pick.choice(("default", "1x1", "npot")),
         bias_map=pick.choice((False, False, True)),
@@ -259,17 +257,11 @@ def make_case(pick, index: int = 0) -> Case:
 
 def demo_case(**changes) -> Case:
     """The default pond as a Case (scale 1, the demo camera and parameters, 64x64), with
-    ``changes`` applied: the base of the targeted tests."""
-    cam = Camera()
-    base = Case(
-        index=0, camera="demo", scale=1.0, eye=cam.eye, target=cam.target, up=cam.up, fov_y=cam.fov_y,
-        near=cam.near, far=cam.far, size=(64, 64), map_size=None, time=0.0, ripple_scale=(0.06, 0.03),
-        refract_power=2.0, refract_bias=0.1, spec_power=200.0, light_dir=Light().direction, murk=0.0,
-        depth_falloff=0.0, distance_falloff=0.0, profile="paper", depth="d3d", clip_method="user-plane",
-        clip_offset=0.0, map_filter="bilinear", wave_filter="trilinear", skip=True, supersample=1,
-        precision="float32", wave_maps="default", material_maps="default", bias_map=False, texture_seed=0,
-    )
-    return dataclasses.replace(base, **changes)
+    ``changes`` applied, each a field of ``Case`` or a setting: the base of the targeted tests."""
+    own = {f.name for f in dataclasses.fields(Case)}
+    settings = {"size": (64, 64), **{k: v for k, v in changes.items() if k not in own}}
+    return Case(**{"index": 0, "camera": "demo", "scale": 1.0, "time": 0.0,
+                   **{k: v for k, v in changes.items() if k in own}, "settings": settings})
 
 
 def random_case(seed: int, index: int) -> Case:
@@ -304,17 +296,13 @@ def scale_mesh(mesh, s: float):
 
 
 def build_scene(case: Case) -> Scene:
-    """The default pond scaled by ``case.scale``, with the case's camera, parameters, textures."""
+    """The default pond scaled by ``case.scale``, with the case's textures and settings."""
     base = default_scene()
     s = case.scale
     rng = np.random.default_rng(case.texture_seed)
     w0, w1 = _wave_maps(case.wave_maps, rng)
     water = dataclasses.replace(
-        base.water, height=base.water.height * s, spacing=base.water.spacing * s,
-        ripple_scale=case.ripple_scale, refract_power=case.refract_power, refract_bias=case.refract_bias,
-        material=dataclasses.replace(base.water.material, spec_power=case.spec_power),
-        murk=case.murk, impurity_color=(0.1, 0.3, 0.2), depth_falloff=case.depth_falloff,
-        distance_falloff=case.distance_falloff, profile=case.profile,
+        base.water, height=base.water.height * s, spacing=base.water.spacing * s, impurity_color=(0.1, 0.3, 0.2),
         wave_map0=w0 if w0 is not None else base.water.wave_map0,
         wave_map1=w1 if w1 is not None else base.water.wave_map1,
         bias_map=_random_texture(rng, NPOT_SIZES[int(rng.integers(len(NPOT_SIZES)))], 1) if case.bias_map else None,
@@ -325,19 +313,15 @@ def build_scene(case: Case) -> Scene:
         for name in ("sand", "grass", "rock", "stone", "clouds"):
             size = (1, 1) if case.material_maps == "1x1" else NPOT_SIZES[int(rng.integers(len(NPOT_SIZES)))]
             textures[name] = _random_texture(rng, size, 1 if name == "clouds" else 3, name)
-    render = dataclasses.replace(
-        base.render, size=case.size, map_size=case.map_size, depth=case.depth, clip_method=case.clip_method,
-        clip_offset=case.clip_offset, map_filter=case.map_filter, wave_filter=case.wave_filter, skip=case.skip,
-        supersample=case.supersample, precision=case.precision,
-    )
+    sections = {"water": water, "camera": base.camera, "light": base.light, "render": base.render}
+    changes: dict[str, dict] = {}
+    for key, value in case.settings.items():
+        changes.setdefault(override_section(key), {})[key] = value
     return dataclasses.replace(
         base,
         meshes=[scale_mesh(m, s) for m in base.meshes],
         textures=textures,
-        camera=Camera(eye=case.eye, target=case.target, up=case.up, fov_y=case.fov_y, near=case.near, far=case.far),
-        light=dataclasses.replace(Light(), direction=case.light_dir),
-        water=water,
-        render=render,
+        **{name: dataclasses.replace(part, **changes.get(name, {})) for name, part in sections.items()},
         terrain_height=(base.terrain_height.astype(np.float64) * s).astype(np.float32),
         terrain_extent=tuple(v * s for v in base.terrain_extent),
     )
@@ -632,13 +616,13 @@ def resolved_plane(world: np.ndarray, eye, distance: float) -> bool:
     return 2.0**-24 * reach < 1e-3 * distance
 
 
-def stress_grid(case: Case, vp: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def stress_grid(camera: Camera, vp: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """A planar world-space grid straddling the eye plane (w = 0): columns of zero width and
     1e-7 slivers among ordinary ones; clip positions (float32), triangles, outline (None
     where float32 cannot resolve the grid's plane from the eye, ``resolved_plane``)."""
-    eye = np.asarray(case.eye, np.float64)
-    fwd = linalg.normalize(np.subtract(case.target, case.eye, dtype=np.float64))
-    ext = case.near * 10.0 ** rng.uniform(0.0, 3.0)
+    eye = np.asarray(camera.eye, np.float64)
+    fwd = linalg.normalize(np.subtract(camera.target, camera.eye, dtype=np.float64))
+    ext = camera.near * 10.0 ** rng.uniform(0.0, 3.0)
     u = linalg.normalize(fwd + 0.3 * rng.normal(size=3))  # mostly along the view: crosses w = 0
     v = rng.normal(size=3)
     v = linalg.normalize(v - linalg.dot3(v, u) * u)
@@ -689,8 +673,6 @@ def stress_soup(rng) -> tuple[np.ndarray, np.ndarray]:
 
 def check_case(case: Case, precision_study: bool = False) -> CaseResult:
     """Render ``case`` and check every invariant (module docstring); never raises."""
-    from ..pipeline import render
-
     res = CaseResult(case)
     try:
         scene = build_scene(case)
@@ -755,10 +737,11 @@ def _check_geometry(res: CaseResult, scene: Scene, frame) -> None:
     if np.abs(linalg.mul(m, m) - np.eye(4)).max() > 4 * tol:
         res.fail("mirror", f"mirror twice is not the identity: {np.abs(linalg.mul(m, m) - np.eye(4)).max():.3g}")
     d = np.array([0.0, 1e-6, 1.0, 1e3]) * case.scale
-    pts = np.stack([np.full(4, case.eye[0]), hp + d, np.full(4, case.eye[2])], axis=1)
+    eye = scene.camera.eye
+    pts = np.stack([np.full(4, eye[0]), hp + d, np.full(4, eye[2])], axis=1)
     q = linalg.transform_points(pts, m)
     err = np.abs((q[:, 1] - hp) + d).max()
-    if err > 4e-16 * (abs(hp) + d.max()) + tol or np.abs(q[:, [0, 2]] - pts[:, [0, 2]]).max() > tol * (1 + abs(case.eye[0]) + abs(case.eye[2])):
+    if err > 4e-16 * (abs(hp) + d.max()) + tol or np.abs(q[:, [0, 2]] - pts[:, [0, 2]]).max() > tol * (1 + abs(eye[0]) + abs(eye[2])):
         res.fail("mirror", f"a point d above the plane does not land d below it (error {err:.3g})")
 
     main = frame.passes["main"]
@@ -770,9 +753,9 @@ def _check_geometry(res: CaseResult, scene: Scene, frame) -> None:
     if water.name in main.clip:
         nx, nz = scene.water.grid
         _, outline = _grid_triangles(nx, nz)
-        above = abs(case.eye[1] - float(water.positions[0, 1]))
+        above = abs(eye[1] - float(water.positions[0, 1]))
         check_raster(res, "water grid", main.clip[water.name], water.indices, size, depth=rs.depth,
-                     outline=outline if resolved_plane(water.positions, case.eye, above) else None, single=True)
+                     outline=outline if resolved_plane(water.positions, eye, above) else None, single=True)
     terrain = next(mm for mm in scene.meshes if mm.name == "terrain")
     _, map_proj = camera_matrices(scene, map_size)
     map_vp = linalg.mul(view, map_proj)
@@ -780,7 +763,7 @@ def _check_geometry(res: CaseResult, scene: Scene, frame) -> None:
     check_raster(res, "terrain/refraction plane", clip, terrain.indices, map_size, depth=rs.depth,
                  cull=terrain.cull, plane=linalg.transform_plane(plane_w, map_vp))
     rng = np.random.default_rng([case.texture_seed, 7])
-    g_clip, g_tris, g_outline = stress_grid(case, vp, rng)
+    g_clip, g_tris, g_outline = stress_grid(scene.camera, vp, rng)
     plane_c = linalg.transform_plane(plane_w, vp)
     check_raster(res, "sliver grid across w=0", g_clip, g_tris, size, depth=rs.depth, outline=g_outline,
                  single=True, plane=plane_c)
