@@ -329,9 +329,9 @@ def test_an_overflowed_one_over_w_keeps_the_weights_finite_and_bounded():
     X = np.array([0, 8 * 256, 0], np.int64)  # screen (0, 0), (8, 0), (0, 4): clockwise, y down
     Y = np.array([0, 0, 4 * 256], np.int64)
     f = np.array([0.0, 0.0, 8.0, 0.0, 0.0, 4.0])
-    n = scan(X[0], Y[0], X[1], Y[1], X[2], Y[2], f, 0.5, 0.5, 0.5, np.inf, 1.0, 1.0, np.eye(3),
-             np.zeros((8, 5), np.int64), 0, np.zeros((48, 5), np.int64), 0, np.int32(0),
-             np.array([0, 0, w, h], np.int64), 0, 1, 2, True, tri_id, bary, depth)
+    no_cuts = (np.zeros((8, 5), np.int64), 0, np.zeros((48, 5), np.int64), 0)
+    n = scan((X[0], X[1], X[2]), (Y[0], Y[1], Y[2]), f, (0.5, 0.5, 0.5), (np.inf, 1.0, 1.0), np.eye(3), no_cuts,
+             np.int32(0), (np.array([0, 0, w, h], np.int64), 0, 1), (2, True), (tri_id, bary, depth))
     assert n == 16 and (tri_id == 0).sum() == 16
     b = all_barycentrics(Visibility(tri_id, bary, depth))
     assert np.isfinite(b).all() and b.min() >= -2.0**-24 and b.max() <= 1.0, b

@@ -54,6 +54,17 @@ def fclip(x, lo, hi):
 
 
 @njit(cache=True)
+def corner(q, tri_id, bary, off, tris):
+    """Pixel ``q``'s triangle vertices (i0, i1, i2) in a mesh whose triangle ids start at
+    ``off``, and its barycentrics (b0, b1, b2 = 1 - b0 - b1) as ``raster.interpolate`` takes them."""
+    t = tri_id[q] - off
+    b0 = bary[q, 0]
+    b1 = bary[q, 1]
+    b2 = _F1 - b0 - b1
+    return tris[t, 0], tris[t, 1], tris[t, 2], b0, b1, b2
+
+
+@njit(cache=True)
 def interp(table, i0, i1, i2, b0, b1, b2, c):
     """Column ``c`` of ``table`` at the pixel, as ``raster.interpolate`` computes it."""
     return (b0 * table[i0, c] + b1 * table[i1, c]) + b2 * table[i2, c]
@@ -114,3 +125,24 @@ def sample_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av
 def tex_args(tex) -> tuple:
     """A ``Texture`` as the kernels take it: (packed, offsets, widths, heights, channels, lmax)."""
     return tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, F32(tex.nlevels - 1)
+
+
+def columns(mesh) -> dict[str, int]:
+    """The column of each attribute in ``passes.fragments``' table (positions first)."""
+    out, col = {}, 3
+    for name, a in mesh.attributes.items():
+        out[name] = col
+        col += int(np.prod(a.shape[1:], dtype=np.int64)) if a.ndim > 1 else 1
+    return out
+
+
+def frag_args(result, mesh, table, pixels, quad: bool, cols) -> tuple:
+    """A mesh's fragments in a pass as the kernels take them, one tuple: (pixels, tri_id, bary,
+    off, tris, table, clip, width, height, quad, cols). ``result`` the ``passes.PassResult``,
+    ``table`` the mesh's attribute table (``passes.attribute_table``), ``pixels`` the flat
+    indices to shade, ``cols`` the table column(s) the kernel reads."""
+    vis = result.vis
+    h, w = vis.tri_id.shape
+    return (pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(result.offsets[mesh.name]),
+            np.ascontiguousarray(mesh.indices, dtype=np.int32), table, result.clip[mesh.name], np.int64(w),
+            np.int64(h), bool(quad), cols)

@@ -15,7 +15,9 @@ from numba import njit, prange
 
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene import materials as ref
-from .common import F32, fclip, fmax, interp, interp_d, lod, normalize, sample_px, smoothstep, ss_consts, tex_args
+from .common import (
+    F32, columns, corner, fclip, fmax, frag_args, interp, interp_d, lod, normalize, sample_px, smoothstep, ss_consts, tex_args,
+)
 from ..scene.samplers import TERRAIN_LAYERS, samplers
 from ..texture.sampler import Sampler
 
@@ -26,15 +28,6 @@ _EPS = np.float32(1e-20)
 _WRAP = np.int64(0)  # address mode (sampler.ADDRESS_MODES), typed as sample_px takes it
 _MIPS = np.bool_(True)  # typed bool: sample_px's one specialization
 _NO_MIPS = np.bool_(False)
-
-
-@njit(cache=True)
-def _corner(q, tri_id, bary, off, tris):
-    t = tri_id[q] - off
-    b0 = bary[q, 0]
-    b1 = bary[q, 1]
-    b2 = _F1 - b0 - b1
-    return tris[t, 0], tris[t, 1], tris[t, 2], b0, b1, b2
 
 
 @njit(cache=True)
@@ -49,23 +42,26 @@ def _lit(r, g, b, nx, ny, nz, lit, out, q):
 
 
 @njit(cache=True, parallel=True)
-def _textured_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cols,
-                     packed, offsets, widths, heights, nc, lmax, tile, bias, ss, tint, lit, terrain, out, bad):
+def _textured_kernel(frags, tex, consts, terrain, out, bad):
     """Terrain (``terrain`` true: the stacked sand/grass/rock layers) or column (stone): one
     trilinear, wrapped lookup at ``uv * tile`` with its derivatives, then the shader.
-    ``cols``: the table columns of y, normal, uv. Only the chunk loop is parallel; its body is
-    a serial function of its own, compiled once outside numba's parfor passes."""
-    n = pixels.shape[0]
+
+    The arguments, grouped as tuples: ``frags`` the mesh's fragments (``common.frag_args``; its
+    columns: the table columns of y, normal, uv), ``tex`` the texture (``common.tex_args``),
+    ``consts`` = (tile, LOD bias, smoothstep constants, mud tint - 1, lighting rows). Only the
+    chunk loop is parallel; its body is a serial function of its own, compiled once outside
+    numba's parfor passes."""
+    n = frags[0].shape[0]
     for ci in prange((n + CHUNK - 1) // CHUNK):
-        _textured_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), pixels, tri_id, bary, off, tris, table, clip, width,
-                        height, quad, cols, packed, offsets, widths, heights, nc, lmax, tile, bias, ss, tint, lit,
-                        terrain, out, bad)
+        _textured_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), frags, tex, consts, terrain, out, bad)
 
 
 @njit(cache=True)
-def _textured_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cols,
-                    packed, offsets, widths, heights, nc, lmax, tile, bias, ss, tint, lit, terrain, out, bad):
+def _textured_chunk(start, stop, frags, tex, consts, terrain, out, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_textured_kernel``."""
+    pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cols = frags
+    packed, offsets, widths, heights, nc, lmax = tex
+    tile, bias, ss, tint, lit = consts
     inv_width = 1.0 / width
     wf = np.float32(widths[0])
     hf = np.float32(heights[0])
@@ -73,7 +69,7 @@ def _textured_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, w
         tmp = np.empty((nc, CHUNK), dtype=np.float32)
         for j in range(stop - start):
             q = pixels[start + j]
-            i0, i1, i2, b0, b1, b2 = _corner(q, tri_id, bary, off, tris)
+            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             x, y = pixel_xy(q, width, inv_width)
             db0, db1, db2, db3 = bary_db_px(x, y, width, height, clip, i0, i1, i2, quad)
             cu = cols[2]
@@ -122,24 +118,25 @@ def _lerp_c(a, b, t):
 
 
 @njit(cache=True, parallel=True)
-def _sky_kernel(pixels, tri_id, bary, off, tris, table, col, packed, offsets, widths, heights, nc, ss, sky,
-                scale, out, bad):
-    """``materials._sky``; ``sky`` rows: horizon, zenith - horizon, cloud colour, haze."""
-    n = pixels.shape[0]
+def _sky_kernel(frags, tex, ss, sky, scale, out, bad):
+    """``materials._sky``; ``frags`` as ``_textured_kernel``'s (its column: the direction's),
+    ``tex`` the clouds; ``sky`` rows: horizon, zenith - horizon, cloud colour, haze."""
+    n = frags[0].shape[0]
     for ci in prange((n + CHUNK - 1) // CHUNK):
-        _sky_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), pixels, tri_id, bary, off, tris, table, col, packed,
-                   offsets, widths, heights, nc, ss, sky, scale, out, bad)
+        _sky_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), frags, tex, ss, sky, scale, out, bad)
 
 
 @njit(cache=True)
-def _sky_chunk(start, stop, pixels, tri_id, bary, off, tris, table, col, packed, offsets, widths, heights, nc, ss,
-               sky, scale, out, bad):
+def _sky_chunk(start, stop, frags, tex, ss, sky, scale, out, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_sky_kernel``."""
+    pixels, tri_id, bary, off, tris, table = frags[:6]
+    col = frags[10]
+    packed, offsets, widths, heights, nc = tex[:5]
     if True:
         tmp = np.empty((nc, CHUNK), dtype=np.float32)
         for j in range(stop - start):
             q = pixels[start + j]
-            i0, i1, i2, b0, b1, b2 = _corner(q, tri_id, bary, off, tris)
+            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             dx, up, dz = normalize(interp(table, i0, i1, i2, b0, b1, b2, col),
                                    interp(table, i0, i1, i2, b0, b1, b2, col + 1),
                                    interp(table, i0, i1, i2, b0, b1, b2, col + 2), _EPS)
@@ -203,47 +200,30 @@ def supports(material: str, mesh, scene) -> bool:
     return False
 
 
-def columns(mesh) -> dict[str, int]:
-    """The column of each attribute in ``passes.fragments``' table (positions first)."""
-    out, col = {}, 3
-    for name, a in mesh.attributes.items():
-        out[name] = col
-        col += int(np.prod(a.shape[1:], dtype=np.int64)) if a.ndim > 1 else 1
-    return out
-
-
 def shade(material: str, result, mesh, table, pixels, scene, out) -> bool:
     """Shade ``pixels`` of ``mesh`` in the pass ``result`` into ``out`` ((H*W, 3) float32);
     False if a lookup coordinate was not finite (the caller then runs the NumPy shader, whose
     sampler reports it)."""
     bad = np.zeros(1, np.uint8)
-    vis = result.vis
-    h, w = vis.tri_id.shape
-    tri_id = vis.tri_id.reshape(-1)
-    bary = vis.bary.reshape(-1, 2)
-    off = np.int32(result.offsets[mesh.name])
-    tris = np.ascontiguousarray(mesh.indices, dtype=np.int32)
     cols = columns(mesh)
+    quad = scene.render.derivatives == "quad"
     if material == "sky":
         p = {**ref.SKY_DEFAULTS, **scene.sky}
         lo, hi = p["cloud_cover"]
         sky = np.stack([ref._vec3(p["horizon"])[:, 0], (ref._vec3(p["zenith"]) - ref._vec3(p["horizon"]))[:, 0],
                         ref._vec3(p["cloud_color"])[:, 0], ref._vec3(p["haze"])[:, 0]])
-        packed, offsets, widths, heights, nc, _ = tex_args(scene.textures["clouds"])
-        _sky_kernel(pixels, tri_id, bary, off, tris, table, np.int64(cols["direction"]), packed, offsets, widths,
-                    heights, np.int64(nc), _ss((lo, hi), (0.03, 0.3), (0.0, -0.12)), sky,
+        _sky_kernel(frag_args(result, mesh, table, pixels, quad, np.int64(cols["direction"])),
+                    tex_args(scene.textures["clouds"]), _ss((lo, hi), (0.03, 0.3), (0.0, -0.12)), sky,
                     F32(p["cloud_scale"]), out, bad)
         return not bad[0]
     terrain = material == "terrain"
     tex = _layers(scene) if terrain else scene.textures["stone"]
-    packed, offsets, widths, heights, nc, lmax = tex_args(tex)
     wh = F32(scene.water.height)
     ss = _ss((wh - 0.3, wh - 3.0), (wh + 1.0, wh + 3.0), (wh + 24.0, wh + 38.0), (0.82, 0.66))
     tint = (ref._vec3(ref.MUD_TINT) - F32(1.0))[:, 0]  # lerp(1, tint, mud) = 1 + (tint - 1) mud
     k_a = ref.TERRAIN_AMBIENT if terrain else ref.COLUMN_AMBIENT
     tile = ref.TERRAIN_TILE if terrain else ref.COLUMN_TILE
     cols_arr = np.array([1, cols["normal"], cols["uv"]], dtype=np.int64)
-    _textured_kernel(pixels, tri_id, bary, off, tris, table, result.clip[mesh.name], np.int64(w), np.int64(h),
-                     scene.render.derivatives == "quad", cols_arr, packed, offsets, widths, heights, np.int64(nc),
-                     lmax, tile, F32(scene.render.lod_bias), ss, tint, _lit_rows(scene, k_a), terrain, out, bad)
+    _textured_kernel(frag_args(result, mesh, table, pixels, quad, cols_arr), tex_args(tex),
+                     (tile, F32(scene.render.lod_bias), ss, tint, _lit_rows(scene, k_a)), terrain, out, bad)
     return not bad[0]

@@ -18,7 +18,7 @@ from .. import detmath, water as ref
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import samplers
 from ..texture.sampler import Sampler
-from .common import F32, fmax, fmin, interp, interp_d, lod, normalize, sample_px, tex_args
+from .common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, normalize, sample_px, tex_args
 
 CHUNK = 256
 _F0 = np.float32(0.0)
@@ -30,6 +30,8 @@ _WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as sample_px
 _CLAMP = np.int64(1)
 _X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, typed int64 as interp's others
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
+# The water stages the kernel writes, in the order of its ``stages`` tuple.
+STAGES = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
 
 
 @njit(cache=True)
@@ -38,25 +40,31 @@ def _finite4(a, b, c, d):
 
 
 @njit(cache=True, parallel=True)
-def _water_kernel(pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cu,
-                  w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap,
-                  k, v3, out, mask, st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec, bad):
-    """``k``: float32 scalars (see ``_constants``); ``v3``: float32 (3,) rows (same).
+def _water_kernel(frags, maps, k, v3, outs, stages, bad):
+    """The arguments, grouped as tuples: ``frags``, the water's fragments (``common.frag_args``:
+    pixels, tri_id, bary, off, tris, table, clip, width, height, quad, and here the table
+    column of the uv); ``maps`` = (wave map 0, wave map 1, wave maps trilinear, reflection map,
+    refraction map, maps trilinear, bias map, whether it is used), each map a
+    ``common.tex_args``; ``k``: float32 scalars, ``v3``: float32 (3,) rows (see ``_constants``);
+    ``outs`` = (colour, mask); ``stages``: the seven stage arrays of ``STAGES`` ((0, 3) where
+    not asked for); ``bad``: set where a lookup coordinate is not finite.
 
     Only the chunk loop is parallel; the chunk's body is its own (serial) function, which
     numba compiles once, outside the parfor passes (a third of the cold compile time)."""
-    n = pixels.shape[0]
+    n = frags[0].shape[0]
+    w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap = maps  # a parfor takes flat tuples only
     for ci in prange((n + CHUNK - 1) // CHUNK):
-        _water_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), pixels, tri_id, bary, off, tris, table, clip,
-                     width, height, quad, cu, w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap,
-                     k, v3, out, mask, st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec, bad)
+        _water_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), frags,
+                     (w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap), k, v3, outs, stages, bad)
 
 
 @njit(cache=True)
-def _water_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cu,
-                 w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap,
-                 k, v3, out, mask, st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec, bad):
+def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_water_kernel``."""
+    pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cu = frags
+    w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap = maps
+    out, mask = outs
+    st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec = stages
     inv_width = 1.0 / width
     p0, o0, wd0, h0, nc0, lm0 = w0
     p1, o1, wd1, h1, nc1, lm1 = w1
@@ -72,11 +80,7 @@ def _water_chunk(start, stop, pixels, tri_id, bary, off, tris, table, clip, widt
         tb = np.empty((ncb, CHUNK), dtype=np.float32)
         for j in range(stop - start):
             q = pixels[start + j]
-            t = tri_id[q] - off
-            b0 = bary[q, 0]
-            b1 = bary[q, 1]
-            b2 = _F1 - b0 - b1
-            i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
+            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             x, y = pixel_xy(q, width, inv_width)
             db0, db1, db2, db3 = bary_db_px(x, y, width, height, clip, i0, i1, i2, quad)
             ua = interp(table, i0, i1, i2, b0, b1, b2, cu)
@@ -263,25 +267,18 @@ def shade(result, mesh, table, pixels, scene, refl, refr, time, out, mask, stage
     (full-frame, (H*W, k)); ``stages`` None or a subset of the water stages: the colour and
     those only. False if some lookup coordinate
     was not finite (the caller then runs the NumPy shader, which reports it)."""
-    vis = result.vis
-    h, w = vis.tri_id.shape
+    h, w = result.vis.tri_id.shape
     rs = scene.render
     k, v3 = _constants(scene, time, refl, refr, (w, h))
-    cols = {}
-    col = 3
-    for name, a in mesh.attributes.items():
-        cols[name] = col
-        col += a.shape[1] if a.ndim > 1 else 1
+    cols = columns(mesh)
     bm = scene.water.bias_map
     bmap = tex_args(bm if bm is not None else refl)
     empty = np.zeros((0, 3), F32)
     st = stages or {}
-    names = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
-    arrs = [st.get(name, empty) for name in names]
+    arrs = tuple(st.get(name, empty) for name in STAGES)
     bad = np.zeros(1, np.uint8)
-    _water_kernel(pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(result.offsets[mesh.name]),
-                  np.ascontiguousarray(mesh.indices, dtype=np.int32), table, result.clip[mesh.name], np.int64(w),
-                  np.int64(h), rs.derivatives == "quad", np.int64(cols["uv"]), tex_args(scene.water.wave_map0),
-                  tex_args(scene.water.wave_map1), rs.wave_filter == "trilinear", tex_args(refl), tex_args(refr),
-                  rs.map_filter == "trilinear", bmap, bm is not None, k, v3, out, mask, *arrs, bad)
+    frags = frag_args(result, mesh, table, pixels, rs.derivatives == "quad", cols["uv"])
+    maps = (tex_args(scene.water.wave_map0), tex_args(scene.water.wave_map1), rs.wave_filter == "trilinear",
+            tex_args(refl), tex_args(refr), rs.map_filter == "trilinear", bmap, bm is not None)
+    _water_kernel(frags, maps, k, v3, (out, mask), arrs, bad)
     return not bad[0]

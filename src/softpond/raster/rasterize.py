@@ -220,11 +220,14 @@ def _outside_original(q0, q1, q2, vb):
 
 
 @njit(cache=True)
-def _scan_triangle(
-    X0, Y0, X1, Y1, X2, Y2, f, z0, z1, z2, iw0, iw1, iw2, vb, cuts, n_cuts, holes, n_holes, out_id,
-    scissor, band, n_bands, depth_func, depth_write, tri_id, bary, depth,
-):
+def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
     """Scan one snapped triangle of positive area over the rows this thread owns.
+
+    The arguments, grouped as tuples (numba passes them unboxed, at no cost): ``xs``, ``ys`` the
+    snapped vertices (X0, X1, X2), (Y0, Y1, Y2); ``zs`` their depths; ``iws`` their 1/w;
+    ``extra`` = (cuts, n_cuts, holes, n_holes); ``rows`` = (scissor, band, n_bands): the pixels
+    this thread may write; ``test`` = (depth_func, depth_write); ``target`` = (tri_id, bary,
+    depth), the buffers written.
 
     Coverage comes from the snapped integer vertices (X, Y); the interpolation weights come
     from the unsnapped float64 screen positions ``f = (x0, y0, x1, y1, x2, y2)``, so attributes
@@ -236,6 +239,14 @@ def _scan_triangle(
     triangles (3 such edges each) a pixel must be outside: the flipped fan pieces of a clipped
     polygon (see ``_fan_holes``). Returns the pixels written.
     """
+    X0, X1, X2 = xs
+    Y0, Y1, Y2 = ys
+    z0, z1, z2 = zs
+    iw0, iw1, iw2 = iws
+    cuts, n_cuts, holes, n_holes = extra
+    scissor, band, n_bands = rows
+    depth_func, depth_write = test
+    tri_id, bary, depth = target
     area = (X1 - X0) * (Y2 - Y0) - (X2 - X0) * (Y1 - Y0)
     fx0, fy0, fx1, fy1, fx2, fy2 = f[0], f[1], f[2], f[3], f[4], f[5]
     farea = (fx1 - fx0) * (fy2 - fy0) - (fx2 - fx0) * (fy1 - fy0)
@@ -525,24 +536,29 @@ def _fan_holes(PX, PY, n, total, holes):
 
 
 @njit(cache=True, parallel=True)
-def _scan_kernel(
-    pos, tris, planes, width, height, cull, depth_gl, status, vx, vy, vf, vz, viw, scissor,
-    depth_func, depth_write, id_offset, n_bands, tri_id, bary, depth, scan_stats,
-):
+def _scan_kernel(geometry, screen, view, state, n_bands, target, scan_stats):
     """One band of rows per parallel iteration. The band's work is a serial function of its
     own (``_scan_band``), so numba's parfor passes see only this loop (it halves the cold
-    compile time; the arithmetic is the same)."""
+    compile time; the arithmetic is the same).
+
+    The arguments, grouped as tuples: ``geometry`` = (pos, tris, status) the draw's clip-space
+    vertices, triangles and their setup status (``_triangle_kernel``); ``screen`` = (vx, vy, vf,
+    vz, viw) the vertices' snapped and float screen positions, depths and 1/w
+    (``_vertex_kernel``); ``view`` = (planes, width, height, depth_gl, cull); ``state`` =
+    (scissor, depth_func, depth_write, id_offset); ``target`` = (tri_id, bary, depth)."""
     for band in prange(n_bands):
-        _scan_band(np.int64(band), pos, tris, planes, width, height, cull, depth_gl, status, vx, vy, vf, vz, viw,
-                   scissor, depth_func, depth_write, id_offset, n_bands, tri_id, bary, depth, scan_stats)
+        _scan_band(np.int64(band), geometry, screen, view, state, n_bands, target, scan_stats)
 
 
 @njit(cache=True)
-def _scan_band(
-    band, pos, tris, planes, width, height, cull, depth_gl, status, vx, vy, vf, vz, viw, scissor,
-    depth_func, depth_write, id_offset, n_bands, tri_id, bary, depth, scan_stats,
-):
+def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats):
     """The triangles of one draw, in order, over the rows of ``band`` (``_scan_kernel``)."""
+    pos, tris, status = geometry
+    vx, vy, vf, vz, viw = screen
+    planes, width, height, depth_gl, cull = view
+    scissor, depth_func, depth_write, id_offset = state
+    rows = (scissor, np.int64(band), n_bands)
+    test = (depth_func, depth_write)
     ident = np.eye(3)
     swapped = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
     if True:
@@ -562,7 +578,6 @@ def _scan_band(
         # One type per argument at both _scan_triangle calls (a literal 0 or the prange index's
         # uint64 would make numba compile the big function once per combination).
         no_holes = np.int64(0)
-        band64 = np.int64(band)
         tv = np.empty((3, 4))
         pt = np.empty(4)
         fixed = planes[:N_FIXED_PLANES]
@@ -585,10 +600,9 @@ def _scan_band(
                         continue
                 pf[0], pf[1], pf[2], pf[3], pf[4], pf[5] = vf[i0, 0], vf[i0, 1], vf[i1, 0], vf[i1, 1], vf[i2, 0], vf[i2, 1]
                 scan_stats[band, _S_PIXELS] += _scan_triangle(
-                    vx[i0], vy[i0], vx[i1], vy[i1], vx[i2], vy[i2], pf,
-                    vz[i0], vz[i1], vz[i2], viw[i0], viw[i1], viw[i2],
-                    swapped if swap else ident, cuts, n_cuts, holes, no_holes, out_id, scissor, band64, n_bands,
-                    depth_func, depth_write, tri_id, bary, depth,
+                    (vx[i0], vx[i1], vx[i2]), (vy[i0], vy[i1], vy[i2]), pf, (vz[i0], vz[i1], vz[i2]),
+                    (viw[i0], viw[i1], viw[i2]), swapped if swap else ident, (cuts, n_cuts, holes, no_holes),
+                    out_id, rows, test, target,
                 )
             elif st == _NEEDS_CLIP:
                 for k in range(3):
@@ -648,10 +662,8 @@ def _scan_band(
                     if n_cuts < 0:
                         continue
                     scan_stats[band, _S_PIXELS] += _scan_triangle(
-                        PX[0], PY[0], PX[j1], PY[j1], PX[j2], PY[j2], pf,
-                        PZ[0], PZ[j1], PZ[j2], PW[0], PW[j1], PW[j2],
-                        vb, cuts, n_cuts, holes, n_holes, out_id, scissor, band64, n_bands, depth_func, depth_write,
-                        tri_id, bary, depth,
+                        (PX[0], PX[j1], PX[j2]), (PY[0], PY[j1], PY[j2]), pf, (PZ[0], PZ[j1], PZ[j2]),
+                        (PW[0], PW[j1], PW[j2]), vb, (cuts, n_cuts, holes, n_holes), out_id, rows, test, target,
                     )
 
 
@@ -756,9 +768,10 @@ def draw(
     n_bands = max(1, numba.get_num_threads())
     scan_stats = np.zeros((n_bands, _N_SCAN_STATS), dtype=np.int64)
     if sc[0] < sc[2] and sc[1] < sc[3]:
-        _scan_kernel(positions, triangles, planes, width, height, CULL_MODES[cull], depth_gl,
-                     status, vx, vy, vf, vz, viw, sc, DEPTH_TESTS[depth_test], bool(depth_write),
-                     int(id_offset), n_bands, vis.tri_id, vis.bary, vis.depth, scan_stats)
+        _scan_kernel((positions, triangles, status), (vx, vy, vf, vz, viw),
+                     (planes, width, height, depth_gl, CULL_MODES[cull]),
+                     (sc, DEPTH_TESTS[depth_test], bool(depth_write), int(id_offset)), n_bands,
+                     (vis.tri_id, vis.bary, vis.depth), scan_stats)
     counts = np.bincount(status & 7, minlength=8)
     # every band clips every clipped triangle: band 0's clip counters are the triangle counts
     clip_row = scan_stats[0]
