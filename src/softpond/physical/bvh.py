@@ -137,6 +137,34 @@ def _box_entry(lo, hi, node, o, inv, t_max):
 def _hit_tri(tris, cull, k, o, d, t_min, t_best, res):
     """Möller-Trumbore: if triangle k is hit (as its cull mode allows) in (t_min, t_best),
     writes (t, b1, b2) into ``res`` and returns True."""
+    det, b1n, b2n, tn = _mt_terms(tris, k, o, d)  # det = -d . cross(e1, e2): > 0 from the front
+    c = cull[k]
+    if c == 1 and not det > 0.0:
+        return False
+    if c == 2 and not det < 0.0:
+        return False
+    if det == 0.0:
+        return False
+    inv = 1.0 / det
+    b1 = b1n * inv
+    if b1 < 0.0 or b1 > 1.0:
+        return False
+    b2 = b2n * inv
+    if b2 < 0.0 or b1 + b2 > 1.0:
+        return False
+    t = tn * inv
+    if not (t > t_min and t < t_best):
+        return False
+    res[0] = t
+    res[1] = b1
+    res[2] = b2
+    return True
+
+
+@njit(cache=True)
+def _mt_terms(tris, k, o, d):
+    """Möller-Trumbore's terms for the ray o + t d and triangle k's plane: the determinant and
+    the numerators of b1, b2 and t (each divided by the determinant gives the value)."""
     e1x = tris[k, 3] - tris[k, 0]
     e1y = tris[k, 4] - tris[k, 1]
     e1z = tris[k, 5] - tris[k, 2]
@@ -146,34 +174,14 @@ def _hit_tri(tris, cull, k, o, d, t_min, t_best, res):
     px = d[1] * e2z - d[2] * e2y
     py = d[2] * e2x - d[0] * e2z
     pz = d[0] * e2y - d[1] * e2x
-    det = e1x * px + e1y * py + e1z * pz  # = -d . cross(e1, e2): > 0 from the front
-    c = cull[k]
-    if c == 1 and not det > 0.0:
-        return False
-    if c == 2 and not det < 0.0:
-        return False
-    if det == 0.0:
-        return False
-    inv = 1.0 / det
+    det = e1x * px + e1y * py + e1z * pz
     sx = o[0] - tris[k, 0]
     sy = o[1] - tris[k, 1]
     sz = o[2] - tris[k, 2]
-    b1 = (sx * px + sy * py + sz * pz) * inv
-    if b1 < 0.0 or b1 > 1.0:
-        return False
     qx = sy * e1z - sz * e1y
     qy = sz * e1x - sx * e1z
     qz = sx * e1y - sy * e1x
-    b2 = (d[0] * qx + d[1] * qy + d[2] * qz) * inv
-    if b2 < 0.0 or b1 + b2 > 1.0:
-        return False
-    t = (e2x * qx + e2y * qy + e2z * qz) * inv
-    if not (t > t_min and t < t_best):
-        return False
-    res[0] = t
-    res[1] = b1
-    res[2] = b2
-    return True
+    return det, sx * px + sy * py + sz * pz, d[0] * qx + d[1] * qy + d[2] * qz, e2x * qx + e2y * qy + e2z * qz
 
 
 @njit(cache=True)
@@ -232,25 +240,10 @@ def closest_hit(lo, hi, left, start, count, tris, cull, tri_id, o, d, t_min, res
 def plane_bary(tris, k, o, d, res):
     """Barycentrics (b1, b2) where the ray o + t d meets triangle k's *plane* (inside the
     triangle or not: ray differentials), into ``res``; False if the ray is parallel to it."""
-    e1x = tris[k, 3] - tris[k, 0]
-    e1y = tris[k, 4] - tris[k, 1]
-    e1z = tris[k, 5] - tris[k, 2]
-    e2x = tris[k, 6] - tris[k, 0]
-    e2y = tris[k, 7] - tris[k, 1]
-    e2z = tris[k, 8] - tris[k, 2]
-    px = d[1] * e2z - d[2] * e2y
-    py = d[2] * e2x - d[0] * e2z
-    pz = d[0] * e2y - d[1] * e2x
-    det = e1x * px + e1y * py + e1z * pz
+    det, b1n, b2n, _ = _mt_terms(tris, k, o, d)
     if det == 0.0:
         return False
     inv = 1.0 / det
-    sx = o[0] - tris[k, 0]
-    sy = o[1] - tris[k, 1]
-    sz = o[2] - tris[k, 2]
-    qx = sy * e1z - sz * e1y
-    qy = sz * e1x - sx * e1z
-    qz = sx * e1y - sy * e1x
-    res[0] = (sx * px + sy * py + sz * pz) * inv
-    res[1] = (d[0] * qx + d[1] * qy + d[2] * qz) * inv
+    res[0] = b1n * inv
+    res[1] = b2n * inv
     return True
