@@ -61,8 +61,63 @@ FOOT = """
 - `[render]`: the peak memory of a render, estimated from `size`, `map_size` and `supersample`, must
   stay within 16 GiB (docs/stability.md, "Memory").
 - `[terrain]`: `min_height < max_height`, and both only with `heightmap`.
+- `[objects]`: `columns = true` only with the terrain.
+- `[[mesh]]`: names unique and none of `terrain`, `columns`, `sky`, `water`; at most one mesh with
+  `water = true`, which must lie on the plane `y = [water] height` (within 1e-4 of max(1, |height|))
+  with every triangle facing up, and takes no `material`, `texture` or `color`.
 - Numbers: finite, of magnitude at most 1e15; direction vectors at least 1e-15 long.
 """
+
+
+# What a page says after the rows of an array of tables (how its entries combine).
+ARRAYS = {"mesh": """
+Each `[[mesh]]` table places one mesh file (at most 64 tables). Example:
+
+```toml
+[objects]
+terrain = false          # only the sky, the water and the meshes
+
+[[mesh]]
+file = "cove.glb"
+translate = [0, 0, 0]
+
+[[mesh]]
+file = "lighthouse.obj"
+scale = 1.4
+rotate_y_deg = 22.5
+translate = [-12, -3, -8]
+```
+
+### Mesh files
+
+- **glTF 2.0** (`.gltf` with its `.bin` files or `data:` URIs, or `.glb`), read with pygltflib
+  (`pip install 'softpond[gltf]'`): the nodes of the file's scene with their meshes, node transforms
+  (`matrix`, or `translation`, `rotation`, `scale`) composed down the node tree; per triangle
+  primitive (mode 4) `POSITION`, `NORMAL`, `TEXCOORD_0` (float, or normalized unsigned bytes or
+  shorts), `indices`, and its material's `baseColorFactor` (RGB; alpha is ignored) and
+  `baseColorTexture` (PNG or JPEG, embedded or a file beside the `.gltf`; `texCoord` 0). Not read:
+  other attributes, sparse accessors, skins, morph targets, cameras, lights, the texture's sampler
+  (softpond samples every mesh texture trilinear and wrapped), extensions.
+- **Wavefront OBJ** (`.obj`), by softpond's own small reader: `v`, `vt`, `vn`, `f` (polygons fanned
+  into triangles from their first vertex, negative indices counted back from the last), `mtllib` and
+  `usemtl` (the material's `Kd` and `map_Kd`); every other statement is ignored.
+- Both are taken as right-handed with counter-clockwise front faces (glTF says so; OBJ by the
+  convention of the tools that write it): softpond negates z and reverses the windings
+  (docs/conventions.md, "Mesh files"). glTF's uv (0, 0) is the image's top-left, as softpond's; OBJ's
+  `vt` v runs up, so softpond uses 1 - v.
+- A file of several parts (glTF primitives, OBJ `usemtl` groups) gives one mesh per part: `NAME.0`,
+  `NAME.1`, ... A part without normals gets area-weighted vertex normals; one without uv samples its
+  texture at (0, 0). The `textured` material is the columns' lit shader with the mesh's own texture:
+  the base-colour texture's 8-bit values / 255 (no sRGB decoding, as the terrain's textures) times the
+  colour factor, mipmapped.
+- Limits, checked before anything is allocated: at most 16777216 vertices and 16777216 triangles per
+  file (and vertices over all of a scene's meshes), mesh and buffer files of at most 1 GiB; every
+  count, offset, length and stride a glTF file claims is held to the bytes behind it (`.glb` chunks,
+  buffers, buffer views), every index to the vertex count, every position, normal and uv must be a
+  finite number of magnitude at most 1e15. A bad file is refused with one line naming it:
+  `scene.toml: [[mesh]] 1 file: boat.glb: accessors[0] (... POSITION).count: expected an integer in
+  1..16777216, got 4000000000`.
+"""}
 
 
 def _default(value) -> str:
@@ -100,12 +155,15 @@ def markdown() -> str:
     classes = {**config.SECTIONS, "water.material": model.Material}
     tables = [(name, schema) for name, schema in config.SCHEMA.items()]
     for name, schema in list(tables):
-        for key, sub in schema.items():
+        for key, sub in (schema.items() if isinstance(schema, dict) else ()):
             if isinstance(sub, dict):
                 tables.insert(tables.index((name, schema)) + 1, (f"{name}.{key}", sub))
     for name, schema in tables:
-        out += [f"\n## [{name}]\n", "| key | expects | default | meaning |", "| --- | --- | --- | --- |"]
-        out += _rows(name, schema, classes.get(name))
+        array = isinstance(schema, list)  # an array of tables, [[name]], each of schema[0]'s keys
+        out += [f"\n## [[{name}]]\n" if array else f"\n## [{name}]\n", "| key | expects | default | meaning |",
+                "| --- | --- | --- | --- |"]
+        out += _rows(name, schema[0] if array else schema, classes.get(name))
+        out += [ARRAYS[name]] if array else []
     out.append(FOOT)
     return "\n".join(out)
 

@@ -311,6 +311,9 @@ def test_the_scene_file_reference_is_generated_from_the_model():
     assert module.main(["--check"]) == 0
     text = (script.parents[1] / "docs" / "scenes.md").read_text()
     for table, keys in SCHEMA.items():
+        if isinstance(keys, list):  # an array of tables, [[table]]
+            assert f"## [[{table}]]" in text
+            keys = keys[0]
         for key, check in keys.items():
             if isinstance(check, dict):
                 assert f"## [{table}.{key}]" in text

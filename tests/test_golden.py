@@ -82,10 +82,11 @@ def test_the_suite_has_the_cases_the_contract_names():
         "fresnel_bias_plus1", "fresnel_bias_minus1", "murk", "bias_map", "depth_falloff",
         "distance_falloff", "luna_demo", "clip_user_plane", "clip_oblique", "camera_grazing",
         "camera_top_down", "camera_just_above", "camera_underwater", "water_offscreen", "low_res_maps",
+        "example_gltf", "example_obj",  # the example scenes' mesh files (issue 16)
     }
     assert required <= names
     # a physical case renders the ray-traced water, not the technique's: part of what it renders
-    keys = [json.dumps([c.name in golden.PHYSICAL_CASE_NAMES, c.time, c.settings], sort_keys=True)
+    keys = [json.dumps([c.name in golden.PHYSICAL_CASE_NAMES, c.time, c.settings, c.scene], sort_keys=True)
             for c in golden.CASES]
     assert len(set(keys)) == len(keys), "two cases render the same thing"
 

@@ -329,6 +329,6 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
         result.shaded_by[mesh.name] = "numpy"
         for i in range(0, pixels.shape[0], SHADE_BLOCK):
             frag = fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
-            scatter_rows(color, frag.pixels, materials.shade(mesh.material, frag, scene).T)
+            scatter_rows(color, frag.pixels, materials.shade(mesh.material, frag, scene, mesh.texture).T)
     result.ms["shade"] = (time.perf_counter() - t0) * 1e3
     return color.reshape(h, w, 3)

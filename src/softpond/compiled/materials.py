@@ -1,4 +1,4 @@
-"""The scene's materials (``scene.materials``: terrain, column, sky) as compiled kernels.
+"""The scene's materials (``scene.materials``: terrain, column, textured, sky) as compiled kernels.
 
 One kernel per material loops over the material's pixels in chunks (``prange``, each pixel
 written by one iteration, so any thread count gives the same bits). Per pixel it does what the
@@ -182,7 +182,7 @@ def _samplers_as_built(render) -> bool:
     says otherwise sends the materials to the NumPy shaders."""
     use = samplers(render)
     textured = Sampler("trilinear", "wrap", render.lod_bias)
-    return (all(use[k] == textured for k in (*TERRAIN_LAYERS, "stone"))
+    return (all(use[k] == textured for k in (*TERRAIN_LAYERS, "stone", "textured"))
             and use["clouds"] == Sampler("bilinear", "wrap"))
 
 
@@ -193,8 +193,9 @@ def supports(material: str, mesh, scene) -> bool:
         return False
     if material == "terrain":
         return _layers(scene) is not None and "uv" in attrs and "normal" in attrs
-    if material == "column":
-        return scene.textures["stone"].channels >= 3 and "uv" in attrs and "normal" in attrs
+    if material in ("column", "textured"):  # textured: the column's kernel with the mesh's texture
+        tex = scene.textures.get("stone" if material == "column" else mesh.texture)
+        return tex is not None and tex.channels >= 3 and "uv" in attrs and "normal" in attrs
     if material == "sky":
         return "direction" in attrs
     return False
@@ -217,12 +218,12 @@ def shade(material: str, result, mesh, table, pixels, scene, out) -> bool:
                     F32(p["cloud_scale"]), out, bad)
         return not bad[0]
     terrain = material == "terrain"
-    tex = _layers(scene) if terrain else scene.textures["stone"]
+    tex = _layers(scene) if terrain else scene.textures["stone" if material == "column" else mesh.texture]
     wh = F32(scene.water.height)
     ss = _ss((wh - 0.3, wh - 3.0), (wh + 1.0, wh + 3.0), (wh + 24.0, wh + 38.0), (0.82, 0.66))
     tint = (ref._vec3(ref.MUD_TINT) - F32(1.0))[:, 0]  # lerp(1, tint, mud) = 1 + (tint - 1) mud
-    k_a = ref.TERRAIN_AMBIENT if terrain else ref.COLUMN_AMBIENT
-    tile = ref.TERRAIN_TILE if terrain else ref.COLUMN_TILE
+    k_a = {"terrain": ref.TERRAIN_AMBIENT, "column": ref.COLUMN_AMBIENT}.get(material, ref.TEXTURED_AMBIENT)
+    tile = {"terrain": ref.TERRAIN_TILE, "column": ref.COLUMN_TILE}.get(material, ref.TEXTURED_TILE)
     cols_arr = np.array([1, cols["normal"], cols["uv"]], dtype=np.int64)
     _textured_kernel(frag_args(result, mesh, table, pixels, quad, cols_arr), tex_args(tex),
                      (tile, F32(scene.render.lod_bias), ss, tint, _lit_rows(scene, k_a)), terrain, out, bad)

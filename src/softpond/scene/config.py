@@ -1,8 +1,9 @@
 """Scene files: TOML overrides of the default scene, strictly validated.
 
 A scene file may set the tables ``[camera]``, ``[light]``, ``[water]`` (with
-``[water.material]``), ``[render]``, ``[terrain]`` and ``[objects]``; every key is optional,
-with its default from ``default_scene``. docs/scenes.md lists every key with what it expects
+``[water.material]``), ``[render]``, ``[terrain]`` and ``[objects]``, and place mesh files with
+``[[mesh]]`` tables (``usermeshes``); every key is optional (but a mesh's ``file``), with its
+default from ``default_scene``. docs/scenes.md lists every key with what it expects
 and its default, generated from ``SCHEMA`` (``python scripts/make_reference_pages.py``), which is
 itself derived from the scene model: each field of ``model.Camera``, ``Light``, ``Water`` and
 ``RenderSettings`` names its check (``model.setting``, ``checks.py``), and scene files,
@@ -23,21 +24,18 @@ buffers would need more than ``MAX_BUFFER_BYTES`` (or textures whose header clai
 
 from __future__ import annotations
 
-import io
 import math
 import tomllib
-import warnings
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, UnidentifiedImageError
 
 from ..texture import Texture
-from . import SceneError, checks
+from . import SceneError, checks, usermeshes
 from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
-from .files import MAX_IMAGE_BYTES, read_regular_file
+from .files import MAX_IMAGE_BYTES, decode_rgb, read_regular_file
 from .model import Camera, Light, RenderSettings, Scene, Water
 from .validate import FOV_Y_DEG, SECTIONS, camera_problem, check_buffer_budget, field_checks
 from .terrain import TERRAIN_EXTENT, load_heightmap, read_gray
@@ -60,7 +58,8 @@ SCHEMA = {name: field_checks(cls, True) for name, cls in SECTIONS.items()}
 SCHEMA["camera"]["fov_y_deg"] = FOV_Y_DEG
 SCHEMA["terrain"] = {"heightmap": checks.path, "min_height": checks.finite, "max_height": checks.finite,
                      "textures": {name: checks.path for name in ("sand", "grass", "rock", "stone")}}
-SCHEMA["objects"] = {"columns": checks.boolean}
+SCHEMA["objects"] = {"terrain": checks.boolean, "columns": checks.boolean, "sky": checks.boolean}
+SCHEMA["mesh"] = [usermeshes.SCHEMA]  # an array of tables: [[mesh]], each placing a mesh file
 # Defaults and meanings of the keys that only files have (the model's fields carry their own).
 FILE_KEYS = {
     ("camera", "fov_y_deg"): (math.degrees(Camera().fov_y), "vertical field of view in degrees (Python: fov_y, radians)"),
@@ -69,18 +68,32 @@ FILE_KEYS = {
                                      "(+z) edge, column 0 the -x edge; at least 2 and at most 2049 pixels per side"),
     ("terrain", "min_height"): (DEFAULT_HEIGHT_RANGE[0], "world height of the heightmap's 0 (only with heightmap)"),
     ("terrain", "max_height"): (DEFAULT_HEIGHT_RANGE[1], "world height of its white (only with heightmap)"),
-    ("objects", "columns"): (True, "whether the stone columns stand in the pond"),
+    ("objects", "terrain"): (True, "whether the procedural (or [terrain] heightmap) terrain is drawn; without it, "
+                                   "no columns, and depth_falloff has no ground to measure"),
+    ("objects", "columns"): (True, "whether the stone columns stand in the pond (only with the terrain)"),
+    ("objects", "sky"): (True, "whether the sky dome is drawn (without it the background is the clear colour)"),
     **{("terrain.textures", k): (None, f"the {k} texture: an 8-bit gray/RGB(A) PNG (default: generated)")
        for k in ("sand", "grass", "rock", "stone")},
 }
-def _check_table(src: str, name: str, table, schema: dict) -> dict:
+FILE_KEYS.update(usermeshes.FILE_KEYS)
+
+
+def _check_array(src: str, name: str, tables, schema: dict) -> list[dict]:
+    """Validated copies of an array of tables (``[[name]]``); each entry is named by its number."""
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise SceneError(f"{src}: [[{name}]]: expected an array of tables ([[{name}]] ...), got {show_value(tables)}")
+    return [_check_table(src, name, t, schema, label=f"[[{name}]] {i + 1}") for i, t in enumerate(tables)]
+
+
+def _check_table(src: str, name: str, table, schema: dict, label: str | None = None) -> dict:
     """Validated copy of a TOML table; nested schemas (dicts) are sub-tables."""
+    label = label or f"[{name}]"
     if not isinstance(table, dict):
-        raise SceneError(f"{src}: [{name}]: expected a table, got {show_value(table)}")
+        raise SceneError(f"{src}: {label}: expected a table, got {show_value(table)}")
     out = {}
     for key, value in table.items():
         if key not in schema:
-            raise SceneError(f"{src}: [{name}] {_key(key)}: unknown key (known: {', '.join(schema)})")
+            raise SceneError(f"{src}: {label} {_key(key)}: unknown key (known: {', '.join(schema)})")
         check = schema[key]
         if isinstance(check, dict):
             out[key] = _check_table(src, f"{name}.{key}", value, check)
@@ -88,32 +101,13 @@ def _check_table(src: str, name: str, table, schema: dict) -> dict:
         try:
             out[key] = check(value)
         except checks.Bad as e:
-            raise SceneError(f"{src}: [{name}] {key}: expected {e.expected}, got {show_value(value)}") from None
+            raise SceneError(f"{src}: {label} {key}: expected {e.expected}, got {show_value(value)}") from None
     return out
 
 
 def _read_rgb(path: Path, what: str) -> Texture:
-    """An 8-bit gray/RGB(A) image as a mipmapped RGB Texture. The size in the header is checked
-    before any pixel is decoded, so a huge (or lying) header is refused without allocating."""
-    data = read_regular_file(path, what, MAX_IMAGE_BYTES)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # the size is checked below
-            with Image.open(io.BytesIO(data)) as im:
-                mode = im.mode
-                if max(im.size) > MAX_SIDE:
-                    raise SceneError(f"{path}: {what} must be at most {MAX_SIDE} pixels per side, "
-                                     f"got {im.size[0]}x{im.size[1]}")
-                im.load()
-                a = np.asarray(im.convert("RGB")) if mode in ("L", "LA", "P", "RGB", "RGBA") else None
-    except Image.DecompressionBombError:  # PIL refuses headers over ~179 Mpx before we can look
-        raise SceneError(f"{path}: {what} must be at most {MAX_SIDE} pixels per side") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
-        if isinstance(e, SceneError):
-            raise
-        raise SceneError(f"{path}: {what} is not a readable image ({type(e).__name__})") from None
-    if a is None:
-        raise SceneError(f"{path}: {what} must be an 8-bit gray/RGB(A) image, got image mode {mode!r}")
+    """An 8-bit gray/RGB(A) image file as a mipmapped RGB Texture (``files.decode_rgb``)."""
+    a = decode_rgb(read_regular_file(path, what, MAX_IMAGE_BYTES), path, what)
     return Texture(a.astype(np.float32) / np.float32(255.0), mipmaps=True, name=path.stem)
 
 
@@ -205,7 +199,8 @@ def _check_doc(src: str, doc: dict) -> dict:
         hint = f"; did you mean [{where[0]}] {name}?" if where else ""
         what = f"unknown table [{_key(name)}]" if isinstance(value, dict) else f"unknown top-level key {_key(name)}"
         raise SceneError(f"{src}: {what} (a scene file has the tables {', '.join(SCHEMA)}){hint}")
-    return {name: _check_table(src, name, doc.get(name, {}), schema) for name, schema in SCHEMA.items()}
+    return {name: _check_array(src, name, doc.get(name, []), schema[0]) if isinstance(schema, list)
+            else _check_table(src, name, doc.get(name, {}), schema) for name, schema in SCHEMA.items()}
 
 
 def _read_toml(path: Path) -> dict:
@@ -261,6 +256,10 @@ def _scene_from(doc: dict, src: str, base: Path) -> Scene:
     textures = {k: load(f"[terrain.textures] {k}", _read_rgb, p, f"{k} texture")
                 for k, p in terr.get("textures", {}).items()}
 
+    terrain = t["objects"].get("terrain", True)
+    if t["objects"].get("columns") and not terrain:
+        raise SceneError(f"{src}: [objects] columns: only valid with the terrain (they stand on it)")
+    own, own_textures = usermeshes.build(src, t["mesh"], base, water.height)
     return default_scene(
         camera=camera,
         light=replace(Light(), **t["light"]),
@@ -268,6 +267,9 @@ def _scene_from(doc: dict, src: str, base: Path) -> Scene:
         render=replace(RenderSettings(), **r),
         terrain_heights=heights,
         terrain_extent=TERRAIN_EXTENT,
-        textures=textures,
-        columns=t["objects"].get("columns", True),
+        textures={**textures, **own_textures},
+        columns=t["objects"].get("columns", terrain),
+        terrain=terrain,
+        draw_sky=t["objects"].get("sky", True),
+        meshes=own,
     )

@@ -37,14 +37,15 @@ def _frozen(mesh: Mesh) -> Mesh:
 
 
 @lru_cache(maxsize=8)
-def _landscape(heights_key: bytes | None, shape: tuple[int, int], extent, columns: bool) -> tuple[Mesh, ...]:
+def _landscape(heights_key: bytes | None, shape: tuple[int, int], extent, columns: bool, terrain: bool = True,
+               sky: bool = True) -> tuple[tuple[Mesh, ...], tuple[Mesh, ...]]:
+    """(the meshes drawn before a scene's own meshes: terrain, columns; after them: the sky)."""
     heights = procedural_heights() if heights_key is None else np.frombuffer(heights_key, np.float32).reshape(shape)
-    meshes = [terrain_mesh(heights, extent)]
-    cols = columns_mesh(heights, extent) if columns else None
+    meshes = [terrain_mesh(heights, extent)] if terrain else []
+    cols = columns_mesh(heights, extent) if columns and terrain else None
     if cols is not None:
         meshes.append(cols)
-    meshes.append(sky_dome(SKY_RADIUS))
-    return tuple(_frozen(m) for m in meshes)
+    return tuple(_frozen(m) for m in meshes), ((_frozen(sky_dome(SKY_RADIUS)),) if sky else ())
 
 
 def _as_textures(textures: dict) -> dict:
@@ -81,6 +82,9 @@ def default_scene(
     terrain_extent: tuple[float, float, float, float] = TERRAIN_EXTENT,
     textures: dict | None = None,
     columns: bool = True,
+    terrain: bool = True,
+    draw_sky: bool = True,
+    meshes: tuple[Mesh, ...] | list[Mesh] = (),
 ) -> Scene:
     """The default pond, with any part replaced.
 
@@ -88,7 +92,11 @@ def default_scene(
     gets the generated ones); ``sky``: overrides of ``materials.SKY_DEFAULTS``;
     ``terrain_heights``: an (H, W) height field (``heights[j, i]``, i along +x, j along +z)
     spanning ``terrain_extent`` instead of the procedural one; ``textures``: replacements for
-    the material textures by name; ``columns``: whether the columns stand in the pond.
+    the material textures by name (and the textures of ``meshes``); ``columns``: whether the
+    columns stand in the pond; ``terrain``: whether the terrain is drawn (without it, no columns,
+    and ``Scene.terrain_height`` is None); ``draw_sky``: whether the sky dome is; ``meshes``: the
+    scene's own meshes (scene files' ``[[mesh]]``), drawn after the terrain and columns, before
+    the sky; a mesh of material ``water`` among them replaces the water grid.
     """
     if terrain_heights is None:
         key, shape = None, (0, 0)
@@ -96,20 +104,24 @@ def default_scene(
     else:
         heights = np.ascontiguousarray(terrain_heights, dtype=np.float32)
         key, shape = heights.tobytes(), heights.shape
-    land = _landscape(key, shape, tuple(float(v) for v in terrain_extent), bool(columns))
+    before, after = _landscape(key, shape, tuple(float(v) for v in terrain_extent), bool(columns), bool(terrain),
+                               bool(draw_sky))
     water = Water() if water is None else water
     if water.wave_map0 is None or water.wave_map1 is None:
         w0, w1 = wave_maps()
         water = replace(water, wave_map0=water.wave_map0 if water.wave_map0 is not None else w0,
                         wave_map1=water.wave_map1 if water.wave_map1 is not None else w1)
+    own = [m for m in meshes if m.material != "water"]
+    surface = [m for m in meshes if m.material == "water"] or [water_mesh(water)]
     return Scene(
-        meshes=[*(replace(m, attributes=dict(m.attributes)) for m in land), _frozen(water_mesh(water))],
+        meshes=[*(replace(m, attributes=dict(m.attributes)) for m in before), *own,
+                *(replace(m, attributes=dict(m.attributes)) for m in after), *(_frozen(m) for m in surface)],
         textures={**material_textures(), **_as_textures(textures or {})},
         camera=replace(DEFAULT_CAMERA) if camera is None else camera,
         light=Light() if light is None else light,
         water=water,
         render=RenderSettings() if render is None else render,
         sky={**SKY_DEFAULTS, **(sky or {})},
-        terrain_height=heights,
+        terrain_height=heights if terrain else None,
         terrain_extent=tuple(float(v) for v in terrain_extent),
     )

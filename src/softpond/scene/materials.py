@@ -2,8 +2,9 @@
 
 These colour what the reflection and refraction maps capture (paper §2.1, §2.2) and the frame
 around the water: ``terrain`` (sand / grass / rock layers by height and slope, a darker muddy
-floor under the water so the refraction is visible), ``column`` (stone) and ``sky`` (gradient,
-fBm clouds, haze below the horizon). The water itself is shaded by the renderer's water shader.
+floor under the water so the refraction is visible), ``column`` (stone), ``textured`` (the
+column's shader with a mesh's own base-colour texture, for the meshes of scene files) and
+``sky`` (gradient, fBm clouds, haze below the horizon). The water itself is shaded by the renderer's water shader.
 
 Lit materials use per-pixel diffuse lighting of the directional light (as in [Luna06]):
 ``colour * (light.ambient * k_a + light.diffuse * max(n . -L, 0))`` with n the renormalized
@@ -12,8 +13,8 @@ interpolated normal. Layer weights are smoothstep polynomials; everything is flo
 
 ``shade(material, frag, scene)`` gets ``frag``, a ``passes.Fragments``: the interpolated mesh
 attributes by name (P, k), ``position`` (P, 3), and the screen derivatives ``dx``/``dy`` of the
-2-component ones. Reads: terrain: position, normal, uv and its derivatives; column: normal, uv
-and its derivatives; sky: direction.
+2-component ones. Reads: terrain: position, normal, uv and its derivatives; column and
+textured: normal, uv and its derivatives; sky: direction.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ TERRAIN_TILE = F32(16.0)  # layer textures repeat 16 times over the terrain
 COLUMN_TILE = F32(1.0)
 TERRAIN_AMBIENT = F32(0.45)  # k_a of the lit materials
 COLUMN_AMBIENT = F32(0.45)
+TEXTURED_TILE = F32(1.0)  # a mesh's uv as its file gives them
+TEXTURED_AMBIENT = F32(0.45)
 MUD_TINT = (0.50, 0.45, 0.36)  # the underwater floor: sand darkened towards mud
 
 SKY_DEFAULTS = {
@@ -108,10 +111,10 @@ def _lit(color: np.ndarray, normal: np.ndarray, scene: Scene, k_a) -> np.ndarray
     return out
 
 
-def _tex(scene: Scene, name: str, frag, attr: str, tile) -> np.ndarray:
-    """``scene.textures[name]`` through its sampler (``scene.samplers``: trilinear, wrapped) at
-    ``frag.attributes[attr] * tile``, RGB (3, P)."""
-    c = samplers(scene.render)[name].sample(
+def _tex(scene: Scene, name: str, frag, attr: str, tile, use: str | None = None) -> np.ndarray:
+    """``scene.textures[name]`` through the sampler of its use (``scene.samplers``; ``use``
+    defaults to ``name``: trilinear, wrapped) at ``frag.attributes[attr] * tile``, RGB (3, P)."""
+    c = samplers(scene.render)[use or name].sample(
         scene.textures[name], frag.attributes[attr] * tile, uv_dx=frag.dx[attr] * tile, uv_dy=frag.dy[attr] * tile)
     return c[:, :3].astype(F32, copy=False).T
 
@@ -157,6 +160,13 @@ def _column(frag, scene: Scene) -> np.ndarray:
                 COLUMN_AMBIENT)
 
 
+def _textured(frag, scene: Scene, texture: str) -> np.ndarray:
+    """The column's shader with the mesh's own texture ``scene.textures[texture]`` (its base
+    colour, the file's texture times its colour factor, ``scene.meshfile``)."""
+    return _lit(_tex(scene, texture, frag, "uv", TEXTURED_TILE, use="textured"),
+                channel_rows(frag.attributes["normal"]), scene, TEXTURED_AMBIENT)
+
+
 def _sky(frag, scene: Scene) -> np.ndarray:
     p = {**SKY_DEFAULTS, **scene.sky}
     d = _normalize(channel_rows(frag.attributes["direction"]))
@@ -179,18 +189,21 @@ def _sky(frag, scene: Scene) -> np.ndarray:
     return out
 
 
-SHADERS = {"terrain": _terrain, "column": _column, "sky": _sky}
+SHADERS = {"terrain": _terrain, "column": _column, "textured": _textured, "sky": _sky}
 
 
-def shade(material: str, frag, scene: Scene) -> np.ndarray:
-    """(P, 3) float32 linear RGB of ``material`` at P fragments (``passes.Fragments``)."""
+def shade(material: str, frag, scene: Scene, texture: str | None = None) -> np.ndarray:
+    """(P, 3) float32 linear RGB of ``material`` at P fragments (``passes.Fragments``);
+    ``texture``: the mesh's texture (``Mesh.texture``), which ``textured`` samples."""
     try:
         shader = SHADERS[material]
     except KeyError:
         raise ValueError(f"no shader for material {material!r} (have {sorted(SHADERS)})") from None
+    if material == "textured" and texture is None:
+        raise ValueError("material 'textured' needs the mesh's texture (Mesh.texture)")
     if len(frag) == 0:
         return np.zeros((0, 3), dtype=F32)
-    return shader(frag, scene)
+    return shader(frag, scene, texture) if material == "textured" else shader(frag, scene)
 
 
 def _layer(size: int, seed: int, dark, light, cells: int = 8, octaves: int = 5) -> np.ndarray:

@@ -34,9 +34,12 @@ class Mesh:
     indices: (M, 3) int32, clockwise when seen from the front side (D3D9).
     attributes: per-vertex float32 arrays (N, k) by name, e.g. ``normal`` (N,3), ``uv`` (N,2);
         the material's shader says which it reads.
-    material: the name of the material shader (``terrain``, ``column``, ``sky``, ``water``).
+    material: the name of the material shader (``terrain``, ``column``, ``textured``, ``sky``,
+        ``water``).
     cull: ``"ccw"`` (cull counter-clockwise = back faces, the D3D9 default), ``"cw"`` or
         ``"none"`` (two-sided, e.g. the sky seen from inside).
+    texture: the name in ``Scene.textures`` of the texture a ``textured`` mesh samples (its
+        base colour); None for the other materials, whose textures are fixed.
     """
 
     name: str
@@ -45,6 +48,7 @@ class Mesh:
     attributes: dict[str, np.ndarray]
     material: str
     cull: str = "ccw"
+    texture: str | None = None
 
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:

@@ -8,6 +8,7 @@ the maps clamp, the wave maps wrap):
 | use | filter | address | LOD bias |
 | --- | --- | --- | --- |
 | sand, grass, rock (terrain), stone (columns) | trilinear | wrap | ``lod_bias`` |
+| textured (every mesh texture of the ``textured`` material) | trilinear | wrap | ``lod_bias`` |
 | clouds (sky) | bilinear, level 0 | wrap | - |
 | wave_map0, wave_map1 (paper §3) | ``wave_filter`` | wrap | ``lod_bias`` |
 | bias_map | bilinear, level 0 | clamp | - |
@@ -22,12 +23,13 @@ TERRAIN_LAYERS = ("sand", "grass", "rock")
 
 
 def samplers(render) -> dict[str, Sampler]:
-    """Texture use -> its ``Sampler``, for a scene's ``RenderSettings`` (module docstring)."""
+    """Texture use -> its ``Sampler``, for a scene's ``RenderSettings`` (module docstring); a
+    use is a texture's name, or ``textured`` for the meshes' own textures."""
     textured = Sampler("trilinear", "wrap", render.lod_bias)
     wave = Sampler(render.wave_filter, "wrap", render.lod_bias)
     the_map = Sampler(render.map_filter, "clamp")
     return {
-        **{name: textured for name in (*TERRAIN_LAYERS, "stone")},
+        **{name: textured for name in (*TERRAIN_LAYERS, "stone", "textured")},
         "clouds": Sampler("bilinear", "wrap"),
         "wave_map0": wave,
         "wave_map1": wave,

@@ -82,6 +82,17 @@ def check_scene(scene) -> None:
     problem = camera_problem(scene.camera)
     if problem:
         raise SceneError(f"scene.camera.{problem[0]}: {problem[1]}")
+    for mesh in scene.meshes:
+        if mesh.material != "textured":
+            continue
+        tex = scene.textures.get(mesh.texture) if isinstance(mesh.texture, str) else None
+        if tex is None or tex.channels < 3:
+            raise SceneError(f"scene.meshes {show_value(mesh.name)}: material 'textured' needs Mesh.texture to name "
+                             f"an RGB texture of scene.textures, got {show_value(mesh.texture)}")
+        missing = [k for k in ("normal", "uv") if k not in mesh.attributes]
+        if missing:
+            raise SceneError(f"scene.meshes {show_value(mesh.name)}: material 'textured' needs the attribute "
+                             f"{missing[0]}")
 
 
 def check_buffer_budget(size: tuple[int, int], map_size: tuple[int, int] | None, supersample: int = 1,

@@ -75,12 +75,15 @@ class Case:
     ``settings`` are ``render`` overrides (fields of the scene's render/water/camera/light
     settings) as JSON values (lists for tuples). ``bias_map`` names a procedural map of
     ``PROCEDURAL_MAPS`` instead of a Texture, so that every setting can be written down.
+    ``scene``: a scene file (a path relative to the repository) to start from instead of the
+    default scene.
     """
 
     name: str
     description: str
     time: float
     settings: dict = field(default_factory=dict)
+    scene: str | None = None
 
 
 def _c(name, description, time=1.25, **settings) -> Case:
@@ -151,7 +154,15 @@ PHYSICAL_CASES: tuple[Case, ...] = (
        "total internal reflection beyond 48.6 degrees", 2.0, eye=[-10.0, 0.5, -10.0], target=[10.0, 2.5, 10.0]),
 )
 PHYSICAL_CASE_NAMES = frozenset(c.name for c in PHYSICAL_CASES)
-CASES = CASES + PHYSICAL_CASES
+
+# -- the example scenes (examples/, scripts/make_examples.py): meshes from glTF and OBJ files --------
+EXAMPLE_CASES: tuple[Case, ...] = (
+    Case("example_gltf", "examples/gltf_scene: a cove, a boat and a pier from a glTF binary, no terrain "
+         "(textured material, node transforms)", 1.25, {"size": SMALL}, "examples/gltf_scene/scene.toml"),
+    Case("example_obj", "examples/obj_scene: the default pond with a lighthouse from an OBJ file, textured "
+         "and in stone", 1.25, {"size": SMALL}, "examples/obj_scene/scene.toml"),
+)
+CASES = CASES + PHYSICAL_CASES + EXAMPLE_CASES
 
 
 def _radial_bias_map(n: int = 64) -> np.ndarray:
@@ -200,9 +211,9 @@ def _overrides(settings: dict) -> dict:
 
 def _scene_for(case: Case):
     """The scene a case starts from (tests replace this to change a constant)."""
-    from ..scene import default_scene
+    from ..scene import default_scene, load_scene
 
-    return default_scene()
+    return default_scene() if case.scene is None else load_scene(_TREE_GOLDEN.parent / case.scene)
 
 
 def case_scene(case: Case):
@@ -304,6 +315,7 @@ def render_and_hash(case: Case, with_summaries: bool = True) -> Rendered:
         "description": case.description,
         "time": case.time,
         "settings": _jsonable(case.settings),
+        **({"scene": case.scene} if case.scene is not None else {}),
         "size": list(frame.stats["size"]),
         "map_size": list(frame.stats["map_size"]),
         "png": _png_name(case.name),

@@ -1,0 +1,188 @@
+"""A scene file's own meshes: the ``[[mesh]]`` tables, each a glTF or OBJ file placed in the world.
+
+Each ``[[mesh]]`` table (docs/scenes.md) names a mesh ``file`` (``scene.meshfile`` reads it) and
+where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``),
+how it is drawn (``material``, ``cull``) and what colours it (``texture`` and ``color`` replace the
+file's base-colour texture and factor); or, with ``water = true``, that it is the water surface
+instead of the ``[water]`` grid. ``SCHEMA`` and ``FILE_KEYS`` declare the keys for
+``config.SCHEMA`` and the reference page; ``build`` turns the checked tables into ``Mesh``
+objects and their textures.
+
+A file of several parts (glTF primitives, OBJ ``usemtl`` groups) gives one mesh per part,
+named ``NAME.0``, ``NAME.1``, ... (just ``NAME`` for one). A ``textured`` mesh samples its own
+texture, ``NAME.base_color`` in ``Scene.textures``: the base-colour texture's 8-bit values / 255
+(as the terrain's textures: no sRGB decoding) times the colour factor, in float32, mipmapped;
+a part without a texture gets a 1 x 1 texture of its factor. The file's own sampler settings
+are not read: every mesh texture is sampled trilinear and wrapped (``scene.samplers``).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..texture import Texture
+from . import SceneError, checks
+from .checks import show_value
+from .files import MAX_IMAGE_BYTES, decode_rgb, read_regular_file
+from .meshfile import MAX_MESH_VERTICES, place, placement_matrix, read_mesh_file
+from .model import Mesh
+
+MAX_ENTRIES = 64  # [[mesh]] tables in one scene file
+RESERVED = ("terrain", "columns", "sky", "water")  # the embedded scene's mesh names
+WATER_TOLERANCE = 1e-4  # how far (relative to max(1, |height|)) a water mesh may lie off the plane
+_NAME = re.compile(r"[A-Za-z0-9_-]{1,40}")
+
+
+@checks.described("a name of 1 to 40 letters, digits, '_' or '-'")
+def _name(v):
+    if not isinstance(v, str) or not _NAME.fullmatch(v):
+        raise checks.Bad(_name.desc)
+    return v
+
+
+@checks.described("a number > 0 or a list of 3 numbers > 0 (a number: the same on every axis)")
+def _scale(v):
+    try:
+        return checks.positive(v) if not isinstance(v, (list, tuple)) else checks.vector(3, checks.positive)(v)
+    except checks.Bad:
+        raise checks.Bad(_scale.desc) from None
+
+
+SCHEMA = {
+    "file": checks.path,
+    "name": _name,
+    "scale": _scale,
+    "rotate_y_deg": checks.finite,
+    "translate": checks.vector(3),
+    "material": checks.choice("textured", "column"),
+    "texture": checks.path,
+    "color": checks.vector(3, checks.unit),
+    "cull": checks.choice("ccw", "cw", "none"),
+    "water": checks.boolean,
+}
+REQUIRED = ("file",)
+FILE_KEYS = {
+    ("mesh", "file"): (None, "required: a glTF 2.0 (.gltf, .glb; needs softpond[gltf]) or Wavefront OBJ (.obj) "
+                             "file, relative to the scene file (Mesh files, below)"),
+    ("mesh", "name"): (None, "the mesh's name (default: the file's stem, else meshN); a file of several parts "
+                             "gives NAME.0, NAME.1, ..."),
+    ("mesh", "scale"): (1.0, "scale, applied first (the file's units to world units)"),
+    ("mesh", "rotate_y_deg"): (0.0, "then a rotation about +y in degrees, as D3DXMatrixRotationY: "
+                                    "x' = x cos + z sin, z' = z cos - x sin"),
+    ("mesh", "translate"): ((0.0, 0.0, 0.0), "then a translation, world units"),
+    ("mesh", "material"): ("textured", "textured: the mesh's base-colour texture times its colour, lit as the "
+                                       "columns; column: the columns' stone"),
+    ("mesh", "texture"): (None, "an 8-bit PNG replacing the file's base-colour texture (textured only)"),
+    ("mesh", "color"): (None, "the base-colour factor, replacing the file's baseColorFactor or Kd (default: "
+                              "the file's, else white; textured only)"),
+    ("mesh", "cull"): ("ccw", "the winding culled after the conversion to softpond's clockwise front faces: "
+                              "ccw (back faces), cw, or none (two-sided)"),
+    ("mesh", "water"): (False, "this mesh is the water surface instead of the [water] grid: it must lie on the "
+                               "plane y = [water] height and face up; its uv (or, without uv, x and z "
+                               "stretched over its bounds) carry the wave maps"),
+}
+
+
+def texture_name(mesh_name: str) -> str:
+    """The name in ``Scene.textures`` of a textured mesh's own texture."""
+    return f"{mesh_name}.base_color"
+
+
+def _base_color(image, color) -> np.ndarray:
+    """(H, W, 3) float32: the 8-bit texture / 255 times the factor (1 x 1 of the factor without one)."""
+    rgb = np.ones((1, 1, 3), np.float32) if image is None else image.astype(np.float32) / np.float32(255.0)
+    return np.ascontiguousarray(rgb * np.asarray(color, dtype=np.float32))
+
+
+def _water_surface(src: str, where: str, mesh: Mesh, height: float, planar: bool) -> Mesh:
+    """A placed mesh as the water: on the plane (snapped to its float32 height), facing up,
+    with a normal of +y and uv from the file or stretched over its x, z bounds."""
+    from .mesh import face_normals
+
+    pos = mesh.positions.copy()
+    off = np.abs(pos[:, 1].astype(np.float64) - height).max()
+    if not off <= WATER_TOLERANCE * max(1.0, abs(height)):
+        raise SceneError(f"{src}: {where} water: the mesh must lie on the water plane y = [water] height "
+                         f"({height:g}); a vertex is {off:g} off it")
+    pos[:, 1] = np.float32(height)
+    if (face_normals(pos, mesh.indices)[:, 1] < 0.0).any():
+        raise SceneError(f"{src}: {where} water: every triangle must face up (+y) after the conversion "
+                         "(docs/conventions.md, \"Mesh files\")")
+    uv = mesh.attributes["uv"]
+    if planar:  # the file has no uv
+        lo, hi = pos.astype(np.float64).min(axis=0), pos.astype(np.float64).max(axis=0)
+        span = np.where(hi - lo > 0.0, hi - lo, 1.0)
+        p = pos.astype(np.float64)
+        uv = np.stack([(p[:, 0] - lo[0]) / span[0], (hi[2] - p[:, 2]) / span[2]], axis=1).astype(np.float32)
+    normal = np.zeros_like(pos)
+    normal[:, 1] = 1.0
+    return Mesh(mesh.name, pos, mesh.indices, {"normal": normal, "uv": uv}, "water", mesh.cull)
+
+
+def build(src: str, entries: list[dict], base: Path, water_height: float) -> tuple[list[Mesh], dict[str, Texture]]:
+    """The meshes and textures of a scene file's checked ``[[mesh]]`` tables (module docstring);
+    ``src`` names the scene file in errors, ``base`` is its folder."""
+    from .mesh import merge_meshes
+
+    if len(entries) > MAX_ENTRIES:
+        raise SceneError(f"{src}: {len(entries)} [[mesh]] tables, more than {MAX_ENTRIES}")
+    meshes, textures, names, vertices = [], {}, set(RESERVED), 0
+    waters = [i for i, e in enumerate(entries) if e.get("water")]
+    if len(waters) > 1:
+        raise SceneError(f"{src}: [[mesh]] {waters[1] + 1} water: only one mesh can be the water")
+
+    def resolve(p: str) -> Path:
+        q = Path(p).expanduser()
+        return q if q.is_absolute() else base / q
+
+    for i, e in enumerate(entries):
+        where = f"[[mesh]] {i + 1}"
+        for key in REQUIRED:
+            if key not in e:
+                raise SceneError(f"{src}: {where}: {key} is required")
+        water = e.get("water", False)
+        given = [k for k in ("material", "texture", "color") if k in e]
+        if water and given:
+            raise SceneError(f"{src}: {where} {given[0]}: not with water = true (the water has its own shader)")
+        try:
+            parts = read_mesh_file(resolve(e["file"]))
+        except SceneError as err:
+            raise SceneError(f"{src}: {where} file: {err}") from None
+        image = None
+        if "texture" in e:
+            p = resolve(e["texture"])
+            try:
+                image = decode_rgb(read_regular_file(p, "texture", MAX_IMAGE_BYTES), p, "texture")
+            except SceneError as err:
+                raise SceneError(f"{src}: {where} texture: {err}") from None
+        vertices += sum(len(p.positions) for p in parts)
+        if vertices > MAX_MESH_VERTICES:
+            raise SceneError(f"{src}: {where}: more than {MAX_MESH_VERTICES} vertices in the scene's meshes")
+        stem = Path(e["file"]).stem
+        name = e.get("name", stem if _NAME.fullmatch(stem) else f"mesh{i + 1}")
+        own = [name] if len(parts) == 1 else [f"{name}.{k}" for k in range(len(parts))]
+        taken = [n for n in own if n in names]
+        if taken:
+            raise SceneError(f"{src}: {where} name: {show_value(taken[0])} is taken (by another mesh, or one of "
+                             f"{', '.join(RESERVED)}); give a name")
+        names.update(own)
+        placement = placement_matrix(e.get("scale", 1.0), e.get("rotate_y_deg", 0.0), e.get("translate", (0.0,) * 3))
+        material = "water" if water else e.get("material", "textured")
+        placed = []
+        for mesh_name, part in zip(own, parts):
+            pos, idx, normal, uv = place(part, placement, f"{src}: {where} file: {resolve(e['file'])}")
+            tex = None
+            if material == "textured":
+                tex = texture_name(mesh_name)
+                textures[tex] = Texture(_base_color(image if image is not None else part.image,
+                                                    e.get("color", part.color)), mipmaps=True, name=tex)
+            placed.append(Mesh(mesh_name, pos, idx, {"normal": normal, "uv": uv}, material, e.get("cull", "ccw"), tex))
+        if water:
+            merged = placed[0] if len(placed) == 1 else merge_meshes(placed, name)
+            meshes.append(_water_surface(src, where, merged, water_height, any(p.uv is None for p in parts)))
+        else:
+            meshes.extend(placed)
+    return meshes, textures
