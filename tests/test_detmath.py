@@ -155,3 +155,20 @@ def test_gradient_noise_kernel_is_the_numpy_formula():
         got = noise.gradient_noise(big[:, None], big[None, :], g)
     assert got.shape == (10, 10) and np.isnan(got[:3]).all() and np.isnan(got[:, :3]).all()
     assert np.isfinite(got[3:, 3:]).all()  # far-away points still land on a lattice cell
+
+
+def test_pow_s32_is_pow_s_rounded_to_float32():
+    """The float32 pow of the compiled water shader skips the series where the float32 result
+    is certainly 0; everywhere, including just around that threshold, it is the same bits as
+    ``np.float32(pow_s(x, y))``."""
+    rng = np.random.default_rng(5)
+    xs = np.concatenate([
+        rng.uniform(0.0, 1.0, 4000), 10.0 ** rng.uniform(-45, 0, 4000), rng.uniform(0.45, 0.55, 2000),
+        [0.0, 1.0, 0.5, np.nextafter(0.5, 0), 2.0**-149, 2.0**-126, 3.0, np.inf, np.nan],
+    ]).astype(np.float32)
+    ys = [0.0, 1e-3, 1.0, 2.0, 7.5, 149.0, 150.0, 159.9, 160.0, 160.1, 200.0, 1e4, 1e7]
+    for y in np.asarray(ys, np.float32):
+        got = np.array([detmath.pow_s32(x, y) for x in xs], np.float32)
+        with np.errstate(over="ignore"):  # 3 ** 1e7 is inf in both
+        want = np.array([np.float32(detmath.pow_s(float(x), float(y))) for x in xs], np.float32)
+        assert got.tobytes() == want.tobytes(), y

@@ -116,6 +116,22 @@ def pow_s(x: float, y: float) -> float:
 
 
 @njit(cache=True)
+def pow_s32(x, y):
+    """``np.float32(pow_s(x, y))`` for float32 ``x`` and ``y >= 0`` (a shader's float32 pow),
+    without the series where that result is certainly 0. With x = m 2^e (``frexp``, m in
+    [0.5, 1)) x < 2^e, so x^y < 2^(e y); at e y <= -160 the true value is below 2^-160, and
+    pow_s (within a few float64 ulp of it) is far below 2^-150, under which float32 rounds to
+    +0. A Phong highlight of power 200 is 0 this way wherever cos < 0.5: most of the water."""
+    xd = np.float64(x)
+    yd = np.float64(y)
+    if xd > 0.0 and yd > 0.0:
+        e = math.frexp(xd)[1]
+        if e * yd <= -160.0:
+            return np.float32(0.0)
+    return np.float32(pow_s(xd, yd))
+
+
+@njit(cache=True)
 def _reduce_quadrant(x: float):
     k = math.floor(x * (2.0 / math.pi) + 0.5)
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3

@@ -2,7 +2,7 @@
 
 Per water pixel, in the reference's order: interpolation of the uv, the world position and the
 clip position, the uv derivatives, the two wave-map lookups (the sampler's ``linear_px``), the
-averaged normal, Phong specular (``detmath.pow_s``), projective coordinates, the ripple
+averaged normal, Phong specular (``detmath.pow_s32``), projective coordinates, the ripple
 perturbation, the two map lookups, the Fresnel weight and its falloffs, the final colour; the
 stages are written straight into the frame's arrays. Each pixel is written by one iteration,
 so the bits do not depend on the thread count. ``supports`` names what falls back to the
@@ -125,9 +125,9 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             ry = (_F2 * ln) * ny - ly
             rz = (_F2 * ln) * nz - lz
             r_eye = fmax((rx * tx + ry * ty) + rz * tz, _F0)
-            spec_t = np.float32(detmath.pow_s(np.float64(r_eye), np.float64(k[6])))
-            if s <= _F0:
-                spec_t = _F0
+            spec_t = _F0  # zero where the light is behind the surface (s <= 0; a NaN s keeps the pow)
+            if not s <= _F0:
+                spec_t = detmath.pow_s32(r_eye, k[6])
             # 4: projective texture coordinates
             cx = interp(clip, i0, i1, i2, b0, b1, b2, _X)
             cy = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
@@ -168,7 +168,7 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
                 sample_px(pb, ob, wb, hb, ncb, ua, va, _F0, _NO_MIPS, _CLAMP, _CLAMP, tb, j)
                 bias = bias + k[13] * tb[0, j]
             c = fmax((tx * nx + ty * ny) + tz * nz, _F0)
-            wt = bias + np.float32(detmath.pow_s(np.float64(c), np.float64(k[14])))
+            wt = bias + detmath.pow_s32(c, k[14])
             wt = fmin(fmax(wt, _F0), _F1)
             if k[15] > _F0:  # distance falloff
                 dist = np.sqrt((ex * ex + ey * ey) + ez * ez)
