@@ -169,6 +169,6 @@ def test_pow_s32_is_pow_s_rounded_to_float32():
     ys = [0.0, 1e-3, 1.0, 2.0, 7.5, 149.0, 150.0, 159.9, 160.0, 160.1, 200.0, 1e4, 1e7]
     for y in np.asarray(ys, np.float32):
         got = np.array([detmath.pow_s32(x, y) for x in xs], np.float32)
-            with np.errstate(over="ignore"):  # 3 ** 1e7 is inf in both
+        with np.errstate(over="ignore"):  # 3 ** 1e7 is inf in both
             want = np.array([np.float32(detmath.pow_s(float(x), float(y))) for x in xs], np.float32)
         assert got.tobytes() == want.tobytes(), y
