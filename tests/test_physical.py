@@ -73,8 +73,7 @@ def test_bvh_closest_hit_matches_brute_force():
         orig = np.array([rng.uniform(-60, 60), rng.uniform(0.5, 30), rng.uniform(-60, 60)])
         d = rng.normal(size=3)
         d /= np.sqrt(d @ d)
-        k = bvh_mod.closest_hit(tree.lo, tree.hi, tree.left, tree.start, tree.count, tree.tris, tree.cull,
-                                tree.tri_id, orig, d, 1e-5, res)
+        k = bvh_mod.closest_hit(tree.arrays(), orig, d, 1e-5, res)
         best, t_best = -1, 1e300
         for j in range(tree.tris.shape[0]):
             if bvh_mod._hit_tri(tree.tris, tree.cull, j, orig, d, 1e-5, t_best, tmp):

@@ -52,7 +52,9 @@ def _water_kernel(frags, maps, k, v3, outs, stages, bad):
     Only the chunk loop is parallel; the chunk's body is its own (serial) function, which
     numba compiles once, outside the parfor passes (a third of the cold compile time)."""
     n = frags[0].shape[0]
-    w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap = maps  # a parfor takes flat tuples only
+    # A parfor takes flat tuples only, and loses the writes to an array unpacked from a tuple
+    # (numba 0.68): the maps (read only) are unpacked here, the outputs reach the chunk whole.
+    w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap = maps
     for ci in prange((n + CHUNK - 1) // CHUNK):
         _water_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), frags,
                      (w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap), k, v3, outs, stages, bad)

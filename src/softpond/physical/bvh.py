@@ -36,6 +36,10 @@ class BVH:
     cull: np.ndarray
     tri_id: np.ndarray
 
+    def arrays(self) -> tuple:
+        """The tree as the kernels take it: (lo, hi, left, start, count, tris, cull, tri_id)."""
+        return self.lo, self.hi, self.left, self.start, self.count, self.tris, self.cull, self.tri_id
+
 
 def _build(verts: np.ndarray) -> tuple:
     m = verts.shape[0]
@@ -185,10 +189,11 @@ def _mt_terms(tris, k, o, d):
 
 
 @njit(cache=True)
-def closest_hit(lo, hi, left, start, count, tris, cull, tri_id, o, d, t_min, res):
-    """The closest hit of the ray o + t d, t > t_min: returns the triangle's index in ``tris``
-    (``tri_id`` maps it to the scene's id), -1 if none, and writes (t, b1, b2) into ``res``.
-    Near child first; the result depends only on the inputs."""
+def closest_hit(tree, o, d, t_min, res):
+    """The closest hit of the ray o + t d, t > t_min, in ``tree`` (``BVH.arrays()``): returns
+    the triangle's index in ``tris`` (``tri_id`` maps it to the scene's id), -1 if none, and
+    writes (t, b1, b2) into ``res``. Near child first; the result depends only on the inputs."""
+    lo, hi, left, start, count, tris, cull, _ = tree
     inv = np.empty(3)
     for a in range(3):
         inv[a] = 1.0 / d[a] if d[a] != 0.0 else 1e300

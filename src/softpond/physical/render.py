@@ -246,10 +246,9 @@ def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float
     diff_b = np.empty((p, 2, 4, 2))
     diff_ok = np.empty((p, 2, 4), np.bool_)
     if p:
-        trace_water(np.ascontiguousarray(points), eye, np.ascontiguousarray(centre), step_x, step_y,
-                    np.ascontiguousarray(n_world), n1, n2, float(scene.water.height), side,
-                    tree.lo, tree.hi, tree.left, tree.start, tree.count, tree.tris, tree.cull, tree.tri_id,
-                    hit, tb, dirs, refl, flags, diff_b, diff_ok)
+        trace_water((np.ascontiguousarray(points), eye, np.ascontiguousarray(centre), step_x, step_y,
+                     np.ascontiguousarray(n_world)), (n1, n2, float(scene.water.height), side), tree.arrays(),
+                    (hit, tb, dirs, refl, flags, diff_b, diff_ok))
     ms_trace = (_time.perf_counter() - t_rays) * 1e3
     t_shade = _time.perf_counter()
     size = (mw, mh)
