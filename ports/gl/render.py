@@ -180,6 +180,11 @@ def check_kit(kit: "Kit") -> None:
                           "with water.map_filter and clamp only")
     if w.get("profile") not in ("paper", "luna-demo"):
         raise Refused(f"water.profile: {w.get('profile')!r} is not one of ['paper', 'luna-demo']")
+    for p in kit.m.get("passes", []):
+        for e in p.get("meshes", []):
+            if e.get("material") == "textured" and e.get("texture") not in kit.m.get("textures", {}):
+                raise Refused(f"passes.{p.get('name')}.meshes.{e.get('name')}.texture: {e.get('texture')!r} is not "
+                              "a texture of the kit (a textured mesh samples its own)")
 
 
 def shader_source(name: str, defines: list[str], shader_dir: Path, *, libs=("common.glsl",)) -> str:
@@ -314,10 +319,13 @@ class Renderer:
             vs = shader_source("water.vert", defines, self.shader_dir)
             fs = shader_source("water.frag", defines, self.shader_dir)
         else:
-            frag = {"terrain": "terrain.frag", "column": "column.frag", "sky": "sky.frag"}.get(material)
+            # textured (a scene file's mesh): the column shader with the mesh's own texture
+            frag = {"terrain": "terrain.frag", "column": "column.frag", "textured": "column.frag",
+                    "sky": "sky.frag"}.get(material)
             if frag is None:
                 raise SystemExit(f"render.py: no shader for material {material!r}")
-            attrs = {"terrain": ("HAS_NORMAL", "HAS_UV"), "column": ("HAS_NORMAL", "HAS_UV"), "sky": ("HAS_DIRECTION",)}
+            attrs = {"terrain": ("HAS_NORMAL", "HAS_UV"), "column": ("HAS_NORMAL", "HAS_UV"),
+                     "textured": ("HAS_NORMAL", "HAS_UV"), "sky": ("HAS_DIRECTION",)}
             defines += list(attrs[material])
             vs = shader_source("scene.vert", defines, self.shader_dir)
             libs = ("common.glsl",) if material == "sky" else ("common.glsl", "lit.glsl")
@@ -345,9 +353,9 @@ class Renderer:
             set_uniform(prog, "u_ambient_k", t["ambient_k"])
             set_uniform(prog, "u_water_height", mats["water_height"])
             set_uniform(prog, "u_mud_tint", t["mud_tint"])
-        elif material == "column":
-            set_uniform(prog, "u_tile", mats["column"]["tile"])
-            set_uniform(prog, "u_ambient_k", mats["column"]["ambient_k"])
+        elif material in ("column", "textured"):
+            set_uniform(prog, "u_tile", mats[material]["tile"])
+            set_uniform(prog, "u_ambient_k", mats[material]["ambient_k"])
         elif material == "sky":
             s = mats["sky"]
             for k in ("zenith", "horizon", "haze", "cloud_color", "cloud_scale", "cloud_cover"):
@@ -369,9 +377,9 @@ class Renderer:
             ):
                 set_uniform(prog, name, value)
 
-    def _textures_for(self, prog, material: str) -> None:
+    def _textures_for(self, prog, material: str, texture: str | None = None) -> None:
         units = {"terrain": (("u_sand", "sand"), ("u_grass", "grass"), ("u_rock", "rock")),
-                 "column": (("u_stone", "stone"),), "sky": (("u_clouds", "clouds"),),
+                 "column": (("u_stone", "stone"),), "textured": (("u_stone", texture),), "sky": (("u_clouds", "clouds"),),
                  "water": (("u_wave_map0", "wave_map0"), ("u_wave_map1", "wave_map1"), ("u_bias_map", "bias_map"),
                            ("u_terrain_height", "terrain_height"))}[material]
         for unit, (uniform, tex) in enumerate(units):
@@ -458,7 +466,7 @@ class Renderer:
             upload_matrix(prog, "u_world_to_clip", p["world_to_clip"])
             plane = p["clip_plane"]
             set_uniform(prog, "u_clip_plane", plane if plane is not None else [0.0, 0.0, 0.0, 1.0])
-            self._textures_for(prog, entry["material"])
+            self._textures_for(prog, entry["material"], entry.get("texture"))
             if entry["material"] == "water":
                 self.refract_tex.use(6)
                 self.reflect_tex.use(7)

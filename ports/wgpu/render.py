@@ -58,6 +58,9 @@ DEBUG_TARGETS = 5  # water.wgsl outputs 1-5
 FILTERS = ("nearest", "bilinear", "trilinear")  # softpond.texture.sampler.FILTERS
 ADDRESS = {"wrap": "repeat", "clamp": "clamp-to-edge", "mirror": "mirror-repeat"}  # "border": refused
 MATERIAL_TEXTURES = {"terrain": ("sand", "grass", "rock"), "column": ("stone",), "sky": ("clouds",)}
+# textured (a scene file's mesh): the column shader with the mesh's own texture (its kit entry's
+# ``texture``) in the stone's place
+SHADER_OF = {"textured": "column"}
 
 
 class Refused(Exception):
@@ -283,13 +286,16 @@ class Renderer:
         for p in m["passes"]:
             for e in p.get("meshes", []):
                 mat = e.get("material")
-                if mat not in MATERIAL_TEXTURES and mat != "water":
+                if mat not in MATERIAL_TEXTURES and mat not in ("water", "textured"):
                     raise Refused(f"passes.{p['name']}.meshes.{e.get('name')}: no shader for material {mat!r}")
+                if mat == "textured" and e.get("texture") not in m["textures"]:
+                    raise Refused(f"passes.{p['name']}.meshes.{e.get('name')}.texture: {e.get('texture')!r} is not a "
+                                  "texture of the kit (a textured mesh samples its own)")
                 if e.get("cull") not in ("ccw", "cw", "none"):
                     raise Refused(f"passes.{p['name']}.meshes.{e.get('name')}.cull: {e.get('cull')!r}")
                 if e.get("name") not in m["meshes"]:
                     raise Refused(f"passes.{p['name']}.meshes: {e.get('name')!r} not in meshes")
-                used.update(MATERIAL_TEXTURES.get(mat, ("wave_map0", "wave_map1")))
+                used.update(self._textures_of(mat, e.get("texture")))
             if p.get("depth_test", "less") not in ("less", "less-equal", "always"):
                 raise Refused(f"passes.{p['name']}.depth_test: {p.get('depth_test')!r}")
         w = m["water"]
@@ -365,10 +371,16 @@ class Renderer:
         return self.uniform(list(m.ravel()) + f32(plane) + [p["target"]["width"], p["target"]["height"],
                                                             1.0 / self.w, 1.0 / self.h])
 
-    def material_uniform(self, material: str):
+    @staticmethod
+    def _textures_of(material: str, texture: str | None = None) -> tuple:
+        if material == "textured":
+            return (texture,)
+        return MATERIAL_TEXTURES.get(material, ("wave_map0", "wave_map1"))
+
+    def material_uniform(self, material: str, texture: str | None = None):
         mats = self.m["materials"]
         light = mats["light"]
-        if material in ("terrain", "column"):
+        if material in ("terrain", "column", "textured"):
             t = mats[material]
             params = [t["tile"], t["ambient_k"], mats["water_height"], 0.0]
             mud = t.get("mud_tint", [0.0, 0.0, 0.0])
@@ -378,9 +390,9 @@ class Renderer:
             params, mud = [0.0] * 4, [0.0] * 3
             sky = [f32(s["zenith"]), f32(s["horizon"]), f32(s["haze"]), f32(s["cloud_color"]),
                    [s["cloud_scale"], s["cloud_cover"][0], s["cloud_cover"][1], 0.0]]
-        if material in MATERIAL_TEXTURES and MATERIAL_TEXTURES[material][0] != "clouds":
+        if material != "sky":
             # the per-texture bias of the kit (the same lod_bias for every lit material's texture)
-            params[3] = self.texture(MATERIAL_TEXTURES[material][0])[1][1]
+            params[3] = self.texture(self._textures_of(material, texture)[0])[1][1]
         vals = f32(mats["to_light"]) + f32(light["ambient"]) + f32(light["diffuse"]) + f32(mud) + f32(params)
         for row in sky:
             vals += f32(row)
@@ -418,8 +430,9 @@ class Renderer:
                 defines.add("DEPTH_FALLOFF")
             src, vs, fs, attrs = "water.wgsl", "vs_water", "fs_water", (("positions", 3), ("uv", 2))
         else:
-            defines.add(material.upper())
-            src, fs = "scene.wgsl", f"fs_{material}"
+            shader_name = SHADER_OF.get(material, material)
+            defines.add(shader_name.upper())
+            src, fs = "scene.wgsl", f"fs_{shader_name}"
             if material == "sky":
                 vs, attrs = "vs_sky", (("positions", 3), ("direction", 3))
             else:
@@ -443,7 +456,7 @@ class Renderer:
         self.pipelines[key] = (pipe, tuple(a for a, _ in attrs[1:]))
         return self.pipelines[key]
 
-    def bind_group(self, pipe, material: str, pass_buf, maps=None):
+    def bind_group(self, pipe, material: str, pass_buf, maps=None, texture: str | None = None):
         entries = [{"binding": 0, "resource": {"buffer": pass_buf}}]
         if material == "water":
             entries.append({"binding": 1, "resource": {"buffer": self.water_uniform()}})
@@ -451,8 +464,8 @@ class Renderer:
             if self.m["water"].get("bias_map"):
                 names.append(("bias_map", 9))
         else:
-            entries.append({"binding": 1, "resource": {"buffer": self.material_uniform(material)}})
-            names = [(n, 2 + 2 * k) for k, n in enumerate(MATERIAL_TEXTURES[material])]
+            entries.append({"binding": 1, "resource": {"buffer": self.material_uniform(material, texture)}})
+            names = [(n, 2 + 2 * k) for k, n in enumerate(self._textures_of(material, texture))]
         for name, b in names:
             tex, (samp, _) = self.texture(name)
             entries += [{"binding": b, "resource": tex.create_view()}, {"binding": b + 1, "resource": samp}]
@@ -481,7 +494,7 @@ class Renderer:
             pipe, attrs = self.pipeline(e["material"], e["cull"], p.get("depth_test", "less"), targets)
             bufs, ibuf, n = self.vertex_buffers(e["name"], attrs)
             rp.set_pipeline(pipe)
-            rp.set_bind_group(0, self.bind_group(pipe, e["material"], pass_buf, maps))
+            rp.set_bind_group(0, self.bind_group(pipe, e["material"], pass_buf, maps, e.get("texture")))
             for k, b in enumerate(bufs):
                 rp.set_vertex_buffer(k, b)
             rp.set_index_buffer(ibuf, "uint32")

@@ -225,6 +225,9 @@ def _sampler_table(scene) -> dict[str, dict]:
         "wave_map0": _sampler_entry(use["wave_map0"], coords="water uv * tex_scale + wave_offset0"),
         "wave_map1": _sampler_entry(use["wave_map1"], coords="water uv * tex_scale + wave_offset1"),
         "bias_map": _sampler_entry(use["bias_map"], coords="water uv"),
+        # the meshes' own textures (scene files' [[mesh]]): one per textured mesh, its Mesh.texture
+        **{m.texture: _sampler_entry(use["textured"], coords="mesh uv * TEXTURED_TILE", tile=_f(materials.TEXTURED_TILE))
+           for m in scene.meshes if m.material == "textured"},
         # not a shader's texture: the terrain's height field, read by the water's depth falloff
         "terrain_height": dict(filter="bilinear", address="clamp", coords="world (x, z) over terrain_extent",
                                orientation="row j is z = z0 + j (z1 - z0)/(rows - 1), column i is x = x0 + i (x1 - x0)/(columns - 1)",
@@ -326,8 +329,10 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
         terrain=dict(tile=_f(materials.TERRAIN_TILE), ambient_k=_f(materials.TERRAIN_AMBIENT),
                      mud_tint=_f(np.asarray(materials.MUD_TINT, np.float32)), textures=["sand", "grass", "rock"]),
         column=dict(tile=_f(materials.COLUMN_TILE), ambient_k=_f(materials.COLUMN_AMBIENT), textures=["stone"]),
+        textured=dict(tile=_f(materials.TEXTURED_TILE), ambient_k=_f(materials.TEXTURED_AMBIENT),
+                      textures="each mesh's own: meshes.<mesh>.texture (the column shader with that texture)"),
         sky={k: (_f(np.asarray(v, np.float32)) if not isinstance(v, str) else v) for k, v in scene.sky.items()},
-        formulas="README.md: the port specification (docs/spec.md): lighting, terrain, column and sky shaders",
+        formulas="README.md: the port specification (docs/spec.md): lighting, terrain, column, textured and sky shaders",
     )
     mats["sky"]["textures"] = ["clouds"]
     return water, mats
@@ -393,7 +398,9 @@ pixels left at the clear colour (Passes, in the specification below).
 
 ## Shaders (manifest `materials`, `water`)
 
-`materials`: the constants of the terrain, column and sky shaders; `water`: the water shader's
+`materials`: the constants of the terrain, column, textured and sky shaders (a `textured`
+mesh, from a scene file's mesh files, samples its own texture, `meshes.<mesh>.texture`, also in
+the passes' mesh entries); `water`: the water shader's
 uniforms at this time. Their formulas, in operation order, are in the specification below.
 Samplers: per texture in `textures.<name>.sampler`, for the two maps the port renders in
 `map_samplers.<map>`; how every mip level was built is in the specification (Samplers).
@@ -481,7 +488,7 @@ def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png,
     for m in scene.meshes:
         arrays = {"positions": m.positions, **m.attributes, "indices": m.indices}
         entry = dict(material=m.material, cull=m.cull, vertices=int(m.positions.shape[0]),
-                     triangles=int(m.indices.shape[0]), arrays={})
+                     triangles=int(m.indices.shape[0]), arrays={}, **({"texture": m.texture} if m.texture else {}))
         for k, a in arrays.items():
             a = np.ascontiguousarray(a, dtype=np.int32 if k == "indices" else np.float32)
             rel = f"meshes/{m.name}/{k}.npy"
@@ -520,7 +527,8 @@ def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png,
             rel = f"{pdir}/clip/{m.name}.npy"
             write_npy(out / rel, s["clip"][m.name])
             entry_meshes.append(dict(name=m.name, material=m.material, cull=cull, id_offset=offset,
-                                     triangles=int(m.indices.shape[0]), clip_positions=rel))
+                                     triangles=int(m.indices.shape[0]), clip_positions=rel,
+                                     **({"texture": m.texture} if m.texture else {})))
             offset += m.indices.shape[0]
         tri_rel = None
         if s["drawn"]:
