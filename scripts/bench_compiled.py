@@ -9,6 +9,9 @@ the same frame through the GL port on llvmpipe (``softpond.tools.glbench``, read
 views of ``softpond bench`` with skipping on (issue 15's skipping target).
 
     python scripts/bench_compiled.py [--sizes 512 1024] [--repeats 7] [--json]
+    python scripts/bench_compiled.py --scaling 1 2 4 8 16 [--sizes 512 1024]   # thread scaling only
+
+Exits 1 when a thread count changed a stage's bits.
 """
 
 from __future__ import annotations
@@ -104,20 +107,46 @@ print(json.dumps({"ms": statistics.median(ts) * 1e3, "cpu_ms": statistics.median
 """
 
 
+def _thread_run(size: int, repeats: int, n: int, wait: str = "ACTIVE") -> dict:
+    """The compiled frame in a subprocess with ``n`` numba threads: median ms, CPU ms, stage hashes."""
+    env = {**os.environ, "NUMBA_NUM_THREADS": str(n), "OMP_WAIT_POLICY": wait}
+    res = subprocess.run([sys.executable, "-c", _CHILD, str(size), str(repeats)], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(res.strip().splitlines()[-1])
+
+
 def threads(size: int, repeats: int) -> dict:
     """The compiled frame with 1 and 2 numba threads (OpenMP's default wait policy, threads
     spinning at the barriers), and with 2 threads sleeping there (OMP_WAIT_POLICY=PASSIVE,
     which helps where the cores are shared; docs/performance.md, "Threads")."""
-    out = {}
-    for key, n, wait in ((1, 1, "ACTIVE"), (2, 2, "ACTIVE"), ("2_passive", 2, "PASSIVE")):
-        env = {**os.environ, "NUMBA_NUM_THREADS": str(n), "OMP_WAIT_POLICY": wait}
-        res = subprocess.run([sys.executable, "-c", _CHILD, str(size), str(repeats)], env=env, check=True,
-                             capture_output=True, text=True).stdout
-        out[key] = json.loads(res.strip().splitlines()[-1])
+    out = {key: _thread_run(size, repeats, n, wait)
+           for key, n, wait in ((1, 1, "ACTIVE"), (2, 2, "ACTIVE"), ("2_passive", 2, "PASSIVE"))}
     return {"size": size, "ms_1": out[1]["ms"], "ms_2": out[2]["ms"], "ms_2_passive": out["2_passive"]["ms"],
             "cpu_ms_1": out[1]["cpu_ms"], "cpu_ms_2": out[2]["cpu_ms"], "cpu_ms_2_passive": out["2_passive"]["cpu_ms"],
             "speedup": out[1]["ms"] / out[2]["ms"],
             "same_bits": out[1]["hashes"] == out[2]["hashes"] == out["2_passive"]["hashes"]}
+
+
+def scaling(sizes, repeats: int, counts) -> dict:
+    """The compiled frame at each size with each numba thread count (``--scaling``, for a
+    machine with more cores than this one): ms, speed-up over 1 thread, and whether every
+    stage has the same bits as with 1 thread."""
+    rows = []
+    for size in sizes:
+        runs = {n: _thread_run(size, repeats, n) for n in counts}
+        base = runs[counts[0]]
+        rows += [{"size": size, "threads": n, "ms": r["ms"], "cpu_ms": r["cpu_ms"], "speedup": base["ms"] / r["ms"],
+                  "same_bits": r["hashes"] == base["hashes"]} for n, r in runs.items()]
+    return {"cpus": os.cpu_count(), "repeats": repeats, "rows": rows}
+
+
+def scaling_markdown(result: dict) -> str:
+    lines = [f"{result['cpus']} cores; the default frame, a plain render, median of {result['repeats']} after a "
+             "warm-up, one process per thread count.", "",
+             "| size | numba threads | ms | speed-up | same bits as 1 thread |", "| ---: | ---: | ---: | ---: | --- |"]
+    lines += [f"| {r['size']}² | {r['threads']} | {r['ms']:.1f} | {r['speedup']:.2f}x | {r['same_bits']} |"
+              for r in result["rows"]]
+    return "\n".join(lines)
 
 
 def markdown(result: dict) -> str:
@@ -151,7 +180,14 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--write-doc", metavar="MD", help="write the tables into this page's generated section")
+    ap.add_argument("--scaling", type=int, nargs="+", metavar="N",
+                    help="only the thread scaling: the frame at each of --sizes with these numba thread counts "
+                         "(the first is the baseline), e.g. --scaling 1 2 4 8 16 on a larger CPU")
     args = ap.parse_args()
+    if args.scaling:
+        result = scaling(args.sizes, args.repeats, args.scaling)
+        print(json.dumps(result, indent=1) if args.json else scaling_markdown(result))
+        return 0 if all(r["same_bits"] for r in result["rows"]) else 1
     result = {"compare": [compare(s, args.repeats) for s in args.sizes], "skip": skipping(args.sizes[0], args.repeats),
               "threads": threads(args.sizes[0], args.repeats), "cpus": os.cpu_count()}
     text = markdown(result)
