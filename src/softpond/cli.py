@@ -1,8 +1,11 @@
 """The ``softpond`` command line.
 
 ``softpond render [SCENE.toml] [--set TABLE.KEY=VALUE ...] [--time T] [--size WxH] [-o OUT.png]
-[--stages DIR [--format npy|exr|both]] [--no-skip]`` renders a frame (the embedded default scene without a file). Bad input ends with a one-line error and
-exit code 2, never a traceback. Output paths are validated before any work, the PNG is written
+[--stages DIR [--format npy|exr|both]] [--no-skip]`` renders a frame (the embedded default scene without a file);
+``softpond render [SCENE.toml] --frames START:STOP:STEP [-o FOLDER] [--animation OUT.png] [--workers N |
+--scheduler ADDRESS]`` renders an animation into a data set folder (``tools.batch``: one item per
+frame, resumable, on local processes or a Dask cluster; docs/scale.md). Bad input ends with a
+one-line error and exit code 2, never a traceback. Output paths are validated before any work, the PNG is written
 atomically and the stage folder is switched as a whole (``outputs``; docs/reproducibility.md,
 "Outputs"); PNGs at a fast zlib level (``image.FAST_PNG``: same pixels, a somewhat larger file).
 
@@ -17,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cliargs import CliError, parse_size, parse_time, progress
+from .cliargs import CliError, parse_frames, parse_size, parse_time, progress
 
 
 STAGE_FORMATS = ("npy", "exr", "both")  # --format: the float stages' files (PNG previews always)
@@ -33,8 +36,34 @@ def _is_stage_folder(folder: Path) -> bool:
     return ok and (folder / "contact_sheet.png").is_file()
 
 
+def stage_files(frame, fmt: str = "npy"):
+    """(file name, bytes) of a stage folder, as ``render --stages`` writes it: per stage its PNG
+    preview and its float files (``fmt``: npy, exr or both), then ``contact_sheet.png``."""
+    from .image import FAST_PNG, contact_sheet, exr_bytes, npy_bytes, png_bytes, stage_preview
+
+    previews = {}
+    for name, arr in frame.stages.items():
+        previews[name] = stage_preview(name, arr)
+        yield f"{name}.png", png_bytes(previews[name], FAST_PNG)
+        if fmt in ("npy", "both"):
+            yield f"{name}.npy", npy_bytes(arr)
+        if fmt in ("exr", "both"):  # the stage's channel names (image.exr_channel_names)
+            yield f"{name}.exr", exr_bytes(name, arr)
+    yield "contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG)
+
+
 def cmd_render(args) -> int:
-    from .image import FAST_PNG, contact_sheet, exr_bytes, npy_bytes, png_bytes, stage_preview, write_png
+    if args.frames is not None:
+        return cmd_frames(args)
+    for flag, given in (("--animation", args.animation), ("--workers", args.workers is not None),
+                        ("--scheduler", args.scheduler)):
+        if given:
+            raise CliError(f"{flag}: only with --frames (an animation; softpond sweep has it too)")
+    if args.time is None:
+        args.time = 0.0
+    if args.output is None:
+        args.output = "pond.png"
+    from .image import FAST_PNG, write_png
     from .outputs import AtomicSet, file_target, inside, set_target
     from .pipeline import render
     from .scene import default_scene, load_scene
@@ -80,18 +109,59 @@ def cmd_render(args) -> int:
         progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
                   "the texels the water samples (white outside); --no-skip renders them whole", args.quiet)
     if stages is not None:
-        previews = {}
+        names = {f"{name}.png": k for k, name in enumerate(frame.stages, 1)}
         with AtomicSet(stages) as out:  # built beside the folder, switched with it in one step
-            for k, (name, arr) in enumerate(frame.stages.items(), 1):
-                previews[name] = stage_preview(name, arr)
-                out.write(f"{name}.png", png_bytes(previews[name], FAST_PNG))
-                if fmt in ("npy", "both"):
-                    out.write(f"{name}.npy", npy_bytes(arr))
-                if fmt in ("exr", "both"):  # the stage's channel names (image.exr_channel_names)
-                    out.write(f"{name}.exr", exr_bytes(name, arr))
-                progress(f"softpond: stage {k}/{len(frame.stages)} {name}", args.quiet)
-            out.write("contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG))
+            for rel, data in stage_files(frame, fmt):
+                out.write(rel, data)
+                if rel in names:
+                    progress(f"softpond: stage {names[rel]}/{len(frame.stages)} {rel[:-4]}", args.quiet)
         progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {args.stages}", args.quiet)
+    return 0
+
+
+def cmd_frames(args) -> int:
+    """``render --frames``: one item per frame into the data set folder ``-o`` (tools.batch)."""
+    from .tools import batch
+
+    for flag, given in (("--time", args.time is not None), ("--stages", args.stages is not None),
+                        ("--format", args.format is not None), ("--physical", args.physical),
+                        ("--no-skip", args.no_skip)):
+        if given:
+            raise CliError(f"{flag}: not with --frames (the frames' times are --frames'; "
+                           "softpond sweep writes every stage of each item with stages = true)")
+    out = "frames" if args.output is None else args.output
+    if out.lower().endswith(".png"):
+        raise CliError(f"-o: {out!r}: with --frames, -o names a folder (the frames are FOLDER/images/00000.png, ...)")
+    batch.check_executor_args(args)
+    dataset = batch.Dataset.check(out, "-o")
+    animation = None
+    if args.animation is not None:
+        from .outputs import file_target
+
+        inside_new = Path(args.animation).absolute().parent == dataset.root and not dataset.root.exists()
+        # in the data set folder that this run creates: checked again once it exists
+        animation = Path(args.animation).absolute() if inside_new else file_target(args.animation, "--animation")
+        if animation.suffix.lower() not in (".png", ".apng"):
+            raise CliError(f"--animation: {args.animation!r} must name a .png or .apng file (an animated PNG)")
+    scene = str(Path(args.scene).absolute()) if args.scene else None
+    scene_sha = batch.file_sha256(scene)
+    sets = [batch.absolute_set(text) for text in args.set]
+    items = [batch.make_item(i, {"time": t}, scene, scene_sha, sets, t, args.size, False)
+             for i, t in enumerate(args.frames)]
+    batch.check_items(items, lambda it: "" if it.index == 0 else f"--frames: frame {it.index} at t={it.spec['time']!r}: ")
+    say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
+    info = {"made_by": "softpond render --frames", "frames": [args.frames[0], len(args.frames)],
+            "scene": scene, "sets": sets, "size": list(args.size) if args.size else None}
+    summary = batch.run_command(items, dataset, batch.executor_for(args.workers, args.scheduler), ["time"],
+                                info=info, quiet=args.quiet, say=say)
+    if summary is None:
+        return 1
+    if animation is not None:
+        from .outputs import file_target, write_file
+
+        step = args.frames[1] - args.frames[0] if len(args.frames) > 1 else 1.0
+        write_file(file_target(animation, "--animation"), batch.animated_png([dataset.image(it) for it in items], step))
+        say(f"softpond: wrote the animation {args.animation} ({len(items)} frames, {step:g} s each)")
     return 0
 
 
@@ -99,6 +169,7 @@ def cmd_render(args) -> int:
 # parser and sets ``func`` (returning the exit code). One line here per command module.
 COMMAND_MODULES: tuple[str, ...] = (
     "softpond.tools.export", "softpond.tools.compare", "softpond.tools.golden", "softpond.tools.bench",
+    "softpond.tools.sweep",
 )
 
 
@@ -111,9 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
         importlib.import_module(module).register(sub)
     r = sub.add_parser("render", help="render a frame to PNG")
     r.add_argument("scene", nargs="?", help="scene TOML file (default: the embedded scene)")
-    r.add_argument("--time", type=parse_time, default=0.0, help="time in seconds (wave map offsets)")
+    r.add_argument("--time", type=parse_time, default=None, help="time in seconds (wave map offsets; default 0)")
     r.add_argument("--size", type=parse_size, help="output size WxH (default from the scene: 512x512)")
-    r.add_argument("-o", "--output", default="pond.png", help="output PNG (default pond.png; must end in .png)")
+    r.add_argument("-o", "--output", default=None,
+                   help="output PNG (default pond.png; must end in .png); with --frames the data set folder "
+                        "(default frames)")
     r.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="set a scene key as a scene file would (TOML value; repeatable), e.g. "
                         "--set water.ripple_scale=0.1,0.05 --set render.clip_method=oblique (docs/scenes.md)")
@@ -125,6 +198,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--stages", help="also write every stage (PNG + float32 .npy) and a contact sheet here")
     r.add_argument("--format", choices=STAGE_FORMATS, default=None,
                    help="the float stages of --stages as .npy (default), OpenEXR .exr (softpond[exr]) or both")
+    r.add_argument("--frames", type=parse_frames, default=None, metavar="START:STOP:STEP",
+                   help="an animation: the frames at START, START+STEP, ... below STOP (seconds), as "
+                        "-o FOLDER/images/00000.png ... with a manifest; resumable (docs/scale.md)")
+    r.add_argument("--animation", default=None, metavar="OUT.png",
+                   help="with --frames: also an animated PNG of the frames, STEP seconds each")
+    from .tools.batch import add_executor_args
+
+    add_executor_args(r)
     r.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     r.set_defaults(func=cmd_render)
     return p

@@ -39,3 +39,34 @@ def parse_time(text: str) -> float:
 def progress(msg: str, quiet: bool) -> None:
     if not quiet:
         print(msg, file=sys.stderr, flush=True)
+
+
+MAX_FRAMES = 100_000  # frames of one --frames (as the items of a sweep: tools.batch.MAX_ITEMS)
+
+
+def parse_frames(text: str) -> tuple[float, ...]:
+    """``--frames START:STOP:STEP``: the times START + i * STEP (float64, in that order of
+    operations) for i = 0, 1, ... while below STOP, as Python's ``range`` counts (STOP is not
+    a frame); STEP > 0, all finite, at least 1 and at most ``MAX_FRAMES`` frames."""
+    parts = text.split(":")
+    try:
+        start, stop, step = (float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--frames: expected START:STOP:STEP in seconds, e.g. 0:4:0.5, "
+                                         f"got {text!r}") from None
+    if not all(math.isfinite(v) for v in (start, stop, step)):
+        raise argparse.ArgumentTypeError(f"--frames: START, STOP and STEP must be finite, got {text!r}")
+    if not step > 0:
+        raise argparse.ArgumentTypeError(f"--frames: STEP must be > 0, got {text!r}")
+    if not stop > start:
+        raise argparse.ArgumentTypeError(f"--frames: STOP must be > START (STOP is not a frame), got {text!r}")
+    n = (stop - start) / step
+    if not n <= MAX_FRAMES:
+        raise argparse.ArgumentTypeError(f"--frames: at most {MAX_FRAMES} frames, got {text!r} (~{n:.3g} frames)")
+    times = []
+    while start + len(times) * step < stop and len(times) <= MAX_FRAMES:
+        times.append(start + len(times) * step)
+    if len(times) > MAX_FRAMES or any(a == b for a, b in zip(times, times[1:])):
+        # a STEP so small next to START that START + i * STEP rounds to the same time
+        raise argparse.ArgumentTypeError(f"--frames: STEP {step!r} is too small to advance the time from {start!r}")
+    return tuple(times)

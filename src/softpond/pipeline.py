@@ -28,6 +28,7 @@ from .passes import (
     shade_pass, shading,
 )
 from .raster import interpolate, pixels_of, scatter_rows
+from .scene.camera_path import place_camera
 from .scene.checks import show_value
 from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check_override, check_scene
 from .scene.mesh import water_mesh
@@ -307,6 +308,7 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
 
         scene = default_scene()
     wanted = check_stages(stages)
+    scene = place_camera(scene, check_time(time))  # the camera path's camera at this time (scene files)
     scene = apply_overrides(scene, **overrides)
     check_scene(scene)
     time = check_time(time)

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..texture import Texture
-from . import SceneError, checks, usermeshes
+from . import SceneError, camera_path, checks, usermeshes
 from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
 from .files import MAX_IMAGE_BYTES, decode_rgb, read_regular_file
@@ -60,6 +60,7 @@ SCHEMA["terrain"] = {"heightmap": checks.path, "min_height": checks.finite, "max
                      "textures": {name: checks.path for name in ("sand", "grass", "rock", "stone")}}
 SCHEMA["objects"] = {"terrain": checks.boolean, "columns": checks.boolean, "sky": checks.boolean}
 SCHEMA["mesh"] = [usermeshes.SCHEMA]  # an array of tables: [[mesh]], each placing a mesh file
+SCHEMA["camera_path"] = camera_path.SCHEMA  # keyframes of the camera (scene/camera_path.py)
 # Defaults and meanings of the keys that only files have (the model's fields carry their own).
 FILE_KEYS = {
     ("camera", "fov_y_deg"): (math.degrees(Camera().fov_y), "vertical field of view in degrees (Python: fov_y, radians)"),
@@ -75,6 +76,7 @@ FILE_KEYS = {
     **{("terrain.textures", k): (None, f"the {k} texture: an 8-bit gray/RGB(A) PNG (default: generated)")
        for k in ("sand", "grass", "rock", "stone")},
 }
+FILE_KEYS.update(camera_path.FILE_KEYS)
 FILE_KEYS.update(usermeshes.FILE_KEYS)
 
 
@@ -260,7 +262,7 @@ def _scene_from(doc: dict, src: str, base: Path) -> Scene:
     if t["objects"].get("columns") and not terrain:
         raise SceneError(f"{src}: [objects] columns: only valid with the terrain (they stand on it)")
     own, own_textures = usermeshes.build(src, t["mesh"], base, water.height)
-    return default_scene(
+    scene = default_scene(
         camera=camera,
         light=replace(Light(), **t["light"]),
         water=water,
@@ -273,3 +275,4 @@ def _scene_from(doc: dict, src: str, base: Path) -> Scene:
         draw_sky=t["objects"].get("sky", True),
         meshes=own,
     )
+    return replace(scene, camera_path=camera_path.from_table(src, t["camera_path"]))

@@ -209,3 +209,4 @@ class Scene:
     sky: dict[str, Any] = field(default_factory=dict)  # sky shader parameters
     terrain_height: Any = None  # (H, W) float32 height field of the terrain, world extent below
     terrain_extent: tuple[float, float, float, float] = (-128.0, -128.0, 128.0, 128.0)  # x0,z0,x1,z1
+    camera_path: Any = None  # a scene.camera_path.CameraPath: render(scene, t) puts the camera on it at t

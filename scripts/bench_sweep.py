@@ -1,0 +1,127 @@
+#!/usr/bin/env python
+"""Items per second of a sweep: 1 and 2 local worker processes, a 2-worker Dask LocalCluster.
+
+    python scripts/bench_sweep.py [--rounds 2] [--sweep examples/sweep/sweep.toml] [--write-doc]
+
+Renders the sweep (by default the example: 64 items at 256 x 256) into a fresh data set folder
+for each configuration, in one run: a local pool of 1 process, a local pool of 2, and a
+``distributed.LocalCluster(n_workers=2, threads_per_worker=1)`` on 127.0.0.1, plus this process
+alone for reference. Items per second count the items' phase only (from the first item
+submitted to the last written); ``start_s`` is starting and warming the workers. Each
+configuration runs ``--rounds`` times, the order alternating, and the best round counts: on a
+shared machine the best is the least disturbed. Every run must give the same pixel hashes (the
+script fails otherwise). The load average before and after is reported: the ratios mean
+something only where the cores were free.
+
+``--write-doc`` replaces the table in docs/scale.md ("Throughput").
+
+Targets (issue 16): 2 local workers >= 1.7x the items per second of 1; the LocalCluster with 2
+workers within 15 % of the local pool of 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from softpond.tools import batch  # noqa: E402
+from softpond.tools.sweep import load_sweep  # noqa: E402
+
+
+def run_one(items, keys, info, executor, folder: Path) -> tuple[batch.Summary, dict]:
+    dataset = batch.Dataset.check(folder, "bench")
+    summary = batch.run(items, dataset, executor, keys, info=info, quiet=True)
+    hashes = {it.name: dataset.record(it)["sha256"] for it in items}
+    return summary, hashes
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sweep", default=str(ROOT / "examples" / "sweep" / "sweep.toml"))
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--write-doc", action="store_true", help="write the table into docs/scale.md")
+    args = ap.parse_args(argv)
+
+    from distributed import LocalCluster
+
+    items, keys, _, info = load_sweep(args.sweep, output="unused")
+    sizes = sorted({tuple(it.spec["size"] or ()) for it in items})
+    load_before = os.getloadavg()
+    best: dict[str, dict] = {}
+    reference = None
+    t_cluster = time.perf_counter()
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+                      env={"NUMBA_NUM_THREADS": "1"}) as cluster:
+        cluster_start_s = time.perf_counter() - t_cluster
+        configs = {
+            "1 local worker": lambda: batch.LocalPool(1),
+            "2 local workers": lambda: batch.LocalPool(2),
+            "LocalCluster, 2 workers": lambda: batch.OnDask(cluster.scheduler_address),
+            "this process (numba threads as set)": lambda: batch.InProcess(),
+        }
+        names = list(configs)
+        for r in range(args.rounds):
+            for name in (names if r % 2 == 0 else names[::-1]):
+                with tempfile.TemporaryDirectory() as tmp:
+                    summary, hashes = run_one(items, keys, info, configs[name](), Path(tmp) / "ds")
+                if reference is None:
+                    reference = hashes
+                if hashes != reference:
+                    print(f"bench_sweep: {name}: the hashes differ from the first run's", file=sys.stderr)
+                    return 1
+                rec = {"items_per_s": summary.items_per_s, "items_s": summary.items_s, "start_s": summary.start_s,
+                       "client_ms": 1e3 * summary.store_s / max(1, summary.rendered),
+                       "png_kb": summary.png_bytes / max(1, summary.rendered) / 1024}
+                print(f"round {r + 1} {name}: {rec['items_per_s']:.2f} items/s ({summary.rendered} items in "
+                      f"{summary.items_s:.2f} s; start {summary.start_s:.2f} s; client {rec['client_ms']:.1f} ms/item)",
+                      flush=True)
+                if name not in best or rec["items_per_s"] > best[name]["items_per_s"]:
+                    best[name] = rec
+    load_after = os.getloadavg()
+
+    one, two, dask2 = (best[n]["items_per_s"] for n in names[:3])
+    scaling, dask_ratio = two / one, dask2 / two
+    print(f"2 local workers / 1: {scaling:.2f}x (target >= 1.7); LocalCluster / local pool: {dask_ratio:.2f} "
+          f"(target >= 0.85); load average before {load_before[0]:.2f}, after {load_after[0]:.2f}")
+
+    size = "x".join(map(str, sizes[0])) if len(sizes) == 1 and sizes[0] else "mixed sizes"
+    lines = [
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; Python "
+        f"{platform.python_version()}; {len(items)} items at {size}; best of {args.rounds} rounds; "
+        f"load average (1 min) {load_before[0]:.2f} before, {load_after[0]:.2f} after; the LocalCluster "
+        f"itself started in {cluster_start_s:.1f} s.",
+        "",
+        "| where | items/s | items' phase (s) | start_s | client_ms per item | png_kb per item |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for n in names:
+        b = best[n]
+        lines.append(f"| {n} | {b['items_per_s']:.2f} | {b['items_s']:.2f} | {b['start_s']:.2f} | {b['client_ms']:.1f} "
+                     f"| {b['png_kb']:.0f} |")
+    lines += [
+        "",
+        f"- 2 local workers against 1: **{scaling:.2f}x** the items per second (target: at least 1.7x).",
+        f"- The LocalCluster of 2 workers against the local pool of 2: **{dask_ratio:.2f}** "
+        f"(target: within 15 %, at least 0.85).",
+        f"- Every run gave the same {len(reference)} pixel hashes.",
+    ]
+    table = "\n".join(lines)
+    print(table)
+    if args.write_doc:
+        from softpond.tools.docpage import replace_section
+
+        replace_section(ROOT / "docs" / "scale.md", "bench_sweep", table)
+        print("wrote docs/scale.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,784 @@
+"""Batches of frames: the items of a sweep or an animation, where they render, and the data set.
+
+``softpond sweep SWEEP.toml`` (``tools/sweep.py``) and ``softpond render --frames`` (``cli.py``)
+both make a list of *items* and hand it here; docs/scale.md is the user's guide.
+
+- **An item** is one ``softpond render``: a scene file (or the default scene), ``--set`` texts,
+  a time, a size, whether every stage is kept. Its ``key`` is the SHA-256 of the canonical JSON
+  of all of that plus the SHA-256 of the scene file's bytes: what the item is, whatever its
+  index. ``Item.command`` is the ``softpond render`` line that renders the same pixels alone.
+- **Checked first**: ``check_item`` builds every item's scene and runs every check ``render()``
+  runs before drawing (the scene file's and ``--set``'s, the camera on its path at the item's
+  time, the memory budget), so a bad value in the last item fails before the first renders.
+- **Where**: ``InProcess`` (``--workers 0``), ``LocalPool`` (``--workers N``: N processes
+  started with ``spawn``, one numba thread each, warmed up before the first item) or ``OnDask``
+  (``--scheduler ADDRESS``: a ``dask.distributed`` cluster). Workers return the encoded bytes
+  (``render_item``) and this process writes them, so workers need no access to the outputs;
+  they do need softpond and the scene file (and the images it names) at the same path.
+- **The data set folder** (``Dataset``): ``dataset.json`` (what made it), ``images/NAME.png``,
+  ``items/NAME.json`` (the item's record, written after its image: the item is complete when
+  the record's key is the item's and the PNG's decoded pixels have the record's hash),
+  ``stages/NAME/`` (with stages) and ``manifest.csv`` (one row per complete item, rewritten
+  atomically every few seconds and at the end). Every file is written atomically
+  (``softpond.outputs``); a rerun skips complete items, renders the rest and removes what a
+  killed run left (temporaries whose writer is dead).
+
+The hash of an image is the golden images' (``golden.pixel_hash``: SHA-256 of the decoded 8-bit
+RGB pixels), so a manifest row and ``softpond render``'s PNG hashed the same way must agree
+(tests/test_batch.py checks it), wherever the item rendered.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import shlex
+import signal
+import socket
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..cliargs import CliError
+
+FORMAT = "softpond-dataset/1"
+ITEM_FORMAT = "softpond-item/1"
+MAX_ITEMS = 100_000
+MANIFEST = "manifest.csv"
+INFO = "dataset.json"
+MANIFEST_EVERY_S = 5.0  # the manifest is rewritten at most this often while items arrive
+WARM_TIMEOUT_S = 900.0  # a cold numba cache compiles for minutes on a loaded machine
+WARM_SIZE = (8, 8)  # the frame a worker renders to load its compiled code before the first item
+
+
+# -- items --------------------------------------------------------------------------------------
+
+def toml_value(v) -> str:
+    """A Python value read from TOML written back as TOML (``--set`` texts): the same value
+    when parsed again (floats by ``repr``, which round-trips exactly)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML value for {type(v).__name__}")
+
+
+def scene_key_check(key: str):
+    """The check of a dotted scene key (``water.material.spec_power``) in ``config.SCHEMA``, or
+    None when the schema has no such key."""
+    from ..scene.config import SCHEMA
+
+    node = SCHEMA
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def set_text(key: str, value, base: Path) -> str:
+    """``--set`` text for a scene key: a file path made absolute from ``base`` (the sweep file's
+    folder, or the current folder for the command line's), so any worker reads the same file."""
+    from ..scene import checks
+
+    if scene_key_check(key) is checks.path and isinstance(value, str) and value:
+        q = Path(value).expanduser()
+        value = str(q if q.is_absolute() else (base / q).absolute())
+    return f"{key}={toml_value(value)}"
+
+
+def absolute_set(text: str) -> str:
+    """A command line's ``--set`` text in the canonical form of ``set_text`` (its file path, if
+    it sets one, absolute from the current folder, as ``softpond render`` reads it)."""
+    from ..scene.config import parse_set
+
+    doc = parse_set(text)
+    key = text.partition("=")[0].strip()
+    value = doc
+    for part in key.split("."):
+        value = value[part]
+    return set_text(key, value, Path.cwd())
+
+
+def file_sha256(path) -> str | None:
+    if path is None:
+        return None
+    from ..scene.config import MAX_SCENE_BYTES
+    from ..scene.files import read_regular_file
+
+    return hashlib.sha256(read_regular_file(path, "scene", MAX_SCENE_BYTES)).hexdigest()
+
+
+def _canonical(obj) -> bytes:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode()
+
+
+@dataclass(frozen=True)
+class Item:
+    """One frame to render. ``params``: the values that vary between items, by key (``time``,
+    ``size`` as [W, H], scene keys as ``table.key``), for the manifest; ``spec``: what the worker
+    renders (``render_item``); ``key``: the identity (module docstring)."""
+
+    index: int
+    params: dict
+    spec: dict
+    key: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.index:05d}"
+
+    def command(self, output: str | None = None) -> str:
+        """The ``softpond render`` line that renders this item's pixels alone."""
+        s = self.spec
+        argv = ["softpond", "render"] + ([s["scene"]] if s["scene"] else [])
+        for text in s["sets"]:
+            argv += ["--set", text]
+        argv += ["--time", repr(s["time"])]
+        if s["size"]:
+            argv += ["--size", f"{s['size'][0]}x{s['size'][1]}"]
+        argv += ["-o", output or f"{self.name}.png"]
+        return shlex.join(argv)
+
+
+def make_item(index: int, params: dict, scene: str | None, scene_sha256: str | None, sets: list[str],
+              time: float, size, stages: bool) -> Item:
+    spec = {"scene": scene, "sets": list(sets), "time": float(time), "size": list(size) if size else None,
+            "stages": bool(stages)}
+    key = hashlib.sha256(_canonical({"format": ITEM_FORMAT, "scene_sha256": scene_sha256, **spec})).hexdigest()
+    return Item(index, dict(params), spec, key)
+
+
+def prepare(spec: dict, scene=None):
+    """(scene, time, overrides) of an item, every check of ``render()`` made except drawing:
+    the scene file and ``--set`` values, the camera on its path at the item's time, the size,
+    the memory budget. Raises what ``softpond render`` would (SceneError, ValueError)."""
+    from ..pipeline import apply_overrides, check_time
+    from ..scene import default_scene, load_scene
+    from ..scene.camera_path import place_camera
+    from ..scene.validate import check_buffer_budget, check_scene
+
+    if scene is not None:
+        pass  # given (check_items: already loaded)
+    elif spec["scene"] or spec["sets"]:
+        scene = load_scene(spec["scene"], spec["sets"])
+    else:
+        scene = default_scene()
+    t = check_time(spec["time"])
+    overrides = {"size": tuple(spec["size"])} if spec["size"] else {}
+    placed = apply_overrides(place_camera(scene, t), **overrides)
+    check_scene(placed)
+    rs = placed.render
+    check_buffer_budget(rs.size, rs.map_size, rs.supersample, stages=spec["stages"])
+    return scene, t, overrides
+
+
+def check_items(items: list[Item], where) -> None:
+    """Hold every item to ``prepare``'s checks before anything renders; the first problem as a
+    CliError prefixed by ``where(item)`` (which item it is). Items of the same scene file and
+    ``--set`` texts share one load of the scene."""
+    from ..scene import default_scene, load_scene
+
+    cache: dict = {}
+    for item in items:
+        s = item.spec
+        try:
+            ident = (s["scene"], tuple(s["sets"]))
+            if ident not in cache:
+                cache.clear()  # one scene at a time: an animation's frames share it
+                cache[ident] = load_scene(s["scene"], s["sets"]) if s["scene"] or s["sets"] else default_scene()
+            prepare(s, cache[ident])
+        except (ValueError, TypeError) as e:
+            raise CliError(f"{where(item)}{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+
+
+# -- rendering one item (in a worker) -----------------------------------------------------------
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def render_item(spec: dict, threads: int | None = None) -> dict:
+    """Render one item and encode it: the PNG bytes (``image.FAST_PNG``, as ``softpond render``
+    writes them), the pixel hash, the stage folder's files when asked, timings. Runs in a
+    worker; pure but for the timings. ``threads``: numba threads for this item (None: as set)."""
+    import numpy as np
+
+    from .. import __version__
+    from ..image import FAST_PNG, png_bytes, to_unorm8
+    from ..pipeline import render
+    from .golden import pixel_hash, stage_hash
+
+    t0 = time.perf_counter()
+    if threads is not None:
+        import numba
+
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    scene, t, overrides = prepare(spec)
+    t1 = time.perf_counter()
+    frame = render(scene, time=t, stages="all" if spec["stages"] else None, **overrides)
+    t2 = time.perf_counter()
+    rgb8 = to_unorm8(frame.final)
+    out = {"png": png_bytes(rgb8, FAST_PNG), "sha256": pixel_hash(rgb8), "shape": list(np.shape(rgb8)),
+           "stages": None, "stage_sha256": None}
+    if spec["stages"]:
+        from ..cli import stage_files
+
+        out["stages"] = list(stage_files(frame))
+        out["stage_sha256"] = {name: stage_hash(arr) for name, arr in frame.stages.items()}
+    out.update(load_s=t1 - t0, render_s=t2 - t1, item_s=time.perf_counter() - t0, worker=worker_name(),
+               version=__version__)
+    return out
+
+
+def warm_up() -> str:
+    """Import the pipeline and render a tiny frame, so the first item does not pay numba's
+    start (cache loads, or the compile on a cold cache); the worker's name."""
+    from ..pipeline import render
+
+    render(time=0.0, stages=None, size=WARM_SIZE)
+    return worker_name()
+
+
+# -- where items render -------------------------------------------------------------------------
+
+class Executor:
+    """Runs ``render_item`` on specs; ``results(specs)`` yields (position, result) as each
+    finishes. Use as a context manager: ``start_s`` is what starting (and warming) took."""
+
+    label = ""
+    start_s = 0.0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def results(self, specs):
+        raise NotImplementedError
+
+
+class InProcess(Executor):
+    """Items one after another in this process (numba's threads as configured)."""
+
+    label = "in this process"
+
+    def __enter__(self):
+        t0 = time.perf_counter()
+        warm_up()
+        self.start_s = time.perf_counter() - t0
+        return self
+
+    def results(self, specs):
+        for i, spec in enumerate(specs):
+            try:
+                result = render_item(spec)
+            except (ValueError, TypeError, ArithmeticError, MemoryError, RecursionError) as e:
+                raise ItemFailed(i, e) from e
+            yield i, result
+
+
+class ItemFailed(RuntimeError):
+    """An item's render raised in its worker: which item (``position`` in the specs), and why."""
+
+    def __init__(self, position: int, error: BaseException):
+        super().__init__(f"{type(error).__name__}: {' '.join(str(error).split())[:300]}")
+        self.position, self.error, self.name = position, error, str(position)
+
+
+def _init_worker(parent: int, barrier) -> None:
+    """A local pool process: Ctrl-C is the parent's to handle; exit when the parent is gone (a
+    killed sweep leaves no worker behind); warm up, then wait for the others."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+    try:
+        warm_up()
+    except BaseException:
+        barrier.abort()
+        raise
+    barrier.wait(WARM_TIMEOUT_S)
+
+
+def _noop() -> int:
+    return os.getpid()
+
+
+class LocalPool(Executor):
+    """``n`` processes of this machine (``spawn``: no fork of a process whose numba threads run),
+    each with ``NUMBA_NUM_THREADS=1``; all warmed up before the first item."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.label = f"on {n} local worker process{'es' if n != 1 else ''}"
+        self.pool = None
+
+    def __enter__(self):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        t0 = time.perf_counter()
+        ctx = multiprocessing.get_context("spawn")
+        barrier = ctx.Barrier(self.n + 1)
+        saved = os.environ.get("NUMBA_NUM_THREADS")
+        os.environ["NUMBA_NUM_THREADS"] = "1"  # read by each child as it starts (spawned below)
+        try:
+            self.pool = ProcessPoolExecutor(self.n, mp_context=ctx, initializer=_init_worker,
+                                            initargs=(os.getpid(), barrier))
+            warm = [self.pool.submit(_noop) for _ in range(self.n)]  # one process started per submit
+        finally:
+            if saved is None:
+                os.environ.pop("NUMBA_NUM_THREADS", None)
+            else:
+                os.environ["NUMBA_NUM_THREADS"] = saved
+        try:
+            barrier.wait(WARM_TIMEOUT_S)
+        except threading.BrokenBarrierError:
+            self._stop()
+            raise RuntimeError("a worker process failed to start (run with --workers 0 to see why)") from None
+        for f in warm:
+            f.result()
+        self.start_s = time.perf_counter() - t0
+        return self
+
+    def _stop(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool = None
+
+    def __exit__(self, *exc):
+        self._stop()
+        return False
+
+    def results(self, specs):
+        from concurrent.futures import as_completed
+
+        futures = {self.pool.submit(render_item, spec, 1): i for i, spec in enumerate(specs)}
+        try:
+            for f in as_completed(futures):
+                i = futures.pop(f)
+                try:
+                    result = f.result()
+                except (ValueError, TypeError, ArithmeticError, MemoryError, RecursionError) as e:
+                    raise ItemFailed(i, e) from e
+                yield i, result
+        finally:
+            for f in futures:
+                f.cancel()
+
+
+def _dask_warm() -> str:
+    import numba
+
+    numba.set_num_threads(1)
+    return warm_up()
+
+
+class OnDask(Executor):
+    """The workers of a ``dask.distributed`` scheduler at ``address``; every worker warmed up."""
+
+    def __init__(self, address: str, connect_timeout: float = 20.0):
+        self.address = address
+        self.connect_timeout = connect_timeout
+        self.client = None
+        self.label = f"on the Dask cluster at {address}"
+
+    def __enter__(self):
+        from distributed import Client
+
+        t0 = time.perf_counter()
+        try:
+            self.client = Client(self.address, timeout=self.connect_timeout, set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            raise CliError(f"--scheduler {self.address}: cannot connect ({' '.join(str(e).split())[:200]})") from None
+        workers = list(self.client.scheduler_info()["workers"])
+        if not workers:
+            self.client.close()
+            raise CliError(f"--scheduler {self.address}: the cluster has no workers")
+        self.label = f"on {len(workers)} Dask worker{'s' if len(workers) != 1 else ''} at {self.address}"
+        warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=False, pure=False) for w in workers]
+        self.client.gather(warm)
+        self.start_s = time.perf_counter() - t0
+        return self
+
+    def __exit__(self, *exc):
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        return False
+
+    def results(self, specs):
+        from distributed import as_completed
+
+        futures = {}  # key -> (position, future); a future is dropped once its result is written
+        for i, spec in enumerate(specs):
+            f = self.client.submit(render_item, spec, 1, pure=False, key=f"softpond-item-{i}-{uuid.uuid4().hex[:12]}")
+            futures[f.key] = (i, f)
+        done = as_completed([f for _, f in futures.values()], loop=self.client.loop)
+        try:
+            for f in done:
+                i = futures.pop(f.key)[0]
+                try:
+                    result = f.result()
+                except (ValueError, TypeError, ArithmeticError, MemoryError, RecursionError) as e:
+                    raise ItemFailed(i, e) from e
+                yield i, result
+        finally:
+            if futures:
+                self.client.cancel([f for _, f in futures.values()])
+
+
+def executor_for(workers: int | None, scheduler: str | None) -> Executor:
+    """The executor of ``--workers`` / ``--scheduler`` (checked by ``check_executor_args``)."""
+    if scheduler:
+        return OnDask(scheduler)
+    n = default_workers() if workers is None else workers
+    return InProcess() if n == 0 else LocalPool(n)
+
+
+def default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+MAX_WORKERS = 1024
+
+
+def parse_workers(text: str) -> int:
+    import argparse
+
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--workers: expected a number of processes, got {text!r}") from None
+    if not 0 <= n <= MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"--workers: must be in 0..{MAX_WORKERS} (0: in this process), got {text!r}")
+    return n
+
+
+def add_executor_args(p) -> None:
+    p.add_argument("--workers", type=parse_workers, default=None, metavar="N",
+                   help=f"worker processes on this machine, one numba thread each (default: one per core, "
+                        f"{default_workers()} here; 0: render in this process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="render on the workers of this dask.distributed scheduler, e.g. tcp://10.0.0.5:8786 "
+                        "(pip install 'softpond[dask]'; docs/scale.md)")
+
+
+def check_executor_args(args) -> None:
+    """``--workers`` / ``--scheduler`` before any work: one of them, a scheduler address with a
+    protocol, dask.distributed installed for it."""
+    if args.scheduler is None:
+        return
+    if args.workers is not None:
+        raise CliError("--workers: not with --scheduler (the cluster's workers render)")
+    if "://" not in args.scheduler or not args.scheduler.split("://", 1)[1]:
+        raise CliError(f"--scheduler: expected an address such as tcp://HOST:8786, got {args.scheduler!r}")
+    try:
+        import distributed  # noqa: F401 - the optional extra, checked before any work
+    except ImportError:
+        raise CliError("--scheduler: needs dask.distributed (pip install 'softpond[dask]')") from None
+
+
+# -- the data set folder ------------------------------------------------------------------------
+
+_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # the IEND chunk: a PNG without it was cut short
+
+
+def png_sha256(path) -> str | None:
+    """The pixel hash (``golden.pixel_hash``) of an 8-bit RGB PNG file; None when it is missing,
+    not one, or cut short (Pillow decodes a PNG that lacks its end)."""
+    import numpy as np
+    from PIL import Image
+
+    from .golden import pixel_hash
+
+    try:
+        data = Path(path).read_bytes()
+        if not data.endswith(_PNG_END):
+            return None
+        with Image.open(io.BytesIO(data)) as im:
+            if im.mode != "RGB" or im.format != "PNG":
+                return None
+            return pixel_hash(np.asarray(im))
+    except (OSError, ValueError, SyntaxError):
+        return None
+
+
+def is_dataset(folder: Path) -> bool:
+    try:
+        info = json.loads((Path(folder) / INFO).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(info, dict) and info.get("format") == FORMAT
+
+
+def clear_debris(folder: Path) -> list[Path]:
+    """Remove the temporaries of killed writers in ``folder`` (``outputs.remove_debris`` for
+    each file a temporary there was meant to become)."""
+    from ..outputs import is_temporary, remove_debris
+
+    try:
+        entries = os.listdir(folder)
+    except OSError:
+        return []
+    targets = set()
+    for e in entries:
+        if is_temporary(e):
+            core = e[1:-len(".tmp")]
+            core = core[:-len(".old")] if core.endswith(".old") else core
+            targets.add(core.rpartition(".")[0])
+    removed = []
+    for name in sorted(targets):
+        removed += remove_debris(Path(folder) / name)
+    return removed
+
+
+@dataclass
+class Summary:
+    total: int
+    complete_before: int
+    rendered: int = 0
+    wall_s: float = 0.0
+    start_s: float = 0.0
+    items_s: float = 0.0  # from the first item submitted to the last written
+    store_s: float = 0.0  # this process writing the items (images, records), fsyncs included
+    png_bytes: int = 0  # the encoded images received
+
+    @property
+    def items_per_s(self) -> float:
+        return self.rendered / self.items_s if self.items_s > 0 else 0.0
+
+
+class Dataset:
+    """A data set folder (module docstring). ``Dataset.open`` validates it before any work."""
+
+    SUBFOLDERS = ("images", "items", "stages")
+
+    def __init__(self, root: Path, shown: str):
+        self.root = root
+        self.shown = shown
+
+    @classmethod
+    def check(cls, path, flag: str) -> "Dataset":
+        """Validate the folder without writing: missing (its parent must exist), empty, or a
+        data set (``dataset.json``); anything else is refused."""
+        from ..outputs import set_target
+
+        root = set_target(path, flag, recognise=is_dataset, what="softpond data set")
+        return cls(root, str(path))
+
+    def create(self, info: dict) -> None:
+        from ..outputs import write_file
+
+        self.root.mkdir(exist_ok=True)
+        for sub in self.SUBFOLDERS:
+            (self.root / sub).mkdir(exist_ok=True)
+        for folder in (self.root, *(self.root / s for s in self.SUBFOLDERS)):
+            clear_debris(folder)
+        write_file(self.root / INFO, (json.dumps({"format": FORMAT, **info}, indent=1) + "\n").encode())
+
+    def image(self, item: Item) -> Path:
+        return self.root / "images" / f"{item.name}.png"
+
+    def record_path(self, item: Item) -> Path:
+        return self.root / "items" / f"{item.name}.json"
+
+    def stages(self, item: Item) -> Path:
+        return self.root / "stages" / item.name
+
+    def record(self, item: Item) -> dict | None:
+        """The item's record when the item is complete (module docstring), else None."""
+        try:
+            rec = json.loads(self.record_path(item).read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(rec, dict) or rec.get("format") != ITEM_FORMAT or rec.get("key") != item.key:
+            return None
+        if png_sha256(self.image(item)) != rec.get("sha256"):
+            return None
+        if item.spec["stages"] and not (self.stages(item) / "contact_sheet.png").is_file():
+            return None
+        return rec
+
+    def store(self, item: Item, result: dict, run: str) -> dict:
+        """Write an item: its stages (a set), its image, then its record (what makes it complete)."""
+        from ..outputs import AtomicSet, write_file
+
+        if result["stages"] is not None:
+            with AtomicSet(self.stages(item)) as s:
+                for rel, data in result["stages"]:
+                    s.write(rel, data)
+        write_file(self.image(item), result["png"])
+        h, w = result["shape"][:2]
+        rec = {"format": ITEM_FORMAT, "index": item.index, "name": item.name, "key": item.key,
+               "params": item.params, "image": f"images/{item.name}.png",
+               "stages": f"stages/{item.name}" if result["stages"] is not None else None,
+               "sha256": result["sha256"], "width": w, "height": h,
+               "render_s": round(result["render_s"], 6), "item_s": round(result["item_s"], 6),
+               "worker": result["worker"], "run": run, "softpond": result["version"],
+               "command": item.command(), "spec": item.spec, "stage_sha256": result["stage_sha256"]}
+        write_file(self.record_path(item), (json.dumps(rec, indent=1) + "\n").encode())
+        return rec
+
+    def write_manifest(self, items: list[Item], records: dict[int, dict], param_keys: list[str]) -> None:
+        from ..outputs import write_file
+
+        columns = ["index", "name", "image", *param_keys, "sha256", "width", "height", "render_s", "item_s",
+                   "worker", "run", "key", "command"]
+        buf = io.StringIO()
+        out = csv.writer(buf, lineterminator="\n")
+        out.writerow(columns)
+        for item in items:
+            rec = records.get(item.index)
+            if rec is None:
+                continue
+            row = {**{k: rec[k] for k in columns if k in rec}, **{k: manifest_value(item.params.get(k), k)
+                                                                  for k in param_keys}}
+            out.writerow([row.get(c, "") for c in columns])
+        write_file(self.root / MANIFEST, buf.getvalue().encode())
+
+    def stale(self, items: list[Item]) -> int:
+        """How many records in ``items/`` belong to no item of this run (kept, not listed)."""
+        names = {it.name for it in items}
+        try:
+            return sum(1 for e in os.listdir(self.root / "items") if e.endswith(".json") and e[:-5] not in names)
+        except OSError:
+            return 0
+
+
+def manifest_value(v, key: str | None = None) -> str:
+    """A parameter as the manifest's CSV shows it: numbers and words as themselves, sizes as
+    WxH, other lists as JSON."""
+    if v is None:
+        return ""
+    if key == "size":
+        return f"{v[0]}x{v[1]}"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float, str)):
+        return repr(v) if isinstance(v, float) else str(v)
+    return json.dumps(v)
+
+
+def bar(total: int, quiet: bool, desc: str):
+    """A tqdm progress bar on stderr, shown only on a terminal and without -q."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="item", file=sys.stderr, leave=False,
+                disable=quiet or not sys.stderr.isatty())
+
+
+def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: list[str], *, info: dict,
+        quiet: bool = False, say=None) -> Summary:
+    """Render every item of ``items`` that is not complete in ``dataset``, on ``executor``;
+    write each as it arrives, the manifest every few seconds and at the end."""
+    from .. import __version__
+
+    say = say or (lambda msg: None)
+    t_start = time.perf_counter()
+    dataset.create(info)
+    records: dict[int, dict] = {}
+    for item in items:
+        rec = dataset.record(item)
+        if rec is not None:
+            records[item.index] = rec
+    pending = [it for it in items if it.index not in records]
+    summary = Summary(len(items), len(records))
+    run_id = uuid.uuid4().hex
+    stale = dataset.stale(items)
+    say(f"softpond: {len(items)} item{'s' if len(items) != 1 else ''}, {len(records)} already complete"
+        + (f"; {stale} record{'s' if stale != 1 else ''} of items not in this run kept, not listed" if stale else ""))
+    last = time.perf_counter()
+    try:
+        if pending:
+            with executor:
+                if not isinstance(executor, InProcess):
+                    say(f"softpond: {executor.label[3:]} ready in {executor.start_s:.1f} s")
+                say(f"softpond: rendering {len(pending)} item{'s' if len(pending) != 1 else ''} {executor.label}")
+                t0 = time.perf_counter()
+                with bar(len(pending), quiet, "items") as progress:
+                    for pos, result in executor.results([it.spec for it in pending]):
+                        if result["version"] != __version__:
+                            raise ItemFailed(pos, RuntimeError(f"{result['worker']} runs softpond {result['version']}, "
+                                                               f"this is {__version__}: the bits may differ"))
+                        item = pending[pos]
+                        t1 = time.perf_counter()
+                        records[item.index] = dataset.store(item, result, run_id)
+                        summary.store_s += time.perf_counter() - t1
+                        summary.png_bytes += len(result["png"])
+                        summary.rendered += 1
+                        progress.update(1)
+                        if time.perf_counter() - last > MANIFEST_EVERY_S:
+                            dataset.write_manifest(items, records, param_keys)
+                            last = time.perf_counter()
+                summary.items_s = time.perf_counter() - t0
+                summary.start_s = executor.start_s
+    except ItemFailed as e:
+        e.name = pending[e.position].name
+        raise
+    finally:
+        dataset.write_manifest(items, records, param_keys)
+        summary.wall_s = time.perf_counter() - t_start
+    return summary
+
+
+def run_command(items: list[Item], dataset: Dataset, executor: Executor, param_keys: list[str], *, info: dict,
+                quiet: bool, say) -> Summary | None:
+    """``run`` for a command: its summary line, or the one-line error of an item that failed or a
+    worker that died (None: exit 1; what was complete stays, the manifest lists it)."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    try:
+        summary = run(items, dataset, executor, param_keys, info=info, quiet=quiet, say=say)
+    except ItemFailed as e:
+        print(f"softpond: error: item {e.name} failed: {e}", file=sys.stderr)
+        return None
+    except (BrokenProcessPool, RuntimeError) as e:
+        print(f"softpond: error: {' '.join(str(e).split()) or type(e).__name__} (a worker process died?)",
+              file=sys.stderr)
+        return None
+    rate = f" ({summary.items_per_s:.2f} items/s)" if summary.rendered else ""
+    say(f"softpond: rendered {summary.rendered} item{'s' if summary.rendered != 1 else ''} in "
+        f"{summary.items_s:.1f} s{rate}; {summary.complete_before} were complete; "
+        f"manifest: {Path(dataset.shown) / MANIFEST}")
+    return summary
+
+
+def animated_png(paths: list[Path], step_s: float) -> bytes:
+    """An animated PNG (APNG, Pillow's writer) of the PNG files ``paths``, ``step_s`` seconds a
+    frame, looping; every frame is decoded first (memory: all frames at once)."""
+    from PIL import Image
+
+    from ..image import FAST_PNG
+
+    frames = []
+    for p in paths:
+        with Image.open(p) as im:
+            frames.append(im.convert("RGB"))
+    buf = io.BytesIO()
+    frames[0].save(buf, format="PNG", save_all=True, append_images=frames[1:], duration=max(1, round(step_s * 1000)),
+                   loop=0, compress_level=FAST_PNG)
+    return buf.getvalue()
