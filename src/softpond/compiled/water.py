@@ -74,6 +74,7 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
     pf, of, wff, hf, ncf, lmf = m_refr
     pb, ob, wb, hb, ncb, lmb = bmap
     ts = k[0]
+    same_lod = wd0[0] == wd1[0] and h0[0] == h1[0] and lm0 == lm1
     if True:
         t0 = np.empty((nc0, CHUNK), dtype=np.float32)
         t1 = np.empty((nc1, CHUNK), dtype=np.float32)
@@ -101,7 +102,10 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
                 continue
             if wave_tri:
                 lam0 = lod(dudx, dvdx, dudy, dvdy, np.float32(wd0[0]), np.float32(h0[0]), k[1], lm0)
-                lam1 = lod(dudx, dvdx, dudy, dvdy, np.float32(wd1[0]), np.float32(h1[0]), k[1], lm1)
+                if same_lod:  # the second map's LOD is the first's: same derivatives, size and levels
+                    lam1 = lam0
+                else:
+                    lam1 = lod(dudx, dvdx, dudy, dvdy, np.float32(wd1[0]), np.float32(h1[0]), k[1], lm1)
             else:
                 lam0 = _F0
                 lam1 = _F0
