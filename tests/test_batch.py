@@ -211,6 +211,22 @@ def test_a_camera_path_error_names_the_frame(tmp_path, capsys):
     assert not (tmp_path / "f").exists()
 
 
+def test_the_examples_check_and_list_mode_zips_the_lists(tmp_path, capsys):
+    root = Path(__file__).resolve().parents[1] / "examples"
+    assert cli_main(["sweep", str(root / "sweep" / "sweep.toml"), "-o", str(tmp_path / "ex"), "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"64 items into {tmp_path / 'ex'}" and len(out) == 65
+    assert not (tmp_path / "ex").exists()
+    assert len(load_scene(root / "animation" / "flyover.toml").camera_path.times) == 5
+    sweep = write_sweep(tmp_path, 'output = "ds"\n[sweep]\nmode = "list"\n[sweep.params]\ntime = [0, 1, 2]\n'
+                                  '"water.murk" = [0.1, 0.2, 0.3]\n', scene="")
+    assert cli_main(["sweep", str(sweep), "--dry-run"]) == 0
+    lines = capsys.readouterr().out.splitlines()[1:]
+    assert [shlex.split(line)[1:] for line in lines] == [
+        ["softpond", "render", "--set", f"water.murk={m}", "--time", f"{t:.1f}", "-o", f"{tmp_path}/ds/images/0000{i}.png"]
+        for i, (t, m) in enumerate([(0, 0.1), (1, 0.2), (2, 0.3)])]
+
+
 # -- camera paths -------------------------------------------------------------------------------
 
 def test_a_camera_path_passes_through_its_keyframes_and_holds_at_the_ends(tmp_path):
@@ -365,7 +381,10 @@ def test_a_sweep_on_a_local_pool_killed_at_a_random_moment_finishes_on_rerun(ref
 
 @pytest.fixture(scope="module")
 def cluster():
-    distributed = pytest.importorskip("distributed")
+    if os.environ.get("CI"):  # CI installs the test extra, which has it: a missing one fails there
+        import distributed
+    else:
+        distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None, env={"NUMBA_NUM_THREADS": "1"}) as c:
         yield c.scheduler_address

@@ -2,7 +2,8 @@
 
 A scene file may set the tables ``[camera]``, ``[light]``, ``[water]`` (with
 ``[water.material]``), ``[render]``, ``[terrain]`` and ``[objects]``, and place mesh files with
-``[[mesh]]`` tables (``usermeshes``); every key is optional (but a mesh's ``file``), with its
+``[[mesh]]`` tables (``usermeshes``) and fly the camera along a ``[camera_path]``
+(``camera_path``); every key is optional (but a mesh's ``file``), with its
 default from ``default_scene``. docs/scenes.md lists every key with what it expects
 and its default, generated from ``SCHEMA`` (``python scripts/make_reference_pages.py``), which is
 itself derived from the scene model: each field of ``model.Camera``, ``Light``, ``Water`` and

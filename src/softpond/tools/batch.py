@@ -286,11 +286,7 @@ class InProcess(Executor):
 
     def results(self, specs):
         for i, spec in enumerate(specs):
-            try:
-                result = render_item(spec)
-            except (ValueError, TypeError, ArithmeticError, MemoryError, RecursionError) as e:
-                raise ItemFailed(i, e) from e
-            yield i, result
+            yield i, _outcome(i, lambda: render_item(spec))
 
 
 class ItemFailed(RuntimeError):
@@ -299,6 +295,15 @@ class ItemFailed(RuntimeError):
     def __init__(self, position: int, error: BaseException):
         super().__init__(f"{type(error).__name__}: {' '.join(str(error).split())[:300]}")
         self.position, self.error, self.name = position, error, str(position)
+
+
+def _outcome(position: int, get):
+    """``get()``, the result of the item at ``position``; what its render raised as ItemFailed
+    (an error of the item, not of the machinery: a worker that died is BrokenProcessPool)."""
+    try:
+        return get()
+    except (ValueError, TypeError, ArithmeticError, MemoryError, RecursionError) as e:
+        raise ItemFailed(position, e) from e
 
 
 def _init_worker(parent: int, barrier) -> None:
@@ -377,11 +382,7 @@ class LocalPool(Executor):
         try:
             for f in as_completed(futures):
                 i = futures.pop(f)
-                try:
-                    result = f.result()
-                except (ValueError, TypeError, ArithmeticError, MemoryError, RecursionError) as e:
-                    raise ItemFailed(i, e) from e
-                yield i, result
+                yield i, _outcome(i, f.result)
         finally:
             for f in futures:
                 f.cancel()
@@ -438,11 +439,7 @@ class OnDask(Executor):
         try:
             for f in done:
                 i = futures.pop(f.key)[0]
-                try:
-                    result = f.result()
-                except (ValueError, TypeError, ArithmeticError, MemoryError, RecursionError) as e:
-                    raise ItemFailed(i, e) from e
-                yield i, result
+                yield i, _outcome(i, f.result)
         finally:
             if futures:
                 self.client.cancel([f for _, f in futures.values()])
@@ -714,6 +711,8 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
     last = time.perf_counter()
     try:
         if pending:
+            if isinstance(executor, LocalPool) and executor.n > len(pending):  # no idle processes to start
+                executor = LocalPool(len(pending))
             with executor:
                 if not isinstance(executor, InProcess):
                     say(f"softpond: {executor.label[3:]} ready in {executor.start_s:.1f} s")
