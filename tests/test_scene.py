@@ -336,3 +336,18 @@ def test_textures_may_be_given_as_arrays():
                        (np.zeros((4, 4, 3), complex), TypeError)):
         with pytest.raises(error, match="textures\\['sand'\\]"):
             default_scene(textures={"sand": bad})
+
+
+def test_transform_points_f32_is_the_float64_transform_rounded_once():
+    """The passes' one-pass clip-space transform gives the bits of ``transform_points`` then
+    ``astype(float32)``: the same sums in the same order (scales from 1e-5 to 1e5)."""
+    from softpond import linalg
+
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        p = (rng.normal(size=(500, 3)) * 10.0 ** rng.uniform(-5, 5)).astype(np.float32)
+        m = rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-3, 3)
+        want = linalg.transform_points(p, m).astype(np.float32)
+        assert linalg.transform_points_f32(p, m).tobytes() == want.tobytes()
+    with pytest.raises(ValueError, match="points"):
+        linalg.transform_points_f32(np.zeros((3, 4), np.float32), np.eye(4))

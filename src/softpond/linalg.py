@@ -17,6 +17,7 @@ vectorized over the points.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
 from . import detmath
 
@@ -58,6 +59,27 @@ def transform_points(points, m, w: float = 1.0) -> np.ndarray:
         p = np.concatenate([p, pw], axis=1)
     x, y, z, ww = p[:, 0:1], p[:, 1:2], p[:, 2:3], p[:, 3:4]
     return ((x * m[0] + y * m[1]) + z * m[2]) + ww * m[3]
+
+
+@njit(cache=True, parallel=True)
+def _transform_points_f32(p, m, w):
+    out = np.empty((p.shape[0], 4), dtype=np.float32)
+    for i in prange(p.shape[0]):
+        x = np.float64(p[i, 0])
+        y = np.float64(p[i, 1])
+        z = np.float64(p[i, 2])
+        for j in range(4):
+            out[i, j] = np.float32(((x * m[0, j] + y * m[1, j]) + z * m[2, j]) + w * m[3, j])
+    return out
+
+
+def transform_points_f32(points, m, w: float = 1.0) -> np.ndarray:
+    """``transform_points(points, m, w).astype(np.float32)`` for (N, 3) points, in one pass: the
+    same float64 sums in the same order, rounded once (a pass's clip-space vertices)."""
+    p = np.ascontiguousarray(points)
+    if p.ndim != 2 or p.shape[1] != 3 or p.dtype.kind != "f":
+        raise ValueError(f"points must be float with shape (N, 3), got {p.dtype} {p.shape}")
+    return _transform_points_f32(p, _as_mat(m, "m"), float(w))
 
 
 def transform_vectors(vectors, m) -> np.ndarray:

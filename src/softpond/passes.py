@@ -203,7 +203,7 @@ def rasterize_pass(
         if skip and _bounds_outside(*mesh.bounds, matrix, planes):
             result.skipped.append(mesh.name)
         else:
-            clip = linalg.transform_points(mesh.positions, matrix).astype(np.float32)
+            clip = linalg.transform_points_f32(mesh.positions, matrix)
             result.clip[mesh.name] = clip
             cull = FLIPPED_CULL[mesh.cull] if flip_cull else mesh.cull
             result.stats = result.stats + draw(

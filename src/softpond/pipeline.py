@@ -346,7 +346,8 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
 
     # 5. The stages, in the table's order.
     w, h = sizes.main
-    final = saturate(box_downsample(shaded.color.reshape(h, w, 3), rs.supersample))
+    final = box_downsample(shaded.color.reshape(h, w, 3), rs.supersample)
+    final = saturate(final, out=final)  # in place: the shaded colour is no stage of its own
     stages = {
         **_map_stages("refraction", maps.get("refraction"), sizes.maps),
         **_map_stages("reflection", maps.get("reflection"), sizes.maps),

@@ -185,7 +185,7 @@ def pass_setups(scene, frame) -> list[dict]:
             clip_method=plan.clip_method, meshes=plan.meshes, culls=plan.culls,
             scissor=st.get("map_scissor") if name != "main" else None, mirrored=plan.flip_cull,
             drawn=name in frame.passes,
-            clip={m.name: linalg.transform_points(m.positions, plan.matrix).astype(np.float32) for m in plan.meshes},
+            clip={m.name: linalg.transform_points_f32(m.positions, plan.matrix) for m in plan.meshes},
         ))
     return setups
 
