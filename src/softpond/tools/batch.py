@@ -52,6 +52,7 @@ ITEM_FORMAT = "softpond-item/1"
 MAX_ITEMS = 100_000
 MANIFEST = "manifest.csv"
 INFO = "dataset.json"
+LOCK = "dataset.lock"  # held (flock) by the run writing the folder
 MANIFEST_EVERY_S = 5.0  # the manifest is rewritten at most this often while items arrive
 WARM_TIMEOUT_S = 900.0  # a cold numba cache compiles for minutes on a loaded machine
 WARM_SIZE = (8, 8)  # the frame a worker renders to load its compiled code before the first item
@@ -208,6 +209,23 @@ def check_items(items: list[Item], where) -> None:
 
 # -- rendering one item (in a worker) -----------------------------------------------------------
 
+_FINGERPRINT = None
+
+
+def code_fingerprint() -> str:
+    """SHA-256 of softpond's own source files (paths and bytes): the client and every worker must
+    run the same code for the items to have the same bits wherever they render (a version
+    number does not change with every edit)."""
+    global _FINGERPRINT
+    if _FINGERPRINT is None:
+        root = Path(__file__).resolve().parents[1]
+        h = hashlib.sha256()
+        for f in sorted(root.rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+        _FINGERPRINT = h.hexdigest()
+    return _FINGERPRINT
+
+
 def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
@@ -218,7 +236,6 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
     worker; pure but for the timings. ``threads``: numba threads for this item (None: as set)."""
     import numpy as np
 
-    from .. import __version__
     from ..image import FAST_PNG, png_bytes, to_unorm8
     from ..pipeline import render
     from .golden import pixel_hash, stage_hash
@@ -241,17 +258,17 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
         out["stages"] = list(stage_files(frame))
         out["stage_sha256"] = {name: stage_hash(arr) for name, arr in frame.stages.items()}
     out.update(load_s=t1 - t0, render_s=t2 - t1, item_s=time.perf_counter() - t0, worker=worker_name(),
-               version=__version__)
+               code=code_fingerprint())
     return out
 
 
-def warm_up() -> str:
+def warm_up() -> tuple[str, str]:
     """Import the pipeline and render a tiny frame, so the first item does not pay numba's
-    start (cache loads, or the compile on a cold cache); the worker's name."""
+    start (cache loads, or the compile on a cold cache); the worker's name and code."""
     from ..pipeline import render
 
     render(time=0.0, stages=None, size=WARM_SIZE)
-    return worker_name()
+    return worker_name(), code_fingerprint()
 
 
 # -- where items render -------------------------------------------------------------------------
@@ -388,7 +405,7 @@ class LocalPool(Executor):
                 f.cancel()
 
 
-def _dask_warm() -> str:
+def _dask_warm() -> tuple[str, str]:
     import numba
 
     numba.set_num_threads(1)
@@ -418,7 +435,11 @@ class OnDask(Executor):
             raise CliError(f"--scheduler {self.address}: the cluster has no workers")
         self.label = f"on {len(workers)} Dask worker{'s' if len(workers) != 1 else ''} at {self.address}"
         warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=False, pure=False) for w in workers]
-        self.client.gather(warm)
+        for name, code in self.client.gather(warm):
+            if code != code_fingerprint():
+                self.client.close()
+                raise CliError(f"--scheduler: worker {name} runs other softpond code than this one "
+                               "(install the same softpond on every worker; docs/scale.md)")
         self.start_s = time.perf_counter() - t0
         return self
 
@@ -588,14 +609,30 @@ class Dataset:
         return cls(root, str(path))
 
     def create(self, info: dict) -> None:
+        """Make the folder (or take an existing one) for this run: locked against a second run
+        writing it at the same time, the debris of killed runs removed, ``dataset.json`` written."""
+        import fcntl
+
         from ..outputs import write_file
 
         self.root.mkdir(exist_ok=True)
+        self._lock = os.open(self.root / LOCK, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released when this process ends
+        except BlockingIOError:
+            os.close(self._lock)
+            raise CliError(f"{self.shown}: another softpond run is writing this data set folder") from None
         for sub in self.SUBFOLDERS:
             (self.root / sub).mkdir(exist_ok=True)
         for folder in (self.root, *(self.root / s for s in self.SUBFOLDERS)):
             clear_debris(folder)
-        write_file(self.root / INFO, (json.dumps({"format": FORMAT, **info}, indent=1) + "\n").encode())
+        write_file(self.root / INFO, (json.dumps({"format": FORMAT, "code": code_fingerprint(), **info}, indent=1)
+                                      + "\n").encode())
+
+    def release(self) -> None:
+        if getattr(self, "_lock", None) is not None:
+            os.close(self._lock)  # closing the descriptor releases the flock
+            self._lock = None
 
     def image(self, item: Item) -> Path:
         return self.root / "images" / f"{item.name}.png"
@@ -635,7 +672,7 @@ class Dataset:
                "stages": f"stages/{item.name}" if result["stages"] is not None else None,
                "sha256": result["sha256"], "width": w, "height": h,
                "render_s": round(result["render_s"], 6), "item_s": round(result["item_s"], 6),
-               "worker": result["worker"], "run": run, "softpond": result["version"],
+               "worker": result["worker"], "run": run, "code": result["code"],
                "command": item.command(), "spec": item.spec, "stage_sha256": result["stage_sha256"]}
         write_file(self.record_path(item), (json.dumps(rec, indent=1) + "\n").encode())
         return rec
@@ -692,16 +729,18 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
         quiet: bool = False, say=None) -> Summary:
     """Render every item of ``items`` that is not complete in ``dataset``, on ``executor``;
     write each as it arrives, the manifest every few seconds and at the end."""
-    from .. import __version__
-
     say = say or (lambda msg: None)
     t_start = time.perf_counter()
     dataset.create(info)
-    records: dict[int, dict] = {}
-    for item in items:
-        rec = dataset.record(item)
-        if rec is not None:
-            records[item.index] = rec
+    try:
+        records: dict[int, dict] = {}
+        for item in items:
+            rec = dataset.record(item)
+            if rec is not None:
+                records[item.index] = rec
+    except BaseException:
+        dataset.release()
+        raise
     pending = [it for it in items if it.index not in records]
     summary = Summary(len(items), len(records))
     run_id = uuid.uuid4().hex
@@ -720,9 +759,9 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
                 t0 = time.perf_counter()
                 with bar(len(pending), quiet, "items") as progress:
                     for pos, result in executor.results([it.spec for it in pending]):
-                        if result["version"] != __version__:
-                            raise ItemFailed(pos, RuntimeError(f"{result['worker']} runs softpond {result['version']}, "
-                                                               f"this is {__version__}: the bits may differ"))
+                        if result["code"] != code_fingerprint():
+                            raise ItemFailed(pos, RuntimeError(f"{result['worker']} runs other softpond code than "
+                                                               "this process: the bits may differ"))
                         item = pending[pos]
                         t1 = time.perf_counter()
                         records[item.index] = dataset.store(item, result, run_id)
@@ -739,7 +778,10 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
         e.name = pending[e.position].name
         raise
     finally:
-        dataset.write_manifest(items, records, param_keys)
+        try:
+            dataset.write_manifest(items, records, param_keys)
+        finally:
+            dataset.release()
         summary.wall_s = time.perf_counter() - t_start
     return summary
 
