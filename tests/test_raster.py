@@ -514,3 +514,21 @@ def test_scatter_rows_puts_channel_rows_at_flat_pixels():
         scatter_rows(np.zeros((50, 2), np.float32), pixels, rows)
     with pytest.raises(ValueError, match="out of range"):
         scatter_rows(dst, np.array([0, 50]), rows[:, :2])
+
+
+def test_pixels_by_range_is_pixels_of_for_each_range_in_one_pass():
+    """One pass over the buffer gives every range's pixels, in row-major order, as pixels_of
+    does range by range; empty ranges and ids outside all ranges included."""
+    from softpond.raster import pixels_by_range, pixels_of
+
+    rng = np.random.default_rng(3)
+    tri_id = rng.integers(-1, 50, size=(37, 53)).astype(np.int32)
+    vis = Visibility(tri_id, np.zeros((37, 53, 2), np.float32), np.ones((37, 53), np.float32))
+    bounds = [0, 7, 7, 20, 49]  # an empty range; ids 49 are in none
+    got = pixels_by_range(vis, bounds)
+    assert len(got) == 4
+    for r, px in enumerate(got):
+        want = pixels_of(vis, bounds[r], bounds[r + 1] - bounds[r])
+        assert px.dtype == np.int64 and np.array_equal(px, want), r
+    with pytest.raises(ValueError, match="bounds"):
+        pixels_by_range(vis, [5, 3])

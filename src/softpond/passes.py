@@ -36,7 +36,7 @@ import numpy as np
 
 from . import linalg
 from .raster import (
-    RasterStats, Visibility, bary_derivatives, draw, interpolate, interpolate_derivatives, pixels_of, scatter_rows,
+    RasterStats, Visibility, bary_derivatives, draw, interpolate, interpolate_derivatives, pixels_by_range, scatter_rows,
 )
 from .compiled import materials as compiled_materials
 from .scene import materials
@@ -59,6 +59,18 @@ class PassResult:
     color: np.ndarray | None = None  # (H, W, 3) float32, for the maps: as stored (map_format)
     ms: dict[str, float] = field(default_factory=dict)
     shaded_by: dict[str, str] = field(default_factory=dict)  # mesh name -> "compiled" or "numpy"
+    counts: dict[str, int] = field(default_factory=dict)  # mesh name -> its triangles (ids off..off+count)
+    _pixels: dict | None = field(default=None, repr=False)
+
+    def pixels(self, mesh_name: str) -> np.ndarray:
+        """Flat indices of the pixels the mesh covers, row-major (``raster.pixels_of``). The
+        first call finds every mesh's in one pass over the buffer (their id ranges follow one
+        another); the pass must be complete by then."""
+        if self._pixels is None:
+            names = sorted(self.offsets, key=lambda n: (self.offsets[n], self.counts[n]))
+            bounds = [self.offsets[n] for n in names] + [self.offsets[names[-1]] + self.counts[names[-1]]] if names else [0]
+            self._pixels = dict(zip(names, pixels_by_range(self.vis, bounds)))
+        return self._pixels[mesh_name]
 
 
 def water_plane_world(scene: Scene, offset: float = 0.0) -> np.ndarray:
@@ -200,6 +212,7 @@ def rasterize_pass(
     for mesh in meshes:
         result.offsets[mesh.name] = offset
         n_tris = mesh.indices.shape[0]
+        result.counts[mesh.name] = n_tris
         if skip and _bounds_outside(*mesh.bounds, matrix, planes):
             result.skipped.append(mesh.name)
         else:
@@ -269,7 +282,7 @@ def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
     """
     off = result.offsets[mesh.name]
     if pixels is None:
-        pixels = pixels_of(result.vis, off, mesh.indices.shape[0])
+        pixels = result.pixels(mesh.name)
     # One interpolation over all attributes at once (a (N, K) table), then split by name.
     names = list(mesh.attributes)
     table, widths = attribute_table(mesh)
@@ -320,7 +333,7 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
     for mesh in meshes:
         if mesh.material in exclude or mesh.name not in result.clip:
             continue
-        pixels = pixels_of(result.vis, result.offsets[mesh.name], mesh.indices.shape[0])
+        pixels = result.pixels(mesh.name)
         if (shading(scene) == "compiled" and compiled_materials.supports(mesh.material, mesh, scene)
                 and (pixels.size == 0 or compiled_materials.shade(mesh.material, result, mesh,
                                                                    attribute_table(mesh)[0], pixels, scene, color))):

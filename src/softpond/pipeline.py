@@ -27,7 +27,7 @@ from .passes import (
     CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, plan_passes, rasterize_pass,
     shade_pass, shading,
 )
-from .raster import interpolate, pixels_of, scatter_rows
+from .raster import interpolate, scatter_rows
 from .scene.camera_path import place_camera
 from .scene.checks import show_value
 from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check_override, check_scene
@@ -190,7 +190,7 @@ def _visible_water(main: PassResult, scene: Scene) -> list[VisibleWater]:
     for mesh in scene.meshes:
         if mesh.material == "water" and mesh.name in main.clip:
             if compiled:
-                pixels = pixels_of(main.vis, main.offsets[mesh.name], mesh.indices.shape[0])
+                pixels = main.pixels(mesh.name)
                 if pixels.size:
                     clip = interpolate(main.vis, main.clip[mesh.name], mesh.indices, pixels, id_offset=main.offsets[mesh.name])
                     out.append(VisibleWater(mesh, pixels, clip))

@@ -7,11 +7,12 @@ fill rule, draw order), ``interpolate`` (attributes, analytic derivatives).
 """
 
 from .interpolate import (
-    DERIVATIVES, bary_derivatives, channel_rows, interpolate, interpolate_derivatives, pixels_of, scatter_rows,
+    DERIVATIVES, bary_derivatives, channel_rows, interpolate, interpolate_derivatives, pixels_by_range, pixels_of,
+    scatter_rows,
 )
 from .rasterize import CULL_MODES, DEPTH_TESTS, RasterStats, Visibility, draw, rasterize
 
 __all__ = [
     "CULL_MODES", "DEPTH_TESTS", "DERIVATIVES", "RasterStats", "Visibility", "bary_derivatives", "channel_rows", "draw",
-    "interpolate", "interpolate_derivatives", "pixels_of", "rasterize", "scatter_rows",
+    "interpolate", "interpolate_derivatives", "pixels_by_range", "pixels_of", "rasterize", "scatter_rows",
 ]

@@ -184,6 +184,53 @@ def _pixels_kernel(ids, lo, hi):
     return out
 
 
+_BUCKET_CHUNKS = 64  # parallel chunks of the buffer in pixels_by_range
+
+
+@njit(cache=True, parallel=True)
+def _bucket_kernel(ids, bounds):
+    """Flat indices of the ids in each range [bounds[r], bounds[r + 1]), each in row-major
+    order, concatenated; and where each range starts. Chunks of the buffer count, then fill
+    their own slots, so the order (and the result) does not depend on the threads."""
+    n, nr = ids.shape[0], bounds.shape[0] - 1
+    size = (n + _BUCKET_CHUNKS - 1) // _BUCKET_CHUNKS
+    counts = np.zeros((_BUCKET_CHUNKS, nr), dtype=np.int64)
+    for c in prange(_BUCKET_CHUNKS):
+        for q in range(c * size, min(n, c * size + size)):
+            t = ids[q]
+            if t >= bounds[0] and t < bounds[nr]:
+                counts[c, np.searchsorted(bounds, t, side="right") - 1] += 1
+    starts = np.zeros(nr + 1, dtype=np.int64)
+    slot = np.zeros((_BUCKET_CHUNKS, nr), dtype=np.int64)
+    at = 0
+    for r in range(nr):
+        starts[r] = at
+        for c in range(_BUCKET_CHUNKS):
+            slot[c, r] = at
+            at += counts[c, r]
+    starts[nr] = at
+    out = np.empty(at, dtype=np.int64)
+    for c in prange(_BUCKET_CHUNKS):
+        for q in range(c * size, min(n, c * size + size)):
+            t = ids[q]
+            if t >= bounds[0] and t < bounds[nr]:
+                r = np.searchsorted(bounds, t, side="right") - 1
+                out[slot[c, r]] = q
+                slot[c, r] += 1
+    return out, starts
+
+
+def pixels_by_range(vis: Visibility, bounds) -> list[np.ndarray]:
+    """``[pixels_of(vis, bounds[r], bounds[r + 1] - bounds[r]) for each r]`` in one pass over
+    the buffer: the pixels of each of a pass's meshes, whose id ranges follow one another
+    (``bounds`` ascending)."""
+    b = np.asarray(bounds, dtype=np.int64)
+    if b.ndim != 1 or b.size < 1 or np.any(b[1:] < b[:-1]):
+        raise ValueError(f"bounds must be an ascending 1-D sequence of ids, got {bounds!r}")
+    out, starts = _bucket_kernel(vis.tri_id.reshape(-1), b)
+    return [out[starts[r]:starts[r + 1]] for r in range(b.size - 1)]
+
+
 def channel_rows(values, dtype=np.float32) -> np.ndarray:
     """(P, k) per-pixel values as (k, P) C-contiguous rows in ``dtype``: one row per channel.
 
