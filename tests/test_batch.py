@@ -316,6 +316,22 @@ def test_stages_of_each_item(tmp_path):
     assert stage_hash(np.load(st / "final.npy")) == rec["stage_sha256"]["final"]
 
 
+def test_a_second_run_on_the_same_folder_and_workers_with_other_code_are_refused(tmp_path, capsys, monkeypatch):
+    import fcntl
+
+    sweep = write_sweep(tmp_path, 'output = "ds"\n[sweep.params]\n"water.murk" = [0.5]\nsize = ["16x16"]\n', scene="")
+    (tmp_path / "ds").mkdir()
+    with open(tmp_path / "ds" / batch.LOCK, "w") as held:  # as a run writing the folder holds it
+        fcntl.flock(held, fcntl.LOCK_EX)
+        one_line_error(capsys, ["sweep", str(sweep), "--workers", "0"], "another softpond run is writing")
+    assert records(tmp_path / "ds") == {}
+    # this process "runs other code" than the worker process it starts: refused, nothing kept
+    monkeypatch.setattr(batch, "_FINGERPRINT", "0" * 64)
+    assert cli_main(["sweep", str(sweep), "--workers", "1", "-q"]) == 1
+    assert "runs other softpond code than this process" in capsys.readouterr().err
+    assert records(tmp_path / "ds") == {} and debris(tmp_path) == []
+
+
 def _kill_at(args, step: int) -> None:
     p = softpond_proc(args, fault=step)
     p.communicate(timeout=300)

@@ -546,11 +546,26 @@ def png_sha256(path) -> str | None:
 
 
 def is_dataset(folder: Path) -> bool:
+    """Whether a folder is a data set (its ``dataset.json``), or one that a run killed before it
+    wrote ``dataset.json`` left: the lock and empty subfolders (temporaries aside)."""
+    from ..outputs import is_temporary
+
+    folder = Path(folder)
     try:
-        info = json.loads((Path(folder) / INFO).read_text())
+        info = json.loads((folder / INFO).read_text())
+        return isinstance(info, dict) and info.get("format") == FORMAT
     except (OSError, ValueError):
+        pass
+    try:
+        for e in os.listdir(folder):
+            if e in Dataset.SUBFOLDERS and (folder / e).is_dir() and not (folder / e).is_symlink():
+                if any(not is_temporary(x) for x in os.listdir(folder / e)):
+                    return False
+            elif e != LOCK and not is_temporary(e):
+                return False
+    except OSError:
         return False
-    return isinstance(info, dict) and info.get("format") == FORMAT
+    return True
 
 
 def clear_debris(folder: Path) -> list[Path]:
