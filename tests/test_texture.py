@@ -582,5 +582,7 @@ def test_every_texture_of_the_scene_has_its_sampler():
 
     scene = default_scene()
     table = samplers(scene.render)
-    assert set(scene.textures) | {"wave_map0", "wave_map1", "bias_map", "refraction_map", "reflection_map"} == set(table)
+    # the uses: every texture by its name, the water's and the maps', and "textured" (every mesh's own)
+    uses = {"wave_map0", "wave_map1", "bias_map", "refraction_map", "reflection_map", "textured"}
+    assert set(scene.textures) | uses == set(table)
     assert table["wave_map0"].filter == scene.render.wave_filter and table["refraction_map"].address == ("clamp", "clamp")
