@@ -173,12 +173,8 @@ def prepare(spec: dict, scene=None):
     from ..scene.camera_path import place_camera
     from ..scene.validate import check_buffer_budget, check_scene
 
-    if scene is not None:
-        pass  # given (check_items: already loaded)
-    elif spec["scene"] or spec["sets"]:
-        scene = load_scene(spec["scene"], spec["sets"])
-    else:
-        scene = default_scene()
+    if scene is None:  # (check_items passes the scene it loaded for several items)
+        scene = load_scene(spec["scene"], spec["sets"]) if spec["scene"] or spec["sets"] else default_scene()
     t = check_time(spec["time"])
     overrides = {"size": tuple(spec["size"])} if spec["size"] else {}
     placed = apply_overrides(place_camera(scene, t), **overrides)
@@ -339,7 +335,10 @@ def _init_worker(parent: int, barrier) -> None:
     except BaseException:
         barrier.abort()
         raise
-    barrier.wait(WARM_TIMEOUT_S)
+    try:
+        barrier.wait(WARM_TIMEOUT_S)
+    except threading.BrokenBarrierError:  # another worker failed, or the parent gave up: no item comes
+        os._exit(1)
 
 
 def _noop() -> int:
@@ -375,9 +374,12 @@ class LocalPool(Executor):
                 os.environ["NUMBA_NUM_THREADS"] = saved
         try:
             barrier.wait(WARM_TIMEOUT_S)
-        except threading.BrokenBarrierError:
+        except BaseException as e:  # a worker failed, or Ctrl-C: the others stop waiting, and exit
+            barrier.abort()
             self._stop()
-            raise RuntimeError("a worker process failed to start (run with --workers 0 to see why)") from None
+            if isinstance(e, threading.BrokenBarrierError):
+                raise RuntimeError("a worker process failed to start (run with --workers 0 to see why)") from None
+            raise
         for f in warm:
             f.result()
         self.start_s = time.perf_counter() - t0
