@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from softpond import stages
-from softpond.scene import config, model
+from softpond.scene import checks, config, meshfile, model, usermeshes
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -53,7 +53,7 @@ size = [1024, 768]
 ```
 """
 
-FOOT = """
+FOOT = f"""
 ## Limits that involve several keys
 
 - `[camera]`: `near < far` and `far / near <= 1e10`; `up` not parallel to `target - eye`; `target`
@@ -63,15 +63,15 @@ FOOT = """
 - `[terrain]`: `min_height < max_height`, and both only with `heightmap`.
 - `[objects]`: `columns = true` only with the terrain.
 - `[[mesh]]`: names unique and none of `terrain`, `columns`, `sky`, `water`; at most one mesh with
-  `water = true`, which must lie on the plane `y = [water] height` (within 1e-4 of max(1, |height|))
+  `water = true`, which must lie on the plane `y = [water] height` (within {usermeshes.WATER_TOLERANCE:g} of max(1, |height|))
   with every triangle facing up, and takes no `material`, `texture` or `color`.
 - Numbers: finite, of magnitude at most 1e15; direction vectors at least 1e-15 long.
 """
 
 
 # What a page says after the rows of an array of tables (how its entries combine).
-ARRAYS = {"mesh": """
-Each `[[mesh]]` table places one mesh file (at most 64 tables). Example:
+ARRAYS = {"mesh": f"""
+Each `[[mesh]]` table places one mesh file (at most {usermeshes.MAX_ENTRIES} tables). Example:
 
 ```toml
 [objects]
@@ -110,13 +110,14 @@ translate = [-12, -3, -8]
   texture at (0, 0). The `textured` material is the columns' lit shader with the mesh's own texture:
   the base-colour texture's 8-bit values / 255 (no sRGB decoding, as the terrain's textures) times the
   colour factor, mipmapped.
-- Limits, checked before anything is allocated: at most 16777216 vertices and 16777216 triangles per
-  file (and vertices over all of a scene's meshes), mesh and buffer files of at most 1 GiB; every
+- Limits, checked before anything is allocated: at most {meshfile.MAX_MESH_VERTICES} vertices and
+  {meshfile.MAX_MESH_TRIANGLES} triangles per file (and vertices over all of a scene's meshes), mesh and
+  buffer files of at most {meshfile.MAX_MESH_BYTES >> 30} GiB; every
   count, offset, length and stride a glTF file claims is held to the bytes behind it (`.glb` chunks,
   buffers, buffer views), every index to the vertex count, every position, normal and uv must be a
-  finite number of magnitude at most 1e15. A bad file is refused with one line naming it:
+  finite number of magnitude at most {checks.MAX_MAGNITUDE:g}. A bad file is refused with one line naming it:
   `scene.toml: [[mesh]] 1 file: boat.glb: accessors[0] (... POSITION).count: expected an integer in
-  1..16777216, got 4000000000`.
+  1..{meshfile.MAX_MESH_VERTICES}, got 4000000000`.
 """}
 
 
