@@ -60,12 +60,15 @@ class PassResult:
     ms: dict[str, float] = field(default_factory=dict)
     shaded_by: dict[str, str] = field(default_factory=dict)  # mesh name -> "compiled" or "numpy"
     counts: dict[str, int] = field(default_factory=dict)  # mesh name -> its triangles (ids off..off+count)
-    _pixels: dict | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        self._pixels = None  # mesh name -> its pixels, found on the first ``pixels`` call
 
     def pixels(self, mesh_name: str) -> np.ndarray:
-        """Flat indices of the pixels the mesh covers, row-major (``raster.pixels_of``). The
-        first call finds every mesh's in one pass over the buffer (their id ranges follow one
-        another); the pass must be complete by then."""
+        """The flat indices of the pixels a mesh covers, row-major (as ``raster.pixels_of``).
+
+        The first call finds every mesh's in one pass over the buffer (their id ranges follow
+        one another); the pass must be complete by then."""
         if self._pixels is None:
             names = sorted(self.offsets, key=lambda n: (self.offsets[n], self.counts[n]))
             bounds = [self.offsets[n] for n in names] + [self.offsets[names[-1]] + self.counts[names[-1]]] if names else [0]
