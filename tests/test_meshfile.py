@@ -262,3 +262,11 @@ def test_a_water_mesh_replaces_the_grid_and_must_lie_on_the_plane(tmp_path):
     (tmp_path / "off.toml").write_text('[[mesh]]\nfile = "pond.obj"\nwater = true\n')  # at y = 0, water at 2
     with pytest.raises(SceneError, match="must lie on the water plane"):
         load_scene(tmp_path / "off.toml")
+    # render() overrides that rebuild the grid cannot silently replace the file's water mesh
+    import softpond
+
+    for key, value in (("height", 3.0), ("grid", (8, 8)), ("spacing", 2.0)):
+        with pytest.raises(ValueError, match=f"override {key} .*mesh 'pond' of the scene file"):
+            softpond.render(scene, size=(16, 16), **{key: value})
+    frame = softpond.render(scene, size=(16, 16), murk=0.2)  # the other water settings apply
+    assert frame["water_mask"].sum() > 0
