@@ -415,7 +415,7 @@ def test_a_sweep_on_a_local_cluster_has_the_same_hashes(reference, cluster, tmp_
     assert len({r["worker"] for r in rows}) == 2  # both workers rendered
 
 
-def test_an_animation_on_a_local_cluster_and_a_local_pool(cluster, tmp_path):
+def test_an_animation_on_a_local_cluster_and_a_local_pool(cluster, tmp_path, capsys):
     from PIL import Image
 
     from softpond.tools.golden import pixel_hash
@@ -431,6 +431,9 @@ def test_an_animation_on_a_local_cluster_and_a_local_pool(cluster, tmp_path):
     a, b = assert_valid_dataset(tmp_path / "a", 3), assert_valid_dataset(tmp_path / "b", 3)
     assert [r["sha256"] for r in a] == [r["sha256"] for r in b] and len({r["sha256"] for r in a}) == 3
     assert [float(r["time"]) for r in a] == [0.0, 0.5, 1.0]
+    before = records(tmp_path / "b")  # the same frames again: all complete, none rendered
+    assert cli_main(args[:-1] + ["-o", str(tmp_path / "b"), "--workers", "0"]) == 0
+    assert "3 items, 3 already complete" in capsys.readouterr().err and records(tmp_path / "b") == before
     with Image.open(tmp_path / "a" / "anim.png") as im:
         assert im.n_frames == 3 and im.info["duration"] == 500
         for k, r in enumerate(a):

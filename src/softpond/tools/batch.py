@@ -503,7 +503,7 @@ def add_executor_args(p) -> None:
                    help=f"worker processes on this machine, one numba thread each (default: one per core, "
                         f"{default_workers()} here; 0: render in this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="render on the workers of this dask.distributed scheduler, e.g. tcp://10.0.0.5:8786 "
+                   help="render on the workers of this dask.distributed scheduler, e.g. tcp://HOST:8786 "
                         "(pip install 'softpond[dask]'; docs/scale.md)")
 
 
