@@ -279,3 +279,25 @@ def test_the_contact_sheet_keeps_each_stages_aspect_ratio():
     rows = np.where(np.all(cell == 200, axis=(1, 2)))[0]
     assert rows.size == 15 and np.all(np.all(cell[:, :, :] == 200, axis=-1).sum(axis=1)[rows] == 60)
     assert np.all(sheet[14:74, 60:120] == 100)
+
+
+def test_quantize_unorm8_is_to_unorm8_over_255_in_place():
+    """The maps' 8-bit storage in one pass gives the bits of ``to_unorm8(x) / 255``: NaN, the
+    infinities, signed zeros, values outside [0, 1], every code and every rounding midpoint; in
+    place on a strided view, leaving the rest of the array alone."""
+    from softpond.image import quantize_unorm8, to_unorm8
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-0.5, 1.5, (64, 80, 3)).astype(np.float32)
+    special = [np.nan, np.inf, -np.inf, -0.0, 0.0, 1.0, 1e-40, -1e-40, 1.0000001, 2.0]
+    x.flat[:len(special)] = special
+    codes = np.arange(256, dtype=np.float32)
+    x.flat[10:266] = codes / np.float32(255.0)
+    x.flat[266:522] = (codes + np.float32(0.5)) / np.float32(255.0)
+    want = np.divide(to_unorm8(x), np.float32(255.0), dtype=np.float32)
+    assert quantize_unorm8(x.copy()).tobytes() == want.tobytes()
+    y = x.copy()
+    quantize_unorm8(y[3:40, 5:70])
+    assert y[3:40, 5:70].tobytes() == want[3:40, 5:70].tobytes() and y[:3].tobytes() == x[:3].tobytes()
+    with pytest.raises(ValueError, match="float32"):
+        quantize_unorm8(x.astype(np.float64))

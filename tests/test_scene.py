@@ -351,3 +351,22 @@ def test_transform_points_f32_is_the_float64_transform_rounded_once():
         assert linalg.transform_points_f32(p, m).tobytes() == want.tobytes()
     with pytest.raises(ValueError, match="points"):
         linalg.transform_points_f32(np.zeros((3, 4), np.float32), np.eye(4))
+
+
+def test_a_frozen_mesh_keeps_its_derived_arrays_and_a_changed_one_does_not():
+    """Bounds and attribute tables are kept only while the mesh's arrays are the same
+    read-only ones: a writeable array, or a new one, gives a fresh result."""
+    from softpond.passes import attribute_table
+
+    m = grid_mesh(3, 3, 0.0, 0.0, 1.0, 1.0, 2.0)
+    assert attribute_table(m)[0] is not attribute_table(m)[0]  # writeable arrays: never kept
+    for a in (m.positions, m.indices, *m.attributes.values()):
+        a.flags.writeable = False
+    t = attribute_table(m)[0]
+    assert attribute_table(m)[0] is t and not t.flags.writeable
+    lo, hi = m.bounds
+    moved = m.positions + np.float32(5.0)
+    moved.flags.writeable = False
+    m.positions = moved
+    assert attribute_table(m)[0] is not t and np.array_equal(attribute_table(m)[0][:, :3], moved)
+    assert np.array_equal(m.bounds[0], lo + 5.0) and np.array_equal(m.bounds[1], hi + 5.0)

@@ -15,7 +15,10 @@ from __future__ import annotations
 import io
 
 import numpy as np
+from numba import njit, prange
 from PIL import Image, ImageDraw
+
+_F0, _F1, _HALF, _F255 = np.float32(0.0), np.float32(1.0), np.float32(0.5), np.float32(255.0)
 
 
 def to_unorm8(x: np.ndarray) -> np.ndarray:
@@ -26,6 +29,28 @@ def to_unorm8(x: np.ndarray) -> np.ndarray:
     x *= np.float32(255.0)
     x += np.float32(0.5)
     return x.astype(np.uint8)
+
+
+@njit(cache=True, parallel=True)
+def _unorm8_kernel(x):
+    rows = x.shape[0]
+    for i in prange(rows):
+        for j in range(x.shape[1]):
+            for c in range(x.shape[2]):
+                v = x[i, j, c]
+                v = v if v >= _F0 else _F0  # np.fmax(v, 0): NaN and below 0 to 0
+                v = v if v < _F1 else _F1  # np.minimum(v, 1)
+                q = np.uint8(v * _F255 + _HALF)  # truncation, as astype(uint8)
+                x[i, j, c] = np.float32(q) / _F255
+
+
+def quantize_unorm8(x: np.ndarray) -> np.ndarray:
+    """``x`` (H, W, C) float32 as an 8-bit UNORM target stores it, in place and returned:
+    ``to_unorm8(x) / 255`` in float32 (the same operations in one pass, no temporaries)."""
+    if not (isinstance(x, np.ndarray) and x.dtype == np.float32 and x.ndim == 3):
+        raise ValueError(f"quantize_unorm8 takes an (H, W, C) float32 array, got {getattr(x, 'shape', x)!r}")
+    _unorm8_kernel(x)
+    return x
 
 
 def atomic_write_bytes(path, data: bytes) -> None:

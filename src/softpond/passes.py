@@ -270,11 +270,19 @@ class Fragments:
 
 def attribute_table(mesh: Mesh) -> tuple[np.ndarray, list[int]]:
     """The mesh's per-vertex inputs as one (N, K) float32 table — positions, then each
-    attribute's columns in order — and the column counts; the compiled shaders read the same table."""
-    columns = [mesh.positions.astype(np.float32)] + [
-        np.asarray(a, dtype=np.float32).reshape(a.shape[0], -1) for a in mesh.attributes.values()
-    ]
-    return np.ascontiguousarray(np.concatenate(columns, axis=1)), [c.shape[1] for c in columns]
+    attribute's columns in order — and the column counts; the compiled shaders read the same table.
+
+    A mesh whose arrays are all read-only (the default scene's, a scene file's) keeps its table
+    for the next pass and frame (``Mesh.frozen_cache``); any other is built anew each time."""
+    def build():
+        columns = [mesh.positions.astype(np.float32)] + [
+            np.asarray(a, dtype=np.float32).reshape(a.shape[0], -1) for a in mesh.attributes.values()
+        ]
+        table = np.ascontiguousarray(np.concatenate(columns, axis=1))
+        table.flags.writeable = False
+        return table, [c.shape[1] for c in columns]
+
+    return mesh.frozen_cache("attribute_table", build)
 
 
 def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,

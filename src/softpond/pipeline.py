@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import stages as stage_table
-from .image import to_unorm8
+from .image import quantize_unorm8, to_unorm8
 from .compiled import water as compiled_water
 from .passes import (
     CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, plan_passes, rasterize_pass,
@@ -227,9 +227,9 @@ def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassRe
         if scene.render.map_format == "unorm8":
             if scissor is not None and _CLEAR_IS_UNORM8:  # outside the scissor: the clear colour, unchanged by it
                 x0, y0, x1, y1 = scissor
-                color[y0:y1, x0:x1] = np.divide(to_unorm8(color[y0:y1, x0:x1]), np.float32(255.0), dtype=np.float32)
+                quantize_unorm8(color[y0:y1, x0:x1])
             else:
-                color = np.divide(to_unorm8(color), np.float32(255.0), dtype=np.float32)
+                quantize_unorm8(color)
         result.color = color
         result.ms["total"] = (_time.perf_counter() - t0) * 1e3
         maps[name] = result

@@ -188,18 +188,22 @@ _BUCKET_CHUNKS = 64  # parallel chunks of the buffer in pixels_by_range
 
 
 @njit(cache=True, parallel=True)
-def _bucket_kernel(ids, bounds):
-    """Flat indices of the ids in each range [bounds[r], bounds[r + 1]), each in row-major
-    order, concatenated; and where each range starts. Chunks of the buffer count, then fill
-    their own slots, so the order (and the result) does not depend on the threads."""
-    n, nr = ids.shape[0], bounds.shape[0] - 1
+def _bucket_kernel(ids, lo, range_of, nr):
+    """Flat indices of the ids in each range, each in row-major order, concatenated; and where
+    each range starts. ``range_of[t - lo]``: the range of id t (-1: none). Chunks of the buffer
+    count, then fill their own slots, so the order (and the result) does not depend on the
+    threads."""
+    n = ids.shape[0]
+    hi = lo + range_of.shape[0]
     size = (n + _BUCKET_CHUNKS - 1) // _BUCKET_CHUNKS
     counts = np.zeros((_BUCKET_CHUNKS, nr), dtype=np.int64)
     for c in prange(_BUCKET_CHUNKS):
         for q in range(c * size, min(n, c * size + size)):
             t = ids[q]
-            if t >= bounds[0] and t < bounds[nr]:
-                counts[c, np.searchsorted(bounds, t, side="right") - 1] += 1
+            if t >= lo and t < hi:
+                r = range_of[t - lo]
+                if r >= 0:
+                    counts[c, r] += 1
     starts = np.zeros(nr + 1, dtype=np.int64)
     slot = np.zeros((_BUCKET_CHUNKS, nr), dtype=np.int64)
     at = 0
@@ -213,10 +217,11 @@ def _bucket_kernel(ids, bounds):
     for c in prange(_BUCKET_CHUNKS):
         for q in range(c * size, min(n, c * size + size)):
             t = ids[q]
-            if t >= bounds[0] and t < bounds[nr]:
-                r = np.searchsorted(bounds, t, side="right") - 1
-                out[slot[c, r]] = q
-                slot[c, r] += 1
+            if t >= lo and t < hi:
+                r = range_of[t - lo]
+                if r >= 0:
+                    out[slot[c, r]] = q
+                    slot[c, r] += 1
     return out, starts
 
 
@@ -225,10 +230,12 @@ def pixels_by_range(vis: Visibility, bounds) -> list[np.ndarray]:
     the buffer: the pixels of each of a pass's meshes, whose id ranges follow one another
     (``bounds`` ascending)."""
     b = np.asarray(bounds, dtype=np.int64)
-    if b.ndim != 1 or b.size < 1 or np.any(b[1:] < b[:-1]):
-        raise ValueError(f"bounds must be an ascending 1-D sequence of ids, got {bounds!r}")
-    out, starts = _bucket_kernel(vis.tri_id.reshape(-1), b)
-    return [out[starts[r]:starts[r + 1]] for r in range(b.size - 1)]
+    if b.ndim != 1 or b.size < 1 or np.any(b[1:] < b[:-1]) or b[0] < 0:
+        raise ValueError(f"bounds must be an ascending 1-D sequence of ids >= 0, got {bounds!r}")
+    nr = b.size - 1
+    range_of = np.repeat(np.arange(nr, dtype=np.int32), np.diff(b))  # id -> its range, from b[0]
+    out, starts = _bucket_kernel(vis.tri_id.reshape(-1), np.int64(b[0]), range_of, np.int64(nr))
+    return [out[starts[r]:starts[r + 1]] for r in range(nr)]
 
 
 def channel_rows(values, dtype=np.float32) -> np.ndarray:

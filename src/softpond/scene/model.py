@@ -53,8 +53,25 @@ class Mesh:
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned world bounds (lo, hi), float64."""
-        p = self.positions.astype(np.float64)
-        return p.min(axis=0), p.max(axis=0)
+        def build():
+            p = self.positions.astype(np.float64)
+            return p.min(axis=0), p.max(axis=0)
+
+        return self.frozen_cache("bounds", build)
+
+    def frozen_cache(self, key: str, build):
+        """``build()``, kept for the next call while the mesh's arrays are the same read-only
+        ones (a frozen mesh cannot change under its cache: a new array or a writeable one
+        builds anew). What passes derive per mesh every frame (bounds, attribute tables)."""
+        arrays = (self.positions, self.indices, *self.attributes.values())
+        if not all(isinstance(a, np.ndarray) and not a.flags.writeable for a in arrays):
+            return build()
+        cache = self.__dict__.setdefault("_frozen_cache", {})
+        hit = cache.get(key)  # (names, arrays, value): the arrays held, so compared by identity
+        if (hit is None or hit[0] != tuple(self.attributes) or len(hit[1]) != len(arrays)
+                or not all(a is b for a, b in zip(hit[1], arrays))):
+            hit = cache[key] = (tuple(self.attributes), arrays, build())
+        return hit[2]
 
 
 def setting(default, check, doc: str, *, file=True, factory=None):
