@@ -532,3 +532,16 @@ def test_pixels_by_range_is_pixels_of_for_each_range_in_one_pass():
         assert px.dtype == np.int64 and np.array_equal(px, want), r
     with pytest.raises(ValueError, match="bounds"):
         pixels_by_range(vis, [5, 3])
+
+
+def test_filled_is_np_full_for_scalars_and_rows():
+    from softpond.raster import filled
+
+    for shape, value, dtype in (((5, 7, 2), 0.5, np.float32), ((4, 4), -1, np.int32), ((6, 3), (1, 2, 3), np.float32),
+                                ((70000,), 2.5, np.float32), ((0, 3), (1, 1, 1), np.float32)):
+        got = filled(shape, value, dtype)
+        want = np.empty(shape, dtype)
+        want[...] = value
+        assert got.dtype == dtype and got.shape == want.shape and np.array_equal(got, want)
+    with pytest.raises(ValueError, match="value"):
+        filled((4, 3), (1, 2), np.float32)

@@ -36,7 +36,7 @@ import numpy as np
 
 from . import linalg
 from .raster import (
-    RasterStats, Visibility, bary_derivatives, draw, interpolate, interpolate_derivatives, pixels_by_range, scatter_rows,
+    RasterStats, Visibility, bary_derivatives, draw, filled, interpolate, interpolate_derivatives, pixels_by_range, scatter_rows,
 )
 from .compiled import materials as compiled_materials
 from .scene import materials
@@ -339,8 +339,7 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
     "compiled", a mesh the compiled kernels cover is shaded by its kernel (the same bits)."""
     t0 = time.perf_counter()
     h, w = result.vis.tri_id.shape
-    color = np.empty((h * w, 3), dtype=np.float32)
-    color[:] = np.asarray(CLEAR_COLOR, dtype=np.float32)
+    color = filled((h * w, 3), CLEAR_COLOR, np.float32)
     for mesh in meshes:
         if mesh.material in exclude or mesh.name not in result.clip:
             continue

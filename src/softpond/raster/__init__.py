@@ -10,9 +10,9 @@ from .interpolate import (
     DERIVATIVES, bary_derivatives, channel_rows, interpolate, interpolate_derivatives, pixels_by_range, pixels_of,
     scatter_rows,
 )
-from .rasterize import CULL_MODES, DEPTH_TESTS, RasterStats, Visibility, draw, rasterize
+from .rasterize import CULL_MODES, DEPTH_TESTS, RasterStats, Visibility, draw, filled, rasterize
 
 __all__ = [
-    "CULL_MODES", "DEPTH_TESTS", "DERIVATIVES", "RasterStats", "Visibility", "bary_derivatives", "channel_rows", "draw",
+    "CULL_MODES", "DEPTH_TESTS", "DERIVATIVES", "RasterStats", "Visibility", "bary_derivatives", "channel_rows", "draw", "filled",
     "interpolate", "interpolate_derivatives", "pixels_by_range", "pixels_of", "rasterize", "scatter_rows",
 ]

@@ -71,6 +71,29 @@ _S_PIXELS, _S_CLIP_GONE, _S_CLIP_CULLED, _S_CLIP_DEGENERATE, _S_CLIP_DRAWN = 0, 
 _N_SCAN_STATS = 5
 
 
+@njit(cache=True, parallel=True)
+def _fill_kernel(rows, value):
+    n, k = rows.shape
+    step = 1 << 14
+    for c in prange((n + step - 1) // step):
+        for i in range(c * step, min(n, c * step + step)):
+            for j in range(k):
+                rows[i, j] = value[j]
+
+
+def filled(shape, value, dtype) -> np.ndarray:
+    """``np.full(shape, value, dtype)`` (``value`` a scalar, or one per element of the last
+    axis), written by all threads: a fresh frame-sized buffer's first touch is mostly page
+    faults, which one thread alone takes serially (a pass's clears)."""
+    a = np.empty(shape, dtype=dtype)
+    v = np.asarray(value, dtype=dtype).reshape(-1)
+    k = a.shape[-1] if v.size > 1 else 1
+    if v.size not in (1, k):
+        raise ValueError(f"value must be a scalar or one per element of the last axis, got {value!r}")
+    _fill_kernel(a.reshape(-1, k), v)
+    return a
+
+
 @dataclass
 class Visibility:
     """The visibility buffer of a render target (nvdiffrast's ``rast`` output, split by name).
@@ -92,9 +115,9 @@ class Visibility:
     def empty(cls, width: int, height: int, clear_depth: float = 1.0) -> Visibility:
         width, height = _check_size(width, height)
         return cls(
-            tri_id=np.full((height, width), -1, dtype=np.int32),
-            bary=np.zeros((height, width, 2), dtype=np.float32),
-            depth=np.full((height, width), clear_depth, dtype=np.float32),
+            tri_id=filled((height, width), -1, np.int32),
+            bary=filled((height, width, 2), 0.0, np.float32),
+            depth=filled((height, width), clear_depth, np.float32),
         )
 
     @property
