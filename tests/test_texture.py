@@ -586,3 +586,20 @@ def test_every_texture_of_the_scene_has_its_sampler():
     uses = {"wave_map0", "wave_map1", "bias_map", "refraction_map", "reflection_map", "textured"}
     assert set(scene.textures) | uses == set(table)
     assert table["wave_map0"].filter == scene.render.wave_filter and table["refraction_map"].address == ("clamp", "clamp")
+
+
+def test_a_unorm8_target_texture_is_the_copied_texture_without_the_copy():
+    """The maps' textures read the render target itself: the same packed texels, levels and
+    samples as a Texture built from it, and the target stays the caller's (writeable)."""
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 256, (9, 13, 3)).astype(np.float32) / np.float32(255.0)
+    t1, t2 = Texture(a, mipmaps=False), Texture.of_unorm8_target(a)
+    for k in ("packed", "offsets", "heights", "widths"):
+        assert np.array_equal(getattr(t1, k), getattr(t2, k)), k
+    assert (t2.channels, t2.width, t2.height, t2.nlevels) == (t1.channels, t1.width, t1.height, t1.nlevels)
+    assert np.shares_memory(t2.packed, a) and a.flags.writeable and not t2.packed.flags.writeable
+    uv = rng.uniform(-0.2, 1.2, (500, 2)).astype(np.float32)
+    assert (sample(t1, uv, filter="bilinear", address="clamp").tobytes()
+            == sample(t2, uv, filter="bilinear", address="clamp").tobytes())
+    with pytest.raises(ValueError, match="C-contiguous"):
+        Texture.of_unorm8_target(a[:, ::2])

@@ -248,8 +248,12 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     if not water:
         return out
     trilinear = scene.render.map_filter == "trilinear"
-    refr = Texture(maps["refraction"].color, mipmaps=trilinear, name="refraction_map")
-    refl = Texture(maps["reflection"].color, mipmaps=trilinear, name="reflection_map")
+    if not trilinear and scene.render.map_format == "unorm8":  # k/255 values: no copy, no finiteness pass
+        refr = Texture.of_unorm8_target(maps["refraction"].color, name="refraction_map")
+        refl = Texture.of_unorm8_target(maps["reflection"].color, name="reflection_map")
+    else:
+        refr = Texture(maps["refraction"].color, mipmaps=trilinear, name="refraction_map")
+        refl = Texture(maps["reflection"].color, mipmaps=trilinear, name="reflection_map")
     for vw in water:
         if vw.frag is None:
             if compiled_water.shade(main, vw.mesh, attribute_table(vw.mesh)[0], vw.pixels, scene, refl, refr, time,

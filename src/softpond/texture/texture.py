@@ -169,6 +169,30 @@ class Texture:
         for a in (self.offsets, self.heights, self.widths):
             a.flags.writeable = False
 
+    @classmethod
+    def of_unorm8_target(cls, target: np.ndarray, name: str = "target") -> Texture:
+        """A one-level texture over a render target that ``image.quantize_unorm8`` stored (the
+        maps): its values are k/255, finite by construction, so neither the finiteness pass nor
+        the copy into a packed buffer is needed; the texture reads the target itself (C
+        contiguous (H, W, C) float32), which must not change while the texture is in use."""
+        a = target
+        if not (isinstance(a, np.ndarray) and a.dtype == np.float32 and a.ndim == 3 and a.flags.c_contiguous
+                and 1 <= a.shape[2] <= _MAX_CHANNELS and min(a.shape[:2]) >= 1):
+            raise ValueError(f"target must be a C-contiguous (H, W, C) float32 array, got {getattr(a, 'shape', a)!r}")
+        tex = cls.__new__(cls)
+        packed = a.reshape(-1)[:]  # a view: read-only for the texture, the target keeps its own flags
+        packed.flags.writeable = False
+        tex.packed = packed
+        tex.offsets = np.zeros(1, dtype=np.int64)
+        tex.heights = np.array([a.shape[0]], dtype=np.int64)
+        tex.widths = np.array([a.shape[1]], dtype=np.int64)
+        tex.channels = int(a.shape[2])
+        tex.levels = [packed.reshape(a.shape)]
+        tex.height, tex.width, tex.name = int(a.shape[0]), int(a.shape[1]), name
+        for x in (tex.offsets, tex.heights, tex.widths):
+            x.flags.writeable = False
+        return tex
+
     @property
     def nlevels(self) -> int:
         """Number of stored levels (1 without mipmaps)."""
