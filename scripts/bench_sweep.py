@@ -8,9 +8,9 @@ for each configuration, in one run: a local pool of 1 process, a local pool of 2
 ``distributed.LocalCluster(n_workers=2, threads_per_worker=1)`` on 127.0.0.1, plus this process
 alone for reference. Items per second count the items' phase only (from the first item
 submitted to the last written); ``start_s`` is starting and warming the workers. Each
-configuration runs ``--rounds`` times, the order alternating, and the best round counts: on a
-shared machine the best is the least disturbed. Every run must give the same pixel hashes (the
-script fails otherwise). The load average before and after is reported: the ratios mean
+configuration runs ``--rounds`` times, the order alternating, and the median round counts (the
+table shows the range too: on a shared machine of 2 cores, anything else running slows the
+2-worker runs most). Every run must give the same pixel hashes (the script fails otherwise). The load average before and after is reported: the ratios mean
 something only where the cores were free.
 
 ``--write-doc`` replaces the table in docs/scale.md ("Throughput").
@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import statistics
 import sys
 import tempfile
 import time
@@ -46,7 +47,7 @@ def run_one(items, keys, info, executor, folder: Path) -> tuple[batch.Summary, d
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sweep", default=str(ROOT / "examples" / "sweep" / "sweep.toml"))
-    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--write-doc", action="store_true", help="write the table into docs/scale.md")
     args = ap.parse_args(argv)
 
@@ -55,7 +56,7 @@ def main(argv=None) -> int:
     items, keys, _, info = load_sweep(args.sweep, output="unused")
     sizes = sorted({tuple(it.spec["size"] or ()) for it in items})
     load_before = os.getloadavg()
-    best: dict[str, dict] = {}
+    runs: dict[str, list[dict]] = {}
     reference = None
     t_cluster = time.perf_counter()
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
@@ -83,9 +84,9 @@ def main(argv=None) -> int:
                 print(f"round {r + 1} {name}: {rec['items_per_s']:.2f} items/s ({summary.rendered} items in "
                       f"{summary.items_s:.2f} s; start {summary.start_s:.2f} s; client {rec['client_ms']:.1f} ms/item)",
                       flush=True)
-                if name not in best or rec["items_per_s"] > best[name]["items_per_s"]:
-                    best[name] = rec
+                runs.setdefault(name, []).append(rec)
     load_after = os.getloadavg()
+    best = {n: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for n, rs in runs.items()}  # medians
 
     one, two, dask2 = (best[n]["items_per_s"] for n in names[:3])
     scaling, dask_ratio = two / one, dask2 / two
@@ -95,17 +96,19 @@ def main(argv=None) -> int:
     size = "x".join(map(str, sizes[0])) if len(sizes) == 1 and sizes[0] else "mixed sizes"
     lines = [
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; Python "
-        f"{platform.python_version()}; {len(items)} items at {size}; best of {args.rounds} rounds; "
+        f"{platform.python_version()}; {len(items)} items at {size}; medians of {args.rounds} rounds; "
         f"load average (1 min) {load_before[0]:.2f} before, {load_after[0]:.2f} after; the LocalCluster "
         f"itself started in {cluster_start_s:.1f} s.",
         "",
-        "| where | items/s | items' phase (s) | start_s | client_ms per item | png_kb per item |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| where | items/s (median) | range of the rounds | items' phase (s) | start_s | client_ms per item "
+        "| png_kb per item |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for n in names:
         b = best[n]
-        lines.append(f"| {n} | {b['items_per_s']:.2f} | {b['items_s']:.2f} | {b['start_s']:.2f} | {b['client_ms']:.1f} "
-                     f"| {b['png_kb']:.0f} |")
+        lo, hi = min(r["items_per_s"] for r in runs[n]), max(r["items_per_s"] for r in runs[n])
+        lines.append(f"| {n} | {b['items_per_s']:.2f} | {lo:.2f}-{hi:.2f} | {b['items_s']:.2f} | {b['start_s']:.2f} "
+                     f"| {b['client_ms']:.1f} | {b['png_kb']:.0f} |")
     lines += [
         "",
         f"- 2 local workers against 1: **{scaling:.2f}x** the items per second (target: at least 1.7x).",

@@ -357,10 +357,11 @@ class LocalPool(Executor):
     def __enter__(self):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
 
         t0 = time.perf_counter()
         ctx = multiprocessing.get_context("spawn")
-        barrier = ctx.Barrier(self.n + 1)
+        barrier = ctx.Barrier(self.n)  # the workers wait for each other: no item starts before all are warm
         saved = os.environ.get("NUMBA_NUM_THREADS")
         os.environ["NUMBA_NUM_THREADS"] = "1"  # read by each child as it starts (spawned below)
         try:
@@ -373,15 +374,14 @@ class LocalPool(Executor):
             else:
                 os.environ["NUMBA_NUM_THREADS"] = saved
         try:
-            barrier.wait(WARM_TIMEOUT_S)
+            for f in warm:  # done once every worker is past the barrier; a worker that died breaks the pool
+                f.result()
         except BaseException as e:  # a worker failed, or Ctrl-C: the others stop waiting, and exit
             barrier.abort()
             self._stop()
-            if isinstance(e, threading.BrokenBarrierError):
+            if isinstance(e, BrokenProcessPool):
                 raise RuntimeError("a worker process failed to start (run with --workers 0 to see why)") from None
             raise
-        for f in warm:
-            f.result()
         self.start_s = time.perf_counter() - t0
         return self
 
