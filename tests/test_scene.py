@@ -344,8 +344,8 @@ def test_transform_points_f32_is_the_float64_transform_rounded_once():
     from softpond import linalg
 
     rng = np.random.default_rng(1)
-    for _ in range(20):
-        p = (rng.normal(size=(500, 3)) * 10.0 ** rng.uniform(-5, 5)).astype(np.float32)
+    for k in range(20):  # small ones on one thread, the last two in parallel chunks
+        p = (rng.normal(size=(500 if k < 18 else 20000 + k, 3)) * 10.0 ** rng.uniform(-5, 5)).astype(np.float32)
         m = rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-3, 3)
         want = linalg.transform_points(p, m).astype(np.float32)
         assert linalg.transform_points_f32(p, m).tobytes() == want.tobytes()

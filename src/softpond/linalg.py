@@ -61,16 +61,25 @@ def transform_points(points, m, w: float = 1.0) -> np.ndarray:
     return ((x * m[0] + y * m[1]) + z * m[2]) + ww * m[3]
 
 
-@njit(cache=True, parallel=True)
-def _transform_points_f32(p, m, w):
-    out = np.empty((p.shape[0], 4), dtype=np.float32)
-    for i in prange(p.shape[0]):
+@njit(cache=True)
+def _transform_rows(p, m, w, out, start, stop):
+    for i in range(start, stop):
         x = np.float64(p[i, 0])
         y = np.float64(p[i, 1])
         z = np.float64(p[i, 2])
         for j in range(4):
             out[i, j] = np.float32(((x * m[0, j] + y * m[1, j]) + z * m[2, j]) + w * m[3, j])
-    return out
+
+
+@njit(cache=True, parallel=True)
+def _transform_points_f32(p, m, w, out):
+    n = p.shape[0]
+    step = 4096
+    for c in prange((n + step - 1) // step):
+        _transform_rows(p, m, w, out, c * step, min(n, c * step + step))
+
+
+_PARALLEL_FROM = 16384  # points: below, one thread (a parallel region costs more than the work)
 
 
 def transform_points_f32(points, m, w: float = 1.0) -> np.ndarray:
@@ -79,7 +88,12 @@ def transform_points_f32(points, m, w: float = 1.0) -> np.ndarray:
     p = np.ascontiguousarray(points)
     if p.ndim != 2 or p.shape[1] != 3 or p.dtype.kind != "f":
         raise ValueError(f"points must be float with shape (N, 3), got {p.dtype} {p.shape}")
-    return _transform_points_f32(p, _as_mat(m, "m"), float(w))
+    out = np.empty((p.shape[0], 4), dtype=np.float32)
+    if p.shape[0] >= _PARALLEL_FROM:
+        _transform_points_f32(p, _as_mat(m, "m"), float(w), out)
+    else:
+        _transform_rows(p, _as_mat(m, "m"), float(w), out, 0, p.shape[0])
+    return out
 
 
 def transform_vectors(vectors, m) -> np.ndarray:
