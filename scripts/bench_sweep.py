@@ -5,7 +5,8 @@
 
 Renders the sweep (by default the example: 64 items at 256 x 256) into a fresh data set folder
 for each configuration, in one run: a local pool of 1 process, a local pool of 2, and a
-``distributed.LocalCluster(n_workers=2, threads_per_worker=1)`` on 127.0.0.1, plus this process
+``distributed.LocalCluster(n_workers=2, threads_per_worker=1)`` on 127.0.0.1 (its workers as
+docs/scale.md starts them: one numba thread, Dask's sampling profiler off), plus this process
 alone for reference. Items per second count the items' phase only (from the first item
 submitted to the last written); ``start_s`` is starting and warming the workers. Each
 configuration runs ``--rounds`` times, the order alternating, and the median round counts (the
@@ -51,6 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--write-doc", action="store_true", help="write the table into docs/scale.md")
     args = ap.parse_args(argv)
 
+    import dask
     from distributed import LocalCluster
 
     items, keys, _, info = load_sweep(args.sweep, output="unused")
@@ -59,8 +61,11 @@ def main(argv=None) -> int:
     runs: dict[str, list[dict]] = {}
     reference = None
     t_cluster = time.perf_counter()
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
-                      env={"NUMBA_NUM_THREADS": "1"}) as cluster:
+    # the workers as docs/scale.md ("On a cluster") starts them: one numba thread, Dask's sampling
+    # profiler off (it wakes every 10 ms in each worker, a few % of a core busy with one item)
+    with dask.config.set({"distributed.worker.profile.enabled": False}), \
+            LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+                         env={"NUMBA_NUM_THREADS": "1"}) as cluster:
         cluster_start_s = time.perf_counter() - t_cluster
         configs = {
             "1 local worker": lambda: batch.LocalPool(1),
