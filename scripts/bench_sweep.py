@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     reference = None
     t_cluster = time.perf_counter()
     # the workers as docs/scale.md ("On a cluster") starts them: one numba thread, Dask's sampling
-    # profiler off (it wakes every 10 ms in each worker, a few % of a core busy with one item)
+    # profiler off (it wakes every 10 ms in each worker, taking CPU time from the rendering thread)
     with dask.config.set({"distributed.worker.profile.enabled": False}), \
             LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
                          env={"NUMBA_NUM_THREADS": "1"}) as cluster:
