@@ -9,9 +9,11 @@ for each configuration, in one run: a local pool of 1 process, a local pool of 2
 docs/scale.md starts them: one numba thread, Dask's sampling profiler off), plus this process
 alone for reference. Items per second count the items' phase only (from the first item
 submitted to the last written); ``start_s`` is starting and warming the workers. Each
-configuration runs ``--rounds`` times, the order alternating, and the median round counts (the
-table shows the range too: on a shared machine of 2 cores, anything else running slows the
-2-worker runs most). Every run must give the same pixel hashes (the script fails otherwise). The load average before and after is reported: the ratios mean
+configuration runs ``--rounds`` times, the order alternating, and the table shows the median
+round and the range. The ratios are those of runs that ran one after the other in the same
+round (1 and 2 workers, 2 workers and the cluster are neighbours in either order), their median
+over the rounds: on a shared machine of 2 cores, anything else running slows the 2-worker runs
+most, and a paired ratio sees both sides of it slowed more alike. Every run must give the same pixel hashes (the script fails otherwise). The load average before and after is reported: the ratios mean
 something only where the cores were free.
 
 ``--write-doc`` replaces the table in docs/scale.md ("Throughput").
@@ -93,8 +95,15 @@ def main(argv=None) -> int:
     load_after = os.getloadavg()
     best = {n: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for n, rs in runs.items()}  # medians
 
-    one, two, dask2 = (best[n]["items_per_s"] for n in names[:3])
-    scaling, dask_ratio = two / one, dask2 / two
+    # the ratios of each round's runs, which ran one after the other (the order alternates, so
+    # 1 and 2 workers, and 2 workers and the cluster, are neighbours in every round), then their
+    # median: what other work slowed a round slows both sides of its ratio more alike
+    rate = {n: [r["items_per_s"] for r in runs[n]] for n in names}
+    scaling = statistics.median(b / a for a, b in zip(rate[names[0]], rate[names[1]]))
+    dask_ratio = statistics.median(c / b for b, c in zip(rate[names[1]], rate[names[2]]))
+    ranges = {k: (min(v), max(v)) for k, v in (
+        ("scaling", [b / a for a, b in zip(rate[names[0]], rate[names[1]])]),
+        ("dask", [c / b for b, c in zip(rate[names[1]], rate[names[2]])]))}
     print(f"2 local workers / 1: {scaling:.2f}x (target >= 1.7); LocalCluster / local pool: {dask_ratio:.2f} "
           f"(target >= 0.85); load average before {load_before[0]:.2f}, after {load_after[0]:.2f}")
 
@@ -116,9 +125,10 @@ def main(argv=None) -> int:
                      f"| {b['client_ms']:.1f} | {b['png_kb']:.0f} |")
     lines += [
         "",
-        f"- 2 local workers against 1: **{scaling:.2f}x** the items per second (target: at least 1.7x).",
+        f"- 2 local workers against 1: **{scaling:.2f}x** the items per second (target: at least 1.7x; "
+        f"the rounds' ratios {ranges['scaling'][0]:.2f}-{ranges['scaling'][1]:.2f}).",
         f"- The LocalCluster of 2 workers against the local pool of 2: **{dask_ratio:.2f}** "
-        f"(target: within 15 %, at least 0.85).",
+        f"(target: within 15 %, at least 0.85; the rounds' ratios {ranges['dask'][0]:.2f}-{ranges['dask'][1]:.2f}).",
         f"- Every run gave the same {len(reference)} pixel hashes.",
     ]
     table = "\n".join(lines)
