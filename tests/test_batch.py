@@ -274,7 +274,7 @@ def test_bad_camera_paths_are_refused_naming_the_key(tmp_path, table, needle):
 def test_every_manifest_hash_is_softpond_render_of_the_item(reference, tmp_path):
     sweep, hashes = reference
     rows = manifest(sweep.parent / "ds")
-    for r in rows[::3]:  # items 0, 3, 6: both sizes, both times, both biases, the camera path
+    for r in rows:  # both sizes, both times, both biases, the camera path
         argv = shlex.split(r["command"])
         assert argv[:2] == ["softpond", "render"]
         out = tmp_path / f"{r['name']}.png"
