@@ -60,9 +60,10 @@ class Mesh:
         return self.frozen_cache("bounds", build)
 
     def frozen_cache(self, key: str, build):
-        """``build()``, kept for the next call while the mesh's arrays are the same read-only
-        ones (a frozen mesh cannot change under its cache: a new array or a writeable one
-        builds anew). What passes derive per mesh every frame (bounds, attribute tables)."""
+        """``build()``'s result, kept while the mesh's arrays are the same read-only ones.
+
+        A frozen mesh cannot change under its cache: a new array, or a writeable one, builds
+        anew. For what passes derive per mesh every frame (bounds, attribute tables)."""
         arrays = (self.positions, self.indices, *self.attributes.values())
         if not all(isinstance(a, np.ndarray) and not a.flags.writeable for a in arrays):
             return build()
