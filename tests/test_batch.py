@@ -439,3 +439,20 @@ def test_an_animation_on_a_local_cluster_and_a_local_pool(cluster, tmp_path, cap
         for k, r in enumerate(a):
             im.seek(k)
             assert pixel_hash(np.asarray(im.convert("RGB"))) == r["sha256"]
+
+
+def test_the_port_kit_and_the_ray_tracer_see_from_the_camera_path():
+    """A scene file's camera path places the camera for everything that renders the scene at a
+    time, not only render(): the port kit's case and the physical reference's rays."""
+    from softpond.physical import render_physical
+    from softpond.scene import load_scene
+    from softpond.scene.camera_path import place_camera
+    from softpond.tools.export import resolve_case
+
+    flyover = Path(__file__).resolve().parents[1] / "examples" / "animation" / "flyover.toml"
+    scene, t, _ = resolve_case(str(flyover), time=3.0)
+    loaded = load_scene(flyover)
+    assert scene.camera.eye == place_camera(loaded, 3.0).camera.eye != loaded.camera.eye
+    small = dict(size=(32, 24))
+    moved = render_physical(place_camera(loaded, 3.0), time=3.0, **small)
+    assert render_physical(loaded, time=3.0, **small).final.tobytes() == moved.final.tobytes()

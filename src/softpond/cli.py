@@ -98,10 +98,8 @@ def cmd_render(args) -> int:
     progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
     if args.physical:  # the water ray traced (softpond.physical, docs/physics.md)
         from .physical import render_physical
-        from .scene.camera_path import place_camera
 
-        # the camera on its path first: the ray tracer reads the scene's camera itself
-        frame = render_physical(place_camera(scene, args.time), time=args.time, **overrides)
+        frame = render_physical(scene, time=args.time, **overrides)  # it places the camera on its path
     else:
         frame = render(scene, time=args.time, stages="all" if stages is not None else None, **overrides)
     progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)

@@ -32,6 +32,7 @@ import numpy as np
 from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, fragments
 from ..pipeline import apply_overrides, box_downsample, check_time, render
 from ..scene import materials
+from ..scene.camera_path import place_camera
 from ..scene.model import Scene
 from ..water import saturate
 from . import bvh as bvh_mod
@@ -202,6 +203,7 @@ def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float
         scene = default_scene()
     scene = apply_overrides(scene, **overrides)
     time = check_time(time)
+    scene = place_camera(scene, time)  # the camera path's camera, as render() places it, for the rays too
     frame = render(scene, time)
     below = scene.camera.eye[1] < scene.water.height
     wscene = _two_sided_water(scene) if below else scene

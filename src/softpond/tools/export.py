@@ -146,6 +146,7 @@ def resolve_case(case: str, time: float | None = None, size=None):
     embedded scene; the golden case of that name when there is one)."""
     from ..pipeline import apply_overrides
     from ..scene import default_scene, load_scene
+    from ..scene.camera_path import place_camera
 
     found = None if case.endswith(".toml") else _golden_case(case)
     if found is not None:
@@ -164,7 +165,9 @@ def resolve_case(case: str, time: float | None = None, size=None):
         t = float(time)
     if size is not None:
         scene = apply_overrides(scene, size=tuple(size))
-    return scene, t, label
+    # the camera on the scene file's camera path at this time, as render() places it: the
+    # kit's matrices and its stages are then of the same camera
+    return place_camera(scene, t), t, label
 
 
 # --------------------------------------------------------------------------- pass set-up
