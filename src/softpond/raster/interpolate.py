@@ -187,42 +187,31 @@ def _pixels_kernel(ids, lo, hi):
 _BUCKET_CHUNKS = 64  # parallel chunks of the buffer in pixels_by_range
 
 
-@njit(cache=True, parallel=True)
-def _bucket_kernel(ids, lo, range_of, nr):
-    """Flat indices of the ids in each range, each in row-major order, concatenated; and where
-    each range starts. ``range_of[t - lo]``: the range of id t (-1: none). Chunks of the buffer
-    count, then fill their own slots, so the order (and the result) does not depend on the
-    threads."""
-    n = ids.shape[0]
+@njit(cache=True)
+def _bucket_chunk(ids, lo, range_of, c, size, counts, slot, out, fill):
+    """Chunk c of the buffer: count its ids per range, or (``fill``) write their flat indices
+    at the chunk's own slots, in row-major order."""
     hi = lo + range_of.shape[0]
-    size = (n + _BUCKET_CHUNKS - 1) // _BUCKET_CHUNKS
-    counts = np.zeros((_BUCKET_CHUNKS, nr), dtype=np.int64)
-    for c in prange(_BUCKET_CHUNKS):
-        for q in range(c * size, min(n, c * size + size)):
-            t = ids[q]
-            if t >= lo and t < hi:
-                r = range_of[t - lo]
-                if r >= 0:
-                    counts[c, r] += 1
-    starts = np.zeros(nr + 1, dtype=np.int64)
-    slot = np.zeros((_BUCKET_CHUNKS, nr), dtype=np.int64)
-    at = 0
-    for r in range(nr):
-        starts[r] = at
-        for c in range(_BUCKET_CHUNKS):
-            slot[c, r] = at
-            at += counts[c, r]
-    starts[nr] = at
-    out = np.empty(at, dtype=np.int64)
-    for c in prange(_BUCKET_CHUNKS):
-        for q in range(c * size, min(n, c * size + size)):
-            t = ids[q]
-            if t >= lo and t < hi:
-                r = range_of[t - lo]
-                if r >= 0:
+    for q in range(c * size, min(ids.shape[0], c * size + size)):
+        t = ids[q]
+        if t >= lo and t < hi:
+            r = range_of[t - lo]
+            if r >= 0:
+                if fill:
                     out[slot[c, r]] = q
                     slot[c, r] += 1
-    return out, starts
+                else:
+                    counts[c, r] += 1
+
+
+@njit(cache=True, parallel=True)
+def _bucket_kernel(ids, lo, range_of, counts, slot, out, fill):
+    """Every chunk of ``_bucket_chunk`` in parallel (one loop, compiled once for both phases;
+    each chunk writes only its own counts, slots and output range, so any thread count gives
+    the same result)."""
+    size = (ids.shape[0] + _BUCKET_CHUNKS - 1) // _BUCKET_CHUNKS
+    for c in prange(_BUCKET_CHUNKS):
+        _bucket_chunk(ids, lo, range_of, c, size, counts, slot, out, fill)
 
 
 def pixels_by_range(vis: Visibility, bounds) -> list[np.ndarray]:
@@ -234,7 +223,15 @@ def pixels_by_range(vis: Visibility, bounds) -> list[np.ndarray]:
         raise ValueError(f"bounds must be an ascending 1-D sequence of ids >= 0, got {bounds!r}")
     nr = b.size - 1
     range_of = np.repeat(np.arange(nr, dtype=np.int32), np.diff(b))  # id -> its range, from b[0]
-    out, starts = _bucket_kernel(vis.tri_id.reshape(-1), np.int64(b[0]), range_of, np.int64(nr))
+    ids, lo = vis.tri_id.reshape(-1), np.int64(b[0])
+    counts = np.zeros((_BUCKET_CHUNKS, nr), dtype=np.int64)
+    out = np.empty(0, dtype=np.int64)
+    _bucket_kernel(ids, lo, range_of, counts, counts, out, False)  # count per chunk and range
+    # range by range, chunk by chunk: where each chunk's pixels of each range go
+    slot = (np.cumsum(counts.T.reshape(-1)) - counts.T.reshape(-1)).reshape(nr, _BUCKET_CHUNKS).T.copy()
+    out = np.empty(int(counts.sum()), dtype=np.int64)
+    starts = np.concatenate([slot[0], [out.size]]) if nr else np.zeros(1, np.int64)
+    _bucket_kernel(ids, lo, range_of, counts, slot, out, True)  # fill
     return [out[starts[r]:starts[r + 1]] for r in range(nr)]
 
 
