@@ -31,8 +31,8 @@ from .raster import interpolate, scatter_rows
 from .scene.camera_path import place_camera
 from .scene.checks import show_value
 from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check_override, check_scene
-from .scene.mesh import water_mesh
-from .scene.model import Scene, Water
+from .scene.mesh import WATER_GRID_NAME, water_mesh
+from .scene.model import Scene
 from .scene.terrain import height_at
 from .texture import Texture, projective_uv
 from .water import saturate, shade_water
@@ -60,7 +60,6 @@ _FIELDS = {name: frozenset(f.name for f in dataclasses.fields(SECTIONS[name])) f
 # Water fields the water mesh is built from (scene.mesh.water_mesh): an override of one of them
 # rebuilds the mesh, so the plane that is clipped, mirrored and shaded is the plane that is drawn.
 _WATER_MESH_FIELDS = ("height", "grid", "spacing")
-_GRID_NAME = water_mesh(Water(grid=(2, 2))).name  # the name the grid's mesh has (scene.mesh.water_mesh)
 
 
 def override_section(key: str) -> str:
@@ -102,7 +101,7 @@ def apply_overrides(scene: Scene, **overrides) -> Scene:
     meshes = scene.meshes
     rebuilt = [k for k in _WATER_MESH_FIELDS if k in changes["water"]]
     if rebuilt:
-        own = [m.name for m in scene.meshes if m.material == "water" and m.name != _GRID_NAME]
+        own = [m.name for m in scene.meshes if m.material == "water" and m.name != WATER_GRID_NAME]
         if own:  # a scene file's [[mesh]] water = true: its plane and extent are the file's
             raise ValueError(f"render override {rebuilt[0]} ([water]): the water is the mesh {own[0]!r} of the "
                              "scene file, not the grid these settings build; change the scene file instead")

@@ -101,13 +101,16 @@ def grid_mesh(
     )
 
 
+WATER_GRID_NAME = "water"  # the grid's mesh name (a scene file's water mesh has its own)
+
+
 def water_mesh(water: Water) -> Mesh:
     """The demo's water grid: ``water.grid`` vertices (128 x 128), spacing ``water.spacing``,
     centred at the origin, at y = water.height; uv in [0, 1] (the shader applies tex_scale)."""
     nx, nz = water.grid
     s = float(water.spacing)
     return grid_mesh(
-        nx, nz, -0.5 * (nx - 1) * s, -0.5 * (nz - 1) * s, s, s, float(water.height), name="water", material="water"
+        nx, nz, -0.5 * (nx - 1) * s, -0.5 * (nz - 1) * s, s, s, float(water.height), name=WATER_GRID_NAME, material="water"
     )
 
 
