@@ -148,21 +148,26 @@ class Texture:
             raise ValueError(f"mipmaps must be a bool, got {mipmaps!r}")
         levels = mip_chain(data) if mipmaps else [_as_level0(data)]  # copied into `packed` below
         sizes = [lv.size for lv in levels]
-        offsets = np.zeros(len(levels), dtype=np.int64)
-        if len(levels) > 1:
-            offsets[1:] = np.cumsum(sizes[:-1])
         packed = np.empty(int(sum(sizes)), dtype=np.float32)
-        for lv, off in zip(levels, offsets):
-            packed[off : off + lv.size] = lv.ravel()
+        at = 0
+        for lv in levels:
+            packed[at : at + lv.size] = lv.ravel()
+            at += lv.size
+        self._hold(packed, [lv.shape for lv in levels], name)
+
+    def _hold(self, packed: np.ndarray, shapes, name: str) -> None:
+        """Take ``packed`` (the levels of ``shapes``, one after the other) read-only, with the
+        offsets, sizes and level views the sampler and the callers read."""
         packed.flags.writeable = False
+        offsets = np.zeros(len(shapes), dtype=np.int64)
+        if len(shapes) > 1:
+            offsets[1:] = np.cumsum([int(np.prod(sh)) for sh in shapes[:-1]])
         self.packed = packed
         self.offsets = offsets
-        self.heights = np.array([lv.shape[0] for lv in levels], dtype=np.int64)
-        self.widths = np.array([lv.shape[1] for lv in levels], dtype=np.int64)
-        self.channels = int(levels[0].shape[2])
-        self.levels = [
-            packed[off : off + lv.size].reshape(lv.shape) for lv, off in zip(levels, offsets)
-        ]
+        self.heights = np.array([sh[0] for sh in shapes], dtype=np.int64)
+        self.widths = np.array([sh[1] for sh in shapes], dtype=np.int64)
+        self.channels = int(shapes[0][2])
+        self.levels = [packed[off : off + int(np.prod(sh))].reshape(sh) for sh, off in zip(shapes, offsets)]
         self.height = int(self.heights[0])
         self.width = int(self.widths[0])
         self.name = name
@@ -180,17 +185,7 @@ class Texture:
                 and 1 <= a.shape[2] <= _MAX_CHANNELS and min(a.shape[:2]) >= 1):
             raise ValueError(f"target must be a C-contiguous (H, W, C) float32 array, got {getattr(a, 'shape', a)!r}")
         tex = cls.__new__(cls)
-        packed = a.reshape(-1)[:]  # a view: read-only for the texture, the target keeps its own flags
-        packed.flags.writeable = False
-        tex.packed = packed
-        tex.offsets = np.zeros(1, dtype=np.int64)
-        tex.heights = np.array([a.shape[0]], dtype=np.int64)
-        tex.widths = np.array([a.shape[1]], dtype=np.int64)
-        tex.channels = int(a.shape[2])
-        tex.levels = [packed.reshape(a.shape)]
-        tex.height, tex.width, tex.name = int(a.shape[0]), int(a.shape[1]), name
-        for x in (tex.offsets, tex.heights, tex.widths):
-            x.flags.writeable = False
+        tex._hold(a.reshape(-1)[:], [a.shape], name)  # a view: read-only for the texture, the target keeps its flags
         return tex
 
     @property
