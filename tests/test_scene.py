@@ -370,3 +370,19 @@ def test_a_frozen_mesh_keeps_its_derived_arrays_and_a_changed_one_does_not():
     m.positions = moved
     assert attribute_table(m)[0] is not t and np.array_equal(attribute_table(m)[0][:, :3], moved)
     assert np.array_equal(m.bounds[0], lo + 5.0) and np.array_equal(m.bounds[1], hi + 5.0)
+
+
+def test_a_read_only_view_of_a_writeable_array_is_not_frozen():
+    """A read-only view still changes with its writeable base: such a mesh keeps nothing."""
+    from softpond.passes import attribute_table
+
+    m = grid_mesh(3, 3, 0.0, 0.0, 1.0, 1.0, 2.0)
+    base = m.positions
+    view = base.view()
+    view.flags.writeable = False
+    m.positions = view
+    for a in (m.indices, *m.attributes.values()):
+        a.flags.writeable = False
+    before = attribute_table(m)[0]
+    base += np.float32(1.0)
+    assert np.array_equal(attribute_table(m)[0][:, :3], before[:, :3] + 1.0)

@@ -65,7 +65,7 @@ class Mesh:
         A frozen mesh cannot change under its cache: a new array, or a writeable one, builds
         anew. For what passes derive per mesh every frame (bounds, attribute tables)."""
         arrays = (self.positions, self.indices, *self.attributes.values())
-        if not all(isinstance(a, np.ndarray) and not a.flags.writeable for a in arrays):
+        if not all(_frozen(a) for a in arrays):
             return build()
         cache = self.__dict__.setdefault("_frozen_cache", {})
         hit = cache.get(key)  # (names, arrays, value): the arrays held, so compared by identity
@@ -73,6 +73,16 @@ class Mesh:
                 or not all(a is b for a, b in zip(hit[1], arrays))):
             hit = cache[key] = (tuple(self.attributes), arrays, build())
         return hit[2]
+
+
+def _frozen(a) -> bool:
+    """An array nothing can write: read-only, and so is every array it is a view of (a read-only
+    view of a writeable array still changes with it)."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return True
 
 
 def setting(default, check, doc: str, *, file=True, factory=None):
