@@ -15,7 +15,7 @@ from __future__ import annotations
 import io
 
 import numpy as np
-from numba import njit, prange
+from .jit import njit, prange
 from PIL import Image, ImageDraw
 
 _F0, _F1, _HALF, _F255 = np.float32(0.0), np.float32(1.0), np.float32(0.5), np.float32(255.0)
@@ -31,7 +31,7 @@ def to_unorm8(x: np.ndarray) -> np.ndarray:
     return x.astype(np.uint8)
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _unorm8_kernel(x):
     rows = x.shape[0]
     for i in prange(rows):

@@ -17,7 +17,7 @@ vectorized over the points.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from .jit import njit, prange
 
 from . import detmath
 
@@ -61,7 +61,7 @@ def transform_points(points, m, w: float = 1.0) -> np.ndarray:
     return ((x * m[0] + y * m[1]) + z * m[2]) + ww * m[3]
 
 
-@njit(cache=True)
+@njit
 def _transform_rows(p, m, w, out, start, stop):
     for i in range(start, stop):
         x = np.float64(p[i, 0])
@@ -71,7 +71,7 @@ def _transform_rows(p, m, w, out, start, stop):
             out[i, j] = np.float32(((x * m[0, j] + y * m[1, j]) + z * m[2, j]) + w * m[3, j])
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _transform_points_f32(p, m, w, out):
     n = p.shape[0]
     step = 4096

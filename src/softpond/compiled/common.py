@@ -20,7 +20,7 @@ no fastmath, so LLVM neither contracts ``a * b + c`` into a fused multiply-add n
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from ..jit import njit
 
 from ..texture.sampler import _clamp_lod, _lambda, linear_px
 
@@ -31,19 +31,19 @@ _F2 = np.float32(2.0)
 _F3 = np.float32(3.0)
 
 
-@njit(cache=True)
+@njit
 def fmax(a, b):
     """``np.maximum(a, b)`` of two float32 values."""
     return a if (a > b or a != a) else b
 
 
-@njit(cache=True)
+@njit
 def fmin(a, b):
     """``np.minimum(a, b)`` of two float32 values."""
     return a if (a < b or a != a) else b
 
 
-@njit(cache=True)
+@njit
 def fclip(x, lo, hi):
     """``np.clip(x, lo, hi)`` of a float32 value."""
     if x < lo:
@@ -53,7 +53,7 @@ def fclip(x, lo, hi):
     return x
 
 
-@njit(cache=True)
+@njit
 def corner(q, tri_id, bary, off, tris):
     """Pixel ``q``'s triangle vertices (i0, i1, i2) in a mesh whose triangle ids start at
     ``off``, and its barycentrics (b0, b1, b2 = 1 - b0 - b1) as ``raster.interpolate`` takes them."""
@@ -64,13 +64,13 @@ def corner(q, tri_id, bary, off, tris):
     return tris[t, 0], tris[t, 1], tris[t, 2], b0, b1, b2
 
 
-@njit(cache=True)
+@njit
 def interp(table, i0, i1, i2, b0, b1, b2, c):
     """Column ``c`` of ``table`` at the pixel, as ``raster.interpolate`` computes it."""
     return (b0 * table[i0, c] + b1 * table[i1, c]) + b2 * table[i2, c]
 
 
-@njit(cache=True)
+@njit
 def interp_d(table, i0, i1, i2, db0, db1, db2, db3, c):
     """(d/dx, d/dy) of column ``c``, as ``raster.interpolate_derivatives`` computes them."""
     d0 = table[i0, c] - table[i2, c]
@@ -78,7 +78,7 @@ def interp_d(table, i0, i1, i2, db0, db1, db2, db3, c):
     return db0 * d0 + db2 * d1, db1 * d0 + db3 * d1
 
 
-@njit(cache=True)
+@njit
 def normalize(x, y, z, eps):
     """``v / max(sqrt((x x + y y) + z z), eps)`` (the shaders' ``_normalize``)."""
     n = np.sqrt((x * x + y * y) + z * z)
@@ -86,7 +86,7 @@ def normalize(x, y, z, eps):
     return x / n, y / n, z / n
 
 
-@njit(cache=True)
+@njit
 def smoothstep(x, e0, width, step):
     """``materials._smoothstep``: ``t = clip((x - e0) / width, 0, 1)``, ``(t t) (3 - 2 t)``;
     ``step`` (edges float32 cannot tell apart): ``x >= e0`` as 0 or 1."""
@@ -105,7 +105,7 @@ def ss_consts(e0, e1) -> tuple:
     return F32(e0), width if width != 0 else F32(1.0), bool(width == 0)
 
 
-@njit(cache=True)
+@njit
 def lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax):
     """The clamped LOD ``sample`` uses for a trilinear lookup with derivatives: the LOD pass
     (``_lod_kernel``: ``_lambda`` + bias, clamped), then the filter's ``_pixel_lod`` (+ 0, clamped)."""
@@ -113,7 +113,7 @@ def lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax):
     return _clamp_lod(lam + _F0, lmax)
 
 
-@njit(cache=True)
+@njit
 def sample_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av, out, p):
     """``texture.sampler.linear_px`` as a function of its own, not inlined: the kernels' many
     lookups call one compiled copy (one type signature: int64 address modes, a bool

@@ -11,7 +11,7 @@ barycentric derivatives and the uv derivatives), the texture lookups through the
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from ..jit import njit, prange
 
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene import materials as ref
@@ -30,7 +30,7 @@ _MIPS = np.bool_(True)  # typed bool: sample_px's one specialization
 _NO_MIPS = np.bool_(False)
 
 
-@njit(cache=True)
+@njit
 def _lit(r, g, b, nx, ny, nz, lit, out, q):
     """``materials._lit``: ``colour * (ambient k_a + diffuse max(n . L, 0))``; ``lit`` rows:
     to_light, ambient * k_a, diffuse."""
@@ -41,7 +41,7 @@ def _lit(r, g, b, nx, ny, nz, lit, out, q):
     out[q, 2] = b * (lit[1, 2] + lit[2, 2] * ndl)
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _textured_kernel(frags, tex, consts, terrain, out, bad):
     """Terrain (``terrain`` true: the stacked sand/grass/rock layers) or column (stone): one
     trilinear, wrapped lookup at ``uv * tile`` with its derivatives, then the shader.
@@ -56,7 +56,7 @@ def _textured_kernel(frags, tex, consts, terrain, out, bad):
         _textured_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), frags, tex, consts, terrain, out, bad)
 
 
-@njit(cache=True)
+@njit
 def _textured_chunk(start, stop, frags, tex, consts, terrain, out, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_textured_kernel``."""
     pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cols = frags
@@ -112,12 +112,12 @@ def _textured_chunk(start, stop, frags, tex, consts, terrain, out, bad):
             _lit(r0, g0, bb0, nx, ny, nz, lit, out, q)
 
 
-@njit(cache=True)
+@njit
 def _lerp_c(a, b, t):
     return a + (b - a) * t
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _sky_kernel(frags, tex, ss, sky, scale, out, bad):
     """``materials._sky``; ``frags`` as ``_textured_kernel``'s (its column: the direction's),
     ``tex`` the clouds; ``sky`` rows: horizon, zenith - horizon, cloud colour, haze."""
@@ -126,7 +126,7 @@ def _sky_kernel(frags, tex, ss, sky, scale, out, bad):
         _sky_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), frags, tex, ss, sky, scale, out, bad)
 
 
-@njit(cache=True)
+@njit
 def _sky_chunk(start, stop, frags, tex, ss, sky, scale, out, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_sky_kernel``."""
     pixels, tri_id, bary, off, tris, table = frags[:6]

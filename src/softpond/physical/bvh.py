@@ -14,7 +14,7 @@ import hashlib
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from ..jit import njit
 
 LEAF = 4  # triangles per leaf at most
 CULL_CODE = {"none": 0, "ccw": 1, "cw": 2}
@@ -114,7 +114,7 @@ def build(meshes, offsets: dict[str, int]) -> BVH:
     return bvh
 
 
-@njit(cache=True)
+@njit
 def _box_entry(lo, hi, node, o, inv, t_max):
     """The ray's entry distance into the node's box, or -1 if it misses within [0, t_max]."""
     t0 = 0.0
@@ -137,7 +137,7 @@ def _box_entry(lo, hi, node, o, inv, t_max):
     return t0
 
 
-@njit(cache=True)
+@njit
 def _hit_tri(tris, cull, k, o, d, t_min, t_best, res):
     """Möller-Trumbore: if triangle k is hit (as its cull mode allows) in (t_min, t_best),
     writes (t, b1, b2) into ``res`` and returns True."""
@@ -165,7 +165,7 @@ def _hit_tri(tris, cull, k, o, d, t_min, t_best, res):
     return True
 
 
-@njit(cache=True)
+@njit
 def _mt_terms(tris, k, o, d):
     """Möller-Trumbore's terms for the ray o + t d and triangle k's plane: the determinant and
     the numerators of b1, b2 and t (each divided by the determinant gives the value)."""
@@ -188,7 +188,7 @@ def _mt_terms(tris, k, o, d):
     return det, sx * px + sy * py + sz * pz, d[0] * qx + d[1] * qy + d[2] * qz, e2x * qx + e2y * qy + e2z * qz
 
 
-@njit(cache=True)
+@njit
 def closest_hit(tree, o, d, t_min, res):
     """The closest hit of the ray o + t d, t > t_min, in ``tree`` (``BVH.arrays()``): returns
     the triangle's index in ``tris`` (``tri_id`` maps it to the scene's id), -1 if none, and
@@ -241,7 +241,7 @@ def closest_hit(tree, o, d, t_min, res):
     return best
 
 
-@njit(cache=True)
+@njit
 def plane_bary(tris, k, o, d, res):
     """Barycentrics (b1, b2) where the ray o + t d meets triangle k's *plane* (inside the
     triangle or not: ray differentials), into ``res``; False if the ray is parallel to it."""

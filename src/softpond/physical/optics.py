@@ -13,13 +13,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from ..jit import njit
 
 WATER_IOR = 1.333
 AIR_IOR = 1.000
 
 
-@njit(cache=True)
+@njit
 def fresnel_s(cos_i, n1, n2):
     """Unpolarized reflectance R = (Rs + Rp) / 2 of a smooth dielectric boundary at incidence
     cosine ``cos_i`` (clamped to [0, 1]), light going from index ``n1`` into ``n2``; 1 beyond
@@ -35,7 +35,7 @@ def fresnel_s(cos_i, n1, n2):
     return 0.5 * (rs * rs + rp * rp)
 
 
-@njit(cache=True)
+@njit
 def refract_s(d, n, n1, n2, out):
     """Snell's law n1 sin θi = n2 sin θt: writes the unit refracted direction of ``d`` through
     ``n`` into ``out`` (3,) and returns True, or returns False on total internal reflection."""
@@ -50,7 +50,7 @@ def refract_s(d, n, n1, n2, out):
     return True
 
 
-@njit(cache=True)
+@njit
 def reflect_s(d, n, out):
     """The mirror direction d - 2 (d·n) n into ``out`` (3,)."""
     dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2]
@@ -58,7 +58,7 @@ def reflect_s(d, n, out):
         out[j] = d[j] - 2.0 * dn * n[j]
 
 
-@njit(cache=True)
+@njit
 def _fresnel_many(c, n1, n2, out):
     for i in range(c.shape[0]):
         out[i] = fresnel_s(c[i], n1, n2)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from ..jit import njit, prange
 
 from .bvh import closest_hit, plane_bary
 from .optics import fresnel_s, reflect_s, refract_s
@@ -24,7 +24,7 @@ T_MIN = 1e-5  # world units: a secondary ray starts just off the water surface
 OFFSETS = ((0.5, 0.0), (-0.5, 0.0), (0.0, 0.5), (0.0, -0.5))  # +x, -x, +y, -y half pixels
 
 
-@njit(cache=True)
+@njit
 def _unit(v):
     n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
     if n > 0.0:
@@ -32,7 +32,7 @@ def _unit(v):
             v[j] = v[j] / n
 
 
-@njit(cache=True)
+@njit
 def _bend(kind, d, n, n1, n2, side, out):
     """The secondary direction of ``kind`` (0 reflect, 1 refract) into ``out``; False on total
     internal reflection. A direction that the perturbed normal sends to the wrong side of the
@@ -49,7 +49,7 @@ def _bend(kind, d, n, n1, n2, side, out):
     return True
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def trace_water(rays, optics, tree, out):
     """The arguments, grouped as tuples: ``rays`` = (points, eye, centre_dirs, step_x, step_y,
     normals): per pixel the water point, its view ray and the ray's steps to the next pixel,
@@ -66,7 +66,7 @@ def trace_water(rays, optics, tree, out):
         _trace_pixel(p, rays, optics, tree, out)
 
 
-@njit(cache=True)
+@njit
 def _trace_pixel(p, rays, optics, tree, out):
     """Pixel ``p`` of ``trace_water``. The tuples reach it whole: numba loses the writes to an
     array unpacked from a tuple inside a parfor (numba 0.68), so only this serial function

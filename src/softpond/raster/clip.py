@@ -28,7 +28,7 @@ vertices and a clipped triangle shades exactly like the unclipped one.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from ..jit import njit
 
 GUARD_BAND_PIXELS = float(1 << 20)
 MAX_USER_PLANES = 8
@@ -63,12 +63,12 @@ def fixed_planes(width: int, height: int, depth: str) -> np.ndarray:
     )
 
 
-@njit(cache=True)
+@njit
 def plane_distance(plane, x, y, z, w):
     return ((plane[0] * x + plane[1] * y) + plane[2] * z) + plane[3] * w
 
 
-@njit(cache=True)
+@njit
 def _less(poly, i, j):
     for c in range(4):
         if poly[i, c] != poly[j, c]:
@@ -76,7 +76,7 @@ def _less(poly, i, j):
     return False
 
 
-@njit(cache=True)
+@njit
 def edge_plane_point(pl, a, b, out):
     """The point where the edge of clip-space vertices ``a``, ``b`` meets plane ``pl``.
 
@@ -98,7 +98,7 @@ def edge_plane_point(pl, a, b, out):
         out[c] = a[c] + t * (b[c] - a[c])
 
 
-@njit(cache=True)
+@njit
 def clip_polygon(planes, first_plane, poly, bary, n, tmp_poly, tmp_bary):
     """Clip the convex polygon ``poly[:n]`` (clip-space xyzw) against ``planes[first_plane:]``.
 

@@ -20,12 +20,12 @@ choice part (grazing angles).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from ..jit import njit, prange
 
 from .rasterize import Visibility
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _interp_kernel(flat, tri_id, bary, id_offset, tris, attr, out, bad):
     """``tri_id`` (H*W,) and ``bary`` (H*W, 2) are flat views: no index arithmetic per pixel.
 
@@ -53,7 +53,7 @@ def _interp_kernel(flat, tri_id, bary, id_offset, tris, attr, out, bad):
 DB_LIMIT = 18446744073709551616.0  # 2^64
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _bounded(v):
     """``v`` rounded to float32, NaN as 0 and magnitudes beyond ``DB_LIMIT`` clamped to it.
 
@@ -69,7 +69,7 @@ def _bounded(v):
     return np.float32(v)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def bary_db_px(x, y, width, height, pos, i0, i1, i2, quad):
     """(d b0/dx, d b0/dy, d b1/dx, d b1/dy) as float32 at pixel (x, y) of a width x height
     target, for the triangle (i0, i1, i2) of clip positions ``pos`` (see the module docstring).
@@ -124,7 +124,7 @@ def bary_db_px(x, y, width, height, pos, i0, i1, i2, quad):
             _bounded((B1 * S - L1 * SB) * inv2 * syn))
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def pixel_xy(q, width, inv_width):
     """(x, y) of flat pixel index q, without an integer division (``inv_width`` = 1.0 / width)."""
     y = np.int64(np.float64(q) * inv_width)  # q // width without an integer division
@@ -135,7 +135,7 @@ def pixel_xy(q, width, inv_width):
     return q - y * width, y
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _bary_db_kernel(flat, tri_id, id_offset, tris, pos, quad, out, bad):
     height, width = tri_id.shape
     inv_width = 1.0 / width
@@ -152,7 +152,7 @@ def _bary_db_kernel(flat, tri_id, id_offset, tris, pos, quad, out, bad):
         out[p, 3] = d3
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _attr_db_kernel(flat, tri_id, id_offset, tris, attr, bary_db, out_dx, out_dy, bad):
     k = attr.shape[1]
     for p in prange(flat.shape[0]):
@@ -168,7 +168,7 @@ def _attr_db_kernel(flat, tri_id, id_offset, tris, attr, bary_db, out_dx, out_dy
             out_dy[p, c] = bary_db[p, 1] * d0 + bary_db[p, 3] * d1
 
 
-@njit(cache=True)
+@njit
 def _pixels_kernel(ids, lo, hi):
     """Flat indices of ids in [lo, hi), in order: a counting pass, then a filling pass."""
     n = 0
@@ -187,7 +187,7 @@ def _pixels_kernel(ids, lo, hi):
 _BUCKET_CHUNKS = 64  # parallel chunks of the buffer in pixels_by_range
 
 
-@njit(cache=True)
+@njit
 def _bucket_chunk(ids, lo, range_of, c, size, counts, slot, out, fill):
     """Chunk c of the buffer: count its ids per range, or (``fill``) write their flat indices
     at the chunk's own slots, in row-major order."""
@@ -204,7 +204,7 @@ def _bucket_chunk(ids, lo, range_of, c, size, counts, slot, out, fill):
                     counts[c, r] += 1
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _bucket_kernel(ids, lo, range_of, counts, slot, out, fill):
     """Every chunk of ``_bucket_chunk`` in parallel (one loop, compiled once for both phases;
     each chunk writes only its own counts, slots and output range, so any thread count gives
@@ -246,7 +246,7 @@ def channel_rows(values, dtype=np.float32) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(values).T, dtype=dtype)
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _scatter_kernel(dst, pixels, rows):
     k = rows.shape[0]
     for i in prange(pixels.shape[0]):

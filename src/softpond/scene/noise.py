@@ -21,7 +21,7 @@ the same domain.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from ..jit import njit
 
 from .. import detmath
 
@@ -40,12 +40,12 @@ _SQRT2 = 1.4142135623730951  # np.sqrt(2.0), correctly rounded
 _INT64_MIN = -9223372036854775808
 
 
-@njit(cache=True)
+@njit
 def _fade(t: float) -> float:
     return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 
 
-@njit(cache=True)
+@njit
 def _cell(f: float, n: int) -> int:
     """The lattice column (or row) of the floored coordinate ``f``, wrapped into [0, n).
 
@@ -59,7 +59,7 @@ def _cell(f: float, n: int) -> int:
     return k if 0 <= k < n else k % n
 
 
-@njit(cache=True)
+@njit
 def _gradient_noise_kernel(x, y, gx, gy, px, py, out):
     """Gradient noise at the points (x[p], y[p]) of the (py, px) lattice with gradient
     components gx, gy (flat, row j at j * px), into out[p]; see ``gradient_noise``."""

@@ -33,7 +33,7 @@ Rules implemented (D3D11.3 functional spec, §7.18 "Texture Sampling"):
   moves to the next texel pair (rounding ``x`` rather than ``a`` does that by construction).
   The default keeps full float32 weights, which is the better reference.
 
-Kernels are ``@njit(cache=True)``, never fastmath, so LLVM may not reorder or contract the
+Kernels are softpond's ``@njit`` (``softpond.jit``), never fastmath, so LLVM may not reorder or contract the
 float32 arithmetic; the per-pixel loop uses ``prange`` and is deterministic because each output
 pixel is written by one iteration from its own inputs (no reductions).
 
@@ -47,7 +47,7 @@ import numbers
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from ..jit import njit, prange
 
 from softpond.detmath import _INV_LN2
 
@@ -68,7 +68,7 @@ ADDRESS_MODES = {"wrap": 0, "clamp": 1, "mirror": 2, "border": 3}
 # --------------------------------------------------------------------------- numba kernels
 
 
-@njit(cache=True)
+@njit
 def _mod(i, n):
     """i mod n in [0, n) without a 64-bit integer division (tens of cycles each, and wrapped
     lookups of tiled textures need four per bilinear tap): a float64 quotient estimate, exact
@@ -82,7 +82,7 @@ def _mod(i, n):
     return r
 
 
-@njit(cache=True)
+@njit
 def _address(i, n, mode):
     """Texel index after the address mode; -1 means "border colour" (mode border only)."""
     if i >= 0 and i < n:  # the common case: nothing to do
@@ -99,7 +99,7 @@ def _address(i, n, mode):
     return -1
 
 
-@njit(cache=True)
+@njit
 def _to_index(x):
     """floor of a float32 coordinate as int64, clamped so the conversion is always defined."""
     f = np.floor(x)
@@ -110,7 +110,7 @@ def _to_index(x):
     return np.int64(f)
 
 
-@njit(cache=True)
+@njit
 def _linear_axis(t, n, mode, quant):
     """Linear Sample Addressing along one axis: (index0, index1, weight of index1).
 
@@ -133,7 +133,7 @@ def _linear_axis(t, n, mode, quant):
     return _address(i0, n, mode), _address(i0 + 1, n, mode), x - f
 
 
-@njit(cache=True)
+@njit
 def _taps(u, v, base, w, h, nc, au, av, quant):
     """Flat offsets of the 2x2 bilinear footprint (-1: border colour) and the weights a, b."""
     x0, x1, a = _linear_axis(u, w, au, quant)
@@ -149,7 +149,7 @@ def _taps(u, v, base, w, h, nc, au, av, quant):
     return o00, o10, o01, o11, a, b
 
 
-@njit(cache=True)
+@njit
 def _tap(packed, o, c, border):
     """Texel channel c at flat offset o, or the border colour for o < 0 (slow path only)."""
     if o < 0:
@@ -162,19 +162,19 @@ _SQRT2 = np.float32(np.sqrt(2.0))
 _TWO24 = np.float32(2.0**24)
 
 
-@njit(cache=True)
+@njit
 def _f32_bits(x):
     """The IEEE bits of a float32 as int32 (its own function: numba reinterprets only a
     variable with a single definition)."""
     return np.float32(x).view(np.int32)
 
 
-@njit(cache=True)
+@njit
 def _f32_from_bits(i):
     return np.int32(i).view(np.float32)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _half_log2(x):
     """0.5 * log2(x) of a float32 x >= 0, in float32 (-inf at 0), to 2e-6 absolute.
 
@@ -209,7 +209,7 @@ def _half_log2(x):
     return np.float32(e) * _HALF + ln_m * _LN2_INV2
 
 
-@njit(cache=True)
+@njit
 def _lambda(dudx, dvdx, dudy, dvdy, wf, hf, bias):
     """Unclamped isotropic LOD, float32: log2(max(|d/dx|, |d/dy|) in texels) + bias."""
     ax = dudx * wf
@@ -222,7 +222,7 @@ def _lambda(dudx, dvdx, dudy, dvdy, wf, hf, bias):
     return _half_log2(rho2) + bias
 
 
-@njit(cache=True)
+@njit
 def _clamp_lod(lam, lmax):
     if not (lam > _F0):  # also -inf (rho == 0)
         return _F0
@@ -231,20 +231,20 @@ def _clamp_lod(lam, lmax):
     return lam
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _pixel_lod(p, lod, lod_stride, bias, lmax):
     """Pixel p's clamped LOD ``lod[p] + bias`` (``lod_stride`` 0: one LOD for all pixels)."""
     return _clamp_lod(lod[np.int64(p) * lod_stride] + bias, lmax)
 
 
-@njit(cache=True)
+@njit
 def _mip_point(lam, nmax):
     """MIP_POINT level of a clamped LOD: nearest integer, halves up."""
     k = np.int64(np.floor(lam + _HALF))
     return nmax if k > nmax else k
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _lod_kernel(uv_dx, uv_dy, wf, hf, bias, lmax, clamp):
     n = uv_dx.shape[0]
     out = np.empty(n, dtype=np.float32)
@@ -256,7 +256,7 @@ def _lod_kernel(uv_dx, uv_dy, wf, hf, bias, lmax, clamp):
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _point_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, au, av, border):
     """Nearest filter; level 0, or per pixel the MIP_POINT level of ``lod + bias``."""
     n = uv.shape[0]
@@ -280,7 +280,7 @@ def _point_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, au, av, b
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _linear_kernel(
     packed, offsets, widths, heights, nc, uv, lod, bias, trilinear, au, av, quant, border,
 ):
@@ -354,7 +354,7 @@ def _linear_kernel(
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _bilerp_into(packed, base, w, h, nc, u, v, au, av, out, p, g, first):
     """out[p] (+)= g * bilinear sample of one level (no border taps, weights unquantized)."""
     x0, x1, a = _linear_axis(u, w, au, False)
@@ -375,7 +375,7 @@ def _bilerp_into(packed, base, w, h, nc, u, v, au, av, out, p, g, first):
             out[c, p] = out[c, p] + g * s
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def linear_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av, out, p):
     """One pixel of ``_linear_fast_kernel``: ``out[:, p]`` = the bilinear (MIP_POINT level of
     ``lam``) or trilinear sample at (u, v), ``lam`` the clamped LOD (``_pixel_lod``).
@@ -397,7 +397,7 @@ def linear_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av
     _bilerp_into(packed, offsets[k], widths[k], heights[k], nc, u, v, au, av, out, p, _F1, True)
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _linear_fast_kernel(packed, offsets, widths, heights, nc, uv, lod, bias, trilinear, au, av):
     """``_linear_kernel`` for the common case — no border addressing, unquantized weights —
     with the same arithmetic in the same order (so the same bits), minus the per-tap checks."""

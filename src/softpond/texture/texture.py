@@ -34,7 +34,7 @@ power-of-two sizes it is exactly ``float32(((a + b) + (c + d)) / 4)`` of its 2x2
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from ..jit import njit
 
 _MAX_CHANNELS = 16  # images use 1..4; more lets materials sample same-sized layers in one pass
 
@@ -65,7 +65,7 @@ def _axis_taps(n: int) -> tuple[np.ndarray, np.ndarray, int]:
     return idx, wt, 3
 
 
-@njit(cache=True)
+@njit
 def _downsample(src, ix, wx, ntx, iy, wy, nty):
     """One mip step: separable box with per-axis tap tables, float64 accumulate, float32 out."""
     h_out = iy.shape[0]
