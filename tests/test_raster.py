@@ -473,6 +473,39 @@ def test_thread_count_does_not_change_bits():
         assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
 
 
+@pytest.mark.parametrize("n_bands", [1, 3, 5, 16])
+def test_band_count_does_not_change_bits(monkeypatch, n_bands):
+    """The scan splits rows into as many interleaved bands as numba has threads, and a band
+    skips the triangles none of whose rows it owns (``_in_band``, issue 15). Any number of
+    bands, also more than this machine's threads (the prange runs them all), gives the bits
+    and the counts of one band: small triangles, large ones, clipped ones and cut ones."""
+    import sys
+
+    raster_module = sys.modules["softpond.raster.rasterize"]
+    pos, tris = perspective_scene(7, n=300)
+    small, small_tris, _ = grid(40, scale=1.0)
+    cases = [dict(pos=pos, tris=tris, clip_planes=[0.1, 1.0, 0.0, 0.2]), dict(pos=small, tris=small_tris)]
+    for case in cases:
+        monkeypatch.setattr(raster_module.numba, "get_num_threads", lambda: 1)
+        a, sa = rasterize(case["pos"], case["tris"], (133, 101), clip_planes=case.get("clip_planes"))
+        monkeypatch.setattr(raster_module.numba, "get_num_threads", lambda: n_bands)
+        b, sb = rasterize(case["pos"], case["tris"], (133, 101), clip_planes=case.get("clip_planes"))
+        assert sa == sb and sa.pixels_written > 0
+        for name in ("tri_id", "bary", "depth"):
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
+
+
+def test_in_band_is_any_row_of_the_band():
+    from softpond.raster.rasterize import BAND_SHIFT, _in_band
+
+    for n_bands in (1, 2, 3, 7):
+        for band in range(n_bands):
+            for py0 in range(-3, 70, 5):
+                for py1 in range(py0 - 2, 90, 3):
+                    want = any(((r >> BAND_SHIFT) % n_bands) == band for r in range(py0, py1 + 1))
+                    assert _in_band(py0, py1, band, n_bands) == want, (n_bands, band, py0, py1)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

@@ -44,7 +44,7 @@ from dataclasses import dataclass, fields
 
 import numba
 import numpy as np
-from numba import njit, prange
+from ..jit import njit, prange
 
 from .clip import MAX_POLY, MAX_USER_PLANES, N_FIXED_PLANES, clip_polygon, edge_plane_point, fixed_planes
 
@@ -71,13 +71,24 @@ _S_PIXELS, _S_CLIP_GONE, _S_CLIP_CULLED, _S_CLIP_DEGENERATE, _S_CLIP_DRAWN = 0, 
 _N_SCAN_STATS = 5
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _fill_kernel(rows, value):
     n, k = rows.shape
     step = 1 << 14
     for c in prange((n + step - 1) // step):
-        for i in range(c * step, min(n, c * step + step)):
-            for j in range(k):
+        _fill_rows(rows[c * step:min(n, c * step + step)], value)
+
+
+@njit
+def _fill_rows(rows, value):
+    if value.shape[0] == 1:  # one value: a flat loop, which LLVM turns into wide stores
+        flat = rows.reshape(-1)
+        v = value[0]
+        for i in range(flat.shape[0]):
+            flat[i] = v
+    else:
+        for i in range(rows.shape[0]):
+            for j in range(rows.shape[1]):
                 rows[i, j] = value[j]
 
 
@@ -90,6 +101,8 @@ def filled(shape, value, dtype) -> np.ndarray:
     k = a.shape[-1] if v.size > 1 else 1
     if v.size not in (1, k):
         raise ValueError(f"value must be a scalar or one per element of the last axis, got {value!r}")
+    if v.size > 1 and np.all(v == v[0]) and np.all(np.signbit(v) == np.signbit(v[0])):
+        v = v[:1]  # the same value in every channel (the clear colour): the scalar path
     _fill_kernel(a.reshape(-1, k), v)
     return a
 
@@ -157,7 +170,7 @@ def _check_size(width, height) -> tuple[int, int]:
 # numba kernels
 
 
-@njit(cache=True)
+@njit
 def _edge_is_top_left(xa, ya, xb, yb):
     """Top-left rule for an edge a->b of a positive-area (clockwise, y-down) triangle.
 
@@ -167,7 +180,7 @@ def _edge_is_top_left(xa, ya, xb, yb):
     return dy < 0 or (dy == 0 and (xb - xa) > 0)
 
 
-@njit(cache=True)
+@njit
 def _project(x, y, z, w, width, height, depth_gl):
     """Viewport transform of one clip-space vertex -> (X, Y snapped 24.8, sx, sy, zwin, 1/w)."""
     iw = 1.0 / w
@@ -179,7 +192,7 @@ def _project(x, y, z, w, width, height, depth_gl):
     return np.int64(np.rint(sx * SUBPIXEL)), np.int64(np.rint(sy * SUBPIXEL)), sx, sy, zn, iw
 
 
-@njit(cache=True)
+@njit
 def _row_span(e, dx, px0, lo, hi):
     """Narrow [lo, hi] to the pixels where ``e + (px - px0)·dx > 0`` may hold.
 
@@ -194,7 +207,7 @@ def _row_span(e, dx, px0, lo, hi):
     return lo, min(hi, px0 + np.int64(np.ceil(k)) + 2)
 
 
-@njit(cache=True)
+@njit
 def _inside_extra(cuts, n_cuts, holes, n_holes, qx, qy):
     """Whether the sub-pixel point (qx, qy) passes the extra edges of ``_scan_triangle``: inside
     every cut edge (``_user_cuts``) and outside every hole triangle (``_fan_holes``).
@@ -210,7 +223,7 @@ def _inside_extra(cuts, n_cuts, holes, n_holes, qx, qy):
     return not _in_holes(holes, n_holes, qx, qy)
 
 
-@njit(cache=True)
+@njit
 def _in_holes(holes, n_holes, qx, qy):
     """Whether the sub-pixel point (qx, qy) is inside one of the hole triangles (``_fan_holes``)."""
     for q in range(n_holes):
@@ -225,7 +238,7 @@ def _in_holes(holes, n_holes, qx, qy):
     return False
 
 
-@njit(cache=True)
+@njit
 def _outside_original(q0, q1, q2, vb):
     """Whether the perspective weights ``q`` of a scanned piece, carried into the original
     triangle (``vb``: the piece's vertices' barycentrics in it), have a negative part above
@@ -242,7 +255,7 @@ def _outside_original(q0, q1, q2, vb):
     return not (neg <= _WEIGHT_SLACK * pos)
 
 
-@njit(cache=True)
+@njit
 def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
     """Scan one snapped triangle of positive area over the rows this thread owns.
 
@@ -389,7 +402,7 @@ def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
     return written
 
 
-@njit(cache=True)
+@njit
 def _user_cuts(tv, planes, width, height, depth_gl, pt, cuts):
     """Cut lines of the user clip planes across a triangle ``tv`` (3 clip-space vertices, in
     scan order) that no fixed plane cuts: a triangle, or a piece of a near/far-clipped polygon.
@@ -444,7 +457,7 @@ def _user_cuts(tv, planes, width, height, depth_gl, pt, cuts):
     return n
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _vertex_kernel(pos, planes, width, height, depth_gl, outcode, vx, vy, vf, vz, viw):
     """Per vertex (done once, shared by every triangle using it, like a GPU's post-transform
     cache): a bit per plane the vertex is outside of (bit 31: non-finite position or
@@ -478,7 +491,7 @@ def _vertex_kernel(pos, planes, width, height, depth_gl, outcode, vx, vy, vf, vz
             viw[i] = iw
 
 
-@njit(cache=True)
+@njit
 def _outside_scissor(X0, Y0, X1, Y1, X2, Y2, scissor):
     """Whether the snapped triangle's bounding box holds pixel centres, none of them inside
     ``scissor`` (the viewport, or less): ``_scan_triangle``'s candidate rows and columns,
@@ -494,15 +507,44 @@ def _outside_scissor(X0, Y0, X1, Y1, X2, Y2, scissor):
     return max(scissor[0], px0) > min(scissor[2] - 1, px1) or max(scissor[1], py0) > min(scissor[3] - 1, py1)
 
 
-@njit(cache=True, parallel=True)
-def _triangle_kernel(tris, outcode, vx, vy, cull, scissor, status):
+@njit
+def _rows_of(Y0, Y1, Y2, scissor):
+    """The first and last pixel row whose centre the snapped triangle's bounding box holds
+    inside the scissor, computed as ``_scan_triangle`` computes them."""
+    half = SUBPIXEL // 2
+    py0 = max(scissor[1], (min(Y0, min(Y1, Y2)) - half + SUBPIXEL - 1) // SUBPIXEL)
+    py1 = min(scissor[3] - 1, (max(Y0, max(Y1, Y2)) - half) // SUBPIXEL)
+    return py0, py1
+
+
+@njit
+def _in_band(py0, py1, band, n_bands):
+    """Whether one of the rows py0..py1 belongs to ``band`` (rows in interleaved bands of
+    2**BAND_SHIFT, band b owning the blocks with index % n_bands == b)."""
+    if py0 > py1:
+        return False
+    b0 = py0 >> BAND_SHIFT
+    b1 = py1 >> BAND_SHIFT
+    if b1 - b0 + 1 >= n_bands:
+        return True
+    for b in range(b0, b1 + 1):
+        if b % n_bands == band:
+            return True
+    return False
+
+
+@njit(parallel=True)
+def _triangle_kernel(tris, outcode, vx, vy, cull, scissor, status, rows):
     """Per triangle: discard, reject, send to clipping, cull, or mark ready (+ orientation).
 
     status: _READY / _USER_CUT with bit 3 set when v1 and v2 must be swapped for a positive
     area (the scan's orientation), or one of the other codes. A triangle no fixed plane cuts
     whose bounding box holds no pixel centre of the scissor is rejected here (``_SCISSORED``),
     before the scan: a map pass limited to the water's scissor then costs the triangles that
-    reach it, not every band's setup of every triangle (issue 15).
+    reach it, not every band's setup of every triangle (issue 15). ``rows[t]``: the first and
+    last pixel row a ready triangle may cover (``_rows_of``), so that a band skips, before any
+    setup, the triangles none of whose rows it owns: with small triangles most of them, and
+    the scan's setup, done by every band, would otherwise not shrink with threads.
     """
     for t in prange(tris.shape[0]):
         i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
@@ -524,9 +566,10 @@ def _triangle_kernel(tris, outcode, vx, vy, cull, scissor, status):
             else:
                 st = _USER_CUT if (c0 | c1 | c2) else _READY
                 status[t] = st | (_SWAP if area < 0 else 0)
+                rows[t, 0], rows[t, 1] = _rows_of(vy[i0], vy[i1], vy[i2], scissor)
 
 
-@njit(cache=True)
+@njit
 def _fan_holes(PX, PY, n, total, holes):
     """The flipped pieces of a snapped polygon's fan from vertex 0, as holes; their count.
 
@@ -558,7 +601,7 @@ def _fan_holes(PX, PY, n, total, holes):
     return m
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _scan_kernel(geometry, screen, view, state, n_bands, target, scan_stats):
     """One band of rows per parallel iteration. The band's work is a serial function of its
     own (``_scan_band``), so numba's parfor passes see only this loop (it halves the cold
@@ -573,10 +616,10 @@ def _scan_kernel(geometry, screen, view, state, n_bands, target, scan_stats):
         _scan_band(np.int64(band), geometry, screen, view, state, n_bands, target, scan_stats)
 
 
-@njit(cache=True)
+@njit
 def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats):
     """The triangles of one draw, in order, over the rows of ``band`` (``_scan_kernel``)."""
-    pos, tris, status = geometry
+    pos, tris, status, tri_rows = geometry
     vx, vy, vf, vz, viw = screen
     planes, width, height, depth_gl, cull = view
     scissor, depth_func, depth_write, id_offset = state
@@ -608,6 +651,8 @@ def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats)
             st = status[t] & 7
             out_id = np.int32(t + id_offset)
             if st == _READY or st == _USER_CUT:
+                if not _in_band(tri_rows[t, 0], tri_rows[t, 1], band, n_bands):
+                    continue  # the scan would write none of this band's rows
                 swap = (status[t] & _SWAP) != 0
                 i0 = tris[t, 0]
                 i1 = tris[t, 2] if swap else tris[t, 1]
@@ -787,11 +832,12 @@ def draw(
     viw = np.zeros(n, dtype=np.float64)
     _vertex_kernel(positions, planes, width, height, depth_gl, outcode, vx, vy, vf, vz, viw)
     status = np.zeros(m, dtype=np.int8)
-    _triangle_kernel(triangles, outcode, vx, vy, CULL_MODES[cull], sc, status)
+    tri_rows = np.empty((m, 2), dtype=np.int64)  # set for the ready triangles only
+    _triangle_kernel(triangles, outcode, vx, vy, CULL_MODES[cull], sc, status, tri_rows)
     n_bands = max(1, numba.get_num_threads())
     scan_stats = np.zeros((n_bands, _N_SCAN_STATS), dtype=np.int64)
     if sc[0] < sc[2] and sc[1] < sc[3]:
-        _scan_kernel((positions, triangles, status), (vx, vy, vf, vz, viw),
+        _scan_kernel((positions, triangles, status, tri_rows), (vx, vy, vf, vz, viw),
                      (planes, width, height, depth_gl, CULL_MODES[cull]),
                      (sc, DEPTH_TESTS[depth_test], bool(depth_write), int(id_offset)), n_bands,
                      (vis.tri_id, vis.bary, vis.depth), scan_stats)
