@@ -172,3 +172,26 @@ def test_pow_s32_is_pow_s_rounded_to_float32():
         with np.errstate(over="ignore"):  # 3 ** 1e7 is inf in both
             want = np.array([np.float32(detmath.pow_s(float(x), float(y))) for x in xs], np.float32)
         assert got.tobytes() == want.tobytes(), y
+
+
+def test_pow_s32_block_is_pow_s32_elementwise():
+    """The vectorized float32 pow of the compiled water shader (``pow_s32_block``) gives the bits
+    of ``pow_s32`` for every input: the general case over its whole range (x in (0, 1) and
+    above 1, down to the smallest normal; powers that under- and overflow float32), each input
+    it hands back to ``pow_s32`` (0, 1, subnormals, inf, NaN, negative numbers, y <= 0, y not
+    finite), and random float32 bit patterns."""
+    rng = np.random.default_rng(11)
+    xs = np.concatenate([
+        rng.uniform(0.0, 1.0, 20000), rng.uniform(0.5, 1.0, 20000), 10.0 ** rng.uniform(-38, 38, 20000),
+        rng.uniform(0.999, 1.001, 5000),
+        [0.0, -0.0, 1.0, np.nextafter(1.0, 0.0), np.nextafter(1.0, 2.0), 0.5, 2.0**-126, 2.0**-126 * 0.5,
+         2.0**-149, 3.4e38, np.inf, -np.inf, np.nan, -1.0, -1e-30],
+    ]).astype(np.float32)
+    xs = np.concatenate([xs, rng.integers(0, 2**32, 40000, dtype=np.uint64).astype(np.uint32).view(np.float32)])
+    ys = [200.0, 20.0, 5.0, 1.0, 0.5, 1e-7, 1e-30, 0.0, -0.0, -2.0, 160.0, 1e4, 3e38, np.inf, np.nan]
+    for y in np.asarray(ys, np.float32):
+        got = np.empty_like(xs)
+        for i in range(0, xs.size, 256):  # the shader's chunks
+            detmath.pow_s32_block(xs[i:i + 256], y, got[i:i + 256])
+        want = np.array([detmath.pow_s32(x, y) for x in xs], np.float32)
+        assert got.view(np.uint32).tolist() == want.view(np.uint32).tolist(), y

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from .jit import njit, prange
 
 _LN2 = 0.6931471805599453094
 _INV_LN2 = 1.4426950408889634074
@@ -37,20 +37,10 @@ _PIO2_2 = 6.07710050650619224932e-11
 _PIO2_3 = 2.02226624879595063154e-21
 
 
-@njit(cache=True)
-def log2_s(x: float) -> float:
-    """log2 of a float64 scalar; -inf at 0, NaN below 0 or at NaN, +inf at +inf."""
-    if not (x > 0.0):
-        if x == 0.0:
-            return -math.inf
-        return math.nan
-    if x == math.inf:
-        return math.inf
-    m, e = math.frexp(x)  # x = m * 2**e, m in [0.5, 1): exact
-    if m < _SQRT_HALF:
-        m = m * 2.0
-        e = e - 1
-    # ln(m) = 2 atanh(s), s = (m-1)/(m+1), |s| <= 0.1716: odd series, Horner form.
+@njit(inline="always")
+def _ln_mantissa(m):
+    """ln(m) for m in [sqrt(1/2), sqrt(2)): 2 atanh(s), s = (m-1)/(m+1), |s| <= 0.1716, by its odd
+    series in Horner form (``log2_s`` and ``pow_s32_block``)."""
     s = (m - 1.0) / (m + 1.0)
     z = s * s
     p = 1.0 / 25.0
@@ -67,21 +57,13 @@ def log2_s(x: float) -> float:
     p = p * z + 1.0 / 3.0
     p = p * z + 1.0
     ln_m = 2.0 * s * p
-    return float(e) + ln_m * _INV_LN2
+    return ln_m
 
 
-@njit(cache=True)
-def exp2_s(x: float) -> float:
-    """2**x of a float64 scalar; overflows to inf, underflows to 0."""
-    if x != x:
-        return math.nan
-    if x > 1100.0:
-        return math.inf
-    if x < -1100.0:
-        return 0.0
-    n = math.floor(x + 0.5)
-    g = (x - n) * _LN2  # |g| <= ln2/2
-    # e**g by Taylor series to degree 17 (remainder < 1e-24), Horner form.
+@njit(inline="always")
+def _exp_series(g):
+    """e**g for |g| <= ln(2)/2 by its Taylor series to degree 17 (remainder < 1e-24), Horner form
+    (``exp2_s`` and ``pow_s32_block``)."""
     p = 1.0 / 355687428096000.0  # 1/17!
     p = p * g + 1.0 / 20922789888000.0
     p = p * g + 1.0 / 1307674368000.0
@@ -100,10 +82,42 @@ def exp2_s(x: float) -> float:
     p = p * g + 0.5
     p = p * g + 1.0
     p = p * g + 1.0
+    return p
+
+
+@njit
+def log2_s(x: float) -> float:
+    """log2 of a float64 scalar; -inf at 0, NaN below 0 or at NaN, +inf at +inf."""
+    if not (x > 0.0):
+        if x == 0.0:
+            return -math.inf
+        return math.nan
+    if x == math.inf:
+        return math.inf
+    m, e = math.frexp(x)  # x = m * 2**e, m in [0.5, 1): exact
+    if m < _SQRT_HALF:
+        m = m * 2.0
+        e = e - 1
+    ln_m = _ln_mantissa(m)
+    return float(e) + ln_m * _INV_LN2
+
+
+@njit
+def exp2_s(x: float) -> float:
+    """2**x of a float64 scalar; overflows to inf, underflows to 0."""
+    if x != x:
+        return math.nan
+    if x > 1100.0:
+        return math.inf
+    if x < -1100.0:
+        return 0.0
+    n = math.floor(x + 0.5)
+    g = (x - n) * _LN2  # |g| <= ln2/2
+    p = _exp_series(g)
     return math.ldexp(p, int(n))
 
 
-@njit(cache=True)
+@njit
 def pow_s(x: float, y: float) -> float:
     """x**y for x >= 0 (HLSL ``pow`` domain): 0**y = 0 for y > 0, x**0 = 1; NaN for x < 0."""
     if y == 0.0:
@@ -115,7 +129,7 @@ def pow_s(x: float, y: float) -> float:
     return exp2_s(y * log2_s(x))
 
 
-@njit(cache=True)
+@njit
 def pow_s32(x, y):
     """``np.float32(pow_s(x, y))`` for float32 ``x`` and ``y >= 0`` (a shader's float32 pow),
     without the series where that result is certainly 0. With x = m 2^e (``frexp``, m in
@@ -131,14 +145,71 @@ def pow_s32(x, y):
     return np.float32(pow_s(xd, yd))
 
 
-@njit(cache=True)
+_F32_MIN_NORMAL = np.float32(1.1754944e-38)
+_ROUND_MAGIC = 6755399441055744.0  # 1.5 * 2**52: n + this holds the integer n in its low mantissa bits
+
+
+@njit
+def pow_s32_block(x, y, out):
+    """``out[i] = pow_s32(x[i], y)`` for a float32 array ``x`` and a float32 ``y``: the same bits,
+    computed so that LLVM can vectorize it (4 float64 lanes with AVX2, about 4x the scalar rate).
+
+    ``pow_s32`` branches on its input and calls ``frexp`` and ``ldexp``, which keeps a loop over
+    it scalar. Here, for the general case (x a normal float32 other than 1, y > 0 finite), the
+    same operations run branch-free over the array, in four simple loops: ``frexp`` from the
+    float32 bits (exact: a normal float32's exponent and mantissa are those of its float64),
+    ``log2_s`` and ``exp2_s``'s series (``_ln_mantissa``, ``_exp_series``) with their steps as
+    selects, and ``ldexp`` as a product by 2^n built from its bits. Two clamps make the loops
+    total without changing a float32 result: y log2(x) into [-1100, 1100] (exp2_s's own
+    limits: 0 or inf), and n into [-200, 200] (beyond, the float32 result is 0 or inf either
+    way). Every other input (0, 1, subnormal, inf, NaN, and y not positive and finite) is then
+    redone by ``pow_s32`` itself. ``tests/test_detmath.py`` holds the two to the same bits.
+    """
+    n = x.shape[0]
+    xi = x.view(np.int32)
+    yd = np.float64(y)
+    mant = np.empty(n, dtype=np.int32)
+    expo = np.empty(n)
+    p = np.empty(n)
+    scale = np.empty(n)
+    for i in range(n):  # frexp: x = m 2^e, m in [0.5, 1)
+        b = xi[i]
+        expo[i] = np.float64(((b >> 23) & 0xFF) - 126)
+        mant[i] = (b & 0x7FFFFF) | (126 << 23)
+    mf = mant.view(np.float32)
+    for i in range(n):
+        m = np.float64(mf[i])
+        lt = m < _SQRT_HALF
+        m = m * (2.0 if lt else 1.0)
+        e = expo[i] - (1.0 if lt else 0.0)
+        t = yd * (e + _ln_mantissa(m) * _INV_LN2)
+        t = t if t > -1100.0 else -1100.0
+        t = t if t < 1100.0 else 1100.0
+        k = np.floor(t + 0.5)
+        p[i] = _exp_series((t - k) * _LN2)
+        k = k if k > -200.0 else -200.0
+        k = k if k < 200.0 else 200.0
+        scale[i] = k + (_ROUND_MAGIC + 1023.0)  # its low bits: the biased exponent k + 1023
+    bits = scale.view(np.int64)
+    for i in range(n):
+        bits[i] = bits[i] << 52  # 2^k: the exponent field alone
+    for i in range(n):
+        out[i] = np.float32(p[i] * scale[i])
+    general = y > np.float32(0.0) and y < np.float32(np.inf)
+    for i in range(n):
+        v = x[i]
+        if not (general and v >= _F32_MIN_NORMAL and v < np.float32(np.inf) and v != np.float32(1.0)):
+            out[i] = pow_s32(v, y)
+
+
+@njit
 def _reduce_quadrant(x: float):
     k = math.floor(x * (2.0 / math.pi) + 0.5)
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
     return r, int(k) & 3
 
 
-@njit(cache=True)
+@njit
 def _sin_poly(r: float) -> float:
     z = r * r
     p = -1.0 / 1307674368000.0  # -1/15!
@@ -151,7 +222,7 @@ def _sin_poly(r: float) -> float:
     return r + r * z * p
 
 
-@njit(cache=True)
+@njit
 def _cos_poly(r: float) -> float:
     z = r * r
     p = 1.0 / 20922789888000.0  # 1/16!
@@ -164,7 +235,7 @@ def _cos_poly(r: float) -> float:
     return 1.0 - 0.5 * z + z * z * p
 
 
-@njit(cache=True)
+@njit
 def sin_s(x: float) -> float:
     """sin of a float64 scalar (meant for |x| < 1e6: scene generation and cameras)."""
     if not math.isfinite(x):
@@ -179,7 +250,7 @@ def sin_s(x: float) -> float:
     return -_cos_poly(r)
 
 
-@njit(cache=True)
+@njit
 def cos_s(x: float) -> float:
     """cos of a float64 scalar (meant for |x| < 1e6)."""
     if not math.isfinite(x):
@@ -207,19 +278,19 @@ def cos_s(x: float) -> float:
 # needs no broadcast copy.
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _log2_k(x, out):
     for i in prange(out.shape[0]):
         out[i] = log2_s(x[i])
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _exp2_k(x, out):
     for i in prange(out.shape[0]):
         out[i] = exp2_s(x[i])
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _pow_k(x, y, out):
     sx = 0 if x.shape[0] == 1 else 1  # stride 0: a broadcast scalar
     sy = 0 if y.shape[0] == 1 else 1
@@ -227,13 +298,13 @@ def _pow_k(x, y, out):
         out[i] = pow_s(x[i * sx], y[i * sy])
 
 
-@njit(cache=True)
+@njit
 def _sin_k(x, out):
     for i in range(out.shape[0]):
         out[i] = sin_s(x[i])
 
 
-@njit(cache=True)
+@njit
 def _cos_k(x, out):
     for i in range(out.shape[0]):
         out[i] = cos_s(x[i])

@@ -2,17 +2,18 @@
 
 Per water pixel, in the reference's order: interpolation of the uv, the world position and the
 clip position, the uv derivatives, the two wave-map lookups (the sampler's ``linear_px``), the
-averaged normal, Phong specular (``detmath.pow_s32``), projective coordinates, the ripple
-perturbation, the two map lookups, the Fresnel weight and its falloffs, the final colour; the
-stages are written straight into the frame's arrays. Each pixel is written by one iteration,
-so the bits do not depend on the thread count. ``supports`` names what falls back to the
+averaged normal, Phong specular, projective coordinates, the ripple perturbation, the two map
+lookups, the Fresnel weight and its falloffs, the final colour; the stages are written straight
+into the frame's arrays. A chunk of pixels runs in two loops with the two pows between them,
+over the whole chunk at once (``detmath.pow_s32_block``: ``pow_s32``'s bits, vectorized).
+Each pixel is written by one iteration, so the bits do not depend on the thread count. ``supports`` names what falls back to the
 NumPy shader: float64 precision, a nearest-filtered wave map, the depth falloff.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from ..jit import njit, prange
 
 from .. import detmath, water as ref
 from ..raster.interpolate import bary_db_px, pixel_xy
@@ -31,15 +32,18 @@ _CLAMP = np.int64(1)
 _X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, typed int64 as interp's others
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
 # The water stages the kernel writes, in the order of its ``stages`` tuple.
+# Rows of the chunk's scratch between its two loops (``_water_chunk``).
+_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _UA, _VA = range(13)
+_N_SCRATCH = 13
 STAGES = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
 
 
-@njit(cache=True)
+@njit
 def _finite4(a, b, c, d):
     return np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d)
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _water_kernel(frags, maps, k, v3, outs, stages, bad):
     """The arguments, grouped as tuples: ``frags``, the water's fragments (``common.frag_args``:
     pixels, tri_id, bary, off, tris, table, clip, width, height, quad, and here the table
@@ -60,7 +64,7 @@ def _water_kernel(frags, maps, k, v3, outs, stages, bad):
                      (w0, w1, wave_tri, m_refl, m_refr, map_tri, bmap, use_bmap), k, v3, outs, stages, bad)
 
 
-@njit(cache=True)
+@njit
 def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_water_kernel``."""
     pixels, tri_id, bary, off, tris, table, clip, width, height, quad, cu = frags
@@ -75,13 +79,19 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
     pb, ob, wb, hb, ncb, lmb = bmap
     ts = k[0]
     same_lod = wd0[0] == wd1[0] and h0[0] == h1[0] and lm0 == lm1
+    n = stop - start
     if True:
         t0 = np.empty((nc0, CHUNK), dtype=np.float32)
         t1 = np.empty((nc1, CHUNK), dtype=np.float32)
         tr = np.empty((ncr, CHUNK), dtype=np.float32)
         tf = np.empty((ncf, CHUNK), dtype=np.float32)
         tb = np.empty((ncb, CHUNK), dtype=np.float32)
-        for j in range(stop - start):
+        # Per pixel, what the second loop needs of the first: the normal, the light term s, the
+        # two pow bases and exponents' results, the eye vector, the uv; a flag for pixels skipped.
+        sc = np.empty((_N_SCRATCH, CHUNK), dtype=np.float32)
+        ok = np.zeros(CHUNK, dtype=np.bool_)
+        # Loop 1, per pixel: 1-2 the wave normal, 3 the bases of the two pows.
+        for j in range(n):
             q = pixels[start + j]
             i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             x, y = pixel_xy(q, width, inv_width)
@@ -97,6 +107,8 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             dvdx = dvdx * ts
             dudy = dudy * ts
             dvdy = dvdy * ts
+            sc[_R_EYE, j] = _F0  # the pow bases of a skipped pixel: defined, unused
+            sc[_C, j] = _F0
             if not (_finite4(u, v, dudx, dvdx) and np.isfinite(dudy) and np.isfinite(dvdy)):
                 bad[0] = 1
                 continue
@@ -123,17 +135,39 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             ey = v3[0, 1] - py
             ez = v3[0, 2] - pz
             tx, ty, tz = normalize(ex, -ez, ey, _EPS)
-            # 3: Phong specular
+            # 3: Phong specular's base
             lx, ly, lz = v3[1, 0], v3[1, 1], v3[1, 2]
             ln = (lx * nx + ly * ny) + lz * nz
-            s = fmax(ln, _F0)
             rx = (_F2 * ln) * nx - lx
             ry = (_F2 * ln) * ny - ly
             rz = (_F2 * ln) * nz - lz
-            r_eye = fmax((rx * tx + ry * ty) + rz * tz, _F0)
-            spec_t = _F0  # zero where the light is behind the surface (s <= 0; a NaN s keeps the pow)
-            if not s <= _F0:
-                spec_t = detmath.pow_s32(r_eye, k[6])
+            sc[_R_EYE, j] = fmax((rx * tx + ry * ty) + rz * tz, _F0)
+            sc[_S, j] = fmax(ln, _F0)
+            sc[_C, j] = fmax((tx * nx + ty * ny) + tz * nz, _F0)  # 7: the Fresnel term's base
+            sc[_NX, j] = nx
+            sc[_NY, j] = ny
+            sc[_NZ, j] = nz
+            sc[_EX, j] = ex
+            sc[_EY, j] = ey
+            sc[_EZ, j] = ez
+            sc[_UA, j] = ua
+            sc[_VA, j] = va
+            ok[j] = True
+        # The two pows over the chunk at once: detmath.pow_s32_block, pow_s32's bits in SIMD
+        # (a third of the shader's time when it ran per pixel).
+        detmath.pow_s32_block(sc[_R_EYE, :n], k[6], sc[_SPEC, :n])
+        detmath.pow_s32_block(sc[_C, :n], k[14], sc[_FRES, :n])
+        # Loop 2, per pixel: 4-8 projective coordinates, ripple, map lookups, Fresnel, colour.
+        for j in range(n):
+            if not ok[j]:
+                continue
+            q = pixels[start + j]
+            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
+            nx = sc[_NX, j]
+            nz = sc[_NZ, j]
+            s = sc[_S, j]
+            # zero where the light is behind the surface (s <= 0; a NaN s keeps the pow)
+            spec_t = _F0 if s <= _F0 else sc[_SPEC, j]
             # 4: projective texture coordinates
             cx = interp(clip, i0, i1, i2, b0, b1, b2, _X)
             cy = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
@@ -168,15 +202,19 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             # 7: Fresnel weight
             bias = k[12]
             if use_bmap:
+                ua = sc[_UA, j]
+                va = sc[_VA, j]
                 if not (np.isfinite(ua) and np.isfinite(va)):
                     bad[0] = 1
                     continue
                 sample_px(pb, ob, wb, hb, ncb, ua, va, _F0, _NO_MIPS, _CLAMP, _CLAMP, tb, j)
                 bias = bias + k[13] * tb[0, j]
-            c = fmax((tx * nx + ty * ny) + tz * nz, _F0)
-            wt = bias + detmath.pow_s32(c, k[14])
+            wt = bias + sc[_FRES, j]
             wt = fmin(fmax(wt, _F0), _F1)
             if k[15] > _F0:  # distance falloff
+                ex = sc[_EX, j]
+                ey = sc[_EY, j]
+                ez = sc[_EZ, j]
                 dist = np.sqrt((ex * ex + ey * ey) + ez * ez)
                 wt = wt / (_F1 + k[15] * dist)
             # 8: lerp, material, lighting
@@ -201,7 +239,7 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             mask[q] = _F1
             if st_normal.shape[0]:  # each stage only where the frame asks for it
                 st_normal[q, 0] = nx
-                st_normal[q, 1] = ny
+                st_normal[q, 1] = sc[_NY, j]
                 st_normal[q, 2] = nz
             if st_puv.shape[0]:
                 st_puv[q, 0] = pu
@@ -223,7 +261,6 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
                 st_spec[q, 0] = sr
                 st_spec[q, 1] = sg
                 st_spec[q, 2] = sb
-
 
 def supports(scene) -> bool:
     """Whether the compiled kernel covers this scene's water (else ``water.shade_water`` runs)."""
