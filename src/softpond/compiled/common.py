@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from ..jit import njit
 
-from ..texture.sampler import _clamp_lod, _lambda, linear_px
+from ..texture.sampler import _clamp_lod, _lambda
 
 F32 = np.float32
 _F0 = np.float32(0.0)
@@ -111,15 +111,6 @@ def lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax):
     (``_lod_kernel``: ``_lambda`` + bias, clamped), then the filter's ``_pixel_lod`` (+ 0, clamped)."""
     lam = _clamp_lod(_lambda(dudx, dvdx, dudy, dvdy, wf, hf, bias), lmax)
     return _clamp_lod(lam + _F0, lmax)
-
-
-@njit
-def sample_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av, out, p):
-    """``texture.sampler.linear_px`` as a function of its own, not inlined: the kernels' many
-    lookups call one compiled copy (one type signature: int64 address modes, a bool
-    ``trilinear``), instead of numba inlining up to three bilinear bodies at each call, which
-    multiplied the cold compile time."""
-    linear_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av, out, p)
 
 
 def tex_args(tex) -> tuple:

@@ -16,17 +16,17 @@ from ..jit import njit, prange
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene import materials as ref
 from .common import (
-    F32, columns, corner, fclip, fmax, frag_args, interp, interp_d, lod, normalize, sample_px, smoothstep, ss_consts, tex_args,
+    F32, columns, corner, fclip, fmax, frag_args, interp, interp_d, lod, normalize, smoothstep, ss_consts, tex_args,
 )
 from ..scene.samplers import TERRAIN_LAYERS, samplers
-from ..texture.sampler import Sampler
+from ..texture.sampler import Sampler, linear_px
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 _EPS = np.float32(1e-20)
-_WRAP = np.int64(0)  # address mode (sampler.ADDRESS_MODES), typed as sample_px takes it
-_MIPS = np.bool_(True)  # typed bool: sample_px's one specialization
+_WRAP = np.int64(0)  # address mode (sampler.ADDRESS_MODES), typed as linear_px takes it
+_MIPS = np.bool_(True)  # typed bool: one specialization of linear_px
 _NO_MIPS = np.bool_(False)
 
 
@@ -86,7 +86,7 @@ def _textured_chunk(start, stop, frags, tex, consts, terrain, out, bad):
                 bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
                 continue
             lam = lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax)
-            sample_px(packed, offsets, widths, heights, nc, u, v, lam, _MIPS, _WRAP, _WRAP, tmp, j)
+            linear_px(packed, offsets, widths, heights, nc, u, v, lam, _MIPS, _WRAP, _WRAP, tmp, j)
             cn = cols[1]
             nx = interp(table, i0, i1, i2, b0, b1, b2, cn)
             ny = interp(table, i0, i1, i2, b0, b1, b2, cn + 1)
@@ -148,7 +148,7 @@ def _sky_chunk(start, stop, frags, tex, ss, sky, scale, out, bad):
             if not (np.isfinite(u) and np.isfinite(v)):
                 bad[0] = 1
                 continue
-            sample_px(packed, offsets, widths, heights, nc, u, v, _F0, _NO_MIPS, _WRAP, _WRAP, tmp, j)
+            linear_px(packed, offsets, widths, heights, nc, u, v, _F0, _NO_MIPS, _WRAP, _WRAP, tmp, j)
             cover = (smoothstep(tmp[0, j], ss[0, 0], ss[0, 1], ss[0, 2] != 0)
                      * smoothstep(up, ss[1, 0], ss[1, 1], ss[1, 2] != 0)) * np.float32(0.85)
             below = smoothstep(up, ss[2, 0], ss[2, 1], ss[2, 2] != 0)

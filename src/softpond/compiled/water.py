@@ -18,8 +18,8 @@ from ..jit import njit, prange
 from .. import detmath, water as ref
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import samplers
-from ..texture.sampler import Sampler
-from .common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, normalize, sample_px, tex_args
+from ..texture.sampler import Sampler, linear_px
+from .common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, normalize, tex_args
 
 CHUNK = 256
 _F0 = np.float32(0.0)
@@ -27,7 +27,7 @@ _F1 = np.float32(1.0)
 _F2 = np.float32(2.0)
 _HALF = np.float32(0.5)
 _EPS = np.float32(1e-30)
-_WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as sample_px takes them
+_WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as linear_px takes them
 _CLAMP = np.int64(1)
 _X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, typed int64 as interp's others
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
@@ -121,8 +121,8 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             else:
                 lam0 = _F0
                 lam1 = _F0
-            sample_px(p0, o0, wd0, h0, nc0, u + k[2], v + k[3], lam0, wave_tri, _WRAP, _WRAP, t0, j)
-            sample_px(p1, o1, wd1, h1, nc1, u + k[4], v + k[5], lam1, wave_tri, _WRAP, _WRAP, t1, j)
+            linear_px(p0, o0, wd0, h0, nc0, u + k[2], v + k[3], lam0, wave_tri, _WRAP, _WRAP, t0, j)
+            linear_px(p1, o1, wd1, h1, nc1, u + k[4], v + k[5], lam1, wave_tri, _WRAP, _WRAP, t1, j)
             nx = ((t0[0, j] * _F2 - _F1) + (t1[0, j] * _F2 - _F1)) * _HALF
             ny = ((t0[1, j] * _F2 - _F1) + (t1[1, j] * _F2 - _F1)) * _HALF
             nz = ((t0[2, j] * _F2 - _F1) + (t1[2, j] * _F2 - _F1)) * _HALF
@@ -189,8 +189,8 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             if not (np.isfinite(lu) and np.isfinite(lv)):
                 bad[0] = 1
                 continue
-            sample_px(pr, orr, wr, hr, ncr, lu, lv, k[9], map_tri, _CLAMP, _CLAMP, tr, j)
-            sample_px(pf, of, wff, hf, ncf, lu, lv, k[10], map_tri, _CLAMP, _CLAMP, tf, j)
+            linear_px(pr, orr, wr, hr, ncr, lu, lv, k[9], map_tri, _CLAMP, _CLAMP, tr, j)
+            linear_px(pf, of, wff, hf, ncf, lu, lv, k[10], map_tri, _CLAMP, _CLAMP, tf, j)
             fr = tf[0, j]
             fg = tf[1, j]
             fb = tf[2, j]
@@ -207,7 +207,7 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
                 if not (np.isfinite(ua) and np.isfinite(va)):
                     bad[0] = 1
                     continue
-                sample_px(pb, ob, wb, hb, ncb, ua, va, _F0, _NO_MIPS, _CLAMP, _CLAMP, tb, j)
+                linear_px(pb, ob, wb, hb, ncb, ua, va, _F0, _NO_MIPS, _CLAMP, _CLAMP, tb, j)
                 bias = bias + k[13] * tb[0, j]
             wt = bias + sc[_FRES, j]
             wt = fmin(fmax(wt, _F0), _F1)

@@ -382,19 +382,26 @@ def linear_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av
 
     The one definition of the unbordered, unquantized linear filter: the sampler's kernel and
     the compiled shaders (``softpond.compiled``) both call it, so their bits are the same.
+    Trilinear between levels k and k + 1 is ``(1 - f) s_k + f s_k+1``, accumulated in that
+    order; a bilinear lookup, or a trilinear one at f = 0, is ``1 s_k``. Both go through one
+    loop over the one or two levels, so that inlining the filter (as the compiled shaders do:
+    a call would pass five arrays, and count references to them, per lookup) copies one
+    bilinear body, not three.
     """
+    g = _F1
+    f = _F0
     if trilinear:
         fl = np.floor(lam)
         f = lam - fl
         k = np.int64(fl)
         if f > _F0:
-            # g * s0 + f * s1, accumulated in that order
-            _bilerp_into(packed, offsets[k], widths[k], heights[k], nc, u, v, au, av, out, p, _F1 - f, True)
-            _bilerp_into(packed, offsets[k + 1], widths[k + 1], heights[k + 1], nc, u, v, au, av, out, p, f, False)
-            return
+            g = _F1 - f
     else:
         k = _mip_point(lam, offsets.shape[0] - 1)
-    _bilerp_into(packed, offsets[k], widths[k], heights[k], nc, u, v, au, av, out, p, _F1, True)
+    last = k + 1 if f > _F0 else k
+    for lev in range(k, last + 1):
+        first = lev == k
+        _bilerp_into(packed, offsets[lev], widths[lev], heights[lev], nc, u, v, au, av, out, p, g if first else f, first)
 
 
 @njit(parallel=True)
