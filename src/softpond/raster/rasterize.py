@@ -255,7 +255,7 @@ def _outside_original(q0, q1, q2, vb):
     return not (neg <= _WEIGHT_SLACK * pos)
 
 
-@njit
+@njit(inline="always")
 def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
     """Scan one snapped triangle of positive area over the rows this thread owns.
 
@@ -618,15 +618,19 @@ def _scan_kernel(geometry, screen, view, state, n_bands, target, scan_stats):
 
 @njit
 def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats):
-    """The triangles of one draw, in order, over the rows of ``band`` (``_scan_kernel``)."""
+    """The triangles of one draw, in order, over the rows of ``band`` (``_scan_kernel``).
+
+    Each triangle becomes a polygon first: a ready one is itself (its vertices, as the scan's
+    orientation orders them, from the vertex setup); one that crosses a fixed plane is
+    clipped, projected and snapped here. Then every fan piece of the polygon goes through the
+    one call of ``_scan_triangle``, which numba inlines: a call would pass the target's
+    arrays and count references to them per triangle, atomics that the threads contend for."""
     pos, tris, status, tri_rows = geometry
     vx, vy, vf, vz, viw = screen
     planes, width, height, depth_gl, cull = view
     scissor, depth_func, depth_write, id_offset = state
     rows = (scissor, np.int64(band), n_bands)
     test = (depth_func, depth_write)
-    ident = np.eye(3)
-    swapped = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
     if True:
         poly = np.empty((MAX_POLY, 4))
         pbary = np.empty((MAX_POLY, 3))
@@ -641,9 +645,6 @@ def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats)
         vb = np.empty((3, 3))
         cuts = np.zeros((MAX_USER_PLANES, 5), dtype=np.int64)
         holes = np.zeros((3 * MAX_POLY, 5), dtype=np.int64)
-        # One type per argument at both _scan_triangle calls (a literal 0 or the prange index's
-        # uint64 would make numba compile the big function once per combination).
-        no_holes = np.int64(0)
         tv = np.empty((3, 4))
         pt = np.empty(4)
         fixed = planes[:N_FIXED_PLANES]
@@ -654,24 +655,25 @@ def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats)
                 if not _in_band(tri_rows[t, 0], tri_rows[t, 1], band, n_bands):
                     continue  # the scan would write none of this band's rows
                 swap = (status[t] & _SWAP) != 0
-                i0 = tris[t, 0]
-                i1 = tris[t, 2] if swap else tris[t, 1]
-                i2 = tris[t, 1] if swap else tris[t, 2]
-                n_cuts = 0
-                if st == _USER_CUT:
-                    for c in range(4):
-                        tv[0, c] = pos[i0, c]
-                        tv[1, c] = pos[i1, c]
-                        tv[2, c] = pos[i2, c]
-                    n_cuts = _user_cuts(tv, planes, width, height, depth_gl, pt, cuts)
-                    if n_cuts < 0:
-                        continue
-                pf[0], pf[1], pf[2], pf[3], pf[4], pf[5] = vf[i0, 0], vf[i0, 1], vf[i1, 0], vf[i1, 1], vf[i2, 0], vf[i2, 1]
-                scan_stats[band, _S_PIXELS] += _scan_triangle(
-                    (vx[i0], vx[i1], vx[i2]), (vy[i0], vy[i1], vy[i2]), pf, (vz[i0], vz[i1], vz[i2]),
-                    (viw[i0], viw[i1], viw[i2]), swapped if swap else ident, (cuts, n_cuts, holes, no_holes),
-                    out_id, rows, test, target,
-                )
+                user_cut = st == _USER_CUT
+                for k in range(3):  # scan order: v1 and v2 swapped for a positive area
+                    kk = k if not swap or k == 0 else 3 - k
+                    i = tris[t, kk]
+                    if user_cut:
+                        for c in range(4):
+                            poly[k, c] = pos[i, c]
+                    for c in range(3):
+                        vb[k, c] = 1.0 if c == kk else 0.0
+                    PX[k] = vx[i]
+                    PY[k] = vy[i]
+                    PF[k, 0] = vf[i, 0]
+                    PF[k, 1] = vf[i, 1]
+                    PZ[k] = vz[i]
+                    PW[k] = viw[i]
+                n = 3
+                total = np.int64(1)  # positive, as every piece: the setup oriented it
+                n_holes = np.int64(0)
+                clipped = False
             elif st == _NEEDS_CLIP:
                 for k in range(3):
                     i = tris[t, k]
@@ -708,20 +710,27 @@ def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats)
                     continue
                 scan_stats[band, _S_CLIP_DRAWN] += 1
                 n_holes = _fan_holes(PX, PY, n, total, holes)
-                for k in range(1, n - 1):
-                    a = (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
-                    # Zero-area pieces cover nothing; flipped ones are holes (_fan_holes).
-                    if a == 0 or (a > 0) != (total > 0):
-                        continue
-                    j1, j2 = (k, k + 1) if a > 0 else (k + 1, k)
+                user_cut = True
+                clipped = True
+            else:
+                continue
+            for k in range(1, n - 1):
+                a = (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
+                # Zero-area pieces cover nothing; flipped ones are holes (_fan_holes).
+                if a == 0 or (a > 0) != (total > 0):
+                    continue
+                j1, j2 = (k, k + 1) if a > 0 else (k + 1, k)
+                if clipped:  # the piece's vertices in the original triangle (a ready one's: set above)
                     for c in range(3):
                         vb[0, c] = pbary[0, c]
                         vb[1, c] = pbary[j1, c]
                         vb[2, c] = pbary[j2, c]
-                    for c in range(2):
-                        pf[c] = PF[0, c]
-                        pf[2 + c] = PF[j1, c]
-                        pf[4 + c] = PF[j2, c]
+                for c in range(2):
+                    pf[c] = PF[0, c]
+                    pf[2 + c] = PF[j1, c]
+                    pf[4 + c] = PF[j2, c]
+                n_cuts = 0
+                if user_cut:
                     for c in range(4):
                         tv[0, c] = poly[0, c]
                         tv[1, c] = poly[j1, c]
@@ -729,10 +738,10 @@ def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats)
                     n_cuts = _user_cuts(tv, planes, width, height, depth_gl, pt, cuts)
                     if n_cuts < 0:
                         continue
-                    scan_stats[band, _S_PIXELS] += _scan_triangle(
-                        (PX[0], PX[j1], PX[j2]), (PY[0], PY[j1], PY[j2]), pf, (PZ[0], PZ[j1], PZ[j2]),
-                        (PW[0], PW[j1], PW[j2]), vb, (cuts, n_cuts, holes, n_holes), out_id, rows, test, target,
-                    )
+                scan_stats[band, _S_PIXELS] += _scan_triangle(
+                    (PX[0], PX[j1], PX[j2]), (PY[0], PY[j1], PY[j2]), pf, (PZ[0], PZ[j1], PZ[j2]),
+                    (PW[0], PW[j1], PW[j2]), vb, (cuts, n_cuts, holes, n_holes), out_id, rows, test, target,
+                )
 
 
 # ----------------------------------------------------------------------------------------------
