@@ -236,13 +236,17 @@ def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassRe
 
 
 def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_color: np.ndarray, scene: Scene,
-                 time: float, main: PassResult | None = None, wanted=stage_table.WATER_STAGES) -> WaterPixels:
+                 time: float, main: PassResult | None = None, wanted=stage_table.WATER_STAGES,
+                 keep_scene: bool = True) -> WaterPixels:
     """The water shader (paper §2.3-§4) over the visible water, block by block, into full-frame
-    stages; without water, the scene's colours and all-zero stages. With ``shading`` =
+    stages; without water, the scene's colours and all-zero stages. The colour starts as the
+    scene's, written over where the water is: into a copy when the ``scene`` stage is kept
+    (``keep_scene``), else into ``scene_color`` itself. With ``shading`` =
     "compiled" the kernel of ``softpond.compiled.water`` shades where it covers the settings
     (the same bits); else, or where a lookup coordinate is not finite, ``water.shade_water``."""
     n = scene_color.shape[0] * scene_color.shape[1]
-    out = WaterPixels(scene_color.reshape(-1, 3).copy(), np.zeros(n, np.float32),
+    color = scene_color.reshape(-1, 3)
+    out = WaterPixels(color.copy() if keep_scene else color, np.zeros(n, np.float32),
                       {k: np.zeros((n, stage_table.BY_NAME[k].depth), np.float32) for k in wanted})
     if not water:
         return out
@@ -350,7 +354,7 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
     t0 = _time.perf_counter()
     shaded = _shade_water(water, maps, scene_color, scene, time, main,
-                          tuple(k for k in stage_table.WATER_STAGES if k in wanted))
+                          tuple(k for k in stage_table.WATER_STAGES if k in wanted), keep_scene="scene" in wanted)
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
 
     # 5. The stages, in the table's order.

@@ -74,8 +74,8 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
     inv_width = 1.0 / width
     p0, o0, wd0, h0, nc0, lm0 = w0
     p1, o1, wd1, h1, nc1, lm1 = w1
-    pr, orr, wr, hr, ncr, lmr = m_refl
-    pf, of, wff, hf, ncf, lmf = m_refr
+    ncr = m_refl[4]
+    ncf = m_refr[4]
     pb, ob, wb, hb, ncb, lmb = bmap
     ts = k[0]
     same_lod = wd0[0] == wd1[0] and h0[0] == h1[0] and lm0 == lm1
@@ -86,6 +86,10 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
         tr = np.empty((ncr, CHUNK), dtype=np.float32)
         tf = np.empty((ncf, CHUNK), dtype=np.float32)
         tb = np.empty((ncb, CHUNK), dtype=np.float32)
+        waves = (w0, w1)
+        wave_out = (t0, t1)
+        both_maps = (m_refl, m_refr)
+        map_out = (tr, tf)
         # Per pixel, what the second loop needs of the first: the normal, the light term s, the
         # two pow bases and exponents' results, the eye vector, the uv; a flag for pixels skipped.
         sc = np.empty((_N_SCRATCH, CHUNK), dtype=np.float32)
@@ -121,8 +125,13 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             else:
                 lam0 = _F0
                 lam1 = _F0
-            linear_px(p0, o0, wd0, h0, nc0, u + k[2], v + k[3], lam0, wave_tri, _WRAP, _WRAP, t0, j)
-            linear_px(p1, o1, wd1, h1, nc1, u + k[4], v + k[5], lam1, wave_tri, _WRAP, _WRAP, t1, j)
+            # The two lookups in a loop over the maps: numba inlines linear_px once, not twice
+            # (the maps' tuples have one type, so the loop can index them).
+            lams = (lam0, lam1)
+            for m in range(2):
+                pm, om, wm, hm, ncm, _ = waves[m]
+                linear_px(pm, om, wm, hm, ncm, u + k[2 + 2 * m], v + k[3 + 2 * m], lams[m], wave_tri, _WRAP, _WRAP,
+                          wave_out[m], j)
             nx = ((t0[0, j] * _F2 - _F1) + (t1[0, j] * _F2 - _F1)) * _HALF
             ny = ((t0[1, j] * _F2 - _F1) + (t1[1, j] * _F2 - _F1)) * _HALF
             nz = ((t0[2, j] * _F2 - _F1) + (t1[2, j] * _F2 - _F1)) * _HALF
@@ -189,8 +198,9 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             if not (np.isfinite(lu) and np.isfinite(lv)):
                 bad[0] = 1
                 continue
-            linear_px(pr, orr, wr, hr, ncr, lu, lv, k[9], map_tri, _CLAMP, _CLAMP, tr, j)
-            linear_px(pf, of, wff, hf, ncf, lu, lv, k[10], map_tri, _CLAMP, _CLAMP, tf, j)
+            for m in range(2):  # reflection, refraction (one inlined linear_px, as above)
+                pm, om, wm, hm, ncm, _ = both_maps[m]
+                linear_px(pm, om, wm, hm, ncm, lu, lv, k[9 + m], map_tri, _CLAMP, _CLAMP, map_out[m], j)
             fr = tf[0, j]
             fg = tf[1, j]
             fb = tf[2, j]
