@@ -3,8 +3,11 @@
 
 A height-field grid (129x129 vertices = 32,768 triangles, or 257x257 = 131,072) seen by a
 perspective camera, with one mipmapped texture sampled trilinearly and per-pixel diffuse
-lighting, rendered into 512^2 and 1024^2 targets. softpond runs transform -> rasterize ->
-interpolate (+ derivatives) -> sample -> shade; llvmpipe runs the same draw through moderngl
+lighting, rendered into 512^2 and 1024^2 targets. softpond runs it two ways: with its
+primitives, one full pass each (transform -> rasterize -> interpolate (+ derivatives) -> sample ->
+NumPy shading, the step-by-step API), and as ``render`` draws a pass (``passes.rasterize_pass``,
+then ``passes.shade_pass``: the mesh as a ``textured`` material, shaded by its compiled kernel,
+the default ``shading``). llvmpipe runs the same draw through moderngl
 (EGL surfaceless) into an FBO, timed to glFinish (no read-back, which favours llvmpipe).
 
 Times are medians of ``--repeats`` runs after ``--warmup`` runs; numba compile time (the first
@@ -86,6 +89,43 @@ class SoftpondPass:
         ndl = np.maximum(((n[:, 0] * L[0] + n[:, 1] * L[1]) + n[:, 2] * L[2]) * inv, np.float32(0))
         out = np.ones((self.size[1] * self.size[0], 3), np.float32)
         out[pix] = col * (np.float32(0.3) + ndl)[:, None]
+        return out
+
+
+class CompiledPass:
+    """The same pass as ``render`` draws one: the grid as a ``textured`` mesh (trilinear,
+    wrapped; ``materials._lit`` with ambient x k_a = 0.3 and diffuse 1, the shader below),
+    rasterized by ``passes.rasterize_pass`` and shaded by ``passes.shade_pass``, which runs the
+    mesh's compiled kernel (checked: ``shaded_by``)."""
+
+    def __init__(self, mesh, tex, size):
+        from dataclasses import replace
+
+        from softpond.passes import rasterize_pass, shade_pass
+        from softpond.scene import materials
+        from softpond.scene.default import default_scene
+        from softpond.scene.model import Mesh
+
+        pos, nrm, uv, tris = mesh
+        frozen = [np.array(a) for a in (pos, tris, nrm, uv)]
+        for a in frozen:
+            a.flags.writeable = False  # as a scene's meshes: their tables are kept between passes
+        self.mesh = Mesh("grid", frozen[0], frozen[1], {"uv": frozen[3], "normal": frozen[2]}, "textured",
+                         cull="ccw", texture="bench")
+        base = default_scene()
+        ambient = float(np.float32(0.3) / materials.TEXTURED_AMBIENT)
+        self.scene = replace(base, light=replace(base.light, direction=tuple(LIGHT), ambient=(ambient,) * 3,
+                                                 diffuse=(1.0, 1.0, 1.0)),
+                             textures={**base.textures, "bench": Texture(tex, name="bench")})
+        self.size = size
+        self.mvp = camera(size)
+        self._draw, self._shade = rasterize_pass, shade_pass
+
+    def __call__(self):
+        result = self._draw("grid", [self.mesh], self.mvp, self.size, depth="d3d")
+        out = self._shade(result, [self.mesh], self.scene)
+        if result.shaded_by.get("grid") != "compiled":
+            raise RuntimeError(f"the grid was shaded by {result.shaded_by.get('grid')!r}, not the compiled kernel")
         return out
 
 
@@ -183,12 +223,20 @@ def write_doc(path, result) -> None:
         f"numpy {m['numpy']}, numba {m['numba']}; Mesa: {m['llvmpipe']}. Median of {result['repeats']} runs "
         f"after warm-up; first call in the process (numba cache load or compile): {result['first_call_s']} s.",
         "",
-        "| pass | triangles | target | softpond ms | llvmpipe ms | softpond / llvmpipe |",
-        "| --- | ---: | --- | ---: | ---: | ---: |",
+        "Two softpond columns: the pass as `render` draws it (compiled: rasterize, then the mesh's compiled "
+        "shading kernel) and the same pass built from the primitives, one full pass each (the NumPy "
+        "shading of the step-by-step API).",
+        "",
+        "| pass | triangles | target | compiled ms | primitives ms | llvmpipe ms | compiled / llvmpipe | primitives / llvmpipe |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
+
+    def cell(v):
+        return "-" if v is None else v
+
     for p in result["passes"]:
-        lines.append(f"| {p['name']} | {p['triangles']} | {p['size'][0]}x{p['size'][1]} | {p['softpond_ms']} | "
-                     f"{p['llvmpipe_ms'] if p['llvmpipe_ms'] is not None else '-'} | {p['ratio'] if p['ratio'] is not None else '-'} |")
+        lines.append(f"| {p['name']} | {p['triangles']} | {p['size'][0]}x{p['size'][1]} | {p['compiled_ms']} | "
+                     f"{p['softpond_ms']} | {cell(p['llvmpipe_ms'])} | {cell(p['compiled_ratio'])} | {cell(p['ratio'])} |")
     lines += ["", "Rerun: `python scripts/bench_raster.py --write-doc docs/performance.md`."]
     replace_section(path, "bench_raster", "\n".join(lines), title="Performance")
 
@@ -207,17 +255,20 @@ def main(argv=None) -> int:
     configs = [("grid129_512", 129, (512, 512)), ("grid129_1024", 129, (1024, 1024)), ("grid257_512", 257, (512, 512))]
     t0 = time.perf_counter()
     SoftpondPass(heightfield(17), tex, (64, 64))()  # first call: compiles (or loads the cache)
+    CompiledPass(heightfield(17), tex, (64, 64))()
     compile_s = time.perf_counter() - t0
     ctx, renderer = llvmpipe_context()
     passes = []
     for name, n, size in configs:
         mesh = heightfield(n)
         sp = timed(SoftpondPass(mesh, tex, size), args.warmup, args.repeats)
+        cp = timed(CompiledPass(mesh, tex, size), args.warmup, args.repeats)
         lp = timed(LlvmpipePass(ctx, mesh, tex, size), args.warmup, args.repeats) if ctx else None
         passes.append({
             "name": name, "triangles": int(mesh[3].shape[0]), "size": list(size),
-            "softpond_ms": round(sp, 2), "llvmpipe_ms": None if lp is None else round(lp, 2),
+            "softpond_ms": round(sp, 2), "compiled_ms": round(cp, 2), "llvmpipe_ms": None if lp is None else round(lp, 2),
             "ratio": None if lp is None else round(sp / lp, 2),
+            "compiled_ratio": None if lp is None else round(cp / lp, 2),
         })
     result = {
         "machine": {"cpu": cpu_name(), "cores": os.cpu_count(),
@@ -233,11 +284,14 @@ def main(argv=None) -> int:
         print(json.dumps(result))
     else:
         print(f"first call (numba compile or cache load): {compile_s:.2f} s; renderer: {renderer}")
-        print(f"{'pass':<14}{'tris':>8}{'size':>11}{'softpond ms':>13}{'llvmpipe ms':>13}{'ratio':>7}")
+        print(f"{'pass':<14}{'tris':>8}{'size':>11}{'compiled ms':>13}{'primitives ms':>15}{'llvmpipe ms':>13}"
+              f"{'ratio':>7}{'prim.':>7}")
         for p in passes:
             lp = "-" if p["llvmpipe_ms"] is None else f"{p['llvmpipe_ms']:.2f}"
+            cr = "-" if p["compiled_ratio"] is None else f"{p['compiled_ratio']:.2f}"
             ra = "-" if p["ratio"] is None else f"{p['ratio']:.2f}"
-            print(f"{p['name']:<14}{p['triangles']:>8}{'x'.join(map(str, p['size'])):>11}{p['softpond_ms']:>13.2f}{lp:>13}{ra:>7}")
+            print(f"{p['name']:<14}{p['triangles']:>8}{'x'.join(map(str, p['size'])):>11}{p['compiled_ms']:>13.2f}"
+                  f"{p['softpond_ms']:>15.2f}{lp:>13}{cr:>7}{ra:>7}")
     return 0
 
 

@@ -16,6 +16,7 @@ from softpond.texture import (
     compute_lod,
     mip_chain,
     projective_uv,
+    projective_uv_bounds,
     sample,
     sample_projective,
 )
@@ -603,3 +604,26 @@ def test_a_unorm8_target_texture_is_the_copied_texture_without_the_copy():
             == sample(t2, uv, filter="bilinear", address="clamp").tobytes())
     with pytest.raises(ValueError, match="C-contiguous"):
         Texture.of_unorm8_target(a[:, ::2])
+
+
+def test_projective_uv_bounds_are_the_bounds_of_projective_uv():
+    """The maps' scissor takes the bounds of the water's projected uv from one pass
+    (``projective_uv_bounds``): bit for bit the column minima and maxima of ``projective_uv``,
+    for float32 and float64 clip positions (negative w too), and the same refusals."""
+    rng = np.random.default_rng(3)
+    for dtype in (np.float32, np.float64):
+        clip = rng.normal(0.0, 3.0, (5000, 4)).astype(dtype)
+        clip[:10, 3] = -np.abs(clip[:10, 3])
+        uv = projective_uv(clip)
+        want = np.stack([uv.min(axis=0), uv.max(axis=0)])
+        got = projective_uv_bounds(clip)
+        assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
+        assert projective_uv_bounds(clip[::7]).tobytes() == np.stack(
+            [projective_uv(clip[::7]).min(axis=0), projective_uv(clip[::7]).max(axis=0)]).tobytes()
+    for bad in (np.float64([[0, 0, 0, 0]]), np.float32([[1, 2, np.nan, 1]]), np.float32([[np.inf, 0, 0, 1]])):
+        with pytest.raises(ValueError, match="clip must be finite with w != 0"):
+            projective_uv_bounds(bad)
+    with pytest.raises(ValueError, match=r"clip must have shape \(P, 4\)"):
+        projective_uv_bounds(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="clip must be a float array"):
+        projective_uv_bounds(np.zeros((1, 4), np.int64))

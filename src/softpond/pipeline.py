@@ -34,7 +34,7 @@ from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check
 from .scene.mesh import WATER_GRID_NAME, water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
-from .texture import Texture, projective_uv
+from .texture import Texture, projective_uv_bounds
 from .water import saturate, shade_water
 
 @dataclass
@@ -109,15 +109,14 @@ def apply_overrides(scene: Scene, **overrides) -> Scene:
     return dataclasses.replace(scene, meshes=meshes, **new)
 
 
-def _map_scissor(proj_uv: np.ndarray, ripple, map_size) -> tuple[int, int, int, int]:
-    """The map pixels the water can sample: projected uv bounds, widened by the largest ripple
-    offset (|normalT.xz| <= 1, so |perturb| <= ripple_scale) and one texel for the bilinear
-    footprint, clamped to the map."""
+def _map_scissor(uv_bounds: np.ndarray, ripple, map_size) -> tuple[int, int, int, int]:
+    """The map pixels the water can sample: projected uv bounds (``projective_uv_bounds``: rows
+    min, max), widened by the largest ripple offset (|normalT.xz| <= 1, so |perturb| <=
+    ripple_scale) and one texel for the bilinear footprint, clamped to the map."""
     w, h = map_size
     r = np.abs(np.asarray(ripple, dtype=np.float64))
-    # per column: NumPy's min over axis 0 of an (P, 2) array is ten times slower
-    lo = np.array([proj_uv[:, 0].min(), proj_uv[:, 1].min()], dtype=np.float64) - r
-    hi = np.array([proj_uv[:, 0].max(), proj_uv[:, 1].max()], dtype=np.float64) + r
+    lo = uv_bounds[0].astype(np.float64) - r
+    hi = uv_bounds[1].astype(np.float64) + r
     x0 = max(0, math.floor(lo[0] * w) - 1)
     y0 = max(0, math.floor(lo[1] * h) - 1)
     x1 = min(w, math.floor(hi[0] * w) + 2)
@@ -341,8 +340,9 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     scissor, skipped = None, []
     if water or not rs.skip:
         if rs.skip:
-            uv = np.concatenate([projective_uv(f.clip) for f in water])
-            scissor = _map_scissor(uv, scene.water.ripple_scale, sizes.maps)
+            per_mesh = [projective_uv_bounds(f.clip) for f in water]
+            bounds = np.stack([np.min([b[0] for b in per_mesh], axis=0), np.max([b[1] for b in per_mesh], axis=0)])
+            scissor = _map_scissor(bounds, scene.water.ripple_scale, sizes.maps)
         maps = _render_maps(scene, plans, sizes, scissor)
         ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
     else:

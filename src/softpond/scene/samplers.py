@@ -17,6 +17,9 @@ the maps clamp, the wave maps wrap):
 
 from __future__ import annotations
 
+import math
+from functools import lru_cache
+
 from ..texture import Sampler
 
 TERRAIN_LAYERS = ("sand", "grass", "rock")
@@ -25,9 +28,17 @@ TERRAIN_LAYERS = ("sand", "grass", "rock")
 def samplers(render) -> dict[str, Sampler]:
     """Texture use -> its ``Sampler``, for a scene's ``RenderSettings`` (module docstring); a
     use is a texture's name, or ``textured`` for the meshes' own textures."""
-    textured = Sampler("trilinear", "wrap", render.lod_bias)
-    wave = Sampler(render.wave_filter, "wrap", render.lod_bias)
-    the_map = Sampler(render.map_filter, "clamp")
+    # the sign in the key too: -0.0 == 0.0 would otherwise share the table of the first one seen
+    return dict(_table(render.lod_bias, math.copysign(1.0, render.lod_bias), render.wave_filter, render.map_filter))
+
+
+@lru_cache(maxsize=64)
+def _table(lod_bias, sign, wave_filter, map_filter) -> dict[str, Sampler]:
+    """The table for these settings, built once (a frame reads it a dozen times; the Samplers
+    are immutable, and ``samplers`` hands out a copy of the dict)."""
+    textured = Sampler("trilinear", "wrap", lod_bias)
+    wave = Sampler(wave_filter, "wrap", lod_bias)
+    the_map = Sampler(map_filter, "clamp")
     return {
         **{name: textured for name in (*TERRAIN_LAYERS, "stone", "textured")},
         "clouds": Sampler("bilinear", "wrap"),

@@ -4,7 +4,7 @@ See ``softpond.texture.texture`` for the data conventions and the mip filter, an
 ``softpond.texture.sampler`` for addressing, filtering and LOD rules.
 """
 
-from .sampler import Sampler, compute_lod, projective_uv, sample, sample_projective
+from .sampler import Sampler, compute_lod, projective_uv, projective_uv_bounds, sample, sample_projective
 from .texture import Texture, mip_chain
 
-__all__ = ["Sampler", "Texture", "compute_lod", "mip_chain", "projective_uv", "sample", "sample_projective"]
+__all__ = ["Sampler", "Texture", "compute_lod", "mip_chain", "projective_uv", "projective_uv_bounds", "sample", "sample_projective"]

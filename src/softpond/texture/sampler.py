@@ -670,6 +670,45 @@ def projective_uv(clip) -> np.ndarray:
     return out
 
 
+@njit
+def _projective_bounds_kernel(clip, out):
+    """The per-column minimum and maximum of ``projective_uv(clip)`` (the same float64
+    operations, each value rounded to float32 as there), in one pass without the (P, 2) array;
+    False where ``projective_uv`` would refuse the input."""
+    for c in range(2):
+        out[0, c] = np.float32(np.inf)
+        out[1, c] = np.float32(-np.inf)
+    for p in range(clip.shape[0]):
+        x = np.float64(clip[p, 0])
+        y = np.float64(clip[p, 1])
+        z = np.float64(clip[p, 2])
+        w = np.float64(clip[p, 3])
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z) and np.isfinite(w)) or w == 0.0:
+            return False
+        u = np.float32(0.5 * (x / w) + 0.5)
+        v = np.float32(-0.5 * (y / w) + 0.5)
+        out[0, 0] = min(out[0, 0], u)
+        out[0, 1] = min(out[0, 1], v)
+        out[1, 0] = max(out[1, 0], u)
+        out[1, 1] = max(out[1, 1], v)
+    return True
+
+
+def projective_uv_bounds(clip) -> np.ndarray:
+    """(2, 2) float32: the minimum (row 0) and maximum (row 1) of ``projective_uv(clip)``'s u
+    and v columns, without making that array (the maps' scissor needs only the bounds); the
+    same checks. (+inf, -inf) rows for no points."""
+    c = np.asarray(clip)
+    if c.ndim != 2 or c.shape[1] != 4:
+        raise ValueError(f"clip must have shape (P, 4), got {c.shape}")
+    if c.dtype.kind != "f":
+        raise ValueError(f"clip must be a float array, got dtype {c.dtype}")
+    out = np.empty((2, 2), dtype=np.float32)
+    if not _projective_bounds_kernel(np.ascontiguousarray(c), out):
+        raise ValueError("clip must be finite with w != 0")
+    return out
+
+
 def sample_projective(tex, clip, **kw) -> np.ndarray:
     """``sample(tex, projective_uv(clip), **kw)``: the paper's reflection/refraction lookup."""
     return sample(tex, projective_uv(clip), **kw)
