@@ -627,3 +627,31 @@ def test_projective_uv_bounds_are_the_bounds_of_projective_uv():
         projective_uv_bounds(np.zeros((3, 3)))
     with pytest.raises(ValueError, match="clip must be a float array"):
         projective_uv_bounds(np.zeros((1, 4), np.int64))
+
+
+@pytest.mark.parametrize("channels", [1, 3, 4, 9])
+def test_linear_block_is_the_sampler(channels):
+    """The compiled shaders sample a chunk of pixels at a time (``sampler.linear_block``: taps
+    gathered apart, blends in SIMD): bit for bit the sampler's own linear filter, bilinear and
+    trilinear, in every unbordered address mode, at coordinates inside, across and far outside
+    the texture, at integer and fractional LODs, for any channel count and a block size that
+    does not divide the pixel count."""
+    from softpond.texture.sampler import ADDRESS_MODES, LINEAR_BLOCK, linear_block
+
+    rng = np.random.default_rng(channels)
+    tex = Texture(rng.uniform(0.0, 1.0, (37, 53, channels)).astype(np.float32))
+    n = 7 * LINEAR_BLOCK + 5
+    u = np.concatenate([rng.uniform(-3.0, 4.0, n - 40), rng.uniform(-1e6, 1e6, 20), (np.arange(20) + 0.5) / 53]).astype(np.float32)
+    v = np.concatenate([rng.uniform(-3.0, 4.0, n - 40), (np.arange(20) + 0.5) / 37, rng.uniform(-1e6, 1e6, 20)]).astype(np.float32)
+    lmax = tex.nlevels - 1
+    lam = rng.uniform(0.0, lmax, n).astype(np.float32)
+    lam[::9] = np.floor(lam[::9])
+    lam[::13] = lmax
+    for filt in ("bilinear", "trilinear"):
+        for address in (("wrap", "wrap"), ("clamp", "mirror"), ("mirror", "clamp")):
+            want = sample(tex, np.stack([u, v], 1), filter=filt, address=address, lod=lam)
+            got = np.full((channels, n), np.nan, np.float32)
+            linear_block(tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, u, v, lam,
+                         np.bool_(filt == "trilinear"), np.int64(ADDRESS_MODES[address[0]]),
+                         np.int64(ADDRESS_MODES[address[1]]), got)
+            assert got.T.tobytes() == np.ascontiguousarray(want).tobytes(), (filt, address)

@@ -3,9 +3,10 @@
 One kernel per material loops over the material's pixels in chunks (``prange``, each pixel
 written by one iteration, so any thread count gives the same bits). Per pixel it does what the
 reference does in full-frame passes, in the same order: ``fragments`` (interpolation, the
-barycentric derivatives and the uv derivatives), the texture lookups through the sampler's own
-``linear_px``, then the shader's float32 arithmetic, operation for operation as in
-``scene/materials.py`` (docs/performance.md, "The compiled path").
+barycentric derivatives and the uv derivatives), the texture lookups through the sampler's
+``linear_block`` (a chunk's lookups at once, with the bits of its ``linear_px``), then the
+shader's float32 arithmetic, operation for operation as in ``scene/materials.py``
+(docs/performance.md, "The compiled path").
 """
 
 from __future__ import annotations
@@ -19,14 +20,14 @@ from .common import (
     F32, columns, corner, fclip, fmax, frag_args, interp, interp_d, lod, normalize, smoothstep, ss_consts, tex_args,
 )
 from ..scene.samplers import TERRAIN_LAYERS, samplers
-from ..texture.sampler import Sampler, linear_px
+from ..texture.sampler import Sampler, linear_block
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 _EPS = np.float32(1e-20)
-_WRAP = np.int64(0)  # address mode (sampler.ADDRESS_MODES), typed as linear_px takes it
-_MIPS = np.bool_(True)  # typed bool: one specialization of linear_px
+_WRAP = np.int64(0)  # address mode (sampler.ADDRESS_MODES), typed as linear_block takes it
+_MIPS = np.bool_(True)  # typed bool: one specialization of linear_block
 _NO_MIPS = np.bool_(False)
 
 
@@ -65,9 +66,14 @@ def _textured_chunk(start, stop, frags, tex, consts, terrain, out, bad):
     inv_width = 1.0 / width
     wf = np.float32(widths[0])
     hf = np.float32(heights[0])
+    n = stop - start
     if True:
         tmp = np.empty((nc, CHUNK), dtype=np.float32)
-        for j in range(stop - start):
+        # Loop 1, per pixel: the lookup's coordinates and LOD; then the chunk's lookups at once
+        # (linear_block: the sampler's bits, its blends in SIMD); loop 2, per pixel: the shader.
+        look = np.zeros((3, CHUNK), dtype=np.float32)  # u, v, LOD; 0 (a valid lookup) where skipped
+        ok = np.zeros(CHUNK, dtype=np.bool_)
+        for j in range(n):
             q = pixels[start + j]
             i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             x, y = pixel_xy(q, width, inv_width)
@@ -85,8 +91,17 @@ def _textured_chunk(start, stop, frags, tex, consts, terrain, out, bad):
                     and np.isfinite(dudy) and np.isfinite(dvdy)):
                 bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
                 continue
-            lam = lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax)
-            linear_px(packed, offsets, widths, heights, nc, u, v, lam, _MIPS, _WRAP, _WRAP, tmp, j)
+            look[0, j] = u
+            look[1, j] = v
+            look[2, j] = lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax)
+            ok[j] = True
+        linear_block(packed, offsets, widths, heights, nc, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP,
+                     tmp)
+        for j in range(n):
+            if not ok[j]:
+                continue
+            q = pixels[start + j]
+            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             cn = cols[1]
             nx = interp(table, i0, i1, i2, b0, b1, b2, cn)
             ny = interp(table, i0, i1, i2, b0, b1, b2, cn + 1)
@@ -132,9 +147,13 @@ def _sky_chunk(start, stop, frags, tex, ss, sky, scale, out, bad):
     pixels, tri_id, bary, off, tris, table = frags[:6]
     col = frags[10]
     packed, offsets, widths, heights, nc = tex[:5]
+    n = stop - start
     if True:
         tmp = np.empty((nc, CHUNK), dtype=np.float32)
-        for j in range(stop - start):
+        look = np.zeros((3, CHUNK), dtype=np.float32)  # u, v, LOD 0 (level 0); 0 where skipped
+        keep = np.empty((2, CHUNK), dtype=np.float32)  # t, up
+        ok = np.zeros(CHUNK, dtype=np.bool_)
+        for j in range(n):
             q = pixels[start + j]
             i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             dx, up, dz = normalize(interp(table, i0, i1, i2, b0, b1, b2, col),
@@ -148,7 +167,20 @@ def _sky_chunk(start, stop, frags, tex, ss, sky, scale, out, bad):
             if not (np.isfinite(u) and np.isfinite(v)):
                 bad[0] = 1
                 continue
-            linear_px(packed, offsets, widths, heights, nc, u, v, _F0, _NO_MIPS, _WRAP, _WRAP, tmp, j)
+            look[0, j] = u
+            look[1, j] = v
+            keep[0, j] = t
+            keep[1, j] = up
+            ok[j] = True
+        # the chunk's lookups at once (linear_block, as _textured_chunk's), bilinear level 0
+        linear_block(packed, offsets, widths, heights, nc, look[0, :n], look[1, :n], look[2, :n], _NO_MIPS, _WRAP,
+                     _WRAP, tmp)
+        for j in range(n):
+            if not ok[j]:
+                continue
+            q = pixels[start + j]
+            t = keep[0, j]
+            up = keep[1, j]
             cover = (smoothstep(tmp[0, j], ss[0, 0], ss[0, 1], ss[0, 2] != 0)
                      * smoothstep(up, ss[1, 0], ss[1, 1], ss[1, 2] != 0)) * np.float32(0.85)
             below = smoothstep(up, ss[2, 0], ss[2, 1], ss[2, 2] != 0)

@@ -1,13 +1,15 @@
 """The water shader (paper §2.3-§4, ``softpond.water.shade_water``) as one compiled kernel.
 
 Per water pixel, in the reference's order: interpolation of the uv, the world position and the
-clip position, the uv derivatives, the two wave-map lookups (the sampler's ``linear_px``), the
+clip position, the uv derivatives, the two wave-map lookups (the sampler's linear filter), the
 averaged normal, Phong specular, projective coordinates, the ripple perturbation, the two map
 lookups, the Fresnel weight and its falloffs, the final colour; the stages are written straight
-into the frame's arrays. A chunk of pixels runs in two loops with the two pows between them,
-over the whole chunk at once (``detmath.pow_s32_block``: ``pow_s32``'s bits, vectorized).
-Each pixel is written by one iteration, so the bits do not depend on the thread count. ``supports`` names what falls back to the
-NumPy shader: float64 precision, a nearest-filtered wave map, the depth falloff.
+into the frame's arrays. A chunk of pixels runs in four loops, and between them, over the whole
+chunk at once, the two wave-map lookups, the two pows (``detmath.pow_s32_block``: ``pow_s32``'s
+bits, vectorized) and the two map lookups (``texture.sampler.linear_block``: ``linear_px``'s
+bits, its blends vectorized). Each pixel is written by one iteration, so the bits do not depend
+on the thread count. ``supports`` names what falls back to the NumPy shader: float64
+precision, a nearest-filtered wave map, the depth falloff.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from ..jit import njit, prange
 from .. import detmath, water as ref
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import samplers
-from ..texture.sampler import Sampler, linear_px
+from ..texture.sampler import Sampler, linear_block, linear_px
 from .common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, normalize, tex_args
 
 CHUNK = 256
@@ -27,14 +29,14 @@ _F1 = np.float32(1.0)
 _F2 = np.float32(2.0)
 _HALF = np.float32(0.5)
 _EPS = np.float32(1e-30)
-_WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as linear_px takes them
+_WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as the sampler's functions take them
 _CLAMP = np.int64(1)
 _X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, typed int64 as interp's others
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
 # The water stages the kernel writes, in the order of its ``stages`` tuple.
-# Rows of the chunk's scratch between its two loops (``_water_chunk``).
-_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _UA, _VA = range(13)
-_N_SCRATCH = 13
+# Rows of the chunk's scratch between its loops (``_water_chunk``).
+_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _UA, _VA, _PU, _PV, _DU, _DV = range(17)
+_N_SCRATCH = 17
 STAGES = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
 
 
@@ -94,7 +96,11 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
         # two pow bases and exponents' results, the eye vector, the uv; a flag for pixels skipped.
         sc = np.empty((_N_SCRATCH, CHUNK), dtype=np.float32)
         ok = np.zeros(CHUNK, dtype=np.bool_)
-        # Loop 1, per pixel: 1-2 the wave normal, 3 the bases of the two pows.
+        # The lookups' coordinates and LODs, per map (u, v, LOD rows; 0, a valid lookup, where a
+        # pixel is skipped): the chunk's lookups of a map run at once (sampler.linear_block, the
+        # sampler's bits, its blends in SIMD).
+        look = np.zeros((6, CHUNK), dtype=np.float32)
+        # Loop 1, per pixel: 1-2 the wave maps' coordinates and LODs.
         for j in range(n):
             q = pixels[start + j]
             i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
@@ -113,6 +119,8 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             dvdy = dvdy * ts
             sc[_R_EYE, j] = _F0  # the pow bases of a skipped pixel: defined, unused
             sc[_C, j] = _F0
+            sc[_UA, j] = ua
+            sc[_VA, j] = va
             if not (_finite4(u, v, dudx, dvdx) and np.isfinite(dudy) and np.isfinite(dvdy)):
                 bad[0] = 1
                 continue
@@ -125,13 +133,22 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             else:
                 lam0 = _F0
                 lam1 = _F0
-            # The two lookups in a loop over the maps: numba inlines linear_px once, not twice
-            # (the maps' tuples have one type, so the loop can index them).
-            lams = (lam0, lam1)
             for m in range(2):
-                pm, om, wm, hm, ncm, _ = waves[m]
-                linear_px(pm, om, wm, hm, ncm, u + k[2 + 2 * m], v + k[3 + 2 * m], lams[m], wave_tri, _WRAP, _WRAP,
-                          wave_out[m], j)
+                look[3 * m, j] = u + k[2 + 2 * m]
+                look[3 * m + 1, j] = v + k[3 + 2 * m]
+            look[2, j] = lam0
+            look[5, j] = lam1
+            ok[j] = True
+        for m in range(2):  # the two wave maps (their tuples have one type: the loop indexes them)
+            pm, om, wm, hm, ncm, _ = waves[m]
+            linear_block(pm, om, wm, hm, ncm, look[3 * m, :n], look[3 * m + 1, :n], look[3 * m + 2, :n], wave_tri,
+                         _WRAP, _WRAP, wave_out[m])
+        # Loop 2, per pixel: the averaged normal, 3 the bases of the two pows.
+        for j in range(n):
+            if not ok[j]:
+                continue
+            q = pixels[start + j]
+            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             nx = ((t0[0, j] * _F2 - _F1) + (t1[0, j] * _F2 - _F1)) * _HALF
             ny = ((t0[1, j] * _F2 - _F1) + (t1[1, j] * _F2 - _F1)) * _HALF
             nz = ((t0[2, j] * _F2 - _F1) + (t1[2, j] * _F2 - _F1)) * _HALF
@@ -159,24 +176,24 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             sc[_EX, j] = ex
             sc[_EY, j] = ey
             sc[_EZ, j] = ez
-            sc[_UA, j] = ua
-            sc[_VA, j] = va
-            ok[j] = True
         # The two pows over the chunk at once: detmath.pow_s32_block, pow_s32's bits in SIMD
         # (a third of the shader's time when it ran per pixel).
         detmath.pow_s32_block(sc[_R_EYE, :n], k[6], sc[_SPEC, :n])
         detmath.pow_s32_block(sc[_C, :n], k[14], sc[_FRES, :n])
-        # Loop 2, per pixel: 4-8 projective coordinates, ripple, map lookups, Fresnel, colour.
+        # Loop 3, per pixel: 4-6 projective coordinates, ripple, the maps' coordinates.
+        for m in range(2):  # the maps' LODs: one for all pixels
+            for j in range(n):
+                look[3 * m + 2, j] = k[9 + m]
         for j in range(n):
+            look[0, j] = _F0  # a valid lookup where a pixel is skipped
+            look[1, j] = _F0
             if not ok[j]:
                 continue
+            ok[j] = False
             q = pixels[start + j]
             i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
             nx = sc[_NX, j]
             nz = sc[_NZ, j]
-            s = sc[_S, j]
-            # zero where the light is behind the surface (s <= 0; a NaN s keeps the pow)
-            spec_t = _F0 if s <= _F0 else sc[_SPEC, j]
             # 4: projective texture coordinates
             cx = interp(clip, i0, i1, i2, b0, b1, b2, _X)
             cy = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
@@ -198,9 +215,25 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             if not (np.isfinite(lu) and np.isfinite(lv)):
                 bad[0] = 1
                 continue
-            for m in range(2):  # reflection, refraction (one inlined linear_px, as above)
-                pm, om, wm, hm, ncm, _ = both_maps[m]
-                linear_px(pm, om, wm, hm, ncm, lu, lv, k[9 + m], map_tri, _CLAMP, _CLAMP, map_out[m], j)
+            look[0, j] = lu
+            look[1, j] = lv
+            sc[_PU, j] = pu
+            sc[_PV, j] = pv
+            sc[_DU, j] = du
+            sc[_DV, j] = dv
+            ok[j] = True
+        for m in range(2):  # reflection, refraction: both at the same coordinates
+            pm, om, wm, hm, ncm, _ = both_maps[m]
+            linear_block(pm, om, wm, hm, ncm, look[0, :n], look[1, :n], look[3 * m + 2, :n], map_tri, _CLAMP, _CLAMP,
+                         map_out[m])
+        # Loop 4, per pixel: 7-8 Fresnel, colour, stages.
+        for j in range(n):
+            if not ok[j]:
+                continue
+            q = pixels[start + j]
+            s = sc[_S, j]
+            # zero where the light is behind the surface (s <= 0; a NaN s keeps the pow)
+            spec_t = _F0 if s <= _F0 else sc[_SPEC, j]
             fr = tf[0, j]
             fg = tf[1, j]
             fb = tf[2, j]
@@ -248,15 +281,15 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
                 out[q, 2] = ((v3[6, 2] * cb) * v3[7, 2] + (dbb * s) * v3[5, 2]) + sb
             mask[q] = _F1
             if st_normal.shape[0]:  # each stage only where the frame asks for it
-                st_normal[q, 0] = nx
+                st_normal[q, 0] = sc[_NX, j]
                 st_normal[q, 1] = sc[_NY, j]
-                st_normal[q, 2] = nz
+                st_normal[q, 2] = sc[_NZ, j]
             if st_puv.shape[0]:
-                st_puv[q, 0] = pu
-                st_puv[q, 1] = pv
+                st_puv[q, 0] = sc[_PU, j]
+                st_puv[q, 1] = sc[_PV, j]
             if st_pert.shape[0]:
-                st_pert[q, 0] = du
-                st_pert[q, 1] = dv
+                st_pert[q, 0] = sc[_DU, j]
+                st_pert[q, 1] = sc[_DV, j]
             if st_refr.shape[0]:
                 st_refr[q, 0] = fr
                 st_refr[q, 1] = fg

@@ -355,20 +355,42 @@ def _linear_kernel(
 
 
 @njit(inline="always")
-def _bilerp_into(packed, base, w, h, nc, u, v, au, av, out, p, g, first):
-    """out[p] (+)= g * bilinear sample of one level (no border taps, weights unquantized)."""
+def _bilerp_taps(base, w, h, nc, u, v, au, av):
+    """Flat offsets (o00, o10, o01, o11) of one level's 2x2 footprint and the weights (a, b):
+    the unbordered, unquantized taps of ``_bilerp_into`` and ``linear_block``."""
     x0, x1, a = _linear_axis(u, w, au, False)
     y0, y1, b = _linear_axis(v, h, av, False)
     r0 = base + y0 * w * nc
     r1 = base + y1 * w * nc
-    o00 = r0 + x0 * nc
-    o10 = r0 + x1 * nc
-    o01 = r1 + x0 * nc
-    o11 = r1 + x1 * nc
+    return r0 + x0 * nc, r0 + x1 * nc, r1 + x0 * nc, r1 + x1 * nc, a, b
+
+
+@njit(inline="always")
+def _blend(a, b, t00, t10, t01, t11):
+    """The bilinear blend of four texels: ``(1-b) ((1-a) t00 + a t10) + b ((1-a) t01 + a t11)``."""
     ia = _F1 - a
     ib = _F1 - b
+    return ib * (ia * t00 + a * t10) + b * (ia * t01 + a * t11)
+
+
+@njit(inline="always")
+def _levels(lam, trilinear, nmax):
+    """The level(s) of a linear lookup at the clamped LOD ``lam``: (k, f, g), the sample being
+    ``g s_k`` then ``+ f s_k+1`` where f > 0. Trilinear: k = floor(lam), f = lam - k, g = 1 - f
+    (g = 1 at f = 0, one level); bilinear: the MIP_POINT level, g = 1, f = 0."""
+    if trilinear:
+        fl = np.floor(lam)
+        f = lam - fl
+        return np.int64(fl), f, _F1 - f if f > _F0 else _F1
+    return _mip_point(lam, nmax), _F0, _F1
+
+
+@njit(inline="always")
+def _bilerp_into(packed, base, w, h, nc, u, v, au, av, out, p, g, first):
+    """out[p] (+)= g * bilinear sample of one level (no border taps, weights unquantized)."""
+    o00, o10, o01, o11, a, b = _bilerp_taps(base, w, h, nc, u, v, au, av)
     for c in range(nc):
-        s = ib * (ia * packed[o00 + c] + a * packed[o10 + c]) + b * (ia * packed[o01 + c] + a * packed[o11 + c])
+        s = _blend(a, b, packed[o00 + c], packed[o10 + c], packed[o01 + c], packed[o11 + c])
         if first:
             out[c, p] = g * s
         else:
@@ -380,28 +402,74 @@ def linear_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av
     """One pixel of ``_linear_fast_kernel``: ``out[:, p]`` = the bilinear (MIP_POINT level of
     ``lam``) or trilinear sample at (u, v), ``lam`` the clamped LOD (``_pixel_lod``).
 
-    The one definition of the unbordered, unquantized linear filter: the sampler's kernel and
-    the compiled shaders (``softpond.compiled``) both call it, so their bits are the same.
-    Trilinear between levels k and k + 1 is ``(1 - f) s_k + f s_k+1``, accumulated in that
-    order; a bilinear lookup, or a trilinear one at f = 0, is ``1 s_k``. Both go through one
-    loop over the one or two levels, so that inlining the filter (as the compiled shaders do:
-    a call would pass five arrays, and count references to them, per lookup) copies one
+    The one definition of the unbordered, unquantized linear filter: the sampler's kernel
+    calls it, and ``linear_block`` (the compiled shaders' form) is held to its bits. The one or
+    two levels (``_levels``) go through one loop, so that inlining the filter copies one
     bilinear body, not three.
     """
-    g = _F1
-    f = _F0
-    if trilinear:
-        fl = np.floor(lam)
-        f = lam - fl
-        k = np.int64(fl)
-        if f > _F0:
-            g = _F1 - f
-    else:
-        k = _mip_point(lam, offsets.shape[0] - 1)
+    k, f, g = _levels(lam, trilinear, offsets.shape[0] - 1)
     last = k + 1 if f > _F0 else k
     for lev in range(k, last + 1):
         first = lev == k
         _bilerp_into(packed, offsets[lev], widths[lev], heights[lev], nc, u, v, au, av, out, p, g if first else f, first)
+
+
+LINEAR_BLOCK = 64  # pixels per pass of linear_block: its gathered taps (2 x 4 x channels) stay in L1
+
+
+@njit
+def linear_block(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av, out):
+    """``linear_px`` at pixels 0..n-1 of ``u``, ``v``, ``lam`` (n = len(u)) into ``out[:, :n]``,
+    the same bits: the compiled shaders' lookups, a chunk of pixels at a time.
+
+    Per block of LINEAR_BLOCK pixels, three passes: the levels, tap offsets and weights of each
+    pixel (``_levels``, ``_bilerp_taps``); the 2 x 4 taps' texels gathered into rows; the blends
+    (``_blend``, ``g s_k + f s_k+1`` in that order), which read only those rows and so run in
+    SIMD. LLVM vectorizes no loop that gathers, so in ``linear_px``'s per-pixel form the
+    arithmetic stays scalar too; apart, it is about twice as fast for a trilinear lookup. A
+    pixel with one level (f = 0) gathers its level twice and keeps ``g s_k``.
+    """
+    n = u.shape[0]
+    nmax = offsets.shape[0] - 1
+    offs = np.empty((2, 4, LINEAR_BLOCK), dtype=np.int64)
+    wts = np.empty((2, 2, LINEAR_BLOCK), dtype=np.float32)  # (a, b) per level
+    gf = np.empty((2, LINEAR_BLOCK), dtype=np.float32)  # (g, f)
+    taps = np.empty((2, 4, nc, LINEAR_BLOCK), dtype=np.float32)
+    for s0 in range(0, n, LINEAR_BLOCK):
+        m = min(LINEAR_BLOCK, n - s0)
+        for j in range(m):
+            k, f, g = _levels(lam[s0 + j], trilinear, nmax)
+            gf[0, j] = g
+            gf[1, j] = f
+            for lv in range(2):
+                if lv == 1 and not f > _F0:
+                    for t in range(4):
+                        offs[1, t, j] = offs[0, t, j]
+                    wts[1, 0, j] = wts[0, 0, j]
+                    wts[1, 1, j] = wts[0, 1, j]
+                    continue
+                kk = k + lv
+                o00, o10, o01, o11, a, b = _bilerp_taps(offsets[kk], widths[kk], heights[kk], nc, u[s0 + j],
+                                                        v[s0 + j], au, av)
+                offs[lv, 0, j] = o00
+                offs[lv, 1, j] = o10
+                offs[lv, 2, j] = o01
+                offs[lv, 3, j] = o11
+                wts[lv, 0, j] = a
+                wts[lv, 1, j] = b
+        for lv in range(2):
+            for t in range(4):
+                for j in range(m):
+                    o = offs[lv, t, j]
+                    for c in range(nc):
+                        taps[lv, t, c, j] = packed[o + c]
+        for c in range(nc):
+            for j in range(m):
+                r = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], taps[0, 0, c, j], taps[0, 1, c, j],
+                                      taps[0, 2, c, j], taps[0, 3, c, j])
+                s1 = _blend(wts[1, 0, j], wts[1, 1, j], taps[1, 0, c, j], taps[1, 1, c, j], taps[1, 2, c, j],
+                            taps[1, 3, c, j])
+                out[c, s0 + j] = r + gf[1, j] * s1 if gf[1, j] > _F0 else r
 
 
 @njit(parallel=True)
