@@ -32,7 +32,7 @@ def samplers(render) -> dict[str, Sampler]:
     return dict(_table(render.lod_bias, math.copysign(1.0, render.lod_bias), render.wave_filter, render.map_filter))
 
 
-@lru_cache(maxsize=64)
+@lru_cache
 def _table(lod_bias, sign, wave_filter, map_filter) -> dict[str, Sampler]:
     """The table for these settings, built once (a frame reads it a dozen times; the Samplers
     are immutable, and ``samplers`` hands out a copy of the dict)."""
