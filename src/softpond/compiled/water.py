@@ -6,9 +6,9 @@ averaged normal, Phong specular, projective coordinates, the ripple perturbation
 lookups, the Fresnel weight and its falloffs, the final colour; the stages are written straight
 into the frame's arrays. A chunk of pixels runs in four loops, and between them, over the whole
 chunk at once, the two wave-map lookups, the two pows (``detmath.pow_s32_block``: ``pow_s32``'s
-bits, vectorized) and the two map lookups (``texture.sampler.linear_block``: ``linear_px``'s
-bits, its blends vectorized). Each pixel is written by one iteration, so the bits do not depend
-on the thread count. ``supports`` names what falls back to the NumPy shader: float64
+bits, vectorized), the two map lookups and the bias map's (``texture.sampler.linear_block``:
+``linear_px``'s bits, its blends vectorized). Each pixel is written by one iteration, so the
+bits do not depend on the thread count. ``supports`` names what falls back to the NumPy shader: float64
 precision, a nearest-filtered wave map, the depth falloff.
 """
 
@@ -20,7 +20,7 @@ from ..jit import njit, prange
 from .. import detmath, water as ref
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import samplers
-from ..texture.sampler import Sampler, linear_block, linear_px
+from ..texture.sampler import Sampler, linear_block
 from .common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, normalize, tex_args
 
 CHUNK = 256
@@ -226,6 +226,19 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             pm, om, wm, hm, ncm, _ = both_maps[m]
             linear_block(pm, om, wm, hm, ncm, look[0, :n], look[1, :n], look[3 * m + 2, :n], map_tri, _CLAMP, _CLAMP,
                          map_out[m])
+        if use_bmap:  # the bias map at the uv, bilinear level 0 (rows free again: the lookups are done)
+            for j in range(n):
+                look[3, j] = _F0
+                look[4, j] = _F0
+                look[5, j] = _F0
+                if ok[j]:
+                    if np.isfinite(sc[_UA, j]) and np.isfinite(sc[_VA, j]):
+                        look[3, j] = sc[_UA, j]
+                        look[4, j] = sc[_VA, j]
+                    else:
+                        bad[0] = 1
+                        ok[j] = False
+            linear_block(pb, ob, wb, hb, ncb, look[3, :n], look[4, :n], look[5, :n], _NO_MIPS, _CLAMP, _CLAMP, tb)
         # Loop 4, per pixel: 7-8 Fresnel, colour, stages.
         for j in range(n):
             if not ok[j]:
@@ -245,12 +258,6 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             # 7: Fresnel weight
             bias = k[12]
             if use_bmap:
-                ua = sc[_UA, j]
-                va = sc[_VA, j]
-                if not (np.isfinite(ua) and np.isfinite(va)):
-                    bad[0] = 1
-                    continue
-                linear_px(pb, ob, wb, hb, ncb, ua, va, _F0, _NO_MIPS, _CLAMP, _CLAMP, tb, j)
                 bias = bias + k[13] * tb[0, j]
             wt = bias + sc[_FRES, j]
             wt = fmin(fmax(wt, _F0), _F1)
