@@ -32,14 +32,12 @@ _NO_MIPS = np.bool_(False)
 
 
 @njit
-def _lit(r, g, b, nx, ny, nz, lit, out, q):
+def _lit(r, g, b, nx, ny, nz, lit):
     """``materials._lit``: ``colour * (ambient k_a + diffuse max(n . L, 0))``; ``lit`` rows:
     to_light, ambient * k_a, diffuse."""
     nx, ny, nz = normalize(nx, ny, nz, _EPS)
     ndl = fmax((nx * lit[0, 0] + ny * lit[0, 1]) + nz * lit[0, 2], _F0)
-    out[q, 0] = r * (lit[1, 0] + lit[2, 0] * ndl)
-    out[q, 1] = g * (lit[1, 1] + lit[2, 1] * ndl)
-    out[q, 2] = b * (lit[1, 2] + lit[2, 2] * ndl)
+    return r * (lit[1, 0] + lit[2, 0] * ndl), g * (lit[1, 1] + lit[2, 1] * ndl), b * (lit[1, 2] + lit[2, 2] * ndl)
 
 
 @njit(parallel=True)
@@ -97,34 +95,42 @@ def _textured_chunk(start, stop, frags, tex, consts, terrain, out, bad):
             ok[j] = True
         linear_block(packed, offsets, widths, heights, nc, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP,
                      tmp)
+        # The shader: the gathers, then the arithmetic in a loop of its own (which LLVM then
+        # vectorizes), then the writes.
+        attr = np.empty((4, CHUNK), dtype=np.float32)  # the normal and y, then the colour
+        cn = cols[1]
         for j in range(n):
-            if not ok[j]:
-                continue
-            q = pixels[start + j]
-            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
-            cn = cols[1]
-            nx = interp(table, i0, i1, i2, b0, b1, b2, cn)
-            ny = interp(table, i0, i1, i2, b0, b1, b2, cn + 1)
-            nz = interp(table, i0, i1, i2, b0, b1, b2, cn + 2)
-            if not terrain:
-                _lit(tmp[0, j], tmp[1, j], tmp[2, j], nx, ny, nz, lit, out, q)
-                continue
-            py = interp(table, i0, i1, i2, b0, b1, b2, cols[0])
-            nx, ny, nz = normalize(nx, ny, nz, _EPS)
-            mud = smoothstep(py, ss[0, 0], ss[0, 1], ss[0, 2] != 0)
-            grass_w = smoothstep(py, ss[1, 0], ss[1, 1], ss[1, 2] != 0)
-            rock_w = fmax(smoothstep(py, ss[2, 0], ss[2, 1], ss[2, 2] != 0),
-                          smoothstep(ny, ss[3, 0], ss[3, 1], ss[3, 2] != 0) * (_F1 - mud))
-            r0 = tmp[0, j] * (_F1 + tint[0] * mud)  # sand * lerp(1, MUD_TINT, mud)
-            g0 = tmp[1, j] * (_F1 + tint[1] * mud)
-            bb0 = tmp[2, j] * (_F1 + tint[2] * mud)
-            r0 = r0 + (tmp[3, j] - r0) * grass_w  # lerp(sand, grass, grass_w)
-            g0 = g0 + (tmp[4, j] - g0) * grass_w
-            bb0 = bb0 + (tmp[5, j] - bb0) * grass_w
-            r0 = r0 + (tmp[6, j] - r0) * rock_w  # lerp(., rock, rock_w)
-            g0 = g0 + (tmp[7, j] - g0) * rock_w
-            bb0 = bb0 + (tmp[8, j] - bb0) * rock_w
-            _lit(r0, g0, bb0, nx, ny, nz, lit, out, q)
+            i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
+            for c in range(3):
+                attr[c, j] = interp(table, i0, i1, i2, b0, b1, b2, cn + c)
+            attr[3, j] = interp(table, i0, i1, i2, b0, b1, b2, cols[0])
+        if not terrain:
+            for j in range(n):
+                attr[0, j], attr[1, j], attr[2, j] = _lit(tmp[0, j], tmp[1, j], tmp[2, j], attr[0, j], attr[1, j],
+                                                          attr[2, j], lit)
+        else:
+            for j in range(n):
+                py = attr[3, j]
+                nx, ny, nz = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
+                mud = smoothstep(py, ss[0, 0], ss[0, 1], ss[0, 2] != 0)
+                grass_w = smoothstep(py, ss[1, 0], ss[1, 1], ss[1, 2] != 0)
+                rock_w = fmax(smoothstep(py, ss[2, 0], ss[2, 1], ss[2, 2] != 0),
+                              smoothstep(ny, ss[3, 0], ss[3, 1], ss[3, 2] != 0) * (_F1 - mud))
+                r0 = tmp[0, j] * (_F1 + tint[0] * mud)  # sand * lerp(1, MUD_TINT, mud)
+                g0 = tmp[1, j] * (_F1 + tint[1] * mud)
+                bb0 = tmp[2, j] * (_F1 + tint[2] * mud)
+                r0 = r0 + (tmp[3, j] - r0) * grass_w  # lerp(sand, grass, grass_w)
+                g0 = g0 + (tmp[4, j] - g0) * grass_w
+                bb0 = bb0 + (tmp[5, j] - bb0) * grass_w
+                r0 = r0 + (tmp[6, j] - r0) * rock_w  # lerp(., rock, rock_w)
+                g0 = g0 + (tmp[7, j] - g0) * rock_w
+                bb0 = bb0 + (tmp[8, j] - bb0) * rock_w
+                attr[0, j], attr[1, j], attr[2, j] = _lit(r0, g0, bb0, nx, ny, nz, lit)
+        for j in range(n):
+            if ok[j]:
+                q = pixels[start + j]
+                for c in range(3):
+                    out[q, c] = attr[c, j]
 
 
 @njit
@@ -150,44 +156,49 @@ def _sky_chunk(start, stop, frags, tex, ss, sky, scale, out, bad):
     n = stop - start
     if True:
         tmp = np.empty((nc, CHUNK), dtype=np.float32)
+        rows = np.empty((3, CHUNK), dtype=np.float32)  # the interpolated direction, then the colour
         look = np.zeros((3, CHUNK), dtype=np.float32)  # u, v, LOD 0 (level 0); 0 where skipped
         keep = np.empty((2, CHUNK), dtype=np.float32)  # t, up
-        ok = np.zeros(CHUNK, dtype=np.bool_)
+        ok = np.empty(CHUNK, dtype=np.bool_)
+        # Gathers and arithmetic in separate loops: LLVM vectorizes the arithmetic only there.
         for j in range(n):
-            q = pixels[start + j]
-            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
-            dx, up, dz = normalize(interp(table, i0, i1, i2, b0, b1, b2, col),
-                                   interp(table, i0, i1, i2, b0, b1, b2, col + 1),
-                                   interp(table, i0, i1, i2, b0, b1, b2, col + 2), _EPS)
+            i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
+            for c in range(3):
+                rows[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col + c)
+        for j in range(n):
+            dx, up, dz = normalize(rows[0, j], rows[1, j], rows[2, j], _EPS)
             t = _F1 - fclip(up, _F0, _F1)
             t = _F1 - (t * t) * t
             inv = _F1 / fmax(up, np.float32(0.02))
             u = (dx * inv) * scale
             v = (dz * inv) * scale
-            if not (np.isfinite(u) and np.isfinite(v)):
-                bad[0] = 1
-                continue
-            look[0, j] = u
-            look[1, j] = v
+            fine = np.isfinite(u) and np.isfinite(v)
+            look[0, j] = u if fine else _F0
+            look[1, j] = v if fine else _F0
             keep[0, j] = t
             keep[1, j] = up
-            ok[j] = True
+            ok[j] = fine
+        for j in range(n):
+            if not ok[j]:
+                bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
         # the chunk's lookups at once (linear_block, as _textured_chunk's), bilinear level 0
         linear_block(packed, offsets, widths, heights, nc, look[0, :n], look[1, :n], look[2, :n], _NO_MIPS, _WRAP,
                      _WRAP, tmp)
-        for j in range(n):
-            if not ok[j]:
-                continue
-            q = pixels[start + j]
+        for j in range(n):  # every pixel's colour (a skipped one's is not written)
             t = keep[0, j]
             up = keep[1, j]
             cover = (smoothstep(tmp[0, j], ss[0, 0], ss[0, 1], ss[0, 2] != 0)
                      * smoothstep(up, ss[1, 0], ss[1, 1], ss[1, 2] != 0)) * np.float32(0.85)
             below = smoothstep(up, ss[2, 0], ss[2, 1], ss[2, 2] != 0)
             for c in range(3):
-                s = sky[0, c] + sky[1, c] * t
-                s = _lerp_c(s, sky[2, c], cover)
-                out[q, c] = _lerp_c(s, sky[3, c], below)
+                sc = sky[0, c] + sky[1, c] * t
+                sc = _lerp_c(sc, sky[2, c], cover)
+                rows[c, j] = _lerp_c(sc, sky[3, c], below)
+        for j in range(n):
+            if ok[j]:
+                q = pixels[start + j]
+                for c in range(3):
+                    out[q, c] = rows[c, j]
 
 
 def _ss(*edges) -> np.ndarray:
