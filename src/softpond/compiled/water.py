@@ -35,8 +35,9 @@ _X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, 
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
 # The water stages the kernel writes, in the order of its ``stages`` tuple.
 # Rows of the chunk's scratch between its loops (``_water_chunk``).
-_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _UA, _VA, _PU, _PV, _DU, _DV = range(17)
-_N_SCRATCH = 17
+(_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _UA, _VA, _PU, _PV, _DU, _DV, _CX, _CY, _CW,
+ _OR, _OG, _OB, _WT, _SR, _SG, _SB, _FR, _FG, _FB) = range(30)
+_N_SCRATCH = 30
 STAGES = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
 
 
@@ -96,6 +97,7 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
         # two pow bases and exponents' results, the eye vector, the uv; a flag for pixels skipped.
         sc = np.empty((_N_SCRATCH, CHUNK), dtype=np.float32)
         ok = np.zeros(CHUNK, dtype=np.bool_)
+        fine = np.empty(CHUNK, dtype=np.bool_)
         # The lookups' coordinates and LODs, per map (u, v, LOD rows; 0, a valid lookup, where a
         # pixel is skipped): the chunk's lookups of a map run at once (sampler.linear_block, the
         # sampler's bits, its blends in SIMD).
@@ -143,23 +145,23 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             pm, om, wm, hm, ncm, _ = waves[m]
             linear_block(pm, om, wm, hm, ncm, look[3 * m, :n], look[3 * m + 1, :n], look[3 * m + 2, :n], wave_tri,
                          _WRAP, _WRAP, wave_out[m])
-        # Loop 2, per pixel: the averaged normal, 3 the bases of the two pows.
+        # Loop 2: the averaged normal, 3 the bases of the two pows. Its gathers (the world
+        # position) first, then its arithmetic in a loop of its own, which LLVM vectorizes; every
+        # pixel (a skipped one's values are defined and unused).
         for j in range(n):
-            if not ok[j]:
-                continue
-            q = pixels[start + j]
-            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
+            i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
+            sc[_EX, j] = interp(table, i0, i1, i2, b0, b1, b2, _X)
+            sc[_EY, j] = interp(table, i0, i1, i2, b0, b1, b2, _Y)
+            sc[_EZ, j] = interp(table, i0, i1, i2, b0, b1, b2, _Z)
+        for j in range(n):
             nx = ((t0[0, j] * _F2 - _F1) + (t1[0, j] * _F2 - _F1)) * _HALF
             ny = ((t0[1, j] * _F2 - _F1) + (t1[1, j] * _F2 - _F1)) * _HALF
             nz = ((t0[2, j] * _F2 - _F1) + (t1[2, j] * _F2 - _F1)) * _HALF
             nx, ny, nz = normalize(nx, ny, nz, _EPS)
             # to the eye, in tangent space (x, -z, y)
-            px = interp(table, i0, i1, i2, b0, b1, b2, _X)
-            py = interp(table, i0, i1, i2, b0, b1, b2, _Y)
-            pz = interp(table, i0, i1, i2, b0, b1, b2, _Z)
-            ex = v3[0, 0] - px
-            ey = v3[0, 1] - py
-            ez = v3[0, 2] - pz
+            ex = v3[0, 0] - sc[_EX, j]
+            ey = v3[0, 1] - sc[_EY, j]
+            ez = v3[0, 2] - sc[_EZ, j]
             tx, ty, tz = normalize(ex, -ez, ey, _EPS)
             # 3: Phong specular's base
             lx, ly, lz = v3[1, 0], v3[1, 1], v3[1, 2]
@@ -180,48 +182,44 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
         # (a third of the shader's time when it ran per pixel).
         detmath.pow_s32_block(sc[_R_EYE, :n], k[6], sc[_SPEC, :n])
         detmath.pow_s32_block(sc[_C, :n], k[14], sc[_FRES, :n])
-        # Loop 3, per pixel: 4-6 projective coordinates, ripple, the maps' coordinates.
+        # Loop 3: 4-6 projective coordinates, ripple, the maps' coordinates; gathers (the clip
+        # position), arithmetic, then the pixels whose coordinates are not finite.
         for m in range(2):  # the maps' LODs: one for all pixels
             for j in range(n):
                 look[3 * m + 2, j] = k[9 + m]
         for j in range(n):
-            look[0, j] = _F0  # a valid lookup where a pixel is skipped
-            look[1, j] = _F0
-            if not ok[j]:
-                continue
-            ok[j] = False
-            q = pixels[start + j]
-            i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
-            nx = sc[_NX, j]
-            nz = sc[_NZ, j]
+            i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
+            sc[_CX, j] = interp(clip, i0, i1, i2, b0, b1, b2, _X)
+            sc[_CY, j] = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
+            sc[_CW, j] = interp(clip, i0, i1, i2, b0, b1, b2, _W)
+        for j in range(n):
             # 4: projective texture coordinates
-            cx = interp(clip, i0, i1, i2, b0, b1, b2, _X)
-            cy = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
-            cw = interp(clip, i0, i1, i2, b0, b1, b2, _W)
-            inv_w = _F1 / cw
-            pu = _HALF * (cx * inv_w) + _HALF
-            pv = np.float32(-0.5) * (cy * inv_w) + _HALF
+            inv_w = _F1 / sc[_CW, j]
+            pu = _HALF * (sc[_CX, j] * inv_w) + _HALF
+            pv = np.float32(-0.5) * (sc[_CY, j] * inv_w) + _HALF
             # 5: ripple perturbation, v-edge modulation 1 - |v|^10 (detmath.ipow's order)
             av = np.abs(pv)
             a2 = _F1 * (av * av)
             a8 = (av * av) * (av * av)
             a8 = a8 * a8
             vpm = _F1 - a2 * a8
-            du = nx * k[7]
-            dv = (nz * k[8]) * vpm
-            # 6: map lookups
+            du = sc[_NX, j] * k[7]
+            dv = (sc[_NZ, j] * k[8]) * vpm
+            # 6: the maps' coordinates (0, a valid lookup, where a pixel is skipped)
             lu = pu + du
             lv = pv + dv
-            if not (np.isfinite(lu) and np.isfinite(lv)):
-                bad[0] = 1
-                continue
-            look[0, j] = lu
-            look[1, j] = lv
+            fine[j] = np.isfinite(lu) and np.isfinite(lv)
+            use = ok[j] and fine[j]
+            look[0, j] = lu if use else _F0
+            look[1, j] = lv if use else _F0
             sc[_PU, j] = pu
             sc[_PV, j] = pv
             sc[_DU, j] = du
             sc[_DV, j] = dv
-            ok[j] = True
+        for j in range(n):
+            if ok[j] and not fine[j]:
+                bad[0] = 1
+                ok[j] = False
         for m in range(2):  # reflection, refraction: both at the same coordinates
             pm, om, wm, hm, ncm, _ = both_maps[m]
             linear_block(pm, om, wm, hm, ncm, look[0, :n], look[1, :n], look[3 * m + 2, :n], map_tri, _CLAMP, _CLAMP,
@@ -239,11 +237,8 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
                         bad[0] = 1
                         ok[j] = False
             linear_block(pb, ob, wb, hb, ncb, look[3, :n], look[4, :n], look[5, :n], _NO_MIPS, _CLAMP, _CLAMP, tb)
-        # Loop 4, per pixel: 7-8 Fresnel, colour, stages.
+        # Loop 4: 7-8 Fresnel, colour (arithmetic only, every pixel), then the writes.
         for j in range(n):
-            if not ok[j]:
-                continue
-            q = pixels[start + j]
             s = sc[_S, j]
             # zero where the light is behind the surface (s <= 0; a NaN s keeps the pow)
             spec_t = _F0 if s <= _F0 else sc[_SPEC, j]
@@ -279,13 +274,27 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             dg = v3[4, 1] * cg
             dbb = v3[4, 2] * cb
             if k[16] > _F0:  # luna-demo: diffuse_mtrl * light.diffuse + specular
-                out[q, 0] = dr * v3[5, 0] + sr
-                out[q, 1] = dg * v3[5, 1] + sg
-                out[q, 2] = dbb * v3[5, 2] + sb
+                sc[_OR, j] = dr * v3[5, 0] + sr
+                sc[_OG, j] = dg * v3[5, 1] + sg
+                sc[_OB, j] = dbb * v3[5, 2] + sb
             else:  # (ambient_mtrl * col * light.ambient + s * diffuse_mtrl * light.diffuse) + specular
-                out[q, 0] = ((v3[6, 0] * cr) * v3[7, 0] + (dr * s) * v3[5, 0]) + sr
-                out[q, 1] = ((v3[6, 1] * cg) * v3[7, 1] + (dg * s) * v3[5, 1]) + sg
-                out[q, 2] = ((v3[6, 2] * cb) * v3[7, 2] + (dbb * s) * v3[5, 2]) + sb
+                sc[_OR, j] = ((v3[6, 0] * cr) * v3[7, 0] + (dr * s) * v3[5, 0]) + sr
+                sc[_OG, j] = ((v3[6, 1] * cg) * v3[7, 1] + (dg * s) * v3[5, 1]) + sg
+                sc[_OB, j] = ((v3[6, 2] * cb) * v3[7, 2] + (dbb * s) * v3[5, 2]) + sb
+            sc[_WT, j] = wt
+            sc[_SR, j] = sr
+            sc[_SG, j] = sg
+            sc[_SB, j] = sb
+            sc[_FR, j] = fr
+            sc[_FG, j] = fg
+            sc[_FB, j] = fb
+        for j in range(n):
+            if not ok[j]:
+                continue
+            q = pixels[start + j]
+            out[q, 0] = sc[_OR, j]
+            out[q, 1] = sc[_OG, j]
+            out[q, 2] = sc[_OB, j]
             mask[q] = _F1
             if st_normal.shape[0]:  # each stage only where the frame asks for it
                 st_normal[q, 0] = sc[_NX, j]
@@ -298,19 +307,20 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
                 st_pert[q, 0] = sc[_DU, j]
                 st_pert[q, 1] = sc[_DV, j]
             if st_refr.shape[0]:
-                st_refr[q, 0] = fr
-                st_refr[q, 1] = fg
-                st_refr[q, 2] = fb
+                st_refr[q, 0] = sc[_FR, j]
+                st_refr[q, 1] = sc[_FG, j]
+                st_refr[q, 2] = sc[_FB, j]
             if st_refl.shape[0]:
                 st_refl[q, 0] = tr[0, j]
                 st_refl[q, 1] = tr[1, j]
                 st_refl[q, 2] = tr[2, j]
             if st_fres.shape[0]:
-                st_fres[q, 0] = wt
+                st_fres[q, 0] = sc[_WT, j]
             if st_spec.shape[0]:
-                st_spec[q, 0] = sr
-                st_spec[q, 1] = sg
-                st_spec[q, 2] = sb
+                st_spec[q, 0] = sc[_SR, j]
+                st_spec[q, 1] = sc[_SG, j]
+                st_spec[q, 2] = sc[_SB, j]
+
 
 def supports(scene) -> bool:
     """Whether the compiled kernel covers this scene's water (else ``water.shade_water`` runs)."""
