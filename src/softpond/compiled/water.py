@@ -145,14 +145,17 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             pm, om, wm, hm, ncm, _ = waves[m]
             linear_block(pm, om, wm, hm, ncm, look[3 * m, :n], look[3 * m + 1, :n], look[3 * m + 2, :n], wave_tri,
                          _WRAP, _WRAP, wave_out[m])
-        # Loop 2: the averaged normal, 3 the bases of the two pows. Its gathers (the world
-        # position) first, then its arithmetic in a loop of its own, which LLVM vectorizes; every
-        # pixel (a skipped one's values are defined and unused).
+        # Loop 2: the averaged normal, 3 the bases of the two pows. Its gathers first (the world
+        # position, and loop 3's clip position), then its arithmetic in a loop of its own, which
+        # LLVM vectorizes; every pixel (a skipped one's values are defined and unused).
         for j in range(n):
             i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
             sc[_EX, j] = interp(table, i0, i1, i2, b0, b1, b2, _X)
             sc[_EY, j] = interp(table, i0, i1, i2, b0, b1, b2, _Y)
             sc[_EZ, j] = interp(table, i0, i1, i2, b0, b1, b2, _Z)
+            sc[_CX, j] = interp(clip, i0, i1, i2, b0, b1, b2, _X)
+            sc[_CY, j] = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
+            sc[_CW, j] = interp(clip, i0, i1, i2, b0, b1, b2, _W)
         for j in range(n):
             nx = ((t0[0, j] * _F2 - _F1) + (t1[0, j] * _F2 - _F1)) * _HALF
             ny = ((t0[1, j] * _F2 - _F1) + (t1[1, j] * _F2 - _F1)) * _HALF
@@ -182,16 +185,11 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
         # (a third of the shader's time when it ran per pixel).
         detmath.pow_s32_block(sc[_R_EYE, :n], k[6], sc[_SPEC, :n])
         detmath.pow_s32_block(sc[_C, :n], k[14], sc[_FRES, :n])
-        # Loop 3: 4-6 projective coordinates, ripple, the maps' coordinates; gathers (the clip
-        # position), arithmetic, then the pixels whose coordinates are not finite.
+        # Loop 3: 4-6 projective coordinates, ripple, the maps' coordinates (arithmetic), then the
+        # pixels whose coordinates are not finite.
         for m in range(2):  # the maps' LODs: one for all pixels
             for j in range(n):
                 look[3 * m + 2, j] = k[9 + m]
-        for j in range(n):
-            i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
-            sc[_CX, j] = interp(clip, i0, i1, i2, b0, b1, b2, _X)
-            sc[_CY, j] = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
-            sc[_CW, j] = interp(clip, i0, i1, i2, b0, b1, b2, _W)
         for j in range(n):
             # 4: projective texture coordinates
             inv_w = _F1 / sc[_CW, j]
