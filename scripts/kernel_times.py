@@ -4,8 +4,9 @@
 Each parallel kernel of softpond (the scan, the shaders, the clears, ...) is wrapped with a
 timer for the run; a plain default frame (``render(scene, stages=None)``, the compiled path) is
 rendered ``--frames`` times after two warm-ups, with 1 and with 2 numba threads (``--threads``).
-The table gives each kernel's median time per frame (all its calls in the frame), the frame's
-median, and the rest: the time outside the parallel kernels (Python, NumPy, the serial
+The thread counts take turns, ``--rounds`` times, so that all of them see the machine's drift
+alike; the table gives each kernel's median time per frame over every round (all its calls in
+the frame), the frame's median, and the rest: the time outside the parallel kernels (Python, NumPy, the serial
 kernels), which no thread count shortens.
 
 With one thread the kernels run on the calling thread, so its CPU time (``time.thread_time``)
@@ -13,7 +14,7 @@ is given too: unlike wall time it does not count the moments this shared machine
 hypervisor lends the core to someone else, and moves by a few percent where wall time moves
 by tens. Bits do not depend on the timers.
 
-    python scripts/kernel_times.py [--size 512] [--frames 9] [--threads 1 2] [--write-doc docs/performance.md]
+    python scripts/kernel_times.py [--size 512] [--frames 5] [--rounds 3] [--threads 1 2] [--write-doc docs/performance.md]
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ def parallel_kernels():
 
 
 def measure(threads: int, size: int, frames: int) -> dict:
+    """One round: ``frames`` timed frames with ``threads`` numba threads, after two warm-ups;
+    per clock, each kernel's times per frame and the frames' totals (seconds)."""
     import numba
 
     from softpond import render
@@ -85,10 +88,17 @@ def measure(threads: int, size: int, frames: int) -> dict:
     finally:
         for mod, attr, disp in kernels:
             setattr(mod, attr, disp)
+    return {c: {"kernels": dict(per[c]), "frames": total[c]} for c in clocks}
+
+
+def summarize(rounds: list[dict]) -> dict:
+    """Medians over every frame of every round, per clock: each kernel's, the frame's, and the
+    frame less the kernels."""
     out = {}
-    for c in clocks:
-        med = {k: statistics.median(v) * 1e3 for k, v in per[c].items()}
-        frame = statistics.median(total[c]) * 1e3
+    for c in rounds[0]:
+        names = {k for r in rounds for k in r[c]["kernels"]}
+        med = {k: statistics.median([v for r in rounds for v in r[c]["kernels"].get(k, [])]) * 1e3 for k in names}
+        frame = statistics.median([v for r in rounds for v in r[c]["frames"]]) * 1e3
         out[c] = {"kernels": med, "frame": frame, "outside": frame - sum(med.values())}
     return out
 
@@ -104,7 +114,7 @@ def write_doc(path, size, frames, results) -> None:
         "### Where the frame's time goes (`scripts/kernel_times.py`)",
         "",
         f"The default frame at {size}² (compiled path, `stages=None`), every parallel kernel timed: the median "
-        f"over {frames} frames of its time per frame (all its calls), wall clock; with one thread also the "
+        f"over {frames} frames (the thread counts taking turns) of its time per frame (all its calls), wall clock; with one thread also the "
         "calling thread's CPU time (steadier on this shared machine). \"Outside the kernels\" is the frame "
         "less the kernels: Python, NumPy and the serial kernels.",
         "",
@@ -129,25 +139,31 @@ def write_doc(path, size, frames, results) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=int, default=512)
-    ap.add_argument("--frames", type=int, default=9)
+    ap.add_argument("--frames", type=int, default=5, help="timed frames per round and thread count")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="rounds; each times every thread count in turn, so that all see the same drift")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--write-doc", metavar="MD", help="also write the table into this page's kernel_times section")
     args = ap.parse_args(argv)
-    if args.size < 16 or args.frames < 1 or any(t < 1 for t in args.threads):
-        ap.error("--size must be at least 16, --frames and --threads at least 1")
+    if args.size < 16 or args.frames < 1 or args.rounds < 1 or any(t < 1 for t in args.threads):
+        ap.error("--size must be at least 16, --frames, --rounds and --threads at least 1")
     import numba
 
     avail = numba.config.NUMBA_NUM_THREADS
     if any(t > avail for t in args.threads):
         ap.error(f"--threads: this machine's numba has {avail} threads")
-    results = {t: measure(t, args.size, args.frames) for t in args.threads}
+    rounds = {t: [] for t in args.threads}
+    for _ in range(args.rounds):
+        for t in args.threads:
+            rounds[t].append(measure(t, args.size, args.frames))
+    results = {t: summarize(r) for t, r in rounds.items()}
     for t, r in results.items():
         print(f"numba threads {t}: frame {r['wall']['frame']:.1f} ms wall ({r['cpu']['frame']:.1f} ms CPU of the "
               f"calling thread), outside the kernels {r['wall']['outside']:.1f} ms")
         for k, v in sorted(r["wall"]["kernels"].items(), key=lambda kv: -kv[1]):
             print(f"  {k:48s} {v:8.2f} ms")
     if args.write_doc:
-        write_doc(args.write_doc, args.size, args.frames, results)
+        write_doc(args.write_doc, args.size, args.frames * args.rounds, results)
     return 0
 
 
