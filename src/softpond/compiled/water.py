@@ -119,8 +119,6 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             dvdx = dvdx * ts
             dudy = dudy * ts
             dvdy = dvdy * ts
-            sc[_R_EYE, j] = _F0  # the pow bases of a skipped pixel: defined, unused
-            sc[_C, j] = _F0
             sc[_UA, j] = ua
             sc[_VA, j] = va
             if not (_finite4(u, v, dudx, dvdx) and np.isfinite(dudy) and np.isfinite(dvdy)):
@@ -181,8 +179,7 @@ def _water_chunk(start, stop, frags, maps, k, v3, outs, stages, bad):
             sc[_EX, j] = ex
             sc[_EY, j] = ey
             sc[_EZ, j] = ez
-        # The two pows over the chunk at once: detmath.pow_s32_block, pow_s32's bits in SIMD
-        # (a third of the shader's time when it ran per pixel).
+        # The two pows over the chunk at once: detmath.pow_s32_block, pow_s32's bits in SIMD.
         detmath.pow_s32_block(sc[_R_EYE, :n], k[6], sc[_SPEC, :n])
         detmath.pow_s32_block(sc[_C, :n], k[14], sc[_FRES, :n])
         # Loop 3: 4-6 projective coordinates, ripple, the maps' coordinates (arithmetic), then the

@@ -294,13 +294,10 @@ def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
     half = SUBPIXEL // 2
     xmin = min(X0, min(X1, X2))
     xmax = max(X0, max(X1, X2))
-    ymin = min(Y0, min(Y1, Y2))
-    ymax = max(Y0, max(Y1, Y2))
     # Pixel i has its centre at i*256 + 128: candidates are the centres inside the bbox.
     px0 = max(scissor[0], (xmin - half + SUBPIXEL - 1) // SUBPIXEL)
     px1 = min(scissor[2] - 1, (xmax - half) // SUBPIXEL)
-    py0 = max(scissor[1], (ymin - half + SUBPIXEL - 1) // SUBPIXEL)
-    py1 = min(scissor[3] - 1, (ymax - half) // SUBPIXEL)
+    py0, py1 = _rows_of(Y0, Y1, Y2, scissor)
     if px0 > px1 or py0 > py1:
         return 0
     # Edge e_k is opposite vertex k: e0 = E(v1->v2), e1 = E(v2->v0), e2 = E(v0->v1).
@@ -510,7 +507,8 @@ def _outside_scissor(X0, Y0, X1, Y1, X2, Y2, scissor):
 @njit
 def _rows_of(Y0, Y1, Y2, scissor):
     """The first and last pixel row whose centre the snapped triangle's bounding box holds
-    inside the scissor, computed as ``_scan_triangle`` computes them."""
+    inside the scissor: the scan's candidate rows (``_scan_triangle``), and the rows setup
+    stores for the bands (``_triangle_kernel``)."""
     half = SUBPIXEL // 2
     py0 = max(scissor[1], (min(Y0, min(Y1, Y2)) - half + SUBPIXEL - 1) // SUBPIXEL)
     py1 = min(scissor[3] - 1, (max(Y0, max(Y1, Y2)) - half) // SUBPIXEL)
