@@ -623,6 +623,12 @@ def test_projective_uv_bounds_are_the_bounds_of_projective_uv():
     for bad in (np.float64([[0, 0, 0, 0]]), np.float32([[1, 2, np.nan, 1]]), np.float32([[np.inf, 0, 0, 1]])):
         with pytest.raises(ValueError, match="clip must be finite with w != 0"):
             projective_uv_bounds(bad)
+    for other in (np.float16, np.longdouble):  # the kernel's two dtypes, else the reference's result
+        clip = rng.normal(0.0, 3.0, (50, 4)).astype(other)
+        uv = projective_uv(clip)
+        assert projective_uv_bounds(clip).tobytes() == np.stack([uv.min(axis=0), uv.max(axis=0)]).tobytes()
+        with pytest.raises(ValueError, match="clip must be finite with w != 0"):
+            projective_uv_bounds(np.zeros((1, 4), other))
     with pytest.raises(ValueError, match=r"clip must have shape \(P, 4\)"):
         projective_uv_bounds(np.zeros((3, 3)))
     with pytest.raises(ValueError, match="clip must be a float array"):

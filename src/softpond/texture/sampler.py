@@ -771,6 +771,10 @@ def projective_uv_bounds(clip) -> np.ndarray:
         raise ValueError(f"clip must have shape (P, 4), got {c.shape}")
     if c.dtype.kind != "f":
         raise ValueError(f"clip must be a float array, got dtype {c.dtype}")
+    if c.dtype not in (np.float32, np.float64):  # float16, longdouble: the reference itself
+        uv = projective_uv(c)
+        return np.stack([uv.min(axis=0), uv.max(axis=0)]) if uv.shape[0] else np.array(
+            [[np.inf, np.inf], [-np.inf, -np.inf]], np.float32)
     out = np.empty((2, 2), dtype=np.float32)
     if not _projective_bounds_kernel(np.ascontiguousarray(c), out):
         raise ValueError("clip must be finite with w != 0")
