@@ -53,6 +53,9 @@ def stage_files(frame, fmt: str = "npy"):
 
 
 def cmd_render(args) -> int:
+    from .resources import scene_arg
+
+    args.scene = scene_arg(args.scene)  # example:NAME, a shipped example (softpond examples)
     if args.frames is not None:
         return cmd_frames(args)
     for flag, given in (("--animation", args.animation), ("--workers", args.workers is not None),
@@ -169,7 +172,7 @@ def cmd_frames(args) -> int:
 # parser and sets ``func`` (returning the exit code). One line here per command module.
 COMMAND_MODULES: tuple[str, ...] = (
     "softpond.tools.export", "softpond.tools.compare", "softpond.tools.golden", "softpond.tools.bench",
-    "softpond.tools.sweep",
+    "softpond.tools.sweep", "softpond.tools.shipped",
 )
 
 
@@ -181,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     for module in COMMAND_MODULES:
         importlib.import_module(module).register(sub)
     r = sub.add_parser("render", help="render a frame to PNG")
-    r.add_argument("scene", nargs="?", help="scene TOML file (default: the embedded scene)")
+    r.add_argument("scene", nargs="?", help="scene TOML file, or example:NAME (softpond examples; default: the embedded scene)")
     r.add_argument("--time", type=parse_time, default=None, help="time in seconds (wave map offsets; default 0)")
     r.add_argument("--size", type=parse_size, help="output size WxH (default from the scene: 512x512)")
     r.add_argument("-o", "--output", default=None,

@@ -469,7 +469,6 @@ def cmd_bench(args) -> int:
     if html:
         report.write_report(html, report.bench_html(result, pareto_png(result)))
     if args.write_doc:
-        sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "scripts"))
         from .docpage import replace_section
 
         replace_section(args.write_doc, "bench", markdown(result) + f"\n\nRerun: `softpond bench{' --quick' if args.quick else ''} --write-doc {args.write_doc}`.", title="Performance")

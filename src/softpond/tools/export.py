@@ -41,12 +41,9 @@ KIT_VERSION = 1
 BIN_MAGIC = b"SPKBIN01"
 
 # name -> (kind, pass whose visibility it comes from, what it is): derived from the single table
-# of stages (``softpond.stages``), which the manifest's ``stages`` and docs/spec.md also follow.
+# of stages (``softpond.stages``), which the manifest's ``stages`` and the spec (softpond/data/spec.md) also follow.
 STAGE_INFO: dict[str, tuple[str, str, str]] = {st.name: (st.kind, st.source, st.meaning) for st in _stages.STAGES}
 
-# docs/spec.md, the port specification: the kit's README.md carries it (when softpond runs from
-# its source tree; an installed wheel has no docs/ and the README says where to find it).
-SPEC_PATH = Path(__file__).resolve().parents[3] / "docs" / "spec.md"
 
 CONVENTIONS = {
     "arrays": "little-endian; .npy is NumPy format 1.0 (C order); float32 unless stated, indices int32",
@@ -143,11 +140,14 @@ def _golden_case(name: str):
 
 def resolve_case(case: str, time: float | None = None, size=None):
     """CASE -> (scene, time, label): a golden case name, a scene TOML path, or ``default`` (the
-    embedded scene; the golden case of that name when there is one)."""
+    embedded scene; the golden case of that name when there is one); ``example:NAME`` is a shipped
+    example scene (``softpond.resources``)."""
     from ..pipeline import apply_overrides
+    from ..resources import scene_arg
     from ..scene import default_scene, load_scene
     from ..scene.camera_path import place_camera
 
+    case = scene_arg(case)
     found = None if case.endswith(".toml") else _golden_case(case)
     if found is not None:
         scene, t, label = found
@@ -321,7 +321,7 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
             "trilinear maps only: d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H) with (W, H) the output size"
         ),
         tbn="T = (1, 0, 0), B = (0, 0, -1), N = (0, 1, 0): world (x, y, z) is (x, -z, y) in tangent space",
-        formulas="README.md: the port specification (docs/spec.md): The water shader",
+        formulas="README.md: the port specification (softpond/data/spec.md): The water shader",
         uv_range="the water mesh's uv is in [0, 1] over the grid; tex_scale tiles the wave maps, the bias map uses it unscaled",
     )
     mats = dict(
@@ -335,7 +335,7 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
         textured=dict(tile=_f(materials.TEXTURED_TILE), ambient_k=_f(materials.TEXTURED_AMBIENT),
                       textures="each mesh's own: meshes.<mesh>.texture (the column shader with that texture)"),
         sky={k: (_f(np.asarray(v, np.float32)) if not isinstance(v, str) else v) for k, v in scene.sky.items()},
-        formulas="README.md: the port specification (docs/spec.md): lighting, terrain, column, textured and sky shaders",
+        formulas="README.md: the port specification (softpond/data/spec.md): lighting, terrain, column, textured and sky shaders",
     )
     mats["sky"]["textures"] = ["clouds"]
     return water, mats
@@ -353,7 +353,7 @@ simple to parse by hand). Check a port, from any directory, with
     softpond compare {kit_path} PORT_OUT
 
 (`softpond compare KIT_DIR PORT_OUT`: this folder and the port's output folder). Every formula
-the port needs is in the port specification at the end of this file (softpond's `docs/spec.md`).
+the port needs is in the port specification at the end of this file (`softpond/data/spec.md` in softpond).
 
 Frame: {width}x{height}, maps {map_width}x{map_height}, time {time} s, clip-space z `{depth}`.
 
@@ -434,13 +434,11 @@ def _shell_quote(path: str) -> str:
 
 
 def spec_for_kit() -> str:
-    """The port specification (docs/spec.md) as the last part of the kit's README.md, its
-    headings one level down; a pointer to it where softpond has no source tree."""
-    try:
-        text = SPEC_PATH.read_text()
-    except OSError:
-        return (f"## The port specification\n\nNot found beside this softpond ({SPEC_PATH}): it is "
-                f"`docs/spec.md` in softpond {__version__}'s source tree.\n")
+    """The port specification (softpond/data/spec.md, shipped in the package) as the last part
+    of the kit's README.md, its headings one level down: a kit stands alone."""
+    from ..resources import spec_path
+
+    text = spec_path().read_text()
     lines = [("#" + line) if line.startswith("#") else line for line in text.splitlines()]
     return "\n".join(lines) + "\n"
 
@@ -626,7 +624,7 @@ def register(subparsers) -> None:
         "export", help="write a port kit: meshes, textures, passes, uniforms and every stage",
         description="Write everything a GPU port needs to render the same frame, and softpond's stages, to DIR.",
     )
-    p.add_argument("case", metavar="CASE", help="a golden case name, a scene .toml file, or 'default'")
+    p.add_argument("case", metavar="CASE", help="a golden case name, a scene .toml file, example:NAME (softpond examples) or 'default'")
     p.add_argument("dir", metavar="DIR", help="output folder (created; an existing kit is overwritten)")
     p.add_argument("--time", type=parse_time, default=None, help="time in seconds (default: the case's, 0 for files)")
     p.add_argument("--size", type=parse_size, default=None, help="output size WxH (default: the case's)")

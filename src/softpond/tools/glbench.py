@@ -7,8 +7,8 @@ this process, alternately, median of ``repeats`` after a warm-up. The GL side is
 the renderer the context reports (``gl_label``), not assumed to be llvmpipe. Stages compared: the refraction map pass, the reflection map pass,
 and the main pass with the water (softpond: main raster + main shading + water shader).
 
-The GL port lives in the repository (``ports/gl``), not in the installed package: it is found
-next to the source tree or through ``SOFTPOND_GL_PORT`` (the path of its render.py).
+The GL port is package data (``softpond.resources``: softpond/data/ports/gl), a standalone
+script loaded from its file; ``SOFTPOND_GL_PORT`` (the path of a render.py) names another.
 """
 
 from __future__ import annotations
@@ -22,9 +22,11 @@ from pathlib import Path
 
 
 def load_port():
-    path = Path(os.environ.get("SOFTPOND_GL_PORT") or Path(__file__).resolve().parents[3] / "ports" / "gl" / "render.py")
+    from ..resources import port_script
+
+    path = Path(os.environ.get("SOFTPOND_GL_PORT") or port_script("gl"))
     if not path.is_file():
-        raise ImportError(f"no GL port at {path} (set SOFTPOND_GL_PORT to ports/gl/render.py)")
+        raise ImportError(f"no GL port at {path} (SOFTPOND_GL_PORT names the port's render.py)")
     spec = importlib.util.spec_from_file_location("softpond_gl_port", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -44,15 +44,16 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import resources
+
 MANIFEST = "manifest.json"
 FORMAT = "softpond-golden/1"
 THUMB = 16  # thumbnail blocks per axis
 STAGING_PREFIX = ".golden-update-"  # staging folders of softpond before the atomic switch
-# The repository's golden folder when softpond runs from its source tree (an editable install or
-# ``python -m softpond``), so that ``softpond golden check`` means the same from any directory;
-# "golden" under the current directory otherwise (an installed wheel has no goldens of its own).
-_TREE_GOLDEN = Path(__file__).resolve().parents[3] / "golden"
-DEFAULT_GOLDEN_DIR = str(_TREE_GOLDEN) if (_TREE_GOLDEN / "manifest.json").is_file() else "golden"
+# The goldens shipped in the package (softpond/data/golden, ``softpond.resources``), so that
+# ``softpond golden check`` means the same from any directory, installed or in a checkout.
+# ``golden update`` rewrites them in place only in a source checkout (``_update_target``).
+DEFAULT_GOLDEN_DIR = str(resources.golden_dir())
 DEFAULT_DIFF_DIR = "out/golden-diff"
 HASH_DEFINITION = (
     "stage: sha256 of the C-contiguous little-endian bytes of the array (float32), shape and "
@@ -75,7 +76,7 @@ class Case:
     ``settings`` are ``render`` overrides (fields of the scene's render/water/camera/light
     settings) as JSON values (lists for tuples). ``bias_map`` names a procedural map of
     ``PROCEDURAL_MAPS`` instead of a Texture, so that every setting can be written down.
-    ``scene``: a scene file (a path relative to the repository) to start from instead of the
+    ``scene``: a scene file (a path relative to the package's data folder) to start from instead of the
     default scene.
     """
 
@@ -213,7 +214,7 @@ def _scene_for(case: Case):
     """The scene a case starts from (tests replace this to change a constant)."""
     from ..scene import default_scene, load_scene
 
-    return default_scene() if case.scene is None else load_scene(_TREE_GOLDEN.parent / case.scene)
+    return default_scene() if case.scene is None else load_scene(resources.data_dir() / case.scene)
 
 
 def case_scene(case: Case):
@@ -336,8 +337,8 @@ def load_manifest(golden_dir, required: bool = True) -> dict:
     path = Path(golden_dir) / MANIFEST
     if not path.exists():
         if required:
-            raise ValueError(f"{path}: not found (run from the repository root, pass --golden-dir, "
-                             f"or create the goldens with `softpond golden update`)")
+            raise ValueError(f"{path}: not found (pass --golden-dir, or create the goldens there with "
+                             f"`softpond golden update --golden-dir {golden_dir}`)")
         return {"format": FORMAT, "cases": {}}
     try:
         data = json.loads(path.read_text())
@@ -670,6 +671,14 @@ def _is_golden_folder(folder: Path) -> bool:
     return (folder / MANIFEST).is_file()
 
 
+def _refuse_installed(golden_dir) -> None:
+    """The shipped goldens are rewritten in place only in a source checkout: an installed
+    softpond's are part of the install (site-packages), not the user's to change unasked."""
+    if resources.source_tree() is None and os.path.realpath(golden_dir) == os.path.realpath(resources.golden_dir()):
+        raise ValueError(f"--golden-dir: {golden_dir} holds the goldens of the installed softpond, which "
+                         "`golden update` does not rewrite; pass --golden-dir DIR for goldens of your own")
+
+
 def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES, quiet=False) -> int:
     """Re-render the cases and store them as the goldens (atomically); prints what changed."""
     from .. import __version__
@@ -682,6 +691,7 @@ def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES, quiet
     out = sys.stdout if out is None else out
     shown = golden_dir
     selected = select(names, cases)
+    _refuse_installed(golden_dir)
     # validated before any rendering; removes what a killed update left beside it
     golden_dir = set_target(golden_dir, "--golden-dir", recognise=_is_golden_folder, what="golden")
     old = load_manifest(golden_dir, required=False)

@@ -91,6 +91,7 @@ def _scene_check(src: str, key: str):
 
 def load_sweep(path, output=None):
     """(items, param keys, data set folder, info) of a sweep file, every item checked."""
+    from .. import resources
     from ..scene.checks import show_value
     from . import batch
 
@@ -104,7 +105,7 @@ def load_sweep(path, output=None):
     scene = doc.get("scene")
     if scene is not None and (not isinstance(scene, str) or not scene):
         raise CliError(f"{src}: scene: expected a scene file path, got {show_value(scene)}")
-    scene = str(base / Path(scene).expanduser()) if scene else None
+    scene = str(base / Path(resources.scene_arg(scene)).expanduser()) if scene else None  # or example:NAME
     stages = doc.get("stages", False)
     if not isinstance(stages, bool):
         raise CliError(f"{src}: stages: expected true or false, got {show_value(stages)}")
@@ -175,7 +176,9 @@ def cmd_sweep(args) -> int:
     dataset_check = None
     if output is not None:  # the command line's folder first: a bad one fails before the file is read
         dataset_check = batch.Dataset.check(output, "-o")
-    items, keys, output, info = load_sweep(args.sweep, output)
+    from ..resources import scene_arg
+
+    items, keys, output, info = load_sweep(scene_arg(args.sweep), output)  # or example:sweep
     dataset = dataset_check or batch.Dataset.check(output, "output")
     say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
     if args.dry_run:
@@ -197,7 +200,7 @@ def register(subparsers) -> None:
                     "optional stages, manifest.csv with each item's parameters, pixel SHA-256 and timings. "
                     "Resumable: complete items are kept.",
     )
-    p.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (docs/scale.md, 'Sweep files')")
+    p.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (docs/scale.md, 'Sweep files'), or example:sweep")
     p.add_argument("-o", "--output", default=None, metavar="FOLDER",
                    help="the data set folder (default: the file's output)")
     add_executor_args(p)

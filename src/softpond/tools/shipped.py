@@ -1,0 +1,63 @@
+"""``softpond examples`` and ``softpond port``: the shipped example scenes and reference ports
+(``softpond.resources``), reachable the same way from a checkout and from an installed wheel.
+
+``softpond examples`` lists the examples (``example:NAME`` works wherever a scene file does);
+``softpond examples DIR`` copies them into the new folder DIR to read and edit (their meshes and
+textures beside them). ``softpond port NAME`` prints where the port's render.py is;
+``softpond port NAME KIT OUT [ARGS...]`` runs it with this Python (the ports are standalone
+scripts: they import moderngl or wgpu, never softpond).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+
+def _cmd_examples(args) -> int:
+    from .. import resources
+    from ..outputs import AtomicSet, set_target
+
+    root = resources.examples_dir()
+    if args.dir is None:
+        for name, rel in resources.EXAMPLES.items():
+            print(f"{resources.EXAMPLE_PREFIX}{name}\t{root / rel}")
+        return 0
+    target = set_target(args.dir, "DIR", what="softpond examples")  # a new or empty folder, checked first
+    files = sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
+    with AtomicSet(target) as out:
+        for f in files:
+            out.write(f.relative_to(root).as_posix(), f.read_bytes())
+    if not args.quiet:
+        print(f"softpond: wrote {len(files)} example files to {args.dir} "
+              f"({', '.join(resources.EXAMPLES.values())})", file=sys.stderr)
+    return 0
+
+
+def _cmd_port(args) -> int:
+    from .. import resources
+
+    script = resources.port_script(args.name)
+    if not args.args:
+        print(script)
+        return 0
+    return subprocess.call([sys.executable, str(script), *args.args])
+
+
+def register(subparsers) -> None:
+    from .. import resources
+
+    e = subparsers.add_parser("examples", help="list the shipped example scenes, or copy them into DIR",
+                              description="Without DIR: the example scenes (example:NAME names one "
+                                          "wherever a scene file goes). With DIR: copy them there.")
+    e.add_argument("dir", nargs="?", metavar="DIR", help="a new (or empty) folder to copy the examples into")
+    e.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+    e.set_defaults(func=_cmd_examples)
+    p = subparsers.add_parser("port", help="run a shipped reference GPU port (gl, wgpu) on a kit",
+                              description="Without KIT OUT: print the path of the port's render.py. "
+                                          "With them: run it with this Python (its own options follow).")
+    p.add_argument("name", choices=sorted(resources.PORTS), help="the port")
+    p.add_argument("args", nargs=argparse.REMAINDER, metavar="KIT OUT ...",
+                   help="the port's arguments (python render.py --help lists them)")
+    p.set_defaults(func=_cmd_port)
