@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Items per second of a sweep: 1 and 2 local worker processes, a 2-worker Dask LocalCluster.
 
-    python scripts/bench_sweep.py [--rounds 2] [--sweep examples/sweep/sweep.toml] [--write-doc]
+    python scripts/bench_sweep.py [--rounds 2] [--sweep example:sweep] [--write-doc]
 
 Renders the sweep (by default the example: 64 items at 256 x 256) into a fresh data set folder
 for each configuration, in one run: a local pool of 1 process, a local pool of 2, and a
@@ -36,6 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from softpond import resources  # noqa: E402
 from softpond.tools import batch  # noqa: E402
 from softpond.tools.sweep import load_sweep  # noqa: E402
 
@@ -49,7 +50,7 @@ def run_one(items, keys, info, executor, folder: Path) -> tuple[batch.Summary, d
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sweep", default=str(ROOT / "examples" / "sweep" / "sweep.toml"))
+    ap.add_argument("--sweep", default="example:sweep")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--write-doc", action="store_true", help="write the table into docs/scale.md")
     args = ap.parse_args(argv)
@@ -57,7 +58,7 @@ def main(argv=None) -> int:
     import dask
     from distributed import LocalCluster
 
-    items, keys, _, info = load_sweep(args.sweep, output="unused")
+    items, keys, _, info = load_sweep(resources.scene_arg(args.sweep), output="unused")
     sizes = sorted({tuple(it.spec["size"] or ()) for it in items})
     load_before = os.getloadavg()
     runs: dict[str, list[dict]] = {}

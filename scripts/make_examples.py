@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Write the example scenes under examples/ (their meshes and textures are made here, from NumPy).
+"""Write the example scenes under src/softpond/data/examples/ (shipped in the package) (their meshes and textures are made here, from NumPy).
 
     python scripts/make_examples.py [--check]
 
@@ -32,7 +32,7 @@ import numpy as np
 from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ROOT / "examples"
+EXAMPLES = ROOT / "src" / "softpond" / "data" / "examples"  # the checkout's: this script writes them
 
 
 def _png(rgb: np.ndarray) -> bytes:
@@ -358,13 +358,13 @@ def main(argv=None) -> int:
     if args.check:
         bad = stale()
         for rel in bad:
-            print(f"examples/{rel}: out of date (python scripts/make_examples.py)", file=sys.stderr)
+            print(f"src/softpond/data/examples/{rel}: out of date (python scripts/make_examples.py)", file=sys.stderr)
         return 1 if bad else 0
     from softpond.outputs import write_file
 
     for rel, data in files().items():
         write_file(EXAMPLES / rel, data)
-        print(f"wrote examples/{rel} ({len(data)} bytes)")
+        print(f"wrote src/softpond/data/examples/{rel} ({len(data)} bytes)")
     return 0
 
 

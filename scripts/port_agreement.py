@@ -36,10 +36,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
+from softpond import resources  # noqa: E402
 from softpond.tools import compare, export, golden  # noqa: E402
 
 
-PORTS = {"gl": ROOT / "ports" / "gl" / "render.py", "wgpu": ROOT / "ports" / "wgpu" / "render.py"}
+PORTS = {name: resources.port_script(name) for name in resources.PORTS}  # shipped in the package
 GL_OPTIONS = ("map_format", "positions", "y_flip")
 
 

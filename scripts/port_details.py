@@ -27,6 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
+from softpond import resources  # noqa: E402
 from softpond.tools import export  # noqa: E402
 from softpond.passes import fragments  # noqa: E402
 from softpond.pipeline import render  # noqa: E402
@@ -35,7 +36,7 @@ from softpond.texture import compute_lod  # noqa: E402
 
 
 def load_port():
-    spec = importlib.util.spec_from_file_location("softpond_gl_port", ROOT / "ports" / "gl" / "render.py")
+    spec = importlib.util.spec_from_file_location("softpond_gl_port", resources.port_script("gl"))
     port = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(port)
     return port

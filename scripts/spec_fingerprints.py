@@ -1,7 +1,7 @@
 #!/usr/bin/env python
-"""Fingerprints and constants of docs/spec.md, the port specification, against the code.
+"""Fingerprints and constants of src/softpond/data/spec.md, the port specification, against the code.
 
-docs/spec.md is written by hand, but every formula section names the functions it specifies in
+The spec (src/softpond/data/spec.md) is written by hand, but every formula section names the functions it specifies in
 a marker ``<!-- spec-of: MODULE.FUNCTION sha256:HASH -->`` and every number it states is a row
 of its constants table (``| name | value | source |``). This script (and tests/test_spec.py,
 which uses it) recomputes both from the code:
@@ -35,7 +35,7 @@ import tokenize
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = ROOT / "docs" / "spec.md"
+SPEC = ROOT / "src" / "softpond" / "data" / "spec.md"  # the checkout's (--update rewrites it)
 MARKER = re.compile(r"<!-- spec-of: (?P<name>[\w.]+) sha256:(?P<hash>[0-9a-f]*) -->")
 ROW = re.compile(r"^\| `?(?P<name>[^`|]+?)`? \| `(?P<value>[^`]+)` \| `(?P<source>[^`]+)` \|")
 # Literals that are structure rather than constants (indices, halves, "1 - x", "2 t"): not
@@ -187,8 +187,8 @@ def update(text: str) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--update", action="store_true", help="rewrite the fingerprints in docs/spec.md")
-    ap.add_argument("--spec", default=str(SPEC), help="the spec file (default: docs/spec.md)")
+    ap.add_argument("--update", action="store_true", help="rewrite the fingerprints in the spec")
+    ap.add_argument("--spec", default=str(SPEC), help="the spec file (default: src/softpond/data/spec.md)")
     args = ap.parse_args(argv)
     path = Path(args.spec)
     text = path.read_text()

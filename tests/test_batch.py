@@ -29,6 +29,7 @@ import numpy as np
 import pytest
 
 import softpond
+from softpond import resources
 from softpond.cli import main as cli_main
 from softpond.cliargs import parse_frames
 from softpond.scene import SceneError, load_scene
@@ -212,7 +213,7 @@ def test_a_camera_path_error_names_the_frame(tmp_path, capsys):
 
 
 def test_the_examples_check_and_list_mode_zips_the_lists(tmp_path, capsys):
-    root = Path(__file__).resolve().parents[1] / "examples"
+    root = resources.examples_dir()
     assert cli_main(["sweep", str(root / "sweep" / "sweep.toml"), "-o", str(tmp_path / "ex"), "--dry-run"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0] == f"64 items into {tmp_path / 'ex'}" and len(out) == 65
@@ -449,7 +450,7 @@ def test_the_port_kit_and_the_ray_tracer_see_from_the_camera_path():
     from softpond.scene.camera_path import place_camera
     from softpond.tools.export import resolve_case
 
-    flyover = Path(__file__).resolve().parents[1] / "examples" / "animation" / "flyover.toml"
+    flyover = resources.example_path("animation")
     scene, t, _ = resolve_case(str(flyover), time=3.0)
     loaded = load_scene(flyover)
     assert scene.camera.eye == place_camera(loaded, 3.0).camera.eye != loaded.camera.eye

@@ -18,10 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from softpond import resources
 from softpond.tools import compare, export, golden
 
 ROOT = Path(__file__).resolve().parents[1]
-PORT_DIR = ROOT / "ports" / "gl"
+PORT_DIR = resources.port_script("gl").parent  # shipped in the package
 PORT = PORT_DIR / "render.py"
 
 
@@ -212,7 +213,7 @@ def _edited_shaders(work, tag, file, old, new):
 
 
 def test_a_port_that_ignores_the_murk_blend_fails(kits, work):
-    """docs/spec.md, The water shader: refract_color is taken after the murk blend."""
+    """The spec (src/softpond/data/spec.md), The water shader: refract_color is taken after the murk blend."""
     kit = kits("murk")
     shaders = _edited_shaders(work, "nomurk", "water.frag",
                               "if (u_murk > 0.0) refract_col = (1.0 - u_murk) * refract_col + u_murk * u_impurity_color;", "")
@@ -224,7 +225,7 @@ def test_a_port_that_ignores_the_murk_blend_fails(kits, work):
 
 
 def test_a_port_that_ignores_the_mud_tint_fails(kits, work):
-    """docs/spec.md, The terrain shader: the sand is darkened towards MUD_TINT under the water,
+    """The spec (src/softpond/data/spec.md), The terrain shader: the sand is darkened towards MUD_TINT under the water,
     which is what the refraction map shows."""
     kit = kits("fig5_perturbed")
     shaders = _edited_shaders(work, "nomud", "terrain.frag", "sand = sand * lerp3(vec3(1.0), u_mud_tint, mud);", "")
@@ -235,7 +236,7 @@ def test_a_port_that_ignores_the_mud_tint_fails(kits, work):
 
 
 def test_a_port_that_clamps_what_the_kit_wraps_fails(kits, work):
-    """docs/spec.md, Samplers: the wave maps and the material textures wrap. A port that turns
+    """The spec (src/softpond/data/spec.md), Samplers: the wave maps and the material textures wrap. A port that turns
     every mode into clamp-to-edge (as this one once did for all but wrap) fails."""
     kit = kits("fig5_perturbed")
 

@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from softpond import resources
 from softpond.tools import golden
 from softpond.cli import main as cli_main
 
-GOLDEN_DIR = Path(__file__).resolve().parent.parent / "golden"
+GOLDEN_DIR = resources.golden_dir()  # shipped in the package
 SMALL_CASES = ["stress_odd_size", "camera_underwater"]  # the cheapest to render
 
 

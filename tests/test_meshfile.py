@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from softpond import linalg
+from softpond import linalg, resources
 from softpond.scene import SceneError, load_scene
 from softpond.scene import meshfile
 from softpond.scene.mesh import face_normals
@@ -132,7 +132,7 @@ def test_the_examples_are_what_the_script_makes():
 def test_the_gltf_example_shows_its_meshes_and_their_reflections():
     from softpond import render
 
-    scene = load_scene(ROOT / "examples/gltf_scene/scene.toml")
+    scene = load_scene(resources.example_path("gltf_scene"))
     names = [m.name for m in scene.meshes]
     assert "terrain" not in names and "columns" not in names and names[-2:] == ["sky", "water"]
     assert all(m.material == "textured" and m.texture in scene.textures for m in scene.meshes[:-2])

@@ -12,10 +12,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+PORTS = "src/softpond/data/ports"  # the reference ports, package data, cited by their name ports/NAME/...
 SOURCES = sorted(
-    p for pattern in ("src/**/*.py", "docs/*.md", "README.md", "scripts/*.py", "tests/*.py", "ports/**/*.py",
-                      "ports/**/*.md", "ports/**/*.wgsl", "ports/**/*.frag", "ports/**/*.vert", "ports/**/*.glsl",
-                      ".ci/run")
+    p for pattern in ("src/**/*.py", "docs/*.md", "README.md", "scripts/*.py", "tests/*.py", "src/softpond/data/**/*.md",
+                      f"{PORTS}/**/*.wgsl", f"{PORTS}/**/*.frag", f"{PORTS}/**/*.vert", f"{PORTS}/**/*.glsl",
+                      ".ci/run", ".ci/installed")
     for p in ROOT.glob(pattern) if p.is_file() and p.name != "test_references.py"
 )
 
@@ -61,7 +62,7 @@ def test_references_resolve(path):
         if m.group(1) not in sections:
             problems.append(f"§{m.group(1)} is not a section of the paper")
     for ref in set(re.findall(r"\b((?:scripts|tests)/[a-z_]+\.py|ports/[a-z]+/[A-Za-z_.]+\.[a-z]+)\b", text)):
-        if not (ROOT / ref).is_file():
+        if not (ROOT / ref if not ref.startswith("ports/") else ROOT / "src/softpond/data" / ref).is_file():
             problems.append(f"{ref} does not exist")
     for ref in set(re.findall(r"\b(?:src/)?softpond/([a-z_/]+\.py)\b", text)):
         if not (ROOT / "src/softpond" / ref).is_file():

@@ -1,4 +1,4 @@
-"""docs/spec.md, the port specification, against the code it specifies (scripts/spec_fingerprints.py).
+"""src/softpond/data/spec.md (shipped in the package), the port specification, against the code it specifies (scripts/spec_fingerprints.py).
 
 When test_the_spec_matches_the_code fails after a change to a shader, a sampler or a pass: re-read
 the spec section the message names, correct it, then `python scripts/spec_fingerprints.py
@@ -18,8 +18,10 @@ from pathlib import Path
 
 import pytest
 
+from softpond import resources
+
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = ROOT / "docs" / "spec.md"
+SPEC = resources.spec_path()  # shipped in the package
 
 
 def _load():
@@ -152,7 +154,7 @@ def test_the_manifest_follows_the_stage_table_and_names_the_maps_samplers(kit):
     for name in ("refraction_map", "reflection_map"):
         s = m["map_samplers"][name]
         assert s["filter"] == m["render"]["map_filter"] and s["address"] == "clamp"
-    assert "docs/spec.md" in m["materials"]["formulas"] and "docs/spec.md" in m["water"]["formulas"]
+    assert "spec.md" in m["materials"]["formulas"] and "spec.md" in m["water"]["formulas"]
 
 
 def test_the_readme_command_works_from_any_directory(kit, tmp_path):
@@ -178,7 +180,7 @@ def test_python_m_softpond_runs_from_a_source_tree(tmp_path):
 
 
 def test_golden_check_does_not_depend_on_the_current_directory(tmp_path):
-    # the source tree's softpond (CI may have installed a wheel, which carries no goldens)
+    # the source tree's softpond (the installed wheel is checked by .ci/installed)
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
     proc = subprocess.run([sys.executable, "-m", "softpond", "golden", "check", "murk", "--diff-dir", str(tmp_path / "d")],
                           cwd=tmp_path, capture_output=True, text=True, env=env)

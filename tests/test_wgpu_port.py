@@ -20,10 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from softpond import resources
 from softpond.tools import compare, export, golden
 
 ROOT = Path(__file__).resolve().parents[1]
-PORT_DIR = ROOT / "ports" / "wgpu"
+PORT_DIR = resources.port_script("wgpu").parent  # shipped in the package
 PORT = PORT_DIR / "render.py"
 
 

@@ -497,7 +497,7 @@ class Renderer:
     def map_pass(self, p: dict):
         color, depth, fbo = self.targets[p["name"]]
         self._begin(fbo, p)
-        if p["drawn"]:  # drawn: false -- cleared, nothing drawn (docs/spec.md, Passes)
+        if p["drawn"]:  # drawn: false -- cleared, nothing drawn (the spec, Passes)
             self._draw_meshes(p, lambda mat: mat != "water")
         self.ctx.disable_direct(CLIP_DISTANCE0)
         fbo.scissor = None
