@@ -172,7 +172,7 @@ def cmd_frames(args) -> int:
 # parser and sets ``func`` (returning the exit code). One line here per command module.
 COMMAND_MODULES: tuple[str, ...] = (
     "softpond.tools.export", "softpond.tools.compare", "softpond.tools.golden", "softpond.tools.bench",
-    "softpond.tools.sweep", "softpond.tools.shipped",
+    "softpond.tools.sweep", "softpond.tools.shipped", "softpond.tools.warmup",
 )
 
 
@@ -214,11 +214,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _run(args) -> int:
+    """The command, saying on stderr when numba compiles kernels (a first run: ``jit.NOTICE``)."""
+    # warmup says it its own way; examples and port run no kernel (and need not import numba)
+    if getattr(args, "quiet", False) or args.command in ("warmup", "examples", "port"):
+        return args.func(args)
+    from . import jit
+
+    jit.announce_compiles(sys.stderr)
+    rc = args.func(args)
+    summary = jit.compile_summary()
+    if summary:
+        print(summary, file=sys.stderr)
+    return rc
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        return _run(args)
     except (CliError, ValueError, OSError) as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         print(f"softpond: error: {msg}", file=sys.stderr)

@@ -15,14 +15,18 @@ Every ``@njit`` in softpond is this one, which fixes:
   zero give 0 under this model; softpond divides integers only by sizes it has checked.)
 
 Pass numba's other options as usual (``parallel=True``, ``inline="always"``).
+
+``announce_compiles`` makes a first run say that it compiles (the command line turns it on):
+numba's ``numba:compile`` event fires only for a real compile, never for a cache load.
 """
 
 from __future__ import annotations
 
 from numba import njit as _njit
 from numba import prange
+from numba.core import event as _event
 
-__all__ = ["njit", "prange", "OPTIONS"]
+__all__ = ["njit", "prange", "OPTIONS", "readonly"]
 
 OPTIONS = {"cache": True, "error_model": "numpy"}
 
@@ -35,3 +39,88 @@ def njit(func=None, **options):
     if func is None:
         return _njit(**opts)
     return _njit(**opts)(func)
+
+
+def readonly(a):
+    """``a`` as a read-only view (no copy): numba specializes a kernel on each argument's
+    writeable flag, so an input that arrives writeable from one scene (a mesh file's indices) and
+    read-only from another (the default scene's frozen meshes) would compile the kernel twice.
+    Inputs pass through this and every kernel compiles once."""
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
+
+
+# -- saying that kernels compile (the command line turns it on) ----------------------------------
+
+NOTICE = ("softpond: compiling softpond's kernels for this CPU, first run only: this takes up to a "
+          "minute or two, once; numba caches them for later runs (docs/performance.md, \"The kernel "
+          "cache\"; `softpond warmup` compiles every kernel ahead, on all cores)")
+PROGRESS_EVERY_S = 5.0  # a progress line at most this often, and for every kernel that takes longer
+
+
+class _Announcer:
+    """A listener on numba's ``numba:compile`` events, which fire only when a kernel is really
+    compiled (not loaded from the cache): the first says ``NOTICE`` once, then the kernels called
+    from Python (not their callees, which compile inside them) are counted and timed."""
+
+    def __init__(self, out):
+        self.out, self.depth, self.n, self.total_s = out, 0, 0, 0.0
+        self.started = self.last = None
+
+    def notify(self, event) -> None:
+        import time
+
+        now = time.perf_counter()
+        if event.is_start:
+            if self.depth == 0:
+                if self.started is None:
+                    print(NOTICE, file=self.out, flush=True)
+                    self.last = now
+                self.started = now
+            self.depth += 1
+            return
+        self.depth -= 1
+        if self.depth:
+            return
+        took = now - self.started
+        self.n += 1
+        self.total_s += took
+        if took >= PROGRESS_EVERY_S or now - self.last >= PROGRESS_EVERY_S:
+            name = event.data["dispatcher"].py_func.__name__
+            print(f"softpond:   compiled {name} in {took:.1f} s ({self.n} kernels, {self.total_s:.0f} s so far)",
+                  file=self.out, flush=True)
+            self.last = now
+
+    def summary(self) -> str | None:
+        if not self.n:
+            return None
+        return f"softpond: compiled {self.n} kernels in {self.total_s:.1f} s; later runs load them from the cache"
+
+
+_announcer: _Announcer | None = None
+
+
+def announce_compiles(out) -> None:
+    """Say on ``out`` (stderr) when kernels compile, once, then their progress (``NOTICE``)."""
+    global _announcer
+    if _announcer is None:
+        _announcer = _Announcer(out)
+        _event.register("numba:compile", _Listener(_announcer))
+
+
+def compile_summary() -> str | None:
+    """What ``announce_compiles`` saw: None when nothing compiled."""
+    return None if _announcer is None else _announcer.summary()
+
+
+class _Listener(_event.Listener):
+    def __init__(self, announcer):
+        self.announcer = announcer
+
+    def on_start(self, event):
+        self.announcer.notify(event)
+
+    def on_end(self, event):
+        self.announcer.notify(event)

@@ -20,7 +20,7 @@ no fastmath, so LLVM neither contracts ``a * b + c`` into a fused multiply-add n
 from __future__ import annotations
 
 import numpy as np
-from ..jit import njit
+from ..jit import njit, readonly
 
 from ..texture.sampler import _clamp_lod, _lambda
 
@@ -135,5 +135,5 @@ def frag_args(result, mesh, table, pixels, quad: bool, cols) -> tuple:
     vis = result.vis
     h, w = vis.tri_id.shape
     return (pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(result.offsets[mesh.name]),
-            np.ascontiguousarray(mesh.indices, dtype=np.int32), table, result.clip[mesh.name], np.int64(w),
+            readonly(np.ascontiguousarray(mesh.indices, dtype=np.int32)), table, result.clip[mesh.name], np.int64(w),
             np.int64(h), bool(quad), cols)

@@ -20,7 +20,7 @@ choice part (grazing angles).
 from __future__ import annotations
 
 import numpy as np
-from ..jit import njit, prange
+from ..jit import njit, prange, readonly
 
 from .rasterize import Visibility
 
@@ -301,7 +301,7 @@ def _check(vis, attributes, triangles, pixels, id_offset):
             raise ValueError(f"pixels must be a 1-D array of flat pixel indices, got {pixels.shape}")
         if pixels.size and (pixels.min() < 0 or pixels.max() >= vis.tri_id.size):
             raise ValueError("pixels index out of range of the visibility buffer")
-    return np.ascontiguousarray(a), np.ascontiguousarray(t), pixels
+    return readonly(np.ascontiguousarray(a)), readonly(np.ascontiguousarray(t)), pixels  # jit.readonly
 
 
 def _raise_if_bad(bad: np.ndarray) -> None:

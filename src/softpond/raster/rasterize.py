@@ -44,7 +44,7 @@ from dataclasses import dataclass, fields
 
 import numba
 import numpy as np
-from ..jit import njit, prange
+from ..jit import njit, prange, readonly
 
 from .clip import MAX_POLY, MAX_USER_PLANES, N_FIXED_PLANES, clip_polygon, edge_plane_point, fixed_planes
 
@@ -761,7 +761,7 @@ def _check_triangles(triangles, n_vertices: int) -> np.ndarray:
         raise ValueError(f"triangles must have shape (M, 3), got {triangles.shape}")
     if triangles.size and (triangles.min() < 0 or triangles.max() >= n_vertices):
         raise ValueError(f"triangles index out of range 0..{n_vertices - 1}")
-    return np.ascontiguousarray(triangles)
+    return readonly(np.ascontiguousarray(triangles))  # one specialization of the kernels (jit.readonly)
 
 
 def _check_planes(clip_planes) -> np.ndarray:

@@ -1,0 +1,183 @@
+"""``softpond warmup``: compile every kernel a command can need, ahead of time, on all cores.
+
+A first run compiles softpond's numba kernels for this CPU (a minute or more on a slow machine;
+later runs load them from numba's cache: docs/performance.md, "The kernel cache"). numba
+compiles one kernel at a time per process, so ``warmup`` hands the kernels to several processes
+(``--jobs``, default: every core), the costliest first.
+
+Which kernels: ``softpond/data/kernels.json`` lists every kernel that softpond's commands call
+from Python with the argument types they call it with (its callees compile inside it). The list
+is made by ``python scripts/kernel_signatures.py``, which runs ``workloads`` (every golden case,
+the default scene with its stages, a port kit, mesh scenes included) on an empty cache and
+records numba's compile events; tests/test_warmup.py runs them on a warm cache and fails when
+the list and what they call differ. A kernel is compiled by its exact signature
+(``Dispatcher.compile``), the same cache entry as a call with those types makes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+from ..cliargs import CliError
+
+KERNELS_FILE = "kernels.json"
+
+
+def kernel_list() -> list[dict]:
+    """The shipped list: ``{"kernel": "module.qualname", "args": "repr of the numba types",
+    "cost_s": seconds it took where the list was made (for the order only)}``."""
+    from .. import resources
+
+    return json.loads((resources.data_dir() / KERNELS_FILE).read_text())["kernels"]
+
+
+def _types_namespace() -> dict:
+    from numba.core import types
+
+    return {name: getattr(types, name) for name in dir(types) if not name.startswith("_")}
+
+
+def signature(args_repr: str) -> tuple:
+    """The argument types a ``repr`` of them names (numba's types print as their constructors)."""
+    sig = eval(args_repr, {"__builtins__": {}}, _types_namespace())  # noqa: S307 - the shipped list
+    return tuple(sig)
+
+
+def dispatcher(name: str):
+    import importlib
+
+    module, _, qualname = name.rpartition(".")
+    return getattr(importlib.import_module(module), qualname)
+
+
+def compile_one(entry: dict) -> tuple[str, float, bool]:
+    """Compile (or load from the cache) one listed kernel: (name, seconds, compiled)."""
+    disp = dispatcher(entry["kernel"])
+    sig = signature(entry["args"])
+    t0 = time.perf_counter()
+    disp.compile(sig)
+    return entry["kernel"], time.perf_counter() - t0, bool(disp._cache_misses.get(sig))
+
+
+def cache_location() -> str:
+    import numba
+
+    return (numba.config.CACHE_DIR or "beside softpond's modules (their __pycache__ folders; numba's user "
+                                      "cache folder where those are not writable)")
+
+
+def warm(jobs: int | None = None, say=print) -> dict:
+    """Compile every listed kernel on ``jobs`` processes (one: in this process); what it did."""
+    entries = sorted(kernel_list(), key=lambda e: -e.get("cost_s", 0.0))
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(entries)))
+    t0 = time.perf_counter()
+    say(f"softpond warmup: {len(entries)} kernels on {jobs} process{'es' if jobs > 1 else ''} "
+        f"(numba's cache: {cache_location()})")
+    done = []
+
+    def report(result):
+        name, seconds, compiled = result
+        done.append(result)
+        say(f"softpond warmup: [{len(done)}/{len(entries)}] {name.rsplit('.', 1)[-1]} "
+            f"{'compiled in' if compiled else 'loaded from the cache in'} {seconds:.1f} s")
+
+    if jobs == 1:
+        for e in entries:
+            report(compile_one(e))
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            for f in as_completed([pool.submit(compile_one, e) for e in entries]):
+                report(f.result())
+    wall = time.perf_counter() - t0
+    n_compiled = sum(1 for r in done if r[2])
+    say(f"softpond warmup: {len(entries)} kernels ready in {wall:.1f} s ({n_compiled} compiled, "
+        f"{len(entries) - n_compiled} already in the cache)")
+    return {"kernels": len(entries), "compiled": n_compiled, "wall_s": wall}
+
+
+# -- what the list is made from (scripts/kernel_signatures.py, tests/test_warmup.py) -------------
+
+def workloads():
+    """(label, callable): what softpond's commands run, every kernel a command can reach: every
+    golden case as ``golden check`` renders and hashes it (mesh scenes and the ray-traced water
+    included), a frame's stage files as ``render --stages`` writes them, a port kit."""
+    import tempfile
+
+    from ..pipeline import render
+    from ..scene import default_scene
+    from . import export, golden
+
+    def stage_folder():
+        from ..cli import stage_files
+
+        frame = render(default_scene(), time=0.0, stages="all", size=(64, 48))
+        for _ in stage_files(frame, "npy"):
+            pass
+
+    def kit():
+        with tempfile.TemporaryDirectory() as tmp:
+            scene, t, label = export.resolve_case("example_gltf")
+            export.write_kit(scene, t, os.path.join(tmp, "kit"), label=label)
+
+    out = [(f"golden {c.name}", (lambda c=c: golden.render_and_hash(c))) for c in golden.CASES]
+    return out + [("render --stages", stage_folder), ("export example_gltf", kit)]
+
+
+def called_kernels() -> list[dict]:
+    """Run ``workloads`` in this process and return the kernels called from Python, as the list
+    holds them. In a process whose kernels all come from the cache, numba counts a cache hit
+    only for a kernel called from Python (a callee loads inside its caller); compiles are timed
+    through numba's compile events, outermost only."""
+    from numba.core import event
+
+    timings: dict = {}
+    stack: list = []
+
+    class Timer(event.Listener):
+        def on_start(self, ev):
+            stack.append(time.perf_counter())
+
+        def on_end(self, ev):
+            t0 = stack.pop()
+            if not stack:
+                d = ev.data["dispatcher"]
+                key = (f"{d.py_func.__module__}.{d.py_func.__qualname__}", repr(tuple(ev.data["args"])))
+                timings[key] = round(time.perf_counter() - t0, 2)
+
+    with event.install_listener("numba:compile", Timer()):
+        for _, run in workloads():
+            run()
+    from numba.core.registry import CPUDispatcher
+
+    found = dict(timings)
+    for mod in [m for name, m in list(sys.modules.items()) if name.startswith("softpond.")]:
+        for obj in list(vars(mod).values()):
+            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
+                for sig, hits in obj._cache_hits.items():
+                    if hits:
+                        found.setdefault((f"{mod.__name__}.{obj.py_func.__qualname__}", repr(tuple(sig))), 0.0)
+    return [{"kernel": k, "args": a, "cost_s": s} for (k, a), s in sorted(found.items())]
+
+
+def _cmd_warmup(args) -> int:
+    if args.jobs is not None and args.jobs < 1:
+        raise CliError(f"--jobs: {args.jobs}: expected a count of processes >= 1")
+    say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    warm(args.jobs, say)
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("warmup", help="compile every kernel ahead (a first run otherwise compiles them)",
+                              description="Compile every numba kernel softpond's commands can need for this CPU "
+                                          "(mesh scenes and --physical included) into numba's cache, on several "
+                                          "processes (docs/performance.md, 'The kernel cache').")
+    p.add_argument("--jobs", type=int, default=None, help="processes (default: every core)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=_cmd_warmup)
