@@ -67,8 +67,9 @@ def write_sweep(folder: Path, text: str = SWEEP, scene: str = CAMERA_PATH) -> Pa
 
 
 def manifest(folder: Path) -> list[dict]:
-    with open(folder / "manifest.csv", newline="") as f:
-        return list(csv.DictReader(f))
+    status, rows = batch.read_manifest(folder / "manifest.csv")
+    assert status["items"] == len(rows), status
+    return rows
 
 
 def records(folder: Path) -> dict[str, bytes]:

@@ -6,8 +6,8 @@
 --scheduler ADDRESS]`` renders an animation into a data set folder (``tools.batch``: one item per
 frame, resumable, on local processes or a Dask cluster; docs/scale.md). Bad input ends with a
 one-line error and exit code 2, never a traceback. Output paths are validated before any work, the PNG is written
-atomically and the stage folder is switched as a whole (``outputs``; docs/reproducibility.md,
-"Outputs"); PNGs at a fast zlib level (``image.FAST_PNG``: same pixels, a somewhat larger file).
+atomically and the stage folder is switched as a whole, before the PNG (so a new PNG has its new
+stages; ``outputs``; docs/reproducibility.md, "Outputs"); PNGs at a fast zlib level (``image.FAST_PNG``: same pixels, a somewhat larger file).
 
 The render command imports the pipeline inside ``cmd_render``: building the parser (``softpond
 --help``, an argument error) must stay free of numba's start-up.
@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cliargs import CliError, parse_frames, parse_size, parse_time, progress
+from .cliargs import CliError, add_allow_folder, allow_folders, error_text, parse_frames, parse_size, parse_time, progress
 
 
 STAGE_FORMATS = ("npy", "exr", "both")  # --format: the float stages' files (PNG previews always)
@@ -88,7 +88,8 @@ def cmd_render(args) -> int:
             raise CliError(f"-o: {args.output} is inside --stages {args.stages}, which is replaced as a whole")
     if args.scene and output == Path(args.scene).resolve():
         raise CliError(f"-o: {args.output} is the scene file being read")
-    scene = load_scene(args.scene, args.set) if args.scene or args.set else default_scene()
+    allow = allow_folders(args)
+    scene = load_scene(args.scene, args.set, allow) if args.scene or args.set else default_scene()
     overrides = {}
     if args.size:
         overrides["size"] = args.size
@@ -103,8 +104,6 @@ def cmd_render(args) -> int:
     else:
         frame = render(scene, time=args.time, stages="all" if stages is not None else None, **overrides)
     progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
-    write_png(output, frame.final, FAST_PNG)
-    progress(f"softpond: wrote {args.output}", args.quiet)
     if stages is not None and frame.stats["map_scissor"] is not None:
         progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
                   "the texels the water samples (white outside); --no-skip renders them whole", args.quiet)
@@ -116,6 +115,9 @@ def cmd_render(args) -> int:
                 if rel in names:
                     progress(f"softpond: stage {names[rel]}/{len(frame.stages)} {rel[:-4]}", args.quiet)
         progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {args.stages}", args.quiet)
+    # -o last: a new PNG means its stage set is complete (a failed or killed --stages leaves -o old)
+    write_png(output, frame.final, FAST_PNG)
+    progress(f"softpond: wrote {args.output}", args.quiet)
     return 0
 
 
@@ -146,7 +148,7 @@ def cmd_frames(args) -> int:
     scene = str(Path(args.scene).absolute()) if args.scene else None
     scene_sha = batch.file_sha256(scene)
     sets = [batch.absolute_set(text) for text in args.set]
-    items = [batch.make_item(i, {"time": t}, scene, scene_sha, sets, t, args.size, False)
+    items = [batch.make_item(i, {"time": t}, scene, scene_sha, sets, t, args.size, False, allow_folders(args))
              for i, t in enumerate(args.frames)]
     batch.check_items(items, lambda it: "" if it.index == 0 else f"--frames: frame {it.index} at t={it.spec['time']!r}: ")
     say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
@@ -190,12 +192,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="set a scene key as a scene file would (TOML value; repeatable), e.g. "
                         "--set water.ripple_scale=0.1,0.05 --set render.clip_method=oblique (docs/scenes.md)")
+    add_allow_folder(r)
     r.add_argument("--no-skip", action="store_true",
                    help="render everything, skipping nothing: whole maps in --stages (the frame is the same)")
     r.add_argument("--physical", action="store_true",
                    help="ray trace the water: Snell refraction, exact Fresnel (docs/physics.md); the physical "
                         "and error stages join --stages")
-    r.add_argument("--stages", help="also write every stage (PNG + float32 .npy) and a contact sheet here")
+    r.add_argument("--stages", help="also write every stage (PNG + float32 .npy) and a contact sheet here; "
+                                     "the set is switched in first, -o after it: the pair is not one atomic "
+                                     "step, but a new -o always has its new stages")
     r.add_argument("--format", choices=STAGE_FORMATS, default=None,
                    help="the float stages of --stages as .npy (default), OpenEXR .exr (softpond[exr]) or both")
     r.add_argument("--frames", type=parse_frames, default=None, metavar="START:STOP:STEP",
@@ -217,8 +222,7 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except (CliError, ValueError, OSError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"softpond: error: {msg}", file=sys.stderr)
+        print(f"softpond: error: {error_text(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("softpond: interrupted", file=sys.stderr)

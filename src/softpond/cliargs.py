@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 
 
@@ -34,6 +35,20 @@ def parse_time(text: str) -> float:
     if not math.isfinite(t):
         raise argparse.ArgumentTypeError(f"--time: must be finite, got {text!r}")
     return t
+
+
+def one_line(msg: str) -> str:
+    """An error message as one terminal line: every control character (a newline, an ESC byte
+    from a hostile key or path) written as its escape, nothing cut."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in msg)
+
+
+def error_text(e: BaseException) -> str:
+    """The one line ``softpond: error:`` prints for ``e``: an OSError as FILE: reason (the file it
+    names, escaped), anything else its message (``one_line``)."""
+    if isinstance(e, OSError) and not isinstance(e, ValueError) and e.filename is not None:
+        return one_line(f"{os.fsdecode(e.filename)}: {e.strerror or type(e).__name__}")
+    return one_line(str(e)) if str(e) else type(e).__name__
 
 
 def progress(msg: str, quiet: bool) -> None:
@@ -70,3 +85,23 @@ def parse_frames(text: str) -> tuple[float, ...]:
         # a STEP so small next to START that START + i * STEP rounds to the same time
         raise argparse.ArgumentTypeError(f"--frames: STEP {step!r} is too small to advance the time from {start!r}")
     return tuple(times)
+
+
+def add_allow_folder(p) -> None:
+    """``--allow-folder DIR`` (repeatable): a folder, besides the scene file's own, that the files a
+    scene names may lie in (``scene.files.confined``; docs/scenes.md, "Files a scene names")."""
+    p.add_argument("--allow-folder", action="append", default=[], metavar="DIR", dest="allow_folder",
+                   help="let the scene and the mesh files it names read files in DIR too (repeatable); "
+                        "otherwise a path that leaves the naming file's folder (.., absolute, ~, a URI) "
+                        "is refused (docs/scenes.md)")
+
+
+def allow_folders(args) -> tuple:
+    """The ``--allow-folder`` folders, resolved; CliError naming the flag for one that is not a folder."""
+    from .scene import SceneError
+    from .scene.files import allowed_folders
+
+    try:
+        return allowed_folders(getattr(args, "allow_folder", None) or ())
+    except SceneError as e:
+        raise CliError(f"--allow-folder: {str(e).partition(': ')[2]}") from None

@@ -273,6 +273,13 @@ def _write_fd(fd: int, data: bytes) -> None:
     os.fsync(fd)
 
 
+def _name_file(e: BaseException, path: Path) -> None:
+    """Let an OSError of a write (ENOSPC, EIO: ``os.write`` names no file) name the file it was
+    writing, so that the one-line error says which."""
+    if isinstance(e, OSError) and e.filename is None:
+        e.filename = str(path)
+
+
 def write_file(path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically and durably: a temporary beside it, fsync, rename
     over the target, fsync of the folder. Creates missing parent folders (callers that must not
@@ -293,11 +300,12 @@ def write_file(path, data: bytes) -> None:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
         fault_point(f"rename {real.name}")
         os.replace(tmp, real)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        _name_file(e, real)
         raise
     _fsync_dir(real.parent)
 
@@ -374,11 +382,15 @@ class AtomicSet:
         """Write one file of the new set (fsynced)."""
         dest = self._dest(rel)
         fault_point(f"write {rel}")
-        fd = os.open(dest, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
         try:
-            _write_fd(fd, data)
-        finally:
-            os.close(fd)
+            fd = os.open(dest, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+            try:
+                _write_fd(fd, data)
+            finally:
+                os.close(fd)
+        except OSError as e:
+            _name_file(e, self.target / rel)
+            raise
 
     def keep_tree(self, src, skip=()) -> None:
         """Carry everything of the folder ``src`` over (``keep``), except the top-level names in

@@ -31,6 +31,7 @@ from .raster import interpolate, scatter_rows
 from .scene.camera_path import place_camera
 from .scene.checks import show_value
 from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check_override, check_scene
+from .scene.validate import check_scene_argument
 from .scene.mesh import WATER_GRID_NAME, water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
@@ -319,6 +320,7 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
         from .scene import default_scene  # the procedural scene is built only when asked for
 
         scene = default_scene()
+    check_scene_argument(scene)  # a path or another type: TypeError naming scene
     wanted = check_stages(stages)
     scene = place_camera(scene, check_time(time))  # the camera path's camera at this time (scene files)
     scene = apply_overrides(scene, **overrides)

@@ -11,7 +11,9 @@ itself derived from the scene model: each field of ``model.Camera``, ``Light``, 
 ``render()`` overrides (``OVERRIDES``) and whole ``Scene`` objects (``check_scene``) are held
 to the same one.
 
-Relative paths resolve against the folder of the TOML file. Any problem raises ``SceneError``
+Relative paths resolve inside the folder of the TOML file, and may not leave it (``files.confined``:
+no ``..`` out, no absolute path, ``~`` or URI, unless the folder is allowed with ``allow``); a
+path given with ``--set`` is the user's own and is read where it points. Any problem raises ``SceneError``
 with a one-line message naming the file and the key (``scene.toml: [water] refract_power:
 expected a number >= 0, got 'abc'``) or the offending image file; values and keys are shown
 escaped and shortened (``checks.show_value``), so a hostile file cannot flood or garble the
@@ -26,6 +28,7 @@ buffers would need more than ``MAX_BUFFER_BYTES`` (or textures whose header clai
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import replace
 from pathlib import Path
@@ -36,7 +39,7 @@ from ..texture import Texture
 from . import SceneError, camera_path, checks, usermeshes
 from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
-from .files import MAX_IMAGE_BYTES, decode_rgb, read_regular_file
+from .files import MAX_IMAGE_BYTES, allowed_folders, confined, decode_rgb, read_regular_file
 from .model import Camera, Light, RenderSettings, Scene, Water
 from .validate import FOV_Y_DEG, SECTIONS, camera_problem, check_buffer_budget, field_checks
 from .terrain import TERRAIN_EXTENT, load_heightmap, read_gray
@@ -175,11 +178,28 @@ def _merge(into: dict, doc: dict) -> dict:
     return into
 
 
-def load_scene(path=None, sets=()) -> Scene:
+def _given_paths(doc: dict) -> set[str]:
+    """The (absolute) file paths a ``--set`` document names: the user's own, read where they point."""
+    out = set()
+    for v in doc.values():
+        if isinstance(v, dict):
+            out |= _given_paths(v)
+        elif isinstance(v, str) and os.path.isabs(v):
+            out.add(v)
+    return out
+
+
+def load_scene(path=None, sets=(), allow=()) -> Scene:
     """The default scene with the overrides of the TOML file at ``path`` (module docstring),
     then those of ``sets`` (``--set`` texts, ``parse_set``), each checked on its own first so
-    that an error names ``--set`` rather than the file."""
+    that an error names ``--set`` rather than the file. ``allow``: folders (besides the scene
+    file's own) that the files the scene names may lie in (``--allow-folder``; docs/scenes.md,
+    "Files a scene names")."""
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike, type(None))):
+        raise TypeError(f"load_scene: path must be a scene file path (str or Path), got {type(path).__name__}")
+    allow = allowed_folders(allow)
     sets = [_paths_from_cwd(parse_set(t)) for t in sets]
+    given = set().union(*(_given_paths(one) for one in sets))
     for one in sets:
         _check_doc("--set", one)
     if path is None:
@@ -191,7 +211,7 @@ def load_scene(path=None, sets=()) -> Scene:
         doc = _read_toml(path)
     for one in sets:
         _merge(doc, one)
-    return _scene_from(doc, src, base)
+    return _scene_from(doc, src, base, allow, given)
 
 
 def _check_doc(src: str, doc: dict) -> dict:
@@ -219,16 +239,17 @@ def _read_toml(path: Path) -> dict:
         raise SceneError(f"{src}: malformed TOML: nested deeper than the parser can follow") from None
 
 
-def _scene_from(doc: dict, src: str, base: Path) -> Scene:
+def _scene_from(doc: dict, src: str, base: Path, allow=(), given=frozenset()) -> Scene:
     """The default scene with a TOML document's values (``src`` names it in errors; relative
-    paths resolve against ``base``)."""
+    paths resolve inside ``base`` or the ``allow``-ed folders, ``files.confined``; the paths in
+    ``given`` came from ``--set`` and are read as they are)."""
     t = _check_doc(src, doc)
 
     def load(where: str, reader, p: str, *args):
-        """``reader`` on the path the key names, relative to the scene file; an error names both."""
-        q = Path(p).expanduser()
+        """``reader`` on the path the key names, inside the scene file's folder; an error names both."""
+        q = Path(p) if p in given else confined(p, base, f"{src}: {where}", allow)
         try:
-            return reader(q if q.is_absolute() else base / q, *args)
+            return reader(q, *args)
         except SceneError as e:
             raise SceneError(f"{src}: {where}: {e}") from None
 
@@ -262,7 +283,7 @@ def _scene_from(doc: dict, src: str, base: Path) -> Scene:
     terrain = t["objects"].get("terrain", True)
     if t["objects"].get("columns") and not terrain:
         raise SceneError(f"{src}: [objects] columns: only valid with the terrain (they stand on it)")
-    own, own_textures = usermeshes.build(src, t["mesh"], base, water.height)
+    own, own_textures = usermeshes.build(src, t["mesh"], base, water.height, allow)
     scene = default_scene(
         camera=camera,
         light=replace(Light(), **t["light"]),

@@ -9,12 +9,22 @@ the whole file or a ``SceneError`` naming it, never a hang or an unbounded read.
 ``decode_rgb`` turns the bytes of an 8-bit image (a texture file, or one embedded in a mesh
 file) into RGB pixels, refusing a header that claims more than ``MAX_SIDE`` pixels per side
 before any pixel is decoded.
+
+``confined`` is the one rule for every path a file names (a scene file's keys, a sweep file's
+``scene`` and path values, a glTF's buffer and image URIs, an OBJ's ``mtllib``, an MTL's
+``map_Kd``): a relative path resolves inside the folder of the file that names it, symbolic
+links resolved (``os.path.realpath``), so neither ``..`` nor a link can lead out of it; an
+absolute path, ``~`` and any URI scheme (``file:``, ``http:``, ...) are refused, unless the
+path lies in a folder the user allowed (``--allow-folder``, ``load_scene(..., allow=...)``;
+docs/scenes.md, "Files a scene names"). A hostile asset then cannot make ``softpond render``
+read, or ``softpond export`` ship, a file the user did not hand over.
 """
 
 from __future__ import annotations
 
 import io
 import os
+import re
 import stat
 import warnings
 from pathlib import Path
@@ -23,9 +33,58 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from . import SceneError
-from .checks import MAX_SIDE
+from .checks import MAX_SIDE, show_value
 
 MAX_IMAGE_BYTES = 1 << 29  # an image file (compressed) of at most 8192² pixels, generously
+
+_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*:")  # a URI scheme: file:, http:, data: (where not read)
+ALLOW_HINT = "--allow-folder DIR allows a folder; docs/scenes.md, \"Files a scene names\""
+
+
+def allowed_folders(folders) -> tuple[Path, ...]:
+    """The folders a user allowed (``--allow-folder``, ``allow=``), resolved (``realpath``);
+    SceneError naming ``allow`` for one that is not an existing folder."""
+    if isinstance(folders, (str, os.PathLike)):
+        folders = (folders,)
+    out = []
+    for f in folders or ():
+        if not isinstance(f, (str, os.PathLike)) or not os.fspath(f) or "\0" in os.fspath(f):
+            raise SceneError(f"allow: expected a folder path, got {show_value(f)}")
+        real = Path(os.path.realpath(os.path.expanduser(os.fspath(f))))
+        if not real.is_dir():
+            raise SceneError(f"allow: {show_value(os.fspath(f))} is not a folder")
+        out.append(real)
+    return tuple(out)
+
+
+def _within(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def confined(ref, base, where: str, allow: tuple[Path, ...] = ()) -> Path:
+    """The file that ``ref`` names, read by a file in the folder ``base`` (module docstring):
+    its resolved path, inside ``base`` (resolved) or an ``allow``-ed folder (``allowed_folders``);
+    otherwise a one-line SceneError prefixed by ``where`` (the naming file and key)."""
+    if not isinstance(ref, str) or not ref or "\0" in ref:
+        raise SceneError(f"{where}: expected a file path, got {show_value(ref)}")
+    home = Path(os.path.realpath(base))
+    if _SCHEME.match(ref):
+        raise SceneError(f"{where}: {show_value(ref)}: a URI ({ref.split(':', 1)[0][:20]}:), not a path relative "
+                         f"to {show_value(str(home))}; only relative paths are read")
+    if ref.startswith("~"):
+        target, why = Path(os.path.realpath(os.path.expanduser(ref))), "a home-folder path (~)"
+    elif os.path.isabs(ref):
+        target, why = Path(os.path.realpath(ref)), "an absolute path"
+    else:
+        target = Path(os.path.realpath(home / ref))
+        if _within(target, home):
+            return target
+        why = "leads out of the folder of the file that names it (.. or a symbolic link)"
+    if any(_within(target, a) for a in allow):
+        return target
+    raise SceneError(f"{where}: {show_value(ref)}: {why}; it resolves to {show_value(str(target))}, outside "
+                     f"{show_value(str(home))}: refused ({ALLOW_HINT})")
+
 
 _KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
           (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))

@@ -6,6 +6,12 @@ reads their bytes itself, holding every number the document claims to what is re
 ``MAX_MESH_TRIANGLES`` and, times its element size and stride, against its buffer view, the
 view against its buffer, the buffer against the bytes of the ``.glb`` chunk, the ``data:`` URI
 or the ``.bin`` file (relative to the ``.gltf``), a ``.glb``'s chunk lengths against the file.
+Before pygltflib sees the JSON (it builds an object per node, accessor, ... at about 0.65 ms
+each), ``prescan`` parses it with ``json.loads`` and holds its size (``MAX_GLTF_JSON_BYTES``),
+its objects (``MAX_GLTF_OBJECTS``), nodes (``MAX_GLTF_NODES``) and the parts its instances add
+(``MAX_PARTS``: each node with a mesh becomes a mesh of the scene per primitive) to limits.
+Every file a mesh file names (a glTF buffer or image URI, an OBJ ``mtllib``, an MTL ``map_Kd``)
+lies in its folder (``files.confined``); ``data:`` URIs at most ``MAX_DATA_URI_CHARS``.
 Then indices against the vertex count, positions, normals and uv against NaN and infinity.
 OBJ files are read by the small reader below (``v``, ``vt``, ``vn``, ``f``; polygons fanned
 into triangles; negative indices; ``mtllib``/``usemtl`` with ``Kd`` and ``map_Kd``), under the
@@ -32,6 +38,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import json
 import struct
 from array import array
 from dataclasses import dataclass, field
@@ -43,12 +50,17 @@ import numpy as np
 from .. import linalg
 from . import SceneError
 from .checks import MAX_MAGNITUDE, show_value
-from .files import MAX_IMAGE_BYTES, decode_rgb, read_regular_file
+from .files import MAX_IMAGE_BYTES, confined, decode_rgb, read_regular_file
 
 MAX_MESH_VERTICES = 1 << 24  # per file, over all its parts (16 M)
 MAX_MESH_TRIANGLES = 1 << 24
 MAX_MESH_BYTES = 1 << 30  # a mesh file, or a buffer file it names
 MESH_SUFFIXES = (".gltf", ".glb", ".obj")
+MAX_GLTF_JSON_BYTES = 1 << 26  # a glTF's JSON (a .gltf, or a .glb's JSON chunk), embedded data: URIs included
+MAX_DATA_URI_CHARS = 1 << 26  # one data: URI (base64: 3/4 of it in bytes)
+MAX_GLTF_OBJECTS = 8192  # nodes, meshes, primitives, accessors, ... together: pygltflib's cost is per object
+MAX_GLTF_NODES = 4096
+MAX_PARTS = 256  # the meshes one file may add (glTF: nodes with a mesh x its primitives; OBJ: usemtl groups)
 # The file's (x, y, z) is softpond's (x, y, -z) (row vectors: p . HANDEDNESS).
 HANDEDNESS = np.diag([1.0, 1.0, -1.0, 1.0])
 
@@ -73,15 +85,16 @@ class Part:
     matrix: np.ndarray = field(default_factory=linalg.identity)
 
 
-def read_mesh_file(path) -> list[Part]:
-    """The parts of the glTF or OBJ file at ``path`` (by its suffix); SceneError naming it."""
+def read_mesh_file(path, allow=()) -> list[Part]:
+    """The parts of the glTF or OBJ file at ``path`` (by its suffix); SceneError naming it.
+    The files it names lie in its folder or an ``allow``-ed one (``files.confined``)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
         raise SceneError(f"{path}: a mesh file must be .gltf, .glb or .obj, got {show_value(path.suffix or path.name)}")
     if suffix == ".obj":
-        return read_obj(path)
-    return read_gltf(path)
+        return read_obj(path, allow)
+    return read_gltf(path, allow)
 
 
 # --------------------------------------------------------------------------- placing a part
@@ -149,10 +162,8 @@ def _check_indices(idx: np.ndarray, n: int, path, what: str) -> None:
         raise SceneError(f"{path}: {what}: index {bad} out of range for {n} vertices")
 
 
-def _texture_file(base: Path, ref: str, path, what: str) -> np.ndarray:
-    """An image file named by a mesh file (relative to it), decoded (``files.decode_rgb``)."""
-    p = Path(ref).expanduser()
-    p = p if p.is_absolute() else base / p
+def _texture_file(p: Path, path, what: str) -> np.ndarray:
+    """An image file named by a mesh file (``confined`` to its folder), decoded (``files.decode_rgb``)."""
     try:
         return decode_rgb(read_regular_file(p, what, MAX_IMAGE_BYTES), p, what)
     except SceneError as e:
@@ -233,6 +244,8 @@ def _item(items, k, path, what: str):
 
 
 def _data_uri(uri: str, path, what: str) -> bytes:
+    if len(uri) > MAX_DATA_URI_CHARS:
+        raise SceneError(f"{path}: {what}: a data: URI of {len(uri)} characters, more than {MAX_DATA_URI_CHARS}")
     head, sep, payload = uri.partition(",")
     if not sep or not head.endswith(";base64"):
         raise SceneError(f"{path}: {what}: a data: URI must be base64 (data:...;base64,...)")
@@ -242,20 +255,16 @@ def _data_uri(uri: str, path, what: str) -> bytes:
         raise SceneError(f"{path}: {what}: a data: URI that is not valid base64") from None
 
 
-def _uri_path(uri: str, base: Path, path, what: str) -> Path:
-    rel = unquote(uri)
-    scheme = rel.split("/", 1)[0]
-    if ":" in scheme or rel.startswith("/") or not rel:
-        raise SceneError(f"{path}: {what}: only data: URIs and paths relative to the file are read, "
-                         f"got {show_value(uri)}")
-    return base / rel
+def _uri_path(uri: str, base: Path, path, what: str, allow=()) -> Path:
+    """The file a glTF URI names: percent-decoded, then ``files.confined`` to the glTF's folder."""
+    return confined(unquote(uri), base, f"{path}: {what}", allow)
 
 
 class _Gltf:
     """One glTF document being read (``read_gltf``)."""
 
-    def __init__(self, path: Path, doc, binary: bytes | None):
-        self.path, self.doc, self.binary = path, doc, binary
+    def __init__(self, path: Path, doc, binary: bytes | None, allow=()):
+        self.path, self.doc, self.binary, self.allow = path, doc, binary, allow
         self.base = path.parent
         self.buffers: dict[int, bytes] = {}
         self.images: dict[int, np.ndarray] = {}
@@ -275,7 +284,7 @@ class _Gltf:
         elif buf.uri.startswith("data:"):
             data = _data_uri(buf.uri, p, f"{what}.uri")
         else:
-            f = _uri_path(buf.uri, self.base, p, f"{what}.uri")
+            f = _uri_path(buf.uri, self.base, p, f"{what}.uri", self.allow)
             try:
                 data = read_regular_file(f, "glTF buffer", MAX_MESH_BYTES)
             except SceneError as e:
@@ -351,7 +360,7 @@ class _Gltf:
         elif isinstance(img.uri, str) and img.uri.startswith("data:"):
             a = decode_rgb(_data_uri(img.uri, p, f"{iw}.uri"), f"{p}: {iw}", "base-colour texture")
         elif isinstance(img.uri, str):
-            a = _texture_file(self.base, str(_uri_path(img.uri, Path("."), p, f"{iw}.uri")), p, "base-colour texture")
+            a = _texture_file(_uri_path(img.uri, self.base, p, f"{iw}.uri", self.allow), p, "base-colour texture")
         else:
             raise SceneError(f"{p}: {iw}: neither a uri nor a bufferView")
         self.images[k] = a
@@ -459,20 +468,56 @@ def _primitive_part(g: _Gltf, node_k: int, mesh_k: int, prim_k: int, prim, matri
     return Part(label, pos, idx.reshape(-1, 3), normal, uv, image, color, matrix)
 
 
-def read_gltf(path) -> list[Part]:
+def prescan(text: bytes, path) -> str:
+    """The glTF JSON as text, after ``json.loads`` showed it within the limits of the module
+    docstring (size, objects, nodes, parts), before pygltflib spends time on each object."""
+    if len(text) > MAX_GLTF_JSON_BYTES:
+        raise SceneError(f"{path}: its glTF JSON is {len(text)} bytes, more than {MAX_GLTF_JSON_BYTES}")
+    try:
+        s = text.decode("utf-8")
+        doc = json.loads(s)
+    except RecursionError:
+        raise SceneError(f"{path}: not a glTF document: nested deeper than the parser can follow") from None
+    except ValueError as e:  # UnicodeDecodeError, JSONDecodeError
+        raise SceneError(f"{path}: not a glTF document ({type(e).__name__}: "
+                         f"{show_value(' '.join(str(e).split()), 80)})") from None
+    if not isinstance(doc, dict):
+        raise SceneError(f"{path}: not a glTF document (the JSON is not an object)")
+    lists = {k: v for k, v in doc.items() if isinstance(v, list)}
+    meshes = lists.get("meshes", [])
+    prims = [len(m["primitives"]) if isinstance(m, dict) and isinstance(m.get("primitives"), list) else 0
+             for m in meshes]
+    objects = sum(len(v) for v in lists.values()) + sum(prims)
+    if objects > MAX_GLTF_OBJECTS:
+        raise SceneError(f"{path}: {objects} glTF objects (nodes, meshes, primitives, accessors, ...), "
+                         f"more than {MAX_GLTF_OBJECTS}")
+    nodes = lists.get("nodes", [])
+    if len(nodes) > MAX_GLTF_NODES:
+        raise SceneError(f"{path}: {len(nodes)} nodes, more than {MAX_GLTF_NODES}")
+    parts = sum(prims[n["mesh"]] if isinstance(n.get("mesh"), int) and 0 <= n["mesh"] < len(prims) else 1
+                for n in nodes if isinstance(n, dict) and "mesh" in n)
+    if parts > MAX_PARTS:
+        raise SceneError(f"{path}: its nodes place {parts} mesh primitives, more than the {MAX_PARTS} "
+                         "meshes one file may add (each instance is a mesh of the scene)")
+    return s
+
+
+def read_gltf(path, allow=()) -> list[Part]:
     """The parts of a ``.gltf`` or ``.glb`` file (module docstring); SceneError naming it."""
     path = Path(path)
     gltf = _pygltflib()
     if gltf is None:
         raise SceneError(f"{path}: reading glTF needs pygltflib: pip install 'softpond[gltf]'")
-    data = read_regular_file(path, "mesh", MAX_MESH_BYTES)
+    glb = path.suffix.lower() == ".glb"
+    data = read_regular_file(path, "mesh", MAX_MESH_BYTES if glb else MAX_GLTF_JSON_BYTES)
     binary = None
-    if path.suffix.lower() == ".glb":
+    if glb:
         text, binary = split_glb(data, path)
     else:
         text = data
+    text = prescan(text, path)
     try:
-        doc = gltf.GLTF2.from_json(text.decode("utf-8"), infer_missing=True)
+        doc = gltf.GLTF2.from_json(text, infer_missing=True)
     except RecursionError:
         raise SceneError(f"{path}: not a glTF document: nested deeper than the parser can follow") from None
     except Exception as e:  # noqa: BLE001 - pygltflib/dataclasses_json raise any kind on a bad document
@@ -481,7 +526,7 @@ def read_gltf(path) -> list[Part]:
     version = getattr(doc.asset, "version", None)
     if not isinstance(version, str) or not version.startswith("2."):
         raise SceneError(f"{path}: asset.version {show_value(version)}: only glTF 2.x is read")
-    g = _Gltf(path, doc, binary)
+    g = _Gltf(path, doc, binary, allow)
     instances = _instances(g)
     # Every claimed count first, summed over all instances: nothing is read beyond the limits.
     total_v = total_t = 0
@@ -545,7 +590,7 @@ def _obj_index(tok: str, n: int, path, line: int, what: str) -> int:
     return j
 
 
-def _read_mtl(path: Path, obj_path) -> dict[str, tuple[tuple[float, float, float], np.ndarray | None]]:
+def _read_mtl(path: Path, obj_path, allow=()) -> dict[str, tuple[tuple[float, float, float], np.ndarray | None]]:
     """material name -> (Kd, map_Kd image or None) of an MTL file."""
     try:
         data = read_regular_file(path, "OBJ material library", MAX_IMAGE_BYTES)
@@ -565,12 +610,14 @@ def _read_mtl(path: Path, obj_path) -> dict[str, tuple[tuple[float, float, float
                 raise SceneError(f"{path}: line {i}: Kd: expected numbers >= 0")
             out[name] = ((kd[0], kd[1], kd[2]), out[name][1])
         elif tokens[0] == "map_Kd" and name is not None and len(tokens) >= 2:
-            img = _texture_file(path.parent, tokens[-1], path, "map_Kd texture")  # options precede the file
+            # options precede the file
+            tex = confined(tokens[-1], path.parent, f"{obj_path}: mtllib {path.name}: line {i}: map_Kd", allow)
+            img = _texture_file(tex, path, "map_Kd texture")
             out[name] = (out[name][0], img)
     return out
 
 
-def read_obj(path) -> list[Part]:
+def read_obj(path, allow=()) -> list[Part]:
     """The parts of a Wavefront OBJ file, one per ``usemtl`` group (module docstring).
 
     Read: ``v x y z`` (more numbers, a weight or a colour, are ignored), ``vt u [v [w]]``,
@@ -610,12 +657,15 @@ def read_obj(path) -> list[Part]:
         elif kw == "vn":
             vn.extend(_floats(args, 3, 3, path, i, "vn"))
         elif kw == "mtllib" and args:
-            materials.update(_read_mtl(path.parent / " ".join(args), path))
+            lib = confined(" ".join(args), path.parent, f"{path}: line {i}: mtllib", allow)
+            materials.update(_read_mtl(lib, path, allow))
         elif kw == "usemtl" and args:
             name = " ".join(args)
             if name not in materials:
                 raise SceneError(f"{path}: line {i}: usemtl {show_value(name, 40)}: not in the material libraries")
             group = start(name)
+            if len(groups) > MAX_PARTS:
+                raise SceneError(f"{path}: line {i}: more than {MAX_PARTS} usemtl groups, the meshes one file may add")
         elif kw == "f":
             if len(args) < 3:
                 raise SceneError(f"{path}: line {i}: a face needs at least 3 vertices, got {len(args)}")

@@ -26,11 +26,12 @@ import numpy as np
 from ..texture import Texture
 from . import SceneError, checks
 from .checks import show_value
-from .files import MAX_IMAGE_BYTES, decode_rgb, read_regular_file
-from .meshfile import MAX_MESH_VERTICES, place, placement_matrix, read_mesh_file
+from .files import MAX_IMAGE_BYTES, confined, decode_rgb, read_regular_file
+from .meshfile import MAX_MESH_VERTICES, MAX_PARTS, place, placement_matrix, read_mesh_file
 from .model import Mesh
 
 MAX_ENTRIES = 64  # [[mesh]] tables in one scene file
+MAX_MESHES = MAX_PARTS  # the meshes they add together (a file of several parts adds one per part)
 RESERVED = ("terrain", "columns", "sky", "water")  # the embedded scene's mesh names
 WATER_TOLERANCE = 1e-4  # how far (relative to max(1, |height|)) a water mesh may lie off the plane
 _NAME = re.compile(r"[A-Za-z0-9_-]{1,40}")
@@ -122,9 +123,11 @@ def _water_surface(src: str, where: str, mesh: Mesh, height: float, planar: bool
     return Mesh(mesh.name, pos, mesh.indices, {"normal": normal, "uv": uv}, "water", mesh.cull)
 
 
-def build(src: str, entries: list[dict], base: Path, water_height: float) -> tuple[list[Mesh], dict[str, Texture]]:
+def build(src: str, entries: list[dict], base: Path, water_height: float,
+          allow=()) -> tuple[list[Mesh], dict[str, Texture]]:
     """The meshes and textures of a scene file's checked ``[[mesh]]`` tables (module docstring);
-    ``src`` names the scene file in errors, ``base`` is its folder."""
+    ``src`` names the scene file in errors, ``base`` is its folder: every file lies inside it
+    or an ``allow``-ed folder (``files.confined``), and so do the files the mesh files name."""
     from .mesh import merge_meshes
 
     if len(entries) > MAX_ENTRIES:
@@ -134,9 +137,6 @@ def build(src: str, entries: list[dict], base: Path, water_height: float) -> tup
     if len(waters) > 1:
         raise SceneError(f"{src}: [[mesh]] {waters[1] + 1} water: only one mesh can be the water")
 
-    def resolve(p: str) -> Path:
-        q = Path(p).expanduser()
-        return q if q.is_absolute() else base / q
 
     for i, e in enumerate(entries):
         where = f"[[mesh]] {i + 1}"
@@ -147,17 +147,21 @@ def build(src: str, entries: list[dict], base: Path, water_height: float) -> tup
         given = [k for k in ("material", "texture", "color") if k in e]
         if water and given:
             raise SceneError(f"{src}: {where} {given[0]}: not with water = true (the water has its own shader)")
+        mesh_path = confined(e["file"], base, f"{src}: {where} file", allow)
         try:
-            parts = read_mesh_file(resolve(e["file"]))
+            parts = read_mesh_file(mesh_path, allow)
         except SceneError as err:
             raise SceneError(f"{src}: {where} file: {err}") from None
         image = None
         if "texture" in e:
-            p = resolve(e["texture"])
+            p = confined(e["texture"], base, f"{src}: {where} texture", allow)
             try:
                 image = decode_rgb(read_regular_file(p, "texture", MAX_IMAGE_BYTES), p, "texture")
             except SceneError as err:
                 raise SceneError(f"{src}: {where} texture: {err}") from None
+        if len(meshes) + len(parts) > MAX_MESHES:
+            raise SceneError(f"{src}: {where} file: more than {MAX_MESHES} meshes in the scene's [[mesh]] "
+                             f"tables ({len(parts)} parts in this one)")
         vertices += sum(len(p.positions) for p in parts)
         if vertices > MAX_MESH_VERTICES:
             raise SceneError(f"{src}: {where}: more than {MAX_MESH_VERTICES} vertices in the scene's meshes")
@@ -173,7 +177,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float) -> tup
         material = "water" if water else e.get("material", "textured")
         placed = []
         for mesh_name, part in zip(own, parts):
-            pos, idx, normal, uv = place(part, placement, f"{src}: {where} file: {resolve(e['file'])}")
+            pos, idx, normal, uv = place(part, placement, f"{src}: {where} file: {mesh_path}")
             tex = None
             if material == "textured":
                 tex = texture_name(mesh_name)

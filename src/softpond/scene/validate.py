@@ -66,6 +66,20 @@ def check_override(section: str, key: str, value):
         raise error(f"render override {key} ([{section}]): expected {e.expected}, got {show_value(value)}") from None
 
 
+def check_scene_argument(scene) -> None:
+    """``render(scene)`` takes a ``Scene`` (or None): a path or anything else is a TypeError
+    naming ``scene``, not an AttributeError from deep inside (a file: ``load_scene(path)``)."""
+    from .model import Scene
+
+    if isinstance(scene, Scene):
+        return
+    import os
+
+    hint = (f"; load a scene file with softpond.scene.load_scene({os.fspath(scene)!r})"
+            if isinstance(scene, (str, os.PathLike)) else "")
+    raise TypeError(f"render: scene must be a softpond.scene.Scene or None, got {type(scene).__name__}{hint}")
+
+
 def check_scene(scene) -> None:
     """Hold a whole scene's settings to the same checks (``render()`` calls it: a ``Scene`` built
     in Python, ``RenderSettings(supersample=7)``, gets the scene file's message)."""

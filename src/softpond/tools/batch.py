@@ -18,8 +18,9 @@ both make a list of *items* and hand it here; docs/scale.md is the user's guide.
 - **The data set folder** (``Dataset``): ``dataset.json`` (what made it), ``images/NAME.png``,
   ``items/NAME.json`` (the item's record, written after its image: the item is complete when
   the record's key is the item's and the PNG's decoded pixels have the record's hash),
-  ``stages/NAME/`` (with stages) and ``manifest.csv`` (one row per complete item, rewritten
-  atomically every few seconds and at the end). Every file is written atomically
+  ``stages/NAME/`` (with stages) and ``manifest.csv`` (a first line saying how many items it
+  lists and whether the run had ended, then one row per complete item; rewritten atomically
+  every few seconds and at the end). Every file is written atomically
   (``softpond.outputs``); a rerun skips complete items, renders the rest and removes what a
   killed run left (temporaries whose writer is dead).
 
@@ -152,14 +153,20 @@ class Item:
         argv += ["--time", repr(s["time"])]
         if s["size"]:
             argv += ["--size", f"{s['size'][0]}x{s['size'][1]}"]
+        for folder in s.get("allow", ()):
+            argv += ["--allow-folder", folder]
         argv += ["-o", output or f"{self.name}.png"]
         return shlex.join(argv)
 
 
 def make_item(index: int, params: dict, scene: str | None, scene_sha256: str | None, sets: list[str],
-              time: float, size, stages: bool) -> Item:
+              time: float, size, stages: bool, allow=()) -> Item:
+    """``allow``: the folders of ``--allow-folder`` (resolved); kept in the spec only when given,
+    so that the keys of items without it stay what they were."""
     spec = {"scene": scene, "sets": list(sets), "time": float(time), "size": list(size) if size else None,
             "stages": bool(stages)}
+    if allow:
+        spec["allow"] = [str(a) for a in allow]
     key = hashlib.sha256(_canonical({"format": ITEM_FORMAT, "scene_sha256": scene_sha256, **spec})).hexdigest()
     return Item(index, dict(params), spec, key)
 
@@ -174,7 +181,8 @@ def prepare(spec: dict, scene=None):
     from ..scene.validate import check_buffer_budget, check_scene
 
     if scene is None:  # (check_items passes the scene it loaded for several items)
-        scene = load_scene(spec["scene"], spec["sets"]) if spec["scene"] or spec["sets"] else default_scene()
+        scene = (load_scene(spec["scene"], spec["sets"], spec.get("allow", ())) if spec["scene"] or spec["sets"]
+                 else default_scene())
     t = check_time(spec["time"])
     overrides = {"size": tuple(spec["size"])} if spec["size"] else {}
     placed = apply_overrides(place_camera(scene, t), **overrides)
@@ -194,10 +202,11 @@ def check_items(items: list[Item], where) -> None:
     for item in items:
         s = item.spec
         try:
-            ident = (s["scene"], tuple(s["sets"]))
+            ident = (s["scene"], tuple(s["sets"]), tuple(s.get("allow", ())))
             if ident not in cache:
                 cache.clear()  # one scene at a time: an animation's frames share it
-                cache[ident] = load_scene(s["scene"], s["sets"]) if s["scene"] or s["sets"] else default_scene()
+                cache[ident] = (load_scene(s["scene"], s["sets"], s.get("allow", ())) if s["scene"] or s["sets"]
+                                else default_scene())
             prepare(s, cache[ident])
         except (ValueError, TypeError) as e:
             raise CliError(f"{where(item)}{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
@@ -570,6 +579,19 @@ def is_dataset(folder: Path) -> bool:
     return True
 
 
+def check_subfolders(root: Path, flag: str) -> None:
+    """A data set's ``images/``, ``items/``, ``stages/`` are its own folders: a symbolic link
+    there (or anything but a folder) would send the writes of a resume elsewhere; CliError."""
+    from ..scene.checks import show_value
+
+    for sub in Dataset.SUBFOLDERS:
+        p = Path(root) / sub
+        if p.is_symlink() or (os.path.lexists(p) and not p.is_dir()):
+            what = f"a symbolic link (-> {show_value(os.readlink(p))})" if p.is_symlink() else "not a folder"
+            raise CliError(f"{flag}: {show_value(str(p))} is {what}: a data set's {sub}/ must be its own folder; "
+                           "refusing to write through it")
+
+
 def clear_debris(folder: Path) -> list[Path]:
     """Remove the temporaries of killed writers in ``folder`` (``outputs.remove_debris`` for
     each file a temporary there was meant to become)."""
@@ -623,6 +645,7 @@ class Dataset:
         from ..outputs import set_target
 
         root = set_target(path, flag, recognise=is_dataset, what="softpond data set")
+        check_subfolders(root, flag)
         return cls(root, str(path))
 
     def create(self, info: dict) -> None:
@@ -639,8 +662,10 @@ class Dataset:
         except BlockingIOError:
             os.close(self._lock)
             raise CliError(f"{self.shown}: another softpond run is writing this data set folder") from None
+        check_subfolders(self.root, self.shown)
         for sub in self.SUBFOLDERS:
             (self.root / sub).mkdir(exist_ok=True)
+        check_subfolders(self.root, self.shown)  # (made by another process between the two?)
         for folder in (self.root, *(self.root / s for s in self.SUBFOLDERS)):
             clear_debris(folder)
         write_file(self.root / INFO, (json.dumps({"format": FORMAT, "code": code_fingerprint(), **info}, indent=1)
@@ -694,12 +719,18 @@ class Dataset:
         write_file(self.record_path(item), (json.dumps(rec, indent=1) + "\n").encode())
         return rec
 
-    def write_manifest(self, items: list[Item], records: dict[int, dict], param_keys: list[str]) -> None:
+    def write_manifest(self, items: list[Item], records: dict[int, dict], param_keys: list[str],
+                       ended: bool = True) -> None:
+        """``manifest.csv``: its first line says what it covers (``manifest_status``), then a header
+        and one row per complete item. ``ended``: written as the run ended (else while items
+        still arrive: a kill leaves it behind the records, and it says so)."""
         from ..outputs import write_file
 
         columns = ["index", "name", "image", *param_keys, "sha256", "width", "height", "render_s", "item_s",
                    "worker", "run", "key", "command"]
         buf = io.StringIO()
+        listed = sum(1 for item in items if item.index in records)
+        buf.write(manifest_status(listed, len(items), ended) + "\n")
         out = csv.writer(buf, lineterminator="\n")
         out.writerow(columns)
         for item in items:
@@ -718,6 +749,32 @@ class Dataset:
             return sum(1 for e in os.listdir(self.root / "items") if e.endswith(".json") and e[:-5] not in names)
         except OSError:
             return 0
+
+
+MANIFEST_STATUS = "# softpond-manifest/1"
+
+
+def manifest_status(listed: int, total: int, ended: bool) -> str:
+    """The manifest's first line: how many of the run's items it lists, and whether the run had
+    ended when it was written (``state=ended``) or was still rendering (``state=running``: a
+    kill then leaves it up to ``MANIFEST_EVERY_S`` behind ``items/``). A CSV reader skips it as
+    a comment (pandas ``comment="#"``; ``read_manifest``)."""
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return (f"{MANIFEST_STATUS} items={listed} of={total} state={'ended' if ended else 'running'} "
+            f"written={stamp}")
+
+
+def read_manifest(path) -> tuple[dict, list[dict]]:
+    """(status, rows) of a ``manifest.csv``: the first line's ``key=value`` fields (``items``,
+    ``of`` as int, ``state``, ``written``) and the rows as ``csv.DictReader`` gives them."""
+    with open(path, newline="") as f:
+        head = f.readline()
+        if not head.startswith(MANIFEST_STATUS):
+            raise ValueError(f"{path}: not a softpond manifest (its first line is not {MANIFEST_STATUS} ...)")
+        status = dict(kv.split("=", 1) for kv in head.split()[2:] if "=" in kv)
+        for k in ("items", "of"):
+            status[k] = int(status[k])
+        return status, list(csv.DictReader(f))
 
 
 def manifest_value(v, key: str | None = None) -> str:
@@ -787,7 +844,7 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
                         summary.rendered += 1
                         progress.update(1)
                         if time.perf_counter() - last > MANIFEST_EVERY_S:
-                            dataset.write_manifest(items, records, param_keys)
+                            dataset.write_manifest(items, records, param_keys, ended=False)
                             last = time.perf_counter()
                 summary.items_s = time.perf_counter() - t0
                 summary.start_s = executor.start_s

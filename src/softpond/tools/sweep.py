@@ -32,7 +32,7 @@ import math
 import tomllib
 from pathlib import Path
 
-from ..cliargs import CliError, parse_size, progress
+from ..cliargs import CliError, add_allow_folder, allow_folders, parse_size, progress
 
 MODES = ("product", "list")
 TOP_KEYS = ("scene", "output", "stages", "sweep")
@@ -52,6 +52,14 @@ def _read(path: Path) -> dict:
         raise SceneError(f"{path}: malformed TOML: {show_value(' '.join(str(e).split()), 200)}") from None
 
 
+def _shown(key) -> str:
+    """A parameter key as a message shows it: itself when plain, else escaped (``config._key``),
+    so a key with a newline or an escape byte cannot cut or garble the line."""
+    from ..scene.config import _key
+
+    return _key(key)
+
+
 def _value(src: str, key: str, i: int, v):
     """A parameter's i-th value checked on its own (the scene model's check of the key), in the
     form the item keeps: a float for time, [W, H] for size, the TOML value otherwise."""
@@ -60,7 +68,7 @@ def _value(src: str, key: str, i: int, v):
     from ..scene import checks
     from ..scene.checks import show_value
 
-    where = f"{src}: [sweep.params] {key}: value {i} ({show_value(v, 40)})"
+    where = f"{src}: [sweep.params] {_shown(key)}: value {i} ({show_value(v, 40)})"
     if key == "size":
         try:
             if isinstance(v, str):
@@ -82,16 +90,20 @@ def _scene_check(src: str, key: str):
 
     check = scene_key_check(key)
     if check is None or "." not in key:
-        raise CliError(f"{src}: [sweep.params] {key}: unknown key: expected time, size or a scene key "
+        raise CliError(f"{src}: [sweep.params] {_shown(key)}: unknown key: expected time, size or a scene key "
                        f"TABLE.KEY (tables: {', '.join(SCHEMA)}; docs/scenes.md)")
     if isinstance(check, dict):
-        raise CliError(f"{src}: [sweep.params] {key}: a table; sweep its keys ({', '.join(f'{key}.{k}' for k in check)})")
+        raise CliError(f"{src}: [sweep.params] {_shown(key)}: a table; sweep its keys "
+                       f"({', '.join(f'{key}.{k}' for k in check)})")
     return check
 
 
-def load_sweep(path, output=None):
-    """(items, param keys, data set folder, info) of a sweep file, every item checked."""
+def load_sweep(path, output=None, allow=()):
+    """(items, param keys, data set folder, info) of a sweep file, every item checked. Its
+    ``scene`` and path values lie in its folder or an ``allow``-ed one (``files.confined``)."""
+    from ..scene import checks
     from ..scene.checks import show_value
+    from ..scene.files import confined
     from . import batch
 
     path = Path(path)
@@ -104,7 +116,7 @@ def load_sweep(path, output=None):
     scene = doc.get("scene")
     if scene is not None and (not isinstance(scene, str) or not scene):
         raise CliError(f"{src}: scene: expected a scene file path, got {show_value(scene)}")
-    scene = str(base / Path(scene).expanduser()) if scene else None
+    scene = str(confined(scene, base, f"{src}: scene", allow)) if scene else None
     stages = doc.get("stages", False)
     if not isinstance(stages, bool):
         raise CliError(f"{src}: stages: expected true or false, got {show_value(stages)}")
@@ -133,17 +145,20 @@ def load_sweep(path, output=None):
             raise CliError(f"{src}: [sweep.params] {show_value(key, 40)}: expected a non-empty list of values, "
                            f"got {show_value(vals)}")
         if len(vals) > batch.MAX_ITEMS:
-            raise CliError(f"{src}: [sweep.params] {key}: at most {batch.MAX_ITEMS} values, got {len(vals)}")
+            raise CliError(f"{src}: [sweep.params] {_shown(key)}: at most {batch.MAX_ITEMS} values, got {len(vals)}")
         if key not in SPECIAL:
             _scene_check(src, key)
         values[key] = [_value(src, key, i, v) for i, v in enumerate(vals)]
+        if key not in SPECIAL and batch.scene_key_check(key) is checks.path:
+            values[key] = [str(confined(v, base, f"{src}: [sweep.params] {_shown(key)}: value {i}", allow))
+                           for i, v in enumerate(values[key])]
     keys = list(values)
     if mode == "list":
         n = len(values[keys[0]])
         for k in keys[1:]:
             if len(values[k]) != n:
-                raise CliError(f"{src}: [sweep.params] {k}: mode = \"list\" needs lists of one length: "
-                               f"{len(values[k])} values, {keys[0]} has {n}")
+                raise CliError(f"{src}: [sweep.params] {_shown(k)}: mode = \"list\" needs lists of one length: "
+                               f"{len(values[k])} values, {_shown(keys[0])} has {n}")
         rows = [dict(zip(keys, vs)) for vs in zip(*(values[k] for k in keys))]
     else:
         n = math.prod(len(v) for v in values.values())
@@ -155,7 +170,8 @@ def load_sweep(path, output=None):
     items = []
     for i, row in enumerate(rows):
         sets = [batch.set_text(k, v, base) for k, v in row.items() if k not in SPECIAL]
-        items.append(batch.make_item(i, row, scene, scene_sha, sets, row.get("time", 0.0), row.get("size"), stages))
+        items.append(batch.make_item(i, row, scene, scene_sha, sets, row.get("time", 0.0), row.get("size"), stages,
+                                     allow))
 
     def where(item):
         shown = ", ".join(f"{k}={batch.manifest_value(v, k)}" for k, v in item.params.items())
@@ -175,7 +191,7 @@ def cmd_sweep(args) -> int:
     dataset_check = None
     if output is not None:  # the command line's folder first: a bad one fails before the file is read
         dataset_check = batch.Dataset.check(output, "-o")
-    items, keys, output, info = load_sweep(args.sweep, output)
+    items, keys, output, info = load_sweep(args.sweep, output, allow_folders(args))
     dataset = dataset_check or batch.Dataset.check(output, "output")
     say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
     if args.dry_run:
@@ -201,6 +217,7 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", default=None, metavar="FOLDER",
                    help="the data set folder (default: the file's output)")
     add_executor_args(p)
+    add_allow_folder(p)
     p.add_argument("--dry-run", action="store_true",
                    help="check everything and list the items (the softpond render line of each), render nothing")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
