@@ -267,9 +267,11 @@ def test_tolerance_and_share_cap(kit, tmp_path):
     assert not r["passed"] and abs(r["share_beyond"] - sel.size / counted.sum()) < 1e-9
     assert cli_main(["compare", str(out), str(test), "--no-flip"]) == 1
     assert cli_main(["compare", str(out), str(test), "--no-flip", "--tolerance", "4"]) == 0
-    # the same bump on masked pixels only does not count
+    # the same bump on masked pixels only does not count (kept in the colour range: a value
+    # outside it fails wherever it is, compare.value_range)
     my, mx = np.nonzero(masks)
-    test = _perturbed(out, tmp_path / "c", "final", lambda a: (a.__setitem__((my, mx), a[my, mx] + 0.3), a)[1])
+    test = _perturbed(out, tmp_path / "c", "final",
+                      lambda a: (a.__setitem__((my, mx), np.minimum(a[my, mx] + 0.3, 1.0)), a)[1])
     assert compare.run(out, test, flip=False)["passed"]
     assert not compare.run(out, test, flip=False, edge=False)["passed"]
 

@@ -36,6 +36,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import shlex
 import signal
 import socket
@@ -423,58 +424,178 @@ def _dask_warm() -> tuple[str, str]:
     return warm_up()
 
 
+CLUSTER_POLL_S = 0.05  # how often the client looks for finished items (and, each second, at the cluster)
+NO_WORKER_S = 20.0  # a cluster with no worker for this long ends the run (a restarted worker is back sooner)
+SCHEDULER_CALL_S = 5.0  # a question to the scheduler unanswered for this long: the scheduler is lost
+CLOSE_S = 5.0  # closing the client of a cluster that went away waits at most this long
+_ADDRESS = re.compile(r"(tcp|tls|ws|wss)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})/?")
+
+
+class ClusterError(RuntimeError):
+    """The cluster went away under a run: no worker left for ``NO_WORKER_S``, the scheduler lost,
+    a worker that died under an item. One line; the command exits 1, the data set keeps every
+    complete item and its manifest (docs/scale.md, "When the cluster fails")."""
+
+
+def check_scheduler_address(text: str) -> tuple[str, int]:
+    """(host, port) of a ``--scheduler`` address, PROTOCOL://HOST:PORT with PROTOCOL tcp, tls,
+    ws or wss; CliError naming the flag otherwise (before any connection is tried: a Client
+    built on a malformed address waits 40 s in its finalizer)."""
+    from ..scene.checks import show_value
+
+    m = _ADDRESS.fullmatch(text) if isinstance(text, str) else None
+    if m is None or not 1 <= int(m.group(3)) <= 65535:
+        raise CliError(f"--scheduler: expected PROTOCOL://HOST:PORT (tcp, tls, ws or wss), e.g. tcp://HOST:8786, "
+                       f"got {show_value(text)}")
+    return m.group(2).strip("[]"), int(m.group(3))
+
+
+def _client_class():
+    """distributed's Client, with a finalizer that waits at most ``CLOSE_S``: the stock one waits
+    twice the connect timeout for a scheduler that is gone, after the run has ended."""
+    from distributed import Client
+
+    class RunClient(Client):
+        def __del__(self):
+            try:
+                if self.status not in ("closed", "newly-created"):
+                    self.close(timeout=CLOSE_S)
+            except BaseException:  # noqa: BLE001 - a finalizer of a lost cluster: nothing to report to
+                pass
+
+    return RunClient
+
+
 class OnDask(Executor):
-    """The workers of a ``dask.distributed`` scheduler at ``address``; every worker warmed up."""
+    """The workers of a ``dask.distributed`` scheduler at ``address``; every worker warmed up.
+
+    Faults end the run in bounded time with a ``ClusterError`` (docs/scale.md): the client polls
+    its futures, and each second asks the scheduler how many workers it has (an answer slower
+    than ``SCHEDULER_CALL_S``, or the client's connection lost: the scheduler is gone; no worker
+    for ``NO_WORKER_S``: the cluster is gone)."""
 
     def __init__(self, address: str, connect_timeout: float = 20.0):
         self.address = address
         self.connect_timeout = connect_timeout
         self.client = None
         self.label = f"on the Dask cluster at {address}"
+        self._no_worker_since = None
+        self._checked = 0.0
 
     def __enter__(self):
-        from distributed import Client
+        import logging
 
+        host, port = check_scheduler_address(self.address)
         t0 = time.perf_counter()
+        try:  # a plain TCP connection first: an address with nothing behind it fails here, no Client built
+            socket.create_connection((host, port), timeout=self.connect_timeout).close()
+        except OSError as e:
+            raise CliError(f"--scheduler {self.address}: cannot connect ({e.strerror or type(e).__name__})") from None
+        self._log = logging.getLogger("distributed")
+        self._log_level = self._log.level
+        self._log.setLevel(logging.CRITICAL)  # a lost cluster is reported in one line, not in its tracebacks
         try:
-            self.client = Client(self.address, timeout=self.connect_timeout, set_as_default=False)
+            self.client = _client_class()(self.address, timeout=self.connect_timeout, set_as_default=False)
         except (OSError, TimeoutError) as e:
+            self._log.setLevel(self._log_level)
             raise CliError(f"--scheduler {self.address}: cannot connect ({' '.join(str(e).split())[:200]})") from None
-        workers = list(self.client.scheduler_info()["workers"])
-        if not workers:
-            self.client.close()
-            raise CliError(f"--scheduler {self.address}: the cluster has no workers")
-        self.label = f"on {len(workers)} Dask worker{'s' if len(workers) != 1 else ''} at {self.address}"
-        warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=False, pure=False) for w in workers]
-        for name, code in self.client.gather(warm):
-            if code != code_fingerprint():
-                self.client.close()
-                raise CliError(f"--scheduler: worker {name} runs other softpond code than this one "
-                               "(install the same softpond on every worker; docs/scale.md)")
+        try:
+            workers = list(self.client.scheduler_info()["workers"])
+            if not workers:
+                raise CliError(f"--scheduler {self.address}: the cluster has no workers")
+            self.label = f"on {len(workers)} Dask worker{'s' if len(workers) != 1 else ''} at {self.address}"
+            warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=False, pure=False)
+                    for w in workers]
+            for _, f in self._as_done({f.key: (i, f) for i, f in enumerate(warm)}, "warming up"):
+                name, code = f.result()
+                if code != code_fingerprint():
+                    raise CliError(f"--scheduler: worker {name} runs other softpond code than this one "
+                                   "(install the same softpond on every worker; docs/scale.md)")
+        except BaseException:
+            self.__exit__()
+            raise
         self.start_s = time.perf_counter() - t0
         return self
 
     def __exit__(self, *exc):
         if self.client is not None:
-            self.client.close()
+            try:
+                self.client.close(timeout=CLOSE_S)
+            except BaseException:  # noqa: BLE001 - a cluster that is gone cannot be closed in time
+                pass
             self.client = None
+            self._log.setLevel(self._log_level)
         return False
 
-    def results(self, specs):
+    def _check_cluster(self, doing: str) -> None:
+        """Once a second while nothing finishes: ClusterError when the scheduler is lost or the
+        cluster has had no worker for ``NO_WORKER_S``."""
+        now = time.monotonic()
+        if now - self._checked < 1.0:
+            return
+        self._checked = now
+        if self.client.status not in ("running",):
+            raise ClusterError(f"--scheduler {self.address}: lost the scheduler while {doing} "
+                               f"(client {self.client.status})")
+        try:
+            info = self.client.sync(self.client.scheduler.identity, n_workers=0, callback_timeout=SCHEDULER_CALL_S)
+        except BaseException as e:  # noqa: BLE001 - OSError, CommClosedError, TimeoutError: it is gone
+            if isinstance(e, KeyboardInterrupt):
+                raise
+            raise ClusterError(f"--scheduler {self.address}: lost the scheduler while {doing} "
+                               f"({type(e).__name__})") from None
+        if info.get("n_workers", 0):
+            self._no_worker_since = None
+        elif self._no_worker_since is None:
+            self._no_worker_since = now
+        elif now - self._no_worker_since > NO_WORKER_S:
+            raise ClusterError(f"--scheduler {self.address}: no worker left for {NO_WORKER_S:g} s while {doing}")
+
+    def _as_done(self, futures: dict, doing: str):
+        """(position, future) of each future as it finishes, the cluster watched meanwhile; a
+        future the cluster lost (cancelled, its worker killed) is a ClusterError."""
         from distributed import as_completed
 
+        done = as_completed([f for _, f in futures.values()], loop=self.client.loop)
+        self._no_worker_since, self._checked = None, time.monotonic()
+        while not done.is_empty():
+            batch = done.next_batch(block=False)
+            if not batch:
+                self._check_cluster(doing)
+                time.sleep(CLUSTER_POLL_S)
+                continue
+            for f in batch:
+                i = futures.pop(f.key)[0]
+                if f.status in ("cancelled", "lost") or (f.status == "error" and _cluster_fault(f)):
+                    why = "cancelled" if f.status != "error" else type(f.exception()).__name__
+                    raise ClusterError(f"--scheduler {self.address}: the cluster lost item {i} while {doing} "
+                                       f"({why}: its worker or the scheduler died)")
+                yield i, f
+
+    def results(self, specs):
         futures = {}  # key -> (position, future); a future is dropped once its result is written
         for i, spec in enumerate(specs):
             f = self.client.submit(render_item, spec, 1, pure=False, key=f"softpond-item-{i}-{uuid.uuid4().hex[:12]}")
             futures[f.key] = (i, f)
-        done = as_completed([f for _, f in futures.values()], loop=self.client.loop)
         try:
-            for f in done:
-                i = futures.pop(f.key)[0]
+            for i, f in self._as_done(futures, "rendering"):
                 yield i, _outcome(i, f.result)
         finally:
-            if futures:
-                self.client.cancel([f for _, f in futures.values()])
+            if futures and self.client is not None and self.client.status == "running":
+                try:
+                    self.client.cancel([f for _, f in futures.values()])
+                except BaseException:  # noqa: BLE001 - the cluster is going away: nothing left to cancel
+                    pass
+
+
+def _cluster_fault(f) -> bool:
+    """Whether an errored future failed for the cluster's sake (KilledWorker: its worker died on
+    it, again and again; a comm error), not for the item's."""
+    try:
+        e = f.exception(timeout=SCHEDULER_CALL_S)
+    except BaseException:  # noqa: BLE001
+        return True
+    return type(e).__name__ in ("KilledWorker", "CommClosedError", "FutureCancelledError", "CancelledError")
 
 
 def executor_for(workers: int | None, scheduler: str | None) -> Executor:
@@ -523,8 +644,7 @@ def check_executor_args(args) -> None:
         return
     if args.workers is not None:
         raise CliError("--workers: not with --scheduler (the cluster's workers render)")
-    if "://" not in args.scheduler or not args.scheduler.split("://", 1)[1]:
-        raise CliError(f"--scheduler: expected an address such as tcp://HOST:8786, got {args.scheduler!r}")
+    check_scheduler_address(args.scheduler)
     try:
         import distributed  # noqa: F401 - the optional extra, checked before any work
     except ImportError:
@@ -870,6 +990,10 @@ def run_command(items: list[Item], dataset: Dataset, executor: Executor, param_k
         summary = run(items, dataset, executor, param_keys, info=info, quiet=quiet, say=say)
     except ItemFailed as e:
         print(f"softpond: error: item {e.name} failed: {e}", file=sys.stderr)
+        return None
+    except ClusterError as e:
+        print(f"softpond: error: {' '.join(str(e).split())}; the data set keeps every complete item, "
+              f"listed in {Path(dataset.shown) / MANIFEST}", file=sys.stderr)
         return None
     except (BrokenProcessPool, RuntimeError) as e:
         print(f"softpond: error: {' '.join(str(e).split()) or type(e).__name__} (a worker process died?)",

@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -106,6 +107,10 @@ class StageResult:
     masked_pixels: int = 0
     counted_pixels: int = 0
     nonfinite_pixels: int = 0  # of TEST, over the whole stage (any channel NaN or +-inf): a failure
+    value_range: list = field(default_factory=list)  # [lo, hi]: where every value of TEST must lie
+    outside_range_pixels: int = 0  # of TEST, over the whole stage, finite but outside value_range: a failure
+    masked_max_abs: float = 0.0  # the worst difference the edge mask hid (its pixels are not judged)
+    masked_beyond: int = 0  # masked pixels beyond the tolerance
     max_abs: float = 0.0
     rmse: float = 0.0
     psnr: float = math.inf
@@ -369,6 +374,7 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
         res.gated = True
         res.passed = False
         res.reasons.append(f"{res.nonfinite_pixels} pixels non-finite (NaN or inf)")
+    _check_value_range(res, name, kind, r, t, ref_png, test_png, bad_px)
     if kind != "color" and (ref_png or test_png):
         res.note = "not compared: a PNG preview of a non-colour stage is not its value (write .npy)"
         if res.gated:
@@ -391,6 +397,7 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
     res.domain_pixels = int(dom.sum())
     res.masked_pixels = int((dom & msk).sum())
     res.counted_pixels = int(counted.sum())
+    hidden = dom & msk
 
     with np.errstate(invalid="ignore"):
         diff = rf - tf
@@ -423,6 +430,10 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
         res.share_within_2 = float(np.mean(lsb[counted] <= 2.0 + eps))
         if not profile.exact:
             res.share_beyond = float(np.mean(lsb[counted] > profile.tolerance + eps))
+    if hidden.any():  # not judged, but reported: what the mask hid, and its worst
+        dh = dmax[hidden]
+        res.masked_max_abs = float(dh.max())
+        res.masked_beyond = int((lsb[hidden] > profile.tolerance + 1e-6).sum())
     if flip and kind == "color" and r.shape[2] == 3 and res.counted_pixels and not res.nonfinite_pixels:
         # uncounted pixels (outside the domain, masked) take the reference's value, so that
         # FLIP's spatial filters do not spread their differences onto counted neighbours
@@ -447,6 +458,50 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
     heat = np.where(dom, lsb, np.nan)
     heat = np.where(dom & msk, -1.0, heat)
     return res, heat
+
+
+RANGE_SLACK = 1.0 / 255.0  # a float target may overshoot its nominal range by rounding; one 8-bit step
+
+
+def value_range(name: str, kind: str, ref: np.ndarray, ref_png: bool = False) -> tuple[float, float]:
+    """Where every value of a stage must lie, whatever the mask and the domain: colour and
+    ``unit`` stages and depths in [0, 1], the wave normal in [-1, 1] (each widened to the
+    reference's own values, and by ``RANGE_SLACK``); other data stages (coordinates, offsets)
+    within the reference's values widened by their own span on each side. A masked pixel need
+    not match, but a value outside this range is no edge disagreement: it fails the stage."""
+    stage = BY_NAME.get(name)
+    rv = ref.astype(np.float64) / (255.0 if ref_png else 1.0)
+    rv = rv[np.isfinite(rv)]
+    rlo, rhi = (float(rv.min()), float(rv.max())) if rv.size else (0.0, 1.0)
+    nominal = None
+    if kind in ("color", "unit") or (stage is not None and stage.preview == "depth"):
+        nominal = (0.0, 1.0)
+    elif stage is not None and stage.preview == "vector":
+        nominal = (-1.0, 1.0)
+    if nominal is not None:
+        return min(nominal[0], rlo) - RANGE_SLACK, max(nominal[1], rhi) + RANGE_SLACK
+    span = max(rhi - rlo, RANGE_SLACK)
+    return rlo - span, rhi + span
+
+
+def _check_value_range(res: StageResult, name, kind, r, t, ref_png, test_png, bad_px) -> None:
+    """Fail ``res`` for any finite value of TEST outside ``value_range`` (every pixel: masked,
+    outside the domain or counted); it decides even where the kind only reports, as a
+    non-finite value does."""
+    lo, hi = value_range(name, kind, r, ref_png)
+    res.value_range = [lo, hi]
+    tv = t.astype(np.float64) / (255.0 if test_png else 1.0)
+    with np.errstate(invalid="ignore"):
+        out = ((tv < lo) | (tv > hi)).any(axis=2) & ~bad_px
+    n = int(out.sum())
+    res.outside_range_pixels = n
+    if n:
+        vals = tv[out]
+        vals = vals[(vals < lo) | (vals > hi)]
+        worst = float(vals[np.argmax(np.abs(vals))])
+        res.gated = True
+        res.passed = False
+        res.reasons.append(f"{n} pixels outside the stage's values [{lo:.4g}, {hi:.4g}] (worst {worst:.4g})")
 
 
 def heatmap_rgb(heat: np.ndarray, tolerance: int) -> np.ndarray:
@@ -479,6 +534,7 @@ def _domains(ref_dir: Path, test_dir: Path, manifest: dict) -> dict[str, np.ndar
         water = _load_npy(ref_dir / manifest["stages"]["water_mask"]["npy"]) > 0
         p = _stage_file(test_dir, "water_mask")
         if p is not None:
+            refuse_kit_file(p, ref_dir, kit_files(ref_dir))
             t, png = _read_image(p)
             t = _as_hwc(t)[..., 0]
             if t.shape == water.shape:
@@ -499,6 +555,32 @@ def _kit_manifest(ref_dir: Path) -> dict:
     if not (isinstance(st, dict) and st and all(isinstance(v, dict) and isinstance(v.get("npy"), str) for v in st.values())):
         raise CompareError(f"{path}: malformed: 'stages' must name every stage's 'npy' file")
     return manifest
+
+
+def kit_files(ref_dir: Path) -> frozenset:
+    """(device, inode) of every file of the kit folder: a TEST file that is one of them (through
+    a symbolic link, a hard link or a path into the kit) would compare the kit with itself."""
+    ids = set()
+    for root, _, files in os.walk(ref_dir):
+        for f in files:
+            try:
+                st = os.stat(os.path.join(root, f))
+            except OSError:
+                continue
+            ids.add((st.st_dev, st.st_ino))
+    return frozenset(ids)
+
+
+def refuse_kit_file(test_path: Path, ref_dir: Path, ids: frozenset) -> None:
+    """CompareError when ``test_path`` resolves (``realpath``, or its inode) to a file of the kit."""
+    real = Path(os.path.realpath(test_path))
+    try:
+        st = os.stat(real)
+        same = (st.st_dev, st.st_ino) in ids
+    except OSError:
+        same = False
+    if same or Path(os.path.realpath(ref_dir)) in real.parents:
+        raise CompareError(f"TEST: {test_path} is a file of the REFERENCE kit (-> {real}): nothing would be compared")
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -539,6 +621,7 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
         raise CompareError(f"--stages: none of {', '.join(names)} decides under profile {profile.name} "
                            f"(kinds {', '.join(profile.gate)}): add one, or pass --gate-all")
     refs, tests, missing = {}, {}, []
+    own = kit_files(ref_dir)
     for name in names:
         rp = ref_dir / manifest["stages"][name]["npy"]
         refs[name] = (rp, *_read_image(rp))
@@ -549,6 +632,7 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
             continue
         if _same_file(rp, tp):
             raise CompareError(f"TEST: {tp} is the REFERENCE's own file: nothing would be compared")
+        refuse_kit_file(tp, ref_dir, own)
         tests[name] = (tp, *_read_image(tp))
         if _harmonize(refs[name][1], tests[name][1], tests[name][2]) is None:
             raise _shape_error(tp, tests[name][1], rp, refs[name][1])
@@ -694,6 +778,7 @@ def format_report(report: dict) -> str:
             verdict = "(info) " + ("within" if r["passed"] else "beyond: " + "; ".join(r["reasons"]))
         lines.append(f"{n:<16} {r['kind']:<5} {r['counted_pixels']:>7} {masked:>7} {maxd:>9} {r['rmse']:>9.2e} {psnr:>6} "
                      f"{100 * r['share_beyond']:>6.2f}% {100 * r['share_within_2']:>7.2f}% {flip:>19}  {verdict}")
+    lines += masked_lines(report)
     if report["missing"]:
         lines.append(f"not in TEST (not compared): {', '.join(report['missing'])}")
     gated = sum(r["gated"] for r in report["stages"].values())
@@ -701,6 +786,19 @@ def format_report(report: dict) -> str:
     lines.append(f"result: {'PASS' if report['passed'] else 'FAIL'} ({compared} stages compared, "
                  f"{gated} decide: kinds {', '.join(p['gate'])})")
     return "\n".join(lines)
+
+
+def masked_lines(report: dict) -> list[str]:
+    """What the edge mask hid, per stage that masks any pixel: not judged, but shown with its worst."""
+    lines = []
+    for n, r in report["stages"].items():
+        if r["note"] or not r["masked_pixels"]:
+            continue
+        worst = f"{r['masked_max_abs'] * 255:.1f}/255" if r["kind"] != "data" else f"{r['masked_max_abs']:.2e}"
+        lines.append(f"masked (not judged) {n}: {r['masked_pixels']} pixels "
+                     f"({100 * r['masked_pixels'] / max(r['domain_pixels'], 1):.1f}% of its domain), worst {worst}, "
+                     f"{r['masked_beyond']} beyond {report['profile']['tolerance']}/255")
+    return lines
 
 
 def _json_safe(o):
