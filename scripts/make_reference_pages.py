@@ -28,7 +28,8 @@ DOCS = Path(__file__).resolve().parents[1] / "docs"
 HEAD = """# Scene files
 
 `softpond render scene.toml` renders the default pond with the values a TOML file sets; every key is
-optional and every table too. Relative paths resolve against the scene file's folder. A bad value is
+optional and every table too. Relative paths resolve inside the scene file's folder ("Files a scene
+names", below). A bad value is
 refused before anything is rendered, with one line that names the file, the table and the key. The
 same checks hold for `render(**overrides)` in Python (fields by name: `softpond.render(ripple_scale=(0.1,
 0.05))`), where the field of view is `fov_y` in radians (or `fov_y_deg`) and the wave maps and the bias
@@ -54,6 +55,29 @@ size = [1024, 768]
 """
 
 FOOT = f"""
+## Files a scene names
+
+One rule holds for every file a scene reaches: the scene file's paths (`[terrain] heightmap`, its
+textures, `[water] bias_map`, a `[[mesh]]` `file` and `texture`), the files a mesh file names (a
+glTF's buffer and image `uri`, an OBJ's `mtllib`, an MTL's `map_Kd`) and a sweep file's `scene` and
+path values (docs/scale.md):
+
+- a relative path resolves inside the folder of the file that names it, with symbolic links
+  resolved, so a path that leads out of it (`../..`, or a link inside the folder that points out)
+  is refused;
+- an absolute path, a path starting with `~` and any URI (`file:`, `http:`, ...; a name with a
+  colon before its first `/` reads as one) are refused; in a glTF, `data:` URIs are read, each at
+  most {meshfile.MAX_DATA_URI_CHARS >> 20} MiB of text;
+- unless the file lies in a folder the user allowed: `--allow-folder DIR` (repeatable; `softpond
+  render` and `softpond sweep`), `softpond.scene.load_scene(path, allow=["DIR"])` in Python;
+- a path given on the command line with `--set` is the user's own and is read where it points
+  (relative to the current folder).
+
+The refusal is one line that names the file and the key: `scene.toml: [[mesh]] 1 file: boat.gltf:
+buffers[0].uri: '../../private/secret.txt': leads out of the folder of the file that names it (.. or a
+symbolic link); ...`. So a scene or an asset from elsewhere cannot make `softpond render` read, or
+`softpond export` ship in a port kit, a file you did not hand over.
+
 ## Limits that involve several keys
 
 - `[camera]`: `near < far` and `far / near <= 1e10`; `up` not parallel to `target - eye`; `target`
@@ -118,6 +142,11 @@ translate = [-12, -3, -8]
   finite number of magnitude at most {checks.MAX_MAGNITUDE:g}. A bad file is refused with one line naming it:
   `scene.toml: [[mesh]] 1 file: boat.glb: accessors[0] (... POSITION).count: expected an integer in
   1..{meshfile.MAX_MESH_VERTICES}, got 4000000000`.
+- Before pygltflib reads a glTF (it spends about 0.65 ms on each object), its JSON is parsed with
+  Python's `json` and held to: at most {meshfile.MAX_GLTF_JSON_BYTES >> 20} MiB of JSON, {meshfile.MAX_GLTF_OBJECTS} objects
+  (nodes, meshes, primitives, accessors, ... together), {meshfile.MAX_GLTF_NODES} nodes, and {meshfile.MAX_PARTS} parts
+  (each node with a mesh adds one mesh per primitive; an OBJ at most {meshfile.MAX_PARTS} `usemtl` groups);
+  the `[[mesh]]` tables of a scene add at most {usermeshes.MAX_MESHES} meshes together.
 """}
 
 

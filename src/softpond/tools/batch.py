@@ -483,21 +483,17 @@ class OnDask(Executor):
         self._checked = 0.0
 
     def __enter__(self):
-        import logging
-
         host, port = check_scheduler_address(self.address)
         t0 = time.perf_counter()
         try:  # a plain TCP connection first: an address with nothing behind it fails here, no Client built
             socket.create_connection((host, port), timeout=self.connect_timeout).close()
         except OSError as e:
             raise CliError(f"--scheduler {self.address}: cannot connect ({e.strerror or type(e).__name__})") from None
-        self._log = logging.getLogger("distributed")
-        self._log_level = self._log.level
-        self._log.setLevel(logging.CRITICAL)  # a lost cluster is reported in one line, not in its tracebacks
+        self._quiet_logs()
         try:
             self.client = _client_class()(self.address, timeout=self.connect_timeout, set_as_default=False)
         except (OSError, TimeoutError) as e:
-            self._log.setLevel(self._log_level)
+            self._restore_logs()
             raise CliError(f"--scheduler {self.address}: cannot connect ({' '.join(str(e).split())[:200]})") from None
         try:
             workers = list(self.client.scheduler_info()["workers"])
@@ -524,8 +520,25 @@ class OnDask(Executor):
             except BaseException:  # noqa: BLE001 - a cluster that is gone cannot be closed in time
                 pass
             self.client = None
-            self._log.setLevel(self._log_level)
+        self._restore_logs()
         return False
+
+    def _quiet_logs(self) -> None:
+        """distributed's loggers (each has its own level) to CRITICAL while the run goes: a lost
+        worker or scheduler is reported in one line, not in its warnings and tracebacks."""
+        import logging
+
+        names = ["distributed"] + [n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]
+        self._levels = {n: logging.getLogger(n).level for n in names}
+        for n in names:
+            logging.getLogger(n).setLevel(logging.CRITICAL)
+
+    def _restore_logs(self) -> None:
+        import logging
+
+        for n, level in getattr(self, "_levels", {}).items():
+            logging.getLogger(n).setLevel(level)
+        self._levels = {}
 
     def _check_cluster(self, doing: str) -> None:
         """Once a second while nothing finishes: ClusterError when the scheduler is lost or the
@@ -567,8 +580,11 @@ class OnDask(Executor):
             for f in batch:
                 i = futures.pop(f.key)[0]
                 if f.status in ("cancelled", "lost") or (f.status == "error" and _cluster_fault(f)):
+                    if self.client.status != "running":
+                        raise ClusterError(f"--scheduler {self.address}: lost the scheduler while {doing} "
+                                           f"(client {self.client.status})")
                     why = "cancelled" if f.status != "error" else type(f.exception()).__name__
-                    raise ClusterError(f"--scheduler {self.address}: the cluster lost item {i} while {doing} "
+                    raise ClusterError(f"--scheduler {self.address}: the cluster lost an item while {doing} "
                                        f"({why}: its worker or the scheduler died)")
                 yield i, f
 
