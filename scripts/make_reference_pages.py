@@ -69,7 +69,7 @@ path values (docs/scale.md):
   colon before its first `/` reads as one) are refused; in a glTF, `data:` URIs are read, each at
   most {meshfile.MAX_DATA_URI_CHARS >> 20} MiB of text;
 - unless the file lies in a folder the user allowed: `--allow-folder DIR` (repeatable; `softpond
-  render` and `softpond sweep`), `softpond.scene.load_scene(path, allow=["DIR"])` in Python;
+  render`, `softpond sweep` and `softpond export`), `softpond.scene.load_scene(path, allow=["DIR"])` in Python;
 - a path given on the command line with `--set` is the user's own and is read where it points
   (relative to the current folder).
 

@@ -49,10 +49,10 @@ def allowed_folders(folders) -> tuple[Path, ...]:
     out = []
     for f in folders or ():
         if not isinstance(f, (str, os.PathLike)) or not os.fspath(f) or "\0" in os.fspath(f):
-            raise SceneError(f"allow: expected a folder path, got {show_value(f)}")
+            raise SceneError(f"allow: expected a folder path, got {show_value(f, 200)}")
         real = Path(os.path.realpath(os.path.expanduser(os.fspath(f))))
         if not real.is_dir():
-            raise SceneError(f"allow: {show_value(os.fspath(f))} is not a folder")
+            raise SceneError(f"allow: {show_value(os.fspath(f), 200)} is not a folder")
         out.append(real)
     return tuple(out)
 
@@ -69,8 +69,8 @@ def confined(ref, base, where: str, allow: tuple[Path, ...] = ()) -> Path:
         raise SceneError(f"{where}: expected a file path, got {show_value(ref)}")
     home = Path(os.path.realpath(base))
     if _SCHEME.match(ref):
-        raise SceneError(f"{where}: {show_value(ref)}: a URI ({ref.split(':', 1)[0][:20]}:), not a path relative "
-                         f"to {show_value(str(home))}; only relative paths are read")
+        raise SceneError(f"{where}: {show_value(ref, 200)}: a URI ({ref.split(':', 1)[0][:20]}:), not a path: only "
+                         f"paths relative to the folder of the file that names it are read")
     if ref.startswith("~"):
         target, why = Path(os.path.realpath(os.path.expanduser(ref))), "a home-folder path (~)"
     elif os.path.isabs(ref):
@@ -82,8 +82,8 @@ def confined(ref, base, where: str, allow: tuple[Path, ...] = ()) -> Path:
         why = "leads out of the folder of the file that names it (.. or a symbolic link)"
     if any(_within(target, a) for a in allow):
         return target
-    raise SceneError(f"{where}: {show_value(ref)}: {why}; it resolves to {show_value(str(target))}, outside "
-                     f"{show_value(str(home))}: refused ({ALLOW_HINT})")
+    raise SceneError(f"{where}: {show_value(ref, 200)}: {why}; it resolves to {show_value(str(target), 200)}, "
+                     f"outside {show_value(str(home), 200)}: refused ({ALLOW_HINT})")
 
 
 _KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),

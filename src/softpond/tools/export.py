@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, linalg
-from ..cliargs import parse_size, parse_time, progress
+from ..cliargs import add_allow_folder, allow_folders, parse_size, parse_time, progress
 from .. import stages as _stages
 from ..image import stage_preview
 
@@ -141,9 +141,10 @@ def _golden_case(name: str):
     return scene, t, name
 
 
-def resolve_case(case: str, time: float | None = None, size=None):
+def resolve_case(case: str, time: float | None = None, size=None, allow=()):
     """CASE -> (scene, time, label): a golden case name, a scene TOML path, or ``default`` (the
-    embedded scene; the golden case of that name when there is one)."""
+    embedded scene; the golden case of that name when there is one). ``allow``: folders a scene
+    file's files may lie in besides its own (``--allow-folder``)."""
     from ..pipeline import apply_overrides
     from ..scene import default_scene, load_scene
     from ..scene.camera_path import place_camera
@@ -154,7 +155,7 @@ def resolve_case(case: str, time: float | None = None, size=None):
     elif case.endswith(".toml") or Path(case).is_file():
         if not Path(case).is_file():
             raise ValueError(f"CASE: no such scene file {case!r}")
-        scene, t, label = load_scene(case), 0.0, str(case)
+        scene, t, label = load_scene(case, allow=allow), 0.0, str(case)
     elif case == "default":
         scene, t, label = default_scene(), 0.0, "default"
     else:
@@ -615,7 +616,7 @@ def load_manifest(kit_dir) -> dict:
 
 
 def cmd_export(args) -> int:
-    scene, t, label = resolve_case(args.case, args.time, args.size)
+    scene, t, label = resolve_case(args.case, args.time, args.size, allow_folders(args))
     progress(f"softpond: exporting {label} at t={t:g} s, {scene.render.size[0]}x{scene.render.size[1]} ...", args.quiet)
     write_kit(scene, t, args.dir, label=label, progress=lambda m: progress(m, args.quiet))
     return 0
@@ -630,6 +631,7 @@ def register(subparsers) -> None:
     p.add_argument("dir", metavar="DIR", help="output folder (created; an existing kit is overwritten)")
     p.add_argument("--time", type=parse_time, default=None, help="time in seconds (default: the case's, 0 for files)")
     p.add_argument("--size", type=parse_size, default=None, help="output size WxH (default: the case's)")
+    add_allow_folder(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_export)
 
