@@ -1,0 +1,133 @@
+"""A dying cluster under a sweep (issue 24, finding 4): every fault ends the run by itself, in
+the time docs/scale.md ("When the cluster fails") states, with one line, a non-zero exit code,
+the data set consistent (every item complete or absent) and the manifest written.
+
+Real processes: a LocalCluster's scheduler and one worker in processes of their own
+(tests/cluster_helper.py), a real ``softpond sweep`` subprocess, SIGKILL for the worker and for the
+scheduler once a few items are in. Small: one worker thread, 16 x 16 items.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import softpond
+from softpond.tools import batch
+
+distributed = pytest.importorskip("distributed")
+
+HERE = Path(__file__).resolve().parent
+ENV = {**os.environ, "PYTHONPATH": str(Path(softpond.__file__).resolve().parents[1]), "NUMBA_NUM_THREADS": "1"}
+for _k in ("SOFTPOND_FAULT_AT", "SOFTPOND_FAULT_TRACE", "SOFTPOND_NO_EXCHANGE"):
+    ENV.pop(_k, None)
+
+SWEEP = """
+output = "ds"
+[sweep]
+mode = "product"
+[sweep.params]
+time = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.75]
+size = ["16x16", "16x12", "12x16", "12x12"]
+"""
+
+
+@pytest.fixture
+def cluster():
+    """(address, scheduler PID, worker PID) of a fresh cluster; both processes gone afterwards."""
+    p = subprocess.Popen([sys.executable, str(HERE / "cluster_helper.py")], env=ENV, stdout=subprocess.PIPE,
+                         stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = p.stdout.readline()
+        assert line, "the cluster helper did not start"
+        info = json.loads(line)
+        yield info["address"], info["scheduler"], info["worker"]
+    finally:
+        for pid in (p.pid, json.loads(line)["worker"] if line else None):
+            if pid:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        p.wait(timeout=30)
+
+
+def _sweep_until(tmp_path, address, items: int):
+    """A sweep subprocess on the cluster, once ``items`` items of it are complete."""
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    p = subprocess.Popen([sys.executable, "-m", "softpond", "sweep", str(tmp_path / "sweep.toml"), "--scheduler",
+                          address], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and p.poll() is None:
+        d = tmp_path / "ds" / "items"
+        if d.is_dir() and len([e for e in os.listdir(d) if e.endswith(".json")]) >= items:
+            return p
+        time.sleep(0.2)
+    p.kill()
+    pytest.fail(f"the sweep did not reach {items} items: {p.communicate()[1][-2000:]}")
+
+
+def _assert_ended_cleanly(p, tmp_path, bound_s: float, needle: str):
+    t0 = time.monotonic()
+    try:
+        _, err = p.communicate(timeout=bound_s)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        pytest.fail(f"the sweep did not end within {bound_s:g} s of the fault")
+    took = time.monotonic() - t0
+    assert p.returncode == 1, err
+    errors = [ln for ln in err.splitlines() if ln.startswith("softpond: error:")]
+    assert len(errors) == 1 and needle in errors[0], err
+    assert "Traceback" not in err and "Exception" not in err, err
+    ds = tmp_path / "ds"
+    status, rows = batch.read_manifest(ds / "manifest.csv")
+    assert status["state"] == "ended" and status["of"] == 48
+    names = sorted(e[:-5] for e in os.listdir(ds / "items") if e.endswith(".json"))
+    assert status["items"] == len(rows) == len(names) < 48  # every record listed, and the run did not finish
+    assert [r["name"] for r in rows] == names
+    for r in rows:  # each listed item complete: its PNG decodes to its record's hash
+        assert batch.png_sha256(ds / r["image"]) == r["sha256"]
+    assert not [e for e in os.listdir(ds / "images") if e.startswith(".")]  # no temporaries
+    return took
+
+
+def test_a_sweep_whose_only_worker_is_killed_ends_within_the_bound(cluster, tmp_path):
+    address, _, worker = cluster
+    p = _sweep_until(tmp_path, address, 3)
+    os.kill(worker, signal.SIGKILL)
+    bound = batch.NO_WORKER_S + 1.0 + batch.CLOSE_S + 10.0  # docs/scale.md, + slack for a loaded machine
+    took = _assert_ended_cleanly(p, tmp_path, bound, f"no worker left for {batch.NO_WORKER_S:g} s")
+    assert took >= batch.NO_WORKER_S - 1.0  # it waited for a worker to come back before giving up
+
+
+def test_a_sweep_whose_scheduler_is_killed_ends_within_the_bound(cluster, tmp_path):
+    address, scheduler, _ = cluster
+    p = _sweep_until(tmp_path, address, 3)
+    os.kill(scheduler, signal.SIGKILL)
+    bound = 1.0 + batch.SCHEDULER_CALL_S + batch.CLOSE_S + 10.0
+    _assert_ended_cleanly(p, tmp_path, bound, "lost the scheduler")
+
+
+@pytest.mark.parametrize("address, needle", [
+    ("foo://127.0.0.1:8786", "expected PROTOCOL://HOST:PORT"),
+    ("tcp://127.0.0.1", "expected PROTOCOL://HOST:PORT"),
+    ("tcp://[::1", "expected PROTOCOL://HOST:PORT"),
+    ("tcp://127.0.0.1:1", "cannot connect"),
+])
+def test_a_bad_scheduler_address_is_one_line_and_ends_at_once(tmp_path, address, needle):
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "softpond", "sweep", str(tmp_path / "sweep.toml"), "--scheduler",
+                        address], env=ENV, capture_output=True, text=True, timeout=120)
+    assert time.monotonic() - t0 < 30.0  # no wait in a finalizer (it used to be 40 s)
+    assert p.returncode == 2, p.stderr
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("softpond: error:")]
+    assert len(errors) == 1 and needle in errors[0] and "Traceback" not in p.stderr, p.stderr
+    assert "TimeoutError" not in p.stderr
