@@ -18,8 +18,9 @@ both make a list of *items* and hand it here; docs/scale.md is the user's guide.
 - **The data set folder** (``Dataset``): ``dataset.json`` (what made it), ``images/NAME.png``,
   ``items/NAME.json`` (the item's record, written after its image: the item is complete when
   the record's key is the item's and the PNG's decoded pixels have the record's hash),
-  ``stages/NAME/`` (with stages) and ``manifest.csv`` (one row per complete item, rewritten
-  atomically every few seconds and at the end). Every file is written atomically
+  ``stages/NAME/`` (with stages) and ``manifest.csv`` (a first line saying how many items it
+  lists and whether the run had ended, then one row per complete item; rewritten atomically
+  every few seconds and at the end). Every file is written atomically
   (``softpond.outputs``); a rerun skips complete items, renders the rest and removes what a
   killed run left (temporaries whose writer is dead).
 
@@ -35,6 +36,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import shlex
 import signal
 import socket
@@ -152,14 +154,20 @@ class Item:
         argv += ["--time", repr(s["time"])]
         if s["size"]:
             argv += ["--size", f"{s['size'][0]}x{s['size'][1]}"]
+        for folder in s.get("allow", ()):
+            argv += ["--allow-folder", folder]
         argv += ["-o", output or f"{self.name}.png"]
         return shlex.join(argv)
 
 
 def make_item(index: int, params: dict, scene: str | None, scene_sha256: str | None, sets: list[str],
-              time: float, size, stages: bool) -> Item:
+              time: float, size, stages: bool, allow=()) -> Item:
+    """``allow``: the folders of ``--allow-folder`` (resolved); kept in the spec only when given,
+    so that the keys of items without it stay what they were."""
     spec = {"scene": scene, "sets": list(sets), "time": float(time), "size": list(size) if size else None,
             "stages": bool(stages)}
+    if allow:
+        spec["allow"] = [str(a) for a in allow]
     key = hashlib.sha256(_canonical({"format": ITEM_FORMAT, "scene_sha256": scene_sha256, **spec})).hexdigest()
     return Item(index, dict(params), spec, key)
 
@@ -174,7 +182,8 @@ def prepare(spec: dict, scene=None):
     from ..scene.validate import check_buffer_budget, check_scene
 
     if scene is None:  # (check_items passes the scene it loaded for several items)
-        scene = load_scene(spec["scene"], spec["sets"]) if spec["scene"] or spec["sets"] else default_scene()
+        scene = (load_scene(spec["scene"], spec["sets"], spec.get("allow", ())) if spec["scene"] or spec["sets"]
+                 else default_scene())
     t = check_time(spec["time"])
     overrides = {"size": tuple(spec["size"])} if spec["size"] else {}
     placed = apply_overrides(place_camera(scene, t), **overrides)
@@ -194,10 +203,11 @@ def check_items(items: list[Item], where) -> None:
     for item in items:
         s = item.spec
         try:
-            ident = (s["scene"], tuple(s["sets"]))
+            ident = (s["scene"], tuple(s["sets"]), tuple(s.get("allow", ())))
             if ident not in cache:
                 cache.clear()  # one scene at a time: an animation's frames share it
-                cache[ident] = load_scene(s["scene"], s["sets"]) if s["scene"] or s["sets"] else default_scene()
+                cache[ident] = (load_scene(s["scene"], s["sets"], s.get("allow", ())) if s["scene"] or s["sets"]
+                                else default_scene())
             prepare(s, cache[ident])
         except (ValueError, TypeError) as e:
             raise CliError(f"{where(item)}{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
@@ -414,58 +424,194 @@ def _dask_warm() -> tuple[str, str]:
     return warm_up()
 
 
+CLUSTER_POLL_S = 0.05  # how often the client looks for finished items (and, each second, at the cluster)
+NO_WORKER_S = 20.0  # a cluster with no worker for this long ends the run (a restarted worker is back sooner)
+SCHEDULER_CALL_S = 5.0  # a question to the scheduler unanswered for this long: the scheduler is lost
+CLOSE_S = 5.0  # closing the client of a cluster that went away waits at most this long
+_ADDRESS = re.compile(r"(tcp|tls|ws|wss)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})/?")
+
+
+class ClusterError(RuntimeError):
+    """The cluster went away under a run: no worker left for ``NO_WORKER_S``, the scheduler lost,
+    a worker that died under an item. One line; the command exits 1, the data set keeps every
+    complete item and its manifest (docs/scale.md, "When the cluster fails")."""
+
+
+def check_scheduler_address(text: str) -> tuple[str, int]:
+    """(host, port) of a ``--scheduler`` address, PROTOCOL://HOST:PORT with PROTOCOL tcp, tls,
+    ws or wss; CliError naming the flag otherwise (before any connection is tried: a Client
+    built on a malformed address waits 40 s in its finalizer)."""
+    from ..scene.checks import show_value
+
+    m = _ADDRESS.fullmatch(text) if isinstance(text, str) else None
+    if m is None or not 1 <= int(m.group(3)) <= 65535:
+        raise CliError(f"--scheduler: expected PROTOCOL://HOST:PORT (tcp, tls, ws or wss), e.g. tcp://HOST:8786, "
+                       f"got {show_value(text)}")
+    return m.group(2).strip("[]"), int(m.group(3))
+
+
+def _client_class():
+    """distributed's Client, with a finalizer that waits at most ``CLOSE_S``: the stock one waits
+    twice the connect timeout for a scheduler that is gone, after the run has ended."""
+    from distributed import Client
+
+    class RunClient(Client):
+        def __del__(self):
+            try:
+                if self.status not in ("closed", "newly-created"):
+                    self.close(timeout=CLOSE_S)
+            except BaseException:  # noqa: BLE001 - a finalizer of a lost cluster: nothing to report to
+                pass
+
+    return RunClient
+
+
 class OnDask(Executor):
-    """The workers of a ``dask.distributed`` scheduler at ``address``; every worker warmed up."""
+    """The workers of a ``dask.distributed`` scheduler at ``address``; every worker warmed up.
+
+    Faults end the run in bounded time with a ``ClusterError`` (docs/scale.md): the client polls
+    its futures, and each second asks the scheduler how many workers it has (an answer slower
+    than ``SCHEDULER_CALL_S``, or the client's connection lost: the scheduler is gone; no worker
+    for ``NO_WORKER_S``: the cluster is gone)."""
 
     def __init__(self, address: str, connect_timeout: float = 20.0):
         self.address = address
         self.connect_timeout = connect_timeout
         self.client = None
         self.label = f"on the Dask cluster at {address}"
+        self._no_worker_since = None
+        self._checked = 0.0
 
     def __enter__(self):
-        from distributed import Client
-
+        host, port = check_scheduler_address(self.address)
         t0 = time.perf_counter()
+        try:  # a plain TCP connection first: an address with nothing behind it fails here, no Client built
+            socket.create_connection((host, port), timeout=self.connect_timeout).close()
+        except OSError as e:
+            raise CliError(f"--scheduler {self.address}: cannot connect ({e.strerror or type(e).__name__})") from None
+        self._quiet_logs()
         try:
-            self.client = Client(self.address, timeout=self.connect_timeout, set_as_default=False)
+            self.client = _client_class()(self.address, timeout=self.connect_timeout, set_as_default=False)
         except (OSError, TimeoutError) as e:
+            self._restore_logs()
             raise CliError(f"--scheduler {self.address}: cannot connect ({' '.join(str(e).split())[:200]})") from None
-        workers = list(self.client.scheduler_info()["workers"])
-        if not workers:
-            self.client.close()
-            raise CliError(f"--scheduler {self.address}: the cluster has no workers")
-        self.label = f"on {len(workers)} Dask worker{'s' if len(workers) != 1 else ''} at {self.address}"
-        warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=False, pure=False) for w in workers]
-        for name, code in self.client.gather(warm):
-            if code != code_fingerprint():
-                self.client.close()
-                raise CliError(f"--scheduler: worker {name} runs other softpond code than this one "
-                               "(install the same softpond on every worker; docs/scale.md)")
+        try:
+            workers = list(self.client.scheduler_info()["workers"])
+            if not workers:
+                raise CliError(f"--scheduler {self.address}: the cluster has no workers")
+            self.label = f"on {len(workers)} Dask worker{'s' if len(workers) != 1 else ''} at {self.address}"
+            warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=False, pure=False)
+                    for w in workers]
+            for _, f in self._as_done({f.key: (i, f) for i, f in enumerate(warm)}, "warming up"):
+                name, code = f.result()
+                if code != code_fingerprint():
+                    raise CliError(f"--scheduler: worker {name} runs other softpond code than this one "
+                                   "(install the same softpond on every worker; docs/scale.md)")
+        except BaseException:
+            self.__exit__()
+            raise
         self.start_s = time.perf_counter() - t0
         return self
 
     def __exit__(self, *exc):
         if self.client is not None:
-            self.client.close()
+            try:
+                self.client.close(timeout=CLOSE_S)
+            except BaseException:  # noqa: BLE001 - a cluster that is gone cannot be closed in time
+                pass
             self.client = None
+        self._restore_logs()
         return False
 
-    def results(self, specs):
+    def _quiet_logs(self) -> None:
+        """distributed's loggers (each has its own level) to CRITICAL while the run goes: a lost
+        worker or scheduler is reported in one line, not in its warnings and tracebacks."""
+        import logging
+
+        names = ["distributed"] + [n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]
+        self._levels = {n: logging.getLogger(n).level for n in names}
+        for n in names:
+            logging.getLogger(n).setLevel(logging.CRITICAL)
+
+    def _restore_logs(self) -> None:
+        import logging
+
+        for n, level in getattr(self, "_levels", {}).items():
+            logging.getLogger(n).setLevel(level)
+        self._levels = {}
+
+    def _check_cluster(self, doing: str) -> None:
+        """Once a second while nothing finishes: ClusterError when the scheduler is lost or the
+        cluster has had no worker for ``NO_WORKER_S``."""
+        now = time.monotonic()
+        if now - self._checked < 1.0:
+            return
+        self._checked = now
+        if self.client.status not in ("running",):
+            raise ClusterError(f"--scheduler {self.address}: lost the scheduler while {doing} "
+                               f"(client {self.client.status})")
+        try:
+            info = self.client.sync(self.client.scheduler.identity, n_workers=0, callback_timeout=SCHEDULER_CALL_S)
+        except BaseException as e:  # noqa: BLE001 - OSError, CommClosedError, TimeoutError: it is gone
+            if isinstance(e, KeyboardInterrupt):
+                raise
+            raise ClusterError(f"--scheduler {self.address}: lost the scheduler while {doing} "
+                               f"({type(e).__name__})") from None
+        if info.get("n_workers", 0):
+            self._no_worker_since = None
+        elif self._no_worker_since is None:
+            self._no_worker_since = now
+        elif now - self._no_worker_since > NO_WORKER_S:
+            raise ClusterError(f"--scheduler {self.address}: no worker left for {NO_WORKER_S:g} s while {doing}")
+
+    def _as_done(self, futures: dict, doing: str):
+        """(position, future) of each future as it finishes, the cluster watched meanwhile; a
+        future the cluster lost (cancelled, its worker killed) is a ClusterError."""
         from distributed import as_completed
 
+        done = as_completed([f for _, f in futures.values()], loop=self.client.loop)
+        self._no_worker_since, self._checked = None, time.monotonic()
+        while not done.is_empty():
+            batch = done.next_batch(block=False)
+            if not batch:
+                self._check_cluster(doing)
+                time.sleep(CLUSTER_POLL_S)
+                continue
+            for f in batch:
+                i = futures.pop(f.key)[0]
+                if f.status in ("cancelled", "lost") or (f.status == "error" and _cluster_fault(f)):
+                    if self.client.status != "running":
+                        raise ClusterError(f"--scheduler {self.address}: lost the scheduler while {doing} "
+                                           f"(client {self.client.status})")
+                    why = "cancelled" if f.status != "error" else type(f.exception()).__name__
+                    raise ClusterError(f"--scheduler {self.address}: the cluster lost an item while {doing} "
+                                       f"({why}: its worker or the scheduler died)")
+                yield i, f
+
+    def results(self, specs):
         futures = {}  # key -> (position, future); a future is dropped once its result is written
         for i, spec in enumerate(specs):
             f = self.client.submit(render_item, spec, 1, pure=False, key=f"softpond-item-{i}-{uuid.uuid4().hex[:12]}")
             futures[f.key] = (i, f)
-        done = as_completed([f for _, f in futures.values()], loop=self.client.loop)
         try:
-            for f in done:
-                i = futures.pop(f.key)[0]
+            for i, f in self._as_done(futures, "rendering"):
                 yield i, _outcome(i, f.result)
         finally:
-            if futures:
-                self.client.cancel([f for _, f in futures.values()])
+            if futures and self.client is not None and self.client.status == "running":
+                try:
+                    self.client.cancel([f for _, f in futures.values()])
+                except BaseException:  # noqa: BLE001 - the cluster is going away: nothing left to cancel
+                    pass
+
+
+def _cluster_fault(f) -> bool:
+    """Whether an errored future failed for the cluster's sake (KilledWorker: its worker died on
+    it, again and again; a comm error), not for the item's."""
+    try:
+        e = f.exception(timeout=SCHEDULER_CALL_S)
+    except BaseException:  # noqa: BLE001
+        return True
+    return type(e).__name__ in ("KilledWorker", "CommClosedError", "FutureCancelledError", "CancelledError")
 
 
 def executor_for(workers: int | None, scheduler: str | None) -> Executor:
@@ -514,8 +660,7 @@ def check_executor_args(args) -> None:
         return
     if args.workers is not None:
         raise CliError("--workers: not with --scheduler (the cluster's workers render)")
-    if "://" not in args.scheduler or not args.scheduler.split("://", 1)[1]:
-        raise CliError(f"--scheduler: expected an address such as tcp://HOST:8786, got {args.scheduler!r}")
+    check_scheduler_address(args.scheduler)
     try:
         import distributed  # noqa: F401 - the optional extra, checked before any work
     except ImportError:
@@ -568,6 +713,19 @@ def is_dataset(folder: Path) -> bool:
     except OSError:
         return False
     return True
+
+
+def check_subfolders(root: Path, flag: str) -> None:
+    """A data set's ``images/``, ``items/``, ``stages/`` are its own folders: a symbolic link
+    there (or anything but a folder) would send the writes of a resume elsewhere; CliError."""
+    from ..scene.checks import show_value
+
+    for sub in Dataset.SUBFOLDERS:
+        p = Path(root) / sub
+        if p.is_symlink() or (os.path.lexists(p) and not p.is_dir()):
+            what = f"a symbolic link (-> {show_value(os.readlink(p))})" if p.is_symlink() else "not a folder"
+            raise CliError(f"{flag}: {show_value(str(p))} is {what}: a data set's {sub}/ must be its own folder; "
+                           "refusing to write through it")
 
 
 def clear_debris(folder: Path) -> list[Path]:
@@ -623,6 +781,7 @@ class Dataset:
         from ..outputs import set_target
 
         root = set_target(path, flag, recognise=is_dataset, what="softpond data set")
+        check_subfolders(root, flag)
         return cls(root, str(path))
 
     def create(self, info: dict) -> None:
@@ -639,8 +798,10 @@ class Dataset:
         except BlockingIOError:
             os.close(self._lock)
             raise CliError(f"{self.shown}: another softpond run is writing this data set folder") from None
+        check_subfolders(self.root, self.shown)
         for sub in self.SUBFOLDERS:
             (self.root / sub).mkdir(exist_ok=True)
+        check_subfolders(self.root, self.shown)  # (made by another process between the two?)
         for folder in (self.root, *(self.root / s for s in self.SUBFOLDERS)):
             clear_debris(folder)
         write_file(self.root / INFO, (json.dumps({"format": FORMAT, "code": code_fingerprint(), **info}, indent=1)
@@ -694,12 +855,18 @@ class Dataset:
         write_file(self.record_path(item), (json.dumps(rec, indent=1) + "\n").encode())
         return rec
 
-    def write_manifest(self, items: list[Item], records: dict[int, dict], param_keys: list[str]) -> None:
+    def write_manifest(self, items: list[Item], records: dict[int, dict], param_keys: list[str],
+                       ended: bool = True) -> None:
+        """``manifest.csv``: its first line says what it covers (``manifest_status``), then a header
+        and one row per complete item. ``ended``: written as the run ended (else while items
+        still arrive: a kill leaves it behind the records, and it says so)."""
         from ..outputs import write_file
 
         columns = ["index", "name", "image", *param_keys, "sha256", "width", "height", "render_s", "item_s",
                    "worker", "run", "key", "command"]
         buf = io.StringIO()
+        listed = sum(1 for item in items if item.index in records)
+        buf.write(manifest_status(listed, len(items), ended) + "\n")
         out = csv.writer(buf, lineterminator="\n")
         out.writerow(columns)
         for item in items:
@@ -718,6 +885,32 @@ class Dataset:
             return sum(1 for e in os.listdir(self.root / "items") if e.endswith(".json") and e[:-5] not in names)
         except OSError:
             return 0
+
+
+MANIFEST_STATUS = "# softpond-manifest/1"
+
+
+def manifest_status(listed: int, total: int, ended: bool) -> str:
+    """The manifest's first line: how many of the run's items it lists, and whether the run had
+    ended when it was written (``state=ended``) or was still rendering (``state=running``: a
+    kill then leaves it up to ``MANIFEST_EVERY_S`` behind ``items/``). A CSV reader skips it as
+    a comment (pandas ``comment="#"``; ``read_manifest``)."""
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return (f"{MANIFEST_STATUS} items={listed} of={total} state={'ended' if ended else 'running'} "
+            f"written={stamp}")
+
+
+def read_manifest(path) -> tuple[dict, list[dict]]:
+    """(status, rows) of a ``manifest.csv``: the first line's ``key=value`` fields (``items``,
+    ``of`` as int, ``state``, ``written``) and the rows as ``csv.DictReader`` gives them."""
+    with open(path, newline="") as f:
+        head = f.readline()
+        if not head.startswith(MANIFEST_STATUS):
+            raise ValueError(f"{path}: not a softpond manifest (its first line is not {MANIFEST_STATUS} ...)")
+        status = dict(kv.split("=", 1) for kv in head.split()[2:] if "=" in kv)
+        for k in ("items", "of"):
+            status[k] = int(status[k])
+        return status, list(csv.DictReader(f))
 
 
 def manifest_value(v, key: str | None = None) -> str:
@@ -787,7 +980,7 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
                         summary.rendered += 1
                         progress.update(1)
                         if time.perf_counter() - last > MANIFEST_EVERY_S:
-                            dataset.write_manifest(items, records, param_keys)
+                            dataset.write_manifest(items, records, param_keys, ended=False)
                             last = time.perf_counter()
                 summary.items_s = time.perf_counter() - t0
                 summary.start_s = executor.start_s
@@ -813,6 +1006,10 @@ def run_command(items: list[Item], dataset: Dataset, executor: Executor, param_k
         summary = run(items, dataset, executor, param_keys, info=info, quiet=quiet, say=say)
     except ItemFailed as e:
         print(f"softpond: error: item {e.name} failed: {e}", file=sys.stderr)
+        return None
+    except ClusterError as e:
+        print(f"softpond: error: {' '.join(str(e).split())}; the data set keeps every complete item, "
+              f"listed in {Path(dataset.shown) / MANIFEST}", file=sys.stderr)
         return None
     except (BrokenProcessPool, RuntimeError) as e:
         print(f"softpond: error: {' '.join(str(e).split()) or type(e).__name__} (a worker process died?)",
