@@ -88,6 +88,13 @@ rotate_y_deg = 22.5
 translate = [-12, -3, -8]
 ```
 
+`--set` and sweeps reach a table of the scene file as `mesh.N.KEY` (N = 0 for the file's first
+`[[mesh]]` table, which errors call `[[mesh]] 1`) or `mesh.NAME.KEY` (the table's `name`, else its
+file's stem): `softpond render cove.toml --set mesh.0.scale=2 --set mesh.lighthouse.rotate_y_deg=45`,
+or `"mesh.lighthouse.scale" = [1.0, 1.4, 2.0]` in a sweep's `[sweep.params]`. The value is held to
+the check of the file's key; a table is changed, never added (that is the scene file's), and a
+table that is not there is refused with the list of those that are.
+
 ### Mesh files
 
 - **glTF 2.0** (`.gltf` with its `.bin` files or `data:` URIs, or `.glb`), read with pygltflib

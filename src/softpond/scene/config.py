@@ -124,17 +124,48 @@ def _camera(src: str, c: dict):
     return cam
 
 
+def key_check(key: str):
+    """The check of a dotted scene key, as ``--set`` and a sweep name it: ``water.murk``, a
+    sub-table's ``water.material.spec_power``, or a ``[[mesh]]`` table's ``mesh.N.KEY`` /
+    ``mesh.NAME.KEY`` (the check of ``KEY`` in every mesh table); a dict for a table, None for
+    no such key. Which mesh ``N`` or ``NAME`` is depends on the scene: ``load_scene`` resolves it."""
+    parts = key.split(".")
+    if parts[0] == "mesh":
+        return usermeshes.SCHEMA.get(parts[2]) if len(parts) == 3 and parts[1] else None
+    node = SCHEMA
+    for part in parts:
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def accepted_keys() -> str:
+    """What a dotted scene key may be, for the errors of ``--set`` and sweeps."""
+    tables = ", ".join(k for k in SCHEMA if k != "mesh")
+    subs = ", ".join(f"{t}.{k}" for t, keys in SCHEMA.items() if isinstance(keys, dict)
+                     for k, v in keys.items() if isinstance(v, dict))
+    return (f"TABLE.KEY (tables: {tables}), SUBTABLE.KEY ({subs}) or, for the [[mesh]] tables, "
+            f"mesh.N.KEY (N = 0 for the first) or mesh.NAME.KEY (keys: {', '.join(usermeshes.SCHEMA)}); "
+            "docs/scenes.md")
+
+
 def parse_set(text: str) -> dict:
     """``--set water.ripple_scale=[0.1, 0.05]`` as a one-key TOML document ({"water": {...}}).
 
     The value is TOML (``0.1``, ``[0.1, 0.05]``, ``true``, ``"oblique"``); for the command
     line's sake, a list may drop its brackets (``0.1,0.05``) and a word its quotes
-    (``oblique``). SceneError naming ``--set`` and the key when it cannot be read.
+    (``oblique``). ``mesh.N.KEY`` / ``mesh.NAME.KEY`` give ``{"mesh": {"N": {"KEY": value}}}``
+    (``load_scene`` applies it to that ``[[mesh]]`` table). SceneError naming ``--set`` and the
+    key when it cannot be read.
     """
     key, sep, value = text.partition("=")
     path = key.strip().split(".")
     if not sep or not all(path) or not value.strip():
         raise SceneError(f"--set {show_value(text)}: expected TABLE.KEY=VALUE, e.g. water.murk=0.3")
+    if path[0] == "mesh" and len(path) != 3:
+        raise SceneError(f"--set {_key(key)}: expected mesh.N.KEY (N = 0 for the first [[mesh]] table) or "
+                         f"mesh.NAME.KEY (keys: {', '.join(usermeshes.SCHEMA)})")
     for candidate in (value, f"[{value}]", f'"{value.strip()}"'):
         try:
             parsed = tomllib.loads(f"v = {candidate}")["v"]
@@ -144,7 +175,7 @@ def parse_set(text: str) -> dict:
     else:
         raise SceneError(f"--set {_key(key)}: {show_value(value)} is not a TOML value")
     if len(path) == 1:
-        raise SceneError(f"--set {_key(key)}: expected TABLE.KEY (tables: {', '.join(SCHEMA)})")
+        raise SceneError(f"--set {_key(key)}: expected {accepted_keys()}")
     doc: dict = {}
     node = doc
     for part in path[:-1]:
@@ -153,13 +184,44 @@ def parse_set(text: str) -> dict:
     return doc
 
 
+def _mesh_sets(one: dict) -> tuple[str, dict] | None:
+    """The ``[[mesh]]`` part of a ``--set`` document, popped from it and checked as a mesh table
+    of a file is (``usermeshes.SCHEMA``): (N or NAME, {KEY: value}), or None."""
+    if "mesh" not in one:
+        return None
+    ((selector, table),) = one.pop("mesh").items()
+    return selector, _check_table("--set", "mesh", table, usermeshes.SCHEMA, label=f"mesh.{_key(selector)}")
+
+
+def _apply_mesh_set(src: str, doc: dict, selector: str, table: dict) -> None:
+    """Set a ``--set mesh.N.KEY`` / ``mesh.NAME.KEY`` value in the document's ``[[mesh]]`` table
+    N (from 0) or of that name (``usermeshes.entry_name``); SceneError listing the tables there are."""
+    entries = _check_array(src, "mesh", doc.get("mesh", []), usermeshes.SCHEMA)
+    names = [usermeshes.entry_name(i, e) for i, e in enumerate(entries)]
+    where = f"--set mesh.{_key(selector)}.{_key(next(iter(table)))}"
+    there = (", ".join(f"mesh.{i} = mesh.{n}" for i, n in enumerate(names)) if names
+             else "none: a [[mesh]] table is added in a scene file")
+    if selector.isascii() and selector.isdecimal():
+        if int(selector) >= len(entries):
+            raise SceneError(f"{where}: no [[mesh]] table {selector} (N counts from 0; the scene's tables: {there})")
+        i = int(selector)
+    elif selector in names:
+        i = names.index(selector)
+    else:
+        raise SceneError(f"{where}: no [[mesh]] table named {show_value(selector, 40)} (the scene's tables: {there})")
+    doc["mesh"][i] = {**doc["mesh"][i], **table}
+
+
 def _paths_from_cwd(doc: dict, schema=None) -> dict:
     """A ``--set`` document with its file paths made absolute: a path typed on the command line
     is relative to the current folder, not to the scene file's."""
     schema = SCHEMA if schema is None else schema
     for key, value in doc.items():
         check = schema.get(key) if isinstance(schema, dict) else None
-        if isinstance(value, dict) and isinstance(check, dict):
+        if schema is SCHEMA and key == "mesh" and isinstance(value, dict):  # mesh.N.KEY (parse_set)
+            for table in value.values():
+                _paths_from_cwd(table, usermeshes.SCHEMA)
+        elif isinstance(value, dict) and isinstance(check, dict):
             _paths_from_cwd(value, check)
         elif check is checks.path and isinstance(value, str) and value:
             doc[key] = str(Path(value).expanduser().absolute())
@@ -180,6 +242,7 @@ def load_scene(path=None, sets=()) -> Scene:
     then those of ``sets`` (``--set`` texts, ``parse_set``), each checked on its own first so
     that an error names ``--set`` rather than the file."""
     sets = [_paths_from_cwd(parse_set(t)) for t in sets]
+    mesh_sets = [m for m in map(_mesh_sets, sets) if m is not None]  # (popped from their documents)
     for one in sets:
         _check_doc("--set", one)
     if path is None:
@@ -191,6 +254,8 @@ def load_scene(path=None, sets=()) -> Scene:
         doc = _read_toml(path)
     for one in sets:
         _merge(doc, one)
+    for selector, table in mesh_sets:
+        _apply_mesh_set(src, doc, selector, table)
     return _scene_from(doc, src, base)
 
 

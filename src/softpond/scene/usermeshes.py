@@ -86,6 +86,13 @@ FILE_KEYS = {
 }
 
 
+def entry_name(i: int, entry: dict) -> str:
+    """The name of the ``i``-th (from 0) checked ``[[mesh]]`` table: its ``name``, else the file's
+    stem when that is a valid name, else ``meshN`` (N from 1, as errors count the tables)."""
+    stem = Path(entry["file"]).stem if isinstance(entry.get("file"), str) else ""
+    return entry.get("name", stem if _NAME.fullmatch(stem) else f"mesh{i + 1}")
+
+
 def texture_name(mesh_name: str) -> str:
     """The name in ``Scene.textures`` of a textured mesh's own texture."""
     return f"{mesh_name}.base_color"
@@ -161,8 +168,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float) -> tup
         vertices += sum(len(p.positions) for p in parts)
         if vertices > MAX_MESH_VERTICES:
             raise SceneError(f"{src}: {where}: more than {MAX_MESH_VERTICES} vertices in the scene's meshes")
-        stem = Path(e["file"]).stem
-        name = e.get("name", stem if _NAME.fullmatch(stem) else f"mesh{i + 1}")
+        name = entry_name(i, e)
         own = [name] if len(parts) == 1 else [f"{name}.{k}" for k in range(len(parts))]
         taken = [n for n in own if n in names]
         if taken:

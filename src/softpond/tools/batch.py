@@ -79,16 +79,11 @@ def toml_value(v) -> str:
 
 
 def scene_key_check(key: str):
-    """The check of a dotted scene key (``water.material.spec_power``) in ``config.SCHEMA``, or
-    None when the schema has no such key."""
-    from ..scene.config import SCHEMA
+    """The check of a dotted scene key (``water.material.spec_power``, ``mesh.0.scale``):
+    ``config.key_check``."""
+    from ..scene.config import key_check
 
-    node = SCHEMA
-    for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
+    return key_check(key)
 
 
 def set_text(key: str, value, base: Path) -> str:

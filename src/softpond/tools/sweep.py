@@ -15,7 +15,7 @@ A sweep file (docs/scale.md, "Sweep files"; examples/sweep/sweep.toml)::
 
 ``[sweep.params]`` maps each key to its list of values: ``time`` (seconds), ``size`` (``"WxH"``
 or ``[W, H]``) or any scene file key as ``table.key`` (docs/scenes.md; a sub-table's key as
-``water.material.spec_power``). ``mode = "list"`` takes the lists side by side (all of one
+``water.material.spec_power``; a ``[[mesh]]`` table's as ``mesh.N.key`` or ``mesh.NAME.key``). ``mode = "list"`` takes the lists side by side (all of one
 length): item i has every key's i-th value. Relative paths (``scene``, ``output``, path values)
 resolve against the sweep file's folder.
 
@@ -77,13 +77,13 @@ def _value(src: str, key: str, i: int, v):
 
 
 def _scene_check(src: str, key: str):
-    from ..scene.config import SCHEMA
+    from ..scene.config import accepted_keys
     from .batch import scene_key_check
 
     check = scene_key_check(key)
     if check is None or "." not in key:
         raise CliError(f"{src}: [sweep.params] {key}: unknown key: expected time, size or a scene key "
-                       f"TABLE.KEY (tables: {', '.join(SCHEMA)}; docs/scenes.md)")
+                       f"{accepted_keys()}")
     if isinstance(check, dict):
         raise CliError(f"{src}: [sweep.params] {key}: a table; sweep its keys ({', '.join(f'{key}.{k}' for k in check)})")
     return check

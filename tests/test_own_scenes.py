@@ -1,0 +1,135 @@
+"""Own scenes, as an artist meets them (issue 29): ``[[mesh]]`` keys set and swept like any other.
+
+- ``--set mesh.N.KEY`` / ``mesh.NAME.KEY`` changes that ``[[mesh]]`` table of the scene file, held
+  to the file's own check; a wrong table, key or value ends with one line listing what is accepted;
+- a sweep over ``mesh.0.scale`` renders each scale (the images differ, the manifest has the column)
+  and checks a missing table before anything renders.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from softpond.cli import main as cli_main
+from softpond.scene import SceneError, load_scene
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+OBJ = EXAMPLES / "obj_scene" / "lighthouse.obj"
+
+
+def run(argv, capsys):
+    try:
+        code = cli_main([str(a) for a in argv])
+    except SystemExit as e:
+        code = e.code
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+def one_line_error(code, err, *needles):
+    assert code == 2 and len(err) == 1 and err[0].startswith("softpond: error: "), (code, err)
+    for needle in needles:
+        assert needle in err[0], (needle, err[0])
+
+
+@pytest.fixture
+def boat_scene(tmp_path):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(f'[[mesh]]\nfile = "{OBJ.name}"\nname = "boat"\ntranslate = [-12.0, -3.0, -8.0]\n'
+                     f'[[mesh]]\nfile = "{OBJ.name}"\nmaterial = "column"\n')
+    (tmp_path / OBJ.name).write_bytes(OBJ.read_bytes())
+    (tmp_path / "lighthouse.mtl").write_bytes((OBJ.parent / "lighthouse.mtl").read_bytes())
+    (tmp_path / "stripes.png").write_bytes((OBJ.parent / "stripes.png").read_bytes())
+    return scene
+
+
+def _mesh(scene, name):
+    return next(m for m in scene.meshes if m.name == name)
+
+
+def test_set_reaches_a_mesh_table_by_index_and_by_name(boat_scene):
+    base = load_scene(boat_scene)
+    by_index = load_scene(boat_scene, ["mesh.0.scale=2"])
+    by_name = load_scene(boat_scene, ["mesh.boat.scale=2"])
+    in_file = boat_scene.parent / "scaled.toml"
+    in_file.write_text(boat_scene.read_text().replace('name = "boat"', 'name = "boat"\nscale = 2'))
+    from_file = load_scene(in_file)
+    for s in (by_index, by_name):
+        assert np.array_equal(_mesh(s, "boat").positions, _mesh(from_file, "boat").positions)
+        assert not np.array_equal(_mesh(s, "boat").positions, _mesh(base, "boat").positions)
+        # the other table is untouched
+        assert np.array_equal(_mesh(s, "lighthouse").positions, _mesh(base, "lighthouse").positions)
+    # the second table by its default name (the file's stem), and a later --set over an earlier one
+    s = load_scene(boat_scene, ["mesh.lighthouse.translate=[1, 2, 3]", "mesh.1.translate=[0, 0, 0]"])
+    assert np.array_equal(_mesh(s, "lighthouse").positions, _mesh(base, "lighthouse").positions)
+
+
+@pytest.mark.parametrize("sets, needles", [
+    (["mesh.scale=2"], ["--set mesh.scale", "mesh.N.KEY", "mesh.NAME.KEY", "scale, rotate_y_deg"]),
+    (["mesh.0=2"], ["--set mesh.0", "mesh.N.KEY"]),
+    (["mesh.2.scale=2"], ["--set mesh.2.scale", "no [[mesh]] table 2", "mesh.0 = mesh.boat", "mesh.1 = mesh.lighthouse"]),
+    (["mesh.rock.scale=2"], ["no [[mesh]] table named 'rock'", "mesh.0 = mesh.boat"]),
+    (["mesh.0.scale=-1"], ["--set: mesh.0 scale: expected a number > 0", "got -1"]),
+    (["mesh.boat.scale=[1, 2]"], ["--set: mesh.boat scale"]),
+    (["mesh.0.bogus=1"], ["--set: mesh.0 bogus: unknown key", "known: file, name"]),
+    (["mesh.0.cull=sideways"], ["--set: mesh.0 cull", "'ccw'"]),
+    (["bogus=1"], ["--set bogus", "camera_path", "water.material", "mesh.N.KEY"]),
+])
+def test_a_bad_mesh_set_is_one_line_listing_what_is_accepted(boat_scene, tmp_path, capsys, sets, needles):
+    argv = ["render", boat_scene, "-q", "--size", "8x8", "-o", tmp_path / "o.png"]
+    for s in sets:
+        argv += ["--set", s]
+    one_line_error(*run(argv, capsys), *needles)
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_a_mesh_set_without_mesh_tables_says_so(tmp_path, capsys):
+    one_line_error(*run(["render", "-q", "--set", "mesh.0.scale=2", "-o", tmp_path / "o.png"], capsys),
+                   "no [[mesh]] table 0", "none: a [[mesh]] table is added in a scene file")
+
+
+def test_a_mesh_set_path_is_relative_to_the_current_folder(boat_scene, tmp_path, monkeypatch):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    with pytest.raises(SceneError, match=str(elsewhere / "other.obj")):
+        load_scene(boat_scene, ["mesh.boat.file=other.obj"])
+
+
+def _sweep(folder: Path, scene: Path, params: str) -> Path:
+    sweep = folder / "sweep.toml"
+    sweep.write_text(f'scene = "{scene}"\noutput = "ds"\n[sweep.params]\n{params}\nsize = ["24x16"]\n')
+    return sweep
+
+
+def test_a_sweep_over_a_mesh_key_renders_each_value(boat_scene, tmp_path, capsys):
+    sweep = _sweep(tmp_path, boat_scene, '"mesh.0.scale" = [1.0, 3.0]\n"mesh.lighthouse.rotate_y_deg" = [45]')
+    # the camera looks at the boat: moved where it is seen
+    boat_scene.write_text(boat_scene.read_text().replace("[-12.0, -3.0, -8.0]", "[8.0, -3.0, 10.0]"))
+    assert cli_main(["sweep", str(sweep), "--workers", "0", "-q"]) == 0
+    with open(tmp_path / "ds" / "manifest.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["mesh.0.scale"] for r in rows] == ["1.0", "3.0"]
+    assert [r["mesh.lighthouse.rotate_y_deg"] for r in rows] == ["45", "45"]
+    a, b = (np.asarray(Image.open(tmp_path / "ds" / r["image"])) for r in rows)
+    assert not np.array_equal(a, b)
+    rec = json.loads((tmp_path / "ds" / "items" / "00001.json").read_text())
+    assert "mesh.0.scale=3.0" in rec["spec"]["sets"]
+
+
+@pytest.mark.parametrize("params, needles", [
+    ('"mesh.scale" = [1.0]', ["[sweep.params] mesh.scale: unknown key", "mesh.N.KEY", "mesh.NAME.KEY"]),
+    ('"mesh.0.scale" = [1.0, -2.0]', ["mesh.0.scale: value 1 (-2.0): expected a number > 0"]),
+    ('"mesh.0.bogus" = [1.0]', ["mesh.0.bogus: unknown key"]),
+    ('"mesh.rock.scale" = [1.0]', ["item 0", "no [[mesh]] table named 'rock'"]),
+    ('"mesh.5.scale" = [1.0]', ["item 0", "no [[mesh]] table 5"]),
+])
+def test_a_bad_mesh_sweep_key_fails_before_anything_renders(boat_scene, tmp_path, capsys, params, needles):
+    sweep = _sweep(tmp_path, boat_scene, params)
+    one_line_error(*run(["sweep", sweep, "--workers", "0"], capsys), *needles)
+    assert not (tmp_path / "ds").exists()
