@@ -133,3 +133,60 @@ def test_a_bad_mesh_sweep_key_fails_before_anything_renders(boat_scene, tmp_path
     sweep = _sweep(tmp_path, boat_scene, params)
     one_line_error(*run(["sweep", sweep, "--workers", "0"], capsys), *needles)
     assert not (tmp_path / "ds").exists()
+
+
+# -- the camera in every record, the command in dataset.json -----------------------------------
+
+CAMERA_PATH = """
+[camera_path]
+times = [0, 1]
+eye = [[-46, 21, -52], [-30, 15, -60]]
+target = [[8, 0, 10], [0, 2, 12]]
+interpolation = "linear"
+"""
+
+
+def test_an_animation_records_the_camera_of_each_frame_and_its_command(tmp_path, capsys):
+    from softpond import linalg
+    from softpond.passes import camera_matrices, plan_passes
+    from softpond.scene.camera_path import place_camera
+    from softpond.tools import batch
+
+    scene_file = tmp_path / "fly.toml"
+    scene_file.write_text(CAMERA_PATH)
+    argv = ["render", str(scene_file), "--frames", "0:1.5:0.5", "--size", "20x12", "--workers", "0", "-q",
+            "-o", str(tmp_path / "fly")]
+    assert cli_main(argv) == 0
+    ds = tmp_path / "fly"
+    info = json.loads((ds / "dataset.json").read_text())
+    assert info["command"] == "softpond " + " ".join(argv)
+    assert info["frames"] == {"given": "0:1.5:0.5", "start": 0.0, "stop": 1.5, "step": 0.5, "count": 3}
+    with open(ds / "manifest.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    scene = load_scene(scene_file)
+    eyes = []
+    for row in rows:
+        rec = json.loads((ds / "items" / f"{row['name']}.json").read_text())
+        placed = place_camera(scene, float(row["time"]))
+        cam = rec["camera"]
+        assert cam["eye"] == list(placed.camera.eye) and cam["target"] == list(placed.camera.target)
+        view, proj = camera_matrices(placed, (20, 12))
+        assert np.array_equal(cam["view"], view) and np.array_equal(cam["projection"], proj)
+        # the matrices are those the main pass drew with
+        main = plan_passes(placed, (20, 12), placed.render.map_size or (20, 12))["main"].matrix
+        assert np.array_equal(linalg.mul(np.array(cam["view"]), np.array(cam["projection"])), main)
+        for k in batch.CAMERA_COLUMNS:  # the manifest's columns are the record's, exactly
+            assert json.loads(row[k]) == cam[k]
+        eyes.append(tuple(cam["eye"]))
+    assert eyes == [(-46.0, 21.0, -52.0), (-38.0, 18.0, -56.0), (-30.0, 15.0, -60.0)]
+
+
+def test_a_sweep_records_the_camera_its_items_set_and_its_command(tmp_path):
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text('output = "ds"\n[sweep.params]\n"camera.eye" = [[-40, 20, -50], [10, 30, -60]]\nsize = ["16x16"]\n')
+    argv = ["sweep", str(sweep), "--workers", "0", "-q"]
+    assert cli_main(argv) == 0
+    info = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    assert info["command"] == "softpond " + " ".join(argv)
+    with open(tmp_path / "ds" / "manifest.csv", newline="") as f:
+        assert [json.loads(r["eye"]) for r in csv.DictReader(f)] == [[-40.0, 20.0, -50.0], [10.0, 30.0, -60.0]]

@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cliargs import CliError, parse_frames, parse_size, parse_time, progress
+from .cliargs import CliError, command_line, parse_frames, parse_size, parse_time, progress
 
 
 STAGE_FORMATS = ("npy", "exr", "both")  # --format: the float stages' files (PNG previews always)
@@ -150,8 +150,9 @@ def cmd_frames(args) -> int:
              for i, t in enumerate(args.frames)]
     batch.check_items(items, lambda it: "" if it.index == 0 else f"--frames: frame {it.index} at t={it.spec['time']!r}: ")
     say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
-    info = {"made_by": "softpond render --frames", "frames": [args.frames[0], len(args.frames)],
-            "scene": scene, "sets": sets, "size": list(args.size) if args.size else None}
+    info = {"made_by": "softpond render --frames", "command": command_line(args.argv), "cwd": str(Path.cwd()),
+            "frames": args.frames.as_given(), "scene": scene, "sets": sets,
+            "size": list(args.size) if args.size else None}
     summary = batch.run_command(items, dataset, batch.executor_for(args.workers, args.scheduler), ["time"],
                                 info=info, quiet=args.quiet, say=say)
     if summary is None:
@@ -214,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # as typed: a data set records its command
     try:
         return args.func(args)
     except (CliError, ValueError, OSError) as e:

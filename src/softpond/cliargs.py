@@ -44,7 +44,20 @@ def progress(msg: str, quiet: bool) -> None:
 MAX_FRAMES = 100_000  # frames of one --frames (as the items of a sweep: tools.batch.MAX_ITEMS)
 
 
-def parse_frames(text: str) -> tuple[float, ...]:
+class FrameTimes(tuple):
+    """The times of a ``--frames START:STOP:STEP`` (a tuple of floats), with the range as given:
+    ``text``, ``start``, ``stop``, ``step`` (``as_given`` for a data set's ``dataset.json``)."""
+
+    def __new__(cls, times, text: str, start: float, stop: float, step: float):
+        self = super().__new__(cls, times)
+        self.text, self.start, self.stop, self.step = text, start, stop, step
+        return self
+
+    def as_given(self) -> dict:
+        return {"given": self.text, "start": self.start, "stop": self.stop, "step": self.step, "count": len(self)}
+
+
+def parse_frames(text: str) -> FrameTimes:
     """``--frames START:STOP:STEP``: the times START + i * STEP (float64, in that order of
     operations) for i = 0, 1, ... while below STOP, as Python's ``range`` counts (STOP is not
     a frame); STEP > 0, all finite, at least 1 and at most ``MAX_FRAMES`` frames."""
@@ -69,4 +82,12 @@ def parse_frames(text: str) -> tuple[float, ...]:
     if len(times) > MAX_FRAMES or any(a == b for a, b in zip(times, times[1:])):
         # a STEP so small next to START that START + i * STEP rounds to the same time
         raise argparse.ArgumentTypeError(f"--frames: STEP {step!r} is too small to advance the time from {start!r}")
-    return tuple(times)
+    return FrameTimes(times, text, start, stop, step)
+
+
+def command_line(argv) -> str:
+    """The ``softpond`` command as it was typed (its arguments ``argv``), for a data set's
+    ``dataset.json``: one shell line."""
+    import shlex
+
+    return shlex.join(["softpond", *map(str, argv)])

@@ -90,6 +90,21 @@ def camera_matrices(scene: Scene, size: tuple[int, int]) -> tuple[np.ndarray, np
     return view, proj
 
 
+def camera_record(scene: Scene, size: tuple[int, int]) -> dict:
+    """The camera a frame was drawn with, as plain data (``Frame.stats["camera"]``, a data set
+    item's record): eye, target, up, ``fov_y`` (radians), near, far, and the view and projection
+    matrices for a target of ``size`` (row vectors: a point's clip position is ``p · view ·
+    projection``, the main pass's matrix), every number exact as a Python float."""
+    cam = scene.camera
+    view, proj = camera_matrices(scene, size)
+
+    def plain(v):
+        return np.asarray(v, dtype=np.float64).tolist()
+
+    return {"eye": plain(cam.eye), "target": plain(cam.target), "up": plain(cam.up), "fov_y": float(cam.fov_y),
+            "near": float(cam.near), "far": float(cam.far), "view": plain(view), "projection": plain(proj)}
+
+
 def oblique_projection(proj: np.ndarray, plane_view: np.ndarray, depth: str) -> np.ndarray:
     """Lengyel's oblique near plane, in row-vector form: the near plane becomes ``plane_view``.
 

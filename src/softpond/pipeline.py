@@ -24,8 +24,8 @@ from . import stages as stage_table
 from .image import quantize_unorm8, to_unorm8
 from .compiled import water as compiled_water
 from .passes import (
-    CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, plan_passes, rasterize_pass,
-    shade_pass, shading,
+    CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, camera_record, fragments, plan_passes,
+    rasterize_pass, shade_pass, shading,
 )
 from .raster import interpolate, scatter_rows
 from .scene.camera_path import place_camera
@@ -385,5 +385,6 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
         "map_size": sizes.maps,
         "map_scissor": scissor,  # None: the whole map
         "shaded_by": {p.name: dict(p.shaded_by) for p in passes.values()},  # RenderSettings.shading
+        "camera": camera_record(scene, sizes.main),  # on its path at this time, overrides applied
     }
     return Frame(final=final, stages=stages, stats=stats, passes=passes)

@@ -17,7 +17,8 @@ both make a list of *items* and hand it here; docs/scale.md is the user's guide.
   they do need softpond and the scene file (and the images it names) at the same path.
 - **The data set folder** (``Dataset``): ``dataset.json`` (what made it), ``images/NAME.png``,
   ``items/NAME.json`` (the item's record, written after its image: the item is complete when
-  the record's key is the item's and the PNG's decoded pixels have the record's hash),
+  the record's key is the item's and the PNG's decoded pixels have the record's hash; it holds
+  the camera the item was rendered with, ``passes.camera_record``),
   ``stages/NAME/`` (with stages) and ``manifest.csv`` (one row per complete item, rewritten
   atomically every few seconds and at the end). Every file is written atomically
   (``softpond.outputs``); a rerun skips complete items, renders the rest and removes what a
@@ -249,7 +250,7 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
         out["stages"] = list(stage_files(frame))
         out["stage_sha256"] = {name: stage_hash(arr) for name, arr in frame.stages.items()}
     out.update(load_s=t1 - t0, render_s=t2 - t1, item_s=time.perf_counter() - t0, worker=worker_name(),
-               code=code_fingerprint())
+               code=code_fingerprint(), camera=frame.stats["camera"])
     return out
 
 
@@ -685,7 +686,8 @@ class Dataset:
                "sha256": result["sha256"], "width": w, "height": h,
                "render_s": round(result["render_s"], 6), "item_s": round(result["item_s"], 6),
                "worker": result["worker"], "run": run, "code": result["code"],
-               "command": item.command(), "spec": item.spec, "stage_sha256": result["stage_sha256"]}
+               "command": item.command(), "spec": item.spec, "stage_sha256": result["stage_sha256"],
+               "camera": result["camera"]}
         write_file(self.record_path(item), (json.dumps(rec, indent=1) + "\n").encode())
         return rec
 
@@ -693,7 +695,7 @@ class Dataset:
         from ..outputs import write_file
 
         columns = ["index", "name", "image", *param_keys, "sha256", "width", "height", "render_s", "item_s",
-                   "worker", "run", "key", "command"]
+                   "worker", "run", "key", "command", *CAMERA_COLUMNS]
         buf = io.StringIO()
         out = csv.writer(buf, lineterminator="\n")
         out.writerow(columns)
@@ -702,7 +704,7 @@ class Dataset:
             if rec is None:
                 continue
             row = {**{k: rec[k] for k in columns if k in rec}, **{k: manifest_value(item.params.get(k), k)
-                                                                  for k in param_keys}}
+                                                                  for k in param_keys}, **camera_columns(rec)}
             out.writerow([row.get(c, "") for c in columns])
         write_file(self.root / MANIFEST, buf.getvalue().encode())
 
@@ -713,6 +715,16 @@ class Dataset:
             return sum(1 for e in os.listdir(self.root / "items") if e.endswith(".json") and e[:-5] not in names)
         except OSError:
             return 0
+
+
+CAMERA_COLUMNS = ("eye", "target", "view", "projection")  # the manifest's columns of an item's camera
+
+
+def camera_columns(record: dict) -> dict:
+    """The manifest's camera columns of an item's record (``passes.camera_record``): eye, target
+    and the view and projection matrices as JSON (exact floats); empty for a record without one."""
+    cam = record.get("camera") or {}
+    return {k: json.dumps(cam[k]) for k in CAMERA_COLUMNS if k in cam}
 
 
 def manifest_value(v, key: str | None = None) -> str:

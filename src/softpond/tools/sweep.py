@@ -167,6 +167,13 @@ def load_sweep(path, output=None):
     return items, keys, output, info
 
 
+def command_info(args) -> dict:
+    """What ``dataset.json`` says of the command that made it: the line as typed and its folder."""
+    from ..cliargs import command_line
+
+    return {"command": command_line(getattr(args, "argv", ["sweep", args.sweep])), "cwd": str(Path.cwd())}
+
+
 def cmd_sweep(args) -> int:
     from . import batch
 
@@ -176,6 +183,7 @@ def cmd_sweep(args) -> int:
     if output is not None:  # the command line's folder first: a bad one fails before the file is read
         dataset_check = batch.Dataset.check(output, "-o")
     items, keys, output, info = load_sweep(args.sweep, output)
+    info = {**info, **command_info(args)}
     dataset = dataset_check or batch.Dataset.check(output, "output")
     say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
     if args.dry_run:
