@@ -117,6 +117,13 @@ table that is not there is refused with the list of those that are.
   texture at (0, 0). The `textured` material is the columns' lit shader with the mesh's own texture:
   the base-colour texture's 8-bit values / 255 (no sRGB decoding, as the terrain's textures) times the
   colour factor, mipmapped.
+- A closed mesh (every edge of its triangles shared by exactly two, vertices joined where their
+  positions are equal) of which more than half (by the volume its faces enclose about its centre)
+  faces inward was most likely written with its winding reversed: its inside would show, lit from
+  behind. softpond renders it as it is and warns, one line on the command line (`softpond: warning:
+  scene.toml: [[mesh]] 1 (boat): the mesh is closed and 100% of it faces inward, ...`), a
+  `softpond.scene.SceneWarning` in Python; `warn_inward = false` in its table silences it. An open
+  mesh (a plane, a hull without a deck) has no inside and is never warned of.
 - Limits, checked before anything is allocated: at most {meshfile.MAX_MESH_VERTICES} vertices and
   {meshfile.MAX_MESH_TRIANGLES} triangles per file (and vertices over all of a scene's meshes), mesh and
   buffer files of at most {meshfile.MAX_MESH_BYTES >> 30} GiB; every

@@ -190,3 +190,81 @@ def test_a_sweep_records_the_camera_its_items_set_and_its_command(tmp_path):
     assert info["command"] == "softpond " + " ".join(argv)
     with open(tmp_path / "ds" / "manifest.csv", newline="") as f:
         assert [json.loads(r["eye"]) for r in csv.DictReader(f)] == [[-40.0, 20.0, -50.0], [10.0, 30.0, -60.0]]
+
+
+# -- a closed mesh facing inward ----------------------------------------------------------------
+
+CUBE_V = [(-1, -1, -1), (1, -1, -1), (1, 1, -1), (-1, 1, -1), (-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)]
+CUBE_F = [(1, 4, 3, 2), (5, 6, 7, 8), (1, 2, 6, 5), (2, 3, 7, 6), (3, 4, 8, 7), (4, 1, 5, 8)]  # CCW seen from outside
+
+
+def _cube(path: Path, faces, seams: bool = False) -> Path:
+    """An OBJ cube; ``seams``: every face with its own vertices (as uv seams split them)."""
+    if seams:
+        lines = [f"v {x} {y} {z}\n" for f in faces for x, y, z in (CUBE_V[i - 1] for i in f)]
+        lines += [f"f {' '.join(str(4 * k + j + 1) for j in range(4))}\n" for k in range(len(faces))]
+    else:
+        lines = [f"v {x} {y} {z}\n" for x, y, z in CUBE_V] + [f"f {' '.join(map(str, f))}\n" for f in faces]
+    path.write_text("".join(lines))
+    return path
+
+
+def _warnings_of(capsys, argv):
+    code = cli_main([str(a) for a in argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    return code, [line for line in err if line.startswith("softpond: warning:")], err
+
+
+@pytest.mark.parametrize("seams", [False, True])
+def test_an_inside_out_closed_mesh_is_warned_of_in_one_line(tmp_path, capsys, seams):
+    _cube(tmp_path / "box.obj", [f[::-1] for f in CUBE_F], seams)
+    _cube(tmp_path / "good.obj", CUBE_F, seams)
+    scene = tmp_path / "s.toml"
+    scene.write_text('[[mesh]]\nfile = "good.obj"\ntranslate = [8, 2, 10]\n'
+                     '[[mesh]]\nfile = "box.obj"\nscale = 2\ntranslate = [8, 2, 10]\n')
+    code, warned, err = _warnings_of(capsys, ["render", scene, "--size", "16x16", "-o", tmp_path / "o.png"])
+    assert code == 0 and (tmp_path / "o.png").is_file()
+    assert len(warned) == 1, err
+    assert "[[mesh]] 2 (box): the mesh is closed and 100% of it faces inward" in warned[0]
+    assert "warn_inward = false" in warned[0]
+    # Python: a SceneWarning
+    from softpond.scene import SceneWarning
+
+    with pytest.warns(SceneWarning, match=r"\[\[mesh\]\] 2 \(box\)"):
+        load_scene(scene)
+
+
+def test_warn_inward_false_silences_it_and_right_or_open_meshes_never_warn(tmp_path, capsys, recwarn):
+    _cube(tmp_path / "box.obj", [f[::-1] for f in CUBE_F])
+    _cube(tmp_path / "open.obj", [f[::-1] for f in CUBE_F[:5]])  # a face missing: no inside, no warning
+    scene = tmp_path / "s.toml"
+    scene.write_text('[[mesh]]\nfile = "box.obj"\nwarn_inward = false\n[[mesh]]\nfile = "open.obj"\n')
+    code, warned, err = _warnings_of(capsys, ["render", scene, "--size", "8x8", "-o", tmp_path / "o.png"])
+    assert code == 0 and warned == [], err
+    code, warned, err = _warnings_of(capsys, ["render", scene, "--set", "mesh.box.warn_inward=true", "--size",
+                                              "8x8", "-o", tmp_path / "o.png"])
+    assert code == 0 and len(warned) == 1 and "(box)" in warned[0], err
+    recwarn.clear()
+    for example in ("obj_scene", "gltf_scene"):  # the examples' meshes face out
+        pytest.importorskip("pygltflib")
+        load_scene(EXAMPLES / example / "scene.toml")
+    from softpond.scene import SceneWarning
+
+    assert not [w for w in recwarn if issubclass(w.category, SceneWarning)]
+
+
+def test_inward_share_is_zero_out_one_in_and_none_when_open():
+    from softpond.scene.mesh import inward_share
+
+    def tris(faces):
+        return np.array([(f[0] - 1, f[k] - 1, f[k + 1] - 1) for f in faces for k in (1, 2)], np.int32)
+
+    pos = np.array(CUBE_V, np.float32)
+    pos[:, 2] *= -1  # as the OBJ reader converts: z negated, windings reversed
+    out = tris([f[::-1] for f in CUBE_F])
+    assert inward_share(pos, out) == 0.0
+    assert inward_share(pos, out[:, ::-1].copy()) == 1.0
+    half = out.copy()
+    half[:6] = half[:6, ::-1]  # three of six faces flipped: half of the surface, not "most"
+    assert inward_share(pos, half) == 0.5
+    assert inward_share(pos, out[:-2]) is None

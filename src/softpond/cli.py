@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from .cliargs import CliError, command_line, parse_frames, parse_size, parse_time, progress
@@ -212,10 +213,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None, _plain=warnings.showwarning):
+    """A ``SceneWarning`` as one line on stderr (``softpond: warning: ...``); others as Python shows them."""
+    from .scene import SceneWarning
+
+    if issubclass(category, SceneWarning):
+        print(f"softpond: warning: {' '.join(str(message).split())}", file=sys.stderr)
+    else:
+        _plain(message, category, filename, lineno, file, line)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # as typed: a data set records its command
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        return _run(args)
+
+
+def _run(args) -> int:
     try:
         return args.func(args)
     except (CliError, ValueError, OSError) as e:

@@ -12,6 +12,11 @@ class SceneError(ValueError):
     """A scene cannot be built from its inputs (config file, image, value); one-line message."""
 
 
+class SceneWarning(UserWarning):
+    """A scene that renders but likely not as meant (a closed mesh facing inward); the command
+    line prints it as one line, ``softpond: warning: ...``."""
+
+
 # Submodules import SceneError from here, so it is defined before them.
 from .config import load_scene  # noqa: E402
 from .default import default_scene  # noqa: E402
@@ -25,6 +30,7 @@ __all__ = [
     "RenderSettings",
     "Scene",
     "SceneError",
+    "SceneWarning",
     "Water",
     "default_scene",
     "load_scene",

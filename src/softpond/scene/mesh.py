@@ -35,6 +35,29 @@ def face_normals(positions: np.ndarray, indices: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z], axis=1)
 
 
+def inward_share(positions: np.ndarray, indices: np.ndarray) -> float | None:
+    """How much of a closed mesh's surface faces inward, in [0, 1]; None when the mesh is not
+    closed (an edge of its triangles, with vertices welded by position, not shared by exactly
+    two), where inside and outside mean nothing. By the divergence theorem, a closed surface
+    whose faces all face out (``face_normals``) encloses a positive signed volume
+    ``sum(p0 . n) / 6``; the share is the inward-facing part of ``sum(|p0 . n|)`` about the
+    centroid, 1 for a mesh turned inside out. Float64 in index order: the same on every machine."""
+    if len(indices) == 0:
+        return None
+    p = positions.astype(np.float64)
+    _, weld = np.unique(p, axis=0, return_inverse=True)
+    tri = weld.reshape(-1)[indices]
+    edges = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    if not np.all(counts == 2):
+        return None
+    c = p.mean(axis=0)
+    n = face_normals(p - c, indices)
+    v = np.sum((p[indices[:, 0]] - c) * n, axis=1)  # 6 x the signed volume of each face's cone
+    total = np.sum(np.abs(v))
+    return float(np.sum(-v[v < 0.0]) / total) if total > 0.0 else None
+
+
 def vertex_normals(positions: np.ndarray, indices: np.ndarray) -> np.ndarray:
     """(N, 3) float32 unit vertex normals: area-weighted face normals summed in index order."""
     fn = face_normals(positions, indices)

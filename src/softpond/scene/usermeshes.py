@@ -4,7 +4,8 @@ Each ``[[mesh]]`` table (docs/scenes.md) names a mesh ``file`` (``scene.meshfile
 where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``),
 how it is drawn (``material``, ``cull``) and what colours it (``texture`` and ``color`` replace the
 file's base-colour texture and factor); or, with ``water = true``, that it is the water surface
-instead of the ``[water]`` grid. ``SCHEMA`` and ``FILE_KEYS`` declare the keys for
+instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed)
+is warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS`` declare the keys for
 ``config.SCHEMA`` and the reference page; ``build`` turns the checked tables into ``Mesh``
 objects and their textures.
 
@@ -19,12 +20,13 @@ are not read: every mesh texture is sampled trilinear and wrapped (``scene.sampl
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..texture import Texture
-from . import SceneError, checks
+from . import SceneError, SceneWarning, checks
 from .checks import show_value
 from .files import MAX_IMAGE_BYTES, decode_rgb, read_regular_file
 from .meshfile import MAX_MESH_VERTICES, place, placement_matrix, read_mesh_file
@@ -62,6 +64,7 @@ SCHEMA = {
     "color": checks.vector(3, checks.unit),
     "cull": checks.choice("ccw", "cw", "none"),
     "water": checks.boolean,
+    "warn_inward": checks.boolean,
 }
 REQUIRED = ("file",)
 FILE_KEYS = {
@@ -83,7 +86,10 @@ FILE_KEYS = {
     ("mesh", "water"): (False, "this mesh is the water surface instead of the [water] grid: it must lie on the "
                                "plane y = [water] height and face up; its uv (or, without uv, x and z "
                                "stretched over its bounds) carry the wave maps"),
+    ("mesh", "warn_inward"): (True, "warn when the mesh is closed and most of it faces inward (a file with its "
+                                    "winding reversed: its inside would show); false silences the warning"),
 }
+INWARD_WARN_SHARE = 0.5  # a closed mesh more than this inward-facing (scene.mesh.inward_share) is warned of
 
 
 def entry_name(i: int, entry: dict) -> str:
@@ -127,6 +133,21 @@ def _water_surface(src: str, where: str, mesh: Mesh, height: float, planar: bool
     normal = np.zeros_like(pos)
     normal[:, 1] = 1.0
     return Mesh(mesh.name, pos, mesh.indices, {"normal": normal, "uv": uv}, "water", mesh.cull)
+
+
+def _warn_if_inward(src: str, where: str, name: str, placed: list[Mesh]) -> None:
+    """The ``SceneWarning`` of a closed mesh facing mostly inward (its parts together: a file's
+    parts may close only as a whole)."""
+    from .mesh import inward_share
+
+    offsets = np.cumsum([0] + [len(m.positions) for m in placed[:-1]])
+    share = inward_share(np.concatenate([m.positions for m in placed]),
+                         np.concatenate([m.indices + o for m, o in zip(placed, offsets)]))
+    if share is not None and share > INWARD_WARN_SHARE:
+        warnings.warn(SceneWarning(
+            f"{src}: {where} ({name}): the mesh is closed and {share:.0%} of it faces inward, so its inside shows; "
+            "reverse the file's winding (docs/conventions.md, \"Mesh files\"), or set warn_inward = false"),
+            stacklevel=4)
 
 
 def build(src: str, entries: list[dict], base: Path, water_height: float) -> tuple[list[Mesh], dict[str, Texture]]:
@@ -186,6 +207,8 @@ def build(src: str, entries: list[dict], base: Path, water_height: float) -> tup
                 textures[tex] = Texture(_base_color(image if image is not None else part.image,
                                                     e.get("color", part.color)), mipmaps=True, name=tex)
             placed.append(Mesh(mesh_name, pos, idx, {"normal": normal, "uv": uv}, material, e.get("cull", "ccw"), tex))
+        if not water and e.get("warn_inward", True):
+            _warn_if_inward(src, where, name, placed)
         if water:
             merged = placed[0] if len(placed) == 1 else merge_meshes(placed, name)
             meshes.append(_water_surface(src, where, merged, water_height, any(p.uv is None for p in parts)))

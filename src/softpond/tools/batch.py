@@ -43,6 +43,7 @@ import sys
 import threading
 import time
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -230,6 +231,7 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
 
     from ..image import FAST_PNG, png_bytes, to_unorm8
     from ..pipeline import render
+    from ..scene import SceneWarning
     from .golden import pixel_hash, stage_hash
 
     t0 = time.perf_counter()
@@ -237,7 +239,9 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
         import numba
 
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    scene, t, overrides = prepare(spec)
+    with warnings.catch_warnings():  # the client warned of the scene when it checked the items
+        warnings.simplefilter("ignore", SceneWarning)
+        scene, t, overrides = prepare(spec)
     t1 = time.perf_counter()
     frame = render(scene, time=t, stages="all" if spec["stages"] else None, **overrides)
     t2 = time.perf_counter()
