@@ -505,7 +505,7 @@ def fill_sections(text: str, values: dict[str, str]) -> str:
 # docs/api.md from the docstrings
 
 API_MODULES = (
-    ("softpond", ("render", "Frame")),
+    ("softpond", ("render", "Frame", "compare_frames")),
     ("softpond.pipeline", ("apply_overrides", "Sizes")),
     ("softpond.stages", None),
     ("softpond.scene", None),

@@ -54,6 +54,23 @@ class Frame:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.stages[name]
 
+    def save(self, stage: str, path):
+        """Write one stage to ``path``: ``.png`` (its picture), ``.npy`` (float32) or ``.exr``,
+        atomically (``frametools.save_stage``); the path written."""
+        from .frametools import save_stage
+
+        return save_stage(self, stage, path)
+
+    def _repr_png_(self) -> bytes:  # Jupyter: the final image
+        from .frametools import frame_png
+
+        return frame_png(self)
+
+    def _repr_html_(self) -> str:  # Jupyter: the final image and a strip of the stages
+        from .frametools import frame_html
+
+        return frame_html(self)
+
 
 _SECTIONS = ("render", "water", "camera", "light")
 _FIELDS = {name: frozenset(f.name for f in dataclasses.fields(SECTIONS[name])) for name in _SECTIONS}

@@ -611,10 +611,9 @@ def compare_images(ref_path, test_path, profile: Profile, *, heatmap=None, flip=
     return {name: res}, []
 
 
-def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, heatmap=None, flip=True, edge=True,
-        gate_all=False, arrays=None):
-    """Compare -> report dict (``passed``, ``stages``: name -> StageResult as dict, ``missing``);
-    ``arrays``: a dict to receive each stage's (reference, test, heat) arrays (``compare_dirs``)."""
+def resolve_profile(profile: str, *, tolerance=None, gate_all: bool = False) -> Profile:
+    """The profile named ``profile`` with ``--tolerance`` and ``--gate-all`` applied (``run``,
+    ``softpond.compare_frames``); CompareError naming the option."""
     if profile not in PROFILES:
         raise CompareError(f"--profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
     prof = PROFILES[profile]
@@ -626,6 +625,14 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
         if not 0 <= int(tolerance) <= 255:
             raise CompareError(f"--tolerance: expected 0..255 (units of 1/255), got {tolerance}")
         prof = replace(prof, tolerance=int(tolerance))
+    return prof
+
+
+def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, heatmap=None, flip=True, edge=True,
+        gate_all=False, arrays=None):
+    """Compare -> report dict (``passed``, ``stages``: name -> StageResult as dict, ``missing``);
+    ``arrays``: a dict to receive each stage's (reference, test, heat) arrays (``compare_dirs``)."""
+    prof = resolve_profile(profile, tolerance=tolerance, gate_all=gate_all)
     if stages is not None and not list(stages):
         raise CompareError("--stages: no stage named")
     ref, tst = Path(reference), Path(test)

@@ -1,0 +1,141 @@
+"""A frame in a Python session or a notebook: save a stage, compare two frames, show a frame.
+
+``Frame.save(stage, path)`` (``save_stage``) writes one stage as the command line writes it:
+``.png`` its picture (``final`` and the other colour stages as the 8-bit values
+``softpond render -o`` writes; the others as the preview docs/stages.md describes), ``.npy``
+its float32 values, ``.exr`` an OpenEXR file with the stage's channel names (``softpond[exr]``);
+atomically (``outputs.write_file``), the path checked first (``outputs.file_target``).
+
+``compare_frames(a, b)`` is ``softpond compare`` on two frames in memory: every stage both
+have, through the same metric function (``tools.compare.compare_arrays``), profile and domains
+(the water stages count the water pixels of either frame, ``scene`` the others), in the same
+report form (``tools.compare.format_report`` prints it). The one thing it lacks is the edge
+mask, which needs a port kit's triangle buffers: it compares as ``softpond compare
+--no-edge-mask`` does.
+
+In Jupyter a ``Frame`` shows its final image and a strip of every stage it kept
+(``Frame._repr_png_``, ``Frame._repr_html_``: ``frame_png``, ``frame_html``).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from pathlib import Path
+
+import numpy as np
+
+SAVE_SUFFIXES = (".png", ".npy", ".exr")
+STRIP_TILE = 128  # pixels per stage in a notebook's stage strip
+
+
+def _stage(frame, stage: str) -> np.ndarray:
+    if not isinstance(stage, str) or stage not in frame.stages:
+        from .scene.checks import show_value
+
+        raise ValueError(f"stage {show_value(stage, 40)}: not in this frame (it has {', '.join(frame.stages)}; "
+                         "render(stages='all') keeps every one)")
+    return frame.stages[stage]
+
+
+def stage_bytes(name: str, arr: np.ndarray, suffix: str) -> bytes:
+    """The bytes of a stage's file of type ``suffix`` (``.png``, ``.npy``, ``.exr``), as
+    ``softpond render --stages`` writes them."""
+    from .image import exr_bytes, npy_bytes, png_bytes, stage_preview
+
+    if suffix == ".png":
+        return png_bytes(stage_preview(name, arr))
+    if suffix == ".npy":
+        return npy_bytes(arr)
+    return exr_bytes(name, arr)
+
+
+def save_stage(frame, stage: str, path) -> Path:
+    """Write ``frame[stage]`` to ``path`` by its suffix (module docstring); the path written.
+    ValueError naming the stage, the suffix or the path before anything is written."""
+    from .outputs import file_target, write_file
+
+    arr = _stage(frame, stage)
+    suffix = Path(path).suffix.lower()
+    if suffix not in SAVE_SUFFIXES:
+        raise ValueError(f"path {str(path)!r}: expected a name ending in {', '.join(SAVE_SUFFIXES)}")
+    if suffix == ".exr":
+        from .image import _openexr
+
+        _openexr()  # the optional extra, before any work
+    target = file_target(path, "path")
+    write_file(target, stage_bytes(stage, arr, suffix))
+    return target
+
+
+def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=None, flip: bool = True,
+                   gate_all: bool = False) -> dict:
+    """``softpond compare`` of frame ``b`` (the test) against frame ``a`` (the reference): the
+    report dict of ``softpond compare --json`` (``passed``; ``stages``: per stage ``max_abs``,
+    ``rmse``, ``psnr``, ``share_beyond``, ``share_within_2``, FLIP, ...; ``missing``: stages of
+    ``a`` that ``b`` lacks), without the edge mask (module docstring). ``stages``: names to
+    compare (default: every stage both frames have); ``profile``, ``tolerance``, ``flip``,
+    ``gate_all`` as the command's options."""
+    from dataclasses import asdict
+
+    from .stages import WATER_STAGES
+    from .tools.compare import (CompareError, _check_reference, _flip_available, compare_arrays,
+                                resolve_profile)
+
+    prof = resolve_profile(profile, tolerance=tolerance, gate_all=gate_all)
+    names = [n for n in a.stages if n in b.stages] if stages is None else list(dict.fromkeys(stages))
+    for n in names:
+        _stage(a, n)
+    missing = [n for n in names if n not in b.stages] if stages is not None else [n for n in a.stages if n not in b.stages]
+    names = [n for n in names if n in b.stages]
+    if not names:
+        raise CompareError("compare_frames: the frames have no stage in common")
+    domains = {}
+    if "water_mask" in a.stages and "water_mask" in b.stages and a["water_mask"].shape == b["water_mask"].shape:
+        water = (a["water_mask"] > 0) | (b["water_mask"] > 0)
+        domains = {**{n: water for n in WATER_STAGES}, "scene": ~water}
+    results = {}
+    for n in names:
+        _check_reference(f"frame a: {n}", a[n], False)
+        res, _ = compare_arrays(n, a[n], b[n], prof, domain=domains.get(n), flip=flip)
+        results[n] = res
+    return dict(reference="frame a", test="frame b", profile=asdict(prof), edge_mask=False,
+                flip_available=_flip_available(), passed=all(r.passed for r in results.values() if r.gated),
+                stages={n: asdict(r) for n, r in results.items()}, missing=missing)
+
+
+def frame_png(frame) -> bytes:
+    """The final image as PNG bytes: the pixels ``softpond render -o`` writes."""
+    from .image import png_bytes, to_unorm8
+
+    return png_bytes(to_unorm8(frame.final))
+
+
+def _data_uri(png: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def frame_html(frame) -> str:
+    """The final image, then a strip of every kept stage's preview (``STRIP_TILE`` pixels each,
+    named), as one HTML fragment with the images inline."""
+    from .image import png_bytes, stage_preview
+
+    h, w = frame.final.shape[:2]
+    stats = frame.stats
+    about = f"{w} x {h}"
+    if "ms" in stats:
+        about += f", {stats['ms']['total']:.0f} ms"
+    if stats.get("skipped"):
+        about += f", skipped: {len(stats['skipped'])}"
+    cells = []
+    for name, arr in frame.stages.items():
+        pic = stage_preview(name, arr)
+        ph, pw = pic.shape[:2]
+        step = max(1, -(-max(ph, pw) // STRIP_TILE))  # every step-th pixel: nearest, as the contact sheet
+        cells.append(f'<figure style="display:inline-block;margin:2px;text-align:center">'
+                     f'<img src="{_data_uri(png_bytes(np.ascontiguousarray(pic[::step, ::step])))}" '
+                     f'style="image-rendering:pixelated" title="{html.escape(name)}">'
+                     f'<figcaption style="font:11px monospace">{html.escape(name)}</figcaption></figure>')
+    return (f'<div class="softpond-frame"><img src="{_data_uri(frame_png(frame))}" alt="final">'
+            f'<div style="font:12px monospace">softpond Frame: {html.escape(about)}</div>'
+            f'<div style="white-space:nowrap;overflow-x:auto">{"".join(cells)}</div></div>')
