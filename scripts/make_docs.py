@@ -267,6 +267,72 @@ def figure_vperturbmod() -> np.ndarray:
 # the images
 
 
+MAP_SIZE = (256, 256)
+MAP_BOX = (30, 14, 250, 234)  # the plotted square, pixels
+MAP_RANGE = (-80.0, 80.0)  # world x and z shown (the pond, its shore and the default camera)
+
+
+def figure_pond_map(layout=None) -> np.ndarray:
+    """Top-down map of the default pond (docs/scenes.md, "Units and the map of the default pond"),
+    drawn from ``softpond.scene.default.pond_layout``: x to the right, z up, as a camera looking
+    straight down (-y) with up = +z sees it. Ground below the water plane in blues (darker is
+    deeper) inside the water grid, land in greens to browns, the shore (waterline) in black, the
+    water grid's edge dashed, the columns as grey discs of their base radius, the camera's eye
+    and the line to its target in red."""
+    from softpond.scene.default import pond_layout
+    from softpond.scene.terrain import height_at
+
+    lay = pond_layout() if layout is None else layout
+    scene = default_scene()
+    p = Plot(MAP_SIZE, MAP_RANGE, MAP_RANGE, MAP_BOX)
+    x0, y0, x1, y1 = MAP_BOX
+    # every pixel of the box: the terrain height at its centre
+    px = MAP_RANGE[0] + (np.arange(x0, x1) + 0.5 - x0) / (x1 - x0) * (MAP_RANGE[1] - MAP_RANGE[0])
+    pz = MAP_RANGE[1] - (np.arange(y0, y1) + 0.5 - y0) / (y1 - y0) * (MAP_RANGE[1] - MAP_RANGE[0])
+    gx, gz = np.meshgrid(px, pz)
+    h = height_at(scene.terrain_height, scene.terrain_extent, gx, gz) - lay["water_height"]
+    gx0, gz0, gx1, gz1 = lay["water_grid"]
+    wet = (h < 0.0) & (gx >= gx0) & (gx <= gx1) & (gz >= gz0) & (gz <= gz1)
+    deep = np.clip(-h / 8.0, 0.0, 1.0)[..., None]
+    high = np.clip(h / 30.0, 0.0, 1.0)[..., None]
+    water_rgb = (1.0 - deep) * np.array([150.0, 200.0, 235.0]) + deep * np.array([30.0, 70.0, 140.0])
+    land_rgb = (1.0 - high) * np.array([150.0, 190.0, 110.0]) + high * np.array([150.0, 120.0, 90.0])
+    rgb = np.where(wet[..., None], water_rgb, land_rgb).astype(np.uint8)
+    p.img.paste(Image.fromarray(rgb), (x0, y0))
+    ticks = (-80, -40, 0, 40, 80)
+    for t in ticks[1:-1]:
+        p.draw.line((p.px(t), y0, p.px(t), y1), fill=(235, 235, 235))
+        p.draw.line((x0, p.py(t), x1, p.py(t)), fill=(235, 235, 235))
+    for t in ticks:
+        p.text((p.px(t), y1 + 3), f"{t}", anchor="c")
+        p.text((x0 - 3, p.py(t) - 5), f"{t}", anchor="r")
+    p.text((x1 - 2, y1 + 12), "x", anchor="r")
+    p.text((2, y0 - 12), "z")
+    for x, z in lay["shore"]["points"]:  # the waterline
+        if MAP_RANGE[0] <= x <= MAP_RANGE[1] and MAP_RANGE[0] <= z <= MAP_RANGE[1]:
+            p.draw.point((p.px(x), p.py(z)), fill=(0, 0, 0))
+    a, b, c, d = p.px(gx0), p.py(gz1), p.px(gx1), p.py(gz0)
+    for k in range(a, c, 6):
+        p.draw.line((k, b, min(k + 3, c), b), fill=(255, 255, 255))
+        p.draw.line((k, d, min(k + 3, c), d), fill=(255, 255, 255))
+    for k in range(b, d, 6):
+        p.draw.line((a, k, a, min(k + 3, d)), fill=(255, 255, 255))
+        p.draw.line((c, k, c, min(k + 3, d)), fill=(255, 255, 255))
+    scale = (x1 - x0) / (MAP_RANGE[1] - MAP_RANGE[0])
+    for k, col in enumerate(lay["columns"]):
+        cx, cz, r = p.px(col["x"]), p.py(col["z"]), max(2, round(col["base_radius"] * scale))
+        p.draw.ellipse((cx - r, cz - r, cx + r, cz + r), fill=(120, 120, 120), outline=(0, 0, 0))
+        p.text((cx + r + 2, cz - 5), str(k))
+    cam = lay["camera"]
+    ex, ez, tx, tz = p.px(cam.eye[0]), p.py(cam.eye[2]), p.px(cam.target[0]), p.py(cam.target[2])
+    p.draw.line((ex, ez, tx, tz), fill=MARK_COLOR)
+    p.draw.ellipse((ex - 3, ez - 3, ex + 3, ez + 3), fill=MARK_COLOR)
+    p.draw.rectangle((tx - 1, tz - 1, tx + 1, tz + 1), fill=MARK_COLOR)
+    p.text((ex + 5, ez - 2), "eye", fill=MARK_COLOR)
+    p.draw.rectangle((x0, y0, x1, y1), outline=(0, 0, 0))
+    return p.array()
+
+
 def _marked_pixel(mask: np.ndarray) -> tuple[int, int]:
     """The water pixel nearest to MARK_AT (deterministic, any scene with visible water)."""
     h, w = mask.shape
@@ -342,6 +408,9 @@ def make_images(frames: dict) -> dict[str, np.ndarray]:
     img["fig7_fresnel_pb.png"] = figure7()
     img["fresnel.png"] = pv("fresnel", d["fresnel"])
     img["final.png"] = pv("final", d.final)
+
+    # docs/scenes.md: where things are
+    img["pond_map.png"] = figure_pond_map()
     return img
 
 

@@ -3,7 +3,9 @@
 
     python scripts/make_reference_pages.py [--check]
 
-- docs/scenes.md: every key of every table of a scene file, with what it expects (the check's
+- docs/scenes.md: units and where the default pond's parts are (``scene.default.pond_layout``;
+  its map, docs/img/pond_map.png, is made by scripts/make_docs.py from the same), then every key
+  of every table of a scene file, with what it expects (the check's
   own words), its default and its meaning, read from ``softpond.scene.config.SCHEMA`` (derived
   from the fields of ``softpond.scene.model``) and ``config.FILE_KEYS``;
 - docs/stages.md: every stage of a frame, from ``softpond.stages.STAGES``: where it comes from,
@@ -20,10 +22,13 @@ import dataclasses
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from softpond import stages
 from softpond.scene import checks, config, meshfile, model, usermeshes
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
+OPEN_WATER = ((-25.0, -15.0), (35.0, 5.0))  # places the page suggests for a mesh of one's own
 
 HEAD = """# Scene files
 
@@ -165,8 +170,69 @@ def _rows(table: str, schema: dict, cls=None) -> list[str]:
     return rows
 
 
+def _xyz(v) -> str:
+    return "(" + ", ".join(f"{float(c):g}" for c in v) + ")"
+
+
+def units_markdown() -> str:
+    """Units, axes, and where the default pond's parts are (``scene.default.pond_layout``)."""
+    from softpond.scene.default import default_scene, pond_layout
+    from softpond.scene.terrain import height_at
+
+    lay = pond_layout()
+    scene = default_scene()
+    floor = lay["water_height"] - float(np.min(scene.terrain_height))
+    spots = " or ".join(f"({x:g}, {z:g}) "
+                        f"({lay['water_height'] - height_at(scene.terrain_height, scene.terrain_extent, x, z):.1f} deep)"
+                        for x, z in OPEN_WATER)
+    gx0, gz0, gx1, gz1 = lay["water_grid"]
+    tx0, tz0, tx1, tz1 = lay["terrain_extent"]
+    r0, r1 = lay["shore"]["radius"]
+    wh = lay["water_height"]
+    cam = lay["camera"]
+    rows = [f"| column {k} | ({c['x']:g}, {c['z']:g}) | {c['base_radius']:g} / {c['top_radius']:g} | "
+            f"{c['top_y']:g} ({c['top_y'] - wh:g} above the water) | {c['water_depth']:.1f} |"
+            for k, c in enumerate(lay["columns"])]
+    return f"""
+## Units and the map of the default pond
+
+**Units.** A world unit has no fixed size: nothing in the technique depends on one, and every
+length a scene file gives (`[camera]` eye, target, near, far; `[water]` height, spacing,
+depth_falloff; `[[mesh]]` translate; heights) is in the same units. The default pond is built
+as if a unit were a metre, and glTF files are in metres by their specification, so a glTF model
+placed with `scale = 1` has its real size beside the pond; an OBJ file has no unit of its own
+(give `scale`). The world is left-handed with y up (docs/conventions.md): seen from above, x
+runs to the right and z up the map.
+
+![top-down map of the default pond](img/pond_map.png)
+
+The map (made by `python scripts/make_docs.py` from the scene itself,
+`softpond.scene.default.pond_layout`) shows the pond, its shore and the default camera:
+ground below the water in blues (darker is deeper), land in greens and browns, the shore (where
+the terrain crosses the water plane) in black, the water grid's edge dashed, the columns as grey
+discs with their numbers, the default camera's eye and the line to its target in red.
+
+| what | where (world units) |
+| --- | --- |
+| terrain | x, z in {tx0:g}..{tx1:g} (`terrain_extent`; a `[terrain] heightmap` spans the same) |
+| water plane | y = {wh:g} (`[water] height`) |
+| water grid | x in {gx0:g}..{gx1:g}, z in {gz0:g}..{gz1:g} (`[water] grid` x `spacing`, centred on the origin) |
+| shore | {r0:.0f} to {r1:.0f} from the origin; the floor inside lies up to {floor:.1f} below the water |
+| camera eye | {_xyz(cam.eye)}, {cam.eye[1] - wh:g} above the water |
+| camera target | {_xyz(cam.target)} |
+
+| column | centre (x, z) | radius base / top | top y | water depth at the centre |
+| --- | --- | --- | --- | --- |
+{chr(10).join(rows)}
+
+Open water for a mesh of your own is where the map is blue and away from the grey discs: for
+instance around {spots}; y = {wh:g} is the waterline, and a boat's hull goes a little
+below it. The columns stand on the floor and rise through the water.
+"""
+
+
 def markdown() -> str:
-    out = [HEAD]
+    out = [HEAD, units_markdown()]
     classes = {**config.SECTIONS, "water.material": model.Material}
     tables = [(name, schema) for name, schema in config.SCHEMA.items()]
     for name, schema in list(tables):

@@ -268,3 +268,59 @@ def test_inward_share_is_zero_out_one_in_and_none_when_open():
     half[:6] = half[:6, ::-1]  # three of six faces flipped: half of the surface, not "most"
     assert inward_share(pos, half) == 0.5
     assert inward_share(pos, out[:-2]) is None
+
+
+# -- units and the map of the default pond ------------------------------------------------------
+
+def _make_docs():
+    import importlib.util
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_docs.py"
+    spec = importlib.util.spec_from_file_location("make_docs", script)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("make_docs", module)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_pond_layout_is_the_scenes_geometry():
+    from softpond.scene import default_scene
+    from softpond.scene.default import pond_layout
+    from softpond.scene.terrain import height_at
+
+    scene = default_scene()
+    lay = pond_layout(scene)
+    water = next(m for m in scene.meshes if m.name == "water")
+    gx0, gz0, gx1, gz1 = lay["water_grid"]
+    assert (water.positions[:, 0].min(), water.positions[:, 2].min()) == (gx0, gz0)
+    assert (water.positions[:, 0].max(), water.positions[:, 2].max()) == (gx1, gz1)
+    shore = lay["shore"]["points"]
+    assert len(shore) > 100
+    h = height_at(scene.terrain_height, scene.terrain_extent, shore[:, 0], shore[:, 1])
+    assert np.abs(h - lay["water_height"]).max() < 1e-4  # the waterline is where the terrain meets the plane
+    columns = next(m for m in scene.meshes if m.name == "columns")
+    for c in lay["columns"]:  # each listed column has geometry around its centre, up to its top
+        near = np.hypot(columns.positions[:, 0] - c["x"], columns.positions[:, 2] - c["z"]) <= c["base_radius"] + 1e-4
+        assert near.any() and np.isclose(columns.positions[near, 1].max(), c["top_y"])
+        assert c["water_depth"] > 0  # they stand in the water
+
+
+def test_the_map_draws_the_columns_the_camera_and_the_shore_where_they_are():
+    from softpond.scene.default import pond_layout
+
+    md = _make_docs()
+    img = md.figure_pond_map()
+    assert img.shape[:2] == md.MAP_SIZE[::-1]
+    lay = pond_layout()
+    plot = md.Plot(md.MAP_SIZE, md.MAP_RANGE, md.MAP_RANGE, md.MAP_BOX)
+    for c in lay["columns"]:
+        assert tuple(img[plot.py(c["z"]), plot.px(c["x"])]) == (120, 120, 120)
+    eye = lay["camera"].eye
+    assert tuple(img[plot.py(eye[2]), plot.px(eye[0])]) == md.MARK_COLOR
+    x, z = lay["shore"]["points"][0]
+    assert tuple(img[plot.py(z), plot.px(x)]) == (0, 0, 0)
+    # the origin is open water (blue), a corner of the map is land
+    o = img[plot.py(0.0), plot.px(-20.0)]
+    corner = img[plot.py(70.0), plot.px(-70.0)]
+    assert o[2] > o[0] and corner[1] > corner[2]

@@ -125,3 +125,50 @@ def default_scene(
         terrain_height=heights if terrain else None,
         terrain_extent=tuple(float(v) for v in terrain_extent),
     )
+
+
+def waterline(heights: np.ndarray, extent, height: float) -> np.ndarray:
+    """(N, 2) float64 x, z where the terrain crosses the water plane: on every edge of the height
+    field's grid whose ends lie on either side of ``height``, linearly between them (the shore)."""
+    nz, nx = heights.shape
+    x0, z0, x1, z1 = extent
+    h = heights.astype(np.float64) - height
+    xs = x0 + np.arange(nx, dtype=np.float64) / (nx - 1) * (x1 - x0)
+    zs = z0 + np.arange(nz, dtype=np.float64) / (nz - 1) * (z1 - z0)
+    out = []
+    for a, b, axis in ((h[:, :-1], h[:, 1:], 1), (h[:-1], h[1:], 0)):
+        j, i = np.nonzero((a < 0.0) != (b < 0.0))
+        s = a[j, i] / (a[j, i] - b[j, i])
+        if axis == 1:
+            out.append(np.stack([xs[i] + s * (xs[i + 1] - xs[i]), zs[j]], axis=1))
+        else:
+            out.append(np.stack([xs[i], zs[j] + s * (zs[j + 1] - zs[j])], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def pond_layout(scene: Scene | None = None) -> dict:
+    """Where things are in a pond scene (the default one when None), top-down, in world units:
+    the terrain's and the water grid's extents (x0, z0, x1, z1), the water height, the shore
+    (``waterline``) and its distances from the origin, the columns (x, z, base and top radius,
+    top y, water depth at the centre), the camera's eye and target. docs/scenes.md ("Units and
+    the map of the default pond") and its map figure are made from this."""
+    from .objects import COLUMNS
+    from .terrain import height_at
+
+    scene = default_scene() if scene is None else scene
+    w = scene.water
+    nx, nz = w.grid
+    half_x, half_z = 0.5 * (nx - 1) * w.spacing, 0.5 * (nz - 1) * w.spacing
+    layout = {"terrain_extent": scene.terrain_extent, "water_height": float(w.height),
+              "water_grid": (-half_x, -half_z, half_x, half_z), "camera": scene.camera, "columns": [], "shore": None}
+    if scene.terrain_height is not None:
+        shore = waterline(scene.terrain_height, scene.terrain_extent, w.height)
+        r = np.sqrt(shore[:, 0] * shore[:, 0] + shore[:, 1] * shore[:, 1])
+        layout["shore"] = {"points": shore, "radius": (float(r.min()), float(r.max())) if len(r) else None}
+        drawn = {m.name for m in scene.meshes}
+        if "columns" in drawn:
+            for x, z, r0, r1, top in COLUMNS:
+                depth = float(w.height - height_at(scene.terrain_height, scene.terrain_extent, x, z))
+                layout["columns"].append({"x": x, "z": z, "base_radius": r0, "top_radius": r1, "top_y": top,
+                                          "water_depth": depth})
+    return layout
