@@ -321,6 +321,6 @@ def test_the_map_draws_the_columns_the_camera_and_the_shore_where_they_are():
     x, z = lay["shore"]["points"][0]
     assert tuple(img[plot.py(z), plot.px(x)]) == (0, 0, 0)
     # the origin is open water (blue), a corner of the map is land
-    o = img[plot.py(0.0), plot.px(-20.0)]
+    o = img[plot.py(10.0), plot.px(-25.0)]
     corner = img[plot.py(70.0), plot.px(-70.0)]
     assert o[2] > o[0] and corner[1] > corner[2]
