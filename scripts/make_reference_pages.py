@@ -9,7 +9,8 @@
   own words), its default and its meaning, read from ``softpond.scene.config.SCHEMA`` (derived
   from the fields of ``softpond.scene.model``) and ``config.FILE_KEYS``;
 - docs/stages.md: every stage of a frame, from ``softpond.stages.STAGES``: where it comes from,
-  its channels, its kind, its name in the paper, its meaning and how its PNG encodes it.
+  its channels, its kind, its name in the paper, its meaning and how its PNG encodes it; then
+  every entry of ``Frame.stats["skipped"]``, from ``softpond.skips.SKIPS``.
 
 ``--check`` exits 1 if a page is not what this script writes (tests/test_config.py runs it), so
 the references cannot drift.
@@ -24,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softpond import stages
+from softpond import skips, stages
 from softpond.scene import checks, config, meshfile, model, usermeshes
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -270,6 +271,19 @@ pipeline, `softpond export`, `softpond compare` and the golden images all read.
 """
 
 
+SKIPS_HEAD = """
+## What softpond skips
+
+With `skip = true` (`[render]`, the default) softpond leaves out work that cannot change a pixel of
+`final`, and lists what it left out of each frame in `Frame.stats["skipped"]` (also in a golden
+case's JSON). This is every entry it writes (generated from `softpond.skips.SKIPS`, the table the
+pipeline writes them from); capitals stand for the parts that vary. `skip = false` (`--no-skip`)
+leaves out nothing, and the list is empty: the map stages are then whole, as the walkthrough's
+figures are. A frame's `final` has the same bits either way (tests/test_pipeline.py).
+
+"""
+
+
 def stages_markdown() -> str:
     out = [STAGES_HEAD, "| stage | source | channels | kind | paper | meaning | PNG |",
            "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -278,6 +292,7 @@ def stages_markdown() -> str:
         paper = f"`{s.paper}`" if s.paper else ""
         out.append(f"| `{s.name}` | {s.source} | {channels} | {s.kind} | {paper} | {s.meaning} | "
                    f"{s.preview}: {stages.PREVIEWS[s.preview]} |")
+    out.append(SKIPS_HEAD + skips.markdown())
     return "\n".join(out) + "\n"
 
 

@@ -324,3 +324,48 @@ def test_the_map_draws_the_columns_the_camera_and_the_shore_where_they_are():
     o = img[plot.py(10.0), plot.px(-25.0)]
     corner = img[plot.py(70.0), plot.px(-70.0)]
     assert o[2] > o[0] and corner[1] > corner[2]
+
+
+# -- one list of what is skipped ----------------------------------------------------------------
+
+def test_every_skip_entry_a_render_writes_is_a_row_of_the_table_and_every_row_is_written(tmp_path):
+    import softpond
+    from softpond import skips
+
+    _cube(tmp_path / "high.obj", CUBE_F)
+    scene_file = tmp_path / "s.toml"
+    # a box wholly above the water (no refraction) and one wholly below it (no reflection)
+    scene_file.write_text('[[mesh]]\nfile = "high.obj"\nname = "high"\ntranslate = [0, 30, 0]\n'
+                          '[[mesh]]\nfile = "high.obj"\nname = "low"\nscale = 0.5\ntranslate = [6, 0.5, 20]\n')
+    own = load_scene(scene_file)
+    views = {
+        "default": {},
+        "underwater": dict(eye=(-10.0, 0.5, -10.0), target=(10.0, 2.5, 10.0)),
+        "water off screen": dict(target=(-46.0, 60.0, 40.0)),
+        "away from the columns": dict(target=(-120.0, 10.0, -100.0)),
+    }
+    written = {}
+    for label, view in views.items():
+        for scene in (None, own):
+            for entry in softpond.render(scene, size=(32, 32), stages=None, **view).stats["skipped"]:
+                written.setdefault(entry, label)
+    rows = {}
+    for entry in written:
+        row = skips.row_of(entry)
+        assert row is not None, f"{entry!r} ({written[entry]}) is in no row of softpond.skips.SKIPS"
+        rows.setdefault(row.entry, []).append(entry)
+    assert set(rows) == {s.entry for s in skips.SKIPS}, set(s.entry for s in skips.SKIPS) - set(rows)
+    assert {"main:columns", "main:water", "refraction:high", "reflection:low"} <= set(written)
+    # no skipping: nothing listed
+    assert softpond.render(own, size=(32, 32), stages=None, skip=False, **views["underwater"]).stats["skipped"] == []
+
+
+def test_the_pipeline_writes_skip_entries_only_through_the_table():
+    # every place the pipeline adds to stats["skipped"] goes through softpond.skips (no literal entry)
+    root = Path(__file__).resolve().parents[1] / "src" / "softpond"
+    text = (root / "pipeline.py").read_text()
+    lines = [ln for ln in text.splitlines() if "skipped" in ln and ("+=" in ln or '"skipped":' in ln)]
+    assert len(lines) == 3 and all("skip_table." in ln for ln in lines), lines
+    assert "outside the scissor {" not in text and ":outside" not in text
+    passes = (root / "passes.py").read_text()
+    assert [ln.strip() for ln in passes.splitlines() if "skipped.append" in ln] == ["result.skipped.append(mesh.name)"]

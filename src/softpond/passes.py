@@ -24,7 +24,8 @@ are not drawn (the rasterizer would reject every triangle anyway; their id range
 so the triangle-id buffers are bit-identical), and a map pass can be limited to a scissor
 rectangle (the texels the water samples, computed by ``render``). The map *stages* then hold
 the clear colour outside the scissor; ``skip=False`` (``softpond render --no-skip``) renders
-them whole, and ``Frame.stats["skipped"]`` lists every skip and scissor that applied.
+them whole, and ``Frame.stats["skipped"]`` lists every skip and scissor that applied (the
+entries of ``softpond.skips.SKIPS``, docs/stages.md "What softpond skips").
 """
 
 from __future__ import annotations

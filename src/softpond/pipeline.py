@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import skips as skip_table
 from . import stages as stage_table
 from .image import quantize_unorm8, to_unorm8
 from .compiled import water as compiled_water
@@ -363,7 +364,7 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
         maps = _render_maps(scene, plans, sizes, scissor)
         ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
     else:
-        skipped += ["refraction_map", "reflection_map", "water_shader"]
+        skipped += list(skip_table.NO_WATER)
 
     # 3. The main pass's materials, then 4. the water shader (paper §2.3-§4).
     t0 = _time.perf_counter()
@@ -391,10 +392,10 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     stages = {k: stages[k] for k in wanted}
     passes = {"main": main, **maps}
     if scissor is not None:
-        skipped += [f"{name}_map:outside the scissor {list(scissor)}" for name in maps]
+        skipped += [skip_table.scissored(f"{name}_map", scissor) for name in maps]
     stats = {
         "ms": {**ms, "total": (_time.perf_counter() - t_start) * 1e3},
-        "skipped": skipped + [f"{p.name}:{m}" for p in passes.values() for m in p.skipped],
+        "skipped": skipped + [skip_table.culled(p.name, m) for p in passes.values() for m in p.skipped],
         "raster": {p.name: dataclasses.asdict(p.stats) for p in passes.values()},
         "water_pixels": int(shaded.mask.sum()),
         "size": sizes.output,
