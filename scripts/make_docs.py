@@ -93,6 +93,7 @@ def render_frames() -> dict[str, softpond.Frame]:
         "scene": softpond.render(scene, TIME, **base, clip_refraction=False),  # Figure 3a
         "no_clip": softpond.render(scene, TIME, **base, clip_reflection=False),  # Figure 3b
         "clean": softpond.render(scene, TIME, **base, ripple_scale=(0.0, 0.0)),  # Figures 2, 4, 5
+        "clean_no_refraction_clip": softpond.render(scene, TIME, **base, ripple_scale=(0.0, 0.0), clip_refraction=False),
         "murky": softpond.render(scene, TIME, **base, **MURK),  # impurities
         # Figure 3b again, with the terrain drawn two-sided: culling no longer hides the
         # mirrored pond floor, and only the clip plane would keep it out
@@ -351,6 +352,13 @@ def tint_leaks(frame: softpond.Frame, scene=None) -> np.ndarray:
     return flat.reshape(refl.shape)
 
 
+def tint_changes(image: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """``image`` with every pixel that differs from ``other`` blended half with magenta."""
+    changed = np.any(image != other, axis=-1)[..., None]
+    half = np.float32(0.5)
+    return np.where(changed, half * image + half * np.asarray(LEAK_COLOR, np.float32), image).astype(np.float32)
+
+
 def _over_water(mask: np.ndarray, water: np.ndarray, rest: np.ndarray) -> np.ndarray:
     return np.where(mask[..., None], water, rest).astype(np.float32)
 
@@ -371,6 +379,10 @@ def make_images(frames: dict) -> dict[str, np.ndarray]:
 
     # §2.2 reflection map, Figure 3, Figure 4
     img["fig3a_scene.png"] = pv("refraction_map", frames["scene"]["refraction_map"])
+    # §2.1's clip: the refraction pass without it (the same render as Figure 3a)
+    img["refraction_no_clip_changes.png"] = pv("refraction_map", tint_changes(frames["scene"]["refraction_map"],
+                                                                              d["refraction_map"]))
+    img["final_refraction_no_clip.png"] = pv("final", tint_changes(frames["scene"].final, d.final))
     no_clip = frames["no_clip"]["reflection_map"]
     img["fig3b_no_clip.png"] = pv("reflection_map", no_clip)
     img["fig3b_leaks.png"] = pv("reflection_map", tint_leaks(frames["no_clip"]))
@@ -451,8 +463,11 @@ def sections(frames: dict) -> dict[str, str]:
         inside = sum(int(flat_mask[v].sum()) for v in per.values())
         return per, total, inside
 
+    def changed_from(frame, reference):
+        return int(np.sum(np.any(frame.final != reference.final, axis=-1)))
+
     def changed(frame):
-        return int(np.sum(np.any(frame.final != d.final, axis=-1)))
+        return changed_from(frame, d)
 
     per, total, inside = leak_counts(frames["no_clip"], scene)
     _, total_clip, _ = leak_counts(d, scene)
@@ -467,6 +482,14 @@ def sections(frames: dict) -> dict[str, str]:
         f"{changed(frames['two_sided'])} pixels of the final image change."
     )
 
+    refr_map = np.any(frames["scene"]["refraction_map"] != d["refraction_map"], axis=-1)
+    refr_text = (
+        f"Without the clip (`clip_refraction=False`), {int(refr_map.sum())} of the {refr_map.size} refraction-map "
+        f"pixels change, {int((refr_map & mask).sum())} of them where the water is on screen; the final image "
+        f"differs in {changed(frames['scene'])} pixels ({changed_from(frames['clean_no_refraction_clip'], frames['clean'])} "
+        "without ripples, the bilinear footprint alone)."
+    )
+
     f = d["fresnel"][mask]
     pu, pv_ = d["perturbation"][mask][:, 0], d["perturbation"][mask][:, 1]
     numbers = {
@@ -474,6 +497,7 @@ def sections(frames: dict) -> dict[str, str]:
                      f"{d.stats['map_size'][1]}), t = {TIME:g} s, every map rendered whole (`skip=False`); "
                      f"{int(mask.sum())} water pixels."),
         "leaks": leak_text,
+        "refraction-clip": refr_text,
         "specular": (f"The specular image is scaled by 1/{float(d['specular'].max()):.3f} (its maximum) "
                      f"to be visible; {int(np.sum(d['specular'][mask][:, 0] > 0.01))} water pixels "
                      f"have a specular term above 0.01."),

@@ -369,3 +369,29 @@ def test_the_pipeline_writes_skip_entries_only_through_the_table():
     assert "outside the scissor {" not in text and ":outside" not in text
     passes = (root / "passes.py").read_text()
     assert [ln.strip() for ln in passes.splitlines() if "skipped.append" in ln] == ["result.skipped.append(mesh.name)"]
+
+
+# -- what render writes: --stages alone, --physical -o ------------------------------------------
+
+def test_stages_without_o_writes_only_the_stages(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert cli_main(["render", "--size", "16x16", "-q", "--stages", "st"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["st"]  # no pond.png beside it
+    assert (tmp_path / "st" / "final.png").is_file() and (tmp_path / "st" / "contact_sheet.png").is_file()
+    assert cli_main(["render", "--size", "16x16", "-q"]) == 0  # without --stages: pond.png, as before
+    assert (tmp_path / "pond.png").is_file()
+    assert cli_main(["render", "--size", "16x16", "-q", "--stages", "st2", "-o", "both.png"]) == 0
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "both.png")), np.asarray(Image.open(tmp_path / "st2" / "final.png")))
+
+
+def test_physical_o_writes_the_physical_frame_and_says_so(tmp_path, capsys):
+    from softpond.image import to_unorm8
+    from softpond.physical import render_physical
+
+    out = tmp_path / "phys.png"
+    assert cli_main(["render", "--size", "24x16", "--physical", "-o", str(out)]) == 0
+    assert "(the physical frame)" in capsys.readouterr().err
+    phys = render_physical(None, time=0.0, size=(24, 16))
+    got = np.asarray(Image.open(out))
+    assert np.array_equal(got, to_unorm8(phys.final))
+    assert not np.array_equal(got, to_unorm8(phys.stages["final"]))  # not the technique's frame

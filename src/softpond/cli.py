@@ -1,7 +1,9 @@
 """The ``softpond`` command line.
 
 ``softpond render [SCENE.toml] [--set TABLE.KEY=VALUE ...] [--time T] [--size WxH] [-o OUT.png]
-[--stages DIR [--format npy|exr|both]] [--no-skip]`` renders a frame (the embedded default scene without a file);
+[--stages DIR [--format npy|exr|both]] [--no-skip] [--physical]`` renders a frame (the embedded default scene
+without a file) to ``-o`` (default ``pond.png``; with ``--stages`` and no ``-o``, only the stages; with
+``--physical``, the physical frame);
 ``softpond render [SCENE.toml] --frames START:STOP:STEP [-o FOLDER] [--animation OUT.png] [--workers N |
 --scheduler ADDRESS]`` renders an animation into a data set folder (``tools.batch``: one item per
 frame, resumable, on local processes or a Dask cluster; docs/scale.md). Bad input ends with a
@@ -53,6 +55,14 @@ def stage_files(frame, fmt: str = "npy"):
     yield "contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG)
 
 
+def _frame_output(args) -> str | None:
+    """The PNG ``render`` writes the frame to: ``-o``; without it ``pond.png``, unless ``--stages``
+    is given (the stages are then the output, the frame among them as ``final.png``)."""
+    if args.output is not None:
+        return args.output
+    return None if args.stages is not None else "pond.png"
+
+
 def cmd_render(args) -> int:
     if args.frames is not None:
         return cmd_frames(args)
@@ -62,18 +72,18 @@ def cmd_render(args) -> int:
             raise CliError(f"{flag}: only with --frames (an animation; softpond sweep has it too)")
     if args.time is None:
         args.time = 0.0
-    if args.output is None:
-        args.output = "pond.png"
+    shown = output = _frame_output(args)
     from .image import FAST_PNG, write_png
     from .outputs import AtomicSet, file_target, inside, set_target
     from .pipeline import render
     from .scene import default_scene, load_scene
 
     # Every output path first, before any work (docs/reproducibility.md, "Outputs").
-    output = file_target(args.output, "-o")
-    if output.suffix.lower() != ".png":  # a name that promises another format gets none
-        raise CliError(f"-o: {args.output!r} must name a .png file (softpond render writes PNG; "
-                       "float stages are the .npy files of --stages)")
+    if output is not None:
+        output = file_target(output, "-o")
+        if output.suffix.lower() != ".png":  # a name that promises another format gets none
+            raise CliError(f"-o: {shown!r} must name a .png file (softpond render writes PNG; "
+                           "float stages are the .npy files of --stages)")
     fmt = args.format or "npy"
     if args.format is not None and args.stages is None:
         raise CliError(f"--format {args.format}: only with --stages (it says how the float stages are written)")
@@ -85,10 +95,10 @@ def cmd_render(args) -> int:
     stages = None
     if args.stages is not None:
         stages = set_target(args.stages, "--stages", recognise=_is_stage_folder, what="stage")
-        if output == stages or inside(output, stages):
-            raise CliError(f"-o: {args.output} is inside --stages {args.stages}, which is replaced as a whole")
-    if args.scene and output == Path(args.scene).resolve():
-        raise CliError(f"-o: {args.output} is the scene file being read")
+        if output is not None and (output == stages or inside(output, stages)):
+            raise CliError(f"-o: {shown} is inside --stages {args.stages}, which is replaced as a whole")
+    if args.scene and output is not None and output == Path(args.scene).resolve():
+        raise CliError(f"-o: {shown} is the scene file being read")
     scene = load_scene(args.scene, args.set) if args.scene or args.set else default_scene()
     overrides = {}
     if args.size:
@@ -104,8 +114,9 @@ def cmd_render(args) -> int:
     else:
         frame = render(scene, time=args.time, stages="all" if stages is not None else None, **overrides)
     progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
-    write_png(output, frame.final, FAST_PNG)
-    progress(f"softpond: wrote {args.output}", args.quiet)
+    if output is not None:
+        write_png(output, frame.final, FAST_PNG)
+        progress(f"softpond: wrote {shown}" + (" (the physical frame)" if args.physical else ""), args.quiet)
     if stages is not None and frame.stats["map_scissor"] is not None:
         progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
                   "the texels the water samples (white outside); --no-skip renders them whole", args.quiet)
@@ -187,7 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--time", type=parse_time, default=None, help="time in seconds (wave map offsets; default 0)")
     r.add_argument("--size", type=parse_size, help="output size WxH (default from the scene: 512x512)")
     r.add_argument("-o", "--output", default=None,
-                   help="output PNG (default pond.png; must end in .png); with --frames the data set folder "
+                   help="output PNG (must end in .png; default pond.png, none with --stages: its final.png is "
+                        "the frame); with --physical the physical frame; with --frames the data set folder "
                         "(default frames)")
     r.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="set a scene key as a scene file would (TOML value; repeatable), e.g. "
@@ -195,8 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-skip", action="store_true",
                    help="render everything, skipping nothing: whole maps in --stages (the frame is the same)")
     r.add_argument("--physical", action="store_true",
-                   help="ray trace the water: Snell refraction, exact Fresnel (docs/physics.md); the physical "
-                        "and error stages join --stages")
+                   help="ray trace the water: Snell refraction, exact Fresnel (docs/physics.md); -o then writes "
+                        "the physical frame, and the physical and error stages join --stages")
     r.add_argument("--stages", help="also write every stage (PNG + float32 .npy) and a contact sheet here")
     r.add_argument("--format", choices=STAGE_FORMATS, default=None,
                    help="the float stages of --stages as .npy (default), OpenEXR .exr (softpond[exr]) or both")
