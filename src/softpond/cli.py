@@ -1,7 +1,9 @@
 """The ``softpond`` command line.
 
 ``softpond render [SCENE.toml] [--set TABLE.KEY=VALUE ...] [--time T] [--size WxH] [-o OUT.png]
-[--stages DIR [--format npy|exr|both]] [--no-skip]`` renders a frame (the embedded default scene without a file);
+[--stages DIR [--format npy|exr|both]] [--no-skip] [--physical]`` renders a frame (the embedded default scene
+without a file) to ``-o`` (default ``pond.png``; with ``--stages`` and no ``-o``, only the stages; with
+``--physical``, the physical frame);
 ``softpond render [SCENE.toml] --frames START:STOP:STEP [-o FOLDER] [--animation OUT.png] [--workers N |
 --scheduler ADDRESS]`` renders an animation into a data set folder (``tools.batch``: one item per
 frame, resumable, on local processes or a Dask cluster; docs/scale.md). Bad input ends with a
@@ -18,9 +20,10 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
-from .cliargs import CliError, add_allow_folder, allow_folders, error_text, parse_frames, parse_size, parse_time, progress
+from .cliargs import CliError, add_allow_folder, allow_folders, command_line, error_text, parse_frames, parse_size, parse_time, progress
 
 
 STAGE_FORMATS = ("npy", "exr", "both")  # --format: the float stages' files (PNG previews always)
@@ -52,6 +55,14 @@ def stage_files(frame, fmt: str = "npy"):
     yield "contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG)
 
 
+def _frame_output(args) -> str | None:
+    """The PNG ``render`` writes the frame to: ``-o``; without it ``pond.png``, unless ``--stages``
+    is given (the stages are then the output, the frame among them as ``final.png``)."""
+    if args.output is not None:
+        return args.output
+    return None if args.stages is not None else "pond.png"
+
+
 def cmd_render(args) -> int:
     from .resources import scene_arg
 
@@ -64,18 +75,18 @@ def cmd_render(args) -> int:
             raise CliError(f"{flag}: only with --frames (an animation; softpond sweep has it too)")
     if args.time is None:
         args.time = 0.0
-    if args.output is None:
-        args.output = "pond.png"
+    shown = output = _frame_output(args)
     from .image import FAST_PNG, write_png
     from .outputs import AtomicSet, file_target, inside, set_target
     from .pipeline import render
     from .scene import default_scene, load_scene
 
     # Every output path first, before any work (docs/reproducibility.md, "Outputs").
-    output = file_target(args.output, "-o")
-    if output.suffix.lower() != ".png":  # a name that promises another format gets none
-        raise CliError(f"-o: {args.output!r} must name a .png file (softpond render writes PNG; "
-                       "float stages are the .npy files of --stages)")
+    if output is not None:
+        output = file_target(output, "-o")
+        if output.suffix.lower() != ".png":  # a name that promises another format gets none
+            raise CliError(f"-o: {shown!r} must name a .png file (softpond render writes PNG; "
+                           "float stages are the .npy files of --stages)")
     fmt = args.format or "npy"
     if args.format is not None and args.stages is None:
         raise CliError(f"--format {args.format}: only with --stages (it says how the float stages are written)")
@@ -87,10 +98,10 @@ def cmd_render(args) -> int:
     stages = None
     if args.stages is not None:
         stages = set_target(args.stages, "--stages", recognise=_is_stage_folder, what="stage")
-        if output == stages or inside(output, stages):
-            raise CliError(f"-o: {args.output} is inside --stages {args.stages}, which is replaced as a whole")
-    if args.scene and output == Path(args.scene).resolve():
-        raise CliError(f"-o: {args.output} is the scene file being read")
+        if output is not None and (output == stages or inside(output, stages)):
+            raise CliError(f"-o: {shown} is inside --stages {args.stages}, which is replaced as a whole")
+    if args.scene and output is not None and output == Path(args.scene).resolve():
+        raise CliError(f"-o: {shown} is the scene file being read")
     allow = allow_folders(args)
     scene = load_scene(args.scene, args.set, allow) if args.scene or args.set else default_scene()
     overrides = {}
@@ -119,8 +130,9 @@ def cmd_render(args) -> int:
                     progress(f"softpond: stage {names[rel]}/{len(frame.stages)} {rel[:-4]}", args.quiet)
         progress(f"softpond: wrote {len(frame.stages)} stages and contact_sheet.png to {args.stages}", args.quiet)
     # -o last: a new PNG means its stage set is complete (a failed or killed --stages leaves -o old)
-    write_png(output, frame.final, FAST_PNG)
-    progress(f"softpond: wrote {args.output}", args.quiet)
+    if output is not None:
+        write_png(output, frame.final, FAST_PNG)
+        progress(f"softpond: wrote {shown}" + (" (the physical frame)" if args.physical else ""), args.quiet)
     return 0
 
 
@@ -155,8 +167,9 @@ def cmd_frames(args) -> int:
              for i, t in enumerate(args.frames)]
     batch.check_items(items, lambda it: "" if it.index == 0 else f"--frames: frame {it.index} at t={it.spec['time']!r}: ")
     say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
-    info = {"made_by": "softpond render --frames", "frames": [args.frames[0], len(args.frames)],
-            "scene": scene, "sets": sets, "size": list(args.size) if args.size else None}
+    info = {"made_by": "softpond render --frames", "command": command_line(args.argv), "cwd": str(Path.cwd()),
+            "frames": args.frames.as_given(), "scene": scene, "sets": sets,
+            "size": list(args.size) if args.size else None}
     summary = batch.run_command(items, dataset, batch.executor_for(args.workers, args.scheduler), ["time"],
                                 info=info, quiet=args.quiet, say=say)
     if summary is None:
@@ -190,7 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--time", type=parse_time, default=None, help="time in seconds (wave map offsets; default 0)")
     r.add_argument("--size", type=parse_size, help="output size WxH (default from the scene: 512x512)")
     r.add_argument("-o", "--output", default=None,
-                   help="output PNG (default pond.png; must end in .png); with --frames the data set folder "
+                   help="output PNG (must end in .png; default pond.png, none with --stages: its final.png is "
+                        "the frame); with --physical the physical frame; with --frames the data set folder "
                         "(default frames)")
     r.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="set a scene key as a scene file would (TOML value; repeatable), e.g. "
@@ -199,11 +213,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-skip", action="store_true",
                    help="render everything, skipping nothing: whole maps in --stages (the frame is the same)")
     r.add_argument("--physical", action="store_true",
-                   help="ray trace the water: Snell refraction, exact Fresnel (docs/physics.md); the physical "
-                        "and error stages join --stages")
-    r.add_argument("--stages", help="also write every stage (PNG + float32 .npy) and a contact sheet here; "
-                                     "the set is switched in first, -o after it: the pair is not one atomic "
-                                     "step, but a new -o always has its new stages")
+                   help="ray trace the water: Snell refraction, exact Fresnel (docs/physics.md); -o then writes "
+                        "the physical frame, and the physical and error stages join --stages")
+    r.add_argument("--stages", help="write every stage (PNG + float32 .npy) and a contact sheet here, and only "
+                                     "those unless -o is given; the set is switched in first, -o after it: the "
+                                     "pair is not one atomic step, but a new -o always has its new stages")
     r.add_argument("--format", choices=STAGE_FORMATS, default=None,
                    help="the float stages of --stages as .npy (default), OpenEXR .exr (softpond[exr]) or both")
     r.add_argument("--frames", type=parse_frames, default=None, metavar="START:STOP:STEP",
@@ -219,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _run(args) -> int:
+def _run_announced(args) -> int:
     """The command, saying on stderr when numba compiles kernels (a first run: ``jit.NOTICE``)."""
     # warmup says it its own way; examples and port run no kernel (and need not import numba)
     if getattr(args, "quiet", False) or args.command in ("warmup", "examples", "port"):
@@ -234,11 +248,28 @@ def _run(args) -> int:
     return rc
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None, _plain=warnings.showwarning):
+    """A ``SceneWarning`` as one line on stderr (``softpond: warning: ...``); others as Python shows them."""
+    from .scene import SceneWarning
+
+    if issubclass(category, SceneWarning):
+        print(f"softpond: warning: {' '.join(str(message).split())}", file=sys.stderr)
+    else:
+        _plain(message, category, filename, lineno, file, line)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # as typed: a data set records its command
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
         return _run(args)
+
+
+def _run(args) -> int:
+    try:
+        return _run_announced(args)
     except (CliError, ValueError, OSError) as e:
         print(f"softpond: error: {error_text(e)}", file=sys.stderr)
         return 2

@@ -24,7 +24,8 @@ are not drawn (the rasterizer would reject every triangle anyway; their id range
 so the triangle-id buffers are bit-identical), and a map pass can be limited to a scissor
 rectangle (the texels the water samples, computed by ``render``). The map *stages* then hold
 the clear colour outside the scissor; ``skip=False`` (``softpond render --no-skip``) renders
-them whole, and ``Frame.stats["skipped"]`` lists every skip and scissor that applied.
+them whole, and ``Frame.stats["skipped"]`` lists every skip and scissor that applied (the
+entries of ``softpond.skips.SKIPS``, docs/stages.md "What softpond skips").
 """
 
 from __future__ import annotations
@@ -88,6 +89,21 @@ def camera_matrices(scene: Scene, size: tuple[int, int]) -> tuple[np.ndarray, np
     view = linalg.look_at_lh(cam.eye, cam.target, cam.up)
     proj = linalg.perspective_fov_lh(cam.fov_y, size[0] / size[1], cam.near, cam.far, scene.render.depth)
     return view, proj
+
+
+def camera_record(scene: Scene, size: tuple[int, int]) -> dict:
+    """The camera a frame was drawn with, as plain data (``Frame.stats["camera"]``, a data set
+    item's record): eye, target, up, ``fov_y`` (radians), near, far, and the view and projection
+    matrices for a target of ``size`` (row vectors: a point's clip position is ``p · view ·
+    projection``, the main pass's matrix), every number exact as a Python float."""
+    cam = scene.camera
+    view, proj = camera_matrices(scene, size)
+
+    def plain(v):
+        return np.asarray(v, dtype=np.float64).tolist()
+
+    return {"eye": plain(cam.eye), "target": plain(cam.target), "up": plain(cam.up), "fov_y": float(cam.fov_y),
+            "near": float(cam.near), "far": float(cam.far), "view": plain(view), "projection": plain(proj)}
 
 
 def oblique_projection(proj: np.ndarray, plane_view: np.ndarray, depth: str) -> np.ndarray:

@@ -20,12 +20,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import skips as skip_table
 from . import stages as stage_table
 from .image import quantize_unorm8, to_unorm8
 from .compiled import water as compiled_water
 from .passes import (
-    CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, plan_passes, rasterize_pass,
-    shade_pass, shading,
+    CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, camera_record, fragments, plan_passes,
+    rasterize_pass, shade_pass, shading,
 )
 from .raster import interpolate, scatter_rows
 from .scene.camera_path import place_camera
@@ -54,6 +55,23 @@ class Frame:
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.stages[name]
+
+    def save(self, stage: str, path):
+        """Write one stage to ``path``: ``.png`` (its picture), ``.npy`` (float32) or ``.exr``,
+        atomically (``frametools.save_stage``); the path written."""
+        from .frametools import save_stage
+
+        return save_stage(self, stage, path)
+
+    def _repr_png_(self) -> bytes:  # Jupyter: the final image
+        from .frametools import frame_png
+
+        return frame_png(self)
+
+    def _repr_html_(self) -> str:  # Jupyter: the final image and a strip of the stages
+        from .frametools import frame_html
+
+        return frame_html(self)
 
 
 _SECTIONS = ("render", "water", "camera", "light")
@@ -348,7 +366,7 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
         maps = _render_maps(scene, plans, sizes, scissor)
         ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
     else:
-        skipped += ["refraction_map", "reflection_map", "water_shader"]
+        skipped += list(skip_table.NO_WATER)
 
     # 3. The main pass's materials, then 4. the water shader (paper §2.3-§4).
     t0 = _time.perf_counter()
@@ -376,10 +394,10 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     stages = {k: stages[k] for k in wanted}
     passes = {"main": main, **maps}
     if scissor is not None:
-        skipped += [f"{name}_map:outside the scissor {list(scissor)}" for name in maps]
+        skipped += [skip_table.scissored(f"{name}_map", scissor) for name in maps]
     stats = {
         "ms": {**ms, "total": (_time.perf_counter() - t_start) * 1e3},
-        "skipped": skipped + [f"{p.name}:{m}" for p in passes.values() for m in p.skipped],
+        "skipped": skipped + [skip_table.culled(p.name, m) for p in passes.values() for m in p.skipped],
         "raster": {p.name: dataclasses.asdict(p.stats) for p in passes.values()},
         "water_pixels": int(shaded.mask.sum()),
         "size": sizes.output,
@@ -387,5 +405,6 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
         "map_size": sizes.maps,
         "map_scissor": scissor,  # None: the whole map
         "shaded_by": {p.name: dict(p.shaded_by) for p in passes.values()},  # RenderSettings.shading
+        "camera": camera_record(scene, sizes.main),  # on its path at this time, overrides applied
     }
     return Frame(final=final, stages=stages, stats=stats, passes=passes)

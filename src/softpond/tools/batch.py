@@ -17,7 +17,8 @@ both make a list of *items* and hand it here; docs/scale.md is the user's guide.
   they do need softpond and the scene file (and the images it names) at the same path.
 - **The data set folder** (``Dataset``): ``dataset.json`` (what made it), ``images/NAME.png``,
   ``items/NAME.json`` (the item's record, written after its image: the item is complete when
-  the record's key is the item's and the PNG's decoded pixels have the record's hash),
+  the record's key is the item's and the PNG's decoded pixels have the record's hash; it holds
+  the camera the item was rendered with, ``passes.camera_record``),
   ``stages/NAME/`` (with stages) and ``manifest.csv`` (a first line saying how many items it
   lists and whether the run had ended, then one row per complete item; rewritten atomically
   every few seconds and at the end). Every file is written atomically
@@ -44,6 +45,7 @@ import sys
 import threading
 import time
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -81,16 +83,11 @@ def toml_value(v) -> str:
 
 
 def scene_key_check(key: str):
-    """The check of a dotted scene key (``water.material.spec_power``) in ``config.SCHEMA``, or
-    None when the schema has no such key."""
-    from ..scene.config import SCHEMA
+    """The check of a dotted scene key (``water.material.spec_power``, ``mesh.0.scale``):
+    ``config.key_check``."""
+    from ..scene.config import key_check
 
-    node = SCHEMA
-    for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
+    return key_check(key)
 
 
 def set_text(key: str, value, base: Path) -> str:
@@ -244,6 +241,7 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
 
     from ..image import FAST_PNG, png_bytes, to_unorm8
     from ..pipeline import render
+    from ..scene import SceneWarning
     from .golden import pixel_hash, stage_hash
 
     t0 = time.perf_counter()
@@ -251,7 +249,9 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
         import numba
 
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    scene, t, overrides = prepare(spec)
+    with warnings.catch_warnings():  # the client warned of the scene when it checked the items
+        warnings.simplefilter("ignore", SceneWarning)
+        scene, t, overrides = prepare(spec)
     t1 = time.perf_counter()
     frame = render(scene, time=t, stages="all" if spec["stages"] else None, **overrides)
     t2 = time.perf_counter()
@@ -264,7 +264,7 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
         out["stages"] = list(stage_files(frame))
         out["stage_sha256"] = {name: stage_hash(arr) for name, arr in frame.stages.items()}
     out.update(load_s=t1 - t0, render_s=t2 - t1, item_s=time.perf_counter() - t0, worker=worker_name(),
-               code=code_fingerprint())
+               code=code_fingerprint(), camera=frame.stats["camera"])
     return out
 
 
@@ -851,7 +851,8 @@ class Dataset:
                "sha256": result["sha256"], "width": w, "height": h,
                "render_s": round(result["render_s"], 6), "item_s": round(result["item_s"], 6),
                "worker": result["worker"], "run": run, "code": result["code"],
-               "command": item.command(), "spec": item.spec, "stage_sha256": result["stage_sha256"]}
+               "command": item.command(), "spec": item.spec, "stage_sha256": result["stage_sha256"],
+               "camera": result["camera"]}
         write_file(self.record_path(item), (json.dumps(rec, indent=1) + "\n").encode())
         return rec
 
@@ -863,7 +864,7 @@ class Dataset:
         from ..outputs import write_file
 
         columns = ["index", "name", "image", *param_keys, "sha256", "width", "height", "render_s", "item_s",
-                   "worker", "run", "key", "command"]
+                   "worker", "run", "key", "command", *CAMERA_COLUMNS]
         buf = io.StringIO()
         listed = sum(1 for item in items if item.index in records)
         buf.write(manifest_status(listed, len(items), ended) + "\n")
@@ -874,7 +875,7 @@ class Dataset:
             if rec is None:
                 continue
             row = {**{k: rec[k] for k in columns if k in rec}, **{k: manifest_value(item.params.get(k), k)
-                                                                  for k in param_keys}}
+                                                                  for k in param_keys}, **camera_columns(rec)}
             out.writerow([row.get(c, "") for c in columns])
         write_file(self.root / MANIFEST, buf.getvalue().encode())
 
@@ -911,6 +912,14 @@ def read_manifest(path) -> tuple[dict, list[dict]]:
         for k in ("items", "of"):
             status[k] = int(status[k])
         return status, list(csv.DictReader(f))
+CAMERA_COLUMNS = ("eye", "target", "view", "projection")  # the manifest's columns of an item's camera
+
+
+def camera_columns(record: dict) -> dict:
+    """The manifest's camera columns of an item's record (``passes.camera_record``): eye, target
+    and the view and projection matrices as JSON (exact floats); empty for a record without one."""
+    cam = record.get("camera") or {}
+    return {k: json.dumps(cam[k]) for k in CAMERA_COLUMNS if k in cam}
 
 
 def manifest_value(v, key: str | None = None) -> str:

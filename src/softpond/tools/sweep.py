@@ -15,7 +15,7 @@ A sweep file (docs/scale.md, "Sweep files"; examples/sweep/sweep.toml)::
 
 ``[sweep.params]`` maps each key to its list of values: ``time`` (seconds), ``size`` (``"WxH"``
 or ``[W, H]``) or any scene file key as ``table.key`` (docs/scenes.md; a sub-table's key as
-``water.material.spec_power``). ``mode = "list"`` takes the lists side by side (all of one
+``water.material.spec_power``; a ``[[mesh]]`` table's as ``mesh.N.key`` or ``mesh.NAME.key``). ``mode = "list"`` takes the lists side by side (all of one
 length): item i has every key's i-th value. Relative paths (``scene``, ``output``, path values)
 resolve against the sweep file's folder.
 
@@ -85,13 +85,13 @@ def _value(src: str, key: str, i: int, v):
 
 
 def _scene_check(src: str, key: str):
-    from ..scene.config import SCHEMA
+    from ..scene.config import accepted_keys
     from .batch import scene_key_check
 
     check = scene_key_check(key)
     if check is None or "." not in key:
         raise CliError(f"{src}: [sweep.params] {_shown(key)}: unknown key: expected time, size or a scene key "
-                       f"TABLE.KEY (tables: {', '.join(SCHEMA)}; docs/scenes.md)")
+                       f"{accepted_keys()}")
     if isinstance(check, dict):
         raise CliError(f"{src}: [sweep.params] {_shown(key)}: a table; sweep its keys "
                        f"({', '.join(f'{key}.{k}' for k in check)})")
@@ -188,6 +188,13 @@ def load_sweep(path, output=None, allow=()):
     return items, keys, output, info
 
 
+def command_info(args) -> dict:
+    """What ``dataset.json`` says of the command that made it: the line as typed and its folder."""
+    from ..cliargs import command_line
+
+    return {"command": command_line(getattr(args, "argv", ["sweep", args.sweep])), "cwd": str(Path.cwd())}
+
+
 def cmd_sweep(args) -> int:
     from . import batch
 
@@ -199,6 +206,7 @@ def cmd_sweep(args) -> int:
     from ..resources import scene_arg
 
     items, keys, output, info = load_sweep(scene_arg(args.sweep), output, allow_folders(args))  # or example:sweep
+    info = {**info, **command_info(args)}
     dataset = dataset_check or batch.Dataset.check(output, "output")
     say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
     if args.dry_run:
