@@ -335,3 +335,48 @@ def test_targets_are_made_once_and_released(kits):
         assert r.targets is None and not r.vaos and not r.buffers and not r.textures.tex
     finally:
         ctx.release()
+
+
+def test_a_broken_reflection_lookup_is_located_at_reflect_color(kits, work):
+    """The reflection map sampled at (u, v) instead of GL's (u, 1 - v): the map is right, the
+    lookup is not, and compare names reflect_color as the first stage beyond tolerance (not
+    only "final"), in the text, the JSON and the HTML, with the lookup's troubleshooting row."""
+    from softpond.tools import report
+
+    kit = kits("fig5_perturbed")
+    shaders = _edited_shaders(work, "reflect_uv", "water.frag", "vec3 reflect_col = sample_map(u_reflect_map, look);",
+                              "vec3 reflect_col = texture(u_reflect_map, look).rgb;")
+    out = work / "reflect_uv" / "gl"
+    run_port(kit, out, "--shader-dir", str(shaders))
+    arrays = {}
+    rep = compare.run(kit, out, "gpu-8bit", arrays=arrays)
+    text = compare.format_report(rep)
+    assert not rep["passed"] and rep["stages"]["reflection_map"]["passed"], text
+    ff = rep["first_failing"]
+    assert ff["stage"] == "reflect_color" and not ff["not_compared_before"], text
+    assert "1 - v" in ff["troubleshooting"]["cause"]
+    assert text.splitlines()[1].startswith("first stage beyond tolerance (pipeline order): reflect_color"), text
+    page = report.compare_html(rep, report.compare_images_for(rep, arrays))
+    assert 'data-first-failing="reflect_color"' in page
+    assert page.index('id="stage-reflect_color"') < page.index('id="stage-final"')
+
+
+@pytest.mark.parametrize("case, file, old, new, stage", [
+    # the clip plane dropped in the shaders (every distance 1): the maps first
+    ("fig3_clipped", "scene.vert", "gl_ClipDistance[0] = ((u_clip_plane.x * c.x + u_clip_plane.y * c.y) + "
+     "u_clip_plane.z * c.z) + u_clip_plane.w * c.w;", "gl_ClipDistance[0] = 1.0;", "refraction_map"),
+    # the murk blend dropped: the lookup of the refraction map, its map right
+    ("murk", "water.frag",
+     "if (u_murk > 0.0) refract_col = (1.0 - u_murk) * refract_col + u_murk * u_impurity_color;", "", "refract_color"),
+    # the specular power ignored
+    ("fig5_perturbed", "water.frag", "pow(max(dot3(r, to_eye), 0.0), u_spec_power)", "pow(max(dot3(r, to_eye), 0.0), 8.0)",
+     "specular"),
+])
+def test_a_broken_port_is_located_at_its_first_stage(kits, work, case, file, old, new, stage):
+    kit = kits(case)
+    tag = f"first_{stage}"
+    shaders = _edited_shaders(work, tag, file, old, new)
+    out = work / tag / "gl"
+    run_port(kit, out, "--shader-dir", str(shaders))
+    rep, text = report_of(kit, out)
+    assert not rep["passed"] and rep["first_failing"]["stage"] == stage, text

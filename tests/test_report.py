@@ -85,6 +85,13 @@ def test_compare_reports_in_chromium(browser, compare_reports, tmp_path):
         failing = [n for n, r in rep["stages"].items() if r["gated"] and not r["passed"]]
         assert _body(dom)["failed-stages"] == ",".join(failing)
         assert failing == ([] if label == "pass" else [shots.BROKEN_STAGE])
+        # it opens on the first stage beyond tolerance in pipeline order (diagnose.first_failing)
+        ff = rep["first_failing"]
+        assert _body(dom)["first-failing"] == ("" if ff is None else ff["stage"])
+        if label != "pass":
+            assert ff["stage"] == shots.BROKEN_STAGE
+            assert dom.index('id="first-failing"') < dom.index(f'id="stage-{shots.BROKEN_STAGE}"') < dom.index(
+                "<h2>Metrics</h2>")
 
 
 def test_compare_report_is_self_contained_and_small(compare_reports):

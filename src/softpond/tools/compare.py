@@ -62,6 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import diagnose
 from .export import load_manifest
 from ..stages import BY_NAME, MAP_SAMPLED, WATER_STAGES
 from ..image import to_unorm8, write_png
@@ -657,12 +658,14 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
         if stages:
             raise CompareError("--stages: only for folders")
         results, missing = compare_images(ref, tst, prof, heatmap=heatmap, flip=flip, arrays=arrays)
-    return dict(
+    report = dict(
         reference=str(ref), test=str(tst), profile=asdict(prof),
         edge_mask=bool(prof.edge_mask and edge and ref.is_dir()),
         flip_available=_flip_available(), passed=all(r.passed for r in results.values() if r.gated),
         stages={n: asdict(r) for n, r in results.items()}, missing=missing,
     )
+    report["first_failing"] = diagnose.first_failing(report)  # the stage that locates the bug
+    return report
 
 
 def _flip_available() -> bool:
@@ -679,7 +682,10 @@ def format_report(report: dict) -> str:
             + ("" if p["exact"] else f" (tolerance {p['tolerance']}/255, <= {100 * p['max_share_beyond']:g}% beyond"
                f", edge mask {'on' if report['edge_mask'] else 'off'}, FLIP {'on' if report['flip_available'] else 'not installed'})"))
     cols = f"{'stage':<16} {'kind':<5} {'pixels':>7} {'masked':>7} {'max|d|':>9} {'RMSE':>9} {'PSNR':>6} {'>k':>7} {'<=2/255':>8} {'FLIP mean/p95/p99':>19}  result"
-    lines = [head, cols]
+    lines = [head]
+    if "first_failing" in report:
+        lines.append(diagnose.headline(report["first_failing"], report["passed"]))
+    lines.append(cols)
     for n, r in report["stages"].items():
         if r["note"]:
             fail = "" if r["passed"] or not r["gated"] else "  FAIL: " + "; ".join(r["reasons"])
@@ -713,7 +719,24 @@ def _json_safe(o):
     return o
 
 
+def error_json(reference, test, error: str) -> str:
+    """The JSON of a comparison that could not be made (exit 2): CI loops that write ``--json``
+    to a file per case keep a valid file naming the error (docs/porting.md, "Exit codes")."""
+    return json.dumps(dict(reference=str(reference), test=str(test), passed=False, exit_code=2, error=error,
+                           stages={}, missing=[], first_failing=None), indent=1)
+
+
 def cmd_compare(args) -> int:
+    if not args.json:
+        return _cmd_compare(args)
+    try:
+        return _cmd_compare(args)
+    except (ValueError, OSError) as e:  # what cli.main turns into exit 2, with the same one line
+        print(error_json(args.reference, args.test, str(e).splitlines()[0] if str(e) else type(e).__name__))
+        raise
+
+
+def _cmd_compare(args) -> int:
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
     html_path, arrays = None, None
     if args.html is not None:  # checked before anything is compared

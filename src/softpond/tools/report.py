@@ -245,8 +245,11 @@ def compare_html(report: dict, images: dict) -> str:
                       "within 2/255", "FLIP mean", "FLIP p99", "result", "why"], rows, cls="metrics")
     missing = (f"<p>Not in TEST (not compared): {html.escape(', '.join(report['missing']))}</p>"
                if report["missing"] else "")
-    # what to look at first, above the tables: the failing stages, else the final frame
-    first = failed or [n for n in ("final",) if n in images]
+    # what to look at first, above the tables: the first stage beyond tolerance (pipeline
+    # order, diagnose.first_failing), then the failing stages, else the final frame
+    ff = report.get("first_failing")
+    lead = [ff["stage"]] if ff else []
+    first = list(dict.fromkeys(lead + failed)) or [n for n in ("final",) if n in images]
     order = [n for n in first if n in images] + [n for n in stages if n in images and n not in first]
     sections = []
     for n in order:
@@ -259,10 +262,33 @@ def compare_html(report: dict, images: dict) -> str:
     top, rest = "".join(sections[:len(first)]), "".join(sections[len(first):])
     legend = ("<p>Diff heat map: black identical; blue up to the tolerance; orange to red beyond it (red from "
               "32/255); grey the edge mask; dark grey outside the stage's domain.</p>")
-    body = (f"<p>REFERENCE {html.escape(report['reference'])}<br>TEST {html.escape(report['test'])}</p>"
+    body = (f"{first_failing_html(ff, report['passed'])}"
+            f"<p>REFERENCE {html.escape(report['reference'])}<br>TEST {html.escape(report['test'])}</p>"
             f"{legend}{top}<h2>Thresholds</h2>{thresholds}<h2>Metrics</h2>{metrics}{missing}{rest}")
     return page("softpond compare", report["passed"], summary, body,
-                {"report": "compare", "failed-stages": ",".join(failed)})
+                {"report": "compare", "failed-stages": ",".join(failed), "first-failing": ff["stage"] if ff else ""})
+
+
+def first_failing_html(ff: dict | None, passed: bool) -> str:
+    """The block under the summary: the first stage beyond tolerance in pipeline order, and the
+    troubleshooting row of docs/porting.md that matches its pattern (``diagnose``)."""
+    if not ff:
+        return '<p id="first-failing" data-stage="">First stage beyond tolerance: none.</p>'
+    t = ff["troubleshooting"]
+    how = "decides" if ff["decides"] else ("reported only" + ("; the deciding stages pass" if passed else ""))
+    code = lambda text: html.escape(text).replace("`", "")  # noqa: E731 - the table's Markdown code marks
+    rows = "".join(f"<tr><th class=\"l\">{k}</th><td class=\"l\">{code(v)}</td></tr>" for k, v in (
+        ("pattern", t["pattern"]), ("symptom", t["symptom"]), ("look first at", t["look_first"]),
+        ("then at", t["then"]), ("usual cause", t["cause"])))
+    gap = ""
+    if ff["not_compared_before"]:
+        gap = (f"<p>Not in TEST, so not judged before it: {html.escape(', '.join(ff['not_compared_before']))}: "
+               "write them to locate the bug.</p>")
+    return (f'<div id="first-failing" data-stage="{html.escape(ff["stage"])}"><h2>First stage beyond tolerance, in '
+            f'pipeline order: <a href="#stage-{html.escape(ff["stage"])}">{html.escape(ff["stage"])}</a> '
+            f'<span class="{"fail" if ff["decides"] else "info"}">({html.escape(how)})</span></h2>'
+            f"<p>{html.escape('; '.join(ff['reasons']))}</p>{gap}"
+            f'<table class="troubleshooting">{rows}</table></div>')
 
 
 def compare_images_for(report: dict, arrays: dict) -> dict:
