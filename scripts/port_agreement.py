@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Measure how closely a GPU port (ports/gl, ports/wgpu or another) agrees with softpond, per stage.
 
-For every golden case (or those named): ``softpond export CASE`` into a temporary folder, run
-the port on it (``--port gl``: ports/gl on Mesa llvmpipe through EGL; ``--port wgpu``:
+For every golden case (or those named), through ``softpond port-check``'s own functions
+(``softpond.tools.portcheck``): ``softpond export CASE`` into a temporary folder, run the port on it (``--port gl``: ports/gl on Mesa llvmpipe through EGL; ``--port wgpu``:
 ports/wgpu on the Vulkan adapter, lavapipe here; ``--port PATH``: any script that takes ``KIT
 OUT``), and ``softpond compare`` it under the ``gpu-8bit`` profile. Every case is run, also
 after one fails (a port that crashes counts as a failing case). Prints a line per case (pass
@@ -17,6 +17,9 @@ any fails.
         [--positions matrix|clip] [--y-flip readback|projection] [--port-args ARGS] [--no-edge-mask] [--per-case]
         [--json OUT.json] [--keep DIR]
 
+``--keep DIR`` keeps port-check's folder: the kits, the port's outputs, ``junit.xml``,
+``index.html`` and a report per case.
+
 ``--map-format``, ``--positions`` and ``--y-flip`` are the GL port's options (passed on only to
 it, or to PATH when given).
 """
@@ -27,7 +30,6 @@ import argparse
 import json
 import os
 import shlex
-import subprocess
 import sys
 import tempfile
 import time
@@ -36,7 +38,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
-from softpond.tools import compare, export, golden  # noqa: E402
+from softpond.tools import compare, golden, portcheck  # noqa: E402
 
 
 PORTS = {"gl": ROOT / "ports" / "gl" / "render.py", "wgpu": ROOT / "ports" / "wgpu" / "render.py"}
@@ -65,26 +67,24 @@ def failed_report(name: str, why: str) -> dict:
             "renderer": None}
 
 
-def run_case(name: str, work: Path, args) -> dict:
-    kit, out = work / name / "kit", work / name / args.port_label
-    scene, t, label = export.resolve_case(name)
-    t0 = time.perf_counter()
-    export.write_kit(scene, t, kit, label=label)
-    t1 = time.perf_counter()
-    cmd = port_command(args) + [str(kit), str(out)] + port_options(args)
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
-        return failed_report(name, f"the port exited {proc.returncode}: {last}")
-    t2 = time.perf_counter()
-    report = compare.run(kit, out, "gpu-8bit", edge=not args.no_edge_mask)
-    t3 = time.perf_counter()
-    report["seconds"] = {"export": t1 - t0, "port": t2 - t1, "compare": t3 - t2}
-    try:
-        report["renderer"] = json.loads((out / "port.json").read_text())["renderer"]
-    except (OSError, ValueError, KeyError):
-        report["renderer"] = None
-    return report
+def run_cases(names: list[str], work: Path, args) -> dict[str, dict]:
+    """Every case through ``softpond port-check``'s functions (``portcheck.check``: kit, port,
+    compare, JUnit XML and HTML index in ``work``) -> compare's report per case, with timings
+    and the port's renderer (its ``port.json``)."""
+    command = port_command(args) + ["{kit}", "{out}"] + port_options(args)
+    say = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    results = portcheck.check(names, command, portcheck.check_folder(work, "--keep"), edge=not args.no_edge_mask,
+                              say=say)
+    reports = {}
+    for r in results:
+        rep = r.report if r.report is not None else failed_report(r.case, r.message)
+        rep["seconds"] = r.timings
+        try:
+            rep["renderer"] = json.loads((work / "out" / r.case / "port.json").read_text())["renderer"]
+        except (OSError, ValueError, KeyError):
+            rep["renderer"] = None
+        reports[r.case] = rep
+    return reports
 
 
 def summarize(reports: dict[str, dict]) -> dict[str, dict]:
@@ -172,8 +172,16 @@ def main(argv=None) -> int:
     ap.add_argument("--no-edge-mask", action="store_true")
     ap.add_argument("--per-case", action="store_true", help="also print a table of every case and stage")
     ap.add_argument("--json", help="write every report here")
-    ap.add_argument("--keep", help="keep the kits and port outputs in this folder")
+    ap.add_argument("--keep", help="keep port-check's folder (kits, outputs, junit.xml, index.html, reports) here")
+    ap.add_argument("--troubleshooting", action="store_true",
+                    help="only rewrite docs/porting.md's troubleshooting table from softpond.tools.diagnose, and exit")
     args = ap.parse_args(argv)
+    if args.troubleshooting:
+        from softpond.tools import diagnose
+        from softpond.tools.docpage import replace_section
+
+        replace_section(ROOT / "docs" / "porting.md", "troubleshooting", diagnose.markdown_table())
+        return 0
     if args.port == "wgpu" and any(getattr(args, k) is not None for k in GL_OPTIONS):
         ap.error("--map-format, --positions and --y-flip are options of the GL port, not of ports/wgpu")
     args.port_label = args.port if args.port in PORTS else "port"
@@ -181,18 +189,9 @@ def main(argv=None) -> int:
     names = [c.name for c in golden.select(args.cases)]
     os.environ.setdefault("EGL_PLATFORM", "surfaceless")
     with tempfile.TemporaryDirectory(prefix="port-agreement-") as tmp:
-        work = Path(args.keep) if args.keep else Path(tmp)
-        reports = {}
+        work = Path(args.keep) if args.keep else Path(tmp) / "port-check"
         t0 = time.perf_counter()
-        for name in names:
-            reports[name] = run_case(name, work, args)
-            rep = reports[name]
-            bad = [s for s, r in rep["stages"].items() if not r["passed"] and r["gated"]]
-            if rep.get("error"):
-                bad = [rep["error"]]
-            print(f"{name:<22} {'pass' if rep['passed'] else 'FAIL ' + ', '.join(bad)}  "
-                  f"(export {rep['seconds']['export']:.1f} s, port {rep['seconds']['port']:.1f} s, "
-                  f"compare {rep['seconds']['compare']:.1f} s)", file=sys.stderr)
+        reports = run_cases(names, work, args)
         elapsed = time.perf_counter() - t0
     table = summarize(reports)
     renderer = next((r["renderer"] for r in reports.values() if r.get("renderer")), "-")

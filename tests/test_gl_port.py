@@ -380,3 +380,31 @@ def test_a_broken_port_is_located_at_its_first_stage(kits, work, case, file, old
     run_port(kit, out, "--shader-dir", str(shaders))
     rep, text = report_of(kit, out)
     assert not rep["passed"] and rep["first_failing"]["stage"] == stage, text
+
+
+def test_port_check_junit_of_the_gl_port_passing_and_broken(kits, work):
+    """``softpond port-check`` on the GL port: JUnit XML with one passing testcase per case;
+    with the reflection lookup broken, a failure per case naming reflect_color."""
+    import xml.etree.ElementTree as ET
+
+    cases = ["fig5_perturbed", "clip_user_plane"]
+    shaders = _edited_shaders(work, "junit_reflect", "water.frag", "vec3 reflect_col = sample_map(u_reflect_map, look);",
+                              "vec3 reflect_col = texture(u_reflect_map, look).rgb;")
+    env = {**os.environ, "EGL_PLATFORM": os.environ.get("EGL_PLATFORM", "surfaceless"), "PYTHONPATH": str(ROOT / "src")}
+    for label, extra, code in (("good", [], 0), ("broken", ["--shader-dir", str(shaders)], 1)):
+        out = work / f"port_check_{label}"
+        proc = subprocess.run([sys.executable, "-m", "softpond", "port-check", "-o", str(out), "--cases", ",".join(cases),
+                               "--kits", str(work / "pc_kits"), "-q", "--", sys.executable, str(PORT), "{kit}", "{out}",
+                               *extra], capture_output=True, text=True, env=env)
+        assert proc.returncode == code, proc.stdout + proc.stderr
+        suite = ET.parse(out / "junit.xml").getroot().find("testsuite")
+        assert suite.get("tests") == "2" and suite.get("errors") == "0"
+        assert suite.get("failures") == ("0" if label == "good" else "2")
+        for tc in suite.findall("testcase"):
+            f = tc.find("failure")
+            if label == "good":
+                assert f is None, tc.get("name")
+            else:
+                assert f.get("message").startswith("first stage beyond tolerance: reflect_color; failing: final"), \
+                    f.get("message")
+        assert all(f'href="reports/{c}.html"' in (out / "index.html").read_text() for c in cases)

@@ -169,7 +169,7 @@ def cmd_frames(args) -> int:
 # parser and sets ``func`` (returning the exit code). One line here per command module.
 COMMAND_MODULES: tuple[str, ...] = (
     "softpond.tools.export", "softpond.tools.compare", "softpond.tools.golden", "softpond.tools.bench",
-    "softpond.tools.sweep",
+    "softpond.tools.sweep", "softpond.tools.portcheck",
 )
 
 
