@@ -59,6 +59,8 @@ def cmd_render(args) -> int:
                         ("--scheduler", args.scheduler)):
         if given:
             raise CliError(f"{flag}: only with --frames (an animation; softpond sweep has it too)")
+    if args.probe is not None and args.physical:
+        raise CliError("--probe: not with --physical (it follows the rasterized water shader of docs/spec.md)")
     if args.time is None:
         args.time = 0.0
     if args.output is None:
@@ -101,10 +103,22 @@ def cmd_render(args) -> int:
 
         frame = render_physical(scene, time=args.time, **overrides)  # it places the camera on its path
     else:
-        frame = render(scene, time=args.time, stages="all" if stages is not None else None, **overrides)
+        if args.probe is not None:  # inside the main pass, before any work
+            from .probe import check_inside
+
+            k = scene.render.supersample
+            w, h = args.size or scene.render.size
+            check_inside(args.probe, (w * k, h * k))
+        frame = render(scene, time=args.time, stages="all" if stages is not None or args.probe else None, **overrides)
     progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
     write_png(output, frame.final, FAST_PNG)
     progress(f"softpond: wrote {args.output}", args.quiet)
+    if args.probe is not None:  # the pixel's whole computation (softpond.probe), on stdout
+        from .pipeline import apply_overrides
+        from .probe import format_probe, probe
+
+        print(format_probe(probe(apply_overrides(scene, **overrides), args.time, args.probe, frame=frame,
+                                 case=args.scene or "default scene")))
     if stages is not None and frame.stats["map_scissor"] is not None:
         progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
                   "the texels the water samples (white outside); --no-skip renders them whole", args.quiet)
@@ -125,7 +139,7 @@ def cmd_frames(args) -> int:
 
     for flag, given in (("--time", args.time is not None), ("--stages", args.stages is not None),
                         ("--format", args.format is not None), ("--physical", args.physical),
-                        ("--no-skip", args.no_skip)):
+                        ("--no-skip", args.no_skip), ("--probe", args.probe is not None)):
         if given:
             raise CliError(f"{flag}: not with --frames (the frames' times are --frames'; "
                            "softpond sweep writes every stage of each item with stages = true)")
@@ -173,6 +187,16 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+def _probe_xy(text: str) -> tuple[int, int]:
+    """``--probe X,Y`` (argparse type: a bad value is a usage error, exit 2, before any work)."""
+    from .probe import parse_xy
+
+    try:
+        return parse_xy(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).split(": ", 1)[1]) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     import importlib
 
@@ -206,6 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .tools.batch import add_executor_args
 
     add_executor_args(r)
+    r.add_argument("--probe", type=_probe_xy, default=None, metavar="X,Y",
+                   help="also print pixel X,Y's whole computation, every value docs/spec.md names in its order "
+                        "(main-pass pixels: with supersample k, X and Y run to k times the size)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     r.set_defaults(func=cmd_render)
     return p

@@ -738,6 +738,15 @@ def cmd_compare(args) -> int:
 
 def _cmd_compare(args) -> int:
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
+    if args.probe is not None:  # checked before anything is compared
+        from ..probe import parse_xy
+
+        if not Path(args.reference).is_dir():
+            raise CompareError("--probe: only for a kit and a port's output (folders)")
+        args.probe_xy = parse_xy(args.probe)
+        size = _kit_manifest(Path(args.reference)).get("size")
+        if isinstance(size, list) and len(size) == 2 and not (args.probe_xy[0] < size[0] and args.probe_xy[1] < size[1]):
+            raise CompareError(f"--probe: {args.probe} is outside the kit's {size[0]}x{size[1]} frame")
     html_path, arrays = None, None
     if args.html is not None:  # checked before anything is compared
         from . import report as html_report
@@ -752,11 +761,37 @@ def _cmd_compare(args) -> int:
     if html_path is not None:
         html_report.write_report(html_path, html_report.compare_html(
             report, html_report.compare_images_for(report, arrays)))
+    probe_text = None
+    if args.probe is not None:
+        probe_text = _probe(args, report)
     if args.json:
         print(json.dumps(_json_safe(report), indent=1, allow_nan=False))  # inf as "inf": JSON has no NaN
     else:
         print(format_report(report))
+        if probe_text:
+            print(probe_text)
     return 0 if report["passed"] else 1
+
+
+def _probe(args, report: dict) -> str:
+    """``--probe X,Y``: the pixel's whole computation (``softpond.probe``) with the port's value
+    beside each stage it wrote; into ``report["probe"]`` too (the JSON's)."""
+    from .. import probe
+
+    kit, test = Path(args.reference), Path(args.test)
+    manifest = _kit_manifest(kit)
+    p, stale = probe.kit_probe(kit, manifest, args.probe_xy)
+    port = {}
+    for name in manifest["stages"]:
+        path = _stage_file(test, name)
+        if path is not None:
+            port[name] = _as_hwc(_read_image(path)[0])
+    report["probe"] = dict(x=p.x, y=p.y, case=p.case, stale_kit_stages=stale, rows=probe.probe_json(p, port))
+    text = probe.format_probe(p, port)
+    if stale:
+        text += (f"\nnote: the kit's {', '.join(stale)} at this pixel differ from this softpond's render of "
+                 f"{p.case}: the kit was made by softpond {manifest.get('softpond_version')} or edited")
+    return text
 
 
 def register(subparsers) -> None:
@@ -774,6 +809,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-flip", action="store_true", help="skip FLIP even when flip-evaluator is installed")
     p.add_argument("--gate-all", action="store_true", help="let every stage decide, not only the profile's kinds")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--probe", default=None, metavar="X,Y",
+                   help="also print pixel X,Y's whole computation (softpond.probe) with the port's value beside "
+                        "each stage it wrote")
     p.add_argument("--html", default=None, metavar="REPORT.html",
                    help="also write a self-contained HTML report: images side by side, a toggle, the metrics")
     p.set_defaults(func=cmd_compare)

@@ -1,0 +1,115 @@
+"""``--probe X,Y`` (softpond.probe): one pixel's whole computation. Its stage values are the
+frame's stage arrays at that pixel, bit for bit; each lookup's texels, weighted, give the sampled
+value; ``compare --probe`` puts the port's value beside each stage, ``render --probe`` prints it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from softpond import probe as probe_mod
+from softpond.pipeline import render
+from softpond.stages import WATER_STAGES
+from softpond.tools import export
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _water_pixels(frame, n=4):
+    ys, xs = np.nonzero(frame.stages["water_mask"] > 0)
+    pick = np.linspace(0, ys.size - 1, n).astype(int)
+    return [(int(xs[i]), int(ys[i])) for i in pick]
+
+
+@pytest.mark.parametrize("case", ["fig5_perturbed", "murk", "depth_falloff", "bias_map", "stress_trilinear_maps",
+                                  "distance_falloff"])
+def test_probe_values_are_the_stages_at_the_pixel(case):
+    scene, t, label = export.resolve_case(case)
+    frame = render(scene, time=t, stages="all")
+    for xy in _water_pixels(frame):
+        p = probe_mod.probe(scene, t, xy, frame=frame, case=label)
+        x, y = xy
+        assert p.water
+        for name in WATER_STAGES:  # the one-pixel water shader against the frame's (compiled) stage
+            want = np.atleast_1d(frame.stages[name][y, x])
+            assert np.array_equal(p.shaded[name], want), (case, xy, name, p.shaded[name], want)
+        rows = {r[4]: r[2] for r in p.rows if r[4] is not None and r[5] == (y, x)}
+        for name in ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel",
+                     "specular", "depth"):
+            assert np.array_equal(np.atleast_1d(np.asarray(rows[name], np.float32)),
+                                  np.atleast_1d(frame.stages[name][y, x])), (case, xy, name)
+        final = [r for r in p.rows if r[4] == "final"][0]
+        assert np.array_equal(final[2], frame.stages["final"][y, x])
+        samples = [r for r in p.rows if r[1].endswith(" sample")]
+        assert len(samples) == 4 and all("(equal)" in r[3] for r in samples), samples
+        texels = [r for r in p.rows if "texel (" in r[1]]
+        assert texels and all(0.0 <= float(r[3].split()[1]) <= 1.0 for r in texels)
+        text = probe_mod.format_probe(p)
+        order = [text.index(f"[{s}]") for s in ("main pass", "wave maps", "specular", "map coordinates",
+                                                  "map lookups", "fresnel", "blend", "frame")]
+        assert order == sorted(order)  # the spec's order
+
+
+def test_a_pixel_off_the_water_says_so():
+    scene, t, label = export.resolve_case("fig5_perturbed")
+    frame = render(scene, time=t, stages="all")
+    ys, xs = np.nonzero(frame.stages["water_mask"] == 0)
+    p = probe_mod.probe(scene, t, (int(xs[0]), int(ys[0])), frame=frame)
+    assert not p.water and "not a water pixel" in probe_mod.format_probe(p)
+    with pytest.raises(ValueError, match="--probe: 160,0 is outside the 160x120 pass"):
+        probe_mod.probe(scene, t, (160, 0), frame=frame)
+
+
+@pytest.mark.parametrize("text", ["3", "a,b", "1,2,3", "-1,4", ""])
+def test_bad_probe_coordinates_are_refused(text):
+    with pytest.raises(ValueError, match="--probe"):
+        probe_mod.parse_xy(text)
+
+
+def _softpond(*args):
+    return subprocess.run([sys.executable, "-m", "softpond", *map(str, args)], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+
+
+def test_compare_probe_puts_the_ports_values_beside_the_stages(tmp_path):
+    scene, t, label = export.resolve_case("fig5_perturbed")
+    kit = tmp_path / "kit"
+    export.write_kit(scene, t, kit, label=label)
+    m = export.load_manifest(kit)
+    port = tmp_path / "port" / "stages"
+    port.mkdir(parents=True)
+    for n, info in m["stages"].items():
+        a = np.load(kit / info["npy"])
+        np.save(port / f"{n}.npy", np.clip(1.0 - a, 0, 1) if n == "reflect_color" else a)
+    water = np.load(kit / m["stages"]["water_mask"]["npy"])
+    y, x = (int(v[0]) for v in np.nonzero(water > 0))
+    p = _softpond("compare", kit, tmp_path / "port", "--probe", f"{x},{y}", "--no-flip")
+    assert p.returncode == 0, p.stderr  # reflect_color only reports under gpu-8bit
+    assert "first stage beyond tolerance (pipeline order): reflect_color" in p.stdout
+    text = p.stdout[p.stdout.index("softpond probe:"):]
+    lines = text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.strip().startswith("reflect_color "))
+    assert lines[i + 1].strip().startswith("port") and "|d| 0 " not in lines[i + 1]
+    j = next(k for k, ln in enumerate(lines) if ln.strip().startswith("refract_color "))
+    assert lines[j + 1].strip().startswith("port") and "|d| 0 (0.00/255)" in lines[j + 1]
+    js = _softpond("compare", kit, tmp_path / "port", "--probe", f"{x},{y}", "--no-flip", "--json")
+    rows = json.loads(js.stdout)["probe"]["rows"]
+    rc = [r for r in rows if r["stage"] == "reflect_color"][0]
+    assert np.allclose(rc["port"], 1.0 - np.asarray(rc["value"]), atol=1e-6)
+    bad = _softpond("compare", kit, tmp_path / "port", "--probe", "9999,0", "--json")
+    assert bad.returncode == 2 and "outside the kit's 160x120 frame" in json.loads(bad.stdout)["error"]
+
+
+def test_render_probe_prints_the_pixel(tmp_path):
+    p = _softpond("render", "--size", "48x36", "-o", tmp_path / "x.png", "--probe", "24,30", "-q")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.startswith("softpond probe: pixel 24,30") and "[map lookups]" in p.stdout
+    p = _softpond("render", "--size", "48x36", "-o", tmp_path / "y.png", "--probe", "48,0", "-q")
+    assert p.returncode == 2 and "outside the 48x36 pass" in p.stderr and not (tmp_path / "y.png").exists()
