@@ -10,6 +10,6 @@ in vec2 v_uv;
 out vec4 frag_color;
 
 void main() {
-    vec3 c = texture(u_stone, v_uv * u_tile, u_lod_bias).rgb;
+    vec3 c = texture_spec(u_stone, v_uv * u_tile, u_lod_bias).rgb;
     frag_color = vec4(lit(c, v_normal, u_ambient_k), 1.0);
 }

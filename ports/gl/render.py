@@ -265,6 +265,12 @@ class Renderer:
         self.ctx, self.kit, self.m = ctx, kit, kit.m
         self.map_format, self.positions, self.shader_dir = map_format, positions, Path(shader_dir)
         self.flipped = y_flip == "projection"  # else: GL's orientation, rows flipped on read-back
+        # GL's 2x2 derivative quads pair window rows from the bottom, D3D's (softpond's) from the
+        # top: with an odd height and rows bottom-up, they would pair other rows, and every
+        # dFdx/dFdy (so the spec's LOD) would differ. The main pass then draws into a target one
+        # row taller, its picture in rows 1..H, which pairs the rows D3D pairs.
+        mh = next(p["target"]["height"] for p in self.m["passes"] if p["name"] == "main")
+        self.main_pad = 1 if (mh % 2 == 1 and not self.flipped) else 0
         self.textures = Textures(ctx, kit)
         self.d3d_z = self.m["clip_z"] == "d3d"
         self.meshes = {name: kit.mesh(name) for name in self.m["meshes"]}
@@ -317,7 +323,7 @@ class Renderer:
             if w["depth_falloff"] > 0.0 and "terrain_height" in self.m["textures"]:
                 defines.append("DEPTH_FALLOFF")
             vs = shader_source("water.vert", defines, self.shader_dir)
-            fs = shader_source("water.frag", defines, self.shader_dir)
+            fs = shader_source("water.frag", defines, self.shader_dir, libs=("common.glsl", "lod.glsl"))
         else:
             # textured (a scene file's mesh): the column shader with the mesh's own texture
             frag = {"terrain": "terrain.frag", "column": "column.frag", "textured": "column.frag",
@@ -328,7 +334,7 @@ class Renderer:
                      "textured": ("HAS_NORMAL", "HAS_UV"), "sky": ("HAS_DIRECTION",)}
             defines += list(attrs[material])
             vs = shader_source("scene.vert", defines, self.shader_dir)
-            libs = ("common.glsl",) if material == "sky" else ("common.glsl", "lit.glsl")
+            libs = ("common.glsl",) if material == "sky" else ("common.glsl", "lit.glsl", "lod.glsl")
             fs = shader_source(frag, defines, self.shader_dir, libs=libs)
         prog = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
         self._material_uniforms(prog, material)
@@ -448,6 +454,7 @@ class Renderer:
             made += [fbo, color, depth]
         main = passes["main"]
         w, h = main["target"]["width"], main["target"]["height"]
+        h += self.main_pad
         color, depth = self._target(w, h, "unorm8"), self.ctx.depth_texture((w, h))
         debug = [self._target(w, h, "float32") for _ in range(WATER_OUTPUTS - 1)]
         scene_fbo = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
@@ -478,15 +485,16 @@ class Renderer:
     def _begin(self, fbo, p: dict) -> None:
         mgl = self.textures.moderngl
         w, h = p["target"]["width"], p["target"]["height"]
+        pad = self.main_pad if p["name"] == "main" else 0  # the picture's rows start at GL row pad
         fbo.use()
-        fbo.viewport = (0, 0, w, h)
+        fbo.viewport = (0, pad, w, h)
         fbo.scissor = None
         cc = p["clear_color"]
         fbo.clear(cc[0], cc[1], cc[2], 1.0, depth=p["clear_depth"])
         if p["scissor"] is not None:
             x0, y0, x1, y1 = p["scissor"]
             # GL counts rows from the bottom; with y flipped the kit's rows are GL's rows
-            fbo.scissor = (x0, y0 if self.flipped else h - y1, x1 - x0, y1 - y0)
+            fbo.scissor = (x0, y0 if self.flipped else pad + h - y1, x1 - x0, y1 - y0)
         self.ctx.enable(mgl.DEPTH_TEST)
         self.ctx.depth_func = "<"
         if p["clip_plane"] is not None:
@@ -529,20 +537,21 @@ class Renderer:
             self._begin(scene_fbo, main)
             self._draw_meshes(main, lambda mat: mat != "water")
             if read_back:
-                stages["scene"] = read_texture(color, "unorm8", not self.flipped)[..., :3]
+                stages["scene"] = read_texture(color, "unorm8", not self.flipped)[:h, :, :3]
             for f in debug_fbos:  # the debug targets start at 0; the final target keeps the scene
                 f.clear(0.0, 0.0, 0.0, 0.0)
             water_fbo.use()
-            water_fbo.viewport = (0, 0, w, h)
+            water_fbo.viewport = (0, self.main_pad, w, h)
             self._draw_meshes(main, lambda mat: mat == "water")
         # GPU seconds per pass (waits for the GPU). moderngl reads the 32-bit result: 2^32 - 1 ns
         # is its "no result" (llvmpipe's first query of a context) and is reported as None.
         self.timings = {k: (None if q.elapsed >= 0xFFFFFFFF else q.elapsed * 1e-9) for k, q in self.queries.items()}
         if not read_back:
             return self.timings
-        stages["final"] = read_texture(color, "unorm8", not self.flipped)[..., :3]
-        stages["depth"] = read_depth(depth, not self.flipped)
-        wn, uvp, refr, refl, spec = (read_texture(t, "float32", not self.flipped) for t in debug)
+        # rows top-down: the padding row (GL's row 0) is the last one, cut off ([:h])
+        stages["final"] = read_texture(color, "unorm8", not self.flipped)[:h, :, :3]
+        stages["depth"] = np.ascontiguousarray(read_depth(depth, not self.flipped)[:h])
+        wn, uvp, refr, refl, spec = (read_texture(t, "float32", not self.flipped)[:h] for t in debug)
         stages["water_mask"] = refl[..., 3].copy()
         stages["wave_normal"] = wn[..., :3].copy()
         stages["projected_uv"] = uvp[..., :2].copy()

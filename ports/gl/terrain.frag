@@ -19,9 +19,9 @@ void main() {
     vec3 n = normalize_eps(v_normal, 1e-20);
     float w = u_water_height;
     vec2 uv = v_uv * u_tile;
-    vec3 sand = texture(u_sand, uv, u_lod_bias).rgb;
-    vec3 grass = texture(u_grass, uv, u_lod_bias).rgb;
-    vec3 rock = texture(u_rock, uv, u_lod_bias).rgb;
+    vec3 sand = texture_spec(u_sand, uv, u_lod_bias).rgb;
+    vec3 grass = texture_spec(u_grass, uv, u_lod_bias).rgb;
+    vec3 rock = texture_spec(u_rock, uv, u_lod_bias).rgb;
     float mud = sstep(w - 0.3, w - 3.0, y);
     sand = sand * lerp3(vec3(1.0), u_mud_tint, mud);
     float grass_w = sstep(w + 1.0, w + 3.0, y);

@@ -57,7 +57,7 @@ vec3 sample_map(sampler2D map, vec2 look) {
     vec2 st = vec2(look.x, 1.0 - look.y);  // GL render target: row 0 at the bottom
 #endif
 #ifdef MAP_TRILINEAR
-    return textureGrad(map, st, vec2(u_map_lod_step.x, 0.0), vec2(0.0, u_map_lod_step.y)).rgb;
+    return textureLod(map, st, spec_lod(map, vec2(u_map_lod_step.x, 0.0), vec2(0.0, u_map_lod_step.y), 0.0)).rgb;
 #else
     return texture(map, st).rgb;
 #endif
@@ -85,8 +85,8 @@ float height_at(vec2 xz) {  // softpond/scene/terrain.py height_at: bilinear, cl
 void main() {
     // 1-2: scrolling wave normal maps, averaged normal
     vec2 uv = v_uv * u_tex_scale;
-    vec3 n0 = texture(u_wave_map0, uv + u_wave_offset0, u_lod_bias).rgb * 2.0 - 1.0;
-    vec3 n1 = texture(u_wave_map1, uv + u_wave_offset1, u_lod_bias).rgb * 2.0 - 1.0;
+    vec3 n0 = texture_spec(u_wave_map0, uv + u_wave_offset0, u_lod_bias).rgb * 2.0 - 1.0;
+    vec3 n1 = texture_spec(u_wave_map1, uv + u_wave_offset1, u_lod_bias).rgb * 2.0 - 1.0;
     vec3 normal = normalize_eps(0.5 * (n0 + n1), 1e-30);
 
     vec3 to_eye = normalize_eps(to_tangent(u_eye - v_world), 1e-30);

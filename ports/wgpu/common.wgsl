@@ -50,3 +50,16 @@ fn sstep(e0: f32, e1: f32, x: f32) -> f32 {
 
 // a + (b - a) t, softpond's lerp (WGSL's mix may be evaluated as a (1 - t) + b t).
 fn lerp3(a: vec3f, b: vec3f, t: f32) -> vec3f { return a + (b - a) * t; }
+
+// The LOD of docs/spec.md ("Samplers"), computed here and sampled with textureSampleLevel:
+// textureSample lets the implementation approximate the footprint (anywhere between the largest
+// partial derivative and their sum) and round the level, so the hardware's LOD differs from the
+// spec's by fractions of a level. lambda = log2(max(|(du/dx W, dv/dx H)|, |(du/dy W, dv/dy H)|))
+// + bias, W and H those of level 0 (`size`); a zero footprint reads level 0 (whatever the bias).
+fn spec_lod(size: vec2f, duv_dx: vec2f, duv_dy: vec2f, bias: f32) -> f32 {
+    let a = duv_dx * size;
+    let b = duv_dy * size;
+    let rho2 = max(a.x * a.x + a.y * a.y, b.x * b.x + b.y * b.y);
+    if (rho2 > 0.0) { return 0.5 * log2(rho2) + bias; }
+    return -1000.0;
+}

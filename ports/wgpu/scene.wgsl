@@ -90,9 +90,11 @@ fn lit(color: vec3f, normal: vec3f, k_a: f32) -> vec3f {
     let tile = mat_u.params.x;
     let bias = mat_u.params.w;
     let uv = i.uv * tile;
-    var sand = textureSampleBias(sand_t, sand_s, uv, bias).rgb;
-    let grass = textureSampleBias(grass_t, grass_s, uv, bias).rgb;
-    let rock = textureSampleBias(rock_t, rock_s, uv, bias).rgb;
+    let duv_dx = dpdxCoarse(uv);  // the spec's LOD (common.wgsl, spec_lod)
+    let duv_dy = dpdyCoarse(uv);
+    var sand = textureSampleLevel(sand_t, sand_s, uv, spec_lod(vec2f(textureDimensions(sand_t, 0)), duv_dx, duv_dy, bias)).rgb;
+    let grass = textureSampleLevel(grass_t, grass_s, uv, spec_lod(vec2f(textureDimensions(grass_t, 0)), duv_dx, duv_dy, bias)).rgb;
+    let rock = textureSampleLevel(rock_t, rock_s, uv, spec_lod(vec2f(textureDimensions(rock_t, 0)), duv_dx, duv_dy, bias)).rgb;
     let y = i.world.y;
     let n = normalize_eps(i.attr, 1e-20);
     let w = mat_u.params.z;
@@ -111,7 +113,9 @@ fn lit(color: vec3f, normal: vec3f, k_a: f32) -> vec3f {
 @group(0) @binding(3) var stone_s: sampler;
 
 @fragment fn fs_column(i: FIn) -> @location(0) vec4f {
-    let c = textureSampleBias(stone_t, stone_s, i.uv * mat_u.params.x, mat_u.params.w).rgb;
+    let uv = i.uv * mat_u.params.x;
+    let lod = spec_lod(vec2f(textureDimensions(stone_t, 0)), dpdxCoarse(uv), dpdyCoarse(uv), mat_u.params.w);
+    let c = textureSampleLevel(stone_t, stone_s, uv, lod).rgb;
     clip_fragment(i);
     return vec4f(lit(c, i.attr, mat_u.params.y), 1.0);
 }

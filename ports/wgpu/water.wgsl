@@ -73,7 +73,8 @@ fn to_tangent(v: vec3f) -> vec3f { return vec3f(v.x, -v.z, v.y); }
 
 fn sample_map(t: texture_2d<f32>, look: vec2f) -> vec3f {
     // @if MAP_TRILINEAR
-    return textureSampleGrad(t, map_s, look, vec2f(wat.map_step.x, 0.0), vec2f(0.0, wat.map_step.y)).rgb;
+    let lod = spec_lod(vec2f(textureDimensions(t, 0)), vec2f(wat.map_step.x, 0.0), vec2f(0.0, wat.map_step.y), 0.0);
+    return textureSampleLevel(t, map_s, look, lod).rgb;
     // @else
     return textureSampleLevel(t, map_s, look, 0.0).rgb;
     // @endif
@@ -104,8 +105,14 @@ fn height_at(xz: vec2f) -> f32 {
 @fragment fn fs_water(i: VOut) -> FOut {
     // 1-2: the two scrolling wave maps, n = 2 texel - 1, normalT = normalize(0.5 (n0 + n1))
     let wuv = i.uv * wat.p0.x;
-    let n0 = textureSampleBias(wave0_t, wave0_s, wuv + wat.wave_offset0, wat.p2.y).rgb * 2.0 - 1.0;
-    let n1 = textureSampleBias(wave1_t, wave1_s, wuv + wat.wave_offset1, wat.p2.y).rgb * 2.0 - 1.0;
+    // the spec's LOD from the 2x2 quad's coarse differences (common.wgsl, spec_lod), the offsets
+    // being constant: one derivative of wuv serves both maps, each with its own level-0 size
+    let wdx = dpdxCoarse(wuv);
+    let wdy = dpdyCoarse(wuv);
+    let lod0 = spec_lod(vec2f(textureDimensions(wave0_t, 0)), wdx, wdy, wat.p2.y);
+    let lod1 = spec_lod(vec2f(textureDimensions(wave1_t, 0)), wdx, wdy, wat.p2.y);
+    let n0 = textureSampleLevel(wave0_t, wave0_s, wuv + wat.wave_offset0, lod0).rgb * 2.0 - 1.0;
+    let n1 = textureSampleLevel(wave1_t, wave1_s, wuv + wat.wave_offset1, lod1).rgb * 2.0 - 1.0;
     let normal = normalize_eps((n0 + n1) * 0.5, 1e-30);
 
     let to_eye = normalize_eps(to_tangent(wat.eye.xyz - i.world), 1e-30);
