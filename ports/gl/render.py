@@ -549,7 +549,7 @@ class Renderer:
         if not read_back:
             return self.timings
         # rows top-down: the padding row (GL's row 0) is the last one, cut off ([:h])
-        stages["final"] = read_texture(color, "unorm8", not self.flipped)[:h, :, :3]
+        stages["final"] = resolve(read_texture(color, "unorm8", not self.flipped)[:h, :, :3], self.m["size"])
         stages["depth"] = np.ascontiguousarray(read_depth(depth, not self.flipped)[:h])
         wn, uvp, refr, refl, spec = (read_texture(t, "float32", not self.flipped)[:h] for t in debug)
         stages["water_mask"] = refl[..., 3].copy()
@@ -563,6 +563,25 @@ class Renderer:
         stages["refraction_map"] = stages["refraction_map"][..., :3]
         stages["reflection_map"] = stages["reflection_map"][..., :3]
         return stages
+
+
+def resolve(final: np.ndarray, size) -> np.ndarray:
+    """The final frame at the kit's ``size``: a main pass of k times the size per axis
+    (``render.supersample``; docs/spec.md, Passes) is box-filtered k x k, its 8-bit samples
+    averaged in float64 and stored as float32 (softpond averages the unsaturated float colours,
+    then saturates: the two differ by the samples' rounding, and where a sample is above 1)."""
+    w, h = int(size[0]), int(size[1])
+    if final.shape[:2] == (h, w):
+        return final
+    k = final.shape[1] // w
+    if final.shape[:2] != (h * k, w * k):
+        raise SystemExit(f"render.py: the main pass is {final.shape[1]}x{final.shape[0]}, not a multiple of size {w}x{h}")
+    a = final.astype(np.float64) / 255.0
+    acc = np.zeros((h, w, a.shape[2]), np.float64)
+    for dy in range(k):
+        for dx in range(k):
+            acc += a[dy::k, dx::k]
+    return (acc / (k * k)).astype(np.float32)
 
 
 def read_texture(tex, fmt: str, flip_rows: bool = True) -> np.ndarray:

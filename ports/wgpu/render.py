@@ -611,7 +611,7 @@ class Renderer:
         self.draw(rp, main, lambda mat: mat == "water", targets, maps=(refr, refl))
         rp.end()
         self.device.queue.submit([enc.finish()])
-        st["final"] = self.read(color, "rgba8unorm")[..., :3]
+        st["final"] = resolve(self.read(color, "rgba8unorm")[..., :3], self.m["size"])
         st["depth"] = self.read(depth, "depth32float")
         wn, uvp, rf, rl, sp = (self.read(t, "rgba32float") for t in debug)
         st["water_mask"] = rl[..., 3].copy()
@@ -658,6 +658,25 @@ def png_bytes(a: np.ndarray) -> bytes | None:
     buf = io.BytesIO()
     Image.fromarray(a).save(buf, format="PNG")
     return buf.getvalue()
+
+
+def resolve(final: np.ndarray, size) -> np.ndarray:
+    """The final frame at the kit's ``size``: a main pass of k times the size per axis
+    (``render.supersample``; docs/spec.md, Passes) is box-filtered k x k, its 8-bit samples
+    averaged in float64 and stored as float32 (softpond averages the unsaturated float colours,
+    then saturates: the two differ by the samples' rounding, and where a sample is above 1)."""
+    w, h = int(size[0]), int(size[1])
+    if final.shape[:2] == (h, w):
+        return final
+    k = final.shape[1] // w
+    if final.shape[:2] != (h * k, w * k):
+        raise SystemExit(f"render.py: the main pass is {final.shape[1]}x{final.shape[0]}, not a multiple of size {w}x{h}")
+    a = final.astype(np.float64) / 255.0
+    acc = np.zeros((h, w, a.shape[2]), np.float64)
+    for dy in range(k):
+        for dx in range(k):
+            acc += a[dy::k, dx::k]
+    return (acc / (k * k)).astype(np.float32)
 
 
 def main(argv=None) -> int:

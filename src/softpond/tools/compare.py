@@ -331,7 +331,21 @@ def kit_masks(kit, manifest: dict | None = None) -> dict[str, np.ndarray]:
         for name in MAP_SAMPLED:
             if name in masks:
                 masks[name] |= sampled
+    if "final" in masks and isinstance(manifest.get("size"), list):
+        masks["final"] = supersampled_mask(masks["final"], manifest["size"])
     return masks
+
+
+def supersampled_mask(mask: np.ndarray, size) -> np.ndarray:
+    """A main-pass mask for the output frame: with ``supersample`` k the main pass is k times
+    the output per axis and ``final`` its k x k box filter, so an output pixel is masked when any
+    of its k x k samples is (unchanged when the sizes agree or are no multiple)."""
+    w, h = int(size[0]), int(size[1])
+    mh, mw = mask.shape
+    if (mh, mw) == (h, w) or w <= 0 or h <= 0 or mw % w or mh % h or mw // w != mh // h:
+        return mask
+    k = mw // w
+    return mask.reshape(h, k, w, k).any(axis=(1, 3))
 
 
 # --------------------------------------------------------------------------- metrics
