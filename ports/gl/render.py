@@ -368,6 +368,8 @@ class Renderer:
                 set_uniform(prog, f"u_{k}", s[k])
         elif material == "water":
             mt = w["material"]
+            main = next(p for p in self.m["passes"] if p["name"] == "main")
+            main_w, main_h = main["target"]["width"], main["target"]["height"]
             for name, value in (
                 ("u_tex_scale", w["tex_scale"]), ("u_wave_offset0", w["wave_offset0"]),
                 ("u_wave_offset1", w["wave_offset1"]), ("u_eye", w["eye"]), ("u_light_dir", w["light"]["direction"]),
@@ -379,7 +381,7 @@ class Renderer:
                 ("u_impurity_color", w["impurity_color"]), ("u_bias_map_scale", w["bias_map_scale"]),
                 ("u_depth_falloff", w["depth_falloff"]), ("u_distance_falloff", w["distance_falloff"]),
                 ("u_water_height", w["height"]), ("u_terrain_extent", w["terrain_extent"]),
-                ("u_map_lod_step", [1.0 / self.m["size"][0], 1.0 / self.m["size"][1]]),
+                ("u_map_lod_step", [1.0 / main_w, 1.0 / main_h]),  # the main target's (W, H): docs/spec.md, Samplers
             ):
                 set_uniform(prog, name, value)
 

@@ -398,6 +398,12 @@ class Renderer:
             vals += f32(row)
         return self.uniform(vals)
 
+
+    def map_step(self) -> list[float]:
+        """The trilinear maps' derivatives d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H): (W, H) the
+        main pass's target (the output times the supersampling factor; docs/spec.md, Samplers)."""
+        main = next(p for p in self.m["passes"] if p["name"] == "main")
+        return [1.0 / main["target"]["width"], 1.0 / main["target"]["height"]]
     def water_uniform(self):
         w = self.m["water"]
         mt, light = w["material"], w["light"]
@@ -405,7 +411,7 @@ class Renderer:
         vals = (f32(w["eye"]) + f32(light["direction"]) + f32(light["ambient"]) + f32(light["diffuse"])
                 + f32(light["spec"]) + f32(mt["ambient"]) + f32(mt["diffuse"]) + f32(mt["spec"])
                 + f32(w["impurity_color"]) + f32(w["wave_offset0"], 2) + f32(w["wave_offset1"], 2)
-                + f32(w["ripple_scale"], 2) + [1.0 / self.w, 1.0 / self.h] + f32(w["terrain_extent"])
+                + f32(w["ripple_scale"], 2) + self.map_step() + f32(w["terrain_extent"])
                 + [w["tex_scale"], mt["spec_power"], w["refract_bias"], w["refract_power"]]
                 + [w["murk"], w["bias_map_scale"], w["depth_falloff"], w["distance_falloff"]]
                 + [w["height"], bias, 0.0, 0.0])

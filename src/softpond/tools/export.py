@@ -318,7 +318,8 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
         terrain_extent=_f(scene.terrain_extent),
         map_filter=rs.map_filter, wave_filter=rs.wave_filter,
         map_lod_derivatives=(
-            "trilinear maps only: d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H) with (W, H) the output size"
+            "trilinear maps only: d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H) with (W, H) the main pass's target "
+            "(passes.main.target: the output size times the supersampling factor)"
         ),
         tbn="T = (1, 0, 0), B = (0, 0, -1), N = (0, 1, 0): world (x, y, z) is (x, -z, y) in tangent space",
         formulas="README.md: the port specification (docs/spec.md): The water shader",
