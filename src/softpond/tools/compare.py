@@ -63,6 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import diagnose
 from .export import load_manifest
 from ..stages import BY_NAME, MAP_SAMPLED, WATER_STAGES
 from ..image import to_unorm8, write_png
@@ -335,7 +336,21 @@ def kit_masks(kit, manifest: dict | None = None) -> dict[str, np.ndarray]:
         for name in MAP_SAMPLED:
             if name in masks:
                 masks[name] |= sampled
+    if "final" in masks and isinstance(manifest.get("size"), list):
+        masks["final"] = supersampled_mask(masks["final"], manifest["size"])
     return masks
+
+
+def supersampled_mask(mask: np.ndarray, size) -> np.ndarray:
+    """A main-pass mask for the output frame: with ``supersample`` k the main pass is k times
+    the output per axis and ``final`` its k x k box filter, so an output pixel is masked when any
+    of its k x k samples is (unchanged when the sizes agree or are no multiple)."""
+    w, h = int(size[0]), int(size[1])
+    mh, mw = mask.shape
+    if (mh, mw) == (h, w) or w <= 0 or h <= 0 or mw % w or mh % h or mw // w != mh // h:
+        return mask
+    k = mw // w
+    return mask.reshape(h, k, w, k).any(axis=(1, 3))
 
 
 # --------------------------------------------------------------------------- metrics
@@ -748,12 +763,14 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
         if stages:
             raise CompareError("--stages: only for folders")
         results, missing = compare_images(ref, tst, prof, heatmap=heatmap, flip=flip, arrays=arrays)
-    return dict(
+    report = dict(
         reference=str(ref), test=str(tst), profile=asdict(prof),
         edge_mask=bool(prof.edge_mask and edge and ref.is_dir()),
         flip_available=_flip_available(), passed=all(r.passed for r in results.values() if r.gated),
         stages={n: asdict(r) for n, r in results.items()}, missing=missing,
     )
+    report["first_failing"] = diagnose.first_failing(report)  # the stage that locates the bug
+    return report
 
 
 def _flip_available() -> bool:
@@ -770,7 +787,10 @@ def format_report(report: dict) -> str:
             + ("" if p["exact"] else f" (tolerance {p['tolerance']}/255, <= {100 * p['max_share_beyond']:g}% beyond"
                f", edge mask {'on' if report['edge_mask'] else 'off'}, FLIP {'on' if report['flip_available'] else 'not installed'})"))
     cols = f"{'stage':<16} {'kind':<5} {'pixels':>7} {'masked':>7} {'max|d|':>9} {'RMSE':>9} {'PSNR':>6} {'>k':>7} {'<=2/255':>8} {'FLIP mean/p95/p99':>19}  result"
-    lines = [head, cols]
+    lines = [head]
+    if "first_failing" in report:
+        lines.append(diagnose.headline(report["first_failing"], report["passed"]))
+    lines.append(cols)
     for n, r in report["stages"].items():
         if r["note"]:
             fail = "" if r["passed"] or not r["gated"] else "  FAIL: " + "; ".join(r["reasons"])
@@ -818,8 +838,34 @@ def _json_safe(o):
     return o
 
 
+def error_json(reference, test, error: str) -> str:
+    """The JSON of a comparison that could not be made (exit 2): CI loops that write ``--json``
+    to a file per case keep a valid file naming the error (docs/porting.md, "Exit codes")."""
+    return json.dumps(dict(reference=str(reference), test=str(test), passed=False, exit_code=2, error=error,
+                           stages={}, missing=[], first_failing=None), indent=1)
+
+
 def cmd_compare(args) -> int:
+    if not args.json:
+        return _cmd_compare(args)
+    try:
+        return _cmd_compare(args)
+    except (ValueError, OSError) as e:  # what cli.main turns into exit 2, with the same one line
+        print(error_json(args.reference, args.test, str(e).splitlines()[0] if str(e) else type(e).__name__))
+        raise
+
+
+def _cmd_compare(args) -> int:
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
+    if args.probe is not None:  # checked before anything is compared
+        from ..probe import parse_xy
+
+        if not Path(args.reference).is_dir():
+            raise CompareError("--probe: only for a kit and a port's output (folders)")
+        args.probe_xy = parse_xy(args.probe)
+        size = _kit_manifest(Path(args.reference)).get("size")
+        if isinstance(size, list) and len(size) == 2 and not (args.probe_xy[0] < size[0] and args.probe_xy[1] < size[1]):
+            raise CompareError(f"--probe: {args.probe} is outside the kit's {size[0]}x{size[1]} frame")
     html_path, arrays = None, None
     if args.html is not None:  # checked before anything is compared
         from . import report as html_report
@@ -834,11 +880,37 @@ def cmd_compare(args) -> int:
     if html_path is not None:
         html_report.write_report(html_path, html_report.compare_html(
             report, html_report.compare_images_for(report, arrays)))
+    probe_text = None
+    if args.probe is not None:
+        probe_text = _probe(args, report)
     if args.json:
         print(json.dumps(_json_safe(report), indent=1, allow_nan=False))  # inf as "inf": JSON has no NaN
     else:
         print(format_report(report))
+        if probe_text:
+            print(probe_text)
     return 0 if report["passed"] else 1
+
+
+def _probe(args, report: dict) -> str:
+    """``--probe X,Y``: the pixel's whole computation (``softpond.probe``) with the port's value
+    beside each stage it wrote; into ``report["probe"]`` too (the JSON's)."""
+    from .. import probe
+
+    kit, test = Path(args.reference), Path(args.test)
+    manifest = _kit_manifest(kit)
+    p, stale = probe.kit_probe(kit, manifest, args.probe_xy)
+    port = {}
+    for name in manifest["stages"]:
+        path = _stage_file(test, name)
+        if path is not None:
+            port[name] = _as_hwc(_read_image(path)[0])
+    report["probe"] = dict(x=p.x, y=p.y, case=p.case, stale_kit_stages=stale, rows=probe.probe_json(p, port))
+    text = probe.format_probe(p, port)
+    if stale:
+        text += (f"\nnote: the kit's {', '.join(stale)} at this pixel differ from this softpond's render of "
+                 f"{p.case}: the kit was made by softpond {manifest.get('softpond_version')} or edited")
+    return text
 
 
 def register(subparsers) -> None:
@@ -856,6 +928,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-flip", action="store_true", help="skip FLIP even when flip-evaluator is installed")
     p.add_argument("--gate-all", action="store_true", help="let every stage decide, not only the profile's kinds")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--probe", default=None, metavar="X,Y",
+                   help="also print pixel X,Y's whole computation (softpond.probe) with the port's value beside "
+                        "each stage it wrote")
     p.add_argument("--html", default=None, metavar="REPORT.html",
                    help="also write a self-contained HTML report: images side by side, a toggle, the metrics")
     p.set_defaults(func=cmd_compare)
