@@ -195,3 +195,29 @@ def test_bench_reports_the_technique_against_physics():
     assert "technique: against the physical reference" in md and f"{ph['rmse']:.4f}" in md
     assert "| settings: against the high-quality technique | 0.0100 | 0.0200 |" in md
     assert bench._physics_markdown(None) == []
+
+
+def test_a_camera_override_wins_over_the_camera_path_as_in_render():
+    """render_physical shares render()'s preamble (pipeline.frame_scene): on a scene with a
+    camera path, an eye override is where both frames see from, and the rays start there."""
+    from pathlib import Path
+
+    from softpond import render
+    from softpond.scene import load_scene
+
+    scene = load_scene(Path(__file__).resolve().parents[1] / "examples" / "animation" / "flyover.toml")
+    kw = dict(eye=(-10.0, 30.0, -10.0), size=(48, 48))
+    phys = render_physical(scene, 1.25, components=(), **kw)
+    tech = render(scene, 1.25, **kw)
+    assert np.array_equal(phys.technique.final, tech.final)
+    # the rays start from the override's eye: unmirroring each reflected ray about its normal
+    # gives the incident direction, from the eye to the surface point
+    rays = phys.rays
+    ok = (phys.rays["hit"][:, 0] != -2) & (np.linalg.norm(rays["normals"], axis=1) > 0.5)
+    assert ok.sum() > 100
+    n = rays["normals"][ok] / np.linalg.norm(rays["normals"][ok], axis=1, keepdims=True)
+    r = rays["dirs"][ok, 0]
+    incident = r - 2.0 * np.sum(r * n, axis=1, keepdims=True) * n
+    to_point = rays["points"][ok] - np.array(kw["eye"])
+    to_point /= np.linalg.norm(to_point, axis=1, keepdims=True)
+    assert np.median(np.abs(incident - to_point)) < 1e-3

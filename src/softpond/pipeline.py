@@ -302,6 +302,28 @@ def check_stages(stages) -> tuple[str, ...]:
     return tuple(n for n in stage_table.NAMES if n in names or n == "final")
 
 
+def frame_scene(scene: Scene | None = None, time: float = 0.0, *, stages: bool = False,
+                **overrides) -> tuple[Scene, float]:
+    """The frame preamble of every entry point (``render``, ``physical.render_physical``, the
+    batch, export and golden tools): ``(scene, time)`` of the frame ``render(scene, time,
+    **overrides)`` draws, in this one order: the embedded default scene when ``scene`` is None,
+    the camera on the scene's camera path at ``time`` (``place_camera``, which leaves no path),
+    then the overrides (``apply_overrides``: a camera override wins over the path), then the
+    checks (``check_scene``, and the memory budget with or without kept ``stages``), before
+    anything is allocated. The returned scene renders the same frame with no overrides."""
+    time = check_time(time)
+    if scene is None:
+        from .scene import default_scene  # the procedural scene is built only when asked for
+
+        scene = default_scene()
+    scene = apply_overrides(place_camera(scene, time), **overrides)
+    check_scene(scene)
+    rs = scene.render
+    # before allocating anything; kept stages cost memory of their own (docs/stability.md, "Memory")
+    check_buffer_budget(tuple(rs.size), rs.map_size, rs.supersample, stages=bool(stages))
+    return scene, time
+
+
 def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **overrides) -> Frame:
     """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds.
 
@@ -310,23 +332,15 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     (a stage's bits never depend on which others were asked for).
 
     ``overrides``: fields of the scene's camera, light, water or render settings by name
-    (``apply_overrides``). The steps, in the order of the module docstring: main-pass
+    (``apply_overrides``), applied after the camera path places the camera (``frame_scene``,
+    the preamble every entry point shares). The steps, in the order of the module docstring: main-pass
     visibility, the visible water, the two maps inside the water's scissor, the main pass's
     materials, the water shader, the stages.
     """
     t_start = _time.perf_counter()
-    if scene is None:
-        from .scene import default_scene  # the procedural scene is built only when asked for
-
-        scene = default_scene()
     wanted = check_stages(stages)
-    scene = place_camera(scene, check_time(time))  # the camera path's camera at this time (scene files)
-    scene = apply_overrides(scene, **overrides)
-    check_scene(scene)
-    time = check_time(time)
+    scene, time = frame_scene(scene, time, stages=wanted != ("final",), **overrides)
     rs, sizes = scene.render, Sizes.of(scene.render)
-    # before allocating anything; kept stages cost memory of their own (docs/stability.md, "Memory")
-    check_buffer_budget(sizes.output, sizes.maps, rs.supersample, stages=wanted != ("final",))
     plans = plan_passes(scene, sizes.main, sizes.maps)
     ms: dict[str, float] = {}
 

@@ -30,9 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, fragments
-from ..pipeline import apply_overrides, box_downsample, check_time, render
+from ..pipeline import box_downsample, frame_scene, render
 from ..scene import materials
-from ..scene.camera_path import place_camera
 from ..scene.model import Scene
 from ..water import saturate
 from . import bvh as bvh_mod
@@ -197,13 +196,8 @@ def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float
     ior = _check_ior(ior)
     comps = _check_components(components)
     nscale = _check_normal_scale(normal_scale)
-    if scene is None:
-        from ..scene import default_scene
-
-        scene = default_scene()
-    scene = apply_overrides(scene, **overrides)
-    time = check_time(time)
-    scene = place_camera(scene, time)  # the camera path's camera, as render() places it, for the rays too
+    # render()'s own preamble: the rays start from the camera render() draws from
+    scene, time = frame_scene(scene, time, stages=True, **overrides)
     frame = render(scene, time)
     below = scene.camera.eye[1] < scene.water.height
     wscene = _two_sided_water(scene) if below else scene

@@ -168,19 +168,13 @@ def prepare(spec: dict, scene=None):
     """(scene, time, overrides) of an item, every check of ``render()`` made except drawing:
     the scene file and ``--set`` values, the camera on its path at the item's time, the size,
     the memory budget. Raises what ``softpond render`` would (SceneError, ValueError)."""
-    from ..pipeline import apply_overrides, check_time
+    from ..pipeline import frame_scene
     from ..scene import default_scene, load_scene
-    from ..scene.camera_path import place_camera
-    from ..scene.validate import check_buffer_budget, check_scene
 
     if scene is None:  # (check_items passes the scene it loaded for several items)
         scene = load_scene(spec["scene"], spec["sets"]) if spec["scene"] or spec["sets"] else default_scene()
-    t = check_time(spec["time"])
     overrides = {"size": tuple(spec["size"])} if spec["size"] else {}
-    placed = apply_overrides(place_camera(scene, t), **overrides)
-    check_scene(placed)
-    rs = placed.render
-    check_buffer_budget(rs.size, rs.map_size, rs.supersample, stages=spec["stages"])
+    _, t = frame_scene(scene, spec["time"], stages=spec["stages"], **overrides)
     return scene, t, overrides
 
 

@@ -144,9 +144,8 @@ def _golden_case(name: str):
 def resolve_case(case: str, time: float | None = None, size=None):
     """CASE -> (scene, time, label): a golden case name, a scene TOML path, or ``default`` (the
     embedded scene; the golden case of that name when there is one)."""
-    from ..pipeline import apply_overrides
+    from ..pipeline import frame_scene
     from ..scene import default_scene, load_scene
-    from ..scene.camera_path import place_camera
 
     found = None if case.endswith(".toml") else _golden_case(case)
     if found is not None:
@@ -163,11 +162,9 @@ def resolve_case(case: str, time: float | None = None, size=None):
         raise ValueError(f"CASE: {case!r} is not a golden case, 'default' or a scene .toml file ({hint})")
     if time is not None:
         t = float(time)
-    if size is not None:
-        scene = apply_overrides(scene, size=tuple(size))
-    # the camera on the scene file's camera path at this time, as render() places it: the
-    # kit's matrices and its stages are then of the same camera
-    return place_camera(scene, t), t, label
+    # render()'s preamble: the kit's matrices and its stages are then of the same camera
+    scene, t = frame_scene(scene, t, stages=True, **({} if size is None else {"size": tuple(size)}))
+    return scene, t, label
 
 
 # --------------------------------------------------------------------------- pass set-up

@@ -217,10 +217,11 @@ def _scene_for(case: Case):
 
 
 def case_scene(case: Case):
-    """The case's scene with its settings applied, and its time: ``(scene, time)``."""
-    from ..pipeline import apply_overrides
+    """The case's scene with its settings applied, and its time: ``(scene, time)`` (render()'s
+    preamble, ``pipeline.frame_scene``: the camera placed on its path, then the settings)."""
+    from ..pipeline import frame_scene
 
-    return apply_overrides(_scene_for(case), **_overrides(case.settings)), float(case.time)
+    return frame_scene(_scene_for(case), case.time, stages=True, **_overrides(case.settings))
 
 
 def render_case(case: Case):
