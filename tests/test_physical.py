@@ -221,3 +221,21 @@ def test_a_camera_override_wins_over_the_camera_path_as_in_render():
     to_point = rays["points"][ok] - np.array(kw["eye"])
     to_point /= np.linalg.norm(to_point, axis=1, keepdims=True)
     assert np.median(np.abs(incident - to_point)) < 1e-3
+
+
+@pytest.mark.parametrize("settings", [{}, {"murk": 0.3}, {"profile": "luna-demo"}], ids=["default", "murk", "luna-demo"])
+def test_no_physical_component_is_the_technique_bit_for_bit(settings):
+    """With no component replaced, the physical frame blends the technique's own colours and
+    weight with the technique's own step 8 and murk blend (water.water_color, water.murk_blend):
+    the same bits as render(), not an ulp off."""
+    from softpond import render
+
+    kw = dict(size=(96, 96), **settings)
+    phys = render_physical(None, 1.25, components=(), **kw)
+    tech = render(None, 1.25, **kw)
+    assert tech.stats["water_pixels"] > 1000
+    assert np.array_equal(phys.final, tech.final)
+    if settings.get("murk"):  # the traced refraction is tinted by the same blend: at least murk * impurity
+        water = tech["water_mask"] > 0
+        floor = np.float32(0.3) * np.asarray(default_scene().water.impurity_color, np.float32)
+        assert np.all(phys["physical_refract"][water] >= floor * np.float32(1 - 1e-6))

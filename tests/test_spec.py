@@ -97,7 +97,7 @@ def test_a_formula_or_literal_changed_in_the_code_fails_until_the_spec_follows(t
     ("| `TERRAIN_TILE` | `16.0` |", "| `TERRAIN_TILE` | `8.0` |", "constant TERRAIN_TILE: spec says 8.0"),
     ("| `MUD_TINT` | `(0.50, 0.45, 0.36)` |", "| `MUD_TINT` | `(0.50, 0.45)` |", "constant MUD_TINT"),
     ("| cloud opacity | `0.85` | `softpond.scene.materials._sky` |\n", "", "[0.85] are not in the constants table"),
-    ("| rock heights | `(24.0, 38.0)` |", "| rock heights | `(24.0, 36.0)` |", "36.0 is not a literal of softpond.scene.materials._terrain"),
+    ("| rock heights | `(24.0, 38.0)` |", "| rock heights | `(24.0, 36.0)` |", "36.0 is not a literal of softpond.scene.materials.terrain_edges"),
 ])
 def test_a_spec_that_states_a_wrong_number_fails(old, new, expect):
     text = SPEC.read_text()

@@ -333,12 +333,17 @@ def shading(scene: Scene) -> str:
     return scene.render.shading
 
 
-def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("water",)) -> np.ndarray:
+def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("water",), uniforms=None) -> np.ndarray:
     """(H, W, 3) float32: every drawn mesh's pixels shaded with its material, the rest the
     clear colour (the water, excluded, is shaded by the water shader). With ``shading`` =
-    "compiled", a mesh the compiled kernels cover is shaded by its kernel (the same bits)."""
+    "compiled", a mesh the compiled kernels cover is shaded by its kernel (the same bits).
+    ``uniforms``: the frame's ``shading.uniforms.FrameUniforms`` (built from ``scene`` when None)."""
     t0 = time.perf_counter()
     h, w = result.vis.tri_id.shape
+    if uniforms is None:
+        from .shading.uniforms import frame_uniforms
+
+        uniforms = frame_uniforms(scene, 0.0, (w, h))
     color = filled((h * w, 3), CLEAR_COLOR, np.float32)
     for mesh in meshes:
         if mesh.material in exclude or mesh.name not in result.clip:
@@ -346,12 +351,13 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
         pixels = result.pixels(mesh.name)
         if (shading(scene) == "compiled" and compiled_materials.supports(mesh.material, mesh, scene)
                 and (pixels.size == 0 or compiled_materials.shade(mesh.material, result, mesh,
-                                                                   attribute_table(mesh)[0], pixels, scene, color))):
+                                                                   attribute_table(mesh)[0], pixels, scene, color,
+                                                                   uniforms))):
             result.shaded_by[mesh.name] = "compiled"
             continue
         result.shaded_by[mesh.name] = "numpy"
         for i in range(0, pixels.shape[0], SHADE_BLOCK):
             frag = fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
-            scatter_rows(color, frag.pixels, materials.shade(mesh.material, frag, scene, mesh.texture).T)
+            scatter_rows(color, frag.pixels, materials.shade(mesh.material, frag, scene, mesh.texture, uniforms).T)
     result.ms["shade"] = (time.perf_counter() - t0) * 1e3
     return color.reshape(h, w, 3)

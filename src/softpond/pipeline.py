@@ -34,6 +34,7 @@ from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check
 from .scene.mesh import WATER_GRID_NAME, water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
+from .shading.uniforms import frame_uniforms
 from .texture import Texture, projective_uv_bounds
 from .water import saturate, shade_water
 
@@ -211,7 +212,7 @@ _CLEAR_IS_UNORM8 = bool(np.all(np.divide(to_unorm8(np.asarray(CLEAR_COLOR, np.fl
                                          dtype=np.float32) == np.asarray(CLEAR_COLOR, np.float32)))
 
 
-def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassResult]:
+def _render_maps(scene: Scene, plans, sizes: Sizes, scissor, uniforms=None) -> dict[str, PassResult]:
     """The refraction and reflection maps (paper §2.1, §2.2), each stored as its target stores
     it (``map_format``: 8 bits per channel as a GPU's RGBA8 target, or float32)."""
     maps = {}
@@ -221,7 +222,7 @@ def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassRe
         result = rasterize_pass(name, plan.meshes, plan.matrix, sizes.maps, depth=scene.render.depth,
                                 clip_plane=plan.clip_plane, flip_cull=plan.flip_cull, scissor=scissor,
                                 skip=scene.render.skip)
-        color = shade_pass(result, plan.meshes, scene)
+        color = shade_pass(result, plan.meshes, scene, uniforms=uniforms)
         if scene.render.map_format == "unorm8":
             if scissor is not None and _CLEAR_IS_UNORM8:  # outside the scissor: the clear colour, unchanged by it
                 x0, y0, x1, y1 = scissor
@@ -236,13 +237,14 @@ def _render_maps(scene: Scene, plans, sizes: Sizes, scissor) -> dict[str, PassRe
 
 def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_color: np.ndarray, scene: Scene,
                  time: float, main: PassResult | None = None, wanted=stage_table.WATER_STAGES,
-                 keep_scene: bool = True) -> WaterPixels:
+                 keep_scene: bool = True, uniforms=None) -> WaterPixels:
     """The water shader (paper §2.3-§4) over the visible water, block by block, into full-frame
     stages; without water, the scene's colours and all-zero stages. The colour starts as the
     scene's, written over where the water is: into a copy when the ``scene`` stage is kept
     (``keep_scene``), else into ``scene_color`` itself. With ``shading`` =
     "compiled" the kernel of ``softpond.compiled.water`` shades where it covers the settings
-    (the same bits); else, or where a lookup coordinate is not finite, ``water.shade_water``."""
+    (the same bits); else, or where a lookup coordinate is not finite, ``water.shade_water``.
+    ``uniforms``: the frame's ``Water`` record (``shading.uniforms``), which both read."""
     n = scene_color.shape[0] * scene_color.shape[1]
     color = scene_color.reshape(-1, 3)
     out = WaterPixels(color.copy() if keep_scene else color, np.zeros(n, np.float32),
@@ -256,10 +258,12 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     else:
         refr = Texture(maps["refraction"].color, mipmaps=trilinear, name="refraction_map")
         refl = Texture(maps["reflection"].color, mipmaps=trilinear, name="reflection_map")
+    if uniforms is None:
+        uniforms = frame_uniforms(scene, time, (main.vis.width, main.vis.height)).water
     for vw in water:
         if vw.frag is None:
             if compiled_water.shade(main, vw.mesh, attribute_table(vw.mesh)[0], vw.pixels, scene, refl, refr, time,
-                                    out.color, out.mask, out.stages if out.stages else None):
+                                    out.color, out.mask, out.stages if out.stages else None, uniforms):
                 main.shaded_by[vw.mesh.name] = "compiled"
                 continue
             vw.frag = fragments(main, vw.mesh, vw.pixels, derivatives=scene.render.derivatives, clip=True)
@@ -268,7 +272,7 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
             ground = None
             if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
                 ground = height_at(scene.terrain_height, scene.terrain_extent, frag.position[:, 0], frag.position[:, 2])
-            shaded = shade_water(frag, scene, refr, refl, time, terrain_height=ground)
+            shaded = shade_water(frag, scene, refr, refl, time, terrain_height=ground, uniforms=uniforms)
             scatter_rows(out.color, frag.pixels, shaded["color"])
             out.mask[frag.pixels] = 1.0
             for k, arr in out.stages.items():  # channels-first rows into the (H*W, k) stages
@@ -342,6 +346,7 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     scene, time = frame_scene(scene, time, stages=wanted != ("final",), **overrides)
     rs, sizes = scene.render, Sizes.of(scene.render)
     plans = plan_passes(scene, sizes.main, sizes.maps)
+    uniforms = frame_uniforms(scene, time, sizes.main)  # every shader's record, once (shading.uniforms)
     ms: dict[str, float] = {}
 
     # 1. Main-pass visibility: the scene, then the water (paper §2, last step).
@@ -357,18 +362,19 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
             per_mesh = [projective_uv_bounds(f.clip) for f in water]
             bounds = np.stack([np.min([b[0] for b in per_mesh], axis=0), np.max([b[1] for b in per_mesh], axis=0)])
             scissor = _map_scissor(bounds, scene.water.ripple_scale, sizes.maps)
-        maps = _render_maps(scene, plans, sizes, scissor)
+        maps = _render_maps(scene, plans, sizes, scissor, uniforms)
         ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
     else:
         skipped += ["refraction_map", "reflection_map", "water_shader"]
 
     # 3. The main pass's materials, then 4. the water shader (paper §2.3-§4).
     t0 = _time.perf_counter()
-    scene_color = shade_pass(main, plans["refraction"].meshes, scene)
+    scene_color = shade_pass(main, plans["main"].meshes, scene, uniforms=uniforms)  # the water excluded
     ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
     t0 = _time.perf_counter()
     shaded = _shade_water(water, maps, scene_color, scene, time, main,
-                          tuple(k for k in stage_table.WATER_STAGES if k in wanted), keep_scene="scene" in wanted)
+                          tuple(k for k in stage_table.WATER_STAGES if k in wanted), keep_scene="scene" in wanted,
+                          uniforms=uniforms.water)
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
 
     # 5. The stages, in the table's order.

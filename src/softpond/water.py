@@ -110,8 +110,55 @@ def fresnel_weight(cos_theta, refract_bias, refract_power):
     return saturate(np.asarray(refract_bias, dtype=F) + detmath.pow(c, F(refract_power)))
 
 
+def murk_blend(refract_col, u):
+    """The impurity layer (step 6): ``(1 - murk) refract + murk impurity_color`` of a (3, P)
+    colour, ``u`` the frame's ``Water`` record (its ``murk_color`` = murk * impurity_color);
+    the colour unchanged where ``murk`` is 0. The physical reference tints its traced
+    refraction with this same function."""
+    if not u.murk > 0.0:
+        return refract_col
+    F = type(u.murk)
+    return (F(1.0) - u.murk) * refract_col + u.murk_color[:, None]
+
+
+def water_color(reflect_col, refract_col, refract_wt, s, specular, u):
+    """Step 8: ``lerp(reflect, refract, refract_wt)`` modulated by the material's ambient and
+    diffuse terms, plus the specular term; (3, P) colours, (P,) weight and light term ``s`` =
+    max(L.n, 0), ``u`` the ``Water`` record. The physical reference calls it with its traced
+    colours and weight, so the two frames differ only where the components differ."""
+    F = type(u.murk)
+
+    def c3(v):
+        return v[:, None]
+
+    # lerp(reflect, refract, w) as (1 - w)·a + w·b: exact at w = 0 and w = 1, so the Fresnel
+    # extremes show one map bit for bit (a + w·(b - a) can miss b by an ulp at w = 1).
+    wt = refract_wt
+    col = (F(1.0) - wt) * reflect_col
+    col += wt * refract_col
+    diffuse_mtrl = c3(u.diffuse) * col
+    if u.luna_demo:
+        color = diffuse_mtrl  # diffuse_mtrl * diffuse + specular
+        color *= c3(u.light_diffuse)
+        color += specular
+    else:
+        color = c3(u.ambient) * col  # (ambient + s * diffuse_mtrl * diffuse) + specular
+        color *= c3(u.light_ambient)
+        diffuse_mtrl *= s
+        diffuse_mtrl *= c3(u.light_diffuse)
+        color += diffuse_mtrl
+        color += specular
+    return color
+
+
+def light_term(normal, u):
+    """``s = max(L.n, 0)`` of (3, P) tangent-space normals, ``u`` the ``Water`` record."""
+    F = type(u.murk)
+    return np.maximum(_dot3(u.to_light[:, None], normal), F(0.0))
+
+
 def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
-                terrain_height=None) -> dict[str, np.ndarray]:
+                terrain_height=None, uniforms=None) -> dict[str, np.ndarray]:
     """Shade the water's pixels.
 
     frag: the water mesh's fragments in the main pass (``passes.Fragments``): ``position`` (P,3)
@@ -119,26 +166,29 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     (P,4) the interpolated clip position (the demo's ``projTexC = posH``), ``size`` (W, H) of
     the target. refraction_map / reflection_map: Textures of the maps.
     terrain_height: optional (P,) terrain height below each pixel (for ``depth_falloff``).
+    uniforms: the frame's ``shading.uniforms.Water`` record (built from ``scene`` and ``time``
+    when None); every constant below is one of its fields.
     Returns per-pixel stages, channels first ((k, P) arrays, ``fresnel`` (P,)): ``wave_normal``,
     ``projected_uv``, ``perturbation``, ``fresnel``, ``specular``, ``reflect_color``,
     ``refract_color``, ``color`` (the final water colour).
     """
-    w = scene.water
-    F = np.float64 if scene.render.precision == "float64" else np.float32
-    light = scene.light
-    mtrl = w.material
-    rs = scene.render
+    if uniforms is None:
+        from .shading.uniforms import water_uniforms
 
-    def const3(c):  # a constant colour or vector as a (3, 1) column, broadcast over the rows
-        return np.asarray(c, dtype=F).reshape(3, 1)
+        uniforms = water_uniforms(scene, time, frag.size, np.float64 if scene.render.precision == "float64" else F32)
+    u = uniforms
+    F = type(u.murk)
+    w = scene.water
+
+    def c3(v):  # a constant colour or vector as a (3, 1) column, broadcast over the rows
+        return v[:, None]
 
     # 1-2: scrolling wave normal maps, averaged normal
-    off0, off1 = (o.astype(F) for o in wave_offsets(w.wave_velocity0, w.wave_velocity1, time))
-    tex_scale = F(w.tex_scale)
-    uv = frag.attributes["uv"].astype(F, copy=False) * tex_scale
-    duv_dx = frag.dx["uv"] * tex_scale
-    duv_dy = frag.dy["uv"] * tex_scale
-    use = samplers(rs)  # every lookup through its sampler (scene.samplers)
+    off0, off1 = u.wave_offset0, u.wave_offset1
+    uv = frag.attributes["uv"].astype(F, copy=False) * u.tex_scale
+    duv_dx = frag.dx["uv"] * u.tex_scale
+    duv_dy = frag.dy["uv"] * u.tex_scale
+    use = samplers(scene.render)  # every lookup through its sampler (scene.samplers)
     n0 = channel_rows(use["wave_map0"].sample(w.wave_map0, uv + off0, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
     n0 *= F(2.0)  # n0 = 2 texel - 1
     n0 -= F(1.0)
@@ -150,10 +200,10 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     normal = _normalize(n0)
 
     # vectors in tangent space
-    eye = const3(scene.camera.eye)
+    eye = c3(u.eye)
     position = channel_rows(frag.position, F)
     to_eye = _normalize(to_tangent(eye - position))
-    light_vec = _normalize(to_tangent(-const3(light.direction)))
+    light_vec = c3(u.to_light)  # normalize(to_tangent(-light.direction))
 
     # 3: Phong specular
     ln = _dot3(light_vec, normal)
@@ -161,71 +211,52 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     r = (F(2.0) * ln) * normal  # reflect(-L, n) = 2 (L.n) n - L
     r -= light_vec
     r_dot_eye = np.maximum(_dot3(r, to_eye), F(0.0))
-    spec_t = detmath.pow(r_dot_eye, F(mtrl.spec_power)).astype(F, copy=False)
+    spec_t = detmath.pow(r_dot_eye, u.spec_power).astype(F, copy=False)
     spec_t[s <= F(0.0)] = F(0.0)
 
     # 4: projective texture coordinates
     clip = channel_rows(frag.clip, F)
     inv_w = F(1.0) / clip[3]
-    u = F(0.5) * (clip[0] * inv_w) + F(0.5)
-    v = F(-0.5) * (clip[1] * inv_w) + F(0.5)
+    pu = F(0.5) * (clip[0] * inv_w) + F(0.5)
+    pv = F(-0.5) * (clip[1] * inv_w) + F(0.5)
 
     # 5: ripple perturbation with the v-edge modulation
-    v_perturb_mod = F(1.0) - detmath.ipow(np.abs(v), 10)
-    ripple = np.asarray(w.ripple_scale, dtype=F)
+    v_perturb_mod = F(1.0) - detmath.ipow(np.abs(pv), 10)
+    ripple = u.ripple
     perturb = np.stack([normal[0] * ripple[0], normal[2] * ripple[1] * v_perturb_mod])
 
     # 6: map lookups at the perturbed coordinates
-    look = np.stack([u + perturb[0], v + perturb[1]], axis=1)
+    look = np.stack([pu + perturb[0], pv + perturb[1]], axis=1)
     map_kw = {}
-    if rs.map_filter == "trilinear":
+    if u.map_trilinear:
         # The maps cover the screen: one output pixel steps 1/W in u and 1/H in v.
-        out_w, out_h = frag.size
-        map_kw["uv_dx"] = np.broadcast_to(np.array([1.0 / out_w, 0.0], F), look.shape)
-        map_kw["uv_dy"] = np.broadcast_to(np.array([0.0, 1.0 / out_h], F), look.shape)
+        map_kw["uv_dx"] = np.broadcast_to(np.array([u.map_du, 0.0], F), look.shape)
+        map_kw["uv_dy"] = np.broadcast_to(np.array([0.0, u.map_dv], F), look.shape)
     reflect_col = channel_rows(use["reflection_map"].sample(reflection_map, look, **map_kw)[:, :3], F)
     refract_col = channel_rows(use["refraction_map"].sample(refraction_map, look, **map_kw)[:, :3], F)
-    if w.murk > 0.0:  # impurities: particles in the water tint what is seen through it
-        murk = F(w.murk)
-        refract_col = (F(1.0) - murk) * refract_col + murk * const3(w.impurity_color)
+    refract_col = murk_blend(refract_col, u)  # impurities: particles in the water tint what is seen through it
 
     # 7: Fresnel weight, with the optional per-pixel bias and falloffs
-    bias = np.full(u.shape, F(w.refract_bias), dtype=F)
-    if w.bias_map is not None:
+    bias = np.full(pu.shape, u.refract_bias, dtype=F)
+    if u.bias_map:
         bias_texel = use["bias_map"].sample(w.bias_map, frag.attributes["uv"])[:, 0]
-        bias = bias + F(w.bias_map_scale) * bias_texel.astype(F)
-    refract_wt = fresnel_weight(_dot3(to_eye, normal), bias, w.refract_power)
-    if w.depth_falloff > 0.0 and terrain_height is not None:
-        depth = np.maximum(F(w.height) - terrain_height.astype(F), F(0.0))
-        refract_wt = refract_wt / (F(1.0) + F(w.depth_falloff) * depth)
-    if w.distance_falloff > 0.0:
+        bias = bias + u.bias_map_scale * bias_texel.astype(F)
+    refract_wt = fresnel_weight(_dot3(to_eye, normal), bias, u.refract_power)
+    if u.depth_falloff > 0.0 and terrain_height is not None:
+        depth = np.maximum(u.height - terrain_height.astype(F), F(0.0))
+        refract_wt = refract_wt / (F(1.0) + u.depth_falloff * depth)
+    if u.distance_falloff > 0.0:
         d = eye - position
         dist = np.sqrt(_dot3(d, d))
-        refract_wt = refract_wt / (F(1.0) + F(w.distance_falloff) * dist)
+        refract_wt = refract_wt / (F(1.0) + u.distance_falloff * dist)
 
     # 8: lerp, material, lighting
-    # lerp(reflect, refract, w) as (1 - w)·a + w·b: exact at w = 0 and w = 1, so the Fresnel
-    # extremes show one map bit for bit (a + w·(b - a) can miss b by an ulp at w = 1).
-    wt = refract_wt
-    col = (F(1.0) - wt) * reflect_col
-    col += wt * refract_col
-    specular = spec_t * (const3(mtrl.spec) * const3(light.spec))
-    diffuse_mtrl = const3(mtrl.diffuse) * col
-    if w.profile == "luna-demo":
-        color = diffuse_mtrl  # diffuse_mtrl * diffuse + specular
-        color *= const3(light.diffuse)
-        color += specular
-    else:
-        color = const3(mtrl.ambient) * col  # (ambient + s * diffuse_mtrl * diffuse) + specular
-        color *= const3(light.ambient)
-        diffuse_mtrl *= s
-        diffuse_mtrl *= const3(light.diffuse)
-        color += diffuse_mtrl
-        color += specular
+    specular = spec_t * c3(u.specular)
+    color = water_color(reflect_col, refract_col, refract_wt, s, specular, u)
 
     return {
         "wave_normal": normal,
-        "projected_uv": np.stack([u, v]),
+        "projected_uv": np.stack([pu, pv]),
         "perturbation": perturb,
         "fresnel": refract_wt.astype(F, copy=False),
         "specular": specular.astype(F, copy=False),

@@ -19,10 +19,12 @@ no fastmath, so LLVM neither contracts ``a * b + c`` into a fused multiply-add n
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from ..jit import njit
 
-from ..texture.sampler import _clamp_lod, _lambda
+from ..texture.sampler import _clamp_lod, _lambda, linear_block
 
 F32 = np.float32
 _F0 = np.float32(0.0)
@@ -113,9 +115,26 @@ def lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, lmax):
     return _clamp_lod(lam + _F0, lmax)
 
 
-def tex_args(tex) -> tuple:
-    """A ``Texture`` as the kernels take it: (packed, offsets, widths, heights, channels, lmax)."""
-    return tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, F32(tex.nlevels - 1)
+class Tex(NamedTuple):
+    """A ``Texture`` as the kernels take it (``texture.Texture``'s packed mip chain)."""
+
+    packed: np.ndarray  # every level's texels, one after another
+    offsets: np.ndarray  # where each level starts in ``packed``
+    widths: np.ndarray  # each level's size
+    heights: np.ndarray
+    channels: int
+    lmax: np.float32  # the last level (nlevels - 1), the LOD clamp
+
+
+def tex_args(tex) -> Tex:
+    """A ``Texture`` as the kernels take it (``Tex``)."""
+    return Tex(tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, F32(tex.nlevels - 1))
+
+
+@njit
+def lookup(tex, u, v, lam, trilinear, au, av, out):
+    """``sampler.linear_block`` on a ``Tex``: the chunk's lookups at (u, v, LOD) into ``out``."""
+    linear_block(tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, u, v, lam, trilinear, au, av, out)
 
 
 def columns(mesh) -> dict[str, int]:
@@ -127,13 +146,28 @@ def columns(mesh) -> dict[str, int]:
     return out
 
 
-def frag_args(result, mesh, table, pixels, quad: bool, cols) -> tuple:
-    """A mesh's fragments in a pass as the kernels take them, one tuple: (pixels, tri_id, bary,
-    off, tris, table, clip, width, height, quad, cols). ``result`` the ``passes.PassResult``,
-    ``table`` the mesh's attribute table (``passes.attribute_table``), ``pixels`` the flat
-    indices to shade, ``cols`` the table column(s) the kernel reads."""
+class Frags(NamedTuple):
+    """A mesh's fragments in a pass as the kernels take them (``frag_args``)."""
+
+    pixels: np.ndarray  # (P,) the flat pixel indices to shade
+    tri_id: np.ndarray  # the pass's triangle-id buffer, flat
+    bary: np.ndarray  # (H*W, 2) its barycentrics b0, b1
+    off: np.int32  # the mesh's first triangle id
+    tris: np.ndarray  # (M, 3) int32 its triangles
+    table: np.ndarray  # (N, K) its attribute table (``passes.attribute_table``)
+    clip: np.ndarray  # (N, 4) its clip positions as drawn
+    width: np.int64  # the target
+    height: np.int64
+    quad: bool  # derivatives "quad" (else per pixel)
+    cols: object  # the table column(s) the kernel reads (an int64, or an array of them)
+
+
+def frag_args(result, mesh, table, pixels, quad: bool, cols) -> Frags:
+    """A mesh's fragments in a pass as the kernels take them. ``result`` the
+    ``passes.PassResult``, ``table`` the mesh's attribute table (``passes.attribute_table``),
+    ``pixels`` the flat indices to shade, ``cols`` the table column(s) the kernel reads."""
     vis = result.vis
     h, w = vis.tri_id.shape
-    return (pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(result.offsets[mesh.name]),
-            np.ascontiguousarray(mesh.indices, dtype=np.int32), table, result.clip[mesh.name], np.int64(w),
-            np.int64(h), bool(quad), cols)
+    return Frags(pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(result.offsets[mesh.name]),
+                 np.ascontiguousarray(mesh.indices, dtype=np.int32), table, result.clip[mesh.name], np.int64(w),
+                 np.int64(h), bool(quad), cols)

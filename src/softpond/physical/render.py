@@ -8,9 +8,10 @@ unpolarized Fresnel reflectance R. Each ray's closest hit in a BVH of the scene'
 (terrain, columns, sky dome) is shaded with the material shaders of the passes
 (``scene.materials.shade``) on a ``passes.Fragments`` built from the hit triangle's
 barycentrics, with texture derivatives from ray differentials. The water colour is then the
-water shader's formula (paper §4, ``water.shade_water`` step 8) with the traced colours and
-``1 - R`` in place of the maps and the refraction weight, so the only differences from the
-technique are the three approximations the study separates (``components``).
+water shader's own step 8 (``water.water_color``, and its murk blend ``water.murk_blend`` for
+the traced refraction) with the traced colours and ``1 - R`` in place of the maps and the
+refraction weight, so the only differences from the technique are the three approximations the
+study separates (``components``): with none, the physical frame is the technique's bit for bit.
 
 A camera below the water plane: the technique culls the water's back face; the physical
 frame draws it (the water mesh two-sided) and looks up through it from index ``ior`` into air,
@@ -33,7 +34,8 @@ from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, f
 from ..pipeline import box_downsample, frame_scene, render
 from ..scene import materials
 from ..scene.model import Scene
-from ..water import saturate
+from ..shading.uniforms import frame_uniforms, water_uniforms
+from ..water import light_term, murk_blend, saturate, water_color
 from . import bvh as bvh_mod
 from .optics import WATER_IOR
 from .trace import trace_water
@@ -109,7 +111,7 @@ def _interp(table: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) 
     return (b0[:, None] * t[tri[:, 0]] + b1[:, None] * t[tri[:, 1]]) + b2[:, None] * t[tri[:, 2]]
 
 
-def _shade_rays(scene: Scene, meshes, offsets, tree, hit, tb, dirs, diff_b, diff_ok, size) -> np.ndarray:
+def _shade_rays(scene: Scene, meshes, offsets, tree, hit, tb, dirs, diff_b, diff_ok, size, uniforms) -> np.ndarray:
     """(P, 3) float32: each ray's hit shaded by its mesh's material shader; a ray that leaves
     the scene sees the sky in its direction (or the clear colour without a sky); no ray (total
     internal reflection) black."""
@@ -135,43 +137,15 @@ def _shade_rays(scene: Scene, meshes, offsets, tree, hit, tb, dirs, diff_b, diff
                 dy[name] = np.where(oky, at[2] - at[3], 0.0).astype(F32)
             col += width
         frag = Fragments(sel, vals[:, 0:3], attributes, dx, dy, size)
-        color[sel] = materials.shade(mesh.material, frag, scene)
+        color[sel] = materials.shade(mesh.material, frag, scene, mesh.texture, uniforms)
     miss = np.nonzero(hit == -1)[0]
     if miss.size:
         if any(m.material == "sky" for m in meshes):
             d = dirs[miss].astype(F32)
             frag = Fragments(miss, d, {"direction": d}, {}, {}, size)
-            color[miss] = materials.shade("sky", frag, scene)
+            color[miss] = materials.shade("sky", frag, scene, uniforms=uniforms)
         else:
             color[miss] = np.asarray(CLEAR_COLOR, F32)
-    return color
-
-
-def _water_colour(scene: Scene, reflect_col, refract_col, wt, normal_t, specular) -> np.ndarray:
-    """(P, 3) float32: the water shader's step 8 (``water.shade_water``) on the given colours
-    and refraction weight: lerp, material, lighting, specular, per ``water.profile``."""
-    w, light = scene.water, scene.light
-    mtrl = w.material
-    wt = wt.astype(F32)[:, None]
-    col = (F32(1.0) - wt) * reflect_col
-    col += wt * refract_col
-    c3 = lambda c: np.asarray(c, F32).reshape(1, 3)  # noqa: E731
-    diffuse_mtrl = c3(mtrl.diffuse) * col
-    if w.profile == "luna-demo":
-        color = diffuse_mtrl * c3(light.diffuse)
-        color += specular
-        return color
-    ld = -np.asarray(light.direction, np.float64)
-    lt = np.array([ld[0], -ld[2], ld[1]]) / math.sqrt(float(ld[0] * ld[0] + ld[1] * ld[1] + ld[2] * ld[2]))
-    lt = lt.astype(F32)
-    ln = (normal_t[:, 0] * lt[0] + normal_t[:, 1] * lt[1]) + normal_t[:, 2] * lt[2]
-    s = np.maximum(ln, F32(0.0))[:, None]
-    color = c3(mtrl.ambient) * col
-    color *= c3(light.ambient)
-    diffuse_mtrl *= s
-    diffuse_mtrl *= c3(light.diffuse)
-    color += diffuse_mtrl
-    color += specular
     return color
 
 
@@ -248,13 +222,12 @@ def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float
     ms_trace = (_time.perf_counter() - t_rays) * 1e3
     t_shade = _time.perf_counter()
     size = (mw, mh)
+    uniforms = frame_uniforms(wscene, time, size)  # the technique's own records (shading.uniforms)
     cols = [_shade_rays(wscene, others, main.offsets, tree, hit[:, j], tb[:, j], dirs[:, j],
-                        diff_b[:, j], diff_ok[:, j], size) for j in range(2)]
+                        diff_b[:, j], diff_ok[:, j], size, uniforms) for j in range(2)]
     phys_reflect, phys_refract = cols
-    w = scene.water
-    if w.murk > 0.0:
-        murk = F32(w.murk)
-        phys_refract = (F32(1.0) - murk) * phys_refract + murk * np.asarray(w.impurity_color, F32).reshape(1, 3)
+    u = uniforms.water if uniforms.water.murk.dtype == F32 else water_uniforms(scene, time, size)  # float32 blends
+    phys_refract = np.ascontiguousarray(murk_blend(phys_refract.T, u).T)
     phys_wt = (1.0 - refl).astype(F32)
 
     tech = frame.stages
@@ -266,7 +239,8 @@ def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float
     refract_col = phys_refract if "refract" in comps else at("refract_color", 3)
     wt = phys_wt if "fresnel" in comps else at("fresnel", 1)[:, 0]
     specular = wframe.stages["specular"].reshape(n_all, 3)[pixels]
-    water_col = _water_colour(scene, reflect_col, refract_col, wt, normal_t, specular)
+    # step 8 of the water shader itself (water.water_color), channels first as it works
+    water_col = water_color(reflect_col.T, refract_col.T, wt, light_term(normal_t.T, u), specular.T, u).T
 
     color = wframe.stages["scene"].reshape(n_all, 3).copy()
     color[pixels] = water_col

@@ -48,15 +48,31 @@ SKY_DEFAULTS = {
 }
 
 
+
+
+def terrain_edges(w) -> tuple:
+    """The terrain's smoothstep edges (e0, e1) at water height ``w`` (float32): mud below the
+    water, grass above the beach, rock by height, then rock by slope (the normal's y)."""
+    return (w - 0.3, w - 3.0), (w + 1.0, w + 3.0), (w + 24.0, w + 38.0), (0.82, 0.66)
+
+
+def sky_edges(cloud_cover) -> tuple:
+    """The sky's smoothstep edges (e0, e1): cloud cover of the fBm, the clouds' fade-in above
+    the horizon (dir.y), the haze below it."""
+    return tuple(cloud_cover), (0.03, 0.3), (0.0, -0.12)
+
+
 # In-place ops on the temporaries below save passes over memory; each still computes the same
 # float32 values in the same order as the plain expression in its comment.
 
 
-def _smoothstep(e0, e1, x):
-    if F32(e1 - e0) == 0:  # edges that float32 cannot tell apart (a water height of 1e15): a step
-        return (x >= F32(e0)).astype(F32)
-    t = x - F32(e0)  # t = clip((x - e0) / (e1 - e0), 0, 1)
-    t /= F32(e1 - e0)
+def _smoothstep(edge, x):
+    """smoothstep of ``x`` between a record's edge ``(e0, e1 - e0, step)`` (``uniforms.edge``)."""
+    e0, width, step = edge
+    if step:  # edges that float32 cannot tell apart (a water height of 1e15): a step
+        return (x >= e0).astype(F32)
+    t = x - e0  # t = clip((x - e0) / (e1 - e0), 0, 1)
+    t /= width
     np.clip(t, F32(0.0), F32(1.0), out=t)
     s = F32(2.0) * t  # t * t * (3 - 2 t)
     np.subtract(F32(3.0), s, out=s)
@@ -98,16 +114,16 @@ def _rows(p: int) -> np.ndarray:
     return np.empty((p, 3), dtype=F32)
 
 
-def _lit(color: np.ndarray, normal: np.ndarray, scene: Scene, k_a) -> np.ndarray:
-    """(P, 3) ``color * (ambient * k_a + diffuse * max(n . -L, 0))`` of (3, P) colour and normal."""
+def _lit(color: np.ndarray, normal: np.ndarray, light, k_a) -> np.ndarray:
+    """(P, 3) ``color * (ambient * k_a + diffuse * max(n . -L, 0))`` of (3, P) colour and
+    normal, ``light`` the frame's ``Light`` record (its ``to_light`` = -direction, unit)."""
     n = _normalize(normal)
-    d = np.asarray(scene.light.direction, dtype=np.float64)
-    to_light = (-d / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])).astype(F32)
+    to_light = light.to_light
     ndl = np.maximum(n[0] * to_light[0] + n[1] * to_light[1] + n[2] * to_light[2], F32(0.0))
-    light = _vec3(scene.light.diffuse) * ndl  # ambient * k_a + diffuse * ndl
-    np.add(_vec3(scene.light.ambient) * k_a, light, out=light)
+    lit = light.diffuse[:, None] * ndl  # ambient * k_a + diffuse * ndl
+    np.add(light.ambient[:, None] * k_a, lit, out=lit)
     out = _rows(ndl.shape[0])
-    np.multiply(color, light, out=out.T)
+    np.multiply(color, lit, out=out.T)
     return out
 
 
@@ -129,72 +145,78 @@ def _stacked(*textures: Texture) -> Texture:
     return Texture(np.concatenate([t.levels[0][..., :3] for t in textures], axis=-1), mipmaps=True, name="stack")
 
 
-def _terrain_layers(scene: Scene, frag):
-    """The sand, grass and rock samples (trilinear, wrapped, tiled uv) of a terrain fragment, (3, P)."""
+def _terrain_layers(scene: Scene, frag, tile):
+    """The sand, grass and rock samples (trilinear, wrapped, uv * ``tile``) of a terrain fragment, (3, P)."""
     texs = [scene.textures[k] for k in TERRAIN_LAYERS]
     layer_samplers = {samplers(scene.render)[k] for k in TERRAIN_LAYERS}
     same_size = len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3
     if same_size and len(layer_samplers) == 1:
-        uv = frag.attributes["uv"] * TERRAIN_TILE
-        c = layer_samplers.pop().sample(_stacked(*texs), uv, uv_dx=frag.dx["uv"] * TERRAIN_TILE,
-                                        uv_dy=frag.dy["uv"] * TERRAIN_TILE).T
+        uv = frag.attributes["uv"] * tile
+        c = layer_samplers.pop().sample(_stacked(*texs), uv, uv_dx=frag.dx["uv"] * tile,
+                                        uv_dy=frag.dy["uv"] * tile).T
         return c[0:3], c[3:6], c[6:9]
-    return tuple(_tex(scene, k, frag, "uv", TERRAIN_TILE) for k in TERRAIN_LAYERS)
+    return tuple(_tex(scene, k, frag, "uv", tile) for k in TERRAIN_LAYERS)
 
 
-def _terrain(frag, scene: Scene) -> np.ndarray:
+def _terrain(frag, scene: Scene, u) -> np.ndarray:
+    """``u``: the frame's uniforms (``shading.uniforms.FrameUniforms``): its ``terrain`` and ``light``."""
+    t = u.terrain
     y = np.ascontiguousarray(frag.position[:, 1])
     n = _normalize(channel_rows(frag.attributes["normal"]))
-    w = F32(scene.water.height)
-    sand, grass, rock = _terrain_layers(scene, frag)
-    mud = _smoothstep(w - 0.3, w - 3.0, y)
-    sand = sand * _lerp(F32(1.0), _vec3(MUD_TINT), mud)
-    grass_w = _smoothstep(w + 1.0, w + 3.0, y)
-    rock_w = np.maximum(_smoothstep(w + 24.0, w + 38.0, y), _smoothstep(0.82, 0.66, n[1]) * (F32(1.0) - mud))
+    sand, grass, rock = _terrain_layers(scene, frag, t.tile)
+    mud_e, grass_e, rock_e, slope_e = t.edges  # terrain_edges
+    mud = _smoothstep(mud_e, y)
+    sand = sand * _lerp(F32(1.0), t.mud_tint[:, None], mud)
+    grass_w = _smoothstep(grass_e, y)
+    rock_w = np.maximum(_smoothstep(rock_e, y), _smoothstep(slope_e, n[1]) * (F32(1.0) - mud))
     color = _lerp(_lerp(sand, grass, grass_w), rock, rock_w)
-    return _lit(color, n, scene, TERRAIN_AMBIENT)
+    return _lit(color, n, u.light, t.ambient_k)
 
 
-def _column(frag, scene: Scene) -> np.ndarray:
-    return _lit(_tex(scene, "stone", frag, "uv", COLUMN_TILE), channel_rows(frag.attributes["normal"]), scene,
-                COLUMN_AMBIENT)
+def _column(frag, scene: Scene, u) -> np.ndarray:
+    c = u.column
+    return _lit(_tex(scene, "stone", frag, "uv", c.tile), channel_rows(frag.attributes["normal"]), u.light,
+                c.ambient_k)
 
 
-def _textured(frag, scene: Scene, texture: str) -> np.ndarray:
+def _textured(frag, scene: Scene, u, texture: str) -> np.ndarray:
     """The column's shader with the mesh's own texture ``scene.textures[texture]`` (its base
     colour, the file's texture times its colour factor, ``scene.meshfile``)."""
-    return _lit(_tex(scene, texture, frag, "uv", TEXTURED_TILE, use="textured"),
-                channel_rows(frag.attributes["normal"]), scene, TEXTURED_AMBIENT)
+    c = u.textured
+    return _lit(_tex(scene, texture, frag, "uv", c.tile, use="textured"),
+                channel_rows(frag.attributes["normal"]), u.light, c.ambient_k)
 
 
-def _sky(frag, scene: Scene) -> np.ndarray:
-    p = {**SKY_DEFAULTS, **scene.sky}
+def _sky(frag, scene: Scene, u) -> np.ndarray:
+    p = u.sky
     d = _normalize(channel_rows(frag.attributes["direction"]))
     up = d[1]
     t = F32(1.0) - np.clip(up, F32(0.0), F32(1.0))
     t = F32(1.0) - t * t * t  # quick rise above the horizon, then slowly to the zenith
-    sky = _lerp(_vec3(p["horizon"]), _vec3(p["zenith"]), t)
+    sky = _lerp(p.horizon[:, None], p.zenith[:, None], t)
     inv = F32(1.0) / np.maximum(up, F32(0.02))
-    scale = F32(p["cloud_scale"])
+    scale = p.cloud_scale
     uv = np.empty((up.shape[0], 2), dtype=F32)  # the sampler's (P, 2), filled column by column
     np.multiply(d[0] * inv, scale, out=uv[:, 0])
     np.multiply(d[2] * inv, scale, out=uv[:, 1])
     density = samplers(scene.render)["clouds"].sample(scene.textures["clouds"], uv)[:, 0]
-    lo, hi = p["cloud_cover"]
-    cover = _smoothstep(lo, hi, density) * _smoothstep(0.03, 0.3, up) * F32(0.85)
-    sky = _lerp(sky, _vec3(p["cloud_color"]), cover)
-    below = _smoothstep(0.0, -0.12, up)
+    cover_e, fade_e, haze_e = p.edges  # sky_edges
+    cover = _smoothstep(cover_e, density) * _smoothstep(fade_e, up) * F32(0.85)
+    sky = _lerp(sky, p.cloud_color[:, None], cover)
+    below = _smoothstep(haze_e, up)
     out = _rows(up.shape[0])
-    _lerp(sky, _vec3(p["haze"]), below, out=out.T)
+    _lerp(sky, p.haze[:, None], below, out=out.T)
     return out
 
 
 SHADERS = {"terrain": _terrain, "column": _column, "textured": _textured, "sky": _sky}
 
 
-def shade(material: str, frag, scene: Scene, texture: str | None = None) -> np.ndarray:
+def shade(material: str, frag, scene: Scene, texture: str | None = None, uniforms=None) -> np.ndarray:
     """(P, 3) float32 linear RGB of ``material`` at P fragments (``passes.Fragments``);
-    ``texture``: the mesh's texture (``Mesh.texture``), which ``textured`` samples."""
+    ``texture``: the mesh's texture (``Mesh.texture``), which ``textured`` samples;
+    ``uniforms``: the frame's ``shading.uniforms.FrameUniforms`` (built from ``scene`` when
+    None; the materials read no time or size)."""
     try:
         shader = SHADERS[material]
     except KeyError:
@@ -203,7 +225,11 @@ def shade(material: str, frag, scene: Scene, texture: str | None = None) -> np.n
         raise ValueError("material 'textured' needs the mesh's texture (Mesh.texture)")
     if len(frag) == 0:
         return np.zeros((0, 3), dtype=F32)
-    return shader(frag, scene, texture) if material == "textured" else shader(frag, scene)
+    if uniforms is None:
+        from ..shading.uniforms import frame_uniforms
+
+        uniforms = frame_uniforms(scene, 0.0, frag.size)
+    return shader(frag, scene, uniforms, texture) if material == "textured" else shader(frag, scene, uniforms)
 
 
 def _layer(size: int, seed: int, dark, light, cells: int = 8, octaves: int = 5) -> np.ndarray:

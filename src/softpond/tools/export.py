@@ -290,16 +290,13 @@ def _settings(obj, skip=()) -> dict:
     return out
 
 
-def _uniforms(scene, time: float) -> tuple[dict, dict]:
-    """The water shader's uniforms at ``time`` and the material shaders' constants."""
-    from ..scene import materials
-    from ..water import wave_offsets
-
-    w, light, rs = scene.water, scene.light, scene.render
-    off0, off1 = wave_offsets(w.wave_velocity0, w.wave_velocity1, time)
-    d = np.asarray(light.direction, dtype=np.float64)
-    to_light = (-d / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])).astype(np.float32)
-    light_u = _settings(light)
+def _uniforms(scene, time: float, u) -> tuple[dict, dict]:
+    """The water shader's uniforms at ``time`` and the material shaders' constants, from the
+    frame's records ``u`` (``shading.uniforms.FrameUniforms``, which the manifest's ``uniforms``
+    also holds whole) and the scene's settings."""
+    w, rs = scene.water, scene.render
+    off0, off1 = u.water.wave_offset0, u.water.wave_offset1
+    light_u = _settings(scene.light)
     water = dict(
         time=float(time),
         # every field of the scene's Water, as the model declares them (a new option is exported
@@ -307,7 +304,7 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
         **_settings(w, skip=("wave_map0", "wave_map1", "bias_map")),
     )
     water.update(
-        tex_scale=_f(np.float32(w.tex_scale)),  # the shader's float32 value
+        tex_scale=_f(u.water.tex_scale),  # the shader's float32 value
         wave_offset0=_f(off0), wave_offset1=_f(off1),
         wave_offsets_rule="frac(velocity * time) per axis, in float64, then rounded to float32",
         light=light_u, eye=_f(scene.camera.eye),
@@ -324,12 +321,12 @@ def _uniforms(scene, time: float) -> tuple[dict, dict]:
     mats = dict(
         water_height=_f(w.height),
         light=light_u,
-        to_light=_f(to_light),
+        to_light=_f(u.light.to_light),
         to_light_rule="-direction / |direction| in float64, rounded to float32",
-        terrain=dict(tile=_f(materials.TERRAIN_TILE), ambient_k=_f(materials.TERRAIN_AMBIENT),
-                     mud_tint=_f(np.asarray(materials.MUD_TINT, np.float32)), textures=["sand", "grass", "rock"]),
-        column=dict(tile=_f(materials.COLUMN_TILE), ambient_k=_f(materials.COLUMN_AMBIENT), textures=["stone"]),
-        textured=dict(tile=_f(materials.TEXTURED_TILE), ambient_k=_f(materials.TEXTURED_AMBIENT),
+        terrain=dict(tile=_f(u.terrain.tile), ambient_k=_f(u.terrain.ambient_k),
+                     mud_tint=_f(u.terrain.mud_tint), textures=["sand", "grass", "rock"]),
+        column=dict(tile=_f(u.column.tile), ambient_k=_f(u.column.ambient_k), textures=["stone"]),
+        textured=dict(tile=_f(u.textured.tile), ambient_k=_f(u.textured.ambient_k),
                       textures="each mesh's own: meshes.<mesh>.texture (the column shader with that texture)"),
         sky={k: (_f(np.asarray(v, np.float32)) if not isinstance(v, str) else v) for k, v in scene.sky.items()},
         formulas="README.md: the port specification (docs/spec.md): lighting, terrain, column, textured and sky shaders",
@@ -401,7 +398,9 @@ pixels left at the clear colour (Passes, in the specification below).
 `materials`: the constants of the terrain, column, textured and sky shaders (a `textured`
 mesh, from a scene file's mesh files, samples its own texture, `meshes.<mesh>.texture`, also in
 the passes' mesh entries); `water`: the water shader's
-uniforms at this time. Their formulas, in operation order, are in the specification below.
+uniforms at this time; `uniforms`: every shader's record exactly as softpond's shaders read it
+(`light`, `water`, `terrain`, `column`, `textured`, `sky`: float32 values by field name, the
+water's in float64 for a float64-precision frame). Their formulas, in operation order, are in the specification below.
 Samplers: per texture in `textures.<name>.sampler`, for the two maps the port renders in
 `map_samplers.<map>`; how every mip level was built is in the specification (Samplers).
 
@@ -560,14 +559,18 @@ def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png,
                             npy=f"stages/{name}.npy", png=f"stages/{name}.png")
     say(f"softpond: wrote {len(stages)} stages")
 
-    water, materials = _uniforms(scene, time)
+    from ..shading.uniforms import as_plain, frame_uniforms
+
+    records = frame_uniforms(scene, time, tuple(frame.stats["internal_size"]))  # what the shaders read
+    water, materials = _uniforms(scene, time, records)
     w, h = rs.size
     mw, mh = rs.map_size or rs.size
     manifest = dict(
         format=KIT_FORMAT, version=KIT_VERSION, softpond_version=__version__, case=label, time=float(time),
         size=[int(w), int(h)], map_size=[int(mw), int(mh)], clip_z=rs.depth, conventions=CONVENTIONS,
         draw_order=[m.name for m in scene.meshes], meshes=meshes, textures=textures, passes=passes,
-        materials=materials, water=water, stages=stages, map_samplers=_map_samplers(scene),
+        materials=materials, water=water, uniforms=as_plain(records), stages=stages,
+        map_samplers=_map_samplers(scene),
         render=dict(skip=bool(rs.skip), map_filter=rs.map_filter, wave_filter=rs.wave_filter, lod_bias=_f(rs.lod_bias),
                     clip_method=rs.clip_method, clip_offset=_f(rs.clip_offset), clip_refraction=bool(rs.clip_refraction),
                     map_scissor=None if frame.stats.get("map_scissor") is None else [int(v) for v in frame.stats["map_scissor"]]),

@@ -846,6 +846,11 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     averaged wave normal where the two maps (nearly) cancel, and the specular cut-off at
     L·n = 0 (both float32 and float64 are right there; they just round to different sides).
     Only float32 frames without supersampling are studied (empty dict otherwise).
+
+    This oracle restates the water's formulas (the murk blend and step 8 among them) on
+    purpose, from the scene's settings rather than ``shading.uniforms`` and the shader's own
+    functions: an error in those would otherwise be its own reference. Everywhere else the
+    technique's blends are written once (``water.murk_blend``, ``water.water_color``).
     """
     out: dict[str, float] = {}
     main = frame.passes["main"]

@@ -1,0 +1,1 @@
+"""Shading: the per-pixel shaders' uniforms (``uniforms``), one record per shader and frame."""
