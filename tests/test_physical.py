@@ -195,3 +195,47 @@ def test_bench_reports_the_technique_against_physics():
     assert "technique: against the physical reference" in md and f"{ph['rmse']:.4f}" in md
     assert "| settings: against the high-quality technique | 0.0100 | 0.0200 |" in md
     assert bench._physics_markdown(None) == []
+
+
+def test_a_camera_override_wins_over_the_camera_path_as_in_render():
+    """render_physical shares render()'s preamble (pipeline.frame_scene): on a scene with a
+    camera path, an eye override is where both frames see from, and the rays start there."""
+    from pathlib import Path
+
+    from softpond import render
+    from softpond.scene import load_scene
+
+    scene = load_scene(Path(__file__).resolve().parents[1] / "examples" / "animation" / "flyover.toml")
+    kw = dict(eye=(-10.0, 30.0, -10.0), size=(48, 48))
+    phys = render_physical(scene, 1.25, components=(), **kw)
+    tech = render(scene, 1.25, **kw)
+    assert np.array_equal(phys.technique.final, tech.final)
+    # the rays start from the override's eye: unmirroring each reflected ray about its normal
+    # gives the incident direction, from the eye to the surface point
+    rays = phys.rays
+    ok = (phys.rays["hit"][:, 0] != -2) & (np.linalg.norm(rays["normals"], axis=1) > 0.5)
+    assert ok.sum() > 100
+    n = rays["normals"][ok] / np.linalg.norm(rays["normals"][ok], axis=1, keepdims=True)
+    r = rays["dirs"][ok, 0]
+    incident = r - 2.0 * np.sum(r * n, axis=1, keepdims=True) * n
+    to_point = rays["points"][ok] - np.array(kw["eye"])
+    to_point /= np.linalg.norm(to_point, axis=1, keepdims=True)
+    assert np.median(np.abs(incident - to_point)) < 1e-3
+
+
+@pytest.mark.parametrize("settings", [{}, {"murk": 0.3}, {"profile": "luna-demo"}], ids=["default", "murk", "luna-demo"])
+def test_no_physical_component_is_the_technique_bit_for_bit(settings):
+    """With no component replaced, the physical frame blends the technique's own colours and
+    weight with the technique's own step 8 and murk blend (water.water_color, water.murk_blend):
+    the same bits as render(), not an ulp off."""
+    from softpond import render
+
+    kw = dict(size=(96, 96), **settings)
+    phys = render_physical(None, 1.25, components=(), **kw)
+    tech = render(None, 1.25, **kw)
+    assert tech.stats["water_pixels"] > 1000
+    assert np.array_equal(phys.final, tech.final)
+    if settings.get("murk"):  # the traced refraction is tinted by the same blend: at least murk * impurity
+        water = tech["water_mask"] > 0
+        floor = np.float32(0.3) * np.asarray(default_scene().water.impurity_color, np.float32)
+        assert np.all(phys["physical_refract"][water] >= floor * np.float32(1 - 1e-6))
