@@ -11,6 +11,11 @@ itself derived from the scene model: each field of ``model.Camera``, ``Light``, 
 ``render()`` overrides (``OVERRIDES``) and whole ``Scene`` objects (``check_scene``) are held
 to the same one.
 
+``--set TABLE.KEY=VALUE`` (``parse_set``) sets a key as the file would, over the file's values;
+``mesh.N.KEY`` or ``mesh.NAME.KEY`` sets a key of one of the file's ``[[mesh]]`` tables (N from 0,
+or its name; ``_apply_mesh_set``), held to the same check. ``key_check`` gives the check of a
+dotted key for sweeps.
+
 Relative paths resolve against the folder of the TOML file. Any problem raises ``SceneError``
 with a one-line message naming the file and the key (``scene.toml: [water] refract_power:
 expected a number >= 0, got 'abc'``) or the offending image file; values and keys are shown
@@ -266,7 +271,8 @@ def _check_doc(src: str, doc: dict) -> dict:
         where = [t for t, keys in SCHEMA.items() if name in keys]
         hint = f"; did you mean [{where[0]}] {name}?" if where else ""
         what = f"unknown table [{_key(name)}]" if isinstance(value, dict) else f"unknown top-level key {_key(name)}"
-        raise SceneError(f"{src}: {what} (a scene file has the tables {', '.join(SCHEMA)}){hint}")
+        has = f"--set takes {accepted_keys()}" if src == "--set" else f"a scene file has the tables {', '.join(SCHEMA)}"
+        raise SceneError(f"{src}: {what} ({has}){hint}")
     return {name: _check_array(src, name, doc.get(name, []), schema[0]) if isinstance(schema, list)
             else _check_table(src, name, doc.get(name, {}), schema) for name, schema in SCHEMA.items()}
 
