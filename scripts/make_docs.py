@@ -93,7 +93,8 @@ def render_frames() -> dict[str, softpond.Frame]:
         "scene": softpond.render(scene, TIME, **base, clip_refraction=False),  # Figure 3a
         "no_clip": softpond.render(scene, TIME, **base, clip_reflection=False),  # Figure 3b
         "clean": softpond.render(scene, TIME, **base, ripple_scale=(0.0, 0.0)),  # Figures 2, 4, 5
-        "clean_no_refraction_clip": softpond.render(scene, TIME, **base, ripple_scale=(0.0, 0.0), clip_refraction=False),
+        "clean_no_refraction_clip": softpond.render(scene, TIME, **base, ripple_scale=(0.0, 0.0),
+                                                    clip_refraction=False),  # the refraction clip's ablation
         "murky": softpond.render(scene, TIME, **base, **MURK),  # impurities
         # Figure 3b again, with the terrain drawn two-sided: culling no longer hides the
         # mirrored pond floor, and only the clip plane would keep it out
@@ -486,8 +487,9 @@ def sections(frames: dict) -> dict[str, str]:
     refr_text = (
         f"Without the clip (`clip_refraction=False`), {int(refr_map.sum())} of the {refr_map.size} refraction-map "
         f"pixels change, {int((refr_map & mask).sum())} of them where the water is on screen; the final image "
-        f"differs in {changed(frames['scene'])} pixels ({changed_from(frames['clean_no_refraction_clip'], frames['clean'])} "
-        "without ripples, the bilinear footprint alone)."
+        f"differs in {changed(frames['scene'])} pixels "
+        f"({changed_from(frames['clean_no_refraction_clip'], frames['clean'])} without ripples, the bilinear "
+        "footprint alone)."
     )
 
     f = d["fresnel"][mask]

@@ -183,9 +183,9 @@ def units_markdown() -> str:
     lay = pond_layout()
     scene = default_scene()
     floor = lay["water_height"] - float(np.min(scene.terrain_height))
-    spots = " or ".join(f"({x:g}, {z:g}) "
-                        f"({lay['water_height'] - height_at(scene.terrain_height, scene.terrain_extent, x, z):.1f} deep)"
-                        for x, z in OPEN_WATER)
+    depth = {p: lay["water_height"] - float(height_at(scene.terrain_height, scene.terrain_extent, *p))
+             for p in OPEN_WATER}
+    spots = " or ".join(f"({x:g}, {z:g}) ({depth[x, z]:.1f} deep)" for x, z in OPEN_WATER)
     gx0, gz0, gx1, gz1 = lay["water_grid"]
     tx0, tz0, tx1, tz1 = lay["terrain_extent"]
     r0, r1 = lay["shore"]["radius"]

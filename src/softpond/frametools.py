@@ -86,7 +86,7 @@ def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=No
     names = [n for n in a.stages if n in b.stages] if stages is None else list(dict.fromkeys(stages))
     for n in names:
         _stage(a, n)
-    missing = [n for n in names if n not in b.stages] if stages is not None else [n for n in a.stages if n not in b.stages]
+    missing = [n for n in (a.stages if stages is None else names) if n not in b.stages]
     names = [n for n in names if n in b.stages]
     if not names:
         raise CompareError("compare_frames: the frames have no stage in common")

@@ -15,8 +15,9 @@ A sweep file (docs/scale.md, "Sweep files"; examples/sweep/sweep.toml)::
 
 ``[sweep.params]`` maps each key to its list of values: ``time`` (seconds), ``size`` (``"WxH"``
 or ``[W, H]``) or any scene file key as ``table.key`` (docs/scenes.md; a sub-table's key as
-``water.material.spec_power``; a ``[[mesh]]`` table's as ``mesh.N.key`` or ``mesh.NAME.key``). ``mode = "list"`` takes the lists side by side (all of one
-length): item i has every key's i-th value. Relative paths (``scene``, ``output``, path values)
+``water.material.spec_power``; a ``[[mesh]]`` table's as ``mesh.N.key`` or ``mesh.NAME.key``,
+``config.key_check``). ``mode = "list"`` takes the lists side by side (all of one length): item
+i has every key's i-th value. Relative paths (``scene``, ``output``, path values)
 resolve against the sweep file's folder.
 
 Everything is checked before anything renders: the file's keys and each value by the scene
