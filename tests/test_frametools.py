@@ -110,6 +110,8 @@ def test_compare_frames_of_a_frame_with_itself_and_its_checks(frames):
         softpond.compare_frames(a, b, "loose")
     with pytest.raises(ValueError, match="stage 'nope'"):
         softpond.compare_frames(a, b, stages=["nope"])
+    with pytest.raises(TypeError, match="compare_frames: b: expected a frame"):
+        softpond.compare_frames(a, a.final)
     with pytest.raises(ValueError, match="shape"):
         softpond.compare_frames(a, softpond.render(size=(16, 16)), stages=["final"])
 

@@ -234,6 +234,15 @@ def test_an_inside_out_closed_mesh_is_warned_of_in_one_line(tmp_path, capsys, se
         load_scene(scene)
 
 
+def test_a_sweep_warns_once_not_once_per_item(tmp_path, capsys):
+    _cube(tmp_path / "box.obj", [f[::-1] for f in CUBE_F])
+    scene = tmp_path / "s.toml"
+    scene.write_text('[[mesh]]\nfile = "box.obj"\n')
+    sweep = _sweep(tmp_path, scene, '"mesh.box.scale" = [1.0, 2.0, 3.0]')
+    code, warned, err = _warnings_of(capsys, ["sweep", sweep, "--workers", "0", "-q"])
+    assert code == 0 and len(warned) == 1 and "(box)" in warned[0], err
+
+
 def test_warn_inward_false_silences_it_and_right_or_open_meshes_never_warn(tmp_path, capsys, recwarn):
     _cube(tmp_path / "box.obj", [f[::-1] for f in CUBE_F])
     _cube(tmp_path / "open.obj", [f[::-1] for f in CUBE_F[:5]])  # a face missing: no inside, no warning

@@ -82,6 +82,9 @@ def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=No
     from .tools.compare import (CompareError, _check_reference, _flip_available, compare_arrays,
                                 resolve_profile)
 
+    for frame, which in ((a, "a"), (b, "b")):
+        if not isinstance(getattr(frame, "stages", None), dict):
+            raise TypeError(f"compare_frames: {which}: expected a frame (softpond.render's), got {type(frame).__name__}")
     prof = resolve_profile(profile, tolerance=tolerance, gate_all=gate_all)
     names = [n for n in a.stages if n in b.stages] if stages is None else list(dict.fromkeys(stages))
     for n in names:
