@@ -19,7 +19,10 @@ from PIL import Image
 from softpond.cli import main as cli_main
 from softpond.scene import SceneError, load_scene
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+ROOT = Path(__file__).resolve().parents[1]
+# the shipped examples: in the package's data (where they are moving) or beside it in a checkout
+EXAMPLES = next((p for p in (ROOT / "src" / "softpond" / "data" / "examples", ROOT / "examples") if p.is_dir()),
+                ROOT / "examples")
 OBJ = EXAMPLES / "obj_scene" / "lighthouse.obj"
 
 
