@@ -45,6 +45,8 @@ class Frame:
     ``Frame.stages[name]`` (or ``frame[name]``): float32 arrays, in the order and with the
     meanings of ``softpond.stages.STAGES``; the per-water-pixel ones are zero elsewhere. With
     ``supersample = k`` the main-pass stages are at k times the output size, ``final`` is not.
+    ``frame.save(stage, path)`` writes a stage; in Jupyter a frame shows its final image and a
+    strip of its stages (``softpond.frametools``).
     """
 
     final: np.ndarray
@@ -56,8 +58,9 @@ class Frame:
         return self.stages[name]
 
     def save(self, stage: str, path):
-        """Write one stage to ``path``: ``.png`` (its picture), ``.npy`` (float32) or ``.exr``,
-        atomically (``frametools.save_stage``); the path written."""
+        """Write a stage to ``path`` by its suffix (``.png``, ``.npy``, ``.exr``), atomically.
+
+        As ``--stages`` writes it (``frametools.save_stage``); returns the path written."""
         from .frametools import save_stage
 
         return save_stage(self, stage, path)
