@@ -41,7 +41,7 @@ def inward_share(positions: np.ndarray, indices: np.ndarray) -> float | None:
     two), where inside and outside mean nothing. By the divergence theorem, a closed surface
     whose faces all face out (``face_normals``) encloses a positive signed volume
     ``sum(p0 . n) / 6``; the share is the inward-facing part of ``sum(|p0 . n|)`` about the
-    centroid, 1 for a mesh turned inside out. Float64 in index order: the same on every machine."""
+    centroid, 1 for a mesh turned inside out. It decides a warning only, never a pixel."""
     if len(indices) == 0:
         return None
     p = positions.astype(np.float64)

@@ -5,9 +5,9 @@ where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``
 how it is drawn (``material``, ``cull``) and what colours it (``texture`` and ``color`` replace the
 file's base-colour texture and factor); or, with ``water = true``, that it is the water surface
 instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed)
-is warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS`` declare the keys for
-``config.SCHEMA`` and the reference page; ``build`` turns the checked tables into ``Mesh``
-objects and their textures.
+is warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS``
+declare the keys for ``config.SCHEMA`` and the reference page; ``build`` turns the checked
+tables into ``Mesh`` objects and their textures.
 
 A file of several parts (glTF primitives, OBJ ``usemtl`` groups) gives one mesh per part,
 named ``NAME.0``, ``NAME.1``, ... (just ``NAME`` for one). A ``textured`` mesh samples its own
