@@ -82,11 +82,14 @@ def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=No
     from .tools.compare import (CompareError, _check_reference, _flip_available, compare_arrays,
                                 resolve_profile)
 
+    for frame, which in ((a, "a"), (b, "b")):
+        if not isinstance(getattr(frame, "stages", None), dict):
+            raise TypeError(f"compare_frames: {which}: expected a frame (softpond.render's), got {type(frame).__name__}")
     prof = resolve_profile(profile, tolerance=tolerance, gate_all=gate_all)
     names = [n for n in a.stages if n in b.stages] if stages is None else list(dict.fromkeys(stages))
     for n in names:
         _stage(a, n)
-    missing = [n for n in names if n not in b.stages] if stages is not None else [n for n in a.stages if n not in b.stages]
+    missing = [n for n in (a.stages if stages is None else names) if n not in b.stages]
     names = [n for n in names if n in b.stages]
     if not names:
         raise CompareError("compare_frames: the frames have no stage in common")
