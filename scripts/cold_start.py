@@ -7,7 +7,7 @@ compiles), then a mesh scene (``example:gltf_scene``: what it needs beyond the d
 then the default scene again (warm: everything from the cache). Median of ``--runs`` runs, each
 on its own empty cache; also ``softpond warmup`` on an empty cache (``--warmup``), all cores.
 
-    python scripts/cold_start.py [--runs 3] [--warmup] [--json]
+    python scripts/cold_start.py [--runs 3] [--warmup] [--json] [--write-doc docs/performance.md]
 
 The figures depend on the CPU and on what else runs: quote them with the machine and its load.
 """
@@ -52,6 +52,8 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=3, help="runs, each on an empty cache (default 3)")
     ap.add_argument("--warmup", action="store_true", help="also time softpond warmup on an empty cache")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--write-doc", metavar="PAGE", help="replace the page's cold_start section with the table")
+    ap.add_argument("--note", default="", help="a line under the table (the machine's load when it ran)")
     args = ap.parse_args()
     if args.runs < 1:
         ap.error("--runs: at least 1")
@@ -60,12 +62,29 @@ def main() -> int:
     result = {"runs": args.runs, "cpus": os.cpu_count(), "median": med, "each": runs}
     if args.json:
         print(json.dumps(result))
-    else:
-        print(f"| measure (median of {args.runs} on an empty cache each, {os.cpu_count()} CPUs) | s |")
-        print("| --- | --- |")
-        for k, v in med.items():
-            print(f"| {k} | {v} |")
+        return 0
+    table = markdown(result, args.note)
+    print(table)
+    if args.write_doc:
+        sys.path.insert(0, SRC)
+        from softpond.tools.docpage import replace_section
+
+        replace_section(args.write_doc, "cold_start", table)
     return 0
+
+
+LABELS = {"default_cold_s": "`softpond render`, default scene, empty cache",
+          "mesh_after_default_s": "then `softpond render example:gltf_scene` (the kernels a mesh scene adds)",
+          "both_cold_s": "the two together",
+          "default_warm_s": "then `softpond render` again (every kernel from the cache)",
+          "warmup_cold_s": "`softpond warmup`, empty cache, every kernel of every command, all cores"}
+
+
+def markdown(result: dict, note: str = "") -> str:
+    rows = [f"| process (`python scripts/cold_start.py --runs {result['runs']}`, {result['cpus']} CPUs) | wall s |",
+            "| --- | ---: |"]
+    rows += [f"| {LABELS[k]} | {v:.2f} |" for k, v in result["median"].items()]
+    return "\n".join(rows) + (f"\n\n{note}" if note else "")
 
 
 if __name__ == "__main__":

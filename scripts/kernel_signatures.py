@@ -4,9 +4,10 @@
     python scripts/kernel_signatures.py            # rewrites the list (a few minutes: every kernel compiles)
 
 Runs ``softpond.tools.warmup.workloads`` (every golden case, a stage folder, a port kit) in a
-fresh process on an empty numba cache (``NUMBA_CACHE_DIR`` to a new temporary folder) and keeps
-every kernel called from Python, with its argument types and how long it compiled (the costliest
-are handed out first; the seconds are of this run, for the order only). tests/test_warmup.py
+fresh process on an empty numba cache (``NUMBA_CACHE_DIR`` to a new temporary folder), then again
+on the cache it filled, and keeps every kernel called from Python, with its argument types and
+how long it compiled (the costliest are handed out first; the seconds are of this run, for the
+order only). tests/test_warmup.py
 checks the list against what the workloads call.
 """
 
@@ -30,8 +31,13 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(ROOT / "src")}
-        proc = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, check=True)
-    kernels = json.loads(proc.stdout)
+        # cold: every kernel compiles and is timed; warm, on the cache the first filled: the
+        # kernels called from Python (a kernel compiled first as another's callee and then
+        # called from Python shows only here)
+        cold, warm = (json.loads(subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True,
+                                                text=True, check=True).stdout) for _ in range(2))
+    cost = {(k["kernel"], k["args"]): k["cost_s"] for k in cold}
+    kernels = [dict(k, cost_s=cost.get((k["kernel"], k["args"]), 0.0)) for k in warm]
     doc = {"made_by": "python scripts/kernel_signatures.py", "kernels": kernels}
     write_file(OUT, (json.dumps(doc, indent=1) + "\n").encode())
     print(f"wrote {OUT.relative_to(ROOT)}: {len(kernels)} kernels, {sum(k['cost_s'] for k in kernels):.0f} s of compiling")

@@ -231,3 +231,62 @@ def test_the_python_examples_run_and_say_what_they_return(page):
             shape = re.match(r"\s*\((\d+), (\d+), (\d+)\) float32", comment)
             if shape:
                 assert value.shape == tuple(int(v) for v in shape.groups()) and value.dtype == np.float32, line
+
+
+# -- counts and lists the pages state, against the code ---------------------------------------
+
+_NUMBER_WORDS = {w: i for i, w in enumerate("zero one two three four five six seven eight nine ten eleven twelve "
+                                            "thirteen fourteen fifteen sixteen".split())}
+
+
+def _pages() -> list[Path]:
+    from softpond import resources
+
+    return [ROOT / "README.md", *sorted(DOCS.glob("*.md")), resources.spec_path(),
+            *sorted((resources.data_dir() / "ports").glob("*/README.md"))]
+
+
+def test_the_counts_the_pages_state_are_the_codes():
+    # "N golden cases", "N stages", "N ports": the number the code has, not one typed once and
+    # left behind (docs/porting.md said 27 golden cases when there were 32). A count followed by
+    # a colon and a list of names counts that list, each of which must be a golden case.
+    from softpond import resources, stages
+    from softpond.tools import golden
+
+    truth = {"golden cases": len(golden.CASES), "stages": len(stages.STAGES),
+             "reference ports": len(resources.PORTS), "ports": len(resources.PORTS)}
+    problems, seen = [], 0
+    for page in _pages():
+        flat = " ".join(page.read_text().split())
+        for m in re.finditer(r"(?<![\w.])(\d+|[A-Za-z]+) (golden cases|stages|reference ports|ports)\b(?=(.{0,200}))", flat):
+            word, what, after = m.groups()
+            n = int(word) if word.isdigit() else _NUMBER_WORDS.get(word.lower())
+            if n is None:
+                continue
+            seen += 1
+            listed = re.match(r"[^:.]{0,30}: ((?:`[a-z0-9_]+`(?:, | and |, and )?)+)", after)
+            if listed and what == "golden cases":
+                names = re.findall(r"`([a-z0-9_]+)`", listed.group(1))
+                if n != len(names) or not set(names) <= set(golden.case_names()):
+                    problems.append(f"{page.name}: {m.group(0)[:80]!r}: {len(names)} names, not all golden cases")
+            elif n != truth[what]:
+                problems.append(f"{page.name}: {word} {what}, the code has {truth[what]}")
+    assert seen >= 5, "the pattern no longer finds the pages' counts"
+    assert not problems, problems
+
+
+def test_the_golden_suites_table_lists_every_case_once():
+    from softpond.tools import golden
+
+    text = (DOCS / "reproducibility.md").read_text().split("## The golden suite", 1)[1]
+    rows = [line for line in text.split("\n\n")[2].splitlines() if line.startswith("| `")]
+    named = [n for row in rows for n in re.findall(r"`([a-z0-9_]+)`", row.split("|")[1])]
+    assert sorted(named) == sorted(golden.case_names()), (set(golden.case_names()) ^ set(named))
+
+
+def test_the_pages_name_every_shipped_port():
+    from softpond import resources
+
+    for page in (ROOT / "README.md", DOCS / "porting.md"):
+        text = page.read_text()
+        assert all(f"ports/{name}" in text for name in resources.PORTS), page.name

@@ -221,11 +221,10 @@ def _run(args) -> int:
         return args.func(args)
     from . import jit
 
-    jit.announce_compiles(sys.stderr)
-    rc = args.func(args)
-    summary = jit.compile_summary()
-    if summary:
-        print(summary, file=sys.stderr)
+    with jit.announce_compiles(sys.stderr) as compiles:
+        rc = args.func(args)
+    if compiles.summary():
+        print(compiles.summary(), file=sys.stderr)
     return rc
 
 

@@ -22,6 +22,9 @@ numba's ``numba:compile`` event fires only for a real compile, never for a cache
 
 from __future__ import annotations
 
+import time
+from contextlib import contextmanager
+
 from numba import njit as _njit
 from numba import prange
 from numba.core import event as _event
@@ -55,8 +58,9 @@ def readonly(a):
 # -- saying that kernels compile (the command line turns it on) ----------------------------------
 
 NOTICE = ("softpond: compiling softpond's kernels for this CPU, first run only: this takes up to a "
-          "minute or two, once; numba caches them for later runs (docs/performance.md, \"The kernel "
-          "cache\"; `softpond warmup` compiles every kernel ahead, on all cores)")
+          "minute or two, once; numba caches them for later runs (`softpond warmup` compiles every "
+          "kernel ahead, on all cores; docs/performance.md, "
+          "'The first run and the kernel cache')")
 PROGRESS_EVERY_S = 5.0  # a progress line at most this often, and for every kernel that takes longer
 
 
@@ -69,14 +73,18 @@ class _Announcer:
         self.out, self.depth, self.n, self.total_s = out, 0, 0, 0.0
         self.started = self.last = None
 
-    def notify(self, event) -> None:
-        import time
+    def _say(self, line: str) -> None:
+        try:
+            print(line, file=self.out, flush=True)
+        except (OSError, ValueError):  # a closed or broken stream: the notice never stops a render
+            pass
 
+    def notify(self, event) -> None:
         now = time.perf_counter()
         if event.is_start:
             if self.depth == 0:
                 if self.started is None:
-                    print(NOTICE, file=self.out, flush=True)
+                    self._say(NOTICE)
                     self.last = now
                 self.started = now
             self.depth += 1
@@ -89,30 +97,23 @@ class _Announcer:
         self.total_s += took
         if took >= PROGRESS_EVERY_S or now - self.last >= PROGRESS_EVERY_S:
             name = event.data["dispatcher"].py_func.__name__
-            print(f"softpond:   compiled {name} in {took:.1f} s ({self.n} kernels, {self.total_s:.0f} s so far)",
-                  file=self.out, flush=True)
+            self._say(f"softpond:   compiled {name} in {took:.1f} s ({self.n} kernels, {self.total_s:.0f} s so far)")
             self.last = now
 
     def summary(self) -> str | None:
         if not self.n:
             return None
-        return f"softpond: compiled {self.n} kernels in {self.total_s:.1f} s; later runs load them from the cache"
+        return (f"softpond: compiled {self.n} kernel{'s' if self.n != 1 else ''} in {self.total_s:.1f} s; "
+                "later runs load them from the cache")
 
 
-_announcer: _Announcer | None = None
-
-
-def announce_compiles(out) -> None:
-    """Say on ``out`` (stderr) when kernels compile, once, then their progress (``NOTICE``)."""
-    global _announcer
-    if _announcer is None:
-        _announcer = _Announcer(out)
-        _event.register("numba:compile", _Listener(_announcer))
-
-
-def compile_summary() -> str | None:
-    """What ``announce_compiles`` saw: None when nothing compiled."""
-    return None if _announcer is None else _announcer.summary()
+@contextmanager
+def announce_compiles(out):
+    """While the block runs, say on ``out`` (stderr) when kernels compile: ``NOTICE`` once, then
+    their progress; yields the ``_Announcer`` (its ``summary()`` after the block)."""
+    announcer = _Announcer(out)
+    with _event.install_listener("numba:compile", _Listener(announcer)):
+        yield announcer
 
 
 class _Listener(_event.Listener):

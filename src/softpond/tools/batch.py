@@ -258,12 +258,17 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
     return out
 
 
-def warm_up() -> tuple[str, str]:
+def warm_up(spec: dict | None = None) -> tuple[str, str]:
     """Import the pipeline and render a tiny frame, so the first item does not pay numba's
-    start (cache loads, or the compile on a cold cache); the worker's name and code."""
+    start (cache loads, or the compile on a cold cache); the worker's name and code. ``spec``:
+    an item whose scene the frame is (a mesh scene needs kernels the default scene does not)."""
     from ..pipeline import render
 
-    render(time=0.0, stages=None, size=WARM_SIZE)
+    if spec is None:
+        render(time=0.0, stages=None, size=WARM_SIZE)
+    else:
+        scene, t, _ = prepare(dict(spec, size=list(WARM_SIZE)))
+        render(scene, time=t, stages="all" if spec["stages"] else None, size=WARM_SIZE)
     return worker_name(), code_fingerprint()
 
 
@@ -275,6 +280,7 @@ class Executor:
 
     label = ""
     start_s = 0.0
+    warm_spec = None  # the item whose scene local workers warm up on (``run`` sets it)
 
     def __enter__(self):
         return self
@@ -293,7 +299,7 @@ class InProcess(Executor):
 
     def __enter__(self):
         t0 = time.perf_counter()
-        warm_up()
+        warm_up(self.warm_spec)
         self.start_s = time.perf_counter() - t0
         return self
 
@@ -319,7 +325,7 @@ def _outcome(position: int, get):
         raise ItemFailed(position, e) from e
 
 
-def _init_worker(parent: int, barrier) -> None:
+def _init_worker(parent: int, barrier, spec=None) -> None:
     """A local pool process: Ctrl-C is the parent's to handle; exit when the parent is gone (a
     killed sweep leaves no worker behind); warm up, then wait for the others."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -331,7 +337,7 @@ def _init_worker(parent: int, barrier) -> None:
 
     threading.Thread(target=watch, daemon=True).start()
     try:
-        warm_up()
+        warm_up(spec)
     except BaseException:
         barrier.abort()
         raise
@@ -366,7 +372,7 @@ class LocalPool(Executor):
         os.environ["NUMBA_NUM_THREADS"] = "1"  # read by each child as it starts (spawned below)
         try:
             self.pool = ProcessPoolExecutor(self.n, mp_context=ctx, initializer=_init_worker,
-                                            initargs=(os.getpid(), barrier))
+                                            initargs=(os.getpid(), barrier, self.warm_spec))
             warm = [self.pool.submit(_noop) for _ in range(self.n)]  # one process started per submit
         finally:
             if saved is None:
@@ -769,6 +775,7 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
         if pending:
             if isinstance(executor, LocalPool) and executor.n > len(pending):  # no idle processes to start
                 executor = LocalPool(len(pending))
+            executor.warm_spec = pending[0].spec  # the workers warm up on the kernels the items need
             with executor:
                 if not isinstance(executor, InProcess):
                     say(f"softpond: {executor.label[3:]} ready in {executor.start_s:.1f} s")

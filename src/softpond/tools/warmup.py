@@ -1,7 +1,8 @@
 """``softpond warmup``: compile every kernel a command can need, ahead of time, on all cores.
 
 A first run compiles softpond's numba kernels for this CPU (a minute or more on a slow machine;
-later runs load them from numba's cache: docs/performance.md, "The kernel cache"). numba
+later runs load them from numba's cache: docs/performance.md, "The first run and the kernel
+cache"). numba
 compiles one kernel at a time per process, so ``warmup`` hands the kernels to several processes
 (``--jobs``, default: every core), the costliest first.
 
@@ -177,7 +178,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("warmup", help="compile every kernel ahead (a first run otherwise compiles them)",
                               description="Compile every numba kernel softpond's commands can need for this CPU "
                                           "(mesh scenes and --physical included) into numba's cache, on several "
-                                          "processes (docs/performance.md, 'The kernel cache').")
+                                          "processes (docs/performance.md, 'The first run and the kernel cache').")
     p.add_argument("--jobs", type=int, default=None, help="processes (default: every core)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=_cmd_warmup)

@@ -1,0 +1,100 @@
+"""``softpond warmup``, its kernel list, and a first run that says it compiles (tools/warmup.py,
+jit.announce_compiles)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from softpond import jit
+from softpond.cli import main as cli_main
+from softpond.tools import warmup
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+
+
+def test_every_listed_signature_reads_back_as_the_types_it_names():
+    entries = warmup.kernel_list()
+    assert entries and len({(e["kernel"], e["args"]) for e in entries}) == len(entries)
+    for e in entries:
+        assert repr(warmup.signature(e["args"])) == e["args"], e["kernel"]
+        assert hasattr(warmup.dispatcher(e["kernel"]), "compile"), e["kernel"]
+
+
+def test_the_list_is_what_the_commands_call(tmp_path):
+    # twice in fresh processes: the first fills the cache where it is cold, the second loads
+    # every kernel, and numba counts a cache hit only for a kernel called from Python
+    code = "import json; from softpond.tools import warmup; print(json.dumps(warmup.called_kernels()))"
+    for _ in range(2):
+        proc = subprocess.run([sys.executable, "-c", code], env=ENV, cwd=tmp_path, capture_output=True, text=True,
+                              timeout=1800)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    called = {(k["kernel"], k["args"]) for k in json.loads(proc.stdout.splitlines()[-1])}
+    listed = {(k["kernel"], k["args"]) for k in warmup.kernel_list()}
+    assert called == listed, ("src/softpond/data/kernels.json is stale: run python scripts/kernel_signatures.py",
+                              sorted(called - listed), sorted(listed - called))
+
+
+def test_warmup_loads_every_kernel_and_says_so(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "softpond", "warmup", "--jobs", "2"], env=ENV, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    n = len(warmup.kernel_list())
+    assert f"softpond warmup: {n} kernels ready in" in proc.stderr
+    assert sum(1 for line in proc.stderr.splitlines() if f"/{n}] " in line) == n
+
+
+@pytest.mark.parametrize("jobs", ["0", "-3"])
+def test_warmup_refuses_a_bad_job_count(jobs, capsys):
+    assert cli_main(["warmup", "--jobs", jobs]) == 2
+    assert "--jobs" in capsys.readouterr().err
+
+
+_FIRST_RUN = textwrap.dedent("""
+    import argparse, sys
+    from softpond import cli, jit
+
+    @jit.njit
+    def plus_one(x):
+        return x + 1
+
+    @jit.njit
+    def twice(x):
+        return plus_one(x) + plus_one(x)   # a callee: compiled inside its caller, not counted
+
+    def command(args):
+        twice(1); twice(2); plus_one(3.5)
+        return 0
+
+    sys.exit(cli._run(argparse.Namespace(command="render", quiet={quiet}, func=command)))
+""")
+
+
+def _first_run(tmp_path, quiet=False):
+    script = tmp_path / "first.py"
+    script.write_text(_FIRST_RUN.format(quiet=quiet))
+    env = {**ENV, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    return subprocess.run([sys.executable, str(script)], env=env, cwd=tmp_path, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_a_first_run_says_once_that_it_compiles_and_a_second_does_not(tmp_path, monkeypatch):
+    first = _first_run(tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert first.stderr.count(jit.NOTICE) == 1, first.stderr
+    # twice(int64) and plus_one(float64) were called from Python; plus_one(int64) inside twice
+    assert "softpond: compiled 2 kernels in" in first.stderr, first.stderr
+    second = _first_run(tmp_path)  # the same cache: every kernel loads
+    assert second.returncode == 0 and second.stderr == "", second.stderr
+
+
+def test_quiet_says_nothing_about_compiling(tmp_path):
+    proc = _first_run(tmp_path, quiet=True)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
