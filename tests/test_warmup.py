@@ -98,3 +98,22 @@ def test_a_first_run_says_once_that_it_compiles_and_a_second_does_not(tmp_path, 
 def test_quiet_says_nothing_about_compiling(tmp_path):
     proc = _first_run(tmp_path, quiet=True)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+
+
+def test_workers_warm_up_on_their_first_items_scene(tmp_path, monkeypatch):
+    # a sweep of a mesh scene: the warm-up frame is that scene (its mesh kernels), not the default
+    from softpond import pipeline, resources
+    from softpond.tools import batch
+
+    drawn = []
+    real = pipeline.render
+    monkeypatch.setattr(pipeline, "render", lambda scene=None, **kw: drawn.append((scene, kw)) or real(scene, **kw))
+    scene = str(resources.example_path("obj_scene"))
+    items = [batch.make_item(i, {"time": t}, scene, batch.file_sha256(scene), [], t, (32, 24), False)
+             for i, t in enumerate((0.0, 1.0))]
+    dataset = batch.Dataset.check(str(tmp_path / "ds"), "-o")
+    assert batch.run_command(items, dataset, batch.InProcess(), ["time"], info={}, quiet=True,
+                             say=lambda m: None) is not None
+    warm_scene, warm_kw = drawn[0]  # the first frame drawn is the warm-up, before any item
+    assert warm_kw["size"] == batch.WARM_SIZE
+    assert any(m.name.startswith("lighthouse") for m in warm_scene.meshes), [m.name for m in warm_scene.meshes]
