@@ -85,7 +85,7 @@ def _first_run(tmp_path, quiet=False):
                           timeout=600)
 
 
-def test_a_first_run_says_once_that_it_compiles_and_a_second_does_not(tmp_path, monkeypatch):
+def test_a_first_run_says_once_that_it_compiles_and_a_second_does_not(tmp_path):
     first = _first_run(tmp_path)
     assert first.returncode == 0, first.stderr
     assert first.stderr.count(jit.NOTICE) == 1, first.stderr

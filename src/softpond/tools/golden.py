@@ -52,7 +52,7 @@ THUMB = 16  # thumbnail blocks per axis
 STAGING_PREFIX = ".golden-update-"  # staging folders of softpond before the atomic switch
 # The goldens shipped in the package (softpond/data/golden, ``softpond.resources``), so that
 # ``softpond golden check`` means the same from any directory, installed or in a checkout.
-# ``golden update`` rewrites them in place only in a source checkout (``_update_target``).
+# ``golden update`` rewrites them in place only in a source checkout (``_refuse_installed``).
 DEFAULT_GOLDEN_DIR = str(resources.golden_dir())
 DEFAULT_DIFF_DIR = "out/golden-diff"
 HASH_DEFINITION = (
