@@ -371,3 +371,58 @@ def test_exit_codes_of_the_real_command_from_another_directory(kit, tmp_path):
     p = run()
     assert p.returncode == 2 and p.stdout == "" and "Traceback" not in p.stderr
     assert "port_out/stages/final.npy" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------- issue 24: every pixel bounded
+
+
+@pytest.mark.parametrize("value, passes", [(1e30, False), (-3.0, False), (1.0, True), (0.0, True)])
+def test_masked_pixels_are_bounded_and_reported(kit, tmp_path, capsys, value, passes):
+    """What the edge mask hides need not match, but a value no colour can have (1e30, -3) fails
+    the stage; an in-range one (1.0, 0.0) passes, and the report shows how many the mask hid and
+    the worst of them."""
+    test = _port(kit, tmp_path / "t")
+    mask = compare.kit_masks(kit)["final"]
+    assert mask.any()
+    fi = np.load(test / "stages/final.npy")
+    fi[mask] = value
+    write_npy(test / "stages/final.npy", fi)
+    rc, out, err = _cli(capsys, kit, test)
+    assert rc == (0 if passes else 1), out + err
+    rep = _strict_json(_cli(capsys, kit, test, "--json")[1])
+    r = rep["stages"]["final"]
+    assert r["masked_pixels"] == int(mask.sum())  # final's domain is every pixel
+    assert r["masked_max_abs"] > 0.0 and r["masked_beyond"] > 0
+    line = [ln for ln in out.splitlines() if ln.startswith("masked (not judged) final")]
+    assert line and f"{r['masked_max_abs'] * 255:.1f}/255" in line[0], out
+    if not passes:
+        assert r["outside_range_pixels"] == int(mask.sum()) and "outside the stage's values" in out
+
+
+def test_a_value_outside_the_range_fails_a_stage_that_only_reports(kit, tmp_path, capsys):
+    """fresnel is a [0, 1] stage that does not decide; 7.0 outside the water (not compared, not
+    masked) still fails it, as a non-finite value does."""
+    test = _port(kit, tmp_path / "t")
+    fr = np.load(test / "stages/fresnel.npy")
+    water = np.load(kit / export.load_manifest(kit)["stages"]["water_mask"]["npy"]) > 0
+    assert (~water).any()
+    fr[~water] = 7.0
+    write_npy(test / "stages/fresnel.npy", fr)
+    rc, out, _ = _cli(capsys, kit, test)
+    assert rc == 1 and "fresnel" in out and "outside the stage's values" in out, out
+
+
+@pytest.mark.parametrize("how", ["symlink", "hardlink"])
+def test_a_test_file_that_resolves_to_any_kit_file_is_refused(kit, tmp_path, capsys, how):
+    """stages/*.png linked to the kit's own PNG previews (not the .npy the stage is read from)."""
+    m = export.load_manifest(kit)
+    test = tmp_path / "t"
+    (test / "stages").mkdir(parents=True)
+    for n in m["stages"]:
+        src = kit / m["stages"][n]["npy"].replace(".npy", ".png")
+        assert src.is_file(), src
+        dst = test / "stages" / f"{n}.png"
+        dst.symlink_to(src) if how == "symlink" else os.link(src, dst)
+    rc, out, err = _cli(capsys, kit, test)
+    assert rc == 2, out + err
+    assert "is a file of the REFERENCE kit" in _one_error_line(err)

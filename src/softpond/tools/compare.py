@@ -51,6 +51,11 @@ fails: a deciding stage beyond the profile, any non-finite value in a compared s
 (every profile, kind and region), or a deciding stage missing from TEST; 2 an input that cannot
 be compared (``CompareError``, one line with the path and the reason, raised before anything is
 compared; ``cli.main`` maps it to 2).
+
+Every pixel TEST gives is bounded, whatever the mask hides (``value_range``): a finite value
+outside the stage's range fails the stage as a non-finite one does; masked pixels need not match,
+and the report counts them and shows the worst (``masked_lines``). A TEST file that resolves to a
+file of the kit (a link, a hard link) is refused (``refuse_kit_file``).
 """
 
 from __future__ import annotations
