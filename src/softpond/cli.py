@@ -7,7 +7,8 @@
 frame, resumable, on local processes or a Dask cluster; docs/scale.md). Bad input ends with a
 one-line error and exit code 2, never a traceback. Output paths are validated before any work, the PNG is written
 atomically and the stage folder is switched as a whole, before the PNG (so a new PNG has its new
-stages; ``outputs``; docs/reproducibility.md, "Outputs"); PNGs at a fast zlib level (``image.FAST_PNG``: same pixels, a somewhat larger file).
+stages; ``outputs``; docs/reproducibility.md, "Outputs"); PNGs at a fast zlib level
+(``image.FAST_PNG``: same pixels, a somewhat larger file).
 
 The render command imports the pipeline inside ``cmd_render``: building the parser (``softpond
 --help``, an argument error) must stay free of numba's start-up.
@@ -20,7 +21,8 @@ import sys
 import time
 from pathlib import Path
 
-from .cliargs import CliError, add_allow_folder, allow_folders, error_text, parse_frames, parse_size, parse_time, progress
+from .cliargs import (CliError, add_allow_folder, allow_folders, error_text, parse_frames, parse_size, parse_time,
+                      progress)
 
 
 STAGE_FORMATS = ("npy", "exr", "both")  # --format: the float stages' files (PNG previews always)
