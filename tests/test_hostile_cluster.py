@@ -116,9 +116,9 @@ def test_a_sweep_whose_scheduler_is_killed_ends_within_the_bound(cluster, tmp_pa
 
 
 @pytest.mark.parametrize("address, needle", [
-    ("foo://127.0.0.1:8786", "expected PROTOCOL://HOST:PORT"),
-    ("tcp://127.0.0.1", "expected PROTOCOL://HOST:PORT"),
-    ("tcp://[::1", "expected PROTOCOL://HOST:PORT"),
+    ("foo://127.0.0.1:8786", "expected an address PROTOCOL://HOST:PORT"),
+    ("tcp://127.0.0.1", "expected an address PROTOCOL://HOST:PORT"),
+    ("tcp://[::1", "expected an address PROTOCOL://HOST:PORT"),
     ("tcp://127.0.0.1:1", "cannot connect"),
 ])
 def test_a_bad_scheduler_address_is_one_line_and_ends_at_once(tmp_path, address, needle):

@@ -445,8 +445,8 @@ def check_scheduler_address(text: str) -> tuple[str, int]:
 
     m = _ADDRESS.fullmatch(text) if isinstance(text, str) else None
     if m is None or not 1 <= int(m.group(3)) <= 65535:
-        raise CliError(f"--scheduler: expected PROTOCOL://HOST:PORT (tcp, tls, ws or wss), e.g. tcp://HOST:8786, "
-                       f"got {show_value(text)}")
+        raise CliError(f"--scheduler: expected an address PROTOCOL://HOST:PORT (tcp, tls, ws or wss), e.g. "
+                       f"tcp://HOST:8786, got {show_value(text)}")
     return m.group(2).strip("[]"), int(m.group(3))
 
 
@@ -503,7 +503,7 @@ class OnDask(Executor):
             warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=False, pure=False)
                     for w in workers]
             for _, f in self._as_done({f.key: (i, f) for i, f in enumerate(warm)}, "warming up"):
-                name, code = f.result()
+                name, code = self._result(f, "warming up")
                 if code != code_fingerprint():
                     raise CliError(f"--scheduler: worker {name} runs other softpond code than this one "
                                    "(install the same softpond on every worker; docs/scale.md)")
@@ -524,18 +524,23 @@ class OnDask(Executor):
         return False
 
     def _quiet_logs(self) -> None:
-        """distributed's loggers (each has its own level) to CRITICAL while the run goes: a lost
-        worker or scheduler is reported in one line, not in its warnings and tracebacks."""
+        """distributed's loggers (each has its own level) and asyncio's to CRITICAL while the run
+        goes: a lost worker or scheduler is reported in one line, not in its warnings and tracebacks."""
         import logging
 
-        names = ["distributed"] + [n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]
+        names = ["distributed", "asyncio"]
+        names += [n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]
         self._levels = {n: logging.getLogger(n).level for n in names}
         for n in names:
             logging.getLogger(n).setLevel(logging.CRITICAL)
 
     def _restore_logs(self) -> None:
+        """The levels as they were, after the tasks a lost cluster left (a gather that never ended:
+        "Task exception was never retrieved") were collected while the loggers are still quiet."""
+        import gc
         import logging
 
+        gc.collect()
         for n, level in getattr(self, "_levels", {}).items():
             logging.getLogger(n).setLevel(level)
         self._levels = {}
@@ -563,6 +568,20 @@ class OnDask(Executor):
             self._no_worker_since = now
         elif now - self._no_worker_since > NO_WORKER_S:
             raise ClusterError(f"--scheduler {self.address}: no worker left for {NO_WORKER_S:g} s while {doing}")
+
+    def _result(self, f, doing: str):
+        """A finished future's result. Fetching it can wait (its data was on a worker that died:
+        the scheduler computes it again, on a worker that may never come) or fail (the scheduler
+        died meanwhile): the cluster is watched while it waits, and a ClusterError ends it."""
+        while True:
+            try:
+                return f.result(timeout=1.0)
+            except TimeoutError:
+                self._check_cluster(doing)
+            except OSError:
+                self._checked = 0.0
+                self._check_cluster(doing)  # raises ClusterError when the scheduler is gone
+                raise
 
     def _as_done(self, futures: dict, doing: str):
         """(position, future) of each future as it finishes, the cluster watched meanwhile; a
@@ -595,7 +614,7 @@ class OnDask(Executor):
             futures[f.key] = (i, f)
         try:
             for i, f in self._as_done(futures, "rendering"):
-                yield i, _outcome(i, f.result)
+                yield i, _outcome(i, lambda: self._result(f, "rendering"))
         finally:
             if futures and self.client is not None and self.client.status == "running":
                 try:
