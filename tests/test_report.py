@@ -141,13 +141,41 @@ def test_tables_and_toggle_work_without_javascript(compare_reports):
     p = _Static()
     p.feed(text)
     static = " ".join(p.text)
-    assert p.tables == 2 and "FAIL: " in static and "reflection_map" in static and "3/255" in static
+    # thresholds, metrics, the first failing stage's troubleshooting row, the (empty) probe table
+    assert p.tables == 4 and "FAIL: " in static and "reflection_map" in static and "3/255" in static
     for name, r in rep["stages"].items():
         assert name in static
     # each toggle: two radio buttons of one group, the reference checked; the CSS :checked rule
     radios = [i for i in p.inputs if i.get("type") == "radio"]
     assert len(radios) == 2 * len(rep["stages"]) and sum("checked" in i for i in radios) == len(rep["stages"])
     assert "input.tb:checked~.stack .b{display:block}" in text
+
+
+def test_click_to_probe_shows_every_stage_at_the_pixel_in_chromium(browser, compare_reports, tmp_path):
+    """The failing report's probe, driven by #probe=X,Y (what a click on an image does): each
+    stage's row holds the reference's and the test's values at that pixel, as the arrays do."""
+    from softpond.tools import export
+
+    page, rep, _ = compare_reports["fail"]
+    kit, port = page.parent / "kit", page.parent / "port_fail"
+    x, y = 37, 101
+    dom = report.headless(page, browser=browser, fragment=f"probe={x},{y}")
+    box = re.search(r'<div id="probe"([^>]*)>', dom).group(1)
+    assert 'data-x="37"' in box and 'data-y="101"' in box
+    rows = dict(re.findall(r'<tr data-stage="([\w]+)">(.*?)</tr>', dom))
+    assert set(rows) == set(rep["stages"])
+    m = export.load_manifest(kit)
+    for name in ("wave_normal", "fresnel", "reflection_map", "final"):
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", rows[name])
+        ref = np.atleast_1d(np.load(kit / m["stages"][name]["npy"])[y, x])
+        assert cells[1] == f"{x},{y}"
+        shown = [float(v) for v in cells[2].split(", ")]
+        np.testing.assert_allclose(shown, ref, rtol=1e-6, atol=1e-9)
+        f = port / "stages" / f"{name}.npy"
+        test = np.atleast_1d(np.load(f)[y, x]) if f.exists() else \
+            np.asarray(Image.open(port / "stages" / f"{name}.png").convert("RGB"))[y, x] / 255.0
+        np.testing.assert_allclose([float(v) for v in cells[3].split(", ")], test, rtol=1e-6, atol=1e-9)
+    assert f"--probe {x},{y}" in dom
 
 
 def test_markup_in_names_is_escaped(tmp_path, browser):

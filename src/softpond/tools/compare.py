@@ -774,7 +774,8 @@ def _cmd_compare(args) -> int:
                  arrays=arrays)
     if html_path is not None:
         html_report.write_report(html_path, html_report.compare_html(
-            report, html_report.compare_images_for(report, arrays)))
+            report, html_report.compare_images_for(report, arrays),
+            html_report.probe_values(arrays, args.reference, args.test) if Path(args.reference).is_dir() else None))
     probe_text = None
     if args.probe is not None:
         probe_text = _probe(args, report)

@@ -136,7 +136,8 @@ def run_case(case: str, command: list[str], folder: Path, kits: Path, *, profile
             atomic_write_bytes(reports / f"{case}.json",
                                json.dumps(_json_safe(rep), indent=1, allow_nan=False).encode())
             atomic_write_bytes(reports / f"{case}.html", html_report.compare_html(
-                rep, html_report.compare_images_for(rep, arrays)).encode())
+                rep, html_report.compare_images_for(rep, arrays),
+                html_report.probe_values(arrays, str(kit), str(out))).encode())
     if res.status == "error":
         atomic_write_bytes(reports / f"{case}.json", error_json(kit, out, res.message).encode())
         _clean(reports / f"{case}.html")

@@ -213,9 +213,11 @@ def check_html_target(path, option: str = "--html") -> Path:
 # --------------------------------------------------------------------------- compare
 
 
-def compare_html(report: dict, images: dict) -> str:
+def compare_html(report: dict, images: dict, values: str | None = None) -> str:
     """The report of ``softpond compare`` (``compare.run``'s dict) with per-stage images:
-    ``images[name] = (reference RGB8, test RGB8 or None, diff heat map RGB8 or None)``."""
+    ``images[name] = (reference RGB8, test RGB8 or None, diff heat map RGB8 or None)``;
+    ``values``: ``probe_values``' JSON, which makes a click on a stage's image show every
+    stage's reference and test value at that pixel (``PROBE_SCRIPT``)."""
     p = report["profile"]
     stages = report["stages"]
     failed = [n for n, r in stages.items() if r["gated"] and not r["passed"]]
@@ -256,13 +258,15 @@ def compare_html(report: dict, images: dict) -> str:
         r = stages[n]
         ref, test, diff = images[n]
         cls = "pass" if r["passed"] else ("fail" if r["gated"] else "info")
-        sections.append(f'<section class="stage" id="stage-{html.escape(n)}"><h2>{html.escape(n)} '
+        sections.append(f'<section class="stage" id="stage-{html.escape(n)}" data-w="{ref.shape[1]}" '
+                        f'data-h="{ref.shape[0]}"><h2>{html.escape(n)} '
                         f'<span class="{cls}">{cls if cls != "fail" else "FAIL"}</span></h2>'
                         f"{stage_images(n, ref, test, diff)}</section>")
     top, rest = "".join(sections[:len(first)]), "".join(sections[len(first):])
     legend = ("<p>Diff heat map: black identical; blue up to the tolerance; orange to red beyond it (red from "
               "32/255); grey the edge mask; dark grey outside the stage's domain.</p>")
-    body = (f"{first_failing_html(ff, report['passed'])}"
+    probe = probe_html(values, report)
+    body = (f"{first_failing_html(ff, report['passed'])}{probe}"
             f"<p>REFERENCE {html.escape(report['reference'])}<br>TEST {html.escape(report['test'])}</p>"
             f"{legend}{top}<h2>Thresholds</h2>{thresholds}<h2>Metrics</h2>{metrics}{missing}{rest}")
     return page("softpond compare", report["passed"], summary, body,
@@ -289,6 +293,110 @@ def first_failing_html(ff: dict | None, passed: bool) -> str:
             f'<span class="{"fail" if ff["decides"] else "info"}">({html.escape(how)})</span></h2>'
             f"<p>{html.escape('; '.join(ff['reasons']))}</p>{gap}"
             f'<table class="troubleshooting">{rows}</table></div>')
+
+
+PROBE_LIMIT = 8 << 20  # bytes of float32 values a report embeds for the click-to-probe, at most
+
+# A click on any stage image: the pixel under the pointer, in that stage's own pixels, then each
+# stage's reference and test values there (stages of other sizes at the same place in the frame,
+# final at the output pixel). "#probe=X,Y" in the address does the same when the page loads
+# (how tests/test_report.py drives it in headless Chromium).
+PROBE_SCRIPT = """
+(function () {
+  var el = document.getElementById('probe-data');
+  if (!el) return;
+  var data = JSON.parse(el.textContent), cache = {};
+  function floats(b64) {
+    if (!b64) return null;
+    if (cache[b64]) return cache[b64];
+    var bin = atob(b64), buf = new Uint8Array(bin.length);
+    for (var i = 0; i < bin.length; i++) buf[i] = bin.charCodeAt(i);
+    return (cache[b64] = new Float32Array(buf.buffer));
+  }
+  function fmt(v) { return v === null ? '-' : (Math.abs(v) < 1e-4 && v !== 0 ? v.toExponential(3) : v.toPrecision(7)); }
+  function show(x, y, w, h) {
+    var rows = '';
+    data.order.forEach(function (name) {
+      var s = data.stages[name];
+      var sx = Math.min(s.w - 1, Math.floor((x + 0.5) * s.w / w)), sy = Math.min(s.h - 1, Math.floor((y + 0.5) * s.h / h));
+      var r = floats(s.ref), t = floats(s.test), o = (sy * s.w + sx) * s.c, rv = [], tv = [], d = 0;
+      for (var k = 0; k < s.c; k++) {
+        rv.push(fmt(r[o + k]));
+        if (t) { tv.push(fmt(t[o + k])); d = Math.max(d, Math.abs(t[o + k] - r[o + k])); }
+      }
+      rows += '<tr data-stage="' + name + '"><td class="l">' + name + '</td><td>' + sx + ',' + sy + '</td><td class="l ref">' +
+        rv.join(', ') + '</td><td class="l test">' + (t ? tv.join(', ') : '-') + '</td><td>' + (t ? fmt(d) + ' (' +
+        (d * 255).toFixed(2) + '/255)' : '-') + '</td></tr>';
+    });
+    var px = Math.floor((x + 0.5) * data.main[0] / w), py = Math.floor((y + 0.5) * data.main[1] / h);
+    document.getElementById('probe-rows').innerHTML = rows;
+    document.getElementById('probe-command').textContent = data.command.replace('X,Y', px + ',' + py);
+    var box = document.getElementById('probe');
+    box.setAttribute('data-x', String(px)); box.setAttribute('data-y', String(py));
+    box.style.display = 'block';
+  }
+  document.querySelectorAll('section.stage').forEach(function (sec) {
+    var w = +sec.getAttribute('data-w'), h = +sec.getAttribute('data-h');
+    sec.querySelectorAll('img').forEach(function (img) {
+      img.style.cursor = 'crosshair';
+      img.addEventListener('click', function (e) {
+        show(Math.floor(e.offsetX * w / img.clientWidth), Math.floor(e.offsetY * h / img.clientHeight), w, h);
+      });
+    });
+  });
+  var m = /probe=(\\d+),(\\d+)/.exec(location.hash);
+  if (m) show(+m[1], +m[2], data.main[0], data.main[1]);
+})();
+"""
+
+
+def probe_values(arrays: dict, reference: str, test: str, limit: int = PROBE_LIMIT) -> str | None:
+    """The stages' values for the click-to-probe, as JSON (float32, base64, channels last):
+    None when they would take more than ``limit`` bytes (the report then shows the command)."""
+    import json
+
+    stages, total, main = {}, 0, None
+    for name, (ref, test_arr, _) in arrays.items():
+        pair = []
+        for a in (ref, test_arr):
+            if a is None:
+                pair.append(None)
+                continue
+            a = np.asarray(a)
+            a = a.astype(np.float32) / np.float32(255.0) if a.dtype == np.uint8 else a.astype(np.float32)
+            a = a[..., None] if a.ndim == 2 else a
+            pair.append(np.ascontiguousarray(a))
+        r, t = pair
+        if t is not None and t.shape != r.shape:  # a PNG preview of fewer channels: the reference's
+            t = np.ascontiguousarray(t[..., :r.shape[2]]) if t.shape[:2] == r.shape[:2] else None
+        total += r.nbytes + (0 if t is None else t.nbytes)
+        stages[name] = dict(w=r.shape[1], h=r.shape[0], c=r.shape[2],
+                            ref=base64.b64encode(r.tobytes()).decode("ascii"),
+                            test=None if t is None else base64.b64encode(t.tobytes()).decode("ascii"))
+        if name == "water_mask" or (main is None and name == "depth"):
+            main = [r.shape[1], r.shape[0]]
+    if total > limit or not stages:
+        return None
+    if main is None:
+        first = next(iter(stages.values()))
+        main = [first["w"], first["h"]]
+    command = f"softpond compare {reference} {test} --probe X,Y"
+    return json.dumps(dict(order=list(stages), stages=stages, main=main, command=command)).replace("</", "<\\/")
+
+
+def probe_html(values: str | None, report: dict) -> str:
+    """The click-to-probe box (filled by ``PROBE_SCRIPT``), or a line saying how to probe."""
+    cmd = html.escape(f"softpond compare {report['reference']} {report['test']} --probe X,Y")
+    if values is None:
+        return (f'<p id="probe-none">Every value of one pixel, in the specification\'s order: <code>{cmd}</code> '
+                "(the stages' values are too large to embed for a click here).</p>")
+    return ('<p class="info">Click a pixel of any image below to see every stage\'s value there; the whole '
+            f'computation of that pixel: <code id="probe-command">{cmd}</code>.</p>'
+            '<div id="probe" style="display:none"><h2>Probe</h2><table class="probe"><thead><tr><th class="l">stage</th>'
+            '<th>pixel</th><th class="l">reference</th><th class="l">test</th><th>max |d|</th></tr></thead>'
+            '<tbody id="probe-rows"></tbody></table></div>'
+            f'<script type="application/json" id="probe-data">{values}</script>'
+            f"<script>{PROBE_SCRIPT}</script>")
 
 
 def compare_images_for(report: dict, arrays: dict) -> dict:
@@ -424,13 +532,14 @@ def find_browser() -> str | None:
 
 
 def headless(report: Path, screenshot: Path | None = None, size=(1200, 900), timeout: float = 120.0,
-             browser: str | None = None) -> str:
+             browser: str | None = None, fragment: str = "") -> str:
     """Open a report in headless Chromium: the DOM after the page's scripts ran (``--dump-dom``),
-    and a screenshot PNG when asked. RuntimeError when no browser is installed or it fails."""
+    and a screenshot PNG when asked; ``fragment``: the address's ``#...`` part (``probe=X,Y``).
+    RuntimeError when no browser is installed or it fails."""
     browser = browser or find_browser()
     if browser is None:
         raise RuntimeError("no Chromium on PATH (Debian: apt-get install chromium)")
-    url = Path(report).resolve().as_uri()
+    url = Path(report).resolve().as_uri() + (f"#{fragment}" if fragment else "")
     base = [browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
             "--no-first-run", "--disable-extensions", "--hide-scrollbars", f"--window-size={size[0]},{size[1]}"]
     profile = Path(report).resolve().parent / ".chromium-profile"
