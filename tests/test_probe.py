@@ -29,7 +29,7 @@ def _water_pixels(frame, n=4):
 
 
 @pytest.mark.parametrize("case", ["fig5_perturbed", "murk", "depth_falloff", "bias_map", "stress_trilinear_maps",
-                                  "distance_falloff"])
+                                  "distance_falloff", "wave_nearest", "supersample_2"])
 def test_probe_values_are_the_stages_at_the_pixel(case):
     scene, t, label = export.resolve_case(case)
     frame = render(scene, time=t, stages="all")
@@ -46,7 +46,8 @@ def test_probe_values_are_the_stages_at_the_pixel(case):
             assert np.array_equal(np.atleast_1d(np.asarray(rows[name], np.float32)),
                                   np.atleast_1d(frame.stages[name][y, x])), (case, xy, name)
         final = [r for r in p.rows if r[4] == "final"][0]
-        assert np.array_equal(final[2], frame.stages["final"][y, x])
+        k = scene.render.supersample  # final is the output's: pixel (x // k, y // k)
+        assert final[5] == (y // k, x // k) and np.array_equal(final[2], frame.stages["final"][y // k, x // k])
         samples = [r for r in p.rows if r[1].endswith(" sample")]
         assert len(samples) == 4 and all("(equal)" in r[3] for r in samples), samples
         texels = [r for r in p.rows if "texel (" in r[1]]
