@@ -134,3 +134,18 @@ def test_a_folder_it_did_not_write_is_refused(tmp_path):
     p = softpond("port-check", "-o", tmp_path / "mine", "--cases", "murk", "--", "true")
     assert p.returncode == 2 and "not a port-check folder" in p.stderr
     assert (tmp_path / "mine" / "thesis.tex").read_text() == "precious"
+
+
+def test_a_cached_kit_of_another_version_is_written_again(setup):
+    work, kits = setup
+    out = work / "stale"
+    assert softpond("port-check", "-o", out, "--cases", "murk", "--kits", kits, "--no-flip", "-q", "--",
+                    sys.executable, work / "port.py").returncode == 0
+    m = json.loads((kits / "murk" / "manifest.json").read_text())
+    m["softpond_version"] = "0.0.0-old"
+    (kits / "murk" / "manifest.json").write_text(json.dumps(m))
+    assert softpond("port-check", "-o", out, "--cases", "murk", "--kits", kits, "--no-flip", "-q", "--",
+                    sys.executable, work / "port.py").returncode == 0
+    from softpond import __version__
+
+    assert json.loads((kits / "murk" / "manifest.json").read_text())["softpond_version"] == __version__

@@ -86,6 +86,17 @@ def _tail(text: str, n: int = 20) -> str:
     return "\n".join(text.strip().splitlines()[-n:])
 
 
+def _kit_is_current(kit: Path, case: str) -> bool:
+    """A cached kit is reused only when this softpond version wrote it for this case."""
+    from .. import __version__
+
+    try:
+        m = json.loads((kit / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(m, dict) and m.get("softpond_version") == __version__ and m.get("case") == case
+
+
 def run_case(case: str, command: list[str], folder: Path, kits: Path, *, profile="gpu-8bit", gate_all=False,
              edge=True, flip=True, timeout=None, env=None, say=lambda m: None) -> CaseResult:
     """Export (or reuse) the kit of ``case``, run the port, compare; every file of DIR for it."""
@@ -94,7 +105,7 @@ def run_case(case: str, command: list[str], folder: Path, kits: Path, *, profile
 
     t0 = time.perf_counter()
     kit, out = kits / case, folder / "out" / case
-    if not (kit / "manifest.json").is_file():
+    if not _kit_is_current(kit, case):
         scene, t, label = export.resolve_case(case)
         export.write_kit(scene, t, kit, label=label)
     t1 = time.perf_counter()
