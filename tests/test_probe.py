@@ -114,3 +114,25 @@ def test_render_probe_prints_the_pixel(tmp_path):
     assert p.stdout.startswith("softpond probe: pixel 24,30") and "[map lookups]" in p.stdout
     p = _softpond("render", "--size", "48x36", "-o", tmp_path / "y.png", "--probe", "48,0", "-q")
     assert p.returncode == 2 and "outside the 48x36 pass" in p.stderr and not (tmp_path / "y.png").exists()
+
+
+@pytest.mark.parametrize("filt, address, uv", [
+    ("bilinear", "border", (0.01, 0.5)), ("bilinear", "border", (-0.2, 1.05)), ("nearest", "border", (1.2, 0.3)),
+    ("bilinear", "wrap", (-3.7, 2.2)), ("nearest", "clamp", (0.999, -1.0)), ("bilinear", "mirror", (1.3, -0.4)),
+    ("trilinear", "wrap", (0.3, 0.7)), ("trilinear", "clamp", (1.01, 0.0)),
+])
+def test_a_lookups_texels_and_weights_give_the_samplers_value(filt, address, uv):
+    """footprint() names the taps the sampler reads (border colour included) and their weights."""
+    from softpond.texture import Sampler, Texture
+
+    rng = np.random.default_rng(7)
+    tex = Texture(rng.random((16, 8, 3)).astype(np.float32), mipmaps=True)
+    s = Sampler(filt, address, 0.25, (0.9, 0.1, 0.4, 1.0))
+    dx, dy = np.array([0.07, 0.01], np.float32), np.array([-0.02, 0.11], np.float32)
+    fp = probe_mod.footprint(tex, s, np.asarray(uv, np.float32), dx, dy)
+    got = s.sample(tex, np.asarray([uv], np.float32), uv_dx=dx[None], uv_dy=dy[None])[0]
+    np.testing.assert_allclose(fp["value"], got, rtol=0, atol=2e-7)
+    assert abs(sum(float(t[3]) for t in fp["taps"]) - 1.0) < 1e-6
+    if address == "border" and (min(uv) < 0 or max(uv) > 1):
+        assert any(t[1] < 0 or t[2] < 0 for t in fp["taps"])
+    assert (fp["lod"] is None) == (filt != "trilinear")
