@@ -29,7 +29,7 @@ def _water_pixels(frame, n=4):
 
 
 @pytest.mark.parametrize("case", ["fig5_perturbed", "murk", "depth_falloff", "bias_map", "stress_trilinear_maps",
-                                  "distance_falloff"])
+                                  "distance_falloff", "wave_nearest", "supersample_2"])
 def test_probe_values_are_the_stages_at_the_pixel(case):
     scene, t, label = export.resolve_case(case)
     frame = render(scene, time=t, stages="all")
@@ -46,7 +46,8 @@ def test_probe_values_are_the_stages_at_the_pixel(case):
             assert np.array_equal(np.atleast_1d(np.asarray(rows[name], np.float32)),
                                   np.atleast_1d(frame.stages[name][y, x])), (case, xy, name)
         final = [r for r in p.rows if r[4] == "final"][0]
-        assert np.array_equal(final[2], frame.stages["final"][y, x])
+        k = scene.render.supersample  # final is the output's: pixel (x // k, y // k)
+        assert final[5] == (y // k, x // k) and np.array_equal(final[2], frame.stages["final"][y // k, x // k])
         samples = [r for r in p.rows if r[1].endswith(" sample")]
         assert len(samples) == 4 and all("(equal)" in r[3] for r in samples), samples
         texels = [r for r in p.rows if "texel (" in r[1]]
@@ -113,3 +114,25 @@ def test_render_probe_prints_the_pixel(tmp_path):
     assert p.stdout.startswith("softpond probe: pixel 24,30") and "[map lookups]" in p.stdout
     p = _softpond("render", "--size", "48x36", "-o", tmp_path / "y.png", "--probe", "48,0", "-q")
     assert p.returncode == 2 and "outside the 48x36 pass" in p.stderr and not (tmp_path / "y.png").exists()
+
+
+@pytest.mark.parametrize("filt, address, uv", [
+    ("bilinear", "border", (0.01, 0.5)), ("bilinear", "border", (-0.2, 1.05)), ("nearest", "border", (1.2, 0.3)),
+    ("bilinear", "wrap", (-3.7, 2.2)), ("nearest", "clamp", (0.999, -1.0)), ("bilinear", "mirror", (1.3, -0.4)),
+    ("trilinear", "wrap", (0.3, 0.7)), ("trilinear", "clamp", (1.01, 0.0)),
+])
+def test_a_lookups_texels_and_weights_give_the_samplers_value(filt, address, uv):
+    """footprint() names the taps the sampler reads (border colour included) and their weights."""
+    from softpond.texture import Sampler, Texture
+
+    rng = np.random.default_rng(7)
+    tex = Texture(rng.random((16, 8, 3)).astype(np.float32), mipmaps=True)
+    s = Sampler(filt, address, 0.25, (0.9, 0.1, 0.4, 1.0))
+    dx, dy = np.array([0.07, 0.01], np.float32), np.array([-0.02, 0.11], np.float32)
+    fp = probe_mod.footprint(tex, s, np.asarray(uv, np.float32), dx, dy)
+    got = s.sample(tex, np.asarray([uv], np.float32), uv_dx=dx[None], uv_dy=dy[None])[0]
+    np.testing.assert_allclose(fp["value"], got, rtol=0, atol=2e-7)
+    assert abs(sum(float(t[3]) for t in fp["taps"]) - 1.0) < 1e-6
+    if address == "border" and (min(uv) < 0 or max(uv) > 1):
+        assert any(t[1] < 0 or t[2] < 0 for t in fp["taps"])
+    assert (fp["lod"] is None) == (filt != "trilinear")
