@@ -605,8 +605,9 @@ def _scan_kernel(geometry, screen, view, state, n_bands, target, scan_stats):
     own (``_scan_band``), so numba's parfor passes see only this loop (it halves the cold
     compile time; the arithmetic is the same).
 
-    The arguments, grouped as tuples: ``geometry`` = (pos, tris, status) the draw's clip-space
-    vertices, triangles and their setup status (``_triangle_kernel``); ``screen`` = (vx, vy, vf,
+    The arguments, grouped as tuples: ``geometry`` = (pos, tris, status, tri_rows) the draw's
+    clip-space vertices, triangles, their setup status (``_triangle_kernel``) and the rows each
+    triangle may cover (``_rows_of``, which skips a band none of them is in); ``screen`` = (vx, vy, vf,
     vz, viw) the vertices' snapped and float screen positions, depths and 1/w
     (``_vertex_kernel``); ``view`` = (planes, width, height, depth_gl, cull); ``state`` =
     (scissor, depth_func, depth_write, id_offset); ``target`` = (tri_id, bary, depth)."""
@@ -629,117 +630,116 @@ def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats)
     scissor, depth_func, depth_write, id_offset = state
     rows = (scissor, np.int64(band), n_bands)
     test = (depth_func, depth_write)
-    if True:
-        poly = np.empty((MAX_POLY, 4))
-        pbary = np.empty((MAX_POLY, 3))
-        tmp_poly = np.empty((MAX_POLY, 4))
-        tmp_bary = np.empty((MAX_POLY, 3))
-        PX = np.empty(MAX_POLY, dtype=np.int64)
-        PY = np.empty(MAX_POLY, dtype=np.int64)
-        PF = np.empty((MAX_POLY, 2))
-        pf = np.empty(6)
-        PZ = np.empty(MAX_POLY)
-        PW = np.empty(MAX_POLY)
-        vb = np.empty((3, 3))
-        cuts = np.zeros((MAX_USER_PLANES, 5), dtype=np.int64)
-        holes = np.zeros((3 * MAX_POLY, 5), dtype=np.int64)
-        tv = np.empty((3, 4))
-        pt = np.empty(4)
-        fixed = planes[:N_FIXED_PLANES]
-        for t in range(tris.shape[0]):
-            st = status[t] & 7
-            out_id = np.int32(t + id_offset)
-            if st == _READY or st == _USER_CUT:
-                if not _in_band(tri_rows[t, 0], tri_rows[t, 1], band, n_bands):
-                    continue  # the scan would write none of this band's rows
-                swap = (status[t] & _SWAP) != 0
-                user_cut = st == _USER_CUT
-                for k in range(3):  # scan order: v1 and v2 swapped for a positive area
-                    kk = k if not swap or k == 0 else 3 - k
-                    i = tris[t, kk]
-                    if user_cut:
-                        for c in range(4):
-                            poly[k, c] = pos[i, c]
-                    for c in range(3):
-                        vb[k, c] = 1.0 if c == kk else 0.0
-                    PX[k] = vx[i]
-                    PY[k] = vy[i]
-                    PF[k, 0] = vf[i, 0]
-                    PF[k, 1] = vf[i, 1]
-                    PZ[k] = vz[i]
-                    PW[k] = viw[i]
-                n = 3
-                total = np.int64(1)  # positive, as every piece: the setup oriented it
-                n_holes = np.int64(0)
-                clipped = False
-            elif st == _NEEDS_CLIP:
-                for k in range(3):
-                    i = tris[t, k]
-                    for c in range(4):
-                        poly[k, c] = pos[i, c]
-                    for c in range(3):
-                        pbary[k, c] = 1.0 if c == k else 0.0
-                # Near, far and guard band geometrically; the user planes below, as cut edges
-                # of each piece, exactly as for the triangles that need no other clipping.
-                n = clip_polygon(fixed, 0, poly, pbary, 3, tmp_poly, tmp_bary)
-                if n == 0:
-                    scan_stats[band, _S_CLIP_GONE] += 1
-                    continue
-                degenerate_w = False
-                for k in range(n):
-                    if not (poly[k, 3] > 0.0):
-                        degenerate_w = True  # a vertex at the eye point: no screen position
-                        break
-                    PX[k], PY[k], PF[k, 0], PF[k, 1], PZ[k], PW[k] = _project(
-                        poly[k, 0], poly[k, 1], poly[k, 2], poly[k, 3], width, height, depth_gl
-                    )
-                if degenerate_w:
-                    scan_stats[band, _S_CLIP_DEGENERATE] += 1
-                    continue
-                # Orientation of the whole polygon (exact: a sum of int64 fan areas).
-                total = np.int64(0)
-                for k in range(1, n - 1):
-                    total += (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
-                if total == 0:
-                    scan_stats[band, _S_CLIP_DEGENERATE] += 1
-                    continue
-                if (cull == 1 and total > 0) or (cull == 2 and total < 0):
-                    scan_stats[band, _S_CLIP_CULLED] += 1
-                    continue
-                scan_stats[band, _S_CLIP_DRAWN] += 1
-                n_holes = _fan_holes(PX, PY, n, total, holes)
-                user_cut = True
-                clipped = True
-            else:
-                continue
-            for k in range(1, n - 1):
-                a = (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
-                # Zero-area pieces cover nothing; flipped ones are holes (_fan_holes).
-                if a == 0 or (a > 0) != (total > 0):
-                    continue
-                j1, j2 = (k, k + 1) if a > 0 else (k + 1, k)
-                if clipped:  # the piece's vertices in the original triangle (a ready one's: set above)
-                    for c in range(3):
-                        vb[0, c] = pbary[0, c]
-                        vb[1, c] = pbary[j1, c]
-                        vb[2, c] = pbary[j2, c]
-                for c in range(2):
-                    pf[c] = PF[0, c]
-                    pf[2 + c] = PF[j1, c]
-                    pf[4 + c] = PF[j2, c]
-                n_cuts = 0
+    poly = np.empty((MAX_POLY, 4))
+    pbary = np.empty((MAX_POLY, 3))
+    tmp_poly = np.empty((MAX_POLY, 4))
+    tmp_bary = np.empty((MAX_POLY, 3))
+    PX = np.empty(MAX_POLY, dtype=np.int64)
+    PY = np.empty(MAX_POLY, dtype=np.int64)
+    PF = np.empty((MAX_POLY, 2))
+    pf = np.empty(6)
+    PZ = np.empty(MAX_POLY)
+    PW = np.empty(MAX_POLY)
+    vb = np.empty((3, 3))
+    cuts = np.zeros((MAX_USER_PLANES, 5), dtype=np.int64)
+    holes = np.zeros((3 * MAX_POLY, 5), dtype=np.int64)
+    tv = np.empty((3, 4))
+    pt = np.empty(4)
+    fixed = planes[:N_FIXED_PLANES]
+    for t in range(tris.shape[0]):
+        st = status[t] & 7
+        out_id = np.int32(t + id_offset)
+        if st == _READY or st == _USER_CUT:
+            if not _in_band(tri_rows[t, 0], tri_rows[t, 1], band, n_bands):
+                continue  # the scan would write none of this band's rows
+            swap = (status[t] & _SWAP) != 0
+            user_cut = st == _USER_CUT
+            for k in range(3):  # scan order: v1 and v2 swapped for a positive area
+                kk = k if not swap or k == 0 else 3 - k
+                i = tris[t, kk]
                 if user_cut:
                     for c in range(4):
-                        tv[0, c] = poly[0, c]
-                        tv[1, c] = poly[j1, c]
-                        tv[2, c] = poly[j2, c]
-                    n_cuts = _user_cuts(tv, planes, width, height, depth_gl, pt, cuts)
-                    if n_cuts < 0:
-                        continue
-                scan_stats[band, _S_PIXELS] += _scan_triangle(
-                    (PX[0], PX[j1], PX[j2]), (PY[0], PY[j1], PY[j2]), pf, (PZ[0], PZ[j1], PZ[j2]),
-                    (PW[0], PW[j1], PW[j2]), vb, (cuts, n_cuts, holes, n_holes), out_id, rows, test, target,
+                        poly[k, c] = pos[i, c]
+                for c in range(3):
+                    vb[k, c] = 1.0 if c == kk else 0.0
+                PX[k] = vx[i]
+                PY[k] = vy[i]
+                PF[k, 0] = vf[i, 0]
+                PF[k, 1] = vf[i, 1]
+                PZ[k] = vz[i]
+                PW[k] = viw[i]
+            n = 3
+            total = np.int64(1)  # positive, as every piece: the setup oriented it
+            n_holes = np.int64(0)
+            clipped = False
+        elif st == _NEEDS_CLIP:
+            for k in range(3):
+                i = tris[t, k]
+                for c in range(4):
+                    poly[k, c] = pos[i, c]
+                for c in range(3):
+                    pbary[k, c] = 1.0 if c == k else 0.0
+            # Near, far and guard band geometrically; the user planes below, as cut edges
+            # of each piece, exactly as for the triangles that need no other clipping.
+            n = clip_polygon(fixed, 0, poly, pbary, 3, tmp_poly, tmp_bary)
+            if n == 0:
+                scan_stats[band, _S_CLIP_GONE] += 1
+                continue
+            degenerate_w = False
+            for k in range(n):
+                if not (poly[k, 3] > 0.0):
+                    degenerate_w = True  # a vertex at the eye point: no screen position
+                    break
+                PX[k], PY[k], PF[k, 0], PF[k, 1], PZ[k], PW[k] = _project(
+                    poly[k, 0], poly[k, 1], poly[k, 2], poly[k, 3], width, height, depth_gl
                 )
+            if degenerate_w:
+                scan_stats[band, _S_CLIP_DEGENERATE] += 1
+                continue
+            # Orientation of the whole polygon (exact: a sum of int64 fan areas).
+            total = np.int64(0)
+            for k in range(1, n - 1):
+                total += (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
+            if total == 0:
+                scan_stats[band, _S_CLIP_DEGENERATE] += 1
+                continue
+            if (cull == 1 and total > 0) or (cull == 2 and total < 0):
+                scan_stats[band, _S_CLIP_CULLED] += 1
+                continue
+            scan_stats[band, _S_CLIP_DRAWN] += 1
+            n_holes = _fan_holes(PX, PY, n, total, holes)
+            user_cut = True
+            clipped = True
+        else:
+            continue
+        for k in range(1, n - 1):
+            a = (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
+            # Zero-area pieces cover nothing; flipped ones are holes (_fan_holes).
+            if a == 0 or (a > 0) != (total > 0):
+                continue
+            j1, j2 = (k, k + 1) if a > 0 else (k + 1, k)
+            if clipped:  # the piece's vertices in the original triangle (a ready one's: set above)
+                for c in range(3):
+                    vb[0, c] = pbary[0, c]
+                    vb[1, c] = pbary[j1, c]
+                    vb[2, c] = pbary[j2, c]
+            for c in range(2):
+                pf[c] = PF[0, c]
+                pf[2 + c] = PF[j1, c]
+                pf[4 + c] = PF[j2, c]
+            n_cuts = 0
+            if user_cut:
+                for c in range(4):
+                    tv[0, c] = poly[0, c]
+                    tv[1, c] = poly[j1, c]
+                    tv[2, c] = poly[j2, c]
+                n_cuts = _user_cuts(tv, planes, width, height, depth_gl, pt, cuts)
+                if n_cuts < 0:
+                    continue
+            scan_stats[band, _S_PIXELS] += _scan_triangle(
+                (PX[0], PX[j1], PX[j2]), (PY[0], PY[j1], PY[j2]), pf, (PZ[0], PZ[j1], PZ[j2]),
+                (PW[0], PW[j1], PW[j2]), vb, (cuts, n_cuts, holes, n_holes), out_id, rows, test, target,
+            )
 
 
 # ----------------------------------------------------------------------------------------------
