@@ -41,6 +41,7 @@ from .raster import (
 from .compiled import materials as compiled_materials
 from .scene import materials
 from .scene.model import Mesh, Scene
+from .shading import path as shading_path
 
 CLEAR_COLOR = (1.0, 1.0, 1.0)  # the demo clears its render targets to 0x00ffffff
 FLIPPED_CULL = {"none": "none", "cw": "ccw", "ccw": "cw"}
@@ -327,16 +328,11 @@ def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
 SHADE_BLOCK = 32768
 
 
-def shading(scene: Scene) -> str:
-    """Which per-pixel path runs (``RenderSettings.shading``): "compiled" (the default,
-    ``softpond.compiled``) or "numpy" (the reference shaders)."""
-    return scene.render.shading
-
-
 def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("water",), uniforms=None) -> np.ndarray:
     """(H, W, 3) float32: every drawn mesh's pixels shaded with its material, the rest the
-    clear colour (the water, excluded, is shaded by the water shader). With ``shading`` =
-    "compiled", a mesh the compiled kernels cover is shaded by its kernel (the same bits).
+    clear colour (the water, excluded, is shaded by the water shader), each by the path
+    ``shading.path.material`` picks (a kernel, or the NumPy shader: the same bits; the NumPy
+    shader also where the kernel meets a lookup coordinate that is not finite).
     ``uniforms``: the frame's ``shading.uniforms.FrameUniforms`` (built from ``scene`` when None)."""
     t0 = time.perf_counter()
     h, w = result.vis.tri_id.shape
@@ -349,7 +345,7 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
         if mesh.material in exclude or mesh.name not in result.clip:
             continue
         pixels = result.pixels(mesh.name)
-        if (shading(scene) == "compiled" and compiled_materials.supports(mesh.material, mesh, scene)
+        if (shading_path.material(mesh, scene) == "compiled"
                 and (pixels.size == 0 or compiled_materials.shade(mesh.material, result, mesh,
                                                                    attribute_table(mesh)[0], pixels, scene, color,
                                                                    uniforms))):

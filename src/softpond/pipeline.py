@@ -25,7 +25,7 @@ from .image import quantize_unorm8, to_unorm8
 from .compiled import water as compiled_water
 from .passes import (
     CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, plan_passes, rasterize_pass,
-    shade_pass, shading,
+    shade_pass,
 )
 from .raster import interpolate, scatter_rows
 from .scene.camera_path import place_camera
@@ -34,6 +34,7 @@ from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check
 from .scene.mesh import WATER_GRID_NAME, water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
+from .shading import path as shading_path
 from .shading.uniforms import frame_uniforms
 from .texture import Texture, projective_uv_bounds
 from .water import saturate, shade_water
@@ -191,7 +192,7 @@ class VisibleWater:
 def _visible_water(main: PassResult, scene: Scene) -> list[VisibleWater]:
     """The fragments of every water mesh the main pass drew, with their clip positions."""
     out = []
-    compiled = shading(scene) == "compiled" and compiled_water.supports(scene)
+    compiled = shading_path.water(scene) == "compiled"  # then no NumPy fragments are made
     for mesh in scene.meshes:
         if mesh.material == "water" and mesh.name in main.clip:
             if compiled:
@@ -241,9 +242,10 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     """The water shader (paper §2.3-§4) over the visible water, block by block, into full-frame
     stages; without water, the scene's colours and all-zero stages. The colour starts as the
     scene's, written over where the water is: into a copy when the ``scene`` stage is kept
-    (``keep_scene``), else into ``scene_color`` itself. With ``shading`` =
-    "compiled" the kernel of ``softpond.compiled.water`` shades where it covers the settings
-    (the same bits); else, or where a lookup coordinate is not finite, ``water.shade_water``.
+    (``keep_scene``), else into ``scene_color`` itself. The path is ``shading.path.water``'s
+    (``_visible_water`` made NumPy fragments only for that path): the kernel of
+    ``softpond.compiled.water`` (the same bits), or ``water.shade_water``, which also runs
+    where the kernel meets a lookup coordinate that is not finite.
     ``uniforms``: the frame's ``Water`` record (``shading.uniforms``), which both read."""
     n = scene_color.shape[0] * scene_color.shape[1]
     color = scene_color.reshape(-1, 3)

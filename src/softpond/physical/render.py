@@ -226,7 +226,7 @@ def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float
     cols = [_shade_rays(wscene, others, main.offsets, tree, hit[:, j], tb[:, j], dirs[:, j],
                         diff_b[:, j], diff_ok[:, j], size, uniforms) for j in range(2)]
     phys_reflect, phys_refract = cols
-    u = uniforms.water if uniforms.water.murk.dtype == F32 else water_uniforms(scene, time, size)  # float32 blends
+    u = water_uniforms(scene, time, size)  # float32, as the blends below (the frame's may be float64)
     phys_refract = np.ascontiguousarray(murk_blend(phys_refract.T, u).T)
     phys_wt = (1.0 - refl).astype(F32)
 
