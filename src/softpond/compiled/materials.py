@@ -17,7 +17,7 @@ from ..jit import njit, prange
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene import materials as ref
 from ..scene.samplers import TERRAIN_LAYERS, samplers
-from ..shading.uniforms import frame_uniforms
+from ..shading.uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE, frame_uniforms
 from ..texture.sampler import Sampler
 from .common import columns, corner, fclip, fmax, frag_args, interp, interp_d, lod, lookup, normalize, smoothstep, tex_args
 
@@ -109,7 +109,7 @@ def _textured_chunk(start, stop, frags, tex, surf, light, terrain, out, bad):
             attr[0, j], attr[1, j], attr[2, j] = _lit(tmp[0, j], tmp[1, j], tmp[2, j], attr[0, j], attr[1, j],
                                                       attr[2, j], light.to_light, ambient, light.diffuse)
     else:
-        mud_e, grass_e, rock_e, slope_e = ss[0], ss[1], ss[2], ss[3]  # materials.terrain_edges, in its order
+        mud_e, grass_e, rock_e, slope_e = ss[MUD], ss[GRASS], ss[ROCK], ss[SLOPE]
         for j in range(n):
             py = attr[3, j]
             nx, ny, nz = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
@@ -153,7 +153,7 @@ def _sky_chunk(start, stop, frags, tex, sky, out, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_sky_kernel``."""
     pixels, tri_id, bary, off, tris, table = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris, frags.table
     col = frags.cols
-    cover_e, fade_e, haze_e = sky.edges[0], sky.edges[1], sky.edges[2]  # materials.sky_edges, in its order
+    cover_e, fade_e, haze_e = sky.edges[COVER], sky.edges[FADE], sky.edges[HAZE]
     horizon, zenith, cloud, haze = sky.horizon, sky.zenith, sky.cloud_color, sky.haze
     rise = zenith - horizon  # lerp(horizon, zenith, t) = horizon + (zenith - horizon) t
     scale = sky.cloud_scale

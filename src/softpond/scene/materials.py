@@ -164,7 +164,7 @@ def _terrain(frag, scene: Scene, u) -> np.ndarray:
     y = np.ascontiguousarray(frag.position[:, 1])
     n = _normalize(channel_rows(frag.attributes["normal"]))
     sand, grass, rock = _terrain_layers(scene, frag, t.tile)
-    mud_e, grass_e, rock_e, slope_e = t.edges  # terrain_edges
+    mud_e, grass_e, rock_e, slope_e = t.edges  # rows MUD, GRASS, ROCK, SLOPE (terrain_edges)
     mud = _smoothstep(mud_e, y)
     sand = sand * _lerp(F32(1.0), t.mud_tint[:, None], mud)
     grass_w = _smoothstep(grass_e, y)
@@ -200,7 +200,7 @@ def _sky(frag, scene: Scene, u) -> np.ndarray:
     np.multiply(d[0] * inv, scale, out=uv[:, 0])
     np.multiply(d[2] * inv, scale, out=uv[:, 1])
     density = samplers(scene.render)["clouds"].sample(scene.textures["clouds"], uv)[:, 0]
-    cover_e, fade_e, haze_e = p.edges  # sky_edges
+    cover_e, fade_e, haze_e = p.edges  # rows COVER, FADE, HAZE (sky_edges)
     cover = _smoothstep(cover_e, density) * _smoothstep(fade_e, up) * F32(0.85)
     sky = _lerp(sky, p.cloud_color[:, None], cover)
     below = _smoothstep(haze_e, up)

@@ -43,6 +43,11 @@ def edge(e0, e1) -> tuple:
     return F32(e0), width if width != 0 else F32(1.0), F32(width == 0)
 
 
+# The rows of a record's ``edges``, in the order of ``materials.terrain_edges`` / ``sky_edges``.
+MUD, GRASS, ROCK, SLOPE = range(4)
+COVER, FADE, HAZE = range(3)
+
+
 def _edges(*pairs) -> np.ndarray:
     return np.array([edge(e0, e1) for e0, e1 in pairs], dtype=F32).reshape(len(pairs), 3)
 
@@ -126,7 +131,7 @@ class Surface(NamedTuple):
     tile: np.float32  # the texture repeats per unit of mesh uv
     ambient_k: np.float32  # k_a: the light's ambient is scaled by it
     lod_bias: np.float32  # the render settings' LOD bias of its trilinear lookups
-    edges: np.ndarray  # (k, 3) smoothstep (e0, width, step): terrain mud, grass, rock height, rock slope; column (0, 3)
+    edges: np.ndarray  # (k, 3) smoothstep (e0, width, step), rows MUD, GRASS, ROCK (height), SLOPE; column (0, 3)
     mud_tint: np.ndarray  # (3,) the terrain's underwater sand tint (column: ones)
 
 
@@ -149,7 +154,7 @@ class Sky(NamedTuple):
     cloud_color: np.ndarray  # (3,)
     haze: np.ndarray  # (3,)
     cloud_scale: np.float32  # cloud-plane uv per unit of dir.xz / dir.y
-    edges: np.ndarray  # (3, 3) smoothstep (e0, width, step): cloud cover, clouds' fade-in above the horizon, haze
+    edges: np.ndarray  # (3, 3) smoothstep (e0, width, step), rows COVER (clouds), FADE (their fade-in above the horizon), HAZE
 
 
 def sky_uniforms(scene) -> Sky:

@@ -1,0 +1,89 @@
+"""docs/extending.md against the code: what a new water option touches.
+
+The page lists the source files that read the water's record (``shading.uniforms.Water``) by
+field name; the test finds them in the code and compares, so the page's count of files a new
+water option touches cannot drift from what the code needs. It also holds the kernels to
+named fields: no numbered slot of a constants array is read in ``compiled/``."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+from softpond.shading.uniforms import Water
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "softpond"
+PAGE = ROOT / "docs" / "extending.md"
+RECORD_NAMES = ("u", "uniforms", "records")  # how the code names a frame's records
+
+
+def _reads(tree: ast.AST, fields: set[str]) -> set[str]:
+    """The fields of the water record read in ``tree``: ``u.<field>`` or ``<records>.water.<field>``."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr in fields:
+            v = node.value
+            if isinstance(v, ast.Name) and v.id == "u":
+                out.add(node.attr)
+            elif (isinstance(v, ast.Attribute) and v.attr == "water" and isinstance(v.value, ast.Name)
+                  and v.value.id in RECORD_NAMES):
+                out.add(node.attr)
+    return out
+
+
+def readers() -> dict[str, set[str]]:
+    """Source file (relative to the repository) -> the water record's fields it reads."""
+    fields = set(Water._fields)
+    found = {}
+    for path in sorted(SRC.rglob("*.py")):
+        got = _reads(ast.parse(path.read_text()), fields)
+        if got:
+            found[str(path.relative_to(ROOT))] = got
+    return found
+
+
+def page_list() -> list[str]:
+    text = PAGE.read_text()
+    block = re.search(r"<!-- water-record-readers:begin -->\n(.*?)<!-- water-record-readers:end -->", text, re.S)
+    assert block, "docs/extending.md: the water-record-readers block is missing"
+    return re.findall(r"^- `([^`]+)`", block.group(1), re.M)
+
+
+def test_the_page_lists_the_files_that_read_the_water_record():
+    found = readers()
+    assert sorted(page_list()) == sorted(found), (
+        f"docs/extending.md lists {sorted(page_list())}, the code reads the water record in {sorted(found)}")
+
+
+def test_every_field_is_read_where_its_formula_is():
+    """Each field is read by the NumPy shader or its kernel (a field nobody reads is dead, one
+    read elsewhere only would be a formula outside the shader's two files)."""
+    found = readers()
+    shaders = found.get("src/softpond/water.py", set()) | found.get("src/softpond/compiled/water.py", set())
+    assert set(Water._fields) == shaders, sorted(set(Water._fields) - shaders)
+
+
+def test_the_scan_sees_a_new_reader(tmp_path):
+    """The scan is not vacuous: a module that reads a field is found, one that reads the
+    scene's setting of the same name is not."""
+    fields = set(Water._fields)
+    assert _reads(ast.parse("def f(u):\n    return u.murk * 2\n"), fields) == {"murk"}
+    assert _reads(ast.parse("def f(uniforms):\n    return uniforms.water.tex_scale\n"), fields) == {"tex_scale"}
+    assert _reads(ast.parse("def f(scene):\n    return scene.water.murk\n"), fields) == set()
+
+
+def test_no_kernel_reads_a_numbered_constant():
+    """The kernels read their constants by name (``u.refract_bias``), not as ``k[12]``/``v3[4, 0]``."""
+    bad = []
+    for path in sorted((SRC / "compiled").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.Subscript):
+                continue
+            v, index = node.value, node.slice.elts[0] if isinstance(node.slice, ast.Tuple) else node.slice
+            table = ((isinstance(v, ast.Name) and v.id in ("k", "v3", "consts", "lit", "ss", "edges"))
+                     or (isinstance(v, ast.Attribute) and v.attr == "edges"))
+            if table and isinstance(index, ast.Constant):  # a row by number, not by its name (MUD, ...)
+                bad.append(f"{path.name}:{node.lineno}: {ast.unparse(node)}")
+    assert not bad, bad
