@@ -239,3 +239,18 @@ def test_no_physical_component_is_the_technique_bit_for_bit(settings):
         water = tech["water_mask"] > 0
         floor = np.float32(0.3) * np.asarray(default_scene().water.impurity_color, np.float32)
         assert np.all(phys["physical_refract"][water] >= floor * np.float32(1 - 1e-6))
+
+
+def test_rays_that_hit_a_textured_mesh_are_shaded_with_its_texture():
+    """A scene file's textured mesh (the OBJ lighthouse) seen in the traced reflection: its
+    material shader gets the mesh's own texture (it used to be refused for want of one)."""
+    from pathlib import Path
+
+    from softpond import render
+    from softpond.scene import load_scene
+
+    scene = load_scene(Path(__file__).resolve().parents[1] / "examples" / "obj_scene" / "scene.toml")
+    assert any(m.material == "textured" for m in scene.meshes)
+    phys = render_physical(scene, 0.5, components=(), size=(64, 64))
+    assert np.array_equal(phys.final, render(scene, 0.5, size=(64, 64)).final)
+    assert np.isfinite(phys["physical_reflect"]).all()
