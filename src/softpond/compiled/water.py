@@ -78,8 +78,8 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
     inv_width = 1.0 / width
     wave_tri = u.wave_trilinear
     ts = u.tex_scale
-    w0_w, w0_h, w1_w, w1_h = np.float32(wave0.widths[0]), np.float32(wave0.heights[0]), np.float32(wave1.widths[0]), \
-        np.float32(wave1.heights[0])
+    w0_w, w0_h = np.float32(wave0.widths[0]), np.float32(wave0.heights[0])  # level 0's size
+    w1_w, w1_h = np.float32(wave1.widths[0]), np.float32(wave1.heights[0])
     same_lod = w0_w == w1_w and w0_h == w1_h and wave0.lmax == wave1.lmax
     ex0, ey0, ez0 = u.eye
     lx, ly, lz = u.to_light
