@@ -87,3 +87,28 @@ def test_no_kernel_reads_a_numbered_constant():
             if table and isinstance(index, ast.Constant):  # a row by number, not by its name (MUD, ...)
                 bad.append(f"{path.name}:{node.lineno}: {ast.unparse(node)}")
     assert not bad, bad
+
+
+def test_the_kit_carries_every_field_of_every_record(tmp_path):
+    """A new record field reaches the port kit by itself: the manifest's ``uniforms`` holds the
+    frame's records field by field, with the values the shaders read."""
+    import json
+
+    import numpy as np
+
+    from softpond.pipeline import frame_scene
+    from softpond.shading.uniforms import frame_uniforms
+    from softpond.tools.export import write_kit
+
+    scene, t = frame_scene(None, 1.25, size=(24, 16), murk=0.25)
+    write_kit(scene, t, tmp_path / "kit")
+    kit = json.loads((tmp_path / "kit" / "manifest.json").read_text())["uniforms"]
+    records = frame_uniforms(scene, t, (24, 16))
+    assert set(kit) == set(records._fields)
+    for name, record in records._asdict().items():
+        assert set(kit[name]) == set(record._fields), name
+        for field, value in record._asdict().items():
+            got, want = np.asarray(kit[name][field], np.float64), np.asarray(value, np.float64)
+            assert np.array_equal(got.ravel(), want.ravel()), (name, field)  # (0, 3) is [] in JSON
+    assert kit["water"]["murk_color"] == [float(np.float32(0.25) * np.float32(c))
+                                          for c in scene.water.impurity_color]
