@@ -41,7 +41,7 @@ Profiles (``PROFILES``; docs/porting.md says why):
 - ``gpu-8bit``: colour stages quantized to UNORM8 as an 8-bit target stores them; per
   channel tolerance 3/255 (piglit's 3/2^bits, dEQP's 2-4 LSB); at most 0.5% of the counted
   pixels beyond it (three.js allows 0.1% past a much looser per-pixel threshold; the GL port on
-  llvmpipe measures at most 0.078%); the edge mask; FLIP mean <= 0.05 (wgpu's bound) when
+  llvmpipe measures at most 0.022%, docs/porting.md); the edge mask; FLIP mean <= 0.05 (wgpu's bound) when
   flip-evaluator is installed. The colour stages decide; the ``unit`` and ``data`` stages are
   compared in their own units against the same absolute tolerance and reported, because a
   GPU's LOD from quad differences moves them legitimately (``--gate-all`` lets them decide).
