@@ -7,7 +7,9 @@ from PIL import Image
 
 from softpond.passes import Fragments
 from softpond.scene import SceneError, Water, default_scene
-from softpond.scene.materials import SKY_DEFAULTS, material_textures, shade
+from softpond.scene import materials
+from softpond.scene.materials import SKY_DEFAULTS, material_textures
+from softpond.shading.uniforms import frame_uniforms
 from softpond.scene.mesh import face_normals, grid_mesh, prism_mesh, sky_dome, vertex_normals, water_mesh
 from softpond.scene.noise import fbm, fbm_image, gradient_noise, lattice_gradients
 from softpond.scene.objects import COLUMNS, columns_mesh
@@ -222,6 +224,11 @@ def test_wave_normals_follow_the_slope_sign():
 
 
 # ---------------------------------------------------------------------------- materials
+
+
+def shade(material, frag, scene):
+    """The material's NumPy shader with the frame's records, as a pass shades it."""
+    return materials.shade(material, frag, scene, None, frame_uniforms(scene, 0.0, frag.size))
 
 
 def _frag(p: int, rng, y=None):

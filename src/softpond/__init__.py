@@ -7,9 +7,17 @@ with the final image and every stage by name (``frame.save(stage, path)`` writes
 clip -> rasterize -> interpolate -> sample -> shade) -> ``water`` (the water shader) -> ``Frame``.
 """
 
-__version__ = "0.1.0"
-
-from .frametools import compare_frames
+from ._version import __version__
 from .pipeline import Frame, render
+
+
+def __getattr__(name: str):
+    """``softpond.compare_frames`` (``tools.compare``), imported on first use: ``import softpond``
+    stays as light as the renderer."""
+    if name == "compare_frames":
+        from .tools.compare import compare_frames
+
+        return compare_frames
+    raise AttributeError(f"module 'softpond' has no attribute {name!r}")
 
 __all__ = ["Frame", "compare_frames", "render", "__version__"]

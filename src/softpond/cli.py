@@ -41,22 +41,6 @@ def _is_stage_folder(folder: Path) -> bool:
     return ok and (folder / "contact_sheet.png").is_file()
 
 
-def stage_files(frame, fmt: str = "npy"):
-    """(file name, bytes) of a stage folder, as ``render --stages`` writes it: per stage its PNG
-    preview and its float files (``fmt``: npy, exr or both), then ``contact_sheet.png``."""
-    from .image import FAST_PNG, contact_sheet, exr_bytes, npy_bytes, png_bytes, stage_preview
-
-    previews = {}
-    for name, arr in frame.stages.items():
-        previews[name] = stage_preview(name, arr)
-        yield f"{name}.png", png_bytes(previews[name], FAST_PNG)
-        if fmt in ("npy", "both"):
-            yield f"{name}.npy", npy_bytes(arr)
-        if fmt in ("exr", "both"):  # the stage's channel names (image.exr_channel_names)
-            yield f"{name}.exr", exr_bytes(name, arr)
-    yield "contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG)
-
-
 def _frame_output(args) -> str | None:
     """The PNG ``render`` writes the frame to: ``-o``; without it ``pond.png``, unless ``--stages``
     is given (the stages are then the output, the frame among them as ``final.png``)."""
@@ -80,6 +64,7 @@ def cmd_render(args) -> int:
     if args.time is None:
         args.time = 0.0
     shown = output = _frame_output(args)
+    from .frametools import stage_files
     from .image import FAST_PNG, write_png
     from .outputs import AtomicSet, file_target, inside, set_target
     from .pipeline import render

@@ -29,7 +29,7 @@ SAVE_SUFFIXES = (".png", ".npy", ".exr")
 STRIP_TILE = 128  # pixels per stage in a notebook's stage strip
 
 
-def _stage(frame, stage: str) -> np.ndarray:
+def frame_stage(frame, stage: str) -> np.ndarray:
     if not isinstance(stage, str) or stage not in frame.stages:
         from .scene.checks import show_value
 
@@ -38,16 +38,32 @@ def _stage(frame, stage: str) -> np.ndarray:
     return frame.stages[stage]
 
 
-def stage_bytes(name: str, arr: np.ndarray, suffix: str) -> bytes:
+def stage_bytes(name: str, arr: np.ndarray, suffix: str, preview: np.ndarray | None = None) -> bytes:
     """The bytes of a stage's file of type ``suffix`` (``.png``, ``.npy``, ``.exr``), as
-    ``softpond render --stages`` writes them."""
-    from .image import exr_bytes, npy_bytes, png_bytes, stage_preview
+    ``softpond render --stages`` writes them (``stage_files``); ``preview``: the stage's 8-bit
+    preview when the caller has made it already (``image.stage_preview``)."""
+    from .image import FAST_PNG, exr_bytes, npy_bytes, png_bytes, stage_preview
 
     if suffix == ".png":
-        return png_bytes(stage_preview(name, arr))
+        return png_bytes(stage_preview(name, arr) if preview is None else preview, FAST_PNG)
     if suffix == ".npy":
         return npy_bytes(arr)
-    return exr_bytes(name, arr)
+    return exr_bytes(name, arr)  # the stage's channel names (image.exr_channel_names)
+
+
+def stage_files(frame, fmt: str = "npy"):
+    """(file name, bytes) of a stage folder, as ``render --stages`` writes it: per stage its PNG
+    preview and its float files (``fmt``: npy, exr or both), then ``contact_sheet.png``."""
+    from .image import FAST_PNG, contact_sheet, png_bytes, stage_preview
+
+    previews = {}
+    for name, arr in frame.stages.items():
+        previews[name] = stage_preview(name, arr)
+        yield f"{name}.png", stage_bytes(name, arr, ".png", previews[name])
+        for suffix in (".npy", ".exr"):
+            if fmt in (suffix[1:], "both"):
+                yield f"{name}{suffix}", stage_bytes(name, arr, suffix)
+    yield "contact_sheet.png", png_bytes(contact_sheet(previews), FAST_PNG)
 
 
 def save_stage(frame, stage: str, path) -> Path:
@@ -55,7 +71,7 @@ def save_stage(frame, stage: str, path) -> Path:
     ValueError naming the stage, the suffix or the path before anything is written."""
     from .outputs import file_target, write_file
 
-    arr = _stage(frame, stage)
+    arr = frame_stage(frame, stage)
     suffix = Path(path).suffix.lower()
     if suffix not in SAVE_SUFFIXES:
         raise ValueError(f"path {str(path)!r}: expected a name ending in {', '.join(SAVE_SUFFIXES)}")
@@ -68,43 +84,6 @@ def save_stage(frame, stage: str, path) -> Path:
     return target
 
 
-def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=None, flip: bool = True,
-                   gate_all: bool = False) -> dict:
-    """``softpond compare`` of frame ``b`` (the test) against frame ``a`` (the reference): the
-    report dict of ``softpond compare --json`` (``passed``; ``stages``: per stage ``max_abs``,
-    ``rmse``, ``psnr``, ``share_beyond``, ``share_within_2``, FLIP, ...; ``missing``: stages of
-    ``a`` that ``b`` lacks), without the edge mask (module docstring). ``stages``: names to
-    compare (default: every stage both frames have); ``profile``, ``tolerance``, ``flip``,
-    ``gate_all`` as the command's options."""
-    from dataclasses import asdict
-
-    from .stages import WATER_STAGES
-    from .tools.compare import (CompareError, _check_reference, _flip_available, compare_arrays,
-                                resolve_profile)
-
-    for frame, which in ((a, "a"), (b, "b")):
-        if not isinstance(getattr(frame, "stages", None), dict):
-            raise TypeError(f"compare_frames: {which}: expected a frame (softpond.render's), got {type(frame).__name__}")
-    prof = resolve_profile(profile, tolerance=tolerance, gate_all=gate_all)
-    names = [n for n in a.stages if n in b.stages] if stages is None else list(dict.fromkeys(stages))
-    for n in names:
-        _stage(a, n)
-    missing = [n for n in (a.stages if stages is None else names) if n not in b.stages]
-    names = [n for n in names if n in b.stages]
-    if not names:
-        raise CompareError("compare_frames: the frames have no stage in common")
-    domains = {}
-    if "water_mask" in a.stages and "water_mask" in b.stages and a["water_mask"].shape == b["water_mask"].shape:
-        water = (a["water_mask"] > 0) | (b["water_mask"] > 0)
-        domains = {**{n: water for n in WATER_STAGES}, "scene": ~water}
-    results = {}
-    for n in names:
-        _check_reference(f"frame a: {n}", a[n], False)
-        res, _ = compare_arrays(n, a[n], b[n], prof, domain=domains.get(n), flip=flip)
-        results[n] = res
-    return dict(reference="frame a", test="frame b", profile=asdict(prof), edge_mask=False,
-                flip_available=_flip_available(), passed=all(r.passed for r in results.values() if r.gated),
-                stages={n: asdict(r) for n, r in results.items()}, missing=missing)
 
 
 def frame_png(frame) -> bytes:

@@ -121,9 +121,11 @@ def footprint(tex, sampler, uv, uv_dx=None, uv_dy=None) -> dict:
 
 def _shade_one(frag, scene, refr, refl, time, ground):
     """The NumPy water shader on the one-pixel fragment (the probe's one coupling to it)."""
+    from .shading.uniforms import frame_uniforms
     from .water import shade_water
 
-    return shade_water(frag, scene, refr, refl, time, terrain_height=ground)
+    return shade_water(frag, scene, refr, refl, time, terrain_height=ground,
+                       uniforms=frame_uniforms(scene, time, frag.size).water)
 
 
 def _maps(frame, scene):

@@ -158,7 +158,7 @@ def light_term(normal, u):
 
 
 def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
-                terrain_height=None, uniforms=None) -> dict[str, np.ndarray]:
+                terrain_height=None, *, uniforms) -> dict[str, np.ndarray]:
     """Shade the water's pixels.
 
     frag: the water mesh's fragments in the main pass (``passes.Fragments``): ``position`` (P,3)
@@ -166,16 +166,12 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     (P,4) the interpolated clip position (the demo's ``projTexC = posH``), ``size`` (W, H) of
     the target. refraction_map / reflection_map: Textures of the maps.
     terrain_height: optional (P,) terrain height below each pixel (for ``depth_falloff``).
-    uniforms: the frame's ``shading.uniforms.Water`` record (built from ``scene`` and ``time``
-    when None); every constant below is one of its fields.
+    uniforms: the frame's ``shading.uniforms.Water`` record (``frame_uniforms(...).water``);
+    every constant below is one of its fields. The frame builds it, the shader only reads it.
     Returns per-pixel stages, channels first ((k, P) arrays, ``fresnel`` (P,)): ``wave_normal``,
     ``projected_uv``, ``perturbation``, ``fresnel``, ``specular``, ``reflect_color``,
     ``refract_color``, ``color`` (the final water colour).
     """
-    if uniforms is None:
-        from .shading.uniforms import water_uniforms
-
-        uniforms = water_uniforms(scene, time, frag.size, np.float64 if scene.render.precision == "float64" else F32)
     u = uniforms
     F = type(u.murk)
     w = scene.water

@@ -143,7 +143,7 @@ def _shade_rays(scene: Scene, meshes, offsets, tree, hit, tb, dirs, diff_b, diff
         if any(m.material == "sky" for m in meshes):
             d = dirs[miss].astype(F32)
             frag = Fragments(miss, d, {"direction": d}, {}, {}, size)
-            color[miss] = materials.shade("sky", frag, scene, uniforms=uniforms)
+            color[miss] = materials.shade("sky", frag, scene, None, uniforms)
         else:
             color[miss] = np.asarray(CLEAR_COLOR, F32)
     return color

@@ -8,19 +8,10 @@ columns in the water, sky dome, the demo's water grid and generated wave maps);
 from __future__ import annotations
 
 
-class SceneError(ValueError):
-    """A scene cannot be built from its inputs (config file, image, value); one-line message."""
-
-
-class SceneWarning(UserWarning):
-    """A scene that renders but likely not as meant (a closed mesh facing inward); the command
-    line prints it as one line, ``softpond: warning: ...``."""
-
-
-# Submodules import SceneError from here, so it is defined before them.
-from .config import load_scene  # noqa: E402
-from .default import default_scene  # noqa: E402
-from .model import Camera, Light, Material, Mesh, RenderSettings, Scene, Water  # noqa: E402
+from .config import load_scene
+from .default import default_scene
+from .errors import SceneError, SceneWarning
+from .model import Camera, Light, Material, Mesh, RenderSettings, Scene, Water
 
 __all__ = [
     "Camera",

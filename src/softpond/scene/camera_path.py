@@ -22,7 +22,8 @@ import bisect
 import dataclasses
 from dataclasses import dataclass
 
-from . import SceneError, checks
+from . import checks
+from .errors import SceneError
 from .checks import show_value
 
 MAX_KEYS = 4096

@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from ..texture import Texture
-from . import SceneError, camera_path, checks, usermeshes
+from . import camera_path, checks, usermeshes
+from .errors import SceneError
 from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
 from .files import MAX_IMAGE_BYTES, allowed_folders, confined, decode_rgb, read_regular_file

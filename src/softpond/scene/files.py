@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from . import SceneError
+from .errors import SceneError
 from .checks import MAX_SIDE, show_value
 
 MAX_IMAGE_BYTES = 1 << 29  # an image file (compressed) of at most 8192² pixels, generously

@@ -212,11 +212,11 @@ def _sky(frag, scene: Scene, u) -> np.ndarray:
 SHADERS = {"terrain": _terrain, "column": _column, "textured": _textured, "sky": _sky}
 
 
-def shade(material: str, frag, scene: Scene, texture: str | None = None, uniforms=None) -> np.ndarray:
+def shade(material: str, frag, scene: Scene, texture: str | None, uniforms) -> np.ndarray:
     """(P, 3) float32 linear RGB of ``material`` at P fragments (``passes.Fragments``);
     ``texture``: the mesh's texture (``Mesh.texture``), which ``textured`` samples;
-    ``uniforms``: the frame's ``shading.uniforms.FrameUniforms`` (built from ``scene`` when
-    None; the materials read no time or size)."""
+    ``uniforms``: the frame's ``shading.uniforms.FrameUniforms`` (``frame_uniforms``; the
+    materials read no time or size). The frame builds the records, the shader only reads them."""
     try:
         shader = SHADERS[material]
     except KeyError:
@@ -225,10 +225,6 @@ def shade(material: str, frag, scene: Scene, texture: str | None = None, uniform
         raise ValueError("material 'textured' needs the mesh's texture (Mesh.texture)")
     if len(frag) == 0:
         return np.zeros((0, 3), dtype=F32)
-    if uniforms is None:
-        from ..shading.uniforms import frame_uniforms
-
-        uniforms = frame_uniforms(scene, 0.0, frag.size)
     return shader(frag, scene, uniforms, texture) if material == "textured" else shader(frag, scene, uniforms)
 
 

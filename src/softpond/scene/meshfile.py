@@ -48,7 +48,7 @@ from urllib.parse import unquote
 import numpy as np
 
 from .. import linalg
-from . import SceneError
+from .errors import SceneError
 from .checks import MAX_MAGNITUDE, show_value
 from .files import MAX_IMAGE_BYTES, confined, decode_rgb, read_regular_file
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from . import SceneError
+from .errors import SceneError
 from .files import MAX_IMAGE_BYTES, read_regular_file
 from .mesh import grid_mesh
 from .model import Mesh

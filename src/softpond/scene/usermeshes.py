@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from ..texture import Texture
-from . import SceneError, SceneWarning, checks
+from . import checks
+from .errors import SceneError, SceneWarning
 from .checks import show_value
 from .files import MAX_IMAGE_BYTES, confined, decode_rgb, read_regular_file
 from .meshfile import MAX_MESH_VERTICES, MAX_PARTS, place, placement_matrix, read_mesh_file

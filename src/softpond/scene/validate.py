@@ -15,7 +15,8 @@ import dataclasses
 import numpy as np
 
 from .. import linalg
-from . import SceneError, checks
+from . import checks
+from .errors import SceneError
 from .checks import show_value
 from .model import Camera, Light, Material, RenderSettings, Water
 

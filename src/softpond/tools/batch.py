@@ -253,7 +253,7 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
     out = {"png": png_bytes(rgb8, FAST_PNG), "sha256": pixel_hash(rgb8), "shape": list(np.shape(rgb8)),
            "stages": None, "stage_sha256": None}
     if spec["stages"]:
-        from ..cli import stage_files
+        from ..frametools import stage_files
 
         out["stages"] = list(stage_files(frame))
         out["stage_sha256"] = {name: stage_hash(arr) for name, arr in frame.stages.items()}

@@ -70,6 +70,7 @@ import numpy as np
 
 from . import diagnose
 from .export import load_manifest
+from .report import heatmap_rgb
 from ..stages import BY_NAME, MAP_SAMPLED, WATER_STAGES
 from ..image import to_unorm8, write_png
 
@@ -524,25 +525,6 @@ def _check_value_range(res: StageResult, name, kind, r, t, ref_png, test_png, ba
         res.reasons.append(f"{n} pixels outside the stage's values [{lo:.4g}, {hi:.4g}] (worst {worst:.4g})")
 
 
-def heatmap_rgb(heat: np.ndarray, tolerance: int) -> np.ndarray:
-    """Heat-map colours of a per-pixel difference in 1/255 (NaN: outside the domain, -1: masked).
-
-    black 0; blue up to the tolerance; orange to red beyond it (red from 32/255); grey masked,
-    dark grey outside the stage's domain.
-    """
-    h = np.asarray(heat, dtype=np.float64)
-    out = np.zeros(h.shape + (3,), np.uint8)
-    outside, masked = np.isnan(h), h < 0
-    v = np.where(outside | masked, 0.0, h)
-    tol = max(float(tolerance), 1e-9)
-    low = (v > 0) & (v <= tol + 1e-6)
-    high = v > tol + 1e-6
-    out[low] = np.stack([np.zeros(low.sum()), np.zeros(low.sum()), 96 + 159 * np.minimum(v[low] / tol, 1.0)], 1).astype(np.uint8)
-    f = np.clip((v[high] - tol) / max(32.0 - tol, 1.0), 0.0, 1.0)
-    out[high] = np.stack([np.full(high.sum(), 255.0), 200.0 * (1.0 - f), np.zeros(high.sum())], 1).astype(np.uint8)
-    out[masked] = (110, 110, 110)
-    out[outside] = (30, 30, 30)
-    return out
 
 
 # --------------------------------------------------------------------------- folders and images
@@ -941,3 +923,37 @@ def register(subparsers) -> None:
                    help="also write a self-contained HTML report: images side by side, a toggle, the metrics")
     p.set_defaults(func=cmd_compare)
 
+
+def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=None, flip: bool = True,
+                   gate_all: bool = False) -> dict:
+    """``softpond compare`` of frame ``b`` (the test) against frame ``a`` (the reference): the
+    report dict of ``softpond compare --json`` (``passed``; ``stages``: per stage ``max_abs``,
+    ``rmse``, ``psnr``, ``share_beyond``, ``share_within_2``, FLIP, ...; ``missing``: stages of
+    ``a`` that ``b`` lacks), without the edge mask (module docstring). ``stages``: names to
+    compare (default: every stage both frames have); ``profile``, ``tolerance``, ``flip``,
+    ``gate_all`` as the command's options."""
+    from ..frametools import frame_stage
+
+    for frame, which in ((a, "a"), (b, "b")):
+        if not isinstance(getattr(frame, "stages", None), dict):
+            raise TypeError(f"compare_frames: {which}: expected a frame (softpond.render's), got {type(frame).__name__}")
+    prof = resolve_profile(profile, tolerance=tolerance, gate_all=gate_all)
+    names = [n for n in a.stages if n in b.stages] if stages is None else list(dict.fromkeys(stages))
+    for n in names:
+        frame_stage(a, n)
+    missing = [n for n in (a.stages if stages is None else names) if n not in b.stages]
+    names = [n for n in names if n in b.stages]
+    if not names:
+        raise CompareError("compare_frames: the frames have no stage in common")
+    domains = {}
+    if "water_mask" in a.stages and "water_mask" in b.stages and a["water_mask"].shape == b["water_mask"].shape:
+        water = (a["water_mask"] > 0) | (b["water_mask"] > 0)
+        domains = {**{n: water for n in WATER_STAGES}, "scene": ~water}
+    results = {}
+    for n in names:
+        _check_reference(f"frame a: {n}", a[n], False)
+        res, _ = compare_arrays(n, a[n], b[n], prof, domain=domains.get(n), flip=flip)
+        results[n] = res
+    return dict(reference="frame a", test="frame b", profile=asdict(prof), edge_mask=False,
+                flip_available=_flip_available(), passed=all(r.passed for r in results.values() if r.gated),
+                stages={n: asdict(r) for n, r in results.items()}, missing=missing)

@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__, linalg
+from .. import linalg
+from .._version import __version__
 from ..cliargs import add_allow_folder, allow_folders, parse_size, parse_time, progress
 from .. import stages as _stages
 from ..image import stage_preview
@@ -474,7 +475,7 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
 
 
 def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes) -> dict:
-    from .. import render
+    from ..pipeline import render
     if frame is None:
         t0 = _time.perf_counter()
         frame = render(scene, time=time)

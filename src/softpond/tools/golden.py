@@ -686,7 +686,7 @@ def _refuse_installed(golden_dir) -> None:
 
 def update(names=(), golden_dir=DEFAULT_GOLDEN_DIR, out=None, cases=CASES, quiet=False) -> int:
     """Re-render the cases and store them as the goldens (atomically); prints what changed."""
-    from .. import __version__
+    from .._version import __version__
     from ..image import png_bytes
 
     import numba

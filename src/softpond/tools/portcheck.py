@@ -88,7 +88,7 @@ def _tail(text: str, n: int = 20) -> str:
 
 def _kit_is_current(kit: Path, case: str) -> bool:
     """A cached kit is reused only when this softpond version wrote it for this case."""
-    from .. import __version__
+    from .._version import __version__
 
     try:
         m = json.loads((kit / "manifest.json").read_text())

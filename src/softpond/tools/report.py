@@ -76,6 +76,27 @@ window.addEventListener('load', function () {
 # --------------------------------------------------------------------------- images
 
 
+def heatmap_rgb(heat: np.ndarray, tolerance: int) -> np.ndarray:
+    """Heat-map colours of a per-pixel difference in 1/255 (NaN: outside the domain, -1: masked).
+
+    black 0; blue up to the tolerance; orange to red beyond it (red from 32/255); grey masked,
+    dark grey outside the stage's domain.
+    """
+    h = np.asarray(heat, dtype=np.float64)
+    out = np.zeros(h.shape + (3,), np.uint8)
+    outside, masked = np.isnan(h), h < 0
+    v = np.where(outside | masked, 0.0, h)
+    tol = max(float(tolerance), 1e-9)
+    low = (v > 0) & (v <= tol + 1e-6)
+    high = v > tol + 1e-6
+    out[low] = np.stack([np.zeros(low.sum()), np.zeros(low.sum()), 96 + 159 * np.minimum(v[low] / tol, 1.0)], 1).astype(np.uint8)
+    f = np.clip((v[high] - tol) / max(32.0 - tol, 1.0), 0.0, 1.0)
+    out[high] = np.stack([np.full(high.sum(), 255.0), 200.0 * (1.0 - f), np.zeros(high.sum())], 1).astype(np.uint8)
+    out[masked] = (110, 110, 110)
+    out[outside] = (30, 30, 30)
+    return out
+
+
 def as_rgb8(arr: np.ndarray, name: str = "") -> np.ndarray:
     """An image to show: uint8 as it is (grey and two channels made RGB), a float stage through
     its preview (``image.stage_preview``, the encoding of its row of ``stages.STAGES``)."""
@@ -402,7 +423,6 @@ def probe_html(values: str | None, report: dict) -> str:
 def compare_images_for(report: dict, arrays: dict) -> dict:
     """Per-stage RGB8 images of ``compare.run(..., arrays=...)``'s raw arrays
     (``arrays[name] = (reference, test or None, heat or None)``)."""
-    from .compare import heatmap_rgb
 
     tol = max(int(report["profile"]["tolerance"]), 1)
     out = {}

@@ -115,7 +115,7 @@ def workloads():
     from . import export, golden
 
     def stage_folder():
-        from ..cli import stage_files
+        from ..frametools import stage_files
 
         frame = render(default_scene(), time=0.0, stages="all", size=(64, 48))
         for _ in stage_files(frame, "npy"):
