@@ -118,6 +118,54 @@ def test_skipping_does_not_change_a_bit(scene):
     assert on.stats["map_scissor"] is not None and off.stats["map_scissor"] is None
 
 
+@pytest.mark.parametrize("bias, unused", [(1.0, "reflection"), (-1.0, "refraction"), (3.5, "reflection"),
+                                          (-2.0, "refraction")])
+@pytest.mark.parametrize("shading", ["compiled", "numpy"])
+def test_a_map_no_pixel_weighs_is_not_drawn(scene, bias, unused, shading):
+    """refract_bias >= 1 gives every water pixel the weight 1 and <= -1 the weight 0 (issue 27):
+    the map with no share is not drawn, and final keeps every bit of a frame that draws both."""
+    small = dataclasses.replace(scene, render=dataclasses.replace(scene.render, size=SIZE, shading=shading))
+    on = softpond.render(small, time=1.25, stages=None, refract_bias=bias)
+    off = softpond.render(small, time=1.25, stages=None, refract_bias=bias, skip=False)
+    assert on.final.tobytes() == off.final.tobytes()
+    assert f"{unused}_map:weight 0 at every water pixel" in on.stats["skipped"]
+    assert unused not in on.passes and f"{unused}_map" not in on.stats["ms"]
+    other = {"reflection": "refraction", "refraction": "reflection"}[unused]
+    assert other in on.passes
+    # a stage that reads the map keeps it drawn, with the same final
+    kept = softpond.render(small, time=1.25, stages=[f"{unused}_map"], refract_bias=bias)
+    assert unused in kept.passes and kept.final.tobytes() == on.final.tobytes()
+    assert not any("weight 0" in e for e in kept.stats["skipped"])
+
+
+def test_a_weight_that_is_not_zero_draws_the_map_after_all(scene, monkeypatch):
+    """The refraction side is a guess from the settings, checked on the shaded water: where a
+    pixel does weigh the map, it is drawn and the water shaded again, and final is unchanged."""
+    from softpond import pipeline
+
+    small = dataclasses.replace(scene, render=dataclasses.replace(scene.render, size=SIZE))
+    plain = softpond.render(small, time=1.25, stages=None)
+    monkeypatch.setattr(pipeline, "weightless_map", lambda water: ("refraction", False))
+    guessed = softpond.render(small, time=1.25, stages=None)
+    assert guessed.final.tobytes() == plain.final.tobytes()
+    assert "refraction" in guessed.passes
+    assert not any("weight 0" in e for e in guessed.stats["skipped"])
+
+
+def test_weightless_map_reads_only_what_bounds_the_weight(scene):
+    from softpond.water import weightless_map
+
+    w = scene.water
+    assert weightless_map(dataclasses.replace(w, refract_bias=1.0)) == ("reflection", True)
+    assert weightless_map(dataclasses.replace(w, refract_bias=-1.0)) == ("refraction", False)
+    assert weightless_map(dataclasses.replace(w, refract_bias=0.999)) is None
+    # a fall-off divides the weight 1 below 1: both maps count; a weight 0 stays 0
+    assert weightless_map(dataclasses.replace(w, refract_bias=1.0, distance_falloff=0.01)) is None
+    assert weightless_map(dataclasses.replace(w, refract_bias=-1.0, depth_falloff=0.1)) == ("refraction", False)
+    flat = Texture(np.zeros((4, 4, 1), np.float32))
+    assert weightless_map(dataclasses.replace(w, refract_bias=5.0, bias_map=flat)) is None
+
+
 def test_water_off_screen_skips_the_maps(scene):
     up = Camera(eye=(0.0, 30.0, 0.0), target=(0.0, 200.0, 1.0))
     frame = softpond.render(dataclasses.replace(scene, camera=up), size=SIZE)

@@ -228,7 +228,7 @@ def test_wave_normals_follow_the_slope_sign():
 
 def shade(material, frag, scene):
     """The material's NumPy shader with the frame's records, as a pass shades it."""
-    return materials.shade(material, frag, scene, None, frame_uniforms(scene, 0.0, frag.size))
+    return materials.shade(material, frag, scene, None, frame_uniforms(scene, 0.0, scene.render.size))
 
 
 def _frag(p: int, rng, y=None):

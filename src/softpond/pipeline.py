@@ -38,7 +38,7 @@ from .scene.terrain import height_at
 from .shading import path as shading_path
 from .shading.uniforms import frame_uniforms
 from .texture import Texture, projective_uv_bounds
-from .water import saturate, shade_water
+from .water import MAP_READERS, saturate, shade_water, weightless_map
 
 @dataclass
 class Frame:
@@ -234,11 +234,12 @@ _CLEAR_IS_UNORM8 = bool(np.all(np.divide(to_unorm8(np.asarray(CLEAR_COLOR, np.fl
                                          dtype=np.float32) == np.asarray(CLEAR_COLOR, np.float32)))
 
 
-def _render_maps(scene: Scene, plans, sizes: Sizes, scissor, uniforms=None) -> dict[str, PassResult]:
-    """The refraction and reflection maps (paper §2.1, §2.2), each stored as its target stores
-    it (``map_format``: 8 bits per channel as a GPU's RGBA8 target, or float32)."""
+def _render_maps(scene: Scene, plans, sizes: Sizes, scissor, uniforms=None,
+                 names=("refraction", "reflection")) -> dict[str, PassResult]:
+    """The refraction and reflection maps (paper §2.1, §2.2), or those of ``names``, each stored
+    as its target stores it (``map_format``: 8 bits per channel as a GPU's RGBA8 target, or float32)."""
     maps = {}
-    for name in ("refraction", "reflection"):
+    for name in names:
         plan = plans[name]
         t0 = _time.perf_counter()
         result = rasterize_pass(name, plan.meshes, plan.matrix, sizes.maps, depth=scene.render.depth,
@@ -255,6 +256,16 @@ def _render_maps(scene: Scene, plans, sizes: Sizes, scissor, uniforms=None) -> d
         result.ms["total"] = (_time.perf_counter() - t0) * 1e3
         maps[name] = result
     return maps
+
+
+def _map_texture(maps: dict[str, PassResult], name: str, rs) -> Texture:
+    """A map as the water shader samples it; a map left out because no pixel weighs it
+    (``water.weightless_map``) is one texel of the clear colour, which step 8 multiplies by 0."""
+    color = maps[name].color if name in maps else np.asarray(CLEAR_COLOR, np.float32).reshape(1, 1, 3)
+    trilinear = rs.map_filter == "trilinear"
+    if not trilinear and rs.map_format == "unorm8":  # k/255 values: no copy, no finiteness pass
+        return Texture.of_unorm8_target(color, name=f"{name}_map")
+    return Texture(color, mipmaps=trilinear, name=f"{name}_map")
 
 
 def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_color: np.ndarray, scene: Scene,
@@ -274,13 +285,7 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
                       {k: np.zeros((n, stage_table.BY_NAME[k].depth), np.float32) for k in wanted})
     if not water:
         return out
-    trilinear = scene.render.map_filter == "trilinear"
-    if not trilinear and scene.render.map_format == "unorm8":  # k/255 values: no copy, no finiteness pass
-        refr = Texture.of_unorm8_target(maps["refraction"].color, name="refraction_map")
-        refl = Texture.of_unorm8_target(maps["reflection"].color, name="reflection_map")
-    else:
-        refr = Texture(maps["refraction"].color, mipmaps=trilinear, name="refraction_map")
-        refl = Texture(maps["reflection"].color, mipmaps=trilinear, name="reflection_map")
+    refr, refl = (_map_texture(maps, name, scene.render) for name in ("refraction", "reflection"))
     if uniforms is None:
         uniforms = frame_uniforms(scene, time, (main.vis.width, main.vis.height)).water
     for vw in water:
@@ -381,13 +386,17 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     # 2. The maps (paper §2.1, §2.2), only where the visible water samples them when skipping.
     maps: dict[str, PassResult] = {}
     scissor, skipped = None, []
+    # a map that no water pixel weighs (water.weightless_map), unless a kept stage reads it
+    weightless = weightless_map(scene.water) if rs.skip and water else None
+    if weightless is not None and any(k in wanted for k in MAP_READERS[weightless[0]]):
+        weightless = None
     if water or not rs.skip:
         if rs.skip:
             per_mesh = [projective_uv_bounds(f.clip) for f in water]
             bounds = np.stack([np.min([b[0] for b in per_mesh], axis=0), np.max([b[1] for b in per_mesh], axis=0)])
             scissor = _map_scissor(bounds, scene.water.ripple_scale, sizes.maps)
-        maps = _render_maps(scene, plans, sizes, scissor, uniforms)
-        ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
+        names = tuple(n for n in ("refraction", "reflection") if weightless is None or n != weightless[0])
+        maps = _render_maps(scene, plans, sizes, scissor, uniforms, names)
     else:
         skipped += list(skip_table.NO_WATER)
 
@@ -396,10 +405,24 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     scene_color = shade_pass(main, plans["main"].meshes, scene, uniforms=uniforms)  # the water excluded
     ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
     t0 = _time.perf_counter()
-    shaded = _shade_water(water, maps, scene_color, scene, time, main,
-                          tuple(k for k in stage_table.WATER_STAGES if k in wanted), keep_scene="scene" in wanted,
-                          uniforms=uniforms.water)
+    water_stages = tuple(k for k in stage_table.WATER_STAGES if k in wanted)
+    if weightless is not None and not weightless[1] and "fresnel" not in water_stages:
+        water_stages = tuple(k for k in stage_table.WATER_STAGES if k in wanted or k == "fresnel")
+    shaded = _shade_water(water, maps, scene_color, scene, time, main, water_stages,
+                          keep_scene="scene" in wanted, uniforms=uniforms.water)
+    if weightless is not None and not weightless[1] and np.any(shaded.stages["fresnel"]):
+        # a pixel weighs the map after all (or a weight is NaN): draw it and shade again; the
+        # water overwrites its pixels, it never reads the scene colour under them
+        maps.update(_render_maps(scene, plans, sizes, scissor, uniforms, (weightless[0],)))
+        shaded = _shade_water(water, maps, scene_color, scene, time, main, water_stages,
+                              keep_scene="scene" in wanted, uniforms=uniforms.water)
+        weightless = None
+    if weightless is not None:
+        skipped.append(skip_table.weightless(f"{weightless[0]}_map"))
+    if "fresnel" not in wanted:
+        shaded.stages.pop("fresnel", None)
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
+    ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
 
     # 5. The stages, in the table's order.
     w, h = sizes.main

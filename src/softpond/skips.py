@@ -40,6 +40,15 @@ SKIPS = (
          r"refraction_map:outside the scissor \[\d+, \d+, \d+, \d+\]"),
     Skip("reflection_map:outside the scissor [X0, Y0, X1, Y1]", "as for the refraction map (the same rectangle)",
          "the reflection map outside it, likewise", r"reflection_map:outside the scissor \[\d+, \d+, \d+, \d+\]"),
+    Skip("reflection_map:weight 0 at every water pixel", "`refract_bias` >= 1 with no bias map and no "
+         "fall-off, and no stage that reads the reflection map is kept (`reflection_map`, `reflection_depth`, "
+         "`reflect_color`): the Fresnel weight is exactly 1 at every pixel (`water.weightless_map`)",
+         "the reflection map pass: the water shader samples one texel of the clear colour instead, which "
+         "step 8 multiplies by 0", r"reflection_map:weight 0 at every water pixel"),
+    Skip("refraction_map:weight 0 at every water pixel", "`refract_bias` <= -1 with no bias map, no stage that "
+         "reads the refraction map kept, and the water shaded first has a Fresnel weight of exactly 0 at every "
+         "pixel (else the map is drawn and the water shaded again)", "the refraction map pass, likewise",
+         r"refraction_map:weight 0 at every water pixel"),
     Skip("PASS:MESH", "the bounding box of mesh MESH lies wholly outside one plane of pass PASS's frustum "
          "(`main`, `refraction`, `reflection`) or outside its clip plane: `main:water` with the water out of "
          "view, `main:columns` with the camera looking away from them, `refraction:MESH` for a mesh wholly above "
@@ -52,6 +61,11 @@ SKIPS = (
 def scissored(map_name: str, scissor) -> str:
     """The entry of a map rendered only inside ``scissor``."""
     return f"{map_name}:outside the scissor {list(scissor)}"
+
+
+def weightless(map_name: str) -> str:
+    """The entry of a map that no water pixel weighs."""
+    return f"{map_name}:weight 0 at every water pixel"
 
 
 def culled(pass_name: str, mesh_name: str) -> str:

@@ -110,6 +110,35 @@ def fresnel_weight(cos_theta, refract_bias, refract_power):
     return saturate(np.asarray(refract_bias, dtype=F) + detmath.pow(c, F(refract_power)))
 
 
+
+# The stages that read a map's texels; a map no pixel weighs is left out only when none is kept.
+MAP_READERS = {"refraction": ("refraction_map", "refraction_depth", "refract_color"),
+               "reflection": ("reflection_map", "reflection_depth", "reflect_color")}
+
+
+def weightless_map(water) -> tuple[str, bool] | None:
+    """The map that ``fresnel_weight`` gives no share at any water pixel, from the settings:
+    ``(map, certain)``, or None.
+
+    - ``("reflection", True)``: ``refract_bias >= 1`` with no bias map and no fall-off. Then
+      ``b + pow(...) >= 1`` in any rounding (the pow is >= 0), so the weight is exactly 1 and
+      step 8's ``(1 - 1) reflect + 1 refract`` takes no bit of the reflection map (0 times a
+      finite texel is +0).
+    - ``("refraction", False)``: ``refract_bias <= -1`` with no bias map. The weight is 0
+      unless ``pow(cos θ, p)`` exceeds 1, which only a rounded ``cos θ`` just above 1 can make:
+      likely, not certain, so the pipeline shades the water first and draws the refraction map
+      after all if any pixel's weight is not 0 (the fall-offs keep a 0 at 0).
+    """
+    if water.bias_map is not None:  # a per-pixel bias: no bound from the settings alone
+        return None
+    b = F32(water.refract_bias)
+    if b >= F32(1.0) and water.depth_falloff == 0.0 and water.distance_falloff == 0.0:
+        return "reflection", True
+    if b <= F32(-1.0):
+        return "refraction", False
+    return None
+
+
 def murk_blend(refract_col, u):
     """The impurity layer (step 6): ``(1 - murk) refract + murk impurity_color`` of a (3, P)
     colour, ``u`` the frame's ``Water`` record (its ``murk_color`` = murk * impurity_color);
