@@ -107,7 +107,9 @@ def warm(jobs: int | None = None, say=print) -> dict:
 def workloads():
     """(label, callable): what softpond's commands run, every kernel a command can reach: every
     golden case as ``golden check`` renders and hashes it (mesh scenes and the ray-traced water
-    included), a frame's stage files as ``render --stages`` writes them, a port kit."""
+    included), the settings ``softpond bench`` sweeps that no case uses (float64 precision,
+    supersampling, nearest maps, a LOD bias), a frame's stage files as ``render --stages``
+    writes them, a port kit."""
     import tempfile
 
     from ..pipeline import render
@@ -126,7 +128,12 @@ def workloads():
             scene, t, label = export.resolve_case("example_gltf")
             export.write_kit(scene, t, os.path.join(tmp, "kit"), label=label)
 
+    def setting(**kw):  # render settings no golden case uses (softpond bench sweeps them)
+        return lambda: render(default_scene(), time=0.0, size=(32, 24), **kw)
+
     out = [(f"golden {c.name}", (lambda c=c: golden.render_and_hash(c))) for c in golden.CASES]
+    out += [(f"render {k}={v!r}", setting(**{k: v})) for k, v in
+            (("precision", "float64"), ("supersample", 2), ("map_filter", "nearest"), ("lod_bias", -1.0))]
     return out + [("render --stages", stage_folder), ("export example_gltf", kit)]
 
 
