@@ -102,3 +102,15 @@ def test_a_copied_example_renders_where_it_was_copied(kind, tmp_path):
     assert cli_main(["examples", str(tmp_path / "ex"), "-q"]) == 0
     assert cli_main(["render", str(tmp_path / "ex" / kind / "scene.toml"), "--size", "32x24", "-q",
                      "-o", str(tmp_path / "x.png")]) == 0
+
+
+def test_a_sweep_file_may_name_a_shipped_example(tmp_path, capsys):
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('scene = "example:obj_scene"\n[sweep.params]\ntime = [0.0, 1.0]\nsize = ["32x24"]\n')
+    assert cli_main(["sweep", str(sweep), "-o", str(tmp_path / "out"), "--dry-run"]) == 0
+    assert "2 items" in capsys.readouterr().out
+    sweep.write_text('scene = "example:nope"\n[sweep.params]\ntime = [0.0]\n')
+    assert cli_main(["sweep", str(sweep), "-o", str(tmp_path / "out"), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(sweep) in err and "scene: example:nope" in err, err
+    assert cli_main(["sweep", "example:sweep", "-o", str(tmp_path / "out"), "--dry-run"]) == 0

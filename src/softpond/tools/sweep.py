@@ -105,7 +105,12 @@ def load_sweep(path, output=None):
     scene = doc.get("scene")
     if scene is not None and (not isinstance(scene, str) or not scene):
         raise CliError(f"{src}: scene: expected a scene file path, got {show_value(scene)}")
-    scene = str(base / Path(resources.scene_arg(scene)).expanduser()) if scene else None  # or example:NAME
+    if scene:
+        try:
+            scene = resources.scene_arg(scene)  # or example:NAME, a shipped example
+        except ValueError as e:
+            raise CliError(f"{src}: scene: {e}") from None
+    scene = str(base / Path(scene).expanduser()) if scene else None
     stages = doc.get("stages", False)
     if not isinstance(stages, bool):
         raise CliError(f"{src}: stages: expected true or false, got {show_value(stages)}")
