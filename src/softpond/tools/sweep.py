@@ -120,7 +120,10 @@ def load_sweep(path, output=None, allow=()):
     if scene is not None and (not isinstance(scene, str) or not scene):
         raise CliError(f"{src}: scene: expected a scene file path, got {show_value(scene)}")
     if scene and scene.startswith(resources.EXAMPLE_PREFIX):  # a shipped example: softpond's own data
-        scene = resources.scene_arg(scene)
+        try:
+            scene = resources.scene_arg(scene)
+        except ValueError as e:
+            raise CliError(f"{src}: scene: {e}") from None
     elif scene:
         scene = str(confined(scene, base, f"{src}: scene", allow))
     stages = doc.get("stages", False)
