@@ -16,6 +16,7 @@ from scipy import ndimage
 
 from softpond.physical import STAGE_NAMES, fresnel, refract, render_physical
 from softpond.physical import bvh as bvh_mod
+from softpond.resources import example_path
 from softpond.scene import default_scene
 from softpond.scene.mesh import grid_mesh, water_mesh
 
@@ -205,7 +206,7 @@ def test_a_camera_override_wins_over_the_camera_path_as_in_render():
     from softpond import render
     from softpond.scene import load_scene
 
-    scene = load_scene(Path(__file__).resolve().parents[1] / "examples" / "animation" / "flyover.toml")
+    scene = load_scene(example_path("animation"))
     kw = dict(eye=(-10.0, 30.0, -10.0), size=(48, 48))
     phys = render_physical(scene, 1.25, components=(), **kw)
     tech = render(scene, 1.25, **kw)
@@ -249,7 +250,7 @@ def test_rays_that_hit_a_textured_mesh_are_shaded_with_its_texture():
     from softpond import render
     from softpond.scene import load_scene
 
-    scene = load_scene(Path(__file__).resolve().parents[1] / "examples" / "obj_scene" / "scene.toml")
+    scene = load_scene(example_path("obj_scene"))
     assert any(m.material == "textured" for m in scene.meshes)
     phys = render_physical(scene, 0.5, components=(), size=(64, 64))
     assert np.array_equal(phys.final, render(scene, 0.5, size=(64, 64)).final)

@@ -229,7 +229,7 @@ def cmd_port_check(args) -> int:
         command = command[1:]
     if not command:
         raise ValueError("port-check: no port command: give it after --, e.g. softpond port-check -o ci -- "
-                         "python ports/gl/render.py")
+                         "softpond port gl")
     names = [c.name for c in golden.select([s.strip() for s in (args.cases or "").split(",") if s.strip()])]
     if args.timeout is not None and not args.timeout > 0:
         raise ValueError(f"--timeout: expected seconds > 0, got {args.timeout:g}")
@@ -259,7 +259,7 @@ def register(subparsers) -> None:
                     "softpond's stages, and write DIR/junit.xml, DIR/index.html and a report per case. "
                     "Exit 0 every case passes, 1 one fails, 2 bad input.",
         epilog="{kit} and {out} in the command are replaced by the kit and output folders; without them, KIT OUT "
-               "are appended. Example: softpond port-check -o ci --cases default,murk -- python ports/gl/render.py",
+               "are appended. Example: softpond port-check -o ci --cases default,murk -- softpond port gl",
     )
     p.add_argument("command", nargs="*", metavar="-- CMD", help="the port's command line, after --")
     p.add_argument("-o", "--output", default="port-check", metavar="DIR",
