@@ -8,7 +8,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
@@ -104,7 +103,8 @@ def test_a_mesh_set_path_is_relative_to_the_current_folder(boat_scene, tmp_path,
 
 def _sweep(folder: Path, scene: Path, params: str) -> Path:
     sweep = folder / "sweep.toml"
-    sweep.write_text(f'scene = "{scene}"\noutput = "ds"\n[sweep.params]\n{params}\nsize = ["24x16"]\n')
+    # the scene beside the sweep file: a sweep file's paths stay in its folder (files.confined)
+    sweep.write_text(f'scene = "{Path(scene).relative_to(folder)}"\noutput = "ds"\n[sweep.params]\n{params}\nsize = ["24x16"]\n')
     return sweep
 
 
@@ -113,8 +113,7 @@ def test_a_sweep_over_a_mesh_key_renders_each_value(boat_scene, tmp_path, capsys
     # the camera looks at the boat: moved where it is seen
     boat_scene.write_text(boat_scene.read_text().replace("[-12.0, -3.0, -8.0]", "[8.0, -3.0, 10.0]"))
     assert cli_main(["sweep", str(sweep), "--workers", "0", "-q"]) == 0
-    with open(tmp_path / "ds" / "manifest.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = batch.read_manifest(tmp_path / "ds" / "manifest.csv")[1]
     assert [r["mesh.0.scale"] for r in rows] == ["1.0", "3.0"]
     assert [r["mesh.lighthouse.rotate_y_deg"] for r in rows] == ["45", "45"]
     a, b = (np.asarray(Image.open(tmp_path / "ds" / r["image"])) for r in rows)
@@ -162,8 +161,7 @@ def test_an_animation_records_the_camera_of_each_frame_and_its_command(tmp_path,
     info = json.loads((ds / "dataset.json").read_text())
     assert info["command"] == "softpond " + " ".join(argv)
     assert info["frames"] == {"given": "0:1.5:0.5", "start": 0.0, "stop": 1.5, "step": 0.5, "count": 3}
-    with open(ds / "manifest.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = batch.read_manifest(ds / "manifest.csv")[1]
     scene = load_scene(scene_file)
     eyes = []
     for row in rows:
@@ -189,8 +187,8 @@ def test_a_sweep_records_the_camera_its_items_set_and_its_command(tmp_path):
     assert cli_main(argv) == 0
     info = json.loads((tmp_path / "ds" / "dataset.json").read_text())
     assert info["command"] == "softpond " + " ".join(argv)
-    with open(tmp_path / "ds" / "manifest.csv", newline="") as f:
-        assert [json.loads(r["eye"]) for r in csv.DictReader(f)] == [[-40.0, 20.0, -50.0], [10.0, 30.0, -60.0]]
+    rows = batch.read_manifest(tmp_path / "ds" / "manifest.csv")[1]
+    assert [json.loads(r["eye"]) for r in rows] == [[-40.0, 20.0, -50.0], [10.0, 30.0, -60.0]]
 
 
 # -- a closed mesh facing inward ----------------------------------------------------------------
@@ -353,6 +351,8 @@ def test_every_skip_entry_a_render_writes_is_a_row_of_the_table_and_every_row_is
         "underwater": dict(eye=(-10.0, 0.5, -10.0), target=(10.0, 2.5, 10.0)),
         "water off screen": dict(target=(-46.0, 60.0, 40.0)),
         "away from the columns": dict(target=(-120.0, 10.0, -100.0)),
+        "refract_bias 1": dict(refract_bias=1.0),
+        "refract_bias -1": dict(refract_bias=-1.0),
     }
     written = {}
     for label, view in views.items():
@@ -375,7 +375,7 @@ def test_the_pipeline_writes_skip_entries_only_through_the_table():
     root = Path(__file__).resolve().parents[1] / "src" / "softpond"
     text = (root / "pipeline.py").read_text()
     lines = [ln for ln in text.splitlines() if "skipped" in ln and ("+=" in ln or '"skipped":' in ln)]
-    assert len(lines) == 3 and all("skip_table." in ln for ln in lines), lines
+    assert len(lines) == 4 and all("skip_table." in ln for ln in lines), lines
     assert "outside the scissor {" not in text and ":outside" not in text
     passes = (root / "passes.py").read_text()
     assert [ln.strip() for ln in passes.splitlines() if "skipped.append" in ln] == ["result.skipped.append(mesh.name)"]

@@ -24,7 +24,7 @@ def test_every_listed_signature_reads_back_as_the_types_it_names():
     entries = warmup.kernel_list()
     assert entries and len({(e["kernel"], e["args"]) for e in entries}) == len(entries)
     for e in entries:
-        assert repr(warmup.signature(e["args"])) == e["args"], e["kernel"]
+        assert warmup.spell_args(warmup.signature(e["args"])) == e["args"], e["kernel"]
         assert hasattr(warmup.dispatcher(e["kernel"]), "compile"), e["kernel"]
 
 

@@ -38,6 +38,7 @@ from .scene.terrain import height_at
 from .shading import path as shading_path
 from .shading.uniforms import frame_uniforms
 from .texture import Texture, projective_uv_bounds
+from .threads import start_pool
 from .water import MAP_READERS, saturate, shade_water, weightless_map
 
 @dataclass
@@ -373,6 +374,7 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
     t_start = _time.perf_counter()
     wanted = check_stages(stages)
     scene, time = frame_scene(scene, time, stages=wanted != ("final",), **overrides)
+    start_pool()  # numba's threads, with a bounded spin at the barriers (softpond.threads), once
     rs, sizes = scene.render, Sizes.of(scene.render)
     plans = plan_passes(scene, sizes.main, sizes.maps)
     uniforms = frame_uniforms(scene, time, sizes.main)  # every shader's record, once (shading.uniforms)
@@ -418,7 +420,7 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
                               keep_scene="scene" in wanted, uniforms=uniforms.water)
         weightless = None
     if weightless is not None:
-        skipped.append(skip_table.weightless(f"{weightless[0]}_map"))
+        skipped += [skip_table.weightless(f"{weightless[0]}_map")]
     if "fresnel" not in wanted:
         shaded.stages.pop("fresnel", None)
     ms["water_shader"] = (_time.perf_counter() - t0) * 1e3

@@ -142,7 +142,7 @@ CASES: tuple[Case, ...] = (
     _c("stress_clip_offset", "clip plane lowered by 0.2 (the related demo's fix against "
        "perturbation artefacts)", clip_offset=-0.2, **FIG3_CAMERA),
     _c("wave_nearest", "wave_filter nearest: the wave maps point-sampled at level 0, no LOD "
-       "(docs/spec.md, Samplers)", 2.0, wave_filter="nearest"),
+       "(the spec, Samplers)", 2.0, wave_filter="nearest"),
     _c("supersample_2", "supersample 2: the main pass and the water stages at 320 x 240, the maps at "
        "160 x 120, final box-filtered to 160 x 120", 2.0, supersample=2),
 )

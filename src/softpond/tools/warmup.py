@@ -35,14 +35,52 @@ def kernel_list() -> list[dict]:
     return json.loads((resources.data_dir() / KERNELS_FILE).read_text())["kernels"]
 
 
+def _record(qualname: str):
+    """The NamedTuple class ``module.Class`` of a kernel's record argument."""
+    import importlib
+
+    module, _, name = qualname.rpartition(".")
+    return getattr(importlib.import_module(module), name)
+
+
 def _types_namespace() -> dict:
     from numba.core import types
 
-    return {name: getattr(types, name) for name in dir(types) if not name.startswith("_")}
+    ns = {name: getattr(types, name) for name in dir(types) if not name.startswith("_")}
+    ns["named"] = lambda qualname, members: types.NamedTuple(members, _record(qualname))
+    ns["named_uni"] = lambda qualname, dtype, count: types.NamedUniTuple(dtype, count, _record(qualname))
+    return ns
+
+
+def spell(t) -> str:
+    """A numba type as an expression ``signature`` reads back: its ``repr`` (numba's types print
+    as their constructors), except a named tuple (the kernels' records, ``Frags``, ``Water``, ...),
+    whose repr does not say where its class lives, and the tuples that may hold one."""
+    from numba.core import types
+
+    def members(ts):
+        return "(" + "".join(f"{spell(x)}, " for x in ts) + ")"
+
+    if isinstance(t, (types.NamedTuple, types.NamedUniTuple)):
+        cls = t.instance_class
+        where = f"{cls.__module__}.{cls.__qualname__}"
+        if isinstance(t, types.NamedUniTuple):
+            return f"named_uni({where!r}, {spell(t.dtype)}, {t.count})"
+        return f"named({where!r}, {members(t.types)})"
+    if isinstance(t, types.UniTuple):
+        return f"UniTuple({spell(t.dtype)}, {t.count})"
+    if isinstance(t, types.Tuple):
+        return f"Tuple({members(t.types)})"
+    return repr(t)
+
+
+def spell_args(args) -> str:
+    """A kernel's argument types as the list holds them (``spell`` of each, as a tuple)."""
+    return "(" + "".join(f"{spell(a)}, " for a in args) + ")"
 
 
 def signature(args_repr: str) -> tuple:
-    """The argument types a ``repr`` of them names (numba's types print as their constructors)."""
+    """The argument types that ``spell_args`` wrote."""
     sig = eval(args_repr, {"__builtins__": {}}, _types_namespace())  # noqa: S307 - the shipped list
     return tuple(sig)
 
@@ -155,7 +193,7 @@ def called_kernels() -> list[dict]:
             t0 = stack.pop()
             if not stack:
                 d = ev.data["dispatcher"]
-                key = (f"{d.py_func.__module__}.{d.py_func.__qualname__}", repr(tuple(ev.data["args"])))
+                key = (f"{d.py_func.__module__}.{d.py_func.__qualname__}", spell_args(ev.data["args"]))
                 timings[key] = round(time.perf_counter() - t0, 2)
 
     with event.install_listener("numba:compile", Timer()):
@@ -169,7 +207,7 @@ def called_kernels() -> list[dict]:
             if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
                 for sig, hits in obj._cache_hits.items():
                     if hits:
-                        found.setdefault((f"{mod.__name__}.{obj.py_func.__qualname__}", repr(tuple(sig))), 0.0)
+                        found.setdefault((f"{mod.__name__}.{obj.py_func.__qualname__}", spell_args(sig)), 0.0)
     return [{"kernel": k, "args": a, "cost_s": s} for (k, a), s in sorted(found.items())]
 
 
