@@ -35,7 +35,9 @@ def kit(tmp_path_factory):
 
 
 def _port(kit, dest, spoil=(), drop=()):
-    """The kit's stages as a port's output; ``spoil``: stages shifted by half their range."""
+    """The kit's stages as a port's output; ``spoil``: stages inverted inside their domain
+    (``1 - a`` in [0, 1], the wave normal negated), so that a stage that only reports still only
+    reports: a value outside the domain fails a stage by itself (tests/test_compare_hostile.py)."""
     (dest / "stages").mkdir(parents=True, exist_ok=True)
     m = export.load_manifest(kit)
     for n in m["stages"]:
@@ -43,7 +45,7 @@ def _port(kit, dest, spoil=(), drop=()):
             continue
         a = np.load(kit / m["stages"][n]["npy"])
         if n in spoil:
-            a = (a + 0.5).astype(a.dtype) if n not in ("final",) else np.clip(1.0 - a, 0, 1).astype(a.dtype)
+            a = (-a if n == "wave_normal" else np.clip(1.0 - a, 0, 1)).astype(a.dtype)
         write_npy(dest / "stages" / f"{n}.npy", a)
     return dest
 

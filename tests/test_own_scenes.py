@@ -17,6 +17,7 @@ from PIL import Image
 
 from softpond.cli import main as cli_main
 from softpond.resources import examples_dir
+from softpond.tools import batch
 from softpond.scene import SceneError, load_scene
 
 EXAMPLES = examples_dir()

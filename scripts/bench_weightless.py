@@ -1,0 +1,67 @@
+#!/usr/bin/env python
+"""A map that no water pixel weighs is not drawn (issue 27): the default frame at refract_bias = +1
+and -1, with skipping on and off, against the target "the frame minus the unused map's pass".
+
+For each bias: the median frame time (``render(stages=None)``, compiled path, skipping on), and
+the same frame as it was before this skip, both maps drawn (``pipeline.weightless_map`` answering
+None for it), with that frame's time of the unused map's pass (``stats["ms"]``). The frames take
+turns, ``--repeats`` times after a warm-up; final's bits are compared (skipping never changes
+them). Exits 1 when they differ.
+
+    python scripts/bench_weightless.py [--size 512] [--repeats 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+
+from softpond import pipeline  # noqa: E402
+from softpond.pipeline import apply_overrides, render  # noqa: E402
+from softpond.scene import default_scene  # noqa: E402
+
+
+def both_maps(scene, bias):
+    """The frame with both maps drawn, as before the weightless-map skip (every other skip on)."""
+    keep = pipeline.weightless_map
+    pipeline.weightless_map = lambda water: None
+    try:
+        return render(scene, 1.25, stages=None, refract_bias=bias)
+    finally:
+        pipeline.weightless_map = keep
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args(argv)
+    scene = apply_overrides(default_scene(), size=(args.size, args.size))
+    print(f"default frame {args.size}², median of {args.repeats} (ms)")
+    print("| refract_bias | skipped | frame | both maps drawn | unused map's pass there | target: both minus the pass | same final |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: | --- |")
+    ok = True
+    for bias, unused in ((1.0, "reflection"), (-1.0, "refraction")):
+        on, off, pass_ms = [], [], []
+        for i in range(args.repeats + 1):
+            a = render(scene, 1.25, stages=None, refract_bias=bias)
+            b = both_maps(scene, bias)
+            if i:  # the first round warms up
+                on.append(a.stats["ms"]["total"])
+                off.append(b.stats["ms"]["total"])
+                pass_ms.append(b.stats["ms"][f"{unused}_map"])
+        same = a.final.tobytes() == b.final.tobytes()
+        ok &= same
+        entry = [e for e in a.stats["skipped"] if "weight 0" in e]
+        m_on, m_off, m_pass = (statistics.median(x) for x in (on, off, pass_ms))
+        print(f"| {bias:+g} | {entry[0] if entry else '-'} | {m_on:.1f} | {m_off:.1f} | {m_pass:.1f} | "
+              f"{m_off - m_pass:.1f} | {same} |")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
