@@ -1,6 +1,19 @@
-"""Fixtures the port tests share (tests/test_gl_port.py, tests/test_wgpu_port.py)."""
+"""Fixtures the whole suite shares: the kernels warmed before the first test, and the port kits
+of tests/test_gl_port.py and tests/test_wgpu_port.py."""
 
 import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _warm_kernels():
+    """Every kernel a command can need compiled (or loaded from the cache) before the first test,
+    as ``softpond warmup`` does: in a fresh clone the cache is cold, and a command that compiles
+    prints the first run's notice on stderr, so without this whether a test's command says one
+    line or several would depend on which test ran first. tests/test_warmup.py tests the notice
+    and the warm-up themselves, each on a cache of its own."""
+    from softpond.tools import warmup
+
+    warmup.warm(jobs=None, say=lambda msg: None)
 
 from softpond.tools import export
 
