@@ -74,7 +74,7 @@ def _sweep_until(tmp_path, address, items: int):
     pytest.fail(f"the sweep did not reach {items} items: {p.communicate()[1][-2000:]}")
 
 
-def _assert_ended_cleanly(p, tmp_path, bound_s: float, needle: str):
+def _assert_ended_cleanly(p, tmp_path, bound_s: float, needle):
     t0 = time.monotonic()
     try:
         _, err = p.communicate(timeout=bound_s)
@@ -84,7 +84,8 @@ def _assert_ended_cleanly(p, tmp_path, bound_s: float, needle: str):
     took = time.monotonic() - t0
     assert p.returncode == 1, err
     errors = [ln for ln in err.splitlines() if ln.startswith("softpond: error:")]
-    assert len(errors) == 1 and needle in errors[0], err
+    needles = (needle,) if isinstance(needle, str) else needle
+    assert len(errors) == 1 and any(n in errors[0] for n in needles), err
     assert "Traceback" not in err and "Exception" not in err, err
     ds = tmp_path / "ds"
     status, rows = batch.read_manifest(ds / "manifest.csv")
@@ -95,7 +96,7 @@ def _assert_ended_cleanly(p, tmp_path, bound_s: float, needle: str):
     for r in rows:  # each listed item complete: its PNG decodes to its record's hash
         assert batch.png_sha256(ds / r["image"]) == r["sha256"]
     assert not [e for e in os.listdir(ds / "images") if e.startswith(".")]  # no temporaries
-    return took
+    return took, err
 
 
 def test_a_sweep_whose_only_worker_is_killed_ends_within_the_bound(cluster, tmp_path):
@@ -103,8 +104,12 @@ def test_a_sweep_whose_only_worker_is_killed_ends_within_the_bound(cluster, tmp_
     p = _sweep_until(tmp_path, address, 3)
     os.kill(worker, signal.SIGKILL)
     bound = batch.NO_WORKER_S + 1.0 + batch.CLOSE_S + 10.0  # docs/scale.md, + slack for a loaded machine
-    took = _assert_ended_cleanly(p, tmp_path, bound, f"no worker left for {batch.NO_WORKER_S:g} s")
-    assert took >= batch.NO_WORKER_S - 1.0  # it waited for a worker to come back before giving up
+    # two clean endings, by which the client sees the worker go first: the item it was rendering
+    # reported lost, or no worker left after waiting NO_WORKER_S for one to come back
+    took, err = _assert_ended_cleanly(p, tmp_path, bound, ("the cluster lost an item",
+                                                           f"no worker left for {batch.NO_WORKER_S:g} s"))
+    if "no worker left" in err:
+        assert took >= batch.NO_WORKER_S - 1.0  # it waited for a worker to come back before giving up
 
 
 def test_a_sweep_whose_scheduler_is_killed_ends_within_the_bound(cluster, tmp_path):
