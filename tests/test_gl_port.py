@@ -325,13 +325,21 @@ def test_targets_are_made_once_and_released(kits):
         r = port.Renderer(ctx, port.Kit(kits("fig5_perturbed")))
         first = r.render()
         objects = [id(o) for o in r.targets["all"]], len(r.vaos), len(r.buffers)
-        for _ in range(2):
-            timings = r.render(read_back=False)
-            assert all(v is None or 0.0 < v < 60.0 for v in timings.values()), timings
-        again = r.render()
-        assert ([id(o) for o in r.targets["all"]], len(r.vaos), len(r.buffers)) == objects
-        for name in first:
-            assert np.array_equal(first[name], again[name]), name
+        # a process that competes for the cores: llvmpipe once returned maps with tiles not yet
+        # drawn when its threads were descheduled (Renderer._settle); bounded by its own timeout
+        busy = subprocess.Popen([sys.executable, "-c", "import time\nt = time.time() + 60\nwhile time.time() < t: pass"])
+        try:
+            for _ in range(6):
+                for _ in range(2):
+                    timings = r.render(read_back=False)
+                    assert all(v is None or 0.0 < v < 60.0 for v in timings.values()), timings
+                again = r.render()
+                assert ([id(o) for o in r.targets["all"]], len(r.vaos), len(r.buffers)) == objects
+                for name in first:
+                    assert np.array_equal(first[name], again[name]), name
+        finally:
+            busy.kill()
+            busy.wait()
         r.release()
         assert r.targets is None and not r.vaos and not r.buffers and not r.textures.tex
     finally:

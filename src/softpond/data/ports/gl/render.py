@@ -515,6 +515,13 @@ class Renderer:
             color.build_mipmaps()  # GL's own mips of its own map (softpond: box filter of its map)
         return color, depth
 
+    def _settle(self) -> None:
+        """Wait for every draw before reading a target back. glGetTexImage should do that by
+        itself, but Mesa 22.3's llvmpipe, with its threads descheduled by other processes, was
+        seen to return a map some of whose tiles still held the clear colour or lacked a draw
+        (13 of 50 read-backs of one Renderer beside two busy processes; 0 of 60 with this wait)."""
+        self.ctx.finish()
+
     def render(self, read_back: bool = True) -> dict[str, np.ndarray]:
         """All passes; the stages as arrays. ``read_back=False`` (benchmarks) reads nothing back
         and returns ``self.timings`` instead: GPU seconds per pass from timer queries."""
@@ -527,6 +534,7 @@ class Renderer:
         with self.queries["reflection_map"]:
             self.reflect_tex, ldepth = self.map_pass(passes["reflection"])
         if read_back:
+            self._settle()
             stages["refraction_map"] = read_texture(self.refract_tex, self.map_format, not self.flipped)
             stages["refraction_depth"] = read_depth(rdepth, not self.flipped)
             stages["reflection_map"] = read_texture(self.reflect_tex, self.map_format, not self.flipped)
@@ -539,6 +547,7 @@ class Renderer:
             self._begin(scene_fbo, main)
             self._draw_meshes(main, lambda mat: mat != "water")
             if read_back:
+                self._settle()
                 stages["scene"] = read_texture(color, "unorm8", not self.flipped)[:h, :, :3]
             for f in debug_fbos:  # the debug targets start at 0; the final target keeps the scene
                 f.clear(0.0, 0.0, 0.0, 0.0)
@@ -550,6 +559,7 @@ class Renderer:
         self.timings = {k: (None if q.elapsed >= 0xFFFFFFFF else q.elapsed * 1e-9) for k, q in self.queries.items()}
         if not read_back:
             return self.timings
+        self._settle()
         # rows top-down: the padding row (GL's row 0) is the last one, cut off ([:h])
         stages["final"] = resolve(read_texture(color, "unorm8", not self.flipped)[:h, :, :3], self.m["size"])
         stages["depth"] = np.ascontiguousarray(read_depth(depth, not self.flipped)[:h])
