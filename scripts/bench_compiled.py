@@ -5,10 +5,15 @@ For each size, in one process and alternating frame by frame (absolute times on 
 machines drift): the default frame with ``shading="numpy"``, with ``shading="compiled"``, and
 the same frame through the GL port on llvmpipe (``softpond.tools.glbench``, read-back off), median of
 ``--repeats`` after a warm-up, per stage. Then the compiled frame at 1 and 2 numba threads
-(one subprocess each, ``NUMBA_NUM_THREADS``), whose stage hashes must be equal. And the skip
-views of ``softpond bench`` with skipping on (issue 15's skipping target).
+(one subprocess each, ``NUMBA_NUM_THREADS``, softpond's own thread settings), whose stage hashes
+must be equal. And the skip views of ``softpond bench`` with skipping on (issue 15's skipping target).
 
-    python scripts/bench_compiled.py [--sizes 512 1024] [--repeats 7] [--json]
+Both conditions of issue 27, in the same run: quiet, then "loaded" (``--busy`` processes,
+2 by default, that spin on the same cores; the script starts them itself, each stops by
+itself after ``--busy-seconds`` even if this script is killed, and they are ended after each
+measurement). ``--busy 0`` measures the quiet condition only.
+
+    python scripts/bench_compiled.py [--sizes 512 1024] [--repeats 7] [--busy 2] [--json]
     python scripts/bench_compiled.py --scaling 1 2 4 8 16 [--sizes 512 1024]   # thread scaling only
 
 Exits 1 when a thread count changed a stage's bits.
@@ -39,6 +44,31 @@ def _stages(frame) -> dict:
     ms = frame.stats["ms"]
     return {"refraction_map": ms.get("refraction_map", 0.0), "reflection_map": ms.get("reflection_map", 0.0),
             "main": ms["main_raster"] + ms["main_shade"] + ms["water_shader"], "total": ms["total"]}
+
+
+BUSY = r"""
+import sys, time
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    pass
+"""
+
+
+class Busy:
+    """``n`` processes that spin on the machine's cores while the block runs (the loaded
+    condition); each also stops by itself after ``seconds``."""
+
+    def __init__(self, n: int, seconds: float):
+        self.n, self.seconds, self.procs = n, seconds, []
+
+    def __enter__(self):
+        self.procs = [subprocess.Popen([sys.executable, "-c", BUSY, str(self.seconds)]) for _ in range(self.n)]
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            p.kill()
+            p.wait()
 
 
 def compare(size: int, repeats: int) -> dict:
@@ -107,20 +137,25 @@ print(json.dumps({"ms": statistics.median(ts) * 1e3, "cpu_ms": statistics.median
 """
 
 
-def _thread_run(size: int, repeats: int, n: int, wait: str = "ACTIVE") -> dict:
-    """The compiled frame in a subprocess with ``n`` numba threads: median ms, CPU ms, stage hashes."""
-    env = {**os.environ, "NUMBA_NUM_THREADS": str(n), "OMP_WAIT_POLICY": wait}
+def _thread_run(size: int, repeats: int, n: int, wait: str | None = None) -> dict:
+    """The compiled frame in a subprocess with ``n`` numba threads: median ms, CPU ms, stage
+    hashes. ``wait``: an ``OMP_WAIT_POLICY`` for the child, which softpond then leaves alone
+    (``softpond.threads``); None: softpond's own setting (any inherited OpenMP variable removed)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    env["NUMBA_NUM_THREADS"] = str(n)
+    if wait is not None:
+        env["OMP_WAIT_POLICY"] = wait
     res = subprocess.run([sys.executable, "-c", _CHILD, str(size), str(repeats)], env=env, check=True,
                          capture_output=True, text=True).stdout
     return json.loads(res.strip().splitlines()[-1])
 
 
 def threads(size: int, repeats: int) -> dict:
-    """The compiled frame with 1 and 2 numba threads (OpenMP's default wait policy, threads
-    spinning at the barriers), and with 2 threads sleeping there (OMP_WAIT_POLICY=PASSIVE,
-    which helps where the cores are shared; docs/performance.md, "Threads")."""
+    """The compiled frame with 1 and 2 numba threads as softpond sets them up (a bounded spin
+    at the barriers: ``softpond.threads``), and with 2 threads sleeping there
+    (OMP_WAIT_POLICY=PASSIVE; docs/performance.md, "Threads under load")."""
     out = {key: _thread_run(size, repeats, n, wait)
-           for key, n, wait in ((1, 1, "ACTIVE"), (2, 2, "ACTIVE"), ("2_passive", 2, "PASSIVE"))}
+           for key, n, wait in ((1, 1, None), (2, 2, None), ("2_passive", 2, "PASSIVE"))}
     return {"size": size, "ms_1": out[1]["ms"], "ms_2": out[2]["ms"], "ms_2_passive": out["2_passive"]["ms"],
             "cpu_ms_1": out[1]["cpu_ms"], "cpu_ms_2": out[2]["cpu_ms"], "cpu_ms_2_passive": out["2_passive"]["cpu_ms"],
             "speedup": out[1]["ms"] / out[2]["ms"],
@@ -149,13 +184,26 @@ def scaling_markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
-def markdown(result: dict) -> str:
+def _compare_table(compares) -> list[str]:
     lines = ["| size | stage | numpy ms | compiled ms | llvmpipe ms | compiled / llvmpipe | numpy / compiled |",
              "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
-    for c in result["compare"]:
+    for c in compares:
         for key, label in STAGES:
             n, f, g = (c["ms"][m][key] for m in ("numpy", "compiled", "llvmpipe"))
             lines.append(f"| {c['size']}² | {label} | {n:.1f} | {f:.1f} | {g:.1f} | {f / g:.2f} | {n / f:.2f} |")
+    return lines
+
+
+def _threads_line(t: dict) -> str:
+    nan = float("nan")
+    return (f"Compiled frame at {t['size']}², numba threads 1 / 2: {t['ms_1']:.1f} / {t['ms_2']:.1f} ms "
+            f"(CPU {t.get('cpu_ms_1', nan):.0f} / {t.get('cpu_ms_2', nan):.0f} ms), speed-up {t['speedup']:.2f}x; "
+            f"2 threads sleeping at the barriers (OMP_WAIT_POLICY=PASSIVE): {t.get('ms_2_passive', nan):.1f} ms "
+            f"(CPU {t.get('cpu_ms_2_passive', nan):.0f} ms); same stage bits: {t['same_bits']}.")
+
+
+def markdown(result: dict) -> str:
+    lines = ["Quiet:", ""] + _compare_table(result["compare"])
     sk = result.get("skip")
     if sk:
         lines += ["", f"Skipping on, compiled, {sk['size']}² (`softpond bench`'s views): "
@@ -165,12 +213,12 @@ def markdown(result: dict) -> str:
         if tg:
             lines += [f"Issue 15's target, ~5 % <= off-screen + 25 % of (~100 % - off-screen): {tg['ms_5']:.1f} ms "
                       f"against {tg['bound_ms']:.1f} ms, {'met' if tg['met'] else 'not met'}."]
-    t = result["threads"]
-    nan = float("nan")
-    lines += ["", f"Compiled frame at {t['size']}², numba threads 1 / 2: {t['ms_1']:.1f} / {t['ms_2']:.1f} ms "
-              f"(CPU {t.get('cpu_ms_1', nan):.0f} / {t.get('cpu_ms_2', nan):.0f} ms), speed-up {t['speedup']:.2f}x; "
-              f"2 threads sleeping at the barriers (OMP_WAIT_POLICY=PASSIVE): {t.get('ms_2_passive', nan):.1f} ms "
-              f"(CPU {t.get('cpu_ms_2_passive', nan):.0f} ms); same stage bits: {t['same_bits']}."]
+    lines += ["", _threads_line(result["threads"])]
+    loaded = result.get("loaded")
+    if loaded:
+        lines += ["", f"Loaded ({loaded['busy']} busy processes on the same cores, started by the script):", ""]
+        lines += _compare_table(loaded["compare"])
+        lines += ["", _threads_line(loaded["threads"])]
     return "\n".join(lines)
 
 
@@ -183,6 +231,8 @@ def main() -> int:
     ap.add_argument("--scaling", type=int, nargs="+", metavar="N",
                     help="only the thread scaling: the frame at each of --sizes with these numba thread counts "
                          "(the first is the baseline), e.g. --scaling 1 2 4 8 16 on a larger CPU")
+    ap.add_argument("--busy", type=int, default=2, help="busy processes in the loaded condition (0: quiet only)")
+    ap.add_argument("--busy-seconds", type=float, default=900.0, help="each busy process stops by itself after this")
     args = ap.parse_args()
     if args.scaling:
         result = scaling(args.sizes, args.repeats, args.scaling)
@@ -190,11 +240,16 @@ def main() -> int:
         return 0 if all(r["same_bits"] for r in result["rows"]) else 1
     result = {"compare": [compare(s, args.repeats) for s in args.sizes], "skip": skipping(args.sizes[0], args.repeats),
               "threads": threads(args.sizes[0], args.repeats), "cpus": os.cpu_count()}
+    if args.busy > 0:
+        with Busy(args.busy, args.busy_seconds):
+            result["loaded"] = {"busy": args.busy, "compare": [compare(s, args.repeats) for s in args.sizes],
+                                "threads": threads(args.sizes[0], args.repeats)}
     text = markdown(result)
     print(json.dumps(result, indent=1) if args.json else text)
     if args.write_doc:
         write_doc(Path(args.write_doc), result, text)
-    return 0
+    same = result["threads"]["same_bits"] and (args.busy == 0 or result["loaded"]["threads"]["same_bits"])
+    return 0 if same else 1
 
 
 def write_doc(path: Path, result: dict, table: str) -> None:
@@ -212,7 +267,8 @@ def write_doc(path: Path, result: dict, table: str) -> None:
         f"Machine: {result['cpus']} cores, numba threads {numba.config.NUMBA_NUM_THREADS}; Python "
         f"{platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}; "
         f"{result['compare'][0]['renderer']}. Default frame, a plain render (`stages=None`), median of "
-        f"{result['compare'][0]['repeats']} alternating runs after a warm-up, all three in one process.",
+        f"{result['compare'][0]['repeats']} alternating runs after a warm-up, all three in one process; "
+        "quiet, then beside busy processes that the script starts (issue 27's loaded condition).",
         "",
         table,
         "",

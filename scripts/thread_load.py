@@ -30,6 +30,7 @@ SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src")
 # (label, numba threads, environment of the child)
 CONFIGS = (
     ("1 thread", 1, {}),
+    ("2 threads, softpond's default", 2, {}),  # softpond.threads: omp, a bounded spin set by softpond itself
     ("2 threads, omp (spinning)", 2, {"NUMBA_THREADING_LAYER": "omp"}),
     ("2 threads, omp PASSIVE", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "PASSIVE"}),
     ("2 threads, omp spin 10k", 2, {"NUMBA_THREADING_LAYER": "omp", "GOMP_SPINCOUNT": "10000"}),
