@@ -190,3 +190,29 @@ def test_scissor_rejection_keeps_the_bits_inside_and_the_clear_outside():
         assert int((vis.tri_id >= 0).sum()) <= st.pixels_written <= s_full.pixels_written
         if not inside.all():
             assert st.rejected > s_full.rejected, sc  # the scissor rejected some in setup
+
+
+@pytest.mark.parametrize("layers", ["rgba_sand", "unmipped"])
+def test_sand_only_terrain_lookups_keep_the_bits(layers):
+    """The terrain kernel looks up the sand layer alone where the grass and rock weights are
+    0 (all of the refraction map's terrain): a sand texture of 4 channels takes the packed
+    path, and layers without mip levels (whose stack has levels the sand lacks) look the sand
+    up in the stack; both give the NumPy shader's bits, and the map still has its terrain."""
+    from softpond.scene import default_scene
+    from softpond.texture import Texture
+
+    rng = np.random.default_rng(7)
+    if layers == "rgba_sand":
+        textures = {"sand": Texture(rng.random((64, 64, 4), dtype=np.float32), mipmaps=True, name="sand")}
+        for k in ("grass", "rock"):
+            textures[k] = Texture(rng.random((64, 64, 3), dtype=np.float32), mipmaps=True, name=k)
+    else:
+        textures = {k: Texture(rng.random((64, 64, 3), dtype=np.float32), mipmaps=False, name=k)
+                    for k in ("sand", "grass", "rock")}
+    scene = default_scene(textures=textures)
+    ref = render(scene, time=0.5, size=(96, 80), shading="numpy")
+    fast = render(scene, time=0.5, size=(96, 80))
+    assert fast.stats["shaded_by"]["refraction"]["terrain"] == "compiled"
+    assert _diff_stages(ref, fast) == []
+    refraction = fast.passes["refraction"]
+    assert refraction.pixels("terrain").size > 1000  # the under-water terrain was shaded

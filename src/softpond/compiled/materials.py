@@ -42,23 +42,32 @@ def _lit(r, g, b, nx, ny, nz, to_light, ambient, diffuse):
 
 
 @njit(parallel=True)
-def _textured_kernel(frags, tex, surf, light, terrain, out, bad):
+def _textured_kernel(frags, tex, base, surf, light, terrain, out, bad):
     """Terrain (``terrain`` true: the stacked sand/grass/rock layers) or column (stone): one
     trilinear, wrapped lookup at ``uv * tile`` with its derivatives, then the shader.
 
     The arguments, each a flat record: ``frags`` the mesh's fragments (``common.Frags``; its
     ``cols``: the table columns of y, normal, uv), ``tex`` the texture (``common.Tex``),
-    ``surf`` the material's ``shading.uniforms.Surface``, ``light`` the frame's ``Light``.
+    ``base`` the terrain's first layer (sand) alone, with the same size and levels as ``tex``
+    (a column passes ``tex`` again, unused), ``surf`` the material's
+    ``shading.uniforms.Surface``, ``light`` the frame's ``Light``.
     Only the chunk loop is parallel; its body is a serial function of its own, compiled once
     outside numba's parfor passes."""
     n = frags.pixels.shape[0]
     for ci in prange((n + CHUNK - 1) // CHUNK):
-        _textured_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), frags, tex, surf, light, terrain, out, bad)
+        _textured_chunk(ci * CHUNK, min(n, ci * CHUNK + CHUNK), frags, tex, base, surf, light, terrain, out, bad)
 
 
 @njit
-def _textured_chunk(start, stop, frags, tex, surf, light, terrain, out, bad):
-    """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_textured_kernel``."""
+def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, bad):
+    """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_textured_kernel``.
+
+    A terrain pixel where the grass and rock weights are both exactly 0 (all of the
+    refraction map's terrain, which is under water, and some of the rest) looks up its sand
+    alone, in ``base``: the box mip filter and the bilinear weights act per channel, so those
+    are the bits of the stack's first channels. Its grass and rock rows are set to 0, and a
+    blend by weight 0 gives back its first operand exactly (``a + (0 - a) * 0 = a``), so the
+    shader's arithmetic is the reference's, operation for operation."""
     pixels, tri_id, bary, off, tris = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris
     table, clip, width, height, quad = frags.table, frags.clip, frags.width, frags.height, frags.quad
     col_y, col_normal, col_uv = frags.cols
@@ -70,13 +79,18 @@ def _textured_chunk(start, stop, frags, tex, surf, light, terrain, out, bad):
     hf = np.float32(tex.heights[0])
     n = stop - start
     tmp = np.empty((tex.channels, CHUNK), dtype=np.float32)
-    # Loop 1, per pixel: the lookup's coordinates and LOD; then the chunk's lookups at once
-    # (linear_block: the sampler's bits, its blends in SIMD); loop 2, per pixel: the shader.
+    # Loop 1, per pixel: the lookup's coordinates and LOD, the normal and y; then the weights
+    # (terrain); then the chunk's lookups at once (linear_block: the sampler's bits, its blends
+    # in SIMD); then, per pixel, the shader.
     look = np.zeros((3, CHUNK), dtype=np.float32)  # u, v, LOD; 0 (a valid lookup) where skipped
     ok = np.zeros(CHUNK, dtype=np.bool_)
+    attr = np.empty((4, CHUNK), dtype=np.float32)  # the normal and y, then the colour
     for j in range(n):
         q = pixels[start + j]
         i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
+        for c in range(3):
+            attr[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col_normal + c)
+        attr[3, j] = interp(table, i0, i1, i2, b0, b1, b2, col_y)
         x, y = pixel_xy(q, width, inv_width)
         db0, db1, db2, db3 = bary_db_px(x, y, width, height, clip, i0, i1, i2, quad)
         u = interp(table, i0, i1, i2, b0, b1, b2, col_uv) * tile
@@ -95,28 +109,26 @@ def _textured_chunk(start, stop, frags, tex, surf, light, terrain, out, bad):
         look[1, j] = v
         look[2, j] = lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, tex.lmax)
         ok[j] = True
-    lookup(tex, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP, tmp)
-    # The shader: the gathers, then the arithmetic in a loop of its own (which LLVM then
-    # vectorizes), then the writes.
-    attr = np.empty((4, CHUNK), dtype=np.float32)  # the normal and y, then the colour
-    for j in range(n):
-        i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
-        for c in range(3):
-            attr[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col_normal + c)
-        attr[3, j] = interp(table, i0, i1, i2, b0, b1, b2, col_y)
     if not terrain:
+        lookup(tex, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP, tmp)
         for j in range(n):
             attr[0, j], attr[1, j], attr[2, j] = _lit(tmp[0, j], tmp[1, j], tmp[2, j], attr[0, j], attr[1, j],
                                                       attr[2, j], light.to_light, ambient, light.diffuse)
     else:
         mud_e, grass_e, rock_e, slope_e = ss[MUD], ss[GRASS], ss[ROCK], ss[SLOPE]
+        wts = np.empty((3, CHUNK), dtype=np.float32)  # mud, grass, rock
         for j in range(n):
             py = attr[3, j]
-            nx, ny, nz = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
+            ny = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)[1]
             mud = smoothstep(py, mud_e[0], mud_e[1], mud_e[2] != 0)
-            grass_w = smoothstep(py, grass_e[0], grass_e[1], grass_e[2] != 0)
-            rock_w = fmax(smoothstep(py, rock_e[0], rock_e[1], rock_e[2] != 0),
-                          smoothstep(ny, slope_e[0], slope_e[1], slope_e[2] != 0) * (_F1 - mud))
+            wts[0, j] = mud
+            wts[1, j] = smoothstep(py, grass_e[0], grass_e[1], grass_e[2] != 0)
+            wts[2, j] = fmax(smoothstep(py, rock_e[0], rock_e[1], rock_e[2] != 0),
+                             smoothstep(ny, slope_e[0], slope_e[1], slope_e[2] != 0) * (_F1 - mud))
+        _terrain_lookups(tex, base, look, wts, n, tmp)
+        for j in range(n):
+            nx, ny, nz = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
+            mud, grass_w, rock_w = wts[0, j], wts[1, j], wts[2, j]
             r0 = tmp[0, j] * (_F1 + tint[0] * mud)  # sand * lerp(1, MUD_TINT, mud)
             g0 = tmp[1, j] * (_F1 + tint[1] * mud)
             bb0 = tmp[2, j] * (_F1 + tint[2] * mud)
@@ -132,6 +144,51 @@ def _textured_chunk(start, stop, frags, tex, surf, light, terrain, out, bad):
             q = pixels[start + j]
             for c in range(3):
                 out[q, c] = attr[c, j]
+
+
+@njit
+def _terrain_lookups(tex, base, look, wts, n, tmp):
+    """The chunk's terrain lookups into ``tmp`` (9 rows: sand, grass, rock): the whole stack
+    ``tex`` at pixels whose grass or rock weight (``wts`` rows 1, 2) is not 0, the sand layer
+    ``base`` alone at the others, whose grass and rock rows are 0. Each set is packed into
+    consecutive columns for ``lookup`` and scattered back; a lookup's bits depend on its pixel
+    alone."""
+    idx = np.empty((2, CHUNK), dtype=np.int64)  # the chunk's pixels: layered ones, sand-only ones
+    counts = np.zeros(2, dtype=np.int64)
+    for j in range(n):
+        s = 0 if (wts[1, j] != _F0 or wts[2, j] != _F0) else 1
+        idx[s, counts[s]] = j
+        counts[s] += 1
+    if counts[1] == 0:  # every pixel layered (most chunks above the water): no packing
+        lookup(tex, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP, tmp)
+        return
+    if counts[0] == 0 and base.channels == 3:  # every pixel sand only (the refraction map's)
+        lookup(base, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP, tmp[:3])
+        tmp[3:, :n] = _F0
+        return
+    packed_look = np.empty((3, CHUNK), dtype=np.float32)
+    for s in range(2):
+        m = counts[s]
+        if m == 0:
+            continue
+        for k in range(m):
+            for c in range(3):
+                packed_look[c, k] = look[c, idx[s, k]]
+        if s == 0:
+            got = np.empty((tex.channels, CHUNK), dtype=np.float32)
+            lookup(tex, packed_look[0, :m], packed_look[1, :m], packed_look[2, :m], _MIPS, _WRAP, _WRAP, got)
+            for k in range(m):
+                for c in range(tex.channels):
+                    tmp[c, idx[s, k]] = got[c, k]
+        else:
+            got = np.empty((base.channels, CHUNK), dtype=np.float32)
+            lookup(base, packed_look[0, :m], packed_look[1, :m], packed_look[2, :m], _MIPS, _WRAP, _WRAP, got)
+            for k in range(m):
+                j = idx[s, k]
+                for c in range(3):
+                    tmp[c, j] = got[c, k]
+                for c in range(3, tex.channels):
+                    tmp[c, j] = _F0
 
 
 @njit
@@ -250,7 +307,12 @@ def shade(material: str, result, mesh, table, pixels, scene, out, uniforms=None)
         return not bad[0]
     terrain = material == "terrain"
     tex = _layers(scene) if terrain else scene.textures["stone" if material == "column" else mesh.texture]
+    base = tex
+    if terrain:  # the sand alone (_textured_chunk), where its levels are the stack's
+        sand = scene.textures[TERRAIN_LAYERS[0]]
+        if (sand.width, sand.height, sand.nlevels) == (tex.width, tex.height, tex.nlevels):
+            base = sand
     cols_arr = np.array([1, cols["normal"], cols["uv"]], dtype=np.int64)
-    _textured_kernel(frag_args(result, mesh, table, pixels, quad, cols_arr), tex_args(tex), u.of(material), u.light,
-                     terrain, out, bad)
+    _textured_kernel(frag_args(result, mesh, table, pixels, quad, cols_arr), tex_args(tex), tex_args(base),
+                     u.of(material), u.light, terrain, out, bad)
     return not bad[0]
