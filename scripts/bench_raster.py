@@ -102,7 +102,7 @@ class CompiledPass:
         from dataclasses import replace
 
         from softpond.passes import rasterize_pass, shade_pass
-        from softpond.scene import materials
+        from softpond.shading import materials
         from softpond.scene.default import default_scene
         from softpond.scene.model import Mesh
 

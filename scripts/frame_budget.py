@@ -5,8 +5,8 @@
 Renders the default frame (512², compiled path), counts what it does from the frame itself
 (pixels written per pass, water pixels, pixels per material, bytes of the buffers it creates)
 and multiplies the counts by per-pixel costs read off the kernels (``COSTS`` below: texel taps
-and floating-point operations, counted in the source of ``compiled/water.py``,
-``compiled/materials.py`` and ``raster/rasterize.py``). It measures two limits of this machine
+and floating-point operations, counted in the source of ``shading/water_kernel.py``,
+``shading/materials_kernel.py`` and ``raster/rasterize.py``). It measures two limits of this machine
 on all its cores: the bandwidth of a large copy (``np.copyto``, 256 MiB) and the rate of float32
 arithmetic in a numba loop that LLVM vectorizes (no fastmath, as softpond's kernels), and
 prints the frame's time at those limits against its measured time.

@@ -12,14 +12,14 @@ Nothing in docs/ is drawn by hand:
 - the paper's Figures 2-5 are renders of the same scene with one setting changed (no clip
   plane, no ripples, ...) or composed from the stages of such renders;
 - Figures 6 and 7 and the vPerturbMod plot are drawn with Pillow (lines on a grid, Pillow's
-  built-in bitmap font, no matplotlib) from curves computed by ``softpond.water.fresnel_weight``
+  built-in bitmap font, no matplotlib) from curves computed by ``softpond.shading.water.fresnel_weight``
   and ``softpond.detmath``;
 - the numbers in docs/walkthrough.md (worked examples, pixel counts) are written into its
   generated sections, ``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->`` (``softpond.tools.docpage``);
 - docs/api.md is generated from the docstrings and signatures of the public API.
 
 Every link from docs/*.md into ``src/`` is verified: the file must exist and a link whose text
-is a code name (``[`water.fresnel_weight`](../src/softpond/water.py)``) must name something
+is a code name (``[`water.fresnel_weight`](../src/softpond/shading/water.py)``) must name something
 defined in that file. tests/test_docs.py runs the same generation and checks.
 """
 
@@ -49,7 +49,7 @@ from softpond import detmath  # noqa: E402
 from softpond.image import atomic_write_bytes, stage_preview, to_unorm8, write_png  # noqa: E402
 from softpond.passes import fragments  # noqa: E402
 from softpond.scene import default_scene  # noqa: E402
-from softpond.water import fresnel_weight  # noqa: E402
+from softpond.shading.water import fresnel_weight  # noqa: E402
 
 DOCS = ROOT / "docs"
 IMG = DOCS / "img"
@@ -605,7 +605,7 @@ API_MODULES = (
     ("softpond.stages", None),
     ("softpond.scene", None),
     ("softpond.passes", None),
-    ("softpond.water", None),
+    ("softpond.shading.water", None),
     ("softpond.raster", None),
     ("softpond.texture", None),
     ("softpond.linalg", None),

@@ -9,7 +9,7 @@ which uses it) recomputes both from the code:
 - the fingerprint of a function is the first 16 hex digits of the sha256 of
   ``inspect.getsource`` with every run of whitespace made one space: a change of a formula, a
   constant or the operation order (not of indentation) changes it;
-- a constant whose source is a module attribute (``softpond.scene.materials.TERRAIN_TILE``,
+- a constant whose source is a module attribute (``softpond.shading.materials.TERRAIN_TILE``,
   ``...SKY_DEFAULTS["zenith"]``) must equal the stated value; one whose source is a
   fingerprinted function must appear among that function's number literals, and every number
   literal of a fingerprinted function (beyond ``TRIVIAL``) must be stated in the table.

@@ -1,4 +1,4 @@
-"""The compiled per-pixel path (softpond.compiled, issue 15) against the NumPy reference shaders:
+"""The compiled per-pixel path (the kernels of softpond.shading, issue 15) against the NumPy reference shaders:
 the same bits for every stage, on every golden case, on random stress cases, with one numba
 thread or several; the setting that picks the path; the fallbacks."""
 
@@ -110,7 +110,7 @@ def test_bits_do_not_depend_on_the_thread_count(supersample):
 def test_non_finite_lookup_is_flagged_for_the_reference():
     """A lookup coordinate the sampler would refuse (not finite): the kernel flags it, so the
     caller runs the reference shader, whose sampler reports it, instead of shading garbage."""
-    from softpond.compiled import materials as cm, water as cw
+    from softpond.shading import materials_kernel as cm, water_kernel as cw
     from softpond.passes import attribute_table
     from softpond.texture import Texture
 

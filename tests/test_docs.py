@@ -90,7 +90,7 @@ def test_every_relative_link_of_the_study_pages_resolves(page):
 def test_link_checker_catches_a_missing_function(tmp_path):
     md = tmp_path / "docs" / "x.md"
     md.parent.mkdir()
-    water = ROOT / "src" / "softpond" / "water.py"  # absolute: the page lives in a temp dir
+    water = ROOT / "src" / "softpond" / "shading" / "water.py"  # absolute: the page lives in a temp dir
     md.write_text(f"[`water.fresnel_weight`]({water}) [`water.no_such_function`]({water}) [a](missing.md)\n")
     problems = make_docs.check_links(md)
     assert any("no_such_function" in p for p in problems)
@@ -173,8 +173,8 @@ def test_generated_sections_must_match_the_markers():
 
 def test_api_reference_documents_the_public_api():
     text = (DOCS / "api.md").read_text()
-    for name in ("softpond.render", "softpond.Frame", "softpond.water.fresnel_weight",
-                 "softpond.water.shade_water", "softpond.raster.draw", "softpond.texture.sample",
+    for name in ("softpond.render", "softpond.Frame", "softpond.shading.water.fresnel_weight",
+                 "softpond.shading.water.shade_water", "softpond.raster.draw", "softpond.texture.sample",
                  "softpond.texture.Texture", "softpond.scene.default_scene", "softpond.scene.Water",
                  "softpond.passes.rasterize_pass"):
         assert f"### `{name}`" in text, name

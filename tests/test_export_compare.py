@@ -16,7 +16,7 @@ from softpond import linalg
 from softpond.tools import compare, export
 from softpond.cli import main as cli_main
 from softpond.image import to_unorm8, write_npy, write_png
-from softpond.water import wave_offsets
+from softpond.shading.water import wave_offsets
 
 SIZE = (96, 72)
 

@@ -3,7 +3,7 @@
 The page lists the source files that read the water's record (``shading.uniforms.Water``) by
 field name; the test finds them in the code and compares, so the page's count of files a new
 water option touches cannot drift from what the code needs. It also holds the kernels to
-named fields: no numbered slot of a constants array is read in ``compiled/``."""
+named fields: no numbered slot of a constants array is read in a kernel (``shading/*_kernel.py``)."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def test_every_field_is_read_where_its_formula_is():
     """Each field is read by the NumPy shader or its kernel (a field nobody reads is dead, one
     read elsewhere only would be a formula outside the shader's two files)."""
     found = readers()
-    shaders = found.get("src/softpond/water.py", set()) | found.get("src/softpond/compiled/water.py", set())
+    shaders = found.get("src/softpond/shading/water.py", set()) | found.get("src/softpond/shading/water_kernel.py", set())
     assert set(Water._fields) == shaders, sorted(set(Water._fields) - shaders)
 
 
@@ -77,7 +77,7 @@ def test_the_scan_sees_a_new_reader(tmp_path):
 def test_no_kernel_reads_a_numbered_constant():
     """The kernels read their constants by name (``u.refract_bias``), not as ``k[12]``/``v3[4, 0]``."""
     bad = []
-    for path in sorted((SRC / "compiled").glob("*.py")):
+    for path in sorted((SRC / "shading").glob("*kernel*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             if not isinstance(node, ast.Subscript):
                 continue

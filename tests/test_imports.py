@@ -89,3 +89,52 @@ def test_the_detector_finds_a_circle():
 def test_no_import_circles():
     found = circles(import_graph())
     assert not found, "import circles: " + "; ".join(" <-> ".join(c) for c in found)
+
+
+# The core's layers, lowest first, as docs/extending.md ("Layers") states them: a module may
+# import its own layer and those below. The helpers beside the line (stages, image, outputs,
+# frametools, threads, skips) and the layers above the pipeline are not in it.
+LINE = (
+    ("jit",),
+    ("detmath",),
+    ("raster", "texture", "linalg"),
+    ("scene",),
+    ("shading.water", "shading.materials"),  # the reference shaders and the math their records use
+    ("shading.uniforms",),
+    ("shading.kernel_common",),
+    ("shading.water_kernel", "shading.materials_kernel"),
+    ("shading.path",),
+    ("passes",),
+    ("pipeline",),
+)
+
+
+def layer_of(module: str):
+    """The index in ``LINE`` of a softpond module (its package's, for a package's modules), or None."""
+    name = module.removeprefix("softpond.")
+    for i, layer in enumerate(LINE):
+        if any(name == part or name.startswith(part + ".") for part in layer):
+            return i
+    return None
+
+
+def test_imports_point_down_the_line():
+    """No module imports one of a higher layer (a deferred import included): the reference
+    shaders sit below their records, the records below the kernels, the kernels below the one
+    place that picks them, and ``scene`` below them all."""
+    upward = []
+    for module, targets in import_graph().items():
+        here = layer_of(module)
+        if here is None:
+            continue
+        for target in sorted(targets):
+            there = layer_of(target)
+            if there is not None and there > here:
+                upward.append(f"{module} -> {target}")
+    assert not upward, "imports up the line of docs/extending.md's Layers: " + "; ".join(upward)
+
+
+def test_the_line_covers_the_shading_package():
+    """Every module of ``shading`` has its place in the line (a new one must be given one)."""
+    assert all(layer_of(m) is not None for m in import_graph() if m.startswith("softpond.shading."))
+    assert layer_of("softpond.shading") is None  # the package's docstring-only __init__ is no layer

@@ -13,7 +13,7 @@ from softpond.raster import interpolate, pixels_of
 from softpond.scene import default_scene
 from softpond.scene.model import Camera
 from softpond.texture import Texture
-from softpond.water import fresnel_weight
+from softpond.shading.water import fresnel_weight
 
 SIZE = (128, 128)
 
@@ -153,7 +153,7 @@ def test_a_weight_that_is_not_zero_draws_the_map_after_all(scene, monkeypatch):
 
 
 def test_weightless_map_reads_only_what_bounds_the_weight(scene):
-    from softpond.water import weightless_map
+    from softpond.shading.water import weightless_map
 
     w = scene.water
     assert weightless_map(dataclasses.replace(w, refract_bias=1.0)) == ("reflection", True)

@@ -7,14 +7,14 @@ from PIL import Image
 
 from softpond.passes import Fragments
 from softpond.scene import SceneError, Water, default_scene
-from softpond.scene import materials
-from softpond.scene.materials import SKY_DEFAULTS, material_textures
-from softpond.shading.uniforms import frame_uniforms
+from softpond.scene.materialmaps import SKY_DEFAULTS, material_textures
 from softpond.scene.mesh import face_normals, grid_mesh, prism_mesh, sky_dome, vertex_normals, water_mesh
 from softpond.scene.noise import fbm, fbm_image, gradient_noise, lattice_gradients
 from softpond.scene.objects import COLUMNS, columns_mesh
 from softpond.scene.terrain import TERRAIN_EXTENT, height_at, load_heightmap, procedural_heights, terrain_mesh
 from softpond.scene.wavemaps import WAVE_MAP_PARAMS, wave_maps, wave_normals
+from softpond.shading import materials
+from softpond.shading.uniforms import frame_uniforms
 
 W = 2.0  # the default water height
 

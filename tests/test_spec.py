@@ -42,8 +42,8 @@ def test_the_spec_matches_the_code():
 
 def test_every_formula_module_is_fingerprinted():
     names = {n for n, _ in sf.markers(SPEC.read_text())}
-    for must in ("softpond.scene.materials._terrain", "softpond.scene.materials._sky", "softpond.scene.materials._lit",
-                 "softpond.scene.materials._column", "softpond.water.shade_water", "softpond.water.fresnel_weight",
+    for must in ("softpond.shading.materials._terrain", "softpond.shading.materials._sky", "softpond.shading.materials._lit",
+                 "softpond.shading.materials._column", "softpond.shading.water.shade_water", "softpond.shading.water.fresnel_weight",
                  "softpond.scene.terrain.height_at", "softpond.texture.texture.mip_chain", "softpond.passes._plan_passes"):
         assert must in names, must
 
@@ -52,10 +52,10 @@ def test_script_exits_0_on_the_spec_and_1_on_a_stale_one(tmp_path):
     ok = subprocess.run([sys.executable, str(ROOT / "scripts" / "spec_fingerprints.py")], capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
     stale = tmp_path / "spec.md"
-    stale.write_text(SPEC.read_text().replace(f"sha256:{sf.fingerprint('softpond.water.shade_water')}", "sha256:0123"))
+    stale.write_text(SPEC.read_text().replace(f"sha256:{sf.fingerprint('softpond.shading.water.shade_water')}", "sha256:0123"))
     bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "spec_fingerprints.py"), "--spec", str(stale)],
                          capture_output=True, text=True)
-    assert bad.returncode == 1 and "softpond.water.shade_water: stale" in bad.stderr, bad.stderr
+    assert bad.returncode == 1 and "softpond.shading.water.shade_water: stale" in bad.stderr, bad.stderr
     fixed = subprocess.run([sys.executable, str(ROOT / "scripts" / "spec_fingerprints.py"), "--spec", str(stale), "--update"],
                            capture_output=True, text=True)
     assert fixed.returncode == 0 and stale.read_text() == SPEC.read_text(), fixed.stderr
@@ -98,8 +98,8 @@ def test_a_formula_or_literal_changed_in_the_code_fails_until_the_spec_follows(t
 @pytest.mark.parametrize("old, new, expect", [
     ("| `TERRAIN_TILE` | `16.0` |", "| `TERRAIN_TILE` | `8.0` |", "constant TERRAIN_TILE: spec says 8.0"),
     ("| `MUD_TINT` | `(0.50, 0.45, 0.36)` |", "| `MUD_TINT` | `(0.50, 0.45)` |", "constant MUD_TINT"),
-    ("| cloud opacity | `0.85` | `softpond.scene.materials._sky` |\n", "", "[0.85] are not in the constants table"),
-    ("| rock heights | `(24.0, 38.0)` |", "| rock heights | `(24.0, 36.0)` |", "36.0 is not a literal of softpond.scene.materials.terrain_edges"),
+    ("| cloud opacity | `0.85` | `softpond.shading.materials._sky` |\n", "", "[0.85] are not in the constants table"),
+    ("| rock heights | `(24.0, 38.0)` |", "| rock heights | `(24.0, 36.0)` |", "36.0 is not a literal of softpond.shading.materials.terrain_edges"),
 ])
 def test_a_spec_that_states_a_wrong_number_fails(old, new, expect):
     text = SPEC.read_text()

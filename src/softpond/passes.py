@@ -39,9 +39,9 @@ from . import linalg
 from .raster import (
     RasterStats, Visibility, bary_derivatives, draw, filled, interpolate, interpolate_derivatives, pixels_by_range, scatter_rows,
 )
-from .compiled import materials as compiled_materials
-from .scene import materials
 from .scene.model import Mesh, Scene
+from .shading import materials
+from .shading import materials_kernel as compiled_materials
 from .shading import path as shading_path
 
 CLEAR_COLOR = (1.0, 1.0, 1.0)  # the demo clears its render targets to 0x00ffffff

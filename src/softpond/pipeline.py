@@ -23,7 +23,6 @@ import numpy as np
 from . import skips as skip_table
 from . import stages as stage_table
 from .image import quantize_unorm8, to_unorm8
-from .compiled import water as compiled_water
 from .passes import (
     CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, camera_record, fragments, plan_passes,
     rasterize_pass, shade_pass,
@@ -36,10 +35,11 @@ from .scene.mesh import WATER_GRID_NAME, water_mesh
 from .scene.model import Scene
 from .scene.terrain import height_at
 from .shading import path as shading_path
+from .shading import water_kernel as compiled_water
 from .shading.uniforms import frame_uniforms
+from .shading.water import MAP_READERS, saturate, shade_water, weightless_map
 from .texture import Texture, projective_uv_bounds
 from .threads import start_pool
-from .water import MAP_READERS, saturate, shade_water, weightless_map
 
 @dataclass
 class Frame:
@@ -277,7 +277,7 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     scene's, written over where the water is: into a copy when the ``scene`` stage is kept
     (``keep_scene``), else into ``scene_color`` itself. The path is ``shading.path.water``'s
     (``_visible_water`` made NumPy fragments only for that path): the kernel of
-    ``softpond.compiled.water`` (the same bits), or ``water.shade_water``, which also runs
+    ``shading.water_kernel`` (the same bits), or ``water.shade_water``, which also runs
     where the kernel meets a lookup coordinate that is not finite.
     ``uniforms``: the frame's ``Water`` record (``shading.uniforms``), which both read."""
     n = scene_color.shape[0] * scene_color.shape[1]

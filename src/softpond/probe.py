@@ -122,7 +122,7 @@ def footprint(tex, sampler, uv, uv_dx=None, uv_dy=None) -> dict:
 def _shade_one(frag, scene, refr, refl, time, ground):
     """The NumPy water shader on the one-pixel fragment (the probe's one coupling to it)."""
     from .shading.uniforms import frame_uniforms
-    from .water import shade_water
+    from .shading.water import shade_water
 
     return shade_water(frag, scene, refr, refl, time, terrain_height=ground,
                        uniforms=frame_uniforms(scene, time, frag.size).water)
@@ -147,7 +147,7 @@ def probe(scene, time: float, xy, *, frame=None, case: str = "") -> Probe:
     from .scene.camera_path import place_camera
     from .scene.samplers import samplers
     from .scene.terrain import height_at
-    from .water import to_tangent, wave_offsets
+    from .shading.water import to_tangent, wave_offsets
 
     scene = place_camera(scene, time)
     if frame is None:

@@ -6,7 +6,7 @@ normal (its ``wave_normal`` stage, brought from tangent to world space) start tw
 mirror reflection and the Snell refraction (index of refraction ``ior``), weighted by the exact
 unpolarized Fresnel reflectance R. Each ray's closest hit in a BVH of the scene's triangles
 (terrain, columns, sky dome) is shaded with the material shaders of the passes
-(``scene.materials.shade``) on a ``passes.Fragments`` built from the hit triangle's
+(``shading.materials.shade``) on a ``passes.Fragments`` built from the hit triangle's
 barycentrics, with texture derivatives from ray differentials. The water colour is then the
 water shader's own step 8 (``water.water_color``, and its murk blend ``water.murk_blend`` for
 the traced refraction) with the traced colours and ``1 - R`` in place of the maps and the
@@ -32,10 +32,10 @@ import numpy as np
 
 from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, fragments
 from ..pipeline import box_downsample, frame_scene, render
-from ..scene import materials
 from ..scene.model import Scene
+from ..shading import materials
 from ..shading.uniforms import frame_uniforms, water_uniforms
-from ..water import light_term, murk_blend, saturate, water_color
+from ..shading.water import light_term, murk_blend, saturate, water_color
 from . import bvh as bvh_mod
 from .optics import WATER_IOR
 from .trace import trace_water

@@ -75,7 +75,7 @@ def bary_db_px(x, y, width, height, pos, i0, i1, i2, quad):
     target, for the triangle (i0, i1, i2) of clip positions ``pos`` (see the module docstring).
 
     The one definition of the derivatives: ``bary_derivatives`` and the compiled shaders
-    (``softpond.compiled``) both call it, so their bits are the same.
+    (``shading.materials_kernel``, ``shading.water_kernel``) both call it, so their bits are the same.
     """
     sxn = 2.0 / width  # d(ndc x)/d(pixel x)
     syn = -2.0 / height  # d(ndc y)/d(pixel y), y down

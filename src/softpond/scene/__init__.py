@@ -1,4 +1,4 @@
-"""The pond scene: data model, procedural default scene, TOML scene files, material shaders.
+"""The pond scene: data model, procedural default scene and its textures, TOML scene files.
 
 ``default_scene(**overrides)`` builds the embedded demo scene (terrain with a pond basin, stone
 columns in the water, sky dome, the demo's water grid and generated wave maps);

@@ -19,7 +19,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..texture import Texture
-from .materials import SKY_DEFAULTS, material_textures
+from .materialmaps import SKY_DEFAULTS, material_textures
 from .mesh import sky_dome, water_mesh
 from .model import Camera, Light, Mesh, RenderSettings, Scene, Water
 from .objects import columns_mesh
@@ -89,7 +89,7 @@ def default_scene(
     """The default pond, with any part replaced.
 
     ``camera``/``light``/``water``/``render``: replace the defaults (a water without wave maps
-    gets the generated ones); ``sky``: overrides of ``materials.SKY_DEFAULTS``;
+    gets the generated ones); ``sky``: overrides of ``materialmaps.SKY_DEFAULTS``;
     ``terrain_heights``: an (H, W) height field (``heights[j, i]``, i along +x, j along +z)
     spanning ``terrain_extent`` instead of the procedural one; ``textures``: replacements for
     the material textures by name (and the textures of ``meshes``); ``columns``: whether the

@@ -220,7 +220,7 @@ class RenderSettings:
     precision: str = setting("float32", checks.choice("float32", "float64"),
                              "water shader arithmetic: float32 as a GPU, or float64")
     shading: str = setting("compiled", checks.choice("compiled", "numpy"),
-                           "per-pixel path: one compiled loop per material (softpond.compiled), or the "
+                           "per-pixel path: one compiled loop per material (softpond.shading's kernels), or the "
                            "NumPy reference shaders; the same bits")
 
 

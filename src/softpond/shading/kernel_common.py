@@ -1,9 +1,10 @@
-"""Scalar building blocks of the compiled shaders (issue 15): NumPy's float32 semantics, one
-value at a time.
+"""What the compiled shaders share (issue 15): the texture and fragment records they take
+(``Tex``, ``Frags``), the lookup through the sampler, and scalar building blocks with NumPy's
+float32 semantics, one value at a time.
 
-The compiled path (``softpond.compiled``) runs each material's pixel shader as one numba loop
-over its pixels. To give the bits of the NumPy reference (``scene.materials``, ``water``) it
-calls the same scalar kernels for the shared steps (``raster.interpolate.bary_db_px``,
+The compiled path (``shading.materials_kernel``, ``shading.water_kernel``) runs each material's
+pixel shader as one numba loop over its pixels. To give the bits of the NumPy reference
+(``shading.materials``, ``shading.water``) it calls the same scalar kernels for the shared steps (``raster.interpolate.bary_db_px``,
 ``texture.sampler.linear_px``, ``detmath.pow_s``) and writes the rest with the helpers below,
 which reproduce NumPy's elementwise rules exactly:
 
@@ -11,7 +12,7 @@ which reproduce NumPy's elementwise rules exactly:
   -0 against +0, the second operand);
 - ``fclip``: ``np.clip`` (a tie keeps the value, so ``clip(-0, 0, 1)`` is -0);
 - ``interp``: ``raster.interpolate``'s ``(b0 f0 + b1 f1) + b2 f2``;
-- ``smoothstep``: ``materials._smoothstep`` with its constants prepared by ``ss_consts``.
+- ``smoothstep``: ``materials._smoothstep`` with a record's edge (``uniforms.edge``).
 
 All arithmetic is float32 (every constant is cast: a Python float would promote to float64),
 no fastmath, so LLVM neither contracts ``a * b + c`` into a fused multiply-add nor reorders.
@@ -98,13 +99,6 @@ def smoothstep(x, e0, width, step):
     t = fclip(t, _F0, _F1)
     s = _F3 - _F2 * t
     return (t * t) * s
-
-
-def ss_consts(e0, e1) -> tuple:
-    """The float32 constants ``smoothstep`` takes for edges ``e0``, ``e1``, computed with the
-    NumPy shader's own expressions (``F32(e0)``, ``F32(e1 - e0)`` in the edges' own types)."""
-    width = F32(e1 - e0)
-    return F32(e0), width if width != 0 else F32(1.0), bool(width == 0)
 
 
 @njit

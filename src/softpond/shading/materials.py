@@ -1,10 +1,12 @@
-"""Per-pixel shaders of the scene's non-water materials, and their procedural textures.
+"""The NumPy reference shaders of the scene's non-water materials (their kernels:
+``shading.materials_kernel``; their textures: ``scene.materialmaps``).
 
 These colour what the reflection and refraction maps capture (paper §2.1, §2.2) and the frame
 around the water: ``terrain`` (sand / grass / rock layers by height and slope, a darker muddy
 floor under the water so the refraction is visible), ``column`` (stone), ``textured`` (the
 column's shader with a mesh's own base-colour texture, for the meshes of scene files) and
-``sky`` (gradient, fBm clouds, haze below the horizon). The water itself is shaded by the renderer's water shader.
+``sky`` (gradient, fBm clouds, haze below the horizon). The water itself is shaded by
+``shading.water``.
 
 Lit materials use per-pixel diffuse lighting of the directional light (as in [Luna06]):
 ``colour * (light.ambient * k_a + light.diffuse * max(n . -L, 0))`` with n the renormalized
@@ -24,10 +26,9 @@ from functools import lru_cache
 import numpy as np
 
 from ..raster import channel_rows
+from ..scene.model import Scene
+from ..scene.samplers import TERRAIN_LAYERS, samplers
 from ..texture import Texture
-from .model import Scene
-from .noise import fbm_image
-from .samplers import TERRAIN_LAYERS, samplers
 
 F32 = np.float32
 TERRAIN_TILE = F32(16.0)  # layer textures repeat 16 times over the terrain
@@ -37,17 +38,6 @@ COLUMN_AMBIENT = F32(0.45)
 TEXTURED_TILE = F32(1.0)  # a mesh's uv as its file gives them
 TEXTURED_AMBIENT = F32(0.45)
 MUD_TINT = (0.50, 0.45, 0.36)  # the underwater floor: sand darkened towards mud
-
-SKY_DEFAULTS = {
-    "zenith": (0.20, 0.42, 0.80),
-    "horizon": (0.72, 0.82, 0.93),
-    "haze": (0.62, 0.66, 0.68),
-    "cloud_color": (0.97, 0.97, 0.98),
-    "cloud_scale": 0.18,  # uv per unit of dir.xz / dir.y (cloud plane one unit above the eye)
-    "cloud_cover": (0.52, 0.78),  # smoothstep edges of the fBm where clouds start / are full
-}
-
-
 
 
 def terrain_edges(w) -> tuple:
@@ -226,24 +216,3 @@ def shade(material: str, frag, scene: Scene, texture: str | None, uniforms) -> n
     if len(frag) == 0:
         return np.zeros((0, 3), dtype=F32)
     return shader(frag, scene, uniforms, texture) if material == "textured" else shader(frag, scene, uniforms)
-
-
-def _layer(size: int, seed: int, dark, light, cells: int = 8, octaves: int = 5) -> np.ndarray:
-    """(size, size, 3) float32 tileable texture: fBm blends two colours."""
-    g = np.clip(fbm_image(size, size, cells, seed, octaves) * 0.5 + 0.5, 0.0, 1.0)[..., None]
-    dark, light = np.asarray(dark, dtype=np.float64), np.asarray(light, dtype=np.float64)
-    return (dark + (light - dark) * g).astype(F32)
-
-
-@lru_cache(maxsize=2)
-def material_textures(size: int = 256) -> dict[str, Texture]:
-    """The procedural, tileable, mipmapped textures: sand, grass, rock, stone (RGB), clouds (1 channel)."""
-    clouds = np.clip(fbm_image(size, size, 4, 505, 6) * 0.5 + 0.5, 0.0, 1.0)[..., None].astype(F32)
-    data = {
-        "sand": _layer(size, 101, (0.62, 0.55, 0.38), (0.86, 0.79, 0.60), cells=16),
-        "grass": _layer(size, 202, (0.17, 0.30, 0.09), (0.42, 0.56, 0.22), cells=8),
-        "rock": _layer(size, 303, (0.30, 0.28, 0.26), (0.62, 0.59, 0.54), cells=6),
-        "stone": _layer(size, 404, (0.45, 0.43, 0.40), (0.80, 0.78, 0.73), cells=4),
-        "clouds": clouds,
-    }
-    return {k: Texture(v, mipmaps=True, name=k) for k, v in data.items()}

@@ -1,25 +1,25 @@
-"""The scene's materials (``scene.materials``: terrain, column, textured, sky) as compiled kernels.
+"""The scene's materials (``shading.materials``: terrain, column, textured, sky) as compiled kernels.
 
 One kernel per material loops over the material's pixels in chunks (``prange``, each pixel
 written by one iteration, so any thread count gives the same bits). Per pixel it does what the
 reference does in full-frame passes, in the same order: ``fragments`` (interpolation, the
 barycentric derivatives and the uv derivatives), the texture lookups through the sampler's
 ``linear_block`` (a chunk's lookups at once, with the bits of its ``linear_px``), then the
-shader's float32 arithmetic, operation for operation as in ``scene/materials.py``
+shader's float32 arithmetic, operation for operation as in ``shading/materials.py``
 (docs/performance.md, "The compiled path").
 """
 
 from __future__ import annotations
 
 import numpy as np
-from ..jit import njit, prange
 
+from ..jit import njit, prange
 from ..raster.interpolate import bary_db_px, pixel_xy
-from ..scene import materials as ref
 from ..scene.samplers import TERRAIN_LAYERS, samplers
-from ..shading.uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE, frame_uniforms
 from ..texture.sampler import Sampler
-from .common import columns, corner, fclip, fmax, frag_args, interp, interp_d, lod, lookup, normalize, smoothstep, tex_args
+from . import materials as ref
+from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE, frame_uniforms
+from .kernel_common import columns, corner, fclip, fmax, frag_args, interp, interp_d, lod, lookup, normalize, smoothstep, tex_args
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
@@ -46,8 +46,8 @@ def _textured_kernel(frags, tex, base, surf, light, terrain, out, bad):
     """Terrain (``terrain`` true: the stacked sand/grass/rock layers) or column (stone): one
     trilinear, wrapped lookup at ``uv * tile`` with its derivatives, then the shader.
 
-    The arguments, each a flat record: ``frags`` the mesh's fragments (``common.Frags``; its
-    ``cols``: the table columns of y, normal, uv), ``tex`` the texture (``common.Tex``),
+    The arguments, each a flat record: ``frags`` the mesh's fragments (``kernel_common.Frags``; its
+    ``cols``: the table columns of y, normal, uv), ``tex`` the texture (``kernel_common.Tex``),
     ``base`` the terrain's first layer (sand) alone, with the same size and levels as ``tex``
     (a column passes ``tex`` again, unused), ``surf`` the material's
     ``shading.uniforms.Surface``, ``light`` the frame's ``Light``.

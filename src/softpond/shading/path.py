@@ -14,13 +14,13 @@ from __future__ import annotations
 
 def material(mesh, scene) -> str:
     """"compiled" or "numpy": the path that shades ``mesh``'s material in ``scene``'s passes."""
-    from ..compiled import materials as kernels
+    from . import materials_kernel as kernels
 
     return "compiled" if scene.render.shading == "compiled" and kernels.supports(mesh.material, mesh, scene) else "numpy"
 
 
 def water(scene) -> str:
     """"compiled" or "numpy": the path that shades ``scene``'s water."""
-    from ..compiled import water as kernel
+    from . import water_kernel as kernel
 
     return "compiled" if scene.render.shading == "compiled" and kernel.supports(scene) else "numpy"

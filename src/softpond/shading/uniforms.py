@@ -102,7 +102,7 @@ class Water(NamedTuple):
 
 def water_uniforms(scene, time: float, size, dtype=F32) -> Water:
     """The water's record at ``time`` for a main pass of ``size`` (W, H), in ``dtype``."""
-    from ..water import _normalize, to_tangent, wave_offsets
+    from .water import _normalize, to_tangent, wave_offsets
 
     F = np.dtype(dtype).type
     w, rs, light, mtrl = scene.water, scene.render, scene.light, scene.water.material
@@ -136,7 +136,7 @@ class Surface(NamedTuple):
 
 
 def surface_uniforms(scene, material: str) -> Surface:
-    from ..scene import materials as m
+    from . import materials as m
 
     bias = F32(scene.render.lod_bias)
     if material == "terrain":
@@ -147,7 +147,7 @@ def surface_uniforms(scene, material: str) -> Surface:
 
 
 class Sky(NamedTuple):
-    """The sky's uniforms (``materials._sky``; ``[sky]`` over ``materials.SKY_DEFAULTS``)."""
+    """The sky's uniforms (``materials._sky``; ``[sky]`` over ``scene.materialmaps.SKY_DEFAULTS``)."""
 
     horizon: np.ndarray  # (3,)
     zenith: np.ndarray  # (3,)
@@ -158,9 +158,10 @@ class Sky(NamedTuple):
 
 
 def sky_uniforms(scene) -> Sky:
-    from ..scene import materials as m
+    from ..scene.materialmaps import SKY_DEFAULTS
+    from . import materials as m
 
-    p = {**m.SKY_DEFAULTS, **scene.sky}
+    p = {**SKY_DEFAULTS, **scene.sky}
     return Sky(_vec(p["horizon"]), _vec(p["zenith"]), _vec(p["cloud_color"]), _vec(p["haze"]),
                F32(p["cloud_scale"]), _edges(*m.sky_edges(p["cloud_cover"])))
 

@@ -37,10 +37,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import detmath
-from .raster import channel_rows
-from .scene.model import Scene
-from .scene.samplers import samplers
+from .. import detmath
+from ..raster import channel_rows
+from ..scene.model import Scene
+from ..scene.samplers import samplers
 
 F32 = np.float32
 

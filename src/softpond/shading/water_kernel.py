@@ -1,4 +1,4 @@
-"""The water shader (paper §2.3-§4, ``softpond.water.shade_water``) as one compiled kernel.
+"""The water shader (paper §2.3-§4, ``shading.water.shade_water``) as one compiled kernel.
 
 Per water pixel, in the reference's order: interpolation of the uv, the world position and the
 clip position, the uv derivatives, the two wave-map lookups (the sampler's linear filter), the
@@ -17,14 +17,14 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from ..jit import njit, prange
 
 from .. import detmath
+from ..jit import njit, prange
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import samplers
-from ..shading.uniforms import water_uniforms
 from ..texture.sampler import Sampler
-from .common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, lookup, normalize, tex_args
+from .uniforms import water_uniforms
+from .kernel_common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, lookup, normalize, tex_args
 
 CHUNK = 256
 _F0 = np.float32(0.0)
@@ -51,8 +51,8 @@ def _finite4(a, b, c, d):
 
 @njit(parallel=True)
 def _water_kernel(frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stages, bad):
-    """The arguments, each a flat record: ``frags`` the water's fragments (``common.Frags``, its
-    ``cols`` the table column of the uv); the textures (``common.Tex``): the two wave maps, the
+    """The arguments, each a flat record: ``frags`` the water's fragments (``kernel_common.Frags``, its
+    ``cols`` the table column of the uv); the textures (``kernel_common.Tex``): the two wave maps, the
     reflection and refraction maps, the bias map (any texture where ``u.bias_map`` is off);
     ``u`` the frame's ``shading.uniforms.Water``; ``map_lod`` the two maps' LODs (``MapLod``);
     ``outs`` = (colour, mask); ``stages``: the seven stage arrays of ``STAGES`` ((0, 3) where
@@ -312,7 +312,7 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
 
 
 def supports(scene) -> bool:
-    """Whether the compiled kernel covers this scene's water (else ``water.shade_water`` runs)."""
+    """Whether the compiled kernel covers this scene's water (else ``shading.water.shade_water`` runs)."""
     w, rs = scene.water, scene.render
     use = samplers(rs)  # the kernel is built for the table's states (scene.samplers)
     if not (use["wave_map0"] == use["wave_map1"] == Sampler(rs.wave_filter, "wrap", rs.lod_bias)

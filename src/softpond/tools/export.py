@@ -215,7 +215,7 @@ def _sampler_entry(sampler, **about) -> dict:
 
 def _sampler_table(scene) -> dict[str, dict]:
     """Every texture's sampler, from the one table the shaders sample through (scene.samplers)."""
-    from ..scene import materials
+    from ..shading import materials
     from ..scene.samplers import samplers
 
     use = samplers(scene.render)

@@ -908,7 +908,7 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     put("projected_uv_px", np.abs(st["projected_uv"].reshape(-1, 2)[pix] - uv_true) * np.array([w, h]))
 
     # wave normals: the float32 samples, normalized in float64; the coordinates in float64
-    from ..water import wave_offsets
+    from ..shading.water import wave_offsets
 
     tex_scale = np.float32(wp.tex_scale)
     kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=frag.dx["uv"] * tex_scale, uv_dy=frag.dy["uv"] * tex_scale)
