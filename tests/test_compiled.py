@@ -137,6 +137,53 @@ def test_non_finite_lookup_is_flagged_for_the_reference():
             assert ok is (not poison), (name, poison)
 
 
+def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
+    """``shading.path`` runs the fallback itself: a kernel that flags a coordinate (its table
+    poisoned) sends the same pixels to the reference, which writes the kernel's bits over them."""
+    from types import SimpleNamespace
+
+    from softpond.passes import attribute_table, fragments
+    from softpond.shading import path
+    from softpond.shading.kernel_common import columns
+    from softpond.shading.uniforms import frame_uniforms
+    from softpond.texture import Texture
+
+    scene, t = golden.case_scene(golden.select(["default"])[0])
+    frame = render(scene, time=t, size=(32, 32), skip=False)
+    main = frame.passes["main"]
+    u = frame_uniforms(scene, t, (32, 32))
+    by_name = {m.name: m for m in scene.meshes}
+    refl, refr = (Texture(frame.passes[k].color, mipmaps=False) for k in ("reflection", "refraction"))
+    for name in ("terrain", "water"):
+        mesh = by_name[name]
+        table = attribute_table(mesh)[0]
+        poisoned = table.copy()
+        poisoned[:, columns(mesh)["uv"]] = np.inf
+        pixels = main.pixels(name)
+        outs = {}
+        for label, tab in (("kernel", table), ("fallback", poisoned)):
+            made = []
+
+            def blocks(clip=name == "water"):
+                made.append(1)
+                return fragments(main, mesh, pixels, derivatives=scene.render.derivatives, clip=clip).blocks(1000)
+
+            if name == "water":
+                out = SimpleNamespace(color=np.zeros((32 * 32, 3), np.float32), mask=np.zeros(32 * 32, np.float32),
+                                      stages={"fresnel": np.zeros((32 * 32, 1), np.float32)})
+                used = path.shade_water(mesh, scene, main, pixels, refl, refr, t, out, u.water,
+                                        table=lambda tab=tab: tab, blocks=blocks)
+                outs[label] = (out.color, out.mask, out.stages["fresnel"])
+            else:
+                color = np.zeros((32 * 32, 3), np.float32)
+                used = path.shade_material(mesh, scene, main, pixels, color, u, table=lambda tab=tab: tab, blocks=blocks)
+                outs[label] = (color,)
+            assert used == ("compiled" if label == "kernel" else "numpy"), (name, label)
+            assert bool(made) is (label == "fallback"), (name, label)  # fragments only for the reference
+        for a, b in zip(outs["kernel"], outs["fallback"]):
+            assert a.tobytes() == b.tobytes(), name
+
+
 @pytest.mark.parametrize("shading", ["compiled", "numpy"])
 def test_stages_on_demand_same_bits_whatever_else_is_asked(shading):
     full = render(size=(64, 48), time=1.5, shading=shading)

@@ -37,11 +37,9 @@ import numpy as np
 
 from . import linalg
 from .raster import (
-    RasterStats, Visibility, bary_derivatives, draw, filled, interpolate, interpolate_derivatives, pixels_by_range, scatter_rows,
+    RasterStats, Visibility, bary_derivatives, draw, filled, interpolate, interpolate_derivatives, pixels_by_range,
 )
 from .scene.model import Mesh, Scene
-from .shading import materials
-from .shading import materials_kernel as compiled_materials
 from .shading import path as shading_path
 
 CLEAR_COLOR = (1.0, 1.0, 1.0)  # the demo clears its render targets to 0x00ffffff
@@ -346,8 +344,8 @@ SHADE_BLOCK = 32768
 
 def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("water",), uniforms=None) -> np.ndarray:
     """(H, W, 3) float32: every drawn mesh's pixels shaded with its material, the rest the
-    clear colour (the water, excluded, is shaded by the water shader), each by the path
-    ``shading.path.material`` picks (a kernel, or the NumPy shader: the same bits; the NumPy
+    clear colour (the water, excluded, is shaded by the water shader), each by
+    ``shading.path.shade_material`` (a kernel, or the NumPy shader: the same bits; the NumPy
     shader also where the kernel meets a lookup coordinate that is not finite).
     ``uniforms``: the frame's ``shading.uniforms.FrameUniforms`` (built from ``scene`` when None)."""
     t0 = time.perf_counter()
@@ -361,15 +359,9 @@ def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("w
         if mesh.material in exclude or mesh.name not in result.clip:
             continue
         pixels = result.pixels(mesh.name)
-        if (shading_path.material(mesh, scene) == "compiled"
-                and (pixels.size == 0 or compiled_materials.shade(mesh.material, result, mesh,
-                                                                   attribute_table(mesh)[0], pixels, scene, color,
-                                                                   uniforms))):
-            result.shaded_by[mesh.name] = "compiled"
-            continue
-        result.shaded_by[mesh.name] = "numpy"
-        for i in range(0, pixels.shape[0], SHADE_BLOCK):
-            frag = fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
-            scatter_rows(color, frag.pixels, materials.shade(mesh.material, frag, scene, mesh.texture, uniforms).T)
+        result.shaded_by[mesh.name] = shading_path.shade_material(
+            mesh, scene, result, pixels, color, uniforms, table=lambda: attribute_table(mesh)[0],
+            blocks=lambda: (fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
+                            for i in range(0, pixels.shape[0], SHADE_BLOCK)))
     result.ms["shade"] = (time.perf_counter() - t0) * 1e3
     return color.reshape(h, w, 3)

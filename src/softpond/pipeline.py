@@ -27,17 +27,15 @@ from .passes import (
     CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, camera_record, fragments, plan_passes,
     rasterize_pass, shade_pass,
 )
-from .raster import interpolate, scatter_rows
+from .raster import interpolate
 from .scene.camera_path import place_camera
 from .scene.checks import show_value
 from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check_override, check_scene, check_scene_argument
 from .scene.mesh import WATER_GRID_NAME, water_mesh
 from .scene.model import Scene
-from .scene.terrain import height_at
 from .shading import path as shading_path
-from .shading import water_kernel as compiled_water
 from .shading.uniforms import frame_uniforms
-from .shading.water import MAP_READERS, saturate, shade_water, weightless_map
+from .shading.water import MAP_READERS, saturate, weightless_map
 from .texture import Texture, projective_uv_bounds
 from .threads import start_pool
 
@@ -210,6 +208,13 @@ class VisibleWater:
     def __len__(self) -> int:
         return self.pixels.shape[0]
 
+    def fragments(self, main: PassResult, scene: Scene) -> Fragments:
+        """The full fragments (with clip positions) for the NumPy shader, made once: a second
+        shading of the frame (a weightless map drawn after all) reuses them."""
+        if self.frag is None:
+            self.frag = fragments(main, self.mesh, self.pixels, derivatives=scene.render.derivatives, clip=True)
+        return self.frag
+
 
 def _visible_water(main: PassResult, scene: Scene) -> list[VisibleWater]:
     """The fragments of every water mesh the main pass drew, with their clip positions."""
@@ -275,10 +280,10 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     """The water shader (paper §2.3-§4) over the visible water, block by block, into full-frame
     stages; without water, the scene's colours and all-zero stages. The colour starts as the
     scene's, written over where the water is: into a copy when the ``scene`` stage is kept
-    (``keep_scene``), else into ``scene_color`` itself. The path is ``shading.path.water``'s
-    (``_visible_water`` made NumPy fragments only for that path): the kernel of
-    ``shading.water_kernel`` (the same bits), or ``water.shade_water``, which also runs
-    where the kernel meets a lookup coordinate that is not finite.
+    (``keep_scene``), else into ``scene_color`` itself, each mesh by ``shading.path.shade_water``:
+    the kernel of ``shading.water_kernel`` (the same bits), or ``water.shade_water``, which also
+    runs where the kernel meets a lookup coordinate that is not finite (``_visible_water`` made
+    NumPy fragments ahead only for that path).
     ``uniforms``: the frame's ``Water`` record (``shading.uniforms``), which both read."""
     n = scene_color.shape[0] * scene_color.shape[1]
     color = scene_color.reshape(-1, 3)
@@ -290,22 +295,9 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     if uniforms is None:
         uniforms = frame_uniforms(scene, time, (main.vis.width, main.vis.height)).water
     for vw in water:
-        if vw.frag is None:
-            if compiled_water.shade(main, vw.mesh, attribute_table(vw.mesh)[0], vw.pixels, scene, refl, refr, time,
-                                    out.color, out.mask, out.stages if out.stages else None, uniforms):
-                main.shaded_by[vw.mesh.name] = "compiled"
-                continue
-            vw.frag = fragments(main, vw.mesh, vw.pixels, derivatives=scene.render.derivatives, clip=True)
-        main.shaded_by[vw.mesh.name] = "numpy"
-        for frag in vw.frag.blocks(SHADE_BLOCK):
-            ground = None
-            if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
-                ground = height_at(scene.terrain_height, scene.terrain_extent, frag.position[:, 0], frag.position[:, 2])
-            shaded = shade_water(frag, scene, refr, refl, time, terrain_height=ground, uniforms=uniforms)
-            scatter_rows(out.color, frag.pixels, shaded["color"])
-            out.mask[frag.pixels] = 1.0
-            for k, arr in out.stages.items():  # channels-first rows into the (H*W, k) stages
-                scatter_rows(arr, frag.pixels, shaded[k])
+        main.shaded_by[vw.mesh.name] = shading_path.shade_water(
+            vw.mesh, scene, main, vw.pixels, refl, refr, time, out, uniforms,
+            table=lambda: attribute_table(vw.mesh)[0], blocks=lambda: vw.fragments(main, scene).blocks(SHADE_BLOCK))
     return out
 
 
