@@ -112,3 +112,82 @@ def test_the_kit_carries_every_field_of_every_record(tmp_path):
             assert np.array_equal(got.ravel(), want.ravel()), (name, field)  # (0, 3) is [] in JSON
     assert kit["water"]["murk_color"] == [float(np.float32(0.25) * np.float32(c))
                                           for c in scene.water.impurity_color]
+
+
+# Step 8 and the murk blend: the functions that hold the formula, and the record's fields that
+# only they combine (the kernel and the physical reference pass them in, never multiply them).
+BLENDS = ("murk_mix", "final_mix")
+BLEND_FIELDS = {"murk", "murk_color", "diffuse", "ambient", "light_diffuse", "light_ambient", "luna_demo"}
+BLEND_CALLERS = {"murk_mix", "final_mix", "_murk_mix", "_final_mix"}
+
+
+def _blend_restatements(tree: ast.AST) -> list[str]:
+    """Where ``tree`` uses a field of ``BLEND_FIELDS`` (``u.<field>``, ``u.<field>[i]``, or a
+    name bound to one) other than as an argument of a blend function, a switch (``u.murk > 0``)
+    or ``type(u.murk)``: the places that would restate the formula."""
+    parent = {child: node for node in ast.walk(tree) for child in ast.iter_child_nodes(node)}
+
+    def outer(node):  # climb u.field[...] / u.field[:, None] to the whole expression
+        while isinstance(parent.get(node), ast.Subscript) and parent[node].value is node:
+            node = parent[node]
+        return node
+
+    def allowed(node):
+        up = parent.get(node)
+        if isinstance(up, ast.Call) and node in up.args:
+            return isinstance(up.func, ast.Name) and up.func.id in BLEND_CALLERS | {"type"} or (
+                isinstance(up.func, ast.Attribute) and up.func.attr in BLEND_CALLERS)
+        return isinstance(up, ast.Compare)
+
+    bad = []
+    for scope in [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)]:  # a name is bound per function
+        aliases = set()
+        for node in ast.walk(scope):
+            if not (isinstance(node, ast.Attribute) and node.attr in BLEND_FIELDS and isinstance(node.value, ast.Name)
+                    and node.value.id == "u"):
+                continue
+            expr = outer(node)
+            up = parent.get(expr)
+            if isinstance(up, ast.Tuple) and isinstance(parent.get(up), ast.Assign):  # d, a = u.diffuse, u.ambient
+                aliases.add(parent[up].targets[0].elts[up.elts.index(expr)].id)
+            elif isinstance(up, ast.Assign):
+                aliases.add(up.targets[0].id)
+            elif not allowed(expr):
+                bad.append(f"{node.lineno}: {ast.unparse(parent.get(expr, expr))}")
+        for node in ast.walk(scope):
+            if isinstance(node, ast.Name) and node.id in aliases and isinstance(node.ctx, ast.Load):
+                expr = outer(node)
+                if not allowed(expr):
+                    bad.append(f"{node.lineno}: {ast.unparse(parent.get(expr, expr))}")
+    return bad
+
+
+def test_the_blends_are_written_once():
+    """The murk blend and step 8 are defined in one module (``shading/water.py``), the kernel
+    compiles those very functions and calls them, and no module combines their fields itself."""
+    from softpond.shading import water, water_kernel
+
+    defined = {}
+    for path in sorted(SRC.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef) and node.name in BLENDS:
+                defined.setdefault(node.name, []).append(str(path.relative_to(ROOT)))
+    assert defined == {name: ["src/softpond/shading/water.py"] for name in BLENDS}, defined
+    assert water_kernel._murk_mix.py_func is water.murk_mix and water_kernel._final_mix.py_func is water.final_mix
+    chunk = ast.unparse(next(n for n in ast.walk(ast.parse((SRC / "shading" / "water_kernel.py").read_text()))
+                             if isinstance(n, ast.FunctionDef) and n.name == "_water_chunk"))
+    assert "_murk_mix(" in chunk and "_final_mix(" in chunk
+    restated = {str(p.relative_to(ROOT)): _blend_restatements(ast.parse(p.read_text())) for p in sorted(SRC.rglob("*.py"))}
+    assert not {k: v for k, v in restated.items() if v}
+
+
+def test_the_blend_scan_sees_a_restatement():
+    """The scan is not vacuous: the kernel's former step 8 (the formula written out) is found,
+    the calls of today's kernel are not."""
+    old = ("def f(u, cr, s, sr):\n    ld, la, ma = u.light_diffuse, u.light_ambient, u.ambient\n"
+           "    return ((ma[0] * cr) * la[0] + (u.diffuse[0] * cr * s) * ld[0]) + sr\n")
+    assert len(_blend_restatements(ast.parse(old))) == 4
+    now = ("def f(u, t, fr, wt, s, sr):\n    d, a = u.diffuse, u.ambient\n    if u.murk > 0:\n"
+           "        fr = _murk_mix(fr, u.murk, u.murk_color[0])\n"
+           "    return _final_mix(t, fr, wt, s, sr, d[0], a[0], u.light_diffuse[0], u.light_ambient[0], u.luna_demo)\n")
+    assert _blend_restatements(ast.parse(now)) == []

@@ -139,45 +139,63 @@ def weightless_map(water) -> tuple[str, bool] | None:
     return None
 
 
+# Step 6's murk blend and step 8 are written once, as the plain arithmetic below, for values of
+# any shape: the reference calls them with (3, P) rows and (3, 1) columns, the kernel
+# (``water_kernel``) compiles them and calls them per pixel and channel with float32 scalars,
+# so both paths round the same operations in the same order. Only +, -, * and a branch on a
+# uniform; the one constant is a float32 (a Python float would make numba's scalars float64).
+# The augmented assignments update a fresh temporary in place on arrays (no extra (3, P) array,
+# see above) and rebind on scalars: the same operations either way.
+_ONE = np.float32(1.0)
+
+
+def murk_mix(c, murk, murk_color):
+    """The impurity layer (paper §2.3: particles in the water tint what is seen through it):
+    ``(1 - murk) c + murk_color`` of a refracted colour ``c``, ``murk_color`` = murk *
+    impurity_color. Elementwise; float32 scalars in the kernel, rows and columns here (with a
+    float64 record, float64: the float32 one is exact)."""
+    return (_ONE - murk) * c + murk_color
+
+
+def final_mix(reflect, refract, wt, s, specular, diffuse, ambient, light_diffuse, light_ambient, luna_demo):
+    """Step 8 (paper §4 and the demo's final colour, docs/reference.md): ``lerp(reflect,
+    refract, wt)`` modulated by the material's ambient and diffuse terms, plus the specular
+    term: ``((ambient col) light_ambient + (diffuse col s) light_diffuse) + specular``, or with
+    ``luna_demo`` the original demo's ``(diffuse col) light_diffuse + specular`` (no ambient
+    term, the diffuse term not scaled by ``s`` = max(L.n, 0)). Elementwise, as ``murk_mix``."""
+    # lerp(reflect, refract, w) as (1 - w)·a + w·b: exact at w = 0 and w = 1, so the Fresnel
+    # extremes show one map bit for bit (a + w·(b - a) can miss b by an ulp at w = 1).
+    col = (_ONE - wt) * reflect
+    col += wt * refract
+    diffuse_mtrl = diffuse * col
+    if luna_demo:
+        diffuse_mtrl *= light_diffuse  # diffuse_mtrl * diffuse + specular
+        diffuse_mtrl += specular
+        return diffuse_mtrl
+    color = ambient * col  # (ambient + s * diffuse_mtrl * diffuse) + specular
+    color *= light_ambient
+    diffuse_mtrl *= s
+    diffuse_mtrl *= light_diffuse
+    color += diffuse_mtrl
+    color += specular
+    return color
+
+
 def murk_blend(refract_col, u):
-    """The impurity layer (step 6): ``(1 - murk) refract + murk impurity_color`` of a (3, P)
-    colour, ``u`` the frame's ``Water`` record (its ``murk_color`` = murk * impurity_color);
-    the colour unchanged where ``murk`` is 0. The physical reference tints its traced
-    refraction with this same function."""
+    """The impurity layer (step 6) on a (3, P) colour, ``u`` the frame's ``Water`` record:
+    ``murk_mix`` with its ``murk`` and ``murk_color``; the colour unchanged where ``murk`` is
+    0. The physical reference tints its traced refraction with this same function."""
     if not u.murk > 0.0:
         return refract_col
-    F = type(u.murk)
-    return (F(1.0) - u.murk) * refract_col + u.murk_color[:, None]
+    return murk_mix(refract_col, u.murk, u.murk_color[:, None])
 
 
 def water_color(reflect_col, refract_col, refract_wt, s, specular, u):
-    """Step 8: ``lerp(reflect, refract, refract_wt)`` modulated by the material's ambient and
-    diffuse terms, plus the specular term; (3, P) colours, (P,) weight and light term ``s`` =
-    max(L.n, 0), ``u`` the ``Water`` record. The physical reference calls it with its traced
-    colours and weight, so the two frames differ only where the components differ."""
-    F = type(u.murk)
-
-    def c3(v):
-        return v[:, None]
-
-    # lerp(reflect, refract, w) as (1 - w)·a + w·b: exact at w = 0 and w = 1, so the Fresnel
-    # extremes show one map bit for bit (a + w·(b - a) can miss b by an ulp at w = 1).
-    wt = refract_wt
-    col = (F(1.0) - wt) * reflect_col
-    col += wt * refract_col
-    diffuse_mtrl = c3(u.diffuse) * col
-    if u.luna_demo:
-        color = diffuse_mtrl  # diffuse_mtrl * diffuse + specular
-        color *= c3(u.light_diffuse)
-        color += specular
-    else:
-        color = c3(u.ambient) * col  # (ambient + s * diffuse_mtrl * diffuse) + specular
-        color *= c3(u.light_ambient)
-        diffuse_mtrl *= s
-        diffuse_mtrl *= c3(u.light_diffuse)
-        color += diffuse_mtrl
-        color += specular
-    return color
+    """Step 8 (``final_mix``) of (3, P) colours, (P,) weight and light term ``s`` = max(L.n, 0),
+    ``u`` the ``Water`` record. The physical reference calls it with its traced colours and
+    weight, so the two frames differ only where the components differ."""
+    return final_mix(reflect_col, refract_col, refract_wt, s, specular, u.diffuse[:, None], u.ambient[:, None],
+                     u.light_diffuse[:, None], u.light_ambient[:, None], u.luna_demo)
 
 
 def light_term(normal, u):

@@ -23,6 +23,7 @@ from ..jit import njit, prange
 from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import samplers
 from ..texture.sampler import Sampler
+from . import water as reference
 from .uniforms import water_uniforms
 from .kernel_common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, lookup, normalize, tex_args
 
@@ -36,6 +37,11 @@ _WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as the sampl
 _CLAMP = np.int64(1)
 _X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, typed int64 as interp's others
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
+# Step 6's murk blend and step 8 are the reference's own functions, compiled here for float32
+# scalars: the formula is written once, in ``shading.water`` (tests/test_compiled.py holds the
+# bits, tests/test_extending.py that no kernel restates them).
+_murk_mix = njit(reference.murk_mix)
+_final_mix = njit(reference.final_mix)
 # The water stages the kernel writes, in the order of its ``stages`` tuple.
 # Rows of the chunk's scratch between its loops (``_water_chunk``).
 (_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _UA, _VA, _PU, _PV, _DU, _DV, _CX, _CY, _CW,
@@ -233,11 +239,10 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
         fr = tf[0, j]
         fg = tf[1, j]
         fb = tf[2, j]
-        if u.murk > _F0:  # murk (water.murk_blend)
-            om = _F1 - u.murk
-            fr = om * fr + u.murk_color[0]
-            fg = om * fg + u.murk_color[1]
-            fb = om * fb + u.murk_color[2]
+        if u.murk > _F0:  # 6: the murk blend (water.murk_blend)
+            fr = _murk_mix(fr, u.murk, u.murk_color[0])
+            fg = _murk_mix(fg, u.murk, u.murk_color[1])
+            fb = _murk_mix(fb, u.murk, u.murk_color[2])
         # 7: Fresnel weight
         bias = u.refract_bias
         if u.bias_map:
@@ -250,26 +255,14 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
             ez = sc[_EZ, j]
             dist = np.sqrt((ex * ex + ey * ey) + ez * ez)
             wt = wt / (_F1 + u.distance_falloff * dist)
-        # 8: lerp, material, lighting (water.water_color)
-        iw = _F1 - wt
-        cr = iw * tr[0, j] + wt * fr
-        cg = iw * tr[1, j] + wt * fg
-        cb = iw * tr[2, j] + wt * fb
+        # 8: lerp, material, lighting (water.water_color), channel by channel
         sr = spec_t * u.specular[0]
         sg = spec_t * u.specular[1]
         sb = spec_t * u.specular[2]
-        dr = u.diffuse[0] * cr
-        dg = u.diffuse[1] * cg
-        dbb = u.diffuse[2] * cb
-        ld, la, ma = u.light_diffuse, u.light_ambient, u.ambient
-        if u.luna_demo:  # luna-demo: diffuse_mtrl * light.diffuse + specular
-            sc[_OR, j] = dr * ld[0] + sr
-            sc[_OG, j] = dg * ld[1] + sg
-            sc[_OB, j] = dbb * ld[2] + sb
-        else:  # (ambient_mtrl * col * light.ambient + s * diffuse_mtrl * light.diffuse) + specular
-            sc[_OR, j] = ((ma[0] * cr) * la[0] + (dr * s) * ld[0]) + sr
-            sc[_OG, j] = ((ma[1] * cg) * la[1] + (dg * s) * ld[1]) + sg
-            sc[_OB, j] = ((ma[2] * cb) * la[2] + (dbb * s) * ld[2]) + sb
+        d, a, ld, la, luna = u.diffuse, u.ambient, u.light_diffuse, u.light_ambient, u.luna_demo
+        sc[_OR, j] = _final_mix(tr[0, j], fr, wt, s, sr, d[0], a[0], ld[0], la[0], luna)
+        sc[_OG, j] = _final_mix(tr[1, j], fg, wt, s, sg, d[1], a[1], ld[1], la[1], luna)
+        sc[_OB, j] = _final_mix(tr[2, j], fb, wt, s, sb, d[2], a[2], ld[2], la[2], luna)
         sc[_WT, j] = wt
         sc[_SR, j] = sr
         sc[_SG, j] = sg

@@ -850,7 +850,8 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     This oracle restates the water's formulas (the murk blend and step 8 among them) on
     purpose, from the scene's settings rather than ``shading.uniforms`` and the shader's own
     functions: an error in those would otherwise be its own reference. Everywhere else the
-    technique's blends are written once (``water.murk_blend``, ``water.water_color``).
+    technique's blends are written once (``shading.water.murk_mix``, ``final_mix``: the NumPy
+    shader, its kernel and the physical reference all call them).
     """
     out: dict[str, float] = {}
     main = frame.passes["main"]
