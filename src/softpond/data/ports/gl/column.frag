@@ -1,4 +1,4 @@
-// The stone columns (softpond/scene/materials.py, _column): one trilinear, wrapped texture, lit.
+// The stone columns (softpond/shading/materials.py, _column): one trilinear, wrapped texture, lit.
 uniform sampler2D u_stone;
 uniform float u_tile;
 uniform float u_ambient_k;

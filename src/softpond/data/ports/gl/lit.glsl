@@ -1,4 +1,4 @@
-// Per-pixel diffuse lighting of the lit materials (softpond/scene/materials.py, _lit):
+// Per-pixel diffuse lighting of the lit materials (softpond/shading/materials.py, _lit):
 // colour * (light.ambient * k_a + light.diffuse * max(n . toLight, 0)), n renormalized.
 uniform vec3 u_to_light;  // -dirW / |dirW|, computed in float64 and rounded (manifest materials.to_light)
 uniform vec3 u_light_ambient;

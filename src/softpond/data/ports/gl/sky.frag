@@ -1,4 +1,4 @@
-// The sky dome (softpond/scene/materials.py, _sky): horizon-to-zenith gradient, fBm clouds on a
+// The sky dome (softpond/shading/materials.py, _sky): horizon-to-zenith gradient, fBm clouds on a
 // plane above the eye (bilinear, wrapped, level 0), haze below the horizon.
 uniform sampler2D u_clouds;
 uniform vec3 u_zenith;

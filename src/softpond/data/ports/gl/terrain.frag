@@ -1,4 +1,4 @@
-// The terrain material (softpond/scene/materials.py, _terrain): sand, grass and rock layers by
+// The terrain material (softpond/shading/materials.py, _terrain): sand, grass and rock layers by
 // height and slope, sand darkened towards mud under the water; textures trilinear, wrapped.
 uniform sampler2D u_sand;
 uniform sampler2D u_grass;

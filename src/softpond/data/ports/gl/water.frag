@@ -1,4 +1,4 @@
-// The water shader (paper §2.3-§4), softpond/water.py step by step, same formulas and order.
+// The water shader (paper §2.3-§4), softpond/shading/water.py step by step, same formulas and order.
 //
 // Tangent space is the demo's constant TBN (T = (1,0,0), B = (0,0,-1), N = (0,1,0)): world
 // (x, y, z) is (x, -z, y). The projective coordinates (u, v) follow the paper (v down, D3D);

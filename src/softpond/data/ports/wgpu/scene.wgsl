@@ -1,5 +1,5 @@
 // The scene's materials (terrain, column, sky) in the three passes: the shaders of
-// softpond/scene/materials.py (the kit's `materials` constants), paper §2.1-§2.2.
+// softpond/shading/materials.py (the kit's `materials` constants), paper §2.1-§2.2.
 // Shading uses the unmirrored world position and normal, also in the mirrored reflection pass:
 // only the clip position comes from the pass's (mirrored) matrix.
 

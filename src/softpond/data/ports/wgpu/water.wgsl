@@ -1,5 +1,5 @@
 // The water shader (paper §2.3-§4) from the kit's `water` uniforms, step by step as
-// softpond/water.py documents it, in the main pass after the scene. The projective
+// softpond/shading/water.py documents it, in the main pass after the scene. The projective
 // coordinates follow the paper (v down); WebGPU's texture and framebuffer origins are both
 // top-left, so this port's own maps are sampled at (u, v) unchanged. Outputs 1-5 are the
 // intermediate stages that `softpond compare` checks one by one.
