@@ -253,15 +253,15 @@ def main() -> int:
 
 
 def write_doc(path: Path, result: dict, table: str) -> None:
-    """Replace the page's ``bench_compiled`` section (markers kept) with this run's tables."""
+    """Replace the page's ``bench_compiled`` section with this run's tables."""
     import platform
 
     import numba
     import numpy as np
 
-    begin, end = "<!-- bench_compiled:begin -->", "<!-- bench_compiled:end -->"
-    body = "\n".join([
-        begin,
+    from softpond.tools.docpage import replace_section
+
+    replace_section(path, "bench_compiled", "\n".join([
         "## The compiled path against the NumPy shaders and llvmpipe (`scripts/bench_compiled.py`)",
         "",
         f"Machine: {result['cpus']} cores, numba threads {numba.config.NUMBA_NUM_THREADS}; Python "
@@ -273,14 +273,7 @@ def write_doc(path: Path, result: dict, table: str) -> None:
         table,
         "",
         "Rerun: `python scripts/bench_compiled.py --write-doc docs/performance.md`.",
-        end,
-    ])
-    text = path.read_text()
-    if begin in text and end in text:
-        text = text[:text.index(begin)] + body + text[text.index(end) + len(end):]
-    else:
-        text = text.rstrip("\n") + "\n\n" + body + "\n"
-    path.write_text(text)
+    ]))
 
 
 if __name__ == "__main__":

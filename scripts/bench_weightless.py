@@ -8,7 +8,7 @@ None for it), with that frame's time of the unused map's pass (``stats["ms"]``).
 turns, ``--repeats`` times after a warm-up; final's bits are compared (skipping never changes
 them). Exits 1 when they differ.
 
-    python scripts/bench_weightless.py [--size 512] [--repeats 7]
+    python scripts/bench_weightless.py [--size 512] [--repeats 7] [--write-doc docs/performance.md]
 """
 
 from __future__ import annotations
@@ -39,11 +39,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--write-doc", metavar="MD", help="also write the table into this page's bench_weightless section")
     args = ap.parse_args(argv)
     scene = apply_overrides(default_scene(), size=(args.size, args.size))
-    print(f"default frame {args.size}², median of {args.repeats} (ms)")
-    print("| refract_bias | skipped | frame | both maps drawn | unused map's pass there | target: both minus the pass | same final |")
-    print("| ---: | --- | ---: | ---: | ---: | ---: | --- |")
+    lines = [f"Default frame {args.size}², compiled path, median of {args.repeats} alternating frames after a "
+             "warm-up (ms).", "",
+             "| refract_bias | skipped | frame | both maps drawn | unused map's pass there | target: both minus the pass | same final |",
+             "| ---: | --- | ---: | ---: | ---: | ---: | --- |"]
     ok = True
     for bias, unused in ((1.0, "reflection"), (-1.0, "refraction")):
         on, off, pass_ms = [], [], []
@@ -58,8 +60,19 @@ def main(argv=None) -> int:
         ok &= same
         entry = [e for e in a.stats["skipped"] if "weight 0" in e]
         m_on, m_off, m_pass = (statistics.median(x) for x in (on, off, pass_ms))
-        print(f"| {bias:+g} | {entry[0] if entry else '-'} | {m_on:.1f} | {m_off:.1f} | {m_pass:.1f} | "
-              f"{m_off - m_pass:.1f} | {same} |")
+        lines.append(f"| {bias:+g} | {entry[0] if entry else '-'} | {m_on:.1f} | {m_off:.1f} | {m_pass:.1f} | "
+                     f"{m_off - m_pass:.1f} | {same} |")
+    print("\n".join(lines))
+    if args.write_doc:
+        from softpond.tools.docpage import replace_section
+
+        replace_section(args.write_doc, "bench_weightless", "\n".join([
+            "## A map that no water pixel weighs (`scripts/bench_weightless.py`)", "",
+            "With `refract_bias = +1` every water pixel's refraction weight is 1 and the reflection map "
+            "weighs nothing; with `-1` the refraction map weighs nothing. softpond then does not draw "
+            "that map (`stats[\"skipped\"]` says so). The target is the frame with both maps drawn, "
+            "less the unused map's pass.", "", *lines, "",
+            "Rerun: `python scripts/bench_weightless.py --write-doc docs/performance.md`."]))
     return 0 if ok else 1
 
 
