@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from ..jit import njit, readonly
 
+from ..raster.interpolate import bary_db_px, pixel_xy
 from ..texture.sampler import _clamp_lod, _lambda, linear_block
 
 F32 = np.float32
@@ -79,6 +80,23 @@ def interp_d(table, i0, i1, i2, db0, db1, db2, db3, c):
     d0 = table[i0, c] - table[i2, c]
     d1 = table[i1, c] - table[i2, c]
     return db0 * d0 + db2 * d1, db1 * d0 + db3 * d1
+
+
+@njit
+def uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col, scale):
+    """A 2-component attribute (table columns ``col``, ``col + 1``) at pixel ``q`` of the
+    triangle ``corner`` found, and its screen derivatives (``passes.fragments``' ``dx``,
+    ``dy``): ``(u, v, u s, v s, du/dx s, dv/dx s, du/dy s, dv/dy s)``, ``s`` = ``scale``, the
+    scaled ones a lookup's coordinates and footprint (each product rounded once, as the
+    NumPy shaders' ``uv * tile`` and ``dx * tile``)."""
+    x, y = pixel_xy(q, frags.width, inv_width)
+    db0, db1, db2, db3 = bary_db_px(x, y, frags.width, frags.height, frags.clip, i0, i1, i2, frags.quad)
+    table = frags.table
+    u = interp(table, i0, i1, i2, b0, b1, b2, col)
+    v = interp(table, i0, i1, i2, b0, b1, b2, col + 1)
+    dudx, dudy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, col)
+    dvdx, dvdy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, col + 1)
+    return u, v, u * scale, v * scale, dudx * scale, dvdx * scale, dudy * scale, dvdy * scale
 
 
 @njit

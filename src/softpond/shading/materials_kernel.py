@@ -14,12 +14,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import njit, prange
-from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import TERRAIN_LAYERS, samplers
 from ..texture.sampler import Sampler
 from . import materials as ref
 from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE, frame_uniforms
-from .kernel_common import columns, corner, fclip, fmax, frag_args, interp, interp_d, lod, lookup, normalize, smoothstep, tex_args
+from .kernel_common import (columns, corner, fclip, fmax, frag_args, interp, lod, lookup, normalize, smoothstep, tex_args,
+                            uv_footprint)
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
@@ -69,7 +69,7 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
     blend by weight 0 gives back its first operand exactly (``a + (0 - a) * 0 = a``), so the
     shader's arithmetic is the reference's, operation for operation."""
     pixels, tri_id, bary, off, tris = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris
-    table, clip, width, height, quad = frags.table, frags.clip, frags.width, frags.height, frags.quad
+    table, width = frags.table, frags.width
     col_y, col_normal, col_uv = frags.cols
     tile, bias, ss = surf.tile, surf.lod_bias, surf.edges
     ambient = light.ambient * surf.ambient_k  # the light's ambient times k_a, as materials._lit
@@ -91,16 +91,7 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
         for c in range(3):
             attr[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col_normal + c)
         attr[3, j] = interp(table, i0, i1, i2, b0, b1, b2, col_y)
-        x, y = pixel_xy(q, width, inv_width)
-        db0, db1, db2, db3 = bary_db_px(x, y, width, height, clip, i0, i1, i2, quad)
-        u = interp(table, i0, i1, i2, b0, b1, b2, col_uv) * tile
-        v = interp(table, i0, i1, i2, b0, b1, b2, col_uv + 1) * tile
-        dudx, dudy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, col_uv)
-        dvdx, dvdy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, col_uv + 1)
-        dudx = dudx * tile
-        dvdx = dvdx * tile
-        dudy = dudy * tile
-        dvdy = dvdy * tile
+        u, v, dudx, dvdx, dudy, dvdy = uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col_uv, tile)[2:]
         if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(dudx) and np.isfinite(dvdx)
                 and np.isfinite(dudy) and np.isfinite(dvdy)):
             bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so

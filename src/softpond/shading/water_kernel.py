@@ -20,12 +20,11 @@ import numpy as np
 
 from .. import detmath
 from ..jit import njit, prange
-from ..raster.interpolate import bary_db_px, pixel_xy
 from ..scene.samplers import samplers
 from ..texture.sampler import Sampler
 from . import water as reference
 from .uniforms import water_uniforms
-from .kernel_common import F32, columns, corner, fmax, fmin, frag_args, interp, interp_d, lod, lookup, normalize, tex_args
+from .kernel_common import F32, columns, corner, fmax, fmin, frag_args, interp, lod, lookup, normalize, tex_args, uv_footprint
 
 CHUNK = 256
 _F0 = np.float32(0.0)
@@ -78,7 +77,7 @@ def _water_kernel(frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stage
 def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stages, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_water_kernel``."""
     pixels, tri_id, bary, off, tris = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris
-    table, clip, width, height, quad, cu = frags.table, frags.clip, frags.width, frags.height, frags.quad, frags.cols
+    table, clip, width, cu = frags.table, frags.clip, frags.width, frags.cols
     out, mask = outs
     st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec = stages
     inv_width = 1.0 / width
@@ -108,19 +107,8 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
     for j in range(n):
         q = pixels[start + j]
         i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
-        x, y = pixel_xy(q, width, inv_width)
-        db0, db1, db2, db3 = bary_db_px(x, y, width, height, clip, i0, i1, i2, quad)
-        ua = interp(table, i0, i1, i2, b0, b1, b2, cu)
-        va = interp(table, i0, i1, i2, b0, b1, b2, cu + 1)
-        dudx, dudy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, cu)
-        dvdx, dvdy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, cu + 1)
         # 1-2: the scrolling wave maps, the averaged normal
-        uu = ua * ts
-        vv = va * ts
-        dudx = dudx * ts
-        dvdx = dvdx * ts
-        dudy = dudy * ts
-        dvdy = dvdy * ts
+        ua, va, uu, vv, dudx, dvdx, dudy, dvdy = uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, cu, ts)
         sc[_UA, j] = ua
         sc[_VA, j] = va
         if not (_finite4(uu, vv, dudx, dvdx) and np.isfinite(dudy) and np.isfinite(dvdy)):
