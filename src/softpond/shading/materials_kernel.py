@@ -110,7 +110,9 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
         wts = np.empty((3, CHUNK), dtype=np.float32)  # mud, grass, rock
         for j in range(n):
             py = attr[3, j]
-            ny = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)[1]
+            # the normal, normalized once here for the slope weight and kept for the shader
+            attr[0, j], attr[1, j], attr[2, j] = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
+            ny = attr[1, j]
             mud = smoothstep(py, mud_e[0], mud_e[1], mud_e[2] != 0)
             wts[0, j] = mud
             wts[1, j] = smoothstep(py, grass_e[0], grass_e[1], grass_e[2] != 0)
@@ -118,7 +120,7 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
                              smoothstep(ny, slope_e[0], slope_e[1], slope_e[2] != 0) * (_F1 - mud))
         _terrain_lookups(tex, base, look, wts, n, tmp)
         for j in range(n):
-            nx, ny, nz = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
+            nx, ny, nz = attr[0, j], attr[1, j], attr[2, j]
             mud, grass_w, rock_w = wts[0, j], wts[1, j], wts[2, j]
             r0 = tmp[0, j] * (_F1 + tint[0] * mud)  # sand * lerp(1, MUD_TINT, mud)
             g0 = tmp[1, j] * (_F1 + tint[1] * mud)
