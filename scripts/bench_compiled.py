@@ -34,6 +34,7 @@ from pathlib import Path
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
 from softpond.pipeline import apply_overrides, render  # noqa: E402
+from thread_load import Busy  # noqa: E402  (this folder's: the busy processes of the loaded condition)
 from softpond.scene import default_scene  # noqa: E402
 
 STAGES = (("refraction_map", "refraction map pass"), ("reflection_map", "reflection map pass"),
@@ -44,31 +45,6 @@ def _stages(frame) -> dict:
     ms = frame.stats["ms"]
     return {"refraction_map": ms.get("refraction_map", 0.0), "reflection_map": ms.get("reflection_map", 0.0),
             "main": ms["main_raster"] + ms["main_shade"] + ms["water_shader"], "total": ms["total"]}
-
-
-BUSY = r"""
-import sys, time
-end = time.monotonic() + float(sys.argv[1])
-while time.monotonic() < end:
-    pass
-"""
-
-
-class Busy:
-    """``n`` processes that spin on the machine's cores while the block runs (the loaded
-    condition); each also stops by itself after ``seconds``."""
-
-    def __init__(self, n: int, seconds: float):
-        self.n, self.seconds, self.procs = n, seconds, []
-
-    def __enter__(self):
-        self.procs = [subprocess.Popen([sys.executable, "-c", BUSY, str(self.seconds)]) for _ in range(self.n)]
-        return self
-
-    def __exit__(self, *exc):
-        for p in self.procs:
-            p.kill()
-            p.wait()
 
 
 def compare(size: int, repeats: int) -> dict:

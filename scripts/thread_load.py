@@ -71,6 +71,25 @@ while time.monotonic() < end:
 """
 
 
+class Busy:
+    """``n`` processes that spin on the machine's cores while the block runs (the loaded
+    condition), in the environment ``env`` (``SP_CPUS`` pins them); each also stops by
+    itself after ``seconds``, even if the script that started it is killed."""
+
+    def __init__(self, n: int, seconds: float, env: dict | None = None):
+        self.n, self.seconds, self.env, self.procs = n, seconds, env, []
+
+    def __enter__(self):
+        self.procs = [subprocess.Popen([sys.executable, "-c", BUSY, str(self.seconds)], env=self.env)
+                      for _ in range(self.n)]
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            p.kill()
+            p.wait()
+
+
 def measure(threads: int, env_extra: dict, size: int, frames: int, busy: int, busy_s: float, cpus: str) -> dict:
     env = {**os.environ, "PYTHONPATH": SRC, "NUMBA_NUM_THREADS": str(threads), **env_extra}
     for k in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "NUMBA_THREADING_LAYER"):
@@ -78,14 +97,9 @@ def measure(threads: int, env_extra: dict, size: int, frames: int, busy: int, bu
             env.pop(k, None)
     if cpus:
         env["SP_CPUS"] = cpus
-    spinners = [subprocess.Popen([sys.executable, "-c", BUSY, str(busy_s)], env=env) for _ in range(busy)]
-    try:
+    with Busy(busy, busy_s, env):
         out = subprocess.run([sys.executable, "-c", CHILD, str(size), str(frames)], env=env,
                              capture_output=True, text=True, timeout=busy_s)
-    finally:
-        for p in spinners:
-            p.kill()
-            p.wait()
     if out.returncode != 0:
         raise SystemExit(f"thread_load: the child failed:\n{out.stderr[-2000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
