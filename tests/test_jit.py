@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import importlib
+import os
 import pkgutil
+import subprocess
+import sys
 
 import numba
 import numpy as np
@@ -45,3 +48,41 @@ def test_fastmath_is_refused_and_division_by_zero_is_ieee():
     assert kernel(1.0, 0.0) == np.inf and np.isnan(kernel(0.0, 0.0))
     with pytest.raises(ZeroDivisionError):  # numba's default model, which softpond does not use
         numba.njit(div)(1.0, 0.0)
+
+
+def _run(pkg_parent, cache, code: str) -> str:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache),
+           "PYTHONPATH": os.pathsep.join([str(pkg_parent), os.path.dirname(os.path.dirname(softpond.__file__))])}
+    return subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout.strip()
+
+
+def test_a_kernel_compiles_again_when_a_module_it_imports_changes(tmp_path):
+    """numba keys a cache entry to the kernel's own file: a kernel whose callee (or constant)
+    lives in another module loaded code compiled from that module's old text once it changed
+    (an edit, an upgrade in place that kept ``__pycache__``). softpond's cache stamp covers
+    the imported modules too: real processes, the callee edited between them."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "const.py").write_text("K = 10\n")
+    (pkg / "callee.py").write_text("from softpond.jit import njit\n\n\n@njit\ndef g(x):\n    return x + 1\n")
+    (pkg / "kernel.py").write_text("from softpond.jit import njit\nfrom .callee import g\nfrom .const import K\n\n\n"
+                                   "@njit\ndef f(x):\n    return g(x) * K\n")
+    code = "from pkg.kernel import f; r = f(1); print(r, sum(f._cache_hits.values()))"
+    cache = tmp_path / "cache"
+    assert _run(tmp_path, cache, code) == "20 0"  # compiled
+    assert _run(tmp_path, cache, code) == "20 1"  # loaded from the cache
+    (pkg / "callee.py").write_text("from softpond.jit import njit\n\n\n@njit\ndef g(x):\n    return x + 2\n")
+    assert _run(tmp_path, cache, code) == "30 0"  # the callee changed: compiled again, not the stale 20
+    (pkg / "const.py").write_text("K = 100\n")
+    assert _run(tmp_path, cache, code) == "300 0"  # a constant of an imported module changed
+    assert _run(tmp_path, cache, code) == "300 1"
+
+
+def test_the_cache_stamp_covers_what_the_shaders_import():
+    """The water kernel's stamp covers the sampler, the kernels' shared helpers and detmath
+    (the callees it compiles in), and no module that only the command line imports."""
+    root = os.path.dirname(softpond.__file__)
+    seen = {os.path.relpath(f, root) for f in jit.sources(os.path.join(root, "shading", "water_kernel.py"))}
+    assert {"texture/sampler.py", "shading/kernel_common.py", "detmath.py", "shading/water.py", "jit.py"} <= seen
+    assert "cli.py" not in seen and "tools/bench.py" not in seen
