@@ -427,7 +427,10 @@ def linear_block(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au,
     (``_blend``, ``g s_k + f s_k+1`` in that order), which read only those rows and so run in
     SIMD. LLVM vectorizes no loop that gathers, so in ``linear_px``'s per-pixel form the
     arithmetic stays scalar too; apart, it is about twice as fast for a trilinear lookup. A
-    pixel with one level (f = 0) gathers its level twice and keeps ``g s_k``.
+    pixel with one level (f = 0) keeps ``g s_k``; in a block where every pixel has one level (a
+    bilinear lookup: the sky's clouds, the water's maps; a magnified trilinear one) the second
+    level is neither gathered nor blended, and where some pixel has two, a pixel with one
+    gathers its level twice.
     """
     n = u.shape[0]
     nmax = offsets.shape[0] - 1
@@ -437,10 +440,12 @@ def linear_block(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au,
     taps = np.empty((2, 4, nc, LINEAR_BLOCK), dtype=np.float32)
     for s0 in range(0, n, LINEAR_BLOCK):
         m = min(LINEAR_BLOCK, n - s0)
+        two = False  # some pixel of the block blends two levels
         for j in range(m):
             k, f, g = _levels(lam[s0 + j], trilinear, nmax)
             gf[0, j] = g
             gf[1, j] = f
+            two = two or f > _F0
             for lv in range(2):
                 if lv == 1 and not f > _F0:
                     for t in range(4):
@@ -457,12 +462,18 @@ def linear_block(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au,
                 offs[lv, 3, j] = o11
                 wts[lv, 0, j] = a
                 wts[lv, 1, j] = b
-        for lv in range(2):
+        for lv in range(2 if two else 1):
             for t in range(4):
                 for j in range(m):
                     o = offs[lv, t, j]
                     for c in range(nc):
                         taps[lv, t, c, j] = packed[o + c]
+        if not two:  # g = 1 and f = 0 at every pixel: g s_k, as below
+            for c in range(nc):
+                for j in range(m):
+                    out[c, s0 + j] = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], taps[0, 0, c, j], taps[0, 1, c, j],
+                                                       taps[0, 2, c, j], taps[0, 3, c, j])
+            continue
         for c in range(nc):
             for j in range(m):
                 r = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], taps[0, 0, c, j], taps[0, 1, c, j],
