@@ -46,6 +46,7 @@ import numba
 import numpy as np
 from ..jit import njit, prange, readonly
 
+from . import buffers
 from .clip import MAX_POLY, MAX_USER_PLANES, N_FIXED_PLANES, clip_polygon, edge_plane_point, fixed_planes
 
 SUBPIXEL_BITS = 8
@@ -95,8 +96,9 @@ def _fill_rows(rows, value):
 def filled(shape, value, dtype) -> np.ndarray:
     """``np.full(shape, value, dtype)`` (``value`` a scalar, or one per element of the last
     axis), written by all threads: a fresh frame-sized buffer's first touch is mostly page
-    faults, which one thread alone takes serially (a pass's clears)."""
-    a = np.empty(shape, dtype=dtype)
+    faults, which one thread alone takes serially (a pass's clears); on a block of an earlier
+    frame where one is free (``buffers.empty``), whose pages are mapped already."""
+    a = buffers.empty(shape, dtype)
     v = np.asarray(value, dtype=dtype).reshape(-1)
     k = a.shape[-1] if v.size > 1 else 1
     if v.size not in (1, k):
