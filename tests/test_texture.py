@@ -640,8 +640,9 @@ def test_linear_block_is_the_sampler(channels):
     """The compiled shaders sample a chunk of pixels at a time (``sampler.linear_block``: taps
     gathered apart, blends in SIMD): bit for bit the sampler's own linear filter, bilinear and
     trilinear, in every unbordered address mode, at coordinates inside, across and far outside
-    the texture, at integer and fractional LODs, for any channel count and a block size that
-    does not divide the pixel count."""
+    the texture, at integer and fractional LODs (and a block whose pixels all have one level,
+    which gathers one), for any channel count and a block size that does not divide the pixel
+    count."""
     from softpond.texture.sampler import ADDRESS_MODES, LINEAR_BLOCK, linear_block
 
     rng = np.random.default_rng(channels)
@@ -653,6 +654,7 @@ def test_linear_block_is_the_sampler(channels):
     lam = rng.uniform(0.0, lmax, n).astype(np.float32)
     lam[::9] = np.floor(lam[::9])
     lam[::13] = lmax
+    lam[LINEAR_BLOCK:2 * LINEAR_BLOCK] = np.floor(lam[LINEAR_BLOCK:2 * LINEAR_BLOCK])  # a block of one level each
     for filt in ("bilinear", "trilinear"):
         for address in (("wrap", "wrap"), ("clamp", "mirror"), ("mirror", "clamp")):
             want = sample(tex, np.stack([u, v], 1), filter=filt, address=address, lod=lam)
