@@ -82,21 +82,51 @@ def interp_d(table, i0, i1, i2, db0, db1, db2, db3, c):
     return db0 * d0 + db2 * d1, db1 * d0 + db3 * d1
 
 
+MEMO_SIZE = 7  # uv_footprint's memo: the triangle id, quad column and row, four scaled derivatives
+
+
 @njit
-def uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col, scale):
+def footprint_memo():
+    """A fresh ``uv_footprint`` memo (a chunk's: one per serial loop over its pixels)."""
+    memo = np.empty(MEMO_SIZE, dtype=np.float64)
+    memo[0] = -1.0  # no pixel yet
+    return memo
+
+
+@njit
+def uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col, scale, memo):
     """A 2-component attribute (table columns ``col``, ``col + 1``) at pixel ``q`` of the
     triangle ``corner`` found, and its screen derivatives (``passes.fragments``' ``dx``,
     ``dy``): ``(u, v, u s, v s, du/dx s, dv/dx s, du/dy s, dv/dy s)``, ``s`` = ``scale``, the
     scaled ones a lookup's coordinates and footprint (each product rounded once, as the
-    NumPy shaders' ``uv * tile`` and ``dx * tile``)."""
-    x, y = pixel_xy(q, frags.width, inv_width)
-    db0, db1, db2, db3 = bary_db_px(x, y, frags.width, frags.height, frags.clip, i0, i1, i2, frags.quad)
+    NumPy shaders' ``uv * tile`` and ``dx * tile``).
+
+    ``memo`` (``footprint_memo``, float64, ``MEMO_SIZE``): the pixel before's triangle, quad
+    and scaled derivatives. With quad derivatives, the two pixels of a row in one 2x2 quad of
+    one triangle have the same derivatives (``bary_db_px`` reads only the quad's corner and
+    the triangle), so the second takes the first's from the memo: the same values, and about
+    a fifth of a textured pixel's time saved (float32 values keep their bits in float64)."""
     table = frags.table
     u = interp(table, i0, i1, i2, b0, b1, b2, col)
     v = interp(table, i0, i1, i2, b0, b1, b2, col + 1)
+    x, y = pixel_xy(q, frags.width, inv_width)
+    t = np.float64(frags.tri_id[q])
+    qx = np.float64(x >> 1)
+    if frags.quad and memo[0] == t and memo[1] == qx and memo[2] == np.float64(y):
+        return (u, v, u * scale, v * scale, np.float32(memo[3]), np.float32(memo[4]), np.float32(memo[5]),
+                np.float32(memo[6]))
+    db0, db1, db2, db3 = bary_db_px(x, y, frags.width, frags.height, frags.clip, i0, i1, i2, frags.quad)
     dudx, dudy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, col)
     dvdx, dvdy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, col + 1)
-    return u, v, u * scale, v * scale, dudx * scale, dvdx * scale, dudy * scale, dvdy * scale
+    dudx, dvdx, dudy, dvdy = dudx * scale, dvdx * scale, dudy * scale, dvdy * scale
+    memo[0] = t
+    memo[1] = qx
+    memo[2] = np.float64(y)
+    memo[3] = dudx
+    memo[4] = dvdx
+    memo[5] = dudy
+    memo[6] = dvdy
+    return u, v, u * scale, v * scale, dudx, dvdx, dudy, dvdy
 
 
 @njit

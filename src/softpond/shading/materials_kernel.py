@@ -18,8 +18,8 @@ from ..scene.samplers import TERRAIN_LAYERS, samplers
 from ..texture.sampler import Sampler
 from . import materials as ref
 from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE, frame_uniforms
-from .kernel_common import (columns, corner, fclip, fmax, frag_args, interp, lod, lookup, normalize, smoothstep, tex_args,
-                            uv_footprint)
+from .kernel_common import (columns, corner, fclip, fmax, footprint_memo, frag_args, interp, lod, lookup, normalize,
+                            smoothstep, tex_args, uv_footprint)
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
@@ -85,13 +85,14 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
     look = np.zeros((3, CHUNK), dtype=np.float32)  # u, v, LOD; 0 (a valid lookup) where skipped
     ok = np.zeros(CHUNK, dtype=np.bool_)
     attr = np.empty((4, CHUNK), dtype=np.float32)  # the normal and y, then the colour
+    memo = footprint_memo()
     for j in range(n):
         q = pixels[start + j]
         i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
         for c in range(3):
             attr[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col_normal + c)
         attr[3, j] = interp(table, i0, i1, i2, b0, b1, b2, col_y)
-        u, v, dudx, dvdx, dudy, dvdy = uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col_uv, tile)[2:]
+        u, v, dudx, dvdx, dudy, dvdy = uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col_uv, tile, memo)[2:]
         if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(dudx) and np.isfinite(dvdx)
                 and np.isfinite(dudy) and np.isfinite(dvdy)):
             bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so

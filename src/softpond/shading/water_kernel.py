@@ -24,7 +24,8 @@ from ..scene.samplers import samplers
 from ..texture.sampler import Sampler
 from . import water as reference
 from .uniforms import water_uniforms
-from .kernel_common import F32, columns, corner, fmax, fmin, frag_args, interp, lod, lookup, normalize, tex_args, uv_footprint
+from .kernel_common import (F32, columns, corner, fmax, fmin, footprint_memo, frag_args, interp, lod, lookup, normalize,
+                            tex_args, uv_footprint)
 
 CHUNK = 256
 _F0 = np.float32(0.0)
@@ -104,11 +105,12 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
     # sampler's bits, its blends in SIMD).
     look = np.zeros((6, CHUNK), dtype=np.float32)
     # Loop 1, per pixel: 1-2 the wave maps' coordinates and LODs.
+    memo = footprint_memo()
     for j in range(n):
         q = pixels[start + j]
         i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
         # 1-2: the scrolling wave maps, the averaged normal
-        ua, va, uu, vv, dudx, dvdx, dudy, dvdy = uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, cu, ts)
+        ua, va, uu, vv, dudx, dvdx, dudy, dvdy = uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, cu, ts, memo)
         sc[_UA, j] = ua
         sc[_VA, j] = va
         if not (_finite4(uu, vv, dudx, dvdx) and np.isfinite(dudy) and np.isfinite(dvdy)):
