@@ -27,7 +27,7 @@ from .passes import (
     CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, camera_record, fragments, plan_passes,
     rasterize_pass, shade_pass,
 )
-from .raster import interpolate
+from .raster import buffers, filled, interpolate
 from .scene.camera_path import place_camera
 from .scene.checks import show_value
 from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check_override, check_scene, check_scene_argument
@@ -287,8 +287,8 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     ``uniforms``: the frame's ``Water`` record (``shading.uniforms``), which both read."""
     n = scene_color.shape[0] * scene_color.shape[1]
     color = scene_color.reshape(-1, 3)
-    out = WaterPixels(color.copy() if keep_scene else color, np.zeros(n, np.float32),
-                      {k: np.zeros((n, stage_table.BY_NAME[k].depth), np.float32) for k in wanted})
+    out = WaterPixels(buffers.copy(color) if keep_scene else color, filled((n,), 0.0, np.float32),
+                      {k: filled((n, stage_table.BY_NAME[k].depth), 0.0, np.float32) for k in wanted})
     if not water:
         return out
     refr, refl = (_map_texture(maps, name, scene.render) for name in ("refraction", "reflection"))

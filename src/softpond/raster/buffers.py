@@ -1,12 +1,14 @@
-"""Render targets' memory, kept from one frame for the next (``empty``; ``rasterize.filled`` clears it).
+"""Frame-sized buffers' memory, kept from one frame for the next (``empty``, ``copy``).
 
-A frame clears about a dozen frame-sized buffers: each pass's triangle ids, barycentrics, depth
-and colour target. Fresh from the allocator, a buffer of a few megabytes is mapped anew each
-time (glibc's malloc maps large blocks and gives them back when they are freed), so clearing it
-is mostly page faults: about 4,400 per frame at 512², which cost this 2-core virtual machine
-9 ms of the frame's 11 ms of clears (``scripts/kernel_times.py``'s "fills"; docs/performance.md,
-"Where the time goes"). Here a buffer's block goes back to a free list when the last array on
-it is gone, and the next request of that size reuses it, its pages already mapped.
+A frame makes about twenty buffers of a few megabytes: each pass's triangle ids, barycentrics,
+depth and colour target (cleared by ``rasterize.filled``), its pixel lists and interpolated
+attributes (``interpolate``), the water's mask and stages. Fresh from the allocator, a block
+of that size is mapped anew each time (glibc's malloc maps large blocks and gives them back
+when they are freed), so its first writes are page faults: 4,400 per frame at 512², which cost
+this 2-core virtual machine 9 of the frame's 11 ms of clears (``scripts/ab_frames.py`` counts
+them; docs/performance.md, "Page faults, repeated derivatives, one-level lookups"). Here a
+block goes back to a free list when the last array on it is gone, and the next request of its
+size takes it, its pages already mapped.
 
 - Only softpond's own buffers are kept: malloc, and the program that imports softpond, keep
   their settings (a process-wide ``mallopt`` or ``MALLOC_MMAP_THRESHOLD_`` does the same for
@@ -15,9 +17,10 @@ it is gone, and the next request of that size reuses it, its pages already mappe
   (``np.frombuffer``), whose views all keep that one array alive (NumPy collapses a view's
   ``base`` no further than an array that does not own its memory), and a ``weakref.finalize``
   on it returns the block. A frame the caller keeps keeps its blocks.
-- At most ``KEEP_BYTES`` of free blocks are kept (a 1024² frame's targets); others are freed.
+- At most ``KEEP_BYTES`` of free blocks are kept (about a 1024² frame's); others are freed.
   ``release`` frees them all.
-- Contents are not cleared: ``empty`` is ``np.empty``, and its callers write every element.
+- Contents are not cleared: ``empty`` is ``np.empty``, and its callers write every element
+  (``filled`` clears, ``copy`` copies).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import weakref
 
 import numpy as np
 
-KEEP_BYTES = 128 * 2**20  # free blocks kept for later frames, at most
+KEEP_BYTES = 256 * 2**20  # free blocks kept for later frames, at most
 MIN_BYTES = 256 * 2**10  # smaller buffers come from malloc's heap, which reuses them anyway
 
 _lock = threading.RLock()  # re-entrant: a finalizer may run while the lock is held
@@ -51,6 +54,13 @@ def empty(shape, dtype) -> np.ndarray:
     owner = np.frombuffer(block, dtype=dt)
     weakref.finalize(owner, _give_back, block).atexit = False
     return owner.reshape(shape)
+
+
+def copy(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous copy of ``a`` made with ``empty``."""
+    out = empty(a.shape, a.dtype)
+    np.copyto(out, a)
+    return out
 
 
 def _give_back(block: bytearray) -> None:

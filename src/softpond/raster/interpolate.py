@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from ..jit import njit, prange, readonly
 
+from . import buffers
 from .rasterize import Visibility
 
 
@@ -229,7 +230,7 @@ def pixels_by_range(vis: Visibility, bounds) -> list[np.ndarray]:
     _bucket_kernel(ids, lo, range_of, counts, counts, out, False)  # count per chunk and range
     # range by range, chunk by chunk: where each chunk's pixels of each range go
     slot = (np.cumsum(counts.T.reshape(-1)) - counts.T.reshape(-1)).reshape(nr, _BUCKET_CHUNKS).T.copy()
-    out = np.empty(int(counts.sum()), dtype=np.int64)
+    out = buffers.empty((int(counts.sum()),), np.int64)  # a frame-sized list: an earlier frame's block
     starts = np.concatenate([slot[0], [out.size]]) if nr else np.zeros(1, np.int64)
     _bucket_kernel(ids, lo, range_of, counts, slot, out, True)  # fill
     return [out[starts[r]:starts[r + 1]] for r in range(nr)]
@@ -317,7 +318,7 @@ def interpolate(vis: Visibility, attributes, triangles, pixels=None, *, id_offse
     (``pixels_of(vis, id_offset, len(triangles))``, in row-major order).
     """
     a, t, pixels = _check(vis, attributes, triangles, pixels, id_offset)
-    out = np.empty((pixels.shape[0], a.shape[1]), dtype=np.float32)
+    out = buffers.empty((pixels.shape[0], a.shape[1]), np.float32)
     if pixels.size:
         bad = np.zeros(1, np.uint8)
         _interp_kernel(pixels, vis.tri_id.reshape(-1), vis.bary.reshape(-1, 2), np.int32(id_offset), t, a, out, bad)
