@@ -10,7 +10,8 @@ their median wall and CPU time and the minor page faults per frame. The table gi
 version's median over the rounds, and whether every version's ``final`` has the same bits.
 
     git worktree add /tmp/base HEAD~3
-    python scripts/ab_frames.py base=/tmp/base/src new=src [--rounds 4] [--threads 1] [--size 512]
+    python scripts/ab_frames.py base=/tmp/base/src new=src [--rounds 4] [--threads 1 2] [--size 512]
+        [--write-doc docs/performance.md]
 """
 
 from __future__ import annotations
@@ -50,13 +51,27 @@ def run(src: str, size: int, threads: int, frames: int) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def table(runs: dict, size: int, threads: int, frames: int, rounds: int) -> str:
+    lines = [f"{size}², {threads} numba thread{'s' if threads != 1 else ''}, median of {frames} frames per "
+             f"process, {rounds} rounds:", "",
+             "| version | frame ms | CPU ms | page faults per frame | each round's frame ms |",
+             "| --- | ---: | ---: | ---: | --- |"]
+    for name, rs in runs.items():
+        each = ", ".join(f"{r['wall']:.1f}" for r in rs)
+        lines.append(f"| {name} | {statistics.median(r['wall'] for r in rs):.1f} | "
+                     f"{statistics.median(r['cpu'] for r in rs):.1f} | {statistics.median(r['faults'] for r in rs):.0f} "
+                     f"| {each} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("versions", nargs="+", metavar="NAME=SRC", help="a name and a softpond src folder")
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--frames", type=int, default=9)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1], help="numba thread counts, a table each")
     ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--write-doc", metavar="MD", help="write the tables into this page's ab_frames section")
     args = ap.parse_args(argv)
     versions = []
     for v in args.versions:
@@ -64,20 +79,22 @@ def main(argv=None) -> int:
         if not sep or not os.path.isfile(os.path.join(src, "softpond", "__init__.py")):
             ap.error(f"{v!r}: expected NAME=SRC, SRC a folder holding softpond/")
         versions.append((name, src))
-    runs = {name: [] for name, _ in versions}
-    for _ in range(args.rounds):
-        for name, src in versions:
-            runs[name].append(run(src, args.size, args.threads, args.frames))
-    print(f"{args.size}², {args.threads} numba thread(s), median of {args.frames} frames per process, "
-          f"{args.rounds} rounds\n")
-    print("| version | frame ms | CPU ms | page faults per frame | each round's frame ms |")
-    print("| --- | ---: | ---: | ---: | --- |")
-    for name, rs in runs.items():
-        each = ", ".join(f"{r['wall']:.1f}" for r in rs)
-        print(f"| {name} | {statistics.median(r['wall'] for r in rs):.1f} | {statistics.median(r['cpu'] for r in rs):.1f} "
-              f"| {statistics.median(r['faults'] for r in rs):.0f} | {each} |")
-    same = len({r["final"] for rs in runs.values() for r in rs}) == 1
-    print(f"\nfinal has the same bits in every version: {same}")
+    tables, finals = [], set()
+    for threads in args.threads:
+        runs = {name: [] for name, _ in versions}
+        for _ in range(args.rounds):
+            for name, src in versions:
+                runs[name].append(run(src, args.size, threads, args.frames))
+        finals |= {r["final"] for rs in runs.values() for r in rs}
+        tables.append(table(runs, args.size, threads, args.frames, args.rounds))
+    same = len(finals) == 1
+    text = "\n\n".join(tables) + f"\n\n`final` has the same bits in every version and run: {same}."
+    print(text)
+    if args.write_doc:
+        sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+        from softpond.tools.docpage import replace_section
+
+        replace_section(args.write_doc, "ab_frames", text)
     return 0 if same else 1
 
 

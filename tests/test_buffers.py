@@ -65,3 +65,16 @@ def test_later_frames_clear_without_page_faults():
     faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
     assert faults < 250, faults
     assert np.array_equal(again, one)
+
+
+def test_frames_rendered_by_two_python_threads_at_once_keep_their_bits():
+    """Two threads of one process render at once (a Dask worker's threads): each frame's blocks
+    are its own, so every frame has the bits it has when rendered alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    times = (0.25, 0.75, 1.25, 1.75)
+    alone = {t: render(size=(192, 192), time=t, stages=None).final for t in times}
+    with ThreadPoolExecutor(2) as pool:
+        together = list(pool.map(lambda t: (t, render(size=(192, 192), time=t, stages=None).final), times * 3))
+    for t, final in together:
+        assert np.array_equal(final, alone[t]), t

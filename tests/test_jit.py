@@ -86,3 +86,11 @@ def test_the_cache_stamp_covers_what_the_shaders_import():
     seen = {os.path.relpath(f, root) for f in jit.sources(os.path.join(root, "shading", "water_kernel.py"))}
     assert {"texture/sampler.py", "shading/kernel_common.py", "detmath.py", "shading/water.py", "jit.py"} <= seen
     assert "cli.py" not in seen and "tools/bench.py" not in seen
+
+
+def test_a_source_that_cannot_be_read_leaves_the_stamp_as_numbas(tmp_path):
+    """A module path that is no readable file (softpond imported from a zip archive) gives a
+    stamp all the same, from the names alone, instead of failing the kernel's first call."""
+    missing = tmp_path / "pkg.zip" / "pkg" / "kernel.py"
+    assert jit.sources(str(missing)) == [str(missing)]
+    assert jit.sources_stamp(str(missing)) == jit.sources_stamp(str(missing))

@@ -101,8 +101,11 @@ def _imported_files(path: str, root: str) -> tuple[str, ...]:
     level (``from .x import y``, ``from ..x import y``, ``import pkg.x``), and any further in
     (``_IMPORT``): the modules whose names a kernel of ``path`` can read as globals (compiled
     in as constants or calls)."""
-    with open(path, encoding="utf-8") as f:
-        text = f.read()
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError):  # not a readable file (a zip import): numba's own stamp only
+        return ()
     pkg_name = os.path.basename(root)
     here = os.path.dirname(os.path.abspath(path))
     found = []
@@ -157,12 +160,18 @@ def _file_digest(path: str, mtime_ns: int, size: int) -> str:
 
 
 def sources_stamp(path: str) -> str:
-    """One digest of the contents of ``sources(path)`` (each file read once per process)."""
+    """One digest of the contents of ``sources(path)`` (each file read once per process). A
+    file that cannot be read (softpond imported from a zip archive) adds its name only: there
+    the stamp is numba's own, which covers the archive's copy of the kernel's module."""
     h = hashlib.sha256()
     root = _package_root(path)
     for f in sources(path):
-        st = os.stat(f)
-        h.update(os.path.relpath(f, root).encode() + b"\0" + _file_digest(f, st.st_mtime_ns, st.st_size).encode())
+        try:
+            st = os.stat(f)
+            digest = _file_digest(f, st.st_mtime_ns, st.st_size)
+        except OSError:
+            digest = "unreadable"
+        h.update(os.path.relpath(f, root).encode() + b"\0" + digest.encode())
     return h.hexdigest()
 
 
