@@ -111,8 +111,8 @@ def _imported_files(path: str, root: str) -> tuple[str, ...]:
     found = []
     for m in _IMPORT.finditer(text):
         try:
-            node = ast.parse(m.group(1).split("#")[0].strip() if "(" not in m.group(1) else m.group(1)).body[0]
-        except SyntaxError:  # a docstring's line that reads like an import
+            node = ast.parse(m.group(1)).body[0]
+        except SyntaxError:  # a docstring's line that reads like an import; a backslash continuation
             continue
         targets = []  # (folder of the module, names imported from it)
         if isinstance(node, ast.ImportFrom):

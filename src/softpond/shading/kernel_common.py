@@ -104,8 +104,8 @@ def uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col, scale, memo):
     ``memo`` (``footprint_memo``, float64, ``MEMO_SIZE``): the pixel before's triangle, quad
     and scaled derivatives. With quad derivatives, the two pixels of a row in one 2x2 quad of
     one triangle have the same derivatives (``bary_db_px`` reads only the quad's corner and
-    the triangle), so the second takes the first's from the memo: the same values, and about
-    a fifth of a textured pixel's time saved (float32 values keep their bits in float64)."""
+    the triangle), so the second takes the first's from the memo: the same values (float32
+    values keep their bits in float64), without the second's ``bary_db_px``."""
     table = frags.table
     u = interp(table, i0, i1, i2, b0, b1, b2, col)
     v = interp(table, i0, i1, i2, b0, b1, b2, col + 1)
