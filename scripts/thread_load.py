@@ -33,6 +33,8 @@ CONFIGS = (
     ("2 threads, softpond's default", 2, {}),  # softpond.threads: omp, a bounded spin set by softpond itself
     ("2 threads, omp (spinning)", 2, {"NUMBA_THREADING_LAYER": "omp"}),
     ("2 threads, omp PASSIVE", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "PASSIVE"}),
+    ("2 threads, omp spin 1k", 2, {"NUMBA_THREADING_LAYER": "omp", "GOMP_SPINCOUNT": "1000"}),
+    ("2 threads, omp spin 3k", 2, {"NUMBA_THREADING_LAYER": "omp", "GOMP_SPINCOUNT": "3000"}),
     ("2 threads, omp spin 10k", 2, {"NUMBA_THREADING_LAYER": "omp", "GOMP_SPINCOUNT": "10000"}),
     ("2 threads, omp spin 30k", 2, {"NUMBA_THREADING_LAYER": "omp", "GOMP_SPINCOUNT": "30000"}),
     ("2 threads, omp spin 100k", 2, {"NUMBA_THREADING_LAYER": "omp", "GOMP_SPINCOUNT": "100000"}),

@@ -31,7 +31,7 @@ import threading
 
 # libgomp's spin iterations before a waiting thread sleeps; measured by scripts/thread_load.py
 # (docs/performance.md, "Threads under load")
-SPIN_COUNT = "10000"
+SPIN_COUNT = "1000"
 # the variables by which a program chooses for itself; any of them set: softpond leaves the pool alone
 USER_CHOICES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "NUMBA_THREADING_LAYER")
 OPT_OUT = "SOFTPOND_THREADS"  # =leave: start numba's pool as numba would
