@@ -64,15 +64,14 @@ def main(argv=None) -> int:
                      f"{m_off - m_pass:.1f} | {same} |")
     print("\n".join(lines))
     if args.write_doc:
-        from softpond.tools.docpage import replace_section
+        from softpond.tools.docpage import replace_script_section
 
-        replace_section(args.write_doc, "bench_weightless", "\n".join([
-            "## A map that no water pixel weighs (`scripts/bench_weightless.py`)", "",
-            "With `refract_bias = +1` every water pixel's refraction weight is 1 and the reflection map "
-            "weighs nothing; with `-1` the refraction map weighs nothing. softpond then does not draw "
-            "that map (`stats[\"skipped\"]` says so). The target is the frame with both maps drawn, "
-            "less the unused map's pass.", "", *lines, "",
-            "Rerun: `python scripts/bench_weightless.py --write-doc docs/performance.md`."]))
+        replace_script_section(
+            args.write_doc, "bench_weightless", "## A map that no water pixel weighs (`scripts/bench_weightless.py`)",
+            "With `refract_bias = +1` every water pixel's refraction weight is 1 and the reflection map weighs "
+            "nothing; with `-1` the refraction map weighs nothing. softpond then does not draw that map "
+            "(`stats[\"skipped\"]` says so). The target is the frame with both maps drawn, less the unused map's "
+            "pass.", "\n".join(lines), "python scripts/bench_weightless.py --write-doc docs/performance.md")
     return 0 if ok else 1
 
 

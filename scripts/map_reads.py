@@ -113,15 +113,14 @@ def main(argv=None) -> int:
     text = markdown(rows, args.size)
     print(text)
     if args.write_doc:
-        from softpond.tools.docpage import replace_section
+        from softpond.tools.docpage import replace_script_section
 
-        replace_section(args.write_doc, "map_reads", "\n".join([
-            "## How much of each map the water reads (`scripts/map_reads.py`)", "",
-            "What drawing a map only where the water reads it would leave out. A mask computed before "
-            "the water shader, with no wave-map lookup, can only bound the reads by the ripple scale; the "
-            "exact reads need the wave normals first, which is the water shader's first half run before "
-            "the maps.", "", text, "",
-            "Rerun: `python scripts/map_reads.py --write-doc docs/performance.md`."]))
+        replace_script_section(
+            args.write_doc, "map_reads", "## How much of each map the water reads (`scripts/map_reads.py`)",
+            "What drawing a map only where the water reads it would leave out. A mask computed before the water "
+            "shader, with no wave-map lookup, can only bound the reads by the ripple scale; the exact reads need the "
+            "wave normals first, which is the water shader's first half run before the maps.",
+            text, "python scripts/map_reads.py --write-doc docs/performance.md")
     return 0
 
 

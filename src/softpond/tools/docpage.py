@@ -24,3 +24,9 @@ def replace_section(path, name: str, body: str, title: str = "") -> None:
     else:
         text = text.rstrip() + "\n\n" + block + "\n"
     atomic_write_bytes(path, text.encode())
+
+
+def replace_script_section(path, name: str, heading: str, intro: str, body: str, rerun: str) -> None:
+    """``replace_section`` with a script's usual section: its heading, a paragraph that says
+    what it measures, the script's tables, and the command that writes the section again."""
+    replace_section(path, name, "\n".join([heading, "", intro, "", body, "", f"Rerun: `{rerun}`."]))
