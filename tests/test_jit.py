@@ -51,7 +51,8 @@ def test_fastmath_is_refused_and_division_by_zero_is_ieee():
 
 
 def _run(pkg_parent, cache, code: str) -> str:
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache),
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONDONTWRITEBYTECODE": "1",  # no .pyc: an edit of
+           # the same size within the same second would keep Python's own cached bytecode
            "PYTHONPATH": os.pathsep.join([str(pkg_parent), os.path.dirname(os.path.dirname(softpond.__file__))])}
     return subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout.strip()
 
