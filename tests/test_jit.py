@@ -95,3 +95,17 @@ def test_a_source_that_cannot_be_read_leaves_the_stamp_as_numbas(tmp_path):
     missing = tmp_path / "pkg.zip" / "pkg" / "kernel.py"
     assert jit.sources(str(missing)) == [str(missing)]
     assert jit.sources_stamp(str(missing)) == jit.sources_stamp(str(missing))
+
+
+def test_kernels_run_as_python_under_numba_disable_jit():
+    """``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (to step through one in a
+    debugger): softpond imports and renders, with the compiled frame's bits."""
+    code = ("import hashlib; from softpond import render; "
+            "print(hashlib.sha256(render(size=(16, 16), stages=None).final.tobytes()).hexdigest())")
+    src = os.path.dirname(os.path.dirname(softpond.__file__))
+    plain = subprocess.run([sys.executable, "-c", code], env={**os.environ, "NUMBA_DISABLE_JIT": "1", "PYTHONPATH": src},
+                           capture_output=True, text=True, timeout=600)
+    assert plain.returncode == 0, plain.stderr[-2000:]
+    compiled = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": src}, capture_output=True,
+                              text=True, check=True).stdout
+    assert plain.stdout.strip() == compiled.strip()

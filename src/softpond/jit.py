@@ -200,7 +200,10 @@ class _SourcesCache(FunctionCache):
 
 
 def _keyed_to_sources(dispatcher):
-    """``dispatcher``, compiled without numba's cache, given a ``_SourcesCache``."""
+    """``dispatcher``, compiled without numba's cache, given a ``_SourcesCache``; under
+    ``NUMBA_DISABLE_JIT=1`` (kernels run as Python, to step through them) the plain function."""
+    if not hasattr(dispatcher, "py_func"):
+        return dispatcher
     dispatcher._cache = _SourcesCache(dispatcher.py_func)
     return dispatcher
 
