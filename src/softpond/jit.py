@@ -131,9 +131,9 @@ def _imported_files(path: str, root: str) -> tuple[str, ...]:
                 if a.name.split(".")[0] == pkg_name:
                     targets.append((os.path.join(os.path.dirname(root), *a.name.split(".")), []))
         for folder, names in targets:
-            subs = [_module_file(os.path.join(folder, n)) for n in names]  # `from . import water`
-            found += [f for f in subs if f]
-            if len([f for f in subs if f]) < len(names) or not names:
+            subs = [f for f in (_module_file(os.path.join(folder, n)) for n in names) if f]  # `from . import water`
+            found += subs
+            if len(subs) < len(names) or not names:  # some names are the module's own: the module too
                 mod = _module_file(folder)
                 if mod:
                     found.append(mod)
@@ -179,8 +179,9 @@ class _SourcesCache(FunctionCache):
     """numba's cache of compiled kernels, its entries stamped with ``sources_stamp`` of the
     kernel's module besides numba's own stamp (the module's text): an entry made before any
     module the kernel imports changed is stale and compiled again. The stamp is taken when the
-    cache is first used (the kernel's first call), not at import: reading the sources costs
-    about 0.2 s for all of softpond's kernels, which a process that compiles nothing never pays."""
+    cache is first used (the kernel's first call), not at import: a process reads the sources
+    of the kernels it calls only (``python -X importtime``: importing softpond costs what it
+    did before)."""
 
     def __init__(self, py_func):
         self._stamped = None
