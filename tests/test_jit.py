@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import softpond
-from softpond import jit
+from softpond import jit, kernelcache
 
 
 def _dispatchers():
@@ -84,8 +84,8 @@ def test_the_cache_stamp_covers_what_the_shaders_import():
     """The water kernel's stamp covers the sampler, the kernels' shared helpers and detmath
     (the callees it compiles in), and no module that only the command line imports."""
     root = os.path.dirname(softpond.__file__)
-    seen = {os.path.relpath(f, root) for f in jit.sources(os.path.join(root, "shading", "water_kernel.py"))}
-    assert {"texture/sampler.py", "shading/kernel_common.py", "detmath.py", "shading/water.py", "jit.py"} <= seen
+    seen = {os.path.relpath(f, root) for f in kernelcache.sources(os.path.join(root, "shading", "water_kernel.py"))}
+    assert {"texture/sampler.py", "shading/kernel_common.py", "detmath.py", "shading/water.py", "jit.py", "kernelcache.py"} <= seen
     assert "cli.py" not in seen and "tools/bench.py" not in seen
 
 
@@ -93,8 +93,8 @@ def test_a_source_that_cannot_be_read_leaves_the_stamp_as_numbas(tmp_path):
     """A module path that is no readable file (softpond imported from a zip archive) gives a
     stamp all the same, from the names alone, instead of failing the kernel's first call."""
     missing = tmp_path / "pkg.zip" / "pkg" / "kernel.py"
-    assert jit.sources(str(missing)) == [str(missing)]
-    assert jit.sources_stamp(str(missing)) == jit.sources_stamp(str(missing))
+    assert kernelcache.sources(str(missing)) == [str(missing)]
+    assert kernelcache.sources_stamp(str(missing)) == kernelcache.sources_stamp(str(missing))
 
 
 def test_kernels_run_as_python_under_numba_disable_jit():
