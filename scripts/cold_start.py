@@ -1,22 +1,34 @@
 #!/usr/bin/env python
-"""The first ``softpond render`` on an empty numba cache, as a new user's first commands are.
+"""The first ``softpond render`` as a new user meets it: an installed release wheel, an empty cache.
 
-Each run makes a new empty cache (``NUMBA_CACHE_DIR`` a new temporary folder) and times, as
-whole processes (``python -m softpond render``): the default scene (every kernel it needs
-compiles), then a mesh scene (``example:gltf_scene``: what it needs beyond the default scene),
-then the default scene again (warm: everything from the cache). Median of ``--runs`` runs, each
-on its own empty cache; also ``softpond warmup`` on an empty cache (``--warmup``), all cores.
+Builds the release wheel (``SOFTPOND_SHIP_KERNELS=1``: its kernels compiled once for the
+baseline CPU, ``softpond.tools.shipkernels``; or ``--wheel PATH``), installs it with the
+``gltf`` extra into a new virtual environment, and times whole processes (``softpond ...`` from
+an empty folder), each run on a new empty kernel cache (``NUMBA_CACHE_DIR`` a new folder, the
+install's own ``__pycache__`` entries removed):
 
-    python scripts/cold_start.py [--runs 3] [--warmup] [--json] [--write-doc docs/performance.md]
+- ``softpond render`` of the default scene (the first picture);
+- then ``softpond render example:gltf_scene`` (what a mesh scene adds);
+- then ``softpond render`` again (a warm process: every kernel from the cache);
+- ``softpond warmup`` on another empty cache (``--warmup``);
+- with ``--native``, the first render again with ``SOFTPOND_KERNELS=native`` (the shipped
+  kernels refused: every kernel compiled for this CPU, what a source install's first run costs).
 
-The figures depend on the CPU and on what else runs: quote them with the machine and its load.
+Quiet, then beside ``--busy N`` processes that spin on the cores (``thread_load.Busy``), in the
+same run; the median of ``--runs`` runs each. The table names the CPU.
+
+    python scripts/cold_start.py [--runs 3] [--busy 2] [--warmup] [--native] [--wheel W]
+                                 [--json] [--write-doc docs/performance.md]
 """
 
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
+import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -24,67 +36,133 @@ import tempfile
 import time
 from pathlib import Path
 
-SRC = str(Path(__file__).resolve().parents[1] / "src")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from thread_load import Busy  # noqa: E402
+
 STEPS = (("default_cold_s", ["render", "-q"]), ("mesh_after_default_s", ["render", "example:gltf_scene", "-q"]),
          ("default_warm_s", ["render", "-q"]))
+LABELS = {"default_cold_s": "`softpond render`, default scene, empty cache (the first picture)",
+          "mesh_after_default_s": "then `softpond render example:gltf_scene` (the kernels a mesh scene adds)",
+          "default_warm_s": "then `softpond render` again (a warm process)",
+          "warmup_cold_s": "`softpond warmup`, empty cache, all cores",
+          "native_cold_s": "`softpond render`, empty cache, `SOFTPOND_KERNELS=native` (every kernel compiled here)"}
+TARGETS = {"default_cold_s": ("≤ 10 s", "≤ 30 s"), "default_warm_s": ("≤ 1.0 s", ""), "warmup_cold_s": ("≤ 15 s", "")}
 
 
-def _softpond(args, env, cwd) -> float:
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def build_wheel(out: str) -> str:
+    env = {**os.environ, "SOFTPOND_SHIP_KERNELS": "1"}
+    subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-build-isolation", "--no-deps", "-q",
+                    "-w", out], env=env, check=True)
+    return glob.glob(os.path.join(out, "softpond-*.whl"))[0]
+
+
+def make_venv(folder: str, wheel: str) -> str:
+    subprocess.run([sys.executable, "-m", "venv", folder], check=True)
+    py = os.path.join(folder, "bin", "python")
+    subprocess.run([py, "-m", "pip", "install", "-q", f"{wheel}[gltf]"], check=True)
+    return os.path.join(folder, "bin", "softpond")
+
+
+def _empty_install_cache(softpond_bin: str) -> None:
+    """Remove the install's own kernel entries (numba's __pycache__ beside the modules)."""
+    py = os.path.join(os.path.dirname(softpond_bin), "python")
+    pkg = subprocess.run([py, "-c", "import os, softpond; print(os.path.dirname(softpond.__file__))"],
+                         check=True, capture_output=True, text=True).stdout.strip()
+    for f in glob.glob(os.path.join(pkg, "**", "__pycache__", "*.nb[ic]"), recursive=True):
+        os.unlink(f)
+
+
+def _timed(softpond_bin: str, args: list[str], env: dict, cwd: str) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "softpond", *args], env=env, cwd=cwd, check=True, capture_output=True)
+    p = subprocess.run([softpond_bin, *args], env=env, cwd=cwd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"cold_start: softpond {' '.join(args)} failed:\n{p.stderr[-3000:]}")
     return time.perf_counter() - t0
 
 
-def one_run(warmup: bool) -> dict:
+def one_run(softpond_bin: str, warmup: bool, native: bool) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        env = {**os.environ, "NUMBA_CACHE_DIR": os.path.join(tmp, "cache"),
-               "PYTHONPATH": os.pathsep.join(filter(None, [SRC, os.environ.get("PYTHONPATH")]))}
-        out = {label: _softpond([*args, "-o", os.path.join(tmp, "pond.png")], env, tmp) for label, args in STEPS}
-        out["both_cold_s"] = out["default_cold_s"] + out["mesh_after_default_s"]
+        _empty_install_cache(softpond_bin)
+        env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "SOFTPOND_", "PYTHONPATH"))}
+        env["NUMBA_CACHE_DIR"] = os.path.join(tmp, "cache")
+        out = {label: _timed(softpond_bin, [*args, "-o", os.path.join(tmp, "pond.png")], env, tmp)
+               for label, args in STEPS}
         if warmup:
             env["NUMBA_CACHE_DIR"] = os.path.join(tmp, "cache2")
-            out["warmup_cold_s"] = _softpond(["warmup", "-q"], env, tmp)
+            out["warmup_cold_s"] = _timed(softpond_bin, ["warmup", "-q"], env, tmp)
+        if native:
+            env.update(NUMBA_CACHE_DIR=os.path.join(tmp, "cache3"), SOFTPOND_KERNELS="native")
+            out["native_cold_s"] = _timed(softpond_bin, ["render", "-q", "-o", os.path.join(tmp, "n.png")], env, tmp)
     return {k: round(v, 2) for k, v in out.items()}
+
+
+def measure(softpond_bin: str, runs: int, busy: int, warmup: bool, native: bool) -> dict:
+    result = {"cpu": cpu_name(), "cpus": os.cpu_count(), "runs": runs, "busy": busy}
+    for condition, n in (("quiet", 0), ("loaded", busy)):
+        if condition == "loaded" and not busy:
+            continue
+        with Busy(n, 3600):
+            each = [one_run(softpond_bin, warmup, native) for _ in range(runs)]
+        result[condition] = {"median": {k: round(statistics.median(r[k] for r in each), 2) for k in each[0]},
+                             "each": each}
+    return result
+
+
+def markdown(result: dict, note: str = "") -> str:
+    loaded = "loaded" in result
+    head = f"| process (`python scripts/cold_start.py --runs {result['runs']}`) | quiet s |"
+    head += f" beside {result['busy']} busy processes s |" if loaded else ""
+    rows = [head + " target (quiet / loaded) |", "| --- | ---: |" + (" ---: |" if loaded else "") + " --- |"]
+    for k, v in result["quiet"]["median"].items():
+        t = TARGETS.get(k)
+        row = f"| {LABELS[k]} | {v:.2f} |" + (f" {result['loaded']['median'][k]:.2f} |" if loaded else "")
+        rows.append(row + (f" {t[0]}{' / ' + t[1] if t[1] else ''} |" if t else " |"))
+    rows.append("")
+    rows.append(f"{result['cpu']}, {result['cpus']} CPUs; median of {result['runs']} runs, each on a new empty "
+                "kernel cache, from an installed release wheel in a new virtual environment.")
+    return "\n".join(rows) + (f" {note}" if note else "")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=3, help="runs, each on an empty cache (default 3)")
+    ap.add_argument("--runs", type=int, default=3, help="runs per condition, each on an empty cache (default 3)")
+    ap.add_argument("--busy", type=int, default=0, help="also beside this many busy processes (default 0: quiet only)")
     ap.add_argument("--warmup", action="store_true", help="also time softpond warmup on an empty cache")
+    ap.add_argument("--native", action="store_true", help="also the first render with every kernel compiled here")
+    ap.add_argument("--wheel", help="a release wheel to install (default: build one from this checkout)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--write-doc", metavar="PAGE", help="replace the page's cold_start section with the table")
-    ap.add_argument("--note", default="", help="a line under the table (the machine's load when it ran)")
+    ap.add_argument("--note", default="", help="words after the table's machine line")
     args = ap.parse_args()
     if args.runs < 1:
         ap.error("--runs: at least 1")
-    runs = [one_run(args.warmup) for _ in range(args.runs)]
-    med = {k: round(statistics.median(r[k] for r in runs), 2) for k in runs[0]}
-    result = {"runs": args.runs, "cpus": os.cpu_count(), "median": med, "each": runs}
+    with tempfile.TemporaryDirectory() as work:
+        wheel = args.wheel or build_wheel(os.path.join(work, "wheel"))
+        softpond_bin = make_venv(os.path.join(work, "venv"), wheel)
+        result = measure(softpond_bin, args.runs, args.busy, args.warmup, args.native)
+    result["wheel"] = os.path.basename(wheel)
     if args.json:
         print(json.dumps(result))
         return 0
     table = markdown(result, args.note)
     print(table)
     if args.write_doc:
-        sys.path.insert(0, SRC)
+        sys.path.insert(0, str(ROOT / "src"))
         from softpond.tools.docpage import replace_section
 
         replace_section(args.write_doc, "cold_start", table)
     return 0
-
-
-LABELS = {"default_cold_s": "`softpond render`, default scene, empty cache",
-          "mesh_after_default_s": "then `softpond render example:gltf_scene` (the kernels a mesh scene adds)",
-          "both_cold_s": "the two together",
-          "default_warm_s": "then `softpond render` again (every kernel from the cache)",
-          "warmup_cold_s": "`softpond warmup`, empty cache, every kernel of every command, all cores"}
-
-
-def markdown(result: dict, note: str = "") -> str:
-    rows = [f"| process (`python scripts/cold_start.py --runs {result['runs']}`, {result['cpus']} CPUs) | wall s |",
-            "| --- | ---: |"]
-    rows += [f"| {LABELS[k]} | {v:.2f} |" for k, v in result["median"].items()]
-    return "\n".join(rows) + (f"\n\n{note}" if note else "")
 
 
 if __name__ == "__main__":

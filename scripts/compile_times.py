@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""What numba compiles at a cold start, and for how long (issue 15: a cold process under 20 s).
+"""What numba compiles at a cold start, where that time goes, and what a warm process spends.
 
 Runs ``softpond.render(size=(64, 64))`` in a fresh process with an empty numba cache
 (``NUMBA_CACHE_DIR`` a new temporary folder) and records, for every kernel the frame calls from
@@ -7,7 +7,12 @@ Python, the CPU time of its first call (compiling it and the functions it calls 
 compiled yet) and the wall time; then the process's total CPU and wall time, and each kernel's
 type signatures (more than one means the same code compiled twice for different argument types).
 CPU time is this thread's (compiling is single-threaded), so it is steadier than wall time on a
-shared machine.
+shared machine. Each kernel's time is split into LLVM's (the time under numba's LLVM lock,
+``numba:llvm_lock`` events: optimisation and machine code) and numba's own passes (the rest:
+type inference, parfor passes, lowering), with the parfor passes' share from numba's pipeline
+timings. Then a second process, on the now warm cache, times each step before and around its
+first frame. Kernels are compiled here (``SOFTPOND_KERNELS=native``), not loaded from a
+release wheel's shipped ones.
 
     python scripts/compile_times.py [--top 15] [--json]
 """
@@ -24,24 +29,38 @@ import tempfile
 _CHILD = r"""
 import json, sys, time
 import numba
-from numba.core import dispatcher
+from numba.core import dispatcher, event
 
 orig = dispatcher.Dispatcher._compile_for_args
 rows = []
+llvm = {"s": 0.0, "depth": 0, "t0": 0.0}
+
+class LLVMTime(event.Listener):  # CPU time under numba's LLVM lock: LLVM's optimisation and code generation
+    def on_start(self, ev):
+        if llvm["depth"] == 0:
+            llvm["t0"] = time.thread_time()
+        llvm["depth"] += 1
+    def on_end(self, ev):
+        llvm["depth"] -= 1
+        if llvm["depth"] == 0:
+            llvm["s"] += time.thread_time() - llvm["t0"]
+
+event.register("numba:llvm_lock", LLVMTime())
 
 def timed(self, *args, **kws):
-    c, w = time.thread_time(), time.perf_counter()
+    c, w, l0 = time.thread_time(), time.perf_counter(), llvm["s"]
     try:
         return orig(self, *args, **kws)
     finally:
         rows.append({"kernel": self.py_func.__module__ + "." + self.py_func.__qualname__,
-                     "cpu_s": time.thread_time() - c, "wall_s": time.perf_counter() - w})
+                     "cpu_s": time.thread_time() - c, "wall_s": time.perf_counter() - w, "llvm_s": llvm["s"] - l0,
+                     "parallel": bool(self.targetoptions.get("parallel"))})
 
 dispatcher.Dispatcher._compile_for_args = timed
-c0, w0 = time.process_time(), time.perf_counter()
+c0, w0 = time.thread_time(), time.perf_counter()
 import softpond
 softpond.render(size=(64, 64))
-total = {"cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - w0}
+total = {"cpu_s": time.thread_time() - c0, "wall_s": time.perf_counter() - w0, "llvm_s": llvm["s"]}
 sigs = {}
 for mod in [m for name, m in sys.modules.items() if name.startswith("softpond")]:
     for obj in vars(mod).values():
@@ -50,14 +69,33 @@ for mod in [m for name, m in sys.modules.items() if name.startswith("softpond")]
 print(json.dumps({"rows": rows, "total": total, "signatures": sigs}))
 """
 
+# A warm process, step by step: what it spends before and around its first frame.
+_WARM = r"""
+import json, time
+t = time.perf_counter
+steps = {}
+t0 = t(); import numba; steps["import numba (numpy with it)"] = t() - t0
+t0 = t(); import softpond; from softpond.scene import default; steps["import softpond"] = t() - t0
+import numpy as np
+from softpond import detmath
+t0 = t(); detmath.cos(np.ones(4, np.float32)); steps["first kernel load (numba's runtime, the cache's stores)"] = t() - t0
+t0 = t(); default.default_scene(); steps["the default scene (terrain, textures)"] = t() - t0
+t0 = t(); softpond.render(); steps["first frame (its kernels loaded from the cache)"] = t() - t0
+t0 = t(); softpond.render(); steps["second frame"] = t() - t0
+print(json.dumps(steps))
+"""
+
 
 def measure() -> dict:
     src = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src")
     with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache,
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, SOFTPOND_KERNELS="native",  # compiled here, not shipped
                    PYTHONPATH=os.pathsep.join(filter(None, [src, os.environ.get("PYTHONPATH")])))
         out = subprocess.run([sys.executable, "-c", _CHILD], env=env, check=True, capture_output=True, text=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+        res = json.loads(out.stdout.strip().splitlines()[-1])
+        warm = subprocess.run([sys.executable, "-c", _WARM], env=env, check=True, capture_output=True, text=True)
+        res["warm"] = json.loads(warm.stdout.strip().splitlines()[-1])
+    return res
 
 
 def main() -> int:
@@ -70,12 +108,18 @@ def main() -> int:
         print(json.dumps(res, indent=1))
         return 0
     rows = sorted(res["rows"], key=lambda r: -r["cpu_s"])
-    print("| kernel (first call from Python) | CPU s | wall s |")
-    print("| --- | ---: | ---: |")
+    print("| kernel (first call from Python) | CPU s | wall s | LLVM CPU s | numba's passes CPU s |")
+    print("| --- | ---: | ---: | ---: | ---: |")
     for r in rows[:args.top]:
-        print(f"| `{r['kernel']}` | {r['cpu_s']:.2f} | {r['wall_s']:.2f} |")
+        print(f"| `{r['kernel']}`{' (parallel)' if r['parallel'] else ''} | {r['cpu_s']:.2f} | {r['wall_s']:.2f} | "
+              f"{r['llvm_s']:.2f} | {r['cpu_s'] - r['llvm_s']:.2f} |")
     t = res["total"]
-    print(f"\nCold `render(size=(64, 64))` after import: {t['cpu_s']:.1f} s CPU, {t['wall_s']:.1f} s wall.")
+    print(f"\nCold `render(size=(64, 64))` after import: {t['cpu_s']:.1f} s CPU, {t['wall_s']:.1f} s wall; of the CPU "
+          f"time {t['llvm_s']:.1f} s under LLVM's lock (optimisation and machine code), the rest numba's own passes "
+          "(bytecode analysis, type inference, the parfor passes, lowering to LLVM IR).")
+    print("\n| a warm process (every kernel in the cache) | s |\n| --- | ---: |")
+    for k, v in res["warm"].items():
+        print(f"| {k} | {v:.3f} |")
     multi = {k: n for k, n in res["signatures"].items() if n > 1}
     print("Kernels compiled for more than one signature: " + (", ".join(f"{k} ({n})" for k, n in multi.items()) or "none") + ".")
     return 0

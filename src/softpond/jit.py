@@ -67,9 +67,9 @@ def readonly(a):
 
 # -- saying that kernels compile (the command line turns it on) ----------------------------------
 
-NOTICE = ("softpond: compiling softpond's kernels for this CPU, first run only: this takes up to a "
-          "minute or two, once; numba caches them for later runs (`softpond warmup` compiles every "
-          "kernel ahead, on all cores; docs/performance.md, "
+NOTICE = ("softpond: compiling softpond's kernels for this CPU, first run only: about a minute on 2 cores "
+          "(the default scene; every kernel, `softpond warmup`, on all cores: about as long); numba's cache "
+          "keeps them for later runs, and a release wheel ships them compiled (docs/performance.md, "
           "'The first run and the kernel cache')")
 PROGRESS_EVERY_S = 5.0  # a progress line at most this often, and for every kernel that takes longer
 
