@@ -319,6 +319,16 @@ def files() -> dict[str, bytes]:
     }
 
 
+def _same_part(x, y) -> bool:
+    """Whether two mesh file parts (``meshfile.Part``) are the same: arrays, colour, and the
+    base-colour texture's decoded pixels (a part keeps it encoded)."""
+    def pixels(part):
+        return None if part.image is None else part.image.pixels()
+
+    return (all(np.array_equal(getattr(x, f), getattr(y, f)) for f in ("positions", "indices", "normal", "uv", "matrix"))
+            and np.array_equal(pixels(x), pixels(y)) and x.color == y.color)
+
+
 def stale(root: Path = EXAMPLES) -> list[str]:
     """The example files whose content is not what this script makes: text byte for byte, PNGs
     by their pixels, mesh files by what ``softpond.scene.meshfile`` reads from them."""
@@ -338,12 +348,9 @@ def stale(root: Path = EXAMPLES) -> list[str]:
             tmp.write_bytes(data)
             try:
                 a, b = read_mesh_file(path), read_mesh_file(tmp)
+                same = len(a) == len(b) and all(_same_part(x, y) for x, y in zip(a, b))
             finally:
                 tmp.unlink()
-            same = len(a) == len(b) and all(
-                all(np.array_equal(getattr(x, f), getattr(y, f)) for f in ("positions", "indices", "normal", "uv",
-                                                                           "image", "matrix")) and x.color == y.color
-                for x, y in zip(a, b))
             if not same:
                 out.append(rel)
         elif path.read_bytes() != data:

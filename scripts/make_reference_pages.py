@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from softpond import skips, stages
-from softpond.scene import checks, config, meshfile, model, usermeshes
+from softpond.scene import checks, config, files, meshfile, model, usermeshes
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 OPEN_WATER = ((-25.0, -15.0), (35.0, 5.0))  # places the page suggests for a mesh of one's own
@@ -95,6 +95,16 @@ symbolic link); ...`. So a scene or an asset from elsewhere cannot make `softpon
 - `[[mesh]]`: names unique and none of `terrain`, `columns`, `sky`, `water`; at most one mesh with
   `water = true`, which must lie on the plane `y = [water] height` (within {usermeshes.WATER_TOLERANCE:g} of max(1, |height|))
   with every triangle facing up, and takes no `material`, `texture` or `color`.
+- Images: the images one scene decodes (the heightmap, the bias map, the terrain's textures and
+  each textured mesh's texture: a file that textures two meshes counts twice, as each mesh keeps
+  its own texture) have at most {files.MAX_SCENE_TEXELS} pixels together ({files.MAX_SCENE_TEXELS // checks.MAX_SIDE ** 2} images of
+  {checks.MAX_SIDE} x {checks.MAX_SIDE}; about {files.MAX_SCENE_TEXELS * 16 >> 30} GiB as the float32 mipmapped textures they become), each
+  at most {checks.MAX_SIDE} pixels per side. Both are read from each image's header before its pixels
+  are decoded, so a small file that claims many pixels (a blank PNG of {checks.MAX_SIDE}² compresses
+  to a small file) is refused without allocating: `scene.toml: [[mesh]] 1 file: boat.gltf: images[4]
+  (...): base-colour texture: its {checks.MAX_SIDE}x{checks.MAX_SIDE} pixels bring the images this scene decodes to
+  {files.MAX_SCENE_TEXELS + checks.MAX_SIDE ** 2} pixels, more than the {files.MAX_SCENE_TEXELS} one scene may decode (MAX_SCENE_TEXELS; ...)`.
+  In Python, `softpond.scene.files.MAX_SCENE_TEXELS` is the limit, read at each load.
 - Numbers: finite, of magnitude at most 1e15; direction vectors at least 1e-15 long.
 """
 
@@ -167,6 +177,11 @@ table that is not there is refused with the list of those that are.
   (nodes, meshes, primitives, accessors, ... together), {meshfile.MAX_GLTF_NODES} nodes, and {meshfile.MAX_PARTS} parts
   (each node with a mesh adds one mesh per primitive; an OBJ at most {meshfile.MAX_PARTS} `usemtl` groups);
   the `[[mesh]]` tables of a scene add at most {usermeshes.MAX_MESHES} meshes together.
+- An image is read and decoded only for a mesh drawn `textured` with it: not an MTL's materials
+  that no `usemtl` group with faces uses, a glTF's images that no primitive of its scene uses, a
+  file's texture that the table's `texture` replaces, nor any texture of a `column` mesh or of the
+  water. Each textured mesh's image counts towards the scene's limit on decoded pixels ("Limits
+  that involve several keys", below).
 """}
 
 

@@ -280,6 +280,111 @@ def test_the_meshes_all_tables_add_are_capped(tree, capsys):
              "many.obj", "more than 256 usemtl groups")
 
 
+# ---------------------------------------------------------------------------- texture bombs
+
+
+def header_only_png(path: Path, side: int = 8192) -> Path:
+    """A PNG whose header claims ``side`` x ``side`` pixels (1-bit palette: a blank one would
+    compress to a few hundred KB) and whose pixel data is not valid: only its header can be
+    read, so a scene that uses it renders only if nothing decoded it."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", side, side, 1, 3, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"PLTE", b"\0\0\0\xff\xff\xff")
+                     + chunk(b"IDAT", b"not the pixels") + chunk(b"IEND", b""))
+    return path
+
+
+TRIANGLE_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\n"
+
+
+@pytest.mark.parametrize("used, extra", [("small.png", ""), ("big.png", 'material = "column"\n')],
+                         ids=["unused-materials", "column-material"])
+def test_an_mtl_decodes_only_the_maps_a_drawn_mesh_uses(tree, capsys, used, extra):
+    """200 materials naming one 8192² PNG: only the map of a group that is drawn textured is
+    read and decoded (it was every map of every material: 16 of them took 93 s and 4 GB)."""
+    tmp, private, scene_dir = tree
+    header_only_png(scene_dir / "big.png")
+    Image.new("RGB", (4, 4), (200, 30, 30)).save(scene_dir / "small.png")
+    mtl = "".join(f"newmtl m{i}\nKd 1 1 1\nmap_Kd big.png\n" for i in range(200))
+    (scene_dir / "bomb.mtl").write_text(mtl + f"newmtl used\nmap_Kd {used}\n")
+    (scene_dir / "bomb.obj").write_text(f"mtllib bomb.mtl\n{TRIANGLE_OBJ}usemtl used\nf 1 2 3\n")
+    t0 = time.perf_counter()
+    code, err = run(["render", scene_with_mesh(scene_dir, "bomb.obj", extra), "-q", "-o", tmp / "out.png"], capsys)
+    assert code == 0, err
+    assert time.perf_counter() - t0 < 20.0 and (tmp / "out.png").is_file()
+
+
+def _obj_groups(scene_dir: Path, n: int, image: str) -> str:
+    """An OBJ of ``n`` usemtl groups, each a material whose map_Kd is ``image``: ``n`` textures."""
+    (scene_dir / "lib.mtl").write_text("".join(f"newmtl m{i}\nmap_Kd {image}\n" for i in range(n)))
+    faces = "".join(f"usemtl m{i}\nf 1 2 3\n" for i in range(n))
+    (scene_dir / "groups.obj").write_text(f"mtllib lib.mtl\n{TRIANGLE_OBJ}{faces}")
+    return "groups.obj"
+
+
+def _gltf_images(scene_dir: Path, n: int) -> str:
+    """A glTF of ``n`` primitives, each textured by its own data: URI image of 8192² pixels."""
+    big = header_only_png(scene_dir / "big.png").read_bytes()
+    doc = triangle_gltf()
+    doc["images"] = [{"uri": "data:image/png;base64," + base64.b64encode(big).decode()} for _ in range(n)]
+    doc["textures"] = [{"source": i} for i in range(n)]
+    doc["materials"] = [{"pbrMetallicRoughness": {"baseColorTexture": {"index": i}}} for i in range(n)]
+    doc["meshes"][0]["primitives"] = [{"attributes": {"POSITION": 0}, "indices": 1, "material": i} for i in range(n)]
+    (scene_dir / "bomb.gltf").write_text(json.dumps(doc))
+    return "bomb.gltf"
+
+
+@pytest.mark.parametrize("case", ["gltf-data-uris", "obj-one-map-five-groups", "texture-key-five-groups"])
+def test_textures_over_the_scene_limit_are_refused_before_any_is_decoded(tree, capsys, case):
+    """A glTF with 12 data: URI images of 8192² (it died with ArrayMemoryError), five groups
+    of an OBJ textured by one such file (each mesh its own texture), a [[mesh]] texture over five
+    parts: over MAX_SCENE_TEXELS (four such images), counted from the headers, refused in one
+    line naming the file and the limit, exit 2, before any pixel is decoded (the pixel data of
+    these PNGs is not valid: a decode would be another error)."""
+    tmp, private, scene_dir = tree
+    header_only_png(scene_dir / "big.png")
+    extra = ""
+    if case == "gltf-data-uris":
+        mesh, needles = _gltf_images(scene_dir, 12), ["bomb.gltf", "images[4]"]
+    elif case == "obj-one-map-five-groups":
+        mesh, needles = _obj_groups(scene_dir, 5, "big.png"), ["lib.mtl", "big.png", "map_Kd"]
+    else:
+        Image.new("RGB", (4, 4), (200, 30, 30)).save(scene_dir / "small.png")
+        mesh, needles, extra = _obj_groups(scene_dir, 5, "small.png"), ["[[mesh]] 1 texture", "big.png"], \
+            'texture = "big.png"\n'
+    t0 = time.perf_counter()
+    line = one_line(*run(["render", scene_with_mesh(scene_dir, mesh, extra), "-q", "-o", tmp / "out.png"], capsys),
+                    *needles, "8192x8192", f"more than the {4 * 8192 * 8192}", "MAX_SCENE_TEXELS")
+    assert "not a readable image" not in line
+    assert time.perf_counter() - t0 < 10.0 and not (tmp / "out.png").exists()
+
+
+def test_the_scene_limit_counts_every_image_the_scene_decodes(tree, capsys, monkeypatch):
+    """Terrain textures, the bias map and mesh textures share one limit (a lower one here, as a
+    user of the Python API could set files.MAX_SCENE_TEXELS); within it the scene renders."""
+    from softpond.scene import files
+
+    tmp, private, scene_dir = tree
+    monkeypatch.setattr(files, "MAX_SCENE_TEXELS", 3 * 64 * 64, raising=False)
+    for name in ("a", "b", "c", "d"):
+        Image.new("RGB", (64, 64), (10, 200, 10)).save(scene_dir / f"{name}.png")
+    Image.new("L", (64, 64), 128).save(scene_dir / "bias.png")
+    scene = scene_dir / "scene.toml"
+    scene.write_text('[render]\nsize = [16, 16]\n[terrain.textures]\nsand = "a.png"\ngrass = "b.png"\n'
+                     '[water]\nbias_map = "bias.png"\n')
+    code, err = run(["render", scene, "-q", "-o", tmp / "out.png"], capsys)
+    assert code == 0, err
+    scene.write_text(scene.read_text() + '[[mesh]]\nfile = "groups.obj"\n')
+    _obj_groups(scene_dir, 1, "c.png")
+    one_line(*run(["render", scene, "-q", "-o", tmp / "out.png"], capsys), "[[mesh]] 1 file", "c.png",
+             f"more than the {3 * 64 * 64}")
+
+
 # ---------------------------------------------------------------------------- messages
 
 

@@ -45,7 +45,7 @@ from . import camera_path, checks, usermeshes
 from .errors import SceneError
 from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
-from .files import MAX_IMAGE_BYTES, allowed_folders, confined, decode_rgb, read_regular_file
+from .files import MAX_IMAGE_BYTES, allowed_folders, confined, decode_rgb, read_regular_file, scene_reads
 from .model import Camera, Light, RenderSettings, Scene, Water
 from .validate import FOV_Y_DEG, SECTIONS, camera_problem, check_buffer_budget, field_checks
 from .terrain import TERRAIN_EXTENT, load_heightmap, read_gray
@@ -262,7 +262,9 @@ def load_scene(path=None, sets=(), allow=()) -> Scene:
     then those of ``sets`` (``--set`` texts, ``parse_set``), each checked on its own first so
     that an error names ``--set`` rather than the file. ``allow``: folders (besides the scene
     file's own) that the files the scene names may lie in (``--allow-folder``; docs/scenes.md,
-    "Files a scene names")."""
+    "Files a scene names"). The load is one ``files.scene_reads`` account: the images it
+    decodes share one ``MAX_SCENE_TEXELS``, and a caller that opened the account sees every
+    file it read."""
     if isinstance(path, bool) or not isinstance(path, (str, os.PathLike, type(None))):
         raise TypeError(f"load_scene: path must be a scene file path (str or Path), got {type(path).__name__}")
     allow = allowed_folders(allow)
@@ -271,18 +273,19 @@ def load_scene(path=None, sets=(), allow=()) -> Scene:
     mesh_sets = [m for m in map(_mesh_sets, sets) if m is not None]  # (popped from their documents)
     for one in sets:
         _check_doc("--set", one)
-    if path is None:
-        doc = {}
-        src, base = "--set", Path.cwd()
-    else:
-        path = Path(path)
-        src, base = str(path), path.parent
-        doc = _read_toml(path)
-    for one in sets:
-        _merge(doc, one)
-    for selector, table in mesh_sets:
-        _apply_mesh_set(src, doc, selector, table)
-    return _scene_from(doc, src, base, allow, given)
+    with scene_reads():
+        if path is None:
+            doc = {}
+            src, base = "--set", Path.cwd()
+        else:
+            path = Path(path)
+            src, base = str(path), path.parent
+            doc = _read_toml(path)
+        for one in sets:
+            _merge(doc, one)
+        for selector, table in mesh_sets:
+            _apply_mesh_set(src, doc, selector, table)
+        return _scene_from(doc, src, base, allow, given)
 
 
 def _check_doc(src: str, doc: dict) -> dict:

@@ -18,15 +18,27 @@ absolute path, ``~`` and any URI scheme (``file:``, ``http:``, ...) are refused,
 path lies in a folder the user allowed (``--allow-folder``, ``load_scene(..., allow=...)``;
 docs/scenes.md, "Files a scene names"). A hostile asset then cannot make ``softpond render``
 read, or ``softpond export`` ship, a file the user did not hand over.
+
+``scene_reads`` keeps account of one load of a scene (``SceneReads``): the SHA-256 of every file
+``read_regular_file`` read for it, by resolved path, so that a data set's item key covers the
+content of each file its scene reads, not only the scene file (``tools.batch``); and the pixels
+of the images it decoded, held to ``MAX_SCENE_TEXELS`` from each image's header before its
+pixels are decoded (a texture bomb: hundreds of materials naming one small file of 8192²
+blank pixels, or a dozen such images in a glTF). ``EncodedImage`` is an image a mesh file
+names, kept encoded until a mesh that is drawn with it asks for its pixels, so an image that
+nothing uses is never read or decoded.
 """
 
 from __future__ import annotations
 
+import contextvars
+import hashlib
 import io
 import os
 import re
 import stat
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +48,11 @@ from .errors import SceneError
 from .checks import MAX_SIDE, show_value
 
 MAX_IMAGE_BYTES = 1 << 29  # an image file (compressed) of at most 8192² pixels, generously
+# The pixels of all the images one scene decodes (each mesh part's texture counted, so a file
+# that textures two parts counts twice): four images of the largest side, about 4 GiB as the
+# float32 RGB mipmapped textures they become (16 bytes a texel), a quarter of the render's
+# memory budget (validate.MAX_BUFFER_BYTES). Checked from each image's header, before decoding.
+MAX_SCENE_TEXELS = 4 * MAX_SIDE * MAX_SIDE
 
 _SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*:")  # a URI scheme: file:, http:, data: (where not read)
 ALLOW_HINT = "--allow-folder DIR allows a folder; docs/scenes.md, \"Files a scene names\""
@@ -86,6 +103,54 @@ def confined(ref, base, where: str, allow: tuple[Path, ...] = ()) -> Path:
                      f"outside {show_value(str(home), 200)}: refused ({ALLOW_HINT})")
 
 
+class SceneReads:
+    """What one load of a scene read (module docstring): ``files`` maps each file's resolved path
+    to the SHA-256 of its bytes; ``texels`` counts the pixels of the images decoded so far."""
+
+    def __init__(self):
+        self.files: dict[str, str] = {}
+        self.texels = 0
+
+    def charge(self, width: int, height: int, path, what: str) -> None:
+        """Count one more image of ``width`` x ``height`` pixels (from its header, before it is
+        decoded); SceneError naming ``path`` and the limit when the scene's total would pass
+        ``MAX_SCENE_TEXELS``."""
+        total = self.texels + width * height
+        if total > MAX_SCENE_TEXELS:
+            raise SceneError(f"{path}: {what}: its {width}x{height} pixels bring the images this scene decodes to "
+                             f"{total} pixels, more than the {MAX_SCENE_TEXELS} one scene may decode "
+                             f"(MAX_SCENE_TEXELS; docs/scenes.md, \"Limits that involve several keys\")")
+        self.texels = total
+
+
+_READS: contextvars.ContextVar[SceneReads | None] = contextvars.ContextVar("softpond_scene_reads", default=None)
+
+
+@contextmanager
+def scene_reads():
+    """The ``SceneReads`` of the scene being loaded in this thread: a fresh one, or the one of a
+    load already under way (``load_scene`` opens one; a caller that wants the account of a load,
+    ``tools.batch.check_items``, opens it around the call)."""
+    current = _READS.get()
+    if current is not None:
+        yield current
+        return
+    current = SceneReads()
+    token = _READS.set(current)
+    try:
+        yield current
+    finally:
+        _READS.reset(token)
+
+
+def charge_texels(width: int, height: int, path, what: str) -> None:
+    """``SceneReads.charge`` of the scene being loaded (none outside a load: one image alone is
+    held to ``MAX_SIDE`` per side)."""
+    reads = _READS.get()
+    if reads is not None:
+        reads.charge(width, height, path, what)
+
+
 _KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
           (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
 
@@ -118,18 +183,33 @@ def read_regular_file(path, what: str, limit: int) -> bytes:
             total += len(chunk)
             if total > limit:
                 raise SceneError(f"{path}: {what} file is more than the {limit} bytes allowed")
-        return b"".join(chunks)
+        data = b"".join(chunks)
+        reads = _READS.get()
+        if reads is not None:
+            reads.files[os.path.realpath(path)] = hashlib.sha256(data).hexdigest()
+        return data
     except OSError as e:
         raise SceneError(f"{path}: cannot read the {what} file ({e.strerror or type(e).__name__})") from None
     finally:
         os.close(fd)
 
 
-def decode_rgb(data: bytes, path, what: str) -> np.ndarray:
+def image_size(data: bytes, path, what: str) -> tuple[int, int]:
+    """(width, height) of an image's bytes, from its header alone (PIL reads no pixel before
+    ``load``), held to ``MAX_SIDE``; SceneError naming ``path`` and ``what`` it is."""
+    return _read_image(data, path, what, decode=False)
+
+
+def decode_rgb(data: bytes, path, what: str, charge: bool = True) -> np.ndarray:
     """(H, W, 3) uint8 RGB of an 8-bit gray/RGB(A)/palette image's bytes; SceneError naming
     ``path`` (the file, or the file and the part of it the image is) and ``what`` it is. The
-    size in the header is checked before any pixel is decoded, so a huge (or lying) header is
-    refused without allocating."""
+    size in the header is checked before any pixel is decoded, against ``MAX_SIDE`` and (unless
+    the caller counted it already, ``charge=False``) the scene's ``MAX_SCENE_TEXELS``
+    (``scene_reads``), so a huge (or lying) header is refused without allocating."""
+    return _read_image(data, path, what, decode=True, charge=charge)
+
+
+def _read_image(data: bytes, path, what: str, decode: bool, charge: bool = True):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # the size is checked below
@@ -138,6 +218,10 @@ def decode_rgb(data: bytes, path, what: str) -> np.ndarray:
                 if max(im.size) > MAX_SIDE:
                     raise SceneError(f"{path}: {what} must be at most {MAX_SIDE} pixels per side, "
                                      f"got {im.size[0]}x{im.size[1]}")
+                if not decode:
+                    return im.size
+                if charge:
+                    charge_texels(im.size[0], im.size[1], path, what)
                 im.load()
                 a = np.asarray(im.convert("RGB")) if mode in ("L", "LA", "P", "RGB", "RGBA") else None
     except Image.DecompressionBombError:  # PIL refuses headers over ~179 Mpx before we can look
@@ -149,3 +233,44 @@ def decode_rgb(data: bytes, path, what: str) -> np.ndarray:
     if a is None:
         raise SceneError(f"{path}: {what} must be an 8-bit gray/RGB(A) image, got image mode {mode!r}")
     return a
+
+
+class EncodedImage:
+    """An 8-bit image a mesh file names (module docstring), not decoded yet: ``data``, its bytes
+    (embedded in the mesh file), or ``path``, its file (read when first needed). ``label`` names
+    it in messages (``decode_rgb``'s ``path``), after ``outer`` (the file that names it) when
+    given. Its user counts it against the scene's pixels (``charge``, once per texture made of
+    it), then takes its ``pixels`` (decoded once)."""
+
+    def __init__(self, label, what: str, *, data: bytes | None = None, path: Path | None = None, outer=None):
+        self.label, self.what, self.data, self.path, self.outer = label, what, data, path, outer
+        self._pixels = None
+
+    def _named(self, get):
+        """``get()``, its SceneError prefixed by the file that names the image."""
+        try:
+            return get()
+        except SceneError as e:
+            if self.outer is None:
+                raise
+            raise SceneError(f"{self.outer}: {e}") from None
+
+    def _bytes(self) -> bytes:
+        if self.data is None:
+            self.data = read_regular_file(self.path, self.what, MAX_IMAGE_BYTES)
+        return self.data
+
+    def charge(self) -> None:
+        """Count one texture of this image against the scene's ``MAX_SCENE_TEXELS``, from its
+        header (``image_size``): nothing is decoded."""
+        def count():
+            w, h = image_size(self._bytes(), self.label, self.what)
+            charge_texels(w, h, self.label, self.what)
+
+        self._named(count)
+
+    def pixels(self) -> np.ndarray:
+        """(H, W, 3) uint8, decoded the first time (the caller ``charge``-d each use)."""
+        if self._pixels is None:
+            self._pixels = self._named(lambda: decode_rgb(self._bytes(), self.label, self.what, charge=False))
+        return self._pixels

@@ -11,7 +11,10 @@ each), ``prescan`` parses it with ``json.loads`` and holds its size (``MAX_GLTF_
 its objects (``MAX_GLTF_OBJECTS``), nodes (``MAX_GLTF_NODES``) and the parts its instances add
 (``MAX_PARTS``: each node with a mesh becomes a mesh of the scene per primitive) to limits.
 Every file a mesh file names (a glTF buffer or image URI, an OBJ ``mtllib``, an MTL ``map_Kd``)
-lies in its folder (``files.confined``); ``data:`` URIs at most ``MAX_DATA_URI_CHARS``.
+lies in its folder (``files.confined``); ``data:`` URIs at most ``MAX_DATA_URI_CHARS``. Images
+are not decoded here: a part carries its base-colour texture as a ``files.EncodedImage``, and
+``usermeshes.build`` decodes it only for a mesh drawn with it (so an MTL's unused materials,
+or a glTF's unused images, cost nothing; the scene's pixels are capped, ``files.MAX_SCENE_TEXELS``).
 Then indices against the vertex count, positions, normals and uv against NaN and infinity.
 OBJ files are read by the small reader below (``v``, ``vt``, ``vn``, ``f``; polygons fanned
 into triangles; negative indices; ``mtllib``/``usemtl`` with ``Kd`` and ``map_Kd``), under the
@@ -50,7 +53,7 @@ import numpy as np
 from .. import linalg
 from .errors import SceneError
 from .checks import MAX_MAGNITUDE, show_value
-from .files import MAX_IMAGE_BYTES, confined, decode_rgb, read_regular_file
+from .files import MAX_IMAGE_BYTES, EncodedImage, confined, read_regular_file
 
 MAX_MESH_VERTICES = 1 << 24  # per file, over all its parts (16 M)
 MAX_MESH_TRIANGLES = 1 << 24
@@ -72,7 +75,8 @@ class Part:
 
     ``positions`` (N, 3), ``normal`` (N, 3) or None, ``uv`` (N, 2) or None (softpond's
     orientation: v down), all float64; ``indices`` (M, 3) int64; ``image`` the base-colour
-    texture as (H, W, 3) uint8 or None; ``color`` the base-colour factor (RGB).
+    texture, still encoded (``files.EncodedImage``: ``image.pixels()`` decodes it), or None;
+    ``color`` the base-colour factor (RGB).
     """
 
     label: str  # where in the file, for messages: "meshes[0].primitives[1]", "usemtl wood"
@@ -80,7 +84,7 @@ class Part:
     indices: np.ndarray
     normal: np.ndarray | None = None
     uv: np.ndarray | None = None
-    image: np.ndarray | None = None
+    image: EncodedImage | None = None
     color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     matrix: np.ndarray = field(default_factory=linalg.identity)
 
@@ -160,14 +164,6 @@ def _check_indices(idx: np.ndarray, n: int, path, what: str) -> None:
     if idx.size and (idx.min() < 0 or idx.max() >= n):
         bad = int(idx.max()) if idx.max() >= n else int(idx.min())
         raise SceneError(f"{path}: {what}: index {bad} out of range for {n} vertices")
-
-
-def _texture_file(p: Path, path, what: str) -> np.ndarray:
-    """An image file named by a mesh file (``confined`` to its folder), decoded (``files.decode_rgb``)."""
-    try:
-        return decode_rgb(read_regular_file(p, what, MAX_IMAGE_BYTES), p, what)
-    except SceneError as e:
-        raise SceneError(f"{path}: {e}") from None
 
 
 # --------------------------------------------------------------------------- glTF
@@ -267,7 +263,7 @@ class _Gltf:
         self.path, self.doc, self.binary, self.allow = path, doc, binary, allow
         self.base = path.parent
         self.buffers: dict[int, bytes] = {}
-        self.images: dict[int, np.ndarray] = {}
+        self.images: dict[int, EncodedImage] = {}
 
     def buffer(self, k: int) -> bytes:
         if k in self.buffers:
@@ -348,19 +344,23 @@ class _Gltf:
             return out.astype(np.float64) / _NORMALIZED_MAX[acc.componentType]
         return out
 
-    def image(self, k: int, what: str) -> np.ndarray:
+    def image(self, k: int, what: str) -> EncodedImage:
+        """Image ``k``, located and its bytes bounded, not decoded (``files.EncodedImage``); one
+        object per image, however many primitives use it."""
         if k in self.images:
             return self.images[k]
         p = self.path
         img = _item(self.doc.images, k, p, "images")
         iw = f"images[{k}] ({what})"
+        what = "base-colour texture"
         if img.bufferView is not None:
             data, off, n, _ = self.view_bytes(img.bufferView, iw)
-            a = decode_rgb(data[off:off + n], f"{p}: {iw}", "base-colour texture")
+            a = EncodedImage(f"{p}: {iw}", what, data=data[off:off + n])
         elif isinstance(img.uri, str) and img.uri.startswith("data:"):
-            a = decode_rgb(_data_uri(img.uri, p, f"{iw}.uri"), f"{p}: {iw}", "base-colour texture")
+            a = EncodedImage(f"{p}: {iw}", what, data=_data_uri(img.uri, p, f"{iw}.uri"))
         elif isinstance(img.uri, str):
-            a = _texture_file(_uri_path(img.uri, self.base, p, f"{iw}.uri", self.allow), p, "base-colour texture")
+            f = _uri_path(img.uri, self.base, p, f"{iw}.uri", self.allow)
+            a = EncodedImage(f, what, path=f, outer=p)
         else:
             raise SceneError(f"{p}: {iw}: neither a uri nor a bufferView")
         self.images[k] = a
@@ -590,8 +590,12 @@ def _obj_index(tok: str, n: int, path, line: int, what: str) -> int:
     return j
 
 
-def _read_mtl(path: Path, obj_path, allow=()) -> dict[str, tuple[tuple[float, float, float], np.ndarray | None]]:
-    """material name -> (Kd, map_Kd image or None) of an MTL file."""
+def _read_mtl(path: Path, obj_path, allow=(), images=None) -> dict[str, tuple[tuple[float, float, float],
+                                                                             EncodedImage | None]]:
+    """material name -> (Kd, map_Kd image or None) of an MTL file. The images are located
+    (``confined``), not read: ``images`` (resolved path -> EncodedImage) gives every material
+    that names one file the same object, decoded once if a drawn part uses it."""
+    images = {} if images is None else images
     try:
         data = read_regular_file(path, "OBJ material library", MAX_IMAGE_BYTES)
     except SceneError as e:
@@ -612,8 +616,9 @@ def _read_mtl(path: Path, obj_path, allow=()) -> dict[str, tuple[tuple[float, fl
         elif tokens[0] == "map_Kd" and name is not None and len(tokens) >= 2:
             # options precede the file
             tex = confined(tokens[-1], path.parent, f"{obj_path}: mtllib {path.name}: line {i}: map_Kd", allow)
-            img = _texture_file(tex, path, "map_Kd texture")
-            out[name] = (out[name][0], img)
+            if tex not in images:
+                images[tex] = EncodedImage(tex, "map_Kd texture", path=tex, outer=path)
+            out[name] = (out[name][0], images[tex])
     return out
 
 
@@ -637,6 +642,7 @@ def read_obj(path, allow=()) -> list[Part]:
         raise SceneError(f"{path}: {nf} faces, more than {MAX_MESH_TRIANGLES} triangles")
     v, vt, vn = array("d"), array("d"), array("d")
     materials: dict = {}
+    images: dict = {}  # map_Kd files, by resolved path (_read_mtl)
     groups: dict[str, dict] = {}
     group = None
     triangles = 0
@@ -658,7 +664,7 @@ def read_obj(path, allow=()) -> list[Part]:
             vn.extend(_floats(args, 3, 3, path, i, "vn"))
         elif kw == "mtllib" and args:
             lib = confined(" ".join(args), path.parent, f"{path}: line {i}: mtllib", allow)
-            materials.update(_read_mtl(lib, path, allow))
+            materials.update(_read_mtl(lib, path, allow, images))
         elif kw == "usemtl" and args:
             name = " ".join(args)
             if name not in materials:

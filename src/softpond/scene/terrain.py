@@ -28,7 +28,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from .errors import SceneError
-from .files import MAX_IMAGE_BYTES, read_regular_file
+from .files import MAX_IMAGE_BYTES, charge_texels, read_regular_file
 from .mesh import grid_mesh
 from .model import Mesh
 from .noise import fbm
@@ -83,6 +83,7 @@ def read_gray(path, what: str, min_side: int = 1, max_side: int = MAX_HEIGHTMAP_
             with Image.open(io.BytesIO(data)) as im:
                 if max(im.size) > max_side:  # from the header, before decoding anything
                     raise SceneError(f"{too_big}, got {im.size[0]}x{im.size[1]}")
+                charge_texels(im.size[0], im.size[1], path, what)  # files.MAX_SCENE_TEXELS
                 im.load()
                 mode = im.mode
                 a = np.asarray(im)

@@ -14,7 +14,10 @@ named ``NAME.0``, ``NAME.1``, ... (just ``NAME`` for one). A ``textured`` mesh s
 texture, ``NAME.base_color`` in ``Scene.textures``: the base-colour texture's 8-bit values / 255
 (as the terrain's textures: no sRGB decoding) times the colour factor, in float32, mipmapped;
 a part without a texture gets a 1 x 1 texture of its factor. The file's own sampler settings
-are not read: every mesh texture is sampled trilinear and wrapped (``scene.samplers``).
+are not read: every mesh texture is sampled trilinear and wrapped (``scene.samplers``). An image
+is decoded only for a mesh drawn ``textured`` with it (``files.EncodedImage``: not for the
+``column`` material, the water, or a file's texture that ``texture`` replaces), and each such
+mesh's texture counts towards the scene's ``files.MAX_SCENE_TEXELS``.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from ..texture import Texture
 from . import checks
 from .errors import SceneError, SceneWarning
 from .checks import show_value
-from .files import MAX_IMAGE_BYTES, confined, decode_rgb, read_regular_file
+from .files import EncodedImage, confined
 from .meshfile import MAX_MESH_VERTICES, MAX_PARTS, place, placement_matrix, read_mesh_file
 from .model import Mesh
 
@@ -153,6 +156,26 @@ def _warn_if_inward(src: str, where: str, name: str, placed: list[Mesh]) -> None
 
 
 
+def _textures(wanted: list[tuple[str, str, EncodedImage | None, tuple]]) -> dict[str, Texture]:
+    """The textures of the textured meshes, ``wanted`` as (texture name, the table's key that
+    names the image, for errors, the image or None, the colour factor): every image counted
+    against the scene's ``files.MAX_SCENE_TEXELS`` from its header first, each mesh's texture
+    once, so a scene over the limit is refused before any pixel is decoded; then each image
+    decoded (once, however many meshes it textures)."""
+    def named(where: str, get):
+        try:
+            return get()
+        except SceneError as err:
+            raise SceneError(f"{where}: {err}") from None
+
+    for _, where, image, _ in wanted:
+        if image is not None:
+            named(where, image.charge)
+    return {name: Texture(_base_color(None if image is None else named(where, image.pixels), color), mipmaps=True,
+                          name=name)
+            for name, where, image, color in wanted}
+
+
 def build(src: str, entries: list[dict], base: Path, water_height: float,
           allow=()) -> tuple[list[Mesh], dict[str, Texture]]:
     """The meshes and textures of a scene file's checked ``[[mesh]]`` tables (module docstring);
@@ -162,7 +185,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
 
     if len(entries) > MAX_ENTRIES:
         raise SceneError(f"{src}: {len(entries)} [[mesh]] tables, more than {MAX_ENTRIES}")
-    meshes, textures, names, vertices = [], {}, set(RESERVED), 0
+    meshes, wanted, names, vertices = [], [], set(RESERVED), 0
     waters = [i for i, e in enumerate(entries) if e.get("water")]
     if len(waters) > 1:
         raise SceneError(f"{src}: [[mesh]] {waters[1] + 1} water: only one mesh can be the water")
@@ -185,10 +208,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
         image = None
         if "texture" in e:
             p = confined(e["texture"], base, f"{src}: {where} texture", allow)
-            try:
-                image = decode_rgb(read_regular_file(p, "texture", MAX_IMAGE_BYTES), p, "texture")
-            except SceneError as err:
-                raise SceneError(f"{src}: {where} texture: {err}") from None
+            image = EncodedImage(p, "texture", path=p)
         if len(meshes) + len(parts) > MAX_MESHES:
             raise SceneError(f"{src}: {where} file: more than {MAX_MESHES} meshes in the scene's [[mesh]] "
                              f"tables ({len(parts)} parts in this one)")
@@ -210,8 +230,8 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
             tex = None
             if material == "textured":
                 tex = texture_name(mesh_name)
-                textures[tex] = Texture(_base_color(image if image is not None else part.image,
-                                                    e.get("color", part.color)), mipmaps=True, name=tex)
+                wanted.append((tex, f"{src}: {where} texture" if image is not None else f"{src}: {where} file",
+                               image if image is not None else part.image, e.get("color", part.color)))
             placed.append(Mesh(mesh_name, pos, idx, {"normal": normal, "uv": uv}, material, e.get("cull", "ccw"), tex))
         if not water and e.get("warn_inward", True):
             _warn_if_inward(src, where, name, placed)
@@ -220,4 +240,4 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
             meshes.append(_water_surface(src, where, merged, water_height, any(p.uv is None for p in parts)))
         else:
             meshes.extend(placed)
-    return meshes, textures
+    return meshes, _textures(wanted)
