@@ -458,3 +458,110 @@ def test_the_port_kit_and_the_ray_tracer_see_from_the_camera_path():
     small = dict(size=(32, 24))
     moved = render_physical(place_camera(loaded, 3.0), time=3.0, **small)
     assert render_physical(loaded, time=3.0, **small).final.tobytes() == moved.final.tobytes()
+
+
+# -- the files a scene reads: a resume renders again what they no longer match (issue 36) ---------
+
+def _edit_mesh_file(folder: Path, which: str) -> Path:
+    """Change one file the example mesh scene in ``folder`` reads, so that its pixels change:
+    the OBJ (the lighthouse 1.5 x as tall), its MTL (another Kd), the MTL's texture PNG (another
+    image of the same size) or the .glb (another baseColorFactor, the JSON chunk's length kept)."""
+    from PIL import Image
+
+    if which == "obj":
+        p = folder / "lighthouse.obj"
+        lines = []
+        for ln in p.read_text().splitlines():
+            if ln.startswith("v "):
+                x, y, z = ln.split()[1:4]
+                ln = f"v {x} {float(y) * 1.5!r} {z}"
+            lines.append(ln)
+        p.write_text("\n".join(lines) + "\n")
+    elif which == "mtl":
+        p = folder / "lighthouse.mtl"
+        p.write_text(p.read_text().replace("Kd 1.0 1.0 1.0", "Kd 0.1 0.9 0.1"))
+    elif which == "png":
+        p = folder / "stripes.png"
+        with Image.open(p) as im:
+            size = im.size
+        Image.new("RGB", size, (250, 10, 10)).save(p)
+    else:
+        p = folder / "cove.glb"
+        data = p.read_bytes()
+        old, new = b'"baseColorFactor":[1.0,1.0,1.0,1.0]', b'"baseColorFactor":[0.2,1.0,0.3,1.0]'
+        assert data.count(old) >= 1
+        p.write_bytes(data.replace(old, new, 1))
+    return p
+
+
+@pytest.mark.parametrize("which", ["obj", "mtl", "png", "glb"])
+def test_a_rerun_renders_again_the_items_whose_mesh_files_changed(tmp_path, capsys, which):
+    """An item's key covers the bytes of every file its scene reads (the mesh file, its MTL, the
+    MTL's texture, a .glb): after an edit in place, a rerun renders the items again, says which
+    file changed, and each new image is what its recorded command renders today."""
+    import shutil
+
+    example = "gltf_scene" if which == "glb" else "obj_scene"
+    folder = tmp_path / "s"
+    shutil.copytree(resources.examples_dir() / example, folder)
+    sweep = folder / "sweep.toml"
+    sweep.write_text('scene = "scene.toml"\noutput = "ds"\n[sweep.params]\ntime = [0.0, 1.0]\nsize = ["32x24"]\n')
+    ds = folder / "ds"
+    assert cli_main(["sweep", str(sweep), "--workers", "0", "-q"]) == 0
+    before = {r["name"]: r["sha256"] for r in assert_valid_dataset(ds, 2)}
+    edited = _edit_mesh_file(folder, which)
+    capsys.readouterr()
+    assert cli_main(["sweep", str(sweep), "--workers", "0"]) == 0
+    err = capsys.readouterr().err
+    assert "2 items, 0 already complete" in err, err
+    assert "render again" in err and edited.name in err, err  # the file is named
+    rows = assert_valid_dataset(ds, 2)
+    for r in rows:  # the new pixels are what the item's command renders from today's files
+        argv = shlex.split(r["command"])
+        out = tmp_path / f"{r['name']}.png"
+        argv[argv.index("-o") + 1] = str(out)
+        assert cli_main(argv[1:] + ["-q"]) == 0
+        assert batch.png_sha256(out) == r["sha256"] != before[r["name"]]
+        rec = json.loads((ds / "items" / f"{r['name']}.json").read_text())
+        assert str(edited.resolve()) in rec["inputs"]  # the record lists what the item read
+    capsys.readouterr()
+    assert cli_main(["sweep", str(sweep), "--workers", "0"]) == 0  # and now it is complete again
+    assert "2 items, 2 already complete" in capsys.readouterr().err
+
+
+def test_an_animation_renders_again_the_frames_whose_texture_changed(tmp_path, capsys):
+    import shutil
+
+    folder = tmp_path / "s"
+    shutil.copytree(resources.examples_dir() / "obj_scene", folder)
+    args = ["render", str(folder / "scene.toml"), "--frames", "0:1:0.5", "--size", "32x24", "-o", str(tmp_path / "f"),
+            "--workers", "0"]
+    assert cli_main(args + ["-q"]) == 0
+    before = [r["sha256"] for r in assert_valid_dataset(tmp_path / "f", 2)]
+    _edit_mesh_file(folder, "png")
+    capsys.readouterr()
+    assert cli_main(args) == 0
+    err = capsys.readouterr().err
+    assert "2 items, 0 already complete" in err and "stripes.png" in err, err
+    after = [r["sha256"] for r in assert_valid_dataset(tmp_path / "f", 2)]
+    assert all(a != b for a, b in zip(after, before))
+
+
+def test_a_file_that_changes_after_the_check_fails_the_item_naming_it(tmp_path, capsys):
+    """The worker hashes what it reads too: a file edited between the client's check and the
+    render (or a worker that sees another copy at the same path) fails the item, naming the
+    file, instead of recording pixels its key does not describe."""
+    import shutil
+
+    from softpond.tools import sweep as sweep_mod
+
+    folder = tmp_path / "s"
+    shutil.copytree(resources.examples_dir() / "obj_scene", folder)
+    (folder / "sweep.toml").write_text('scene = "scene.toml"\noutput = "ds"\n[sweep.params]\nsize = ["32x24"]\n')
+    items, keys, output, info = sweep_mod.load_sweep(folder / "sweep.toml")
+    edited = _edit_mesh_file(folder, "mtl")  # after the items were checked and keyed
+    dataset = batch.Dataset.check(output, "output")
+    with pytest.raises(batch.ItemFailed) as e:
+        batch.run(items, dataset, batch.InProcess(), keys, info=info)
+    assert str(edited.resolve()) in str(e.value) and "changed" in str(e.value)
+    assert records(folder / "ds") == {}

@@ -166,7 +166,8 @@ def cmd_frames(args) -> int:
     sets = [batch.absolute_set(text) for text in args.set]
     items = [batch.make_item(i, {"time": t}, scene, scene_sha, sets, t, args.size, False, allow_folders(args))
              for i, t in enumerate(args.frames)]
-    batch.check_items(items, lambda it: "" if it.index == 0 else f"--frames: frame {it.index} at t={it.spec['time']!r}: ")
+    items = batch.check_items(items, lambda it: "" if it.index == 0 else
+                              f"--frames: frame {it.index} at t={it.spec['time']!r}: ")
     say = (lambda msg: None) if args.quiet else (lambda msg: progress(msg, False))
     info = {"made_by": "softpond render --frames", "command": command_line(args.argv), "cwd": str(Path.cwd()),
             "frames": args.frames.as_given(), "scene": scene, "sets": sets,

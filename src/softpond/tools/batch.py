@@ -5,11 +5,16 @@ both make a list of *items* and hand it here; docs/scale.md is the user's guide.
 
 - **An item** is one ``softpond render``: a scene file (or the default scene), ``--set`` texts,
   a time, a size, whether every stage is kept. Its ``key`` is the SHA-256 of the canonical JSON
-  of all of that plus the SHA-256 of the scene file's bytes: what the item is, whatever its
-  index. ``Item.command`` is the ``softpond render`` line that renders the same pixels alone.
-- **Checked first**: ``check_item`` builds every item's scene and runs every check ``render()``
+  of all of that plus the SHA-256 of the scene file's bytes and of every other file its scene
+  reads (``Item.inputs``: meshes, MTL files, textures, heightmaps, by resolved path): what the
+  item is, whatever its index. ``Item.command`` is the ``softpond render`` line that renders the
+  same pixels alone.
+- **Checked first**: ``check_items`` builds every item's scene and runs every check ``render()``
   runs before drawing (the scene file's and ``--set``'s, the camera on its path at the item's
-  time, the memory budget), so a bad value in the last item fails before the first renders.
+  time, the memory budget), so a bad value in the last item fails before the first renders; the
+  files the scene read (``files.scene_reads``) complete the item's key. The worker hashes what it
+  reads too, and a result whose files differ from the key's (a file edited during the run, a
+  worker with another copy at that path) fails its item rather than be recorded.
 - **Where**: ``InProcess`` (``--workers 0``), ``LocalPool`` (``--workers N``: N processes
   started with ``spawn``, one numba thread each, warmed up before the first item) or ``OnDask``
   (``--scheduler ADDRESS``: a ``dask.distributed`` cluster). Workers return the encoded bytes
@@ -46,7 +51,7 @@ import threading
 import time
 import uuid
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..cliargs import CliError
@@ -131,12 +136,20 @@ def _canonical(obj) -> bytes:
 class Item:
     """One frame to render. ``params``: the values that vary between items, by key (``time``,
     ``size`` as [W, H], scene keys as ``table.key``), for the manifest; ``spec``: what the worker
-    renders (``render_item``); ``key``: the identity (module docstring)."""
+    renders (``render_item``); ``key``: the identity (module docstring); ``inputs``: every file
+    its scene reads (resolved path -> SHA-256), None until ``check_items`` loaded the scene."""
 
     index: int
     params: dict
     spec: dict
     key: str
+    scene_sha256: str | None = None
+    inputs: dict | None = None
+
+    def with_inputs(self, inputs: dict) -> "Item":
+        """This item keyed by the files its scene read (``item_key``)."""
+        inputs = dict(inputs)
+        return replace(self, inputs=inputs, key=item_key(self.spec, self.scene_sha256, inputs))
 
     @property
     def name(self) -> str:
@@ -165,8 +178,29 @@ def make_item(index: int, params: dict, scene: str | None, scene_sha256: str | N
             "stages": bool(stages)}
     if allow:
         spec["allow"] = [str(a) for a in allow]
-    key = hashlib.sha256(_canonical({"format": ITEM_FORMAT, "scene_sha256": scene_sha256, **spec})).hexdigest()
-    return Item(index, dict(params), spec, key)
+    return Item(index, dict(params), spec, item_key(spec, scene_sha256, None), scene_sha256)
+
+
+def item_key(spec: dict, scene_sha256: str | None, inputs: dict | None) -> str:
+    """An item's key: the SHA-256 of its spec, its scene file's hash and the hashes of the other
+    files its scene reads (``inputs`` less the scene file; left out when there are none, so that
+    the keys of items whose scene reads no other file stay what they were)."""
+    scene = os.path.realpath(spec["scene"]) if spec["scene"] else None
+    others = {p: h for p, h in (inputs or {}).items() if p != scene}
+    ident = {"format": ITEM_FORMAT, "scene_sha256": scene_sha256, **spec}
+    if others:
+        ident["inputs"] = others
+    return hashlib.sha256(_canonical(ident)).hexdigest()
+
+
+def changed_input(expected: dict, got: dict | None) -> str | None:
+    """The first file (resolved path) whose hash in ``got`` is not the one in ``expected``, or
+    that only one of them has; None when they agree."""
+    got = got if isinstance(got, dict) else {}
+    for path in sorted(set(expected) | set(got)):
+        if expected.get(path) != got.get(path):
+            return path
+    return None
 
 
 def prepare(spec: dict, scene=None):
@@ -184,24 +218,31 @@ def prepare(spec: dict, scene=None):
     return scene, t, overrides
 
 
-def check_items(items: list[Item], where) -> None:
+def check_items(items: list[Item], where) -> list[Item]:
     """Hold every item to ``prepare``'s checks before anything renders; the first problem as a
     CliError prefixed by ``where(item)`` (which item it is). Items of the same scene file and
-    ``--set`` texts share one load of the scene."""
+    ``--set`` texts share one load of the scene. Returns the items keyed by the files their
+    scene read (``Item.with_inputs``)."""
     from ..scene import default_scene, load_scene
+    from ..scene.files import scene_reads
 
     cache: dict = {}
+    out = []
     for item in items:
         s = item.spec
         try:
             ident = (s["scene"], tuple(s["sets"]), tuple(s.get("allow", ())))
             if ident not in cache:
                 cache.clear()  # one scene at a time: an animation's frames share it
-                cache[ident] = (load_scene(s["scene"], s["sets"], s.get("allow", ())) if s["scene"] or s["sets"]
-                                else default_scene())
-            prepare(s, cache[ident])
+                with scene_reads() as reads:
+                    scene = (load_scene(s["scene"], s["sets"], s.get("allow", ())) if s["scene"] or s["sets"]
+                             else default_scene())
+                cache[ident] = (scene, reads.files)
+            prepare(s, cache[ident][0])
         except (ValueError, TypeError) as e:
             raise CliError(f"{where(item)}{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+        out.append(item.with_inputs(cache[ident][1]))
+    return out
 
 
 # -- rendering one item (in a worker) -----------------------------------------------------------
@@ -236,6 +277,7 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
     from ..image import FAST_PNG, png_bytes, to_unorm8
     from ..pipeline import render
     from ..scene import SceneWarning
+    from ..scene.files import scene_reads
     from .golden import pixel_hash, stage_hash
 
     t0 = time.perf_counter()
@@ -243,7 +285,7 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
         import numba
 
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    with warnings.catch_warnings():  # the client warned of the scene when it checked the items
+    with warnings.catch_warnings(), scene_reads() as reads:  # the client warned of the scene when it checked
         warnings.simplefilter("ignore", SceneWarning)
         scene, t, overrides = prepare(spec)
     t1 = time.perf_counter()
@@ -251,7 +293,7 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
     t2 = time.perf_counter()
     rgb8 = to_unorm8(frame.final)
     out = {"png": png_bytes(rgb8, FAST_PNG), "sha256": pixel_hash(rgb8), "shape": list(np.shape(rgb8)),
-           "stages": None, "stage_sha256": None}
+           "stages": None, "stage_sha256": None, "inputs": reads.files}
     if spec["stages"]:
         from ..frametools import stage_files
 
@@ -840,13 +882,18 @@ class Dataset:
     def stages(self, item: Item) -> Path:
         return self.root / "stages" / item.name
 
-    def record(self, item: Item) -> dict | None:
-        """The item's record when the item is complete (module docstring), else None."""
+    def stored(self, item: Item) -> dict | None:
+        """The record stored for the item's name, whatever its key, or None."""
         try:
             rec = json.loads(self.record_path(item).read_text())
         except (OSError, ValueError):
             return None
-        if not isinstance(rec, dict) or rec.get("format") != ITEM_FORMAT or rec.get("key") != item.key:
+        return rec if isinstance(rec, dict) and rec.get("format") == ITEM_FORMAT else None
+
+    def record(self, item: Item) -> dict | None:
+        """The item's record when the item is complete (module docstring), else None."""
+        rec = self.stored(item)
+        if rec is None or rec.get("key") != item.key:
             return None
         if png_sha256(self.image(item)) != rec.get("sha256"):
             return None
@@ -871,7 +918,7 @@ class Dataset:
                "render_s": round(result["render_s"], 6), "item_s": round(result["item_s"], 6),
                "worker": result["worker"], "run": run, "code": result["code"],
                "command": item.command(), "spec": item.spec, "stage_sha256": result["stage_sha256"],
-               "camera": result["camera"]}
+               "camera": result["camera"], "inputs": result["inputs"]}
         write_file(self.record_path(item), (json.dumps(rec, indent=1) + "\n").encode())
         return rec
 
@@ -972,10 +1019,15 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
     dataset.create(info)
     try:
         records: dict[int, dict] = {}
+        changed: dict[str, int] = {}  # a file whose edit makes items render again -> how many
         for item in items:
             rec = dataset.record(item)
             if rec is not None:
                 records[item.index] = rec
+            elif item.inputs and (old := dataset.stored(item)) is not None and isinstance(old.get("inputs"), dict):
+                path = changed_input(item.inputs, old["inputs"])
+                if path is not None:
+                    changed[path] = changed.get(path, 0) + 1
     except BaseException:
         dataset.release()
         raise
@@ -985,6 +1037,9 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
     stale = dataset.stale(items)
     say(f"softpond: {len(items)} item{'s' if len(items) != 1 else ''}, {len(records)} already complete"
         + (f"; {stale} record{'s' if stale != 1 else ''} of items not in this run kept, not listed" if stale else ""))
+    for path, n in sorted(changed.items()):
+        say(f"softpond: {n} item{'s' if n != 1 else ''} render again: {path} changed since "
+            f"{'they were' if n != 1 else 'it was'} rendered")
     last = time.perf_counter()
     try:
         if pending:
@@ -1002,6 +1057,11 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
                             raise ItemFailed(pos, RuntimeError(f"{result['worker']} runs other softpond code than "
                                                                "this process: the bits may differ"))
                         item = pending[pos]
+                        path = None if item.inputs is None else changed_input(item.inputs, result["inputs"])
+                        if path is not None:
+                            raise ItemFailed(pos, RuntimeError(
+                                f"{path} changed after the items were checked, or {result['worker']} reads "
+                                "another file at that path: its pixels would not be the item's (run again)"))
                         t1 = time.perf_counter()
                         records[item.index] = dataset.store(item, result, run_id)
                         summary.store_s += time.perf_counter() - t1

@@ -186,7 +186,7 @@ def load_sweep(path, output=None, allow=()):
         shown = ", ".join(f"{k}={batch.manifest_value(v, k)}" for k, v in item.params.items())
         return f"{src}: item {item.index} ({show_value(shown, 120)[1:-1]}): "
 
-    batch.check_items(items, where)
+    items = batch.check_items(items, where)
     info = {"made_by": "softpond sweep", "sweep": str(path.absolute()), "mode": mode, "params": values,
             "scene": scene, "stages": stages}
     return items, keys, output, info
