@@ -224,6 +224,42 @@ def test_a_sweep_files_scene_and_paths_are_confined(tree, capsys):
     assert code == 0, err
 
 
+def _tree_bytes(folder: Path) -> dict[str, bytes]:
+    return {str(f.relative_to(folder)): f.read_bytes() for f in sorted(folder.rglob("*")) if f.is_file()}
+
+
+@pytest.mark.parametrize("output, why", [
+    ("../../victim", "leads out of the folder"),
+    ("ABSOLUTE", "an absolute path"),
+    ("~/victim", "a home-folder path (~)"),
+    ("link", "leads out of the folder"),  # a link inside the folder, pointing at the data set
+    ("file:///victim", "a URI"),
+])
+def test_a_sweep_files_output_is_confined_to_its_folder(tree, capsys, monkeypatch, output, why):
+    """A downloaded sweep file with output = "<an existing data set>" replaced the user's images,
+    items and manifest. Refused in one line naming the file and the key, exit 2, before any work
+    (--allow-folder, which allows reading, does not change it); -o on the command line is the
+    user's own choice."""
+    tmp, private, scene_dir = tree
+    victim = tmp / "victim"
+    code, err = run(["render", "--frames", "0:1:1", "--size", "8x8", "--workers", "0", "-q", "-o", victim], capsys)
+    assert code == 0, err
+    before = _tree_bytes(victim)
+    monkeypatch.setenv("HOME", str(tmp))
+    (scene_dir / "link").symlink_to(victim)
+    output = str(victim) if output == "ABSOLUTE" else output
+    sweep = scene_dir / "sweep.toml"
+    sweep.write_text(f'output = "{output}"\n[sweep.params]\ntime = [0.5]\nsize = ["8x8"]\n')
+    for extra in ([], ["--allow-folder", tmp]):
+        line = one_line(*run(["sweep", sweep, "--workers", "0", *extra], capsys), f"{sweep}: output", why)
+        assert ("-o FOLDER" in line) != (why == "a URI") and "--allow-folder" not in line  # a URI is no folder
+    assert _tree_bytes(victim) == before  # not a byte of the data set changed
+    assert sorted(os.listdir(scene_dir)) == ["link", "sweep.toml"]
+    code, err = run(["sweep", sweep, "--workers", "0", "-q", "-o", tmp / "mine"], capsys)
+    assert code == 0, err
+    assert len(os.listdir(tmp / "mine" / "images")) == 1
+
+
 def test_a_data_uri_is_bounded(tree, capsys, monkeypatch):
     tmp, private, scene_dir = tree
     monkeypatch.setattr(meshfile, "MAX_DATA_URI_CHARS", 64)

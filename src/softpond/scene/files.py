@@ -78,16 +78,18 @@ def _within(path: Path, folder: Path) -> bool:
     return path == folder or folder in path.parents
 
 
-def confined(ref, base, where: str, allow: tuple[Path, ...] = ()) -> Path:
+def confined(ref, base, where: str, allow: tuple[Path, ...] = (), hint: str = ALLOW_HINT) -> Path:
     """The file that ``ref`` names, read by a file in the folder ``base`` (module docstring):
     its resolved path, inside ``base`` (resolved) or an ``allow``-ed folder (``allowed_folders``);
-    otherwise a one-line SceneError prefixed by ``where`` (the naming file and key)."""
+    otherwise a one-line SceneError prefixed by ``where`` (the naming file and key) that ends
+    with ``hint`` (what the user can do: allow a folder, or, for a path written to, name it on
+    the command line)."""
     if not isinstance(ref, str) or not ref or "\0" in ref:
         raise SceneError(f"{where}: expected a file path, got {show_value(ref)}")
     home = Path(os.path.realpath(base))
     if _SCHEME.match(ref):
         raise SceneError(f"{where}: {show_value(ref, 200)}: a URI ({ref.split(':', 1)[0][:20]}:), not a path: only "
-                         f"paths relative to the folder of the file that names it are read")
+                         f"paths relative to the folder of the file that names it are used")
     if ref.startswith("~"):
         target, why = Path(os.path.realpath(os.path.expanduser(ref))), "a home-folder path (~)"
     elif os.path.isabs(ref):
@@ -100,7 +102,7 @@ def confined(ref, base, where: str, allow: tuple[Path, ...] = ()) -> Path:
     if any(_within(target, a) for a in allow):
         return target
     raise SceneError(f"{where}: {show_value(ref, 200)}: {why}; it resolves to {show_value(str(target), 200)}, "
-                     f"outside {show_value(str(home), 200)}: refused ({ALLOW_HINT})")
+                     f"outside {show_value(str(home), 200)}: refused ({hint})")
 
 
 class SceneReads:

@@ -18,7 +18,9 @@ or ``[W, H]``) or any scene file key as ``table.key`` (docs/scenes.md; a sub-tab
 ``water.material.spec_power``; a ``[[mesh]]`` table's as ``mesh.N.key`` or ``mesh.NAME.key``,
 ``config.key_check``). ``mode = "list"`` takes the lists side by side (all of one length): item
 i has every key's i-th value. Relative paths (``scene``, ``output``, path values)
-resolve against the sweep file's folder.
+resolve against the sweep file's folder, and stay in it (``files.confined``): ``output`` always
+(a downloaded sweep file must not write over a data set elsewhere; ``-o`` is the user's choice),
+the files read unless ``--allow-folder`` allows their folder.
 
 Everything is checked before anything renders: the file's keys and each value by the scene
 model's own checks (``config.SCHEMA``), then every item's scene as ``softpond render`` would
@@ -38,6 +40,7 @@ from ..cliargs import CliError, add_allow_folder, allow_folders, parse_size, pro
 MODES = ("product", "list")
 TOP_KEYS = ("scene", "output", "stages", "sweep")
 SPECIAL = ("time", "size")  # parameter keys that are not scene keys
+OUTPUT_HINT = "a sweep file's output lies inside its folder; give -o FOLDER to write elsewhere"
 
 
 def _read(path: Path) -> dict:
@@ -101,7 +104,8 @@ def _scene_check(src: str, key: str):
 
 def load_sweep(path, output=None, allow=()):
     """(items, param keys, data set folder, info) of a sweep file, every item checked. Its
-    ``scene`` and path values lie in its folder or an ``allow``-ed one (``files.confined``);
+    ``scene`` and path values lie in its folder or an ``allow``-ed one (``files.confined``), its
+    ``output`` in its folder (``output``, the command line's ``-o``, replaces it);
     ``example:NAME`` names a shipped example scene."""
     from .. import resources
     from ..scene import checks
@@ -135,7 +139,8 @@ def load_sweep(path, output=None, allow=()):
             raise CliError(f"{src}: no data set folder: give -o FOLDER or output = \"FOLDER\" in the file")
         if not isinstance(out, str) or not out:
             raise CliError(f"{src}: output: expected a folder path, got {show_value(out)}")
-        output = str(base / Path(out).expanduser())
+        # written, not read: --allow-folder does not reach it; -o is the user's own choice
+        output = str(confined(out, base, f"{src}: output", hint=OUTPUT_HINT))
     sweep = doc.get("sweep")
     if not isinstance(sweep, dict):
         raise CliError(f"{src}: expected a [sweep] table with [sweep.params]")
