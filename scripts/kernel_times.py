@@ -7,7 +7,8 @@ rendered ``--frames`` times after two warm-ups, with 1 and with 2 numba threads 
 The thread counts take turns, ``--rounds`` times, so that all of them see the machine's drift
 alike; the table gives each kernel's median time per frame over every round (all its calls in
 the frame), the frame's median, and the rest: the time outside the parallel kernels (Python, NumPy, the serial
-kernels), which no thread count shortens.
+kernels), which no thread count shortens, as the median over the frames of each frame less its
+own kernels.
 
 With one thread the kernels run on the calling thread, so its CPU time (``time.thread_time``)
 is given too: unlike wall time it does not count the moments this shared machine's
@@ -76,6 +77,7 @@ def measure(threads: int, size: int, frames: int) -> dict:
             render(scene, size=(size, size), stages=None)
         per = {c: defaultdict(list) for c in clocks}
         total = {c: [] for c in clocks}
+        outside = {c: [] for c in clocks}
         for _ in range(frames):
             for c in clocks:
                 acc[c].clear()
@@ -83,23 +85,26 @@ def measure(threads: int, size: int, frames: int) -> dict:
             render(scene, size=(size, size), stages=None)
             for c, f in clocks.items():
                 total[c].append(f() - t[c])
+                outside[c].append(total[c][-1] - sum(acc[c].values()))
                 for k, v in acc[c].items():
                     per[c][k].append(v)
     finally:
         for mod, attr, disp in kernels:
             setattr(mod, attr, disp)
-    return {c: {"kernels": dict(per[c]), "frames": total[c]} for c in clocks}
+    return {c: {"kernels": dict(per[c]), "frames": total[c], "outside": outside[c]} for c in clocks}
 
 
 def summarize(rounds: list[dict]) -> dict:
     """Medians over every frame of every round, per clock: each kernel's, the frame's, and the
-    frame less the kernels."""
+    frame less its own kernels (each frame's difference, then their median: the difference of
+    two medians would mix frames and carry both one's noise)."""
     out = {}
     for c in rounds[0]:
         names = {k for r in rounds for k in r[c]["kernels"]}
         med = {k: statistics.median([v for r in rounds for v in r[c]["kernels"].get(k, [])]) * 1e3 for k in names}
         frame = statistics.median([v for r in rounds for v in r[c]["frames"]]) * 1e3
-        out[c] = {"kernels": med, "frame": frame, "outside": frame - sum(med.values())}
+        outside = statistics.median([v for r in rounds for v in r[c]["outside"]]) * 1e3
+        out[c] = {"kernels": med, "frame": frame, "outside": outside}
     return out
 
 
@@ -115,8 +120,8 @@ def write_doc(path, size, frames, results) -> None:
         "",
         f"The default frame at {size}² (compiled path, `stages=None`), every parallel kernel timed: the median "
         f"over {frames} frames (the thread counts taking turns) of its time per frame (all its calls), wall clock; with one thread also the "
-        "calling thread's CPU time (steadier on this shared machine). \"Outside the kernels\" is the frame "
-        "less the kernels: Python, NumPy and the serial kernels.",
+        "calling thread's CPU time (steadier on this shared machine). \"Outside the kernels\" is the median "
+        "over the frames of each frame less its own kernels: Python, NumPy and the serial kernels.",
         "",
         f"| kernel | {head} | 1 thread, CPU ms |" if 1 in results else f"| kernel | {head} |",
         "| --- | " + " | ".join("---:" for _ in threads) + (" | ---: |" if 1 in results else " |"),
@@ -159,7 +164,8 @@ def main(argv=None) -> int:
     results = {t: summarize(r) for t, r in rounds.items()}
     for t, r in results.items():
         print(f"numba threads {t}: frame {r['wall']['frame']:.1f} ms wall ({r['cpu']['frame']:.1f} ms CPU of the "
-              f"calling thread), outside the kernels {r['wall']['outside']:.1f} ms")
+              f"calling thread), outside the kernels {r['wall']['outside']:.1f} ms wall "
+              f"({r['cpu']['outside']:.1f} ms CPU)")
         for k, v in sorted(r["wall"]["kernels"].items(), key=lambda kv: -kv[1]):
             print(f"  {k:48s} {v:8.2f} ms")
     if args.write_doc:
