@@ -101,6 +101,7 @@ class CompiledPass:
     def __init__(self, mesh, tex, size):
         from dataclasses import replace
 
+        from softpond.framesetup import frame_setup
         from softpond.passes import rasterize_pass, shade_pass
         from softpond.shading import materials
         from softpond.scene.default import default_scene
@@ -118,12 +119,13 @@ class CompiledPass:
                                                  diffuse=(1.0, 1.0, 1.0)),
                              textures={**base.textures, "bench": Texture(tex, name="bench")})
         self.size = size
+        self.setup = frame_setup(self.scene, 0.0, size=tuple(size))  # the records the shader reads
         self.mvp = camera(size)
         self._draw, self._shade = rasterize_pass, shade_pass
 
     def __call__(self):
         result = self._draw("grid", [self.mesh], self.mvp, self.size, depth="d3d")
-        out = self._shade(result, [self.mesh], self.scene)
+        out = self._shade(result, [self.mesh], self.setup)
         if result.shaded_by.get("grid") != "compiled":
             raise RuntimeError(f"the grid was shaded by {result.shaded_by.get('grid')!r}, not the compiled kernel")
         return out

@@ -171,12 +171,13 @@ def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
             if name == "water":
                 out = SimpleNamespace(color=np.zeros((32 * 32, 3), np.float32), mask=np.zeros(32 * 32, np.float32),
                                       stages={"fresnel": np.zeros((32 * 32, 1), np.float32)})
-                used = path.shade_water(mesh, scene, main, pixels, refl, refr, t, out, u.water,
+                used = path.shade_water(mesh, scene, main, pixels, refl, refr, t, out, u.water, via=path.water(scene),
                                         table=lambda tab=tab: tab, blocks=blocks)
                 outs[label] = (out.color, out.mask, out.stages["fresnel"])
             else:
                 color = np.zeros((32 * 32, 3), np.float32)
-                used = path.shade_material(mesh, scene, main, pixels, color, u, table=lambda tab=tab: tab, blocks=blocks)
+                used = path.shade_material(mesh, scene, main, pixels, color, u, via=path.material(mesh, scene),
+                                           table=lambda tab=tab: tab, blocks=blocks)
                 outs[label] = (color,)
             assert used == ("compiled" if label == "kernel" else "numpy"), (name, label)
             assert bool(made) is (label == "fallback"), (name, label)  # fragments only for the reference

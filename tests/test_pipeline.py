@@ -349,3 +349,42 @@ def test_quantize_unorm8_is_to_unorm8_over_255_in_place():
     assert y[3:40, 5:70].tobytes() == want[3:40, 5:70].tobytes() and y[:3].tobytes() == x[:3].tobytes()
     with pytest.raises(ValueError, match="float32"):
         quantize_unorm8(x.astype(np.float64))
+
+
+def test_box_culling_is_the_corner_by_corner_test():
+    """passes._boxes_outside tests every mesh's box against every plane at once; each decision is
+    the one a loop over the 8 corners and the planes makes with the same sums (a box is culled
+    only when all 8 corners are strictly outside one plane, with the float32 margin)."""
+    from softpond.passes import _boxes_outside, frustum_planes
+    from softpond.scene.model import Mesh
+
+    rng = np.random.default_rng(7)
+    tri = np.zeros((1, 3), np.int32)
+    seen = set()
+    for trial in range(20):
+        view = linalg.look_at_lh(tuple(rng.uniform(-60, 60, 3)), tuple(rng.uniform(-10, 10, 3)))
+        matrix = linalg.mul(view, linalg.perspective_fov_lh(0.8, 1.3, 1.0, 500.0, "d3d"))
+        planes = frustum_planes("d3d") + [tuple(rng.normal(size=4))]
+        centres = rng.uniform(-150, 150, (12, 1, 3))
+        meshes = [Mesh(f"m{k}", (c + rng.uniform(-4, 4, (5, 3))).astype(np.float32), tri, {}, "column")
+                  for k, c in enumerate(centres)]
+        expect = []
+        for m in meshes:
+            lo, hi = m.bounds
+            corners = [(x, y, z, 1.0) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+            clip = [[((c[0] * matrix[0, j] + c[1] * matrix[1, j]) + c[2] * matrix[2, j]) + c[3] * matrix[3, j]
+                     for j in range(4)] for c in corners]
+            expect.append(any(all(
+                ((p[0] * a + p[1] * b) + p[2] * c) + p[3] * d
+                < -1e-5 * ((abs(p[0] * a) + abs(p[1] * b)) + (abs(p[2] * c) + abs(p[3] * d)))
+                for p in clip) for a, b, c, d in planes))
+        assert _boxes_outside(meshes, matrix, planes).tolist() == expect, trial
+        seen.update(expect)
+    assert seen == {True, False}  # the draws cull some boxes and keep others
+
+    def box(x1):  # x from -1.5 to x1, against the plane x + w >= 0
+        return Mesh("b", np.array([[-1.5, 0.0, 0.0], [x1, 1.0, 1.0]], np.float32), tri, {}, "column")
+
+    # within the margin for float32 rounding (|d| < 1e-5 of the terms' size) a box is kept
+    assert _boxes_outside([box(-1.0 - 1e-5), box(-1.0 - 1e-4)], np.eye(4), [(1.0, 0.0, 0.0, 1.0)]).tolist() == [False, True]
+

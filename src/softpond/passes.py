@@ -191,16 +191,27 @@ def _plan_passes(scene: Scene, size: tuple[int, int], map_size: tuple[int, int])
     return plans
 
 
-def _bounds_outside(lo, hi, matrix, planes) -> bool:
-    """True if the box's 8 corners, through ``matrix``, lie strictly outside one of ``planes``."""
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    clip = linalg.transform_points(corners, matrix)
-    for pl in planes:
-        d = ((clip[:, 0] * pl[0] + clip[:, 1] * pl[1]) + clip[:, 2] * pl[2]) + clip[:, 3] * pl[3]
-        scale = (np.abs(clip[:, 0] * pl[0]) + np.abs(clip[:, 1] * pl[1])) + (np.abs(clip[:, 2] * pl[2]) + np.abs(clip[:, 3] * pl[3]))
-        if np.all(d < -1e-5 * scale):  # a margin for float32 rounding of the vertices
-            return True
-    return False
+def _box_corners(mesh: Mesh) -> np.ndarray:
+    """(8, 3) float64: the corners of the mesh's bounds, x slowest, z fastest (kept as its bounds)."""
+    def build():
+        lo, hi = mesh.bounds
+        return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+    return mesh.frozen_cache("box_corners", build)
+
+
+def _boxes_outside(meshes: list[Mesh], matrix, planes) -> np.ndarray:
+    """(M,) bool: whether each mesh's bounding box, its 8 corners through ``matrix``, lies
+    strictly outside one of ``planes``; every mesh and plane in one pass of array arithmetic,
+    each corner's plane distance summed in the order of a dot product ``((x a + y b) + z c) + w d``."""
+    if not meshes:
+        return np.zeros(0, np.bool_)
+    clip = linalg.transform_points(np.concatenate([_box_corners(m) for m in meshes]), matrix)
+    terms = clip.reshape(len(meshes), 8, 1, 4) * np.asarray(planes, dtype=np.float64)  # (M, 8, P, 4)
+    d = ((terms[..., 0] + terms[..., 1]) + terms[..., 2]) + terms[..., 3]
+    a = np.abs(terms)
+    scale = (a[..., 0] + a[..., 1]) + (a[..., 2] + a[..., 3])
+    return np.any(np.all(d < -1e-5 * scale, axis=1), axis=1)  # a margin for float32 rounding of the vertices
 
 
 def frustum_planes(depth: str) -> list[tuple[float, float, float, float]]:
@@ -227,11 +238,12 @@ def rasterize_pass(
     planes = frustum_planes(depth) + ([tuple(clip_plane)] if clip_plane is not None else [])
     result = PassResult(name=name, vis=vis, clip={}, offsets={}, stats=RasterStats())
     offset = 0
-    for mesh in meshes:
+    outside = _boxes_outside(meshes, matrix, planes) if skip else np.zeros(len(meshes), np.bool_)
+    for mesh, out in zip(meshes, outside):
         result.offsets[mesh.name] = offset
         n_tris = mesh.indices.shape[0]
         result.counts[mesh.name] = n_tris
-        if skip and _bounds_outside(*mesh.bounds, matrix, planes):
+        if out:
             result.skipped.append(mesh.name)
         else:
             clip = linalg.transform_points_f32(mesh.positions, matrix)
@@ -342,25 +354,24 @@ def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
 SHADE_BLOCK = 32768
 
 
-def shade_pass(result: PassResult, meshes: list[Mesh], scene: Scene, exclude=("water",), uniforms=None) -> np.ndarray:
+def shade_pass(result: PassResult, meshes: list[Mesh], setup, exclude=("water",)) -> np.ndarray:
     """(H, W, 3) float32: every drawn mesh's pixels shaded with its material, the rest the
     clear colour (the water, excluded, is shaded by the water shader), each by
     ``shading.path.shade_material`` (a kernel, or the NumPy shader: the same bits; the NumPy
     shader also where the kernel meets a lookup coordinate that is not finite).
-    ``uniforms``: the frame's ``shading.uniforms.FrameUniforms`` (built from ``scene`` when None)."""
+    ``setup``: the frame's ``framesetup.FrameSetup``: its scene, its records (``uniforms``) and
+    each mesh's per-pixel path (``material_path``)."""
     t0 = time.perf_counter()
     h, w = result.vis.tri_id.shape
-    if uniforms is None:
-        from .shading.uniforms import frame_uniforms
-
-        uniforms = frame_uniforms(scene, 0.0, (w, h))
+    scene = setup.scene
     color = filled((h * w, 3), CLEAR_COLOR, np.float32)
     for mesh in meshes:
         if mesh.material in exclude or mesh.name not in result.clip:
             continue
         pixels = result.pixels(mesh.name)
         result.shaded_by[mesh.name] = shading_path.shade_material(
-            mesh, scene, result, pixels, color, uniforms, table=lambda: attribute_table(mesh)[0],
+            mesh, scene, result, pixels, color, setup.uniforms, via=setup.material_path(mesh),
+            table=lambda: attribute_table(mesh)[0],
             blocks=lambda: (fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
                             for i in range(0, pixels.shape[0], SHADE_BLOCK)))
     result.ms["shade"] = (time.perf_counter() - t0) * 1e3

@@ -22,22 +22,19 @@ import numpy as np
 
 from . import skips as skip_table
 from . import stages as stage_table
-from .image import quantize_unorm8, to_unorm8
-from .passes import (
-    CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, camera_record, fragments, plan_passes,
-    rasterize_pass, shade_pass,
+from .framesetup import (  # noqa: F401 - the preamble, importable from here as before
+    FrameSetup, Sizes, apply_overrides, check_time, frame_scene, frame_setup, override_section, setup_of,
 )
+from .image import quantize_unorm8, to_unorm8
+from .passes import CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, rasterize_pass, shade_pass
 from .raster import buffers, filled, interpolate
-from .scene.camera_path import place_camera
 from .scene.checks import show_value
-from .scene.validate import SECTIONS, camera_problem, check_buffer_budget, check_override, check_scene, check_scene_argument
-from .scene.mesh import WATER_GRID_NAME, water_mesh
 from .scene.model import Scene
 from .shading import path as shading_path
-from .shading.uniforms import frame_uniforms
 from .shading.water import MAP_READERS, saturate, weightless_map
 from .texture import Texture, projective_uv_bounds
 from .threads import start_pool
+
 
 @dataclass
 class Frame:
@@ -76,59 +73,10 @@ class Frame:
 
         return frame_html(self)
 
+    def __repr__(self) -> str:  # one line, not the arrays (frametools.frame_repr)
+        from .frametools import frame_repr
 
-_SECTIONS = ("render", "water", "camera", "light")
-_FIELDS = {name: frozenset(f.name for f in dataclasses.fields(SECTIONS[name])) for name in _SECTIONS}
-# Water fields the water mesh is built from (scene.mesh.water_mesh): an override of one of them
-# rebuilds the mesh, so the plane that is clipped, mirrored and shaded is the plane that is drawn.
-_WATER_MESH_FIELDS = ("height", "grid", "spacing")
-
-
-def override_section(key: str) -> str:
-    """The section of the scene (``render``, ``water``, ``camera``, ``light``) whose field a
-    ``render()`` override names; ValueError when no section, or more than one, has it."""
-    owners = [n for n in _SECTIONS if key in _FIELDS[n]]
-    if not owners:
-        raise ValueError(f"unknown render override {show_value(key)}")
-    if len(owners) > 1:
-        raise ValueError(f"ambiguous render override {key!r} (in {', '.join(owners)})")
-    return owners[0]
-
-
-def apply_overrides(scene: Scene, **overrides) -> Scene:
-    """A copy of ``scene`` with fields of its render/water/camera/light settings replaced.
-
-    ``render(size=(256, 256), ripple_scale=(0, 0))``: each key must name exactly one field, and
-    each value is checked as the scene file's (``scene.validate.OVERRIDES``; NumPy scalars are
-    numbers): every override takes full effect or is refused with a ValueError/TypeError that
-    names it. ``fov_y_deg`` is accepted beside ``fov_y`` (radians), as in scene files.
-    """
-    if not overrides:
-        return scene
-    if "fov_y_deg" in overrides:
-        if "fov_y" in overrides:
-            raise ValueError("render overrides fov_y and fov_y_deg: give one of them")
-        deg = check_override("camera", "fov_y_deg", overrides.pop("fov_y_deg"))
-        overrides["fov_y"] = deg * (math.pi / 180.0)
-    parts = {name: getattr(scene, name) for name in _SECTIONS}
-    changes: dict[str, dict] = {name: {} for name in _SECTIONS}
-    for key, value in overrides.items():
-        owner = override_section(key)
-        changes[owner][key] = check_override(owner, key, value)
-    new = {n: dataclasses.replace(parts[n], **changes[n]) for n in _SECTIONS if changes[n]}
-    if changes["camera"]:
-        problem = camera_problem(new["camera"], changes["camera"])
-        if problem:
-            raise ValueError(f"render override {problem[0]} ([camera]): {problem[1]}")
-    meshes = scene.meshes
-    rebuilt = [k for k in _WATER_MESH_FIELDS if k in changes["water"]]
-    if rebuilt:
-        own = [m.name for m in scene.meshes if m.material == "water" and m.name != WATER_GRID_NAME]
-        if own:  # a scene file's [[mesh]] water = true: its plane and extent are the file's
-            raise ValueError(f"render override {rebuilt[0]} ([water]): the water is the mesh {own[0]!r} of the "
-                             "scene file, not the grid these settings build; change the scene file instead")
-        meshes = [water_mesh(new["water"]) if m.material == "water" else m for m in scene.meshes]
-    return dataclasses.replace(scene, meshes=meshes, **new)
+        return frame_repr(self)
 
 
 def _map_scissor(uv_bounds: np.ndarray, ripple, map_size) -> tuple[int, int, int, int]:
@@ -146,19 +94,6 @@ def _map_scissor(uv_bounds: np.ndarray, ripple, map_size) -> tuple[int, int, int
     return x0, y0, max(x0, x1), max(y0, y1)
 
 
-def check_time(time) -> float:
-    """``time`` as a float of seconds; ValueError naming it unless a finite real number (NumPy
-    scalars too; an integer too large for a float, such as 10**400, is refused, not overflowed)."""
-    ok = isinstance(time, (int, float, np.integer, np.floating)) and not isinstance(time, (bool, np.bool_))
-    try:
-        t = float(time) if ok else math.nan
-    except OverflowError:
-        t = math.nan
-    if not math.isfinite(t):
-        raise ValueError(f"time must be a finite number of seconds, got {show_value(time)}")
-    return t
-
-
 def box_downsample(img: np.ndarray, k: int) -> np.ndarray:
     """Average k x k blocks, summing the sub-samples in a fixed order (row by row)."""
     if k == 1:
@@ -168,21 +103,6 @@ def box_downsample(img: np.ndarray, k: int) -> np.ndarray:
         for dx in range(k):
             acc = acc + img[dy::k, dx::k]
     return acc * img.dtype.type(1.0 / (k * k))
-
-
-@dataclass(frozen=True)
-class Sizes:
-    """The frame's targets: ``output`` (W, H), the main pass at ``supersample`` samples per
-    output pixel and axis, the two maps (their own size, or the output's)."""
-
-    output: tuple[int, int]
-    main: tuple[int, int]
-    maps: tuple[int, int]
-
-    @staticmethod
-    def of(rs) -> Sizes:
-        k = rs.supersample
-        return Sizes(tuple(rs.size), (rs.size[0] * k, rs.size[1] * k), tuple(rs.map_size or rs.size))
 
 
 @dataclass
@@ -216,10 +136,11 @@ class VisibleWater:
         return self.frag
 
 
-def _visible_water(main: PassResult, scene: Scene) -> list[VisibleWater]:
+def _visible_water(main: PassResult, setup: FrameSetup) -> list[VisibleWater]:
     """The fragments of every water mesh the main pass drew, with their clip positions."""
     out = []
-    compiled = shading_path.water(scene) == "compiled"  # then no NumPy fragments are made
+    scene = setup.scene
+    compiled = setup.water_path == "compiled"  # then no NumPy fragments are made
     for mesh in scene.meshes:
         if mesh.material == "water" and mesh.name in main.clip:
             if compiled:
@@ -240,19 +161,18 @@ _CLEAR_IS_UNORM8 = bool(np.all(np.divide(to_unorm8(np.asarray(CLEAR_COLOR, np.fl
                                          dtype=np.float32) == np.asarray(CLEAR_COLOR, np.float32)))
 
 
-def _render_maps(scene: Scene, plans, sizes: Sizes, scissor, uniforms=None,
-                 names=("refraction", "reflection")) -> dict[str, PassResult]:
+def _render_maps(setup: FrameSetup, scissor, names=("refraction", "reflection")) -> dict[str, PassResult]:
     """The refraction and reflection maps (paper §2.1, §2.2), or those of ``names``, each stored
     as its target stores it (``map_format``: 8 bits per channel as a GPU's RGBA8 target, or float32)."""
     maps = {}
+    rs = setup.scene.render
     for name in names:
-        plan = plans[name]
+        plan = setup.plans[name]
         t0 = _time.perf_counter()
-        result = rasterize_pass(name, plan.meshes, plan.matrix, sizes.maps, depth=scene.render.depth,
-                                clip_plane=plan.clip_plane, flip_cull=plan.flip_cull, scissor=scissor,
-                                skip=scene.render.skip)
-        color = shade_pass(result, plan.meshes, scene, uniforms=uniforms)
-        if scene.render.map_format == "unorm8":
+        result = rasterize_pass(name, plan.meshes, plan.matrix, setup.sizes.maps, depth=rs.depth,
+                                clip_plane=plan.clip_plane, flip_cull=plan.flip_cull, scissor=scissor, skip=rs.skip)
+        color = shade_pass(result, plan.meshes, setup)
+        if rs.map_format == "unorm8":
             if scissor is not None and _CLEAR_IS_UNORM8:  # outside the scissor: the clear colour, unchanged by it
                 x0, y0, x1, y1 = scissor
                 quantize_unorm8(color[y0:y1, x0:x1])
@@ -274,29 +194,26 @@ def _map_texture(maps: dict[str, PassResult], name: str, rs) -> Texture:
     return Texture(color, mipmaps=trilinear, name=f"{name}_map")
 
 
-def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_color: np.ndarray, scene: Scene,
-                 time: float, main: PassResult | None = None, wanted=stage_table.WATER_STAGES,
-                 keep_scene: bool = True, uniforms=None) -> WaterPixels:
+def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_color: np.ndarray, setup: FrameSetup,
+                 main: PassResult, wanted=stage_table.WATER_STAGES, keep_scene: bool = True) -> WaterPixels:
     """The water shader (paper §2.3-§4) over the visible water, block by block, into full-frame
     stages; without water, the scene's colours and all-zero stages. The colour starts as the
     scene's, written over where the water is: into a copy when the ``scene`` stage is kept
     (``keep_scene``), else into ``scene_color`` itself, each mesh by ``shading.path.shade_water``:
     the kernel of ``shading.water_kernel`` (the same bits), or ``water.shade_water``, which also
     runs where the kernel meets a lookup coordinate that is not finite (``_visible_water`` made
-    NumPy fragments ahead only for that path).
-    ``uniforms``: the frame's ``Water`` record (``shading.uniforms``), which both read."""
+    NumPy fragments ahead only for that path). Both read the setup's ``Water`` record."""
     n = scene_color.shape[0] * scene_color.shape[1]
     color = scene_color.reshape(-1, 3)
     out = WaterPixels(buffers.copy(color) if keep_scene else color, filled((n,), 0.0, np.float32),
                       {k: filled((n, stage_table.BY_NAME[k].depth), 0.0, np.float32) for k in wanted})
     if not water:
         return out
+    scene = setup.scene
     refr, refl = (_map_texture(maps, name, scene.render) for name in ("refraction", "reflection"))
-    if uniforms is None:
-        uniforms = frame_uniforms(scene, time, (main.vis.width, main.vis.height)).water
     for vw in water:
         main.shaded_by[vw.mesh.name] = shading_path.shade_water(
-            vw.mesh, scene, main, vw.pixels, refl, refr, time, out, uniforms,
+            vw.mesh, scene, main, vw.pixels, refl, refr, setup.time, out, setup.uniforms.water, via=setup.water_path,
             table=lambda: attribute_table(vw.mesh)[0], blocks=lambda: vw.fragments(main, scene).blocks(SHADE_BLOCK))
     return out
 
@@ -327,55 +244,33 @@ def check_stages(stages) -> tuple[str, ...]:
     return tuple(n for n in stage_table.NAMES if n in names or n == "final")
 
 
-def frame_scene(scene: Scene | None = None, time: float = 0.0, *, stages: bool = False,
-                **overrides) -> tuple[Scene, float]:
-    """The frame preamble of every entry point (``render``, ``physical.render_physical``, the
-    batch, export and golden tools): ``(scene, time)`` of the frame ``render(scene, time,
-    **overrides)`` draws, in this one order: the embedded default scene when ``scene`` is None,
-    the camera on the scene's camera path at ``time`` (``place_camera``, which leaves no path),
-    then the overrides (``apply_overrides``: a camera override wins over the path), then the
-    checks (``check_scene``, and the memory budget with or without kept ``stages``), before
-    anything is allocated. The returned scene renders the same frame with no overrides."""
-    time = check_time(time)
-    if scene is None:
-        from .scene import default_scene  # the procedural scene is built only when asked for
-
-        scene = default_scene()
-    check_scene_argument(scene)  # a path or another type: TypeError naming scene
-    scene = apply_overrides(place_camera(scene, time), **overrides)
-    check_scene(scene)
-    rs = scene.render
-    # before allocating anything; kept stages cost memory of their own (docs/stability.md, "Memory")
-    check_buffer_budget(tuple(rs.size), rs.map_size, rs.supersample, stages=bool(stages))
-    return scene, time
-
-
-def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **overrides) -> Frame:
-    """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds.
+def render(scene: Scene | FrameSetup | None = None, time: float | None = None, *, stages="all", **overrides) -> Frame:
+    """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds (0
+    when None), or the frame of a ``FrameSetup`` (``frame_setup``), which has its own time and
+    settings.
 
     ``stages``: which of ``softpond.stages.STAGES`` the frame keeps (``check_stages``): "all"
     (the default), None (``final`` only) or names; the water shader then writes only those
     (a stage's bits never depend on which others were asked for).
 
     ``overrides``: fields of the scene's camera, light, water or render settings by name
-    (``apply_overrides``), applied after the camera path places the camera (``frame_scene``,
+    (``apply_overrides``), applied after the camera path places the camera (``frame_setup``,
     the preamble every entry point shares). The steps, in the order of the module docstring: main-pass
     visibility, the visible water, the two maps inside the water's scissor, the main pass's
     materials, the water shader, the stages.
     """
     t_start = _time.perf_counter()
     wanted = check_stages(stages)
-    scene, time = frame_scene(scene, time, stages=wanted != ("final",), **overrides)
+    setup = setup_of(scene, time, overrides, stages=wanted != ("final",), caller="render")
     start_pool()  # numba's threads, with a bounded spin at the barriers (softpond.threads), once
-    rs, sizes = scene.render, Sizes.of(scene.render)
-    plans = plan_passes(scene, sizes.main, sizes.maps)
-    uniforms = frame_uniforms(scene, time, sizes.main)  # every shader's record, once (shading.uniforms)
+    scene, sizes, plans = setup.scene, setup.sizes, setup.plans
+    rs = scene.render
     ms: dict[str, float] = {}
 
     # 1. Main-pass visibility: the scene, then the water (paper §2, last step).
     main = rasterize_pass("main", plans["main"].meshes, plans["main"].matrix, sizes.main, depth=rs.depth, skip=rs.skip)
     ms["main_raster"] = main.ms["raster"]
-    water = _visible_water(main, scene)
+    water = _visible_water(main, setup)
 
     # 2. The maps (paper §2.1, §2.2), only where the visible water samples them when skipping.
     maps: dict[str, PassResult] = {}
@@ -390,26 +285,24 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
             bounds = np.stack([np.min([b[0] for b in per_mesh], axis=0), np.max([b[1] for b in per_mesh], axis=0)])
             scissor = _map_scissor(bounds, scene.water.ripple_scale, sizes.maps)
         names = tuple(n for n in ("refraction", "reflection") if weightless is None or n != weightless[0])
-        maps = _render_maps(scene, plans, sizes, scissor, uniforms, names)
+        maps = _render_maps(setup, scissor, names)
     else:
         skipped += list(skip_table.NO_WATER)
 
     # 3. The main pass's materials, then 4. the water shader (paper §2.3-§4).
     t0 = _time.perf_counter()
-    scene_color = shade_pass(main, plans["main"].meshes, scene, uniforms=uniforms)  # the water excluded
+    scene_color = shade_pass(main, plans["main"].meshes, setup)  # the water excluded
     ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
     t0 = _time.perf_counter()
     water_stages = tuple(k for k in stage_table.WATER_STAGES if k in wanted)
     if weightless is not None and not weightless[1] and "fresnel" not in water_stages:
         water_stages = tuple(k for k in stage_table.WATER_STAGES if k in wanted or k == "fresnel")
-    shaded = _shade_water(water, maps, scene_color, scene, time, main, water_stages,
-                          keep_scene="scene" in wanted, uniforms=uniforms.water)
+    shaded = _shade_water(water, maps, scene_color, setup, main, water_stages, keep_scene="scene" in wanted)
     if weightless is not None and not weightless[1] and np.any(shaded.stages["fresnel"]):
         # a pixel weighs the map after all (or a weight is NaN): draw it and shade again; the
         # water overwrites its pixels, it never reads the scene colour under them
-        maps.update(_render_maps(scene, plans, sizes, scissor, uniforms, (weightless[0],)))
-        shaded = _shade_water(water, maps, scene_color, scene, time, main, water_stages,
-                              keep_scene="scene" in wanted, uniforms=uniforms.water)
+        maps.update(_render_maps(setup, scissor, (weightless[0],)))
+        shaded = _shade_water(water, maps, scene_color, setup, main, water_stages, keep_scene="scene" in wanted)
         weightless = None
     if weightless is not None:
         skipped += [skip_table.weightless(f"{weightless[0]}_map")]
@@ -446,6 +339,6 @@ def render(scene: Scene | None = None, time: float = 0.0, *, stages="all", **ove
         "map_size": sizes.maps,
         "map_scissor": scissor,  # None: the whole map
         "shaded_by": {p.name: dict(p.shaded_by) for p in passes.values()},  # RenderSettings.shading
-        "camera": camera_record(scene, sizes.main),  # on its path at this time, overrides applied
+        "camera": setup.camera_record(),  # on its path at this time, overrides applied
     }
     return Frame(final=final, stages=stages, stats=stats, passes=passes)

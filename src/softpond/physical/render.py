@@ -30,11 +30,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..framesetup import FrameSetup, frame_setup, setup_of
 from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, fragments
-from ..pipeline import box_downsample, frame_scene, render
+from ..pipeline import box_downsample, render
 from ..scene.model import Scene
 from ..shading import materials
-from ..shading.uniforms import frame_uniforms, water_uniforms
 from ..shading.water import light_term, murk_blend, saturate, water_color
 from . import bvh as bvh_mod
 from .optics import WATER_IOR
@@ -154,9 +154,10 @@ def _two_sided_water(scene: Scene) -> Scene:
     return dataclasses.replace(scene, meshes=meshes)
 
 
-def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float = WATER_IOR,
+def render_physical(scene: Scene | FrameSetup | None = None, time: float | None = None, *, ior: float = WATER_IOR,
                     components=COMPONENTS, normal_scale: float | None = None, **overrides) -> PhysicalFrame:
-    """The frame of ``softpond.render(scene, time, **overrides)`` with its water ray traced.
+    """The frame of ``softpond.render(scene, time, **overrides)`` with its water ray traced
+    (``scene`` a ``FrameSetup`` too, as ``render`` takes).
 
     ``ior``: the water's index of refraction (air is 1). ``components``: which of the
     technique's approximations are replaced by physics in ``physical_final`` (all by default;
@@ -171,11 +172,13 @@ def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float
     comps = _check_components(components)
     nscale = _check_normal_scale(normal_scale)
     # render()'s own preamble: the rays start from the camera render() draws from
-    scene, time = frame_scene(scene, time, stages=True, **overrides)
-    frame = render(scene, time)
+    setup = setup_of(scene, time, overrides, stages=True, caller="render_physical")
+    scene, time = setup.scene, setup.time
+    frame = render(setup)
     below = scene.camera.eye[1] < scene.water.height
-    wscene = _two_sided_water(scene) if below else scene
-    wframe = render(wscene, time) if below else frame
+    wsetup = frame_setup(_two_sided_water(scene), time, stages=True) if below else setup
+    wscene = wsetup.scene
+    wframe = render(wsetup) if below else frame
     t_rays = _time.perf_counter()
     main = wframe.passes["main"]
     mw, mh = main.vis.width, main.vis.height
@@ -222,11 +225,12 @@ def render_physical(scene: Scene | None = None, time: float = 0.0, *, ior: float
     ms_trace = (_time.perf_counter() - t_rays) * 1e3
     t_shade = _time.perf_counter()
     size = (mw, mh)
-    uniforms = frame_uniforms(wscene, time, size)  # the technique's own records (shading.uniforms)
     cols = [_shade_rays(wscene, others, main.offsets, tree, hit[:, j], tb[:, j], dirs[:, j],
-                        diff_b[:, j], diff_ok[:, j], size, uniforms) for j in range(2)]
+                        diff_b[:, j], diff_ok[:, j], size, wsetup.uniforms) for j in range(2)]  # the technique's records
     phys_reflect, phys_refract = cols
-    u = water_uniforms(scene, time, size)  # float32, as the blends below (the frame's may be float64)
+    # float32, as the blends below: the water record of the same frame in float32 (the frame's may be float64)
+    u = setup.uniforms.water if scene.render.precision == "float32" else frame_setup(
+        scene, time, precision="float32").uniforms.water
     phys_refract = np.ascontiguousarray(murk_blend(phys_refract.T, u).T)
     phys_wt = (1.0 - refl).astype(F32)
 

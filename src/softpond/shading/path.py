@@ -4,9 +4,10 @@
 (``shading.materials_kernel``, ``shading.water_kernel``) where they cover the settings;
 ``"numpy"`` runs the vectorized reference shaders (``shading.materials``, ``shading.water``)
 everywhere. Both read the same records (``shading.uniforms``) and give the same bits
-(tests/test_compiled.py). A kernel that meets a lookup coordinate that is not finite reports it,
-and ``shade_material`` / ``shade_water`` then run the reference over the same pixels, whose
-sampler names the problem. The callers (``passes.shade_pass``, ``pipeline._shade_water``) call
+(tests/test_compiled.py). The frame setup (``framesetup``) asks ``material`` and ``water`` once
+per scene and hands the answer to ``shade_material`` / ``shade_water``. A kernel that meets a
+lookup coordinate that is not finite reports it, and ``shade_material`` / ``shade_water`` then
+run the reference over the same pixels, whose sampler names the problem. The callers (``passes.shade_pass``, ``pipeline._shade_water``) call
 these and record the path they return.
 
 The fragments the reference shaders take and the attribute table the kernels take are the
@@ -38,15 +39,16 @@ def water(scene) -> str:
     return "compiled" if scene.render.shading == "compiled" and water_kernel.supports(scene) else "numpy"
 
 
-def shade_material(mesh, scene, result, pixels, color, uniforms, *, table, blocks) -> str:
+def shade_material(mesh, scene, result, pixels, color, uniforms, *, via, table, blocks) -> str:
     """Shade ``mesh``'s ``pixels`` (flat indices) of the pass ``result`` into ``color``
-    ((H*W, 3) float32) by the path ``material`` picks, and the reference where the kernel
-    meets a coordinate that is not finite; returns the path that shaded them.
+    ((H*W, 3) float32) by the path ``via`` (what ``material`` picks: the frame setup asks it
+    once per scene, ``FrameSetup.material_path``), and the reference where the kernel meets a
+    coordinate that is not finite; returns the path that shaded them.
 
     ``uniforms``: the frame's ``FrameUniforms``; ``table()``: the mesh's attribute table
     (``passes.attribute_table``), for the kernel; ``blocks()``: the mesh's fragments at
     ``pixels`` in blocks (``passes.Fragments``), for the reference."""
-    if material(mesh, scene) == "compiled" and (
+    if via == "compiled" and (
             pixels.size == 0
             or materials_kernel.shade(mesh.material, result, mesh, table(), pixels, scene, color, uniforms)):
         return "compiled"
@@ -55,16 +57,17 @@ def shade_material(mesh, scene, result, pixels, color, uniforms, *, table, block
     return "numpy"
 
 
-def shade_water(mesh, scene, main, pixels, refl, refr, time: float, out, uniforms, *, table, blocks) -> str:
+def shade_water(mesh, scene, main, pixels, refl, refr, time: float, out, uniforms, *, via, table, blocks) -> str:
     """The water shader (paper §2.3-§4) over ``mesh``'s ``pixels`` of the main pass ``main``,
     into ``out`` (``pipeline.WaterPixels``: the (H*W, 3) colour, the mask, the stages), by the
-    path ``water`` picks, and the reference where the kernel meets a coordinate that is not
-    finite; returns the path that shaded them.
+    path ``via`` (what ``water`` picks, once per scene: ``FrameSetup.water_path``), and the
+    reference where the kernel meets a coordinate that is not finite; returns the path that
+    shaded them.
 
     ``refl``/``refr``: the maps as Textures; ``uniforms``: the frame's ``Water`` record;
     ``table()`` and ``blocks()`` as ``shade_material``'s (the fragments with their clip
     positions). The depth falloff reads the terrain's height under each pixel."""
-    if water(scene) == "compiled" and water_kernel.shade(
+    if via == "compiled" and water_kernel.shade(
             main, mesh, table(), pixels, scene, refl, refr, time, out.color, out.mask, out.stages or None, uniforms):
         return "compiled"
     for frag in blocks():

@@ -2,7 +2,8 @@
 
 A GPU shader reads its constants from a uniform block with named fields (the WGSL port's
 ``struct Water { ... }``); softpond's shaders do the same. ``frame_uniforms(scene, time, size)``
-builds, from the scene, one record per shader:
+builds, from the scene, one record per shader (its one caller is the frame setup,
+``framesetup.frame_setup``, whose records every shader, the kit and the probe read):
 
 - ``light`` (``Light``): the directional light as the lit materials read it;
 - ``water`` (``Water``): everything the water shader reads that is not a texture or a fragment;
@@ -181,12 +182,19 @@ class FrameUniforms(NamedTuple):
         return getattr(self, material)
 
 
-def frame_uniforms(scene, time: float, size) -> FrameUniforms:
-    """Every shader's record for the frame of ``scene`` at ``time``, main pass ``size`` (W, H)."""
+def frame_uniforms(scene, time: float, size, like: FrameUniforms | None = None) -> FrameUniforms:
+    """Every shader's record for the frame of ``scene`` at ``time``, main pass ``size`` (W, H).
+
+    ``like``: the records of another frame of the same scene (the same settings, whatever the
+    camera and time: ``framesetup`` keeps them per scene); its records that only the settings
+    make (light, surfaces, sky) are reused, the water's, which moves with the time and the eye,
+    is built anew."""
     dtype = np.float64 if scene.render.precision == "float64" else F32
-    return FrameUniforms(light_uniforms(scene), water_uniforms(scene, time, size, dtype),
-                         surface_uniforms(scene, "terrain"), surface_uniforms(scene, "column"),
-                         surface_uniforms(scene, "textured"), sky_uniforms(scene))
+    water = water_uniforms(scene, time, size, dtype)
+    if like is not None:
+        return like._replace(water=water)
+    return FrameUniforms(light_uniforms(scene), water, surface_uniforms(scene, "terrain"),
+                         surface_uniforms(scene, "column"), surface_uniforms(scene, "textured"), sky_uniforms(scene))
 
 
 def as_plain(record) -> dict:
