@@ -125,6 +125,32 @@ def test_render_takes_a_setup_and_draws_the_frame_of_its_preamble():
             softpond.render(setup, **kw)
 
 
+def _calls(names) -> dict[str, list[int]]:
+    """file (relative to src/softpond) -> lines that call one of ``names`` (by name or attribute)."""
+    out: dict[str, list[int]] = {}
+    for path in sorted(SRC.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call):
+                f = node.func
+                name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+                if name in names:
+                    out.setdefault(path.relative_to(SRC).as_posix(), []).append(node.lineno)
+    return out
+
+
+# The kernels' own ``uniforms is None`` fallbacks: the kernel files are being rewritten by their
+# owner, who removes them; nothing reaches them (every caller passes the setup's records, which
+# test_the_kernels_get_the_setups_records checks). When they go, this set becomes empty.
+KERNEL_FALLBACKS = {"shading/materials_kernel.py", "shading/water_kernel.py"}
+
+
+def test_shader_records_are_built_in_one_place():
+    builders = {"frame_uniforms", "water_uniforms", "light_uniforms", "surface_uniforms", "sky_uniforms"}
+    calls = {f: lines for f, lines in _calls(builders).items() if f != "shading/uniforms.py"}
+    assert len(calls.pop("framesetup.py", [])) == 1, "the frame setup builds the records, in one call"
+    assert set(calls) <= KERNEL_FALLBACKS, f"shader records built outside the frame setup: {calls}"
+
+
 def test_the_kernels_get_the_setups_records(scene, monkeypatch):
     from softpond.shading import materials_kernel, water_kernel
 
@@ -139,3 +165,46 @@ def test_the_kernels_get_the_setups_records(scene, monkeypatch):
         monkeypatch.setattr(mod, "shade", shade)
     softpond.render(scene, 0.5)
     assert seen and all(isinstance(u, (uniforms.FrameUniforms, uniforms.Water)) for u in seen)
+
+
+# -- the entry points that take it -------------------------------------------------------------------
+
+def test_a_flyover_passed_to_write_kit_gives_the_kit_the_eye_of_its_frame(tmp_path):
+    """write_kit sets the scene up itself: with a camera path, the kit's eye, records and passes
+    are those of the frame it holds, not of the scene file's [camera]."""
+    from softpond.pipeline import apply_overrides
+    from softpond.tools import export
+
+    fly = apply_overrides(load_scene(example_path("animation")), size=SIZE)
+    assert fly.camera_path is not None
+    manifest = export.write_kit(fly, 1.25, tmp_path / "kit", label="flyover")
+    frame = softpond.render(fly, 1.25)
+    eye = frame.stats["camera"]["eye"]
+    assert eye != list(fly.camera.eye)  # the path moved it
+    assert manifest["water"]["eye"] == eye
+    assert manifest["uniforms"]["water"]["eye"] == [float(np.float32(v)) for v in eye]
+    main = next(p for p in manifest["passes"] if p["name"] == "main")
+    for m in main["meshes"]:  # the kit's matrices put every mesh where the frame drew it
+        if m["name"] in frame.passes["main"].clip:
+            assert np.load(tmp_path / "kit" / m["clip_positions"]).tobytes() == frame.passes["main"].clip[m["name"]].tobytes()
+    kit_final = np.load(tmp_path / "kit" / manifest["stages"]["final"]["npy"])
+    assert kit_final.tobytes() == frame.final.tobytes()
+    with pytest.raises(ValueError, match="frame is not the frame"):  # a frame of another camera is refused
+        export.write_kit(fly, 0.0, tmp_path / "other", frame=frame)
+
+
+def test_the_probe_reads_the_frame_of_its_setup_overrides_after_the_path():
+    """The probe takes the setup render draws from: on a flyover with an eye override, the
+    override's eye (it wins over the path), and the frame's own stages at the pixel."""
+    from softpond import probe
+
+    fly = load_scene(example_path("animation"))
+    eye = (-10.0, 30.0, -10.0)
+    setup = frame_setup(fly, 1.25, stages=True, size=SIZE, eye=eye)
+    frame = softpond.render(fly, 1.25, size=SIZE, eye=eye)
+    ys, xs = np.nonzero(frame.stages["water_mask"] > 0)
+    p = probe.probe(setup, (int(xs[0]), int(ys[0])))
+    assert setup.scene.camera.eye == eye and p.water
+    for name, value in p.stages.items():
+        assert np.array_equal(value, np.atleast_1d(frame.stages[name][probe._stage_at(p, name)])), name
+

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from softpond import probe as probe_mod
-from softpond.pipeline import render
+from softpond.pipeline import frame_setup, render
 from softpond.stages import WATER_STAGES
 from softpond.tools import export
 
@@ -32,9 +32,10 @@ def _water_pixels(frame, n=4):
                                   "distance_falloff", "wave_nearest", "supersample_2"])
 def test_probe_values_are_the_stages_at_the_pixel(case):
     scene, t, label = export.resolve_case(case)
-    frame = render(scene, time=t, stages="all")
+    setup = frame_setup(scene, t, stages=True)
+    frame = render(setup)
     for xy in _water_pixels(frame):
-        p = probe_mod.probe(scene, t, xy, frame=frame, case=label)
+        p = probe_mod.probe(setup, xy, frame=frame, case=label)
         x, y = xy
         assert p.water
         for name in WATER_STAGES:  # the one-pixel water shader against the frame's (compiled) stage
@@ -60,12 +61,13 @@ def test_probe_values_are_the_stages_at_the_pixel(case):
 
 def test_a_pixel_off_the_water_says_so():
     scene, t, label = export.resolve_case("fig5_perturbed")
-    frame = render(scene, time=t, stages="all")
+    setup = frame_setup(scene, t, stages=True)
+    frame = render(setup)
     ys, xs = np.nonzero(frame.stages["water_mask"] == 0)
-    p = probe_mod.probe(scene, t, (int(xs[0]), int(ys[0])), frame=frame)
+    p = probe_mod.probe(setup, (int(xs[0]), int(ys[0])), frame=frame)
     assert not p.water and "not a water pixel" in probe_mod.format_probe(p)
     with pytest.raises(ValueError, match="--probe: 160,0 is outside the 160x120 pass"):
-        probe_mod.probe(scene, t, (160, 0), frame=frame)
+        probe_mod.probe(setup, (160, 0), frame=frame)
 
 
 @pytest.mark.parametrize("text", ["3", "a,b", "1,2,3", "-1,4", ""])

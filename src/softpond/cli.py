@@ -67,7 +67,7 @@ def cmd_render(args) -> int:
     from .frametools import stage_files
     from .image import FAST_PNG, write_png
     from .outputs import AtomicSet, file_target, inside, set_target
-    from .pipeline import render
+    from .pipeline import frame_setup, render
     from .scene import default_scene, load_scene
 
     # Every output path first, before any work (docs/reproducibility.md, "Outputs").
@@ -99,26 +99,25 @@ def cmd_render(args) -> int:
     if args.no_skip:
         overrides["skip"] = False
     t0 = time.perf_counter()
+    keep = "all" if stages is not None or args.probe or args.physical else None
+    # the frame's setup, once: the camera on its path, then the overrides, then the checks
+    setup = frame_setup(scene, args.time, stages=keep is not None, **overrides)
+    if args.probe is not None:  # inside the main pass, before any work
+        from .probe import check_inside
+
+        check_inside(args.probe, setup.sizes.main)
     progress(f"softpond: rendering {'default scene' if not args.scene else args.scene} at t={args.time:g} s ...", args.quiet)
     if args.physical:  # the water ray traced (softpond.physical, docs/physics.md)
         from .physical import render_physical
 
-        frame = render_physical(scene, time=args.time, **overrides)  # it places the camera on its path
+        frame = render_physical(setup)
     else:
-        if args.probe is not None:  # inside the main pass, before any work
-            from .probe import check_inside
-
-            k = scene.render.supersample
-            w, h = args.size or scene.render.size
-            check_inside(args.probe, (w * k, h * k))
-        frame = render(scene, time=args.time, stages="all" if stages is not None or args.probe else None, **overrides)
+        frame = render(setup, stages=keep)
     progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
     if args.probe is not None:  # the pixel's whole computation (softpond.probe), on stdout
-        from .pipeline import apply_overrides
         from .probe import format_probe, probe
 
-        print(format_probe(probe(apply_overrides(scene, **overrides), args.time, args.probe, frame=frame,
-                                 case=args.scene or "default scene")))
+        print(format_probe(probe(setup, args.probe, frame=frame, case=args.scene or "default scene")))
     if stages is not None and frame.stats["map_scissor"] is not None:
         progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
                   "the texels the water samples (white outside); --no-skip renders them whole", args.quiet)

@@ -119,13 +119,12 @@ def footprint(tex, sampler, uv, uv_dx=None, uv_dy=None) -> dict:
 # --------------------------------------------------------------------------- the probe
 
 
-def _shade_one(frag, scene, refr, refl, time, ground):
-    """The NumPy water shader on the one-pixel fragment (the probe's one coupling to it)."""
-    from .shading.uniforms import frame_uniforms
+def _shade_one(frag, setup, refr, refl, ground):
+    """The NumPy water shader on the one-pixel fragment (the probe's one coupling to it), with
+    the frame's own water record."""
     from .shading.water import shade_water
 
-    return shade_water(frag, scene, refr, refl, time, terrain_height=ground,
-                       uniforms=frame_uniforms(scene, time, frag.size).water)
+    return shade_water(frag, setup.scene, refr, refl, setup.time, terrain_height=ground, uniforms=setup.uniforms.water)
 
 
 def _maps(frame, scene):
@@ -137,21 +136,21 @@ def _maps(frame, scene):
             Texture(np.ascontiguousarray(frame.stages["reflection_map"]), mipmaps=trilinear, name="reflection_map"))
 
 
-def probe(scene, time: float, xy, *, frame=None, case: str = "") -> Probe:
+def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     """Every value of the pixel ``xy`` (column, row of the main pass; with ``supersample`` k the
-    output pixel is (x // k, y // k)) of ``scene`` at ``time``; ``frame``: the rendered frame
-    (all stages) when the caller has it."""
+    output pixel is (x // k, y // k)) of the frame of ``setup`` (``framesetup.frame_setup(scene,
+    time, **overrides)``: the camera on its path, then the overrides); ``frame``: that frame
+    rendered (all stages) when the caller has it."""
     from . import stages as stage_table
     from .passes import fragments
     from .pipeline import render
-    from .scene.camera_path import place_camera
     from .scene.samplers import samplers
     from .scene.terrain import height_at
     from .shading.water import to_tangent, wave_offsets
 
-    scene = place_camera(scene, time)
+    scene, time = setup.scene, setup.time
     if frame is None:
-        frame = render(scene, time=time, stages="all")
+        frame = render(setup)
     main = frame.passes["main"]
     w, h = main.vis.width, main.vis.height
     check_inside(xy, (w, h))
@@ -201,7 +200,7 @@ def probe(scene, time: float, xy, *, frame=None, case: str = "") -> Probe:
     if wtr.depth_falloff > 0.0 and scene.terrain_height is not None:
         ground = height_at(scene.terrain_height, scene.terrain_extent, frag.position[:, 0], frag.position[:, 2])
     refr, refl = _maps(frame, scene)
-    out = _shade_one(frag, scene, refr, refl, time, ground)
+    out = _shade_one(frag, setup, refr, refl, ground)
     use = samplers(rs)
     # 1-2: the wave maps
     off0, off1 = wave_offsets(wtr.wave_velocity0, wtr.wave_velocity1, time)
@@ -410,6 +409,7 @@ def kit_probe(kit, manifest: dict, xy) -> tuple[Probe, list[str]]:
     """The probe of the frame a kit holds: its case re-rendered at the kit's time and size;
     with the stages where the kit's own values at the pixel differ from the re-render's (a kit
     made by another softpond version, or edited)."""
+    from .framesetup import frame_setup
     from .tools.export import resolve_case
 
     case = manifest.get("case")
@@ -417,7 +417,7 @@ def kit_probe(kit, manifest: dict, xy) -> tuple[Probe, list[str]]:
         scene, t, label = resolve_case(str(case), manifest.get("time"), tuple(manifest["size"]))
     except (ValueError, OSError, KeyError, TypeError) as e:
         raise ValueError(f"--probe: the kit's case {case!r} cannot be rendered here: {str(e).splitlines()[0]}") from None
-    p = probe(scene, t, xy, case=label)
+    p = probe(frame_setup(scene, t, stages=True), xy, case=label)
     stale = []
     for name, info in manifest.get("stages", {}).items():
         if name in p.stages:

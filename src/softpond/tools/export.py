@@ -172,16 +172,14 @@ def resolve_case(case: str, time: float | None = None, size=None, allow=()):
 # --------------------------------------------------------------------------- pass set-up
 
 
-def pass_setups(scene, frame) -> list[dict]:
-    """The three passes as ``pipeline.render`` drew them (``passes.plan_passes``): matrix,
-    clip plane, culls, scissor, and the clip positions the kit's meshes get through them."""
-    from ..passes import plan_passes
-
+def pass_setups(setup, frame) -> list[dict]:
+    """The three passes as ``pipeline.render`` drew ``frame`` from ``setup`` (its plans,
+    ``passes.plan_passes``): matrix, clip plane, culls, scissor, and the clip positions the kit's
+    meshes get through them."""
     st = frame.stats
-    plans = plan_passes(scene, tuple(st["internal_size"]), tuple(st["map_size"]))
     setups = []
     for name in ("refraction", "reflection", "main"):
-        plan = plans[name]
+        plan = setup.plans[name]
         setups.append(dict(
             name=name, size=plan.size, matrix=plan.matrix, clip_plane=plan.clip_plane,
             clip_method=plan.clip_method, meshes=plan.meshes, culls=plan.culls,
@@ -442,9 +440,13 @@ def spec_for_kit() -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, progress=None) -> dict:
+def write_kit(scene, time: float | None, out_dir, *, label: str = "scene", frame=None, progress=None) -> dict:
     """Render ``scene`` at ``time`` (unless ``frame`` is given) and write the kit to ``out_dir``.
 
+    ``scene``: a Scene, set up here as ``render`` sets it up (``framesetup.frame_setup``: the
+    camera on its camera path at ``time``, the checks), so the kit's passes, uniforms and eye are
+    those of the frame it holds; or a ``FrameSetup`` (``time`` None). ``frame``: that frame,
+    when the caller has rendered it (ValueError when its camera or size are not the setup's).
     Returns the manifest. The kit is built whole beside ``out_dir`` and switched with it in one
     step (``outputs.AtomicSet``, docs/reproducibility.md "Outputs"): a kill at any instant leaves
     the old kit or the new one.
@@ -452,6 +454,13 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
     from ..image import npy_bytes, png_bytes, to_unorm8
     from ..outputs import AtomicSet, set_target
 
+    from ..framesetup import setup_of
+
+    setup = setup_of(scene, time, {}, stages=True, caller="write_kit")
+    if frame is not None and (tuple(frame.stats["internal_size"]) != setup.sizes.main
+                              or frame.stats["camera"] != setup.camera_record()):
+        raise ValueError("write_kit: frame is not the frame of this scene at this time (its camera or size differ); "
+                         "leave it out to render it here")
     say = progress or (lambda msg: None)
     shown = out_dir
     parent = Path(out_dir).absolute().parent
@@ -469,19 +478,20 @@ def write_kit(scene, time: float, out_dir, *, label: str = "scene", frame=None, 
         def atomic_write_bytes(path, data):
             kit.write(path.relative_to(out), data)
 
-        manifest = _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes)
+        manifest = _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes)
     say(f"softpond: wrote the kit to {shown}")
     return manifest
 
 
-def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes) -> dict:
+def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes) -> dict:
     from ..pipeline import render
+    scene, time = setup.scene, setup.time
     if frame is None:
         t0 = _time.perf_counter()
-        frame = render(scene, time=time)
+        frame = render(setup)
         say(f"softpond: rendered {label} in {_time.perf_counter() - t0:.2f} s")
     rs = scene.render
-    setups = pass_setups(scene, frame)
+    setups = pass_setups(setup, frame)
 
     # meshes
     meshes, bin_arrays = {}, {}
@@ -560,9 +570,9 @@ def _write_kit(scene, time, out, shown, label, frame, say, write_npy, write_png,
                             npy=f"stages/{name}.npy", png=f"stages/{name}.png")
     say(f"softpond: wrote {len(stages)} stages")
 
-    from ..shading.uniforms import as_plain, frame_uniforms
+    from ..shading.uniforms import as_plain
 
-    records = frame_uniforms(scene, time, tuple(frame.stats["internal_size"]))  # what the shaders read
+    records = setup.uniforms  # what the shaders read
     water, materials = _uniforms(scene, time, records)
     w, h = rs.size
     mw, mh = rs.map_size or rs.size
