@@ -52,6 +52,7 @@ from functools import lru_cache
 import numba
 from numba.core import compiler, config
 from numba.core.caching import CacheImpl, _Cache
+from numba.core.runtime import rtsys
 from numba.core.serialize import dumps
 
 FORMAT = "softpond-kernel-cache-2"  # the layout of an index; another value is another cache
@@ -368,7 +369,11 @@ class KernelCache(_Cache):
     def load_overload(self, sig, target_context):
         if not self._enabled:
             return None
-        target_context.refresh()
+        # numba refreshes the whole target context here, which imports every implementation
+        # registry it has (and SciPy's BLAS where SciPy is installed): half a second of a warm
+        # process, needed only to compile (numba's compiler refreshes it itself). Loading code
+        # needs the runtime (NRT) whose functions the code calls.
+        rtsys.initialize(target_context)
         user, ship, ship_magic = self._open()
         tries = []
         if user:
