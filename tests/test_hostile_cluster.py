@@ -9,6 +9,7 @@ scheduler once a few items are in. Small: one worker thread, 16 x 16 items.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -39,24 +40,31 @@ size = ["16x16", "16x12", "12x16", "12x12"]
 """
 
 
-@pytest.fixture
-def cluster():
-    """(address, scheduler PID, worker PID) of a fresh cluster; both processes gone afterwards."""
-    p = subprocess.Popen([sys.executable, str(HERE / "cluster_helper.py")], env=ENV, stdout=subprocess.PIPE,
-                         stderr=subprocess.DEVNULL, text=True)
+@contextlib.contextmanager
+def _cluster(n: int = 1, env=None):
+    """The cluster helper's line (address, scheduler PID, worker PIDs) of a fresh cluster of
+    ``n`` workers; every process gone afterwards."""
+    p = subprocess.Popen([sys.executable, str(HERE / "cluster_helper.py"), str(n)], env=env or ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    line = ""
     try:
         line = p.stdout.readline()
         assert line, "the cluster helper did not start"
-        info = json.loads(line)
-        yield info["address"], info["scheduler"], info["worker"]
+        yield json.loads(line)
     finally:
-        for pid in (p.pid, json.loads(line)["worker"] if line else None):
-            if pid:
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+        for pid in [p.pid, *(json.loads(line)["workers"] if line else [])]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         p.wait(timeout=30)
+
+
+@pytest.fixture
+def cluster():
+    """(address, scheduler PID, worker PID) of a fresh cluster of one worker."""
+    with _cluster() as info:
+        yield info["address"], info["scheduler"], info["worker"]
 
 
 def _sweep_until(tmp_path, address, items: int):
@@ -118,6 +126,57 @@ def test_a_sweep_whose_scheduler_is_killed_ends_within_the_bound(cluster, tmp_pa
     os.kill(scheduler, signal.SIGKILL)
     bound = 1.0 + batch.SCHEDULER_CALL_S + batch.CLOSE_S + 10.0
     _assert_ended_cleanly(p, tmp_path, bound, "lost the scheduler")
+
+
+def test_a_worker_killed_while_it_warms_up_leaves_the_sweep_to_the_other(tmp_path):
+    """One of two workers killed during the warm-up: the sweep waited with 0 records past 240 s
+    (its warm-up task was pinned to the dead worker, and the scheduler kept it for a worker that
+    never came). Now the survivor takes it, and the sweep finishes there, every item complete."""
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    env = {**ENV, "SOFTPOND_TEST_WARM_MARKS": str(marks), "SOFTPOND_TEST_WARM_SLEEP": "3"}
+    with _cluster(2, env) as info:
+        (tmp_path / "sweep.toml").write_text(SWEEP)
+        p = subprocess.Popen([sys.executable, "-m", "softpond", "sweep", str(tmp_path / "sweep.toml"), "--scheduler",
+                              info["address"]], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 120
+            while not os.listdir(marks) and p.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            warming = [int(m) for m in os.listdir(marks)]
+            assert warming and set(warming) <= set(info["workers"]), (warming, info)
+            os.kill(warming[0], signal.SIGKILL)  # in its warm-up (it sleeps 3 s before it warms)
+            survivor = next(w for w in info["workers"] if w != warming[0])
+            try:
+                _, err = p.communicate(timeout=120)
+            except subprocess.TimeoutExpired:
+                records = len(list((tmp_path / "ds" / "items").glob("*.json")))
+                pytest.fail(f"the sweep did not end within 120 s of the kill ({records} records)")
+        finally:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, err
+    assert "Traceback" not in err
+    status, rows = batch.read_manifest(tmp_path / "ds" / "manifest.csv")
+    assert status["state"] == "ended" and status["items"] == status["of"] == len(rows) == 48
+    assert {int(r["worker"].rsplit(":", 1)[1]) for r in rows} == {survivor}
+    for r in rows:
+        assert batch.png_sha256(tmp_path / "ds" / r["image"]) == r["sha256"]
+
+
+def test_a_warm_up_that_never_ends_fails_within_its_bound(tmp_path, monkeypatch):
+    """A worker that hangs in its warm-up (here it sleeps 60 s) ends the start of the run with a
+    ClusterError after WARM_TIMEOUT_S (lowered here), not a wait without end."""
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    monkeypatch.setattr(batch, "WARM_TIMEOUT_S", 3.0)
+    with _cluster(1, {**ENV, "SOFTPOND_TEST_WARM_MARKS": str(marks), "SOFTPOND_TEST_WARM_SLEEP": "60"}) as info:
+        t0 = time.monotonic()
+        with pytest.raises(batch.ClusterError, match="still warming up after 3 s"):
+            with batch.OnDask(info["address"]):
+                pass
+        assert time.monotonic() - t0 < 3.0 + batch.CLOSE_S + 10.0
+        assert os.listdir(marks)  # it was warming up
 
 
 @pytest.mark.parametrize("address, needle", [

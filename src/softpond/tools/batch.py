@@ -204,18 +204,18 @@ def changed_input(expected: dict, got: dict | None) -> str | None:
 
 
 def prepare(spec: dict, scene=None):
-    """(scene, time, overrides) of an item, every check of ``render()`` made except drawing:
-    the scene file and ``--set`` values, the camera on its path at the item's time, the size,
-    the memory budget. Raises what ``softpond render`` would (SceneError, ValueError)."""
-    from ..pipeline import frame_scene
+    """The frame setup of an item (``framesetup.FrameSetup``, which ``render`` draws), every
+    check of ``render()`` made except drawing: the scene file and ``--set`` values, the camera on
+    its path at the item's time, the size, the memory budget. Raises what ``softpond render``
+    would (SceneError, ValueError)."""
+    from ..framesetup import frame_setup
     from ..scene import default_scene, load_scene
 
     if scene is None:  # (check_items passes the scene it loaded for several items)
         scene = (load_scene(spec["scene"], spec["sets"], spec.get("allow", ())) if spec["scene"] or spec["sets"]
                  else default_scene())
     overrides = {"size": tuple(spec["size"])} if spec["size"] else {}
-    _, t = frame_scene(scene, spec["time"], stages=spec["stages"], **overrides)
-    return scene, t, overrides
+    return frame_setup(scene, spec["time"], stages=spec["stages"], **overrides)
 
 
 def check_items(items: list[Item], where) -> list[Item]:
@@ -287,9 +287,9 @@ def render_item(spec: dict, threads: int | None = None) -> dict:
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     with warnings.catch_warnings(), scene_reads() as reads:  # the client warned of the scene when it checked
         warnings.simplefilter("ignore", SceneWarning)
-        scene, t, overrides = prepare(spec)
+        setup = prepare(spec)
     t1 = time.perf_counter()
-    frame = render(scene, time=t, stages="all" if spec["stages"] else None, **overrides)
+    frame = render(setup, stages="all" if spec["stages"] else None)
     t2 = time.perf_counter()
     rgb8 = to_unorm8(frame.final)
     out = {"png": png_bytes(rgb8, FAST_PNG), "sha256": pixel_hash(rgb8), "shape": list(np.shape(rgb8)),
@@ -313,8 +313,7 @@ def warm_up(spec: dict | None = None) -> tuple[str, str]:
     if spec is None:
         render(time=0.0, stages=None, size=WARM_SIZE)
     else:
-        scene, t, _ = prepare(dict(spec, size=list(WARM_SIZE)))
-        render(scene, time=t, stages="all" if spec["stages"] else None, size=WARM_SIZE)
+        render(prepare(dict(spec, size=list(WARM_SIZE))), stages="all" if spec["stages"] else None)
     return worker_name(), code_fingerprint()
 
 
@@ -509,7 +508,9 @@ def _client_class():
 
 
 class OnDask(Executor):
-    """The workers of a ``dask.distributed`` scheduler at ``address``; every worker warmed up.
+    """The workers of a ``dask.distributed`` scheduler at ``address``; every worker warmed up
+    (a worker that dies while it warms up leaves its warm-up to another: the run goes on with
+    those left, the label counts those that warmed up; ``WARM_TIMEOUT_S`` bounds the wait).
 
     Faults end the run in bounded time with a ``ClusterError`` (docs/scale.md): the client polls
     its futures, and each second asks the scheduler how many workers it has (an answer slower
@@ -541,14 +542,19 @@ class OnDask(Executor):
             workers = list(self.client.scheduler_info()["workers"])
             if not workers:
                 raise CliError(f"--scheduler {self.address}: the cluster has no workers")
-            self.label = f"on {len(workers)} Dask worker{'s' if len(workers) != 1 else ''} at {self.address}"
-            warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=False, pure=False)
+            # One warm-up per worker, placed on it but free to run elsewhere: pinned to its worker
+            # (allow_other_workers=False), the warm-up of a worker killed while it warmed waited
+            # for that worker forever, and the run with it; now a survivor runs it.
+            warm = [self.client.submit(_dask_warm, workers=[w], allow_other_workers=True, pure=False)
                     for w in workers]
-            for _, f in self._as_done({f.key: (i, f) for i, f in enumerate(warm)}, "warming up"):
+            warmed = set()
+            for _, f in self._as_done({f.key: (i, f) for i, f in enumerate(warm)}, "warming up", WARM_TIMEOUT_S):
                 name, code = self._result(f, "warming up")
                 if code != code_fingerprint():
                     raise CliError(f"--scheduler: worker {name} runs other softpond code than this one "
                                    "(install the same softpond on every worker; docs/scale.md)")
+                warmed.add(name)
+            self.label = f"on {len(warmed)} Dask worker{'s' if len(warmed) != 1 else ''} at {self.address}"
         except BaseException:
             self.__exit__()
             raise
@@ -625,16 +631,20 @@ class OnDask(Executor):
                 self._check_cluster(doing)  # raises ClusterError when the scheduler is gone
                 raise
 
-    def _as_done(self, futures: dict, doing: str):
+    def _as_done(self, futures: dict, doing: str, limit_s: float | None = None):
         """(position, future) of each future as it finishes, the cluster watched meanwhile; a
-        future the cluster lost (cancelled, its worker killed) is a ClusterError."""
+        future the cluster lost (cancelled, its worker killed) is a ClusterError, and so is
+        waiting more than ``limit_s`` seconds for them all."""
         from distributed import as_completed
 
         done = as_completed([f for _, f in futures.values()], loop=self.client.loop)
         self._no_worker_since, self._checked = None, time.monotonic()
+        start = time.monotonic()
         while not done.is_empty():
             batch = done.next_batch(block=False)
             if not batch:
+                if limit_s is not None and time.monotonic() - start > limit_s:
+                    raise ClusterError(f"--scheduler {self.address}: still {doing} after {limit_s:g} s")
                 self._check_cluster(doing)
                 time.sleep(CLUSTER_POLL_S)
                 continue
