@@ -107,21 +107,35 @@ def _time_alternating(scene, repeats: int, *variants: dict) -> list[tuple[float,
     return [(statistics.median(t) * 1e3, f) for t, f in zip(times, frames)]
 
 
+FLIP_MISSING = "FLIP is not installed (pip install 'softpond[flip]'), so its columns show -"
+
+
+def flip_missing() -> str | None:
+    """``FLIP_MISSING`` when this Python cannot import ``flip-evaluator`` (the optional extra),
+    else None: the report then says why its FLIP values are "-" rather than leaving a reader
+    to guess."""
+    try:
+        import flip_evaluator  # noqa: F401
+    except ImportError:
+        return FLIP_MISSING
+    return None
+
+
 def _errors(ref: np.ndarray, img: np.ndarray) -> dict:
+    """RMSE, max abs, PSNR and FLIP mean (None without ``flip-evaluator``, ``flip_missing``)."""
     d = img.astype(np.float64) - ref.astype(np.float64)
     mse = float(np.mean(d * d))
     out = {
         "rmse": math.sqrt(mse),
         "max_abs": float(np.max(np.abs(d))),
         "psnr": float("inf") if mse == 0 else 10.0 * math.log10(1.0 / mse),
+        "flip_mean": None,
     }
-    try:
+    if flip_missing() is None:
         import flip_evaluator as flip
 
-        err_map, mean, _ = flip.evaluate(np.ascontiguousarray(ref, np.float32), np.ascontiguousarray(img, np.float32), "LDR")
+        _, mean, _ = flip.evaluate(np.ascontiguousarray(ref, np.float32), np.ascontiguousarray(img, np.float32), "LDR")
         out["flip_mean"] = float(mean)
-    except Exception:  # optional extra not installed
-        out["flip_mean"] = None
     return out
 
 
@@ -217,11 +231,16 @@ def cli_times() -> dict:
     return out
 
 
+# output size and timed frames per configuration: (full sweep, --quick)
+SIZES = (512, 256)
+REPEATS = (7, 3)
+
+
 def run(quick: bool = False, repeats: int | None = None, progress: bool = True, llvmpipe: bool = True) -> dict:
     from ..pipeline import render
 
-    size = 256 if quick else 512
-    repeats = repeats or (3 if quick else 7)
+    size = SIZES[quick]
+    repeats = repeats or REPEATS[quick]
     configs = quality_configs(quick, size)
     res_sizes = [256, 512, 1024] if quick else [256, 512, 1024, 2048]
     terrains = [65, 129, 257] if quick else [65, 129, 257, 513]
@@ -295,13 +314,14 @@ def run(quick: bool = False, repeats: int | None = None, progress: bool = True, 
         "render_process": process,
         "llvmpipe": llvm,
         "frame_ratio_vs_llvmpipe": None if not llvm else llvm[0].get("frame_ratio"),
+        "flip_missing": flip_missing(),
     }
-    result["physics"] = physics_error(size, full)  # issue 18: the technique's own error
+    result["physics"] = physics_error(size, full)  # the technique's own error against physics
     return result
 
 
 def skip_target(skip: list[dict]) -> dict | None:
-    """Issue 15's skipping target from the skip rows: the ~5 % frame (skip on) should cost at
+    """The skipping target (docs/performance.md) from the skip rows: the ~5 % frame (skip on) should cost at
     most the off-screen frame plus 25 % of (the ~100 % frame - the off-screen frame), i.e. the
     map passes' cost follows the water on screen. None when a row is missing."""
     by = {r["view"]: r["ms_skip_on"] for r in skip}
@@ -332,19 +352,34 @@ def physics_error(size: int, default_row: dict | None = None) -> dict:
     return out
 
 
-def _physics_markdown(ph: dict | None) -> list[str]:
+def _flip_note(result: dict, values) -> list[str]:
+    """The line that says why FLIP values are "-": FLIP is not installed (the run's
+    ``flip_missing``, or this Python's for an older bench.json without it); no line when
+    every value is there."""
+    if all(v is not None for v in values):
+        return []
+    return ["", (result.get("flip_missing") or flip_missing() or "FLIP values missing") + "."]
+
+
+def _physics_markdown(ph: dict | None, result: dict) -> list[str]:
     if not ph:
         return []
     f = lambda x: "-" if x is None else f"{x:.4f}"  # noqa: E731
     sv = ph.get("settings_vs_reference") or {}
+    comps = ph["components"]
+    remains = ("What remains (FLIP against the physical frame) when one approximation alone is replaced by physics, "
+               "the others as the technique has them; the lower, the more of the error that one carries: "
+               + ", ".join(f"{k} {f(v)}" for k, v in comps.items()) + ".")
+    if all(v is None for v in comps.values()):
+        remains = ("What remains when one approximation alone is replaced by physics is measured in FLIP: "
+                   + (result.get("flip_missing") or flip_missing() or "FLIP values missing") + ".")
     return ["", f"### The technique against physics, {ph['size']}²", "",
             "The default frame against its physical reference (`softpond render --physical`, docs/physics.md; "
             f"{ph['physical_frame_ms']} ms), beside the default settings against the high-quality reference above.", "",
             "| error of the default frame | RMSE | FLIP mean |", "| --- | ---: | ---: |",
             f"| settings: against the high-quality technique | {f(sv.get('rmse'))} | {f(sv.get('flip_mean'))} |",
             f"| technique: against the physical reference | {f(ph['rmse'])} | {f(ph['flip_mean'])} |", "",
-            "What remains (FLIP against the physical frame) when one approximation alone is replaced by physics, the "
-            "others as the technique has them; the lower, the more of the error that one carries: " + ", ".join(f"{k} {f(v)}" for k, v in ph["components"].items()) + "."]
+            remains]
 
 
 def llvmpipe_comparison(scene, size: int, repeats: int) -> dict:
@@ -380,6 +415,7 @@ def markdown(result: dict) -> str:
         star = " *" if r["pareto"] else ""
         lines.append(f"| {r['map_scale']}x | {r['map_filter']} | {r['supersample']} | {r['terrain']}² | {r['precision']} | "
                      f"{r.get('lod_bias', 0.0):g} | {r['ms']}{star} | {r['rmse']:.4f} | {r['max_abs']:.3f} | {r['psnr']:.1f} | {flip} |")
+    lines += _flip_note(result, [r.get("flip_mean") for r in result["quality"]])
     lines += ["", "### What skipping saves", "", "| view | water share | skip on ms | skip off ms | on/off |",
               "| --- | ---: | ---: | ---: | ---: |"]
     for s in result["skip"]:
@@ -387,7 +423,8 @@ def markdown(result: dict) -> str:
                      f"{s['ms_skip_on'] / s['ms_skip_off']:.2f} |")
     tgt = result.get("skip_target")
     if tgt:
-        lines += ["", f"Issue 15's target, ~5 % frame <= off-screen + 25 % of (~100 % - off-screen), skip on, "
+        lines += ["", f"Skipping target (the map passes' cost follows the water on screen): the ~5 % frame "
+                  f"<= off-screen + 25 % of (~100 % - off-screen), skip on, "
                   f"{result['skip'][0].get('shading', '?')} shading: {tgt['ms_5']} ms against {tgt['bound_ms']} ms, "
                   f"{'met' if tgt['met'] else 'not met'}."]
     sc = result["scaling"]
@@ -412,7 +449,7 @@ def markdown(result: dict) -> str:
         for s in llvm["stages"]:
             lines.append(f"| {s['stage']} | {s['softpond_ms']} | {gl_ms(s)} | {s['ratio']} |")
         lines.append(f"| **frame** | {llvm['softpond_ms']} | {gl_ms(llvm)} | {llvm['frame_ratio']} |")
-    lines += _physics_markdown(result.get("physics"))
+    lines += _physics_markdown(result.get("physics"), result)
     return "\n".join(lines)
 
 
@@ -481,8 +518,11 @@ def cmd_bench(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmark run time against error, skipping, scaling, llvmpipe")
-    p.add_argument("--quick", action="store_true", help="a smaller sweep (under 3 minutes on 2 cores)")
-    p.add_argument("--repeats", type=int, default=None, help="timed frames per configuration (median)")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a smaller sweep: {SIZES[1]}² instead of {SIZES[0]}², fewer configurations, "
+                        f"{REPEATS[1]} timed frames each instead of {REPEATS[0]}")
+    p.add_argument("--repeats", type=int, default=None,
+                   help=f"timed frames per configuration (median; default {REPEATS[0]}, {REPEATS[1]} with --quick)")
     p.add_argument("--out", help="write bench.json, quality.csv, bench.md (and pareto.png) here")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--write-doc", metavar="MD", help="write the tables into this page's generated section")
