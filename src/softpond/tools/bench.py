@@ -361,7 +361,9 @@ def _flip_note(result: dict, values) -> list[str]:
     return ["", (result.get("flip_missing") or flip_missing() or "FLIP values missing") + "."]
 
 
-def _physics_markdown(ph: dict | None, result: dict) -> list[str]:
+def _physics_markdown(ph: dict | None, result: dict | None = None) -> list[str]:
+    """The physics section of the report (``result``: the whole run, for why FLIP is missing)."""
+    result = result or {}
     if not ph:
         return []
     f = lambda x: "-" if x is None else f"{x:.4f}"  # noqa: E731
