@@ -255,3 +255,51 @@ def test_rays_that_hit_a_textured_mesh_are_shaded_with_its_texture():
     phys = render_physical(scene, 0.5, components=(), size=(64, 64))
     assert np.array_equal(phys.final, render(scene, 0.5, size=(64, 64)).final)
     assert np.isfinite(phys["physical_reflect"]).all()
+
+
+def _render_cli(args, cwd):
+    return subprocess.run([sys.executable, "-m", "softpond", "render", *args, "-q"], cwd=cwd, capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_cli_physical_options_reach_render_physical(tmp_path):
+    """--ior, --physical-components and --flat were Python-only: flat-water physics from the
+    command line traced the rippled normal even with ripple_scale = [0, 0]."""
+    size = (32, 24)
+    p = _render_cli(["--physical", "--flat", "--ior", "1.5", "--physical-components", "fresnel", "--set",
+                     "water.ripple_scale=0,0", "--size", "x".join(map(str, size)), "--stages", "st", "-o", "p.png"],
+                    tmp_path)
+    assert p.returncode == 0, p.stderr
+    want = render_physical(size=size, ripple_scale=(0.0, 0.0), ior=1.5, components=("fresnel",), normal_scale=0.0)
+    for name in ("physical_fresnel", "physical_reflect", "physical_refract", "physical_final"):
+        assert np.array_equal(np.load(tmp_path / "st" / f"{name}.npy"), want[name]), name
+    from PIL import Image
+
+    from softpond.image import to_unorm8
+
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "p.png").convert("RGB")), to_unorm8(want.final))
+    # flat: the weight is 1 - R(1 -> 1.5) at the view ray's angle to the vertical, not the ripple's
+    rays = want.rays
+    d = rays["points"] - np.asarray(default_scene().camera.eye, np.float64)
+    cos_i = -d[:, 1] / np.linalg.norm(d, axis=1)
+    got = want["physical_fresnel"].reshape(-1)[rays["pixels"]]
+    assert rays["pixels"].size > 50
+    np.testing.assert_allclose(got, 1.0 - fresnel(cos_i, 1.0, 1.5), atol=2e-6)
+    rippled = render_physical(size=size, ripple_scale=(0.0, 0.0))["physical_fresnel"].reshape(-1)[rays["pixels"]]
+    assert np.abs(rippled - got).max() > 0.01
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--physical", "--ior", "0.5"], "--ior: ior must be a number in [1, 4]"),
+    (["--physical", "--ior", "nan"], "--ior: ior must be a number in [1, 4]"),
+    (["--physical", "--ior", "water"], "--ior: invalid float value"),
+    (["--physical", "--physical-components", "reflect,snell"], "--physical-components: components: unknown component 'snell'"),
+    (["--physical", "--normal-scale", "-1"], "--normal-scale: normal_scale must be"),
+    (["--physical", "--flat", "--normal-scale", "1"], "--flat: not with --normal-scale"),
+    (["--flat"], "--flat: only with --physical"),
+    (["--ior", "1.5", "--frames", "0:1:1"], "--ior: only with --physical"),
+])
+def test_cli_physical_options_refuse_bad_values_naming_the_option(tmp_path, args, says):
+    p = _render_cli([*args, "--size", "24x16", "-o", "p.png"], tmp_path)
+    assert p.returncode == 2 and says in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr and not list(tmp_path.iterdir())

@@ -1,9 +1,10 @@
 """The ``softpond`` command line.
 
 ``softpond render [SCENE.toml] [--set TABLE.KEY=VALUE ...] [--time T] [--size WxH] [-o OUT.png]
-[--stages DIR [--format npy|exr|both]] [--no-skip] [--physical]`` renders a frame (the embedded default scene
+[--stages DIR [--format npy|exr|both]] [--no-skip] [--physical [--ior N] [--physical-components LIST]
+[--flat | --normal-scale S]]`` renders a frame (the embedded default scene
 without a file) to ``-o`` (default ``pond.png``; with ``--stages`` and no ``-o``, only the stages; with
-``--physical``, the physical frame);
+``--physical``, the physical frame: ``render_physical``'s ``ior``, ``components`` and ``normal_scale``);
 ``softpond render [SCENE.toml] --frames START:STOP:STEP [-o FOLDER] [--animation OUT.png] [--workers N |
 --scheduler ADDRESS]`` renders an animation into a data set folder (``tools.batch``: one item per
 frame, resumable, on local processes or a Dask cluster; docs/scale.md). Bad input ends with a
@@ -49,10 +50,44 @@ def _frame_output(args) -> str | None:
     return None if args.stages is not None else "pond.png"
 
 
+# render_physical's keyword -> the option that sets it (each only with --physical)
+PHYSICAL_FLAGS = {"ior": "--ior", "components": "--physical-components", "normal_scale": "--normal-scale"}
+
+
+def _physical_options(args) -> dict:
+    """``render_physical``'s keywords from ``--ior``, ``--physical-components`` and ``--flat`` or
+    ``--normal-scale``, checked before any work (``physical.physical_options``): a bad value is a
+    one-line error naming its option; each option without ``--physical`` too. {} without them."""
+    given = {"ior": args.ior, "components": args.physical_components,
+             "normal_scale": 0.0 if args.flat else args.normal_scale}
+    if args.flat and args.normal_scale is not None:
+        raise CliError("--flat: not with --normal-scale (--flat is --normal-scale 0, the flat water plane)")
+    if not args.physical:
+        for key, value in given.items():
+            if value is not None:
+                flag = "--flat" if key == "normal_scale" and args.flat else PHYSICAL_FLAGS[key]
+                raise CliError(f"{flag}: only with --physical (it sets the ray-traced water)")
+        return {}
+    from .physical import physical_options
+
+    out = {}
+    for key, value in given.items():
+        if value is None:
+            continue
+        if key == "components":  # a comma list; "none": the technique's frame (the stages still traced)
+            value = () if value.strip().lower() == "none" else tuple(c.strip() for c in value.split(","))
+        try:
+            out[key] = physical_options(**{key: value})[key]
+        except ValueError as e:
+            raise CliError(f"{'--flat' if key == 'normal_scale' and args.flat else PHYSICAL_FLAGS[key]}: {e}") from None
+    return out
+
+
 def cmd_render(args) -> int:
     from .resources import scene_arg
 
     args.scene = scene_arg(args.scene)  # example:NAME, a shipped example (softpond examples)
+    physical = _physical_options(args)  # checked before any work ({} without --physical)
     if args.frames is not None:
         return cmd_frames(args)
     for flag, given in (("--animation", args.animation), ("--workers", args.workers is not None),
@@ -110,7 +145,7 @@ def cmd_render(args) -> int:
     if args.physical:  # the water ray traced (softpond.physical, docs/physics.md)
         from .physical import render_physical
 
-        frame = render_physical(setup)
+        frame = render_physical(setup, **physical)
     else:
         frame = render(setup, stages=keep)
     progress(f"softpond: rendered {frame.final.shape[1]}x{frame.final.shape[0]} in {time.perf_counter() - t0:.2f} s", args.quiet)
@@ -226,6 +261,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--physical", action="store_true",
                    help="ray trace the water: Snell refraction, exact Fresnel (docs/physics.md); -o then writes "
                         "the physical frame, and the physical and error stages join --stages")
+    r.add_argument("--ior", type=float, default=None, metavar="N",
+                   help="with --physical: the water's index of refraction, 1 to 4 (default 1.333; air is 1)")
+    r.add_argument("--physical-components", default=None, metavar="LIST",
+                   help="with --physical: which approximations the physical frame replaces, a comma list of "
+                        "reflect, refract, fresnel (default all three), or none (the technique's frame, the "
+                        "physical stages still traced)")
+    r.add_argument("--flat", action="store_true",
+                   help="with --physical: trace from a flat water surface (--normal-scale 0); the technique's "
+                        "own ripple is --set water.ripple_scale=0,0")
+    r.add_argument("--normal-scale", type=float, default=None, metavar="S",
+                   help="with --physical: scale the traced normal's horizontal part by S, 0 to 100 (0: flat)")
     r.add_argument("--stages", help="write every stage (PNG + float32 .npy) and a contact sheet here, and only "
                                      "those unless -o is given; the set is switched in first, -o after it: the "
                                      "pair is not one atomic step, but a new -o always has its new stages")

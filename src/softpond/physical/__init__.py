@@ -3,7 +3,7 @@ Snell-refracted rays of every water pixel traced through a BVH of the scene, wei
 exact dielectric Fresnel reflectance, shaded with the passes' materials."""
 
 from .optics import AIR_IOR, WATER_IOR, critical_angle_deg, fresnel, refract
-from .render import COMPONENTS, STAGE_NAMES, STAGES, PhysicalFrame, render_physical
+from .render import COMPONENTS, STAGE_NAMES, STAGES, PhysicalFrame, physical_options, render_physical
 
 __all__ = ["AIR_IOR", "COMPONENTS", "STAGES", "STAGE_NAMES", "WATER_IOR", "PhysicalFrame", "critical_angle_deg",
-           "fresnel", "refract", "render_physical"]
+           "fresnel", "physical_options", "refract", "render_physical"]

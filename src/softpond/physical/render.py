@@ -104,6 +104,15 @@ def _check_normal_scale(s) -> float | None:
     return v
 
 
+def physical_options(ior=WATER_IOR, components=COMPONENTS, normal_scale=None) -> dict:
+    """``render_physical``'s own keywords checked and normalized (``ior`` a float in [1, 4],
+    ``components`` a tuple in ``COMPONENTS``' order, ``normal_scale`` None or a float in
+    [0, 100]): ValueError naming the argument. ``softpond render --physical`` checks its
+    ``--ior``, ``--physical-components`` and ``--normal-scale``/``--flat`` with it before any work."""
+    return {"ior": _check_ior(ior), "components": _check_components(components),
+            "normal_scale": _check_normal_scale(normal_scale)}
+
+
 def _interp(table: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
     """(S, K) float64 attributes at barycentrics, as (b0 f0 + b1 f1) + b2 f2."""
     t = table.astype(np.float64)
@@ -168,9 +177,8 @@ def render_physical(scene: Scene | FrameSetup | None = None, time: float | None 
     is) or s, the normal's horizontal part scaled by s and renormalized (0: a flat mirror).
     """
     t_start = _time.perf_counter()
-    ior = _check_ior(ior)
-    comps = _check_components(components)
-    nscale = _check_normal_scale(normal_scale)
+    opts = physical_options(ior, components, normal_scale)
+    ior, comps, nscale = opts["ior"], opts["components"], opts["normal_scale"]
     # render()'s own preamble: the rays start from the camera render() draws from
     setup = setup_of(scene, time, overrides, stages=True, caller="render_physical")
     scene, time = setup.scene, setup.time
