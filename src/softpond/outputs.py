@@ -84,15 +84,20 @@ def _debris_pid(entry: str, name: str) -> int | None | bool:
     return False
 
 
-def is_temporary(entry: str) -> bool:
-    """Whether a file name is one of ``write_file``'s temporaries (of any target)."""
+def _temporary_of(entry: str) -> str | None:
+    """The target name a temporary (``write_file``'s, ``AtomicSet``'s) is of; None for other names."""
     if not (entry.startswith(".") and entry.endswith(".tmp")):
-        return False
+        return None
     core = entry[1:-len(".tmp")]
     if core.endswith(".old"):
         core = core[:-len(".old")]
     name, dot, _ = core.rpartition(".")
-    return bool(dot and name) and _debris_pid(entry, name) is not False
+    return name if dot and name and _debris_pid(entry, name) is not False else None
+
+
+def is_temporary(entry: str) -> bool:
+    """Whether a file name is one of ``write_file``'s temporaries (of any target)."""
+    return _temporary_of(entry) is not None
 
 
 def _alive(pid: int) -> bool:
@@ -147,6 +152,17 @@ def remove_debris(target: Path) -> list[Path]:
     if stale:
         _fsync_dir(parent)
     return stale
+
+
+def remove_debris_in(folder) -> list[Path]:
+    """``remove_debris`` for every target in ``folder`` that killed runs left temporaries of (a
+    folder of many files written one by one: port-check's reports and logs)."""
+    try:
+        entries = os.listdir(folder)
+    except OSError:
+        return []
+    names = {n for n in map(_temporary_of, entries) if n is not None}
+    return [p for n in sorted(names) for p in remove_debris(Path(folder) / n)]
 
 
 # -- validation ---------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ starts on a 16-byte boundary), then the raw little-endian arrays, C order, each 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import struct
 import time as _time
@@ -366,7 +367,7 @@ at `t = 1 - v`; the picture is the same, so front faces stay clockwise (`glFront
 
 | path | what |
 | --- | --- |
-| `manifest.json` | everything below, with shapes, dtypes, samplers, passes and uniforms |
+| `manifest.json` | everything below, with shapes, dtypes, samplers, passes and uniforms; `files`: the SHA-256 of every other file of the kit (`softpond port-check` reuses a cached kit only when they match) |
 | `meshes/<mesh>/<attribute>.npy` | per mesh: `positions` (N, 3) world, its attributes (`normal` (N, 3), `uv` (N, 2), `direction` (N, 3) for the sky), `indices` (M, 3) int32, front faces clockwise |
 | `meshes.bin` | the same arrays in one container, named `<mesh>/<attribute>` |
 | `textures/<name>/mip<k>.npy` | every mip level as softpond built it (box filter, `texture/texture.py`), float32 (h, w, C); upload each level explicitly rather than letting the GPU build mips |
@@ -467,24 +468,31 @@ def write_kit(scene, time: float | None, out_dir, *, label: str = "scene", frame
     if not parent.exists():  # DIR is created with its parents, as before the atomic switch
         parent.mkdir(parents=True)
     out = set_target(out_dir, "DIR", recognise=lambda d: (d / "manifest.json").is_file(), what="port kit")
+    digests: dict[str, str] = {}  # the manifest's ``files``: what check_kit holds a kit to
     with AtomicSet(out) as kit:  # switched with DIR on success, removed on any exception
 
+        def atomic_write_bytes(path, data):
+            rel = path.relative_to(out).as_posix()
+            if rel != "manifest.json":
+                digests[rel] = hashlib.sha256(data).hexdigest()
+            kit.write(rel, data)
+
         def write_npy(path, a):
-            kit.write(path.relative_to(out), npy_bytes(a))
+            atomic_write_bytes(path, npy_bytes(a))
 
         def write_png(path, img):
-            kit.write(path.relative_to(out), png_bytes(img if img.dtype == np.uint8 else to_unorm8(img)))
+            atomic_write_bytes(path, png_bytes(img if img.dtype == np.uint8 else to_unorm8(img)))
 
-        def atomic_write_bytes(path, data):
-            kit.write(path.relative_to(out), data)
-
-        manifest = _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes)
+        manifest = _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes,
+                              digests)
     say(f"softpond: wrote the kit to {shown}")
     return manifest
 
 
-def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes) -> dict:
+def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes,
+               digests) -> dict:
     from ..pipeline import render
+    from .batch import code_fingerprint
     scene, time = setup.scene, setup.time
     if frame is None:
         t0 = _time.perf_counter()
@@ -577,7 +585,8 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
     w, h = rs.size
     mw, mh = rs.map_size or rs.size
     manifest = dict(
-        format=KIT_FORMAT, version=KIT_VERSION, softpond_version=__version__, case=label, time=float(time),
+        format=KIT_FORMAT, version=KIT_VERSION, softpond_version=__version__, softpond_code=code_fingerprint(),
+        case=label, time=float(time),
         size=[int(w), int(h)], map_size=[int(mw), int(mh)], clip_z=rs.depth, conventions=CONVENTIONS,
         draw_order=[m.name for m in scene.meshes], meshes=meshes, textures=textures, passes=passes,
         materials=materials, water=water, uniforms=as_plain(records), stages=stages,
@@ -604,6 +613,7 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
         kit_path=_shell_quote(str(Path(shown).absolute())),
     ) + "\n" + spec_for_kit()
     atomic_write_bytes(out / "README.md", readme.encode())
+    manifest["files"] = dict(sorted(digests.items()))  # every file but the manifest, as written
     atomic_write_bytes(out / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
     return manifest
 
@@ -620,6 +630,45 @@ def load_manifest(kit_dir) -> dict:
     if manifest.get("format") != KIT_FORMAT:
         raise ValueError(f"{path}: not a softpond port kit (format {manifest.get('format')!r})")
     return manifest
+
+
+def kit_digests(kit_dir) -> dict[str, str]:
+    """SHA-256 of every file in a kit folder, by its '/'-separated path in the kit (manifest.json
+    included); ValueError for an entry that is neither a file nor a folder (a link, a FIFO)."""
+    root = Path(kit_dir)
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.is_symlink() or not (p.is_file() or p.is_dir()):
+            raise ValueError(f"{p}: not a plain file or folder")
+        if p.is_file():
+            out[p.relative_to(root).as_posix()] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def check_kit(kit_dir, case: str | None = None) -> dict[str, str]:
+    """That a kit folder is one this softpond wrote (its version and source code, ``case`` when
+    given) and that nothing in it changed since: every file as the manifest's ``files`` records
+    it, none missing, none added. Returns ``kit_digests``; ValueError saying what differs (a
+    cache of kits reuses one only when this passes: softpond port-check)."""
+    from .batch import code_fingerprint
+
+    m = load_manifest(kit_dir)
+    if m.get("softpond_version") != __version__:
+        raise ValueError(f"written by softpond {m.get('softpond_version')!r}, not this {__version__}")
+    if m.get("softpond_code") != code_fingerprint():
+        raise ValueError(f"written by other source code of softpond {__version__}")
+    if case is not None and m.get("case") != case:
+        raise ValueError(f"the kit of case {m.get('case')!r}, not {case!r}")
+    files = m.get("files")
+    if not isinstance(files, dict):
+        raise ValueError("its manifest records no files")
+    digests = kit_digests(kit_dir)
+    on_disk = {k: v for k, v in digests.items() if k != "manifest.json"}
+    changed = sorted(k for k in files.keys() | on_disk.keys() if files.get(k) != on_disk.get(k))
+    if changed:
+        raise ValueError(f"{len(changed)} files differ from its manifest: {', '.join(changed[:3])}"
+                         + (", ..." if len(changed) > 3 else ""))
+    return digests
 
 
 # --------------------------------------------------------------------------- CLI
