@@ -130,3 +130,29 @@ def test_a_frame_shows_itself_in_a_notebook(frames):
         assert f"<figcaption" in page and f">{name}</figcaption>" in page
     fresnel = np.asarray(Image.open(io.BytesIO(base64.b64decode(uris[1 + list(a.stages).index("fresnel")]))))
     assert np.array_equal(fresnel, softpond.image.stage_preview("fresnel", a["fresnel"]))  # small: kept whole
+
+
+def test_a_frames_repr_is_one_short_line(frames):
+    a, _ = frames
+    text = repr(a)
+    assert len(text) < 200 and "\n" not in text, text
+    assert text.startswith(f"<softpond Frame {SIZE[0]}x{SIZE[1]}, {len(a.stages)} stages") and "final" in text
+    assert "array(" not in text and "ms" in text
+
+
+def test_a_frame_with_a_stage_of_any_channel_count_shows_in_a_notebook(frames):
+    """A 7-channel stage made _repr_html_ raise PIL's TypeError (issue 36): its first three
+    channels show; other shapes a frame may hold show too, and nothing raises."""
+    import io
+
+    a, _ = frames
+    h, w = a.final.shape[:2]
+    seven = np.random.default_rng(1).random((h, w, 7)).astype(np.float32)
+    extra = softpond.Frame(final=a.final, stages={**a.stages, "seven": seven, "four": seven[..., :4],
+                                                   "deep": seven[..., :6].reshape(h, w, 2, 3),
+                                                   "flat": seven[0, :, 0]}, stats=a.stats)
+    page = extra._repr_html_()
+    uris = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    assert len(uris) == 1 + len(extra.stages)
+    shown = np.asarray(Image.open(io.BytesIO(base64.b64decode(uris[1 + list(extra.stages).index("seven")]))))
+    assert np.array_equal(shown, softpond.image.stage_preview("seven", seven[..., :3]))

@@ -51,6 +51,21 @@ def stage_bytes(name: str, arr: np.ndarray, suffix: str, preview: np.ndarray | N
     return exr_bytes(name, arr)  # the stage's channel names (image.exr_channel_names)
 
 
+def is_stage_folder(folder) -> bool:
+    """A folder ``render --stages`` wrote (``stage_files``): only ``*.png``/``*.npy``/``*.exr``
+    files and the temporaries of a killed write, with its ``contact_sheet.png``. ``render``
+    replaces such a folder as a whole; ``compare`` takes it for a REFERENCE (no kit needed)."""
+    from .outputs import is_temporary
+
+    folder = Path(folder)
+    try:
+        ok = all(e.is_file() and not e.is_symlink() and (e.suffix in (".png", ".npy", ".exr") or is_temporary(e.name))
+                 for e in folder.iterdir())
+    except OSError:
+        return False
+    return ok and (folder / "contact_sheet.png").is_file()
+
+
 def stage_files(frame, fmt: str = "npy"):
     """(file name, bytes) of a stage folder, as ``render --stages`` writes it: per stage its PNG
     preview and its float files (``fmt``: npy, exr or both), then ``contact_sheet.png``."""
@@ -97,10 +112,40 @@ def _data_uri(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
+def frame_repr(frame) -> str:
+    """``repr(frame)``: one short line (its size, its stages, how long it took), not the arrays:
+    a frame's default dataclass repr printed every stage's values, tens of thousands of
+    characters for one ``frame`` typed at a prompt."""
+    final = getattr(frame, "final", None)
+    h, w = np.shape(final)[:2] if np.ndim(final) >= 2 else (0, 0)
+    names = list(getattr(frame, "stages", {}) or {})
+    shown = ", ".join(names) if len(names) <= 4 else f"{', '.join(names[:2])}, ..., {names[-1]}"
+    ms = (getattr(frame, "stats", {}) or {}).get("ms", {}).get("total")
+    return (f"<softpond Frame {w}x{h}, {len(names)} stage{'s' if len(names) != 1 else ''}"
+            + (f" ({shown})" if names else "") + ("" if ms is None else f", rendered in {ms:.0f} ms") + ">")
+
+
+def strip_picture(name: str, arr) -> np.ndarray:
+    """A stage's picture for the notebook strip: its preview (``image.stage_preview``) when it
+    is a picture's shape, else the first 3 channels of a stage with more (an array one adds to
+    ``frame.stages`` may have any number; a deeper array's trailing axes count as channels),
+    a black pixel for what has no (H, W); never an error for a stage the frame holds."""
+    from .image import stage_preview
+
+    a = np.asarray(arr)
+    if a.ndim == 3 and a.shape[2] > 3:
+        a = a[..., :3]
+    elif a.ndim > 3:
+        a = a.reshape(a.shape[:2] + (-1,))[..., :3]
+    if a.ndim < 2 or a.size == 0:
+        return np.zeros((1, 1, 3), np.uint8)
+    return stage_preview(name, a)
+
+
 def frame_html(frame) -> str:
     """The final image, then a strip of every kept stage's preview (``STRIP_TILE`` pixels each,
     named), as one HTML fragment with the images inline."""
-    from .image import png_bytes, stage_preview
+    from .image import png_bytes
 
     h, w = frame.final.shape[:2]
     stats = frame.stats
@@ -111,7 +156,7 @@ def frame_html(frame) -> str:
         about += f", skipped: {len(stats['skipped'])}"
     cells = []
     for name, arr in frame.stages.items():
-        pic = stage_preview(name, arr)
+        pic = strip_picture(name, arr)
         ph, pw = pic.shape[:2]
         step = max(1, -(-max(ph, pw) // STRIP_TILE))  # every step-th pixel: nearest, as the contact sheet
         cells.append(f'<figure style="display:inline-block;margin:2px;text-align:center">'
