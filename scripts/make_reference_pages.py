@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from softpond import skips, stages
-from softpond.scene import checks, config, files, meshfile, model, usermeshes
+from softpond.scene import checks, config, default_scene, files, meshfile, model, usermeshes, validate
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 OPEN_WATER = ((-25.0, -15.0), (35.0, 5.0))  # places the page suggests for a mesh of one's own
@@ -60,6 +60,9 @@ size = [1024, 768]
 ```
 """
 
+# how far the example eye of the camera warning lies below the default terrain (the message's number)
+_UNDERGROUND = validate.eye_in_ground(default_scene(), (-46.0, -3.0, -52.0))
+
 FOOT = f"""
 ## Files a scene names
 
@@ -87,7 +90,10 @@ symbolic link); ...`. So a scene or an asset from elsewhere cannot make `softpon
 ## Limits that involve several keys
 
 - `[camera]`: `near < far` and `far / near <= 1e10`; `up` not parallel to `target - eye`; `target`
-  different from `eye` (docs/stability.md, "Cameras").
+  different from `eye` (docs/stability.md, "Cameras"). An eye below the terrain's surface (the
+  `[camera]` eye, or a `[camera_path]` eye at a keyframe or at any of {validate.PATH_SAMPLES} points between two)
+  renders, with a warning: `softpond: warning: scene.toml: [camera] eye (-46, -3, -52) is {_UNDERGROUND:.3g} below
+  the terrain's surface: the camera is inside the ground ...`.
 - `[render]`: the peak memory of a render, estimated from `size`, `map_size` and `supersample`, must
   stay within 16 GiB (docs/stability.md, "Memory").
 - `[terrain]`: `min_height < max_height`, and both only with `heightmap`.
@@ -164,6 +170,11 @@ table that is not there is refused with the list of those that are.
   scene.toml: [[mesh]] 1 (boat): the mesh is closed and 100% of it faces inward, ...`), a
   `softpond.scene.SceneWarning` in Python; `warn_inward = false` in its table silences it. An open
   mesh (a plane, a hull without a deck) has no inside and is never warned of.
+- A mesh whose winding is right but whose file's normals mostly (by area, more than half) point
+  against its faces' fronts is lit from behind: warned of the same way (`... (boat): the file's
+  normals point against the faces' fronts on 100% of the mesh, so it is lit from behind; ...`),
+  and silenced by the same `warn_inward = false`. A mesh that faces inward gets the inward warning
+  alone (reversing its winding fixes both).
 - Limits, checked before anything is allocated: at most {meshfile.MAX_MESH_VERTICES} vertices and
   {meshfile.MAX_MESH_TRIANGLES} triangles per file (and vertices over all of a scene's meshes), mesh and
   buffer files of at most {meshfile.MAX_MESH_BYTES >> 30} GiB; every

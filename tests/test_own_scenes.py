@@ -262,6 +262,79 @@ def test_warn_inward_false_silences_it_and_right_or_open_meshes_never_warn(tmp_p
     assert not [w for w in recwarn if issubclass(w.category, SceneWarning)]
 
 
+def _cube_with_normals(path: Path, sign: float) -> Path:
+    """The outward-wound OBJ cube with per-face normals, outward (``sign`` 1) or inward (-1)."""
+    normals = [(0, 0, -1), (0, 0, 1), (0, -1, 0), (1, 0, 0), (0, 1, 0), (-1, 0, 0)]  # of CUBE_F's faces
+    lines = [f"v {x} {y} {z}\n" for x, y, z in CUBE_V]
+    lines += [f"vn {sign * x} {sign * y} {sign * z}\n" for x, y, z in normals]
+    lines += [f"f {' '.join(f'{i}//{k + 1}' for i in f)}\n" for k, f in enumerate(CUBE_F)]
+    path.write_text("".join(lines))
+    return path
+
+
+def test_normals_that_point_against_a_right_winding_are_warned_of(tmp_path, capsys):
+    """Inverted vertex normals on a mesh wound the right way light it from behind: warned of in
+    one line (the winding check alone saw nothing); right normals, and warn_inward = false, never."""
+    _cube_with_normals(tmp_path / "lit.obj", 1.0)
+    _cube_with_normals(tmp_path / "dark.obj", -1.0)
+    scene = tmp_path / "s.toml"
+    scene.write_text('[[mesh]]\nfile = "lit.obj"\ntranslate = [8, 2, 10]\n[[mesh]]\nfile = "dark.obj"\n'
+                     'translate = [8, 2, 14]\n')
+    code, warned, err = _warnings_of(capsys, ["render", scene, "--size", "16x16", "-o", tmp_path / "o.png"])
+    assert code == 0 and len(warned) == 1, err
+    assert "[[mesh]] 2 (dark): the file's normals point against the faces' fronts on 100% of the mesh" in warned[0]
+    assert "lit from behind" in warned[0] and "warn_inward = false" in warned[0]
+    code, warned, err = _warnings_of(capsys, ["render", scene, "--set", "mesh.dark.warn_inward=false", "--size",
+                                              "16x16", "-o", tmp_path / "o.png"])
+    assert code == 0 and warned == [], err
+    # a reversed winding with its normals reversed too: the inward warning alone, not both
+    (tmp_path / "flipped.obj").write_text("".join(
+        ln if not ln.startswith("f ") else "f " + " ".join(reversed(ln.split()[1:])) + "\n"
+        for ln in (tmp_path / "dark.obj").read_text().splitlines(keepends=True)))
+    scene.write_text('[[mesh]]\nfile = "flipped.obj"\n')
+    code, warned, err = _warnings_of(capsys, ["render", scene, "--size", "8x8", "-o", tmp_path / "o.png"])
+    assert code == 0 and len(warned) == 1 and "faces inward" in warned[0], err
+
+
+def test_normals_against_share_is_by_area():
+    from softpond.scene.mesh import normals_against_share
+
+    pos = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0], [0, 0, 0], [0, 0, 3], [3, 0, 0]], np.float32)
+    idx = np.array([[0, 1, 2], [3, 4, 5]], np.int32)  # clockwise from +y: both face up, areas 0.5 and 4.5
+    up = np.tile([0.0, 1.0, 0.0], (6, 1)).astype(np.float32)
+    assert normals_against_share(pos, idx, up) == 0.0
+    assert normals_against_share(pos, idx, -up) == 1.0
+    small_down = up.copy()
+    small_down[:3] *= -1
+    assert normals_against_share(pos, idx, small_down) == pytest.approx(0.1)
+
+
+def test_a_camera_inside_the_terrain_is_warned_of_in_one_line(tmp_path, capsys):
+    """An eye below the terrain's surface (the [camera] eye, or the camera path's between its
+    keyframes) renders, with one warning; above it, or with no terrain, never."""
+    out = ["--size", "8x8", "-o", tmp_path / "o.png"]
+    code, warned, err = _warnings_of(capsys, ["render", "--set", "camera.eye=[-46, -3, -52]", *out])
+    assert code == 0 and len(warned) == 1, err
+    assert "[camera] eye (-46, -3, -52) is" in warned[0] and "below the terrain's surface" in warned[0]
+    assert "inside the ground" in warned[0]
+    scene = tmp_path / "s.toml"  # keyframes above the ground, the straight line between them through a hill
+    scene.write_text("[camera_path]\ninterpolation = 'linear'\ntimes = [0, 1]\n"
+                     "eye = [[-120, 40, 0], [120, 40, 0]]\n[camera]\ntarget = [0, 0, 0]\n"
+                     "[terrain]\nheightmap = 'hill.png'\nmin_height = 0\nmax_height = 80\n")
+    from PIL import Image
+
+    yy, xx = np.mgrid[0:33, 0:33]
+    hill = np.clip(255 - 24 * np.hypot(xx - 16, yy - 16), 0, 255).astype(np.uint8)  # 80 high at the centre
+    Image.fromarray(hill).save(tmp_path / "hill.png")
+    code, warned, err = _warnings_of(capsys, ["render", scene, *out])
+    assert code == 0 and len(warned) == 1, err
+    assert "[camera_path] eye at t=" in warned[0] and "below the terrain's surface" in warned[0]
+    for argv in (["render", *out], ["render", "--set", "camera.eye=[-46, -3, -52]", "--set", "objects.terrain=false",
+                                    *out]):
+        code, warned, err = _warnings_of(capsys, argv)
+        assert code == 0 and warned == [], err
+
+
 def test_inward_share_is_zero_out_one_in_and_none_when_open():
     from softpond.scene.mesh import inward_share
 

@@ -28,7 +28,7 @@ EXAMPLES = {
     "sweep": "sweep/sweep.toml",
 }
 EXAMPLE_PREFIX = "example:"
-PORTS = {"gl": "ports/gl/render.py", "wgpu": "ports/wgpu/render.py"}
+PORTS = {"gl": "ports/gl/render.py", "wgpu": "ports/wgpu/render.py", "webgl": "ports/webgl/index.html"}
 
 
 def data_dir() -> Path:
@@ -49,7 +49,8 @@ def examples_dir() -> Path:
 
 
 def port_script(name: str) -> Path:
-    """The render.py of a shipped port (``gl`` or ``wgpu``)."""
+    """The entry file of a shipped port: ``render.py`` of ``gl`` and ``wgpu``, ``index.html`` of
+    ``webgl`` (a page, which ``softpond port webgl`` runs in headless Chromium)."""
     if name not in PORTS:
         raise ValueError(f"port: unknown port {name!r} (shipped: {', '.join(PORTS)})")
     return data_dir() / PORTS[name]

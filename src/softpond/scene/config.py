@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -42,12 +43,12 @@ import numpy as np
 
 from ..texture import Texture
 from . import camera_path, checks, usermeshes
-from .errors import SceneError
+from .errors import SceneError, SceneWarning
 from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
 from .files import MAX_IMAGE_BYTES, allowed_folders, confined, decode_rgb, read_regular_file, scene_reads
 from .model import Camera, Light, RenderSettings, Scene, Water
-from .validate import FOV_Y_DEG, SECTIONS, camera_problem, check_buffer_budget, field_checks
+from .validate import FOV_Y_DEG, SECTIONS, camera_in_ground, camera_problem, check_buffer_budget, field_checks
 from .terrain import TERRAIN_EXTENT, load_heightmap, read_gray
 
 DEFAULT_HEIGHT_RANGE = (-6.0, 40.0)  # a heightmap's [min_height, max_height] unless given
@@ -372,4 +373,9 @@ def _scene_from(doc: dict, src: str, base: Path, allow=(), given=frozenset()) ->
         draw_sky=t["objects"].get("sky", True),
         meshes=own,
     )
-    return replace(scene, camera_path=camera_path.from_table(src, t["camera_path"]))
+    scene = replace(scene, camera_path=camera_path.from_table(src, t["camera_path"]))
+    inside = camera_in_ground(scene)
+    if inside is not None:
+        warnings.warn(SceneWarning(f"{src}: {inside}: the camera is inside the ground and sees it from within; "
+                                   "raise the eye, or turn the terrain off ([objects] terrain = false)"), stacklevel=3)
+    return scene

@@ -58,6 +58,21 @@ def inward_share(positions: np.ndarray, indices: np.ndarray) -> float | None:
     return float(np.sum(-v[v < 0.0]) / total) if total > 0.0 else None
 
 
+def normals_against_share(positions: np.ndarray, indices: np.ndarray, normals: np.ndarray) -> float | None:
+    """How much of a mesh's surface, by area, has vertex normals that point against its faces'
+    fronts (the sum of a triangle's three corner normals against ``face_normals``), in [0, 1];
+    None for a mesh of no area. A file whose winding is right but whose normals point in is lit
+    from behind. It decides a warning only, never a pixel."""
+    if len(indices) == 0:
+        return None
+    fn = face_normals(positions, indices)
+    area = np.sqrt(np.sum(fn * fn, axis=1))
+    corners = normals.astype(np.float64)[indices].sum(axis=1)
+    against = np.sum(fn * corners, axis=1) < 0.0
+    total = np.sum(area)
+    return float(np.sum(area[against]) / total) if total > 0.0 else None
+
+
 def vertex_normals(positions: np.ndarray, indices: np.ndarray) -> np.ndarray:
     """(N, 3) float32 unit vertex normals: area-weighted face normals summed in index order."""
     fn = face_normals(positions, indices)

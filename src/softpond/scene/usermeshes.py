@@ -4,8 +4,9 @@ Each ``[[mesh]]`` table (docs/scenes.md) names a mesh ``file`` (``scene.meshfile
 where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``),
 how it is drawn (``material``, ``cull``) and what colours it (``texture`` and ``color`` replace the
 file's base-colour texture and factor); or, with ``water = true``, that it is the water surface
-instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed)
-is warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS``
+instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed),
+or a mesh whose file's normals mostly point against its faces' fronts (lit from behind), is
+warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS``
 declare the keys for ``config.SCHEMA`` and the reference page; ``build`` turns the checked
 tables into ``Mesh`` objects and their textures.
 
@@ -92,9 +93,11 @@ FILE_KEYS = {
                                "plane y = [water] height and face up; its uv (or, without uv, x and z "
                                "stretched over its bounds) carry the wave maps"),
     ("mesh", "warn_inward"): (True, "warn when the mesh is closed and most of it faces inward (a file with its "
-                                    "winding reversed: its inside would show); false silences the warning"),
+                                    "winding reversed: its inside would show), or when most of the file's normals "
+                                    "point against its faces' fronts (it would be lit from behind); false silences "
+                                    "both warnings"),
 }
-INWARD_WARN_SHARE = 0.5  # a closed mesh more than this inward-facing (scene.mesh.inward_share) is warned of
+INWARD_WARN_SHARE = 0.5  # more than this inward (mesh.inward_share), or lit from behind (normals_against_share): warned
 
 
 def entry_name(i: int, entry: dict) -> str:
@@ -140,19 +143,35 @@ def _water_surface(src: str, where: str, mesh: Mesh, height: float, planar: bool
     return Mesh(mesh.name, pos, mesh.indices, {"normal": normal, "uv": uv}, "water", mesh.cull)
 
 
-def _warn_if_inward(src: str, where: str, name: str, placed: list[Mesh]) -> None:
-    """The ``SceneWarning`` of a closed mesh facing mostly inward (its parts together: a file's
-    parts may close only as a whole)."""
-    from .mesh import inward_share
+def _merged(meshes: list[Mesh]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(positions, indices, normals) of several meshes as one."""
+    offsets = np.cumsum([0] + [len(m.positions) for m in meshes[:-1]])
+    return (np.concatenate([m.positions for m in meshes]),
+            np.concatenate([m.indices + o for m, o in zip(meshes, offsets)]),
+            np.concatenate([m.attributes["normal"] for m in meshes]))
 
-    offsets = np.cumsum([0] + [len(m.positions) for m in placed[:-1]])
-    share = inward_share(np.concatenate([m.positions for m in placed]),
-                         np.concatenate([m.indices + o for m, o in zip(placed, offsets)]))
+
+def _warn_if_inward(src: str, where: str, name: str, placed: list[Mesh], own_normals: list[bool]) -> None:
+    """The ``SceneWarning`` of a closed mesh facing mostly inward (its parts together: a file's
+    parts may close only as a whole); else, of the parts with the file's own normals
+    (``own_normals``), when those mostly point against the faces' fronts (a reversed winding
+    shows as both: the first warning says what to do)."""
+    from .mesh import inward_share, normals_against_share
+
+    share = inward_share(*_merged(placed)[:2])
     if share is not None and share > INWARD_WARN_SHARE:
         warnings.warn(SceneWarning(
             f"{src}: {where} ({name}): the mesh is closed and {share:.0%} of it faces inward, so its inside shows; "
             "reverse the file's winding (docs/conventions.md, \"Mesh files\"), or set warn_inward = false"),
             stacklevel=4)
+        return
+    given = [m for m, own in zip(placed, own_normals) if own]
+    share = normals_against_share(*_merged(given)) if given else None
+    if share is not None and share > INWARD_WARN_SHARE:
+        warnings.warn(SceneWarning(
+            f"{src}: {where} ({name}): the file's normals point against the faces' fronts on {share:.0%} of the "
+            "mesh, so it is lit from behind; flip the normals in the file (docs/conventions.md, \"Mesh files\"), "
+            "or set warn_inward = false"), stacklevel=4)
 
 
 
@@ -234,7 +253,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
                                image if image is not None else part.image, e.get("color", part.color)))
             placed.append(Mesh(mesh_name, pos, idx, {"normal": normal, "uv": uv}, material, e.get("cull", "ccw"), tex))
         if not water and e.get("warn_inward", True):
-            _warn_if_inward(src, where, name, placed)
+            _warn_if_inward(src, where, name, placed, [p.normal is not None for p in parts])
         if water:
             merged = placed[0] if len(placed) == 1 else merge_meshes(placed, name)
             meshes.append(_water_surface(src, where, merged, water_height, any(p.uv is None for p in parts)))

@@ -128,6 +128,46 @@ def check_buffer_budget(size: tuple[int, int], map_size: tuple[int, int] | None,
     return need
 
 
+PATH_SAMPLES = 32  # points per keyframe interval at which a camera path's eye is held to the ground
+
+
+def eye_in_ground(scene, eye) -> float | None:
+    """How far ``eye`` lies below the surface of ``scene``'s terrain (``terrain.height_at``,
+    bilinear between its heights), or None: above it, outside the terrain's extent, or no
+    terrain drawn. A camera there sees the ground from inside; it decides a warning only."""
+    from .terrain import height_at
+
+    if scene.terrain_height is None:
+        return None
+    x0, z0, x1, z1 = scene.terrain_extent
+    x, y, z = (float(v) for v in eye)
+    if not (x0 <= x <= x1 and z0 <= z <= z1):
+        return None
+    ground = float(height_at(scene.terrain_height, scene.terrain_extent, x, z))
+    return ground - y if y < ground else None
+
+
+def camera_in_ground(scene) -> str | None:
+    """Where the camera of ``scene`` is inside its terrain, as the words of a warning: the
+    ``[camera]`` eye, or the first point of the camera path's eye (its keyframes and
+    ``PATH_SAMPLES`` points between each two) that is; None when none is."""
+    path = scene.camera_path
+    if path is None or path.eye is None:
+        depth = eye_in_ground(scene, scene.camera.eye)
+        shown = ", ".join(f"{v:g}" for v in scene.camera.eye)
+        return None if depth is None else f"[camera] eye ({shown}) is {depth:.3g} below the terrain's surface"
+    times = list(path.times)
+    samples = [times[0]] + [a + (b - a) * k / PATH_SAMPLES for a, b in zip(times, times[1:])
+                            for k in range(1, PATH_SAMPLES + 1)]
+    for t in samples:
+        eye = path.at(t)[0]
+        depth = eye_in_ground(scene, eye)
+        if depth is not None:
+            shown = ", ".join(f"{v:.4g}" for v in eye)
+            return f"[camera_path] eye at t={t:g} ({shown}) is {depth:.3g} below the terrain's surface"
+    return None
+
+
 def camera_problem(cam, given=()) -> tuple[str, str] | None:
     """What is wrong with a camera as a whole, as (key, "expected ..."), or None.
 

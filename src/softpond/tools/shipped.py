@@ -42,6 +42,10 @@ def _cmd_port(args) -> int:
     if not args.args:
         print(script)
         return 0
+    if args.name == "webgl":  # a page: softpond's harness serves it and runs it in headless Chromium
+        from . import webport
+
+        return webport.main(args.args)
     return subprocess.call([sys.executable, str(script), *args.args])
 
 
@@ -54,9 +58,10 @@ def register(subparsers) -> None:
     e.add_argument("dir", nargs="?", metavar="DIR", help="a new (or empty) folder to copy the examples into")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     e.set_defaults(func=_cmd_examples)
-    p = subparsers.add_parser("port", help="run a shipped reference GPU port (gl, wgpu) on a kit",
-                              description="Without KIT OUT: print the path of the port's render.py. "
-                                          "With them: run it with this Python (its own options follow).")
+    p = subparsers.add_parser("port", help="run a shipped reference GPU port (gl, wgpu, webgl) on a kit",
+                              description="Without KIT OUT: print the path of the port's render.py (webgl: its "
+                                          "index.html). With them: run it with this Python (gl, wgpu) or in headless "
+                                          "Chromium (webgl, whose --page PATH runs your own page); its options follow.")
     p.add_argument("name", choices=sorted(resources.PORTS), help="the port")
     p.add_argument("args", nargs=argparse.REMAINDER, metavar="KIT OUT ...",
                    help="the port's arguments (python render.py --help lists them)")
