@@ -606,6 +606,7 @@ API_MODULES = (
     ("softpond.scene", None),
     ("softpond.passes", None),
     ("softpond.shading.water", None),
+    ("softpond.physical", None),
     ("softpond.raster", None),
     ("softpond.texture", None),
     ("softpond.linalg", None),

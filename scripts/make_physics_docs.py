@@ -8,9 +8,10 @@ exits 1, naming what differs, when the committed figures or tables are stale (te
 
     python scripts/make_physics_docs.py [--check]
 
-Errors: FLIP mean (``flip-evaluator``, LDR) of the final image over the whole frame, and the mean
-absolute error of the final colour over the water pixels (max over channels). Not on a path whose
-bits reach a golden: any NumPy function may be used here.
+Errors: FLIP mean (``flip-evaluator``, LDR) of the final image over the whole frame and over the
+water pixels alone (the rest of the frame is the same in both, so the whole-frame mean shrinks with
+the water's share of the view), and the mean absolute error of the final colour over the water
+pixels (max over channels). Not on a path whose bits reach a golden: any NumPy function may be used here.
 """
 
 from __future__ import annotations
@@ -46,11 +47,38 @@ TARGET = np.array([8.0, 2.0, 10.0])
 DISTANCE = 70.0
 
 
-def flip_mean(ref: np.ndarray, img: np.ndarray) -> float:
+def flip_map(ref: np.ndarray, img: np.ndarray) -> tuple[np.ndarray, float]:
+    """FLIP's per-pixel error (H, W) and its mean over the frame, LDR."""
     import flip_evaluator as flip
 
-    _, mean, _ = flip.evaluate(np.ascontiguousarray(ref, np.float32), np.ascontiguousarray(img, np.float32), "LDR")
-    return float(mean)
+    err, mean, _ = flip.evaluate(np.ascontiguousarray(ref, np.float32), np.ascontiguousarray(img, np.float32), "LDR",
+                                 applyMagma=False)
+    return np.asarray(err, np.float64).reshape(ref.shape[:2]), float(mean)
+
+
+def flip_mean(ref: np.ndarray, img: np.ndarray) -> float:
+    """FLIP mean over the whole frame."""
+    return flip_map(ref, img)[1]
+
+
+def flip_both(f, img, ref) -> tuple[float, float]:
+    """(whole-frame FLIP mean, FLIP mean over ``f``'s water pixels) of ``img`` against ``ref``."""
+    err, mean = flip_map(ref, img)
+    m = f["water_mask"] > 0
+    return mean, float(err[m].mean()) if m.any() else 0.0
+
+
+def flat_weight_gap(f, scene, eye) -> tuple[float, float]:
+    """(max, mean) over the water of |the technique's Fresnel weight - the same weight of the
+    flat normal|: what the wave normal still does to the weight with the ripple offset at 0."""
+    from softpond.shading.water import fresnel_weight
+
+    pts, pix = f.rays["points"], f.rays["pixels"]
+    to_eye = np.asarray(eye, np.float64) - pts
+    cos = (to_eye[:, 1] / np.linalg.norm(to_eye, axis=1)).astype(np.float32)
+    flat = fresnel_weight(cos, scene.water.refract_bias, scene.water.refract_power)
+    gap = np.abs(f.technique["fresnel"].reshape(-1)[pix] - flat)
+    return float(gap.max()), float(gap.mean())
 
 
 def _water_mae(f, img) -> float:
@@ -150,28 +178,35 @@ def build(out_dir: Path) -> dict:
     md += ["### The error split by approximation", "",
            f"The default view at {SIZE[0]}x{SIZE[1]}, t = {TIME}: the technique against the physical frame with "
            "all three approximations replaced, and with each one replaced alone (the others as the "
-           "technique has them). FLIP of the whole frame; mean |error| of the final colour on the water.", "",
-           "| physical components | FLIP mean | water mean abs error |", "| --- | --- | --- |"]
+           "technique has them). FLIP of the whole frame and of the water pixels alone "
+           f"({float((full['water_mask'] > 0).mean()):.0%} of this frame); mean |error| of the final colour on the water.", "",
+           "| physical components | FLIP mean | FLIP, water | water mean abs error |", "| --- | --- | --- | --- |"]
     split = {}
     for comps in (("reflect",), ("refract",), ("fresnel",), ("reflect", "refract", "fresnel")):
         f = full if len(comps) == 3 else render_physical(scene, TIME, size=SIZE, components=comps)
-        split[comps] = (flip_mean(f.final, tech), _water_mae(f, f.final))
-        md.append(f"| {' + '.join(comps)} | {split[comps][0]:.4f} | {split[comps][1]:.4f} |")
+        split[comps] = (*flip_both(f, f.final, tech), _water_mae(f, f.final))
+        md.append(f"| {' + '.join(comps)} | " + " | ".join(f"{x:.4f}" for x in split[comps]) + " |")
     md.append("")
 
     # 2. growth with the ripple amplitude
-    md += ["### With the ripple amplitude", "",
-           "Amplitude a: the technique's ripple_scale = a (0.06, 0.03) and the physical normal's tilt "
-           "scaled by a (``normal_scale``), so a = 0 is a flat mirror for both.", "",
-           "| a | FLIP mean | water mean abs error | reflect only | refract only | Fresnel only |",
-           "| --- | --- | --- | --- | --- | --- |"]
+    rows, gap = [], None
     for a in AMPLITUDES:
         kw = dict(size=SIZE, ripple_scale=tuple(float(x) for x in a * DEFAULT_RIPPLE), normal_scale=a)
         f = render_physical(scene, TIME, **kw)
         parts = [flip_mean(render_physical(scene, TIME, components=(c,), **kw).final, f.technique.final)
                  for c in ("reflect", "refract", "fresnel")]
-        md.append(f"| {a:g} | {flip_mean(f.final, f.technique.final):.4f} | {_water_mae(f, f.final):.4f} | "
-                  + " | ".join(f"{x:.4f}" for x in parts) + " |")
+        rows.append(f"| {a:g} | " + " | ".join(f"{x:.4f}" for x in flip_both(f, f.final, f.technique.final))
+                    + f" | {_water_mae(f, f.final):.4f} | " + " | ".join(f"{x:.4f}" for x in parts) + " |")
+        if a == 0.0:
+            gap = flat_weight_gap(f, scene, scene.camera.eye)
+    md += ["### With the ripple amplitude", "",
+           "Amplitude a: the technique's ripple_scale = a (0.06, 0.03) and the physical normal's tilt "
+           "scaled by a (``normal_scale``). At a = 0 the physical frame is a flat mirror and the technique's "
+           "lookups are not offset, but the technique's Fresnel weight still uses the rippled wave normal: on "
+           f"the water it is up to {gap[0]:.2f} (mean {gap[1]:.3f}) off the weight of the flat normal, so a = 0 "
+           "is not a flat surface for the technique. The component columns are whole-frame FLIP.", "",
+           "| a | FLIP mean | FLIP, water | water mean abs error | reflect only | refract only | Fresnel only |",
+           "| --- | --- | --- | --- | --- | --- | --- |", *rows]
     md.append("")
 
     # 3. water depth, per pixel of the default view
@@ -196,27 +231,40 @@ def build(out_dir: Path) -> dict:
     # 4. viewing angle
     md += ["### With the viewing angle", "",
            f"The camera {DISTANCE:g} units from the point {tuple(TARGET.tolist())}, on the default view's azimuth, "
-           "at elevations above the water; the mean exact Fresnel reflectance R of the water pixels beside it.", "",
-           "The last two columns: the technique with the fitted Fresnel weight (below) against the same physical "
-           f"frame, and whether the technique is good enough (FLIP below {GOOD}) with the default or the fitted weight.", "",
-           "| elevation | mean R | FLIP mean | reflect only | refract only | Fresnel only | FLIP, fitted weight | good enough |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    view_imgs = []
+           "at elevations above the water; the water's share of the frame and the mean exact Fresnel reflectance R "
+           "of the water pixels beside it. Whole-frame FLIP counts the pixels that are not water, the same in both "
+           "frames, as no error: at grazing views, where little of the frame is water, it flatters the technique; "
+           "FLIP over the water alone does not. The component columns are whole-frame FLIP.", "",
+           "The last columns: the technique with the fitted Fresnel weight (below) against the same physical "
+           f"frame, at the default ripple (a = 1) and with the ripple doubled (a = 2, as above), and whether the "
+           f"technique is good enough (FLIP on the water below {GOOD}) with the default or the fitted weight at a = 1.", "",
+           "| elevation | water share | mean R | FLIP mean | FLIP, water | reflect only | refract only | Fresnel only "
+           "| FLIP, fitted weight | FLIP water, fitted | FLIP water, fitted, a = 2 | good enough |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    view_imgs, good_at = [], {1: [], 2: []}
+    rip2 = dict(ripple_scale=tuple(float(x) for x in 2.0 * DEFAULT_RIPPLE))
     for elev in ELEVATIONS:
         cam = camera_at(elev)
         f = render_physical(scene, TIME, size=SIZE, **cam)
-        fl = flip_mean(f.final, f.technique.final)
+        fl, fw = flip_both(f, f.final, f.technique.final)
         parts = [flip_mean(render_physical(scene, TIME, size=SIZE, components=(c,), **cam).final, f.technique.final)
                  for c in ("reflect", "refract", "fresnel")]
         r = f.rays["reflectance"]
-        ff = flip_mean(f.final, render_physical(scene, TIME, size=SIZE, **cam, **fitted).technique.final)
-        good = "default" if fl < GOOD else ("fitted" if ff < GOOD else "no")
-        md.append(f"| {elev:g}° | {float(r.mean()) if r.size else 0.0:.3f} | {fl:.4f} | "
-                  + " | ".join(f"{x:.4f}" for x in parts) + f" | {ff:.4f} | {good} |")
+        ff, ffw = flip_both(f, f.final, render_physical(scene, TIME, size=SIZE, **cam, **fitted).technique.final)
+        f2 = render_physical(scene, TIME, size=SIZE, normal_scale=2.0, **rip2, **cam)
+        _, ffw2 = flip_both(f2, f2.final, render_physical(scene, TIME, size=SIZE, **rip2, **cam, **fitted).technique.final)
+        good = "default" if fw < GOOD else ("fitted" if ffw < GOOD else "no")
+        for a, v in ((1, ffw), (2, ffw2)):
+            if v < GOOD:
+                good_at[a].append(elev)
+        md.append(f"| {elev:g}° | {float((f['water_mask'] > 0).mean()):.0%} | {float(r.mean()) if r.size else 0.0:.3f} | "
+                  + " | ".join(f"{x:.4f}" for x in (fl, fw, *parts, ff, ffw, ffw2)) + f" | {good} |")
         if elev in (5.0, 60.0):
             view_imgs.append(_side_by_side(f.technique.final, f.final, heat(f["error_final"])))
     images["elevation_5.png"], images["elevation_60.png"] = view_imgs
-    md.append("")
+    said = lambda els: ", ".join(f"{e:g}°" for e in els) if els else "none of these elevations"  # noqa: E731
+    md += ["", f"With the fitted weight the technique's FLIP on the water is below {GOOD} at {said(good_at[1])} with "
+           f"the default ripple (a = 1), and at {said(good_at[2])} with the ripple doubled (a = 2).", ""]
 
     # 5. the Fresnel fit
     md += ["### The Fresnel fit", "",
@@ -226,9 +274,11 @@ def build(out_dir: Path) -> dict:
            f"| best fit | {fit[0]:.4f} | {fit[1]:.2f} | {fit[2]:.4f} | {fit[3]:.4f} |",
            f"| technique default | 0.1 | 2 | {dflt[0]:.4f} | {dflt[1]:.4f} |", ""]
     tech_fit = render_physical(scene, TIME, size=SIZE, **fitted).technique
+    fit_all, fit_water = flip_both(full, full.final, tech_fit.final)
     md += [f"With the fitted weight in the technique (refract_bias {fit[0]:.4f}, refract_power {fit[1]:.2f}), the "
-           f"default view's FLIP against the physical frame is {flip_mean(full.final, tech_fit.final):.4f} "
-           f"(default weight: {split[('reflect', 'refract', 'fresnel')][0]:.4f}).", ""]
+           f"default view's FLIP against the physical frame is {fit_all:.4f}, {fit_water:.4f} on the water "
+           f"(default weight: {split[('reflect', 'refract', 'fresnel')][0]:.4f}, "
+           f"{split[('reflect', 'refract', 'fresnel')][1]:.4f} on the water).", ""]
 
     files = {name: png_bytes(to_unorm8(np.clip(img, 0.0, 1.0))) for name, img in images.items()}
     files["fresnel_fit.png"] = _fresnel_plot(fit, curves)

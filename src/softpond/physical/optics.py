@@ -65,7 +65,10 @@ def _fresnel_many(c, n1, n2, out):
 
 
 def fresnel(cos_i, n1: float = AIR_IOR, n2: float = WATER_IOR) -> np.ndarray:
-    """The exact unpolarized Fresnel reflectance at incidence cosines ``cos_i`` (array or number)."""
+    """The exact unpolarized Fresnel reflectance R = (Rs + Rp) / 2 at incidence cosines ``cos_i``
+    (array or number, clamped to [0, 1]), light going from index ``n1`` into ``n2`` (from
+    below the water: ``n1=WATER_IOR, n2=AIR_IOR``); 1 beyond the critical angle. float64, the
+    kernel's own function (``fresnel_s``)."""
     c = np.asarray(cos_i, dtype=np.float64)
     out = np.empty(c.size, np.float64)
     _fresnel_many(np.ascontiguousarray(c.reshape(-1)), float(n1), float(n2), out)
@@ -73,11 +76,22 @@ def fresnel(cos_i, n1: float = AIR_IOR, n2: float = WATER_IOR) -> np.ndarray:
 
 
 def refract(d, n, n1: float = AIR_IOR, n2: float = WATER_IOR) -> np.ndarray | None:
-    """The refracted unit direction of unit ``d`` through unit normal ``n`` (3-vectors), None on
-    total internal reflection."""
+    """The refracted unit direction of unit ``d`` (the way the light travels) through unit
+    normal ``n`` on ``d``'s side (``dot(d, n) < 0``), from index ``n1`` into ``n2`` (3-vectors,
+    Snell's law n1 sin θi = n2 sin θt), None on total internal reflection."""
     out = np.empty(3, np.float64)
     ok = refract_s(np.asarray(d, np.float64), np.asarray(n, np.float64), float(n1), float(n2), out)
     return out if ok else None
+
+
+def transmitted_radiance_scale(n_eye: float, n_far: float) -> float:
+    """(n_eye / n_far)²: what a renderer that keeps radiance over n² constant (Mitsuba 3 in
+    its default radiance mode, PBRT) multiplies the refracted lobe by, and softpond does not
+    (docs/physics.md, "Radiance convention"). The camera is in index ``n_eye``, the refracted
+    ray goes on into ``n_far``: from above the water (1, 1.333) it is 1/n², about 0.563; from
+    below (1.333, 1) n², about 1.777. Multiply softpond's refracted term, (1 - R) times the
+    colour the refracted ray sees, by it to compare with such a renderer."""
+    return (float(n_eye) / float(n_far)) ** 2
 
 
 def critical_angle_deg(n1: float = WATER_IOR, n2: float = AIR_IOR) -> float:

@@ -58,16 +58,39 @@ STAGE_NAMES = tuple(s[0] for s in STAGES)
 
 @dataclass
 class PhysicalFrame:
-    """A physical frame: ``final`` (the physical_final stage), ``stages`` (the technique's, in
-    the order of ``softpond.stages``, then ``STAGE_NAMES``), ``stats`` (the technique's, with
-    a ``physical`` entry), the technique's ``Frame`` and the per-water-pixel ``rays``."""
+    """What ``render_physical`` returns: the frame with its water ray traced, beside the
+    technique's frame of the same scene, time and settings.
 
-    final: np.ndarray
-    stages: dict[str, np.ndarray]
-    stats: dict = field(default_factory=dict)
-    technique: object = None
-    rays: dict = field(default_factory=dict)
-    passes: dict = field(default_factory=dict)
+    ``frame[name]`` is ``frame.stages[name]``. ``stats["physical"]`` holds the options used
+    (``ior``, ``components``, ``normal_scale``), ``camera_below_water``, ``water_pixels``,
+    ``total_internal_reflection`` (refracted rays that do not exist), ``flat_normal_used``
+    (pixels whose normal faced away from the eye, traced with the plane's), ``missed`` (reflected,
+    refracted rays that hit nothing and see the sky), the BVH's size and the times in ms.
+
+    ``rays``: one row per water pixel P of the main pass (float64 unless said), the two
+    secondary rays in the order (reflected, refracted) along the second axis:
+
+    - ``pixels`` (P,) int64: the pixel's flat index in the main pass, ``y * width + x`` (the
+      main pass is ``supersample`` times the output size per axis);
+    - ``points`` (P, 3): the water surface point the rays start from (world space);
+    - ``normals`` (P, 3): the world normal they were bent by, up (+y), ``normal_scale``
+      applied, before normalization (from below the water the kernel turns it down);
+    - ``dirs`` (P, 2, 3): the unit directions, zero where there is no ray;
+    - ``hit`` (P, 2) int64: the hit triangle's index in the BVH, -1 where the ray left the
+      scene (it sees the sky, or the clear colour), -2 where there is no ray (total internal
+      reflection);
+    - ``t`` (P, 2): the distance to the hit along the unit direction; ``bary`` (P, 2, 2): the
+      hit's barycentrics b1, b2 on its triangle;
+    - ``reflectance`` (P,): the exact Fresnel reflectance R (1 on total internal reflection);
+      the ``physical_fresnel`` stage is 1 - R.
+    """
+
+    final: np.ndarray  # (H, W, 3) float32: the physical_final stage, the frame with the physical water
+    stages: dict[str, np.ndarray]  # the technique's stages (softpond.stages order), then STAGE_NAMES
+    stats: dict = field(default_factory=dict)  # the technique's stats, with a "physical" entry
+    technique: object = None  # the technique's softpond.Frame of the same scene and settings
+    rays: dict = field(default_factory=dict)  # per water pixel: see the class docstring
+    passes: dict = field(default_factory=dict)  # the pass records the rays came from (two-sided water below it)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.stages[name]
@@ -174,7 +197,14 @@ def render_physical(scene: Scene | FrameSetup | None = None, time: float | None 
     reflected ray, ``"refract"`` the offset refraction map lookup by the Snell ray,
     ``"fresnel"`` ``bias + cos^power`` by ``1 - R``. The physical_reflect/refract/fresnel
     stages are always the physical ones. ``normal_scale``: None (the technique's normal as it
-    is) or s, the normal's horizontal part scaled by s and renormalized (0: a flat mirror).
+    is) or s, the normal's horizontal part scaled by s and renormalized (0: the flat water
+    plane's normal, whatever the ripple). ``softpond render --physical`` sets the three with
+    ``--ior``, ``--physical-components`` and ``--normal-scale`` (``--flat``: 0).
+
+    Radiance, as the technique's: the colour a ray brings back is the hit's shaded colour,
+    weighted by R or 1 - R and nothing else: no 1/n² for radiance crossing the surface
+    (docs/physics.md, "Radiance convention", says how to compare with a renderer that has it).
+    Bad options: ValueError naming the argument (``physical_options``), before any work.
     """
     t_start = _time.perf_counter()
     opts = physical_options(ior, components, normal_scale)
