@@ -195,12 +195,24 @@ def item_key(spec: dict, scene_sha256: str | None, inputs: dict | None) -> str:
 
 def changed_input(expected: dict, got: dict | None) -> str | None:
     """The first file (resolved path) whose hash in ``got`` is not the one in ``expected``, or
-    that only one of them has; None when they agree."""
+    that only one of them has; None when they agree (a resume: the record's files and today's)."""
     got = got if isinstance(got, dict) else {}
     for path in sorted(set(expected) | set(got)):
         if expected.get(path) != got.get(path):
             return path
     return None
+
+
+def unmatched_input(expected: dict, got: dict | None) -> str | None:
+    """A file of ``expected`` whose content the worker's files (``got``) lack, or one of ``got``
+    that ``expected`` lacks; None when they read the same contents. By content, not path: a
+    worker may resolve the same shared file to another path (its mounts, its links)."""
+    got = got if isinstance(got, dict) else {}
+    missing = sorted(set(expected.values()) ^ set(got.values()))
+    if not missing:
+        return None
+    return next((p for p, h in sorted(expected.items()) if h in missing), None) or \
+        next(p for p, h in sorted(got.items()) if h in missing)
 
 
 def prepare(spec: dict, scene=None):
@@ -1067,7 +1079,7 @@ def run(items: list[Item], dataset: Dataset, executor: Executor, param_keys: lis
                             raise ItemFailed(pos, RuntimeError(f"{result['worker']} runs other softpond code than "
                                                                "this process: the bits may differ"))
                         item = pending[pos]
-                        path = None if item.inputs is None else changed_input(item.inputs, result["inputs"])
+                        path = None if item.inputs is None else unmatched_input(item.inputs, result["inputs"])
                         if path is not None:
                             raise ItemFailed(pos, RuntimeError(
                                 f"{path} changed after the items were checked, or {result['worker']} reads "
