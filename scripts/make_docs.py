@@ -601,7 +601,7 @@ def fill_sections(text: str, values: dict[str, str]) -> str:
 
 API_MODULES = (
     ("softpond", ("render", "Frame", "compare_frames")),
-    ("softpond.pipeline", ("apply_overrides", "Sizes")),
+    ("softpond.framesetup", ("frame_setup", "FrameSetup", "apply_overrides", "Sizes")),
     ("softpond.stages", None),
     ("softpond.scene", None),
     ("softpond.passes", None),

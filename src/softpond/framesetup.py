@@ -21,7 +21,6 @@ never that of another array; a few scenes and views are kept, the oldest dropped
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import threading
@@ -313,8 +312,10 @@ class FrameSetup:
         return self.view.scene.water_path
 
     def camera_record(self) -> dict:
-        """The camera the frame is drawn with (``passes.camera_record``), a copy of its own."""
-        return copy.deepcopy(self.view.camera)
+        """The camera the frame is drawn with (``passes.camera_record``), a copy of its own (its
+        values are floats and lists of floats or of rows of them)."""
+        return {k: [list(r) if isinstance(r, list) else r for r in v] if isinstance(v, list) else v
+                for k, v in self.view.camera.items()}
 
     def check_budget(self, stages: bool) -> None:
         """The memory budget with kept ``stages`` too, when the setup was checked without them."""

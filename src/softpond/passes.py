@@ -146,6 +146,17 @@ class PassPlan:
     def culls(self) -> list[str]:
         return [FLIPPED_CULL[m.cull] if self.flip_cull else m.cull for m in self.meshes]
 
+    def outside(self, depth: str) -> np.ndarray:
+        """(M,) bool, read-only: the meshes whose boxes lie wholly outside the view or the clip
+        plane (those ``rasterize_pass`` skips), tested once per plan: the frames of a kept
+        plan (``framesetup``) share it."""
+        found = self.__dict__.setdefault("_outside", {})
+        if depth not in found:
+            out = _boxes_outside(self.meshes, self.matrix, pass_planes(depth, self.clip_plane))
+            out.flags.writeable = False
+            found[depth] = out
+        return found[depth]
+
 
 def plan_passes(scene: Scene, size: tuple[int, int], map_size: tuple[int, int]) -> dict[str, PassPlan]:
     """The refraction, reflection and main pass plans of a frame (paper §2).
@@ -220,6 +231,11 @@ def frustum_planes(depth: str) -> list[tuple[float, float, float, float]]:
     return [near, (0.0, 0.0, -1.0, 1.0), (1.0, 0.0, 0.0, 1.0), (-1.0, 0.0, 0.0, 1.0), (0.0, 1.0, 0.0, 1.0), (0.0, -1.0, 0.0, 1.0)]
 
 
+def pass_planes(depth: str, clip_plane=None) -> list[tuple]:
+    """The planes a pass culls meshes against: the frustum's, and its clip plane when it has one."""
+    return frustum_planes(depth) + ([tuple(clip_plane)] if clip_plane is not None else [])
+
+
 def rasterize_pass(
     name: str,
     meshes: list[Mesh],
@@ -231,14 +247,19 @@ def rasterize_pass(
     flip_cull: bool = False,
     scissor=None,
     skip: bool = True,
+    outside=None,
 ) -> PassResult:
-    """Draw ``meshes`` (world space) through ``matrix`` (world -> clip) into a fresh target."""
+    """Draw ``meshes`` (world space) through ``matrix`` (world -> clip) into a fresh target;
+    with ``skip``, not the meshes whose boxes lie wholly outside (``outside``: their flags when
+    the caller has them, a plan's ``PassPlan.outside``; else tested here)."""
     t0 = time.perf_counter()
     vis = Visibility.empty(*size)
-    planes = frustum_planes(depth) + ([tuple(clip_plane)] if clip_plane is not None else [])
     result = PassResult(name=name, vis=vis, clip={}, offsets={}, stats=RasterStats())
     offset = 0
-    outside = _boxes_outside(meshes, matrix, planes) if skip else np.zeros(len(meshes), np.bool_)
+    if not skip:
+        outside = np.zeros(len(meshes), np.bool_)
+    elif outside is None:
+        outside = _boxes_outside(meshes, matrix, pass_planes(depth, clip_plane))
     for mesh, out in zip(meshes, outside):
         result.offsets[mesh.name] = offset
         n_tris = mesh.indices.shape[0]

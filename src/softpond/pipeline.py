@@ -170,7 +170,8 @@ def _render_maps(setup: FrameSetup, scissor, names=("refraction", "reflection"))
         plan = setup.plans[name]
         t0 = _time.perf_counter()
         result = rasterize_pass(name, plan.meshes, plan.matrix, setup.sizes.maps, depth=rs.depth,
-                                clip_plane=plan.clip_plane, flip_cull=plan.flip_cull, scissor=scissor, skip=rs.skip)
+                                clip_plane=plan.clip_plane, flip_cull=plan.flip_cull, scissor=scissor, skip=rs.skip,
+                                outside=plan.outside(rs.depth) if rs.skip else None)
         color = shade_pass(result, plan.meshes, setup)
         if rs.map_format == "unorm8":
             if scissor is not None and _CLEAR_IS_UNORM8:  # outside the scissor: the clear colour, unchanged by it
@@ -268,7 +269,9 @@ def render(scene: Scene | FrameSetup | None = None, time: float | None = None, *
     ms: dict[str, float] = {}
 
     # 1. Main-pass visibility: the scene, then the water (paper §2, last step).
-    main = rasterize_pass("main", plans["main"].meshes, plans["main"].matrix, sizes.main, depth=rs.depth, skip=rs.skip)
+    plan = plans["main"]
+    main = rasterize_pass("main", plan.meshes, plan.matrix, sizes.main, depth=rs.depth, skip=rs.skip,
+                          outside=plan.outside(rs.depth) if rs.skip else None)
     ms["main_raster"] = main.ms["raster"]
     water = _visible_water(main, setup)
 

@@ -32,8 +32,10 @@ F32 = np.float32
 
 
 def _vec(c, dtype=F32) -> np.ndarray:
-    """A constant colour or vector as a (3,) array (one number: three times)."""
-    return np.array(np.broadcast_to(np.asarray(c, dtype=np.float64), (3,)), dtype=dtype)  # a contiguous copy
+    """A constant colour or vector as a (3,) array (one number: three times), each value as
+    float64 rounded once to ``dtype`` (a record is built every frame: no broadcast for a vector)."""
+    a = np.array(c, dtype=np.float64)
+    return (a if a.shape == (3,) else np.broadcast_to(a, (3,))).astype(dtype)  # a contiguous copy
 
 
 def edge(e0, e1) -> tuple:
