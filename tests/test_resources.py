@@ -85,6 +85,27 @@ def test_port_prints_its_script_and_runs_it(tmp_path):
     assert bad.returncode != 0  # the port's own exit code, for a kit that is not there
 
 
+@pytest.mark.parametrize("name, package", [("gl", "moderngl"), ("wgpu", "wgpu")])
+def test_a_port_without_its_package_says_what_to_install(tmp_path, name, package):
+    """`softpond port NAME KIT OUT` where the port's package cannot be imported: the port's exit
+    code for no device (3) and the extra to install, no traceback; the GL port run directly too."""
+    scene, t, label = export.resolve_case("default", size=(40, 30))
+    export.write_kit(scene, t, tmp_path / "kit", label=label)
+    (tmp_path / "shim").mkdir()
+    (tmp_path / "shim" / "sitecustomize.py").write_text(f"import sys\nsys.modules[{package!r}] = None  # no {package}\n")
+    env = {**ENV, "PYTHONPATH": f"{tmp_path / 'shim'}{os.pathsep}{ENV['PYTHONPATH']}"}
+    runs = [[sys.executable, "-m", "softpond", "port", name]]
+    if name == "gl":
+        runs.append([sys.executable, str(resources.port_script("gl"))])
+    for head in runs:
+        p = subprocess.run([*head, str(tmp_path / "kit"), str(tmp_path / "out")], capture_output=True, text=True,
+                           env=env)
+        assert p.returncode == 3 and "Traceback" not in p.stderr, p.stderr
+        hint = f"pip install 'softpond[{name}]'" if "softpond" in head else f"pip install {package}"
+        assert hint in p.stderr, p.stderr
+        assert not (tmp_path / "out").exists()
+
+
 def test_golden_update_does_not_rewrite_an_installs_goldens(monkeypatch, capsys):
     before = (resources.golden_dir() / "manifest.json").read_bytes()
     monkeypatch.setattr(resources, "source_tree", lambda: None)  # as from site-packages

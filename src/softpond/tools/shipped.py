@@ -5,14 +5,21 @@
 ``softpond examples DIR`` copies them into the new folder DIR to read and edit (their meshes and
 textures beside them). ``softpond port NAME`` prints where the port's render.py is;
 ``softpond port NAME KIT OUT [ARGS...]`` runs it with this Python (the ports are standalone
-scripts: they import moderngl or wgpu, never softpond).
+scripts: they import moderngl or wgpu, never softpond) and ends with its exit code; when this
+Python lacks the port's package, with the port's code for "no device" (3) and the extra to
+install, before the port starts.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import subprocess
 import sys
+
+# port -> (the package it renders through, the softpond extra that installs it)
+PORT_PACKAGES = {"gl": ("moderngl", "gl"), "wgpu": ("wgpu", "wgpu")}
+NO_DEVICE = 3  # the ports' exit code for no context or adapter (their docstrings)
 
 
 def _cmd_examples(args) -> int:
@@ -46,6 +53,13 @@ def _cmd_port(args) -> int:
         from . import webport
 
         return webport.main(args.args)
+    package, extra = PORT_PACKAGES[args.name]
+    try:
+        importlib.import_module(package)
+    except ImportError as e:
+        print(f"softpond: error: port {args.name} renders through the {package} package, which this Python "
+              f"cannot import ({e}): pip install 'softpond[{extra}]'", file=sys.stderr)
+        return NO_DEVICE
     return subprocess.call([sys.executable, str(script), *args.args])
 
 

@@ -111,7 +111,10 @@ def create_context(backend: str = "egl", renderer: str | None = None):
     """An OpenGL 3.3 context from ``backend`` only ("egl": headless, ``EGL_PLATFORM=surfaceless``
     unless set; "default": moderngl's default, GLX on Linux). Never another: NoContext says
     what failed. ``renderer``: a text the GL_RENDERER string must contain (case-insensitive)."""
-    import moderngl
+    try:
+        import moderngl
+    except ImportError as e:
+        raise NoContext(f"the moderngl package is not installed ({e}); pip install moderngl") from None
 
     if backend not in ("egl", "default"):
         raise NoContext(f"--backend: {backend!r} is not one of ['egl', 'default']")
