@@ -1,10 +1,13 @@
-"""The walkthrough as a notebook (issue 29): docs/walkthrough.ipynb runs and shows the page's figures.
+"""The walkthrough as a notebook: walkthrough.ipynb (shipped among the examples) runs and shows
+every figure of docs/walkthrough.md.
 
-- the notebook is what scripts/make_notebook.py writes (stale: run it), in the settings that
-  scripts/make_docs.py renders the page's figures with;
+- the notebook is what scripts/make_notebook.py writes (stale: run it), and every figure the page
+  shows has a cell that draws it;
 - executed headless (nbclient and ipykernel, the ``test`` extra; required under CI), every cell
   runs without error, each cell that names a figure shows a picture with docs/img/FIGURE's
-  pixels, and the frame shows itself (its final image among the HTML's pictures).
+  pixels, and the frame shows itself (its final image among the HTML's pictures);
+- it is package data: ``softpond examples DIR`` copies it (a real process), and the walkthrough
+  says how to install and start Jupyter.
 """
 
 from __future__ import annotations
@@ -40,14 +43,40 @@ def _pixels(data: bytes) -> np.ndarray:
         return np.asarray(im.convert("RGB"))
 
 
-def test_the_notebook_is_up_to_date_and_in_the_pages_settings():
-    assert (ROOT / "docs" / "walkthrough.ipynb").read_text() == make_notebook.notebook_text(), \
-        "docs/walkthrough.ipynb is out of date: run python scripts/make_notebook.py"
-    make_docs = _script("make_docs")
-    assert (make_notebook.SIZE, make_notebook.TIME) == (make_docs.SIZE, make_docs.TIME)
-    figures = [c["metadata"]["softpond"]["figure"] for c in make_notebook.notebook()["cells"]
-               if c["metadata"].get("softpond")]
-    assert len(figures) >= 10 and all((ROOT / "docs" / "img" / f).is_file() for f in figures), figures
+NOTEBOOK = make_notebook.NOTEBOOK
+
+
+def test_the_notebook_is_up_to_date():
+    assert NOTEBOOK.read_text() == make_notebook.notebook_text(), \
+        f"{NOTEBOOK} is out of date: run python scripts/make_notebook.py"
+
+
+def test_the_notebook_has_every_figure_of_the_walkthrough():
+    """It lacked figure 2, the leak images, the two-sided and no-flip figures, figure 4 and the
+    Fresnel plots: 13 of the page's 29 pictures."""
+    import re
+
+    page = set(re.findall(r"\]\(img/([\w.-]+\.png)\)", (ROOT / "docs" / "walkthrough.md").read_text()))
+    cells = [c["metadata"]["softpond"]["figure"] for c in make_notebook.notebook()["cells"]
+             if c["metadata"].get("softpond")]
+    assert len(page) >= 29 and set(cells) == page, (sorted(page - set(cells)), sorted(set(cells) - page))
+    assert len(cells) == len(set(cells))  # each once
+
+
+def test_the_notebook_is_shipped_and_copied_by_softpond_examples(tmp_path):
+    import subprocess
+
+    from softpond import resources
+
+    assert NOTEBOOK == resources.examples_dir() / "walkthrough.ipynb"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    p = subprocess.run([sys.executable, "-m", "softpond", "examples", str(tmp_path / "ex")], capture_output=True,
+                       text=True, env=env, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "ex" / "walkthrough.ipynb").read_bytes() == NOTEBOOK.read_bytes()
+    assert "walkthrough.ipynb" in p.stderr  # the command says it copied the notebook too
+    page = (ROOT / "docs" / "walkthrough.md").read_text()
+    assert "pip install notebook" in page and "jupyter notebook" in page and "softpond examples" in page
 
 
 def _nbclient():
@@ -67,7 +96,7 @@ def test_the_notebook_runs_and_shows_the_pages_figures(tmp_path, monkeypatch):
     nbformat, NotebookClient = _nbclient()
     src = str(ROOT / "src")
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([src, *filter(None, [os.environ.get("PYTHONPATH")])]))
-    nb = nbformat.reads((ROOT / "docs" / "walkthrough.ipynb").read_text(), as_version=4)
+    nb = nbformat.reads(NOTEBOOK.read_text(), as_version=4)
     NotebookClient(nb, kernel_name="python3", timeout=600, resources={"metadata": {"path": str(tmp_path)}}).execute()
     shown = 0
     for cell in nb.cells:

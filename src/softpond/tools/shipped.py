@@ -17,6 +17,8 @@ import importlib
 import subprocess
 import sys
 
+NOTEBOOK = "walkthrough.ipynb"  # among the examples: docs/walkthrough.md as a notebook (scripts/make_notebook.py)
+
 # port -> (the package it renders through, the softpond extra that installs it)
 PORT_PACKAGES = {"gl": ("moderngl", "gl"), "wgpu": ("wgpu", "wgpu")}
 NO_DEVICE = 3  # the ports' exit code for no context or adapter (their docstrings)
@@ -37,8 +39,10 @@ def _cmd_examples(args) -> int:
         for f in files:
             out.write(f.relative_to(root).as_posix(), f.read_bytes())
     if not args.quiet:
+        notebook = (f"; {NOTEBOOK}, the walkthrough as a notebook: pip install notebook, then jupyter notebook "
+                    f"{args.dir}/{NOTEBOOK}") if (root / NOTEBOOK).is_file() else ""
         print(f"softpond: wrote {len(files)} example files to {args.dir} "
-              f"({', '.join(resources.EXAMPLES.values())})", file=sys.stderr)
+              f"({', '.join(resources.EXAMPLES.values())}{notebook})", file=sys.stderr)
     return 0
 
 
