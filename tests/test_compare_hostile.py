@@ -426,3 +426,130 @@ def test_a_test_file_that_resolves_to_any_kit_file_is_refused(kit, tmp_path, cap
     rc, out, err = _cli(capsys, kit, test)
     assert rc == 2, out + err
     assert "is a file of the REFERENCE kit" in _one_error_line(err)
+
+
+# ---------------------------------------------------------------------------- issue 36
+
+
+def _softpond(*args, cwd=None, env=None, limit_mb=None):
+    """``softpond ARGS`` in a real process (under an address-space limit of ``limit_mb``)."""
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (limit_mb << 20, limit_mb << 20))
+
+    return subprocess.run([sys.executable, "-m", "softpond", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env={**os.environ, **(env or {})}, preexec_fn=limit if limit_mb else None,
+                          timeout=600)
+
+
+def test_a_ports_own_water_mask_never_sets_where_its_stages_are_judged(kit, tmp_path):
+    """The issue's most severe attack: `scene` = 0.5 everywhere with `water_mask` = 1 passed
+    (`scene` had no pixels left to judge). The domains are the kit's: it fails, and the water
+    stages of a port that says "no water" are judged at the kit's water pixels."""
+    water = np.load(kit / "stages/water_mask.npy") > 0
+    test = _port(kit, tmp_path / "everywhere")
+    write_npy(test / "stages/scene.npy", np.full_like(np.load(kit / "stages/scene.npy"), 0.5))
+    write_npy(test / "stages/water_mask.npy", np.ones(water.shape, np.float32))
+    p = _softpond("compare", kit, test, "--no-flip", "--json")
+    assert p.returncode == 1, p.stdout + p.stderr
+    rep = _strict_json(p.stdout)
+    assert not rep["passed"] and not rep["stages"]["scene"]["passed"]
+    assert rep["stages"]["scene"]["domain_pixels"] == int((~water).sum()) > 0
+    assert rep["stages"]["water_mask"]["domain_pixels"] == water.size  # judged (reported) everywhere
+    test = _port(kit, tmp_path / "nowhere")
+    write_npy(test / "stages/water_mask.npy", np.zeros(water.shape, np.float32))
+    write_npy(test / "stages/fresnel.npy", np.zeros(water.shape, np.float32))
+    rep = compare.run(kit, test, flip=False, gate_all=True)
+    assert rep["stages"]["fresnel"]["domain_pixels"] == int(water.sum()) > 0 and not rep["stages"]["fresnel"]["passed"]
+
+
+def test_a_test_npy_is_not_read_before_its_header_agrees_with_the_reference(kit, tmp_path):
+    """A 4 KB sparse file whose header claims gigabytes took 7.9 GB (and, under a memory limit,
+    a traceback with exit 1 and no JSON): its shape is refused from the header, exit 2, one line,
+    and the JSON with --json, in a process that may not map more than 1.5 GB."""
+    test = _port(kit, tmp_path / "t")
+    bomb = test / "stages/final.npy"
+    shape = (20000, 20000, 3)  # 4.8 GB of float32 that the file claims to hold, sparse
+    with open(bomb, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": "<f4", "fortran_order": False, "shape": shape})
+        f.truncate(f.tell() + int(np.prod(shape)) * 4)
+    assert bomb.stat().st_size > 4 << 30 and bomb.stat().st_blocks * 512 < 1 << 20
+    for extra in ([], ["--json"]):
+        p = _softpond("compare", kit, test, "--no-flip", *extra, limit_mb=1500)
+        assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr[-2000:]
+        line = _one_error_line(p.stderr)
+        assert str(bomb) in line and "[20000, 20000, 3] differs from the reference's [36, 48, 3]" in line
+        if extra:
+            rep = _strict_json(p.stdout)
+            assert rep["exit_code"] == 2 and str(bomb) in rep["error"] and not rep["passed"]
+        else:
+            assert p.stdout == ""
+
+
+def test_two_images_check_the_test_header_first_too(tmp_path):
+    ref = tmp_path / "ref.npy"
+    write_npy(ref, np.zeros((8, 10, 3), np.float32))
+    bomb = tmp_path / "test.npy"
+    with open(bomb, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": "<f8", "fortran_order": False, "shape": (30000, 30000)})
+        f.truncate(f.tell() + 30000 * 30000 * 8)
+    p = _softpond("compare", ref, bomb, limit_mb=1500)
+    assert p.returncode == 2 and "[30000, 30000] differs from the reference's [8, 10, 3]" in _one_error_line(p.stderr)
+
+
+@pytest.mark.parametrize("args", [
+    ["--profile", "lenient"], ["--tolerance", "x"], ["--bogus"], [], ["--json-please"], ["--stages"],
+])
+def test_every_usage_error_under_json_prints_the_json_object(kit, tmp_path, args):
+    """docs/porting.md promises a JSON object with exit 2 under --json; argparse's usage errors
+    printed nothing on stdout. `--js` is argparse's abbreviation of --json: JSON too."""
+    positional = [] if args == [] else [kit, _port(kit, tmp_path / "t", ["final"])]
+    for flag in ("--json", "--js"):
+        p = _softpond("compare", *positional, flag, *args)
+        assert p.returncode == 2, (args, p.stdout, p.stderr)
+        rep = _strict_json(p.stdout)
+        assert rep["exit_code"] == 2 and rep["passed"] is False and rep["error"], rep
+        assert rep["error"] in p.stderr and "usage: softpond" in p.stderr  # the same error, as argparse says it
+    p = _softpond("compare", *positional, *args)  # without --json: stdout stays empty
+    assert p.returncode == 2 and p.stdout == ""
+
+
+def test_a_file_that_is_no_npy_is_named_as_such_not_as_pickled_objects(kit, tmp_path):
+    test = _port(kit, tmp_path / "t")
+    junk = test / "stages/final.npy"
+    junk.write_bytes(b"GIF89a this is not an array at all")
+    p = _softpond("compare", kit, test, "--no-flip")
+    line = _one_error_line(p.stderr)
+    assert p.returncode == 2 and str(junk) in line and "not a .npy file" in line and "pickle" not in line, line
+
+
+def _dead_pid():
+    """The PID of a process that has ended (and was reaped)."""
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_killed_runs_temporaries_go_at_the_next_write_into_their_folder(kit, tmp_path):
+    """`compare --html r.html` killed while writing left `.r.html.PID-*.tmp` for ever; the next
+    write into the folder (another report's) removes it, and a heat-map folder's debris goes
+    with the next --heatmap into it. A live process's temporary stays."""
+    test = _port(kit, tmp_path / "port")
+    work = tmp_path / "reports"
+    work.mkdir()
+    p = _softpond("compare", kit, test, "--no-flip", "--html", work / "r.html", env={"SOFTPOND_FAULT_AT": "0"})
+    assert p.returncode == -9, p.stderr  # SIGKILLed at its first write step: the report's temporary
+    left = [e.name for e in work.iterdir()]
+    assert len(left) == 1 and left[0].startswith(".r.html.") and left[0].endswith(".tmp"), left
+    live = work / f".other.html.{os.getpid()}-abcd1234.tmp"  # this test's process: alive
+    live.write_text("in progress")
+    p = _softpond("compare", kit, test, "--no-flip", "--html", work / "second.html")
+    assert p.returncode == 0, p.stderr
+    assert sorted(e.name for e in work.iterdir()) == sorted(["second.html", live.name])
+    heat = tmp_path / "heat"
+    heat.mkdir()
+    planted = heat / f".final_diff.png.{_dead_pid()}-x1y2z3w4.tmp"
+    planted.write_bytes(b"half a png")
+    p = _softpond("compare", kit, test, "--no-flip", "--heatmap", heat)
+    assert p.returncode == 0 and not planted.exists() and (heat / "final_diff.png").is_file(), p.stderr

@@ -424,3 +424,44 @@ def test_kit_masks_cover_the_water_lookups_of_map_edges(kit):
         hit = any(e[min(max(j, 0), mh - 1), min(max(i, 0), mw - 1)] for e in edges
                   for i in (i0, i0 + 1) for j in (j0, j0 + 1))
         assert masks["final"][y, x] == hit
+
+
+# ---------------------------------------------------------------------------- issue 39: two stage folders
+
+
+def test_compare_two_stage_folders_of_softpond_without_port_hints(tmp_path):
+    """`softpond compare` wanted a kit; a student comparing two `render --stages` folders after
+    an intentional change (more murk) got an error, then port troubleshooting. Two stage folders
+    compare stage by stage (no edge mask: no triangle ids), and the first stage that differs is
+    named without a port's hints."""
+    import os
+    import subprocess
+    import sys
+
+    def softpond(*args):
+        return subprocess.run([sys.executable, "-m", "softpond", *map(str, args)], capture_output=True, text=True,
+                              cwd=tmp_path, env=dict(os.environ), timeout=600)
+
+    for name, extra in (("a", []), ("again", []), ("murky", ["--set", "water.murk=0.6"])):
+        p = softpond("render", "--size", "48x36", "--time", "1", "-q", "--stages", name, *extra)
+        assert p.returncode == 0, p.stderr
+    p = softpond("compare", "a", "again", "--no-flip")
+    assert p.returncode == 0 and "result: PASS" in p.stdout and "edge mask off" in p.stdout, p.stdout + p.stderr
+    p = softpond("compare", "a", "murky", "--no-flip", "--html", "r.html")
+    assert p.returncode == 1, p.stdout + p.stderr
+    head = p.stdout.splitlines()[1]
+    assert head.startswith("first stage beyond tolerance (pipeline order): refract_color"), head
+    assert "look first at" not in p.stdout and "usual cause" not in p.stdout
+    page = (tmp_path / "r.html").read_text()
+    assert 'class="troubleshooting"' not in page and "--probe X,Y" not in page
+    rep = json.loads(softpond("compare", "a", "murky", "--no-flip", "--json").stdout)
+    assert rep["reference_kind"] == "stage folder" and rep["edge_mask"] is False
+    assert rep["first_failing"]["stage"] == "refract_color" and rep["first_failing"]["troubleshooting"] is None
+    assert set(rep["stages"]) == set(compare.BY_NAME) and not rep["missing"]
+    # a port's output against a stage folder keeps the hints; --probe needs a kit
+    port = tmp_path / "port"
+    shutil.copytree(tmp_path / "murky", port / "stages")
+    rep = json.loads(softpond("compare", "a", "port", "--no-flip", "--json").stdout)
+    assert rep["first_failing"]["troubleshooting"]["look_first"]
+    p = softpond("compare", "a", "murky", "--probe", "1,1")
+    assert p.returncode == 2 and "--probe: REFERENCE a is a stage folder" in p.stderr

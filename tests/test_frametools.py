@@ -106,7 +106,7 @@ def test_compare_frames_of_a_frame_with_itself_and_its_checks(frames):
     assert same["passed"] and all(s["max_abs"] == 0.0 and s["psnr"] == float("inf") for s in same["stages"].values())
     one = softpond.compare_frames(a, b, stages=["final"])
     assert list(one["stages"]) == ["final"] and not one["passed"]
-    with pytest.raises(ValueError, match="--profile"):
+    with pytest.raises(ValueError, match="^profile: expected one of"):  # the argument's own name
         softpond.compare_frames(a, b, "loose")
     with pytest.raises(ValueError, match="stage 'nope'"):
         softpond.compare_frames(a, b, stages=["nope"])
@@ -130,6 +130,37 @@ def test_a_frame_shows_itself_in_a_notebook(frames):
         assert f"<figcaption" in page and f">{name}</figcaption>" in page
     fresnel = np.asarray(Image.open(io.BytesIO(base64.b64decode(uris[1 + list(a.stages).index("fresnel")]))))
     assert np.array_equal(fresnel, softpond.image.stage_preview("fresnel", a["fresnel"]))  # small: kept whole
+
+
+@pytest.mark.parametrize("tolerance", [float("nan"), 1.5, -1, 256, "3", True, float("inf")])
+def test_compare_frames_refuses_a_tolerance_that_is_no_whole_step(frames, tolerance):
+    """NaN said "cannot convert float NaN to integer"; 1.5 became 1 without a word (issue 36)."""
+    a, b = frames
+    with pytest.raises(ValueError, match=r"^tolerance: expected a whole number of 1/255 steps in 0\.\.255"):
+        softpond.compare_frames(a, b, tolerance=tolerance)
+
+
+def test_compare_frames_takes_whole_tolerances_of_any_number_type(frames):
+    a, b = frames
+    want = softpond.compare_frames(a, b, tolerance=2)
+    for k in (2.0, np.int64(2), np.float32(2.0)):
+        got = softpond.compare_frames(a, b, tolerance=k)
+        assert got["profile"]["tolerance"] == 2 and got["stages"] == want["stages"]
+
+
+def test_compare_frames_judges_b_where_a_says_and_never_where_b_says(frames):
+    """A wrong frame whose own water mask covers everything: its scene (0.5 everywhere) is judged
+    off a's water and fails; b's mask used to take scene's whole domain away (issue 36, 1)."""
+    a, _ = frames
+    wrong = softpond.Frame(final=a.final, stages={**a.stages, "scene": np.full_like(a["scene"], 0.5),
+                                                   "water_mask": np.ones_like(a["water_mask"])})
+    rep = softpond.compare_frames(a, wrong)
+    water = a["water_mask"] > 0
+    assert water.any() and (~water).any()
+    scene = rep["stages"]["scene"]
+    assert scene["domain_pixels"] == int((~water).sum()) and not scene["passed"] and not rep["passed"]
+    for name in ("fresnel", "wave_normal"):  # the water stages: a's water pixels, not b's "everywhere"
+        assert rep["stages"][name]["domain_pixels"] == int(water.sum())
 
 
 def test_a_frames_repr_is_one_short_line(frames):

@@ -81,8 +81,9 @@ def _softpond(*args):
                           env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
 
 
-def test_compare_probe_puts_the_ports_values_beside_the_stages(tmp_path):
-    scene, t, label = export.resolve_case("fig5_perturbed")
+def _kit_and_port(tmp_path, case, size=None, edit=None):
+    """A kit of ``case`` and a port output of its stages (each through ``edit(name, array)``)."""
+    scene, t, label = export.resolve_case(case, size=size)
     kit = tmp_path / "kit"
     export.write_kit(scene, t, kit, label=label)
     m = export.load_manifest(kit)
@@ -90,7 +91,13 @@ def test_compare_probe_puts_the_ports_values_beside_the_stages(tmp_path):
     port.mkdir(parents=True)
     for n, info in m["stages"].items():
         a = np.load(kit / info["npy"])
-        np.save(port / f"{n}.npy", np.clip(1.0 - a, 0, 1) if n == "reflect_color" else a)
+        np.save(port / f"{n}.npy", edit(n, a) if edit else a)
+    return kit, port.parent, m
+
+
+def test_compare_probe_puts_the_ports_values_beside_the_stages(tmp_path):
+    kit, _, m = _kit_and_port(tmp_path, "fig5_perturbed",
+                              edit=lambda n, a: np.clip(1.0 - a, 0, 1) if n == "reflect_color" else a)
     water = np.load(kit / m["stages"]["water_mask"]["npy"])
     y, x = (int(v[0]) for v in np.nonzero(water > 0))
     p = _softpond("compare", kit, tmp_path / "port", "--probe", f"{x},{y}", "--no-flip")
@@ -107,7 +114,7 @@ def test_compare_probe_puts_the_ports_values_beside_the_stages(tmp_path):
     rc = [r for r in rows if r["stage"] == "reflect_color"][0]
     assert np.allclose(rc["port"], 1.0 - np.asarray(rc["value"]), atol=1e-6)
     bad = _softpond("compare", kit, tmp_path / "port", "--probe", "9999,0", "--json")
-    assert bad.returncode == 2 and "outside the kit's 160x120 frame" in json.loads(bad.stdout)["error"]
+    assert bad.returncode == 2 and "outside the kit's 160x120 main pass" in json.loads(bad.stdout)["error"]
 
 
 def test_render_probe_prints_the_pixel(tmp_path):
@@ -138,3 +145,85 @@ def test_a_lookups_texels_and_weights_give_the_samplers_value(filt, address, uv)
     if address == "border" and (min(uv) < 0 or max(uv) > 1):
         assert any(t[1] < 0 or t[2] < 0 for t in fp["taps"])
     assert (fp["lod"] is None) == (filt != "trilinear")
+
+
+# ---------------------------------------------------------------------------- issue 36
+
+
+def test_compare_probe_takes_main_pass_pixels_as_render_probe_does(tmp_path):
+    """A supersampled kit: compare --probe refused a pixel of its 2x main pass as outside the
+    output frame, which render --probe accepts (issue 36)."""
+    kit, port, m = _kit_and_port(tmp_path, "supersample_2", size=(48, 36))
+    assert m["size"] == [48, 36] and [p["target"] for p in m["passes"] if p["name"] == "main"] == [
+        dict(width=96, height=72)]
+    water = np.load(kit / m["stages"]["water_mask"]["npy"]) > 0
+    ys, xs = np.nonzero(water)
+    y, x = int(ys[-1]), int(xs[-1])
+    assert x >= 48 or y >= 36  # beyond the output frame, inside the main pass
+    p = _softpond("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
+    assert p.returncode == 0, p.stderr
+    assert f"softpond probe: pixel {x},{y}" in p.stdout and f"output pixel {x // 2},{y // 2}" in p.stdout
+    bad = _softpond("compare", kit, port, "--probe", "96,0", "--no-flip")
+    assert bad.returncode == 2 and "outside the kit's 96x72 main pass" in bad.stderr
+
+
+def test_compare_probe_says_where_compare_does_not_judge(tmp_path):
+    """At a water pixel `scene` is not judged (its domain is the kit's dry pixels): the probe
+    printed a 225/255 difference there as if it counted. Now it says so, on that line and in
+    the JSON; a stage judged there has no note."""
+    from softpond.tools import compare
+
+    kit, port, m = _kit_and_port(tmp_path, "fig5_perturbed",
+                                 edit=lambda n, a: np.clip(1.0 - a, 0, 1) if n == "scene" else a)
+    water = np.load(kit / m["stages"]["water_mask"]["npy"]) > 0
+    masks = compare.kit_masks(kit)
+    ys, xs = np.nonzero(water & ~masks["final"][:water.shape[0], :water.shape[1]] & ~masks["fresnel"])
+    x, y = int(xs[0]), int(ys[0])
+    p = _softpond("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
+    lines = p.stdout[p.stdout.index("softpond probe:"):].splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.strip().startswith("scene "))
+    assert lines[i + 1].strip().startswith("port") and "|d| 0 " not in lines[i + 1]
+    assert "not judged here (outside the stage's domain" in lines[i + 1], lines[i + 1]
+    j = next(k for k, ln in enumerate(lines) if ln.strip().startswith("fresnel "))
+    assert lines[j + 1].strip().startswith("port") and "not judged" not in lines[j + 1]
+    rows = json.loads(_softpond("compare", kit, port, "--probe", f"{x},{y}", "--no-flip", "--json").stdout)["probe"]["rows"]
+    by_stage = {r["stage"]: r for r in rows if r.get("port") is not None and r["name"] == r["stage"]}
+    assert by_stage["scene"]["judged"] is False and "domain" in by_stage["scene"]["not_judged"]
+    assert by_stage["fresnel"]["judged"] is True and "not_judged" not in by_stage["fresnel"]
+    # an edge-masked water pixel: fresnel is not judged there (the edge mask), and says so
+    ys, xs = np.nonzero(water & masks["fresnel"])
+    x, y = int(xs[0]), int(ys[0])
+    p = _softpond("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
+    lines = p.stdout[p.stdout.index("softpond probe:"):].splitlines()
+    j = next(k for k, ln in enumerate(lines) if ln.strip().startswith("fresnel "))
+    assert "not judged here (the edge mask)" in lines[j + 1], lines[j + 1]
+
+
+def test_compare_probe_reads_only_the_stages_compared(tmp_path):
+    """--probe read every stage of the kit from TEST, --stages or not: a junk file left out by
+    --stages ended the run as "pickled objects" (issue 36)."""
+    kit, port, m = _kit_and_port(tmp_path, "fig5_perturbed")
+    (port / "stages" / "scene.npy").write_bytes(b"junk, not an array")
+    water = np.load(kit / m["stages"]["water_mask"]["npy"]) > 0
+    ys, xs = np.nonzero(water)
+    names = "refraction_map,reflection_map,fresnel,final"
+    p = _softpond("compare", kit, port, "--stages", names, "--probe", f"{xs[0]},{ys[0]}", "--no-flip")
+    assert p.returncode == 0, p.stderr
+    probe_text = p.stdout[p.stdout.index("softpond probe:"):]
+    lines = probe_text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.strip().startswith("scene "))
+    assert not lines[i + 1].strip().startswith("port")  # scene was not compared: no port value
+    j = next(k for k, ln in enumerate(lines) if ln.strip().startswith("fresnel "))
+    assert lines[j + 1].strip().startswith("port")
+    p = _softpond("compare", kit, port, "--probe", f"{xs[0]},{ys[0]}", "--no-flip")  # scene compared: named
+    assert p.returncode == 2 and "scene.npy: not a .npy file" in p.stderr and "pickle" not in p.stderr
+
+
+@pytest.mark.parametrize("command", ["render", "compare"])
+def test_a_negative_probe_is_refused_by_name_not_as_a_missing_argument(tmp_path, command):
+    """`--probe -1,0` was argparse's "expected one argument"."""
+    args = (["render", "--size", "48x36", "-o", tmp_path / "x.png"] if command == "render"
+            else ["compare", tmp_path, tmp_path / "t"])
+    p = _softpond(*args, "--probe", "-1,0")
+    assert p.returncode == 2 and "--probe: X,Y must be >= 0, got '-1,0'" in p.stderr, p.stderr
+    assert "expected one argument" not in p.stderr

@@ -178,6 +178,44 @@ def test_click_to_probe_shows_every_stage_at_the_pixel_in_chromium(browser, comp
     assert f"--probe {x},{y}" in dom
 
 
+def test_click_to_probe_holds_a_256_kits_values(browser, tmp_path):
+    """A 256 x 256 kit's report said "too large to embed" (its float32 values are 16 MiB, raw):
+    they are embedded compressed, and a click (#probe=X,Y) shows the exact float32 values of
+    the kit and of the port, also where the port differs (issue 39)."""
+    from softpond.tools import export
+
+    scene, t, label = export.resolve_case("default", size=(256, 256))
+    kit = tmp_path / "kit"
+    m = export.write_kit(scene, t, kit, label=label)
+    port = tmp_path / "port" / "stages"
+    port.mkdir(parents=True)
+    raw = 0
+    for n, info in m["stages"].items():
+        a = np.load(kit / info["npy"])
+        raw += 2 * a.astype(np.float32).nbytes
+        if n == "fresnel":
+            a = a + np.random.default_rng(3).normal(0, 0.01, a.shape).astype(np.float32) * (a != 0)
+        np.save(port / f"{n}.npy", a)
+    assert raw > report.PROBE_LIMIT  # what the report could not embed before
+    page = tmp_path / "r.html"
+    proc = shots.softpond("compare", str(kit), str(port.parent), "--no-flip", "--html", str(page))
+    assert proc.returncode in (0, 1), proc.stderr
+    text = page.read_text()
+    assert 'id="probe-data"' in text and 'id="probe-none"' not in text
+    water = np.load(kit / "stages/water_mask.npy") > 0
+    ys, xs = np.nonzero(water)
+    x, y = int(xs[len(xs) // 2]), int(ys[len(ys) // 2])
+    dom = report.headless(page, browser=browser, fragment=f"probe={x},{y}")
+    assert 'data-ready="true"' in re.search(r'<div id="probe"([^>]*)>', dom).group(1)
+    rows = dict(re.findall(r'<tr data-stage="([\w]+)">(.*?)</tr>', dom))
+    assert set(rows) == set(m["stages"])
+    for name in ("fresnel", "wave_normal", "final", "scene"):
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", rows[name])
+        for col, arr in ((2, np.load(kit / m["stages"][name]["npy"])), (3, np.load(port / f"{name}.npy"))):
+            np.testing.assert_allclose([float(v) for v in cells[col].split(", ")], np.atleast_1d(arr[y, x]),
+                                       rtol=1e-6, atol=1e-9)
+
+
 def test_markup_in_names_is_escaped(tmp_path, browser):
     """A file named like markup must show as text, not run."""
     a = (np.arange(48 * 64 * 3).reshape(48, 64, 3) % 251).astype(np.uint8)

@@ -25,21 +25,11 @@ import time
 import warnings
 from pathlib import Path
 
-from .cliargs import (CliError, add_allow_folder, allow_folders, command_line, error_text, parse_frames, parse_size,
-                      parse_time, progress)
+from .cliargs import (CliError, Parser, UsageError, add_allow_folder, allow_folders, command_line, error_text,
+                      parse_frames, parse_size, parse_time, progress)
 
 
 STAGE_FORMATS = ("npy", "exr", "both")  # --format: the float stages' files (PNG previews always)
-
-
-def _is_stage_folder(folder: Path) -> bool:
-    """A folder ``render --stages`` wrote: only ``*.png``/``*.npy``/``*.exr`` files and the
-    temporaries of a killed write, with its ``contact_sheet.png`` (it is replaced as a whole)."""
-    from .outputs import is_temporary
-
-    ok = all(e.is_file() and not e.is_symlink() and (e.suffix in (".png", ".npy", ".exr") or is_temporary(e.name))
-             for e in folder.iterdir())
-    return ok and (folder / "contact_sheet.png").is_file()
 
 
 def _frame_output(args) -> str | None:
@@ -99,7 +89,7 @@ def cmd_render(args) -> int:
     if args.time is None:
         args.time = 0.0
     shown = output = _frame_output(args)
-    from .frametools import stage_files
+    from .frametools import is_stage_folder, stage_files
     from .image import FAST_PNG, write_png
     from .outputs import AtomicSet, file_target, inside, set_target
     from .pipeline import frame_setup, render
@@ -121,7 +111,7 @@ def cmd_render(args) -> int:
             raise CliError(f"--format {fmt}: needs the openexr package (pip install 'softpond[exr]')") from None
     stages = None
     if args.stages is not None:
-        stages = set_target(args.stages, "--stages", recognise=_is_stage_folder, what="stage")
+        stages = set_target(args.stages, "--stages", recognise=is_stage_folder, what="stage")
         if output is not None and (output == stages or inside(output, stages)):
             raise CliError(f"-o: {shown} is inside --stages {args.stages}, which is replaced as a whole")
     if args.scene and output is not None and output == Path(args.scene).resolve():
@@ -240,8 +230,9 @@ def _probe_xy(text: str) -> tuple[int, int]:
 def build_parser() -> argparse.ArgumentParser:
     import importlib
 
-    p = argparse.ArgumentParser(prog="softpond", description="Reference renderer of the Pond Water technique.")
+    p = Parser(prog="softpond", description="Reference renderer of the Pond Water technique.")
     sub = p.add_subparsers(dest="command", required=True)
+    p.commands = sub.choices  # name -> subparser (main: a command's usage_json)
     for module in COMMAND_MODULES:
         importlib.import_module(module).register(sub)
     r = sub.add_parser("render", help="render a frame to PNG")
@@ -319,8 +310,16 @@ def _show_warning(message, category, filename, lineno, file=None, line=None, _pl
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)  # as typed: a data set records its command
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as e:  # exit 2; a command that promises JSON (compare --json) prints it too
+        usage_json = getattr(parser.commands.get(argv[0]) if argv else None, "usage_json", None)
+        text = usage_json(argv[1:], e.message) if usage_json else None
+        if text:
+            print(text)
+        raise
+    args.argv = argv  # as typed: a data set records its command
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         return _run(args)

@@ -10,11 +10,47 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 
 
 class CliError(Exception):
     """A user error: printed as one line, exit code 2."""
+
+
+class UsageError(SystemExit):
+    """argparse's usage error (exit 2, its usage and error line already on stderr), carrying
+    the message: ``cli.main`` adds the JSON object a command promises for it (``usage_json``)."""
+
+    def __init__(self, message: str):
+        super().__init__(2)
+        self.message = message
+
+
+# A value that starts with '-' and is a number, or a list of numbers: -1e308, -inf, -1,0, -.5.
+# argparse takes only -1 and -1.5 for values and calls anything else after an option an
+# unknown option ("expected one argument"); no softpond option looks like one of these.
+NEGATIVE_VALUE = re.compile(r"^-(\.?\d|inf|nan)", re.IGNORECASE)
+
+
+class Parser(argparse.ArgumentParser):
+    """softpond's argument parser (its subcommands' too: argparse makes them of the parent's class).
+
+    - A value may start with '-' when it is a number (``--time -1e308``, ``--probe -1,0``,
+      ``--time -inf``): the option's own type then checks it and names the option, as for any
+      other value, instead of argparse's "expected one argument".
+    - A usage error raises ``UsageError`` (a SystemExit with code 2, as argparse's), after the
+      same usage and ``prog: error:`` lines argparse prints.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_VALUE  # argparse's own test, widened
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        raise UsageError(message)
 
 
 def parse_size(text: str) -> tuple[int, int]:

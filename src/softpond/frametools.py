@@ -8,8 +8,8 @@ atomically (``outputs.write_file``), the path checked first (``outputs.file_targ
 
 ``compare_frames(a, b)`` is ``softpond compare`` on two frames in memory: every stage both
 have, through the same metric function (``tools.compare.compare_arrays``), profile and domains
-(the water stages count the water pixels of either frame, ``scene`` the others), in the same
-report form (``tools.compare.format_report`` prints it). The one thing it lacks is the edge
+(the water stages count the water pixels of frame ``a``, the reference, ``scene`` the others:
+``b``'s own water mask never moves them), in the same report form (``tools.compare.format_report`` prints it). The one thing it lacks is the edge
 mask, which needs a port kit's triangle buffers: it compares as ``softpond compare
 --no-edge-mask`` does.
 
@@ -142,9 +142,39 @@ def strip_picture(name: str, arr) -> np.ndarray:
     return stage_preview(name, a)
 
 
+# Stages too faint to see as they are: the strip scales them by 1 / their largest value (the
+# specular term is below 1/255 on nearly every water pixel, a black tile), and shrinks them
+# keeping each block's brightest pixel, so that its few bright highlights are not dropped.
+STRIP_SCALED = ("specular",)
+THUMB_BORDER = "border:1px solid #999"  # every picture framed: white map areas meet a white page
+
+
+def strip_tile(name: str, arr) -> tuple[np.ndarray, str]:
+    """A stage's picture in the notebook strip, at most ``STRIP_TILE`` pixels a side (every
+    step-th pixel, as the contact sheet), and the note shown under it: "" or, for a stage of
+    ``STRIP_SCALED``, how it was scaled (``x1/M``, M its largest value) and shrunk."""
+    a, note = np.asarray(arr), ""
+    if name in STRIP_SCALED and a.size and np.isfinite(a).all() and float(a.max()) > 0.0:
+        top = float(a.max())
+        a, note = a / np.float32(top), f"x1/{top:.3g} (its max)"
+    pic = strip_picture(name, a)
+    ph, pw = pic.shape[:2]
+    step = max(1, -(-max(ph, pw) // STRIP_TILE))
+    if note and step > 1:  # the brightest of each step x step block
+        hh, ww = -(-ph // step) * step, -(-pw // step) * step
+        padded = np.zeros((hh, ww) + pic.shape[2:], pic.dtype)
+        padded[:ph, :pw] = pic
+        pic = padded.reshape(hh // step, step, ww // step, step, -1).max(axis=(1, 3))
+        note += f", brightest of each {step}x{step}"
+    else:
+        pic = pic[::step, ::step]
+    return np.ascontiguousarray(pic), note
+
+
 def frame_html(frame) -> str:
-    """The final image, then a strip of every kept stage's preview (``STRIP_TILE`` pixels each,
-    named), as one HTML fragment with the images inline."""
+    """The final image, then a strip of every kept stage's preview (``strip_tile``: at most
+    ``STRIP_TILE`` pixels each, a faint stage scaled and said so, named), each framed, as one
+    HTML fragment with the images inline."""
     from .image import png_bytes
 
     h, w = frame.final.shape[:2]
@@ -156,13 +186,13 @@ def frame_html(frame) -> str:
         about += f", skipped: {len(stats['skipped'])}"
     cells = []
     for name, arr in frame.stages.items():
-        pic = strip_picture(name, arr)
-        ph, pw = pic.shape[:2]
-        step = max(1, -(-max(ph, pw) // STRIP_TILE))  # every step-th pixel: nearest, as the contact sheet
+        pic, note = strip_tile(name, arr)
+        shown = f'<div style="font:10px monospace;color:#666">{html.escape(note)}</div>' if note else ""
         cells.append(f'<figure style="display:inline-block;margin:2px;text-align:center">'
-                     f'<img src="{_data_uri(png_bytes(np.ascontiguousarray(pic[::step, ::step])))}" '
-                     f'style="image-rendering:pixelated" title="{html.escape(name)}">'
-                     f'<figcaption style="font:11px monospace">{html.escape(name)}</figcaption></figure>')
-    return (f'<div class="softpond-frame"><img src="{_data_uri(frame_png(frame))}" alt="final">'
+                     f'<img src="{_data_uri(png_bytes(pic))}" '
+                     f'style="image-rendering:pixelated;{THUMB_BORDER}" title="{html.escape(name)}">'
+                     f'{shown}<figcaption style="font:11px monospace">{html.escape(name)}</figcaption></figure>')
+    return (f'<div class="softpond-frame"><img src="{_data_uri(frame_png(frame))}" alt="final" '
+            f'style="{THUMB_BORDER}">'
             f'<div style="font:12px monospace">softpond Frame: {html.escape(about)}</div>'
             f'<div style="white-space:nowrap;overflow-x:auto">{"".join(cells)}</div></div>')

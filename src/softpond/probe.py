@@ -355,10 +355,27 @@ def port_value(arr, at):
     return v.astype(F32) / F32(255.0) if v.dtype == np.uint8 else v.astype(F32)
 
 
-def format_probe(p: Probe, port: dict | None = None) -> str:
+def not_judged(judged: dict | None, stage: str, at) -> str | None:
+    """Why ``softpond compare`` does not judge ``stage`` at ``at`` (row, column), or None where
+    it does. ``judged``: stage -> (domain, edge mask), (H, W) bool arrays or None, the
+    reference's (``tools.compare.judging``)."""
+    domain, mask = (judged or {}).get(stage, (None, None))
+
+    def value(arr):
+        return None if arr is None or not (at[0] < arr.shape[0] and at[1] < arr.shape[1]) else bool(arr[at])
+
+    if value(domain) is False:
+        return "not judged here (outside the stage's domain: the reference's water mask)"
+    if value(mask) is True:
+        return "not judged here (the edge mask)"
+    return None
+
+
+def format_probe(p: Probe, port: dict | None = None, judged: dict | None = None) -> str:
     """The probe as text: a line per value in the spec's order; ``port``: stage name -> the
     port's whole stage array, read at each line's stage and pixel (texel) and printed beneath
-    it with the largest difference."""
+    it with the largest difference, and ``not judged here (...)`` where compare's ``judged``
+    (``not_judged``) leaves that pixel out of the stage: a difference there decides nothing."""
     lines = [f"softpond probe: pixel {p.x},{p.y}" + (f" of {p.case}" if p.case else "")]
     section = None
     for sec, name, value, note, stage, at in p.rows:
@@ -375,7 +392,8 @@ def format_probe(p: Probe, port: dict | None = None) -> str:
                 continue
             ref = np.atleast_1d(np.asarray(value, np.float64))[:got.size]
             d = float(np.max(np.abs(got[:ref.size].astype(np.float64) - ref)))
-            lines.append(f"  {'  port':<46} {fmt(got)}    # |d| {d:.3g} ({d * 255:.2f}/255)")
+            why = not_judged(judged, stage, at)
+            lines.append(f"  {'  port':<46} {fmt(got)}    # |d| {d:.3g} ({d * 255:.2f}/255)" + (f"; {why}" if why else ""))
     if port is not None:
         shown = {r[4] for r in p.rows}
         rest = [n for n in port if n not in shown]
@@ -384,9 +402,10 @@ def format_probe(p: Probe, port: dict | None = None) -> str:
     return "\n".join(lines)
 
 
-def probe_json(p: Probe, port: dict | None = None) -> list[dict]:
+def probe_json(p: Probe, port: dict | None = None, judged: dict | None = None) -> list[dict]:
     """The rows as JSON-ready dicts (``compare --json --probe``): section, name, value, note,
-    stage, and the port's value where it has that stage."""
+    stage, and where the port has that stage its value and ``judged`` (false where compare does
+    not judge the stage at that pixel, with ``not_judged``'s reason)."""
     def plain(v):
         if v is None or isinstance(v, str):
             return v
@@ -401,6 +420,10 @@ def probe_json(p: Probe, port: dict | None = None) -> list[dict]:
         if port is not None and stage is not None and stage in port:
             got = port_value(port[stage], at)
             row["port"] = None if got is None else got.tolist()
+            why = not_judged(judged, stage, at)
+            row["judged"] = why is None
+            if why:
+                row["not_judged"] = why
         rows.append(row)
     return rows
 

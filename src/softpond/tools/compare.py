@@ -4,6 +4,10 @@ REFERENCE and TEST are two images (``.png`` or ``.npy``), or two folders: REFERE
 (``softpond export``) and TEST a port's output (``stages/<stage>.npy`` or ``.png``, the layout
 ``ports/gl/render.py`` writes; a kit works too). Folders are compared stage by stage: every
 stage of the kit (or those ``--stages`` names) that TEST has; a deciding stage TEST lacks fails.
+REFERENCE may also be a stage folder of ``softpond render --stages`` (``frametools.is_stage_folder``:
+its ``.npy`` stages; no triangle ids, so no edge mask, and no ``--probe``); between two such
+folders (a change to a scene or to softpond, not a port) the first stage beyond tolerance is
+named without a port's troubleshooting.
 
 Per stage, over the *counted* pixels (the stage's domain minus the edge mask):
 
@@ -15,9 +19,11 @@ Per stage, over the *counted* pixels (the stage's domain minus the edge mask):
   spread them);
 - a heat-map PNG of the per-pixel max channel difference (``--heatmap``).
 
-Domain: the per-water-pixel stages count the water pixels (reference or test water mask), the
-``scene`` stage the pixels outside the water (what is under the water is not part of it), the
-others every pixel.
+Domain: the per-water-pixel stages count the water pixels, the ``scene`` stage the pixels
+outside the water (what is under the water is not part of it), the others every pixel; the
+water is the REFERENCE's water mask, never TEST's (``water_domains``): a port whose own mask
+said "water everywhere" would otherwise have no ``scene`` pixel judged. Every mask and domain
+comes from the reference.
 
 Edge mask (folders only, profile ``gpu-8bit``): rasterizers may legitimately disagree on
 pixels next to a geometric edge (the fill rule on a centre exactly on an edge, vertex
@@ -52,6 +58,10 @@ fails: a deciding stage beyond the profile, any non-finite value in a compared s
 be compared (``CompareError``, one line with the path and the reason, raised before anything is
 compared; ``cli.main`` maps it to 2).
 
+A TEST ``.npy`` is checked from its header (shape, dtype, size) against the reference before its
+data is read (``_load_npy``), and a PNG from its header before it is decoded: a file that claims
+gigabytes costs nothing.
+
 Every pixel TEST gives is bounded, whatever the mask hides (``value_range``): a finite value
 outside the stage's range fails the stage as a non-finite one does; masked pixels need not match,
 and the report counts them and shows the worst (``masked_lines``). A TEST file that resolves to a
@@ -71,8 +81,10 @@ import numpy as np
 from . import diagnose
 from .export import load_manifest
 from .report import heatmap_rgb
+from ..frametools import is_stage_folder
 from ..stages import BY_NAME, MAP_SAMPLED, WATER_STAGES
 from ..image import to_unorm8, write_png
+from ..outputs import remove_debris_in
 
 
 
@@ -141,67 +153,111 @@ class CompareError(ValueError):
     ``cli.main`` prints it and exits 2 (docs/porting.md, "Exit codes")."""
 
 
+NPY_MAGIC = b"\x93NUMPY"  # the first bytes of every .npy (numpy.lib.format)
+
+
+def _npy_header(path: Path):
+    """(shape, dtype, bytes of data the file holds) as a .npy's header states them, read
+    without the data: what is checked before an array is mapped or loaded (a header may promise
+    gigabytes). ValueError/OSError for a file that is no .npy or whose header is broken."""
+    with open(path, "rb") as f:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(f)
+        return tuple(shape), dtype, os.fstat(f.fileno()).st_size - f.tell()
+
+
 def _npy_reason(path: Path, e: Exception) -> str:
-    """Why a .npy did not load, in words: a short file is 'truncated' with what its header says."""
+    """Why a .npy did not load, in words: a file without NumPy's header is 'not a .npy file'
+    (numpy itself calls anything else pickled data), a short one 'truncated'."""
     text = str(e).splitlines()[0] if str(e) else type(e).__name__
     try:
         with open(path, "rb") as f:
-            version = np.lib.format.read_magic(f)
-            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            shape, _, dtype = read(f)
-            have = path.stat().st_size - f.tell()
-        need = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-        if dtype.hasobject:
-            return f"{list(shape)} {dtype}: pickled Python objects, not loaded (allow_pickle stays off)"
-        if have < need:
-            return f"truncated: the header says {list(shape)} {dtype} ({need} bytes of data), the file holds {have}"
-    except Exception:  # noqa: BLE001 - best effort: the header itself is broken; numpy's text says how
-        pass
+            head = f.read(16)
+    except OSError:
+        head = NPY_MAGIC
+    if not head:
+        return "empty (0 bytes): not a .npy file"
+    if not head.startswith(NPY_MAGIC):
+        return f"not a .npy file (it does not begin with NumPy's header; its first bytes: {head!r})"
     if isinstance(e, EOFError) or "EOF" in text or "mmap length" in text or "not fully written" in text:
         return f"truncated ({text})"
-    if "pickle" in text or "Python objects" in text:
-        return f"pickled objects, not loaded (allow_pickle stays off): {text}"
     return f"unreadable .npy ({text})"
 
 
-def _load_npy(path) -> np.ndarray:
-    """A .npy through a read-only map first (a header that promises more than the file holds is
-    caught before anything is allocated), then copied; CompareError naming the file otherwise."""
+def _load_npy(path, check=None) -> np.ndarray:
+    """A .npy, its header read and checked first: pickled objects, and a header that promises
+    more data than the file holds, are refused before anything is mapped or allocated;
+    ``check(shape, dtype)`` (it raises) runs then too, so a file whose shape is not the one
+    wanted is never read. Then a read-only map, copied. CompareError naming the file."""
     path = Path(path)
     if path.is_dir():
         raise CompareError(f"{path}: is a directory, expected a .npy file")
     try:
-        mm = np.load(path, mmap_mode="r", allow_pickle=False)
-        return np.array(mm)
+        shape, dtype, have = _npy_header(path)
     except FileNotFoundError:
         raise CompareError(f"{path}: missing") from None
     except (OSError, ValueError, EOFError) as e:
         raise CompareError(f"{path}: {_npy_reason(path, e)}") from None
+    if dtype.hasobject:
+        raise CompareError(f"{path}: {list(shape)} {dtype}: pickled Python objects, not loaded (allow_pickle stays off)")
+    need = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if have < need:
+        raise CompareError(f"{path}: truncated: the header says {list(shape)} {dtype} ({need} bytes of data), "
+                           f"the file holds {have}")
+    if check is not None:
+        check(shape, dtype)
+    try:
+        return np.array(np.load(path, mmap_mode="r", allow_pickle=False))
+    except (OSError, ValueError, EOFError) as e:
+        raise CompareError(f"{path}: {_npy_reason(path, e)}") from None
+    except MemoryError:
+        raise CompareError(f"{path}: {list(shape)} {dtype} does not fit in memory") from None
 
 
-def _image_shape_ok(a: np.ndarray) -> bool:
-    return a.ndim in (2, 3) and a.shape[0] >= 1 and a.shape[1] >= 1 and (a.ndim == 2 or 1 <= a.shape[2] <= 4)
+def _image_shape_ok(shape) -> bool:
+    return len(shape) in (2, 3) and shape[0] >= 1 and shape[1] >= 1 and (len(shape) == 2 or 1 <= shape[2] <= 4)
 
 
-def _read_image(path: Path):
+def _shapes_agree(ref_shape, test_shape, test_png: bool) -> bool:
+    """Whether TEST's shape can be compared with the reference's (``_harmonize``): the same
+    (H, W) and channels, or a PNG preview's 3 channels of a 1- or 2-channel stage."""
+    r, t = tuple(ref_shape) + (1,) * (3 - len(ref_shape)), tuple(test_shape) + (1,) * (3 - len(test_shape))
+    return r[:2] == t[:2] and (r[2] == t[2] or (test_png and t[2] == 3 and r[2] < 3))
+
+
+def _shape_error(test_path, test_shape, ref_path, ref_shape) -> CompareError:
+    return CompareError(f"{test_path}: shape {list(test_shape)} differs from the reference's {list(ref_shape)} ({ref_path})")
+
+
+def _read_image(path: Path, like=None):
     """(array, eight_bit): a .npy as float32, or uint8 when it holds 8-bit values (uint8, or
     another integer type within 0..255); a .png as uint8 (H, W) or (H, W, 3).
 
     CompareError (exit 2) naming the file for what cannot be compared: unreadable or truncated
-    files, pickled objects, a shape that is not (H, W) or (H, W, C) with C in 1..4 and H, W >= 1,
-    a dtype that is not a real number (bool, complex, structured, strings), integers outside
-    0..255. Non-finite values load as they are: in a port's output they are a failure, decided
-    by ``compare_arrays``.
+    files, files that are no .npy, pickled objects, a shape that is not (H, W) or (H, W, C) with
+    C in 1..4 and H, W >= 1, a dtype that is not a real number (bool, complex, structured,
+    strings), integers outside 0..255; with ``like`` (the reference's path and array), a shape
+    that cannot agree with it. All of these but the integers' range are read from the file's
+    header before its data: a TEST file is never loaded whole before its shape is known to be
+    the reference's. Non-finite values load as they are: in a port's output they are a failure,
+    decided by ``compare_arrays``.
     """
     path = Path(path)
     if path.is_dir():
         raise CompareError(f"{path}: is a directory, expected a .npy or .png file")
+
+    def check(shape, dtype, png=False):
+        if not _image_shape_ok(shape):
+            raise CompareError(f"{path}: shape {list(shape)} is not an image: expected (H, W) or (H, W, C), C in 1..4"
+                               if not png else f"{path}: image of shape {list(shape)} is empty")
+        if dtype is not None and (dtype.kind == "b" or dtype.kind not in "fiu"):
+            raise CompareError(f"{path}: dtype {dtype} is not an image's: write float32 (or uint8 for 8-bit values)")
+        if like is not None and not _shapes_agree(np.shape(like[1]), shape, png):
+            raise _shape_error(path, shape, like[0], np.shape(like[1]))
+
     if path.suffix == ".npy":
-        a = _load_npy(path)
-        if not _image_shape_ok(a):
-            raise CompareError(f"{path}: shape {list(a.shape)} is not an image: expected (H, W) or (H, W, C), C in 1..4")
-        if a.dtype.kind == "b" or a.dtype.kind not in "fiu":
-            raise CompareError(f"{path}: dtype {a.dtype} is not an image's: write float32 (or uint8 for 8-bit values)")
+        a = _load_npy(path, check)
         if a.dtype == np.uint8:
             return a, True
         if a.dtype.kind in "iu":
@@ -216,14 +272,17 @@ def _read_image(path: Path):
 
     try:
         with Image.open(path) as im:
-            im = im.convert("L") if im.mode in ("L", "I;16", "I", "1") else im.convert("RGB")
+            grey = im.mode in ("L", "I;16", "I", "1")
+            shape = (im.height, im.width) if grey else (im.height, im.width, 3)
+            check(shape, None, png=True)  # the size from the PNG's header, before it is decoded
+            im = im.convert("L") if grey else im.convert("RGB")
             a = np.asarray(im)
+    except CompareError:
+        raise
     except FileNotFoundError:
         raise CompareError(f"{path}: missing") from None
     except Exception as e:  # noqa: BLE001 - PIL raises OSError, SyntaxError, ValueError, struct.error ...
         raise CompareError(f"{path}: unreadable image ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
-    if not _image_shape_ok(a):
-        raise CompareError(f"{path}: image of shape {list(a.shape)} is empty")
     return a, True
 
 
@@ -246,16 +305,11 @@ def _as_hwc(a: np.ndarray) -> np.ndarray:
 
 def _harmonize(ref, test, test_png: bool):
     """Bring both to (H, W, C) with the reference's channel count (a PNG preview of a 1- or
-    2-channel stage has 3 channels); None when the shapes cannot agree."""
-    r, t = _as_hwc(ref), _as_hwc(test)
-    if r.shape[:2] != t.shape[:2]:
+    2-channel stage has 3 channels); None when the shapes cannot agree (``_shapes_agree``)."""
+    if not _shapes_agree(np.shape(ref), np.shape(test), test_png):
         return None
-    if r.shape[2] != t.shape[2]:
-        if test_png and t.shape[2] == 3 and r.shape[2] < 3:
-            t = t[..., : r.shape[2]]
-        else:
-            return None
-    return r, t
+    r, t = _as_hwc(ref), _as_hwc(test)
+    return r, t[..., : r.shape[2]]
 
 
 # --------------------------------------------------------------------------- edge mask
@@ -530,20 +584,55 @@ def _check_value_range(res: StageResult, name, kind, r, t, ref_png, test_png, ba
 # --------------------------------------------------------------------------- folders and images
 
 
-def _domains(ref_dir: Path, test_dir: Path, manifest: dict) -> dict[str, np.ndarray]:
-    water = None
-    if "water_mask" in manifest["stages"]:
-        water = _load_npy(ref_dir / manifest["stages"]["water_mask"]["npy"]) > 0
-        p = _stage_file(test_dir, "water_mask")
-        if p is not None:
-            refuse_kit_file(p, ref_dir, kit_files(ref_dir))
-            t, png = _read_image(p)
-            t = _as_hwc(t)[..., 0]
-            if t.shape == water.shape:
-                water = water | ((t.astype(np.float64) / (255.0 if png else 1.0)) > 0.5)
+def water_domains(water) -> dict[str, np.ndarray]:
+    """Each stage's domain from the REFERENCE's water mask (None: every pixel): the water
+    stages count its water pixels, ``scene`` the others. Never from TEST's: a port whose
+    ``water_mask`` says "water everywhere" would take ``scene``'s whole domain away (and "no
+    water" the water stages'); where the port's water differs, ``water_mask`` and ``final``
+    (whose domain is every pixel) are judged, and ``scene`` is judged at its own pixels."""
     if water is None:
         return {}
+    water = np.asarray(water) > 0
     return {**{n: water for n in WATER_STAGES}, "scene": ~water}
+
+
+def _domains(ref_dir: Path, manifest: dict) -> dict[str, np.ndarray]:
+    if "water_mask" not in manifest["stages"]:
+        return {}
+    return water_domains(_load_npy(ref_dir / manifest["stages"]["water_mask"]["npy"]))
+
+
+def judging(ref_dir: Path, manifest: dict, edge_masked: bool):
+    """(edge masks, domains) by stage name: where each stage of a REFERENCE folder is judged
+    (its domain minus its mask), all of it from the reference (``compare_dirs``, and the
+    probe's "not judged here" notes); CompareError for a kit whose arrays are inconsistent."""
+    try:
+        masks = kit_masks(ref_dir, manifest) if edge_masked else {}
+        return masks, _domains(ref_dir, manifest)
+    except CompareError:
+        raise
+    except (KeyError, TypeError, IndexError, ValueError) as e:
+        raise CompareError(f"REFERENCE: {ref_dir} is not a consistent kit (manifest.json or the arrays it names: "
+                           f"{type(e).__name__} {e})") from None
+
+
+def is_kit(folder: Path) -> bool:
+    """Whether a REFERENCE folder is read as a port kit (its manifest.json; a folder that is
+    neither is refused as a kit that lacks one), not as a stage folder."""
+    return not is_stage_folder(folder)
+
+
+def _reference_manifest(ref_dir: Path) -> dict:
+    """What a REFERENCE folder holds: a kit's manifest, or for a stage folder (``render
+    --stages``) one that names its ``.npy`` stages and no passes (so no edge mask)."""
+    if is_kit(ref_dir):
+        return _kit_manifest(ref_dir)
+    names = diagnose.pipeline_order(p.stem for p in sorted(ref_dir.glob("*.npy")))
+    if not names:
+        raise CompareError(f"REFERENCE: {ref_dir} is a stage folder without .npy stages (render --stages "
+                           "--format npy or both writes them)")
+    return dict(stages={n: dict(npy=f"{n}.npy", kind=BY_NAME[n].kind if n in BY_NAME else "data") for n in names},
+                passes=[])
 
 
 def _kit_manifest(ref_dir: Path) -> dict:
@@ -599,13 +688,10 @@ def _check_reference(path: Path, ref: np.ndarray, eight_bit: bool) -> None:
             raise CompareError(f"{path}: the reference has {bad} non-finite pixels: a reference must be finite")
 
 
-def _shape_error(test_path, test, ref_path, ref) -> CompareError:
-    return CompareError(f"{test_path}: shape {list(test.shape)} differs from the reference's {list(ref.shape)} ({ref_path})")
-
-
 def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_dir=None, flip=True, edge=True,
                  arrays=None):
-    """A kit against a port's output, stage by stage -> (results by stage, stages not in TEST).
+    """A kit (or a stage folder) against a port's output, stage by stage -> (results by stage,
+    stages not in TEST).
 
     Every input is read and checked before anything is compared (CompareError: exit 2). A
     deciding stage missing from TEST is a failing result; a stage that only reports is listed
@@ -613,7 +699,7 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
     None, heat or None): what the HTML report shows (``report.compare_html``).
     """
     ref_dir, test_dir = Path(ref_dir), Path(test_dir)
-    manifest = _kit_manifest(ref_dir)
+    manifest = _reference_manifest(ref_dir)
     kinds = {n: v.get("kind") or (BY_NAME[n].kind if n in BY_NAME else "data") for n, v in manifest["stages"].items()}
     names = list(manifest["stages"]) if stages is None else list(dict.fromkeys(stages))
     unknown = [n for n in names if n not in manifest["stages"]]
@@ -635,19 +721,10 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
         if _same_file(rp, tp):
             raise CompareError(f"TEST: {tp} is the REFERENCE's own file: nothing would be compared")
         refuse_kit_file(tp, ref_dir, own)
-        tests[name] = (tp, *_read_image(tp))
-        if _harmonize(refs[name][1], tests[name][1], tests[name][2]) is None:
-            raise _shape_error(tp, tests[name][1], rp, refs[name][1])
+        tests[name] = (tp, *_read_image(tp, like=refs[name][:2]))  # its shape checked before its data is read
     if not tests:
         raise CompareError(f"TEST: {test_dir} has none of the reference's stages (stages/<name>.npy or .png)")
-    try:
-        masks = kit_masks(ref_dir, manifest) if (profile.edge_mask and edge) else {}
-        domains = _domains(ref_dir, test_dir, manifest)
-    except CompareError:
-        raise
-    except (KeyError, TypeError, IndexError, ValueError) as e:
-        raise CompareError(f"REFERENCE: {ref_dir} is not a consistent kit (manifest.json or the arrays it names: "
-                           f"{type(e).__name__} {e})") from None
+    masks, domains = judging(ref_dir, manifest, profile.edge_mask and edge)
     for what, by_name in (("edge mask", masks), ("water mask", domains)):
         for name in tests:
             if name in by_name and np.shape(by_name[name]) != refs[name][1].shape[:2]:
@@ -681,9 +758,7 @@ def compare_images(ref_path, test_path, profile: Profile, *, heatmap=None, flip=
         raise CompareError(f"TEST: {test_path} is the REFERENCE itself: nothing would be compared")
     ref, rpng = _read_image(ref_path)
     _check_reference(ref_path, ref, rpng)
-    test, tpng = _read_image(test_path)
-    if _harmonize(ref, test, tpng) is None:
-        raise _shape_error(test_path, test, ref_path, ref)
+    test, tpng = _read_image(test_path, like=(ref_path, ref))
     name = ref_path.stem
     kind = BY_NAME[name].kind if name in BY_NAME else "color"
     if kind != "color" and (rpng or tpng):
@@ -697,20 +772,37 @@ def compare_images(ref_path, test_path, profile: Profile, *, heatmap=None, flip=
     return {name: res}, []
 
 
-def resolve_profile(profile: str, *, tolerance=None, gate_all: bool = False) -> Profile:
+def _whole_number(value) -> int | None:
+    """``value`` as an int when it is a whole number (an int, a NumPy integer, a float such as
+    2.0), else None (bool, NaN, 1.5, a string)."""
+    if isinstance(value, (bool, np.bool_)):
+        return None
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer():
+        return int(value)
+    return None
+
+
+def resolve_profile(profile: str, *, tolerance=None, gate_all: bool = False, prefix: str = "--") -> Profile:
     """The profile named ``profile`` with ``--tolerance`` and ``--gate-all`` applied (``run``,
-    ``softpond.compare_frames``); CompareError naming the option."""
-    if profile not in PROFILES:
-        raise CompareError(f"--profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
+    ``softpond.compare_frames`` with ``prefix`` ""); CompareError naming the option.
+
+    The tolerance is a whole number of 1/255 steps in 0..255: the colour stages are compared as
+    8-bit values, so a fraction would only round to a step (1.5 would mean 1); it is refused,
+    as NaN is, rather than rounded silently."""
+    if not isinstance(profile, str) or profile not in PROFILES:
+        raise CompareError(f"{prefix}profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
     prof = PROFILES[profile]
     if gate_all:
         prof = replace(prof, gate=("color", "unit", "data"))
     if tolerance is not None:
         if prof.exact:
-            raise CompareError("--tolerance: the exact profile has none")
-        if not 0 <= int(tolerance) <= 255:
-            raise CompareError(f"--tolerance: expected 0..255 (units of 1/255), got {tolerance}")
-        prof = replace(prof, tolerance=int(tolerance))
+            raise CompareError(f"{prefix}tolerance: the exact profile has none")
+        k = _whole_number(tolerance)
+        if k is None or not 0 <= k <= 255:
+            raise CompareError(f"{prefix}tolerance: expected a whole number of 1/255 steps in 0..255, got {tolerance!r}")
+        prof = replace(prof, tolerance=k)
     return prof
 
 
@@ -740,6 +832,8 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
                 raise CompareError(f"--heatmap: {hm}: cannot create the folder ({e.strerror or e})") from None
         if not ref.is_dir() and hm.is_dir():
             raise CompareError(f"--heatmap: {hm} is a folder; comparing two images it names the PNG to write")
+        remove_debris_in(hm if ref.is_dir() else hm.parent)  # what a killed run's writes left there
+    kind = "image" if not ref.is_dir() else ("kit" if is_kit(ref) else "stage folder")
     if ref.is_dir():
         results, missing = compare_dirs(ref, tst, prof, stages=stages, heatmap_dir=heatmap, flip=flip, edge=edge,
                                         arrays=arrays)
@@ -752,11 +846,13 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
         results, missing = compare_images(ref, tst, prof, heatmap=heatmap, flip=flip, arrays=arrays)
     report = dict(
         reference=str(ref), test=str(tst), profile=asdict(prof),
-        edge_mask=bool(prof.edge_mask and edge and ref.is_dir()),
+        reference_kind=kind, edge_mask=bool(prof.edge_mask and edge and kind == "kit"),
         flip_available=_flip_available(), passed=all(r.passed for r in results.values() if r.gated),
         stages={n: asdict(r) for n, r in results.items()}, missing=missing,
     )
-    report["first_failing"] = diagnose.first_failing(report)  # the stage that locates the bug
+    # the stage that locates the bug; between two of softpond's own stage folders (a change to
+    # softpond or a scene, not a port) without a port's troubleshooting
+    report["first_failing"] = diagnose.first_failing(report, hints=not (kind == "stage folder" and is_stage_folder(tst)))
     return report
 
 
@@ -827,9 +923,19 @@ def _json_safe(o):
 
 def error_json(reference, test, error: str) -> str:
     """The JSON of a comparison that could not be made (exit 2): CI loops that write ``--json``
-    to a file per case keep a valid file naming the error (docs/porting.md, "Exit codes")."""
-    return json.dumps(dict(reference=str(reference), test=str(test), passed=False, exit_code=2, error=error,
+    to a file per case keep a valid file naming the error (docs/porting.md, "Exit codes").
+    ``reference``/``test`` None (null): a usage error, before the arguments were read."""
+    return json.dumps(dict(reference=None if reference is None else str(reference),
+                           test=None if test is None else str(test), passed=False, exit_code=2, error=error,
                            stages={}, missing=[], first_failing=None), indent=1)
+
+
+def usage_json(argv, message: str) -> str | None:
+    """``error_json`` for a usage error (argparse's) when the command line asks for ``--json``
+    (or an abbreviation argparse accepts): the docs promise the JSON object for every exit 2."""
+    if not any(a == "--json" or (len(a) > 3 and "--json".startswith(a)) for a in argv):
+        return None
+    return error_json(None, None, message)
 
 
 def cmd_compare(args) -> int:
@@ -842,35 +948,56 @@ def cmd_compare(args) -> int:
         raise
 
 
+def main_pass_size(manifest: dict) -> tuple[int, int] | None:
+    """(width, height) of a kit's main pass, where ``--probe`` X, Y lie (with ``supersample`` k
+    it is k times the output ``size``, as ``render --probe`` takes them); None when the manifest
+    says neither."""
+    for p in manifest.get("passes") or ():
+        t = p.get("target") if isinstance(p, dict) and p.get("name") == "main" else None
+        if isinstance(t, dict) and all(isinstance(t.get(k), int) for k in ("width", "height")):
+            return t["width"], t["height"]
+    size = manifest.get("size")
+    return tuple(size) if isinstance(size, list) and len(size) == 2 else None
+
+
 def _cmd_compare(args) -> int:
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
+    # the stages' arrays as compared, for the report and the probe (which reads no other file)
+    arrays = {} if args.probe is not None or args.html is not None else None
     if args.probe is not None:  # checked before anything is compared
         from ..probe import parse_xy
 
-        if not Path(args.reference).is_dir():
+        ref = Path(args.reference)
+        if not ref.is_dir():
             raise CompareError("--probe: only for a kit and a port's output (folders)")
+        if not is_kit(ref):
+            raise CompareError(f"--probe: REFERENCE {ref} is a stage folder; the probe re-renders a kit's case "
+                               "(softpond export CASE DIR), or use softpond render --probe")
         args.probe_xy = parse_xy(args.probe)
-        size = _kit_manifest(Path(args.reference)).get("size")
-        if isinstance(size, list) and len(size) == 2 and not (args.probe_xy[0] < size[0] and args.probe_xy[1] < size[1]):
-            raise CompareError(f"--probe: {args.probe} is outside the kit's {size[0]}x{size[1]} frame")
-    html_path, arrays = None, None
+        size = main_pass_size(_kit_manifest(ref))
+        if size is not None and not (args.probe_xy[0] < size[0] and args.probe_xy[1] < size[1]):
+            raise CompareError(f"--probe: {args.probe} is outside the kit's {size[0]}x{size[1]} main pass "
+                               f"(X < {size[0]}, Y < {size[1]})")
+    html_path = None
     if args.html is not None:  # checked before anything is compared
         from . import report as html_report
 
         try:
-            html_path, arrays = html_report.check_html_target(args.html), {}
+            html_path = html_report.check_html_target(args.html)
         except ValueError as e:
             raise CompareError(str(e)) from None
     report = run(args.reference, args.test, args.profile, tolerance=args.tolerance, stages=stages,
                  heatmap=args.heatmap, flip=not args.no_flip, edge=not args.no_edge_mask, gate_all=args.gate_all,
                  arrays=arrays)
     if html_path is not None:
+        command = (f"softpond compare {args.reference} {args.test} --probe X,Y"
+                   if report["reference_kind"] == "kit" else None)
         html_report.write_report(html_path, html_report.compare_html(
             report, html_report.compare_images_for(report, arrays),
-            html_report.probe_values(arrays, args.reference, args.test) if Path(args.reference).is_dir() else None))
+            html_report.probe_values(arrays, command) if Path(args.reference).is_dir() else None))
     probe_text = None
     if args.probe is not None:
-        probe_text = _probe(args, report)
+        probe_text = _probe(args, report, arrays)
     if args.json:
         print(json.dumps(_json_safe(report), indent=1, allow_nan=False))  # inf as "inf": JSON has no NaN
     else:
@@ -880,21 +1007,21 @@ def _cmd_compare(args) -> int:
     return 0 if report["passed"] else 1
 
 
-def _probe(args, report: dict) -> str:
+def _probe(args, report: dict, arrays: dict) -> str:
     """``--probe X,Y``: the pixel's whole computation (``softpond.probe``) with the port's value
-    beside each stage it wrote; into ``report["probe"]`` too (the JSON's)."""
+    beside each stage it wrote and compare read (``arrays``: ``--stages`` leaves the others
+    unread), and where compare does not judge that stage at the pixel, why (the reference's
+    domain, the edge mask); into ``report["probe"]`` too (the JSON's)."""
     from .. import probe
 
-    kit, test = Path(args.reference), Path(args.test)
+    kit = Path(args.reference)
     manifest = _kit_manifest(kit)
     p, stale = probe.kit_probe(kit, manifest, args.probe_xy)
-    port = {}
-    for name in manifest["stages"]:
-        path = _stage_file(test, name)
-        if path is not None:
-            port[name] = _as_hwc(_read_image(path)[0])
-    report["probe"] = dict(x=p.x, y=p.y, case=p.case, stale_kit_stages=stale, rows=probe.probe_json(p, port))
-    text = probe.format_probe(p, port)
+    port = {name: _as_hwc(test) for name, (_, test, _) in arrays.items() if test is not None}
+    masks, domains = judging(kit, manifest, report["edge_mask"])
+    judged = {n: (domains.get(n), masks.get(n)) for n in port}
+    report["probe"] = dict(x=p.x, y=p.y, case=p.case, stale_kit_stages=stale, rows=probe.probe_json(p, port, judged))
+    text = probe.format_probe(p, port, judged)
     if stale:
         text += (f"\nnote: the kit's {', '.join(stale)} at this pixel differ from this softpond's render of "
                  f"{p.case}: the kit was made by softpond {manifest.get('softpond_version')} or edited")
@@ -922,6 +1049,7 @@ def register(subparsers) -> None:
     p.add_argument("--html", default=None, metavar="REPORT.html",
                    help="also write a self-contained HTML report: images side by side, a toggle, the metrics")
     p.set_defaults(func=cmd_compare)
+    p.usage_json = usage_json  # cli.main: a usage error under --json prints the JSON object too
 
 
 def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=None, flip: bool = True,
@@ -931,13 +1059,15 @@ def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=No
     ``rmse``, ``psnr``, ``share_beyond``, ``share_within_2``, FLIP, ...; ``missing``: stages of
     ``a`` that ``b`` lacks), without the edge mask (module docstring). ``stages``: names to
     compare (default: every stage both frames have); ``profile``, ``tolerance``, ``flip``,
-    ``gate_all`` as the command's options."""
+    ``gate_all`` as the command's options: ``tolerance`` a whole number of 1/255 steps in
+    0..255 (1.5 or NaN is a ValueError naming it, never rounded). The domains are frame ``a``'s:
+    ``b``'s own ``water_mask`` never moves where its stages are judged."""
     from ..frametools import frame_stage
 
     for frame, which in ((a, "a"), (b, "b")):
         if not isinstance(getattr(frame, "stages", None), dict):
             raise TypeError(f"compare_frames: {which}: expected a frame (softpond.render's), got {type(frame).__name__}")
-    prof = resolve_profile(profile, tolerance=tolerance, gate_all=gate_all)
+    prof = resolve_profile(profile, tolerance=tolerance, gate_all=gate_all, prefix="")
     names = [n for n in a.stages if n in b.stages] if stages is None else list(dict.fromkeys(stages))
     for n in names:
         frame_stage(a, n)
@@ -945,10 +1075,7 @@ def compare_frames(a, b, profile: str = "gpu-8bit", *, stages=None, tolerance=No
     names = [n for n in names if n in b.stages]
     if not names:
         raise CompareError("compare_frames: the frames have no stage in common")
-    domains = {}
-    if "water_mask" in a.stages and "water_mask" in b.stages and a["water_mask"].shape == b["water_mask"].shape:
-        water = (a["water_mask"] > 0) | (b["water_mask"] > 0)
-        domains = {**{n: water for n in WATER_STAGES}, "scene": ~water}
+    domains = water_domains(a.stages.get("water_mask"))  # frame a's, the reference's, only
     results = {}
     for n in names:
         _check_reference(f"frame a: {n}", a[n], False)

@@ -114,13 +114,15 @@ def matching_row(stage: str, results: dict) -> Row:
     return GENERIC
 
 
-def first_failing(report: dict) -> dict | None:
+def first_failing(report: dict, hints: bool = True) -> dict | None:
     """The first stage beyond tolerance of a ``compare.run`` report, in pipeline order, or None.
 
     A dict: ``stage``, ``kind``, ``decides`` (whether it decides the verdict under the profile),
     ``reasons``, ``not_compared_before`` (the stages before it that TEST lacked: the stage that
-    locates the bug may be one of them), and ``troubleshooting`` (the matching row's fields).
-    A stage "beyond tolerance" is one that did not pass, compared or missing while deciding.
+    locates the bug may be one of them), and ``troubleshooting`` (the matching row's fields;
+    None without ``hints``: two of softpond's own stage folders differ by a change made on
+    purpose, not by a port's bug). A stage "beyond tolerance" is one that did not pass,
+    compared or missing while deciding.
     """
     results = report["stages"]
     order = pipeline_order(results)
@@ -132,8 +134,10 @@ def first_failing(report: dict) -> dict | None:
         known = set(results) | set(report.get("missing", ()))  # the stages the comparison looked for
         before = NAMES[:NAMES.index(name)] if name in NAMES else order[:i]
         not_compared = [n for n in before if n in known and (n not in results or results[n]["note"])]
-        trouble = {k: v for k, v in asdict(row).items() if k not in ("stage", "passing")}
-        trouble["pattern"] = row.pattern if row.stage else f"`{name}`"
+        trouble = None
+        if hints:
+            trouble = {k: v for k, v in asdict(row).items() if k not in ("stage", "passing")}
+            trouble["pattern"] = row.pattern if row.stage else f"`{name}`"
         return dict(stage=name, kind=r["kind"], decides=bool(r["gated"]), reasons=list(r["reasons"]) or [r["note"]],
                     not_compared_before=not_compared, troubleshooting=trouble)
     return None
@@ -145,8 +149,10 @@ def headline(first: dict | None, passed: bool) -> str:
         return "first stage beyond tolerance: none (every compared stage is within the profile)"
     how = "decides" if first["decides"] else "reported only" + ("; the deciding stages pass" if passed else "")
     t = first["troubleshooting"]
-    line = (f"first stage beyond tolerance (pipeline order): {first['stage']} ({how}): {'; '.join(first['reasons'])}"
-            f" -- look first at {_plain(t['look_first'])}, then {_plain(t['then'])}; usual cause: {_plain(t['cause'])}")
+    line = f"first stage beyond tolerance (pipeline order): {first['stage']} ({how}): {'; '.join(first['reasons'])}"
+    if t is not None:
+        line += (f" -- look first at {_plain(t['look_first'])}, then {_plain(t['then'])}; "
+                 f"usual cause: {_plain(t['cause'])}")
     if first["not_compared_before"]:
         line += f" (not in TEST, so not judged before it: {', '.join(first['not_compared_before'])})"
     return line

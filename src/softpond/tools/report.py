@@ -24,6 +24,7 @@ import math
 import os
 import shutil
 import subprocess
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -228,6 +229,9 @@ def check_html_target(path, option: str = "--html") -> Path:
         raise ValueError(f"{option}: {parent} does not exist (the report's folder must)")
     if not os.access(parent, os.W_OK):
         raise ValueError(f"{option}: {parent} is not writable")
+    from ..outputs import remove_debris_in
+
+    remove_debris_in(parent)  # the temporaries of killed runs' reports (dead PIDs) in that folder
     return p
 
 
@@ -302,7 +306,7 @@ def first_failing_html(ff: dict | None, passed: bool) -> str:
     t = ff["troubleshooting"]
     how = "decides" if ff["decides"] else ("reported only" + ("; the deciding stages pass" if passed else ""))
     code = lambda text: html.escape(text).replace("`", "")  # noqa: E731 - the table's Markdown code marks
-    rows = "".join(f"<tr><th class=\"l\">{k}</th><td class=\"l\">{code(v)}</td></tr>" for k, v in (
+    rows = "" if t is None else "".join(f"<tr><th class=\"l\">{k}</th><td class=\"l\">{code(v)}</td></tr>" for k, v in (
         ("pattern", t["pattern"]), ("symptom", t["symptom"]), ("look first at", t["look_first"]),
         ("then at", t["then"]), ("usual cause", t["cause"])))
     gap = ""
@@ -313,48 +317,67 @@ def first_failing_html(ff: dict | None, passed: bool) -> str:
             f'pipeline order: <a href="#stage-{html.escape(ff["stage"])}">{html.escape(ff["stage"])}</a> '
             f'<span class="{"fail" if ff["decides"] else "info"}">({html.escape(how)})</span></h2>'
             f"<p>{html.escape('; '.join(ff['reasons']))}</p>{gap}"
-            f'<table class="troubleshooting">{rows}</table></div>')
+            + (f'<table class="troubleshooting">{rows}</table>' if rows else "") + "</div>")
 
 
-PROBE_LIMIT = 8 << 20  # bytes of float32 values a report embeds for the click-to-probe, at most
+PROBE_LIMIT = 8 << 20  # bytes of compressed values a report embeds for the click-to-probe, at most
 
 # A click on any stage image: the pixel under the pointer, in that stage's own pixels, then each
 # stage's reference and test values there (stages of other sizes at the same place in the frame,
 # final at the output pixel). "#probe=X,Y" in the address does the same when the page loads
-# (how tests/test_report.py drives it in headless Chromium).
+# (how tests/test_report.py drives it in headless Chromium). The values are float32 in byte
+# planes, zlib-compressed (``probe_values``); a stage is inflated (the browser's
+# DecompressionStream) at its first use, and #probe's data-ready says the rows are filled.
 PROBE_SCRIPT = """
 (function () {
   var el = document.getElementById('probe-data');
   if (!el) return;
   var data = JSON.parse(el.textContent), cache = {};
-  function floats(b64) {
-    if (!b64) return null;
-    if (cache[b64]) return cache[b64];
-    var bin = atob(b64), buf = new Uint8Array(bin.length);
-    for (var i = 0; i < bin.length; i++) buf[i] = bin.charCodeAt(i);
-    return (cache[b64] = new Float32Array(buf.buffer));
+  function inflate(b64) {  // zlib -> 4 byte planes -> the float32 bits (little-endian)
+    var bin = atob(b64), z = new Uint8Array(bin.length);
+    for (var i = 0; i < bin.length; i++) z[i] = bin.charCodeAt(i);
+    var stream = new Blob([z]).stream().pipeThrough(new DecompressionStream('deflate'));
+    return new Response(stream).arrayBuffer().then(function (buf) {
+      var planes = new Uint8Array(buf), n = planes.length / 4, out = new Uint8Array(planes.length);
+      for (var k = 0; k < 4; k++) for (var j = 0; j < n; j++) out[4 * j + k] = planes[k * n + j];
+      return new Uint32Array(out.buffer);
+    });
+  }
+  function values(name) {  // a promise of the stage's {ref, test} as Float32Arrays
+    if (cache[name]) return cache[name];
+    var s = data.stages[name];
+    return (cache[name] = Promise.all([inflate(s.ref), s.test ? inflate(s.test) : null]).then(function (v) {
+      var r = v[0], t = v[1];
+      if (t && s.xor) for (var i = 0; i < t.length; i++) t[i] ^= r[i];  // stored as its bits XOR the reference's
+      return {ref: new Float32Array(r.buffer), test: t ? new Float32Array(t.buffer) : null};
+    }));
   }
   function fmt(v) { return v === null ? '-' : (Math.abs(v) < 1e-4 && v !== 0 ? v.toExponential(3) : v.toPrecision(7)); }
   function show(x, y, w, h) {
-    var rows = '';
-    data.order.forEach(function (name) {
-      var s = data.stages[name];
-      var sx = Math.min(s.w - 1, Math.floor((x + 0.5) * s.w / w)), sy = Math.min(s.h - 1, Math.floor((y + 0.5) * s.h / h));
-      var r = floats(s.ref), t = floats(s.test), o = (sy * s.w + sx) * s.c, rv = [], tv = [], d = 0;
-      for (var k = 0; k < s.c; k++) {
-        rv.push(fmt(r[o + k]));
-        if (t) { tv.push(fmt(t[o + k])); d = Math.max(d, Math.abs(t[o + k] - r[o + k])); }
-      }
-      rows += '<tr data-stage="' + name + '"><td class="l">' + name + '</td><td>' + sx + ',' + sy + '</td><td class="l ref">' +
-        rv.join(', ') + '</td><td class="l test">' + (t ? tv.join(', ') : '-') + '</td><td>' + (t ? fmt(d) + ' (' +
-        (d * 255).toFixed(2) + '/255)' : '-') + '</td></tr>';
-    });
-    var px = Math.floor((x + 0.5) * data.main[0] / w), py = Math.floor((y + 0.5) * data.main[1] / h);
-    document.getElementById('probe-rows').innerHTML = rows;
-    document.getElementById('probe-command').textContent = data.command.replace('X,Y', px + ',' + py);
     var box = document.getElementById('probe');
-    box.setAttribute('data-x', String(px)); box.setAttribute('data-y', String(py));
-    box.style.display = 'block';
+    box.removeAttribute('data-ready');
+    Promise.all(data.order.map(values)).then(function (all) {
+      var rows = '';
+      data.order.forEach(function (name, j) {
+        var s = data.stages[name], r = all[j].ref, t = all[j].test;
+        var sx = Math.min(s.w - 1, Math.floor((x + 0.5) * s.w / w)), sy = Math.min(s.h - 1, Math.floor((y + 0.5) * s.h / h));
+        var o = (sy * s.w + sx) * s.c, rv = [], tv = [], d = 0;
+        for (var k = 0; k < s.c; k++) {
+          rv.push(fmt(r[o + k]));
+          if (t) { tv.push(fmt(t[o + k])); d = Math.max(d, Math.abs(t[o + k] - r[o + k])); }
+        }
+        rows += '<tr data-stage="' + name + '"><td class="l">' + name + '</td><td>' + sx + ',' + sy + '</td><td class="l ref">' +
+          rv.join(', ') + '</td><td class="l test">' + (t ? tv.join(', ') : '-') + '</td><td>' + (t ? fmt(d) + ' (' +
+          (d * 255).toFixed(2) + '/255)' : '-') + '</td></tr>';
+      });
+      var px = Math.floor((x + 0.5) * data.main[0] / w), py = Math.floor((y + 0.5) * data.main[1] / h);
+      document.getElementById('probe-rows').innerHTML = rows;
+      var cmd = document.getElementById('probe-command');
+      if (cmd && data.command) cmd.textContent = data.command.replace('X,Y', px + ',' + py);
+      box.setAttribute('data-x', String(px)); box.setAttribute('data-y', String(py));
+      box.style.display = 'block';
+      box.setAttribute('data-ready', 'true');
+    });
   }
   document.querySelectorAll('section.stage').forEach(function (sec) {
     var w = +sec.getAttribute('data-w'), h = +sec.getAttribute('data-h');
@@ -371,9 +394,20 @@ PROBE_SCRIPT = """
 """
 
 
-def probe_values(arrays: dict, reference: str, test: str, limit: int = PROBE_LIMIT) -> str | None:
-    """The stages' values for the click-to-probe, as JSON (float32, base64, channels last):
-    None when they would take more than ``limit`` bytes (the report then shows the command)."""
+def _planes(bits: np.ndarray) -> bytes:
+    """float32 bits (little-endian uint32) as 4 byte planes (every value's lowest byte, then the
+    next...), zlib-compressed: a stage's high bytes repeat, its zeros (the water stages off the
+    water) vanish, so a 256 x 256 kit's values fit where its raw float32 would not."""
+    planes = np.ascontiguousarray(bits.astype("<u4").view(np.uint8).reshape(-1, 4).T)
+    return zlib.compress(planes.tobytes(), 6)
+
+
+def probe_values(arrays: dict, command: str | None, limit: int = PROBE_LIMIT) -> str | None:
+    """The stages' values for the click-to-probe, as JSON: per stage float32, channels last, in
+    ``_planes``' form (the test's as its bits XOR the reference's where that is smaller: a port
+    that agrees stores almost nothing); None when they would take more than ``limit`` bytes
+    (the report then shows the command). ``command``: the ``--probe`` command line with
+    ``X,Y`` (None: no probe for this reference, e.g. a stage folder)."""
     import json
 
     stages, total, main = {}, 0, None
@@ -390,29 +424,40 @@ def probe_values(arrays: dict, reference: str, test: str, limit: int = PROBE_LIM
         r, t = pair
         if t is not None and t.shape != r.shape:  # a PNG preview of fewer channels: the reference's
             t = np.ascontiguousarray(t[..., :r.shape[2]]) if t.shape[:2] == r.shape[:2] else None
-        total += r.nbytes + (0 if t is None else t.nbytes)
-        stages[name] = dict(w=r.shape[1], h=r.shape[0], c=r.shape[2],
-                            ref=base64.b64encode(r.tobytes()).decode("ascii"),
-                            test=None if t is None else base64.b64encode(t.tobytes()).decode("ascii"))
+        rbits = r.view(np.uint32)
+        rz = _planes(rbits)
+        tz, xor = None, False
+        if t is not None:
+            plain, diff = _planes(t.view(np.uint32)), _planes(t.view(np.uint32) ^ rbits)
+            tz, xor = (diff, True) if len(diff) < len(plain) else (plain, False)
+        total += len(rz) + (0 if tz is None else len(tz))
+        if total > limit:
+            return None
+        stages[name] = dict(w=r.shape[1], h=r.shape[0], c=r.shape[2], xor=xor,
+                            ref=base64.b64encode(rz).decode("ascii"),
+                            test=None if tz is None else base64.b64encode(tz).decode("ascii"))
         if name == "water_mask" or (main is None and name == "depth"):
             main = [r.shape[1], r.shape[0]]
-    if total > limit or not stages:
+    if not stages:
         return None
     if main is None:
         first = next(iter(stages.values()))
         main = [first["w"], first["h"]]
-    command = f"softpond compare {reference} {test} --probe X,Y"
-    return json.dumps(dict(order=list(stages), stages=stages, main=main, command=command)).replace("</", "<\\/")
+    return json.dumps(dict(order=list(stages), stages=stages, main=main, command=command,
+                           encoding="float32 little-endian, 4 byte planes, zlib")).replace("</", "<\\/")
 
 
 def probe_html(values: str | None, report: dict) -> str:
     """The click-to-probe box (filled by ``PROBE_SCRIPT``), or a line saying how to probe."""
+    kit = report.get("reference_kind", "kit") == "kit"  # the probe re-renders a kit's case
     cmd = html.escape(f"softpond compare {report['reference']} {report['test']} --probe X,Y")
     if values is None:
+        if not kit:
+            return ""
         return (f'<p id="probe-none">Every value of one pixel, in the specification\'s order: <code>{cmd}</code> '
                 "(the stages' values are too large to embed for a click here).</p>")
-    return ('<p class="info">Click a pixel of any image below to see every stage\'s value there; the whole '
-            f'computation of that pixel: <code id="probe-command">{cmd}</code>.</p>'
+    whole = f'; the whole computation of that pixel: <code id="probe-command">{cmd}</code>' if kit else ""
+    return (f'<p class="info">Click a pixel of any image below to see every stage\'s value there{whole}.</p>'
             '<div id="probe" style="display:none"><h2>Probe</h2><table class="probe"><thead><tr><th class="l">stage</th>'
             '<th>pixel</th><th class="l">reference</th><th class="l">test</th><th>max |d|</th></tr></thead>'
             '<tbody id="probe-rows"></tbody></table></div>'
