@@ -16,6 +16,7 @@ import pytest
 from softpond import resources
 from softpond.cli import main as cli_main
 from softpond.tools import export, golden
+from softpond.tools import shipped as shipped_mod
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT / "src")}  # this checkout's softpond in the subprocesses
@@ -66,7 +67,8 @@ def test_the_golden_cases_scenes_are_the_shipped_examples():
 def test_examples_are_copied_out_whole_and_not_over_a_folder(tmp_path, capsys):
     assert cli_main(["examples", str(tmp_path / "ex"), "-q"]) == 0
     shipped = sorted(p.relative_to(resources.examples_dir()) for p in resources.examples_dir().rglob("*") if p.is_file())
-    copied = sorted(p.relative_to(tmp_path / "ex") for p in (tmp_path / "ex").rglob("*") if p.is_file())
+    copied = sorted(p.relative_to(tmp_path / "ex") for p in (tmp_path / "ex").rglob("*")
+                    if p.is_file() and p.name != shipped_mod.EXAMPLES_MARKER)
     assert copied == shipped and all((tmp_path / "ex" / p).read_bytes() == (resources.examples_dir() / p).read_bytes()
                                      for p in shipped)
     (tmp_path / "mine").mkdir()
@@ -75,6 +77,36 @@ def test_examples_are_copied_out_whole_and_not_over_a_folder(tmp_path, capsys):
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
     assert cli_main(["examples"]) == 0
     assert "example:animation" in capsys.readouterr().out
+
+
+def _examples(*args):
+    return subprocess.run([sys.executable, "-m", "softpond", "examples", *map(str, args)], capture_output=True,
+                          text=True, env=ENV, timeout=600)
+
+
+def test_examples_accept_their_own_folder_and_refuse_it_once_edited(tmp_path):
+    """A second `softpond examples DIR` refused the folder the first made (issue 36): a folder
+    it made and nobody changed is replaced whole; once a file in it is edited or added, it is
+    refused, naming the file and what to do, and left as it was."""
+    ex = tmp_path / "ex"
+    assert _examples(ex, "-q").returncode == 0
+    first = {p.relative_to(ex): p.read_bytes() for p in ex.rglob("*") if p.is_file()}
+    (ex / "gltf_scene" / "scene.toml").unlink()  # a file the marker lists, gone: not replaced either
+    p = _examples(ex)
+    assert p.returncode == 2 and "gltf_scene/scene.toml" in p.stderr and "name a new folder" in p.stderr, p.stderr
+    (ex / "gltf_scene" / "scene.toml").write_bytes(first[Path("gltf_scene/scene.toml")])
+    p = _examples(ex, "-q")  # unchanged again: replaced, the same files
+    assert p.returncode == 0, p.stderr
+    assert {q.relative_to(ex): q.read_bytes() for q in ex.rglob("*") if q.is_file()} == first
+    assert not [q for q in tmp_path.iterdir() if q.name.endswith(".tmp")]
+    scene = ex / "obj_scene" / "scene.toml"
+    scene.write_text(scene.read_text() + "\n# my edit\n")
+    (ex / "notes.txt").write_text("mine")
+    p = _examples(ex)
+    err = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(err) == 1 and "DIR:" in err[0], p.stderr
+    assert "notes.txt" in err[0] and "obj_scene/scene.toml" in err[0] and "name a new folder" in err[0]
+    assert "# my edit" in scene.read_text() and (ex / "notes.txt").read_text() == "mine"
 
 
 def test_port_prints_its_script_and_runs_it(tmp_path):

@@ -3,7 +3,10 @@
 
 ``softpond examples`` lists the examples (``example:NAME`` works wherever a scene file does);
 ``softpond examples DIR`` copies them into the new folder DIR to read and edit (their meshes and
-textures beside them). ``softpond port NAME`` prints where the port's render.py is;
+textures beside them), with ``EXAMPLES_MARKER``: the hash of every file it wrote. Run again on
+that folder it replaces it as a whole (the examples of this softpond) while nothing in it has
+changed; once a file was edited, added or removed it refuses, naming them, and says what to do.
+``softpond port NAME`` prints where the port's render.py is;
 ``softpond port NAME KIT OUT [ARGS...]`` runs it with this Python (the ports are standalone
 scripts: they import moderngl or wgpu, never softpond) and ends with its exit code; when this
 Python lacks the port's package, with the port's code for "no device" (3) and the extra to
@@ -24,8 +27,47 @@ PORT_PACKAGES = {"gl": ("moderngl", "gl"), "wgpu": ("wgpu", "wgpu")}
 NO_DEVICE = 3  # the ports' exit code for no context or adapter (their docstrings)
 
 
+EXAMPLES_MARKER = ".softpond-examples.json"  # in a folder softpond examples wrote: its files' hashes
+
+
+def _sha256(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
+
+
+def _own_examples_folder(folder, shown: str) -> bool:
+    """``set_target``'s test of a non-empty DIR: True for a folder ``softpond examples`` wrote
+    (its ``EXAMPLES_MARKER``) in which nothing changed, so replacing it loses nothing; CliError
+    naming the changed files for one whose files were edited, added or removed since."""
+    import json
+    from pathlib import Path
+
+    from ..cliargs import CliError
+
+    folder = Path(folder)
+    try:
+        recorded = json.loads((folder / EXAMPLES_MARKER).read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        recorded = None
+    if not isinstance(recorded, dict):
+        return False  # no marker (or not ours): set_target refuses a folder it did not make
+    present = {p.relative_to(folder).as_posix(): p for p in folder.rglob("*")
+               if (p.is_file() or p.is_symlink()) and p.name != EXAMPLES_MARKER}
+    changed = sorted(rel for rel in present.keys() | recorded.keys()
+                     if rel not in present or rel not in recorded or present[rel].is_symlink()
+                     or _sha256(present[rel].read_bytes()) != recorded[rel])
+    if changed:
+        listed = ", ".join(changed[:3]) + (f" and {len(changed) - 3} more" if len(changed) > 3 else "")
+        raise CliError(f"DIR: {shown} holds examples you changed ({listed}); it is not replaced: name a new "
+                       f"folder, or move it away first to copy the examples afresh")
+    return True
+
+
 def _cmd_examples(args) -> int:
-    from .. import resources
+    import json
+
+    from .. import __version__, resources
     from ..outputs import AtomicSet, set_target
 
     root = resources.examples_dir()
@@ -33,11 +75,17 @@ def _cmd_examples(args) -> int:
         for name, rel in resources.EXAMPLES.items():
             print(f"{resources.EXAMPLE_PREFIX}{name}\t{root / rel}")
         return 0
-    target = set_target(args.dir, "DIR", what="softpond examples")  # a new or empty folder, checked first
+    # a new or empty folder, or one this command wrote and nobody changed: checked first
+    target = set_target(args.dir, "DIR", recognise=lambda f: _own_examples_folder(f, args.dir), what="softpond examples")
     files = sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
-    with AtomicSet(target) as out:
+    hashes = {}
+    with AtomicSet(target) as out:  # switched in whole: a replaced folder is the old one or the new one
         for f in files:
-            out.write(f.relative_to(root).as_posix(), f.read_bytes())
+            data = f.read_bytes()
+            hashes[f.relative_to(root).as_posix()] = _sha256(data)
+            out.write(f.relative_to(root).as_posix(), data)
+        out.write(EXAMPLES_MARKER, (json.dumps(dict(made_by="softpond examples", softpond_version=__version__,
+                                                     files=hashes), indent=1) + "\n").encode())
     if not args.quiet:
         notebook = (f"; {NOTEBOOK}, the walkthrough as a notebook: pip install notebook, then jupyter notebook "
                     f"{args.dir}/{NOTEBOOK}") if (root / NOTEBOOK).is_file() else ""
