@@ -117,3 +117,39 @@ def test_workers_warm_up_on_their_first_items_scene(tmp_path, monkeypatch):
     warm_scene, warm_kw = drawn[0]  # the first frame drawn is the warm-up, before any item
     assert warm_kw["size"] == batch.WARM_SIZE
     assert any(m.name.startswith("lighthouse") for m in warm_scene.meshes), [m.name for m in warm_scene.meshes]
+
+
+_PROBE_KERNELS = textwrap.dedent("""
+    import json, shutil, sys
+    import numpy as np
+    from numba.core.registry import CPUDispatcher
+    from softpond import cli
+    from softpond.tools import export, warmup
+
+    scene, t, label = export.resolve_case("default", size=(32, 24))
+    export.write_kit(scene, t, "kit", label=label)
+    shutil.copytree("kit/stages", "port/stages")
+    ys, xs = np.nonzero(np.load("kit/stages/water_mask.npy") > 0)
+    rc = cli.main(["compare", "kit", "port", "--probe", f"{xs[0]},{ys[0]}", "--no-flip", "--json"])
+    called = set()  # every kernel called from Python in this process (a cache hit, or compiled)
+    for name, mod in list(sys.modules.items()):
+        for obj in list(vars(mod).values()) if name.startswith("softpond.") else ():
+            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == name:
+                for d in (obj._cache_hits, obj._cache_misses):
+                    called |= {(f"{name}.{obj.py_func.__qualname__}", warmup.spell_args(s)) for s, n in d.items() if n}
+    print(json.dumps(dict(rc=rc, called=sorted(called))))
+""")
+
+
+def test_warmup_covers_compare_probe(tmp_path):
+    """compare --probe called kernels warmup did not compile (texture.sampler's _linear_axis for
+    the probe's texel footprints): after warmup it printed the first-run notice (issue 36). Every
+    kernel a real compare --probe process calls from Python is in the list warmup compiles."""
+    proc = subprocess.run([sys.executable, "-c", _PROBE_KERNELS], env=ENV, cwd=tmp_path, capture_output=True,
+                          text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.splitlines()[-1])
+    called = {tuple(k) for k in out["called"]}
+    listed = {(k["kernel"], k["args"]) for k in warmup.kernel_list()}
+    assert out["rc"] == 0 and any(k.endswith("sampler._linear_axis") for k, _ in called)  # the probe ran
+    assert called <= listed, sorted(called - listed)

@@ -147,7 +147,8 @@ def workloads():
     golden case as ``golden check`` renders and hashes it (mesh scenes and the ray-traced water
     included), the settings ``softpond bench`` sweeps that no case uses (float64 precision,
     supersampling, nearest maps, a LOD bias), a frame's stage files as ``render --stages``
-    writes them, a port kit."""
+    writes them, a port kit, and the probe of ``compare --probe`` and ``render --probe`` (the
+    sampler's addressing it calls from Python, per filter: ``probe.footprint``)."""
     import tempfile
 
     from ..pipeline import render
@@ -169,9 +170,22 @@ def workloads():
     def setting(**kw):  # render settings no golden case uses (softpond bench sweeps them)
         return lambda: render(default_scene(), time=0.0, size=(32, 24), **kw)
 
+    def probe_pixel(**kw):  # one water pixel's whole computation, with these sampler filters
+        import numpy as np
+
+        from .. import probe
+        from ..framesetup import frame_setup
+
+        setup = frame_setup(default_scene(), 0.0, stages=True, size=(32, 24), **kw)
+        frame = render(setup, stages="all")
+        ys, xs = np.nonzero(frame.stages["water_mask"] > 0)
+        probe.probe(setup, (int(xs[0]), int(ys[0])), frame=frame)
+
     out = [(f"golden {c.name}", (lambda c=c: golden.render_and_hash(c))) for c in golden.CASES]
     out += [(f"render {k}={v!r}", setting(**{k: v})) for k, v in
             (("precision", "float64"), ("supersample", 2), ("map_filter", "nearest"), ("lod_bias", -1.0))]
+    out += [(f"probe {kw}", (lambda kw=kw: probe_pixel(**kw))) for kw in
+            ({}, {"wave_filter": "nearest"}, {"wave_filter": "bilinear", "map_filter": "trilinear"})]
     return out + [("render --stages", stage_folder), ("export example_gltf", kit)]
 
 
