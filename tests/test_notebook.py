@@ -124,3 +124,27 @@ def test_the_notebook_runs_and_shows_the_pages_figures(tmp_path, monkeypatch):
     report = next(c for c in nb.cells if "compare_frames" in c.source)
     text = "".join(o.get("text", "") for o in report.outputs)
     assert "refraction_map" in text and "final" in text and "FAIL" in text
+
+
+def test_a_frames_strip_frames_its_pictures_and_shows_the_specular_term():
+    """The strip's thumbnails had no border (white map areas merged with the page), and the
+    specular tile was black: the term is below 1/255 on nearly every water pixel, and the few
+    bright highlights fell between the pixels the thumbnail kept."""
+    import re
+
+    import softpond
+
+    frame = softpond.render(size=(256, 256))
+    page = frame._repr_html_()
+    imgs = re.findall(r"<img [^>]*>", page)
+    assert len(imgs) == 1 + len(frame.stages) and all("border:1px solid" in i for i in imgs)
+    uris = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    tile = _pixels(base64.b64decode(uris[1 + list(frame.stages).index("specular")]))
+    spec = frame["specular"]
+    assert tile.shape[:2] == (128, 128) and tile.max() == 255  # its brightest highlight survives, at full scale
+    as_is = softpond.image.stage_preview("specular", spec)[::2, ::2]  # the tile before: every 2nd pixel, unscaled
+    assert (tile > 32).sum() > 5 * (as_is > 32).sum() and as_is.max() < 128
+    note = f"x1/{float(spec.max()):.3g} (its max), brightest of each 2x2"
+    assert page.index(note) < page.index(">specular</figcaption>")  # said under the tile
+    others = [n for n in frame.stages if n != "specular"]
+    assert page.count("(its max)") == 1 and others  # only the faint stage is rescaled
