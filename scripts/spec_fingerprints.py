@@ -12,7 +12,13 @@ which uses it) recomputes both from the code:
 - a constant whose source is a module attribute (``softpond.shading.materials.TERRAIN_TILE``,
   ``...SKY_DEFAULTS["zenith"]``) must equal the stated value; one whose source is a
   fingerprinted function must appear among that function's number literals, and every number
-  literal of a fingerprinted function (beyond ``TRIVIAL``) must be stated in the table.
+  literal of a fingerprinted function (beyond ``TRIVIAL``) must be stated in the table;
+- the stage table is ``softpond.stages``' and the table of uniform records
+  (``<!-- uniforms:begin -->`` ... ``<!-- uniforms:end -->``) is made from the field comments
+  of the record classes in ``softpond.shading.uniforms``: a field without one, or a table that
+  is not what they say, is a problem (``--update`` rewrites both tables). ``kit_field_problems``
+  holds a kit's manifest ``uniforms`` to that table: every field written is defined, and every
+  defined field is written.
 
     python scripts/spec_fingerprints.py            # list the markers: ok / stale, and problems
     python scripts/spec_fingerprints.py --update   # after re-reading the sections: new hashes
@@ -85,10 +91,95 @@ def stage_table() -> str:
     return "\n".join(rows)
 
 
-def stage_block(text: str) -> str | None:
-    if STAGES_BEGIN not in text or STAGES_END not in text:
+def _block(text: str, begin: str, end: str) -> str | None:
+    if begin not in text or end not in text:
         return None
-    return text.split(STAGES_BEGIN, 1)[1].split(STAGES_END, 1)[0].strip("\n")
+    return text.split(begin, 1)[1].split(end, 1)[0].strip("\n")
+
+
+def _replace_block(text: str, begin: str, end: str, table: str) -> str:
+    head, rest = text.split(begin, 1)
+    return head + begin + "\n" + table + "\n" + end + rest.split(end, 1)[1]
+
+
+def stage_block(text: str) -> str | None:
+    return _block(text, STAGES_BEGIN, STAGES_END)
+
+
+UNIFORMS_BEGIN, UNIFORMS_END = "<!-- uniforms:begin -->", "<!-- uniforms:end -->"
+_FIELD_LINE = re.compile(r"^\s+(?P<name>\w+): [^#]*?(?:#\s?(?P<text>.*))?$")
+_COMMENT_LINE = re.compile(r"^\s+#\s?(?P<text>.*)$")
+
+
+def field_definitions(cls) -> dict[str, str]:
+    """A record class's fields -> their definitions: the comment after each field, continued by
+    the comment-only lines below it (``softpond.shading.uniforms``); '' for a field without one."""
+    lines = inspect.getsource(cls).splitlines()
+    out: dict[str, list[str]] = {}
+    current = None
+    for line in lines[1:]:
+        m = _FIELD_LINE.match(line)
+        if m and m["name"] in cls._fields and m["name"] not in out:
+            current = m["name"]
+            out[current] = [m["text"].strip()] if m["text"] else []
+        elif current is not None and (c := _COMMENT_LINE.match(line)):
+            out[current].append(c["text"].strip())
+        else:
+            current = None
+    return {name: " ".join(out.get(name, [])) for name in cls._fields}
+
+
+def uniform_records() -> list[tuple[list[str], type]]:
+    """The kit's uniform records (``FrameUniforms``' fields, in order), grouped by their class:
+    [(record names, class)] (terrain, column and textured are all ``Surface``)."""
+    import typing
+
+    from softpond.shading import uniforms
+
+    hints = typing.get_type_hints(uniforms.FrameUniforms)
+    groups: dict[type, list[str]] = {}
+    for name in uniforms.FrameUniforms._fields:
+        groups.setdefault(hints[name], []).append(name)
+    return [(names, cls) for cls, names in groups.items()]
+
+
+def uniform_table() -> str:
+    """The spec's table of uniform records, from the record classes' field comments."""
+    rows = ["| field | definition |", "| --- | --- |"]
+    for names, cls in uniform_records():
+        for field, text in field_definitions(cls).items():
+            rows.append(f"| {', '.join(f'`{r}.{field}`' for r in names)} | {text} |")
+    return "\n".join(rows)
+
+
+def uniform_problems() -> list[str]:
+    """Record fields without a definition (a comment) in softpond.shading.uniforms, or with a
+    ``|``, which would end the table's cell."""
+    out = []
+    for _, cls in uniform_records():
+        for field, text in field_definitions(cls).items():
+            where = f"softpond.shading.uniforms.{cls.__name__}.{field}"
+            if not text:
+                out.append(f"{where}: no definition (a comment after the field: shape, space or units, formula "
+                           "from scene keys)")
+            elif "|" in text:
+                out.append(f"{where}: its definition has a '|', which would end the spec table's cell")
+    return out
+
+
+def spec_fields(text: str) -> set[str]:
+    """``record.field`` of every row of the spec's table of uniform records."""
+    block = _block(text, UNIFORMS_BEGIN, UNIFORMS_END) or ""
+    return {name for line in block.splitlines()[2:] for name in re.findall(r"`(\w+\.\w+)`", line.split(" | ")[0])}
+
+
+def kit_field_problems(text: str, uniforms: dict) -> list[str]:
+    """A kit manifest's ``uniforms`` ({record: {field: value}}) against the spec's table: a
+    field the kit writes that the spec does not define, or one the spec defines that it does not write."""
+    written = {f"{r}.{f}" for r, fields in uniforms.items() for f in fields}
+    defined = spec_fields(text)
+    return ([f"the kit writes uniforms.{n}, which the spec does not define" for n in sorted(written - defined)]
+            + [f"the spec defines uniforms.{n}, which the kit does not write" for n in sorted(defined - written)])
 
 
 def markers(text: str) -> list[tuple[str, str]]:
@@ -133,6 +224,13 @@ def problems(text: str) -> list[str]:
         out.append(f"the stage table markers {STAGES_BEGIN} ... {STAGES_END} are missing")
     elif block != stage_table():
         out.append("the stage table differs from softpond.stages: `python scripts/spec_fingerprints.py --update`")
+    out += uniform_problems()
+    block = _block(text, UNIFORMS_BEGIN, UNIFORMS_END)
+    if block is None:
+        out.append(f"the uniform table markers {UNIFORMS_BEGIN} ... {UNIFORMS_END} are missing")
+    elif block != uniform_table():
+        out.append("the uniform table differs from the field comments of softpond.shading.uniforms: "
+                   "`python scripts/spec_fingerprints.py --update`")
     fingerprinted = {}
     for name, h in markers(text):
         try:
@@ -180,8 +278,9 @@ def problems(text: str) -> list[str]:
 
 def update(text: str) -> str:
     if stage_block(text) is not None:
-        head, rest = text.split(STAGES_BEGIN, 1)
-        text = head + STAGES_BEGIN + "\n" + stage_table() + "\n" + STAGES_END + rest.split(STAGES_END, 1)[1]
+        text = _replace_block(text, STAGES_BEGIN, STAGES_END, stage_table())
+    if _block(text, UNIFORMS_BEGIN, UNIFORMS_END) is not None:
+        text = _replace_block(text, UNIFORMS_BEGIN, UNIFORMS_END, uniform_table())
     return MARKER.sub(lambda m: f"<!-- spec-of: {m['name']} sha256:{fingerprint(m['name'])} -->", text)
 
 

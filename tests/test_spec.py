@@ -80,7 +80,8 @@ def test_a_formula_or_literal_changed_in_the_code_fails_until_the_spec_follows(t
     spec = (f"<!-- spec-of: {name}.shade sha256:{sf.fingerprint(name + '.shade')} -->\n\n"
             "| name | value | source |\n| --- | --- | --- |\n"
             f"| `K` | `0.25` | `{name}.K` |\n| offset | `0.3` | `{name}.shade` |\n"
-            f"{sf.STAGES_BEGIN}\n{sf.stage_table()}\n{sf.STAGES_END}\n")
+            f"{sf.STAGES_BEGIN}\n{sf.stage_table()}\n{sf.STAGES_END}\n"
+            f"{sf.UNIFORMS_BEGIN}\n{sf.uniform_table()}\n{sf.UNIFORMS_END}\n")
     assert sf.problems(spec) == []
     # the operation order changes, the numbers do not: only the fingerprint sees it
     _probe(tmp_path, "K = 0.25\n\ndef shade(x):\n    return 0.3 + x * K\n", name)
@@ -186,3 +187,47 @@ def test_golden_check_does_not_depend_on_the_current_directory(tmp_path):
                           cwd=tmp_path, capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert not (tmp_path / "golden").exists()
+
+
+# -- the uniform records: every field the kit writes is defined in the spec -------------------------------------
+
+def test_every_uniform_field_the_kit_writes_is_defined_and_every_defined_one_written(kit):
+    _, m = kit
+    assert sf.kit_field_problems(SPEC.read_text(), m["uniforms"]) == []
+    assert sf.spec_fields(SPEC.read_text()) >= {"water.murk_color", "water.to_light", "water.specular", "terrain.edges"}
+
+
+def test_a_kit_field_the_spec_does_not_define_fails(kit):
+    _, m = kit
+    text = SPEC.read_text()
+    extra = {**m["uniforms"], "water": {**m["uniforms"]["water"], "foam": 0.5}}
+    assert sf.kit_field_problems(text, extra) == ["the kit writes uniforms.water.foam, which the spec does not define"]
+    row = next(line for line in text.splitlines() if line.startswith("| `water.murk_color` |"))
+    found = sf.kit_field_problems(text.replace(row + "\n", ""), m["uniforms"])
+    assert found == ["the kit writes uniforms.water.murk_color, which the spec does not define"]
+    fewer = {k: v for k, v in m["uniforms"].items() if k != "sky"}
+    assert any("the spec defines uniforms.sky.edges, which the kit does not write" == p
+               for p in sf.kit_field_problems(text, fewer))
+
+
+def test_the_uniform_table_is_the_record_classes_field_comments():
+    text = SPEC.read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| `water.specular` |"))
+    assert "water.material.spec · light.spec" in row  # the definition written beside the field
+    edited = text.replace(row, row.replace("light.spec", "light.diffuse"))
+    assert any("uniform table differs from the field comments" in p for p in sf.problems(edited))
+    assert any("uniform table markers" in p for p in sf.problems(text.replace(sf.UNIFORMS_BEGIN, "")))
+    assert sf.update(edited) == text
+
+
+def test_a_record_field_without_a_definition_fails(tmp_path, monkeypatch):
+    name = "specprobe_records"
+    _probe(tmp_path, "from typing import NamedTuple\n\n\nclass Rec(NamedTuple):\n    \"\"\"A record.\"\"\"\n\n"
+                     "    a: float  # scalar: `water.a`,\n    # continued here\n    b: float\n    c: float  # x | y\n", name)
+    rec = sys.modules[name].Rec
+    assert sf.field_definitions(rec) == {"a": "scalar: `water.a`, continued here", "b": "", "c": "x | y"}
+    monkeypatch.setattr(sf, "uniform_records", lambda: [(["probe"], rec)])
+    found = sf.uniform_problems()
+    assert len(found) == 2 and "Rec.b: no definition" in found[0] and "Rec.c: its definition has a '|'" in found[1]
+    assert "| `probe.a` | scalar: `water.a`, continued here |" in sf.uniform_table()
+    sys.modules.pop(name, None)

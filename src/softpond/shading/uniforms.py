@@ -56,12 +56,17 @@ def _edges(*pairs) -> np.ndarray:
 
 
 class Light(NamedTuple):
-    """The directional light (``[light]``) as the lit materials read it."""
+    """The directional light (``[light]``) as the lit materials read it.
 
-    to_light: np.ndarray  # (3,) world, unit: -direction / |direction| in float64, rounded to float32
-    ambient: np.ndarray  # (3,)
-    diffuse: np.ndarray  # (3,)
-    spec: np.ndarray  # (3,)
+    The comment of each field of these records is its definition in the port specification
+    (spec.md, "Uniform records", generated from them by ``scripts/spec_fingerprints.py``): its
+    shape, space or units, and the formula from scene keys, in the spec's notation."""
+
+    to_light: np.ndarray  # (3,), world space, unit length: `−light.direction / length(light.direction)` computed in
+    # float64 and rounded to float32 once (the lit materials' `to_light`, Lighting)
+    ambient: np.ndarray  # (3,), linear RGB: `light.ambient` (the lit materials scale it by `k_a`)
+    diffuse: np.ndarray  # (3,), linear RGB: `light.diffuse`
+    spec: np.ndarray  # (3,), linear RGB: `light.spec` (no material shader reads it; the water's is in `water.specular`)
 
 
 def light_uniforms(scene) -> Light:
@@ -72,35 +77,53 @@ def light_uniforms(scene) -> Light:
 
 
 class Water(NamedTuple):
-    """The water shader's uniforms at the frame's time (``water.shade_water``, steps 1-8)."""
+    """The water shader's uniforms at the frame's time (``water.shade_water``, steps 1-8).
 
-    tex_scale: np.floating  # 1: the wave maps' tiling of the mesh uv
-    wave_offset0: np.ndarray  # (2,) 1: frac(wave_velocity0 t)
-    wave_offset1: np.ndarray  # (2,)
-    wave_trilinear: bool  # 2: the wave maps' filter is trilinear (else bilinear)
-    lod_bias: np.floating  # 2: added to the wave maps' LOD
-    eye: np.ndarray  # (3,) world
-    to_light: np.ndarray  # (3,) tangent space: normalize(to_tangent(-light.direction)), in the record's type
-    spec_power: np.floating  # 3
-    specular: np.ndarray  # (3,) 3: material spec * light spec
-    ripple: np.ndarray  # (2,) 5: ripple_scale
-    map_trilinear: bool  # 6: the maps' filter is trilinear (else bilinear)
-    map_du: np.floating  # 6: d(uv)/dx = (map_du, 0), d(uv)/dy = (0, map_dv) of a trilinear map lookup
-    map_dv: np.floating
-    murk: np.floating  # 6: the refracted colour's blend towards the impurity colour (0: off)
-    murk_color: np.ndarray  # (3,) murk * impurity_color
-    refract_bias: np.floating  # 7
-    refract_power: np.floating  # 7
-    bias_map: bool  # 7: a bias map adds bias_map_scale * texel to refract_bias
-    bias_map_scale: np.floating
-    depth_falloff: np.floating  # 7: 0 off
-    height: np.floating  # 7: the water plane's height (depth falloff)
-    distance_falloff: np.floating  # 7: 0 off
-    luna_demo: bool  # 8: the original demo's final colour (no ambient term, diffuse not scaled by s)
-    diffuse: np.ndarray  # (3,) 8: the water material's
-    ambient: np.ndarray  # (3,)
-    light_diffuse: np.ndarray  # (3,)
-    light_ambient: np.ndarray  # (3,)
+    Every number in the record's type: float32, or float64 for ``precision = "float64"``; a
+    scene key is rounded to it once before any arithmetic here."""
+
+    tex_scale: np.floating  # scalar, wave-map repeats per unit of the mesh uv: `water.tex_scale` (step 2: the
+    # wave maps' uv and its derivatives are the mesh uv times it)
+    wave_offset0: np.ndarray  # (2,), wave-map uv: `frac(water.wave_velocity0 · time)` per axis, in float64, then
+    # rounded (step 1)
+    wave_offset1: np.ndarray  # (2,), wave-map uv: `frac(water.wave_velocity1 · time)` per axis, as `wave_offset0`
+    wave_trilinear: bool  # `render.wave_filter == "trilinear"` (step 2); `nearest` and `bilinear` are told apart
+    # by `textures.wave_map0.sampler.filter` only
+    lod_bias: np.floating  # scalar, mip levels: `render.lod_bias`, added to λ of the wave maps' trilinear
+    # lookups (Samplers)
+    eye: np.ndarray  # (3,), world space: `camera.eye` at the frame's time (on the camera path, if any)
+    to_light: np.ndarray  # (3,), tangent space, unit length: `normalize30(tangent(−light.direction))` in the
+    # record's type (`light.direction` rounded first; not `light.to_light`, which is world space and
+    # normalized in float64): step 2's `L`
+    spec_power: np.floating  # scalar: `water.material.spec_power`, the Phong exponent (step 3)
+    specular: np.ndarray  # (3,), linear RGB: `water.material.spec · light.spec` per channel, one product of the
+    # two rounded colours (step 3: the stage `specular` is `t · specular`)
+    ripple: np.ndarray  # (2,), map uv per unit of normal component: `water.ripple_scale` (step 5:
+    # `perturb = (normal.x · ripple.x, (normal.z · ripple.y) · vmod)`)
+    map_trilinear: bool  # `render.map_filter == "trilinear"` (step 6); the maps' `nearest` and `bilinear` are
+    # told apart by `map_samplers.<map>.filter` only
+    map_du: np.floating  # scalar, map uv per pixel: `1 / W` (in float64, then rounded), `W` the main pass's
+    # target width (output width · `render.supersample`); a trilinear map lookup's `d(uv)/dx = (map_du, 0)`
+    map_dv: np.floating  # scalar, map uv per pixel: `1 / H`, `H` the main pass's target height;
+    # `d(uv)/dy = (0, map_dv)`
+    murk: np.floating  # scalar in [0, 1]: `water.murk`, the refracted colour's blend towards the impurity
+    # colour (step 6; 0: no blend)
+    murk_color: np.ndarray  # (3,), linear RGB: `murk · water.impurity_color` per channel, one product of the
+    # rounded values (step 6: `refract = (1 − murk) · refract + murk_color`)
+    refract_bias: np.floating  # scalar: `water.refract_bias` (step 7)
+    refract_power: np.floating  # scalar: `water.refract_power` (step 7)
+    bias_map: bool  # the scene has a bias map, `water.bias_map` (the kit's texture `bias_map`; step 7)
+    bias_map_scale: np.floating  # scalar: `water.bias_map_scale`, the bias map texel's weight in the bias (step 7)
+    depth_falloff: np.floating  # scalar, per world unit of depth: `water.depth_falloff` (step 7; 0: off, and off
+    # whatever its value when the kit has no `terrain_height`)
+    height: np.floating  # scalar, world y: `water.height`, the water plane's height (step 7, depth fall-off)
+    distance_falloff: np.floating  # scalar, per world unit of distance: `water.distance_falloff` (step 7; 0: off)
+    luna_demo: bool  # `water.profile == "luna-demo"`: step 8's original-demo colour (no ambient term, the
+    # diffuse term not scaled by `s`)
+    diffuse: np.ndarray  # (3,), linear RGB: `water.material.diffuse` (step 8, `mtrl.diffuse`)
+    ambient: np.ndarray  # (3,), linear RGB: `water.material.ambient` (step 8, `mtrl.ambient`)
+    light_diffuse: np.ndarray  # (3,), linear RGB: `light.diffuse` (step 8)
+    light_ambient: np.ndarray  # (3,), linear RGB: `light.ambient` (step 8)
 
 
 def water_uniforms(scene, time: float, size, dtype=F32) -> Water:
@@ -131,11 +154,18 @@ def water_uniforms(scene, time: float, size, dtype=F32) -> Water:
 class Surface(NamedTuple):
     """A lit material's uniforms (terrain, column, textured: ``materials._lit`` and the layers)."""
 
-    tile: np.float32  # the texture repeats per unit of mesh uv
-    ambient_k: np.float32  # k_a: the light's ambient is scaled by it
-    lod_bias: np.float32  # the render settings' LOD bias of its trilinear lookups
-    edges: np.ndarray  # (k, 3) smoothstep (e0, width, step), rows MUD, GRASS, ROCK (height), SLOPE; column (0, 3)
-    mud_tint: np.ndarray  # (3,) the terrain's underwater sand tint (column: ones)
+    tile: np.float32  # scalar, texture repeats per unit of the mesh uv: `TERRAIN_TILE`, `COLUMN_TILE` or
+    # `TEXTURED_TILE` (the texture's uv and its derivatives are the mesh uv times it)
+    ambient_k: np.float32  # scalar: `k_a` of the lighting, `TERRAIN_AMBIENT`, `COLUMN_AMBIENT` or
+    # `TEXTURED_AMBIENT`
+    lod_bias: np.float32  # scalar, mip levels: `render.lod_bias`, added to λ of the material's trilinear lookups
+    edges: np.ndarray  # (k, 3): one row `(e0, width, step)` per smoothstep of the shader, `e0` its first edge,
+    # `width = e1 − e0` in float32 (1 where that is 0), `step` 1 where it is 0 (then the smoothstep is
+    # `x >= e0 ? 1 : 0`), else 0 (Notation); the terrain's 4 rows in the order mud, grass, rock by height,
+    # rock by slope (its shader's edges, `w` = `water.height` in float32), the column's and the textured
+    # material's none: shape (0, 3)
+    mud_tint: np.ndarray  # (3,), linear RGB: the terrain's `MUD_TINT`; ones for the column and textured
+    # material (unused)
 
 
 def surface_uniforms(scene, material: str) -> Surface:
@@ -152,12 +182,14 @@ def surface_uniforms(scene, material: str) -> Surface:
 class Sky(NamedTuple):
     """The sky's uniforms (``materials._sky``; ``[sky]`` over ``scene.materialmaps.SKY_DEFAULTS``)."""
 
-    horizon: np.ndarray  # (3,)
-    zenith: np.ndarray  # (3,)
-    cloud_color: np.ndarray  # (3,)
-    haze: np.ndarray  # (3,)
-    cloud_scale: np.float32  # cloud-plane uv per unit of dir.xz / dir.y
-    edges: np.ndarray  # (3, 3) smoothstep (e0, width, step), rows COVER (clouds), FADE (their fade-in above the horizon), HAZE
+    horizon: np.ndarray  # (3,), linear RGB: `sky.horizon` (default `SKY_DEFAULTS.horizon`)
+    zenith: np.ndarray  # (3,), linear RGB: `sky.zenith` (default `SKY_DEFAULTS.zenith`)
+    cloud_color: np.ndarray  # (3,), linear RGB: `sky.cloud_color` (default `SKY_DEFAULTS.cloud_color`)
+    haze: np.ndarray  # (3,), linear RGB: `sky.haze` (default `SKY_DEFAULTS.haze`)
+    cloud_scale: np.float32  # scalar, cloud-plane uv per unit of `d.xz / d.y`: `sky.cloud_scale` (default
+    # `SKY_DEFAULTS.cloud_scale`)
+    edges: np.ndarray  # (3, 3): rows `(e0, width, step)` as a surface's `edges`, in the order cloud cover
+    # (`sky.cloud_cover`), the clouds' fade-in above the horizon, the haze below it (the sky shader's edges)
 
 
 def sky_uniforms(scene) -> Sky:

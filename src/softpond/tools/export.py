@@ -402,7 +402,8 @@ mesh, from a scene file's mesh files, samples its own texture, `meshes.<mesh>.te
 the passes' mesh entries); `water`: the water shader's
 uniforms at this time; `uniforms`: every shader's record exactly as softpond's shaders read it
 (`light`, `water`, `terrain`, `column`, `textured`, `sky`: float32 values by field name, the
-water's in float64 for a float64-precision frame). Their formulas, in operation order, are in the specification below.
+water's in float64 for a float64-precision frame; every field is defined in the specification below,
+Uniform records). Their formulas, in operation order, are in the specification below.
 Samplers: per texture in `textures.<name>.sampler`, for the two maps the port renders in
 `map_samplers.<map>`; how every mip level was built is in the specification (Samplers).
 
