@@ -1,9 +1,10 @@
 #!/usr/bin/env python
-"""Measure how closely a GPU port (ports/gl, ports/wgpu or another) agrees with softpond, per stage.
+"""Measure how closely a GPU port (ports/gl, ports/wgpu, ports/webgl or another) agrees with softpond, per stage.
 
 For every golden case (or those named), through ``softpond port-check``'s own functions
 (``softpond.tools.portcheck``): ``softpond export CASE`` into a temporary folder, run the port on it (``--port gl``: ports/gl on Mesa llvmpipe through EGL; ``--port wgpu``:
-ports/wgpu on the Vulkan adapter, lavapipe here; ``--port PATH``: any script that takes ``KIT
+ports/wgpu on the Vulkan adapter, lavapipe here; ``--port webgl``: ports/webgl in headless
+Chromium on SwiftShader, ``softpond port webgl``; ``--port PATH``: any script that takes ``KIT
 OUT``), and ``softpond compare`` it under the ``gpu-8bit`` profile. Every case is run, also
 after one fails (a port that crashes counts as a failing case). Prints a line per case (pass
 or the failing stages), then per stage over all cases the mean and worst share of counted
@@ -13,7 +14,7 @@ share of pixels the edge mask removes; then the cases that fail. ``--per-case`` 
 every case and stage. docs/porting.md quotes its output. Exit 0 when every case passes, 1 if
 any fails.
 
-    python scripts/port_agreement.py [CASE ...] [--port gl|wgpu|PATH] [--map-format unorm8|float32]
+    python scripts/port_agreement.py [CASE ...] [--port gl|wgpu|webgl|PATH] [--map-format unorm8|float32]
         [--positions matrix|clip] [--y-flip readback|projection] [--port-args ARGS] [--no-edge-mask] [--per-case]
         [--json OUT.json] [--keep DIR]
 
@@ -48,6 +49,8 @@ GL_OPTIONS = ("map_format", "positions", "y_flip")
 
 def port_command(args) -> list[str]:
     """The port's command line up to KIT OUT, and its extra options after."""
+    if args.port == "webgl":  # a page, run by softpond's harness in headless Chromium
+        return [sys.executable, "-m", "softpond", "port", "webgl"]
     script = PORTS.get(args.port, Path(args.port))
     if not script.is_file():
         raise SystemExit(f"port_agreement: --port: {script} not found (gl, wgpu or a path to a port script)")
@@ -165,11 +168,12 @@ def per_case_markdown(reports: dict[str, dict]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", help="golden case names (default: all)")
-    ap.add_argument("--port", default="gl", help="gl, wgpu, or the path of a port script taking KIT OUT (default gl)")
+    ap.add_argument("--port", default="gl", help="gl, wgpu, webgl, or the path of a port script taking KIT OUT (default gl)")
     ap.add_argument("--map-format", choices=("unorm8", "float32"), help="GL port option (its default: unorm8)")
     ap.add_argument("--positions", choices=("matrix", "clip"), help="GL port option (its default: matrix)")
     ap.add_argument("--y-flip", choices=("readback", "projection"), help="GL port option (its default: readback)")
-    ap.add_argument("--port-args", help="more options for the port, one string (e.g. '--clip discard' for ports/wgpu)")
+    ap.add_argument("--port-args", help="more options for the port, one string (e.g. '--clip discard' for ports/wgpu, "
+                                        "'--param clip=discard' for ports/webgl)")
     ap.add_argument("--no-edge-mask", action="store_true")
     ap.add_argument("--per-case", action="store_true", help="also print a table of every case and stage")
     ap.add_argument("--json", help="write every report here")
@@ -183,8 +187,8 @@ def main(argv=None) -> int:
 
         replace_section(ROOT / "docs" / "porting.md", "troubleshooting", diagnose.markdown_table())
         return 0
-    if args.port == "wgpu" and any(getattr(args, k) is not None for k in GL_OPTIONS):
-        ap.error("--map-format, --positions and --y-flip are options of the GL port, not of ports/wgpu")
+    if args.port in ("wgpu", "webgl") and any(getattr(args, k) is not None for k in GL_OPTIONS):
+        ap.error(f"--map-format, --positions and --y-flip are options of the GL port, not of ports/{args.port}")
     args.port_label = args.port if args.port in PORTS else "port"
     port_command(args)  # a bad --port is reported before any work
     names = [c.name for c in golden.select(args.cases)]

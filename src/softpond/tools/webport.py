@@ -77,13 +77,15 @@ def port_dir() -> Path:
 
 
 def parse_args(argv):
-    ap = argparse.ArgumentParser(prog="softpond port webgl", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="softpond port webgl", description=__doc__.split("\n\n")[0].replace("``", ""),
+                                 epilog="The page contract: ports/webgl/kit.js; docs/porting.md, 'The WebGL port'.")
     ap.add_argument("kit", metavar="KIT", help="a port kit folder (softpond export CASE KIT)")
     ap.add_argument("out", metavar="OUT", help="where stages/<stage>.npy|.png and port.json go")
     ap.add_argument("--page", metavar="PATH", help="run this page instead of ports/webgl: a folder with index.html, "
                                                    "or an HTML file (its folder is served)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                    help="added to the page's address (ports/webgl: clip=auto|distance|discard, float_targets=auto|off)")
+                    help="added to the page's address (ports/webgl: clip=auto|distance|discard, float_targets=auto|off, "
+                         "water=auto|interpolated)")
     ap.add_argument("--timeout", type=float, default=120.0, metavar="S",
                     help="seconds from the browser's start to the page's done (default 120)")
     ap.add_argument("--angle", default="swiftshader", metavar="NAME",

@@ -10,7 +10,8 @@
 //   a failure:    POST {result}error   body: JSON {"message": "...", "kind": "error"|"refused"|"no-context",
 //                                              "detail": "..."}
 //
-// The harness writes the stages only after `done`; `error`, an uncaught exception, a crash or
+// The harness writes the stages only after `done` (post it once every stage's POST has been
+// answered: the functions below return when it is); `error`, an uncaught exception, a crash or
 // no `done` within its --timeout end the run with a non-zero exit and nothing written.
 
 const query = new URLSearchParams(location.search);
