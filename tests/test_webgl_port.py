@@ -181,6 +181,27 @@ def test_a_kit_the_port_cannot_map_is_refused_with_the_key_named(small_kit, tmp_
     assert not (tmp_path / "out").exists() and not none_left(tag)
 
 
+@needs_browser
+def test_the_wave_maps_border_and_mirror_addressing_is_filtered_by_the_shader(tmp_path):
+    """WebGL 2 has no border colour: water.frag addresses and filters the wave maps itself where
+    their address has `border`, per axis (here mirror along u, border along v, beyond a repeat)."""
+    from softpond.pipeline import apply_overrides
+    from softpond.scene.model import RenderSettings
+
+    if "wave_address" not in RenderSettings.__dataclass_fields__:
+        pytest.skip("this softpond has no wave_address setting")
+    scene, t, _ = export.resolve_case("fig5_perturbed", size=(64, 48))
+    kit = tmp_path / "kit"
+    export.write_kit(apply_overrides(scene, wave_address=["mirror", "border"], wave_border_color=[0.5, 0.5, 1.0, 1.0],
+                                     tex_scale=1.5), t, kit, label="border")
+    proc, tag, _ = port(tmp_path, kit, tmp_path / "out")
+    assert proc.returncode == 0, proc.stderr
+    rep = compare.run(kit, tmp_path / "out", "gpu-8bit", gate_all=True)
+    assert rep["passed"], compare.format_report(rep)
+    assert rep["stages"]["wave_normal"]["share_within_2"] == 1.0, compare.format_report(rep)
+    assert not none_left(tag)
+
+
 # --------------------------------------------------------------------------- the server
 
 

@@ -14,7 +14,8 @@
 //   otherwise (or with ?clip=discard) a discard where the interpolated distance is negative;
 // - textures: RGB32F / R32F with every level from the kit (never generateMipmap), filtered
 //   (OES_texture_float_linear is required); a WebGL sampler object per texture: wrap REPEAT,
-//   clamp CLAMP_TO_EDGE, mirror MIRRORED_REPEAT; border is refused (WebGL has no border colour);
+//   clamp CLAMP_TO_EDGE, mirror MIRRORED_REPEAT; WebGL has no border colour: the wave maps with a
+//   border axis are filtered by water.frag itself (WAVE_BORDER), border elsewhere is refused;
 // - the LOD: the spec's lambda from dFdx/dFdy, sampled with textureLod (lod.glsl);
 // - the water's attributes (world position, uv, clip position) at the pixel's centre, computed
 //   where the ray through it meets the water plane (water.frag, WATER_AT_PIXEL), not
@@ -28,7 +29,12 @@
 import { loadKit, param, PortError, sendStage } from "./kit.js";
 
 export const FILTERS = ["nearest", "bilinear", "trilinear"]; // softpond's (texture/sampler.py)
-const ADDRESS = { wrap: "REPEAT", clamp: "CLAMP_TO_EDGE", mirror: "MIRRORED_REPEAT" }; // "border": refused
+const ADDRESS = { wrap: "REPEAT", clamp: "CLAMP_TO_EDGE", mirror: "MIRRORED_REPEAT" }; // "border": water.frag's own
+// WebGL 2 has no border colour: water.frag filters these textures itself where their address has
+// `border` (WAVE_BORDER); `border` anywhere else is refused. Its mode and filter numbers:
+const BORDER_EMULATED = ["wave_map0", "wave_map1"];
+const WAVE_MODES = { wrap: 0, clamp: 1, mirror: 2, border: 3 };
+const WAVE_FILTERS = { nearest: 0, bilinear: 1, trilinear: 2 };
 const ATTRIBUTES = { in_position: "positions", in_normal: "normal", in_uv: "uv", in_direction: "direction" };
 const DEBUG_OUTPUTS = 5; // water.frag's outputs 1-5
 const SCRATCH_UNIT = 15; // textures are made on this unit, so that making one never replaces a bound one
@@ -58,23 +64,29 @@ export function samplerState(m, name) {
   if (info === undefined) {
     throw refuse(`textures.${name}: missing from the kit's manifest`);
   }
-  return glSampler(info.sampler ?? {}, `textures.${name}.sampler`, (info.levels ?? []).length);
+  return glSampler(info.sampler ?? {}, `textures.${name}.sampler`, (info.levels ?? []).length,
+                   BORDER_EMULATED.includes(name));
 }
 
-function glSampler(s, key, nlevels) {
+/** The address modes (u, v) of a sampler's `address`: one mode, or a pair. */
+function addressPair(s) {
+  return Array.isArray(s.address) ? s.address : [s.address ?? "wrap", s.address ?? "wrap"];
+}
+
+function glSampler(s, key, nlevels, borderEmulated = false) {
   if (!FILTERS.includes(s.filter)) {
     throw refuse(`${key}.filter: ${JSON.stringify(s.filter)} is not one of ${FILTERS.join(", ")}`);
   }
-  const pair = Array.isArray(s.address) ? s.address : [s.address ?? "wrap", s.address ?? "wrap"];
+  const pair = addressPair(s);
   if (pair.length !== 2) {
     throw refuse(`${key}.address: ${JSON.stringify(s.address)} is not a mode or a [u, v] pair of modes`);
   }
   pair.forEach((mode, i) => {
-    if (mode === "border") {
-      throw refuse(`${key}.address: 'border' (${"uv"[i]}) has no WebGL equivalent (WebGL 2 has no border colour, ` +
-                   "and this port does not emulate one); use wrap, clamp or mirror");
+    if (mode === "border" && !borderEmulated) {
+      throw refuse(`${key}.address: 'border' (${"uv"[i]}) has no WebGL equivalent (WebGL 2 has no border colour; ` +
+                   `this port emulates it for ${BORDER_EMULATED.join(", ")} only); use wrap, clamp or mirror`);
     }
-    if (!(mode in ADDRESS)) {
+    if (!(mode in ADDRESS) && mode !== "border") {
       throw refuse(`${key}.address: ${JSON.stringify(mode)} (${"uv"[i]}) is not one of border, clamp, mirror, wrap`);
     }
   });
@@ -82,8 +94,27 @@ function glSampler(s, key, nlevels) {
   if (typeof bias !== "number" || !Number.isFinite(bias)) {
     throw refuse(`${key}.lod_bias: ${JSON.stringify(bias)} is not a finite number`);
   }
+  const border = s.border_color ?? [0.0, 0.0, 0.0, 0.0];
+  if (pair.includes("border") && !(Array.isArray(border) && border.length === 4 && border.every(Number.isFinite))) {
+    throw refuse(`${key}.border_color: ${JSON.stringify(border)} is not 4 finite numbers`);
+  }
   const mips = s.filter === "trilinear" && nlevels > 1;
-  return { filter: s.filter, mips, levels: mips ? nlevels : 1, wrap: pair.map((mode) => ADDRESS[mode]), lodBias: bias };
+  // a border axis (filtered by water.frag, which does not use this sampler) gets CLAMP_TO_EDGE
+  return { filter: s.filter, mips, levels: mips ? nlevels : 1, wrap: pair.map((mode) => ADDRESS[mode] ?? "CLAMP_TO_EDGE"),
+           border: pair.includes("border"), modes: pair, borderColor: border, lodBias: bias };
+}
+
+/** The wave maps' sampler, when water.frag filters them itself (a `border` axis): the uniforms of
+ *  WAVE_BORDER; null otherwise. Both maps must then share one sampler. */
+export function waveBorder(m) {
+  const [s0, s1] = BORDER_EMULATED.map((t) => (t in m.textures ? samplerState(m, t) : null));
+  if (!(s0?.border || s1?.border)) return null;
+  const same = (a, b) => ["filter", "modes", "borderColor", "levels", "lodBias"].every((k) => JSON.stringify(a[k]) === JSON.stringify(b[k]));
+  if (s0 === null || s1 === null || !same(s0, s1)) {
+    throw refuse("textures.wave_map1.sampler: with a border axis this port needs it to be wave_map0's");
+  }
+  return { u_wave_address: s0.modes.map((mode) => WAVE_MODES[mode]), u_wave_filter: WAVE_FILTERS[s0.filter],
+           u_wave_border: s0.borderColor, u_wave_levels: s0.levels };
 }
 
 /** The one LOD bias of a material's trilinear textures (the shaders take one; nearest and
@@ -112,6 +143,7 @@ export function checkKit(m) {
     throw refuse(`passes: expected refraction, reflection, main; got ${names}`);
   }
   for (const name of Object.keys(m.textures)) samplerState(m, name);
+  waveBorder(m);
   const w = m.water;
   if (!FILTERS.includes(w.map_filter)) {
     throw refuse(`water.map_filter: ${JSON.stringify(w.map_filter)} is not one of ${FILTERS.join(", ")}`);
@@ -182,6 +214,7 @@ export async function programSources(m, material, { clip = "discard", debugOutpu
     if (w.depth_falloff > 0.0 && "terrain_height" in m.textures) defines.push("DEPTH_FALLOFF");
     if (debugOutputs) defines.push("DEBUG_OUTPUTS");
     if (waterAtPixel) defines.push("WATER_AT_PIXEL");
+    if (waveBorder(m) !== null) defines.push("WAVE_BORDER");
   }
   const head = "precision highp float;\nprecision highp int;\nprecision highp sampler2D;\n" +
     defines.map((d) => `#define ${d}\n`).join("");
@@ -220,6 +253,7 @@ export function materialUniforms(m, material, texture = null) {
       u_impurity_color: w.impurity_color, u_bias_map_scale: w.bias_map_scale, u_depth_falloff: w.depth_falloff,
       u_distance_falloff: w.distance_falloff, u_water_height: w.height, u_terrain_extent: w.terrain_extent,
       u_map_lod_step: [1.0 / main.width, 1.0 / main.height], // the main target's (W, H): spec.md, Samplers
+      ...(waveBorder(m) ?? {}),
     });
   }
   return u;
@@ -310,6 +344,7 @@ function setUniform(gl, program, name, value) {
     case gl.FLOAT_VEC4: gl.uniform4fv(u.loc, v); break;
     case gl.FLOAT_MAT4: gl.uniformMatrix4fv(u.loc, false, value); break;
     case gl.SAMPLER_2D: case gl.INT: gl.uniform1i(u.loc, v[0]); break;
+    case gl.INT_VEC2: gl.uniform2iv(u.loc, v); break;
     default: throw new PortError(`uniform ${name}: type 0x${u.type.toString(16)} not handled`);
   }
 }

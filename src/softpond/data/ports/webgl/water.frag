@@ -82,6 +82,60 @@ layout(location = 5) out vec4 out_specular;     // specular.rgb
 
 vec3 tangent(vec3 v) { return vec3(v.x, -v.z, v.y); }
 
+#ifdef WAVE_BORDER
+// WebGL 2 has no border colour: where the wave maps' address has `border`, they are filtered
+// here as the spec's Samplers say, every tap addressed per axis with texelFetch, a tap out of
+// range the border colour, weighted like any texel.
+uniform ivec2 u_wave_address;  // per axis: 0 wrap, 1 clamp, 2 mirror, 3 border (port.js, WAVE_MODES)
+uniform int u_wave_filter;     // 0 nearest, 1 bilinear, 2 trilinear
+uniform vec4 u_wave_border;    // the border colour, the texture's own values
+uniform float u_wave_levels;   // the mip levels uploaded
+
+int wave_index(int i, int n, int mode) {
+    if (mode == 0) return i - n * int(floor(float(i) / float(n)));     // wrap: i mod n
+    if (mode == 1) return clamp(i, 0, n - 1);                            // clamp
+    if (mode == 2) {                                                     // mirror: period 2n
+        int k = i - 2 * n * int(floor(float(i) / float(2 * n)));
+        return k < n ? k : 2 * n - 1 - k;
+    }
+    return (i >= 0 && i < n) ? i : -1;                                   // border
+}
+
+vec3 wave_texel(sampler2D s, int level, ivec2 i) {
+    ivec2 n = textureSize(s, level);
+    int x = wave_index(i.x, n.x, u_wave_address.x);
+    int y = wave_index(i.y, n.y, u_wave_address.y);
+    return (x < 0 || y < 0) ? u_wave_border.rgb : texelFetch(s, ivec2(x, y), level).rgb;
+}
+
+// bilinear: x = u W - 0.5, i0 = floor(x), a = x - i0: (1 - b)((1 - a) t00 + a t10) + b((1 - a) t01 + a t11)
+vec3 wave_bilinear(sampler2D s, int level, vec2 uv) {
+    vec2 x = uv * vec2(textureSize(s, level)) - 0.5;
+    vec2 i0 = floor(x);
+    vec2 f = x - i0;
+    ivec2 i = ivec2(i0);
+    vec3 t00 = wave_texel(s, level, i);
+    vec3 t10 = wave_texel(s, level, i + ivec2(1, 0));
+    vec3 t01 = wave_texel(s, level, i + ivec2(0, 1));
+    vec3 t11 = wave_texel(s, level, i + ivec2(1, 1));
+    return (1.0 - f.y) * ((1.0 - f.x) * t00 + f.x * t10) + f.y * ((1.0 - f.x) * t01 + f.x * t11);
+}
+
+vec3 sample_wave(sampler2D s, vec2 uv, vec2 duv_dx, vec2 duv_dy, float bias) {
+    if (u_wave_filter == 0) return wave_texel(s, 0, ivec2(floor(uv * vec2(textureSize(s, 0)))));  // nearest: floor(u W)
+    if (u_wave_filter == 1) return wave_bilinear(s, 0, uv);
+    float lambda = clamp(spec_lod(s, duv_dx, duv_dy, bias), 0.0, u_wave_levels - 1.0);
+    int l0 = int(floor(lambda));
+    vec3 a = wave_bilinear(s, l0, uv);
+    float t = lambda - float(l0);
+    return t > 0.0 ? a + (wave_bilinear(s, l0 + 1, uv) - a) * t : a;
+}
+#else
+vec3 sample_wave(sampler2D s, vec2 uv, vec2 duv_dx, vec2 duv_dy, float bias) {
+    return sample_lod(s, uv, duv_dx, duv_dy, bias).rgb;
+}
+#endif
+
 vec3 sample_map(sampler2D map, vec2 look) {
 #ifdef MAP_TRILINEAR
     // constant derivatives (1/W, 0) and (0, 1/H); the LOD from the map's own size
@@ -128,8 +182,8 @@ void main() {
     vec2 uv = uv_mesh * u_tex_scale;
     vec2 dx = dFdx(uv_mesh) * u_tex_scale;
     vec2 dy = dFdy(uv_mesh) * u_tex_scale;
-    vec3 n0 = sample_lod(u_wave_map0, uv + u_wave_offset0, dx, dy, u_lod_bias).rgb * 2.0 - 1.0;
-    vec3 n1 = sample_lod(u_wave_map1, uv + u_wave_offset1, dx, dy, u_lod_bias).rgb * 2.0 - 1.0;
+    vec3 n0 = sample_wave(u_wave_map0, uv + u_wave_offset0, dx, dy, u_lod_bias) * 2.0 - 1.0;
+    vec3 n1 = sample_wave(u_wave_map1, uv + u_wave_offset1, dx, dy, u_lod_bias) * 2.0 - 1.0;
     vec3 normal = normalize_eps((n0 + n1) * 0.5, 1e-30);
     vec3 to_eye = normalize_eps(tangent(u_eye - p), 1e-30);
     vec3 L = normalize_eps(tangent(-u_light_dir), 1e-30);
