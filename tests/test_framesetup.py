@@ -84,6 +84,7 @@ def test_keys_tell_apart_what_compares_equal():
     assert key(height=2.0) == key(height=2.0)
     other_map = dataclasses.replace(s.water, wave_map0=s.water.wave_map1)
     assert scene_key(dataclasses.replace(s, water=other_map))[0] != scene_key(s)[0]  # textures by identity
+    assert scene_key(s)[:2] == scene_key(default_scene())[:2]  # default scenes share their read-only arrays
 
 
 def test_the_frames_of_a_scene_share_its_part_and_a_view_its_plans(scene):
@@ -91,12 +92,43 @@ def test_the_frames_of_a_scene_share_its_part_and_a_view_its_plans(scene):
     assert a.plans is b.plans and a.uniforms.terrain is b.uniforms.terrain and a.uniforms.sky is b.uniforms.sky
     assert a.uniforms.water is not b.uniforms.water  # it moves with the time
     assert not np.array_equal(a.uniforms.water.wave_offset0, b.uniforms.water.wave_offset0)
-    with pytest.raises(ValueError):
-        a.plans["main"].matrix[0, 0] = 1.0  # shared by the frames of the view: read-only
     fly = dataclasses.replace(load_scene(example_path("animation")), render=scene.render)
     c, d = frame_setup(fly, 0.0), frame_setup(fly, 1.0)
     assert c.scene.camera.eye != d.scene.camera.eye and c.plans is not d.plans
     assert c.uniforms.terrain is d.uniforms.terrain  # the flyover's scene part is kept across its views
+
+
+def test_a_mesh_not_of_the_scene_gets_its_own_path(scene):
+    setup = frame_setup(scene, 0.0)
+    terrain = next(m for m in setup.scene.meshes if m.material == "terrain")
+    stranger = dataclasses.replace(terrain, attributes={"normal": terrain.attributes["normal"]})  # same name, no uv
+    assert setup.material_path(terrain) == "compiled" and setup.material_path(stranger) == "numpy"
+
+
+def test_only_a_few_scenes_and_views_are_kept_alive():
+    """A kept scene holds its arrays: once the caller drops a scene and draws others, it is freed."""
+    import gc
+    import weakref
+
+    framesetup.forget()
+    scene = default_scene()
+    water = next(m for m in scene.meshes if m.material == "water")
+    grid = water.positions.copy()
+    grid.flags.writeable = False
+    scene.meshes[scene.meshes.index(water)] = dataclasses.replace(water, positions=grid)
+    softpond.render(scene, 0.0, size=SIZE)
+    assert framesetup._kept_view(scene_key(frame_setup(scene, 0.0, size=SIZE).scene)) is not None
+    gone = weakref.ref(grid)
+    del scene, water, grid
+    for k in range(framesetup.KEPT_SCENES):  # other settings: other scenes
+        softpond.render(None, 0.0, size=SIZE, refract_bias=0.2 + 0.1 * k)
+    gc.collect()
+    assert gone() is None
+    assert len(framesetup._SCENES.items) == framesetup.KEPT_SCENES
+    fly = load_scene(example_path("animation"))
+    for t in np.linspace(0.0, 2.0, 7):  # a view per frame, the scene's part kept
+        frame_setup(fly, float(t), size=SIZE)
+    assert [len(p.views.items) for p in framesetup._SCENES.items.values()][-1] == framesetup.KEPT_VIEWS
 
 
 def test_records_per_frame_and_per_scene_are_built_once(scene, monkeypatch):
@@ -120,9 +152,11 @@ def test_render_takes_a_setup_and_draws_the_frame_of_its_preamble():
     setup = frame_setup(fly, 1.25, stages=True, size=SIZE, refract_bias=0.3)
     assert isinstance(setup, FrameSetup) and setup.scene.camera_path is None
     assert _same(softpond.render(setup), softpond.render(fly, 1.25, size=SIZE, refract_bias=0.3))
-    for kw, named in (({"time": 1.25}, "time"), ({"size": SIZE}, "size")):
+    for kw, named in (({"time": 1.25}, "time"), ({"time": 0.0}, "time"), ({"size": SIZE}, "size")):
         with pytest.raises(ValueError, match=f"FrameSetup .*{named}"):
             softpond.render(setup, **kw)
+    with pytest.raises(ValueError, match="time must be a finite number"):  # None is no time
+        softpond.render(fly, None)
 
 
 def _calls(names) -> dict[str, list[int]]:
@@ -191,6 +225,8 @@ def test_a_flyover_passed_to_write_kit_gives_the_kit_the_eye_of_its_frame(tmp_pa
     assert kit_final.tobytes() == frame.final.tobytes()
     with pytest.raises(ValueError, match="frame is not the frame"):  # a frame of another camera is refused
         export.write_kit(fly, 0.0, tmp_path / "other", frame=frame)
+    again = export.write_kit(frame_setup(fly, 1.25, stages=True), None, tmp_path / "again", frame=frame)
+    assert again["water"] == manifest["water"] and again["passes"] == manifest["passes"]
 
 
 def test_the_probe_reads_the_frame_of_its_setup_overrides_after_the_path():

@@ -114,9 +114,9 @@ def test_workers_warm_up_on_their_first_items_scene(tmp_path, monkeypatch):
     dataset = batch.Dataset.check(str(tmp_path / "ds"), "-o")
     assert batch.run_command(items, dataset, batch.InProcess(), ["time"], info={}, quiet=True,
                              say=lambda m: None) is not None
-    warm_scene, warm_kw = drawn[0]  # the first frame drawn is the warm-up, before any item
-    assert warm_kw["size"] == batch.WARM_SIZE
-    assert any(m.name.startswith("lighthouse") for m in warm_scene.meshes), [m.name for m in warm_scene.meshes]
+    warm, _ = drawn[0]  # the first frame drawn is the warm-up, before any item: the setup of the item's scene
+    assert warm.sizes.output == batch.WARM_SIZE
+    assert any(m.name.startswith("lighthouse") for m in warm.scene.meshes), [m.name for m in warm.scene.meshes]
 
 
 _PROBE_KERNELS = textwrap.dedent("""

@@ -16,7 +16,8 @@ type, each array and texture by identity, which is safe because a scene's arrays
 (``Mesh.frozen_cache``'s rule; a texture's levels are read-only): a changed setting, a new array
 or a new texture is a new key, and a scene holding a writeable array has no key and gets a
 setup built whole, every frame, as before. A kept setup holds its arrays, so an identity is
-never that of another array; a few scenes and views are kept, the oldest dropped first.
+never that of another array; a few scenes, and a few views of each, are kept (``KEPT_SCENES``,
+``KEPT_VIEWS``), the oldest dropped first.
 """
 
 from __future__ import annotations
@@ -230,17 +231,25 @@ class _Kept:
             self.items.clear()
 
 
+# How many scenes are kept, and views per scene: a kept scene holds its meshes and textures
+# alive, so few; a flyover makes a view per frame, and the physical frame below the water a
+# second scene (the two-sided water's).
+KEPT_SCENES, KEPT_VIEWS = 2, 4
+
+
 @dataclass
 class _ScenePart:
     """What a scene's frames share whatever the camera: sizes, the per-pixel path of each mesh
     and of the water, the records the settings alone make (``records``: the first frame's, set
-    by ``frame_setup``; its water record is not reused); ``held``: the objects the key names."""
+    by ``frame_setup``; its water record is not reused), its kept views by camera; ``held``: the
+    objects the key names."""
 
     sizes: Sizes
-    paths: dict  # mesh name -> (mesh, "compiled" or "numpy")
+    paths: dict  # mesh name -> (its index in the scene's meshes, "compiled" or "numpy")
     water_path: str
     held: tuple
     records: FrameUniforms | None = None
+    views: _Kept = dataclasses.field(default_factory=lambda: _Kept(KEPT_VIEWS))
 
 
 @dataclass(frozen=True)
@@ -253,14 +262,18 @@ class _ViewPart:
     camera: dict
 
 
-_SCENES = _Kept(4)
-_VIEWS = _Kept(8)
+_SCENES = _Kept(KEPT_SCENES)
 
 
 def forget() -> None:
     """Drop every kept scene and view (a test's clean start; never needed for correct frames)."""
     _SCENES.clear()
-    _VIEWS.clear()
+
+
+def _kept_view(key) -> _ViewPart | None:
+    """The view kept under a scene's ``key`` (None: none, or no key)."""
+    part = _SCENES.get(key[0]) if key is not None else None
+    return part.views.get(key[1]) if part is not None else None
 
 
 def _new_view(scene: Scene, key) -> _ViewPart:
@@ -268,18 +281,16 @@ def _new_view(scene: Scene, key) -> _ViewPart:
     ``key`` (None: nothing is kept)."""
     part = _SCENES.get(key[0]) if key is not None else None
     if part is None:
-        paths = {m.name: (m, shading_path.material(m, scene)) for m in scene.meshes}
+        paths = {m.name: (i, shading_path.material(m, scene)) for i, m in enumerate(scene.meshes)}
         part = _ScenePart(Sizes.of(scene.render), paths, shading_path.water(scene), tuple(key[2]) if key else ())
         if key is not None:
             _SCENES.put(key[0], part)
+    # the plans' arrays stay writeable, as the kernels were compiled for (a read-only array is
+    # another numba type: another compile, and not the signatures data/kernels.json lists)
     plans = plan_passes(scene, part.sizes.main, part.sizes.maps)
-    for plan in plans.values():
-        for a in (plan.matrix, plan.clip_plane):
-            if a is not None:
-                a.flags.writeable = False  # kept, so shared by the frames of this view
     view = _ViewPart(part, MappingProxyType(plans), camera_record(scene, part.sizes.main))
     if key is not None:
-        _VIEWS.put(key[:2], view)
+        part.views.put(key[1], view)
     return view
 
 
@@ -289,7 +300,7 @@ class FrameSetup:
 
     ``scene``: after the camera path and the overrides, checked (it draws the same frame with
     no overrides); ``time`` in seconds; ``sizes``; ``plans``: pass name -> ``passes.PassPlan``
-    (read-only: the frames of a view share them); ``uniforms``: every shader's record;
+    (the frames of a view share them: never to be changed); ``uniforms``: every shader's record;
     ``stages``: whether the memory budget was checked with every stage kept."""
 
     scene: Scene
@@ -302,9 +313,11 @@ class FrameSetup:
 
     def material_path(self, mesh) -> str:
         """"compiled" or "numpy": the per-pixel path of ``mesh``'s material (``shading.path.material``),
-        decided once per scene for its own meshes."""
+        decided once per scene for the scene's own meshes (those of every scene of its key, which
+        are alike), and here for another."""
         hit = self.view.scene.paths.get(mesh.name)
-        return hit[1] if hit is not None and hit[0] is mesh else shading_path.material(mesh, self.scene)
+        own = hit is not None and self.scene.meshes[hit[0]] is mesh
+        return hit[1] if own else shading_path.material(mesh, self.scene)
 
     @property
     def water_path(self) -> str:
@@ -334,7 +347,7 @@ def frame_setup(scene: Scene | None = None, time: float = 0.0, *, stages: bool =
     scene and view: module docstring)."""
     scene, time = _placed(scene, time, overrides)
     key = scene_key(scene)
-    view = _VIEWS.get(key[:2]) if key is not None else None
+    view = _kept_view(key)
     if view is None:  # a kept view passed the checks (its key is all that they read)
         check_scene(scene)
     rs = scene.render
@@ -357,16 +370,26 @@ def frame_scene(scene: Scene | None = None, time: float = 0.0, *, stages: bool =
     return setup.scene, setup.time
 
 
-def setup_of(scene, time, overrides: dict, *, stages: bool, caller: str) -> FrameSetup:
+class _TimeLeftOut(float):
+    """The type of ``TIME_LEFT_OUT``."""
+
+
+# The default ``time`` of ``render`` and ``render_physical``: 0 seconds for a scene; for a
+# FrameSetup, the setup's own (a time given beside one is refused). A float, so that the
+# signatures read ``time=0.0``, and not None, which is no time (refused, as any other).
+TIME_LEFT_OUT = _TimeLeftOut(0.0)
+
+
+def setup_of(scene, time, overrides: dict, *, stages: bool, caller: str, left_out=TIME_LEFT_OUT) -> FrameSetup:
     """The setup ``caller(scene, time, **overrides)`` draws: ``scene`` itself when it is a
-    ``FrameSetup`` (which has its time and overrides: giving others beside it is a ValueError
-    naming them), else ``frame_setup`` of them (``time`` None: 0 seconds)."""
+    ``FrameSetup`` (which has its time and overrides: giving others beside it, ``time`` not
+    ``left_out``, is a ValueError naming them), else ``frame_setup`` of them."""
     if isinstance(scene, FrameSetup):
-        given = (["time"] if time is not None else []) + sorted(overrides)
+        given = (["time"] if time is not left_out else []) + sorted(overrides)
         if given:
             raise ValueError(f"{caller}: a FrameSetup has its own time and settings; got {', '.join(given)} beside it "
                              "(frame_setup(scene, time, **overrides) builds the setup of others)")
         scene.check_budget(stages)
         return scene
-    return frame_setup(scene, 0.0 if time is None else time, stages=stages, **overrides)
+    return frame_setup(scene, time, stages=stages, **overrides)
 

@@ -23,7 +23,7 @@ import numpy as np
 from . import skips as skip_table
 from . import stages as stage_table
 from .framesetup import (  # noqa: F401 - the preamble, importable from here as before
-    FrameSetup, Sizes, apply_overrides, check_time, frame_scene, frame_setup, override_section, setup_of,
+    TIME_LEFT_OUT, FrameSetup, Sizes, apply_overrides, check_time, frame_scene, frame_setup, override_section, setup_of,
 )
 from .image import quantize_unorm8, to_unorm8
 from .passes import CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, rasterize_pass, shade_pass
@@ -245,10 +245,10 @@ def check_stages(stages) -> tuple[str, ...]:
     return tuple(n for n in stage_table.NAMES if n in names or n == "final")
 
 
-def render(scene: Scene | FrameSetup | None = None, time: float | None = None, *, stages="all", **overrides) -> Frame:
-    """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds (0
-    when None), or the frame of a ``FrameSetup`` (``frame_setup``), which has its own time and
-    settings.
+def render(scene: Scene | FrameSetup | None = None, time: float = TIME_LEFT_OUT, *, stages="all", **overrides) -> Frame:
+    """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds, or
+    the frame of a ``FrameSetup`` (``frame_setup``), which has its own time and settings (then
+    give neither).
 
     ``stages``: which of ``softpond.stages.STAGES`` the frame keeps (``check_stages``): "all"
     (the default), None (``final`` only) or names; the water shader then writes only those

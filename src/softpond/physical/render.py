@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..framesetup import FrameSetup, frame_setup, setup_of
+from ..framesetup import TIME_LEFT_OUT, FrameSetup, frame_setup, setup_of
 from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, fragments
 from ..pipeline import box_downsample, render
 from ..scene.model import Scene
@@ -186,7 +186,7 @@ def _two_sided_water(scene: Scene) -> Scene:
     return dataclasses.replace(scene, meshes=meshes)
 
 
-def render_physical(scene: Scene | FrameSetup | None = None, time: float | None = None, *, ior: float = WATER_IOR,
+def render_physical(scene: Scene | FrameSetup | None = None, time: float = TIME_LEFT_OUT, *, ior: float = WATER_IOR,
                     components=COMPONENTS, normal_scale: float | None = None, **overrides) -> PhysicalFrame:
     """The frame of ``softpond.render(scene, time, **overrides)`` with its water ray traced
     (``scene`` a ``FrameSetup`` too, as ``render`` takes).

@@ -48,6 +48,14 @@ def _landscape(heights_key: bytes | None, shape: tuple[int, int], extent, column
     return tuple(_frozen(m) for m in meshes), ((_frozen(sky_dome(SKY_RADIUS)),) if sky else ())
 
 
+@lru_cache(maxsize=8)
+def _water_grid(grid: tuple, spacing_bits: str, height_bits: str) -> Mesh:
+    """The water grid of ``water_mesh`` (read-only), by the grid and the exact bits of the
+    spacing and height: the default scenes of one water share its arrays, so the frame setup
+    finds their setup again (``framesetup.scene_key``)."""
+    return _frozen(water_mesh(Water(grid=grid, spacing=float.fromhex(spacing_bits), height=float.fromhex(height_bits))))
+
+
 def _as_textures(textures: dict) -> dict:
     """Replacement material textures: a ``Texture``, or an image array, (H, W) gray or (H, W, 3|4)
     colour, float in [0, 1] or uint8 (mipmapped like the file textures); TypeError otherwise."""
@@ -112,10 +120,14 @@ def default_scene(
         water = replace(water, wave_map0=water.wave_map0 if water.wave_map0 is not None else w0,
                         wave_map1=water.wave_map1 if water.wave_map1 is not None else w1)
     own = [m for m in meshes if m.material != "water"]
-    surface = [m for m in meshes if m.material == "water"] or [water_mesh(water)]
+    surface = [_frozen(m) for m in meshes if m.material == "water"]
+    if not surface and type(water.spacing) is float and type(water.height) is float:
+        grid = _water_grid(tuple(water.grid), water.spacing.hex(), water.height.hex())
+        surface = [replace(grid, attributes=dict(grid.attributes))]
+    surface = surface or [_frozen(water_mesh(water))]
     return Scene(
         meshes=[*(replace(m, attributes=dict(m.attributes)) for m in before), *own,
-                *(replace(m, attributes=dict(m.attributes)) for m in after), *(_frozen(m) for m in surface)],
+                *(replace(m, attributes=dict(m.attributes)) for m in after), *surface],
         textures={**material_textures(), **_as_textures(textures or {})},
         camera=replace(DEFAULT_CAMERA) if camera is None else camera,
         light=Light() if light is None else light,

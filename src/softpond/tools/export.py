@@ -458,7 +458,7 @@ def write_kit(scene, time: float | None, out_dir, *, label: str = "scene", frame
 
     from ..framesetup import setup_of
 
-    setup = setup_of(scene, time, {}, stages=True, caller="write_kit")
+    setup = setup_of(scene, time, {}, stages=True, caller="write_kit", left_out=None)
     if frame is not None and (tuple(frame.stats["internal_size"]) != setup.sizes.main
                               or frame.stats["camera"] != setup.camera_record()):
         raise ValueError("write_kit: frame is not the frame of this scene at this time (its camera or size differ); "
