@@ -17,7 +17,7 @@ vectorized over the points.
 from __future__ import annotations
 
 import numpy as np
-from .jit import njit, prange
+from .jit import njit, prange, readonly
 
 from . import detmath
 
@@ -85,14 +85,15 @@ _PARALLEL_FROM = 16384  # points: below, one thread (a parallel region costs mor
 def transform_points_f32(points, m, w: float = 1.0) -> np.ndarray:
     """``transform_points(points, m, w).astype(np.float32)`` for (N, 3) points, in one pass: the
     same float64 sums in the same order, rounded once (a pass's clip-space vertices)."""
-    p = np.ascontiguousarray(points)
+    p = readonly(np.ascontiguousarray(points))  # read-only, as every kernel input: one specialization
     if p.ndim != 2 or p.shape[1] != 3 or p.dtype.kind != "f":
         raise ValueError(f"points must be float with shape (N, 3), got {p.dtype} {p.shape}")
+    mat = readonly(np.ascontiguousarray(_as_mat(m, "m")))
     out = np.empty((p.shape[0], 4), dtype=np.float32)
     if p.shape[0] >= _PARALLEL_FROM:
-        _transform_points_f32(p, _as_mat(m, "m"), float(w), out)
+        _transform_points_f32(p, mat, float(w), out)
     else:
-        _transform_rows(p, _as_mat(m, "m"), float(w), out, 0, p.shape[0])
+        _transform_rows(p, mat, float(w), out, 0, p.shape[0])
     return out
 
 
