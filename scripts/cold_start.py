@@ -18,7 +18,7 @@ Quiet, then beside ``--busy N`` processes that spin on the cores (``thread_load.
 same run; the median of ``--runs`` runs each. The table names the CPU.
 
     python scripts/cold_start.py [--runs 3] [--busy 2] [--warmup] [--native] [--wheel W]
-                                 [--json] [--write-doc docs/performance.md]
+                                 [--json] [--write-doc docs/performance.md] [--from-json RUN.json]
 """
 
 from __future__ import annotations
@@ -144,14 +144,18 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--write-doc", metavar="PAGE", help="replace the page's cold_start section with the table")
     ap.add_argument("--note", default="", help="words after the table's machine line")
+    ap.add_argument("--from-json", metavar="FILE", help="write the table of a run saved with --json (no new run)")
     args = ap.parse_args()
     if args.runs < 1:
         ap.error("--runs: at least 1")
-    with tempfile.TemporaryDirectory() as work:
-        wheel = args.wheel or build_wheel(os.path.join(work, "wheel"))
-        softpond_bin = make_venv(os.path.join(work, "venv"), wheel)
-        result = measure(softpond_bin, args.runs, args.busy, args.warmup, args.native)
-    result["wheel"] = os.path.basename(wheel)
+    if args.from_json:
+        result = json.loads(Path(args.from_json).read_text())
+    else:
+        with tempfile.TemporaryDirectory() as work:
+            wheel = args.wheel or build_wheel(os.path.join(work, "wheel"))
+            softpond_bin = make_venv(os.path.join(work, "venv"), wheel)
+            result = measure(softpond_bin, args.runs, args.busy, args.warmup, args.native)
+        result["wheel"] = os.path.basename(wheel)
     if args.json:
         print(json.dumps(result))
         return 0
