@@ -173,6 +173,23 @@ def test_water_off_screen_skips_the_maps(scene):
     assert {"refraction_map", "reflection_map", "water_shader"} <= set(frame.stats["skipped"])
     assert "refraction" not in frame.passes and "reflection" not in frame.passes
     np.testing.assert_array_equal(frame["reflection_map"], 1.0)  # left cleared
+    # a skipped shader and skipped maps have no time of their own in the frame's timings
+    assert not {"refraction_map", "reflection_map", "water_shader"} & set(frame.stats["ms"]), frame.stats["ms"]
+
+
+def test_stages_of_a_frame_without_water_say_what_was_skipped(tmp_path):
+    """``render --stages`` of a view with no water said nothing about what it left out (a
+    sliver of water printed the scissor's note): it says the maps and the shader were skipped."""
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-m", "softpond", "render", "--size", "32x24", "--stages", str(tmp_path / "st"),
+            "--set", "camera.eye=0,30,0", "--set", "camera.target=0,200,1"]
+    p = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert "no water pixel is visible, so the maps and the water shader were skipped" in p.stderr
+    water = subprocess.run(args[:6] + ["--stages", str(tmp_path / "st2")], capture_output=True, text=True, timeout=600)
+    assert water.returncode == 0 and "no water pixel is visible" not in water.stderr
 
 
 def test_camera_below_the_water_is_defined(scene):

@@ -143,6 +143,9 @@ def cmd_render(args) -> int:
         from .probe import format_probe, probe
 
         print(format_probe(probe(setup, args.probe, frame=frame, case=args.scene or "default scene")))
+    if stages is not None and "water_shader" in frame.stats["skipped"]:
+        progress("softpond: note: no water pixel is visible, so the maps and the water shader were skipped (their "
+                 "stages hold the cleared targets and zeros); --no-skip renders them", args.quiet)
     if stages is not None and frame.stats["map_scissor"] is not None:
         progress(f"softpond: note: the maps were rendered only inside {list(frame.stats['map_scissor'])}, "
                   "the texels the water samples (white outside); --no-skip renders them whole", args.quiet)

@@ -311,7 +311,8 @@ def render(scene: Scene | FrameSetup | None = None, time: float = TIME_LEFT_OUT,
         skipped += [skip_table.weightless(f"{weightless[0]}_map")]
     if "fresnel" not in wanted:
         shaded.stages.pop("fresnel", None)
-    ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
+    if "water_shader" not in skipped:  # a skipped shader has no time: what ran was filling its zeros
+        ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
     ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
 
     # 5. The stages, in the table's order.
