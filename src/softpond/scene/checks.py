@@ -189,6 +189,23 @@ def instance(cls, what: str, optional: bool = False):
     return check
 
 
+def address_mode(modes):
+    """A texture address mode of ``modes`` for both axes, or a pair ``[u, v]`` of them (a
+    ``texture.Sampler``'s ``address``): the mode, or the pair as a tuple."""
+    names = ", ".join(repr(m) for m in modes)
+    desc = f"one of {names}, or a list of 2 of them (u, v)"
+
+    @described(desc)
+    def check(v):
+        if isinstance(v, str) and v in modes:
+            return v
+        if isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(m, str) and m in modes for m in v):
+            return (v[0], v[1])
+        raise Bad(desc)
+
+    return check
+
+
 def optional(check):
     @described(f"{check.desc}, or None")
     def maybe(v):

@@ -211,6 +211,11 @@ class RenderSettings:
                                "sampler of the wave normal maps")
     lod_bias: float = setting(0.0, checks.number(-16.0, 16.0),
                               "D3D MipLODBias of the wave maps' and material textures' lookups")
+    wave_address: Any = setting("wrap", checks.address_mode(("wrap", "clamp", "mirror", "border")),
+                                "address mode of the wave normal maps (the demo's: wrap)")
+    wave_border_color: tuple[float, float, float, float] = setting(
+        (0.0, 0.0, 0.0, 0.0), checks.vector(4, checks.unit),
+        "the wave maps' border colour (RGBA texel values, 0.5 + 0.5 n) where wave_address is border")
     depth: str = setting("d3d", checks.choice("d3d", "gl"), "clip-space z convention (0..w or -w..w)")
     derivatives: str = setting("quad", checks.choice(*DERIVATIVES),
                                "texture-LOD derivatives: 2x2 quads as GPUs take them, or exact")

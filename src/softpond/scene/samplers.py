@@ -2,15 +2,15 @@
 
 A texture is sampled the same way wherever it is used, and a port must set its samplers to the
 same state; so the state lives here once, derived from the render settings (``wave_filter``,
-``map_filter``, ``lod_bias``) and the demo's choices (docs/reference.md, "The original demo":
-the maps clamp, the wave maps wrap):
+``wave_address``, ``wave_border_color``, ``map_filter``, ``lod_bias``) and the demo's choices
+(docs/reference.md, "The original demo": the maps clamp, the wave maps wrap):
 
 | use | filter | address | LOD bias |
 | --- | --- | --- | --- |
 | sand, grass, rock (terrain), stone (columns) | trilinear | wrap | ``lod_bias`` |
 | textured (every mesh texture of the ``textured`` material) | trilinear | wrap | ``lod_bias`` |
 | clouds (sky) | bilinear, level 0 | wrap | - |
-| wave_map0, wave_map1 (paper §3) | ``wave_filter`` | wrap | ``lod_bias`` |
+| wave_map0, wave_map1 (paper §3) | ``wave_filter`` | ``wave_address`` (wrap by default; border: ``wave_border_color``) | ``lod_bias`` |
 | bias_map | bilinear, level 0 | clamp | - |
 | refraction_map, reflection_map (paper §2.1, §2.2) | ``map_filter`` | clamp | 0 |
 """
@@ -29,15 +29,16 @@ def samplers(render) -> dict[str, Sampler]:
     """Texture use -> its ``Sampler``, for a scene's ``RenderSettings`` (module docstring); a
     use is a texture's name, or ``textured`` for the meshes' own textures."""
     # the sign in the key too: -0.0 == 0.0 would otherwise share the table of the first one seen
-    return dict(_table(render.lod_bias, math.copysign(1.0, render.lod_bias), render.wave_filter, render.map_filter))
+    return dict(_table(render.lod_bias, math.copysign(1.0, render.lod_bias), render.wave_filter, render.map_filter,
+                       render.wave_address, tuple(render.wave_border_color)))
 
 
 @lru_cache
-def _table(lod_bias, sign, wave_filter, map_filter) -> dict[str, Sampler]:
+def _table(lod_bias, sign, wave_filter, map_filter, wave_address, wave_border) -> dict[str, Sampler]:
     """The table for these settings, built once (a frame reads it a dozen times; the Samplers
     are immutable, and ``samplers`` hands out a copy of the dict)."""
     textured = Sampler("trilinear", "wrap", lod_bias)
-    wave = Sampler(wave_filter, "wrap", lod_bias)
+    wave = Sampler(wave_filter, wave_address, lod_bias, wave_border)
     the_map = Sampler(map_filter, "clamp")
     return {
         **{name: textured for name in (*TERRAIN_LAYERS, "stone", "textured")},

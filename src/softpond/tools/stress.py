@@ -909,14 +909,16 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     put("projected_uv_px", np.abs(st["projected_uv"].reshape(-1, 2)[pix] - uv_true) * np.array([w, h]))
 
     # wave normals: the float32 samples, normalized in float64; the coordinates in float64
+    from ..scene.samplers import samplers
     from ..shading.water import wave_offsets
 
     tex_scale = np.float32(wp.tex_scale)
-    kw = dict(filter=rs.wave_filter, address="wrap", uv_dx=frag.dx["uv"] * tex_scale, uv_dy=frag.dy["uv"] * tex_scale)
+    wave = samplers(rs)["wave_map0"]  # the scene's (its filter, address modes, LOD bias: scene.samplers)
+    kw = dict(uv_dx=frag.dx["uv"] * tex_scale, uv_dy=frag.dy["uv"] * tex_scale)
     off0, off1 = wave_offsets(wp.wave_velocity0, wp.wave_velocity1, time)
     uv32 = frag.attributes["uv"] * tex_scale
-    n0 = sample(wp.wave_map0, uv32 + off0, **kw)[:, :3].astype(np.float64) * 2.0 - 1.0
-    n1 = sample(wp.wave_map1, uv32 + off1, **kw)[:, :3].astype(np.float64) * 2.0 - 1.0
+    n0 = wave.sample(wp.wave_map0, uv32 + off0, **kw)[:, :3].astype(np.float64) * 2.0 - 1.0
+    n1 = wave.sample(wp.wave_map1, uv32 + off1, **kw)[:, :3].astype(np.float64) * 2.0 - 1.0
     avg = 0.5 * (n0 + n1)
     nrm = np.sqrt((avg * avg).sum(axis=1, keepdims=True))
     normal = st["wave_normal"].reshape(-1, 3)[pix].astype(np.float64)
