@@ -145,6 +145,21 @@ CASES: tuple[Case, ...] = (
        "(the spec, Samplers)", 2.0, wave_filter="nearest"),
     _c("supersample_2", "supersample 2: the main pass and the water stages at 320 x 240, the maps at "
        "160 x 120, final box-filtered to 160 x 120", 2.0, supersample=2),
+    # the sampler and format paths no other case takes (issue 37): a port's code there is judged
+    _c("wave_mirror", "wave_address mirror: the wave maps mirrored at every other repeat (D3D MIRROR, GL "
+       "MIRRORED_REPEAT)", 2.0, wave_address="mirror"),
+    _c("wave_border", "wave_address border, border colour (0.5, 0.5, 1, 1) (a flat normal): the wave maps "
+       "within their one repeat (tex_scale 1.5), flat water beyond", 2.0, wave_address="border",
+       wave_border_color=[0.5, 0.5, 1.0, 1.0], tex_scale=1.5),
+    _c("wave_address_pair", "wave_address [border, mirror]: beyond their repeat along u the wave maps' border "
+       "colour (transparent black, the default), along v the maps mirrored (tex_scale 2.5)", 2.0,
+       wave_address=["border", "mirror"], tex_scale=2.5),
+    _c("lod_bias", "lod_bias 1.25: every trilinear lookup (terrain, columns, wave maps) 1.25 levels coarser",
+       lod_bias=1.25),
+    _c("float32_maps", "map_format float32: the reflection and refraction maps kept in float32, not 8 bits",
+       map_format="float32"),
+    _c("precision_float64", "precision float64: the water shader's arithmetic in float64 (its accuracy "
+       "reference; the materials stay float32)", precision="float64"),
 )
 
 # -- physical reference cases (softpond.physical, docs/physics.md) ------------------------------
