@@ -172,17 +172,11 @@ def _calls(names) -> dict[str, list[int]]:
     return out
 
 
-# The kernels' own ``uniforms is None`` fallbacks: the kernel files are being rewritten by their
-# owner, who removes them; nothing reaches them (every caller passes the setup's records, which
-# test_the_kernels_get_the_setups_records checks). When they go, this set becomes empty.
-KERNEL_FALLBACKS = {"shading/materials_kernel.py", "shading/water_kernel.py"}
-
-
 def test_shader_records_are_built_in_one_place():
     builders = {"frame_uniforms", "water_uniforms", "light_uniforms", "surface_uniforms", "sky_uniforms"}
     calls = {f: lines for f, lines in _calls(builders).items() if f != "shading/uniforms.py"}
     assert len(calls.pop("framesetup.py", [])) == 1, "the frame setup builds the records, in one call"
-    assert set(calls) <= KERNEL_FALLBACKS, f"shader records built outside the frame setup: {calls}"
+    assert not calls, f"shader records built outside the frame setup: {calls}"
 
 
 def test_the_kernels_get_the_setups_records(scene, monkeypatch):

@@ -17,7 +17,7 @@ from ..jit import njit, prange
 from ..scene.samplers import TERRAIN_LAYERS, samplers
 from ..texture.sampler import Sampler
 from . import materials as ref
-from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE, frame_uniforms
+from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE
 from .kernel_common import (columns, corner, fclip, fmax, footprint_memo, frag_args, interp, lod, lookup, normalize,
                             smoothstep, tex_args, uv_footprint)
 
@@ -286,12 +286,11 @@ def supports(material: str, mesh, scene) -> bool:
     return False
 
 
-def shade(material: str, result, mesh, table, pixels, scene, out, uniforms=None) -> bool:
+def shade(material: str, result, mesh, table, pixels, scene, out, uniforms) -> bool:
     """Shade ``pixels`` of ``mesh`` in the pass ``result`` into ``out`` ((H*W, 3) float32);
-    ``uniforms`` the frame's ``shading.uniforms.FrameUniforms`` (built from ``scene`` when
-    None). False if a lookup coordinate was not finite (the caller then runs the NumPy shader,
+    ``uniforms`` the frame's ``shading.uniforms.FrameUniforms`` (the frame setup's). False if a lookup coordinate was not finite (the caller then runs the NumPy shader,
     whose sampler reports it)."""
-    u = uniforms if uniforms is not None else frame_uniforms(scene, 0.0, (result.vis.width, result.vis.height))
+    u = uniforms
     bad = np.zeros(1, np.uint8)
     cols = columns(mesh)
     quad = scene.render.derivatives == "quad"

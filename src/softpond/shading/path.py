@@ -68,7 +68,7 @@ def shade_water(mesh, scene, main, pixels, refl, refr, time: float, out, uniform
     ``table()`` and ``blocks()`` as ``shade_material``'s (the fragments with their clip
     positions). The depth falloff reads the terrain's height under each pixel."""
     if via == "compiled" and water_kernel.shade(
-            main, mesh, table(), pixels, scene, refl, refr, time, out.color, out.mask, out.stages or None, uniforms):
+            main, mesh, table(), pixels, scene, refl, refr, out.color, out.mask, out.stages or None, uniforms):
         return "compiled"
     for frag in blocks():
         ground = None

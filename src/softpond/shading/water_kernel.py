@@ -23,7 +23,6 @@ from ..jit import njit, prange
 from ..scene.samplers import samplers
 from ..texture.sampler import Sampler
 from . import water as reference
-from .uniforms import water_uniforms
 from .kernel_common import (F32, columns, corner, fmax, fmin, footprint_memo, frag_args, interp, lod, lookup, normalize,
                             tex_args, uv_footprint)
 
@@ -327,14 +326,13 @@ def _map_lod(u, refl, refr) -> MapLod:
     return MapLod(*(compute_lod(t, dx, dy)[0] for t in (refl, refr)))
 
 
-def shade(result, mesh, table, pixels, scene, refl, refr, time, out, mask, stages, uniforms=None) -> bool:
+def shade(result, mesh, table, pixels, scene, refl, refr, out, mask, stages, uniforms) -> bool:
     """Shade the water mesh's ``pixels`` of the main pass into ``out``/``mask``/``stages``
     (full-frame, (H*W, k)); ``stages`` None or a subset of the water stages: the colour and
-    those only; ``uniforms`` the frame's ``Water`` record (built from ``scene`` and ``time``
-    when None). False if some lookup coordinate was not finite (the caller then runs the NumPy
-    shader, which reports it)."""
-    h, w = result.vis.tri_id.shape
-    u = uniforms if uniforms is not None else water_uniforms(scene, time, (w, h))
+    those only; ``uniforms`` the frame's ``Water`` record (the frame setup's, built once:
+    ``framesetup.FrameSetup``). False if some lookup coordinate was not finite (the caller then
+    runs the NumPy shader, which reports it)."""
+    u = uniforms
     cols = columns(mesh)
     bm = scene.water.bias_map
     empty = np.zeros((0, 3), F32)
