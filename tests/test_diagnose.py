@@ -56,7 +56,7 @@ def _after(stage):
 
 def test_a_faithful_port_has_no_first_failing_stage(kit, tmp_path):
     rep = compare.run(kit, _port(kit, tmp_path / "ok"), flip=False)
-    assert rep["passed"] and rep["first_failing"] is None
+    assert rep["passed"] and rep["first_failing"] is None and rep["first_departing"] is None
     assert "first stage beyond tolerance: none" in compare.format_report(rep)
 
 
@@ -145,3 +145,141 @@ def test_json_of_a_failing_port_is_exit_1_with_the_first_stage(kit, tmp_path):
     assert p.returncode == 1
     assert json.loads(p.stdout)["first_failing"]["stage"] == "final"
     shutil.rmtree(port)
+
+
+# ---------------------------------------------------------------------------- where a port first departs
+
+# A port as a script: it writes the kit's reference stages as its output, then does what a
+# lavapipe bug did (``textureDimensions`` per level): black texels in 0.3% of the refraction
+# map, and through them black in refract_color on 2% of the water (more than the allowance).
+BLACK_TEXEL_PORT = """
+import sys
+from pathlib import Path
+import numpy as np
+from softpond.image import write_npy
+from softpond.tools import compare, export
+
+kit, out = Path(sys.argv[1]), Path(sys.argv[2]) / "stages"
+out.mkdir(parents=True)
+m = export.load_manifest(kit)
+masks = compare.kit_masks(kit, m)
+rng = np.random.default_rng(7)
+for name, info in m["stages"].items():
+    a = np.load(kit / info["npy"])
+    if name == "refraction_map":
+        ys, xs = np.nonzero(~masks[name])  # texels compare counts, so that the allowance covers them
+        pick = rng.choice(ys.size, int(0.003 * a.shape[0] * a.shape[1]), replace=False)
+        a[ys[pick], xs[pick]] = 0.0
+    if name == "refract_color":
+        water = np.load(kit / m["stages"]["water_mask"]["npy"]) > 0
+        ys, xs = np.nonzero(water & ~masks[name])
+        pick = rng.choice(ys.size, int(0.02 * ys.size), replace=False)
+        a[ys[pick], xs[pick]] = 0.0
+    write_npy(out / (name + ".npy"), a)
+"""
+
+
+@pytest.fixture(scope="module")
+def black_texels(tmp_path_factory):
+    """(kit, the black-texel port's output) at 96x72, where 0.3% of the map is 20 texels."""
+    work = tmp_path_factory.mktemp("depart")
+    scene, t, label = export.resolve_case("default", time=0.5, size=(96, 72))
+    export.write_kit(scene, t, work / "kit", label=label)
+    (work / "port.py").write_text(BLACK_TEXEL_PORT)
+    p = subprocess.run([sys.executable, str(work / "port.py"), str(work / "kit"), str(work / "out")],
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+    assert p.returncode == 0, p.stderr
+    return work / "kit", work / "out"
+
+
+def test_black_texels_under_the_allowance_are_where_the_port_departs(black_texels, tmp_path):
+    """The map passes the profile (0.3% < 0.5%) and refract_color is the first stage beyond it,
+    but the port departs at the map: text, JSON and HTML name refraction_map, with its hints,
+    not the lookup's "the maps and the coordinates are right"."""
+    from softpond.tools import report
+
+    kit, out = black_texels
+    arrays = {}
+    rep = compare.run(kit, out, flip=False, arrays=arrays)
+    m = rep["stages"]["refraction_map"]
+    assert m["passed"] and 0 < m["share_beyond"] <= 0.005 and m["departing_pixels"] > 0, m
+    ff, fd = rep["first_failing"], rep["first_departing"]
+    assert ff["stage"] == "refract_color" and fd["stage"] == "refraction_map" and fd["passed"]
+    row = diagnose.matching_row("refraction_map", rep["stages"])
+    assert row.stage == "refraction_map"
+    assert ff["hints_for"] == "refraction_map" and ff["troubleshooting"]["cause"] == row.cause
+    assert fd["troubleshooting"]["cause"] == row.cause
+    lookup = next(r for r in diagnose.TROUBLESHOOTING if r.stage == "refract_color")
+    text = compare.format_report(rep)
+    lines = text.splitlines()
+    assert lines[1].startswith("first stage beyond tolerance (pipeline order): refract_color ")
+    assert "hints are for where the port first departs, refraction_map" in lines[1]
+    assert lines[2].startswith("where the port first departs (pipeline order): refraction_map (decides, within the "
+                               "profile): ")
+    assert f"beyond {diagnose.DEPART}/255" in lines[2] and diagnose._plain(row.cause) in lines[2]
+    assert diagnose._plain(lookup.cause) not in text
+    p = _cli(kit, out, "--json", "--no-flip")
+    js = json.loads(p.stdout)
+    assert js["first_departing"]["stage"] == "refraction_map" and js["first_failing"]["hints_for"] == "refraction_map"
+    assert js["first_failing"]["troubleshooting"]["cause"] == row.cause
+    page = report.compare_html(rep, report.compare_images_for(rep, arrays))
+    assert 'data-first-departing="refraction_map"' in page and 'data-first-failing="refract_color"' in page
+    sections = [page.index(f'id="stage-{n}"') for n in rep["stages"]]
+    assert page.index('id="stage-refraction_map"') == min(sections)
+    assert page.index('id="first-departing"') < page.index('id="first-failing"')
+    block = page[page.index('id="first-departing"'):page.index('id="first-failing"')]
+    assert 'class="troubleshooting"' in block and row.symptom.split(",")[0] in block
+    assert lookup.symptom.split(",")[0] not in page
+
+
+def test_a_departure_needs_a_quiet_stage_and_the_limit(kit, tmp_path):
+    """A pixel beyond DEPART in a quiet stage departs (even one pixel, inside the allowance); the
+    same in a loud stage (fresnel, whose point-sampled noise reaches 15.5/255), or up to the limit
+    in a quiet one, does not."""
+    m = export.load_manifest(kit)
+    water = np.load(kit / m["stages"]["water_mask"]["npy"]) > 0
+    masks = compare.kit_masks(kit, m)
+
+    def one_pixel(stage, delta):
+        dest = _port(kit, tmp_path / f"{stage}_{delta}")
+        a = np.load(dest / "stages" / f"{stage}.npy")
+        ys, xs = np.nonzero(water & ~masks[stage])
+        a[ys[0], xs[0]] = np.where(a[ys[0], xs[0]] > 0.5, a[ys[0], xs[0]] - delta / 255, a[ys[0], xs[0]] + delta / 255)
+        write_npy(dest / "stages" / f"{stage}.npy", a)
+        return compare.run(kit, dest, flip=False)
+
+    rep = one_pixel("specular", diagnose.DEPART + 2)
+    assert rep["first_departing"]["stage"] == "specular" and rep["first_departing"]["pixels"] == 1
+    assert "specular" in diagnose.QUIET
+    assert one_pixel("specular", diagnose.DEPART - 1)["first_departing"] is None
+    assert "fresnel" not in diagnose.QUIET
+    assert one_pixel("fresnel", diagnose.DEPART + 2)["first_departing"] is None
+
+
+def _agreement_worst() -> dict[str, float]:
+    """Per stage, the largest "max abs: worst" over every agreement table of docs/porting.md, in
+    1/255 steps (a data stage's own units times 255)."""
+    worst: dict[str, float] = {}
+    col = None
+    for line in (ROOT / "docs" / "porting.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")] if line.startswith("|") else None
+        if cells is None:
+            col = None
+        elif "max abs: worst (case)" in cells:
+            col = cells.index("max abs: worst (case)")
+        elif col is not None and cells[0].startswith("`"):
+            value = cells[col].split()[0]
+            v = float(value[:-4]) if value.endswith("/255") else 255 * float(value)
+            name = cells[0].strip("`")
+            worst[name] = max(worst.get(name, 0.0), v)
+    return worst
+
+
+def test_the_quiet_stages_are_the_measured_ones():
+    """diagnose.QUIET is what the reference ports measure (docs/porting.md's agreement tables,
+    from scripts/port_agreement.py): the stages whose worst is within QUIET_NOISE/255."""
+    worst = _agreement_worst()
+    assert set(worst) == set(NAMES), "docs/porting.md: an agreement table lacks a stage"
+    quiet = {n for n, v in worst.items() if v <= diagnose.QUIET_NOISE}
+    assert quiet == set(diagnose.QUIET), {n: worst[n] for n in quiet ^ set(diagnose.QUIET)}
+    assert diagnose.DEPART >= 8 * max(worst[n] for n in quiet)

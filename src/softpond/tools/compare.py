@@ -52,6 +52,12 @@ Profiles (``PROFILES``; docs/porting.md says why):
   compared in their own units against the same absolute tolerance and reported, because a
   GPU's LOD from quad differences moves them legitimately (``--gate-all`` lets them decide).
 
+Where a port first departs (``diagnose.first_departing``, docs/porting.md, "Troubleshooting"):
+besides the first stage beyond the profile, the report names the first stage, in pipeline
+order, with a counted pixel beyond ``diagnose.DEPART``/255 among the stages where the reference
+ports' own noise stays within ``diagnose.QUIET_NOISE``/255 (``StageResult.departing_pixels``);
+the troubleshooting row keys on it when it comes first. It does not change the verdict.
+
 Exit codes (docs/porting.md, "Exit codes"): 0 every deciding stage passes; 1 the port's output
 fails: a deciding stage beyond the profile, any non-finite value in a compared stage of TEST
 (every profile, kind and region), or a deciding stage missing from TEST; 2 an input that cannot
@@ -130,6 +136,7 @@ class StageResult:
     outside_range_pixels: int = 0  # of TEST, over the whole stage, finite but outside value_range: a failure
     masked_max_abs: float = 0.0  # the worst difference the edge mask hid (its pixels are not judged)
     masked_beyond: int = 0  # masked pixels beyond the tolerance
+    departing_pixels: int = 0  # counted pixels beyond diagnose.DEPART/255: where a port departs (diagnose)
     max_abs: float = 0.0
     rmse: float = 0.0
     psnr: float = math.inf
@@ -505,6 +512,7 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
         res.share_within_2 = float(np.mean(lsb[counted] <= 2.0 + eps))
         if not profile.exact:
             res.share_beyond = float(np.mean(lsb[counted] > profile.tolerance + eps))
+        res.departing_pixels = int((lsb[counted] > diagnose.DEPART + eps).sum())
     if hidden.any():  # not judged, but reported: what the mask hid, and its worst
         dh = dmax[hidden]
         res.masked_max_abs = float(dh.max())
@@ -852,7 +860,9 @@ def run(reference, test, profile="gpu-8bit", *, tolerance=None, stages=None, hea
     )
     # the stage that locates the bug; between two of softpond's own stage folders (a change to
     # softpond or a scene, not a port) without a port's troubleshooting
-    report["first_failing"] = diagnose.first_failing(report, hints=not (kind == "stage folder" and is_stage_folder(tst)))
+    hints = not (kind == "stage folder" and is_stage_folder(tst))
+    report["first_failing"] = diagnose.first_failing(report, hints=hints)
+    report["first_departing"] = diagnose.first_departing(report, hints=hints)  # far outside a quiet stage's noise
     return report
 
 
@@ -872,7 +882,7 @@ def format_report(report: dict) -> str:
     cols = f"{'stage':<16} {'kind':<5} {'pixels':>7} {'masked':>7} {'max|d|':>9} {'RMSE':>9} {'PSNR':>6} {'>k':>7} {'<=2/255':>8} {'FLIP mean/p95/p99':>19}  result"
     lines = [head]
     if "first_failing" in report:
-        lines.append(diagnose.headline(report["first_failing"], report["passed"]))
+        lines.append(diagnose.headline(report["first_failing"], report["passed"], report.get("first_departing")))
     lines.append(cols)
     for n, r in report["stages"].items():
         if r["note"]:
@@ -927,7 +937,7 @@ def error_json(reference, test, error: str) -> str:
     ``reference``/``test`` None (null): a usage error, before the arguments were read."""
     return json.dumps(dict(reference=None if reference is None else str(reference),
                            test=None if test is None else str(test), passed=False, exit_code=2, error=error,
-                           stages={}, missing=[], first_failing=None), indent=1)
+                           stages={}, missing=[], first_failing=None, first_departing=None), indent=1)
 
 
 def usage_json(argv, message: str) -> str | None:

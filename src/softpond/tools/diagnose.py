@@ -11,6 +11,19 @@ docs/porting.md shows between ``<!-- troubleshooting:begin -->`` and ``<!-- trou
 A row matches when the first stage beyond tolerance is its ``stage`` and every stage of its
 ``passing`` that the report compared passed (the maps right, the lookup wrong); the first row
 that matches wins, and a stage with no row of its own gets ``GENERIC``.
+
+Where a port first departs (``first_departing``): the profile's allowance (0.5% of a stage's
+pixels beyond 3/255) is there for the reference ports' own noise, and a bug that spoils fewer
+pixels than that passes it: black texels in 0.3% of a map pass, and the first stage beyond
+tolerance is a later one, whose row then gives advice that does not fit. So compare also names
+the first stage, in pipeline order, whose differences are far outside its own noise: a
+``QUIET`` stage (the reference ports, on every golden case and device measured, stay within
+``QUIET_NOISE``/255 there outside the edge mask: docs/porting.md's agreement tables, which
+tests/test_diagnose.py reads) with any counted pixel beyond ``DEPART``/255, eight times that
+noise. The other stages (the point-sampled wave normal and what follows from it, the
+supersampled frame) are judged by the profile alone. When the port departs no later than its
+first stage beyond tolerance, the troubleshooting row is the departure's; a departure does not
+change the verdict.
 """
 
 from __future__ import annotations
@@ -98,6 +111,18 @@ GENERIC = Row("", (), "a stage differs", "that stage (docs/stages.md says what i
 
 assert all(r.stage in NAMES and set(r.passing) <= set(NAMES) for r in TROUBLESHOOTING)
 
+# The departure rule (module docstring), in 1/255 steps (a data stage's own units times 255).
+QUIET_NOISE = 8  # a stage is quiet when every reference port's worst difference there is at most this
+DEPART = 8 * QUIET_NOISE  # a counted pixel beyond this in a quiet stage: the port departs there
+# The quiet stages, from the "max abs: worst" columns of docs/porting.md's agreement tables
+# (scripts/port_agreement.py; the worst over ports/gl, ports/wgpu and ports/webgl is 4.5/255,
+# specular on SwiftShader). Not quiet: wave_normal (0.069), fresnel (15.5/255) and final
+# (22/255), from the point-sampled wave maps of wave_nearest and the resolve of supersample_2.
+QUIET: tuple[str, ...] = ("refraction_map", "refraction_depth", "reflection_map", "reflection_depth", "scene",
+                          "depth", "water_mask", "projected_uv", "perturbation", "refract_color", "reflect_color",
+                          "specular")
+assert set(QUIET) <= set(NAMES)
+
 
 def pipeline_order(names) -> list[str]:
     """Stage names in pipeline order (``stages.STAGES``), unknown names after, as given."""
@@ -106,12 +131,63 @@ def pipeline_order(names) -> list[str]:
     return known + [n for n in names if n not in NAMES]
 
 
+def departs(name: str, r: dict) -> bool:
+    """Whether stage ``name``'s result ``r`` (compare's) is far outside its noise (module docstring)."""
+    return name in QUIET and not r["note"] and r.get("departing_pixels", 0) > 0
+
+
 def matching_row(stage: str, results: dict) -> Row:
-    """The troubleshooting row of the pattern: ``stage`` first beyond, ``results`` the stages' results."""
+    """The troubleshooting row of the pattern: ``stage`` first beyond, ``results`` the stages'
+    results; a stage of ``passing`` that departs does not pass (a map with black texels in 0.3%
+    of it is not "the maps right")."""
     for row in TROUBLESHOOTING:
-        if row.stage == stage and all(results[s]["passed"] for s in row.passing if s in results and not results[s]["note"]):
+        if row.stage == stage and all(results[s]["passed"] and not departs(s, results[s])
+                                      for s in row.passing if s in results and not results[s]["note"]):
             return row
     return GENERIC
+
+
+def _hints(stage: str, results: dict) -> dict:
+    """The troubleshooting fields of ``stage``'s row, with its pattern (``first_failing``'s)."""
+    row = matching_row(stage, results)
+    trouble = {k: v for k, v in asdict(row).items() if k not in ("stage", "passing")}
+    trouble["pattern"] = row.pattern if row.stage else f"`{stage}`"
+    return trouble
+
+
+def first_departing(report: dict, hints: bool = True) -> dict | None:
+    """The first stage, in pipeline order, where a ``compare.run`` report's port departs: a
+    ``QUIET`` stage with a counted pixel beyond ``DEPART``/255, whether it passed or not; None
+    when there is none. A dict: ``stage``, ``kind``, ``decides``, ``passed``, ``pixels`` (counted
+    pixels beyond the limit) of ``counted``, ``worst`` (the stage's max abs difference),
+    ``limit`` and ``noise`` (``DEPART``/255 and ``QUIET_NOISE``/255), ``reason`` (in words) and
+    ``troubleshooting`` (its row's fields; None without ``hints``)."""
+    results = report["stages"]
+    for name in pipeline_order(results):
+        r = results[name]
+        if not departs(name, r):
+            continue
+        worst = f"{r['max_abs'] * 255:.1f}/255" if r["kind"] != "data" else f"{r['max_abs']:.3g}"
+        reason = (f"{r['departing_pixels']} of {r['counted_pixels']} counted pixels beyond {DEPART}/255"
+                  + (" (in its own units)" if r["kind"] == "data" else "")
+                  + f", worst {worst}, where the reference ports stay within {QUIET_NOISE}/255")
+        return dict(stage=name, kind=r["kind"], decides=bool(r["gated"]), passed=bool(r["passed"]),
+                    pixels=int(r["departing_pixels"]), counted=int(r["counted_pixels"]), worst=r["max_abs"],
+                    limit=DEPART / 255.0, noise=QUIET_NOISE / 255.0, reason=reason,
+                    troubleshooting=_hints(name, results) if hints else None)
+    return None
+
+
+def hints_stage(report: dict) -> str | None:
+    """The stage the troubleshooting keys on: where the port first departs when that is no later
+    (pipeline order) than its first stage beyond tolerance, else that stage; None for neither."""
+    results = report["stages"]
+    order = pipeline_order(results)
+    failing = next((n for n in order if not results[n]["passed"]), None)
+    departing = next((n for n in order if departs(n, results[n])), None)
+    if departing is None or (failing is not None and order.index(failing) < order.index(departing)):
+        return failing
+    return departing
 
 
 def first_failing(report: dict, hints: bool = True) -> dict | None:
@@ -119,10 +195,11 @@ def first_failing(report: dict, hints: bool = True) -> dict | None:
 
     A dict: ``stage``, ``kind``, ``decides`` (whether it decides the verdict under the profile),
     ``reasons``, ``not_compared_before`` (the stages before it that TEST lacked: the stage that
-    locates the bug may be one of them), and ``troubleshooting`` (the matching row's fields;
-    None without ``hints``: two of softpond's own stage folders differ by a change made on
-    purpose, not by a port's bug). A stage "beyond tolerance" is one that did not pass,
-    compared or missing while deciding.
+    locates the bug may be one of them), ``hints_for`` (``hints_stage``: this stage, or an earlier
+    one where the port departs) and ``troubleshooting`` (that stage's row's fields; None without
+    ``hints``: two of softpond's own stage folders differ by a change made on purpose, not by a
+    port's bug). A stage "beyond tolerance" is one that did not pass, compared or missing while
+    deciding.
     """
     results = report["stages"]
     order = pipeline_order(results)
@@ -130,32 +207,46 @@ def first_failing(report: dict, hints: bool = True) -> dict | None:
         r = results[name]
         if r["passed"]:
             continue
-        row = matching_row(name, results)
         known = set(results) | set(report.get("missing", ()))  # the stages the comparison looked for
         before = NAMES[:NAMES.index(name)] if name in NAMES else order[:i]
         not_compared = [n for n in before if n in known and (n not in results or results[n]["note"])]
-        trouble = None
-        if hints:
-            trouble = {k: v for k, v in asdict(row).items() if k not in ("stage", "passing")}
-            trouble["pattern"] = row.pattern if row.stage else f"`{name}`"
+        keyed = hints_stage(report)
         return dict(stage=name, kind=r["kind"], decides=bool(r["gated"]), reasons=list(r["reasons"]) or [r["note"]],
-                    not_compared_before=not_compared, troubleshooting=trouble)
+                    not_compared_before=not_compared, hints_for=keyed,
+                    troubleshooting=_hints(keyed, results) if hints else None)
     return None
 
 
-def headline(first: dict | None, passed: bool) -> str:
-    """One line: the first stage beyond tolerance and the row's usual cause."""
+def headline(first: dict | None, passed: bool, departure: dict | None = None) -> str:
+    """The first stage beyond tolerance and the usual cause of the stage the hints key on; a
+    second line for where the port first departs (``first_departing``) when that is another stage."""
     if first is None:
-        return "first stage beyond tolerance: none (every compared stage is within the profile)"
-    how = "decides" if first["decides"] else "reported only" + ("; the deciding stages pass" if passed else "")
-    t = first["troubleshooting"]
-    line = f"first stage beyond tolerance (pipeline order): {first['stage']} ({how}): {'; '.join(first['reasons'])}"
-    if t is not None:
-        line += (f" -- look first at {_plain(t['look_first'])}, then {_plain(t['then'])}; "
-                 f"usual cause: {_plain(t['cause'])}")
-    if first["not_compared_before"]:
-        line += f" (not in TEST, so not judged before it: {', '.join(first['not_compared_before'])})"
-    return line
+        line = "first stage beyond tolerance: none (every compared stage is within the profile)"
+    else:
+        how = "decides" if first["decides"] else "reported only" + ("; the deciding stages pass" if passed else "")
+        line = f"first stage beyond tolerance (pipeline order): {first['stage']} ({how}): {'; '.join(first['reasons'])}"
+        if departure is not None and departure["stage"] == first["stage"]:
+            line += f"; the port departs here: {departure['reason']}"
+        if first.get("hints_for", first["stage"]) == first["stage"]:
+            line += _advice(first["troubleshooting"])
+        elif first["troubleshooting"] is not None:
+            line += f" (the hints are for where the port first departs, {first['hints_for']}: below)"
+        if first["not_compared_before"]:
+            line += f" (not in TEST, so not judged before it: {', '.join(first['not_compared_before'])})"
+    if departure is None or (first is not None and departure["stage"] == first["stage"]):
+        return line
+    how = "decides" if departure["decides"] else "reported only"
+    how += ", within the profile" if departure["passed"] else ", beyond the profile"
+    second = f"where the port first departs (pipeline order): {departure['stage']} ({how}): {departure['reason']}"
+    if first is None or first.get("hints_for") == departure["stage"]:
+        second += _advice(departure["troubleshooting"])
+    return line + "\n" + second
+
+
+def _advice(t: dict | None) -> str:
+    if t is None:
+        return ""
+    return f" -- look first at {_plain(t['look_first'])}, then {_plain(t['then'])}; usual cause: {_plain(t['cause'])}"
 
 
 def _plain(text: str) -> str:

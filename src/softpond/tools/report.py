@@ -272,10 +272,11 @@ def compare_html(report: dict, images: dict, values: str | None = None) -> str:
                       "within 2/255", "FLIP mean", "FLIP p99", "result", "why"], rows, cls="metrics")
     missing = (f"<p>Not in TEST (not compared): {html.escape(', '.join(report['missing']))}</p>"
                if report["missing"] else "")
-    # what to look at first, above the tables: the first stage beyond tolerance (pipeline
+    # what to look at first, above the tables: where the port first departs (diagnose.
+    # first_departing) when the hints key on it, the first stage beyond tolerance (pipeline
     # order, diagnose.first_failing), then the failing stages, else the final frame
-    ff = report.get("first_failing")
-    lead = [ff["stage"]] if ff else []
+    ff, fd = report.get("first_failing"), report.get("first_departing")
+    lead = [s for s in ((ff or {}).get("hints_for") or (fd or {}).get("stage"), (ff or {}).get("stage")) if s]
     first = list(dict.fromkeys(lead + failed)) or [n for n in ("final",) if n in images]
     order = [n for n in first if n in images] + [n for n in stages if n in images and n not in first]
     sections = []
@@ -291,33 +292,55 @@ def compare_html(report: dict, images: dict, values: str | None = None) -> str:
     legend = ("<p>Diff heat map: black identical; blue up to the tolerance; orange to red beyond it (red from "
               "32/255); grey the edge mask; dark grey outside the stage's domain.</p>")
     probe = probe_html(values, report)
-    body = (f"{first_failing_html(ff, report['passed'])}{probe}"
+    body = (f"{first_failing_html(ff, report['passed'], fd)}{probe}"
             f"<p>REFERENCE {html.escape(report['reference'])}<br>TEST {html.escape(report['test'])}</p>"
             f"{legend}{top}<h2>Thresholds</h2>{thresholds}<h2>Metrics</h2>{metrics}{missing}{rest}")
     return page("softpond compare", report["passed"], summary, body,
-                {"report": "compare", "failed-stages": ",".join(failed), "first-failing": ff["stage"] if ff else ""})
+                {"report": "compare", "failed-stages": ",".join(failed), "first-failing": ff["stage"] if ff else "",
+                 "first-departing": fd["stage"] if fd else ""})
 
 
-def first_failing_html(ff: dict | None, passed: bool) -> str:
-    """The block under the summary: the first stage beyond tolerance in pipeline order, and the
-    troubleshooting row of docs/porting.md that matches its pattern (``diagnose``)."""
-    if not ff:
-        return '<p id="first-failing" data-stage="">First stage beyond tolerance: none.</p>'
-    t = ff["troubleshooting"]
-    how = "decides" if ff["decides"] else ("reported only" + ("; the deciding stages pass" if passed else ""))
+def _troubleshooting_table(t: dict | None) -> str:
+    """A troubleshooting row of docs/porting.md (``diagnose``'s fields) as a small table."""
+    if t is None:
+        return ""
     code = lambda text: html.escape(text).replace("`", "")  # noqa: E731 - the table's Markdown code marks
-    rows = "" if t is None else "".join(f"<tr><th class=\"l\">{k}</th><td class=\"l\">{code(v)}</td></tr>" for k, v in (
+    rows = "".join(f"<tr><th class=\"l\">{k}</th><td class=\"l\">{code(v)}</td></tr>" for k, v in (
         ("pattern", t["pattern"]), ("symptom", t["symptom"]), ("look first at", t["look_first"]),
         ("then at", t["then"]), ("usual cause", t["cause"])))
+    return f'<table class="troubleshooting">{rows}</table>'
+
+
+def first_failing_html(ff: dict | None, passed: bool, fd: dict | None = None) -> str:
+    """The block under the summary: the first stage beyond tolerance in pipeline order, where the
+    port first departs (``diagnose.first_departing``) when that is another stage, and the
+    troubleshooting row of docs/porting.md for the stage the hints key on (``diagnose``)."""
+    keyed = ff.get("hints_for", ff["stage"]) if ff else (fd["stage"] if fd else None)
+    departure = ""
+    if fd and not (ff and fd["stage"] == ff["stage"]):
+        how = ("decides" if fd["decides"] else "reported only") + (", within the profile" if fd["passed"] else "")
+        departure = (f'<div id="first-departing" data-stage="{html.escape(fd["stage"])}"><h2>Where the port first '
+                     f'departs, in pipeline order: <a href="#stage-{html.escape(fd["stage"])}">'
+                     f'{html.escape(fd["stage"])}</a> <span class="fail">({html.escape(how)})</span></h2>'
+                     f"<p>{html.escape(fd['reason'])}</p>"
+                     + (_troubleshooting_table(fd["troubleshooting"]) if keyed == fd["stage"] else "") + "</div>")
+    if not ff:
+        return '<p id="first-failing" data-stage="">First stage beyond tolerance: none.</p>' + departure
+    how = "decides" if ff["decides"] else ("reported only" + ("; the deciding stages pass" if passed else ""))
+    here = f"<p>The port departs here: {html.escape(fd['reason'])}</p>" if fd and fd["stage"] == ff["stage"] else ""
     gap = ""
     if ff["not_compared_before"]:
         gap = (f"<p>Not in TEST, so not judged before it: {html.escape(', '.join(ff['not_compared_before']))}: "
                "write them to locate the bug.</p>")
-    return (f'<div id="first-failing" data-stage="{html.escape(ff["stage"])}"><h2>First stage beyond tolerance, in '
-            f'pipeline order: <a href="#stage-{html.escape(ff["stage"])}">{html.escape(ff["stage"])}</a> '
-            f'<span class="{"fail" if ff["decides"] else "info"}">({html.escape(how)})</span></h2>'
-            f"<p>{html.escape('; '.join(ff['reasons']))}</p>{gap}"
-            + (f'<table class="troubleshooting">{rows}</table>' if rows else "") + "</div>")
+    table = _troubleshooting_table(ff["troubleshooting"])
+    if keyed != ff["stage"] and table:
+        table = (f'<p>The hints are for where the port first departs: <a href="#first-departing">'
+                 f'{html.escape(keyed)}</a>.</p>')
+    block = (f'<div id="first-failing" data-stage="{html.escape(ff["stage"])}"><h2>First stage beyond tolerance, in '
+             f'pipeline order: <a href="#stage-{html.escape(ff["stage"])}">{html.escape(ff["stage"])}</a> '
+             f'<span class="{"fail" if ff["decides"] else "info"}">({html.escape(how)})</span></h2>'
+             f"<p>{html.escape('; '.join(ff['reasons']))}</p>{here}{gap}{table}</div>")
+    return departure + block if keyed != ff["stage"] else block + departure
 
 
 PROBE_LIMIT = 8 << 20  # bytes of compressed values a report embeds for the click-to-probe, at most
