@@ -114,8 +114,11 @@ def test_non_finite_lookup_is_flagged_for_the_reference():
     from softpond.passes import attribute_table
     from softpond.texture import Texture
 
+    from softpond.framesetup import frame_setup
+
     scene, t = golden.case_scene(golden.select(["default"])[0])
     frame = render(scene, time=t, size=(32, 32), skip=False)
+    records = frame_setup(scene, t, size=(32, 32), skip=False).uniforms  # the kernels take the setup's records
     main = frame.passes["main"]
     by_name = {m.name: m for m in scene.meshes}
     maps = [Texture(frame.passes[k].color, mipmaps=False) for k in ("reflection", "refraction")]
@@ -131,9 +134,10 @@ def test_non_finite_lookup_is_flagged_for_the_reference():
                 tab[:, cm.columns(mesh)["uv"]] = np.inf
             out = np.zeros((32 * 32, 3), np.float32)
             if name == "water":
-                ok = cw.shade(main, mesh, tab, pixels, scene, *maps, t, out, np.zeros(32 * 32, np.float32), None)
+                ok = cw.shade(main, mesh, tab, pixels, scene, *maps, out, np.zeros(32 * 32, np.float32), None,
+                              records.water)
             else:
-                ok = cm.shade("terrain", main, mesh, tab, pixels, scene, out)
+                ok = cm.shade("terrain", main, mesh, tab, pixels, scene, out, records)
             assert ok is (not poison), (name, poison)
 
 
@@ -148,8 +152,11 @@ def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
     from softpond.shading.uniforms import frame_uniforms
     from softpond.texture import Texture
 
+    from softpond.framesetup import frame_setup
+
     scene, t = golden.case_scene(golden.select(["default"])[0])
     frame = render(scene, time=t, size=(32, 32), skip=False)
+    records = frame_setup(scene, t, size=(32, 32), skip=False).uniforms  # the kernels take the setup's records
     main = frame.passes["main"]
     u = frame_uniforms(scene, t, (32, 32))
     by_name = {m.name: m for m in scene.meshes}

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..jit import njit, prange
 from ..scene.samplers import TERRAIN_LAYERS, samplers
-from ..texture.sampler import Sampler
+from ..texture.sampler import ADDRESS_MODES, Sampler
 from . import materials as ref
 from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE
 from .kernel_common import (columns, corner, fclip, fmax, footprint_memo, frag_args, interp, lod, lookup, normalize,
@@ -25,7 +25,7 @@ CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 _EPS = np.float32(1e-20)
-_WRAP = np.int64(0)  # address mode (sampler.ADDRESS_MODES), typed as linear_block takes it
+_WRAP = np.int64(ADDRESS_MODES["wrap"])  # the sampler's table's mode, typed int64 as linear_block takes it
 _MIPS = np.bool_(True)  # typed bool: one specialization of linear_block
 _NO_MIPS = np.bool_(False)
 

@@ -21,7 +21,7 @@ import numpy as np
 from .. import detmath
 from ..jit import njit, prange
 from ..scene.samplers import samplers
-from ..texture.sampler import Sampler
+from ..texture.sampler import ADDRESS_MODES, Sampler
 from . import water as reference
 from .kernel_common import (F32, columns, corner, fmax, fmin, footprint_memo, frag_args, interp, lod, lookup, normalize,
                             tex_args, uv_footprint)
@@ -32,8 +32,9 @@ _F1 = np.float32(1.0)
 _F2 = np.float32(2.0)
 _HALF = np.float32(0.5)
 _EPS = np.float32(1e-30)
-_WRAP = np.int64(0)  # address modes (sampler.ADDRESS_MODES), typed as the sampler's functions take them
-_CLAMP = np.int64(1)
+# address modes, from the sampler's table, typed int64 as the sampler's functions take them
+_WRAP = np.int64(ADDRESS_MODES["wrap"])
+_CLAMP = np.int64(ADDRESS_MODES["clamp"])
 _X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, typed int64 as interp's others
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
 # Step 6's murk blend and step 8 are the reference's own functions, compiled here for float32
