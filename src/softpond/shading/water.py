@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import detmath
+from . import ambiguity
 from ..raster import channel_rows
 from ..scene.model import Scene
 from ..scene.samplers import samplers
@@ -232,10 +233,13 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     duv_dx = frag.dx["uv"] * u.tex_scale
     duv_dy = frag.dy["uv"] * u.tex_scale
     use = samplers(scene.render)  # every lookup through its sampler (scene.samplers)
-    n0 = channel_rows(use["wave_map0"].sample(w.wave_map0, uv + off0, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
+    c0, c1 = uv + off0, uv + off1
+    if use["wave_map0"].filter == "nearest":  # the conforming other texel, when asked (shading.ambiguity)
+        c0, c1 = ambiguity.select(c0, w.wave_map0, frag.pixels), ambiguity.select(c1, w.wave_map1, frag.pixels)
+    n0 = channel_rows(use["wave_map0"].sample(w.wave_map0, c0, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
     n0 *= F(2.0)  # n0 = 2 texel - 1
     n0 -= F(1.0)
-    n1 = channel_rows(use["wave_map1"].sample(w.wave_map1, uv + off1, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
+    n1 = channel_rows(use["wave_map1"].sample(w.wave_map1, c1, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
     n1 *= F(2.0)
     n1 -= F(1.0)
     n0 += n1  # normal = normalize(0.5 (n0 + n1))

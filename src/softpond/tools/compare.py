@@ -52,6 +52,13 @@ Profiles (``PROFILES``; docs/porting.md says why):
   compared in their own units against the same absolute tolerance and reported, because a
   GPU's LOD from quad differences moves them legitimately (``--gate-all`` lets them decide).
 
+Conforming-lookup ambiguity (a kit's manifest ``ambiguity``, spec.md "Conforming nearest
+lookups", ``kit_alternatives``): where a point-sampled wave lookup lies within 2^-8 texel of a
+texel boundary, the texel across it is a conforming answer too; at those pixels (every stage the
+other texel changes, as the edge mask's stages inherit it) a value within the tolerance of the
+kit's alternative is accepted and counted ("ambiguous, accepted"), under every profile but
+``exact``; no tolerance changes.
+
 Where a port first departs (``diagnose.first_departing``, docs/porting.md, "Troubleshooting"):
 besides the first stage beyond the profile, the report names the first stage, in pipeline
 order, with a counted pixel beyond ``diagnose.DEPART``/255 among the stages where the reference
@@ -86,7 +93,7 @@ import numpy as np
 
 from . import diagnose
 from .export import load_manifest
-from .report import heatmap_rgb
+from .report import ambiguous_cell, heatmap_rgb
 from ..frametools import is_stage_folder
 from ..stages import BY_NAME, MAP_SAMPLED, WATER_STAGES
 from ..image import to_unorm8, write_png
@@ -137,6 +144,8 @@ class StageResult:
     masked_max_abs: float = 0.0  # the worst difference the edge mask hid (its pixels are not judged)
     masked_beyond: int = 0  # masked pixels beyond the tolerance
     departing_pixels: int = 0  # counted pixels beyond diagnose.DEPART/255: where a port departs (diagnose)
+    ambiguous_pixels: int = 0  # counted pixels where another texel is conforming (kit_alternatives)
+    ambiguous_accepted: int = 0  # of those, judged against the alternative: within it, beyond the reference
     max_abs: float = 0.0
     rmse: float = 0.0
     psnr: float = math.inf
@@ -408,6 +417,38 @@ def kit_masks(kit, manifest: dict | None = None) -> dict[str, np.ndarray]:
     return masks
 
 
+def kit_alternatives(kit: Path, manifest: dict, refs: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """stage -> (ambiguous (H, W) bool, the alternative values) of a kit's conforming-lookup
+    ambiguity (its manifest's ``ambiguity``, spec.md "Conforming nearest lookups"): the marked
+    main-pass pixels (``final``'s through ``supersampled_mask``) where the alternative differs
+    from the reference; ``refs``: name -> (path, reference array, eight_bit) of the stages
+    compared. Empty for a kit without it; CompareError for an entry that does not fit."""
+    entry = manifest.get("ambiguity")
+    if not entry:
+        return {}
+    try:
+        marked = _load_npy(kit / entry["mask"]) > 0
+        files = {n: kit / rel for n, rel in entry["stages"].items() if n in refs}
+    except (KeyError, TypeError, AttributeError) as e:
+        raise CompareError(f"REFERENCE: {kit / 'manifest.json'}: malformed 'ambiguity' ({type(e).__name__} {e})") from None
+    out = {}
+    for name, path in files.items():
+        ref_path, ref = refs[name][:2]
+
+        def same_shape(shape, dtype, path=path, ref_path=ref_path, ref=ref):
+            if tuple(shape) != ref.shape:
+                raise _shape_error(path, shape, ref_path, ref.shape)
+
+        alt = _load_npy(path, same_shape)
+        base = supersampled_mask(marked, manifest["size"]) if name == "final" else marked
+        if base.shape != ref.shape[:2]:
+            raise CompareError(f"REFERENCE: {kit / entry['mask']}: {list(base.shape)} does not fit {name} "
+                               f"{list(ref.shape[:2])}")
+        differs = _as_hwc(alt.astype(np.float32) != ref.astype(np.float32)).any(axis=2)
+        out[name] = (base & differs, alt.astype(np.float32))
+    return out
+
+
 def supersampled_mask(mask: np.ndarray, size) -> np.ndarray:
     """A main-pass mask for the output frame: with ``supersample`` k the main pass is k times
     the output per axis and ``final`` its k x k box filter, so an output pixel is masked when any
@@ -437,8 +478,13 @@ def _flip(ref01: np.ndarray, test01: np.ndarray):
 
 
 def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=False, test_png=False,
-                   domain=None, mask=None, flip=True):
+                   domain=None, mask=None, flip=True, alternative=None):
     """Compare one stage -> (StageResult, per-pixel max channel difference in 1/255 or None).
+
+    ``alternative``: (ambiguous (H, W) bool, values) of a conforming-lookup ambiguity
+    (``kit_alternatives``): at an ambiguous counted pixel, a TEST value beyond the tolerance of
+    the reference's but within it of the alternative's is judged against the alternative
+    (``ambiguous_accepted``); the tolerance itself never changes.
 
     Any non-finite value of TEST fails the stage, whatever its kind, profile or region
     (docs/porting.md, "Exit codes"): it decides even where the profile only reports the kind,
@@ -487,6 +533,21 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
     d = np.abs(diff)
     dmax = d.max(axis=2)
     lsb = dmax * 255.0
+    if alternative is not None and not profile.exact:
+        amb = np.asarray(alternative[0], bool) & dom & ~msk
+        a = _as_hwc(alternative[1])
+        af = to_unorm8(a).astype(np.float64) / 255.0 if quant else a.astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            adiff = af - tf
+        adiff[bad_px] = np.inf
+        alsb = np.abs(adiff).max(axis=2) * 255.0
+        take = amb & (lsb > profile.tolerance + 1e-6) & (alsb <= profile.tolerance + 1e-6)
+        res.ambiguous_pixels = int(amb.sum())
+        res.ambiguous_accepted = int(take.sum())
+        diff[take] = adiff[take]  # judged against the conforming other texel's value
+        d = np.abs(diff)
+        dmax = d.max(axis=2)
+        lsb = dmax * 255.0
     if profile.exact:
         if quant:
             same = r8 == t8
@@ -733,6 +794,7 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
     if not tests:
         raise CompareError(f"TEST: {test_dir} has none of the reference's stages (stages/<name>.npy or .png)")
     masks, domains = judging(ref_dir, manifest, profile.edge_mask and edge)
+    alternatives = {} if profile.exact else kit_alternatives(ref_dir, manifest, {n: refs[n] for n in tests})
     for what, by_name in (("edge mask", masks), ("water mask", domains)):
         for name in tests:
             if name in by_name and np.shape(by_name[name]) != refs[name][1].shape[:2]:
@@ -751,7 +813,8 @@ def compare_dirs(ref_dir, test_dir, profile: Profile, *, stages=None, heatmap_di
             continue
         tp, test, test8 = tests[name]
         res, heat = compare_arrays(name, ref, test, profile, kind=kinds[name], ref_png=ref8, test_png=test8,
-                                   domain=domains.get(name), mask=masks.get(name), flip=flip)
+                                   domain=domains.get(name), mask=masks.get(name), flip=flip,
+                                   alternative=alternatives.get(name))
         results[name] = res
         if arrays is not None:
             arrays[name] = (ref, test, heat)
@@ -879,7 +942,8 @@ def format_report(report: dict) -> str:
     head = (f"softpond compare: {report['reference']} vs {report['test']}, profile {p['name']}"
             + ("" if p["exact"] else f" (tolerance {p['tolerance']}/255, <= {100 * p['max_share_beyond']:g}% beyond"
                f", edge mask {'on' if report['edge_mask'] else 'off'}, FLIP {'on' if report['flip_available'] else 'not installed'})"))
-    cols = f"{'stage':<16} {'kind':<5} {'pixels':>7} {'masked':>7} {'max|d|':>9} {'RMSE':>9} {'PSNR':>6} {'>k':>7} {'<=2/255':>8} {'FLIP mean/p95/p99':>19}  result"
+    cols = (f"{'stage':<16} {'kind':<5} {'pixels':>7} {'masked':>7} {'max|d|':>9} {'RMSE':>9} {'PSNR':>6} {'>k':>7} "
+            f"{'<=2/255':>8} {'FLIP mean/p95/p99':>19} {'ambiguous, accepted':>19}  result")
     lines = [head]
     if "first_failing" in report:
         lines.append(diagnose.headline(report["first_failing"], report["passed"], report.get("first_departing")))
@@ -897,7 +961,8 @@ def format_report(report: dict) -> str:
         if not r["gated"]:
             verdict = "(info) " + ("within" if r["passed"] else "beyond: " + "; ".join(r["reasons"]))
         lines.append(f"{n:<16} {r['kind']:<5} {r['counted_pixels']:>7} {masked:>7} {maxd:>9} {r['rmse']:>9.2e} {psnr:>6} "
-                     f"{100 * r['share_beyond']:>6.2f}% {100 * r['share_within_2']:>7.2f}% {flip:>19}  {verdict}")
+                     f"{100 * r['share_beyond']:>6.2f}% {100 * r['share_within_2']:>7.2f}% {flip:>19} "
+                     f"{ambiguous_cell(r):>19}  {verdict}")
     lines += masked_lines(report)
     if report["missing"]:
         lines.append(f"not in TEST (not compared): {', '.join(report['missing'])}")

@@ -378,6 +378,7 @@ at `t = 1 - v`; the picture is the same, so front faces stay clockwise (`glFront
 | `passes/<pass>/tri_id.npy` | softpond's triangle-id buffer (H, W) int32: id = mesh `id_offset` + triangle index, -1 where nothing was drawn (`softpond compare` builds its edge mask from it) |
 | `stages/<stage>.npy` | softpond's result of every stage, float32 |
 | `stages/<stage>.png` | previews: colour stages as 8-bit (the value a GPU's 8-bit target holds), vectors as 0.5 + 0.5 v, depths stretched |
+| `stages/ambiguity.npy`, `stages/ambiguous_<stage>.npy` | only with point-sampled wave maps (manifest `ambiguity`): the main pass's pixels where a nearest lookup lies within 2^-8 texel of a texel boundary (uint8, 1 where marked), and the stages as the texels across those boundaries make them; `softpond compare` accepts either value there (spec, "Conforming nearest lookups") |
 | `README.md` | this file |
 
 ## Passes (manifest `passes`, in draw order)
@@ -490,6 +491,31 @@ def write_kit(scene, time: float | None, out_dir, *, label: str = "scene", frame
     return manifest
 
 
+def _write_ambiguity(setup, frame, out, write_npy) -> dict | None:
+    """The conforming-lookup ambiguity of a frame whose wave maps are point-sampled (spec.md,
+    "Conforming nearest lookups"; ``shading.ambiguity``): ``stages/ambiguity.npy``, the main
+    pass's pixels where a nearest wave lookup lies within 2^-8 texel of a texel boundary (uint8
+    0/1), and ``stages/ambiguous_<stage>.npy``, each stage as the texels across those boundaries
+    make it, for every stage they change (the wave normal and everything computed from it).
+    The manifest's ``ambiguity`` entry names them; None (no entry) for other frames."""
+    from ..shading import ambiguity
+
+    if setup.scene.render.wave_filter != "nearest" or not frame.stats.get("water_pixels"):
+        return None
+    alt, marked = ambiguity.alternative_frame(setup)
+    entry = dict(coordinate_bits=ambiguity.SUBTEXEL_BITS, mask="stages/ambiguity.npy", mask_pass="main",
+                 marked_pixels=int(marked.sum()), stages={})
+    write_npy(out / entry["mask"], marked.astype(np.uint8))
+    for name, arr in frame.stages.items():
+        other = alt.stages.get(name)
+        if other is None or np.array_equal(other, arr):
+            continue
+        rel = f"stages/ambiguous_{name}.npy"
+        write_npy(out / rel, np.asarray(other, dtype=np.float32))
+        entry["stages"][name] = rel
+    return entry
+
+
 def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes,
                digests) -> dict:
     from ..pipeline import render
@@ -578,6 +604,7 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
                             channels=list(st.channels) if st else [], paper=st.paper if st else "",
                             npy=f"stages/{name}.npy", png=f"stages/{name}.png")
     say(f"softpond: wrote {len(stages)} stages")
+    ambiguous = _write_ambiguity(setup, frame, out, write_npy)
 
     from ..shading.uniforms import as_plain
 
@@ -596,6 +623,7 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
                     clip_method=rs.clip_method, clip_offset=_f(rs.clip_offset), clip_refraction=bool(rs.clip_refraction),
                     map_scissor=None if frame.stats.get("map_scissor") is None else [int(v) for v in frame.stats["map_scissor"]]),
         water_pixels=int(frame.stats.get("water_pixels", 0)),
+        **({"ambiguity": ambiguous} if ambiguous else {}),
     )
 
     def pass_line(p):

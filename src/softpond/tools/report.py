@@ -238,6 +238,12 @@ def check_html_target(path, option: str = "--html") -> Path:
 # --------------------------------------------------------------------------- compare
 
 
+def ambiguous_cell(r: dict) -> str:
+    """A stage's "ambiguous, accepted" column (text and HTML): N of its M pixels where another
+    texel is conforming were judged against that texel's value, or "-" where there are none."""
+    return f"{r['ambiguous_accepted']} of {r['ambiguous_pixels']}" if r.get("ambiguous_pixels") else "-"
+
+
 def compare_html(report: dict, images: dict, values: str | None = None) -> str:
     """The report of ``softpond compare`` (``compare.run``'s dict) with per-stage images:
     ``images[name] = (reference RGB8, test RGB8 or None, diff heat map RGB8 or None)``;
@@ -266,10 +272,12 @@ def compare_html(report: dict, images: dict, values: str | None = None) -> str:
                      "yes" if r["gated"] else "no", str(r["counted_pixels"]), str(r["masked_pixels"]), maxd,
                      _num(r["rmse"], ".2e"), _num(r["psnr"], ".1f"), f"{100 * r['share_beyond']:.3f}%",
                      f"{100 * r['share_within_2']:.2f}%", _num(r["flip_mean"], ".4f"), _num(r["flip_p99"], ".4f"),
+                     ambiguous_cell(r),
                      f'<span data-stage="{html.escape(n)}" data-result="{"pass" if r["passed"] else "fail"}">'
                      f"{verdict}</span>", why])
     metrics = _table(["stage", "kind", "decides", "pixels", "masked", "max |d|", "RMSE", "PSNR", "beyond k",
-                      "within 2/255", "FLIP mean", "FLIP p99", "result", "why"], rows, cls="metrics")
+                      "within 2/255", "FLIP mean", "FLIP p99", "ambiguous, accepted", "result", "why"], rows,
+                     cls="metrics")
     missing = (f"<p>Not in TEST (not compared): {html.escape(', '.join(report['missing']))}</p>"
                if report["missing"] else "")
     # what to look at first, above the tables: where the port first departs (diagnose.

@@ -1,0 +1,107 @@
+"""Conforming nearest lookups (spec.md, "Conforming nearest lookups"; softpond.shading.ambiguity):
+the kit of a case with point-sampled wave maps marks the pixels where a lookup lies within 2^-8
+texel of a texel boundary and carries the stages as the other texel makes them; compare accepts
+either value there ("ambiguous, accepted"), and only there."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from softpond.framesetup import setup_of
+from softpond.image import write_npy
+from softpond.shading import ambiguity
+from softpond.tools import compare, export
+
+@pytest.fixture(scope="module")
+def kit(tmp_path_factory):
+    scene, t, label = export.resolve_case("wave_nearest")  # at its golden size: the share is the case's
+    out = tmp_path_factory.mktemp("ambiguity") / "kit"
+    export.write_kit(scene, t, out, label=label)
+    return out, scene, t
+
+
+def _port(kit_dir, dest, replace=None):
+    """The kit's stages as a port's output; ``replace``: stage -> (pixels (H, W) bool, values)
+    written there instead."""
+    (dest / "stages").mkdir(parents=True)
+    m = export.load_manifest(kit_dir)
+    for n, info in m["stages"].items():
+        a = np.load(kit_dir / info["npy"])
+        if replace and n in replace:
+            where, values = replace[n]
+            a[where] = values[where]
+        write_npy(dest / "stages" / f"{n}.npy", a)
+    return dest
+
+
+def test_neighbour_moves_only_lookups_near_a_boundary():
+    w = 4
+    u = np.array([2 + 2.0 ** -10, 2 - 2.0 ** -10, 2 + 2.0 ** -7, 2.5], np.float64) / w
+    coord = np.stack([u, np.full(4, 0.5 / w)], axis=1).astype(np.float32)
+    moved, amb = ambiguity.neighbour(coord, w, w)
+    assert amb.tolist() == [True, True, False, False]
+    assert np.floor(moved[:, 0] * w).tolist() == [1, 2, 2, 2]  # across the boundary at 2, or where it was
+    assert (moved[:, 1] == coord[:, 1]).all()
+    assert ambiguity.neighbour(coord, w, w, bits=None)[1].all()
+
+
+def test_the_kit_marks_under_3_percent_and_carries_the_other_texels_stages(kit):
+    out, *_ = kit
+    m = export.load_manifest(out)
+    entry = m["ambiguity"]
+    assert entry["coordinate_bits"] == ambiguity.SUBTEXEL_BITS == 8
+    marked = np.load(out / entry["mask"]) > 0
+    water = np.load(out / m["stages"]["water_mask"]["npy"]) > 0
+    assert marked.any() and not (marked & ~water).any()
+    assert {"wave_normal", "fresnel", "final"} <= set(entry["stages"]) and "projected_uv" not in entry["stages"]
+    refs = {n: (out / m["stages"][n]["npy"], np.load(out / m["stages"][n]["npy"]), False) for n in m["stages"]}
+    domains = compare.water_domains(water)
+    for name, (amb, alt) in compare.kit_alternatives(out, m, refs).items():
+        dom = domains.get(name, np.ones(amb.shape, bool))
+        assert 0 < amb.sum() < 0.03 * dom.sum(), name  # of the stage's pixels
+        assert (alt[~amb] == refs[name][1][~amb]).all(), name  # the alternative only where marked
+
+
+def test_a_port_that_reads_the_other_texel_where_marked_passes(kit, tmp_path):
+    out, *_ = kit
+    m = export.load_manifest(out)
+    refs = {n: (out / m["stages"][n]["npy"], np.load(out / m["stages"][n]["npy"]), False) for n in m["stages"]}
+    alts = compare.kit_alternatives(out, m, refs)
+    port = _port(out, tmp_path / "other", {n: alts[n] for n in alts})
+    rep = compare.run(out, port, flip=False, gate_all=True)
+    assert rep["passed"], compare.format_report(rep)
+    r = rep["stages"]["wave_normal"]
+    assert r["ambiguous_accepted"] > 0 and r["share_beyond"] == 0.0 and r["max_abs"] <= 3 / 255 + 1e-6
+    assert rep["stages"]["final"]["ambiguous_accepted"] > 0
+    text = compare.format_report(rep)
+    assert "ambiguous, accepted" in text.splitlines()[2]
+    assert f"{r['ambiguous_accepted']} of {r['ambiguous_pixels']}" in next(
+        line for line in text.splitlines() if line.startswith("wave_normal "))
+    # the same port against the kit without its ambiguity: the other texels are judged as errors
+    bare = tmp_path / "bare"
+    shutil.copytree(out, bare)
+    m.pop("ambiguity")
+    (bare / "manifest.json").write_text(json.dumps(m))
+    rep = compare.run(bare, port, flip=False, gate_all=True)
+    assert not rep["passed"] and rep["stages"]["wave_normal"]["ambiguous_pixels"] == 0
+    assert not rep["stages"]["wave_normal"]["passed"]
+
+
+def test_the_other_texel_at_an_unmarked_pixel_fails(kit, tmp_path):
+    out, scene, t = kit
+    m = export.load_manifest(out)
+    marked = np.load(out / m["ambiguity"]["mask"]) > 0
+    water = np.load(out / m["stages"]["water_mask"]["npy"]) > 0
+    setup = setup_of(scene, t, {}, stages=True, caller="test", left_out=None)
+    forced, _ = ambiguity.alternative_frame(setup, bits=None)  # every lookup across its nearer boundary
+    unmarked = water & ~marked
+    port = _port(out, tmp_path / "wrong", {n: (unmarked, np.asarray(forced.stages[n]))
+                                             for n in m["ambiguity"]["stages"] if n != "final"})
+    rep = compare.run(out, port, flip=False, gate_all=True)
+    r = rep["stages"]["wave_normal"]
+    assert not rep["passed"] and not r["passed"] and r["share_beyond"] > 0.005
+    assert r["ambiguous_accepted"] == 0
