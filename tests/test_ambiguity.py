@@ -81,6 +81,15 @@ def test_a_port_that_reads_the_other_texel_where_marked_passes(kit, tmp_path):
     assert "ambiguous, accepted" in text.splitlines()[2]
     assert f"{r['ambiguous_accepted']} of {r['ambiguous_pixels']}" in next(
         line for line in text.splitlines() if line.startswith("wave_normal "))
+    js = json.loads(json.dumps(compare._json_safe(rep)))
+    assert js["stages"]["wave_normal"]["ambiguous_accepted"] == r["ambiguous_accepted"]
+    from softpond.tools import report
+
+    arrays = {}
+    rep_html = compare.run(out, port, flip=False, arrays=arrays)
+    page = report.compare_html(rep_html, report.compare_images_for(rep_html, arrays))
+    assert "<th>ambiguous, accepted</th>" in page.replace(' class="l"', "")
+    assert f"<td>{r['ambiguous_accepted']} of {r['ambiguous_pixels']}</td>" in page.replace(' class="l"', "")
     # the same port against the kit without its ambiguity: the other texels are judged as errors
     bare = tmp_path / "bare"
     shutil.copytree(out, bare)
