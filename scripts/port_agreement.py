@@ -169,7 +169,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", help="golden case names (default: all)")
     ap.add_argument("--port", default="gl", help="gl, wgpu, webgl, or the path of a port script taking KIT OUT (default gl)")
-    ap.add_argument("--map-format", choices=("unorm8", "float32"), help="GL port option (its default: unorm8)")
+    ap.add_argument("--map-format", choices=("unorm8", "float32"), help="GL port option (its default: as the kit stores the maps)")
     ap.add_argument("--positions", choices=("matrix", "clip"), help="GL port option (its default: matrix)")
     ap.add_argument("--y-flip", choices=("readback", "projection"), help="GL port option (its default: readback)")
     ap.add_argument("--port-args", help="more options for the port, one string (e.g. '--clip discard' for ports/wgpu, "

@@ -79,7 +79,10 @@ def test_gl_port_agrees_with_softpond(case, kits, work):
     for name in ("refraction_map", "reflection_map", "scene", "final"):
         assert rep["stages"][name]["gated"] and rep["stages"][name]["passed"], text
     info = json.loads((out / "port.json").read_text())
-    assert info["map_format"] == "unorm8" and info["case"] == case
+    # the maps' targets as the kit stores them (float32_maps: RGBA32F)
+    stored = json.loads((kit / "manifest.json").read_text())["map_samplers"]["refraction_map"]["stored_as"]
+    assert info["map_format"] == stored and info["case"] == case
+    assert np.load(out / "stages/refraction_map.npy").dtype == (np.float32 if stored == "float32" else np.uint8)
 
 
 def test_water_mask_matches_exactly(kits, work):
@@ -131,6 +134,34 @@ def test_a_port_that_drops_the_clip_plane_fails(kits, work):
     # the maps show it (geometry on the wrong side of the water); at this camera the water
     # hardly samples those texels, so it is the per-stage comparison that catches it
     assert not rep["stages"]["reflection_map"]["passed"] and not rep["stages"]["refraction_map"]["passed"], text
+
+
+def test_a_port_that_never_enables_the_clip_distance_passes_llvmpipe_and_fails_port_lint(kits, work):
+    """docs/porting.md, "What llvmpipe and lavapipe cannot catch": GL ignores a clip distance that
+    is not enabled, but llvmpipe clips whenever the vertex shader writes gl_ClipDistance, so this
+    port passes the clip cases bit for bit; the static check (softpond port-lint) is what fails it.
+    Should llvmpipe ever honour the enable, the first assertion fails: then a case catches it."""
+    from softpond.tools import portlint
+
+    port = work / "port_noenable"
+    shutil.copytree(PORT_DIR, port, ignore=shutil.ignore_patterns("__pycache__"))
+    src = (port / "render.py").read_text()
+    enable = "            self.ctx.enable_direct(CLIP_DISTANCE0)\n"
+    assert src.count(enable) == 1
+    (port / "render.py").write_text(src.replace(enable, "            pass  # GL_CLIP_DISTANCE0 never enabled\n"))
+    for case in ("fig3_clipped", "clip_user_plane"):
+        kit = kits(case)
+        good, bad = work / "noenable" / case / "good", work / "noenable" / case / "bad"
+        run_port(kit, good)
+        proc = subprocess.run([sys.executable, str(port / "render.py"), str(kit), str(bad)], capture_output=True, text=True,
+                              env={**os.environ, "EGL_PLATFORM": os.environ.get("EGL_PLATFORM", "surfaceless")})
+        assert proc.returncode == 0, proc.stderr
+        for stage in ("reflection_map", "refraction_map", "final"):
+            np.testing.assert_array_equal(np.load(bad / f"stages/{stage}.npy"), np.load(good / f"stages/{stage}.npy"))
+        assert report_of(kit, bad)[0]["passed"]
+    found = portlint.lint(portlint.read_sources(port))
+    assert [(f.path, f.rule) for f in found if f.severity == "error"] == [("scene.vert", "clip-distance-enable")]
+    assert not [f for f in portlint.lint(portlint.read_sources(PORT_DIR)) if f.severity == "error"]
 
 
 def test_a_port_that_gets_the_winding_wrong_fails(kits, work):
@@ -258,12 +289,12 @@ def _last_line(proc):
 
 
 @pytest.mark.parametrize("texture, address, expect", [
-    ("sand", "mirror", "textures.sand.sampler.address: 'mirror' (u) is not mapped by this port"),
-    ("wave_map0", ["wrap", "border"], "textures.wave_map0.sampler.address: ['wrap', 'border']: border on one axis"),
     ("clouds", "mirror_once", "textures.clouds.sampler.address: 'mirror_once' (u) is not one of"),
+    ("wave_map0", ["mirror", "clamp_to_zero"], "textures.wave_map0.sampler.address: 'clamp_to_zero' (v) is not one of"),
     ("rock", 7, "textures.rock.sampler.address: 7 is neither a mode nor a pair"),
+    ("stone", ["wrap"], "textures.stone.sampler.address: ['wrap'] is neither a mode nor a pair"),
 ])
-def test_unmapped_address_modes_are_refused_before_any_work(kits, work, texture, address, expect):
+def test_unknown_address_modes_are_refused_before_any_work(kits, work, texture, address, expect):
     kit = kits("fig5_perturbed")
     tag = f"{texture}_{address if isinstance(address, str) else '_'.join(map(str, address)) if isinstance(address, list) else address}"
     bad = _edited_kit(kit, work / "refuse" / tag / "kit",
@@ -299,6 +330,63 @@ def test_border_is_mapped_to_clamp_to_border(kits, work):
     st = port.sampler_state(port.Kit(bad), "sand")
     assert st["wrap"] == ["clamp-to-border", "clamp-to-border"] and st["border_color"] == [0.0, 0.0, 0.0, 0.0]
     assert run_port(bad, work / "border" / "gl").returncode == 0
+
+
+def test_every_address_mode_is_the_sampler_objects_own_per_axis(kits):
+    """mirror is GL_MIRRORED_REPEAT and border GL_CLAMP_TO_BORDER on its axis alone (moderngl's
+    samplers can set neither): the GL sampler object's own state, read back from GL."""
+    import ctypes
+
+    spec = importlib.util.spec_from_file_location("softpond_gl_port_w", PORT)
+    port = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(port)
+    ctx = port.create_context()
+    try:
+        gl = port.GL()
+        get = gl.function("glGetSamplerParameteriv", None, ctypes.c_uint, ctypes.c_uint, ctypes.POINTER(ctypes.c_int))
+        getf = gl.function("glGetSamplerParameterfv", None, ctypes.c_uint, ctypes.c_uint, ctypes.POINTER(ctypes.c_float))
+        for address, expect in ((["mirror", "border"], (0x8370, 0x812D)), (["border", "wrap"], (0x812D, 0x2901)),
+                                (["clamp", "mirror"], (0x812F, 0x8370)), ("wrap", (0x2901, 0x2901))):
+            st = port._gl_sampler({"filter": "trilinear", "address": address, "lod_bias": 0.5,
+                                   "border_color": [0.5, 0.25, 1.0, 1.0]}, "textures.x.sampler", 9)
+            obj = port.SamplerObject(gl, st, 9)
+            got = []
+            for pname in (port.GL_TEXTURE_WRAP_S, port.GL_TEXTURE_WRAP_T, port.GL_TEXTURE_MIN_FILTER):
+                v = ctypes.c_int(0)
+                get(obj.name, pname, ctypes.byref(v))
+                got.append(v.value)
+            border = (ctypes.c_float * 4)()
+            getf(obj.name, port.GL_TEXTURE_BORDER_COLOR, border)
+            max_lod = ctypes.c_float(0)
+            getf(obj.name, port.GL_TEXTURE_MAX_LOD, ctypes.byref(max_lod))
+            assert tuple(got[:2]) == expect and got[2] == port.GL_LINEAR_MIPMAP_LINEAR, (address, got)
+            assert list(border) == [0.5, 0.25, 1.0, 1.0] and max_lod.value == 8.0
+            obj.release()
+    finally:
+        ctx.release()
+
+
+@pytest.mark.parametrize("case, mistake, edit", [
+    # mirror taken for wrap, border for clamp, the border colour dropped, one axis for both: each
+    # case of the sampler paths fails the port that gets its path wrong (the kit edited for the port only)
+    ("wave_mirror", "mirror_as_wrap", lambda s: s.update(address="wrap")),
+    ("wave_border", "border_as_clamp", lambda s: s.update(address="clamp")),
+    ("wave_border", "no_border_color", lambda s: s.pop("border_color")),
+    ("wave_address_pair", "u_mode_for_both", lambda s: s.update(address="mirror")),
+])
+def test_a_port_that_gets_the_wave_maps_address_wrong_fails(kits, work, case, mistake, edit):
+    kit = kits(case)
+
+    def wrong(m):
+        for name in ("wave_map0", "wave_map1"):
+            edit(m["textures"][name]["sampler"])
+
+    tag = f"address_{mistake}"
+    out = work / tag / "gl"
+    run_port(_edited_kit(kit, work / tag / "kit", wrong), out)
+    rep, text = report_of(kit, out)
+    assert not rep["passed"] and not rep["stages"]["final"]["passed"], text
+    assert rep["stages"]["refraction_map"]["passed"] and not rep["stages"]["wave_normal"]["passed"], text
 
 
 def test_no_silent_fallback_to_another_renderer(kits, work):

@@ -103,6 +103,10 @@ def test_wgpu_port_agrees_with_softpond(case, kits, work):
         assert rep["stages"][name]["gated"] and rep["stages"][name]["passed"], text
     info = json.loads((out / "port.json").read_text())
     assert info["case"] == case and info["adapter"]["backend_type"] == "Vulkan"
+    # the maps' targets as the kit stores them (float32_maps: rgba32float)
+    stored = json.loads((kit / "manifest.json").read_text())["map_samplers"]["refraction_map"]["stored_as"]
+    assert info["map_format"] == stored
+    assert np.load(out / "stages/refraction_map.npy").dtype == (np.float32 if stored == "float32" else np.uint8)
     assert info["adapter"]["device"] in info["renderer"] and info["renderer"] in proc.stderr  # named, both places
 
 
@@ -200,7 +204,7 @@ def test_the_lod_bias_reaches_the_port_and_matters(work):
 @needs_port
 @pytest.mark.parametrize("texture, address, expect", [
     ("sand", "border", "textures.sand.sampler.address: 'border' (u) has no WebGPU equivalent"),
-    ("wave_map0", ["wrap", "border"], "textures.wave_map0.sampler.address: 'border' (v)"),
+    ("stone", ["wrap", "border"], "textures.stone.sampler.address: 'border' (v) has no WebGPU equivalent"),
     ("clouds", "mirror_once", "textures.clouds.sampler.address: 'mirror_once' (u) is not one of"),
 ])
 def test_unmappable_address_modes_are_refused_before_any_work(kits, work, texture, address, expect):
@@ -224,6 +228,40 @@ def test_mirror_address_is_mapped(kits, work):
     state, _ = port.sampler_state(port.Kit(bad), "sand")
     assert state["address_mode_u"] == state["address_mode_v"] == "mirror-repeat"
     assert run_port(bad, work / "mirror" / "wgpu").returncode == 0
+
+
+@needs_port
+@pytest.mark.parametrize("mistake, old, new", [
+    # the border colour's tap read as the clamped edge texel, or as black
+    ("border_as_edge", "if (x < 0 || y < 0) { return wat.wave_border.xyz; }", "if (x < 0 || y < 0) { return vec3f(0.0); }"),
+    # the level's size from textureDimensions(t, level) is the same here, but a mirror fold
+    # that forgets the period's second half is not
+    ("mirror_as_wrap", "return select(m, 2 * n - 1 - m, m >= n);", "return m % n;"),
+])
+def test_a_broken_border_emulation_fails_its_case(kits, work, mistake, old, new):
+    """WebGPU has no border colour: water.wgsl filters the wave maps itself where their address
+    has border (WAVE_BORDER). wave_border and wave_address_pair judge that code."""
+    case = "wave_border" if mistake == "border_as_edge" else "wave_address_pair"
+    kit = kits(case)
+    shaders = work / f"shaders_{mistake}"
+    shutil.copytree(PORT_DIR, shaders, ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+    src = (shaders / "water.wgsl").read_text()
+    assert src.count(old) == 1
+    (shaders / "water.wgsl").write_text(src.replace(old, new))
+    out = work / mistake / "wgpu"
+    run_port(kit, out, "--shader-dir", str(shaders))
+    rep, text = report_of(kit, out)
+    assert not rep["passed"] and not rep["stages"]["final"]["passed"], text
+    assert rep["stages"]["refraction_map"]["passed"] and not rep["stages"]["wave_normal"]["passed"], text
+
+
+@needs_port
+def test_a_bad_border_color_is_refused(kits, work):
+    kit = kits("wave_border")
+    bad = _edited_kit(kit, work / "border_color" / "kit",
+                      lambda m: m["textures"]["wave_map1"]["sampler"].update(border_color=[0.5, "blue", 1.0, 1.0]))
+    proc = run_port(bad, work / "border_color" / "wgpu", check=False)
+    assert proc.returncode == 2 and "textures.wave_map1.sampler.border_color: [0.5, 'blue', 1.0, 1.0]" in _last_line(proc)
 
 
 @needs_port

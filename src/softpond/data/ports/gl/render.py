@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """A reference GPU port of softpond: GLSL 330 through moderngl.
 
-    python ports/gl/render.py EXPORT_DIR OUT_DIR [--map-format unorm8|float32]
+    python ports/gl/render.py EXPORT_DIR OUT_DIR [--map-format kit|unorm8|float32]
         [--positions matrix|clip] [--y-flip readback|projection] [--shader-dir DIR]
         [--backend egl|default] [--renderer TEXT]
 
@@ -46,12 +46,16 @@ How the kit's conventions (D3D, as the paper) are met in GL (ports/gl/README.md 
   that have one;
 - textures: float32 (``GL_RGB32F``), every mip level uploaded from the kit (softpond's box
   filter), never ``glGenerateMipmap``; one GL sampler object per texture from the kit's
-  ``textures.<name>.sampler``: ``wrap`` is ``GL_REPEAT``, ``clamp`` ``GL_CLAMP_TO_EDGE``,
-  ``border`` ``GL_CLAMP_TO_BORDER`` with the sampler's ``border_color`` (0 by default, as
-  softpond's); ``mirror`` is refused (moderngl cannot set ``GL_MIRRORED_REPEAT``), as are
-  ``border`` on one axis only, unknown modes and filters;
-- targets: the maps and the frame are RGBA8 (``--map-format float32`` keeps the maps in float
-  as softpond does), depth 24-bit, cleared to white and 1.
+  ``textures.<name>.sampler``, per axis: ``wrap`` is ``GL_REPEAT``, ``clamp``
+  ``GL_CLAMP_TO_EDGE``, ``mirror`` ``GL_MIRRORED_REPEAT``, ``border`` ``GL_CLAMP_TO_BORDER``
+  with the sampler's ``border_color`` (0 by default, as softpond's); unknown modes and filters
+  are refused. moderngl's samplers cannot set ``GL_MIRRORED_REPEAT`` or one axis only to
+  ``GL_CLAMP_TO_BORDER``, so the port makes its sampler objects itself (``SamplerObject``:
+  ``glGenSamplers``, ``glSamplerParameter*``, ``glBindSampler``, from the context's
+  ``eglGetProcAddress`` or ``glXGetProcAddressARB``);
+- targets: the maps as the kit stores them (``map_samplers.<map>.stored_as``: RGBA8, or RGBA32F
+  for ``float32``; ``--map-format`` overrides it), the frame RGBA8, depth 24-bit, cleared to
+  white and 1.
 """
 
 from __future__ import annotations
@@ -70,8 +74,12 @@ HERE = Path(__file__).resolve().parent
 CLIP_DISTANCE0 = 0x3000  # GL_CLIP_DISTANCE0 (moderngl has no flag for it)
 WATER_OUTPUTS = 6  # final + 5 debug targets (water.frag)
 FILTERS = ("nearest", "bilinear", "trilinear")  # softpond's (texture/sampler.py)
-ADDRESS = {"wrap": "repeat", "clamp": "clamp-to-edge", "border": "clamp-to-border"}  # softpond's -> GL
-UNMAPPED = {"mirror": "moderngl cannot set GL_MIRRORED_REPEAT, and this port does not emulate it"}
+ADDRESS = {"wrap": "repeat", "clamp": "clamp-to-edge", "mirror": "mirrored-repeat", "border": "clamp-to-border"}
+# GL's enums for the sampler objects (SamplerObject): glSamplerParameter names and values
+GL_WRAP = {"repeat": 0x2901, "clamp-to-edge": 0x812F, "mirrored-repeat": 0x8370, "clamp-to-border": 0x812D}
+GL_TEXTURE_MAG_FILTER, GL_TEXTURE_MIN_FILTER, GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T = 0x2800, 0x2801, 0x2802, 0x2803
+GL_TEXTURE_BORDER_COLOR, GL_TEXTURE_MIN_LOD, GL_TEXTURE_MAX_LOD = 0x1004, 0x813A, 0x813B
+GL_NEAREST, GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR = 0x2600, 0x2601, 0x2703
 
 
 class Refused(Exception):
@@ -149,14 +157,8 @@ def _gl_sampler(s: dict, key: str, nlevels: int) -> dict:
     if not isinstance(pair, list) or len(pair) != 2:
         raise Refused(f"{key}.address: {address!r} is neither a mode nor a pair (u, v)")
     for axis, mode in zip("uv", pair):
-        if mode in UNMAPPED:
-            raise Refused(f"{key}.address: {mode!r} ({axis}) is not mapped by this port ({UNMAPPED[mode]}); "
-                          f"use one of {sorted(ADDRESS)}")
         if mode not in ADDRESS:
-            raise Refused(f"{key}.address: {mode!r} ({axis}) is not one of {sorted(ADDRESS) + sorted(UNMAPPED)}")
-    if ("border" in pair) and pair[0] != pair[1]:
-        raise Refused(f"{key}.address: {pair!r}: border on one axis only is not mapped by this port "
-                      "(moderngl sets GL_CLAMP_TO_BORDER on both)")
+            raise Refused(f"{key}.address: {mode!r} ({axis}) is not one of {sorted(ADDRESS)}")
     bias = s.get("lod_bias", 0.0)
     if isinstance(bias, bool) or not isinstance(bias, (int, float)) or not np.isfinite(bias):
         raise Refused(f"{key}.lod_bias: {bias!r} is not a finite number")
@@ -169,10 +171,22 @@ def _gl_sampler(s: dict, key: str, nlevels: int) -> dict:
                 border_color=[float(v) for v in border], lod_bias=float(bias))
 
 
+def kit_map_format(kit: "Kit") -> str:
+    """How the kit stores the maps (``map_samplers.<map>.stored_as``), or Refused."""
+    stored = {name: s.get("stored_as", "unorm8") for name, s in kit.m.get("map_samplers", {}).items()}
+    for name, fmt in stored.items():
+        if fmt not in ("unorm8", "float32"):
+            raise Refused(f"map_samplers.{name}.stored_as: {fmt!r} is not one of ['float32', 'unorm8']")
+    if len(set(stored.values())) > 1:
+        raise Refused(f"map_samplers: the maps are stored as {stored}; this port keeps both in one format")
+    return next(iter(stored.values()), "unorm8")
+
+
 def check_kit(kit: "Kit") -> None:
     """Everything this port would refuse, before any GL work (Refused)."""
     for name in kit.m.get("textures", {}):
         sampler_state(kit, name)
+    kit_map_format(kit)
     w = kit.m.get("water", {})
     if w.get("map_filter") not in FILTERS:
         raise Refused(f"water.map_filter: {w.get('map_filter')!r} is not one of {list(FILTERS)}")
@@ -214,6 +228,80 @@ def upload_matrix(prog, name: str, m_row_vector) -> None:
         prog[name].write(np.ascontiguousarray(m_row_vector, dtype="<f4").tobytes())
 
 
+class GL:
+    """The GL entry points of sampler objects, which moderngl's samplers do not expose in full
+    (no ``GL_MIRRORED_REPEAT``, no border on one axis only): from the current context's loader,
+    ``eglGetProcAddress`` (an EGL context) or ``glXGetProcAddressARB`` (GLX)."""
+
+    def __init__(self):
+        import ctypes
+
+        get = None
+        try:
+            egl = ctypes.CDLL("libEGL.so.1")
+            egl.eglGetCurrentContext.restype = ctypes.c_void_p
+            if egl.eglGetCurrentContext():
+                get = egl.eglGetProcAddress
+        except OSError:
+            pass
+        if get is None:
+            try:
+                get = ctypes.CDLL("libGL.so.1").glXGetProcAddressARB
+            except (OSError, AttributeError):
+                raise NoContext("no EGL or GLX loader for the GL sampler functions (libEGL.so.1, libGL.so.1)") from None
+        get.restype, get.argtypes = ctypes.c_void_p, [ctypes.c_char_p]
+        self.ctypes, self._get = ctypes, get
+        uint, enum, f32p = ctypes.c_uint, ctypes.c_uint, ctypes.POINTER(ctypes.c_float)
+        load = self.function
+        self.gen_samplers = load("glGenSamplers", None, ctypes.c_int, ctypes.POINTER(uint))
+        self.delete_samplers = load("glDeleteSamplers", None, ctypes.c_int, ctypes.POINTER(uint))
+        self.bind_sampler = load("glBindSampler", None, uint, uint)
+        self.parameter_i = load("glSamplerParameteri", None, uint, enum, ctypes.c_int)
+        self.parameter_f = load("glSamplerParameterf", None, uint, enum, ctypes.c_float)
+        self.parameter_fv = load("glSamplerParameterfv", None, uint, enum, f32p)
+        self.get_error = load("glGetError", enum)
+
+    def function(self, name: str, restype, *argtypes):
+        """The GL entry point ``name`` as a ctypes function (NoContext when the loader has none)."""
+        address = self._get(name.encode())
+        if not address:
+            raise NoContext(f"{name}: not found by the context's loader")
+        return self.ctypes.CFUNCTYPE(restype, *argtypes)(address)
+
+
+class SamplerObject:
+    """One GL sampler object with a kit sampler's state (``sampler_state``): filters, the wrap
+    mode of each axis, the border colour and the LOD range (level 0 only without mips)."""
+
+    def __init__(self, gl: GL, st: dict, nlevels: int):
+        ct = gl.ctypes
+        for _ in range(16):  # an error left by earlier calls is not this object's
+            if not gl.get_error():
+                break
+        self.gl, name = gl, ct.c_uint(0)
+        gl.gen_samplers(1, ct.byref(name))
+        self.name = name.value
+        flt = GL_NEAREST if st["filter"] == "nearest" else GL_LINEAR
+        gl.parameter_i(self.name, GL_TEXTURE_MIN_FILTER, GL_LINEAR_MIPMAP_LINEAR if st["mips"] else flt)
+        gl.parameter_i(self.name, GL_TEXTURE_MAG_FILTER, flt)
+        gl.parameter_i(self.name, GL_TEXTURE_WRAP_S, GL_WRAP[st["wrap"][0]])
+        gl.parameter_i(self.name, GL_TEXTURE_WRAP_T, GL_WRAP[st["wrap"][1]])
+        gl.parameter_fv(self.name, GL_TEXTURE_BORDER_COLOR, (ct.c_float * 4)(*st["border_color"]))
+        gl.parameter_f(self.name, GL_TEXTURE_MIN_LOD, 0.0)
+        gl.parameter_f(self.name, GL_TEXTURE_MAX_LOD, float(nlevels - 1) if st["mips"] else 0.0)
+        error = gl.get_error()
+        if error:
+            raise RuntimeError(f"render.py: a GL sampler object for {st} failed (GL error 0x{error:04x})")
+
+    def use(self, unit: int) -> None:
+        self.gl.bind_sampler(unit, self.name)
+
+    def release(self) -> None:
+        if self.name:
+            self.gl.delete_samplers(1, self.gl.ctypes.byref(self.gl.ctypes.c_uint(self.name)))
+            self.name = 0
+
+
 class Textures:
     """The kit's textures as GL textures with the kit's mip levels, and a GL sampler object each."""
 
@@ -222,11 +310,11 @@ class Textures:
 
         self.ctx, self.kit, self.tex, self.samplers = ctx, kit, {}, {}
         self.moderngl = moderngl
+        self.gl = GL()
 
     def get(self, name: str):
         if name in self.tex:
             return self.tex[name]
-        mgl = self.moderngl
         info = self.kit.m["textures"][name]
         st = sampler_state(self.kit, name)
         levels = info["levels"]
@@ -234,19 +322,12 @@ class Textures:
         h, w, c = lv0.shape
         tex = self.ctx.texture((w, h), c, np.ascontiguousarray(lv0, "<f4").tobytes(), dtype="f4")
         if st["mips"]:
-            tex.build_mipmaps(0, len(levels) - 1)  # allocates the chain; every level is then replaced
+            # allocates the chain; every level is then replaced by the kit's (portlint: allow gpu-mips)
+            tex.build_mipmaps(0, len(levels) - 1)
             for lv in levels[1:]:
                 data = np.ascontiguousarray(self.kit.array(lv["npy"]), "<f4")
                 tex.write(data.tobytes(), level=lv["level"])
-        flt = mgl.NEAREST if st["filter"] == "nearest" else mgl.LINEAR
-        samp = self.ctx.sampler(filter=(mgl.LINEAR_MIPMAP_LINEAR if st["mips"] else flt, flt), anisotropy=1.0,
-                                min_lod=0.0, max_lod=float(len(levels) - 1) if st["mips"] else 0.0)
-        if st["wrap"][0] == "clamp-to-border":
-            samp.border_color = tuple(st["border_color"])  # GL_CLAMP_TO_BORDER on both axes
-        else:
-            samp.repeat_x = st["wrap"][0] == "repeat"  # False: GL_CLAMP_TO_EDGE
-            samp.repeat_y = st["wrap"][1] == "repeat"
-        self.tex[name], self.samplers[name] = tex, samp
+        self.tex[name], self.samplers[name] = tex, SamplerObject(self.gl, st, len(levels))
         return tex
 
     def use(self, name: str, unit: int) -> None:
@@ -264,9 +345,11 @@ class Textures:
 
 
 class Renderer:
-    def __init__(self, ctx, kit: Kit, *, map_format="unorm8", positions="matrix", y_flip="readback", shader_dir=HERE):
+    def __init__(self, ctx, kit: Kit, *, map_format="kit", positions="matrix", y_flip="readback", shader_dir=HERE):
         self.ctx, self.kit, self.m = ctx, kit, kit.m
-        self.map_format, self.positions, self.shader_dir = map_format, positions, Path(shader_dir)
+        # the maps' targets: as the kit stores them (map_samplers.<map>.stored_as) unless asked otherwise
+        self.map_format = kit_map_format(kit) if map_format == "kit" else map_format
+        self.positions, self.shader_dir = positions, Path(shader_dir)
         self.flipped = y_flip == "projection"  # else: GL's orientation, rows flipped on read-back
         # GL's 2x2 derivative quads pair window rows from the bottom, D3D's (softpond's) from the
         # top: with an odd height and rows bottom-up, they would pair other rows, and every
@@ -451,7 +534,7 @@ class Renderer:
             flt = mgl.NEAREST if self.m["water"]["map_filter"] == "nearest" else mgl.LINEAR
             color.filter = (flt, flt)
             if self.m["water"]["map_filter"] == "trilinear":
-                color.build_mipmaps()  # allocates the chain; rebuilt after each pass
+                color.build_mipmaps()  # allocates the chain; rebuilt after each pass (portlint: allow gpu-mips)
                 color.filter = (mgl.LINEAR_MIPMAP_LINEAR, mgl.LINEAR)
             color.repeat_x = color.repeat_y = False  # CLAMP_TO_EDGE (the maps' sampler)
             fbo = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
@@ -515,7 +598,8 @@ class Renderer:
         self.ctx.disable_direct(CLIP_DISTANCE0)
         fbo.scissor = None
         if self.m["water"]["map_filter"] == "trilinear":
-            color.build_mipmaps()  # GL's own mips of its own map (softpond: box filter of its map)
+            # GL's own mips of its own map (softpond: box filter of its map) (portlint: allow gpu-mips)
+            color.build_mipmaps()
         return color, depth
 
     def _settle(self) -> None:
@@ -668,8 +752,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Render a softpond port kit with OpenGL 3.3 (moderngl).")
     ap.add_argument("export_dir", help="port kit folder (softpond export CASE DIR)")
     ap.add_argument("out_dir", help="where stages/<stage>.npy|.png and port.json go")
-    ap.add_argument("--map-format", choices=("unorm8", "float32"), default="unorm8",
-                    help="reflection/refraction targets: RGBA8 like a GPU port (default) or RGBA32F like softpond")
+    ap.add_argument("--map-format", choices=("kit", "unorm8", "float32"), default="kit",
+                    help="reflection/refraction targets: as the kit stores the maps (default: its map_samplers' "
+                         "stored_as, RGBA8 unless the scene's map_format is float32), RGBA8, or RGBA32F")
     ap.add_argument("--positions", choices=("matrix", "clip"), default="matrix",
                     help="transform the vertices with the kit's matrices (default) or use softpond's clip positions")
     ap.add_argument("--y-flip", choices=("readback", "projection"), default="readback",
@@ -692,15 +777,21 @@ def main(argv=None) -> int:
     except NoContext as e:
         print(f"render.py: {e}", file=sys.stderr)
         return 3
-    with Renderer(ctx, kit, map_format=args.map_format, positions=args.positions, y_flip=args.y_flip,
-                  shader_dir=args.shader_dir) as renderer:
+    try:
+        renderer = Renderer(ctx, kit, map_format=args.map_format, positions=args.positions, y_flip=args.y_flip,
+                            shader_dir=args.shader_dir)
+    except NoContext as e:  # the context has no loader for the sampler functions
+        ctx.release()
+        print(f"render.py: {e}", file=sys.stderr)
+        return 3
+    with renderer:
         print(f"render.py: renderer: {ctx.info['GL_RENDERER']} ({ctx.info['GL_VENDOR']}, {ctx.info['GL_VERSION']}, "
               f"{args.backend})", file=sys.stderr)
         stages = renderer.render()
         gpu_ms = {k: None if v is None else round(v * 1e3, 3) for k, v in renderer.timings.items()}
     info = dict(port="softpond ports/gl (GLSL 330, moderngl)", renderer=ctx.info["GL_RENDERER"],
                 vendor=ctx.info["GL_VENDOR"], gl_version=ctx.info["GL_VERSION"], backend=args.backend,
-                map_format=args.map_format, positions=args.positions, y_flip=args.y_flip,
+                map_format=renderer.map_format, positions=args.positions, y_flip=args.y_flip,
                 case=kit.m.get("case"), stages=sorted(stages), gpu_ms=gpu_ms,
                 gpu_ms_note="GL_TIME_ELAPSED per pass of this run, read-backs of the map and scene stages included")
     ctx.release()

@@ -26,10 +26,14 @@ has the table):
 - textures: rgba32float / r32float with every mip level from the kit (WebGPU cannot generate
   mips; this port never builds its own for the kit's textures), filtered (the adapter's
   ``float32-filterable`` feature is required); samplers from the kit: filters and the address
-  modes ``wrap`` (repeat), ``clamp`` (clamp-to-edge) and ``mirror`` (mirror-repeat); ``border``
-  is refused: WebGPU has no border colour. The LOD bias is ``textureSampleBias``'s argument
-  (WebGPU samplers have no bias);
-- targets: RGBA8 maps and frame, depth32float, cleared to white and 1; read back through
+  modes ``wrap`` (repeat), ``clamp`` (clamp-to-edge) and ``mirror`` (mirror-repeat), per axis.
+  WebGPU has no border colour: where the wave maps' ``address`` has ``border`` (the only
+  textures a kit gives it), water.wgsl filters them itself with ``textureLoad`` (the spec's
+  Samplers: the taps addressed per axis, an out-of-range tap the kit's ``border_color``); any
+  other texture with ``border`` is refused. WebGPU samplers have no LOD bias: it is added to
+  the spec's LOD (``textureSampleLevel``);
+- targets: the maps as the kit stores them (``map_samplers.<map>.stored_as``: RGBA8, or
+  rgba32float for ``float32``), an RGBA8 frame, depth32float, cleared to white and 1; read back through
   buffers whose rows are padded to 256 bytes.
 
 The adapter is never chosen silently: it is named on stderr and in ``port.json``; ``--backend
@@ -56,7 +60,12 @@ HERE = Path(__file__).resolve().parent
 DEBUG_TARGETS = 5  # water.wgsl outputs 1-5
 
 FILTERS = ("nearest", "bilinear", "trilinear")  # softpond.texture.sampler.FILTERS
-ADDRESS = {"wrap": "repeat", "clamp": "clamp-to-edge", "mirror": "mirror-repeat"}  # "border": refused
+ADDRESS = {"wrap": "repeat", "clamp": "clamp-to-edge", "mirror": "mirror-repeat"}  # "border": water.wgsl's own
+# The textures whose ``border`` water.wgsl emulates (WAVE_BORDER); the kit gives no other texture border.
+BORDER_EMULATED = ("wave_map0", "wave_map1")
+MODE_INDEX = {"wrap": 0, "clamp": 1, "mirror": 2, "border": 3}  # water.wgsl's address() (softpond's ADDRESS_MODES)
+FILTER_INDEX = {"nearest": 0, "bilinear": 1, "trilinear": 2}
+MAP_FORMATS = {"unorm8": "rgba8unorm", "float32": "rgba32float"}  # the kit's map_samplers.<map>.stored_as
 MATERIAL_TEXTURES = {"terrain": ("sand", "grass", "rock"), "column": ("stone",), "sky": ("clouds",)}
 # textured (a scene file's mesh): the column shader with the mesh's own texture (its kit entry's
 # ``texture``) in the stone's place
@@ -111,8 +120,19 @@ class Kit:
         return self._arrays[rel]
 
 
+def address_pair(kit: Kit, name: str) -> list[str]:
+    """The kit's address modes (u, v) of texture ``name``, or Refused."""
+    address = kit.m["textures"][name].get("sampler", {}).get("address")
+    pair = [address, address] if isinstance(address, str) else address
+    if not isinstance(pair, list) or len(pair) != 2:
+        raise Refused(f"textures.{name}.sampler.address: {address!r} is neither a mode nor a pair (u, v)")
+    return pair
+
+
 def sampler_state(kit: Kit, name: str) -> dict:
-    """The kit's sampler of texture ``name`` as WebGPU sampler arguments, or Refused."""
+    """The kit's sampler of texture ``name`` as WebGPU sampler arguments, or Refused. A
+    ``border`` axis (emulated in water.wgsl: ``BORDER_EMULATED``) gets clamp-to-edge here: that
+    sampler is not used."""
     info = kit.m["textures"].get(name)
     if info is None:
         raise Refused(f"textures.{name}: missing from the kit's manifest")
@@ -121,23 +141,25 @@ def sampler_state(kit: Kit, name: str) -> dict:
     filt = s.get("filter")
     if filt not in FILTERS:
         raise Refused(f"{key}.filter: {filt!r} is not one of {list(FILTERS)}")
-    address = s.get("address")
-    pair = [address, address] if isinstance(address, str) else address
-    if not isinstance(pair, list) or len(pair) != 2:
-        raise Refused(f"{key}.address: {address!r} is neither a mode nor a pair (u, v)")
+    pair = address_pair(kit, name)
     for axis, mode in zip("uv", pair):
-        if mode == "border":
+        if mode == "border" and name not in BORDER_EMULATED:
             raise Refused(f"{key}.address: 'border' ({axis}) has no WebGPU equivalent (WebGPU has no border "
-                          "colour, and this port does not emulate one); use wrap, clamp or mirror")
-        if mode not in ADDRESS:
+                          f"colour; this port emulates it for {', '.join(BORDER_EMULATED)} only)")
+        if mode not in ADDRESS and mode != "border":
             raise Refused(f"{key}.address: {mode!r} ({axis}) is not one of {sorted(ADDRESS) + ['border']}")
+    if "border" in pair:
+        border = s.get("border_color", [0.0, 0.0, 0.0, 0.0])
+        if not (isinstance(border, list) and len(border) == 4
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in border)):
+            raise Refused(f"{key}.border_color: {border!r} is not 4 finite numbers")
     bias = s.get("lod_bias", 0.0)
     if not isinstance(bias, (int, float)) or not np.isfinite(bias):
         raise Refused(f"{key}.lod_bias: {bias!r} is not a finite number")
     linear = "nearest" if filt == "nearest" else "linear"
     nlevels = len(info["levels"])
     return dict(
-        address_mode_u=ADDRESS[pair[0]], address_mode_v=ADDRESS[pair[1]],
+        address_mode_u=ADDRESS.get(pair[0], "clamp-to-edge"), address_mode_v=ADDRESS.get(pair[1], "clamp-to-edge"),
         mag_filter=linear, min_filter=linear,
         mipmap_filter="linear" if filt == "trilinear" else "nearest",
         # nearest and bilinear read level 0 (softpond's sampler; D3D's MIP_NONE)
@@ -272,6 +294,7 @@ class Renderer:
         if self.m["clip_z"] == "gl":
             self.defines.add("GL_Z")
         self.w, self.h = (int(x) for x in self.m["size"])
+        self.map_format = MAP_FORMATS[self.m.get("map_samplers", {}).get("refraction_map", {}).get("stored_as", "unorm8")]
         self.samplers = {}  # texture name -> (GPUSampler, lod bias)
         self.textures = {}
         self.buffers = {}
@@ -305,6 +328,12 @@ class Renderer:
             sampler_state(self.kit, name)
         if w.get("map_filter") not in FILTERS:
             raise Refused(f"water.map_filter: {w.get('map_filter')!r} is not one of {list(FILTERS)}")
+        stored = {name: s.get("stored_as", "unorm8") for name, s in m.get("map_samplers", {}).items()}
+        for name, fmt in stored.items():
+            if fmt not in MAP_FORMATS:
+                raise Refused(f"map_samplers.{name}.stored_as: {fmt!r} is not one of {sorted(MAP_FORMATS)}")
+        if len(set(stored.values())) > 1:
+            raise Refused(f"map_samplers: the maps are stored as {stored}; this port keeps both in one format")
         if w.get("profile") not in ("paper", "luna-demo"):
             raise Refused(f"water.profile: {w.get('profile')!r} is not 'paper' or 'luna-demo'")
 
@@ -414,8 +443,22 @@ class Renderer:
                 + f32(w["ripple_scale"], 2) + self.map_step() + f32(w["terrain_extent"])
                 + [w["tex_scale"], mt["spec_power"], w["refract_bias"], w["refract_power"]]
                 + [w["murk"], w["bias_map_scale"], w["depth_falloff"], w["distance_falloff"]]
-                + [w["height"], bias, 0.0, 0.0])
+                + [w["height"], bias, 0.0, 0.0] + self.wave_sampler())
         return self.uniform(vals)
+
+    def wave_border(self) -> bool:
+        """Whether the wave maps' address has ``border``: water.wgsl filters them itself (WAVE_BORDER)."""
+        return any("border" in address_pair(self.kit, name) for name in BORDER_EMULATED)
+
+    def wave_sampler(self) -> list[float]:
+        """water.wgsl's ``wave_mode`` (the address modes of u and v, the filter, the levels) and
+        ``wave_border`` (the border colour) of the wave maps, for its own filter (WAVE_BORDER);
+        both maps share one sampler (the kit's are the same: scene.samplers)."""
+        s = self.m["textures"]["wave_map0"]["sampler"]
+        u, v = address_pair(self.kit, "wave_map0")
+        levels = len(self.m["textures"]["wave_map0"]["levels"])
+        return ([float(MODE_INDEX[u]), float(MODE_INDEX[v]), float(FILTER_INDEX[s["filter"]]), float(levels)]
+                + f32(s.get("border_color", [0.0, 0.0, 0.0, 0.0])))
 
     # -- pipelines
 
@@ -434,6 +477,8 @@ class Renderer:
                 defines.add("BIAS_MAP")
             if w["depth_falloff"] > 0.0 and "terrain_height" in self.m["textures"]:
                 defines.add("DEPTH_FALLOFF")
+            if self.wave_border():
+                defines.add("WAVE_BORDER")
             src, vs, fs, attrs = "water.wgsl", "vs_water", "fs_water", (("positions", 3), ("uv", 2))
         else:
             shader_name = SHADER_OF.get(material, material)
@@ -474,7 +519,9 @@ class Renderer:
             names = [(n, 2 + 2 * k) for k, n in enumerate(self._textures_of(material, texture))]
         for name, b in names:
             tex, (samp, _) = self.texture(name)
-            entries += [{"binding": b, "resource": tex.create_view()}, {"binding": b + 1, "resource": samp}]
+            entries.append({"binding": b, "resource": tex.create_view()})
+            if not (name in BORDER_EMULATED and self.wave_border()):  # else water.wgsl has no sampler there
+                entries.append({"binding": b + 1, "resource": samp})
         if material == "water":
             refr, refl = maps
             f = "nearest" if self.m["water"]["map_filter"] == "nearest" else "linear"
@@ -534,12 +581,12 @@ class Renderer:
         mips = 1
         if self.m["water"]["map_filter"] == "trilinear":
             mips = int(np.floor(np.log2(max(w, h)))) + 1  # to 1x1 (D3D11's size rule)
-        color = self.target(w, h, "rgba8unorm", mips)
+        color = self.target(w, h, self.map_format, mips)
         depth = self.target(w, h, "depth32float")
         enc = self.device.create_command_encoder()
         rp = self.begin(enc, p, [color.create_view(base_mip_level=0, mip_level_count=1)], depth.create_view())
         if p.get("drawn", True):
-            self.draw(rp, p, lambda mat: mat != "water", ["rgba8unorm"])
+            self.draw(rp, p, lambda mat: mat != "water", [self.map_format])
         rp.end()
         self.device.queue.submit([enc.finish()])
         if mips > 1:
@@ -548,13 +595,14 @@ class Renderer:
 
     def build_mips(self, tex, mips: int) -> None:
         """This port's own maps' mips by softpond's box filter (mip.wgsl), never the GPU's own."""
-        if "mip" not in self.pipelines:
+        key = ("mip", self.map_format)
+        if key not in self.pipelines:
             module = self.device.create_shader_module(code=(self.shader_dir / "mip.wgsl").read_text())
-            self.pipelines["mip"] = self.device.create_render_pipeline(
+            self.pipelines[key] = self.device.create_render_pipeline(
                 layout="auto", vertex={"module": module, "entry_point": "vs_full", "buffers": []},
                 primitive={"topology": "triangle-list"}, depth_stencil=None, multisample={"count": 1},
-                fragment={"module": module, "entry_point": "fs_mip", "targets": [{"format": "rgba8unorm"}]})
-        pipe = self.pipelines["mip"]
+                fragment={"module": module, "entry_point": "fs_mip", "targets": [{"format": self.map_format}]})
+        pipe = self.pipelines[key]
         enc = self.device.create_command_encoder()
         for k in range(1, mips):
             bg = self.device.create_bind_group(layout=pipe.get_bind_group_layout(0), entries=[
@@ -593,9 +641,9 @@ class Renderer:
         st = {}
         refr, refr_d = self.map_pass(passes["refraction"])
         refl, refl_d = self.map_pass(passes["reflection"])
-        st["refraction_map"] = self.read(refr, "rgba8unorm")[..., :3]
+        st["refraction_map"] = self.read(refr, self.map_format)[..., :3]
         st["refraction_depth"] = self.read(refr_d, "depth32float")
-        st["reflection_map"] = self.read(refl, "rgba8unorm")[..., :3]
+        st["reflection_map"] = self.read(refl, self.map_format)[..., :3]
         st["reflection_depth"] = self.read(refl_d, "depth32float")
 
         main = passes["main"]
@@ -711,6 +759,7 @@ def main(argv=None) -> int:
         device, method = open_device(adapter, args.clip)
         renderer = Renderer(device, kit, method, shader_dir)
         stages = renderer.render()
+        map_format = {v: k for k, v in MAP_FORMATS.items()}[renderer.map_format]
     except Refused as e:
         print(f"render.py: {e}", file=sys.stderr)
         return 2
@@ -726,7 +775,7 @@ def main(argv=None) -> int:
     import wgpu
 
     record = dict(port="softpond ports/wgpu (WGSL, wgpu-py)", renderer=adapter_name(info), adapter=info,
-                  wgpu_version=wgpu.__version__, clip=method, backend=args.backend, map_format="unorm8",
+                  wgpu_version=wgpu.__version__, clip=method, backend=args.backend, map_format=map_format,
                   case=kit.m.get("case"), stages=sorted(stages))
     atomic_write(out / "port.json", (json.dumps(record, indent=1) + "\n").encode())
     print(f"render.py: {adapter_name(info)}, clip {method}: wrote {len(stages)} stages to {out}", file=sys.stderr)

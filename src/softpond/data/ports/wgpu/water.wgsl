@@ -25,12 +25,19 @@ struct Water {
     p1: vec4f,
     // x: water height, y: lod bias
     p2: vec4f,
+    // the wave maps' sampler, for WAVE_BORDER: x, y the address modes of u and v (0 wrap,
+    // 1 clamp, 2 mirror, 3 border), z the filter (0 nearest, 1 bilinear, 2 trilinear), w the levels
+    wave_mode: vec4f,
+    wave_border: vec4f,  // their border colour (the kit's border_color)
 }
 @group(0) @binding(1) var<uniform> wat: Water;
 @group(0) @binding(2) var wave0_t: texture_2d<f32>;
-@group(0) @binding(3) var wave0_s: sampler;
 @group(0) @binding(4) var wave1_t: texture_2d<f32>;
+// @if WAVE_BORDER
+// @else
+@group(0) @binding(3) var wave0_s: sampler;
 @group(0) @binding(5) var wave1_s: sampler;
+// @endif
 @group(0) @binding(6) var refract_t: texture_2d<f32>;
 @group(0) @binding(7) var reflect_t: texture_2d<f32>;
 @group(0) @binding(8) var map_s: sampler;
@@ -80,6 +87,78 @@ fn sample_map(t: texture_2d<f32>, look: vec2f) -> vec3f {
     // @endif
 }
 
+// @if WAVE_BORDER
+// The wave maps filtered here, tap by tap (spec.md, Samplers), because a WebGPU sampler has no
+// border colour: each tap's index addressed per axis, and a tap that `border` puts outside the
+// texture reads wat.wave_border, weighted like any texel.
+fn address(i: i32, n: i32, mode: i32) -> i32 {  // the texel index, -1 for the border colour
+    if (i >= 0 && i < n) { return i; }
+    if (mode == 0) { return ((i % n) + n) % n; }                // wrap
+    if (mode == 1) { return clamp(i, 0, n - 1); }                // clamp
+    if (mode == 2) {                                             // mirror: period 2n
+        let m = ((i % (2 * n)) + 2 * n) % (2 * n);
+        return select(m, 2 * n - 1 - m, m >= n);
+    }
+    return -1;                                                   // border
+}
+
+fn wave_texel(t: texture_2d<f32>, i: i32, j: i32, level: i32, size: vec2i) -> vec3f {
+    let x = address(i, size.x, i32(wat.wave_mode.x));
+    let y = address(j, size.y, i32(wat.wave_mode.y));
+    if (x < 0 || y < 0) { return wat.wave_border.xyz; }
+    return textureLoad(t, vec2i(x, y), level).xyz;
+}
+
+// A level's size from level 0's, halved and at least 1 (the kit's mip rule): not
+// textureDimensions(t, level), which lavapipe was seen to get wrong.
+fn level_size(t: texture_2d<f32>, level: i32) -> vec2i {
+    return max(vec2i(textureDimensions(t, 0)) >> vec2u(u32(level)), vec2i(1));
+}
+
+// One axis of the bilinear footprint: x = t n - 0.5, i0 = floor(x), a = x - i0; a wrapped axis
+// drops its whole repeats first, as softpond does.
+fn axis_coord(t: f32, mode: i32) -> f32 {
+    if (mode == 0) { return t - floor(t); }
+    return t;
+}
+
+fn wave_bilinear(t: texture_2d<f32>, uv: vec2f, level: i32) -> vec3f {
+    let size = level_size(t, level);
+    let x = axis_coord(uv.x, i32(wat.wave_mode.x)) * f32(size.x) - 0.5;
+    let y = axis_coord(uv.y, i32(wat.wave_mode.y)) * f32(size.y) - 0.5;
+    let fx = floor(x);
+    let fy = floor(y);
+    let a = x - fx;
+    let b = y - fy;
+    let i = i32(fx);
+    let j = i32(fy);
+    let t00 = wave_texel(t, i, j, level, size);
+    let t10 = wave_texel(t, i + 1, j, level, size);
+    let t01 = wave_texel(t, i, j + 1, level, size);
+    let t11 = wave_texel(t, i + 1, j + 1, level, size);
+    return (1.0 - b) * ((1.0 - a) * t00 + a * t10) + b * ((1.0 - a) * t01 + a * t11);
+}
+
+// nearest: texel floor(u W) of level 0; bilinear: level 0; trilinear: levels floor(lod) and
+// floor(lod) + 1 blended by frac(lod), lod (bias included) clamped to [0, levels - 1].
+fn wave_sample(t: texture_2d<f32>, uv: vec2f, lod: f32) -> vec3f {
+    let filt = i32(wat.wave_mode.z);
+    if (filt == 0) {
+        let size = level_size(t, 0);
+        let i = i32(floor(axis_coord(uv.x, i32(wat.wave_mode.x)) * f32(size.x)));
+        let j = i32(floor(axis_coord(uv.y, i32(wat.wave_mode.y)) * f32(size.y)));
+        return wave_texel(t, i, j, 0, size);
+    }
+    if (filt == 1) { return wave_bilinear(t, uv, 0); }
+    let lam = clamp(lod, 0.0, wat.wave_mode.w - 1.0);
+    let k = floor(lam);
+    let f = lam - k;
+    let s0 = wave_bilinear(t, uv, i32(k));
+    if (f > 0.0) { return (1.0 - f) * s0 + f * wave_bilinear(t, uv, i32(k) + 1); }
+    return s0;
+}
+// @endif
+
 // @if DEPTH_FALLOFF
 // The terrain's height at world (x, z): bilinear between the grid vertices, clamped to the
 // extent (the kit's terrain_height note: texel centres on the grid vertices).
@@ -111,8 +190,13 @@ fn height_at(xz: vec2f) -> f32 {
     let wdy = dpdyCoarse(wuv);
     let lod0 = spec_lod(vec2f(textureDimensions(wave0_t, 0)), wdx, wdy, wat.p2.y);
     let lod1 = spec_lod(vec2f(textureDimensions(wave1_t, 0)), wdx, wdy, wat.p2.y);
+    // @if WAVE_BORDER
+    let n0 = wave_sample(wave0_t, wuv + wat.wave_offset0, lod0) * 2.0 - 1.0;
+    let n1 = wave_sample(wave1_t, wuv + wat.wave_offset1, lod1) * 2.0 - 1.0;
+    // @else
     let n0 = textureSampleLevel(wave0_t, wave0_s, wuv + wat.wave_offset0, lod0).rgb * 2.0 - 1.0;
     let n1 = textureSampleLevel(wave1_t, wave1_s, wuv + wat.wave_offset1, lod1).rgb * 2.0 - 1.0;
+    // @endif
     let normal = normalize_eps((n0 + n1) * 0.5, 1e-30);
 
     let to_eye = normalize_eps(to_tangent(wat.eye.xyz - i.world), 1e-30);
