@@ -52,6 +52,13 @@ elif mode == "spoil" or mode == "spoil-case" and case == args[0]:
     copy(); flip(out)
 elif mode == "spoil-case":
     copy()
+elif mode == "black-texels":  # a few black texels in the refraction map (under the allowance), final spoiled
+    copy(); flip(out)
+    sys.path.insert(0, os.environ["SOFTPOND_SRC"])
+    from softpond.tools.compare import kit_masks
+    a = np.load(out + "/stages/refraction_map.npy")
+    ys, xs = np.nonzero(~kit_masks(kit)["refraction_map"] & (a.max(axis=2) > 0.5))
+    a[ys[:5], xs[:5]] = 0.0; np.save(out + "/stages/refraction_map.npy", a)
 elif mode == "crash":
     print("port: no device", file=sys.stderr); sys.exit(3)
 elif mode == "hang":
@@ -83,7 +90,7 @@ elif mode == "wait-on":  # hangs on case args[0], saying its pid
 
 
 def softpond(*args, cwd=None, env=None, script=None):
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), **(env or {})}
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "SOFTPOND_SRC": str(ROOT / "src"), **(env or {})}
     head = [sys.executable, *([str(script)] if script else ["-m", "softpond"])]
     return subprocess.run([*head, *map(str, args)], capture_output=True, text=True, cwd=cwd, env=env)
 
@@ -134,6 +141,20 @@ def test_a_faithful_port_passes(setup):
         rep = json.loads((work / "ok" / "reports" / f"{case}.json").read_text())
         assert (rep["passed"], rep["status"], rep["exit_code"], rep["case"]) == (True, "pass", 0, case)
     assert "2 of 2 cases pass" in p.stdout
+
+
+def test_a_port_that_departs_before_its_first_failing_stage_says_where(setup):
+    """Black texels in a few of the refraction map's texels (under the allowance) and the final
+    frame spoiled: the JUnit message names final and where the port first departs."""
+    work, kits = setup
+    p = softpond("port-check", "-o", work / "depart", "--cases", "fig5_perturbed", "--kits", kits, "--no-flip", "-q",
+                 "--", sys.executable, work / "port.py", "{kit}", "{out}", "black-texels")
+    assert p.returncode == 1, p.stdout + p.stderr
+    _, cases = _junit(work / "depart" / "junit.xml")
+    f = cases["fig5_perturbed"].find("failure")
+    assert f.get("message") == "first stage beyond tolerance: reflect_color; first departs at: refraction_map; " \
+                               "failing: final", f.get("message")
+    assert "where the port first departs (pipeline order): refraction_map" in f.text
 
 
 def test_a_broken_port_fails_with_its_first_stage(setup):

@@ -251,9 +251,11 @@ def run_case(case: str, command: list[str], folder: Path, kits: Path, *, profile
             res.report, res.text = rep, format_report(rep)
             res.status = "pass" if rep["passed"] else "fail"
             if not rep["passed"]:
-                ff = rep["first_failing"]
+                ff, fd = rep["first_failing"], rep["first_departing"]
                 failed = [n for n, r in rep["stages"].items() if r["gated"] and not r["passed"]]
+                departs = fd is not None and fd["stage"] != (ff or {}).get("stage")  # where the hints key
                 res.message = (f"first stage beyond tolerance: {ff['stage']}; " if ff else "") + \
+                              (f"first departs at: {fd['stage']}; " if departs else "") + \
                               f"failing: {', '.join(failed)}"
             if not (lean and res.passed):
                 n = len(unwritten)
