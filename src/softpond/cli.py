@@ -217,6 +217,7 @@ def cmd_frames(args) -> int:
 COMMAND_MODULES: tuple[str, ...] = (
     "softpond.tools.export", "softpond.tools.compare", "softpond.tools.golden", "softpond.tools.bench",
     "softpond.tools.sweep", "softpond.tools.shipped", "softpond.tools.warmup", "softpond.tools.portcheck",
+    "softpond.tools.portlint",
 )
 
 
@@ -289,8 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _run_announced(args) -> int:
     """The command, saying on stderr when numba compiles kernels (a first run: ``jit.NOTICE``)."""
-    # warmup says it its own way; examples and port run no kernel (and need not import numba)
-    if getattr(args, "quiet", False) or args.command in ("warmup", "examples", "port"):
+    # warmup says it its own way; examples, port and port-lint run no kernel (and need not import numba)
+    if getattr(args, "quiet", False) or args.command in ("warmup", "examples", "port", "port-lint"):
         return args.func(args)
     from . import jit
 

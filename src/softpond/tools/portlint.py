@@ -1,0 +1,310 @@
+"""``softpond port-lint PORT_DIR``: the port bugs that no software rasterizer shows, found in the source.
+
+Mesa's llvmpipe and lavapipe, on which a port's CI runs the golden cases, are exact, in order
+and forgiving where a GPU is not (docs/porting.md, "What llvmpipe and lavapipe cannot catch"):
+llvmpipe clips whenever a vertex shader writes ``gl_ClipDistance``, enabled or not; its
+``dFdxFine`` is its ``dFdx``; it computes in float32 whatever the precision qualifier. A port
+with one of those bugs passes every case there and fails on a GPU. What a case cannot show, a
+look at the source can: this module reads a port's folder (its shaders, and its host code,
+where shaders are often strings) and reports each rule it breaks as ``FILE:LINE: severity
+RULE: what``.
+
+- ``clip-distance-enable`` (error): a shader writes ``gl_ClipDistance[i]`` and no host code
+  enables ``GL_CLIP_DISTANCE0`` (``glEnable(GL_CLIP_DISTANCE0)``, WebGL's
+  ``gl.enable(ext.CLIP_DISTANCE0_WEBGL)``, moderngl's ``ctx.enable_direct(...)``): GL ignores an
+  unenabled distance, llvmpipe does not;
+- ``fine-derivatives`` (error): ``dFdxFine``/``dpdxFine`` and kin, whose LOD varies inside a 2×2
+  quad where the spec's uses the quad's coarse differences;
+- ``derivative-precision`` (warning): ``dFdx``/``dpdx``/``ddx``, which an implementation may make
+  fine or coarse: where the API has coarse ones (GLSL 4.50 ``dFdxCoarse``, WGSL ``dpdxCoarse``,
+  HLSL ``ddx_coarse``) ask for them;
+- ``half-precision`` (error): ``mediump``/``lowp`` (16 bits on mobile GPUs), WGSL ``enable f16``,
+  HLSL ``min16float``/``half``;
+- ``gpu-mips`` (warning): a mip generation call (``glGenerateMipmap``, ``generateMipmap``,
+  moderngl's ``build_mipmaps``, ...): fine on the port's own maps, wrong on a kit texture, whose
+  every level is in the kit;
+- ``sync-validation`` (note): Vulkan, D3D12 or Metal command submission: a missing barrier passes
+  on lavapipe, which runs the command buffers in order; run the API's validation layer.
+
+A line holding ``portlint: allow RULE`` (in a comment) lets that line and the next one break
+RULE, for a use the port has checked (``ports/gl`` allocates a texture's mip chain with
+``build_mipmaps`` before it uploads the kit's levels). Comments are not code: a rule never
+fires on one. Exit codes: 0 no error (warnings and notes are printed), 1 an error (with
+``--strict``, a warning too), 2 bad input: PORT_DIR missing, not a folder, holding no source
+file, or a source that is not UTF-8 text, before anything is judged.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import io
+import json
+import re
+import sys
+import tokenize
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+SHADER_SUFFIXES = frozenset({".glsl", ".vert", ".frag", ".geom", ".comp", ".tesc", ".tese", ".vs", ".fs",
+                             ".wgsl", ".hlsl", ".fx", ".metal"})
+HOST_SUFFIXES = frozenset({".py", ".js", ".mjs", ".ts", ".html", ".c", ".h", ".cc", ".cpp", ".cxx", ".hpp",
+                           ".rs", ".go", ".java", ".kt", ".swift", ".cs", ".m", ".mm"})
+SKIP_DIRS = frozenset({".git", "__pycache__", "node_modules"})
+SEVERITIES = ("error", "warning", "note")
+ALLOW = re.compile(r"portlint:\s*allow\s+([\w-]+(?:\s*,\s*[\w-]+)*)")
+
+
+@dataclass(frozen=True)
+class Rule:
+    """One bug a software rasterizer does not show: what it is and what to do instead."""
+
+    id: str
+    severity: str
+    what: str
+    fix: str
+
+
+RULES = {r.id: r for r in (
+    Rule("clip-distance-enable", "error",
+         "a shader writes gl_ClipDistance but no host code enables GL_CLIP_DISTANCE0: GL ignores the distance "
+         "(llvmpipe clips anyway, so every golden case passes there; on a GPU the reflection shows what lies "
+         "under the water)",
+         "enable it in every pass with a clip plane: glEnable(GL_CLIP_DISTANCE0), WebGL "
+         "gl.enable(ext.CLIP_DISTANCE0_WEBGL); disable it in the others"),
+    Rule("fine-derivatives", "error",
+         "fine derivatives: the texture LOD then varies inside each 2x2 quad, the spec's is the quad's coarse "
+         "difference (llvmpipe's fine and coarse derivatives are the same)",
+         "dFdxCoarse/dFdyCoarse (GLSL 4.50), dpdxCoarse/dpdyCoarse (WGSL), ddx_coarse/ddy_coarse (HLSL)"),
+    Rule("derivative-precision", "warning",
+         "the implementation chooses whether these derivatives are fine or coarse (llvmpipe's are the same, a "
+         "GPU's may be fine)",
+         "where the API has them, coarse derivatives (dFdxCoarse, dpdxCoarse, ddx_coarse); then a GPU run with "
+         "softpond port-check --gate-all"),
+    Rule("half-precision", "error",
+         "16-bit floats on mobile GPUs (llvmpipe and desktop drivers compute float32 whatever the qualifier): "
+         "projected_uv and the pow(., 200) specular fail there",
+         "highp everywhere (precision highp float; precision highp int; precision highp sampler2D), f32 in WGSL"),
+    Rule("gpu-mips", "warning",
+         "mips generated by the GPU: drivers choose their own filter (llvmpipe's equals the kit's box filter "
+         "only for power-of-two textures)",
+         "upload every level of a kit texture from the kit (spec.md, Mips); generate mips only of the port's "
+         "own maps, and mark the line 'portlint: allow gpu-mips'"),
+    Rule("sync-validation", "note",
+         "explicit command submission: a missing barrier or layout transition between a map pass and the "
+         "water's lookup passes on lavapipe, which executes the command buffers in order",
+         "run under the API's validation layer (Vulkan synchronization validation, the D3D12 debug layer, "
+         "Metal API validation), and on a GPU"),
+)}
+
+# rule -> (the sources it reads: "shader", "host" or "any", pattern)
+PATTERNS = {
+    "fine-derivatives": ("any", re.compile(r"\b(dFd[xy]Fine|fwidthFine|dpd[xy]Fine|ddx_fine|ddy_fine)\b")),
+    "derivative-precision": ("shader", re.compile(r"\b(dFd[xy]|dpd[xy]|dd[xy])\s*\(")),
+    "half-precision": ("any", re.compile(r"\b(mediump|lowp|min16float|min10float)\b|\benable\s+f16\b")),
+    "gpu-mips": ("host", re.compile(r"\b(glGenerateMipmap|glGenerateTextureMipmap|generateMipmap|build_mipmaps|"
+                                     r"generate_mipmaps|GenerateMips|generateMipmaps)\b")),
+    "sync-validation": ("host", re.compile(r"\b(vkQueueSubmit2?|ExecuteCommandLists|MTLCommandBuffer|"
+                                            r"commandBuffer\s*\(\s*\))")),
+}
+HLSL_HALF = re.compile(r"\bhalf[1-4]?(x[1-4])?\b")  # HLSL's 16-bit type, in .hlsl/.fx only
+CLIP_WRITE = re.compile(r"\bgl_ClipDistance\s*\[[^\]]*\]\s*=(?!=)")
+CLIP_ENABLE = re.compile(r"(?i:enable)\w*\s*\(\s*[\w.\[\]]*(CLIP_DISTANCE0\w*|0x3000)\b")
+
+
+@dataclass(frozen=True)
+class Finding:
+    path: str  # relative to PORT_DIR, '/'-separated
+    line: int
+    rule: str
+    severity: str
+    text: str  # the source line, stripped
+
+    def format(self) -> str:
+        rule = RULES[self.rule]
+        return f"{self.path}:{self.line}: {self.severity} {self.rule}: {rule.what}\n    {self.text}\n    fix: {rule.fix}"
+
+
+@dataclass
+class Source:
+    path: str
+    kind: str  # "shader" or "host"
+    raw: list[str]  # the file's lines
+    code: list[str]  # the same lines with every comment blanked (strings kept: shaders live in them)
+
+    def allowed(self, line: int, rule: str) -> bool:
+        """``portlint: allow RULE`` on this line (1-based) or the one above it."""
+        for k in (line - 1, line - 2):
+            if 0 <= k < len(self.raw):
+                m = ALLOW.search(self.raw[k])
+                if m and rule in {r.strip() for r in m.group(1).split(",")}:
+                    return True
+        return False
+
+
+def _blank_c_comments(text: str) -> str:
+    """``//`` and ``/* */`` comments replaced by spaces (newlines kept), outside string literals
+    ("...", '...', `...`): C, C++, GLSL, WGSL, HLSL, JavaScript, Rust, ..."""
+    out, i, n = [], 0, len(text)
+    while i < n:
+        c = text[i]
+        if c in "\"'`":
+            j = i + 1
+            while j < n and text[j] != c and (c == "`" or text[j] != "\n"):
+                j += 2 if text[j] == "\\" else 1
+            out.append(text[i:j + 1])
+            i = j + 1
+        elif text.startswith("//", i):
+            j = text.find("\n", i)
+            j = n if j < 0 else j
+            out.append(" " * (j - i))
+            i = j
+        elif text.startswith("/*", i):
+            j = text.find("*/", i + 2)
+            j = n if j < 0 else j + 2
+            out.append(re.sub(r"[^\n]", " ", text[i:j]))
+            i = j
+        else:
+            out.append(c)
+            i += 1
+    return "".join(out)
+
+
+def _blank_python_comments(text: str) -> str:
+    """``#`` comments and docstrings (a string that is a statement by itself) replaced by spaces,
+    newlines kept; other strings kept: shaders may live in them."""
+    lines = text.splitlines(keepends=True)
+
+    def blank(start, end):
+        for row in range(start[0], end[0] + 1):
+            line = lines[row - 1]
+            a = start[1] if row == start[0] else 0
+            b = end[1] if row == end[0] else len(line.rstrip("\r\n"))
+            lines[row - 1] = line[:a] + " " * (b - a) + line[b:]
+
+    try:
+        toks = list(tokenize.generate_tokens(io.StringIO(text).readline))
+    except (tokenize.TokenError, IndentationError, SyntaxError):
+        return re.sub(r"#[^\n]*", lambda m: " " * len(m.group(0)), text)  # not Python after all: a rough cut
+    statement_start = True
+    for k, tok in enumerate(toks):
+        if tok.type == tokenize.COMMENT:
+            blank(tok.start, tok.end)
+        elif (tok.type == tokenize.STRING and statement_start and k + 1 < len(toks)
+              and toks[k + 1].type in (tokenize.NEWLINE, tokenize.ENDMARKER)):
+            blank(tok.start, tok.end)
+        if tok.type not in (tokenize.NL, tokenize.COMMENT, tokenize.INDENT, tokenize.DEDENT):
+            statement_start = tok.type == tokenize.NEWLINE
+    return "".join(lines)
+
+
+def read_sources(root: Path, exclude=()) -> list[Source]:
+    """Every shader and host source under ``root`` (not in ``SKIP_DIRS``, nor matching an
+    ``exclude`` glob of '/'-separated paths relative to ``root``); ValueError naming a file that
+    is not UTF-8 text."""
+    out = []
+    for p in sorted(root.rglob("*")):
+        rel = p.relative_to(root).as_posix()
+        suffix = p.suffix.lower()
+        if (not p.is_file() or any(part in SKIP_DIRS for part in p.relative_to(root).parts)
+                or suffix not in SHADER_SUFFIXES | HOST_SUFFIXES or any(fnmatch.fnmatch(rel, g) for g in exclude)):
+            continue
+        try:
+            text = p.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise ValueError(f"{p}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+        code = _blank_python_comments(text) if suffix == ".py" else _blank_c_comments(text)
+        out.append(Source(rel, "shader" if suffix in SHADER_SUFFIXES else "host", text.splitlines(), code.splitlines()))
+    return out
+
+
+def _matches(sources, kind: str, pattern):
+    for s in sources:
+        if kind == "any" or s.kind == kind:
+            for k, line in enumerate(s.code, 1):
+                if pattern.search(line):
+                    yield s, k
+
+
+def lint(sources: list[Source]) -> list[Finding]:
+    """The findings of every rule over a port's sources, in file and line order."""
+    found = []
+
+    def add(s: Source, line: int, rule: str):
+        if not s.allowed(line, rule):
+            found.append(Finding(s.path, line, rule, RULES[rule].severity, s.raw[line - 1].strip()))
+
+    writes = list(_matches(sources, "any", CLIP_WRITE))
+    if writes and not any(True for _ in _matches(sources, "host", CLIP_ENABLE)):
+        for s, k in writes:
+            add(s, k, "clip-distance-enable")
+    for rule, (kind, pattern) in PATTERNS.items():
+        for s, k in _matches(sources, kind, pattern):
+            add(s, k, rule)
+    for s in sources:
+        if s.path.lower().endswith((".hlsl", ".fx")):
+            for k, line in enumerate(s.code, 1):
+                if HLSL_HALF.search(line):
+                    add(s, k, "half-precision")
+    return sorted(set(found), key=lambda f: (f.path, f.line, f.rule))
+
+
+def port_dir(arg: str) -> Path:
+    """PORT_DIR: a folder, or the name of a shipped reference port (gl, wgpu, webgl) when no such
+    folder exists; ValueError otherwise."""
+    from .. import resources
+
+    p = Path(arg)
+    if not p.exists() and arg in resources.PORTS:
+        return resources.port_script(arg).parent
+    if not p.exists():
+        raise ValueError(f"PORT_DIR: {arg}: no such folder (or shipped port: {', '.join(resources.PORTS)})")
+    if not p.is_dir():
+        raise ValueError(f"PORT_DIR: {arg}: not a folder")
+    return p
+
+
+def report(root: Path, sources: list[Source], findings: list[Finding], strict: bool) -> tuple[dict, int]:
+    counts = {sev: sum(f.severity == sev for f in findings) for sev in SEVERITIES}
+    code = 1 if counts["error"] or (strict and counts["warning"]) else 0
+    return dict(port_dir=str(root), files=len(sources), shaders=sum(s.kind == "shader" for s in sources),
+                findings=[asdict(f) for f in findings], counts=counts, strict=strict, exit_code=code), code
+
+
+def cmd_port_lint(args) -> int:
+    from ..cliargs import CliError
+
+    try:
+        root = port_dir(args.port_dir)
+        sources = read_sources(root, args.exclude)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    if not sources:
+        raise CliError(f"PORT_DIR: {root}: no shader or host source in it (suffixes: "
+                       f"{', '.join(sorted(SHADER_SUFFIXES | HOST_SUFFIXES))}): nothing to check")
+    findings = lint(sources)
+    rep, code = report(root, sources, findings, args.strict)
+    if args.json:
+        print(json.dumps(rep, indent=1))
+        return code
+    for f in findings:
+        print(f.format())
+    c = rep["counts"]
+    verdict = "fails" if code else "passes"
+    print(f"softpond port-lint: {root}: {len(sources)} files ({rep['shaders']} shaders), {c['error']} errors, "
+          f"{c['warning']} warnings, {c['note']} notes: {verdict}"
+          + (" (--strict: warnings fail)" if args.strict and c["warning"] else ""), file=sys.stderr)
+    return code
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "port-lint", help="check a port's source for the bugs llvmpipe and lavapipe cannot show",
+        description="Read a port's shaders and host code and report the bugs that pass every golden case on "
+                    "Mesa's software rasterizers and fail on a GPU (docs/porting.md, 'What llvmpipe and lavapipe "
+                    "cannot catch'). Exit 0: no error; 1: an error (--strict: or a warning); 2: bad input.")
+    p.add_argument("port_dir", metavar="PORT_DIR", help="the port's folder, or a shipped port's name (gl, wgpu, webgl)")
+    p.add_argument("--exclude", action="append", default=[], metavar="GLOB",
+                   help="skip the files matching GLOB (a path relative to PORT_DIR, e.g. 'vendor/*'); repeatable")
+    p.add_argument("--strict", action="store_true", help="warnings fail too (exit 1)")
+    p.add_argument("--json", action="store_true", help="the report as one JSON object on stdout")
+    p.set_defaults(func=cmd_port_lint)
