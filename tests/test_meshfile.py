@@ -120,6 +120,17 @@ def test_obj_and_gltf_of_the_same_quad_load_the_same(tmp_path):
     assert np.array_equal(uo, ug)  # OBJ's v up is flipped to softpond's v down
 
 
+def test_an_obj_without_texture_coordinates_has_zero_uv_of_two_columns(tmp_path):
+    """A file with no ``vt`` line gave uv of shape (N, 1) (a scalar broadcast against the mask),
+    so the textured kernel read its second uv column past the attribute table, and the frame
+    depended on whatever lay there (the reference then failed with a KeyError)."""
+    obj = tmp_path / "q.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n")
+    (part,) = read_mesh_file(obj)
+    assert part.uv.shape == (4, 2) and not part.uv.any()
+    assert place(part, linalg.identity(), "q")[3].shape == (4, 2)
+
+
 def test_the_examples_are_what_the_script_makes():
     sys.path.insert(0, str(ROOT / "scripts"))
     try:

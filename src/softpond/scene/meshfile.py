@@ -704,7 +704,10 @@ def read_obj(path, allow=()) -> list[Part]:
         if not len(g["tris"]):
             continue
         refs = np.asarray(g["refs"], dtype=np.int64).reshape(-1, 3)
-        uv = np.where((refs[:, 1] >= 0)[:, None], pt[np.maximum(refs[:, 1], 0)] if len(pt) else 0.0, 0.0)
+        # (N, 2) in every case: a file with no `vt` line gave (N, 1) here (the scalar 0.0 broadcast
+        # against the (N, 1) mask), and the textured kernel then read a uv column past the table's
+        uv = (np.where((refs[:, 1] >= 0)[:, None], pt[np.maximum(refs[:, 1], 0)], 0.0) if len(pt)
+              else np.zeros((len(refs), 2)))
         normal = pn[refs[:, 2]] if g["has_n"] else None
         color, image = materials.get(name, ((1.0, 1.0, 1.0), None))
         parts.append(Part(f"usemtl {name}" if name else "faces", pv[refs[:, 0]], np.frombuffer(g["tris"], np.int64)
