@@ -1,5 +1,5 @@
 """softpond's physical water against Mitsuba 3, an independent renderer (docs/physics.md,
-"Cross-check against Mitsuba 3"): on flat water (``normal_scale=0``), per water pixel, from
+"What is verified (tests/test_physical.py)"): on flat water (``normal_scale=0``), per water pixel, from
 above the water and from below it,
 
 - the refraction weight 1 - R against ``mi.fresnel``,
