@@ -232,6 +232,28 @@ def test_black_texels_under_the_allowance_are_where_the_port_departs(black_texel
     assert lookup.symptom.split(",")[0] not in page
 
 
+def test_a_departure_within_the_profile_is_named_alone(black_texels, tmp_path):
+    """Only the map's black texels (the port's refract_color right): nothing is beyond the
+    profile, the comparison passes, and the departure is named with its row; the HTML opens on it."""
+    from softpond.tools import report
+
+    kit, out = black_texels
+    port = _port(kit, tmp_path / "maps_only")
+    shutil.copy(out / "stages" / "refraction_map.npy", port / "stages" / "refraction_map.npy")
+    arrays = {}
+    rep = compare.run(kit, port, flip=False, arrays=arrays)
+    assert rep["passed"] and rep["first_failing"] is None and rep["first_departing"]["stage"] == "refraction_map"
+    row = diagnose.matching_row("refraction_map", rep["stages"])
+    lines = compare.format_report(rep).splitlines()
+    assert lines[1].startswith("first stage beyond tolerance: none")
+    assert lines[2].startswith("where the port first departs (pipeline order): refraction_map (decides, within the "
+                               "profile)") and diagnose._plain(row.cause) in lines[2]
+    page = report.compare_html(rep, report.compare_images_for(rep, arrays))
+    assert 'data-first-departing="refraction_map"' in page and 'class="troubleshooting"' in page
+    assert page.index('id="first-departing"') < page.index('id="stage-refraction_map"') == min(
+        page.index(f'id="stage-{n}"') for n in rep["stages"])
+
+
 def test_a_departure_needs_a_quiet_stage_and_the_limit(kit, tmp_path):
     """A pixel beyond DEPART in a quiet stage departs (even one pixel, inside the allowance); the
     same in a loud stage (fresnel, whose point-sampled noise reaches 15.5/255), or up to the limit
@@ -250,6 +272,11 @@ def test_a_departure_needs_a_quiet_stage_and_the_limit(kit, tmp_path):
 
     rep = one_pixel("specular", diagnose.DEPART + 2)
     assert rep["first_departing"]["stage"] == "specular" and rep["first_departing"]["pixels"] == 1
+    # here one pixel is 0.67% of the stage: beyond the profile too, and the one line says both
+    assert rep["first_failing"]["stage"] == "specular" == rep["first_failing"]["hints_for"]
+    lines = compare.format_report(rep).splitlines()
+    assert "; the port departs here: 1 of " in lines[1] and "usual cause" in lines[1]
+    assert not lines[2].startswith("where the port first departs")
     assert "specular" in diagnose.QUIET
     assert one_pixel("specular", diagnose.DEPART - 1)["first_departing"] is None
     assert "fresnel" not in diagnose.QUIET
