@@ -256,7 +256,7 @@ def test_a_departure_within_the_profile_is_named_alone(black_texels, tmp_path):
 
 def test_a_departure_needs_a_quiet_stage_and_the_limit(kit, tmp_path):
     """A pixel beyond DEPART in a quiet stage departs (even one pixel, inside the allowance); the
-    same in a loud stage (fresnel, whose point-sampled noise reaches 15.5/255), or up to the limit
+    same in a loud stage (fresnel, which a GPU's conforming wave-map texels move by 20/255), or up to the limit
     in a quiet one, does not."""
     m = export.load_manifest(kit)
     water = np.load(kit / m["stages"]["water_mask"]["npy"]) > 0
@@ -270,15 +270,15 @@ def test_a_departure_needs_a_quiet_stage_and_the_limit(kit, tmp_path):
         write_npy(dest / "stages" / f"{stage}.npy", a)
         return compare.run(kit, dest, flip=False)
 
-    rep = one_pixel("specular", diagnose.DEPART + 2)
-    assert rep["first_departing"]["stage"] == "specular" and rep["first_departing"]["pixels"] == 1
+    rep = one_pixel("refract_color", diagnose.DEPART + 2)
+    assert rep["first_departing"]["stage"] == "refract_color" and rep["first_departing"]["pixels"] == 1
     # here one pixel is 0.67% of the stage: beyond the profile too, and the one line says both
-    assert rep["first_failing"]["stage"] == "specular" == rep["first_failing"]["hints_for"]
+    assert rep["first_failing"]["stage"] == "refract_color" == rep["first_failing"]["hints_for"]
     lines = compare.format_report(rep).splitlines()
     assert "; the port departs here: 1 of " in lines[1] and "usual cause" in lines[1]
     assert not lines[2].startswith("where the port first departs")
-    assert "specular" in diagnose.QUIET
-    assert one_pixel("specular", diagnose.DEPART - 1)["first_departing"] is None
+    assert "refract_color" in diagnose.QUIET
+    assert one_pixel("refract_color", diagnose.DEPART - 1)["first_departing"] is None
     assert "fresnel" not in diagnose.QUIET
     assert one_pixel("fresnel", diagnose.DEPART + 2)["first_departing"] is None
 

@@ -115,12 +115,12 @@ assert all(r.stage in NAMES and set(r.passing) <= set(NAMES) for r in TROUBLESHO
 QUIET_NOISE = 8  # a stage is quiet when every reference port's worst difference there is at most this
 DEPART = 8 * QUIET_NOISE  # a counted pixel beyond this in a quiet stage: the port departs there
 # The quiet stages, from the "max abs: worst" columns of docs/porting.md's agreement tables
-# (scripts/port_agreement.py; the worst over ports/gl, ports/wgpu and ports/webgl is 4.5/255,
-# specular on SwiftShader). Not quiet: wave_normal (0.069), fresnel (15.5/255) and final
-# (22/255), from the point-sampled wave maps of wave_nearest and the resolve of supersample_2.
+# (scripts/port_agreement.py: ports/gl, ports/wgpu and ports/webgl on Mesa, SwiftShader and an
+# NVIDIA GPU; the worst quiet stage is 4.5/255). Not quiet: wave_normal, fresnel, specular and
+# final, which the point-sampled wave maps of wave_nearest (a GPU's conforming neighbour texels)
+# and the resolve of supersample_2 move.
 QUIET: tuple[str, ...] = ("refraction_map", "refraction_depth", "reflection_map", "reflection_depth", "scene",
-                          "depth", "water_mask", "projected_uv", "perturbation", "refract_color", "reflect_color",
-                          "specular")
+                          "depth", "water_mask", "projected_uv", "perturbation", "refract_color", "reflect_color")
 assert set(QUIET) <= set(NAMES)
 
 
