@@ -195,3 +195,33 @@ def test_a_bad_scheduler_address_is_one_line_and_ends_at_once(tmp_path, address,
     errors = [ln for ln in p.stderr.splitlines() if ln.startswith("softpond: error:")]
     assert len(errors) == 1 and needle in errors[0] and "Traceback" not in p.stderr, p.stderr
     assert "TimeoutError" not in p.stderr
+
+
+def test_a_result_the_cluster_cancelled_is_a_cluster_error_not_a_traceback():
+    """A sweep whose scheduler was killed while a result was fetched ended in a traceback now and
+    then: distributed raises FutureCancelledError ("scheduler-connection-lost"), which the
+    fetch did not catch. It is the cluster's error now, said in one line: "lost the scheduler"
+    when the scheduler is gone, else that the cluster cancelled the result."""
+    from concurrent.futures import CancelledError
+
+    from softpond.tools import batch
+
+    class Cancelled:
+        def result(self, timeout):
+            raise CancelledError("softpond-item-8 cancelled for reason: scheduler-connection-lost")
+
+    def executor(scheduler_gone: bool):
+        ex = object.__new__(batch.OnDask)
+        ex.address, ex._checked = "tcp://127.0.0.1:1", 0.0
+
+        def check(doing):
+            if scheduler_gone:
+                raise batch.ClusterError(f"--scheduler {ex.address}: lost the scheduler while {doing} (OSError)")
+
+        ex._check_cluster = check
+        return ex
+
+    with pytest.raises(batch.ClusterError, match="lost the scheduler while rendering"):
+        executor(True)._result(Cancelled(), "rendering")
+    with pytest.raises(batch.ClusterError, match="cancelled a result while rendering"):
+        executor(False)._result(Cancelled(), "rendering")

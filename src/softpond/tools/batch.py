@@ -51,6 +51,7 @@ import threading
 import time
 import uuid
 import warnings
+from concurrent.futures import CancelledError
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -642,6 +643,12 @@ class OnDask(Executor):
                 self._checked = 0.0
                 self._check_cluster(doing)  # raises ClusterError when the scheduler is gone
                 raise
+            except CancelledError as e:  # the cluster dropped it: distributed's FutureCancelledError
+                # (e.g. "scheduler-connection-lost"), which escaped as a traceback
+                self._checked = 0.0
+                self._check_cluster(doing)  # the scheduler gone: "lost the scheduler"
+                raise ClusterError(f"--scheduler {self.address}: the cluster cancelled a result while {doing} "
+                                   f"({type(e).__name__})") from None
 
     def _as_done(self, futures: dict, doing: str, limit_s: float | None = None):
         """(position, future) of each future as it finishes, the cluster watched meanwhile; a
