@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from softpond.framesetup import setup_of
+from softpond.pipeline import render
 from softpond.image import write_npy
 from softpond.shading import ambiguity
 from softpond.tools import compare, export
@@ -106,7 +107,8 @@ def test_the_other_texel_at_an_unmarked_pixel_fails(kit, tmp_path):
     marked = np.load(out / m["ambiguity"]["mask"]) > 0
     water = np.load(out / m["stages"]["water_mask"]["npy"]) > 0
     setup = setup_of(scene, t, {}, stages=True, caller="test", left_out=None)
-    forced, _ = ambiguity.alternative_frame(setup, bits=None)  # every lookup across its nearer boundary
+    with ambiguity.alternatives(setup.sizes.main, bits=None):  # every lookup across its nearer boundary
+        forced = render(setup)
     unmarked = water & ~marked
     port = _port(out, tmp_path / "wrong", {n: (unmarked, np.asarray(forced.stages[n]))
                                              for n in m["ambiguity"]["stages"] if n != "final"})

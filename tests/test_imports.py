@@ -99,7 +99,7 @@ LINE = (
     ("detmath",),
     ("raster", "texture", "linalg"),
     ("scene",),
-    ("shading.water", "shading.materials"),  # the reference shaders and the math their records use
+    ("shading.water", "shading.materials", "shading.ambiguity"),  # the reference shaders, the math their records use, the hook of conforming lookups
     ("shading.uniforms",),
     ("shading.kernel_common",),
     ("shading.water_kernel", "shading.materials_kernel"),

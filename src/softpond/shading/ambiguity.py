@@ -7,10 +7,10 @@ precision of a texel boundary either neighbour is a conforming answer (dEQP's te
 verifier accepts any texel in that range). softpond's spec (spec.md, "Conforming nearest
 lookups") states the precision a port is held to: ``SUBTEXEL_BITS``, 8 as D3D11.
 
-The reference marks those lookups and computes what the other texel gives: ``alternative_frame``
-renders the frame again with every marked lookup of the point-sampled wave maps moved to the
-texel across its boundary (``select``, which ``water.shade_water`` calls for each nearest wave
-lookup), and returns the marked main-pass pixels. The NumPy shader runs for nearest wave maps
+The reference marks those lookups and computes what the other texel gives: inside
+``alternatives``, a render of the frame moves every marked lookup of the point-sampled wave
+maps to the texel across its boundary (``select``, which ``water.shade_water`` calls for each
+nearest wave lookup), and the block gets the marked main-pass pixels. The NumPy shader runs for nearest wave maps
 (``water_kernel.supports`` leaves them to it), so the hook lives in that shader only. The port
 kit carries the mask and each stage's alternative values (``export``), and ``softpond compare``
 accepts either value at a marked pixel (``compare``, "ambiguous, accepted").
@@ -19,6 +19,7 @@ accepts either value at a marked pixel (``compare``, "ambiguous, accepted").
 from __future__ import annotations
 
 import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ class _Alternative:
     marked: np.ndarray  # (H*W,) bool over the main pass: a lookup of the pixel was moved
 
 
-_active: _Alternative | None = None  # set only inside ``alternative_frame``
+_active: _Alternative | None = None  # set only inside ``alternatives``
 _lock = threading.Lock()  # one alternative render at a time: ``select`` reads the module's state
 
 
@@ -56,7 +57,7 @@ def neighbour(coord: np.ndarray, width: int, height: int, bits: int | None = SUB
 
 def select(coord: np.ndarray, tex, pixels: np.ndarray) -> np.ndarray:
     """A nearest lookup's coordinates (P, 2) at the main pass's ``pixels``: unchanged, or inside
-    ``alternative_frame`` the alternative texel's where the lookup is ambiguous (marked)."""
+    ``alternatives`` the alternative texel's where the lookup is ambiguous (marked)."""
     alt = _active
     if alt is None:
         return coord
@@ -65,18 +66,18 @@ def select(coord: np.ndarray, tex, pixels: np.ndarray) -> np.ndarray:
     return moved
 
 
-def alternative_frame(setup, bits: int | None = SUBTEXEL_BITS):
-    """(frame, marked (H, W) bool over the main pass): ``setup``'s frame rendered with every
-    ambiguous nearest wave lookup reading the texel across its boundary (module docstring)."""
+@contextmanager
+def alternatives(size, bits: int | None = SUBTEXEL_BITS):
+    """While the block renders one frame whose main pass is ``size`` (w, h), every ambiguous
+    nearest wave lookup reads the texel across its boundary (module docstring); yields the (H, W)
+    bool mask of the main-pass pixels so moved, filled as the frame renders. The caller renders
+    (``tools.export``: ``with alternatives(setup.sizes.main) as marked: alt = render(setup)``):
+    the shading package never imports the pipeline that runs it."""
     global _active
-    from ..pipeline import render
-
-    w, h = setup.sizes.main
+    w, h = size
     with _lock:
         _active = _Alternative(bits, np.zeros(w * h, bool))
         try:
-            frame = render(setup)
-            marked = _active.marked.reshape(h, w)
+            yield _active.marked.reshape(h, w)
         finally:
             _active = None
-    return frame, marked

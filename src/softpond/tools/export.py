@@ -502,7 +502,10 @@ def _write_ambiguity(setup, frame, out, write_npy) -> dict | None:
 
     if setup.scene.render.wave_filter != "nearest" or not frame.stats.get("water_pixels"):
         return None
-    alt, marked = ambiguity.alternative_frame(setup)
+    from ..pipeline import render
+
+    with ambiguity.alternatives(setup.sizes.main) as marked:
+        alt = render(setup)
     entry = dict(coordinate_bits=ambiguity.SUBTEXEL_BITS, mask="stages/ambiguity.npy", mask_pass="main",
                  marked_pixels=int(marked.sum()), stages={})
     write_npy(out / entry["mask"], marked.astype(np.uint8))
