@@ -8,7 +8,10 @@ Chromium on SwiftShader, ``softpond port webgl``; ``--port PATH``: any script th
 OUT``), and ``softpond compare`` it under the ``gpu-8bit`` profile. Every case is run, also
 after one fails (a port that crashes counts as a failing case). Prints a line per case (pass
 or the failing stages), then per stage over all cases the mean and worst share of counted
-pixels within 2/255, the worst share beyond the profile's tolerance, the mean and largest FLIP
+pixels within 2/255 outside the conforming-lookup ambiguity (issue 37's measure: the pixels outside
+the edge mask and the ambiguity), the worst share of counted pixels that the ambiguity takes out
+(``ambiguous``: where the kit marks another texel as conforming, spec.md "Conforming nearest
+lookups"), the worst share beyond the profile's tolerance, the mean and largest FLIP
 mean (colour stages, when flip-evaluator is installed), the largest max abs difference and the
 share of pixels the edge mask removes; then the cases that fail. ``--per-case`` adds a table of
 every case and stage. docs/porting.md quotes its output. Exit 0 when every case passes, 1 if
@@ -45,6 +48,7 @@ from softpond.tools import compare, export, golden, portcheck  # noqa: E402
 
 PORTS = {name: resources.port_script(name) for name in resources.PORTS}  # shipped in the package
 GL_OPTIONS = ("map_format", "positions", "y_flip")
+AMBIGUITY_LIMIT = 0.03  # issue 37: the ambiguity "stays under 3 % of a stage's pixels"; the script says where not
 
 
 def port_command(args) -> list[str]:
@@ -91,6 +95,13 @@ def run_cases(names: list[str], work: Path, args) -> dict[str, dict]:
     return reports
 
 
+def ambiguous_share(r: dict) -> float:
+    """The share of a stage's counted pixels (its domain outside the edge mask: those the
+    agreement counts) where the kit marks another texel as conforming; the table's within-2/255
+    share is over the rest."""
+    return r["ambiguous_pixels"] / max(r["counted_pixels"], 1)
+
+
 def summarize(reports: dict[str, dict]) -> dict[str, dict]:
     """Per stage: worst values over the cases (and which case)."""
     table: dict[str, dict] = {}
@@ -99,15 +110,18 @@ def summarize(reports: dict[str, dict]) -> dict[str, dict]:
             if r["note"]:
                 continue
             row = table.setdefault(stage, dict(kind=r["kind"], gated=r["gated"], cases=0, counted_cases=0, within2=(2.0, ""), beyond=(-1.0, ""),
-                                               flip=(-1.0, ""), max_abs=(-1.0, ""), masked=(-1.0, ""),
+                                               ambiguous=(-1.0, ""), flip=(-1.0, ""), max_abs=(-1.0, ""), masked=(-1.0, ""),
                                                within2_mean=0.0, flip_mean_mean=0.0, flip_n=0, failed=[]))
             row["cases"] += 1
             masked = r["masked_pixels"] / max(r["domain_pixels"], 1)
             if r["counted_pixels"]:
                 row["counted_cases"] += 1
-                row["within2_mean"] += r["share_within_2"]
-                if r["share_within_2"] < row["within2"][0]:
-                    row["within2"] = (r["share_within_2"], case)
+                within2 = r["share_within_2_unambiguous"]
+                row["within2_mean"] += within2
+                if within2 < row["within2"][0]:
+                    row["within2"] = (within2, case)
+            if ambiguous_share(r) > row["ambiguous"][0]:
+                row["ambiguous"] = (ambiguous_share(r), case)
             if r["share_beyond"] > row["beyond"][0]:
                 row["beyond"] = (r["share_beyond"], case)
             if r["flip_mean"] is not None:
@@ -129,16 +143,18 @@ def summarize(reports: dict[str, dict]) -> dict[str, dict]:
 
 def markdown(table: dict[str, dict], tolerance: int) -> str:
     lines = [
-        f"| stage | kind | decides | within 2/255: mean / worst (case) | beyond {tolerance}/255: worst (case) | FLIP mean: mean / worst (case) | max abs: worst (case) | masked: worst (case) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        f"| stage | kind | decides | within 2/255: mean / worst (case) | ambiguous: worst (case) | beyond {tolerance}/255: worst (case) | FLIP mean: mean / worst (case) | max abs: worst (case) | masked: worst (case) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for stage, r in table.items():
         flip = "-" if r["flip_mean_mean"] is None else f"{r['flip_mean_mean']:.4f} / {r['flip'][0]:.4f} ({r['flip'][1]})"
         ma = r["max_abs"][0]
         maxd = f"{ma * 255:.1f}/255" if r["kind"] != "data" else f"{ma:.2g}"
+        ambiguous = "-" if r["ambiguous"][0] <= 0 else f"{100 * r['ambiguous'][0]:.2f}% ({r['ambiguous'][1]})"
         lines.append(
             f"| `{stage}` | {r['kind']} | {'yes' if r['gated'] else 'no'} | "
             f"{100 * r['within2_mean']:.3f}% / {100 * r['within2'][0]:.2f}% ({r['within2'][1]}) | "
+            f"{ambiguous} | "
             f"{100 * r['beyond'][0]:.3f}% ({r['beyond'][1]}) | {flip} | {maxd} ({r['max_abs'][1]}) | "
             f"{100 * r['masked'][0]:.1f}% ({r['masked'][1]}) |"
         )
@@ -160,7 +176,8 @@ def per_case_markdown(reports: dict[str, dict]) -> str:
                 continue
             flip = "" if r["flip_mean"] is None else f", FLIP {r['flip_mean']:.4f}"
             mark = "" if r["passed"] else (" **fail**" if r["gated"] else " (beyond)")
-            cells.append(f"{100 * r['share_within_2']:.2f}% / {100 * r['share_beyond']:.3f}%{flip}{mark}")
+            amb = f", ambiguous {100 * ambiguous_share(r):.2f}%" if r["ambiguous_pixels"] else ""
+            cells.append(f"{100 * r['share_within_2_unambiguous']:.2f}% / {100 * r['share_beyond']:.3f}%{amb}{flip}{mark}")
         lines.append(f"| {case}{'' if rep['passed'] else ' (' + (rep.get('error') or 'fails') + ')'} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -214,6 +231,10 @@ def main(argv=None) -> int:
     info = {s: r["failed"] for s, r in table.items() if not r["gated"] and r["failed"]}
     for s, cases in info.items():
         print(f"intermediate stage {s} beyond the tolerance (reported, does not decide) in: {', '.join(cases)}")
+    over = [f"{s} {100 * r['ambiguous'][0]:.2f}% ({r['ambiguous'][1]})" for s, r in table.items()
+            if r["ambiguous"][0] >= AMBIGUITY_LIMIT]
+    if over:
+        print(f"ambiguity at or above {100 * AMBIGUITY_LIMIT:.0f}% of a stage's counted pixels: {', '.join(over)}")
     if args.json:
         Path(args.json).write_text(json.dumps(compare._json_safe(dict(
             renderer=renderer, options=vars(args), summary=table, reports=reports)), indent=1, default=str))

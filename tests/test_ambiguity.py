@@ -50,7 +50,7 @@ def test_neighbour_moves_only_lookups_near_a_boundary():
     assert ambiguity.neighbour(coord, w, w, bits=None)[1].all()
 
 
-def test_the_kit_marks_under_3_percent_and_carries_the_other_texels_stages(kit):
+def test_the_kit_marks_what_the_precision_allows_and_carries_the_other_texels_stages(kit):
     out, *_ = kit
     m = export.load_manifest(out)
     entry = m["ambiguity"]
@@ -61,10 +61,44 @@ def test_the_kit_marks_under_3_percent_and_carries_the_other_texels_stages(kit):
     assert {"wave_normal", "fresnel", "final"} <= set(entry["stages"]) and "projected_uv" not in entry["stages"]
     refs = {n: (out / m["stages"][n]["npy"], np.load(out / m["stages"][n]["npy"]), False) for n in m["stages"]}
     domains = compare.water_domains(water)
+    masks = compare.kit_masks(out, m)
+    # The share over the pixels the agreement counts (the water outside the edge mask): four
+    # nearest coordinates a pixel (two maps, u and v), each ambiguous within 2^-8 texel of either
+    # side of a boundary, mark 1 - (1 - 2^-7)^4 = 3.09% of evenly spread lookups, whatever 3% a
+    # limit says (docs/porting.md, "Conforming nearest lookups"); within 4 sigma of it here.
+    counted_water = water & ~masks["wave_normal"]
+    expected = 1 - (1 - 2.0 ** (1 - ambiguity.SUBTEXEL_BITS)) ** 4
+    share = (marked & counted_water).sum() / counted_water.sum()
+    assert abs(share - expected) < 4 * np.sqrt(expected * (1 - expected) / counted_water.sum()), share
     for name, (amb, alt) in compare.kit_alternatives(out, m, refs).items():
-        dom = domains.get(name, np.ones(amb.shape, bool))
-        assert 0 < amb.sum() < 0.03 * dom.sum(), name  # of the stage's pixels
+        counted = domains.get(name, np.ones(amb.shape, bool)) & ~masks.get(name, np.zeros(amb.shape, bool))
+        assert 0 < (amb & counted).sum() <= (marked & counted).sum(), name  # where the other texel changes it
         assert (alt[~amb] == refs[name][1][~amb]).all(), name  # the alternative only where marked
+
+
+def test_the_agreement_outside_the_ambiguity_leaves_out_only_its_pixels(kit, tmp_path):
+    """share_within_2_unambiguous (docs/porting.md's tables): a port that takes the other texel
+    at every marked pixel is 100% within 2/255 outside the ambiguity, though not over all the
+    counted pixels; one that is also wrong at an unmarked pixel is not."""
+    out, *_ = kit
+    m = export.load_manifest(out)
+    refs = {n: (out / m["stages"][n]["npy"], np.load(out / m["stages"][n]["npy"]), False) for n in m["stages"]}
+    alts = compare.kit_alternatives(out, m, refs)
+    rep = compare.run(out, _port(out, tmp_path / "other", alts), flip=False)
+    r = rep["stages"]["wave_normal"]
+    assert r["share_within_2"] < 1.0 and r["share_within_2_unambiguous"] == 1.0
+    assert r["ambiguous_pixels"] > 0.02 * r["counted_pixels"]
+    amb, alt = alts["wave_normal"]
+    masks = compare.kit_masks(out, m)
+    water = np.load(out / m["stages"]["water_mask"]["npy"]) > 0
+    clear = np.argwhere(water & ~amb & ~masks["wave_normal"])[0]
+    wrong = alt.copy()
+    wrong[tuple(clear)] = -refs["wave_normal"][1][tuple(clear)]
+    one = np.zeros(amb.shape, bool)
+    one[tuple(clear)] = True
+    rep = compare.run(out, _port(out, tmp_path / "wrong", {**alts, "wave_normal": (amb | one, wrong)}), flip=False)
+    r2 = rep["stages"]["wave_normal"]
+    assert r2["share_within_2_unambiguous"] == pytest.approx(1.0 - 1.0 / (r2["counted_pixels"] - r2["ambiguous_pixels"]))
 
 
 def test_a_port_that_reads_the_other_texel_where_marked_passes(kit, tmp_path):

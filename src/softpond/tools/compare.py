@@ -151,6 +151,9 @@ class StageResult:
     psnr: float = math.inf
     share_beyond: float = 0.0
     share_within_2: float = 1.0
+    # counted pixels outside the ambiguity within 2/255: the agreement measure of docs/porting.md's tables
+    # (issue 37: "outside the edge mask and the conforming-lookup ambiguity")
+    share_within_2_unambiguous: float = 1.0
     flip_mean: float | None = None
     flip_p95: float | None = None
     flip_p99: float | None = None
@@ -533,6 +536,7 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
     d = np.abs(diff)
     dmax = d.max(axis=2)
     lsb = dmax * 255.0
+    amb = np.zeros((h, w), bool)  # counted pixels where another texel is conforming
     if alternative is not None and not profile.exact:
         amb = np.asarray(alternative[0], bool) & dom & ~msk
         a = _as_hwc(alternative[1])
@@ -571,6 +575,8 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
         res.psnr = math.inf if mse == 0 else (10.0 * math.log10(1.0 / mse) if math.isfinite(mse) else -math.inf)
         eps = 1e-6
         res.share_within_2 = float(np.mean(lsb[counted] <= 2.0 + eps))
+        clear = counted & ~amb
+        res.share_within_2_unambiguous = float(np.mean(lsb[clear] <= 2.0 + eps)) if clear.any() else 1.0
         if not profile.exact:
             res.share_beyond = float(np.mean(lsb[counted] > profile.tolerance + eps))
         res.departing_pixels = int((lsb[counted] > diagnose.DEPART + eps).sum())
