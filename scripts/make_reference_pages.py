@@ -67,7 +67,7 @@ FOOT = f"""
 ## Files a scene names
 
 One rule holds for every file a scene reaches: the scene file's paths (`[terrain] heightmap`, its
-textures, `[water] bias_map`, a `[[mesh]]` `file` and `texture`), the files a mesh file names (a
+textures, `[water] bias_map`, `wave_map0` and `wave_map1`, a `[[mesh]]` `file` and `texture`), the files a mesh file names (a
 glTF's buffer and image `uri`, an OBJ's `mtllib`, an MTL's `map_Kd`) and a sweep file's `scene` and
 path values (docs/scale.md):
 
@@ -101,7 +101,7 @@ symbolic link); ...`. So a scene or an asset from elsewhere cannot make `softpon
 - `[[mesh]]`: names unique and none of `terrain`, `columns`, `sky`, `water`; at most one mesh with
   `water = true`, which must lie on the plane `y = [water] height` (within {usermeshes.WATER_TOLERANCE:g} of max(1, |height|))
   with every triangle facing up, and takes no `material`, `texture` or `color`.
-- Images: the images one scene decodes (the heightmap, the bias map, the terrain's textures and
+- Images: the images one scene decodes (the heightmap, the bias map, the wave maps, the terrain's textures and
   each textured mesh's texture: a file that textures two meshes counts twice, as each mesh keeps
   its own texture) have at most {files.MAX_SCENE_TEXELS} pixels together ({files.MAX_SCENE_TEXELS // checks.MAX_SIDE ** 2} images of
   {checks.MAX_SIDE} x {checks.MAX_SIDE}; about {files.MAX_SCENE_TEXELS * 16 >> 30} GiB as the float32 mipmapped textures they become), each
@@ -114,6 +114,29 @@ symbolic link); ...`. So a scene or an asset from elsewhere cannot make `softpon
 - Numbers: finite, of magnitude at most 1e15; direction vectors at least 1e-15 long.
 """
 
+
+# What a page says after the rows of a table.
+NOTES = {"sky": """
+The sky dome's shader reads these: a gradient from `horizon` to `zenith` as the view rises, clouds of
+`cloud_color` where the cloud texture's density passes `cloud_cover`, `haze` below the horizon. In
+Python, `softpond.scene.default_scene(sky={"zenith": (0.3, 0.2, 0.4)})`; `render()` holds a scene's
+`sky` to the same checks. `--set sky.zenith=0.3,0.2,0.4` and a sweep's `"sky.cloud_cover" = [[0.3, 0.6],
+[0.6, 0.9]]` reach them as any key. The time of day has no key of its own: it is the sky's colours
+together with the `[light]` (its direction and colours), as in this dusk:
+
+```toml
+[sky]
+zenith = [0.16, 0.18, 0.38]
+horizon = [0.93, 0.55, 0.32]
+haze = [0.45, 0.35, 0.33]
+cloud_color = [0.95, 0.62, 0.48]
+
+[light]
+direction = [0.3, -0.15, -1]
+diffuse = [1.0, 0.62, 0.4]
+ambient = [0.45, 0.4, 0.5]
+```
+"""}
 
 # What a page says after the rows of an array of tables (how its entries combine).
 ARRAYS = {"mesh": f"""
@@ -300,7 +323,7 @@ def markdown() -> str:
         out += [f"\n## [[{name}]]\n" if array else f"\n## [{name}]\n", "| key | expects | default | meaning |",
                 "| --- | --- | --- | --- |"]
         out += _rows(name, schema[0] if array else schema, classes.get(name))
-        out += [ARRAYS[name]] if array else []
+        out += [ARRAYS[name]] if array else ([NOTES[name]] if name in NOTES else [])
     out.append(FOOT)
     return "\n".join(out)
 

@@ -9,6 +9,7 @@ from PIL import Image
 from softpond.scene import SceneError, load_scene
 from softpond.scene.validate import MAX_BUFFER_BYTES, check_buffer_budget
 from softpond.scene.default import DEFAULT_CAMERA
+from softpond.scene.materialmaps import SKY_DEFAULTS
 
 
 def _toml_value(v) -> str:
@@ -319,3 +320,98 @@ def test_the_scene_file_reference_is_generated_from_the_model():
                 assert f"## [{table}.{key}]" in text
                 continue
             assert f"| `{key}` | {check.desc} |" in text, (table, key)
+
+
+# ---------------------------------------------------------------------------- [sky] and wave maps
+
+
+def test_a_sky_key_of_the_scene_file_changes_the_sky_stage(tmp_path):
+    import softpond
+
+    size = {"render": {"size": [48, 32]}}
+    red = load_scene(_write(tmp_path, {"sky": {"zenith": [1.0, 0.0, 0.0], "horizon": [1.0, 0.0, 0.0]}, **size}))
+    assert red.sky["zenith"] == (1.0, 0.0, 0.0) and red.sky["haze"] == SKY_DEFAULTS["haze"]
+    plain = load_scene(_write(tmp_path, size, name="plain.toml"))
+    a, b = softpond.render(red), softpond.render(plain)
+    for stage in ("scene", "reflection_map"):  # the sky seen directly, and mirrored in the water
+        changed = np.abs(a[stage] - b[stage]).max(axis=-1) > 0
+        assert changed.any(), stage
+        redder = a[stage][..., 0] - a[stage][..., 2] > b[stage][..., 0] - b[stage][..., 2]
+        assert redder[changed].all(), stage  # what changed is the sky, and it went red
+
+
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        ("[sky]\nzenith = [0.1, 1.5, 0.3]\n", "[sky] zenith: expected a list of 3 numbers, each a number in [0, 1]"),
+        ("[sky]\ncloud_cover = [0.8, 0.4]\n", "[sky] cloud_cover: expected a list of 2 numbers in [0, 1], the first "
+                                             "at most the second, got [0.8, 0.4]"),
+        ("[sky]\ncloud_scale = 0\n", "[sky] cloud_scale: expected a number > 0, got 0"),
+        ("[sky]\nsun = 1\n", "[sky] sun: unknown key (known: zenith, horizon, haze, cloud_color"),
+    ],
+)
+def test_a_bad_sky_value_names_the_key(tmp_path, text, where):
+    assert where in _error(tmp_path, text)
+
+
+def test_sky_keys_reach_set_sweeps_and_python_scenes(tmp_path):
+    from softpond.scene import default_scene
+    from softpond.scene.config import key_check
+    from softpond.scene.materialmaps import SKY_KEYS
+    from softpond.scene.validate import check_scene
+
+    assert key_check("sky.cloud_cover") is SKY_KEYS["cloud_cover"][1]  # a sweep's key, held to the same check
+    assert load_scene(sets=["sky.cloud_cover=0.2,0.4"]).sky["cloud_cover"] == (0.2, 0.4)
+    with pytest.raises(SceneError, match=r"--set: \[sky\] haze: expected"):
+        load_scene(sets=["sky.haze=2,0,0"])
+    check_scene(default_scene(sky={"haze": (0.1, 0.2, 0.3)}))
+    with pytest.raises(SceneError, match=r"scene\.sky\.haze: expected a list of 3 numbers"):
+        check_scene(default_scene(sky={"haze": (0.1, 0.2)}))
+    with pytest.raises(SceneError, match=r"scene\.sky 'sun': unknown key"):
+        check_scene(default_scene(sky={"sun": 1.0}))
+
+
+def test_the_dusk_of_the_sky_notes_is_a_scene(tmp_path):
+    # docs/scenes.md's example of a time of day (scripts/make_reference_pages.py NOTES) loads
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "scenes.md").read_text()
+    dusk = text.split("## [sky]", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
+    s = load_scene(_write_text(tmp_path, dusk))
+    assert s.sky["horizon"] == (0.93, 0.55, 0.32) and s.light.direction == (0.3, -0.15, -1.0)
+
+
+def _write_text(tmp_path, text, name="scene.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _normals_png(path, shape=(16, 32), seed=0):
+    a = np.random.default_rng(seed).integers(0, 256, (*shape, 3), dtype=np.uint8)
+    Image.fromarray(a).save(path)
+    return a
+
+
+@pytest.mark.parametrize("ext", ["png", "bmp", "tga", "tiff"])
+def test_wave_maps_from_files_relative_to_the_scene_file(tmp_path, ext):
+    (tmp_path / "maps").mkdir()
+    a = _normals_png(tmp_path / "maps" / f"w0.{ext}")
+    b = _normals_png(tmp_path / "maps" / f"w1.{ext}", (8, 8), seed=1)
+    s = load_scene(_write_text(tmp_path, f"[water]\nwave_map0 = 'maps/w0.{ext}'\nwave_map1 = 'maps/w1.{ext}'\n"))
+    assert s.water.wave_map0.levels[0].shape == (16, 32, 3) and s.water.wave_map0.nlevels > 1  # mipmapped
+    assert np.array_equal(s.water.wave_map0.levels[0], a / np.float32(255.0))
+    assert np.array_equal(s.water.wave_map1.levels[0], b / np.float32(255.0))
+    assert load_scene(_write_text(tmp_path, "")).water.wave_map1.name == "wave1"  # none: the generated one
+
+
+def test_a_wave_map_path_that_leaves_the_scene_folder_is_refused_naming_the_key(tmp_path):
+    (tmp_path / "scene").mkdir()
+    _normals_png(tmp_path / "outside.png")
+    msg = _error(tmp_path / "scene", "[water]\nwave_map1 = '../outside.png'\n")
+    assert "[water] wave_map1: '../outside.png': leads out of the folder" in msg
+    msg = _error(tmp_path / "scene", f"[water]\nwave_map0 = '{tmp_path / 'outside.png'}'\n")
+    assert "[water] wave_map0:" in msg and "an absolute path" in msg
+    (tmp_path / "scene" / "notes.txt").write_text("not an image")
+    assert "[water] wave_map0:" in _error(tmp_path / "scene", "[water]\nwave_map0 = 'notes.txt'\n")
+    assert "[water] wave_map0: expected a file path" in _error(tmp_path / "scene", "[water]\nwave_map0 = 3\n")

@@ -1,7 +1,8 @@
 """Scene files: TOML overrides of the default scene, strictly validated.
 
 A scene file may set the tables ``[camera]``, ``[light]``, ``[water]`` (with
-``[water.material]``), ``[render]``, ``[terrain]`` and ``[objects]``, and place mesh files with
+``[water.material]``), ``[render]``, ``[terrain]``, ``[objects]`` and ``[sky]`` (the sky's
+colours and clouds, ``materialmaps.SKY_KEYS``), and place mesh files with
 ``[[mesh]]`` tables (``usermeshes``) and fly the camera along a ``[camera_path]``
 (``camera_path``); every key is optional (but a mesh's ``file``), with its
 default from ``default_scene``. docs/scenes.md lists every key with what it expects
@@ -46,6 +47,7 @@ from . import camera_path, checks, usermeshes
 from .errors import SceneError, SceneWarning
 from .checks import MAX_SIDE, show_value
 from .default import DEFAULT_CAMERA, default_scene
+from .materialmaps import SKY_KEYS
 from .files import MAX_IMAGE_BYTES, allowed_folders, confined, decode_rgb, read_regular_file, scene_reads
 from .model import Camera, Light, RenderSettings, Scene, Water
 from .validate import FOV_Y_DEG, SECTIONS, camera_in_ground, camera_problem, check_buffer_budget, field_checks
@@ -70,6 +72,7 @@ SCHEMA["camera"]["fov_y_deg"] = FOV_Y_DEG
 SCHEMA["terrain"] = {"heightmap": checks.path, "min_height": checks.finite, "max_height": checks.finite,
                      "textures": {name: checks.path for name in ("sand", "grass", "rock", "stone")}}
 SCHEMA["objects"] = {"terrain": checks.boolean, "columns": checks.boolean, "sky": checks.boolean}
+SCHEMA["sky"] = {name: check for name, (_default, check, _doc) in SKY_KEYS.items()}  # materialmaps.SKY_KEYS
 SCHEMA["mesh"] = [usermeshes.SCHEMA]  # an array of tables: [[mesh]], each placing a mesh file
 SCHEMA["camera_path"] = camera_path.SCHEMA  # keyframes of the camera (scene/camera_path.py)
 # Defaults and meanings of the keys that only files have (the model's fields carry their own).
@@ -87,6 +90,7 @@ FILE_KEYS = {
     **{("terrain.textures", k): (None, f"the {k} texture: an 8-bit gray/RGB(A) PNG (default: generated)")
        for k in ("sand", "grass", "rock", "stone")},
 }
+FILE_KEYS.update({("sky", name): (default, doc) for name, (default, _check, doc) in SKY_KEYS.items()})
 FILE_KEYS.update(camera_path.FILE_KEYS)
 FILE_KEYS.update(usermeshes.FILE_KEYS)
 
@@ -341,6 +345,9 @@ def _scene_from(doc: dict, src: str, base: Path, allow=(), given=frozenset()) ->
     if "bias_map" in w:
         g = load("[water] bias_map", read_gray, w["bias_map"], "bias map", 1, MAX_SIDE)
         w["bias_map"] = Texture(g.astype(np.float32)[..., None], mipmaps=True, name="bias_map")
+    for k in ("wave_map0", "wave_map1"):
+        if k in w:
+            w[k] = load(f"[water] {k}", _read_rgb, w[k], "wave map")
     water = replace(Water(), material=material, **w)
 
     terr = dict(t["terrain"])
@@ -371,6 +378,7 @@ def _scene_from(doc: dict, src: str, base: Path, allow=(), given=frozenset()) ->
         columns=t["objects"].get("columns", terrain),
         terrain=terrain,
         draw_sky=t["objects"].get("sky", True),
+        sky=t["sky"],
         meshes=own,
     )
     scene = replace(scene, camera_path=camera_path.from_table(src, t["camera_path"]))

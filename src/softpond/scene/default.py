@@ -97,7 +97,8 @@ def default_scene(
     """The default pond, with any part replaced.
 
     ``camera``/``light``/``water``/``render``: replace the defaults (a water without wave maps
-    gets the generated ones); ``sky``: overrides of ``materialmaps.SKY_DEFAULTS``;
+    gets the generated ones); ``sky``: overrides of ``materialmaps.SKY_DEFAULTS``, key by key (the keys of a scene file's
+    ``[sky]``, ``materialmaps.SKY_KEYS``; docs/scenes.md);
     ``terrain_heights``: an (H, W) height field (``heights[j, i]``, i along +x, j along +z)
     spanning ``terrain_extent`` instead of the procedural one; ``textures``: replacements for
     the material textures by name (and the textures of ``meshes``); ``columns``: whether the

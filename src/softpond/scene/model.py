@@ -183,8 +183,10 @@ class Water:
                                    "refraction weight *= 1 / (1 + depth_falloff * water depth)")
     distance_falloff: float = setting(0.0, checks.non_negative,
                                       "refraction weight *= 1 / (1 + distance_falloff * distance)")
-    wave_map0: Any = setting(None, _texture(), "Texture of tangent-space normals encoded n*0.5+0.5", file=False)
-    wave_map1: Any = setting(None, _texture(), "the second wave map", file=False)
+    wave_map0: Any = setting(None, _texture(), "the first wave normal map: tangent-space normals encoded "
+                             "n * 0.5 + 0.5 (x along u, y along v, z up; a file: an 8-bit RGB(A) image in a format "
+                             "pillow reads, PNG, JPEG, BMP, TGA, TIFF, ...); none: the generated one", file=checks.path)
+    wave_map1: Any = setting(None, _texture(), "the second wave map, as wave_map0", file=checks.path)
 
 
 @dataclass

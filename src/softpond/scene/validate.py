@@ -18,6 +18,7 @@ from .. import linalg
 from . import checks
 from .errors import SceneError
 from .checks import show_value
+from .materialmaps import SKY_KEYS
 from .model import Camera, Light, Material, RenderSettings, Water
 
 MAX_BUFFER_BYTES = 16 * 2**30  # the peak, within the 24 GiB of the machines this project runs on
@@ -97,6 +98,7 @@ def check_scene(scene) -> None:
     problem = camera_problem(scene.camera)
     if problem:
         raise SceneError(f"scene.camera.{problem[0]}: {problem[1]}")
+    _check_sky(scene.sky)
     for mesh in scene.meshes:
         if mesh.material != "textured":
             continue
@@ -108,6 +110,21 @@ def check_scene(scene) -> None:
         if missing:
             raise SceneError(f"scene.meshes {show_value(mesh.name)}: material 'textured' needs the attribute "
                              f"{missing[0]}")
+
+
+def _check_sky(sky) -> None:
+    """A scene's ``sky`` dict held to ``materialmaps.SKY_KEYS``, key by key, as ``[sky]`` is."""
+    if not isinstance(sky, dict):
+        raise TypeError(f"scene.sky: expected a dict of the sky's keys ({', '.join(SKY_KEYS)}), "
+                        f"got {type(sky).__name__}")
+    for key, value in sky.items():
+        if key not in SKY_KEYS:
+            raise SceneError(f"scene.sky {show_value(key, 40)}: unknown key (known: {', '.join(SKY_KEYS)})")
+        try:
+            SKY_KEYS[key][1](value)
+        except checks.Bad as e:
+            error = TypeError if isinstance(e, checks.WrongKind) else SceneError
+            raise error(f"scene.sky.{key}: expected {e.expected}, got {show_value(value)}") from None
 
 
 def check_buffer_budget(size: tuple[int, int], map_size: tuple[int, int] | None, supersample: int = 1,
