@@ -42,7 +42,7 @@ STAGES = (("refraction_map", "refraction map pass"), ("reflection_map", "reflect
 
 
 def _stages(frame) -> dict:
-    ms = frame.stats["ms"]
+    ms = frame.stats["ms_by_step"]
     return {"refraction_map": ms.get("refraction_map", 0.0), "reflection_map": ms.get("reflection_map", 0.0),
             "main": ms["main_raster"] + ms["main_shade"] + ms["water_shader"], "total": ms["total"]}
 

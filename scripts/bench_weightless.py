@@ -4,7 +4,7 @@ and -1, with skipping on and off, against the target "the frame minus the unused
 
 For each bias: the median frame time (``render(stages=None)``, compiled path, skipping on), and
 the same frame as it was before this skip, both maps drawn (``pipeline.weightless_map`` answering
-None for it), with that frame's time of the unused map's pass (``stats["ms"]``). The frames take
+None for it), with that frame's time of the unused map's pass (``stats["ms_by_step"]``). The frames take
 turns, ``--repeats`` times after a warm-up; final's bits are compared (skipping never changes
 them). Exits 1 when they differ.
 
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
             if i:  # the first round warms up
                 on.append(a.stats["ms"]["total"])
                 off.append(b.stats["ms"]["total"])
-                pass_ms.append(b.stats["ms"][f"{unused}_map"])
+                pass_ms.append(b.stats["ms_by_step"][f"{unused}_map"])
         same = a.final.tobytes() == b.final.tobytes()
         ok &= same
         entry = [e for e in a.stats["skipped"] if "weight 0" in e]

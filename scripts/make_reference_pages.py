@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softpond import skips, stages
+from softpond import pipeline, skips, stages
 from softpond.scene import checks, config, default_scene, files, meshfile, model, usermeshes, validate
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -362,6 +362,29 @@ figures are. A frame's `final` has the same bits either way (tests/test_pipeline
 """
 
 
+TIMES_HEAD = """
+## Times
+
+`frame.stats["ms"]` holds, for each stage the frame kept (`render(stages=...)`, `--stages`), the
+milliseconds of the step that wrote it, and `total`, the whole frame's. The stages one step writes
+share its time (the water shader writes them all at once), so they do not add up: the cost of each
+step is `frame.stats["ms_by_step"]`, whose steps add up to a little less than its `total` (the
+frame's setup and the search for the visible water are counted in `total` alone). A step that did
+not run (a map or the water shader skipped, "What softpond skips" above) is absent from
+`ms_by_step`, and the stages it would have written have 0 in `ms`.
+
+| step (`ms_by_step`) | what it times | stages it writes (`ms`) |
+| --- | --- | --- |"""
+STEP_MEANINGS = {
+    "refraction_map": "the refraction pass: rasterized, shaded and stored as its target stores it (`map_format`)",
+    "reflection_map": "the reflection pass, as the refraction pass",
+    "main_shade": "the main pass's materials (every mesh but the water)",
+    "main_raster": "the main pass's visibility (every mesh, the water included)",
+    "water_shader": "the water shader over the visible water (paper §2.3-§4)",
+    "finish": "the box filter of a supersampled frame and the saturation of final",
+}
+
+
 def stages_markdown() -> str:
     out = [STAGES_HEAD, "| stage | source | channels | kind | paper | meaning | PNG |",
            "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -371,6 +394,11 @@ def stages_markdown() -> str:
         out.append(f"| `{s.name}` | {s.source} | {channels} | {s.kind} | {paper} | {s.meaning} | "
                    f"{s.preview}: {stages.PREVIEWS[s.preview]} |")
     out.append(SKIPS_HEAD + skips.markdown())
+    out.append(TIMES_HEAD)
+    by_step = {}
+    for name, step in pipeline.STAGE_STEPS.items():
+        by_step.setdefault(step, []).append(f"`{name}`")
+    out += [f"| `{step}` | {STEP_MEANINGS[step]} | {', '.join(names)} |" for step, names in by_step.items()]
     return "\n".join(out) + "\n"
 
 

@@ -129,7 +129,7 @@ def test_a_map_no_pixel_weighs_is_not_drawn(scene, bias, unused, shading):
     off = softpond.render(small, time=1.25, stages=None, refract_bias=bias, skip=False)
     assert on.final.tobytes() == off.final.tobytes()
     assert f"{unused}_map:weight 0 at every water pixel" in on.stats["skipped"]
-    assert unused not in on.passes and f"{unused}_map" not in on.stats["ms"]
+    assert unused not in on.passes and f"{unused}_map" not in on.stats["ms_by_step"]
     other = {"reflection": "refraction", "refraction": "reflection"}[unused]
     assert other in on.passes
     # a stage that reads the map keeps it drawn, with the same final
@@ -174,7 +174,8 @@ def test_water_off_screen_skips_the_maps(scene):
     assert "refraction" not in frame.passes and "reflection" not in frame.passes
     np.testing.assert_array_equal(frame["reflection_map"], 1.0)  # left cleared
     # a skipped shader and skipped maps have no time of their own in the frame's timings
-    assert not {"refraction_map", "reflection_map", "water_shader"} & set(frame.stats["ms"]), frame.stats["ms"]
+    assert not {"refraction_map", "reflection_map", "water_shader"} & set(frame.stats["ms_by_step"])
+    assert all(frame.stats["ms"][k] == 0.0 for k in ("reflection_map", "reflection_depth", "fresnel", "water_mask"))
 
 
 def test_stages_of_a_frame_without_water_say_what_was_skipped(tmp_path):
@@ -212,7 +213,15 @@ def test_stages_are_finite_and_in_range(scene):
     assert 0.0 <= f.min() and f.max() <= 1.0
     n = frame["wave_normal"][mask]
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
-    assert set(frame.stats["ms"]) >= {"main_raster", "refraction_map", "reflection_map", "water_shader", "total"}
+    steps = frame.stats["ms_by_step"]
+    assert set(steps) == {"main_raster", "refraction_map", "reflection_map", "main_shade", "water_shader", "finish",
+                          "total"}
+    # stats["ms"] is per stage: each stage the frame kept, with the time of the step that wrote it
+    assert list(frame.stats["ms"]) == [*frame.stages, "total"] and frame.stats["ms"]["total"] == steps["total"]
+    for name, step in {"refraction_map": "refraction_map", "reflection_depth": "reflection_map", "depth": "main_raster",
+                       "scene": "main_shade", "fresnel": "water_shader", "final": "finish"}.items():
+        assert frame.stats["ms"][name] == steps[step] > 0.0, name
+    assert list(softpond.render(scene, size=SIZE, stages=["fresnel"]).stats["ms"]) == ["fresnel", "final", "total"]
 
 
 def test_time_scrolls_the_wave_maps_and_wraps(scene):

@@ -36,6 +36,15 @@ from .texture import Texture, projective_uv_bounds
 from .threads import start_pool
 
 
+# The step of ``render`` that writes each stage (docs/stages.md, "Times"): ``stats["ms"][stage]``
+# is that step's time, from ``stats["ms_by_step"]``; the stages one step writes share its time.
+STAGE_STEPS = {
+    s.name: {"depth": "main_raster", "scene": "main_shade", "water_mask": "water_shader", "final": "finish"}.get(
+        s.name, {"refraction": "refraction_map", "reflection": "reflection_map", "water": "water_shader"}.get(s.source))
+    for s in stage_table.STAGES
+}
+
+
 @dataclass
 class Frame:
     """A rendered frame: ``final`` (H, W, 3) float32 in [0, 1], every stage, and stats.
@@ -316,9 +325,11 @@ def render(scene: Scene | FrameSetup | None = None, time: float = TIME_LEFT_OUT,
     ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
 
     # 5. The stages, in the table's order.
+    t0 = _time.perf_counter()
     w, h = sizes.main
     final = box_downsample(shaded.color.reshape(h, w, 3), rs.supersample)
     final = saturate(final, out=final)  # in place: the shaded colour is no stage of its own
+    ms["finish"] = (_time.perf_counter() - t0) * 1e3
     stages = {
         **_map_stages("refraction", maps.get("refraction"), sizes.maps),
         **_map_stages("reflection", maps.get("reflection"), sizes.maps),
@@ -333,8 +344,10 @@ def render(scene: Scene | FrameSetup | None = None, time: float = TIME_LEFT_OUT,
     passes = {"main": main, **maps}
     if scissor is not None:
         skipped += [skip_table.scissored(f"{name}_map", scissor) for name in maps]
+    total_ms = (_time.perf_counter() - t_start) * 1e3
     stats = {
-        "ms": {**ms, "total": (_time.perf_counter() - t_start) * 1e3},
+        "ms": {**{k: ms.get(STAGE_STEPS[k], 0.0) for k in wanted}, "total": total_ms},  # per stage
+        "ms_by_step": {**ms, "total": total_ms},  # per step (a pass, a shader): what each cost
         "skipped": skipped + [skip_table.culled(p.name, m) for p in passes.values() for m in p.skipped],
         "raster": {p.name: dataclasses.asdict(p.stats) for p in passes.values()},
         "water_pixels": int(shaded.mask.sum()),

@@ -59,7 +59,7 @@ def compare_frame(scene, size: int, repeats: int, time_s: float = 0.0) -> dict:
             gl.append(dict(renderer.render(read_back=False), total=None))
             gl[-1]["total"] = time.perf_counter() - t0
             frame = render(scene, time=time_s, stages=None)
-            ms = frame.stats["ms"]
+            ms = frame.stats["ms_by_step"]
             sp.append({"refraction_map": ms.get("refraction_map", 0.0) / 1e3,
                        "reflection_map": ms.get("reflection_map", 0.0) / 1e3,
                        "main": (ms["main_raster"] + ms["main_shade"] + ms["water_shader"]) / 1e3,
