@@ -213,12 +213,14 @@ def cmd_frames(args) -> int:
 
 
 # Subcommands defined in their own modules: each has ``register(subparsers)`` that adds its
-# parser and sets ``func`` (returning the exit code). One line here per command module.
-COMMAND_MODULES: tuple[str, ...] = (
-    "softpond.tools.export", "softpond.tools.compare", "softpond.tools.golden", "softpond.tools.bench",
-    "softpond.tools.sweep", "softpond.tools.shipped", "softpond.tools.warmup", "softpond.tools.portcheck",
-    "softpond.tools.portlint",
-)
+# parsers and sets ``func`` (returning the exit code). One entry here per command module, with
+# the commands it adds, so that a command's run imports its own module only (build_parser).
+COMMAND_MODULES: dict[str, tuple[str, ...]] = {
+    "softpond.tools.export": ("export",), "softpond.tools.compare": ("compare",),
+    "softpond.tools.golden": ("golden",), "softpond.tools.bench": ("bench",), "softpond.tools.sweep": ("sweep",),
+    "softpond.tools.shipped": ("examples", "port"), "softpond.tools.warmup": ("warmup",),
+    "softpond.tools.portcheck": ("port-check",), "softpond.tools.portlint": ("port-lint",),
+}
 
 
 def _probe_xy(text: str) -> tuple[int, int]:
@@ -231,14 +233,19 @@ def _probe_xy(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(e).split(": ", 1)[1]) from None
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser; with ``command`` (the first word of a command line) that is one of
+    softpond's commands, the parser of that command alone: the other commands' modules (the
+    tools, each with its imports) are not imported for a run that does not use them."""
     import importlib
 
     p = Parser(prog="softpond", description="Reference renderer of the Pond Water technique.")
     sub = p.add_subparsers(dest="command", required=True)
     p.commands = sub.choices  # name -> subparser (main: a command's usage_json)
-    for module in COMMAND_MODULES:
-        importlib.import_module(module).register(sub)
+    known = {c for names in COMMAND_MODULES.values() for c in names} | {"render"}
+    for module, names in COMMAND_MODULES.items():
+        if command not in known or command in names:
+            importlib.import_module(module).register(sub)
     r = sub.add_parser("render", help="render a frame to PNG")
     r.add_argument("scene", nargs="?", help="scene TOML file, or example:NAME (softpond examples; default: the embedded scene)")
     r.add_argument("--time", type=parse_time, default=None, help="time in seconds (wave map offsets; default 0)")
@@ -313,8 +320,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None, _pl
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv[0] if argv else None)
     try:
         args = parser.parse_args(argv)
     except UsageError as e:  # exit 2; a command that promises JSON (compare --json) prints it too
