@@ -381,6 +381,12 @@ def kit_masks(kit, manifest: dict | None = None) -> dict[str, np.ndarray]:
                     -1 <= tri_id.min() and tri_id.max() < len(triangles)):
                 raise CompareError(f"{kit / p['tri_id']}: expected (H, W) integer triangle ids in -1..{len(triangles) - 1}")
             by_pass[p["name"]] = edge_mask(tri_id, triangles)
+            if p.get("subpixel_mask"):  # the pixels a conforming GPU's snapping may move (tools.subpixel)
+                moved = _load_npy(kit / p["subpixel_mask"]) > 0
+                if moved.shape != tri_id.shape:
+                    raise CompareError(f"{kit / p['subpixel_mask']}: {list(moved.shape)} does not fit the pass's "
+                                       f"{list(tri_id.shape)} triangle ids")
+                by_pass[p["name"]] |= moved
     masks = {}
     for name, info in manifest["stages"].items():
         src = info.get("source_pass", BY_NAME[name].source if name in BY_NAME else "main")

@@ -376,6 +376,7 @@ at `t = 1 - v`; the picture is the same, so front faces stay clockwise (`glFront
 | `passes/<pass>/world_to_clip.npy` | the pass's 4x4 matrix (float64, row-vector convention) |
 | `passes/<pass>/clip/<mesh>.npy` | softpond's clip positions (N, 4) float32 as its rasterizer drew them (for a port that wants to take the vertex transform out of a comparison) |
 | `passes/<pass>/tri_id.npy` | softpond's triangle-id buffer (H, W) int32: id = mesh `id_offset` + triangle index, -1 where nothing was drawn (`softpond compare` builds its edge mask from it) |
+| `passes/<pass>/subpixel_mask.npy` | (H, W) uint8, 1 where the pass's colour stage (the main pass: `scene`, off the water) moves by more than one 8-bit step when the pass's image moves by up to 1/32 pixel, as a GPU that snaps vertices to 1/16 pixel (`subpixel_bits` 4, Vulkan's minimum) draws it; `softpond compare` adds it to the pass's edge mask |
 | `stages/<stage>.npy` | softpond's result of every stage, float32 |
 | `stages/<stage>.png` | previews: colour stages as 8-bit (the value a GPU's 8-bit target holds), vectors as 0.5 + 0.5 v, depths stretched |
 | `stages/ambiguity.npy`, `stages/ambiguous_<stage>.npy` | only with point-sampled wave maps (manifest `ambiguity`): the main pass's pixels where a nearest lookup lies within 2^-8 texel of a texel boundary (uint8, 1 where marked), and the stages as the texels across those boundaries make them; `softpond compare` accepts either value there (spec, "Conforming nearest lookups") |
@@ -566,6 +567,9 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
     say(f"softpond: wrote {len(textures)} textures with their mip levels")
 
     # passes
+    from . import subpixel
+
+    moved = subpixel.masks(setup, frame)  # the pixels a conforming GPU's snapping may move (subpixel)
     passes = []
     for s in setups:
         pdir = f"passes/{s['name']}"
@@ -578,10 +582,13 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
                                      triangles=int(m.indices.shape[0]), clip_positions=rel,
                                      **({"texture": m.texture} if m.texture else {})))
             offset += m.indices.shape[0]
-        tri_rel = None
+        tri_rel, sub = None, {}
         if s["drawn"]:
             tri_rel = f"{pdir}/tri_id.npy"
             write_npy(out / tri_rel, frame.passes[s["name"]].vis.tri_id)
+            if s["name"] in moved:
+                sub = dict(subpixel_mask=f"{pdir}/subpixel_mask.npy", subpixel_bits=subpixel.SUBPIXEL_BITS)
+                write_npy(out / sub["subpixel_mask"], moved[s["name"]].astype(np.uint8))
         w, h = s["size"]
         passes.append(dict(
             name=s["name"], drawn=s["drawn"], target=dict(width=int(w), height=int(h)),
@@ -590,7 +597,7 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
             clear_color=[1.0, 1.0, 1.0], clear_depth=1.0, depth_test="less", depth_write=True,
             clip_z=rs.depth, world_to_clip=_f(s["matrix"]), world_to_clip_npy=f"{pdir}/world_to_clip.npy",
             clip_plane=None if s["clip_plane"] is None else _f(s["clip_plane"]), clip_method=s["clip_method"],
-            mirrored=s["mirrored"], meshes=entry_meshes, tri_id=tri_rel,
+            mirrored=s["mirrored"], meshes=entry_meshes, tri_id=tri_rel, **sub,
             output=("refraction_map" if s["name"] == "refraction" else
                     "reflection_map" if s["name"] == "reflection" else "scene, then the water -> final"),
         ))
