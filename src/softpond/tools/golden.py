@@ -182,7 +182,13 @@ EXAMPLE_CASES: tuple[Case, ...] = (
     Case("example_obj", "examples/obj_scene: the default pond with a lighthouse from an OBJ file, textured "
          "and in stone", 1.25, {"size": SMALL}, "examples/obj_scene/scene.toml"),
 )
-CASES = CASES + PHYSICAL_CASES + EXAMPLE_CASES
+# -- textures of no power-of-two size (issue 37): a port's odd mip chains and wrapped addressing ----
+ODD_TEXTURE_CASES: tuple[Case, ...] = (
+    Case("odd_textures", "the default pond with its sand 37 x 23 and the columns' stone 23 x 37 texels "
+         "(scenes/odd_textures): mip chains of odd sizes, wrapped", 1.25, {"size": SMALL},
+         "scenes/odd_textures/scene.toml"),
+)
+CASES = CASES + PHYSICAL_CASES + EXAMPLE_CASES + ODD_TEXTURE_CASES
 
 
 def _radial_bias_map(n: int = 64) -> np.ndarray:
