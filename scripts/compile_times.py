@@ -14,7 +14,11 @@ timings. Then a second process, on the now warm cache, times each step before an
 first frame. Kernels are compiled here (``SOFTPOND_KERNELS=native``), not loaded from a
 release wheel's shipped ones.
 
-    python scripts/compile_times.py [--top 15] [--json]
+With ``--write-estimates`` it writes each kernel's compile time (the CPU time of its first
+calls, summed over its signatures) into ``src/softpond/data/compile_estimates.json``, with the
+CPU it was measured on: what a first run's progress line and bar expect (``softpond.firstrun``).
+
+    python scripts/compile_times.py [--top 15] [--json] [--write-estimates]
 """
 
 from __future__ import annotations
@@ -69,19 +73,21 @@ for mod in [m for name, m in sys.modules.items() if name.startswith("softpond")]
 print(json.dumps({"rows": rows, "total": total, "signatures": sigs}))
 """
 
-# A warm process, step by step: what it spends before and around its first frame.
-_WARM = r"""
-import json, time
+# A warm process, step by step, in the order ``softpond render -o OUT.png`` takes them: what it
+# spends before and around its first frame (scripts/cold_start.py runs it too, in an installed wheel).
+WARM = r"""
+import json, os, sys, tempfile, time
 t = time.perf_counter
 steps = {}
-t0 = t(); import numba; steps["import numba (numpy with it)"] = t() - t0
-t0 = t(); import softpond; from softpond.scene import default; steps["import softpond"] = t() - t0
-import numpy as np
-from softpond import detmath
-t0 = t(); detmath.cos(np.ones(4, np.float32)); steps["first kernel load (numba's runtime, the cache's stores)"] = t() - t0
-t0 = t(); default.default_scene(); steps["the default scene (terrain, textures)"] = t() - t0
-t0 = t(); softpond.render(); steps["first frame (its kernels loaded from the cache)"] = t() - t0
-t0 = t(); softpond.render(); steps["second frame"] = t() - t0
+t0 = t(); import numpy; steps["import numpy"] = t() - t0
+t0 = t(); import numba; steps["import numba"] = t() - t0
+t0 = t(); from softpond import cli; cli.build_parser("render"); steps["import softpond.cli, the render command's parser"] = t() - t0
+t0 = t(); from softpond import pipeline; from softpond.image import FAST_PNG, write_png; steps["import the pipeline"] = t() - t0
+t0 = t(); from softpond.scene import default; default.default_scene(); steps["the default scene (terrain, textures; their kernels loaded)"] = t() - t0
+t0 = t(); frame = pipeline.render(); steps["first frame (its kernels loaded from the cache)"] = t() - t0
+with tempfile.TemporaryDirectory() as d:
+    t0 = t(); write_png(os.path.join(d, "pond.png"), frame.final, FAST_PNG); steps["write the PNG"] = t() - t0
+t0 = t(); pipeline.render(); steps["a second frame (nothing left to load)"] = t() - t0
 print(json.dumps(steps))
 """
 
@@ -93,17 +99,42 @@ def measure() -> dict:
                    PYTHONPATH=os.pathsep.join(filter(None, [src, os.environ.get("PYTHONPATH")])))
         out = subprocess.run([sys.executable, "-c", _CHILD], env=env, check=True, capture_output=True, text=True)
         res = json.loads(out.stdout.strip().splitlines()[-1])
-        warm = subprocess.run([sys.executable, "-c", _WARM], env=env, check=True, capture_output=True, text=True)
+        warm = subprocess.run([sys.executable, "-c", WARM], env=env, check=True, capture_output=True, text=True)
         res["warm"] = json.loads(warm.stdout.strip().splitlines()[-1])
     return res
+
+
+ESTIMATES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src", "softpond", "data",
+                         "compile_estimates.json")
+
+
+def write_estimates(res: dict, path: str = ESTIMATES) -> None:
+    """Each kernel's summed first-call CPU time, through a temporary file and a rename."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from cold_start import cpu_name
+
+    kernels: dict[str, float] = {}
+    for r in res["rows"]:
+        kernels[r["kernel"]] = kernels.get(r["kernel"], 0.0) + r["cpu_s"]
+    data = {"made_by": "python scripts/compile_times.py --write-estimates", "cpu": cpu_name(),
+            "what": "CPU seconds to compile each kernel a default render calls from Python (its first calls)",
+            "kernels": {k: round(v, 2) for k, v in sorted(kernels.items())}}
+    tmp = f"{path}.tmp.{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(json.dumps(data, indent=1) + "\n")
+    os.replace(tmp, path)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--top", type=int, default=15, help="kernels to list, slowest first")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--write-estimates", action="store_true",
+                    help="also write each kernel's compile time into src/softpond/data/compile_estimates.json")
     args = ap.parse_args()
     res = measure()
+    if args.write_estimates:
+        write_estimates(res)
     if args.json:
         print(json.dumps(res, indent=1))
         return 0

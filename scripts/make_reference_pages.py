@@ -173,7 +173,8 @@ table that is not there is refused with the list of those that are.
   shorts), `indices`, and its material's `baseColorFactor` (RGB; alpha is ignored) and
   `baseColorTexture` (PNG or JPEG, embedded or a file beside the `.gltf`; `texCoord` 0). Not read:
   other attributes, sparse accessors, skins, morph targets, cameras, lights, the texture's sampler
-  (softpond samples every mesh texture trilinear and wrapped), extensions.
+  (softpond samples a mesh texture trilinear and wrapped unless its table gives `filter` or
+  `address`), extensions.
 - **Wavefront OBJ** (`.obj`), by softpond's own small reader: `v`, `vt`, `vn`, `f` (polygons fanned
   into triangles from their first vertex, negative indices counted back from the last), `mtllib` and
   `usemtl` (the material's `Kd` and `map_Kd`); every other statement is ignored.
@@ -185,7 +186,10 @@ table that is not there is refused with the list of those that are.
   `NAME.1`, ... A part without normals gets area-weighted vertex normals; one without uv samples its
   texture at (0, 0). The `textured` material is the columns' lit shader with the mesh's own texture:
   the base-colour texture's 8-bit values / 255 (no sRGB decoding, as the terrain's textures) times the
-  colour factor, mipmapped.
+  colour factor, mipmapped. A table's `filter` or `address` other than trilinear and wrap shades
+  that mesh with the NumPy shader (the compiled kernel is built for the default state only;
+  `frame.stats["shaded_by"]` names the path), and the port kit's sampler of its texture says the
+  same.
 - A closed mesh (every edge of its triangles shared by exactly two, vertices joined where their
   positions are equal) of which more than half (by the volume its faces enclose about its centre)
   faces inward was most likely written with its winding reversed: its inside would show, lit from

@@ -479,3 +479,74 @@ def test_physical_o_writes_the_physical_frame_and_says_so(tmp_path, capsys):
     got = np.asarray(Image.open(out))
     assert np.array_equal(got, to_unorm8(phys.final))
     assert not np.array_equal(got, to_unorm8(phys.stages["final"]))  # not the technique's frame
+
+
+# ---------------------------------------------------------------------------- a mesh texture's sampler
+
+_QUAD = """v -4 -4 0
+v 4 -4 0
+v 4 4 0
+v -4 4 0
+vt -1 -1
+vt 2 -1
+vt 2 2
+vt -1 2
+vn 0 0 1
+f 1/1/1 2/2/1 3/3/1 4/4/1
+"""  # uv from -1 to 2: the address mode decides two thirds of it
+
+
+def _quad_scene(folder: Path, extra: str = "", texture: bool = True) -> Path:
+    folder.mkdir(exist_ok=True)
+    (folder / "quad.obj").write_text(_QUAD)
+    Image.fromarray(np.random.default_rng(0).integers(0, 256, (4, 4, 3), dtype=np.uint8)).save(folder / "t.png")
+    tex_line = 'texture = "t.png"\n' if texture else ""
+    (folder / "scene.toml").write_text(
+        "[objects]\nterrain = false\nsky = false\n[water]\nheight = -50\n[camera]\neye = [0, 0, -10]\n"
+        "target = [0, 0, 0]\n[render]\nsize = [32, 32]\n"
+        f'[[mesh]]\nfile = "quad.obj"\n{tex_line}cull = "none"\n{extra}')
+    return folder / "scene.toml"
+
+
+def test_a_mesh_tables_filter_and_address_reach_the_sampler_and_the_numpy_shader(tmp_path):
+    import softpond
+    from softpond.scene.samplers import texture_sampler
+    from softpond.texture import Sampler
+    from softpond.tools.export import _sampler_table
+
+    def frame(extra):
+        scene = load_scene(_quad_scene(tmp_path / "q", extra))
+        return scene, softpond.render(scene, stages=None)
+
+    default_scene, default = frame("")
+    assert default.stats["shaded_by"]["main"]["quad"] == "compiled"
+    finals = {}
+    for extra, sampler in [('address = "wrap"\n', Sampler("trilinear", "wrap")),
+                           ('address = "clamp"\n', Sampler("trilinear", "clamp")),
+                           ('address = "mirror"\n', Sampler("trilinear", "mirror")),
+                           ('address = ["clamp", "mirror"]\n', Sampler("trilinear", ("clamp", "mirror"))),
+                           ('filter = "nearest"\n', Sampler("nearest", "wrap")),
+                           ('filter = "nearest"\naddress = "clamp"\n', Sampler("nearest", "clamp"))]:
+        scene, f = frame(extra)
+        assert texture_sampler(scene, "quad.base_color") == sampler, extra
+        entry = _sampler_table(scene)["quad.base_color"]  # the port kit's sampler of the texture
+        assert (entry["filter"], entry["address"]) == (sampler.filter, list(sampler.address) if sampler.address[0]
+                                                       != sampler.address[1] else sampler.address[0])
+        # the kernels are built for trilinear + wrap: any other state is the NumPy shader's
+        path = "compiled" if sampler == Sampler("trilinear", "wrap") else "numpy"
+        assert f.stats["shaded_by"]["main"]["quad"] == path, extra
+        finals[extra] = f.final.tobytes()
+    assert finals['address = "wrap"\n'] == default.final.tobytes()
+    assert len(set(finals.values())) == len(finals)  # every other state draws a different picture (the texture
+    # is magnified here, so bilinear is trilinear's level 0: the same picture, which is why no case has it)
+
+
+@pytest.mark.parametrize("extra, needle", [
+    ('address = "border"\n', "[[mesh]] 1 address: expected one of 'wrap', 'clamp', 'mirror', or a list of 2 of them"),
+    ('filter = "anisotropic"\n', "[[mesh]] 1 filter: expected one of 'nearest', 'bilinear', 'trilinear'"),
+    ('water = true\naddress = "clamp"\n', "[[mesh]] 1 address: not with water = true"),
+])
+def test_a_bad_mesh_sampler_key_is_refused_naming_it(tmp_path, extra, needle):
+    with pytest.raises(SceneError) as e:
+        load_scene(_quad_scene(tmp_path / "q", extra, texture="water" not in extra))
+    assert needle in str(e.value)

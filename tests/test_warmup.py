@@ -1,5 +1,5 @@
-"""``softpond warmup``, its kernel list, and a first run that says it compiles (tools/warmup.py,
-jit.announce_compiles)."""
+"""``softpond warmup`` and its kernel list (tools/warmup.py); what a first run says while it
+compiles is tests/test_firstrun.py's."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 
-from softpond import jit
 from softpond.cli import main as cli_main
 from softpond.tools import warmup
 
@@ -55,49 +54,6 @@ def test_warmup_loads_every_kernel_and_says_so(tmp_path):
 def test_warmup_refuses_a_bad_job_count(jobs, capsys):
     assert cli_main(["warmup", "--jobs", jobs]) == 2
     assert "--jobs" in capsys.readouterr().err
-
-
-_FIRST_RUN = textwrap.dedent("""
-    import argparse, sys
-    from softpond import cli, jit
-
-    @jit.njit
-    def plus_one(x):
-        return x + 1
-
-    @jit.njit
-    def twice(x):
-        return plus_one(x) + plus_one(x)   # a callee: compiled inside its caller, not counted
-
-    def command(args):
-        twice(1); twice(2); plus_one(3.5)
-        return 0
-
-    sys.exit(cli._run(argparse.Namespace(command="render", quiet={quiet}, func=command)))
-""")
-
-
-def _first_run(tmp_path, quiet=False):
-    script = tmp_path / "first.py"
-    script.write_text(_FIRST_RUN.format(quiet=quiet))
-    env = {**ENV, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    return subprocess.run([sys.executable, str(script)], env=env, cwd=tmp_path, capture_output=True, text=True,
-                          timeout=600)
-
-
-def test_a_first_run_says_once_that_it_compiles_and_a_second_does_not(tmp_path):
-    first = _first_run(tmp_path)
-    assert first.returncode == 0, first.stderr
-    assert first.stderr.count(jit.NOTICE) == 1, first.stderr
-    # twice(int64) and plus_one(float64) were called from Python; plus_one(int64) inside twice
-    assert "softpond: compiled 2 kernels in" in first.stderr, first.stderr
-    second = _first_run(tmp_path)  # the same cache: every kernel loads
-    assert second.returncode == 0 and second.stderr == "", second.stderr
-
-
-def test_quiet_says_nothing_about_compiling(tmp_path):
-    proc = _first_run(tmp_path, quiet=True)
-    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
 
 
 def test_workers_warm_up_on_their_first_items_scene(tmp_path, monkeypatch):

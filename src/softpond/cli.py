@@ -296,13 +296,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def _run_announced(args) -> int:
-    """The command, saying on stderr when numba compiles kernels (a first run: ``jit.NOTICE``)."""
+    """The command, saying on stderr when numba compiles kernels (a first run: one line with the
+    time it expects, and on a terminal a progress bar; ``firstrun``)."""
     # warmup says it its own way; examples, port and port-lint run no kernel (and need not import numba)
     if getattr(args, "quiet", False) or args.command in ("warmup", "examples", "port", "port-lint"):
         return args.func(args)
-    from . import jit
+    from . import firstrun
 
-    with jit.announce_compiles(sys.stderr) as compiles:
+    with firstrun.announce(sys.stderr) as compiles:
         rc = args.func(args)
     if compiles.summary():
         print(compiles.summary(), file=sys.stderr)

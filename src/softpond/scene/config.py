@@ -366,7 +366,7 @@ def _scene_from(doc: dict, src: str, base: Path, allow=(), given=frozenset()) ->
     terrain = t["objects"].get("terrain", True)
     if t["objects"].get("columns") and not terrain:
         raise SceneError(f"{src}: [objects] columns: only valid with the terrain (they stand on it)")
-    own, own_textures = usermeshes.build(src, t["mesh"], base, water.height, allow)
+    own, own_textures, own_samplers = usermeshes.build(src, t["mesh"], base, water.height, allow)
     scene = default_scene(
         camera=camera,
         light=replace(Light(), **t["light"]),
@@ -381,7 +381,7 @@ def _scene_from(doc: dict, src: str, base: Path, allow=(), given=frozenset()) ->
         sky=t["sky"],
         meshes=own,
     )
-    scene = replace(scene, camera_path=camera_path.from_table(src, t["camera_path"]))
+    scene = replace(scene, camera_path=camera_path.from_table(src, t["camera_path"]), texture_samplers=own_samplers)
     inside = camera_in_ground(scene)
     if inside is not None:
         warnings.warn(SceneWarning(f"{src}: {inside}: the camera is inside the ground and sees it from within; "

@@ -245,3 +245,6 @@ class Scene:
     terrain_height: Any = None  # (H, W) float32 height field of the terrain, world extent below
     terrain_extent: tuple[float, float, float, float] = (-128.0, -128.0, 128.0, 128.0)  # x0,z0,x1,z1
     camera_path: Any = None  # a scene.camera_path.CameraPath: render(scene, t) puts the camera on it at t
+    # texture name -> (filter, address) of a textured mesh's texture ([[mesh]] filter, address;
+    # scene.samplers.texture_sampler); a texture not here samples trilinear and wrapped
+    texture_samplers: dict[str, tuple] = field(default_factory=dict)

@@ -8,7 +8,7 @@ same state; so the state lives here once, derived from the render settings (``wa
 | use | filter | address | LOD bias |
 | --- | --- | --- | --- |
 | sand, grass, rock (terrain), stone (columns) | trilinear | wrap | ``lod_bias`` |
-| textured (every mesh texture of the ``textured`` material) | trilinear | wrap | ``lod_bias`` |
+| textured (every mesh texture of the ``textured`` material) | ``[[mesh]] filter`` (trilinear) | ``[[mesh]] address`` (wrap) | ``lod_bias`` |
 | clouds (sky) | bilinear, level 0 | wrap | - |
 | wave_map0, wave_map1 (paper §3) | ``wave_filter`` | ``wave_address`` (wrap by default; border: ``wave_border_color``) | ``lod_bias`` |
 | bias_map | bilinear, level 0 | clamp | - |
@@ -21,8 +21,15 @@ import math
 from functools import lru_cache
 
 from ..texture import Sampler
+from . import checks
 
 TERRAIN_LAYERS = ("sand", "grass", "rock")
+# A mesh texture's own sampler state: a [[mesh]] table's ``filter`` and ``address`` (each held to
+# its check here, read by usermeshes.SCHEMA and docs/scenes.md), kept by texture name in
+# ``Scene.texture_samplers``; a texture without one samples as the table's ``textured`` entry.
+TEXTURED_FILTER, TEXTURED_ADDRESS = "trilinear", "wrap"
+MESH_FILTER = checks.choice("nearest", "bilinear", "trilinear")
+MESH_ADDRESS = checks.address_mode(("wrap", "clamp", "mirror"))
 
 
 def samplers(render) -> dict[str, Sampler]:
@@ -37,7 +44,7 @@ def samplers(render) -> dict[str, Sampler]:
 def _table(lod_bias, sign, wave_filter, map_filter, wave_address, wave_border) -> dict[str, Sampler]:
     """The table for these settings, built once (a frame reads it a dozen times; the Samplers
     are immutable, and ``samplers`` hands out a copy of the dict)."""
-    textured = Sampler("trilinear", "wrap", lod_bias)
+    textured = Sampler(TEXTURED_FILTER, TEXTURED_ADDRESS, lod_bias)
     wave = Sampler(wave_filter, wave_address, lod_bias, wave_border)
     the_map = Sampler(map_filter, "clamp")
     return {
@@ -49,3 +56,13 @@ def _table(lod_bias, sign, wave_filter, map_filter, wave_address, wave_border) -
         "refraction_map": the_map,
         "reflection_map": the_map,
     }
+
+
+def texture_sampler(scene, texture: str) -> Sampler:
+    """The ``Sampler`` of a ``textured`` mesh's texture ``scene.textures[texture]``: its own
+    (filter, address) in ``scene.texture_samplers`` with the settings' LOD bias, else the
+    table's ``textured`` entry."""
+    own = scene.texture_samplers.get(texture)
+    if own is None:
+        return samplers(scene.render)["textured"]
+    return Sampler(own[0], own[1], scene.render.lod_bias)

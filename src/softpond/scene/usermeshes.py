@@ -15,7 +15,8 @@ named ``NAME.0``, ``NAME.1``, ... (just ``NAME`` for one). A ``textured`` mesh s
 texture, ``NAME.base_color`` in ``Scene.textures``: the base-colour texture's 8-bit values / 255
 (as the terrain's textures: no sRGB decoding) times the colour factor, in float32, mipmapped;
 a part without a texture gets a 1 x 1 texture of its factor. The file's own sampler settings
-are not read: every mesh texture is sampled trilinear and wrapped (``scene.samplers``). An image
+are not read: a mesh texture is sampled trilinear and wrapped unless its table gives ``filter`` or
+``address`` (``scene.samplers.texture_sampler``). An image
 is decoded only for a mesh drawn ``textured`` with it (``files.EncodedImage``: not for the
 ``column`` material, the water, or a file's texture that ``texture`` replaces), and each such
 mesh's texture counts towards the scene's ``files.MAX_SCENE_TEXELS``.
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..texture import Texture
-from . import checks
+from . import checks, samplers
 from .errors import SceneError, SceneWarning
 from .checks import show_value
 from .files import EncodedImage, confined
@@ -69,6 +70,8 @@ SCHEMA = {
     "texture": checks.path,
     "color": checks.vector(3, checks.unit),
     "cull": checks.choice("ccw", "cw", "none"),
+    "filter": samplers.MESH_FILTER,
+    "address": samplers.MESH_ADDRESS,
     "water": checks.boolean,
     "warn_inward": checks.boolean,
 }
@@ -89,6 +92,10 @@ FILE_KEYS = {
                               "the file's, else white; textured only)"),
     ("mesh", "cull"): ("ccw", "the winding culled after the conversion to softpond's clockwise front faces: "
                               "ccw (back faces), cw, or none (two-sided)"),
+    ("mesh", "filter"): (samplers.TEXTURED_FILTER, "the texture's filter: nearest, bilinear, or trilinear "
+                                                   "(mipmapped; textured only)"),
+    ("mesh", "address"): (samplers.TEXTURED_ADDRESS, "the texture's address mode where its uv leave 0..1: wrap "
+                                                     "(repeat), clamp (the edge texel) or mirror (textured only)"),
     ("mesh", "water"): (False, "this mesh is the water surface instead of the [water] grid: it must lie on the "
                                "plane y = [water] height and face up; its uv (or, without uv, x and z "
                                "stretched over its bounds) carry the wave maps"),
@@ -196,15 +203,16 @@ def _textures(wanted: list[tuple[str, str, EncodedImage | None, tuple]]) -> dict
 
 
 def build(src: str, entries: list[dict], base: Path, water_height: float,
-          allow=()) -> tuple[list[Mesh], dict[str, Texture]]:
-    """The meshes and textures of a scene file's checked ``[[mesh]]`` tables (module docstring);
+          allow=()) -> tuple[list[Mesh], dict[str, Texture], dict[str, tuple]]:
+    """The meshes, textures and texture samplers (``Scene.texture_samplers``: the tables that
+    give ``filter`` or ``address``) of a scene file's checked ``[[mesh]]`` tables (module docstring);
     ``src`` names the scene file in errors, ``base`` is its folder: every file lies inside it
     or an ``allow``-ed folder (``files.confined``), and so do the files the mesh files name."""
     from .mesh import merge_meshes
 
     if len(entries) > MAX_ENTRIES:
         raise SceneError(f"{src}: {len(entries)} [[mesh]] tables, more than {MAX_ENTRIES}")
-    meshes, wanted, names, vertices = [], [], set(RESERVED), 0
+    meshes, wanted, names, vertices, sampled = [], [], set(RESERVED), 0, {}
     waters = [i for i, e in enumerate(entries) if e.get("water")]
     if len(waters) > 1:
         raise SceneError(f"{src}: [[mesh]] {waters[1] + 1} water: only one mesh can be the water")
@@ -216,7 +224,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
             if key not in e:
                 raise SceneError(f"{src}: {where}: {key} is required")
         water = e.get("water", False)
-        given = [k for k in ("material", "texture", "color") if k in e]
+        given = [k for k in ("material", "texture", "color", "filter", "address") if k in e]
         if water and given:
             raise SceneError(f"{src}: {where} {given[0]}: not with water = true (the water has its own shader)")
         mesh_path = confined(e["file"], base, f"{src}: {where} file", allow)
@@ -251,6 +259,8 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
                 tex = texture_name(mesh_name)
                 wanted.append((tex, f"{src}: {where} texture" if image is not None else f"{src}: {where} file",
                                image if image is not None else part.image, e.get("color", part.color)))
+                if "filter" in e or "address" in e:
+                    sampled[tex] = (e.get("filter", samplers.TEXTURED_FILTER), e.get("address", samplers.TEXTURED_ADDRESS))
             placed.append(Mesh(mesh_name, pos, idx, {"normal": normal, "uv": uv}, material, e.get("cull", "ccw"), tex))
         if not water and e.get("warn_inward", True):
             _warn_if_inward(src, where, name, placed, [p.normal is not None for p in parts])
@@ -259,4 +269,4 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
             meshes.append(_water_surface(src, where, merged, water_height, any(p.uv is None for p in parts)))
         else:
             meshes.extend(placed)
-    return meshes, _textures(wanted)
+    return meshes, _textures(wanted), sampled

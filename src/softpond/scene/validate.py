@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from .. import linalg
-from . import checks
+from . import checks, samplers
 from .errors import SceneError
 from .checks import show_value
 from .materialmaps import SKY_KEYS
@@ -99,6 +99,14 @@ def check_scene(scene) -> None:
     if problem:
         raise SceneError(f"scene.camera.{problem[0]}: {problem[1]}")
     _check_sky(scene.sky)
+    for name, state in scene.texture_samplers.items():
+        try:
+            ok = isinstance(state, tuple) and len(state) == 2 and samplers.MESH_FILTER(state[0]) and samplers.MESH_ADDRESS(state[1])
+        except checks.Bad:
+            ok = False
+        if not ok:
+            raise SceneError(f"scene.texture_samplers[{show_value(name, 40)}]: expected (filter, address): "
+                             f"{samplers.MESH_FILTER.desc}; {samplers.MESH_ADDRESS.desc}, got {show_value(state)}")
     for mesh in scene.meshes:
         if mesh.material != "textured":
             continue

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..raster import channel_rows
 from ..scene.model import Scene
-from ..scene.samplers import TERRAIN_LAYERS, samplers
+from ..scene.samplers import TERRAIN_LAYERS, samplers, texture_sampler
 from ..texture import Texture
 
 F32 = np.float32
@@ -117,10 +117,11 @@ def _lit(color: np.ndarray, normal: np.ndarray, light, k_a) -> np.ndarray:
     return out
 
 
-def _tex(scene: Scene, name: str, frag, attr: str, tile, use: str | None = None) -> np.ndarray:
-    """``scene.textures[name]`` through the sampler of its use (``scene.samplers``; ``use``
-    defaults to ``name``: trilinear, wrapped) at ``frag.attributes[attr] * tile``, RGB (3, P)."""
-    c = samplers(scene.render)[use or name].sample(
+def _tex(scene: Scene, name: str, frag, attr: str, tile, sampler=None) -> np.ndarray:
+    """``scene.textures[name]`` through the sampler of its use (``scene.samplers``; ``sampler``
+    defaults to the table's entry for ``name``: trilinear, wrapped) at ``frag.attributes[attr] *
+    tile``, RGB (3, P)."""
+    c = (sampler or samplers(scene.render)[name]).sample(
         scene.textures[name], frag.attributes[attr] * tile, uv_dx=frag.dx[attr] * tile, uv_dy=frag.dy[attr] * tile)
     return c[:, :3].astype(F32, copy=False).T
 
@@ -173,7 +174,7 @@ def _textured(frag, scene: Scene, u, texture: str) -> np.ndarray:
     """The column's shader with the mesh's own texture ``scene.textures[texture]`` (its base
     colour, the file's texture times its colour factor, ``scene.meshfile``)."""
     c = u.textured
-    return _lit(_tex(scene, texture, frag, "uv", c.tile, use="textured"),
+    return _lit(_tex(scene, texture, frag, "uv", c.tile, sampler=texture_sampler(scene, texture)),
                 channel_rows(frag.attributes["normal"]), u.light, c.ambient_k)
 
 

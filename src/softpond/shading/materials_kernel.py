@@ -273,6 +273,8 @@ def _samplers_as_built(render) -> bool:
 
 def supports(material: str, mesh, scene) -> bool:
     """Whether the compiled kernel covers this mesh (else the NumPy shader runs)."""
+    from ..scene.samplers import texture_sampler
+
     attrs = mesh.attributes
     if not _samplers_as_built(scene.render):
         return False
@@ -280,6 +282,8 @@ def supports(material: str, mesh, scene) -> bool:
         return _layers(scene) is not None and "uv" in attrs and "normal" in attrs
     if material in ("column", "textured"):  # textured: the column's kernel with the mesh's texture
         tex = scene.textures.get("stone" if material == "column" else mesh.texture)
+        if material == "textured" and texture_sampler(scene, mesh.texture) != samplers(scene.render)["textured"]:
+            return False  # a [[mesh]] filter or address: built for the table's state only
         return tex is not None and tex.channels >= 3 and "uv" in attrs and "normal" in attrs
     if material == "sky":
         return "direction" in attrs

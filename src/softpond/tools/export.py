@@ -215,7 +215,7 @@ def _sampler_entry(sampler, **about) -> dict:
 def _sampler_table(scene) -> dict[str, dict]:
     """Every texture's sampler, from the one table the shaders sample through (scene.samplers)."""
     from ..shading import materials
-    from ..scene.samplers import samplers
+    from ..scene.samplers import samplers, texture_sampler
 
     use = samplers(scene.render)
     terrain = dict(coords="terrain uv * TERRAIN_TILE", tile=_f(materials.TERRAIN_TILE))
@@ -227,7 +227,8 @@ def _sampler_table(scene) -> dict[str, dict]:
         "wave_map1": _sampler_entry(use["wave_map1"], coords="water uv * tex_scale + wave_offset1"),
         "bias_map": _sampler_entry(use["bias_map"], coords="water uv"),
         # the meshes' own textures (scene files' [[mesh]]): one per textured mesh, its Mesh.texture
-        **{m.texture: _sampler_entry(use["textured"], coords="mesh uv * TEXTURED_TILE", tile=_f(materials.TEXTURED_TILE))
+        **{m.texture: _sampler_entry(texture_sampler(scene, m.texture), coords="mesh uv * TEXTURED_TILE",
+                                     tile=_f(materials.TEXTURED_TILE))
            for m in scene.meshes if m.material == "textured"},
         # not a shader's texture: the terrain's height field, read by the water's depth falloff
         "terrain_height": dict(filter="bilinear", address="clamp", coords="world (x, z) over terrain_extent",
