@@ -9,7 +9,10 @@ install's own ``__pycache__`` entries removed):
 
 - ``softpond render`` of the default scene (the first picture);
 - then ``softpond render example:gltf_scene`` (what a mesh scene adds);
-- then ``softpond render`` again (a warm process: every kernel from the cache);
+- then ``softpond render`` again (a warm process: every kernel from the cache), and the same
+  process's parts, step by step in the installed Python (``compile_times.WARM``: the imports,
+  the render command's parser, the default scene, the first frame's kernel loads, the PNG),
+  with the interpreter's own start (``python -c pass``);
 - ``softpond warmup`` on another empty cache (``--warmup``);
 - with ``--native``, the first render again with ``SOFTPOND_KERNELS=native`` (the shipped
   kernels refused: every kernel compiled for this CPU, what a source install's first run costs).
@@ -38,6 +41,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compile_times import WARM  # noqa: E402
 from thread_load import Busy  # noqa: E402
 
 STEPS = (("default_cold_s", ["render", "-q"]), ("mesh_after_default_s", ["render", "example:gltf_scene", "-q"]),
@@ -91,6 +95,21 @@ def _timed(softpond_bin: str, args: list[str], env: dict, cwd: str) -> float:
     return time.perf_counter() - t0
 
 
+INTERPRETER = "the interpreter's start (`python -c pass`)"
+
+
+def warm_parts(softpond_bin: str, env: dict, cwd: str) -> dict:
+    """A warm process's parts (``compile_times.WARM``), and the interpreter's own start."""
+    py = os.path.join(os.path.dirname(softpond_bin), "python")
+    t0 = time.perf_counter()
+    subprocess.run([py, "-c", "pass"], env=env, cwd=cwd, check=True)
+    parts = {INTERPRETER: time.perf_counter() - t0}
+    p = subprocess.run([py, "-c", WARM], env=env, cwd=cwd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"cold_start: the warm process's steps failed:\n{p.stderr[-3000:]}")
+    return {**parts, **json.loads(p.stdout.strip().splitlines()[-1])}
+
+
 def one_run(softpond_bin: str, warmup: bool, native: bool) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         _empty_install_cache(softpond_bin)
@@ -98,13 +117,14 @@ def one_run(softpond_bin: str, warmup: bool, native: bool) -> dict:
         env["NUMBA_CACHE_DIR"] = os.path.join(tmp, "cache")
         out = {label: _timed(softpond_bin, [*args, "-o", os.path.join(tmp, "pond.png")], env, tmp)
                for label, args in STEPS}
+        out.update({f"warm part: {k}": v for k, v in warm_parts(softpond_bin, env, tmp).items()})
         if warmup:
             env["NUMBA_CACHE_DIR"] = os.path.join(tmp, "cache2")
             out["warmup_cold_s"] = _timed(softpond_bin, ["warmup", "-q"], env, tmp)
         if native:
             env.update(NUMBA_CACHE_DIR=os.path.join(tmp, "cache3"), SOFTPOND_KERNELS="native")
             out["native_cold_s"] = _timed(softpond_bin, ["render", "-q", "-o", os.path.join(tmp, "n.png")], env, tmp)
-    return {k: round(v, 2) for k, v in out.items()}
+    return {k: round(v, 3) for k, v in out.items()}
 
 
 def measure(softpond_bin: str, runs: int, busy: int, warmup: bool, native: bool) -> dict:
@@ -112,10 +132,11 @@ def measure(softpond_bin: str, runs: int, busy: int, warmup: bool, native: bool)
     for condition, n in (("quiet", 0), ("loaded", busy)):
         if condition == "loaded" and not busy:
             continue
+        load = os.getloadavg()[0]  # the machine's own load besides ours: the table says it
         with Busy(n, 3600):
             each = [one_run(softpond_bin, warmup, native) for _ in range(runs)]
-        result[condition] = {"median": {k: round(statistics.median(r[k] for r in each), 2) for k in each[0]},
-                             "each": each}
+        result[condition] = {"median": {k: round(statistics.median(r[k] for r in each), 3) for k in each[0]},
+                             "each": each, "load_before": round(load, 2)}
     return result
 
 
@@ -126,11 +147,18 @@ def markdown(result: dict, note: str = "") -> str:
     rows = [head + " target (quiet / loaded) |", "| --- | ---: |" + (" ---: |" if loaded else "") + " --- |"]
     for k, v in result["quiet"]["median"].items():
         t = TARGETS.get(k)
-        row = f"| {LABELS[k]} | {v:.2f} |" + (f" {result['loaded']['median'][k]:.2f} |" if loaded else "")
+        label = LABELS.get(k) or f"· {k.split(': ', 1)[1]}"  # a warm part, under the warm row
+        row = f"| {label} | {v:.2f} |" + (f" {result['loaded']['median'][k]:.2f} |" if loaded else "")
         rows.append(row + (f" {t[0]}{' / ' + t[1] if t[1] else ''} |" if t else " |"))
     rows.append("")
     rows.append(f"{result['cpu']}, {result['cpus']} CPUs; median of {result['runs']} runs, each on a new empty "
                 "kernel cache, from an installed release wheel in a new virtual environment.")
+    if any(k.startswith("warm part: ") for k in result["quiet"]["median"]):
+        rows[-1] += (" The rows marked · are the warm process's parts, timed step by step in another process of "
+                     "the same install (`compile_times.WARM`): they need not add up to the warm row.")
+    loads = [f"{c} {result[c]['load_before']:.2f}" for c in ("quiet", "loaded") if "load_before" in result.get(c, {})]
+    if loads:
+        rows[-1] += f" The machine's 1-minute load average before the runs (other work on it): {', '.join(loads)}."
     return "\n".join(rows) + (f" {note}" if note else "")
 
 
