@@ -384,6 +384,7 @@ API_MODULES = (
     ("softpond.stages", None),
     ("softpond.scene", None),
     ("softpond.passes", None),
+    ("softpond.shading.formulas", None),
     ("softpond.shading.water", None),
     ("softpond.physical", None),
     ("softpond.raster", None),

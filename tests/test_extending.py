@@ -11,6 +11,8 @@ import ast
 import re
 from pathlib import Path
 
+import pytest
+
 from softpond.shading.uniforms import Water
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,44 +116,78 @@ def test_the_kit_carries_every_field_of_every_record(tmp_path):
                                           for c in scene.water.impurity_color]
 
 
-# Step 8 and the murk blend: the functions that hold the formula, and the record's fields that
-# only they combine (the kernel and the physical reference pass them in, never multiply them).
+# The per-pixel formulas: written once, in shading/formulas.py, which the kernels compile. Every
+# field of every shader record is combined only there: elsewhere it is an argument of a formula
+# (or of a function that hands it to one, or of a lookup or pow), a switch, or a comparison.
+def _formula_names() -> set[str]:
+    import inspect
+
+    from softpond.shading import formulas
+
+    return {n for n, f in vars(formulas).items() if inspect.isfunction(f) and f.__module__ == formulas.__name__
+            and not n.startswith("_")}
+
+
 BLENDS = ("murk_mix", "final_mix")
 BLEND_FIELDS = {"murk", "murk_color", "diffuse", "ambient", "light_diffuse", "light_ambient", "luna_demo"}
 BLEND_CALLERS = {"murk_mix", "final_mix", "_murk_mix", "_final_mix"}
+# How the shaders name a record: the water's (and the frame's) ``u``, the terrain's ``t``, the
+# column's ``c``, the sky's ``p``, the light's ``light``.
+RECORD_HOLDERS = ("u", "t", "c", "p", "light")
+# What takes a field whole without combining it: the reference's thin wrappers of a formula
+# (``_dot3``, ``_smoothstep``, ``_lit``, ``fresnel_weight``, ``c3``), the probe's row (``add``), the lookups and the pow, ``type`` and ``np.full``.
+CONSUMERS = {"type", "c3", "full", "add", "_dot3", "_dot", "fresnel_weight", "_smoothstep", "_lit", "_tex", "_terrain_layers", "pow",
+             "pow_s32_block", "lod", "lookup", "smoothstep", "normalize"}
+# Fields that are texture coordinates' scale and offset or the eye, which the sampler's footprint
+# and the to-eye vector take as plain coordinates (no shading formula of the paper).
+COORDINATE_FIELDS = {"tex_scale", "wave_offset0", "wave_offset1", "tile", "eye", "map_du", "map_dv", "lod_bias"}
 
 
-def _blend_restatements(tree: ast.AST) -> list[str]:
-    """Where ``tree`` uses a field of ``BLEND_FIELDS`` (``u.<field>``, ``u.<field>[i]``, or a
-    name bound to one) other than as an argument of a blend function, a switch (``u.murk > 0``)
-    or ``type(u.murk)``: the places that would restate the formula."""
+def record_fields() -> set[str]:
+    from softpond.shading.uniforms import Light, Sky, Surface
+
+    return (set(Water._fields) | set(Light._fields) | set(Surface._fields) | set(Sky._fields)) - COORDINATE_FIELDS
+
+
+def _blend_restatements(tree: ast.AST, fields=frozenset(BLEND_FIELDS), holders=("u",),
+                        callers=frozenset(BLEND_CALLERS)) -> list[str]:
+    """Where ``tree`` uses a field of ``fields`` (``<holder>.<field>``, ``<holder>.<field>[i]``,
+    or a name bound to one) other than as an argument of a call of ``callers``, a switch
+    (``if u.bias_map``, ``u.murk > 0``) or ``type(u.murk)``: the places that would restate a formula."""
     parent = {child: node for node in ast.walk(tree) for child in ast.iter_child_nodes(node)}
+    callers = set(callers) | {"type"}
 
-    def outer(node):  # climb u.field[...] / u.field[:, None] to the whole expression
-        while isinstance(parent.get(node), ast.Subscript) and parent[node].value is node:
+    def outer(node):  # climb u.field[...] / u.field[:, None] / [u.field, 0.0] to the whole expression
+        while (isinstance(parent.get(node), ast.Subscript) and parent[node].value is node) or isinstance(
+                parent.get(node), ast.List):
             node = parent[node]
         return node
 
     def allowed(node):
         up = parent.get(node)
         if isinstance(up, ast.Call) and node in up.args:
-            return isinstance(up.func, ast.Name) and up.func.id in BLEND_CALLERS | {"type"} or (
-                isinstance(up.func, ast.Attribute) and up.func.attr in BLEND_CALLERS)
-        return isinstance(up, ast.Compare)
+            return isinstance(up.func, ast.Name) and up.func.id in callers or (
+                isinstance(up.func, ast.Attribute) and up.func.attr in callers)
+        if isinstance(up, (ast.If, ast.IfExp, ast.While)) and up.test is node:
+            return True
+        return isinstance(up, (ast.Compare, ast.BoolOp)) or (isinstance(up, ast.UnaryOp) and isinstance(up.op, ast.Not))
+
+    def names(target):
+        return [e.id for e in target.elts] if isinstance(target, ast.Tuple) else [target.id]
 
     bad = []
     for scope in [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)]:  # a name is bound per function
         aliases = set()
         for node in ast.walk(scope):
-            if not (isinstance(node, ast.Attribute) and node.attr in BLEND_FIELDS and isinstance(node.value, ast.Name)
-                    and node.value.id == "u"):
+            if not (isinstance(node, ast.Attribute) and node.attr in fields and isinstance(node.value, ast.Name)
+                    and node.value.id in holders):
                 continue
             expr = outer(node)
             up = parent.get(expr)
             if isinstance(up, ast.Tuple) and isinstance(parent.get(up), ast.Assign):  # d, a = u.diffuse, u.ambient
                 aliases.add(parent[up].targets[0].elts[up.elts.index(expr)].id)
-            elif isinstance(up, ast.Assign):
-                aliases.add(up.targets[0].id)
+            elif isinstance(up, ast.Assign):  # to_light = light.to_light; mud_e, grass_e = t.edges
+                aliases.update(names(up.targets[0]))
             elif not allowed(expr):
                 bad.append(f"{node.lineno}: {ast.unparse(parent.get(expr, expr))}")
         for node in ast.walk(scope):
@@ -162,9 +198,49 @@ def _blend_restatements(tree: ast.AST) -> list[str]:
     return bad
 
 
+def _record_restatements(path: Path) -> list[str]:
+    callers = _formula_names() | {"_" + n for n in _formula_names()} | CONSUMERS
+    return _blend_restatements(ast.parse(path.read_text()), record_fields(), RECORD_HOLDERS, callers)
+
+
+# The modules that shade: the NumPy reference, the physical reference, the probe; the kernels
+# (``*_kernel.py``) until they compile the formulas themselves (issue 38: the kernel rewrite).
+SHADING_MODULES = ["shading/water.py", "shading/materials.py", "shading/path.py", "physical/render.py", "probe.py",
+                   "stages.py"]
+KERNEL_MODULES = ["shading/water_kernel.py", "shading/materials_kernel.py"]
+
+
+@pytest.mark.parametrize("module", SHADING_MODULES)
+def test_every_record_field_is_combined_only_in_the_formulas(module):
+    assert _record_restatements(SRC / module) == []
+
+
+@pytest.mark.xfail(strict=True, reason="the kernels still restate the formulas; they compile shading.formulas "
+                                       "once the kernel rewrite lands (then drop this mark)")
+@pytest.mark.parametrize("module", KERNEL_MODULES)
+def test_the_kernels_combine_record_fields_only_in_the_formulas(module):
+    assert _record_restatements(SRC / module) == []
+
+
+def test_the_record_scan_sees_a_restatement():
+    """The scan is not vacuous: the materials' former lighting and the probe's former Fresnel
+    weight (each a formula written out) are found, today's calls are not."""
+    old_lit = ("def _lit(color, n, light, k_a):\n    lit = light.diffuse[:, None] * n[0]\n"
+               "    return color * (light.ambient[:, None] * k_a + lit)\n")
+    old_fresnel = ("def f(u, c):\n    bias = u.refract_bias + u.bias_map_scale * 0.5\n"
+                   "    return min(max(bias + max(c, 0.0) ** u.refract_power, 0.0), 1.0)\n")
+    callers = _formula_names() | CONSUMERS
+    got = [_blend_restatements(ast.parse(src), record_fields(), RECORD_HOLDERS, callers) for src in (old_lit, old_fresnel)]
+    assert [len(g) for g in got] == [2, 3], got
+    now = ("def f(u, c, t):\n    if u.bias_map:\n        c = formulas.fresnel_bias(u.refract_bias, u.bias_map_scale, t)\n"
+           "    return formulas.refract_weight(c, detmath.pow(c, u.refract_power))\n")
+    assert _blend_restatements(ast.parse(now), record_fields(), RECORD_HOLDERS, callers) == []
+
+
 def test_the_blends_are_written_once():
-    """The murk blend and step 8 are defined in one module (``shading/water.py``), the kernel
-    compiles those very functions and calls them, and no module combines their fields itself."""
+    """The murk blend and step 8 are defined in one module (``shading/formulas.py``; ``shading.water``
+    names them), the kernel compiles those very functions and calls them, and no module combines
+    their fields itself."""
     from softpond.shading import water, water_kernel
 
     defined = {}
@@ -172,7 +248,7 @@ def test_the_blends_are_written_once():
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.FunctionDef) and node.name in BLENDS:
                 defined.setdefault(node.name, []).append(str(path.relative_to(ROOT)))
-    assert defined == {name: ["src/softpond/shading/water.py"] for name in BLENDS}, defined
+    assert defined == {name: ["src/softpond/shading/formulas.py"] for name in BLENDS}, defined
     assert water_kernel._murk_mix.py_func is water.murk_mix and water_kernel._final_mix.py_func is water.final_mix
     chunk = ast.unparse(next(n for n in ast.walk(ast.parse((SRC / "shading" / "water_kernel.py").read_text()))
                              if isinstance(n, ast.FunctionDef) and n.name == "_water_chunk"))

@@ -227,3 +227,23 @@ def test_a_negative_probe_is_refused_by_name_not_as_a_missing_argument(tmp_path,
     p = _softpond(*args, "--probe", "-1,0")
     assert p.returncode == 2 and "--probe: X,Y must be >= 0, got '-1,0'" in p.stderr, p.stderr
     assert "expected one argument" not in p.stderr
+
+
+@pytest.mark.parametrize("case", ["fig5_perturbed", "murk", "bias_map", "stress_trilinear_maps", "wave_nearest",
+                                  "supersample_2"])
+def test_the_probes_fresnel_weight_is_the_stages_bit_for_bit(case):
+    """The probe prints what the shader's formulas return (shading.formulas), never a
+    restatement: without a fall-off its weight row is the ``fresnel`` stage's bits at every
+    probed pixel (the former Python-float restatement missed it in the last bit at 2 of 8), and
+    vPerturbMod is the one the perturbation was scaled by."""
+    scene, t, label = export.resolve_case(case)
+    setup = frame_setup(scene, t, stages=True)
+    frame = render(setup)
+    for x, y in _water_pixels(frame, n=8):
+        p = probe_mod.probe(setup, (x, y), frame=frame, case=label)
+        got = {r[1]: r[2] for r in p.rows}
+        weight = np.float32(got["saturate(bias + pow(max(cos, 0), refract_power))"])
+        assert weight.tobytes() == np.atleast_1d(frame.stages["fresnel"][y, x]).astype(np.float32)[0].tobytes(), (case, (x, y))
+        vmod = np.float32(got["vPerturbMod = 1 - |v|^10"])
+        normal_z, ripple_v = p.shaded["wave_normal"][2], np.float32(scene.water.ripple_scale[1])
+        assert np.float32((normal_z * ripple_v) * vmod) == frame.stages["perturbation"][y, x][1], (case, (x, y))

@@ -99,7 +99,9 @@ def test_a_formula_or_literal_changed_in_the_code_fails_until_the_spec_follows(t
 @pytest.mark.parametrize("old, new, expect", [
     ("| `TERRAIN_TILE` | `16.0` |", "| `TERRAIN_TILE` | `8.0` |", "constant TERRAIN_TILE: spec says 8.0"),
     ("| `MUD_TINT` | `(0.50, 0.45, 0.36)` |", "| `MUD_TINT` | `(0.50, 0.45)` |", "constant MUD_TINT"),
-    ("| cloud opacity | `0.85` | `softpond.shading.materials._sky` |\n", "", "[0.85] are not in the constants table"),
+    ("| normalize20 floor | `1e-20` | `softpond.shading.materials._normalize` |\n", "",
+     "[1e-20] are not in the constants table"),
+    ("| cloud opacity | `0.85` |", "| cloud opacity | `0.8` |", "constant cloud opacity: spec says 0.8"),
     ("| rock heights | `(24.0, 38.0)` |", "| rock heights | `(24.0, 36.0)` |", "36.0 is not a literal of softpond.shading.materials.terrain_edges"),
 ])
 def test_a_spec_that_states_a_wrong_number_fails(old, new, expect):

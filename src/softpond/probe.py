@@ -147,6 +147,7 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     from .scene.samplers import samplers
     from .scene.terrain import height_at
     from .shading.water import to_tangent, wave_offsets
+    from .shading import formulas
 
     scene, time = setup.scene, setup.time
     if frame is None:
@@ -221,22 +222,23 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     p.add("wave maps", "0.5 (n0 + n1)", F32(0.5) * (normals[0] + normals[1]))
     normal = out["wave_normal"][:, 0]
     p.add("wave maps", "wave_normal = normalize(0.5 (n0 + n1))", normal, "", "wave_normal", (y, x))
-    # 3: specular
-    eye = np.asarray(scene.camera.eye, F32).reshape(3, 1)
-    to_eye = _unit(to_tangent(eye - frag.position[0].astype(F32).reshape(3, 1))[:, 0])
-    light = _unit(to_tangent(-np.asarray(scene.light.direction, F32).reshape(3, 1))[:, 0])
+    # 3: specular, from the frame's water record and the shader's own formulas (shading.formulas)
+    u = setup.uniforms.water
+    position = frag.position[0].astype(F32)
+    to_eye = _unit(to_tangent((u.eye - position).reshape(3, 1))[:, 0])
+    light = u.to_light
     ln = _dot(light, normal)
-    r = (F32(2.0) * ln) * normal - light
+    r = formulas.reflect(ln, normal, light)
     p.add("specular", "toEye (tangent space)", to_eye, "normalize(eye - world), (x, -z, y)")
     p.add("specular", "L (tangent space)", light, "normalize(-light direction)")
-    p.add("specular", "s = max(L.n, 0)", max(ln, F32(0.0)))
+    p.add("specular", "s = max(L.n, 0)", formulas.maximum(ln, F32(0.0)))
     p.add("specular", "r = 2 (L.n) n - L", r)
     p.add("specular", "r.toEye", _dot(r, to_eye), f"t = pow(max(r.toEye, 0), {wtr.material.spec_power:g}), 0 where s = 0")
     p.add("specular", "specular = t mtrl.spec light.spec", out["specular"][:, 0], "", "specular", (y, x))
     # 4-5: coordinates
     uvp = out["projected_uv"][:, 0]
     p.add("map coordinates", "projected_uv (u, v)", uvp, "u = 0.5 x/w + 0.5, v = -0.5 y/w + 0.5", "projected_uv", (y, x))
-    p.add("map coordinates", "vPerturbMod = 1 - |v|^10", F32(1.0) - F32(abs(float(uvp[1])) ** 10))
+    p.add("map coordinates", "vPerturbMod = 1 - |v|^10", formulas.v_perturb_mod(uvp[1]))
     pert = out["perturbation"][:, 0]
     p.add("map coordinates", "perturbation", pert, f"normal.xz ripple_scale {tuple(wtr.ripple_scale)}, v times vPerturbMod",
           "perturbation", (y, x))
@@ -256,22 +258,7 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
                   "(1 - murk) refraction + murk impurity_color")
         p.add("map lookups", stage, out[stage][:, 0], "", stage, (y, x))
     # 7: Fresnel
-    cos_t = _dot(to_eye, normal)
-    bias = F32(wtr.refract_bias)
-    p.add("fresnel", "cos = toEye.n", cos_t)
-    if wtr.bias_map is not None:
-        bt = use["bias_map"].sample(wtr.bias_map, frag.attributes["uv"])[0, 0]
-        bias = bias + F32(wtr.bias_map_scale) * F32(bt)
-        p.add("fresnel", "bias = refract_bias + bias_map_scale bias_map(uv)", bias)
-    p.add("fresnel", "saturate(bias + pow(max(cos, 0), refract_power))",
-          F32(min(max(float(bias) + max(float(cos_t), 0.0) ** wtr.refract_power, 0.0), 1.0)),
-          f"refract_bias {wtr.refract_bias:g}, refract_power {wtr.refract_power:g}")
-    if ground is not None:
-        p.add("fresnel", "ground height, depth", (F32(ground[0]), F32(max(float(wtr.height) - float(ground[0]), 0.0))),
-              f"depth = max(water height {wtr.height:g} - ground, 0); weight / (1 + {wtr.depth_falloff:g} depth)")
-    if wtr.distance_falloff > 0.0:
-        d = np.asarray(scene.camera.eye, np.float64) - frag.position[0]
-        p.add("fresnel", "distance to the eye", F32(np.sqrt(d @ d)), f"weight / (1 + {wtr.distance_falloff:g} distance)")
+    _fresnel_rows(p, u, to_eye, normal, frag, use, ground, wtr)
     p.add("fresnel", "fresnel", out["fresnel"][0:1], "refractWt", "fresnel", (y, x))
     # 8: blend
     wt = F32(out["fresnel"][0])
@@ -283,6 +270,32 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     _final_rows(p, frame, x // k, y // k)
     p.shaded = {n: np.asarray(out[n][:, 0] if out[n].ndim == 2 else out[n][0:1], F32) for n in stage_table.WATER_STAGES}
     return p
+
+
+def _fresnel_rows(p: Probe, u, to_eye, normal, frag, use, ground, wtr) -> None:
+    """Step 7's values at the pixel, each what the shader's formula (``shading.formulas``)
+    returns for the frame's water record ``u``: the weight before its fall-offs, the depth and
+    distance they divide by."""
+    from . import detmath
+    from .shading import formulas
+
+    cos_t = _dot(to_eye, normal)
+    bias = u.refract_bias
+    p.add("fresnel", "cos = toEye.n", cos_t)
+    if u.bias_map:
+        bt = use["bias_map"].sample(wtr.bias_map, frag.attributes["uv"])[0, 0]
+        bias = formulas.fresnel_bias(u.refract_bias, u.bias_map_scale, F32(bt))
+        p.add("fresnel", "bias = refract_bias + bias_map_scale bias_map(uv)", bias)
+    powered = detmath.pow(np.atleast_1d(formulas.maximum(cos_t, F32(0.0))), u.refract_power)[0]
+    p.add("fresnel", "saturate(bias + pow(max(cos, 0), refract_power))", formulas.refract_weight(bias, powered),
+          f"refract_bias {wtr.refract_bias:g}, refract_power {wtr.refract_power:g}")
+    if ground is not None:
+        p.add("fresnel", "ground height, depth", (F32(ground[0]), formulas.water_depth(u.height, F32(ground[0]))),
+              f"depth = max(water height {wtr.height:g} - ground, 0); weight / (1 + {wtr.depth_falloff:g} depth)")
+    if u.distance_falloff > 0.0:
+        d = u.eye - frag.position[0].astype(F32)
+        p.add("fresnel", "distance to the eye", formulas.eye_distance(d[0], d[1], d[2]),
+              f"weight / (1 + {wtr.distance_falloff:g} distance)")
 
 
 def _stage_at(p: Probe, name: str) -> tuple[int, int]:
@@ -305,7 +318,9 @@ def _unit(v):
 
 
 def _dot(a, b):
-    return F32((F32(a[0]) * F32(b[0]) + F32(a[1]) * F32(b[1])) + F32(a[2]) * F32(b[2]))
+    from .shading.formulas import dot3
+
+    return F32(dot3(F32(a[0]), F32(a[1]), F32(a[2]), F32(b[0]), F32(b[1]), F32(b[2])))
 
 
 def _lookup_rows(p: Probe, section: str, name: str, s, fp: dict, got, stage: str | None = None) -> None:

@@ -29,6 +29,7 @@ from ..raster import channel_rows
 from ..scene.model import Scene
 from ..scene.samplers import TERRAIN_LAYERS, samplers, texture_sampler
 from ..texture import Texture
+from . import formulas
 
 F32 = np.float32
 TERRAIN_TILE = F32(16.0)  # layer textures repeat 16 times over the terrain
@@ -57,24 +58,9 @@ def sky_edges(cloud_cover) -> tuple:
 
 
 def _smoothstep(edge, x):
-    """smoothstep of ``x`` between a record's edge ``(e0, e1 - e0, step)`` (``uniforms.edge``)."""
+    """``formulas.smoothstep`` of ``x`` between a record's edge ``(e0, e1 - e0, step)`` (``uniforms.edge``)."""
     e0, width, step = edge
-    if step:  # edges that float32 cannot tell apart (a water height of 1e15): a step
-        return (x >= e0).astype(F32)
-    t = x - e0  # t = clip((x - e0) / (e1 - e0), 0, 1)
-    t /= width
-    np.clip(t, F32(0.0), F32(1.0), out=t)
-    s = F32(2.0) * t  # t * t * (3 - 2 t)
-    np.subtract(F32(3.0), s, out=s)
-    t *= t
-    t *= s
-    return t
-
-
-def _lerp(a, b, t, out=None):
-    d = b - a  # a + (b - a) * t
-    d = np.multiply(d, t, out=d) if d.shape == np.broadcast_shapes(d.shape, np.shape(t)) else d * t
-    return np.add(a, d, out=d if out is None else out)
+    return formulas.smoothstep(x, e0, width, step)
 
 
 # The shaders work channels first: a colour or vector is a (3, P) array of contiguous rows, a
@@ -109,11 +95,9 @@ def _lit(color: np.ndarray, normal: np.ndarray, light, k_a) -> np.ndarray:
     normal, ``light`` the frame's ``Light`` record (its ``to_light`` = -direction, unit)."""
     n = _normalize(normal)
     to_light = light.to_light
-    ndl = np.maximum(n[0] * to_light[0] + n[1] * to_light[1] + n[2] * to_light[2], F32(0.0))
-    lit = light.diffuse[:, None] * ndl  # ambient * k_a + diffuse * ndl
-    np.add(light.ambient[:, None] * k_a, lit, out=lit)
+    ndl = formulas.dot3(n[0], n[1], n[2], to_light[0], to_light[1], to_light[2])
     out = _rows(ndl.shape[0])
-    np.multiply(color, lit, out=out.T)
+    out.T[...] = formulas.lit(color, ndl, light.ambient[:, None], k_a, light.diffuse[:, None])
     return out
 
 
@@ -140,7 +124,7 @@ def _terrain_layers(scene: Scene, frag, tile):
     """The sand, grass and rock samples (trilinear, wrapped, uv * ``tile``) of a terrain fragment, (3, P)."""
     texs = [scene.textures[k] for k in TERRAIN_LAYERS]
     layer_samplers = {samplers(scene.render)[k] for k in TERRAIN_LAYERS}
-    same_size = len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3
+    same_size = len({(x.width, x.height, x.nlevels) for x in texs}) == 1 and min(x.channels for x in texs) >= 3
     if same_size and len(layer_samplers) == 1:
         uv = frag.attributes["uv"] * tile
         c = layer_samplers.pop().sample(_stacked(*texs), uv, uv_dx=frag.dx["uv"] * tile,
@@ -157,10 +141,10 @@ def _terrain(frag, scene: Scene, u) -> np.ndarray:
     sand, grass, rock = _terrain_layers(scene, frag, t.tile)
     mud_e, grass_e, rock_e, slope_e = t.edges  # rows MUD, GRASS, ROCK, SLOPE (terrain_edges)
     mud = _smoothstep(mud_e, y)
-    sand = sand * _lerp(F32(1.0), t.mud_tint[:, None], mud)
+    sand = formulas.mud_tinted(sand, t.mud_tint[:, None], mud)
     grass_w = _smoothstep(grass_e, y)
-    rock_w = np.maximum(_smoothstep(rock_e, y), _smoothstep(slope_e, n[1]) * (F32(1.0) - mud))
-    color = _lerp(_lerp(sand, grass, grass_w), rock, rock_w)
+    rock_w = formulas.rock_weight(_smoothstep(rock_e, y), _smoothstep(slope_e, n[1]), mud)
+    color = formulas.terrain_color(sand, grass, rock, grass_w, rock_w)
     return _lit(color, n, u.light, t.ambient_k)
 
 
@@ -182,21 +166,15 @@ def _sky(frag, scene: Scene, u) -> np.ndarray:
     p = u.sky
     d = _normalize(channel_rows(frag.attributes["direction"]))
     up = d[1]
-    t = F32(1.0) - np.clip(up, F32(0.0), F32(1.0))
-    t = F32(1.0) - t * t * t  # quick rise above the horizon, then slowly to the zenith
-    sky = _lerp(p.horizon[:, None], p.zenith[:, None], t)
-    inv = F32(1.0) / np.maximum(up, F32(0.02))
-    scale = p.cloud_scale
     uv = np.empty((up.shape[0], 2), dtype=F32)  # the sampler's (P, 2), filled column by column
-    np.multiply(d[0] * inv, scale, out=uv[:, 0])
-    np.multiply(d[2] * inv, scale, out=uv[:, 1])
+    uv[:, 0] = formulas.cloud_coord(d[0], up, p.cloud_scale)
+    uv[:, 1] = formulas.cloud_coord(d[2], up, p.cloud_scale)
     density = samplers(scene.render)["clouds"].sample(scene.textures["clouds"], uv)[:, 0]
     cover_e, fade_e, haze_e = p.edges  # rows COVER, FADE, HAZE (sky_edges)
-    cover = _smoothstep(cover_e, density) * _smoothstep(fade_e, up) * F32(0.85)
-    sky = _lerp(sky, p.cloud_color[:, None], cover)
-    below = _smoothstep(haze_e, up)
+    cover = formulas.cloud_cover(_smoothstep(cover_e, density), _smoothstep(fade_e, up))
     out = _rows(up.shape[0])
-    _lerp(sky, p.haze[:, None], below, out=out.T)
+    out.T[...] = formulas.sky_color(p.horizon[:, None], p.zenith[:, None], p.cloud_color[:, None], p.haze[:, None],
+                                    formulas.sky_rise(up), cover, _smoothstep(haze_e, up))
     return out
 
 

@@ -38,7 +38,8 @@ from __future__ import annotations
 import numpy as np
 
 from .. import detmath
-from . import ambiguity
+from . import ambiguity, formulas
+from .formulas import final_mix, murk_mix  # step 6's and step 8's blends, which the kernel compiles
 from ..raster import channel_rows
 from ..scene.model import Scene
 from ..scene.samplers import samplers
@@ -67,10 +68,7 @@ def wave_offsets(velocity0, velocity1, time: float) -> tuple[np.ndarray, np.ndar
 
 def _dot3(a, b):
     """Row-wise dot product of (3, P) vectors (or (3, 1) constants), in a fixed order."""
-    d = a[0] * b[0]  # (a0 b0 + a1 b1) + a2 b2
-    d += a[1] * b[1]
-    d += a[2] * b[2]
-    return d
+    return formulas.dot3(a[0], a[1], a[2], b[0], b[1], b[2])
 
 
 def _normalize(v):
@@ -107,8 +105,8 @@ def fresnel_weight(cos_theta, refract_bias, refract_power):
     """
     c = np.asarray(cos_theta)
     F = c.dtype.type if c.dtype in (np.float32, np.float64) else F32
-    c = np.maximum(c.astype(F, copy=False), F(0.0))
-    return saturate(np.asarray(refract_bias, dtype=F) + detmath.pow(c, F(refract_power)))
+    c = formulas.maximum(c.astype(F, copy=False), F(0.0))
+    return formulas.refract_weight(np.asarray(refract_bias, dtype=F), detmath.pow(c, F(refract_power)))
 
 
 
@@ -140,48 +138,6 @@ def weightless_map(water) -> tuple[str, bool] | None:
     return None
 
 
-# Step 6's murk blend and step 8 are written once, as the plain arithmetic below, for values of
-# any shape: the reference calls them with (3, P) rows and (3, 1) columns, the kernel
-# (``water_kernel``) compiles them and calls them per pixel and channel with float32 scalars,
-# so both paths round the same operations in the same order. Only +, -, * and a branch on a
-# uniform; the one constant is a float32 (a Python float would make numba's scalars float64).
-# The augmented assignments update a fresh temporary in place on arrays (no extra (3, P) array,
-# see above) and rebind on scalars: the same operations either way.
-_ONE = np.float32(1.0)
-
-
-def murk_mix(c, murk, murk_color):
-    """The impurity layer (paper §2.3: particles in the water tint what is seen through it):
-    ``(1 - murk) c + murk_color`` of a refracted colour ``c``, ``murk_color`` = murk *
-    impurity_color. Elementwise; float32 scalars in the kernel, rows and columns here (with a
-    float64 record, float64: the float32 one is exact)."""
-    return (_ONE - murk) * c + murk_color
-
-
-def final_mix(reflect, refract, wt, s, specular, diffuse, ambient, light_diffuse, light_ambient, luna_demo):
-    """Step 8 (paper §4 and the demo's final colour, docs/reference.md): ``lerp(reflect,
-    refract, wt)`` modulated by the material's ambient and diffuse terms, plus the specular
-    term: ``((ambient col) light_ambient + (diffuse col s) light_diffuse) + specular``, or with
-    ``luna_demo`` the original demo's ``(diffuse col) light_diffuse + specular`` (no ambient
-    term, the diffuse term not scaled by ``s`` = max(L.n, 0)). Elementwise, as ``murk_mix``."""
-    # lerp(reflect, refract, w) as (1 - w)·a + w·b: exact at w = 0 and w = 1, so the Fresnel
-    # extremes show one map bit for bit (a + w·(b - a) can miss b by an ulp at w = 1).
-    col = (_ONE - wt) * reflect
-    col += wt * refract
-    diffuse_mtrl = diffuse * col
-    if luna_demo:
-        diffuse_mtrl *= light_diffuse  # diffuse_mtrl * diffuse + specular
-        diffuse_mtrl += specular
-        return diffuse_mtrl
-    color = ambient * col  # (ambient + s * diffuse_mtrl * diffuse) + specular
-    color *= light_ambient
-    diffuse_mtrl *= s
-    diffuse_mtrl *= light_diffuse
-    color += diffuse_mtrl
-    color += specular
-    return color
-
-
 def murk_blend(refract_col, u):
     """The impurity layer (step 6) on a (3, P) colour, ``u`` the frame's ``Water`` record:
     ``murk_mix`` with its ``murk`` and ``murk_color``; the colour unchanged where ``murk`` is
@@ -202,7 +158,7 @@ def water_color(reflect_col, refract_col, refract_wt, s, specular, u):
 def light_term(normal, u):
     """``s = max(L.n, 0)`` of (3, P) tangent-space normals, ``u`` the ``Water`` record."""
     F = type(u.murk)
-    return np.maximum(_dot3(u.to_light[:, None], normal), F(0.0))
+    return formulas.maximum(_dot3(u.to_light[:, None], normal), F(0.0))
 
 
 def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
@@ -254,23 +210,19 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
 
     # 3: Phong specular
     ln = _dot3(light_vec, normal)
-    s = np.maximum(ln, F(0.0))
-    r = (F(2.0) * ln) * normal  # reflect(-L, n) = 2 (L.n) n - L
-    r -= light_vec
-    r_dot_eye = np.maximum(_dot3(r, to_eye), F(0.0))
+    s = formulas.maximum(ln, F(0.0))
+    r = formulas.reflect(ln, normal, light_vec)
+    r_dot_eye = formulas.maximum(_dot3(r, to_eye), F(0.0))
     spec_t = detmath.pow(r_dot_eye, u.spec_power).astype(F, copy=False)
-    spec_t[s <= F(0.0)] = F(0.0)
 
     # 4: projective texture coordinates
     clip = channel_rows(frag.clip, F)
-    inv_w = F(1.0) / clip[3]
-    pu = F(0.5) * (clip[0] * inv_w) + F(0.5)
-    pv = F(-0.5) * (clip[1] * inv_w) + F(0.5)
+    pu = formulas.projected_u(clip[0], clip[3])
+    pv = formulas.projected_v(clip[1], clip[3])
 
     # 5: ripple perturbation with the v-edge modulation
-    v_perturb_mod = F(1.0) - detmath.ipow(np.abs(pv), 10)
-    ripple = u.ripple
-    perturb = np.stack([normal[0] * ripple[0], normal[2] * ripple[1] * v_perturb_mod])
+    perturb = np.stack([formulas.perturbation_u(normal[0], u.ripple[0]),
+                        formulas.perturbation_v(normal[2], u.ripple[1], formulas.v_perturb_mod(pv))])
 
     # 6: map lookups at the perturbed coordinates
     look = np.stack([pu + perturb[0], pv + perturb[1]], axis=1)
@@ -287,18 +239,17 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     bias = np.full(pu.shape, u.refract_bias, dtype=F)
     if u.bias_map:
         bias_texel = use["bias_map"].sample(w.bias_map, frag.attributes["uv"])[:, 0]
-        bias = bias + u.bias_map_scale * bias_texel.astype(F)
+        bias = formulas.fresnel_bias(bias, u.bias_map_scale, bias_texel.astype(F))
     refract_wt = fresnel_weight(_dot3(to_eye, normal), bias, u.refract_power)
     if u.depth_falloff > 0.0 and terrain_height is not None:
-        depth = np.maximum(u.height - terrain_height.astype(F), F(0.0))
-        refract_wt = refract_wt / (F(1.0) + u.depth_falloff * depth)
+        depth = formulas.water_depth(u.height, terrain_height.astype(F))
+        refract_wt = formulas.falloff(refract_wt, u.depth_falloff, depth)
     if u.distance_falloff > 0.0:
         d = eye - position
-        dist = np.sqrt(_dot3(d, d))
-        refract_wt = refract_wt / (F(1.0) + u.distance_falloff * dist)
+        refract_wt = formulas.falloff(refract_wt, u.distance_falloff, formulas.eye_distance(d[0], d[1], d[2]))
 
     # 8: lerp, material, lighting
-    specular = spec_t * c3(u.specular)
+    specular = formulas.specular(s, spec_t, c3(u.specular))
     color = water_color(reflect_col, refract_col, refract_wt, s, specular, u)
 
     return {
