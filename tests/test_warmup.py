@@ -27,6 +27,79 @@ def test_every_listed_signature_reads_back_as_the_types_it_names():
         assert hasattr(warmup.dispatcher(e["kernel"]), "compile"), e["kernel"]
 
 
+def test_the_list_holds_no_timings():
+    # the committed list is the same on every machine: a kernel and its argument types, nothing measured
+    assert all(set(e) == {"kernel", "args"} for e in warmup.kernel_list())
+
+
+def test_a_record_with_a_new_field_makes_the_list_stale_before_anything_compiles(monkeypatch, capsys):
+    # a field added to a shader record used to reach numba with the list's old member types and
+    # fail inside it (an IndexError at the suite's warm-up); the list now names the record, the
+    # field and the command that rewrites it, and softpond warmup exits 2 before compiling
+    from typing import NamedTuple
+
+    from softpond.shading import uniforms
+
+    fields = {name: uniforms.Water.__annotations__[name] for name in uniforms.Water._fields}
+    grown = NamedTuple("Water", [*fields.items(), ("sun_glint", float)])
+    monkeypatch.setattr(uniforms, "Water", grown)
+    with pytest.raises(warmup.StaleKernelList) as e:
+        warmup.kernel_list()
+    assert str(e.value) == ("kernels.json is stale: softpond.shading.uniforms.Water has new field sun_glint since "
+                            "the list was made: run python scripts/kernel_signatures.py")
+    assert cli_main(["warmup", "--jobs", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "kernels.json is stale: softpond.shading.uniforms.Water" in err and "kernels ready" not in err
+
+    renamed = NamedTuple("Water", [("tex_scaling" if n == "tex_scale" else n, t) for n, t in fields.items()])
+    monkeypatch.setattr(uniforms, "Water", renamed)
+    with pytest.raises(warmup.StaleKernelList, match="has new field tex_scaling; no field tex_scale since"):
+        warmup.kernel_list()
+
+
+def _kernel_signatures():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("kernel_signatures", ROOT / "scripts" / "kernel_signatures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_lists_generator_shows_its_childs_error_and_keeps_the_list(tmp_path, monkeypatch, capfd):
+    # the generator's child ran with its stderr captured and check=True: a failing workload was
+    # a CalledProcessError with the child's traceback hidden
+    script = _kernel_signatures()
+    out = tmp_path / "kernels.json"
+    out.write_text("the list as it was\n")
+    monkeypatch.setattr(script, "OUT", out)
+    monkeypatch.setattr(script, "ROOT", tmp_path)
+    monkeypatch.setattr(script, "CHILD", "import sys; sys.exit('a workload failed: Water has no field sun_glint')")
+    assert script.main([]) == 1
+    err = capfd.readouterr().err
+    assert "a workload failed: Water has no field sun_glint" in err  # the child's own words, shown
+    assert "the workloads' process failed (exit 1, its error is above); kernels.json is unchanged" in err
+    assert out.read_text() == "the list as it was\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["kernels.json"]
+
+
+def test_the_lists_check_names_a_stale_record_and_passes_on_the_shipped_list():
+    ok = subprocess.run([sys.executable, str(ROOT / "scripts" / "kernel_signatures.py"), "--check"], env=ENV,
+                        capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    stale = subprocess.run([sys.executable, "-c", textwrap.dedent("""
+        import runpy, sys
+        from typing import NamedTuple
+        from softpond.shading import uniforms
+        uniforms.Water = NamedTuple("Water", [(f, float) for f in uniforms.Water._fields] + [("sun_glint", float)])
+        sys.argv = [%r, "--check"]
+        runpy.run_path(sys.argv[0], run_name="__main__")
+        """ % str(ROOT / "scripts" / "kernel_signatures.py"))], env=ENV, capture_output=True, text=True, timeout=300)
+    assert stale.returncode == 1, stale.stderr
+    assert "kernels.json is stale: softpond.shading.uniforms.Water has new field sun_glint" in stale.stderr
+    assert "run python scripts/kernel_signatures.py" in stale.stderr
+
+
 def test_the_list_is_what_the_commands_call(tmp_path):
     # twice in fresh processes: the first fills the cache where it is cold, the second loads
     # every kernel, and numba counts a cache hit only for a kernel called from Python

@@ -13,6 +13,13 @@ the default scene with its stages, a port kit, mesh scenes included) on an empty
 records numba's compile events; tests/test_warmup.py runs them on a warm cache and fails when
 the list and what they call differ. A kernel is compiled by its exact signature
 (``Dispatcher.compile``), the same cache entry as a call with those types makes.
+
+A record argument (``Water``, ``Frags``, ...) is spelled with its field names, and reading the
+list checks them against the record's class: a field added, removed or renamed since the list
+was made is ``StaleKernelList`` ("kernels.json is stale: run ..."), before any kernel compiles,
+where the stale types used to reach numba and fail inside it (an ``IndexError`` at the test
+suite's warm-up). The list holds no timings: the costliest kernels are handed out first by the
+first run's estimates (``firstrun.estimates``, ``data/compile_estimates.json``).
 """
 
 from __future__ import annotations
@@ -25,14 +32,23 @@ import time
 from ..cliargs import CliError
 
 KERNELS_FILE = "kernels.json"
+REMAKE = "python scripts/kernel_signatures.py"  # the command that rewrites the list
+
+
+class StaleKernelList(CliError):
+    """The shipped list spells a record whose class has changed since the list was made."""
 
 
 def kernel_list() -> list[dict]:
-    """The shipped list: ``{"kernel": "module.qualname", "args": "repr of the numba types",
-    "cost_s": seconds it took where the list was made (for the order only)}``."""
+    """The shipped list, ``{"kernel": "module.qualname", "args": "the numba types, as
+    ``spell_args`` writes them"}`` per kernel, each signature read back (``signature``) so that a
+    stale record is ``StaleKernelList`` here, before anything compiles."""
     from .. import resources
 
-    return json.loads((resources.data_dir() / KERNELS_FILE).read_text())["kernels"]
+    entries = json.loads((resources.data_dir() / KERNELS_FILE).read_text())["kernels"]
+    for e in entries:
+        signature(e["args"])
+    return entries
 
 
 def _record(qualname: str):
@@ -43,19 +59,36 @@ def _record(qualname: str):
     return getattr(importlib.import_module(module), name)
 
 
+def _checked_record(qualname: str, fields: tuple):
+    """The record class ``qualname``, whose fields must be ``fields`` (as the list names them)."""
+    cls = _record(qualname)
+    if tuple(cls._fields) != tuple(fields):
+        now, listed = set(cls._fields), set(fields)
+        what = "; ".join(filter(None, (
+            f"new field{'s' if len(now - listed) > 1 else ''} {', '.join(sorted(now - listed))}" if now - listed else "",
+            f"no field{'s' if len(listed - now) > 1 else ''} {', '.join(sorted(listed - now))}" if listed - now else "",
+        ))) or "its fields in another order"
+        raise StaleKernelList(f"{KERNELS_FILE} is stale: {qualname} has {what} since the list was made: run {REMAKE}")
+    return cls
+
+
 def _types_namespace() -> dict:
     from numba.core import types
 
     ns = {name: getattr(types, name) for name in dir(types) if not name.startswith("_")}
-    ns["named"] = lambda qualname, members: types.NamedTuple(members, _record(qualname))
-    ns["named_uni"] = lambda qualname, dtype, count: types.NamedUniTuple(dtype, count, _record(qualname))
+    ns["named"] = lambda qualname, members: types.NamedTuple(
+        tuple(members.values()), _checked_record(qualname, tuple(members)))
+    ns["named_uni"] = lambda qualname, dtype, fields: types.NamedUniTuple(
+        dtype, len(fields), _checked_record(qualname, fields))
     return ns
 
 
 def spell(t) -> str:
     """A numba type as an expression ``signature`` reads back: its ``repr`` (numba's types print
     as their constructors), except a named tuple (the kernels' records, ``Frags``, ``Water``, ...),
-    whose repr does not say where its class lives, and the tuples that may hold one."""
+    whose repr does not say where its class lives, and the tuples that may hold one. A record is
+    spelled with its field names (``named('module.Class', {'field': type, ...})``), which
+    ``signature`` checks against the class."""
     from numba.core import types
 
     def members(ts):
@@ -65,8 +98,8 @@ def spell(t) -> str:
         cls = t.instance_class
         where = f"{cls.__module__}.{cls.__qualname__}"
         if isinstance(t, types.NamedUniTuple):
-            return f"named_uni({where!r}, {spell(t.dtype)}, {t.count})"
-        return f"named({where!r}, {members(t.types)})"
+            return f"named_uni({where!r}, {spell(t.dtype)}, {tuple(cls._fields)!r})"
+        return f"named({where!r}, {{{', '.join(f'{f!r}: {spell(x)}' for f, x in zip(cls._fields, t.types))}}})"
     if isinstance(t, types.UniTuple):
         return f"UniTuple({spell(t.dtype)}, {t.count})"
     if isinstance(t, types.Tuple):
@@ -109,8 +142,14 @@ def cache_location() -> str:
 
 
 def warm(jobs: int | None = None, say=print) -> dict:
-    """Compile every listed kernel on ``jobs`` processes (one: in this process); what it did."""
-    entries = sorted(kernel_list(), key=lambda e: -e.get("cost_s", 0.0))
+    """Compile every listed kernel on ``jobs`` processes (one: in this process); what it did.
+    The costliest first by the first run's estimates; a kernel they do not time (no default
+    render calls it) is taken for as costly as the costliest."""
+    from ..firstrun import estimates
+
+    cost = estimates()
+    unknown = max(cost.values(), default=0.0)
+    entries = sorted(kernel_list(), key=lambda e: -cost.get(e["kernel"], unknown))
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(entries)))
     t0 = time.perf_counter()
     say(f"softpond warmup: {len(entries)} kernels on {jobs} process{'es' if jobs > 1 else ''} "
@@ -191,38 +230,34 @@ def workloads():
 
 def called_kernels() -> list[dict]:
     """Run ``workloads`` in this process and return the kernels called from Python, as the list
-    holds them. In a process whose kernels all come from the cache, numba counts a cache hit
-    only for a kernel called from Python (a callee loads inside its caller); compiles are timed
-    through numba's compile events, outermost only."""
+    holds them (sorted). A kernel compiled here is seen by numba's compile events (the outermost
+    only: a callee compiles inside its caller); in a process whose kernels come from the cache,
+    numba counts a cache hit only for a kernel called from Python (a callee loads inside it)."""
     from numba.core import event
-
-    timings: dict = {}
-    stack: list = []
-
-    class Timer(event.Listener):
-        def on_start(self, ev):
-            stack.append(time.perf_counter())
-
-        def on_end(self, ev):
-            t0 = stack.pop()
-            if not stack:
-                d = ev.data["dispatcher"]
-                key = (f"{d.py_func.__module__}.{d.py_func.__qualname__}", spell_args(ev.data["args"]))
-                timings[key] = round(time.perf_counter() - t0, 2)
-
-    with event.install_listener("numba:compile", Timer()):
-        for _, run in workloads():
-            run()
     from numba.core.registry import CPUDispatcher
 
-    found = dict(timings)
+    found: set = set()
+    depth = [0]
+
+    class Outermost(event.Listener):
+        def on_start(self, ev):
+            depth[0] += 1
+
+        def on_end(self, ev):
+            depth[0] -= 1
+            if not depth[0]:
+                d = ev.data["dispatcher"]
+                found.add((f"{d.py_func.__module__}.{d.py_func.__qualname__}", spell_args(ev.data["args"])))
+
+    with event.install_listener("numba:compile", Outermost()):
+        for _, run in workloads():
+            run()
     for mod in [m for name, m in list(sys.modules.items()) if name.startswith("softpond.")]:
         for obj in list(vars(mod).values()):
             if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
-                for sig, hits in obj._cache_hits.items():
-                    if hits:
-                        found.setdefault((f"{mod.__name__}.{obj.py_func.__qualname__}", spell_args(sig)), 0.0)
-    return [{"kernel": k, "args": a, "cost_s": s} for (k, a), s in sorted(found.items())]
+                found.update((f"{mod.__name__}.{obj.py_func.__qualname__}", spell_args(sig))
+                             for sig, hits in obj._cache_hits.items() if hits)
+    return [{"kernel": k, "args": a} for k, a in sorted(found)]
 
 
 def _cmd_warmup(args) -> int:
