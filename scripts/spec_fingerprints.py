@@ -16,12 +16,14 @@ which uses it) recomputes both from the code:
 - the stage table is ``softpond.stages``' and the table of uniform records
   (``<!-- uniforms:begin -->`` ... ``<!-- uniforms:end -->``) is made from the field comments
   of the record classes in ``softpond.shading.uniforms``: a field without one, or a table that
-  is not what they say, is a problem (``--update`` rewrites both tables). ``kit_field_problems``
+  is not what they say, is a problem (``--tables`` rewrites both tables, ``--update`` them and the
+  fingerprints). ``kit_field_problems``
   holds a kit's manifest ``uniforms`` to that table: every field written is defined, and every
   defined field is written.
 
     python scripts/spec_fingerprints.py            # list the markers: ok / stale, and problems
-    python scripts/spec_fingerprints.py --update   # after re-reading the sections: new hashes
+    python scripts/spec_fingerprints.py --tables   # rewrite the generated tables (scripts/regenerate.py runs this)
+    python scripts/spec_fingerprints.py --update   # ... and, after re-reading the sections, new hashes
 
 Exit 0 when the spec matches the code, 1 when it does not (or after ``--update``, when only
 constants are still wrong).
@@ -223,14 +225,14 @@ def problems(text: str) -> list[str]:
     if block is None:
         out.append(f"the stage table markers {STAGES_BEGIN} ... {STAGES_END} are missing")
     elif block != stage_table():
-        out.append("the stage table differs from softpond.stages: `python scripts/spec_fingerprints.py --update`")
+        out.append("the stage table differs from softpond.stages: `python scripts/spec_fingerprints.py --tables`")
     out += uniform_problems()
     block = _block(text, UNIFORMS_BEGIN, UNIFORMS_END)
     if block is None:
         out.append(f"the uniform table markers {UNIFORMS_BEGIN} ... {UNIFORMS_END} are missing")
     elif block != uniform_table():
         out.append("the uniform table differs from the field comments of softpond.shading.uniforms: "
-                   "`python scripts/spec_fingerprints.py --update`")
+                   "`python scripts/spec_fingerprints.py --tables`")
     fingerprinted = {}
     for name, h in markers(text):
         try:
@@ -276,24 +278,36 @@ def problems(text: str) -> list[str]:
     return out
 
 
-def update(text: str) -> str:
+def update_tables(text: str) -> str:
+    """The spec with its generated tables (stages, uniform records) made again from the code."""
     if stage_block(text) is not None:
         text = _replace_block(text, STAGES_BEGIN, STAGES_END, stage_table())
     if _block(text, UNIFORMS_BEGIN, UNIFORMS_END) is not None:
         text = _replace_block(text, UNIFORMS_BEGIN, UNIFORMS_END, uniform_table())
-    return MARKER.sub(lambda m: f"<!-- spec-of: {m['name']} sha256:{fingerprint(m['name'])} -->", text)
+    return text
+
+
+def update(text: str) -> str:
+    """``update_tables``, and every marker's fingerprint the code's (after re-reading its section)."""
+    return MARKER.sub(lambda m: f"<!-- spec-of: {m['name']} sha256:{fingerprint(m['name'])} -->",
+                      update_tables(text))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--update", action="store_true", help="rewrite the fingerprints in the spec")
+    ap.add_argument("--tables", action="store_true",
+                    help="rewrite the generated tables only (a stale fingerprint stays a problem: its section "
+                         "is re-read by hand, then --update)")
     ap.add_argument("--spec", default=str(SPEC), help="the spec file (default: src/softpond/data/spec.md)")
     args = ap.parse_args(argv)
     path = Path(args.spec)
     text = path.read_text()
-    if args.update:
-        text = update(text)
-        path.write_text(text)
+    if args.update or args.tables:
+        from softpond.outputs import write_file
+
+        text = (update if args.update else update_tables)(text)
+        write_file(path, text.encode())
     for name, h in markers(text):
         try:
             state = "ok" if fingerprint(name) == h else "stale"
