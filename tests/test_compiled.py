@@ -115,6 +115,7 @@ def test_non_finite_lookup_is_flagged_for_the_reference():
     from softpond.texture import Texture
 
     from softpond.framesetup import frame_setup
+    from softpond.jit import readonly
 
     scene, t = golden.case_scene(golden.select(["default"])[0])
     frame = render(scene, time=t, size=(32, 32), skip=False)
@@ -132,6 +133,7 @@ def test_non_finite_lookup_is_flagged_for_the_reference():
             tab = table.copy()
             if poison:
                 tab[:, cm.columns(mesh)["uv"]] = np.inf
+            tab = readonly(tab)  # read-only, as the passes hand it: the signature warm-up compiled (not a new one)
             out = np.zeros((32 * 32, 3), np.float32)
             if name == "water":
                 ok = cw.shade(main, mesh, tab, pixels, scene, *maps, out, np.zeros(32 * 32, np.float32), None,
