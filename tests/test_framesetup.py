@@ -236,5 +236,5 @@ def test_the_probe_reads_the_frame_of_its_setup_overrides_after_the_path():
     p = probe.probe(setup, (int(xs[0]), int(ys[0])))
     assert setup.scene.camera.eye == eye and p.water
     for name, value in p.stages.items():
-        assert np.array_equal(value, np.atleast_1d(frame.stages[name][probe._stage_at(p, name)])), name
+        assert np.array_equal(value, np.atleast_1d(frame.stages[name][probe.stage_at(p, name)])), name
 

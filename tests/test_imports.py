@@ -91,6 +91,26 @@ def test_no_import_circles():
     assert not found, "import circles: " + "; ".join(" <-> ".join(c) for c in found)
 
 
+def package_graph(graph):
+    """``graph`` with each module taken for its package below ``softpond`` (``softpond.tools.compare``
+    is ``softpond.tools``; a top-level module is itself; ``softpond`` is the package's ``__init__``)."""
+    def top(m):
+        return ".".join(m.split(".")[:2])
+
+    out = {}
+    for module, targets in graph.items():
+        out.setdefault(top(module), set()).update(top(t) for t in targets if top(t) != top(module))
+    return out
+
+
+def test_no_import_circles_between_packages():
+    # probe -> tools.export (the kit's case) and tools.compare -> probe, tools.shipped -> softpond's
+    # __init__ (its version) and softpond -> tools.compare (compare_frames): no module circle, but
+    # the layers of docs/extending.md pointed both ways between probe and tools
+    found = circles(package_graph(import_graph()))
+    assert not found, "import circles between packages: " + "; ".join(" <-> ".join(c) for c in found)
+
+
 # The core's layers, lowest first, as docs/extending.md ("Layers") states them: a module may
 # import its own layer and those below. The helpers beside the line (stages, image, outputs,
 # frametools, threads, skips) and the layers above the pipeline are not in it.
@@ -99,9 +119,10 @@ LINE = (
     ("detmath",),
     ("raster", "texture", "linalg"),
     ("scene",),
+    ("shading.kernel_common",),  # the kernels' fragment and texture records and scalar helpers
+    ("shading.formulas",),  # every per-pixel formula, which the reference shaders call and the kernels compile
     ("shading.water", "shading.materials", "shading.ambiguity"),  # the reference shaders, the math their records use, the hook of conforming lookups
     ("shading.uniforms",),
-    ("shading.kernel_common",),
     ("shading.water_kernel", "shading.materials_kernel"),
     ("shading.path",),
     ("passes",),

@@ -5,6 +5,7 @@ value; ``compare --probe`` puts the port's value beside each stage, ``render --p
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -123,6 +124,26 @@ def test_render_probe_prints_the_pixel(tmp_path):
     assert p.stdout.startswith("softpond probe: pixel 24,30") and "[map lookups]" in p.stdout
     p = _softpond("render", "--size", "48x36", "-o", tmp_path / "y.png", "--probe", "48,0", "-q")
     assert p.returncode == 2 and "outside the 48x36 pass" in p.stderr and not (tmp_path / "y.png").exists()
+
+
+def test_render_probe_on_a_flyover_is_the_pixel_of_the_frame_render_draws(tmp_path):
+    # the command's probe reads the setup its render draws (the camera on its path at --time,
+    # then --size): the same text as the probe of that setup in this process, and not that of
+    # the scene's own [camera], which the path moves
+    from softpond.resources import example_path
+    from softpond.scene import load_scene
+
+    fly = load_scene(example_path("animation"))
+    setup = frame_setup(fly, 1.25, stages=True, size=(48, 36))
+    frame = render(setup, stages="all")
+    xy = _water_pixels(frame, 1)[0]
+    here = probe_mod.format_probe(probe_mod.probe(setup, xy, frame=frame, case=str(example_path("animation"))))
+    p = _softpond("render", "example:animation", "--time", "1.25", "--size", "48x36", "-o", tmp_path / "f.png",
+                  "--probe", f"{xy[0]},{xy[1]}", "-q")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.rstrip("\n") == here.rstrip("\n")
+    still = frame_setup(dataclasses.replace(fly, camera_path=None), 1.25, stages=True, size=(48, 36))
+    assert probe_mod.format_probe(probe_mod.probe(still, xy, case=str(example_path("animation")))) != here
 
 
 @pytest.mark.parametrize("filt, address, uv", [

@@ -163,7 +163,7 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     for name, arr in frame.stages.items():
         p.shapes[name] = arr.shape[:2]
         if name == "final" or arr.shape[:2] == (h, w):
-            p.stages[name] = np.atleast_1d(np.asarray(arr[_stage_at(p, name)], F32))
+            p.stages[name] = np.atleast_1d(np.asarray(arr[stage_at(p, name)], F32))
     # the pass inputs
     tid = int(main.vis.tri_id[y, x])
     p.add("main pass", "pixel centre", (x + 0.5, y + 0.5), f"of the {w}x{h} main pass"
@@ -298,13 +298,13 @@ def _fresnel_rows(p: Probe, u, to_eye, normal, frag, use, ground, wtr) -> None:
               f"weight / (1 + {wtr.distance_falloff:g} distance)")
 
 
-def _stage_at(p: Probe, name: str) -> tuple[int, int]:
+def stage_at(p: Probe, name: str) -> tuple[int, int]:
     """(row, column) of the probed pixel in a stage's array: the output pixel for ``final``."""
     k = p.supersample
     return (p.y // k, p.x // k) if name == "final" else (p.y, p.x)
 
 
-def _shape_of(p: Probe, name: str):
+def shape_of(p: Probe, name: str):
     return p.shapes.get(name)
 
 
@@ -441,29 +441,3 @@ def probe_json(p: Probe, port: dict | None = None, judged: dict | None = None) -
                 row["not_judged"] = why
         rows.append(row)
     return rows
-
-
-def kit_probe(kit, manifest: dict, xy) -> tuple[Probe, list[str]]:
-    """The probe of the frame a kit holds: its case re-rendered at the kit's time and size;
-    with the stages where the kit's own values at the pixel differ from the re-render's (a kit
-    made by another softpond version, or edited)."""
-    from .framesetup import frame_setup
-    from .tools.export import resolve_case
-
-    case = manifest.get("case")
-    try:
-        scene, t, label = resolve_case(str(case), manifest.get("time"), tuple(manifest["size"]))
-    except (ValueError, OSError, KeyError, TypeError) as e:
-        raise ValueError(f"--probe: the kit's case {case!r} cannot be rendered here: {str(e).splitlines()[0]}") from None
-    p = probe(frame_setup(scene, t, stages=True), xy, case=label)
-    stale = []
-    for name, info in manifest.get("stages", {}).items():
-        if name in p.stages:
-            try:
-                kit_val = np.load(Path(kit) / info["npy"], mmap_mode="r")
-            except (OSError, ValueError):
-                continue
-            at = _stage_at(p, name)
-            if kit_val.shape[:2] != _shape_of(p, name) or not np.array_equal(np.atleast_1d(kit_val[at]), p.stages[name]):
-                stale.append(name)
-    return p, stale

@@ -1094,6 +1094,34 @@ def _cmd_compare(args) -> int:
     return 0 if report["passed"] else 1
 
 
+def _kit_probe(kit: Path, manifest: dict, xy):
+    """The probe of the frame a kit holds (``softpond.probe.probe``): its case re-rendered at
+    the kit's time and size; with the stages where the kit's own values at the pixel differ from
+    the re-render's (a kit made by another softpond version, or edited)."""
+    from .. import probe
+    from ..framesetup import frame_setup
+    from .export import resolve_case
+
+    case = manifest.get("case")
+    try:
+        scene, t, label = resolve_case(str(case), manifest.get("time"), tuple(manifest["size"]))
+    except (ValueError, OSError, KeyError, TypeError) as e:
+        raise ValueError(f"--probe: the kit's case {case!r} cannot be rendered here: {str(e).splitlines()[0]}") from None
+    p = probe.probe(frame_setup(scene, t, stages=True), xy, case=label)
+    stale = []
+    for name, info in manifest.get("stages", {}).items():
+        if name in p.stages:
+            try:
+                kit_val = np.load(kit / info["npy"], mmap_mode="r")
+            except (OSError, ValueError):
+                continue
+            at = probe.stage_at(p, name)
+            if kit_val.shape[:2] != probe.shape_of(p, name) or not np.array_equal(np.atleast_1d(kit_val[at]),
+                                                                                   p.stages[name]):
+                stale.append(name)
+    return p, stale
+
+
 def _probe(args, report: dict, arrays: dict) -> str:
     """``--probe X,Y``: the pixel's whole computation (``softpond.probe``) with the port's value
     beside each stage it wrote and compare read (``arrays``: ``--stages`` leaves the others
@@ -1103,7 +1131,7 @@ def _probe(args, report: dict, arrays: dict) -> str:
 
     kit = Path(args.reference)
     manifest = _kit_manifest(kit)
-    p, stale = probe.kit_probe(kit, manifest, args.probe_xy)
+    p, stale = _kit_probe(kit, manifest, args.probe_xy)
     port = {name: _as_hwc(test) for name, (_, test, _) in arrays.items() if test is not None}
     masks, domains = judging(kit, manifest, report["edge_mask"])
     judged = {n: (domains.get(n), masks.get(n)) for n in port}

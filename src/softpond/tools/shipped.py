@@ -67,7 +67,8 @@ def _own_examples_folder(folder, shown: str) -> bool:
 def _cmd_examples(args) -> int:
     import json
 
-    from .. import __version__, resources
+    from .. import resources
+    from .._version import __version__
     from ..outputs import AtomicSet, set_target
 
     root = resources.examples_dir()
