@@ -293,3 +293,24 @@ def test_port_reports_a_kit_that_is_not_one(tmp_path):
     (tmp_path / "kit" / "manifest.json").write_text('{"format": "something-else"}')
     proc = run_port(tmp_path / "kit", tmp_path / "out", check=False)
     assert proc.returncode == 2 and "not a version-1 softpond port kit" in _last_line(proc)
+
+
+def test_the_uniforms_are_the_shaders_named_structs_packed_by_name():
+    # the water's scalars were packed into p0.x..p2.y and the materials' into params/cloud: the
+    # shader read wat.p1.z for the depth fall-off, and the order lived in two files. Each member is
+    # named now, and the buffer is laid out from the shader's own struct by name (WGSL's rules)
+    import re
+
+    port = _load_port()
+    for source, struct, var in (("water.wgsl", "Water", "wat"), ("scene.wgsl", "Material", "mat_u")):
+        text = (PORT_DIR / source).read_text()
+        names = [n for n, _ in port.struct_members(text, struct)]
+        assert not [n for n in names if re.fullmatch(r"p\d+|params|cloud", n)], names
+        assert set(re.findall(rf"\b{var}\.(\w+)", text)) <= set(names)
+    layout = [("a", "f32"), ("b", "vec2f"), ("c", "f32"), ("d", "vec4f"), ("e", "f32")]
+    assert port.pack_struct(layout, dict(a=1, b=[2, 3], c=4, d=[5, 6, 7], e=8)) == [
+        1, 0, 2, 3, 4, 0, 0, 0, 5, 6, 7, 0, 8, 0, 0, 0]  # vec2f at 2 floats, vec4f at 4, the size a multiple of 4
+    with pytest.raises(ValueError, match=r"its members \['e'\] have no value"):
+        port.pack_struct(layout, dict(a=1, b=[2, 3], c=4, d=[5, 6, 7]))
+    with pytest.raises(ValueError, match=r"uniform values \['murk'\] are not in the struct"):
+        port.pack_struct(layout, dict(a=1, b=[2, 3], c=4, d=[5, 6, 7], e=8, murk=0.5))

@@ -280,6 +280,43 @@ def f32(values, n=4) -> list[float]:
     return v + [0.0] * (n - len(v))
 
 
+# WGSL's uniform layout (the WGSL spec, "Alignment and Size"): each member at the next multiple of
+# its type's alignment, the struct's size a multiple of its largest; (floats, alignment in floats).
+WGSL_TYPES = {"f32": (1, 1), "vec2f": (2, 2), "vec3f": (3, 4), "vec4f": (4, 4)}
+_MEMBER = re.compile(r"^\s*(\w+)\s*:\s*(\w+)\s*,")
+
+
+def struct_members(source: str, name: str) -> list[tuple[str, str]]:
+    """The members ``(name, type)`` of ``struct NAME { ... }`` in a WGSL source, in order."""
+    m = re.search(r"struct\s+" + name + r"\s*\{(.*?)\n\}", source, re.S)
+    if m is None:
+        raise Refused(f"the shader has no struct {name}")
+    members = [(g.group(1), g.group(2)) for g in map(_MEMBER.match, m.group(1).splitlines()) if g]
+    if any(t not in WGSL_TYPES for _, t in members):
+        raise Refused(f"struct {name}: a member type this port does not pack: {members}")
+    return members
+
+
+def pack_struct(members: list[tuple[str, str]], values: dict) -> list[float]:
+    """``values`` (member name -> number or vector, a vector shorter than its type zero-padded)
+    laid out as the struct's ``members``: the uniform buffer's floats. The shader's struct is the
+    one list of the members: a name without a value, or a value the struct does not have, is an
+    error naming it."""
+    if set(values) != {n for n, _ in members}:
+        raise ValueError(f"uniform values {sorted(set(values) - {n for n, _ in members})} are not in the struct; "
+                         f"its members {sorted({n for n, _ in members} - set(values))} have no value")
+    out: list[float] = []
+    for n, t in members:
+        size, align = WGSL_TYPES[t]
+        out += [0.0] * (-len(out) % align)
+        v = [float(x) for x in np.asarray(values[n], dtype=np.float64).ravel()]
+        if len(v) > size:
+            raise ValueError(f"uniform {n}: {len(v)} values for a {t}")
+        out += v + [0.0] * (size - len(v))
+    largest = max(WGSL_TYPES[t][1] for _, t in members)
+    return out + [0.0] * (-len(out) % largest)
+
+
 def pad256(n: int) -> int:
     return (n + 255) // 256 * 256
 
@@ -290,6 +327,7 @@ class Renderer:
 
         self.wgpu, self.device, self.kit, self.m = wgpu, device, kit, kit.m
         self.shader_dir = shader_dir
+        self._structs: dict = {}
         self.defines = {"CLIP_HW", "clip_distances"} if clip_method == "hardware" else {"CLIP_DISCARD"}
         if self.m["clip_z"] == "gl":
             self.defines.add("GL_Z")
@@ -407,26 +445,35 @@ class Renderer:
         return MATERIAL_TEXTURES.get(material, ("wave_map0", "wave_map1"))
 
     def material_uniform(self, material: str, texture: str | None = None):
+        """scene.wgsl's ``Material`` for one material (the sky's members zero for the others, and
+        the others' for the sky)."""
         mats = self.m["materials"]
         light = mats["light"]
+        values = dict(to_light=mats["to_light"], light_ambient=light["ambient"], light_diffuse=light["diffuse"],
+                      mud_tint=[0.0] * 3, tile=0.0, ambient_k=0.0, water_height=0.0, lod_bias=0.0,
+                      zenith=[0.0] * 3, horizon=[0.0] * 3, haze=[0.0] * 3, cloud_color=[0.0] * 3,
+                      cloud_scale=0.0, cloud_cover=[0.0, 0.0])
         if material in ("terrain", "column", "textured"):
             t = mats[material]
-            params = [t["tile"], t["ambient_k"], mats["water_height"], 0.0]
-            mud = t.get("mud_tint", [0.0, 0.0, 0.0])
-            sky = [[0.0] * 4] * 5
+            values.update(tile=t["tile"], ambient_k=t["ambient_k"], water_height=mats["water_height"],
+                          mud_tint=t.get("mud_tint", [0.0, 0.0, 0.0]),
+                          # the per-texture bias of the kit (the same lod_bias for every lit material's texture)
+                          lod_bias=self.texture(self._textures_of(material, texture)[0])[1][1])
         else:
             s = mats["sky"]
-            params, mud = [0.0] * 4, [0.0] * 3
-            sky = [f32(s["zenith"]), f32(s["horizon"]), f32(s["haze"]), f32(s["cloud_color"]),
-                   [s["cloud_scale"], s["cloud_cover"][0], s["cloud_cover"][1], 0.0]]
-        if material != "sky":
-            # the per-texture bias of the kit (the same lod_bias for every lit material's texture)
-            params[3] = self.texture(self._textures_of(material, texture)[0])[1][1]
-        vals = f32(mats["to_light"]) + f32(light["ambient"]) + f32(light["diffuse"]) + f32(mud) + f32(params)
-        for row in sky:
-            vals += f32(row)
-        return self.uniform(vals)
+            values.update(zenith=s["zenith"], horizon=s["horizon"], haze=s["haze"], cloud_color=s["cloud_color"],
+                          cloud_scale=s["cloud_scale"], cloud_cover=s["cloud_cover"])
+        return self.uniform(pack_struct(self.struct("scene.wgsl", "Material"), values))
 
+    def struct(self, source: str, name: str) -> list[tuple[str, str]]:
+        """The members of a uniform struct of one of this port's shaders (read once)."""
+        key = (source, name)
+        if key not in self._structs:
+            path = self.shader_dir / source
+            if not path.is_file():
+                raise Refused(f"--shader-dir: {path} not found")
+            self._structs[key] = struct_members(path.read_text(), name)
+        return self._structs[key]
 
     def map_step(self) -> list[float]:
         """The trilinear maps' derivatives d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H): (W, H) the
@@ -436,29 +483,32 @@ class Renderer:
     def water_uniform(self):
         w = self.m["water"]
         mt, light = w["material"], w["light"]
-        bias = self.texture("wave_map0")[1][1]
-        vals = (f32(w["eye"]) + f32(light["direction"]) + f32(light["ambient"]) + f32(light["diffuse"])
-                + f32(light["spec"]) + f32(mt["ambient"]) + f32(mt["diffuse"]) + f32(mt["spec"])
-                + f32(w["impurity_color"]) + f32(w["wave_offset0"], 2) + f32(w["wave_offset1"], 2)
-                + f32(w["ripple_scale"], 2) + self.map_step() + f32(w["terrain_extent"])
-                + [w["tex_scale"], mt["spec_power"], w["refract_bias"], w["refract_power"]]
-                + [w["murk"], w["bias_map_scale"], w["depth_falloff"], w["distance_falloff"]]
-                + [w["height"], bias, 0.0, 0.0] + self.wave_sampler())
-        return self.uniform(vals)
+        mode, border = self.wave_sampler()
+        values = dict(
+            eye=w["eye"], light_dir=light["direction"], light_ambient=light["ambient"],
+            light_diffuse=light["diffuse"], light_spec=light["spec"], mtrl_ambient=mt["ambient"],
+            mtrl_diffuse=mt["diffuse"], mtrl_spec=mt["spec"], impurity_color=w["impurity_color"],
+            wave_offset0=w["wave_offset0"], wave_offset1=w["wave_offset1"], ripple_scale=w["ripple_scale"],
+            map_step=self.map_step(), terrain_extent=w["terrain_extent"], tex_scale=w["tex_scale"],
+            spec_power=mt["spec_power"], refract_bias=w["refract_bias"], refract_power=w["refract_power"],
+            murk=w["murk"], bias_map_scale=w["bias_map_scale"], depth_falloff=w["depth_falloff"],
+            distance_falloff=w["distance_falloff"], height=w["height"],
+            lod_bias=self.texture("wave_map0")[1][1], wave_mode=mode, wave_border=border)
+        return self.uniform(pack_struct(self.struct("water.wgsl", "Water"), values))
 
     def wave_border(self) -> bool:
         """Whether the wave maps' address has ``border``: water.wgsl filters them itself (WAVE_BORDER)."""
         return any("border" in address_pair(self.kit, name) for name in BORDER_EMULATED)
 
-    def wave_sampler(self) -> list[float]:
+    def wave_sampler(self) -> tuple[list[float], list[float]]:
         """water.wgsl's ``wave_mode`` (the address modes of u and v, the filter, the levels) and
         ``wave_border`` (the border colour) of the wave maps, for its own filter (WAVE_BORDER);
         both maps share one sampler (the kit's are the same: scene.samplers)."""
         s = self.m["textures"]["wave_map0"]["sampler"]
         u, v = address_pair(self.kit, "wave_map0")
         levels = len(self.m["textures"]["wave_map0"]["levels"])
-        return ([float(MODE_INDEX[u]), float(MODE_INDEX[v]), float(FILTER_INDEX[s["filter"]]), float(levels)]
-                + f32(s.get("border_color", [0.0, 0.0, 0.0, 0.0])))
+        return ([float(MODE_INDEX[u]), float(MODE_INDEX[v]), float(FILTER_INDEX[s["filter"]]), float(levels)],
+                list(s.get("border_color", [0.0, 0.0, 0.0, 0.0])))
 
     # -- pipelines
 

@@ -8,14 +8,17 @@ struct Material {
     light_ambient: vec4f,
     light_diffuse: vec4f,
     mud_tint: vec4f,
-    // x: tile, y: ambient_k, z: water height, w: lod bias
-    params: vec4f,
+    tile: f32,             // texture repeats per unit of the mesh uv
+    ambient_k: f32,        // k_a of the lighting
+    water_height: f32,     // the terrain's layer edges are relative to it
+    lod_bias: f32,         // the material's textures' LOD bias (the kit's per-texture lod_bias)
     // sky
     zenith: vec4f,
     horizon: vec4f,
     haze: vec4f,
     cloud_color: vec4f,
-    cloud: vec4f,          // x: cloud_scale, y, z: cloud_cover (lo, hi)
+    cloud_scale: f32,
+    cloud_cover: vec2f,    // the cloud cover's smoothstep edges (lo, hi)
 }
 @group(0) @binding(1) var<uniform> mat_u: Material;
 
@@ -87,8 +90,8 @@ fn lit(color: vec3f, normal: vec3f, k_a: f32) -> vec3f {
 
 // sand, grass and rock by height and slope, mud under the water (materials._terrain)
 @fragment fn fs_terrain(i: FIn) -> @location(0) vec4f {
-    let tile = mat_u.params.x;
-    let bias = mat_u.params.w;
+    let tile = mat_u.tile;
+    let bias = mat_u.lod_bias;
     let uv = i.uv * tile;
     let duv_dx = dpdxCoarse(uv);  // the spec's LOD (common.wgsl, spec_lod)
     let duv_dy = dpdyCoarse(uv);
@@ -97,14 +100,14 @@ fn lit(color: vec3f, normal: vec3f, k_a: f32) -> vec3f {
     let rock = textureSampleLevel(rock_t, rock_s, uv, spec_lod(vec2f(textureDimensions(rock_t, 0)), duv_dx, duv_dy, bias)).rgb;
     let y = i.world.y;
     let n = normalize_eps(i.attr, 1e-20);
-    let w = mat_u.params.z;
+    let w = mat_u.water_height;
     let mud = sstep(w - 0.3, w - 3.0, y);
     sand = sand * lerp3(vec3f(1.0), mat_u.mud_tint.xyz, mud);
     let grass_w = sstep(w + 1.0, w + 3.0, y);
     let rock_w = max(sstep(w + 24.0, w + 38.0, y), sstep(0.82, 0.66, n.y) * (1.0 - mud));
     let color = lerp3(lerp3(sand, grass, grass_w), rock, rock_w);
     clip_fragment(i);
-    return vec4f(lit(color, n, mat_u.params.y), 1.0);
+    return vec4f(lit(color, n, mat_u.ambient_k), 1.0);
 }
 // @endif
 
@@ -113,11 +116,11 @@ fn lit(color: vec3f, normal: vec3f, k_a: f32) -> vec3f {
 @group(0) @binding(3) var stone_s: sampler;
 
 @fragment fn fs_column(i: FIn) -> @location(0) vec4f {
-    let uv = i.uv * mat_u.params.x;
-    let lod = spec_lod(vec2f(textureDimensions(stone_t, 0)), dpdxCoarse(uv), dpdyCoarse(uv), mat_u.params.w);
+    let uv = i.uv * mat_u.tile;
+    let lod = spec_lod(vec2f(textureDimensions(stone_t, 0)), dpdxCoarse(uv), dpdyCoarse(uv), mat_u.lod_bias);
     let c = textureSampleLevel(stone_t, stone_s, uv, lod).rgb;
     clip_fragment(i);
-    return vec4f(lit(c, i.attr, mat_u.params.y), 1.0);
+    return vec4f(lit(c, i.attr, mat_u.ambient_k), 1.0);
 }
 // @endif
 
@@ -133,10 +136,10 @@ fn lit(color: vec3f, normal: vec3f, k_a: f32) -> vec3f {
     t = 1.0 - t * t * t;
     var sky = lerp3(mat_u.horizon.xyz, mat_u.zenith.xyz, t);
     let inv = 1.0 / max(up, 0.02);
-    let scale = mat_u.cloud.x;
+    let scale = mat_u.cloud_scale;
     let uv = vec2f((d.x * inv) * scale, (d.z * inv) * scale);
     let density = textureSampleLevel(clouds_t, clouds_s, uv, 0.0).r;  // bilinear, level 0
-    let cover = sstep(mat_u.cloud.y, mat_u.cloud.z, density) * sstep(0.03, 0.3, up) * 0.85;
+    let cover = sstep(mat_u.cloud_cover.x, mat_u.cloud_cover.y, density) * sstep(0.03, 0.3, up) * 0.85;
     sky = lerp3(sky, mat_u.cloud_color.xyz, cover);
     let below = sstep(0.0, -0.12, up);
     clip_fragment(i);

@@ -19,12 +19,16 @@ struct Water {
     ripple_scale: vec2f,
     map_step: vec2f,        // trilinear maps: d(uv)/dx = (1/W, 0), d(uv)/dy = (0, 1/H), output size
     terrain_extent: vec4f,  // x0, z0, x1, z1
-    // x: tex_scale, y: spec_power, z: refract_bias, w: refract_power
-    p0: vec4f,
-    // x: murk, y: bias_map_scale, z: depth_falloff, w: distance_falloff
-    p1: vec4f,
-    // x: water height, y: lod bias
-    p2: vec4f,
+    tex_scale: f32,         // the kit's water.tex_scale: wave-map repeats per unit of the mesh uv
+    spec_power: f32,        // water.material.spec_power
+    refract_bias: f32,
+    refract_power: f32,
+    murk: f32,
+    bias_map_scale: f32,
+    depth_falloff: f32,
+    distance_falloff: f32,
+    height: f32,            // the water plane's height (the depth fall-off)
+    lod_bias: f32,          // the wave maps' LOD bias (the kit's textures.wave_map0.lod_bias)
     // the wave maps' sampler, for WAVE_BORDER: x, y the address modes of u and v (0 wrap,
     // 1 clamp, 2 mirror, 3 border), z the filter (0 nearest, 1 bilinear, 2 trilinear), w the levels
     wave_mode: vec4f,
@@ -183,13 +187,13 @@ fn height_at(xz: vec2f) -> f32 {
 
 @fragment fn fs_water(i: VOut) -> FOut {
     // 1-2: the two scrolling wave maps, n = 2 texel - 1, normalT = normalize(0.5 (n0 + n1))
-    let wuv = i.uv * wat.p0.x;
+    let wuv = i.uv * wat.tex_scale;
     // the spec's LOD from the 2x2 quad's coarse differences (common.wgsl, spec_lod), the offsets
     // being constant: one derivative of wuv serves both maps, each with its own level-0 size
     let wdx = dpdxCoarse(wuv);
     let wdy = dpdyCoarse(wuv);
-    let lod0 = spec_lod(vec2f(textureDimensions(wave0_t, 0)), wdx, wdy, wat.p2.y);
-    let lod1 = spec_lod(vec2f(textureDimensions(wave1_t, 0)), wdx, wdy, wat.p2.y);
+    let lod0 = spec_lod(vec2f(textureDimensions(wave0_t, 0)), wdx, wdy, wat.lod_bias);
+    let lod1 = spec_lod(vec2f(textureDimensions(wave1_t, 0)), wdx, wdy, wat.lod_bias);
     // @if WAVE_BORDER
     let n0 = wave_sample(wave0_t, wuv + wat.wave_offset0, lod0) * 2.0 - 1.0;
     let n1 = wave_sample(wave1_t, wuv + wat.wave_offset1, lod1) * 2.0 - 1.0;
@@ -206,7 +210,7 @@ fn height_at(xz: vec2f) -> f32 {
     let ln = dot3(light_vec, normal);
     let s = max(ln, 0.0);
     let r = (2.0 * ln) * normal - light_vec;
-    var spec_t = pow(max(dot3(r, to_eye), 0.0), wat.p0.y);
+    var spec_t = pow(max(dot3(r, to_eye), 0.0), wat.spec_power);
     if (s <= 0.0) { spec_t = 0.0; }
 
     // 4: projective texture coordinates (§3): u = 0.5 x/w + 0.5, v = -0.5 y/w + 0.5
@@ -224,21 +228,21 @@ fn height_at(xz: vec2f) -> f32 {
     let look = vec2f(u, v) + perturb;
     let reflect_col = sample_map(reflect_t, look);
     var refract_col = sample_map(refract_t, look);
-    let murk = wat.p1.x;
+    let murk = wat.murk;
     if (murk > 0.0) { refract_col = (1.0 - murk) * refract_col + murk * wat.impurity_color.xyz; }
 
     // 7: Fresnel weight (§4), the per-pixel bias map and the falloffs
-    var bias = wat.p0.z;
+    var bias = wat.refract_bias;
     // @if BIAS_MAP
-    bias = bias + wat.p1.y * textureSampleLevel(bias_t, bias_s, i.uv, 0.0).r;
+    bias = bias + wat.bias_map_scale * textureSampleLevel(bias_t, bias_s, i.uv, 0.0).r;
     // @endif
-    var wt = clamp(bias + pow(max(dot3(to_eye, normal), 0.0), wat.p0.w), 0.0, 1.0);
+    var wt = clamp(bias + pow(max(dot3(to_eye, normal), 0.0), wat.refract_power), 0.0, 1.0);
     // @if DEPTH_FALLOFF
-    wt = wt / (1.0 + wat.p1.z * max(wat.p2.x - height_at(i.world.xz), 0.0));
+    wt = wt / (1.0 + wat.depth_falloff * max(wat.height - height_at(i.world.xz), 0.0));
     // @endif
-    if (wat.p1.w > 0.0) {
+    if (wat.distance_falloff > 0.0) {
         let d = wat.eye.xyz - i.world;
-        wt = wt / (1.0 + wat.p1.w * sqrt(dot3(d, d)));
+        wt = wt / (1.0 + wat.distance_falloff * sqrt(dot3(d, d)));
     }
 
     // 8: lerp as (1 - w) a + w b, the material and the light
