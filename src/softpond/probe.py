@@ -140,31 +140,51 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     """Every value of the pixel ``xy`` (column, row of the main pass; with ``supersample`` k the
     output pixel is (x // k, y // k)) of the frame of ``setup`` (``framesetup.frame_setup(scene,
     time, **overrides)``: the camera on its path, then the overrides); ``frame``: that frame
-    rendered (all stages) when the caller has it."""
+    rendered (all stages) when the caller has it. The rows follow the paper's steps, one
+    function each: the main pass's inputs, the wave maps (steps 1-2), the specular (3), the map
+    coordinates (4-5), the map lookups (6), the Fresnel weight (7), the blend (8)."""
     from . import stages as stage_table
-    from .passes import fragments
     from .pipeline import render
     from .scene.samplers import samplers
-    from .scene.terrain import height_at
-    from .shading.water import to_tangent, wave_offsets
-    from .shading import formulas
 
-    scene, time = setup.scene, setup.time
+    scene = setup.scene
     if frame is None:
         frame = render(setup)
     main = frame.passes["main"]
-    w, h = main.vis.width, main.vis.height
-    check_inside(xy, (w, h))
-    x, y = xy
-    p = Probe(x, y, case)
-    flat = y * w + x
-    k = scene.render.supersample
-    p.supersample = k
+    check_inside(xy, (main.vis.width, main.vis.height))
+    p = Probe(xy[0], xy[1], case)
+    p.supersample = k = scene.render.supersample
     for name, arr in frame.stages.items():
         p.shapes[name] = arr.shape[:2]
-        if name == "final" or arr.shape[:2] == (h, w):
+        if name == "final" or arr.shape[:2] == (main.vis.height, main.vis.width):
             p.stages[name] = np.atleast_1d(np.asarray(arr[stage_at(p, name)], F32))
-    # the pass inputs
+    mesh = _main_pass_rows(p, frame, scene)
+    if mesh is None or mesh.material != "water":
+        p.add("water", "water", None, "not a water pixel: the water shader does not run here")
+        _final_rows(p, frame, p.x // k, p.y // k)
+        return p
+    p.water = True
+    frag, ground = _fragment_rows(p, main, mesh, scene)
+    refr, refl = _maps(frame, scene)
+    out = _shade_one(frag, setup, refr, refl, ground)
+    use = samplers(scene.render)
+    normal = _wave_rows(p, setup, frag, use, out)
+    to_eye = _specular_rows(p, setup, frag, normal, out)
+    look = _coordinate_rows(p, scene, out)
+    _map_rows(p, scene, frag, use, look, refr, refl, out)
+    _fresnel_rows(p, setup.uniforms.water, to_eye, normal, frag, use, ground, scene.water)
+    p.add("fresnel", "fresnel", out["fresnel"][0:1], "refractWt", "fresnel", (p.y, p.x))
+    _blend_rows(p, scene, out)
+    _final_rows(p, frame, p.x // k, p.y // k)
+    p.shaded = {n: np.asarray(out[n][:, 0] if out[n].ndim == 2 else out[n][0:1], F32) for n in stage_table.WATER_STAGES}
+    return p
+
+
+def _main_pass_rows(p: Probe, frame, scene):
+    """The main pass at the pixel: its centre, the triangle and mesh that cover it, the
+    barycentrics, the window depth, the scene's colour; the mesh (None where nothing is drawn)."""
+    main, x, y, k = frame.passes["main"], p.x, p.y, p.supersample
+    w, h = main.vis.width, main.vis.height
     tid = int(main.vis.tri_id[y, x])
     p.add("main pass", "pixel centre", (x + 0.5, y + 0.5), f"of the {w}x{h} main pass"
           + (f" (supersample {k}: output pixel {x // k},{y // k})" if k > 1 else ""))
@@ -185,14 +205,19 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     p.add("main pass", "window depth", F32(main.vis.depth[y, x]), "stage depth", "depth", (y, x))
     if "scene" in frame.stages:
         p.add("main pass", "scene", frame.stages["scene"][y, x], "the main pass without the water's colour", "scene", (y, x))
-    if mesh is None or mesh.material != "water":
-        p.add("water", "water", None, "not a water pixel: the water shader does not run here")
-        _final_rows(p, frame, x // k, y // k)
-        return p
-    p.water = True
-    p.add("main pass", "water_mask", F32(1.0), "", "water_mask", (y, x))
-    frag = fragments(main, mesh, np.asarray([flat], np.int64), derivatives=scene.render.derivatives, clip=True)
+    return mesh
+
+
+def _fragment_rows(p: Probe, main, mesh, scene):
+    """The water's fragment at the pixel (``passes.fragments``, one pixel) and its
+    interpolated inputs; with the ground height under it where the depth fall-off reads one."""
+    from .passes import fragments
+    from .scene.terrain import height_at
+
     wtr, rs = scene.water, scene.render
+    p.add("main pass", "water_mask", F32(1.0), "", "water_mask", (p.y, p.x))
+    flat = np.asarray([p.y * main.vis.width + p.x], np.int64)
+    frag = fragments(main, mesh, flat, derivatives=rs.derivatives, clip=True)
     p.add("main pass", "world position", frag.position[0], "interpolated")
     p.add("main pass", "uv", frag.attributes["uv"][0], "the water grid's texture coordinate")
     p.add("main pass", "d(uv)/dx, d(uv)/dy", (frag.dx["uv"][0], frag.dy["uv"][0]), f"derivatives = {rs.derivatives!r}")
@@ -200,11 +225,16 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     ground = None
     if wtr.depth_falloff > 0.0 and scene.terrain_height is not None:
         ground = height_at(scene.terrain_height, scene.terrain_extent, frag.position[:, 0], frag.position[:, 2])
-    refr, refl = _maps(frame, scene)
-    out = _shade_one(frag, setup, refr, refl, ground)
-    use = samplers(rs)
-    # 1-2: the wave maps
-    off0, off1 = wave_offsets(wtr.wave_velocity0, wtr.wave_velocity1, time)
+    return frag, ground
+
+
+def _wave_rows(p: Probe, setup, frag, use, out):
+    """Steps 1-2: each wave map's offset, coordinates, texels and normal, their average and the
+    stage ``wave_normal`` (returned, the normal the later steps read)."""
+    from .shading.water import wave_offsets
+
+    wtr = setup.scene.water
+    off0, off1 = wave_offsets(wtr.wave_velocity0, wtr.wave_velocity1, setup.time)
     tex_scale = F32(wtr.tex_scale)
     uv = frag.attributes["uv"][0].astype(F32) * tex_scale
     duv = (frag.dx["uv"][0] * tex_scale, frag.dy["uv"][0] * tex_scale)
@@ -221,8 +251,17 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
         p.add("wave maps", f"n{i} = 2 texel - 1", n)
     p.add("wave maps", "0.5 (n0 + n1)", F32(0.5) * (normals[0] + normals[1]))
     normal = out["wave_normal"][:, 0]
-    p.add("wave maps", "wave_normal = normalize(0.5 (n0 + n1))", normal, "", "wave_normal", (y, x))
-    # 3: specular, from the frame's water record and the shader's own formulas (shading.formulas)
+    p.add("wave maps", "wave_normal = normalize(0.5 (n0 + n1))", normal, "", "wave_normal", (p.y, p.x))
+    return normal
+
+
+def _specular_rows(p: Probe, setup, frag, normal, out):
+    """Step 3, from the frame's water record and the shader's own formulas (``shading.formulas``):
+    the tangent-space vectors, the reflection, the stage ``specular``; the to-eye vector
+    (returned, which step 7 reads)."""
+    from .shading import formulas
+    from .shading.water import to_tangent
+
     u = setup.uniforms.water
     position = frag.position[0].astype(F32)
     to_eye = _unit(to_tangent((u.eye - position).reshape(3, 1))[:, 0])
@@ -233,20 +272,35 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
     p.add("specular", "L (tangent space)", light, "normalize(-light direction)")
     p.add("specular", "s = max(L.n, 0)", formulas.maximum(ln, F32(0.0)))
     p.add("specular", "r = 2 (L.n) n - L", r)
-    p.add("specular", "r.toEye", _dot(r, to_eye), f"t = pow(max(r.toEye, 0), {wtr.material.spec_power:g}), 0 where s = 0")
-    p.add("specular", "specular = t mtrl.spec light.spec", out["specular"][:, 0], "", "specular", (y, x))
-    # 4-5: coordinates
+    p.add("specular", "r.toEye", _dot(r, to_eye),
+          f"t = pow(max(r.toEye, 0), {setup.scene.water.material.spec_power:g}), 0 where s = 0")
+    p.add("specular", "specular = t mtrl.spec light.spec", out["specular"][:, 0], "", "specular", (p.y, p.x))
+    return to_eye
+
+
+def _coordinate_rows(p: Probe, scene, out):
+    """Steps 4-5: the projective coordinates, vPerturbMod, the perturbation and the maps'
+    lookup coordinates (returned)."""
+    from .shading import formulas
+
     uvp = out["projected_uv"][:, 0]
-    p.add("map coordinates", "projected_uv (u, v)", uvp, "u = 0.5 x/w + 0.5, v = -0.5 y/w + 0.5", "projected_uv", (y, x))
+    p.add("map coordinates", "projected_uv (u, v)", uvp, "u = 0.5 x/w + 0.5, v = -0.5 y/w + 0.5", "projected_uv",
+          (p.y, p.x))
     p.add("map coordinates", "vPerturbMod = 1 - |v|^10", formulas.v_perturb_mod(uvp[1]))
     pert = out["perturbation"][:, 0]
-    p.add("map coordinates", "perturbation", pert, f"normal.xz ripple_scale {tuple(wtr.ripple_scale)}, v times vPerturbMod",
-          "perturbation", (y, x))
+    p.add("map coordinates", "perturbation", pert,
+          f"normal.xz ripple_scale {tuple(scene.water.ripple_scale)}, v times vPerturbMod", "perturbation", (p.y, p.x))
     look = (uvp + pert).astype(F32)
     p.add("map coordinates", "lookup = projected_uv + perturbation", look)
-    # 6: the maps
+    return look
+
+
+def _map_rows(p: Probe, scene, frag, use, look, refr, refl, out) -> None:
+    """Step 6: each map's lookup at ``look`` (its texels and weights), the murk blend, the
+    stages ``reflect_color`` and ``refract_color``."""
+    wtr = scene.water
     kw = {}
-    if rs.map_filter == "trilinear":
+    if scene.render.map_filter == "trilinear":
         kw = dict(uv_dx=np.array([1.0 / frag.size[0], 0.0], F32), uv_dy=np.array([0.0, 1.0 / frag.size[1]], F32))
     for name, tex, stage in (("reflection_map", refl, "reflect_color"), ("refraction_map", refr, "refract_color")):
         s = use[name]
@@ -256,20 +310,17 @@ def probe(setup, xy, *, frame=None, case: str = "") -> Probe:
         if stage == "refract_color" and wtr.murk > 0.0:
             p.add("map lookups", "murk blend", (F32(wtr.murk), np.asarray(wtr.impurity_color, F32)),
                   "(1 - murk) refraction + murk impurity_color")
-        p.add("map lookups", stage, out[stage][:, 0], "", stage, (y, x))
-    # 7: Fresnel
-    _fresnel_rows(p, u, to_eye, normal, frag, use, ground, wtr)
-    p.add("fresnel", "fresnel", out["fresnel"][0:1], "refractWt", "fresnel", (y, x))
-    # 8: blend
+        p.add("map lookups", stage, out[stage][:, 0], "", stage, (p.y, p.x))
+
+
+def _blend_rows(p: Probe, scene, out) -> None:
+    """Step 8: the Fresnel blend of the two colours and the water's colour."""
     wt = F32(out["fresnel"][0])
     col = (F32(1.0) - wt) * out["reflect_color"][:, 0] + wt * out["refract_color"][:, 0]
     p.add("blend", "lerp = (1 - w) reflect_color + w refract_color", col)
     p.add("blend", "water colour", out["color"][:, 0],
-          "luna-demo: diffuse_mtrl diffuse + specular" if wtr.profile == "luna-demo"
+          "luna-demo: diffuse_mtrl diffuse + specular" if scene.water.profile == "luna-demo"
           else "(mtrl.ambient lerp light.ambient + s mtrl.diffuse lerp light.diffuse) + specular")
-    _final_rows(p, frame, x // k, y // k)
-    p.shaded = {n: np.asarray(out[n][:, 0] if out[n].ndim == 2 else out[n][0:1], F32) for n in stage_table.WATER_STAGES}
-    return p
 
 
 def _fresnel_rows(p: Probe, u, to_eye, normal, frag, use, ground, wtr) -> None:
