@@ -852,68 +852,119 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     functions: an error in those would otherwise be its own reference. Everywhere else the
     technique's blends are written once (``shading.water.murk_mix``, ``final_mix``: the NumPy
     shader, its kernel and the physical reference all call them).
+
+    The study follows the frame: the rasterizer's values (``_raster64``), the wave maps (steps
+    1-2, ``_waves64``), the specular (3), the perturbation and the map lookups (5-6), the
+    Fresnel weight (7) and the final colour (8), one function each on a ``_Study`` of the
+    water's pixels.
     """
-    out: dict[str, float] = {}
     main = frame.passes["main"]
     water = next(m for m in scene.meshes if m.material == "water")
     if water.name not in main.clip or scene.render.precision != "float32" or scene.render.supersample != 1:
-        return out
+        return {}
     frag = fragments(main, water)
-    pix = frag.pixels
-    if pix.size == 0:
-        return out
-    rs, wp, cam = scene.render, scene.water, scene.camera
-    st = frame.stages
-    size = (main.vis.width, main.vis.height)
-    off = main.offsets[water.name]
-    view, proj = camera_matrices(scene, size)
-    clip64 = linalg.transform_points(water.positions, linalg.mul(view, proj))
-    tris = water.indices[main.vis.tri_id.ravel()[pix] - off]
-    with np.errstate(all="ignore"):
-        b64 = _bary64(clip64, tris, pix, size)
-    inside = np.all((b64 >= -1e-3) & (b64 <= 1.0 + 1e-3), axis=1)
-    well = inside.copy()
+    if frag.pixels.size == 0:
+        return {}
+    study = _Study.of(frame, scene, water, frag)
+    pos64, dist, uv_true = _raster64(study, scene, water)
+    normal = _waves64(study, scene, water, time)
+    eye = np.asarray(scene.camera.eye, np.float64)
+    to_eye, s, specular, terminator_ok = _specular64(study, scene, normal, eye, pos64)
+    refl, refr = _maps64(study, scene, normal, uv_true)
+    wt = _fresnel64(study, scene, normal, to_eye, pos64, dist)
+    _final64(study, scene, refl, refr, wt, s, specular, terminator_ok)
+    return study.out
 
-    def put(name, err, cond=None):
+
+@dataclass
+class _Study:
+    """The water's pixels of one frame as ``precision`` studies them: the fragments, their
+    float64 barycentrics from float64 clip positions, which pixels' centres lie inside their
+    triangle (``inside``) and which are also away from the formulas' ill-conditioned places
+    (``well``, narrowed as the steps find them), and the errors so far (``out``)."""
+
+    frag: object
+    vis: object  # the main pass's visibility (its barycentrics and window depth)
+    stages: dict
+    size: tuple
+    clip64: np.ndarray
+    tris: np.ndarray
+    b64: np.ndarray
+    inside: np.ndarray
+    well: np.ndarray
+    out: dict = field(default_factory=dict)
+
+    @staticmethod
+    def of(frame, scene: Scene, water, frag) -> _Study:
+        main = frame.passes["main"]
+        size = (main.vis.width, main.vis.height)
+        view, proj = camera_matrices(scene, size)
+        clip64 = linalg.transform_points(water.positions, linalg.mul(view, proj))
+        tris = water.indices[main.vis.tri_id.ravel()[frag.pixels] - main.offsets[water.name]]
+        with np.errstate(all="ignore"):
+            b64 = _bary64(clip64, tris, frag.pixels, size)
+        inside = np.all((b64 >= -1e-3) & (b64 <= 1.0 + 1e-3), axis=1)
+        return _Study(frag, main.vis, frame.stages, size, clip64, tris, b64, inside, inside.copy())
+
+    def stage(self, name: str, channels: int) -> np.ndarray:
+        """The float32 stage at the water's pixels, (n, channels) (1: (n,))."""
+        a = self.stages[name]
+        return (a.ravel() if channels == 1 else a.reshape(-1, channels))[self.frag.pixels]
+
+    def put(self, name: str, err, cond=None) -> None:
+        """The largest error of a stage (NaN counts as infinite), over every pixel and, as
+        ``<name>|well``, over ``cond`` (default: the pixels inside their triangle)."""
         err = np.asarray(err, np.float64)
         err = err.max(axis=1) if err.ndim == 2 else err
         err = np.where(np.isnan(err), np.inf, err)
-        out[name] = float(err.max())
-        sel = inside if cond is None else cond
+        self.out[name] = float(err.max())
+        sel = self.inside if cond is None else cond
         if sel.any():
-            out[name + WELL] = float(err[sel].max())
+            self.out[name + WELL] = float(err[sel].max())
 
-    def interp(attr):
-        a = np.asarray(attr, np.float64)
-        return (b64[:, 0:1] * a[tris[:, 0]] + b64[:, 1:2] * a[tris[:, 1]]) + b64[:, 2:3] * a[tris[:, 2]]
+    def interp(self, attr) -> np.ndarray:
+        """A vertex attribute interpolated in float64 with the float64 barycentrics."""
+        a, b, t = np.asarray(attr, np.float64), self.b64, self.tris
+        return (b[:, 0:1] * a[t[:, 0]] + b[:, 1:2] * a[t[:, 1]]) + b[:, 2:3] * a[t[:, 2]]
 
+
+def _raster64(study: _Study, scene: Scene, water):
+    """The rasterizer's values against float64: barycentrics, window depth, the view depth the
+    stored depth encodes, the interpolated position, the projected uv; returns the float64
+    position, its distance from the eye and the pixel centres' uv."""
+    rs, cam, pix = scene.render, scene.camera, study.frag.pixels
     with np.errstate(all="ignore"):
-        put("bary", np.abs(main.vis.bary.reshape(-1, 2)[pix] - b64[:, :2]))
-        c = interp(clip64)
+        study.put("bary", np.abs(study.vis.bary.reshape(-1, 2)[pix] - study.b64[:, :2]))
+        c = study.interp(study.clip64)
         z = c[:, 2] / c[:, 3]
         z = 0.5 * z + 0.5 if rs.depth == "gl" else z
-        d32 = main.vis.depth.ravel()[pix].astype(np.float64)
-        put("depth", np.abs(d32 - z))
+        d32 = study.vis.depth.ravel()[pix].astype(np.float64)
+        study.put("depth", np.abs(d32 - z))
         n, f = cam.near, cam.far
         zn = d32 if rs.depth == "d3d" else 2.0 * d32 - 1.0
         a_, b_ = (f / (f - n), -n * f / (f - n)) if rs.depth == "d3d" else ((f + n) / (f - n), -2.0 * n * f / (f - n))
-        put("view_depth_rel", np.abs(b_ / (zn - a_) - c[:, 3]) / c[:, 3])  # z_ndc = a + b / w
-    pos64 = interp(water.positions)
+        study.put("view_depth_rel", np.abs(b_ / (zn - a_) - c[:, 3]) / c[:, 3])  # z_ndc = a + b / w
+    pos64 = study.interp(water.positions)
     eye = np.asarray(cam.eye, np.float64)
     dist = np.sqrt(((eye - pos64) ** 2).sum(axis=1))
-    put("position_rel", np.sqrt(((frag.position - pos64) ** 2).sum(axis=1)) / dist)
-
-    w, h = size
+    study.put("position_rel", np.sqrt(((study.frag.position - pos64) ** 2).sum(axis=1)) / dist)
+    w, h = study.size
     py, px = np.divmod(pix, w)
     uv_true = np.stack([(px + 0.5) / w, (py + 0.5) / h], axis=1)
-    put("projected_uv_px", np.abs(st["projected_uv"].reshape(-1, 2)[pix] - uv_true) * np.array([w, h]))
+    study.put("projected_uv_px", np.abs(study.stage("projected_uv", 2) - uv_true) * np.array([w, h]))
+    return pos64, dist, uv_true
 
-    # wave normals: the float32 samples, normalized in float64; the coordinates in float64
+
+def _waves64(study: _Study, scene: Scene, water, time: float) -> np.ndarray:
+    """Steps 1-2: the wave normal (the float32 samples, normalized in float64; ``well`` loses the
+    pixels where the two maps nearly cancel) and the wave-map coordinates in float64 (with and
+    without the offsets' float64 wrap); returns the frame's float32 normal in float64."""
     from ..scene.samplers import samplers
     from ..shading.water import wave_offsets
 
+    wp, frag = scene.water, study.frag
     tex_scale = np.float32(wp.tex_scale)
-    wave = samplers(rs)["wave_map0"]  # the scene's (its filter, address modes, LOD bias: scene.samplers)
+    wave = samplers(scene.render)["wave_map0"]  # the scene's (its filter, address modes, LOD bias: scene.samplers)
     kw = dict(uv_dx=frag.dx["uv"] * tex_scale, uv_dy=frag.dy["uv"] * tex_scale)
     off0, off1 = wave_offsets(wp.wave_velocity0, wp.wave_velocity1, time)
     uv32 = frag.attributes["uv"] * tex_scale
@@ -921,11 +972,11 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     n1 = wave.sample(wp.wave_map1, uv32 + off1, **kw)[:, :3].astype(np.float64) * 2.0 - 1.0
     avg = 0.5 * (n0 + n1)
     nrm = np.sqrt((avg * avg).sum(axis=1, keepdims=True))
-    normal = st["wave_normal"].reshape(-1, 3)[pix].astype(np.float64)
-    well &= nrm[:, 0] >= 1e-3  # normalize() of a (nearly) zero vector: any direction is right
-    put("wave_normal", np.abs(normal - avg / np.maximum(nrm, 1e-300)), well)
-    uv64 = interp(water.attributes["uv"]) * wp.tex_scale
-    texels, unwrapped = np.zeros(pix.size), np.zeros(pix.size)
+    normal = study.stage("wave_normal", 3).astype(np.float64)
+    study.well &= nrm[:, 0] >= 1e-3  # normalize() of a (nearly) zero vector: any direction is right
+    study.put("wave_normal", np.abs(normal - avg / np.maximum(nrm, 1e-300)), study.well)
+    uv64 = study.interp(water.attributes["uv"]) * wp.tex_scale
+    texels, unwrapped = np.zeros(frag.pixels.size), np.zeros(frag.pixels.size)
     for vel, o32, tex in ((wp.wave_velocity0, off0, wp.wave_map0), (wp.wave_velocity1, off1, wp.wave_map1)):
         o64 = np.fmod(np.asarray(vel, np.float64) * time, 1.0)
         # what the offset would be without wrapping in float64 first: float32(v) * float32(t)
@@ -934,10 +985,15 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
             d = (uv32.astype(np.float64) + o.astype(np.float64)) - (uv64 + o64)
             d = d - np.round(d)  # the maps wrap
             np.maximum(acc, (np.abs(d) * np.array([tex.width, tex.height])).max(axis=1), out=acc)
-    put("wave_uv_texels", texels)
-    put("wave_uv_texels_unwrapped", unwrapped)
+    study.put("wave_uv_texels", texels)
+    study.put("wave_uv_texels_unwrapped", unwrapped)
+    return normal
 
-    # the shader from here on, in float64, from the float32 normal it is given
+
+def _specular64(study: _Study, scene: Scene, normal, eye, pos64):
+    """Step 3 in float64 from the float32 normal; returns the to-eye vector, s = max(L.n, 0),
+    the specular and the pixels away from its cut-off at L.n = 0 (a step)."""
+    wp = scene.water
     to_eye = _unit(_tangent(eye - pos64))
     light_vec = _unit(_tangent(-np.asarray(scene.light.direction, np.float64)[None, :]))
     ln = (light_vec * normal).sum(axis=1)
@@ -947,24 +1003,35 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
     sp = wp.material.spec_power
     spec_t = np.where(s <= 0.0, 0.0, 1.0 if sp == 0 else rdot ** sp)
     specular = spec_t[:, None] * (np.asarray(wp.material.spec, np.float64) * np.asarray(scene.light.spec, np.float64))
-    terminator_ok = well & (np.abs(ln) > 1e-4)  # the s <= 0 cut-off is a step
-    put("specular", np.abs(st["specular"].reshape(-1, 3)[pix] - specular), terminator_ok)
+    terminator_ok = study.well & (np.abs(ln) > 1e-4)  # the s <= 0 cut-off is a step
+    study.put("specular", np.abs(study.stage("specular", 3) - specular), terminator_ok)
+    return to_eye, s, specular, terminator_ok
+
+
+def _maps64(study: _Study, scene: Scene, normal, uv_true):
+    """Steps 5-6: the perturbation, and for bilinear maps both lookups in float64 (the murk
+    blend on the refraction); other filters keep the frame's lookups (a texel flip is no
+    precision loss). Returns the reflected and refracted colours."""
+    wp, rs = scene.water, scene.render
     ripple = np.asarray(wp.ripple_scale, np.float64)
     perturb = np.stack([normal[:, 0] * ripple[0], normal[:, 2] * ripple[1] * (1.0 - np.abs(uv_true[:, 1]) ** 10)], axis=1)
-    put("perturbation", np.abs(st["perturbation"].reshape(-1, 2)[pix] - perturb), well)
+    study.put("perturbation", np.abs(study.stage("perturbation", 2) - perturb), study.well)
     look = uv_true + perturb
-    impurity = np.asarray(wp.impurity_color, np.float64)
-    if rs.map_filter == "bilinear":
-        refl = _bilinear64(st["reflection_map"], look)
-        refr = _bilinear64(st["refraction_map"], look)
-        if wp.murk > 0.0:
-            refr = (1.0 - wp.murk) * refr + wp.murk * impurity
-        put("reflect_color", np.abs(st["reflect_color"].reshape(-1, 3)[pix] - refl), well)
-        put("refract_color", np.abs(st["refract_color"].reshape(-1, 3)[pix] - refr), well)
-    else:  # nearest/trilinear: keep the pipeline's lookups (a texel flip is not a precision loss)
-        refl = st["reflect_color"].reshape(-1, 3)[pix].astype(np.float64)
-        refr = st["refract_color"].reshape(-1, 3)[pix].astype(np.float64)
-    bias = np.full(pix.shape, wp.refract_bias, np.float64)
+    if rs.map_filter != "bilinear":
+        return (study.stage("reflect_color", 3).astype(np.float64), study.stage("refract_color", 3).astype(np.float64))
+    refl = _bilinear64(study.stages["reflection_map"], look)
+    refr = _bilinear64(study.stages["refraction_map"], look)
+    if wp.murk > 0.0:
+        refr = (1.0 - wp.murk) * refr + wp.murk * np.asarray(wp.impurity_color, np.float64)
+    study.put("reflect_color", np.abs(study.stage("reflect_color", 3) - refl), study.well)
+    study.put("refract_color", np.abs(study.stage("refract_color", 3) - refr), study.well)
+    return refl, refr
+
+
+def _fresnel64(study: _Study, scene: Scene, normal, to_eye, pos64, dist) -> np.ndarray:
+    """Step 7 in float64: the bias (and bias map), the power, the saturate, both fall-offs."""
+    wp, frag = scene.water, study.frag
+    bias = np.full(frag.pixels.shape, wp.refract_bias, np.float64)
     if wp.bias_map is not None:
         bias = bias + wp.bias_map_scale * sample(wp.bias_map, frag.attributes["uv"], filter="bilinear", address="clamp")[:, 0]
     cos_t = np.maximum((to_eye * normal).sum(axis=1), 0.0)
@@ -975,14 +1042,18 @@ def precision(frame, scene: Scene, time: float) -> dict[str, float]:
         wt = wt / (1.0 + wp.depth_falloff * np.maximum(wp.height - ground, 0.0))
     if wp.distance_falloff > 0.0:
         wt = wt / (1.0 + wp.distance_falloff * dist)
-    put("fresnel", np.abs(st["fresnel"].ravel()[pix] - wt), well)
+    study.put("fresnel", np.abs(study.stage("fresnel", 1) - wt), study.well)
+    return wt
+
+
+def _final64(study: _Study, scene: Scene, refl, refr, wt, s, specular, terminator_ok) -> None:
+    """Step 8 in float64: the Fresnel blend, the material and the light, saturated."""
     col = (1.0 - wt[:, None]) * refl + wt[:, None] * refr
-    mtrl, light = wp.material, scene.light
+    mtrl, light = scene.water.material, scene.light
     diffuse = np.asarray(mtrl.diffuse, np.float64) * col
-    if wp.profile == "luna-demo":
+    if scene.water.profile == "luna-demo":
         color = diffuse * np.asarray(light.diffuse) + specular
     else:
         color = (np.asarray(mtrl.ambient) * col * np.asarray(light.ambient)
                  + s[:, None] * diffuse * np.asarray(light.diffuse)) + specular
-    put("final", np.abs(st["final"].reshape(-1, 3)[pix] - np.clip(color, 0.0, 1.0)), terminator_ok)
-    return out
+    study.put("final", np.abs(study.stage("final", 3) - np.clip(color, 0.0, 1.0)), terminator_ok)
