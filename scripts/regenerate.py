@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Rewrite every generated page and list of the repository, or check that none is stale.
 
-    python scripts/regenerate.py                 # run every generator (kernels.json last: minutes)
+    python scripts/regenerate.py                 # run every generator (the last two: minutes)
     python scripts/regenerate.py --check         # write nothing; exit 1 naming each stale file
     python scripts/regenerate.py --only reference_pages spec --check
 
@@ -49,6 +49,8 @@ GENERATORS = (
     Generator("examples", "make_examples.py", "src/softpond/data/examples/"),
     Generator("notebook", "make_notebook.py", "src/softpond/data/examples/walkthrough.ipynb"),
     Generator("odd_textures", "make_odd_textures.py", "src/softpond/data/scenes/odd_textures/*.png"),
+    Generator("extension_experiment", "extension_experiment.py", "docs/extending.md's measured table",
+              write=("--write-doc", "docs/extending.md")),
     Generator("kernels", "kernel_signatures.py", "src/softpond/data/kernels.json"),
 )
 
