@@ -4,20 +4,14 @@ copies the tree and renders in it (about a minute on two cores)."""
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
+from script_helper import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "extension_experiment.py"
-
-
-def _experiment():
-    spec = importlib.util.spec_from_file_location("extension_experiment", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_the_pages_table_is_the_experiments():
@@ -34,7 +28,7 @@ def test_the_pages_table_is_the_experiments():
 def test_a_place_left_out_fails_the_experiment_naming_what_broke(tmp_path):
     # the same experiment without the NumPy shader's edit: the option reaches the record and the
     # kit but no pixel, and the record's field is read nowhere
-    mod = _experiment()
+    mod = load_script("extension_experiment")
     mod.RECIPE = tuple(e for e in mod.RECIPE if e.path != "src/softpond/shading/water.py")
     result = mod.experiment(tmp_path / "tree", kernels=False)
     text = "\n".join(result["failures"])

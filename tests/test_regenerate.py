@@ -3,7 +3,6 @@ names each stale file with the command that rewrites it (issue 38)."""
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import shutil
 import subprocess
@@ -12,16 +11,10 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
+from script_helper import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "regenerate.py"
-
-
-def _regenerate():
-    spec = importlib.util.spec_from_file_location("regenerate", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _run(root: Path, *args):
@@ -42,7 +35,7 @@ def _tree_copy(tmp_path: Path) -> Path:
 def test_every_script_with_a_check_mode_is_a_generator_it_runs():
     # a new generator with a --check that regenerate does not run would leave its files stale
     # after "the one command"; and each listed script exists with the arguments it is given
-    names = {g.script for g in _regenerate().GENERATORS}
+    names = {g.script for g in load_script("regenerate").GENERATORS}
     with_check = {p.name for p in (ROOT / "scripts").glob("*.py")
                   if re.search(r"add_argument\(\s*\"--check\"", p.read_text())} - {"regenerate.py"}
     assert with_check <= names, sorted(with_check - names)

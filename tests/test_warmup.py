@@ -57,19 +57,12 @@ def test_a_record_with_a_new_field_makes_the_list_stale_before_anything_compiles
         warmup.kernel_list()
 
 
-def _kernel_signatures():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("kernel_signatures", ROOT / "scripts" / "kernel_signatures.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_the_lists_generator_shows_its_childs_error_and_keeps_the_list(tmp_path, monkeypatch, capfd):
     # the generator's child ran with its stderr captured and check=True: a failing workload was
     # a CalledProcessError with the child's traceback hidden
-    script = _kernel_signatures()
+    from script_helper import load_script
+
+    script = load_script("kernel_signatures")
     out = tmp_path / "kernels.json"
     out.write_text("the list as it was\n")
     monkeypatch.setattr(script, "OUT", out)
