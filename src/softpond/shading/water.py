@@ -161,6 +161,48 @@ def light_term(normal, u):
     return formulas.maximum(_dot3(u.to_light[:, None], normal), F(0.0))
 
 
+def wave_normal(frag, water, u, use):
+    """Steps 1-2: the two scrolling wave maps sampled at the fragments' uv (``tex_scale``, the
+    offsets, the uv derivatives scaled alike), each texel expanded to ``2 texel - 1``, and the
+    normalized average, (3, P)."""
+    F = type(u.murk)
+    uv = frag.attributes["uv"].astype(F, copy=False) * u.tex_scale
+    duv_dx = frag.dx["uv"] * u.tex_scale
+    duv_dy = frag.dy["uv"] * u.tex_scale
+    c0, c1 = uv + u.wave_offset0, uv + u.wave_offset1
+    if use["wave_map0"].filter == "nearest":  # the conforming other texel, when asked (shading.ambiguity)
+        c0, c1 = ambiguity.select(c0, water.wave_map0, frag.pixels), ambiguity.select(c1, water.wave_map1, frag.pixels)
+    n0 = channel_rows(use["wave_map0"].sample(water.wave_map0, c0, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
+    n0 *= F(2.0)  # n0 = 2 texel - 1
+    n0 -= F(1.0)
+    n1 = channel_rows(use["wave_map1"].sample(water.wave_map1, c1, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
+    n1 *= F(2.0)
+    n1 -= F(1.0)
+    n0 += n1  # normal = normalize(0.5 (n0 + n1))
+    n0 *= F(0.5)
+    return _normalize(n0)
+
+
+def refraction_weight(frag, water, u, use, cos_theta, to_eye_vector, terrain_height):
+    """Step 7: the Fresnel weight of the refraction from ``cos_theta`` = toEye.n, its bias (plus
+    the bias map's texel, weighted, where the scene has one), then the depth fall-off (where the
+    terrain height below each pixel is given) and the distance fall-off (``to_eye_vector`` the
+    unnormalized eye - position, (3, P)), (P,)."""
+    F = type(u.murk)
+    bias = np.full(cos_theta.shape, u.refract_bias, dtype=F)
+    if u.bias_map:
+        bias_texel = use["bias_map"].sample(water.bias_map, frag.attributes["uv"])[:, 0]
+        bias = formulas.fresnel_bias(bias, u.bias_map_scale, bias_texel.astype(F))
+    refract_wt = fresnel_weight(cos_theta, bias, u.refract_power)
+    if u.depth_falloff > 0.0 and terrain_height is not None:
+        depth = formulas.water_depth(u.height, terrain_height.astype(F))
+        refract_wt = formulas.falloff(refract_wt, u.depth_falloff, depth)
+    if u.distance_falloff > 0.0:
+        d = to_eye_vector
+        refract_wt = formulas.falloff(refract_wt, u.distance_falloff, formulas.eye_distance(d[0], d[1], d[2]))
+    return refract_wt
+
+
 def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
                 terrain_height=None, *, uniforms) -> dict[str, np.ndarray]:
     """Shade the water's pixels.
@@ -183,24 +225,8 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     def c3(v):  # a constant colour or vector as a (3, 1) column, broadcast over the rows
         return v[:, None]
 
-    # 1-2: scrolling wave normal maps, averaged normal
-    off0, off1 = u.wave_offset0, u.wave_offset1
-    uv = frag.attributes["uv"].astype(F, copy=False) * u.tex_scale
-    duv_dx = frag.dx["uv"] * u.tex_scale
-    duv_dy = frag.dy["uv"] * u.tex_scale
     use = samplers(scene.render)  # every lookup through its sampler (scene.samplers)
-    c0, c1 = uv + off0, uv + off1
-    if use["wave_map0"].filter == "nearest":  # the conforming other texel, when asked (shading.ambiguity)
-        c0, c1 = ambiguity.select(c0, w.wave_map0, frag.pixels), ambiguity.select(c1, w.wave_map1, frag.pixels)
-    n0 = channel_rows(use["wave_map0"].sample(w.wave_map0, c0, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
-    n0 *= F(2.0)  # n0 = 2 texel - 1
-    n0 -= F(1.0)
-    n1 = channel_rows(use["wave_map1"].sample(w.wave_map1, c1, uv_dx=duv_dx, uv_dy=duv_dy)[:, :3], F)
-    n1 *= F(2.0)
-    n1 -= F(1.0)
-    n0 += n1  # normal = normalize(0.5 (n0 + n1))
-    n0 *= F(0.5)
-    normal = _normalize(n0)
+    normal = wave_normal(frag, w, u, use)  # 1-2
 
     # vectors in tangent space
     eye = c3(u.eye)
@@ -236,17 +262,7 @@ def shade_water(frag, scene: Scene, refraction_map, reflection_map, time: float,
     refract_col = murk_blend(refract_col, u)  # impurities: particles in the water tint what is seen through it
 
     # 7: Fresnel weight, with the optional per-pixel bias and falloffs
-    bias = np.full(pu.shape, u.refract_bias, dtype=F)
-    if u.bias_map:
-        bias_texel = use["bias_map"].sample(w.bias_map, frag.attributes["uv"])[:, 0]
-        bias = formulas.fresnel_bias(bias, u.bias_map_scale, bias_texel.astype(F))
-    refract_wt = fresnel_weight(_dot3(to_eye, normal), bias, u.refract_power)
-    if u.depth_falloff > 0.0 and terrain_height is not None:
-        depth = formulas.water_depth(u.height, terrain_height.astype(F))
-        refract_wt = formulas.falloff(refract_wt, u.depth_falloff, depth)
-    if u.distance_falloff > 0.0:
-        d = eye - position
-        refract_wt = formulas.falloff(refract_wt, u.distance_falloff, formulas.eye_distance(d[0], d[1], d[2]))
+    refract_wt = refraction_weight(frag, w, u, use, _dot3(to_eye, normal), eye - position, terrain_height)
 
     # 8: lerp, material, lighting
     specular = formulas.specular(s, spec_t, c3(u.specular))
