@@ -215,12 +215,40 @@ def render_physical(scene: Scene | FrameSetup | None = None, time: float = TIME_
     frame = render(setup)
     below = scene.camera.eye[1] < scene.water.height
     wsetup = frame_setup(_two_sided_water(scene), time, stages=True) if below else setup
-    wscene = wsetup.scene
     wframe = render(wsetup) if below else frame
     t_rays = _time.perf_counter()
+    pixels, points, normal_t, n_world = _water_surface(wframe, wsetup.scene, nscale)
+    traced = _trace(scene, wsetup.scene, wframe.passes["main"], points, n_world, ior, below)
+    ms_trace = (_time.perf_counter() - t_rays) * 1e3
+    t_shade = _time.perf_counter()
+    # float32, as the blends below: the water record of the same frame in float32 (the frame's may be float64)
+    u = setup.uniforms.water if scene.render.precision == "float32" else frame_setup(
+        scene, time, precision="float32").uniforms.water
+    phys = _shade_traced(wsetup, wframe.passes["main"], traced, u)
+    final = _physical_final(scene, frame, wframe, pixels, normal_t, phys, comps, below, u)
+    stages = _physical_stages(frame, wframe.passes["main"], pixels, phys, final, below)
+    ms = (_time.perf_counter() - t_shade) * 1e3
+    hit, tree = traced["hit"], traced["tree"]
+    stats = dict(frame.stats)
+    stats["physical"] = {
+        "ior": ior, "components": list(comps), "normal_scale": nscale, "camera_below_water": below,
+        "water_pixels": int(pixels.shape[0]), "total_internal_reflection": int(np.count_nonzero(hit[:, 1] == -2)),
+        "flat_normal_used": int(np.count_nonzero(traced["flags"])),
+        "missed": [int(np.count_nonzero(hit[:, j] == -1)) for j in range(2)],
+        "bvh_nodes": int(tree.lo.shape[0]), "triangles": int(tree.tris.shape[0]),
+        "ms": {"trace": ms_trace, "shade": ms, "total": (_time.perf_counter() - t_start) * 1e3},
+    }
+    tb = traced["tb"]
+    rays = {"pixels": pixels, "points": points, "normals": n_world, "hit": hit, "t": tb[:, :, 0],
+            "bary": tb[:, :, 1:], "dirs": traced["dirs"], "reflectance": traced["refl"]}
+    return PhysicalFrame(final, stages, stats, frame, rays, wframe.passes)
+
+
+def _water_surface(wframe, wscene: Scene, nscale):
+    """The water's pixels of the main pass, their world points, the technique's tangent-space
+    normal there and the same normal in world space (its horizontal part scaled by ``nscale``
+    where given), the rays' starting points and surface normals."""
     main = wframe.passes["main"]
-    mw, mh = main.vis.width, main.vis.height
-    n_all = mw * mh
     pixels, points = [], []
     for mesh in wscene.meshes:
         if mesh.material == "water" and mesh.name in main.clip:
@@ -234,7 +262,15 @@ def render_physical(scene: Scene | FrameSetup | None = None, time: float = TIME_
     if nscale is not None:
         n_world[:, 0] *= nscale
         n_world[:, 2] *= nscale
+    return pixels, points, normal_t, n_world
 
+
+def _trace(scene: Scene, wscene: Scene, main, points, n_world, ior: float, below: bool) -> dict:
+    """Every water pixel's two rays, reflected and refracted by Snell's law (``trace_water``)
+    through the scene's other meshes (a BVH): each ray's hit (-1 missed, -2 total internal
+    reflection), its distance and barycentrics, direction, the pixel's reflectance R, and the
+    ray differentials of its screen neighbours; with the BVH and the meshes it holds."""
+    mw, mh = main.vis.width, main.vis.height
     view, proj = camera_matrices(scene, (mw, mh))
     eye = np.asarray(scene.camera.eye, np.float64)
     fwd, right, up = view[:3, 2].copy(), view[:3, 0].copy(), view[:3, 1].copy()
@@ -245,48 +281,58 @@ def render_physical(scene: Scene | FrameSetup | None = None, time: float = TIME_
     step_y = up * (-(2.0 / mh) / proj[1, 1])
     n1, n2 = (ior, 1.0) if below else (1.0, ior)
     side = -1.0 if below else 1.0
-
     others = [m for m in wscene.meshes if m.material != "water"]
     tree = bvh_mod.build(others, main.offsets)
-    p = pixels.shape[0]
-    hit = np.empty((p, 2), np.int64)
-    tb = np.empty((p, 2, 3))
-    dirs = np.empty((p, 2, 3))
-    refl = np.empty(p)
-    flags = np.empty(p, np.int64)
-    diff_b = np.empty((p, 2, 4, 2))
-    diff_ok = np.empty((p, 2, 4), np.bool_)
+    p = points.shape[0]
+    out = dict(hit=np.empty((p, 2), np.int64), tb=np.empty((p, 2, 3)), dirs=np.empty((p, 2, 3)), refl=np.empty(p),
+               flags=np.empty(p, np.int64), diff_b=np.empty((p, 2, 4, 2)), diff_ok=np.empty((p, 2, 4), np.bool_))
     if p:
         trace_water((np.ascontiguousarray(points), eye, np.ascontiguousarray(centre), step_x, step_y,
                      np.ascontiguousarray(n_world)), (n1, n2, float(scene.water.height), side), tree.arrays(),
-                    (hit, tb, dirs, refl, flags, diff_b, diff_ok))
-    ms_trace = (_time.perf_counter() - t_rays) * 1e3
-    t_shade = _time.perf_counter()
-    size = (mw, mh)
-    cols = [_shade_rays(wscene, others, main.offsets, tree, hit[:, j], tb[:, j], dirs[:, j],
-                        diff_b[:, j], diff_ok[:, j], size, wsetup.uniforms) for j in range(2)]  # the technique's records
-    phys_reflect, phys_refract = cols
-    # float32, as the blends below: the water record of the same frame in float32 (the frame's may be float64)
-    u = setup.uniforms.water if scene.render.precision == "float32" else frame_setup(
-        scene, time, precision="float32").uniforms.water
-    phys_refract = np.ascontiguousarray(murk_blend(phys_refract.T, u).T)
-    phys_wt = (1.0 - refl).astype(F32)
+                    tuple(out[k] for k in ("hit", "tb", "dirs", "refl", "flags", "diff_b", "diff_ok")))
+    return dict(out, tree=tree, others=others)
 
-    tech = frame.stages
+
+def _shade_traced(wsetup, main, traced: dict, u) -> dict:
+    """The colours the two rays bring back (each hit shaded by the technique's own records, the
+    murk blend on the refraction) and the physical refraction weight 1 - R, per water pixel."""
+    size = (main.vis.width, main.vis.height)
+    t = traced
+    cols = [_shade_rays(wsetup.scene, t["others"], main.offsets, t["tree"], t["hit"][:, j], t["tb"][:, j],
+                        t["dirs"][:, j], t["diff_b"][:, j], t["diff_ok"][:, j], size, wsetup.uniforms)
+            for j in range(2)]  # the technique's records
+    reflect, refract = cols
+    return dict(reflect=reflect, refract=np.ascontiguousarray(murk_blend(refract.T, u).T),
+                fresnel=(1.0 - t["refl"]).astype(F32))
+
+
+def _physical_final(scene: Scene, frame, wframe, pixels, normal_t, phys: dict, comps, below: bool, u):
+    """``physical_final``: step 8 of the water shader itself (``water.water_color``) on the
+    physical components chosen (the technique's stage for the others; none under the water),
+    over the scene's colour, box-filtered and saturated as the frame's final."""
+    main = wframe.passes["main"]
+    mw, mh = main.vis.width, main.vis.height
+    n_all, p = mw * mh, pixels.shape[0]
 
     def at(name, k):
-        return tech[name].reshape(n_all, k)[pixels] if not below else np.zeros((p, k), F32)
+        return frame.stages[name].reshape(n_all, k)[pixels] if not below else np.zeros((p, k), F32)
 
-    reflect_col = phys_reflect if "reflect" in comps else at("reflect_color", 3)
-    refract_col = phys_refract if "refract" in comps else at("refract_color", 3)
-    wt = phys_wt if "fresnel" in comps else at("fresnel", 1)[:, 0]
+    reflect_col = phys["reflect"] if "reflect" in comps else at("reflect_color", 3)
+    refract_col = phys["refract"] if "refract" in comps else at("refract_color", 3)
+    wt = phys["fresnel"] if "fresnel" in comps else at("fresnel", 1)[:, 0]
     specular = wframe.stages["specular"].reshape(n_all, 3)[pixels]
-    # step 8 of the water shader itself (water.water_color), channels first as it works
+    # channels first, as water_color works
     water_col = water_color(reflect_col.T, refract_col.T, wt, light_term(normal_t.T, u), specular.T, u).T
-
     color = wframe.stages["scene"].reshape(n_all, 3).copy()
     color[pixels] = water_col
-    final = saturate(box_downsample(color.reshape(mh, mw, 3), scene.render.supersample)).astype(F32)
+    return saturate(box_downsample(color.reshape(mh, mw, 3), scene.render.supersample)).astype(F32)
+
+
+def _physical_stages(frame, main, pixels, phys: dict, final, below: bool) -> dict:
+    """The technique's stages with the physical ones beside them and their differences."""
+    mw, mh = main.vis.width, main.vis.height
+    n_all, p = mw * mh, pixels.shape[0]
+    tech = frame.stages
 
     def full(rows, k):
         out = np.zeros((n_all, k), F32)
@@ -294,9 +340,9 @@ def render_physical(scene: Scene | FrameSetup | None = None, time: float = TIME_
         return out.reshape(mh, mw, k) if k > 1 else out.reshape(mh, mw)
 
     stages = dict(tech)
-    stages["physical_reflect"] = full(phys_reflect, 3)
-    stages["physical_refract"] = full(phys_refract, 3)
-    stages["physical_fresnel"] = full(phys_wt, 1)
+    stages["physical_reflect"] = full(phys["reflect"], 3)
+    stages["physical_refract"] = full(phys["refract"], 3)
+    stages["physical_fresnel"] = full(phys["fresnel"], 1)
     stages["physical_final"] = final
     stages["error_reflect"] = np.abs(stages["physical_reflect"] - tech["reflect_color"]).max(axis=2)
     stages["error_refract"] = np.abs(stages["physical_refract"] - tech["refract_color"]).max(axis=2)
@@ -305,16 +351,4 @@ def render_physical(scene: Scene | FrameSetup | None = None, time: float = TIME_
         err_f[tech["water_mask"] == 0] = 0.0
     stages["error_fresnel"] = err_f.astype(F32)
     stages["error_final"] = np.abs(final - tech["final"]).max(axis=2)
-    ms = (_time.perf_counter() - t_shade) * 1e3
-    stats = dict(frame.stats)
-    stats["physical"] = {
-        "ior": ior, "components": list(comps), "normal_scale": nscale, "camera_below_water": below,
-        "water_pixels": int(p), "total_internal_reflection": int(np.count_nonzero(hit[:, 1] == -2)),
-        "flat_normal_used": int(np.count_nonzero(flags)),
-        "missed": [int(np.count_nonzero(hit[:, j] == -1)) for j in range(2)],
-        "bvh_nodes": int(tree.lo.shape[0]), "triangles": int(tree.tris.shape[0]),
-        "ms": {"trace": ms_trace, "shade": ms, "total": (_time.perf_counter() - t_start) * 1e3},
-    }
-    rays = {"pixels": pixels, "points": points, "normals": n_world, "hit": hit, "t": tb[:, :, 0],
-            "bary": tb[:, :, 1:], "dirs": dirs, "reflectance": refl}
-    return PhysicalFrame(final, stages, stats, frame, rays, wframe.passes)
+    return stages
