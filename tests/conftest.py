@@ -1,5 +1,6 @@
-"""Fixtures the whole suite shares: the kernels warmed before the first test, and the port kits
-of tests/test_gl_port.py and tests/test_wgpu_port.py."""
+"""Fixtures the whole suite shares: the kernels warmed before the first test (and the kernels
+that compile after it, named in the summary), and the port kits of tests/test_gl_port.py and
+tests/test_wgpu_port.py."""
 
 import os
 
@@ -53,17 +54,19 @@ def pytest_terminal_summary(terminalreporter):
 from softpond.tools import export
 
 
-@pytest.fixture(scope="module")
-def kits(work):
-    """case -> exported kit folder, each case exported once per module into the module's own
-    ``work`` folder (a fixture each port test module defines)."""
+@pytest.fixture(scope="session")
+def kits(tmp_path_factory):
+    """case -> exported kit folder, each case exported once per session (the GL and the WebGPU
+    port's modules judge the same cases: a kit is 0.6 s or more each, 40 cases). The kits are
+    inputs no test writes: a test that alters one copies it first (``_edited_kit``)."""
+    root = tmp_path_factory.mktemp("kits")
     made = {}
 
     def get(case):
         if case not in made:
             scene, t, label = export.resolve_case(case)
-            export.write_kit(scene, t, work / case / "kit", label=label)
-            made[case] = work / case / "kit"
+            export.write_kit(scene, t, root / case / "kit", label=label)
+            made[case] = root / case / "kit"
         return made[case]
 
     return get

@@ -287,11 +287,13 @@ def test_a_page_that_fails_ends_at_once_with_its_reason(small_kit, tmp_path, scr
 @needs_browser
 @pytest.mark.parametrize("script", ["for (;;) {}", "// returns nothing: no stage, no done"])
 def test_a_page_that_hangs_or_returns_nothing_ends_at_the_timeout(small_kit, tmp_path, script):
+    # --timeout 3: what is tested is that the run ends at its bound, with this line, whatever
+    # the bound (it was 8 s, twice: the suite's time spent waiting)
     proc, tag, seconds = port(tmp_path, small_kit("fig5_perturbed"), tmp_path / "out", "--page",
-                              page(tmp_path / "page", script), "--timeout", "8")
+                              page(tmp_path / "page", script), "--timeout", "3")
     assert proc.returncode == 1, proc.stderr
-    assert "the page sent no 'done' within --timeout 8 s (stages received: none)" in last_line(proc)
-    assert 8 <= seconds < 8 + 20, seconds
+    assert "the page sent no 'done' within --timeout 3 s (stages received: none)" in last_line(proc)
+    assert 3 <= seconds < 3 + 20, seconds
     assert not (tmp_path / "out").exists() and not none_left(tag)
 
 
