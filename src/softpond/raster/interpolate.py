@@ -25,6 +25,8 @@ from ..jit import njit, prange, readonly
 from . import buffers
 from .rasterize import Visibility
 
+_F0 = np.float32(0.0)
+
 
 @njit(parallel=True)
 def _interp_kernel(flat, tri_id, bary, id_offset, tris, attr, out, bad):
@@ -73,56 +75,71 @@ def _bounded(v):
 @njit(inline="always")
 def bary_db_px(x, y, width, height, pos, i0, i1, i2, quad):
     """(d b0/dx, d b0/dy, d b1/dx, d b1/dy) as float32 at pixel (x, y) of a width x height
-    target, for the triangle (i0, i1, i2) of clip positions ``pos`` (see the module docstring).
+    target, for the triangle (i0, i1, i2) of clip positions ``pos`` (see the module docstring):
+    the clip positions gathered, then ``bary_db``."""
+    return bary_db(np.float64(x), np.float64(y), np.float64(x - (x & 1)), np.float64(y - (y & 1)), width, height,
+                   pos[i0, 0], pos[i0, 1], pos[i0, 3], pos[i1, 0], pos[i1, 1], pos[i1, 3],
+                   pos[i2, 0], pos[i2, 1], pos[i2, 3], quad)
 
-    The one definition of the derivatives: ``bary_derivatives`` and the compiled shaders
-    (``shading.materials_kernel``, ``shading.water_kernel``) both call it, so their bits are the same.
-    """
+
+@njit(inline="always")
+def bary_db(x, y, qx, qy, width, height, cx0, cy0, cw0, cx1, cy1, cw1, cx2, cy2, cw2, quad):
+    """The one definition of the derivatives: ``bary_db_px``'s arithmetic on values already
+    gathered (pixel (x, y) and its quad's top-left (qx, qy), as float64; the triangle's clip
+    x, y, w), so that a loop of the compiled shaders can gather first and run this in SIMD.
+    ``bary_derivatives`` and the compiled shaders (``shading.materials_kernel``,
+    ``shading.water_kernel``) all come here, so their bits are the same.
+
+    Branch-free: both the quad difference and the analytic derivative are computed and one is
+    selected (both are pure, so the bits are those of taking the branch), which lets LLVM
+    vectorize the loop that calls it."""
     sxn = 2.0 / width  # d(ndc x)/d(pixel x)
     syn = -2.0 / height  # d(ndc y)/d(pixel y), y down
-    x0, y0, w0 = np.float64(pos[i0, 0]), np.float64(pos[i0, 1]), np.float64(pos[i0, 3])
-    x1, y1, w1 = np.float64(pos[i1, 0]), np.float64(pos[i1, 1]), np.float64(pos[i1, 3])
-    x2, y2, w2 = np.float64(pos[i2, 0]), np.float64(pos[i2, 1]), np.float64(pos[i2, 3])
+    x0, y0, w0 = np.float64(cx0), np.float64(cy0), np.float64(cw0)
+    x1, y1, w1 = np.float64(cx1), np.float64(cy1), np.float64(cw1)
+    x2, y2, w2 = np.float64(cx2), np.float64(cy2), np.float64(cw2)
     # Rows of adj(M), M = [[x0 x1 x2], [y0 y1 y2], [w0 w1 w2]]: L_i = A_i x + B_i y + C_i.
     A0, B0, C0 = y1 * w2 - y2 * w1, x2 * w1 - x1 * w2, x1 * y2 - x2 * y1
     A1, B1, C1 = y2 * w0 - y0 * w2, x0 * w2 - x2 * w0, x2 * y0 - x0 * y2
     A2, B2, C2 = y0 * w1 - y1 * w0, x1 * w0 - x0 * w1, x0 * y1 - x1 * y0
-    if quad:
-        # Coarse 2x2-quad differences, as GPUs take them: the triangle's barycentrics at
-        # the quad's top-left, top-right and bottom-left centres (helper pixels outside
-        # the triangle extrapolate its plane, as a GPU's helper lanes do).
-        qx = x - (x & 1)
-        qy = y - (y & 1)
-        xa = (qx + 0.5) * sxn - 1.0
-        xb = (qx + 1.5) * sxn - 1.0
-        ya = 1.0 - (qy + 0.5) * (2.0 / height)
-        yb = 1.0 - (qy + 1.5) * (2.0 / height)
-        Sa = ((A0 + A1) + A2) * xa + ((B0 + B1) + B2) * ya + ((C0 + C1) + C2)
-        Sx = ((A0 + A1) + A2) * xb + ((B0 + B1) + B2) * ya + ((C0 + C1) + C2)
-        Sy = ((A0 + A1) + A2) * xa + ((B0 + B1) + B2) * yb + ((C0 + C1) + C2)
-        if np.isfinite(Sa) and np.isfinite(Sx) and np.isfinite(Sy) and Sa * Sx > 0.0 and Sa * Sy > 0.0:
-            b0a = ((A0 * xa + B0 * ya) + C0) / Sa
-            b1a = ((A1 * xa + B1 * ya) + C1) / Sa
-            return (_bounded(((A0 * xb + B0 * ya) + C0) / Sx - b0a),
-                    _bounded(((A0 * xa + B0 * yb) + C0) / Sy - b0a),
-                    _bounded(((A1 * xb + B1 * ya) + C1) / Sx - b1a),
-                    _bounded(((A1 * xa + B1 * yb) + C1) / Sy - b1a))
-        # the quad straddles the triangle plane's horizon: no finite difference; analytic
+    # The analytic derivative at the pixel centre (mode "analytic", and the quad's fallback).
     xn = (x + 0.5) * sxn - 1.0
     yn = 1.0 - (y + 0.5) * (2.0 / height)
     L0 = (A0 * xn + B0 * yn) + C0
     L1 = (A1 * xn + B1 * yn) + C1
     L2 = (A2 * xn + B2 * yn) + C2
     S = (L0 + L1) + L2
-    if S == 0.0 or not np.isfinite(S):
-        return np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0)
     SA = (A0 + A1) + A2
     SB = (B0 + B1) + B2
     inv2 = 1.0 / (S * S)
-    return (_bounded((A0 * S - L0 * SA) * inv2 * sxn),
-            _bounded((B0 * S - L0 * SB) * inv2 * syn),
-            _bounded((A1 * S - L1 * SA) * inv2 * sxn),
-            _bounded((B1 * S - L1 * SB) * inv2 * syn))
+    flat = S == 0.0 or not np.isfinite(S)  # no derivative: 0
+    a0 = _F0 if flat else _bounded((A0 * S - L0 * SA) * inv2 * sxn)
+    a1 = _F0 if flat else _bounded((B0 * S - L0 * SB) * inv2 * syn)
+    a2 = _F0 if flat else _bounded((A1 * S - L1 * SA) * inv2 * sxn)
+    a3 = _F0 if flat else _bounded((B1 * S - L1 * SB) * inv2 * syn)
+    if not quad:
+        return a0, a1, a2, a3
+    # Coarse 2x2-quad differences, as GPUs take them: the triangle's barycentrics at the
+    # quad's top-left, top-right and bottom-left centres (helper pixels outside the triangle
+    # extrapolate its plane, as a GPU's helper lanes do).
+    xa = (qx + 0.5) * sxn - 1.0
+    xb = (qx + 1.5) * sxn - 1.0
+    ya = 1.0 - (qy + 0.5) * (2.0 / height)
+    yb = 1.0 - (qy + 1.5) * (2.0 / height)
+    Sa = ((A0 + A1) + A2) * xa + ((B0 + B1) + B2) * ya + ((C0 + C1) + C2)
+    Sx = ((A0 + A1) + A2) * xb + ((B0 + B1) + B2) * ya + ((C0 + C1) + C2)
+    Sy = ((A0 + A1) + A2) * xa + ((B0 + B1) + B2) * yb + ((C0 + C1) + C2)
+    # the quad straddles the triangle plane's horizon: no finite difference; analytic
+    straddles = not (np.isfinite(Sa) and np.isfinite(Sx) and np.isfinite(Sy) and Sa * Sx > 0.0 and Sa * Sy > 0.0)
+    b0a = ((A0 * xa + B0 * ya) + C0) / Sa
+    b1a = ((A1 * xa + B1 * ya) + C1) / Sa
+    q0 = _bounded(((A0 * xb + B0 * ya) + C0) / Sx - b0a)
+    q1 = _bounded(((A0 * xa + B0 * yb) + C0) / Sy - b0a)
+    q2 = _bounded(((A1 * xb + B1 * ya) + C1) / Sx - b1a)
+    q3 = _bounded(((A1 * xa + B1 * yb) + C1) / Sy - b1a)
+    if straddles:
+        return a0, a1, a2, a3
+    return q0, q1, q2, q3
 
 
 @njit(inline="always")
@@ -163,10 +180,18 @@ def _attr_db_kernel(flat, tri_id, id_offset, tris, attr, bary_db, out_dx, out_dy
             continue
         i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
         for c in range(k):
-            d0 = attr[i0, c] - attr[i2, c]
-            d1 = attr[i1, c] - attr[i2, c]
-            out_dx[p, c] = bary_db[p, 0] * d0 + bary_db[p, 2] * d1
-            out_dy[p, c] = bary_db[p, 1] * d0 + bary_db[p, 3] * d1
+            out_dx[p, c], out_dy[p, c] = attr_db(attr[i0, c], attr[i1, c], attr[i2, c], bary_db[p, 0], bary_db[p, 1],
+                                                 bary_db[p, 2], bary_db[p, 3])
+
+
+@njit(inline="always")
+def attr_db(f0, f1, f2, db0, db1, db2, db3):
+    """(d f/dx, d f/dy) of a vertex attribute with values f0, f1, f2 from the barycentric
+    derivatives (``bary_db``; b2 = 1 - b0 - b1): the one definition, which the compiled
+    shaders' footprints call too."""
+    d0 = f0 - f2
+    d1 = f1 - f2
+    return db0 * d0 + db2 * d1, db1 * d0 + db3 * d1
 
 
 @njit

@@ -4,7 +4,7 @@ float32 semantics, one value at a time.
 
 The compiled path (``shading.materials_kernel``, ``shading.water_kernel``) runs each material's
 pixel shader as one numba loop over its pixels. To give the bits of the NumPy reference
-(``shading.materials``, ``shading.water``) it calls the same scalar kernels for the shared steps (``raster.interpolate.bary_db_px``,
+(``shading.materials``, ``shading.water``) it calls the same scalar kernels for the shared steps (``raster.interpolate.bary_db``,
 ``texture.sampler.linear_px``, ``detmath.pow_s``) and writes the rest with the helpers below,
 which reproduce NumPy's elementwise rules exactly:
 
@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from ..jit import njit, readonly
 
-from ..raster.interpolate import bary_db_px, pixel_xy
+from ..raster.interpolate import attr_db, bary_db, pixel_xy
 from ..texture.sampler import _clamp_lod, _lambda, linear_block
 
 F32 = np.float32
@@ -74,59 +74,78 @@ def interp(table, i0, i1, i2, b0, b1, b2, c):
     return (b0 * table[i0, c] + b1 * table[i1, c]) + b2 * table[i2, c]
 
 
-@njit
-def interp_d(table, i0, i1, i2, db0, db1, db2, db3, c):
-    """(d/dx, d/dy) of column ``c``, as ``raster.interpolate_derivatives`` computes them."""
-    d0 = table[i0, c] - table[i2, c]
-    d1 = table[i1, c] - table[i2, c]
-    return db0 * d0 + db2 * d1, db1 * d0 + db3 * d1
-
-
-MEMO_SIZE = 7  # uv_footprint's memo: the triangle id, quad column and row, four scaled derivatives
-
-
-@njit
-def footprint_memo():
-    """A fresh ``uv_footprint`` memo (a chunk's: one per serial loop over its pixels)."""
-    memo = np.empty(MEMO_SIZE, dtype=np.float64)
-    memo[0] = -1.0  # no pixel yet
-    return memo
+# A chunk's uv footprints (``uv_footprint_block``), one row per value, float32: the uv, the uv
+# scaled, its scaled screen derivatives.
+(FP_U, FP_V, FP_US, FP_VS, FP_DUDX, FP_DVDX, FP_DUDY, FP_DVDY) = range(8)
+FP_ROWS = 8
+# What ``uv_footprint_block`` gathers per pixel before its arithmetic, float32 rows (pixel
+# coordinates are exact in float32): the pixel and its quad's top-left, the barycentrics, the
+# triangle's clip x, y, w and uv per vertex.
+(_GX, _GY, _GQX, _GQY, _GB0, _GB1, _GB2, _GCX0, _GCY0, _GCW0, _GCX1, _GCY1, _GCW1, _GCX2, _GCY2, _GCW2,
+ _GU0, _GV0, _GU1, _GV1, _GU2, _GV2) = range(22)
+GATHER_ROWS = 22
+# A chunk's lookups for ``lookup``: the coordinates and the LOD, one row each.
+(LOOK_U, LOOK_V, LOOK_LOD) = range(3)
+LOOK_ROWS = 3
 
 
 @njit
-def uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col, scale, memo):
-    """A 2-component attribute (table columns ``col``, ``col + 1``) at pixel ``q`` of the
-    triangle ``corner`` found, and its screen derivatives (``passes.fragments``' ``dx``,
-    ``dy``): ``(u, v, u s, v s, du/dx s, dv/dx s, du/dy s, dv/dy s)``, ``s`` = ``scale``, the
-    scaled ones a lookup's coordinates and footprint (each product rounded once, as the
-    NumPy shaders' ``uv * tile`` and ``dx * tile``).
+def uv_footprint_block(frags, start, n, col, scale, gathered, fp):
+    """A 2-component attribute (table columns ``col``, ``col + 1``) and its screen derivatives
+    (``passes.fragments``' ``dx``, ``dy``) at pixels ``pixels[start:start + n]`` into the rows of
+    ``fp`` (``FP_*``): the uv, the uv times ``scale``, the derivatives times ``scale`` (each
+    product rounded once, as the NumPy shaders' ``uv * tile`` and ``dx * tile``).
 
-    ``memo`` (``footprint_memo``, float64, ``MEMO_SIZE``): the pixel before's triangle, quad
-    and scaled derivatives. With quad derivatives, the two pixels of a row in one 2x2 quad of
-    one triangle have the same derivatives (``bary_db_px`` reads only the quad's corner and
-    the triangle), so the second takes the first's from the memo: the same values (float32
-    values keep their bits in float64), without the second's ``bary_db_px``."""
-    table = frags.table
-    u = interp(table, i0, i1, i2, b0, b1, b2, col)
-    v = interp(table, i0, i1, i2, b0, b1, b2, col + 1)
-    x, y = pixel_xy(q, frags.width, inv_width)
-    t = np.float64(frags.tri_id[q])
-    qx = np.float64(x >> 1)
-    if frags.quad and memo[0] == t and memo[1] == qx and memo[2] == np.float64(y):
-        return (u, v, u * scale, v * scale, np.float32(memo[3]), np.float32(memo[4]), np.float32(memo[5]),
-                np.float32(memo[6]))
-    db0, db1, db2, db3 = bary_db_px(x, y, frags.width, frags.height, frags.clip, i0, i1, i2, frags.quad)
-    dudx, dudy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, col)
-    dvdx, dvdy = interp_d(table, i0, i1, i2, db0, db1, db2, db3, col + 1)
-    dudx, dvdx, dudy, dvdy = dudx * scale, dvdx * scale, dudy * scale, dvdy * scale
-    memo[0] = t
-    memo[1] = qx
-    memo[2] = np.float64(y)
-    memo[3] = dudx
-    memo[4] = dvdx
-    memo[5] = dudy
-    memo[6] = dvdy
-    return u, v, u * scale, v * scale, dudx, dvdx, dudy, dvdy
+    Two loops: the first gathers each pixel's triangle into ``gathered`` (``GATHER_ROWS`` x n
+    float32 scratch), the second is arithmetic only (``interp``, ``raster.interpolate.bary_db``,
+    ``attr_db``), which LLVM runs in SIMD. A pixel's values depend on its own
+    gathers alone, so the bits are those of one pixel at a time."""
+    pixels, tri_id, bary, off, tris, table, clip = (frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris,
+                                                    frags.table, frags.clip)
+    width = frags.width
+    inv_width = 1.0 / width
+    g = gathered
+    for j in range(n):
+        q = pixels[start + j]
+        i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
+        x, y = pixel_xy(q, width, inv_width)
+        g[_GX, j] = x
+        g[_GY, j] = y
+        g[_GQX, j] = x - (x & 1)
+        g[_GQY, j] = y - (y & 1)
+        g[_GB0, j] = b0
+        g[_GB1, j] = b1
+        g[_GB2, j] = b2
+        g[_GCX0, j], g[_GCY0, j], g[_GCW0, j] = clip[i0, 0], clip[i0, 1], clip[i0, 3]
+        g[_GCX1, j], g[_GCY1, j], g[_GCW1, j] = clip[i1, 0], clip[i1, 1], clip[i1, 3]
+        g[_GCX2, j], g[_GCY2, j], g[_GCW2, j] = clip[i2, 0], clip[i2, 1], clip[i2, 3]
+        g[_GU0, j], g[_GV0, j] = table[i0, col], table[i0, col + 1]
+        g[_GU1, j], g[_GV1, j] = table[i1, col], table[i1, col + 1]
+        g[_GU2, j], g[_GV2, j] = table[i2, col], table[i2, col + 1]
+    w, h, quad = frags.width, frags.height, frags.quad
+    # Three arithmetic loops of at most four rows written each: LLVM gives up on a loop that
+    # writes more (the runtime checks that its rows do not overlap grow past its limit).
+    for j in range(n):  # the barycentric derivatives, parked in the derivative rows
+        (fp[FP_DUDX, j], fp[FP_DUDY, j], fp[FP_DVDX, j],
+         fp[FP_DVDY, j]) = bary_db(np.float64(g[_GX, j]), np.float64(g[_GY, j]), np.float64(g[_GQX, j]),
+                                   np.float64(g[_GQY, j]), w, h, g[_GCX0, j], g[_GCY0, j], g[_GCW0, j],
+                                   g[_GCX1, j], g[_GCY1, j], g[_GCW1, j], g[_GCX2, j], g[_GCY2, j], g[_GCW2, j], quad)
+    for j in range(n):  # the uv
+        b0, b1, b2 = g[_GB0, j], g[_GB1, j], g[_GB2, j]
+        u = (b0 * g[_GU0, j] + b1 * g[_GU1, j]) + b2 * g[_GU2, j]  # interp's order
+        v = (b0 * g[_GV0, j] + b1 * g[_GV1, j]) + b2 * g[_GV2, j]
+        fp[FP_U, j] = u
+        fp[FP_V, j] = v
+        fp[FP_US, j] = u * scale
+        fp[FP_VS, j] = v * scale
+    for j in range(n):  # its derivatives: d b0/dx, d b0/dy, d b1/dx, d b1/dy in, du/dx, du/dy, dv/dx, dv/dy out
+        db0, db1, db2, db3 = fp[FP_DUDX, j], fp[FP_DUDY, j], fp[FP_DVDX, j], fp[FP_DVDY, j]
+        dudx, dudy = attr_db(g[_GU0, j], g[_GU1, j], g[_GU2, j], db0, db1, db2, db3)
+        dvdx, dvdy = attr_db(g[_GV0, j], g[_GV1, j], g[_GV2, j], db0, db1, db2, db3)
+        fp[FP_DUDX, j] = dudx * scale
+        fp[FP_DUDY, j] = dudy * scale
+        fp[FP_DVDX, j] = dvdx * scale
+        fp[FP_DVDY, j] = dvdy * scale
 
 
 @njit
@@ -174,9 +193,11 @@ def tex_args(tex) -> Tex:
 
 
 @njit
-def lookup(tex, u, v, lam, trilinear, au, av, out):
-    """``sampler.linear_block`` on a ``Tex``: the chunk's lookups at (u, v, LOD) into ``out``."""
-    linear_block(tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, u, v, lam, trilinear, au, av, out)
+def lookup(tex, look, n, trilinear, au, av, out):
+    """``sampler.linear_block`` on a ``Tex``: the lookups of a chunk's first ``n`` pixels at the
+    coordinates and LODs of ``look`` (rows ``LOOK_U``, ``LOOK_V``, ``LOOK_LOD``) into ``out``."""
+    linear_block(tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, look[LOOK_U, :n], look[LOOK_V, :n],
+                 look[LOOK_LOD, :n], trilinear, au, av, out)
 
 
 def columns(mesh) -> dict[str, int]:

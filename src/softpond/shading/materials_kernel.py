@@ -18,8 +18,9 @@ from ..scene.samplers import TERRAIN_LAYERS, samplers
 from ..texture.sampler import ADDRESS_MODES, Sampler
 from . import materials as ref
 from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE
-from .kernel_common import (columns, corner, fclip, fmax, footprint_memo, frag_args, interp, lod, lookup, normalize,
-                            smoothstep, tex_args, uv_footprint)
+from .kernel_common import (FP_DUDX, FP_DUDY, FP_DVDX, FP_DVDY, FP_ROWS, FP_US, FP_VS, GATHER_ROWS, LOOK_LOD, LOOK_ROWS,
+                            LOOK_U, LOOK_V, columns, corner, fclip, fmax, frag_args, interp, lod, lookup, normalize,
+                            smoothstep, tex_args, uv_footprint_block)
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
@@ -69,40 +70,45 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
     blend by weight 0 gives back its first operand exactly (``a + (0 - a) * 0 = a``), so the
     shader's arithmetic is the reference's, operation for operation."""
     pixels, tri_id, bary, off, tris = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris
-    table, width = frags.table, frags.width
+    table = frags.table
     col_y, col_normal, col_uv = frags.cols
     tile, bias, ss = surf.tile, surf.lod_bias, surf.edges
     ambient = light.ambient * surf.ambient_k  # the light's ambient times k_a, as materials._lit
     tint = surf.mud_tint - _F1  # lerp(1, tint, mud) = 1 + (tint - 1) mud
-    inv_width = 1.0 / width
     wf = np.float32(tex.widths[0])
     hf = np.float32(tex.heights[0])
+    lmax = tex.lmax
     n = stop - start
     tmp = np.empty((tex.channels, CHUNK), dtype=np.float32)
-    # Loop 1, per pixel: the lookup's coordinates and LOD, the normal and y; then the weights
-    # (terrain); then the chunk's lookups at once (linear_block: the sampler's bits, its blends
-    # in SIMD); then, per pixel, the shader.
-    look = np.zeros((3, CHUNK), dtype=np.float32)  # u, v, LOD; 0 (a valid lookup) where skipped
-    ok = np.zeros(CHUNK, dtype=np.bool_)
-    attr = np.empty((4, CHUNK), dtype=np.float32)  # the normal and y, then the colour
-    memo = footprint_memo()
+    # The lookup's coordinates and LOD (uv_footprint_block, then the LOD and the finiteness
+    # test in SIMD loops); the normal and y; then the weights (terrain); then the chunk's
+    # lookups at once (linear_block: the sampler's bits, its blends in SIMD); then the shader.
+    gathered = np.empty((GATHER_ROWS, CHUNK), dtype=np.float32)
+    fp = np.empty((FP_ROWS, CHUNK), dtype=np.float32)
+    uv_footprint_block(frags, start, n, col_uv, tile, gathered, fp)
+    look = np.empty((LOOK_ROWS, CHUNK), dtype=np.float32)  # 0 (a valid lookup) where skipped
+    ok = np.empty(CHUNK, dtype=np.bool_)
     for j in range(n):
-        q = pixels[start + j]
-        i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
+        look[LOOK_LOD, j] = lod(fp[FP_DUDX, j], fp[FP_DVDX, j], fp[FP_DUDY, j], fp[FP_DVDY, j], wf, hf, bias, lmax)
+    for j in range(n):
+        u, v = fp[FP_US, j], fp[FP_VS, j]
+        fine = (np.isfinite(u) and np.isfinite(v) and np.isfinite(fp[FP_DUDX, j]) and np.isfinite(fp[FP_DVDX, j])
+                and np.isfinite(fp[FP_DUDY, j]) and np.isfinite(fp[FP_DVDY, j]))
+        ok[j] = fine
+        look[LOOK_U, j] = u if fine else _F0
+        look[LOOK_V, j] = v if fine else _F0
+        look[LOOK_LOD, j] = look[LOOK_LOD, j] if fine else _F0
+    for j in range(n):
+        if not ok[j]:
+            bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
+    attr = np.empty((4, CHUNK), dtype=np.float32)  # the normal and y, then the colour
+    for j in range(n):
+        i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
         for c in range(3):
             attr[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col_normal + c)
         attr[3, j] = interp(table, i0, i1, i2, b0, b1, b2, col_y)
-        u, v, dudx, dvdx, dudy, dvdy = uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, col_uv, tile, memo)[2:]
-        if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(dudx) and np.isfinite(dvdx)
-                and np.isfinite(dudy) and np.isfinite(dvdy)):
-            bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
-            continue
-        look[0, j] = u
-        look[1, j] = v
-        look[2, j] = lod(dudx, dvdx, dudy, dvdy, wf, hf, bias, tex.lmax)
-        ok[j] = True
     if not terrain:
-        lookup(tex, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP, tmp)
+        lookup(tex, look, n, _MIPS, _WRAP, _WRAP, tmp)
         for j in range(n):
             attr[0, j], attr[1, j], attr[2, j] = _lit(tmp[0, j], tmp[1, j], tmp[2, j], attr[0, j], attr[1, j],
                                                       attr[2, j], light.to_light, ambient, light.diffuse)
@@ -154,29 +160,29 @@ def _terrain_lookups(tex, base, look, wts, n, tmp):
         idx[s, counts[s]] = j
         counts[s] += 1
     if counts[1] == 0:  # every pixel layered (most chunks above the water): no packing
-        lookup(tex, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP, tmp)
+        lookup(tex, look, n, _MIPS, _WRAP, _WRAP, tmp)
         return
     if counts[0] == 0 and base.channels == 3:  # every pixel sand only (the refraction map's)
-        lookup(base, look[0, :n], look[1, :n], look[2, :n], _MIPS, _WRAP, _WRAP, tmp[:3])
+        lookup(base, look, n, _MIPS, _WRAP, _WRAP, tmp[:3])
         tmp[3:, :n] = _F0
         return
-    packed_look = np.empty((3, CHUNK), dtype=np.float32)
+    packed_look = np.empty((LOOK_ROWS, CHUNK), dtype=np.float32)
     for s in range(2):
         m = counts[s]
         if m == 0:
             continue
         for k in range(m):
-            for c in range(3):
-                packed_look[c, k] = look[c, idx[s, k]]
+            for r in range(LOOK_ROWS):
+                packed_look[r, k] = look[r, idx[s, k]]
         if s == 0:
             got = np.empty((tex.channels, CHUNK), dtype=np.float32)
-            lookup(tex, packed_look[0, :m], packed_look[1, :m], packed_look[2, :m], _MIPS, _WRAP, _WRAP, got)
+            lookup(tex, packed_look, m, _MIPS, _WRAP, _WRAP, got)
             for k in range(m):
                 for c in range(tex.channels):
                     tmp[c, idx[s, k]] = got[c, k]
         else:
             got = np.empty((base.channels, CHUNK), dtype=np.float32)
-            lookup(base, packed_look[0, :m], packed_look[1, :m], packed_look[2, :m], _MIPS, _WRAP, _WRAP, got)
+            lookup(base, packed_look, m, _MIPS, _WRAP, _WRAP, got)
             for k in range(m):
                 j = idx[s, k]
                 for c in range(3):
@@ -211,7 +217,7 @@ def _sky_chunk(start, stop, frags, tex, sky, out, bad):
     n = stop - start
     tmp = np.empty((tex.channels, CHUNK), dtype=np.float32)
     rows = np.empty((3, CHUNK), dtype=np.float32)  # the interpolated direction, then the colour
-    look = np.zeros((3, CHUNK), dtype=np.float32)  # u, v, LOD 0 (level 0); 0 where skipped
+    look = np.zeros((LOOK_ROWS, CHUNK), dtype=np.float32)  # LOD 0 (level 0); coordinates 0 where skipped
     keep = np.empty((2, CHUNK), dtype=np.float32)  # t, up
     ok = np.empty(CHUNK, dtype=np.bool_)
     # Gathers and arithmetic in separate loops: LLVM vectorizes the arithmetic only there.
@@ -227,8 +233,8 @@ def _sky_chunk(start, stop, frags, tex, sky, out, bad):
         u = (dx * inv) * scale
         v = (dz * inv) * scale
         fine = np.isfinite(u) and np.isfinite(v)
-        look[0, j] = u if fine else _F0
-        look[1, j] = v if fine else _F0
+        look[LOOK_U, j] = u if fine else _F0
+        look[LOOK_V, j] = v if fine else _F0
         keep[0, j] = t
         keep[1, j] = up
         ok[j] = fine
@@ -236,7 +242,7 @@ def _sky_chunk(start, stop, frags, tex, sky, out, bad):
         if not ok[j]:
             bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
     # the chunk's lookups at once (linear_block, as _textured_chunk's), bilinear level 0
-    lookup(tex, look[0, :n], look[1, :n], look[2, :n], _NO_MIPS, _WRAP, _WRAP, tmp)
+    lookup(tex, look, n, _NO_MIPS, _WRAP, _WRAP, tmp)
     for j in range(n):  # every pixel's colour (a skipped one's is not written)
         t = keep[0, j]
         up = keep[1, j]

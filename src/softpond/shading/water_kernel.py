@@ -23,8 +23,9 @@ from ..jit import njit, prange
 from ..scene.samplers import samplers
 from ..texture.sampler import ADDRESS_MODES, Sampler
 from . import water as reference
-from .kernel_common import (F32, columns, corner, fmax, fmin, footprint_memo, frag_args, interp, lod, lookup, normalize,
-                            tex_args, uv_footprint)
+from .kernel_common import (F32, FP_DUDX, FP_DUDY, FP_DVDX, FP_DVDY, FP_ROWS, FP_U, FP_US, FP_V, FP_VS, GATHER_ROWS,
+                            LOOK_LOD, LOOK_ROWS, LOOK_U, LOOK_V, columns, corner, fmax, fmin, frag_args, interp, lod,
+                            lookup, normalize, tex_args, uv_footprint_block)
 
 CHUNK = 256
 _F0 = np.float32(0.0)
@@ -44,9 +45,9 @@ _murk_mix = njit(reference.murk_mix)
 _final_mix = njit(reference.final_mix)
 # The water stages the kernel writes, in the order of its ``stages`` tuple.
 # Rows of the chunk's scratch between its loops (``_water_chunk``).
-(_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _UA, _VA, _PU, _PV, _DU, _DV, _CX, _CY, _CW,
- _OR, _OG, _OB, _WT, _SR, _SG, _SB, _FR, _FG, _FB) = range(30)
-_N_SCRATCH = 30
+(_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _PU, _PV, _DU, _DV, _CX, _CY, _CW,
+ _OR, _OG, _OB, _WT, _SR, _SG, _SB, _FR, _FG, _FB) = range(28)
+_N_SCRATCH = 28
 STAGES = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
 
 
@@ -78,10 +79,9 @@ def _water_kernel(frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stage
 def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stages, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_water_kernel``."""
     pixels, tri_id, bary, off, tris = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris
-    table, clip, width, cu = frags.table, frags.clip, frags.width, frags.cols
+    table, clip, cu = frags.table, frags.clip, frags.cols
     out, mask = outs
     st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec = stages
-    inv_width = 1.0 / width
     wave_tri = u.wave_trilinear
     ts = u.tex_scale
     w0_w, w0_h = np.float32(wave0.widths[0]), np.float32(wave0.heights[0])  # level 0's size
@@ -96,44 +96,49 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
     tf = np.empty((refr.channels, CHUNK), dtype=np.float32)
     tb = np.empty((bmap.channels, CHUNK), dtype=np.float32)
     # Per pixel, what the second loop needs of the first: the normal, the light term s, the
-    # two pow bases and exponents' results, the eye vector, the uv; a flag for pixels skipped.
+    # two pow bases and exponents' results, the eye vector; a flag for pixels skipped.
     sc = np.empty((_N_SCRATCH, CHUNK), dtype=np.float32)
-    ok = np.zeros(CHUNK, dtype=np.bool_)
+    ok = np.empty(CHUNK, dtype=np.bool_)
     fine = np.empty(CHUNK, dtype=np.bool_)
-    # The lookups' coordinates and LODs, per map (u, v, LOD rows; 0, a valid lookup, where a
-    # pixel is skipped): the chunk's lookups of a map run at once (sampler.linear_block, the
-    # sampler's bits, its blends in SIMD).
-    look = np.zeros((6, CHUNK), dtype=np.float32)
-    # Loop 1, per pixel: 1-2 the wave maps' coordinates and LODs.
-    memo = footprint_memo()
+    # The lookups' coordinates and LODs (``LOOK_*`` rows; 0, a valid lookup, where a pixel is
+    # skipped): the chunk's lookups of a map run at once (sampler.linear_block, the sampler's
+    # bits, its blends in SIMD). ``look0``, ``look1``: the wave maps', then the reflection and
+    # refraction maps' (the same coordinates, each map's LOD), then ``look0`` the bias map's.
+    look0 = np.empty((LOOK_ROWS, CHUNK), dtype=np.float32)
+    look1 = np.empty((LOOK_ROWS, CHUNK), dtype=np.float32)
+    # 1-2: the scrolling wave maps' coordinates and LODs: the uv footprint
+    # (uv_footprint_block), then the LODs and the finiteness test in SIMD loops.
+    gathered = np.empty((GATHER_ROWS, CHUNK), dtype=np.float32)
+    fp = np.empty((FP_ROWS, CHUNK), dtype=np.float32)
+    uv_footprint_block(frags, start, n, cu, ts, gathered, fp)
     for j in range(n):
-        q = pixels[start + j]
-        i0, i1, i2, b0, b1, b2 = corner(q, tri_id, bary, off, tris)
-        # 1-2: the scrolling wave maps, the averaged normal
-        ua, va, uu, vv, dudx, dvdx, dudy, dvdy = uv_footprint(frags, q, i0, i1, i2, b0, b1, b2, inv_width, cu, ts, memo)
-        sc[_UA, j] = ua
-        sc[_VA, j] = va
-        if not (_finite4(uu, vv, dudx, dvdx) and np.isfinite(dudy) and np.isfinite(dvdy)):
-            bad[0] = 1
-            continue
+        lam0 = _F0
+        lam1 = _F0
         if wave_tri:
-            lam0 = lod(dudx, dvdx, dudy, dvdy, w0_w, w0_h, u.lod_bias, wave0.lmax)
-            if same_lod:  # the second map's LOD is the first's: same derivatives, size and levels
-                lam1 = lam0
-            else:
-                lam1 = lod(dudx, dvdx, dudy, dvdy, w1_w, w1_h, u.lod_bias, wave1.lmax)
-        else:
-            lam0 = _F0
-            lam1 = _F0
-        look[0, j] = uu + u.wave_offset0[0]
-        look[1, j] = vv + u.wave_offset0[1]
-        look[3, j] = uu + u.wave_offset1[0]
-        look[4, j] = vv + u.wave_offset1[1]
-        look[2, j] = lam0
-        look[5, j] = lam1
-        ok[j] = True
-    lookup(wave0, look[0, :n], look[1, :n], look[2, :n], wave_tri, _WRAP, _WRAP, t0)  # the two wave maps
-    lookup(wave1, look[3, :n], look[4, :n], look[5, :n], wave_tri, _WRAP, _WRAP, t1)
+            lam0 = lod(fp[FP_DUDX, j], fp[FP_DVDX, j], fp[FP_DUDY, j], fp[FP_DVDY, j], w0_w, w0_h, u.lod_bias,
+                       wave0.lmax)
+            lam1 = lam0  # the second map's LOD is the first's where size and levels are
+            if not same_lod:
+                lam1 = lod(fp[FP_DUDX, j], fp[FP_DVDX, j], fp[FP_DUDY, j], fp[FP_DVDY, j], w1_w, w1_h, u.lod_bias,
+                           wave1.lmax)
+        look0[LOOK_LOD, j] = lam0
+        look1[LOOK_LOD, j] = lam1
+    for j in range(n):
+        uu, vv = fp[FP_US, j], fp[FP_VS, j]
+        use = (_finite4(uu, vv, fp[FP_DUDX, j], fp[FP_DVDX, j]) and np.isfinite(fp[FP_DUDY, j])
+               and np.isfinite(fp[FP_DVDY, j]))
+        ok[j] = use
+        look0[LOOK_U, j] = uu + u.wave_offset0[0] if use else _F0
+        look0[LOOK_V, j] = vv + u.wave_offset0[1] if use else _F0
+        look1[LOOK_U, j] = uu + u.wave_offset1[0] if use else _F0
+        look1[LOOK_V, j] = vv + u.wave_offset1[1] if use else _F0
+        look0[LOOK_LOD, j] = look0[LOOK_LOD, j] if use else _F0
+        look1[LOOK_LOD, j] = look1[LOOK_LOD, j] if use else _F0
+    for j in range(n):
+        if not ok[j]:
+            bad[0] = 1
+    lookup(wave0, look0, n, wave_tri, _WRAP, _WRAP, t0)  # the two wave maps
+    lookup(wave1, look1, n, wave_tri, _WRAP, _WRAP, t1)
     # Loop 2: the averaged normal, 3 the bases of the two pows. Its gathers first (the world
     # position, and loop 3's clip position), then its arithmetic in a loop of its own, which
     # LLVM vectorizes; every pixel (a skipped one's values are defined and unused).
@@ -175,8 +180,8 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
     # Loop 3: 4-6 projective coordinates, ripple, the maps' coordinates (arithmetic), then the
     # pixels whose coordinates are not finite.
     for j in range(n):  # the maps' LODs: one for all pixels
-        look[2, j] = map_lod.reflection
-        look[5, j] = map_lod.refraction
+        look0[LOOK_LOD, j] = map_lod.reflection
+        look1[LOOK_LOD, j] = map_lod.refraction
     for j in range(n):
         # 4: projective texture coordinates
         inv_w = _F1 / sc[_CW, j]
@@ -195,8 +200,10 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
         lv = pv + dv
         fine[j] = np.isfinite(lu) and np.isfinite(lv)
         use = ok[j] and fine[j]
-        look[0, j] = lu if use else _F0
-        look[1, j] = lv if use else _F0
+        look0[LOOK_U, j] = lu if use else _F0
+        look0[LOOK_V, j] = lv if use else _F0
+        look1[LOOK_U, j] = look0[LOOK_U, j]
+        look1[LOOK_V, j] = look0[LOOK_V, j]
         sc[_PU, j] = pu
         sc[_PV, j] = pv
         sc[_DU, j] = du
@@ -206,21 +213,21 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
             bad[0] = 1
             ok[j] = False
     # reflection, refraction: both at the same coordinates
-    lookup(refl, look[0, :n], look[1, :n], look[2, :n], u.map_trilinear, _CLAMP, _CLAMP, tr)
-    lookup(refr, look[0, :n], look[1, :n], look[5, :n], u.map_trilinear, _CLAMP, _CLAMP, tf)
-    if u.bias_map:  # the bias map at the uv, bilinear level 0 (rows free again: the lookups are done)
+    lookup(refl, look0, n, u.map_trilinear, _CLAMP, _CLAMP, tr)
+    lookup(refr, look1, n, u.map_trilinear, _CLAMP, _CLAMP, tf)
+    if u.bias_map:  # the bias map at the uv, bilinear level 0 (look0 free again: the lookups are done)
         for j in range(n):
-            look[3, j] = _F0
-            look[4, j] = _F0
-            look[5, j] = _F0
+            look0[LOOK_U, j] = _F0
+            look0[LOOK_V, j] = _F0
+            look0[LOOK_LOD, j] = _F0
             if ok[j]:
-                if np.isfinite(sc[_UA, j]) and np.isfinite(sc[_VA, j]):
-                    look[3, j] = sc[_UA, j]
-                    look[4, j] = sc[_VA, j]
+                if np.isfinite(fp[FP_U, j]) and np.isfinite(fp[FP_V, j]):
+                    look0[LOOK_U, j] = fp[FP_U, j]
+                    look0[LOOK_V, j] = fp[FP_V, j]
                 else:
                     bad[0] = 1
                     ok[j] = False
-        lookup(bmap, look[3, :n], look[4, :n], look[5, :n], _NO_MIPS, _CLAMP, _CLAMP, tb)
+        lookup(bmap, look0, n, _NO_MIPS, _CLAMP, _CLAMP, tb)
     # Loop 4: 7-8 Fresnel, colour (arithmetic only, every pixel), then the writes.
     for j in range(n):
         s = sc[_S, j]
