@@ -110,22 +110,29 @@ def _to_index(x):
     return np.int64(f)
 
 
-@njit
-def _linear_axis(t, n, mode, quant):
-    """Linear Sample Addressing along one axis: (index0, index1, weight of index1).
-
-    ``x = t n - 0.5`` (optionally rounded to 1/256 first, so a weight that rounds to 1 moves to
-    the next texel pair), ``i0 = floor(x)``, ``a = x - i0`` (exact in float32).
-    """
-    if mode == 0 and (t < _F0 or t >= _F1) and t > -_XMAX and t < _XMAX:
-        # wrap: drop whole repeats first (frac is exact in float32). Keeps the weight's
-        # precision for tiled coordinates and avoids an index modulo per tap.
-        t = t - np.floor(t)
+@njit(inline="always")
+def _axis_x(t, n, mode, quant):
+    """Linear Sample Addressing's texel-space coordinate along one axis: ``x = t n - 0.5``
+    (wrap: whole repeats of ``t`` dropped first, exact in float32, which keeps the weight's
+    precision for tiled coordinates; ``quant``: rounded to 1/256, so that a weight that rounds
+    to 1 moves to the next texel pair), clamped to +-2^40 so that its floor converts.
+    Branch-free (selects), so that ``linear_block``'s loops over pixels run in SIMD."""
+    wrap = mode == 0 and (t < _F0 or t >= _F1) and t > -_XMAX and t < _XMAX
+    tw = t - np.floor(t)
+    t = tw if wrap else t
     x = t * np.float32(n) - _HALF
     if quant:
         x = np.floor(x * _F256 + _HALF) * _INV256
-    if not (x < _XMAX and x > -_XMAX):
-        x = _XMAX if x > _F0 else -_XMAX
+    far = not (x < _XMAX and x > -_XMAX)
+    return (_XMAX if x > _F0 else -_XMAX) if far else x
+
+
+@njit
+def _linear_axis(t, n, mode, quant):
+    """Linear Sample Addressing along one axis: (index0, index1, weight of index1):
+    ``i0 = floor(x)``, ``a = x - i0`` (exact in float32) of ``_axis_x``'s x, the indices
+    addressed where they leave [0, n)."""
+    x = _axis_x(t, n, mode, quant)
     f = np.floor(x)
     i0 = np.int64(f)
     if i0 >= 0 and i0 + 1 < n:  # both taps inside: the common case, no addressing
@@ -414,7 +421,7 @@ def linear_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av
         _bilerp_into(packed, offsets[lev], widths[lev], heights[lev], nc, u, v, au, av, out, p, g if first else f, first)
 
 
-LINEAR_BLOCK = 64  # pixels per pass of linear_block: its gathered taps (2 x 4 x channels) stay in L1
+LINEAR_BLOCK = 64  # pixels per pass of linear_block: its rows stay in L1
 
 
 @njit
@@ -422,64 +429,79 @@ def linear_block(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au,
     """``linear_px`` at pixels 0..n-1 of ``u``, ``v``, ``lam`` (n = len(u)) into ``out[:, :n]``,
     the same bits: the compiled shaders' lookups, a chunk of pixels at a time.
 
-    Per block of LINEAR_BLOCK pixels, three passes: the levels, tap offsets and weights of each
-    pixel (``_levels``, ``_bilerp_taps``); the 2 x 4 taps' texels gathered into rows; the blends
-    (``_blend``, ``g s_k + f s_k+1`` in that order), which read only those rows and so run in
-    SIMD. LLVM vectorizes no loop that gathers, so in ``linear_px``'s per-pixel form the
-    arithmetic stays scalar too; apart, it is about twice as fast for a trilinear lookup. A
-    pixel with one level (f = 0) keeps ``g s_k``; in a block where every pixel has one level (a
-    bilinear lookup: the sky's clouds, the water's maps; a magnified trilinear one) the second
-    level is neither gathered nor blended, and where some pixel has two, a pixel with one
-    gathers its level twice.
+    Per block of LINEAR_BLOCK pixels, in loops over the pixels that LLVM runs in SIMD: each
+    pixel's levels (``_levels``) and their sizes; per level, the texel coordinate along u, then
+    along v (``_axis_x``, floor, weight), then the four taps' flat offsets; the few pixels
+    whose taps leave the texture are addressed one at a time (``_bilerp_taps``); then, channel
+    by channel, the blends (``_blend``, ``g s_k + f s_k+1`` in that order) reading their texels
+    straight from the texture (gathers). No loop writes more than four rows (past that LLVM
+    gives up on the checks that rows do not overlap). A pixel with one level (f = 0) keeps
+    ``g s_k``; in a block where every pixel has one level (a bilinear lookup: the sky's
+    clouds, the water's maps; a magnified trilinear one) the second level is neither
+    addressed nor blended, and where some pixel has two, a pixel with one reads its level
+    twice. ``linear_px`` is the definition; tests/test_compiled.py holds this to its bits.
     """
     n = u.shape[0]
     nmax = offsets.shape[0] - 1
-    offs = np.empty((2, 4, LINEAR_BLOCK), dtype=np.int64)
-    wts = np.empty((2, 2, LINEAR_BLOCK), dtype=np.float32)  # (a, b) per level
-    gf = np.empty((2, LINEAR_BLOCK), dtype=np.float32)  # (g, f)
-    taps = np.empty((2, 4, nc, LINEAR_BLOCK), dtype=np.float32)
+    gf = np.empty((2, LINEAR_BLOCK), dtype=np.float32)  # (g, f) per pixel
+    size = np.empty((3, 2, LINEAR_BLOCK), dtype=np.int64)  # per level: width, height, first texel
+    ix = np.empty(LINEAR_BLOCK, dtype=np.int64)  # a level's first tap column and row
+    iy = np.empty(LINEAR_BLOCK, dtype=np.int64)
+    inside = np.empty((2, LINEAR_BLOCK), dtype=np.bool_)  # along u, along v: both taps in the texture
+    wts = np.empty((2, 2, LINEAR_BLOCK), dtype=np.float32)  # per level: the weights a, b
+    offs = np.empty((2, 4, LINEAR_BLOCK), dtype=np.int64)  # per level: the taps 00, 10, 01, 11
     for s0 in range(0, n, LINEAR_BLOCK):
         m = min(LINEAR_BLOCK, n - s0)
-        two = False  # some pixel of the block blends two levels
         for j in range(m):
             k, f, g = _levels(lam[s0 + j], trilinear, nmax)
             gf[0, j] = g
             gf[1, j] = f
-            two = two or f > _F0
-            for lv in range(2):
-                if lv == 1 and not f > _F0:
-                    for t in range(4):
-                        offs[1, t, j] = offs[0, t, j]
-                    wts[1, 0, j] = wts[0, 0, j]
-                    wts[1, 1, j] = wts[0, 1, j]
-                    continue
-                kk = k + lv
-                o00, o10, o01, o11, a, b = _bilerp_taps(offsets[kk], widths[kk], heights[kk], nc, u[s0 + j],
-                                                        v[s0 + j], au, av)
-                offs[lv, 0, j] = o00
-                offs[lv, 1, j] = o10
-                offs[lv, 2, j] = o01
-                offs[lv, 3, j] = o11
-                wts[lv, 0, j] = a
-                wts[lv, 1, j] = b
+            k1 = k + 1 if f > _F0 else k
+            size[0, 0, j], size[1, 0, j], size[2, 0, j] = widths[k], heights[k], offsets[k]
+            size[0, 1, j], size[1, 1, j], size[2, 1, j] = widths[k1], heights[k1], offsets[k1]
+        two = False  # some pixel of the block blends two levels
+        for j in range(m):
+            two = two or gf[1, j] > _F0
         for lv in range(2 if two else 1):
-            for t in range(4):
-                for j in range(m):
-                    o = offs[lv, t, j]
-                    for c in range(nc):
-                        taps[lv, t, c, j] = packed[o + c]
+            for j in range(m):
+                w = size[0, lv, j]
+                x = _axis_x(u[s0 + j], w, au, False)
+                f = np.floor(x)
+                ix[j] = np.int64(f)
+                wts[lv, 0, j] = x - f
+                inside[0, j] = ix[j] >= 0 and ix[j] + 1 < w
+            for j in range(m):
+                h = size[1, lv, j]
+                y = _axis_x(v[s0 + j], h, av, False)
+                f = np.floor(y)
+                iy[j] = np.int64(f)
+                wts[lv, 1, j] = y - f
+                inside[1, j] = iy[j] >= 0 and iy[j] + 1 < h
+            for j in range(m):
+                row = size[0, lv, j] * nc
+                r0 = size[2, lv, j] + iy[j] * row
+                offs[lv, 0, j] = r0 + ix[j] * nc
+                offs[lv, 1, j] = r0 + ix[j] * nc + nc
+                offs[lv, 2, j] = r0 + row + ix[j] * nc
+                offs[lv, 3, j] = r0 + row + ix[j] * nc + nc
+            for j in range(m):
+                if not (inside[0, j] and inside[1, j]):
+                    (offs[lv, 0, j], offs[lv, 1, j], offs[lv, 2, j], offs[lv, 3, j],
+                     _, _) = _bilerp_taps(size[2, lv, j], size[0, lv, j], size[1, lv, j], nc, u[s0 + j], v[s0 + j],
+                                          au, av)
         if not two:  # g = 1 and f = 0 at every pixel: g s_k, as below
             for c in range(nc):
                 for j in range(m):
-                    out[c, s0 + j] = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], taps[0, 0, c, j], taps[0, 1, c, j],
-                                                       taps[0, 2, c, j], taps[0, 3, c, j])
+                    out[c, s0 + j] = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], packed[offs[0, 0, j] + c],
+                                                       packed[offs[0, 1, j] + c], packed[offs[0, 2, j] + c],
+                                                       packed[offs[0, 3, j] + c])
             continue
         for c in range(nc):
             for j in range(m):
-                r = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], taps[0, 0, c, j], taps[0, 1, c, j],
-                                      taps[0, 2, c, j], taps[0, 3, c, j])
-                s1 = _blend(wts[1, 0, j], wts[1, 1, j], taps[1, 0, c, j], taps[1, 1, c, j], taps[1, 2, c, j],
-                            taps[1, 3, c, j])
+                r = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], packed[offs[0, 0, j] + c], packed[offs[0, 1, j] + c],
+                                      packed[offs[0, 2, j] + c], packed[offs[0, 3, j] + c])
+                s1 = _blend(wts[1, 0, j], wts[1, 1, j], packed[offs[1, 0, j] + c], packed[offs[1, 1, j] + c],
+                            packed[offs[1, 2, j] + c], packed[offs[1, 3, j] + c])
                 out[c, s0 + j] = r + gf[1, j] * s1 if gf[1, j] > _F0 else r
 
 
