@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from .jit import njit, prange, readonly
 
-from . import detmath
+from . import detmath, threads
 
 
 def _as_mat(m, name: str = "matrix") -> np.ndarray:
@@ -79,9 +79,6 @@ def _transform_points_f32(p, m, w, out):
         _transform_rows(p, m, w, out, c * step, min(n, c * step + step))
 
 
-_PARALLEL_FROM = 16384  # points: below, one thread (a parallel region costs more than the work)
-
-
 def transform_points_f32(points, m, w: float = 1.0) -> np.ndarray:
     """``transform_points(points, m, w).astype(np.float32)`` for (N, 3) points, in one pass: the
     same float64 sums in the same order, rounded once (a pass's clip-space vertices)."""
@@ -90,10 +87,8 @@ def transform_points_f32(points, m, w: float = 1.0) -> np.ndarray:
         raise ValueError(f"points must be float with shape (N, 3), got {p.dtype} {p.shape}")
     mat = readonly(np.ascontiguousarray(_as_mat(m, "m")))
     out = np.empty((p.shape[0], 4), dtype=np.float32)
-    if p.shape[0] >= _PARALLEL_FROM:
+    with threads.sized("points", p.shape[0]):
         _transform_points_f32(p, mat, float(w), out)
-    else:
-        _transform_rows(p, mat, float(w), out, 0, p.shape[0])
     return out
 
 

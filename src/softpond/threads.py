@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import os
 import threading
+from contextlib import contextmanager
 
 # libgomp's spin iterations before a waiting thread sleeps; measured by scripts/thread_load.py
 # (docs/performance.md, "Threads under load")
@@ -79,3 +80,42 @@ def start_pool() -> str:
             parallel._launch_threads()
         _state.update(started=True, how=how)
         return how
+
+
+# -- small kernels on the calling thread -----------------------------------------------------------
+
+# Items below which a parallel kernel runs on the calling thread alone, per kind of work: about
+# 50-100 us of serial work on this machine type (scripts/kernel_times.py). Waking the pool for less
+# costs more than it saves where the machine is quiet, and where other processes share the cores
+# each parallel kernel ends at a barrier that may wait a whole timeslice (milliseconds) for a thread
+# the kernel scheduler set aside: a frame runs some forty kernels, most of them this small
+# (docs/performance.md, "Small kernels on the calling thread").
+SERIAL_BELOW = {
+    "texels": 1 << 20,  # filling a target: a memset per item
+    "points": 1 << 15,  # transforming a position
+    "vertices": 4096,  # a vertex's clip codes and screen position
+    "triangles": 8192,  # a triangle's setup
+    "pixels": 1024,  # shading a pixel
+}
+
+
+@contextmanager
+def sized(kind: str, items: int):
+    """Run the parallel kernels called in the block on the calling thread alone when ``items``
+    of work of this ``kind`` (``SERIAL_BELOW``) are too few to share. numba's parallel loop then
+    runs its one chunk on the caller and no other thread wakes. The bits do not depend on it
+    (no kernel's result depends on the threads: module docstring)."""
+    import numba
+
+    if items >= SERIAL_BELOW[kind]:
+        yield
+        return
+    n = numba.get_num_threads()
+    if n == 1:
+        yield
+        return
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(n)

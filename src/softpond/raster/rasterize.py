@@ -46,6 +46,7 @@ import numba
 import numpy as np
 from ..jit import njit, prange, readonly
 
+from .. import threads
 from . import buffers
 from .clip import MAX_POLY, MAX_USER_PLANES, N_FIXED_PLANES, clip_polygon, edge_plane_point, fixed_planes
 
@@ -105,7 +106,8 @@ def filled(shape, value, dtype) -> np.ndarray:
         raise ValueError(f"value must be a scalar or one per element of the last axis, got {value!r}")
     if v.size > 1 and np.all(v == v[0]) and np.all(np.signbit(v) == np.signbit(v[0])):
         v = v[:1]  # the same value in every channel (the clear colour): the scalar path
-    _fill_kernel(a.reshape(-1, k), v)
+    with threads.sized("texels", a.size):
+        _fill_kernel(a.reshape(-1, k), v)
     return a
 
 
@@ -839,10 +841,12 @@ def draw(
     vf = np.zeros((n, 2), dtype=np.float64)
     vz = np.zeros(n, dtype=np.float64)
     viw = np.zeros(n, dtype=np.float64)
-    _vertex_kernel(positions, planes, width, height, depth_gl, outcode, vx, vy, vf, vz, viw)
+    with threads.sized("vertices", n):
+        _vertex_kernel(positions, planes, width, height, depth_gl, outcode, vx, vy, vf, vz, viw)
     status = np.zeros(m, dtype=np.int8)
     tri_rows = np.empty((m, 2), dtype=np.int64)  # set for the ready triangles only
-    _triangle_kernel(triangles, outcode, vx, vy, CULL_MODES[cull], sc, status, tri_rows)
+    with threads.sized("triangles", m):
+        _triangle_kernel(triangles, outcode, vx, vy, CULL_MODES[cull], sc, status, tri_rows)
     n_bands = max(1, numba.get_num_threads())
     scan_stats = np.zeros((n_bands, _N_SCAN_STATS), dtype=np.int64)
     if sc[0] < sc[2] and sc[1] < sc[3]:

@@ -16,6 +16,7 @@ import numpy as np
 from ..jit import njit, prange
 from ..scene.samplers import TERRAIN_LAYERS, samplers
 from ..texture.sampler import ADDRESS_MODES, Sampler
+from .. import threads
 from . import materials as ref
 from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE
 from .kernel_common import (FP_DUDX, FP_DUDY, FP_DVDX, FP_DVDY, FP_ROWS, FP_US, FP_VS, GATHER_ROWS, LOOK_LOD, LOOK_ROWS,
@@ -301,8 +302,9 @@ def shade(material: str, result, mesh, table, pixels, scene, out, uniforms) -> b
     cols = columns(mesh)
     quad = scene.render.derivatives == "quad"
     if material == "sky":
-        _sky_kernel(frag_args(result, mesh, table, pixels, quad, np.int64(cols["direction"])),
-                    tex_args(scene.textures["clouds"]), u.sky, out, bad)
+        with threads.sized("pixels", pixels.shape[0]):
+            _sky_kernel(frag_args(result, mesh, table, pixels, quad, np.int64(cols["direction"])),
+                        tex_args(scene.textures["clouds"]), u.sky, out, bad)
         return not bad[0]
     terrain = material == "terrain"
     tex = _layers(scene) if terrain else scene.textures["stone" if material == "column" else mesh.texture]
@@ -312,6 +314,7 @@ def shade(material: str, result, mesh, table, pixels, scene, out, uniforms) -> b
         if (sand.width, sand.height, sand.nlevels) == (tex.width, tex.height, tex.nlevels):
             base = sand
     cols_arr = np.array([1, cols["normal"], cols["uv"]], dtype=np.int64)
-    _textured_kernel(frag_args(result, mesh, table, pixels, quad, cols_arr), tex_args(tex), tex_args(base),
-                     u.of(material), u.light, terrain, out, bad)
+    with threads.sized("pixels", pixels.shape[0]):
+        _textured_kernel(frag_args(result, mesh, table, pixels, quad, cols_arr), tex_args(tex), tex_args(base),
+                         u.of(material), u.light, terrain, out, bad)
     return not bad[0]

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .. import detmath
+from .. import detmath, threads
 from ..jit import njit, prange
 from ..scene.samplers import samplers
 from ..texture.sampler import ADDRESS_MODES, Sampler
@@ -348,7 +348,8 @@ def shade(result, mesh, table, pixels, scene, refl, refr, out, mask, stages, uni
     arrs = tuple(st.get(name, empty) for name in STAGES)
     bad = np.zeros(1, np.uint8)
     frags = frag_args(result, mesh, table, pixels, scene.render.derivatives == "quad", cols["uv"])
-    _water_kernel(frags, tex_args(scene.water.wave_map0), tex_args(scene.water.wave_map1), tex_args(refl),
-                  tex_args(refr), tex_args(bm if bm is not None else refl), u, _map_lod(u, refl, refr), (out, mask),
-                  arrs, bad)
+    with threads.sized("pixels", pixels.shape[0]):
+        _water_kernel(frags, tex_args(scene.water.wave_map0), tex_args(scene.water.wave_map1), tex_args(refl),
+                      tex_args(refr), tex_args(bm if bm is not None else refl), u, _map_lod(u, refl, refr), (out, mask),
+                      arrs, bad)
     return not bad[0]
