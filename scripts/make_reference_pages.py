@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softpond import skips, stages
+from softpond import pipeline, skips, stages
 from softpond.scene import checks, config, default_scene, files, meshfile, model, usermeshes, validate
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -67,7 +67,7 @@ FOOT = f"""
 ## Files a scene names
 
 One rule holds for every file a scene reaches: the scene file's paths (`[terrain] heightmap`, its
-textures, `[water] bias_map`, a `[[mesh]]` `file` and `texture`), the files a mesh file names (a
+textures, `[water] bias_map`, `wave_map0` and `wave_map1`, a `[[mesh]]` `file` and `texture`), the files a mesh file names (a
 glTF's buffer and image `uri`, an OBJ's `mtllib`, an MTL's `map_Kd`) and a sweep file's `scene` and
 path values (docs/scale.md):
 
@@ -101,7 +101,7 @@ symbolic link); ...`. So a scene or an asset from elsewhere cannot make `softpon
 - `[[mesh]]`: names unique and none of `terrain`, `columns`, `sky`, `water`; at most one mesh with
   `water = true`, which must lie on the plane `y = [water] height` (within {usermeshes.WATER_TOLERANCE:g} of max(1, |height|))
   with every triangle facing up, and takes no `material`, `texture` or `color`.
-- Images: the images one scene decodes (the heightmap, the bias map, the terrain's textures and
+- Images: the images one scene decodes (the heightmap, the bias map, the wave maps, the terrain's textures and
   each textured mesh's texture: a file that textures two meshes counts twice, as each mesh keeps
   its own texture) have at most {files.MAX_SCENE_TEXELS} pixels together ({files.MAX_SCENE_TEXELS // checks.MAX_SIDE ** 2} images of
   {checks.MAX_SIDE} x {checks.MAX_SIDE}; about {files.MAX_SCENE_TEXELS * 16 >> 30} GiB as the float32 mipmapped textures they become), each
@@ -114,6 +114,29 @@ symbolic link); ...`. So a scene or an asset from elsewhere cannot make `softpon
 - Numbers: finite, of magnitude at most 1e15; direction vectors at least 1e-15 long.
 """
 
+
+# What a page says after the rows of a table.
+NOTES = {"sky": """
+The sky dome's shader reads these: a gradient from `horizon` to `zenith` as the view rises, clouds of
+`cloud_color` where the cloud texture's density passes `cloud_cover`, `haze` below the horizon. In
+Python, `softpond.scene.default_scene(sky={"zenith": (0.3, 0.2, 0.4)})`; `render()` holds a scene's
+`sky` to the same checks. `--set sky.zenith=0.3,0.2,0.4` and a sweep's `"sky.cloud_cover" = [[0.3, 0.6],
+[0.6, 0.9]]` reach them as any key. The time of day has no key of its own: it is the sky's colours
+together with the `[light]` (its direction and colours), as in this dusk:
+
+```toml
+[sky]
+zenith = [0.16, 0.18, 0.38]
+horizon = [0.93, 0.55, 0.32]
+haze = [0.45, 0.35, 0.33]
+cloud_color = [0.95, 0.62, 0.48]
+
+[light]
+direction = [0.3, -0.15, -1]
+diffuse = [1.0, 0.62, 0.4]
+ambient = [0.45, 0.4, 0.5]
+```
+"""}
 
 # What a page says after the rows of an array of tables (how its entries combine).
 ARRAYS = {"mesh": f"""
@@ -150,7 +173,8 @@ table that is not there is refused with the list of those that are.
   shorts), `indices`, and its material's `baseColorFactor` (RGB; alpha is ignored) and
   `baseColorTexture` (PNG or JPEG, embedded or a file beside the `.gltf`; `texCoord` 0). Not read:
   other attributes, sparse accessors, skins, morph targets, cameras, lights, the texture's sampler
-  (softpond samples every mesh texture trilinear and wrapped), extensions.
+  (softpond samples a mesh texture trilinear and wrapped unless its table gives `filter` or
+  `address`), extensions.
 - **Wavefront OBJ** (`.obj`), by softpond's own small reader: `v`, `vt`, `vn`, `f` (polygons fanned
   into triangles from their first vertex, negative indices counted back from the last), `mtllib` and
   `usemtl` (the material's `Kd` and `map_Kd`); every other statement is ignored.
@@ -162,7 +186,10 @@ table that is not there is refused with the list of those that are.
   `NAME.1`, ... A part without normals gets area-weighted vertex normals; one without uv samples its
   texture at (0, 0). The `textured` material is the columns' lit shader with the mesh's own texture:
   the base-colour texture's 8-bit values / 255 (no sRGB decoding, as the terrain's textures) times the
-  colour factor, mipmapped.
+  colour factor, mipmapped. A table's `filter` or `address` other than trilinear and wrap shades
+  that mesh with the NumPy shader (the compiled kernel is built for the default state only;
+  `frame.stats["shaded_by"]` names the path), and the port kit's sampler of its texture says the
+  same.
 - A closed mesh (every edge of its triangles shared by exactly two, vertices joined where their
   positions are equal) of which more than half (by the volume its faces enclose about its centre)
   faces inward was most likely written with its winding reversed: its inside would show, lit from
@@ -300,7 +327,7 @@ def markdown() -> str:
         out += [f"\n## [[{name}]]\n" if array else f"\n## [{name}]\n", "| key | expects | default | meaning |",
                 "| --- | --- | --- | --- |"]
         out += _rows(name, schema[0] if array else schema, classes.get(name))
-        out += [ARRAYS[name]] if array else []
+        out += [ARRAYS[name]] if array else ([NOTES[name]] if name in NOTES else [])
     out.append(FOOT)
     return "\n".join(out)
 
@@ -339,6 +366,29 @@ figures are. A frame's `final` has the same bits either way (tests/test_pipeline
 """
 
 
+TIMES_HEAD = """
+## Times
+
+`frame.stats["ms"]` holds, for each stage the frame kept (`render(stages=...)`, `--stages`), the
+milliseconds of the step that wrote it, and `total`, the whole frame's. The stages one step writes
+share its time (the water shader writes them all at once), so they do not add up: the cost of each
+step is `frame.stats["ms_by_step"]`, whose steps add up to a little less than its `total` (the
+frame's setup and the search for the visible water are counted in `total` alone). A step that did
+not run (a map or the water shader skipped, "What softpond skips" above) is absent from
+`ms_by_step`, and the stages it would have written have 0 in `ms`.
+
+| step (`ms_by_step`) | what it times | stages it writes (`ms`) |
+| --- | --- | --- |"""
+STEP_MEANINGS = {
+    "refraction_map": "the refraction pass: rasterized, shaded and stored as its target stores it (`map_format`)",
+    "reflection_map": "the reflection pass, as the refraction pass",
+    "main_shade": "the main pass's materials (every mesh but the water)",
+    "main_raster": "the main pass's visibility (every mesh, the water included)",
+    "water_shader": "the water shader over the visible water (paper §2.3-§4)",
+    "finish": "the box filter of a supersampled frame and the saturation of final",
+}
+
+
 def stages_markdown() -> str:
     out = [STAGES_HEAD, "| stage | source | channels | kind | paper | meaning | PNG |",
            "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -348,6 +398,11 @@ def stages_markdown() -> str:
         out.append(f"| `{s.name}` | {s.source} | {channels} | {s.kind} | {paper} | {s.meaning} | "
                    f"{s.preview}: {stages.PREVIEWS[s.preview]} |")
     out.append(SKIPS_HEAD + skips.markdown())
+    out.append(TIMES_HEAD)
+    by_step = {}
+    for name, step in pipeline.STAGE_STEPS.items():
+        by_step.setdefault(step, []).append(f"`{name}`")
+    out += [f"| `{step}` | {STEP_MEANINGS[step]} | {', '.join(names)} |" for step, names in by_step.items()]
     return "\n".join(out) + "\n"
 
 

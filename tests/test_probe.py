@@ -5,6 +5,7 @@ value; ``compare --probe`` puts the port's value beside each stage, ``render --p
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -125,6 +126,26 @@ def test_render_probe_prints_the_pixel(tmp_path):
     assert p.returncode == 2 and "outside the 48x36 pass" in p.stderr and not (tmp_path / "y.png").exists()
 
 
+def test_render_probe_on_a_flyover_is_the_pixel_of_the_frame_render_draws(tmp_path):
+    # the command's probe reads the setup its render draws (the camera on its path at --time,
+    # then --size): the same text as the probe of that setup in this process, and not that of
+    # the scene's own [camera], which the path moves
+    from softpond.resources import example_path
+    from softpond.scene import load_scene
+
+    fly = load_scene(example_path("animation"))
+    setup = frame_setup(fly, 1.25, stages=True, size=(48, 36))
+    frame = render(setup, stages="all")
+    xy = _water_pixels(frame, 1)[0]
+    here = probe_mod.format_probe(probe_mod.probe(setup, xy, frame=frame, case=str(example_path("animation"))))
+    p = _softpond("render", "example:animation", "--time", "1.25", "--size", "48x36", "-o", tmp_path / "f.png",
+                  "--probe", f"{xy[0]},{xy[1]}", "-q")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.rstrip("\n") == here.rstrip("\n")
+    still = frame_setup(dataclasses.replace(fly, camera_path=None), 1.25, stages=True, size=(48, 36))
+    assert probe_mod.format_probe(probe_mod.probe(still, xy, case=str(example_path("animation")))) != here
+
+
 @pytest.mark.parametrize("filt, address, uv", [
     ("bilinear", "border", (0.01, 0.5)), ("bilinear", "border", (-0.2, 1.05)), ("nearest", "border", (1.2, 0.3)),
     ("bilinear", "wrap", (-3.7, 2.2)), ("nearest", "clamp", (0.999, -1.0)), ("bilinear", "mirror", (1.3, -0.4)),
@@ -227,3 +248,23 @@ def test_a_negative_probe_is_refused_by_name_not_as_a_missing_argument(tmp_path,
     p = _softpond(*args, "--probe", "-1,0")
     assert p.returncode == 2 and "--probe: X,Y must be >= 0, got '-1,0'" in p.stderr, p.stderr
     assert "expected one argument" not in p.stderr
+
+
+@pytest.mark.parametrize("case", ["fig5_perturbed", "murk", "bias_map", "stress_trilinear_maps", "wave_nearest",
+                                  "supersample_2"])
+def test_the_probes_fresnel_weight_is_the_stages_bit_for_bit(case):
+    """The probe prints what the shader's formulas return (shading.formulas), never a
+    restatement: without a fall-off its weight row is the ``fresnel`` stage's bits at every
+    probed pixel (the former Python-float restatement missed it in the last bit at 2 of 8), and
+    vPerturbMod is the one the perturbation was scaled by."""
+    scene, t, label = export.resolve_case(case)
+    setup = frame_setup(scene, t, stages=True)
+    frame = render(setup)
+    for x, y in _water_pixels(frame, n=8):
+        p = probe_mod.probe(setup, (x, y), frame=frame, case=label)
+        got = {r[1]: r[2] for r in p.rows}
+        weight = np.float32(got["saturate(bias + pow(max(cos, 0), refract_power))"])
+        assert weight.tobytes() == np.atleast_1d(frame.stages["fresnel"][y, x]).astype(np.float32)[0].tobytes(), (case, (x, y))
+        vmod = np.float32(got["vPerturbMod = 1 - |v|^10"])
+        normal_z, ripple_v = p.shaded["wave_normal"][2], np.float32(scene.water.ripple_scale[1])
+        assert np.float32((normal_z * ripple_v) * vmod) == frame.stages["perturbation"][y, x][1], (case, (x, y))

@@ -183,8 +183,10 @@ class Water:
                                    "refraction weight *= 1 / (1 + depth_falloff * water depth)")
     distance_falloff: float = setting(0.0, checks.non_negative,
                                       "refraction weight *= 1 / (1 + distance_falloff * distance)")
-    wave_map0: Any = setting(None, _texture(), "Texture of tangent-space normals encoded n*0.5+0.5", file=False)
-    wave_map1: Any = setting(None, _texture(), "the second wave map", file=False)
+    wave_map0: Any = setting(None, _texture(), "the first wave normal map: tangent-space normals encoded "
+                             "n * 0.5 + 0.5 (x along u, y along v, z up; a file: an 8-bit RGB(A) image in a format "
+                             "pillow reads, PNG, JPEG, BMP, TGA, TIFF, ...); none: the generated one", file=checks.path)
+    wave_map1: Any = setting(None, _texture(), "the second wave map, as wave_map0", file=checks.path)
 
 
 @dataclass
@@ -243,3 +245,6 @@ class Scene:
     terrain_height: Any = None  # (H, W) float32 height field of the terrain, world extent below
     terrain_extent: tuple[float, float, float, float] = (-128.0, -128.0, 128.0, 128.0)  # x0,z0,x1,z1
     camera_path: Any = None  # a scene.camera_path.CameraPath: render(scene, t) puts the camera on it at t
+    # texture name -> (filter, address) of a textured mesh's texture ([[mesh]] filter, address;
+    # scene.samplers.texture_sampler); a texture not here samples trilinear and wrapped
+    texture_samplers: dict[str, tuple] = field(default_factory=dict)

@@ -151,6 +151,9 @@ class StageResult:
     psnr: float = math.inf
     share_beyond: float = 0.0
     share_within_2: float = 1.0
+    # counted pixels outside the ambiguity within 2/255: the agreement measure of docs/porting.md's tables
+    # (issue 37: "outside the edge mask and the conforming-lookup ambiguity")
+    share_within_2_unambiguous: float = 1.0
     flip_mean: float | None = None
     flip_p95: float | None = None
     flip_p99: float | None = None
@@ -378,6 +381,12 @@ def kit_masks(kit, manifest: dict | None = None) -> dict[str, np.ndarray]:
                     -1 <= tri_id.min() and tri_id.max() < len(triangles)):
                 raise CompareError(f"{kit / p['tri_id']}: expected (H, W) integer triangle ids in -1..{len(triangles) - 1}")
             by_pass[p["name"]] = edge_mask(tri_id, triangles)
+            if p.get("subpixel_mask"):  # the pixels a conforming GPU's snapping may move (tools.subpixel)
+                moved = _load_npy(kit / p["subpixel_mask"]) > 0
+                if moved.shape != tri_id.shape:
+                    raise CompareError(f"{kit / p['subpixel_mask']}: {list(moved.shape)} does not fit the pass's "
+                                       f"{list(tri_id.shape)} triangle ids")
+                by_pass[p["name"]] |= moved
     masks = {}
     for name, info in manifest["stages"].items():
         src = info.get("source_pass", BY_NAME[name].source if name in BY_NAME else "main")
@@ -533,6 +542,7 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
     d = np.abs(diff)
     dmax = d.max(axis=2)
     lsb = dmax * 255.0
+    amb = np.zeros((h, w), bool)  # counted pixels where another texel is conforming
     if alternative is not None and not profile.exact:
         amb = np.asarray(alternative[0], bool) & dom & ~msk
         a = _as_hwc(alternative[1])
@@ -571,6 +581,8 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
         res.psnr = math.inf if mse == 0 else (10.0 * math.log10(1.0 / mse) if math.isfinite(mse) else -math.inf)
         eps = 1e-6
         res.share_within_2 = float(np.mean(lsb[counted] <= 2.0 + eps))
+        clear = counted & ~amb
+        res.share_within_2_unambiguous = float(np.mean(lsb[clear] <= 2.0 + eps)) if clear.any() else 1.0
         if not profile.exact:
             res.share_beyond = float(np.mean(lsb[counted] > profile.tolerance + eps))
         res.departing_pixels = int((lsb[counted] > diagnose.DEPART + eps).sum())
@@ -1082,6 +1094,34 @@ def _cmd_compare(args) -> int:
     return 0 if report["passed"] else 1
 
 
+def _kit_probe(kit: Path, manifest: dict, xy):
+    """The probe of the frame a kit holds (``softpond.probe.probe``): its case re-rendered at
+    the kit's time and size; with the stages where the kit's own values at the pixel differ from
+    the re-render's (a kit made by another softpond version, or edited)."""
+    from .. import probe
+    from ..framesetup import frame_setup
+    from .export import resolve_case
+
+    case = manifest.get("case")
+    try:
+        scene, t, label = resolve_case(str(case), manifest.get("time"), tuple(manifest["size"]))
+    except (ValueError, OSError, KeyError, TypeError) as e:
+        raise ValueError(f"--probe: the kit's case {case!r} cannot be rendered here: {str(e).splitlines()[0]}") from None
+    p = probe.probe(frame_setup(scene, t, stages=True), xy, case=label)
+    stale = []
+    for name, info in manifest.get("stages", {}).items():
+        if name in p.stages:
+            try:
+                kit_val = np.load(kit / info["npy"], mmap_mode="r")
+            except (OSError, ValueError):
+                continue
+            at = probe.stage_at(p, name)
+            if kit_val.shape[:2] != probe.shape_of(p, name) or not np.array_equal(np.atleast_1d(kit_val[at]),
+                                                                                   p.stages[name]):
+                stale.append(name)
+    return p, stale
+
+
 def _probe(args, report: dict, arrays: dict) -> str:
     """``--probe X,Y``: the pixel's whole computation (``softpond.probe``) with the port's value
     beside each stage it wrote and compare read (``arrays``: ``--stages`` leaves the others
@@ -1091,7 +1131,7 @@ def _probe(args, report: dict, arrays: dict) -> str:
 
     kit = Path(args.reference)
     manifest = _kit_manifest(kit)
-    p, stale = probe.kit_probe(kit, manifest, args.probe_xy)
+    p, stale = _kit_probe(kit, manifest, args.probe_xy)
     port = {name: _as_hwc(test) for name, (_, test, _) in arrays.items() if test is not None}
     masks, domains = judging(kit, manifest, report["edge_mask"])
     judged = {n: (domains.get(n), masks.get(n)) for n in port}
