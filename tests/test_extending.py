@@ -135,9 +135,9 @@ BLEND_CALLERS = {"murk_mix", "final_mix", "_murk_mix", "_final_mix"}
 # column's ``c``, the sky's ``p``, the light's ``light``.
 RECORD_HOLDERS = ("u", "t", "c", "p", "light")
 # What takes a field whole without combining it: the reference's thin wrappers of a formula
-# (``_dot3``, ``_smoothstep``, ``_lit``, ``fresnel_weight``, ``c3``), the probe's row (``add``), the lookups and the pow, ``type`` and ``np.full``.
+# (``_dot3``, ``_smoothstep``, ``_lit``, ``fresnel_weight``, ``c3``; the kernels' ``_n_dot_l``), the probe's row (``add``), the lookups and the pow, ``type`` and ``np.full``.
 CONSUMERS = {"type", "c3", "full", "add", "_dot3", "_dot", "fresnel_weight", "_smoothstep", "_lit", "_tex", "_terrain_layers", "pow",
-             "pow_s32_block", "lod", "lookup", "smoothstep", "normalize"}
+             "pow_s32_block", "lod", "lookup", "lookup_pair", "smoothstep", "normalize", "_n_dot_l"}
 # Fields that are texture coordinates' scale and offset or the eye, which the sampler's footprint
 # and the to-eye vector take as plain coordinates (no shading formula of the paper).
 COORDINATE_FIELDS = {"tex_scale", "wave_offset0", "wave_offset1", "tile", "eye", "map_du", "map_dv", "lod_bias"}
@@ -204,7 +204,7 @@ def _record_restatements(path: Path) -> list[str]:
 
 
 # The modules that shade: the NumPy reference, the physical reference, the probe; the kernels
-# (``*_kernel.py``) until they compile the formulas themselves (issue 38: the kernel rewrite).
+# (``*_kernel.py``), which compile the formulas themselves.
 SHADING_MODULES = ["shading/water.py", "shading/materials.py", "shading/path.py", "physical/render.py", "probe.py",
                    "stages.py"]
 KERNEL_MODULES = ["shading/water_kernel.py", "shading/materials_kernel.py"]
@@ -215,8 +215,6 @@ def test_every_record_field_is_combined_only_in_the_formulas(module):
     assert _record_restatements(SRC / module) == []
 
 
-@pytest.mark.xfail(strict=True, reason="the kernels still restate the formulas; they compile shading.formulas "
-                                       "once the kernel rewrite lands (then drop this mark)")
 @pytest.mark.parametrize("module", KERNEL_MODULES)
 def test_the_kernels_combine_record_fields_only_in_the_formulas(module):
     assert _record_restatements(SRC / module) == []
@@ -249,10 +247,10 @@ def test_the_blends_are_written_once():
             if isinstance(node, ast.FunctionDef) and node.name in BLENDS:
                 defined.setdefault(node.name, []).append(str(path.relative_to(ROOT)))
     assert defined == {name: ["src/softpond/shading/formulas.py"] for name in BLENDS}, defined
-    assert water_kernel._murk_mix.py_func is water.murk_mix and water_kernel._final_mix.py_func is water.final_mix
+    assert water_kernel.formulas.murk_mix is water.murk_mix and water_kernel.formulas.final_mix is water.final_mix
     chunk = ast.unparse(next(n for n in ast.walk(ast.parse((SRC / "shading" / "water_kernel.py").read_text()))
                              if isinstance(n, ast.FunctionDef) and n.name == "_water_chunk"))
-    assert "_murk_mix(" in chunk and "_final_mix(" in chunk
+    assert "formulas.murk_mix(" in chunk and "formulas.final_mix(" in chunk
     restated = {str(p.relative_to(ROOT)): _blend_restatements(ast.parse(p.read_text())) for p in sorted(SRC.rglob("*.py"))}
     assert not {k: v for k, v in restated.items() if v}
 

@@ -62,3 +62,52 @@ def test_a_pool_already_running_is_left_as_it_is():
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "already running" in proc.stdout
+
+
+SIZED_CHILD = r"""
+import json, time
+import numba
+from softpond import threads
+from softpond.jit import njit, prange
+
+@njit(parallel=True)
+def who(out):
+    for i in prange(out.shape[0]):
+        out[i] = numba.get_thread_id()
+
+import numpy as np
+numba.set_num_threads(2)
+seen = {}
+for kind, limit in threads.SERIAL_BELOW.items():
+    with threads.sized(kind, limit - 1):
+        inside_small = numba.get_num_threads()
+        ids = np.zeros(4096, np.int64)
+        who(ids)
+        small_ids = sorted(set(ids.tolist()))
+    with threads.sized(kind, limit):
+        inside_large = numba.get_num_threads()
+    seen[kind] = [inside_small, small_ids, inside_large, numba.get_num_threads()]
+try:
+    with threads.sized("pixels", 1):
+        raise KeyError("inside")
+except KeyError:
+    pass
+seen["after_error"] = numba.get_num_threads()
+print(json.dumps(seen))
+"""
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs two cores for a pool of two threads")
+def test_a_small_kernel_runs_on_the_calling_thread_and_the_pool_comes_back():
+    """``threads.sized``: below its kind's limit the block's parallel kernels run on the calling
+    thread alone (numba's thread id 0 for every iteration), at the limit the pool is used; the
+    thread count is restored after the block, also when the block raises."""
+    base = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    proc = subprocess.run([sys.executable, "-c", SIZED_CHILD], env={**base, "PYTHONPATH": SRC, "NUMBA_NUM_THREADS": "2"},
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    seen = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert seen.pop("after_error") == 2
+    for kind, (inside_small, small_ids, inside_large, after) in seen.items():
+        assert inside_small == 1 and small_ids == [0], (kind, seen[kind])
+        assert inside_large == 2 and after == 2, (kind, seen[kind])

@@ -105,17 +105,17 @@ def sized(kind: str, items: int):
     of work of this ``kind`` (``SERIAL_BELOW``) are too few to share. numba's parallel loop then
     runs its one chunk on the caller and no other thread wakes. The bits do not depend on it
     (no kernel's result depends on the threads: module docstring)."""
-    import numba
+    from numba.np.ufunc.parallel import get_num_threads, set_num_threads  # numba's own (``numba.*`` re-exports)
 
     if items >= SERIAL_BELOW[kind]:
         yield
         return
-    n = numba.get_num_threads()
+    n = get_num_threads()
     if n == 1:
         yield
         return
-    numba.set_num_threads(1)
+    set_num_threads(1)
     try:
         yield
     finally:
-        numba.set_num_threads(n)
+        set_num_threads(n)

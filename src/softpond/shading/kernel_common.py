@@ -12,7 +12,6 @@ which reproduce NumPy's elementwise rules exactly:
   -0 against +0, the second operand);
 - ``fclip``: ``np.clip`` (a tie keeps the value, so ``clip(-0, 0, 1)`` is -0);
 - ``interp``: ``raster.interpolate``'s ``(b0 f0 + b1 f1) + b2 f2``;
-- ``smoothstep``: ``materials._smoothstep`` with a record's edge (``uniforms.edge``).
 
 All arithmetic is float32 (every constant is cast: a Python float would promote to float64),
 no fastmath, so LLVM neither contracts ``a * b + c`` into a fused multiply-add nor reorders.
@@ -26,7 +25,7 @@ import numpy as np
 from ..jit import njit, readonly
 
 from ..raster.interpolate import attr_db, bary_db, pixel_xy
-from ..texture.sampler import _clamp_lod, _lambda, linear_block
+from ..texture.sampler import _clamp_lod, _lambda, linear_block, linear_block_pair
 
 F32 = np.float32
 _F0 = np.float32(0.0)
@@ -149,23 +148,24 @@ def uv_footprint_block(frags, start, n, col, scale, gathered, fp):
 
 
 @njit
+def clip_at_pixels(gathered, n, out, rx, ry, rw):
+    """The clip position at the chunk's pixels (``interp``'s order) into rows ``rx``, ``ry``,
+    ``rw`` of ``out``, from the triangles ``uv_footprint_block`` gathered: no gathers of its
+    own, so the loop runs in SIMD."""
+    g = gathered
+    for j in range(n):
+        b0, b1, b2 = g[_GB0, j], g[_GB1, j], g[_GB2, j]
+        out[rx, j] = (b0 * g[_GCX0, j] + b1 * g[_GCX1, j]) + b2 * g[_GCX2, j]
+        out[ry, j] = (b0 * g[_GCY0, j] + b1 * g[_GCY1, j]) + b2 * g[_GCY2, j]
+        out[rw, j] = (b0 * g[_GCW0, j] + b1 * g[_GCW1, j]) + b2 * g[_GCW2, j]
+
+
+@njit
 def normalize(x, y, z, eps):
     """``v / max(sqrt((x x + y y) + z z), eps)`` (the shaders' ``_normalize``)."""
     n = np.sqrt((x * x + y * y) + z * z)
     n = fmax(n, eps)
     return x / n, y / n, z / n
-
-
-@njit
-def smoothstep(x, e0, width, step):
-    """``materials._smoothstep``: ``t = clip((x - e0) / width, 0, 1)``, ``(t t) (3 - 2 t)``;
-    ``step`` (edges float32 cannot tell apart): ``x >= e0`` as 0 or 1."""
-    if step:
-        return _F1 if x >= e0 else _F0
-    t = (x - e0) / width
-    t = fclip(t, _F0, _F1)
-    s = _F3 - _F2 * t
-    return (t * t) * s
 
 
 @njit
@@ -198,6 +198,26 @@ def lookup(tex, look, n, trilinear, au, av, out):
     coordinates and LODs of ``look`` (rows ``LOOK_U``, ``LOOK_V``, ``LOOK_LOD``) into ``out``."""
     linear_block(tex.packed, tex.offsets, tex.widths, tex.heights, tex.channels, look[LOOK_U, :n], look[LOOK_V, :n],
                  look[LOOK_LOD, :n], trilinear, au, av, out)
+
+
+@njit
+def lookup_pair(tex_a, tex_b, look, n, trilinear, au, av, out_a, out_b):
+    """``lookup`` of two textures with the same levels, sizes and channels (``same_layout``) at
+    the same coordinates and LODs: ``sampler.linear_block_pair``, the taps found once."""
+    linear_block_pair(tex_a.packed, tex_b.packed, tex_a.offsets, tex_a.widths, tex_a.heights, tex_a.channels,
+                      look[LOOK_U, :n], look[LOOK_V, :n], look[LOOK_LOD, :n], trilinear, au, av, out_a, out_b)
+
+
+@njit
+def same_layout(tex_a, tex_b):
+    """Whether two ``Tex`` have the same channels and levels of the same sizes."""
+    if tex_a.channels != tex_b.channels or tex_a.offsets.shape[0] != tex_b.offsets.shape[0]:
+        return False
+    for k in range(tex_a.offsets.shape[0]):
+        if (tex_a.widths[k] != tex_b.widths[k] or tex_a.heights[k] != tex_b.heights[k]
+                or tex_a.offsets[k] != tex_b.offsets[k]):
+            return False
+    return True
 
 
 def columns(mesh) -> dict[str, int]:

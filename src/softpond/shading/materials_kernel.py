@@ -17,11 +17,12 @@ from ..jit import njit, prange
 from ..scene.samplers import TERRAIN_LAYERS, samplers
 from ..texture.sampler import ADDRESS_MODES, Sampler
 from .. import threads
+from . import formulas
 from . import materials as ref
 from .uniforms import COVER, FADE, GRASS, HAZE, MUD, ROCK, SLOPE
 from .kernel_common import (FP_DUDX, FP_DUDY, FP_DVDX, FP_DVDY, FP_ROWS, FP_US, FP_VS, GATHER_ROWS, LOOK_LOD, LOOK_ROWS,
-                            LOOK_U, LOOK_V, columns, corner, fclip, fmax, frag_args, interp, lod, lookup, normalize,
-                            smoothstep, tex_args, uv_footprint_block)
+                            LOOK_U, LOOK_V, columns, corner, frag_args, interp, lod, lookup, normalize, tex_args,
+                            uv_footprint_block)
 
 CHUNK = 256  # pixels per parallel iteration (its sampler scratch stays in L1)
 _F0 = np.float32(0.0)
@@ -30,17 +31,21 @@ _EPS = np.float32(1e-20)
 _WRAP = np.int64(ADDRESS_MODES["wrap"])  # the sampler's table's mode, typed int64 as linear_block takes it
 _MIPS = np.bool_(True)  # typed bool: one specialization of linear_block
 _NO_MIPS = np.bool_(False)
+# Rows of the terrain chunk's weights: mud, grass, rock (_terrain_lookups reads grass and rock).
+(_MUD_W, _GRASS_W, _ROCK_W) = range(3)
+_TERRAIN_ROWS = 3
+# Rows of the sky chunk's weights: the gradient's, d.y, the clouds', the haze's.
+(_RISE, _UP, _COVER, _BELOW) = range(4)
+_SKY_ROWS = 4
 
 
 @njit
-def _lit(r, g, b, nx, ny, nz, to_light, ambient, diffuse):
-    """``materials._lit``: ``colour * (ambient + diffuse max(n . L, 0))``; ``ambient`` the
-    light's ambient times the material's k_a (3,), ``to_light`` and ``diffuse`` the ``Light``
-    record's."""
-    nx, ny, nz = normalize(nx, ny, nz, _EPS)
-    ndl = fmax((nx * to_light[0] + ny * to_light[1]) + nz * to_light[2], _F0)
-    return (r * (ambient[0] + diffuse[0] * ndl), g * (ambient[1] + diffuse[1] * ndl),
-            b * (ambient[2] + diffuse[2] * ndl))
+def _n_dot_l(attr, n, to_light, ndl):
+    """``materials._lit``'s n . L of the chunk's normals (``attr`` rows 0-2), renormalized, into
+    ``ndl``; ``to_light`` the ``Light`` record's."""
+    for j in range(n):
+        nx, ny, nz = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
+        ndl[j] = formulas.dot3(nx, ny, nz, to_light[0], to_light[1], to_light[2])
 
 
 @njit(parallel=True)
@@ -74,8 +79,6 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
     table = frags.table
     col_y, col_normal, col_uv = frags.cols
     tile, bias, ss = surf.tile, surf.lod_bias, surf.edges
-    ambient = light.ambient * surf.ambient_k  # the light's ambient times k_a, as materials._lit
-    tint = surf.mud_tint - _F1  # lerp(1, tint, mud) = 1 + (tint - 1) mud
     wf = np.float32(tex.widths[0])
     hf = np.float32(tex.heights[0])
     lmax = tex.lmax
@@ -108,38 +111,34 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
         for c in range(3):
             attr[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col_normal + c)
         attr[3, j] = interp(table, i0, i1, i2, b0, b1, b2, col_y)
+    to_light, ambient, diffuse, k_a = light.to_light, light.ambient, light.diffuse, surf.ambient_k
+    ndl = np.empty(CHUNK, dtype=np.float32)  # the renormalized normal's n . L
     if not terrain:
         lookup(tex, look, n, _MIPS, _WRAP, _WRAP, tmp)
-        for j in range(n):
-            attr[0, j], attr[1, j], attr[2, j] = _lit(tmp[0, j], tmp[1, j], tmp[2, j], attr[0, j], attr[1, j],
-                                                      attr[2, j], light.to_light, ambient, light.diffuse)
+        _n_dot_l(attr, n, to_light, ndl)
+        for c in range(3):  # formulas.lit, channel by channel
+            for j in range(n):
+                attr[c, j] = formulas.lit(tmp[c, j], ndl[j], ambient[c], k_a, diffuse[c])
     else:
         mud_e, grass_e, rock_e, slope_e = ss[MUD], ss[GRASS], ss[ROCK], ss[SLOPE]
-        wts = np.empty((3, CHUNK), dtype=np.float32)  # mud, grass, rock
-        for j in range(n):
-            py = attr[3, j]
-            # the normal, normalized once here for the slope weight and kept for the shader
+        wts = np.empty((_TERRAIN_ROWS, CHUNK), dtype=np.float32)
+        for j in range(n):  # the normal, normalized once here for the slope weight and kept for the shader
             attr[0, j], attr[1, j], attr[2, j] = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
-            ny = attr[1, j]
-            mud = smoothstep(py, mud_e[0], mud_e[1], mud_e[2] != 0)
-            wts[0, j] = mud
-            wts[1, j] = smoothstep(py, grass_e[0], grass_e[1], grass_e[2] != 0)
-            wts[2, j] = fmax(smoothstep(py, rock_e[0], rock_e[1], rock_e[2] != 0),
-                             smoothstep(ny, slope_e[0], slope_e[1], slope_e[2] != 0) * (_F1 - mud))
+        for j in range(n):  # the layers' weights
+            py = attr[3, j]
+            mud = formulas.smoothstep(py, mud_e[0], mud_e[1], mud_e[2] != 0)
+            wts[_MUD_W, j] = mud
+            wts[_GRASS_W, j] = formulas.smoothstep(py, grass_e[0], grass_e[1], grass_e[2] != 0)
+            wts[_ROCK_W, j] = formulas.rock_weight(formulas.smoothstep(py, rock_e[0], rock_e[1], rock_e[2] != 0),
+                                                   formulas.smoothstep(attr[1, j], slope_e[0], slope_e[1],
+                                                                       slope_e[2] != 0), mud)
         _terrain_lookups(tex, base, look, wts, n, tmp)
-        for j in range(n):
-            nx, ny, nz = attr[0, j], attr[1, j], attr[2, j]
-            mud, grass_w, rock_w = wts[0, j], wts[1, j], wts[2, j]
-            r0 = tmp[0, j] * (_F1 + tint[0] * mud)  # sand * lerp(1, MUD_TINT, mud)
-            g0 = tmp[1, j] * (_F1 + tint[1] * mud)
-            bb0 = tmp[2, j] * (_F1 + tint[2] * mud)
-            r0 = r0 + (tmp[3, j] - r0) * grass_w  # lerp(sand, grass, grass_w)
-            g0 = g0 + (tmp[4, j] - g0) * grass_w
-            bb0 = bb0 + (tmp[5, j] - bb0) * grass_w
-            r0 = r0 + (tmp[6, j] - r0) * rock_w  # lerp(., rock, rock_w)
-            g0 = g0 + (tmp[7, j] - g0) * rock_w
-            bb0 = bb0 + (tmp[8, j] - bb0) * rock_w
-            attr[0, j], attr[1, j], attr[2, j] = _lit(r0, g0, bb0, nx, ny, nz, light.to_light, ambient, light.diffuse)
+        _n_dot_l(attr, n, to_light, ndl)
+        for c in range(3):  # the layers blended and lit, channel by channel
+            for j in range(n):
+                sand = formulas.mud_tinted(tmp[c, j], surf.mud_tint[c], wts[_MUD_W, j])
+                color = formulas.terrain_color(sand, tmp[3 + c, j], tmp[6 + c, j], wts[_GRASS_W, j], wts[_ROCK_W, j])
+                attr[c, j] = formulas.lit(color, ndl[j], ambient[c], k_a, diffuse[c])
     for j in range(n):
         if ok[j]:
             q = pixels[start + j]
@@ -150,14 +149,14 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
 @njit
 def _terrain_lookups(tex, base, look, wts, n, tmp):
     """The chunk's terrain lookups into ``tmp`` (9 rows: sand, grass, rock): the whole stack
-    ``tex`` at pixels whose grass or rock weight (``wts`` rows 1, 2) is not 0, the sand layer
+    ``tex`` at pixels whose grass or rock weight (``wts`` rows _GRASS_W, _ROCK_W) is not 0, the sand layer
     ``base`` alone at the others, whose grass and rock rows are 0. Each set is packed into
     consecutive columns for ``lookup`` and scattered back; a lookup's bits depend on its pixel
     alone."""
     idx = np.empty((2, CHUNK), dtype=np.int64)  # the chunk's pixels: layered ones, sand-only ones
     counts = np.zeros(2, dtype=np.int64)
     for j in range(n):
-        s = 0 if (wts[1, j] != _F0 or wts[2, j] != _F0) else 1
+        s = 0 if (wts[_GRASS_W, j] != _F0 or wts[_ROCK_W, j] != _F0) else 1
         idx[s, counts[s]] = j
         counts[s] += 1
     if counts[1] == 0:  # every pixel layered (most chunks above the water): no packing
@@ -192,11 +191,6 @@ def _terrain_lookups(tex, base, look, wts, n, tmp):
                     tmp[c, j] = _F0
 
 
-@njit
-def _lerp_c(a, b, t):
-    return a + (b - a) * t
-
-
 @njit(parallel=True)
 def _sky_kernel(frags, tex, sky, out, bad):
     """``materials._sky``; ``frags`` as ``_textured_kernel``'s (its ``cols``: the direction's
@@ -213,47 +207,42 @@ def _sky_chunk(start, stop, frags, tex, sky, out, bad):
     col = frags.cols
     cover_e, fade_e, haze_e = sky.edges[COVER], sky.edges[FADE], sky.edges[HAZE]
     horizon, zenith, cloud, haze = sky.horizon, sky.zenith, sky.cloud_color, sky.haze
-    rise = zenith - horizon  # lerp(horizon, zenith, t) = horizon + (zenith - horizon) t
     scale = sky.cloud_scale
     n = stop - start
     tmp = np.empty((tex.channels, CHUNK), dtype=np.float32)
     rows = np.empty((3, CHUNK), dtype=np.float32)  # the interpolated direction, then the colour
     look = np.zeros((LOOK_ROWS, CHUNK), dtype=np.float32)  # LOD 0 (level 0); coordinates 0 where skipped
-    keep = np.empty((2, CHUNK), dtype=np.float32)  # t, up
+    weights = np.empty((_SKY_ROWS, CHUNK), dtype=np.float32)
     ok = np.empty(CHUNK, dtype=np.bool_)
     # Gathers and arithmetic in separate loops: LLVM vectorizes the arithmetic only there.
     for j in range(n):
         i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
         for c in range(3):
             rows[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col + c)
-    for j in range(n):
+    for j in range(n):  # the direction, the gradient's weight, the cloud plane's coordinates
         dx, up, dz = normalize(rows[0, j], rows[1, j], rows[2, j], _EPS)
-        t = _F1 - fclip(up, _F0, _F1)
-        t = _F1 - (t * t) * t
-        inv = _F1 / fmax(up, np.float32(0.02))
-        u = (dx * inv) * scale
-        v = (dz * inv) * scale
+        u = formulas.cloud_coord(dx, up, scale)
+        v = formulas.cloud_coord(dz, up, scale)
         fine = np.isfinite(u) and np.isfinite(v)
         look[LOOK_U, j] = u if fine else _F0
         look[LOOK_V, j] = v if fine else _F0
-        keep[0, j] = t
-        keep[1, j] = up
+        weights[_RISE, j] = formulas.sky_rise(up)
+        weights[_UP, j] = up
         ok[j] = fine
     for j in range(n):
         if not ok[j]:
             bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
     # the chunk's lookups at once (linear_block, as _textured_chunk's), bilinear level 0
     lookup(tex, look, n, _NO_MIPS, _WRAP, _WRAP, tmp)
-    for j in range(n):  # every pixel's colour (a skipped one's is not written)
-        t = keep[0, j]
-        up = keep[1, j]
-        cover = (smoothstep(tmp[0, j], cover_e[0], cover_e[1], cover_e[2] != 0)
-                 * smoothstep(up, fade_e[0], fade_e[1], fade_e[2] != 0)) * np.float32(0.85)
-        below = smoothstep(up, haze_e[0], haze_e[1], haze_e[2] != 0)
-        for c in range(3):
-            sc = horizon[c] + rise[c] * t
-            sc = _lerp_c(sc, cloud[c], cover)
-            rows[c, j] = _lerp_c(sc, haze[c], below)
+    for j in range(n):  # the clouds' and the haze's weights
+        up = weights[_UP, j]
+        weights[_COVER, j] = formulas.cloud_cover(formulas.smoothstep(tmp[0, j], cover_e[0], cover_e[1], cover_e[2] != 0),
+                                                  formulas.smoothstep(up, fade_e[0], fade_e[1], fade_e[2] != 0))
+        weights[_BELOW, j] = formulas.smoothstep(up, haze_e[0], haze_e[1], haze_e[2] != 0)
+    for c in range(3):  # every pixel's colour, channel by channel (a skipped one's is not written)
+        for j in range(n):
+            rows[c, j] = formulas.sky_color(horizon[c], zenith[c], cloud[c], haze[c], weights[_RISE, j],
+                                            weights[_COVER, j], weights[_BELOW, j])
     for j in range(n):
         if ok[j]:
             q = pixels[start + j]
@@ -263,7 +252,7 @@ def _sky_chunk(start, stop, frags, tex, sky, out, bad):
 
 def _layers(scene):
     texs = [scene.textures[k] for k in ("sand", "grass", "rock")]
-    if len({(t.width, t.height, t.nlevels) for t in texs}) == 1 and min(t.channels for t in texs) >= 3:
+    if len({(tx.width, tx.height, tx.nlevels) for tx in texs}) == 1 and min(tx.channels for tx in texs) >= 3:
         return ref._stacked(*texs)
     return None
 

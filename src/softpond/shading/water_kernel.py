@@ -22,10 +22,11 @@ from .. import detmath, threads
 from ..jit import njit, prange
 from ..scene.samplers import samplers
 from ..texture.sampler import ADDRESS_MODES, Sampler
-from . import water as reference
+from . import formulas
 from .kernel_common import (F32, FP_DUDX, FP_DUDY, FP_DVDX, FP_DVDY, FP_ROWS, FP_U, FP_US, FP_V, FP_VS, GATHER_ROWS,
-                            LOOK_LOD, LOOK_ROWS, LOOK_U, LOOK_V, columns, corner, fmax, fmin, frag_args, interp, lod,
-                            lookup, normalize, tex_args, uv_footprint_block)
+                            LOOK_LOD, LOOK_ROWS, LOOK_U, LOOK_V, clip_at_pixels, columns, corner, fmax, frag_args,
+                            interp, lod, lookup, lookup_pair, normalize, same_layout, tex_args,
+                            uv_footprint_block)
 
 CHUNK = 256
 _F0 = np.float32(0.0)
@@ -36,18 +37,13 @@ _EPS = np.float32(1e-30)
 # address modes, from the sampler's table, typed int64 as the sampler's functions take them
 _WRAP = np.int64(ADDRESS_MODES["wrap"])
 _CLAMP = np.int64(ADDRESS_MODES["clamp"])
-_X, _Y, _Z, _W = np.int64(0), np.int64(1), np.int64(2), np.int64(3)  # columns, typed int64 as interp's others
+_X, _Y, _Z = np.int64(0), np.int64(1), np.int64(2)  # columns, typed int64 as interp's others
 _NO_MIPS = np.bool_(False)  # bilinear, typed bool (a literal False would be a second specialization)
-# Step 6's murk blend and step 8 are the reference's own functions, compiled here for float32
-# scalars: the formula is written once, in ``shading.water`` (tests/test_compiled.py holds the
-# bits, tests/test_extending.py that no kernel restates them).
-_murk_mix = njit(reference.murk_mix)
-_final_mix = njit(reference.final_mix)
 # The water stages the kernel writes, in the order of its ``stages`` tuple.
 # Rows of the chunk's scratch between its loops (``_water_chunk``).
 (_NX, _NY, _NZ, _S, _R_EYE, _C, _SPEC, _FRES, _EX, _EY, _EZ, _PU, _PV, _DU, _DV, _CX, _CY, _CW,
- _OR, _OG, _OB, _WT, _SR, _SG, _SB, _FR, _FG, _FB) = range(28)
-_N_SCRATCH = 28
+ _OR, _OG, _OB, _WT, _SR, _SG, _SB) = range(25)  # _OR.._OB and _SR.._SB in channel order
+_N_SCRATCH = 25
 STAGES = ("wave_normal", "projected_uv", "perturbation", "refract_color", "reflect_color", "fresnel", "specular")
 
 
@@ -79,7 +75,7 @@ def _water_kernel(frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stage
 def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stages, bad):
     """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_water_kernel``."""
     pixels, tri_id, bary, off, tris = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris
-    table, clip, cu = frags.table, frags.clip, frags.cols
+    table, cu = frags.table, frags.cols
     out, mask = outs
     st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec = stages
     wave_tri = u.wave_trilinear
@@ -87,6 +83,7 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
     w0_w, w0_h = np.float32(wave0.widths[0]), np.float32(wave0.heights[0])  # level 0's size
     w1_w, w1_h = np.float32(wave1.widths[0]), np.float32(wave1.heights[0])
     same_lod = w0_w == w1_w and w0_h == w1_h and wave0.lmax == wave1.lmax
+    pair = map_lod.reflection == map_lod.refraction and same_layout(refl, refr)  # the two maps' lookups as one
     ex0, ey0, ez0 = u.eye
     lx, ly, lz = u.to_light
     n = stop - start
@@ -140,81 +137,65 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
     lookup(wave0, look0, n, wave_tri, _WRAP, _WRAP, t0)  # the two wave maps
     lookup(wave1, look1, n, wave_tri, _WRAP, _WRAP, t1)
     # Loop 2: the averaged normal, 3 the bases of the two pows. Its gathers first (the world
-    # position, and loop 3's clip position), then its arithmetic in a loop of its own, which
+    # position; loop 3's clip position from the footprint's), then its arithmetic in a loop of its own, which
     # LLVM vectorizes; every pixel (a skipped one's values are defined and unused).
     for j in range(n):
         i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
         sc[_EX, j] = interp(table, i0, i1, i2, b0, b1, b2, _X)
         sc[_EY, j] = interp(table, i0, i1, i2, b0, b1, b2, _Y)
         sc[_EZ, j] = interp(table, i0, i1, i2, b0, b1, b2, _Z)
-        sc[_CX, j] = interp(clip, i0, i1, i2, b0, b1, b2, _X)
-        sc[_CY, j] = interp(clip, i0, i1, i2, b0, b1, b2, _Y)
-        sc[_CW, j] = interp(clip, i0, i1, i2, b0, b1, b2, _W)
-    for j in range(n):
+    clip_at_pixels(gathered, n, sc, _CX, _CY, _CW)  # loop 3's, from the footprint's gathers
+    # Then arithmetic only, in loops of at most four rows written each (LLVM runs them in SIMD).
+    for j in range(n):  # 2: the averaged normal
         nx = ((t0[0, j] * _F2 - _F1) + (t1[0, j] * _F2 - _F1)) * _HALF
         ny = ((t0[1, j] * _F2 - _F1) + (t1[1, j] * _F2 - _F1)) * _HALF
         nz = ((t0[2, j] * _F2 - _F1) + (t1[2, j] * _F2 - _F1)) * _HALF
-        nx, ny, nz = normalize(nx, ny, nz, _EPS)
-        # to the eye, in tangent space (x, -z, y)
-        ex = ex0 - sc[_EX, j]
-        ey = ey0 - sc[_EY, j]
-        ez = ez0 - sc[_EZ, j]
-        tx, ty, tz = normalize(ex, -ez, ey, _EPS)
-        # 3: Phong specular's base
-        ln = (lx * nx + ly * ny) + lz * nz
-        rx = (_F2 * ln) * nx - lx
-        ry = (_F2 * ln) * ny - ly
-        rz = (_F2 * ln) * nz - lz
-        sc[_R_EYE, j] = fmax((rx * tx + ry * ty) + rz * tz, _F0)
+        sc[_NX, j], sc[_NY, j], sc[_NZ, j] = normalize(nx, ny, nz, _EPS)
+    for j in range(n):  # to the eye
+        sc[_EX, j] = ex0 - sc[_EX, j]
+        sc[_EY, j] = ey0 - sc[_EY, j]
+        sc[_EZ, j] = ez0 - sc[_EZ, j]
+    for j in range(n):  # 3: Phong specular's base, 7: the Fresnel term's
+        nx, ny, nz = sc[_NX, j], sc[_NY, j], sc[_NZ, j]
+        tx, ty, tz = normalize(sc[_EX, j], -sc[_EZ, j], sc[_EY, j], _EPS)  # in tangent space (x, -z, y)
+        ln = formulas.dot3(lx, ly, lz, nx, ny, nz)
+        rx = formulas.reflect(ln, nx, lx)
+        ry = formulas.reflect(ln, ny, ly)
+        rz = formulas.reflect(ln, nz, lz)
+        sc[_R_EYE, j] = fmax(formulas.dot3(rx, ry, rz, tx, ty, tz), _F0)
         sc[_S, j] = fmax(ln, _F0)
-        sc[_C, j] = fmax((tx * nx + ty * ny) + tz * nz, _F0)  # 7: the Fresnel term's base
-        sc[_NX, j] = nx
-        sc[_NY, j] = ny
-        sc[_NZ, j] = nz
-        sc[_EX, j] = ex
-        sc[_EY, j] = ey
-        sc[_EZ, j] = ez
+        sc[_C, j] = fmax(formulas.dot3(tx, ty, tz, nx, ny, nz), _F0)
     # The two pows over the chunk at once: detmath.pow_s32_block, pow_s32's bits in SIMD.
     detmath.pow_s32_block(sc[_R_EYE, :n], u.spec_power, sc[_SPEC, :n])
     detmath.pow_s32_block(sc[_C, :n], u.refract_power, sc[_FRES, :n])
-    # Loop 3: 4-6 projective coordinates, ripple, the maps' coordinates (arithmetic), then the
-    # pixels whose coordinates are not finite.
-    for j in range(n):  # the maps' LODs: one for all pixels
-        look0[LOOK_LOD, j] = map_lod.reflection
-        look1[LOOK_LOD, j] = map_lod.refraction
-    for j in range(n):
-        # 4: projective texture coordinates
-        inv_w = _F1 / sc[_CW, j]
-        pu = _HALF * (sc[_CX, j] * inv_w) + _HALF
-        pv = np.float32(-0.5) * (sc[_CY, j] * inv_w) + _HALF
-        # 5: ripple perturbation, v-edge modulation 1 - |v|^10 (detmath.ipow's order)
-        av = np.abs(pv)
-        a2 = _F1 * (av * av)
-        a8 = (av * av) * (av * av)
-        a8 = a8 * a8
-        vpm = _F1 - a2 * a8
-        du = sc[_NX, j] * u.ripple[0]
-        dv = (sc[_NZ, j] * u.ripple[1]) * vpm
-        # 6: the maps' coordinates (0, a valid lookup, where a pixel is skipped)
-        lu = pu + du
-        lv = pv + dv
+    for j in range(n):  # 4: projective texture coordinates
+        sc[_PU, j] = formulas.projected_u(sc[_CX, j], sc[_CW, j])
+        sc[_PV, j] = formulas.projected_v(sc[_CY, j], sc[_CW, j])
+    for j in range(n):  # 5: ripple perturbation, with the v-edge modulation
+        sc[_DU, j] = formulas.perturbation_u(sc[_NX, j], u.ripple[0])
+        sc[_DV, j] = formulas.perturbation_v(sc[_NZ, j], u.ripple[1], formulas.v_perturb_mod(sc[_PV, j]))
+    for j in range(n):  # 6: the maps' coordinates (0, a valid lookup, where a pixel is skipped)
+        lu = sc[_PU, j] + sc[_DU, j]
+        lv = sc[_PV, j] + sc[_DV, j]
         fine[j] = np.isfinite(lu) and np.isfinite(lv)
         use = ok[j] and fine[j]
         look0[LOOK_U, j] = lu if use else _F0
         look0[LOOK_V, j] = lv if use else _F0
+    for j in range(n):  # the maps' LODs: one for all pixels
+        look0[LOOK_LOD, j] = map_lod.reflection
         look1[LOOK_U, j] = look0[LOOK_U, j]
         look1[LOOK_V, j] = look0[LOOK_V, j]
-        sc[_PU, j] = pu
-        sc[_PV, j] = pv
-        sc[_DU, j] = du
-        sc[_DV, j] = dv
-    for j in range(n):
+        look1[LOOK_LOD, j] = map_lod.refraction
+    for j in range(n):  # the pixels whose coordinates are not finite
         if ok[j] and not fine[j]:
             bad[0] = 1
             ok[j] = False
     # reflection, refraction: both at the same coordinates
-    lookup(refl, look0, n, u.map_trilinear, _CLAMP, _CLAMP, tr)
-    lookup(refr, look1, n, u.map_trilinear, _CLAMP, _CLAMP, tf)
+    if pair:  # the same coordinates, LOD and layout: the taps found once
+        lookup_pair(refl, refr, look0, n, u.map_trilinear, _CLAMP, _CLAMP, tr, tf)
+    else:
+        lookup(refl, look0, n, u.map_trilinear, _CLAMP, _CLAMP, tr)
+        lookup(refr, look1, n, u.map_trilinear, _CLAMP, _CLAMP, tf)
     if u.bias_map:  # the bias map at the uv, bilinear level 0 (look0 free again: the lookups are done)
         for j in range(n):
             look0[LOOK_U, j] = _F0
@@ -228,45 +209,29 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
                     bad[0] = 1
                     ok[j] = False
         lookup(bmap, look0, n, _NO_MIPS, _CLAMP, _CLAMP, tb)
-    # Loop 4: 7-8 Fresnel, colour (arithmetic only, every pixel), then the writes.
-    for j in range(n):
-        s = sc[_S, j]
-        # zero where the light is behind the surface (s <= 0; a NaN s keeps the pow)
-        spec_t = _F0 if s <= _F0 else sc[_SPEC, j]
-        fr = tf[0, j]
-        fg = tf[1, j]
-        fb = tf[2, j]
-        if u.murk > _F0:  # 6: the murk blend (water.murk_blend)
-            fr = _murk_mix(fr, u.murk, u.murk_color[0])
-            fg = _murk_mix(fg, u.murk, u.murk_color[1])
-            fb = _murk_mix(fb, u.murk, u.murk_color[2])
-        # 7: Fresnel weight
-        bias = u.refract_bias
-        if u.bias_map:
-            bias = bias + u.bias_map_scale * tb[0, j]
-        wt = bias + sc[_FRES, j]
-        wt = fmin(fmax(wt, _F0), _F1)
-        if u.distance_falloff > _F0:  # distance falloff
-            ex = sc[_EX, j]
-            ey = sc[_EY, j]
-            ez = sc[_EZ, j]
-            dist = np.sqrt((ex * ex + ey * ey) + ez * ez)
-            wt = wt / (_F1 + u.distance_falloff * dist)
-        # 8: lerp, material, lighting (water.water_color), channel by channel
-        sr = spec_t * u.specular[0]
-        sg = spec_t * u.specular[1]
-        sb = spec_t * u.specular[2]
-        d, a, ld, la, luna = u.diffuse, u.ambient, u.light_diffuse, u.light_ambient, u.luna_demo
-        sc[_OR, j] = _final_mix(tr[0, j], fr, wt, s, sr, d[0], a[0], ld[0], la[0], luna)
-        sc[_OG, j] = _final_mix(tr[1, j], fg, wt, s, sg, d[1], a[1], ld[1], la[1], luna)
-        sc[_OB, j] = _final_mix(tr[2, j], fb, wt, s, sb, d[2], a[2], ld[2], la[2], luna)
-        sc[_WT, j] = wt
-        sc[_SR, j] = sr
-        sc[_SG, j] = sg
-        sc[_SB, j] = sb
-        sc[_FR, j] = fr
-        sc[_FG, j] = fg
-        sc[_FB, j] = fb
+    if u.murk > _F0:  # 6: the murk blend, on the refracted colour in place
+        for c in range(3):
+            for j in range(n):
+                tf[c, j] = formulas.murk_mix(tf[c, j], u.murk, u.murk_color[c])
+    if u.bias_map:  # 7: the Fresnel weight, its bias from the bias map or the record
+        for j in range(n):
+            sc[_WT, j] = formulas.refract_weight(formulas.fresnel_bias(u.refract_bias, u.bias_map_scale, tb[0, j]),
+                                                 sc[_FRES, j])
+    else:
+        for j in range(n):
+            sc[_WT, j] = formulas.refract_weight(u.refract_bias, sc[_FRES, j])
+    if u.distance_falloff > _F0:  # and its distance falloff
+        for j in range(n):
+            sc[_WT, j] = formulas.falloff(sc[_WT, j], u.distance_falloff,
+                                          formulas.eye_distance(sc[_EX, j], sc[_EY, j], sc[_EZ, j]))
+    for c in range(3):  # 3: the specular term, channel by channel
+        for j in range(n):
+            sc[_SR + c, j] = formulas.specular(sc[_S, j], sc[_SPEC, j], u.specular[c])
+    d, a, ld, la, luna = u.diffuse, u.ambient, u.light_diffuse, u.light_ambient, u.luna_demo
+    for c in range(3):  # 8: lerp, material, lighting (water.water_color), channel by channel
+        for j in range(n):
+            sc[_OR + c, j] = formulas.final_mix(tr[c, j], tf[c, j], sc[_WT, j], sc[_S, j], sc[_SR + c, j], d[c], a[c],
+                                                ld[c], la[c], luna)
     for j in range(n):
         if not ok[j]:
             continue
@@ -286,9 +251,9 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
             st_pert[q, 0] = sc[_DU, j]
             st_pert[q, 1] = sc[_DV, j]
         if st_refr.shape[0]:
-            st_refr[q, 0] = sc[_FR, j]
-            st_refr[q, 1] = sc[_FG, j]
-            st_refr[q, 2] = sc[_FB, j]
+            st_refr[q, 0] = tf[0, j]
+            st_refr[q, 1] = tf[1, j]
+            st_refr[q, 2] = tf[2, j]
         if st_refl.shape[0]:
             st_refl[q, 0] = tr[0, j]
             st_refl[q, 1] = tr[1, j]

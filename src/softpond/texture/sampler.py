@@ -429,80 +429,112 @@ def linear_block(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au,
     """``linear_px`` at pixels 0..n-1 of ``u``, ``v``, ``lam`` (n = len(u)) into ``out[:, :n]``,
     the same bits: the compiled shaders' lookups, a chunk of pixels at a time.
 
-    Per block of LINEAR_BLOCK pixels, in loops over the pixels that LLVM runs in SIMD: each
-    pixel's levels (``_levels``) and their sizes; per level, the texel coordinate along u, then
-    along v (``_axis_x``, floor, weight), then the four taps' flat offsets; the few pixels
-    whose taps leave the texture are addressed one at a time (``_bilerp_taps``); then, channel
-    by channel, the blends (``_blend``, ``g s_k + f s_k+1`` in that order) reading their texels
-    straight from the texture (gathers). No loop writes more than four rows (past that LLVM
-    gives up on the checks that rows do not overlap). A pixel with one level (f = 0) keeps
-    ``g s_k``; in a block where every pixel has one level (a bilinear lookup: the sky's
-    clouds, the water's maps; a magnified trilinear one) the second level is neither
-    addressed nor blended, and where some pixel has two, a pixel with one reads its level
-    twice. ``linear_px`` is the definition; tests/test_compiled.py holds this to its bits.
+    Per block of LINEAR_BLOCK pixels, in loops over the pixels that LLVM runs in SIMD: the
+    taps (``_block_taps``: each pixel's levels, per level the texel coordinate along u, then
+    along v, then the four taps' flat offsets; the few pixels whose taps leave the texture
+    addressed one at a time), then the blends (``_block_blend``), reading their texels straight
+    from the texture (gathers). No loop writes more than four rows (past that LLVM gives up on
+    the checks that rows do not overlap). ``linear_px`` is the definition; tests/test_compiled.py
+    holds this to its bits.
     """
-    n = u.shape[0]
+    scratch = _block_scratch()
+    for s0 in range(0, u.shape[0], LINEAR_BLOCK):
+        m, two = _block_taps(offsets, widths, heights, nc, u, v, lam, trilinear, au, av, s0, scratch)
+        _block_blend(packed, nc, scratch, s0, m, two, out)
+
+
+@njit
+def linear_block_pair(packed_a, packed_b, offsets, widths, heights, nc, u, v, lam, trilinear, au, av, out_a, out_b):
+    """``linear_block`` of two textures of the same levels, sizes and channels at the same
+    coordinates and LODs (the water's reflection and refraction maps): the taps are found once
+    and blended from each (the same bits as two ``linear_block`` calls)."""
+    scratch = _block_scratch()
+    for s0 in range(0, u.shape[0], LINEAR_BLOCK):
+        m, two = _block_taps(offsets, widths, heights, nc, u, v, lam, trilinear, au, av, s0, scratch)
+        _block_blend(packed_a, nc, scratch, s0, m, two, out_a)
+        _block_blend(packed_b, nc, scratch, s0, m, two, out_b)
+
+
+@njit(inline="always")
+def _block_scratch():
+    """The rows ``_block_taps`` fills for one block: (g, f) per pixel; per level its width,
+    height and first texel; a level's first tap column and row; whether both taps along u, along
+    v are inside; per level the weights (a, b) and the taps' flat offsets (00, 10, 01, 11)."""
+    return (np.empty((2, LINEAR_BLOCK), dtype=np.float32), np.empty((3, 2, LINEAR_BLOCK), dtype=np.int64),
+            np.empty(LINEAR_BLOCK, dtype=np.int64), np.empty(LINEAR_BLOCK, dtype=np.int64),
+            np.empty((2, LINEAR_BLOCK), dtype=np.bool_), np.empty((2, 2, LINEAR_BLOCK), dtype=np.float32),
+            np.empty((2, 4, LINEAR_BLOCK), dtype=np.int64))
+
+
+@njit(inline="always")
+def _block_taps(offsets, widths, heights, nc, u, v, lam, trilinear, au, av, s0, scratch):
+    """The taps and weights of pixels s0.. (at most LINEAR_BLOCK) into ``scratch``; returns
+    (m, two): the block's pixels, and whether some pixel blends two levels. A pixel with one
+    level (f = 0) has its level's taps in both rows."""
+    gf, size, ix, iy, inside, wts, offs = scratch
     nmax = offsets.shape[0] - 1
-    gf = np.empty((2, LINEAR_BLOCK), dtype=np.float32)  # (g, f) per pixel
-    size = np.empty((3, 2, LINEAR_BLOCK), dtype=np.int64)  # per level: width, height, first texel
-    ix = np.empty(LINEAR_BLOCK, dtype=np.int64)  # a level's first tap column and row
-    iy = np.empty(LINEAR_BLOCK, dtype=np.int64)
-    inside = np.empty((2, LINEAR_BLOCK), dtype=np.bool_)  # along u, along v: both taps in the texture
-    wts = np.empty((2, 2, LINEAR_BLOCK), dtype=np.float32)  # per level: the weights a, b
-    offs = np.empty((2, 4, LINEAR_BLOCK), dtype=np.int64)  # per level: the taps 00, 10, 01, 11
-    for s0 in range(0, n, LINEAR_BLOCK):
-        m = min(LINEAR_BLOCK, n - s0)
+    m = min(LINEAR_BLOCK, u.shape[0] - s0)
+    for j in range(m):
+        k, f, g = _levels(lam[s0 + j], trilinear, nmax)
+        gf[0, j] = g
+        gf[1, j] = f
+        k1 = k + 1 if f > _F0 else k
+        size[0, 0, j], size[1, 0, j], size[2, 0, j] = widths[k], heights[k], offsets[k]
+        size[0, 1, j], size[1, 1, j], size[2, 1, j] = widths[k1], heights[k1], offsets[k1]
+    two = False
+    for j in range(m):
+        two = two or gf[1, j] > _F0
+    for lv in range(2 if two else 1):
         for j in range(m):
-            k, f, g = _levels(lam[s0 + j], trilinear, nmax)
-            gf[0, j] = g
-            gf[1, j] = f
-            k1 = k + 1 if f > _F0 else k
-            size[0, 0, j], size[1, 0, j], size[2, 0, j] = widths[k], heights[k], offsets[k]
-            size[0, 1, j], size[1, 1, j], size[2, 1, j] = widths[k1], heights[k1], offsets[k1]
-        two = False  # some pixel of the block blends two levels
+            w = size[0, lv, j]
+            x = _axis_x(u[s0 + j], w, au, False)
+            f = np.floor(x)
+            ix[j] = np.int64(f)
+            wts[lv, 0, j] = x - f
+            inside[0, j] = ix[j] >= 0 and ix[j] + 1 < w
         for j in range(m):
-            two = two or gf[1, j] > _F0
-        for lv in range(2 if two else 1):
-            for j in range(m):
-                w = size[0, lv, j]
-                x = _axis_x(u[s0 + j], w, au, False)
-                f = np.floor(x)
-                ix[j] = np.int64(f)
-                wts[lv, 0, j] = x - f
-                inside[0, j] = ix[j] >= 0 and ix[j] + 1 < w
-            for j in range(m):
-                h = size[1, lv, j]
-                y = _axis_x(v[s0 + j], h, av, False)
-                f = np.floor(y)
-                iy[j] = np.int64(f)
-                wts[lv, 1, j] = y - f
-                inside[1, j] = iy[j] >= 0 and iy[j] + 1 < h
-            for j in range(m):
-                row = size[0, lv, j] * nc
-                r0 = size[2, lv, j] + iy[j] * row
-                offs[lv, 0, j] = r0 + ix[j] * nc
-                offs[lv, 1, j] = r0 + ix[j] * nc + nc
-                offs[lv, 2, j] = r0 + row + ix[j] * nc
-                offs[lv, 3, j] = r0 + row + ix[j] * nc + nc
-            for j in range(m):
-                if not (inside[0, j] and inside[1, j]):
-                    (offs[lv, 0, j], offs[lv, 1, j], offs[lv, 2, j], offs[lv, 3, j],
-                     _, _) = _bilerp_taps(size[2, lv, j], size[0, lv, j], size[1, lv, j], nc, u[s0 + j], v[s0 + j],
-                                          au, av)
-        if not two:  # g = 1 and f = 0 at every pixel: g s_k, as below
-            for c in range(nc):
-                for j in range(m):
-                    out[c, s0 + j] = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], packed[offs[0, 0, j] + c],
-                                                       packed[offs[0, 1, j] + c], packed[offs[0, 2, j] + c],
-                                                       packed[offs[0, 3, j] + c])
-            continue
+            h = size[1, lv, j]
+            y = _axis_x(v[s0 + j], h, av, False)
+            f = np.floor(y)
+            iy[j] = np.int64(f)
+            wts[lv, 1, j] = y - f
+            inside[1, j] = iy[j] >= 0 and iy[j] + 1 < h
+        for j in range(m):
+            row = size[0, lv, j] * nc
+            r0 = size[2, lv, j] + iy[j] * row
+            offs[lv, 0, j] = r0 + ix[j] * nc
+            offs[lv, 1, j] = r0 + ix[j] * nc + nc
+            offs[lv, 2, j] = r0 + row + ix[j] * nc
+            offs[lv, 3, j] = r0 + row + ix[j] * nc + nc
+        for j in range(m):
+            if not (inside[0, j] and inside[1, j]):
+                (offs[lv, 0, j], offs[lv, 1, j], offs[lv, 2, j], offs[lv, 3, j],
+                 _, _) = _bilerp_taps(size[2, lv, j], size[0, lv, j], size[1, lv, j], nc, u[s0 + j], v[s0 + j],
+                                      au, av)
+    return m, two
+
+
+@njit(inline="always")
+def _block_blend(packed, nc, scratch, s0, m, two, out):
+    """``g s_k`` (+ ``f s_k+1`` where f > 0, in that order) of the block's taps (``_block_taps``)
+    into ``out[:, s0:s0 + m]``, channel by channel; a block whose pixels all have one level (a
+    bilinear lookup: the sky's clouds, the water's maps; a magnified trilinear one) neither
+    reads nor blends a second."""
+    gf, wts, offs = scratch[0], scratch[5], scratch[6]
+    if not two:
         for c in range(nc):
             for j in range(m):
-                r = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], packed[offs[0, 0, j] + c], packed[offs[0, 1, j] + c],
-                                      packed[offs[0, 2, j] + c], packed[offs[0, 3, j] + c])
-                s1 = _blend(wts[1, 0, j], wts[1, 1, j], packed[offs[1, 0, j] + c], packed[offs[1, 1, j] + c],
-                            packed[offs[1, 2, j] + c], packed[offs[1, 3, j] + c])
-                out[c, s0 + j] = r + gf[1, j] * s1 if gf[1, j] > _F0 else r
+                out[c, s0 + j] = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], packed[offs[0, 0, j] + c],
+                                                   packed[offs[0, 1, j] + c], packed[offs[0, 2, j] + c],
+                                                   packed[offs[0, 3, j] + c])
+        return
+    for c in range(nc):
+        for j in range(m):
+            r = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], packed[offs[0, 0, j] + c], packed[offs[0, 1, j] + c],
+                                  packed[offs[0, 2, j] + c], packed[offs[0, 3, j] + c])
+            s1 = _blend(wts[1, 0, j], wts[1, 1, j], packed[offs[1, 0, j] + c], packed[offs[1, 1, j] + c],
+                        packed[offs[1, 2, j] + c], packed[offs[1, 3, j] + c])
+            out[c, s0 + j] = r + gf[1, j] * s1 if gf[1, j] > _F0 else r
 
 
 @njit(parallel=True)
