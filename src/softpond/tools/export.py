@@ -29,6 +29,7 @@ import json
 import struct
 import time as _time
 from pathlib import Path
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -487,8 +488,9 @@ def write_kit(scene, time: float | None, out_dir, *, label: str = "scene", frame
         def write_png(path, img):
             atomic_write_bytes(path, png_bytes(img if img.dtype == np.uint8 else to_unorm8(img)))
 
-        manifest = _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes,
-                              digests)
+        manifest = _write_kit(setup, out, shown, label, frame, say, _KitFiles(write_npy, write_png, atomic_write_bytes))
+        manifest["files"] = dict(sorted(digests.items()))  # every file but the manifest, as written
+        atomic_write_bytes(out / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
     say(f"softpond: wrote the kit to {shown}")
     return manifest
 
@@ -521,103 +523,36 @@ def _write_ambiguity(setup, frame, out, write_npy) -> dict | None:
     return entry
 
 
-def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomic_write_bytes,
-               digests) -> dict:
+class _KitFiles(NamedTuple):
+    """How ``write_kit`` writes a kit's files into its set: arrays as .npy, images as PNG, bytes."""
+
+    npy: Callable
+    png: Callable
+    raw: Callable
+
+
+def _write_kit(setup, out, shown, label, frame, say, files: _KitFiles) -> dict:
+    """The kit of ``setup``'s frame into the set ``out``, part by part (meshes, textures, passes,
+    stages, the manifest and README); the manifest, without its ``files`` (``write_kit``'s)."""
     from ..pipeline import render
+    from ..shading.uniforms import as_plain
     from .batch import code_fingerprint
+
     scene, time = setup.scene, setup.time
     if frame is None:
         t0 = _time.perf_counter()
         frame = render(setup)
         say(f"softpond: rendered {label} in {_time.perf_counter() - t0:.2f} s")
     rs = scene.render
-    setups = pass_setups(setup, frame)
-
-    # meshes
-    meshes, bin_arrays = {}, {}
-    for m in scene.meshes:
-        arrays = {"positions": m.positions, **m.attributes, "indices": m.indices}
-        entry = dict(material=m.material, cull=m.cull, vertices=int(m.positions.shape[0]),
-                     triangles=int(m.indices.shape[0]), arrays={}, **({"texture": m.texture} if m.texture else {}))
-        for k, a in arrays.items():
-            a = np.ascontiguousarray(a, dtype=np.int32 if k == "indices" else np.float32)
-            rel = f"meshes/{m.name}/{k}.npy"
-            write_npy(out / rel, a)
-            bin_arrays[f"{m.name}/{k}"] = a
-            entry["arrays"][k] = dict(npy=rel, bin=f"meshes.bin#{m.name}/{k}", dtype=a.dtype.str, shape=list(a.shape))
-        meshes[m.name] = entry
-    atomic_write_bytes(out / "meshes.bin", bin_bytes(bin_arrays))
+    meshes = _write_meshes(scene, out, files)
     say(f"softpond: wrote {len(meshes)} meshes")
-
-    # textures
-    samplers = _sampler_table(scene)
-    textures, bin_arrays = {}, {}
-    for name, tex in _texture_list(scene).items():
-        levels = []
-        for k, lv in enumerate(tex.levels):
-            a = np.ascontiguousarray(lv, dtype=np.float32)
-            base = f"textures/{name}/mip{k}"
-            write_npy(out / f"{base}.npy", a)
-            write_png(out / f"{base}.png", a[..., 0] if a.shape[2] == 1 else (a[..., :3] if a.shape[2] >= 3 else stage_preview("x", a)))
-            bin_arrays[f"{name}/mip{k}"] = a
-            levels.append(dict(level=k, width=int(a.shape[1]), height=int(a.shape[0]), npy=f"{base}.npy",
-                               png=f"{base}.png", bin=f"textures.bin#{name}/mip{k}"))
-        textures[name] = dict(channels=int(tex.channels), levels=levels, dtype="<f4",
-                              sampler=samplers.get(name, dict(filter="trilinear", address="wrap")))
-    atomic_write_bytes(out / "textures.bin", bin_bytes(bin_arrays))
+    textures = _write_textures(scene, out, files)
     say(f"softpond: wrote {len(textures)} textures with their mip levels")
-
-    # passes
-    from . import subpixel
-
-    moved = subpixel.masks(setup, frame)  # the pixels a conforming GPU's snapping may move (subpixel)
-    passes = []
-    for s in setups:
-        pdir = f"passes/{s['name']}"
-        write_npy(out / f"{pdir}/world_to_clip.npy", s["matrix"])
-        entry_meshes, offset = [], 0
-        for m, cull in zip(s["meshes"], s["culls"]):
-            rel = f"{pdir}/clip/{m.name}.npy"
-            write_npy(out / rel, s["clip"][m.name])
-            entry_meshes.append(dict(name=m.name, material=m.material, cull=cull, id_offset=offset,
-                                     triangles=int(m.indices.shape[0]), clip_positions=rel,
-                                     **({"texture": m.texture} if m.texture else {})))
-            offset += m.indices.shape[0]
-        tri_rel, sub = None, {}
-        if s["drawn"]:
-            tri_rel = f"{pdir}/tri_id.npy"
-            write_npy(out / tri_rel, frame.passes[s["name"]].vis.tri_id)
-            if s["name"] in moved:
-                sub = dict(subpixel_mask=f"{pdir}/subpixel_mask.npy", subpixel_bits=subpixel.SUBPIXEL_BITS)
-                write_npy(out / sub["subpixel_mask"], moved[s["name"]].astype(np.uint8))
-        w, h = s["size"]
-        passes.append(dict(
-            name=s["name"], drawn=s["drawn"], target=dict(width=int(w), height=int(h)),
-            viewport=[0, 0, int(w), int(h)], depth_range=[0.0, 1.0],
-            scissor=None if s["scissor"] is None else [int(v) for v in s["scissor"]],
-            clear_color=[1.0, 1.0, 1.0], clear_depth=1.0, depth_test="less", depth_write=True,
-            clip_z=rs.depth, world_to_clip=_f(s["matrix"]), world_to_clip_npy=f"{pdir}/world_to_clip.npy",
-            clip_plane=None if s["clip_plane"] is None else _f(s["clip_plane"]), clip_method=s["clip_method"],
-            mirrored=s["mirrored"], meshes=entry_meshes, tri_id=tri_rel, **sub,
-            output=("refraction_map" if s["name"] == "refraction" else
-                    "reflection_map" if s["name"] == "reflection" else "scene, then the water -> final"),
-        ))
+    passes = _write_passes(setup, frame, out, files)
     say(f"softpond: wrote {len(passes)} passes")
-
-    # stages
-    stages = {}
-    for name, arr in frame.stages.items():
-        st = _stages.BY_NAME.get(name)
-        kind, pass_name, what = STAGE_INFO.get(name, ("data", "main", ""))
-        write_npy(out / f"stages/{name}.npy", np.asarray(arr, dtype=np.float32))
-        write_png(out / f"stages/{name}.png", stage_preview(name, arr))
-        stages[name] = dict(kind=kind, source_pass=pass_name, description=what, shape=list(arr.shape),
-                            channels=list(st.channels) if st else [], paper=st.paper if st else "",
-                            npy=f"stages/{name}.npy", png=f"stages/{name}.png")
+    stages = _write_stages(frame, out, files)
     say(f"softpond: wrote {len(stages)} stages")
-    ambiguous = _write_ambiguity(setup, frame, out, write_npy)
-
-    from ..shading.uniforms import as_plain
+    ambiguous = _write_ambiguity(setup, frame, out, files.npy)
 
     records = setup.uniforms  # what the shaders read
     water, materials = _uniforms(scene, time, records)
@@ -636,6 +571,110 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
         water_pixels=int(frame.stats.get("water_pixels", 0)),
         **({"ambiguity": ambiguous} if ambiguous else {}),
     )
+    files.raw(out / "README.md", _kit_readme(label, scene, time, passes, stages, shown).encode())
+    return manifest
+
+
+def _write_meshes(scene, out, files: _KitFiles) -> dict:
+    """Every mesh's arrays (positions, attributes, indices) as .npy and in ``meshes.bin``; the
+    manifest's ``meshes``."""
+    meshes, bin_arrays = {}, {}
+    for m in scene.meshes:
+        arrays = {"positions": m.positions, **m.attributes, "indices": m.indices}
+        entry = dict(material=m.material, cull=m.cull, vertices=int(m.positions.shape[0]),
+                     triangles=int(m.indices.shape[0]), arrays={}, **({"texture": m.texture} if m.texture else {}))
+        for k, a in arrays.items():
+            a = np.ascontiguousarray(a, dtype=np.int32 if k == "indices" else np.float32)
+            rel = f"meshes/{m.name}/{k}.npy"
+            files.npy(out / rel, a)
+            bin_arrays[f"{m.name}/{k}"] = a
+            entry["arrays"][k] = dict(npy=rel, bin=f"meshes.bin#{m.name}/{k}", dtype=a.dtype.str, shape=list(a.shape))
+        meshes[m.name] = entry
+    files.raw(out / "meshes.bin", bin_bytes(bin_arrays))
+    return meshes
+
+
+def _write_textures(scene, out, files: _KitFiles) -> dict:
+    """Every texture's mip levels as .npy, PNG and in ``textures.bin``, with its sampler state;
+    the manifest's ``textures``."""
+    samplers = _sampler_table(scene)
+    textures, bin_arrays = {}, {}
+    for name, tex in _texture_list(scene).items():
+        levels = []
+        for k, lv in enumerate(tex.levels):
+            a = np.ascontiguousarray(lv, dtype=np.float32)
+            base = f"textures/{name}/mip{k}"
+            files.npy(out / f"{base}.npy", a)
+            files.png(out / f"{base}.png", a[..., 0] if a.shape[2] == 1 else (a[..., :3] if a.shape[2] >= 3 else stage_preview("x", a)))
+            bin_arrays[f"{name}/mip{k}"] = a
+            levels.append(dict(level=k, width=int(a.shape[1]), height=int(a.shape[0]), npy=f"{base}.npy",
+                               png=f"{base}.png", bin=f"textures.bin#{name}/mip{k}"))
+        textures[name] = dict(channels=int(tex.channels), levels=levels, dtype="<f4",
+                              sampler=samplers.get(name, dict(filter="trilinear", address="wrap")))
+    files.raw(out / "textures.bin", bin_bytes(bin_arrays))
+    return textures
+
+
+def _write_passes(setup, frame, out, files: _KitFiles) -> list[dict]:
+    """Each pass's matrix, its meshes' clip positions, its triangle ids and the pixels a
+    conforming GPU's sub-pixel snapping may move (``subpixel``); the manifest's ``passes``."""
+    from . import subpixel
+
+    rs = setup.scene.render
+    moved = subpixel.masks(setup, frame)  # the pixels a conforming GPU's snapping may move (subpixel)
+    passes = []
+    for s in pass_setups(setup, frame):
+        pdir = f"passes/{s['name']}"
+        files.npy(out / f"{pdir}/world_to_clip.npy", s["matrix"])
+        entry_meshes, offset = [], 0
+        for m, cull in zip(s["meshes"], s["culls"]):
+            rel = f"{pdir}/clip/{m.name}.npy"
+            files.npy(out / rel, s["clip"][m.name])
+            entry_meshes.append(dict(name=m.name, material=m.material, cull=cull, id_offset=offset,
+                                     triangles=int(m.indices.shape[0]), clip_positions=rel,
+                                     **({"texture": m.texture} if m.texture else {})))
+            offset += m.indices.shape[0]
+        tri_rel, sub = None, {}
+        if s["drawn"]:
+            tri_rel = f"{pdir}/tri_id.npy"
+            files.npy(out / tri_rel, frame.passes[s["name"]].vis.tri_id)
+            if s["name"] in moved:
+                sub = dict(subpixel_mask=f"{pdir}/subpixel_mask.npy", subpixel_bits=subpixel.SUBPIXEL_BITS)
+                files.npy(out / sub["subpixel_mask"], moved[s["name"]].astype(np.uint8))
+        w, h = s["size"]
+        passes.append(dict(
+            name=s["name"], drawn=s["drawn"], target=dict(width=int(w), height=int(h)),
+            viewport=[0, 0, int(w), int(h)], depth_range=[0.0, 1.0],
+            scissor=None if s["scissor"] is None else [int(v) for v in s["scissor"]],
+            clear_color=[1.0, 1.0, 1.0], clear_depth=1.0, depth_test="less", depth_write=True,
+            clip_z=rs.depth, world_to_clip=_f(s["matrix"]), world_to_clip_npy=f"{pdir}/world_to_clip.npy",
+            clip_plane=None if s["clip_plane"] is None else _f(s["clip_plane"]), clip_method=s["clip_method"],
+            mirrored=s["mirrored"], meshes=entry_meshes, tri_id=tri_rel, **sub,
+            output=("refraction_map" if s["name"] == "refraction" else
+                    "reflection_map" if s["name"] == "reflection" else "scene, then the water -> final"),
+        ))
+    return passes
+
+
+def _write_stages(frame, out, files: _KitFiles) -> dict:
+    """Every stage of the frame as float32 .npy and its PNG preview; the manifest's ``stages``."""
+    stages = {}
+    for name, arr in frame.stages.items():
+        st = _stages.BY_NAME.get(name)
+        kind, pass_name, what = STAGE_INFO.get(name, ("data", "main", ""))
+        files.npy(out / f"stages/{name}.npy", np.asarray(arr, dtype=np.float32))
+        files.png(out / f"stages/{name}.png", stage_preview(name, arr))
+        stages[name] = dict(kind=kind, source_pass=pass_name, description=what, shape=list(arr.shape),
+                            channels=list(st.channels) if st else [], paper=st.paper if st else "",
+                            npy=f"stages/{name}.npy", png=f"stages/{name}.png")
+    return stages
+
+
+def _kit_readme(label, scene, time, passes, stages, shown) -> str:
+    """The kit's README.md: its frame, conventions, passes and stages, then the whole spec."""
+    rs = scene.render
+    w, h = rs.size
+    mw, mh = rs.map_size or rs.size
 
     def pass_line(p):
         plane = "none" if p["clip_plane"] is None else "(" + ", ".join(f"{v:.6g}" for v in p["clip_plane"]) + ")"
@@ -644,7 +683,7 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
                 f"{p['target']['width']}x{p['target']['height']}, scissor {p['scissor']}, clip plane {plane} "
                 f"({p['clip_method']}), cull: {culls}; writes {p['output']}")
 
-    readme = README.format(
+    return README.format(
         label=label, version=__version__, width=w, height=h, map_width=mw, map_height=mh,
         time=f"{time:g}", depth=rs.depth,
         conventions="\n".join(f"- **{k}**: {v}" for k, v in CONVENTIONS.items()),
@@ -652,10 +691,6 @@ def _write_kit(setup, out, shown, label, frame, say, write_npy, write_png, atomi
         stages="\n".join(f"| `{n}` | {s['source_pass']} | {s['kind']} | {s['description']} |" for n, s in stages.items()),
         kit_path=_shell_quote(str(Path(shown).absolute())),
     ) + "\n" + spec_for_kit()
-    atomic_write_bytes(out / "README.md", readme.encode())
-    manifest["files"] = dict(sorted(digests.items()))  # every file but the manifest, as written
-    atomic_write_bytes(out / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
-    return manifest
 
 
 def load_manifest(kit_dir) -> dict:
