@@ -1,8 +1,9 @@
-"""Fixtures the whole suite shares: the kernels warmed before the first test (and the kernels
-that compile after it, named in the summary), and the port kits of tests/test_gl_port.py and
-tests/test_wgpu_port.py."""
+"""Fixtures the whole suite shares: the kernels warmed before the first test (and the kernels a
+test calls that the warm-up does not compile, named in the summary), and the port kits of
+tests/test_gl_port.py and tests/test_wgpu_port.py."""
 
-import os
+import functools
+import sys
 
 import pytest
 from numba.core import event
@@ -18,18 +19,19 @@ def _warm_kernels():
     from softpond.tools import warmup
 
     warmup.warm(jobs=None, say=lambda msg: None)
-    with event.install_listener("numba:compile", _CompiledInTests()):
+    with event.install_listener("numba:compile", _Outermost()):
         yield
 
 
-class _CompiledInTests(event.Listener):
-    """numba's compile events after the warm-up, outermost only: a kernel a test calls with
-    argument types the warm-up list does not hold (a writeable array where the passes hand a
-    read-only one) compiles inside that test, tens of seconds on a fresh clone's cold cache.
-    The terminal summary names each with its test (``pytest_terminal_summary``)."""
+_seen: set = set()
+_compiled: set = set()  # (kernel, argument types) compiled at a call from Python (outermost)
+_unlisted: list[tuple[str, str]] = []  # (kernel, test) for each such call the warm-up list lacks
 
-    def __init__(self):
-        self.depth = 0
+
+class _Outermost(event.Listener):
+    """numba's compile events of kernels called from Python (not of the callees they compile)."""
+
+    depth = 0
 
     def on_start(self, ev):
         self.depth += 1
@@ -38,18 +40,57 @@ class _CompiledInTests(event.Listener):
         self.depth -= 1
         if not self.depth:
             f = ev.data["dispatcher"].py_func
-            if f.__module__.startswith("softpond."):
-                _compiled_in_tests.append((f"{f.__module__}.{f.__qualname__}", os.environ.get("PYTEST_CURRENT_TEST", "?")))
+            _compiled.add((f"{f.__module__}.{f.__qualname__}", tuple(ev.data["args"])))
 
 
-_compiled_in_tests: list[tuple[str, str]] = []
+def _called() -> set:
+    """(kernel, argument types) of every softpond kernel called from Python in this process:
+    those compiled at such a call, and those loaded from the cache at one (numba counts a cache
+    hit only there; a callee loads inside its caller)."""
+    from numba.core.registry import CPUDispatcher
+
+    found = {c for c in _compiled if c[0].startswith("softpond.")}
+    for name, mod in list(sys.modules.items()):
+        if name.startswith("softpond."):
+            for obj in list(vars(mod).values()):
+                if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == name:
+                    found |= {(f"{name}.{obj.py_func.__qualname__}", sig) for sig, n in obj._cache_hits.items() if n}
+    return found
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item):
+    """Note each kernel a test called with argument types that the warm-up list does not hold
+    (a writeable array where the passes hand a read-only one): on a fresh clone's cold cache
+    that test compiles it, tens of seconds. The terminal summary names them."""
+    from softpond.tools import warmup
+
+    new = _called() - _seen
+    _seen.update(new)
+    if new and _listed():
+        _unlisted.extend((name, item.nodeid) for name, sig in sorted(new, key=str)
+                         if (name, warmup.spell_args(sig)) not in _listed())
+
+
+@functools.lru_cache(maxsize=1)
+def _listed() -> frozenset:
+    """The warm-up list's (kernel, argument types); empty where the list cannot be read (the
+    warm-up itself and tests/test_warmup.py say why)."""
+    from softpond.tools import warmup
+
+    try:
+        return frozenset((e["kernel"], e["args"]) for e in warmup.kernel_list())
+    except (OSError, ValueError, KeyError):
+        return frozenset()
 
 
 def pytest_terminal_summary(terminalreporter):
-    if _compiled_in_tests:
-        terminalreporter.section("kernels compiled during the tests (not by the warm-up: a cold cache pays each)")
-        for name, test in _compiled_in_tests:
-            terminalreporter.write_line(f"{name}  in {test.rsplit(' ', 1)[0]}")
+    if _unlisted:
+        terminalreporter.section("kernels called with types softpond warmup does not compile (a cold cache "
+                                 "compiles each in its test)")
+        for name, test in _unlisted:
+            terminalreporter.write_line(f"{name}  in {test}")
+
 
 from softpond.tools import export
 
