@@ -151,7 +151,14 @@ def test_the_time_left_follows_how_fast_this_machine_compiles(monkeypatch):
 
 
 def test_the_shipped_estimates_name_kernels_of_softpond():
+    """Every name is a kernel of softpond (a renamed or removed kernel would be counted as still
+    to come in every first run): rerun ``python scripts/compile_times.py --write-estimates``."""
+    from numba.core.registry import CPUDispatcher
+
+    from softpond.tools.warmup import dispatcher
+
     table = firstrun.estimates()
     assert table and all(v >= 0 for v in table.values())
-    assert all(k.startswith("softpond.") for k in table), table
     assert "softpond.shading.water_kernel._water_kernel" in table
+    for name in table:
+        assert name.startswith("softpond.") and isinstance(dispatcher(name), CPUDispatcher), name
