@@ -257,24 +257,28 @@ def test_bad_time_option(capsys, t):
     assert code == 2 and err[-1].startswith("softpond render: error: argument --time:"), err
 
 
-def test_negative_numbers_are_values_of_the_option_before_them(tmp_path):
+def test_negative_numbers_are_values_of_the_option_before_them(tmp_path, capsys):
     """`--time -1e308` was argparse's "expected one argument" while `--time=-1e308` rendered
     (issue 36): a value may start with '-' when it is a number, and the option's own check
-    then names it (`-inf` is not finite)."""
+    then names it (`-inf` is not finite). One real process for the command line as typed, the
+    other cases in this process (the same parser: ``cli.main``)."""
     env = {**os.environ, "PYTHONPATH": str(Path(softpond.__file__).resolve().parents[1])}
+    p = subprocess.run([sys.executable, "-m", "softpond", "render", "--size", "32x24", "-q", "--time", "-1e308",
+                        "-o", str(tmp_path / "process.png")], capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr
 
     def render(*args):
-        return subprocess.run([sys.executable, "-m", "softpond", "render", "--size", "32x24", "-q", *map(str, args)],
-                              capture_output=True, text=True, env=env, timeout=300)
+        return run(["render", "--size", "32x24", "-q", *map(str, args)], capsys)
 
     for t in ("-1e308", "-2.5", "-.5"):
         spaced, joined = tmp_path / f"s{t}.png", tmp_path / f"j{t}.png"
-        p = render("--time", t, "-o", spaced)
-        assert p.returncode == 0, (t, p.stderr)
-        assert render(f"--time={t}", "-o", joined).returncode == 0
+        code, err = render("--time", t, "-o", spaced)
+        assert code == 0, (t, err)
+        assert render(f"--time={t}", "-o", joined)[0] == 0
         assert np.array_equal(np.asarray(Image.open(spaced)), np.asarray(Image.open(joined)))
-    p = render("--time", "-inf", "-o", tmp_path / "inf.png")
-    assert p.returncode == 2 and "--time: must be finite, got '-inf'" in p.stderr and "expected one" not in p.stderr
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "process.png")), np.asarray(Image.open(tmp_path / "s-1e308.png")))
+    code, err = render("--time", "-inf", "-o", tmp_path / "inf.png")
+    assert code == 2 and "--time: must be finite, got '-inf'" in "\n".join(err) and "expected one" not in "\n".join(err)
     assert not (tmp_path / "inf.png").exists()
 
 
