@@ -106,9 +106,11 @@ def test_a_terminal_gets_the_line_and_a_bar_redrawn_in_place(tmp_path):
                         % firstrun.BAR_WIDTH, rest)
     assert frames, out
     assert frames[0][0] == "." * firstrun.BAR_WIDTH and frames[0][1:3] == ("0", "2")
-    assert frames[-1][0] == "#" * firstrun.BAR_WIDTH and frames[-1][1:3] == ("2", "2")
-    assert int(frames[-1][3]) == 0
-    assert re.search(r"\x1b\[K\r\nsoftpond: compiled 2 kernels in \d+\.\d s", rest), out
+    half = "#" * (firstrun.BAR_WIDTH // 2) + "." * (firstrun.BAR_WIDTH // 2)
+    assert frames[-1][0] == half and frames[-1][1:3] == ("1", "2")  # the second kernel under way
+    # the bar is erased when a kernel is done: the summary (and any line between kernels) starts
+    # on an empty line, not after the bar
+    assert re.search(r"left\x1b\[K\r\x1b\[Ksoftpond: compiled 2 kernels in \d+\.\d s", rest), out
 
 
 def test_quiet_says_nothing_about_compiling(tmp_path):
@@ -138,16 +140,16 @@ def test_the_time_left_follows_how_fast_this_machine_compiles(monkeypatch):
     clock[0] += 2.0
     p.end("x.a")
     assert p.remaining_s() == pytest.approx(8.0)  # b: 4 s estimated, at 2 s per estimated second
-    assert out[-1].startswith("\rsoftpond: [" + "#" * (firstrun.BAR_WIDTH // 2) + ".")
-    assert "1/2 kernels, 2 s, about 8 s left" in out[-1]
+    assert out[-1] == firstrun.ERASE
     p.start("x.other")  # a kernel without an estimate joins the count
+    assert out[-1].startswith("\rsoftpond: [" + "#" * (firstrun.BAR_WIDTH // 3) + ".")
+    assert "1/3 kernels, 2 s, about 8 s left" in out[-1]
     clock[0] += 1.0
     p.tick()
     assert "1/3 kernels, 3 s, about 8 s left" in out[-1]
     p.end("x.other")
     assert p.remaining_s() == pytest.approx(8.0)  # no estimate: the rate is untouched
-    p.close()
-    assert out[-1] == "\n" and p.summary().startswith("softpond: compiled 2 kernels in 3.0 s")
+    assert out[-1] == firstrun.ERASE and p.summary().startswith("softpond: compiled 2 kernels in 3.0 s")
 
 
 def test_the_shipped_estimates_name_kernels_of_softpond():

@@ -10,9 +10,11 @@ for a cache load, so the first such event is the moment to speak:
   written by ``python scripts/compile_times.py --write-estimates`` on the machine it names),
   scaled by this machine's load (compiling is one thread: beside busy processes it gets a share
   of a core);
-- where stderr is a terminal, a bar redrawn in place (``\\r``) every second and after each
-  kernel, whose time left is rescaled by how fast the kernels compiled so far went against
-  their estimates (so a slower or faster machine corrects it within a kernel or two);
+- where stderr is a terminal, while a kernel compiles, a bar redrawn in place (``\\r``) every
+  second, whose time left is rescaled by how fast the kernels compiled so far went against
+  their estimates (so a slower or faster machine corrects it within a kernel or two); it is
+  erased when the kernel is done, so that what the command prints between kernels (its own
+  progress lines) starts on a line of its own;
 - elsewhere (a log, a pipe), that one line alone; and a summary line at the end either way.
 
 A kernel is counted when it is called from Python (its callees compile inside it). A listed
@@ -35,6 +37,7 @@ from functools import lru_cache
 ESTIMATES_FILE = "compile_estimates.json"
 BAR_WIDTH = 24
 TICK_S = 1.0  # the terminal bar's redraw while a kernel compiles
+ERASE = "\r\x1b[K"  # the bar's line, emptied between kernels
 
 
 @lru_cache(maxsize=1)
@@ -106,13 +109,14 @@ class Progress:
     def first_line(self, kernel: str) -> str:
         if not self.table:
             return "softpond: compiling softpond's kernels for this CPU (first run only; later runs load them from the cache)"
-        count = len(self._left()) + (kernel not in self.table)
+        left = self._left()
+        count = len(left) + (kernel not in left)
         return (f"softpond: compiling {count} kernel{'s' if count != 1 else ''} for this CPU, about "
                 f"{max(1, round(self.remaining_s()))} s (first run only; later runs load them from the cache)")
 
     def bar(self, now: float) -> str:
-        left = len(self._left())
-        whole = self.n + left + (self.depth > 0 and self.kernel not in self.table)
+        left = self._left()
+        whole = self.n + len(left) + (self.depth > 0 and self.kernel not in left)  # the one under way counts
         frac = self.n / whole if whole else 1.0
         filled = int(round(frac * BAR_WIDTH))
         remaining = self.remaining_s()
@@ -124,14 +128,14 @@ class Progress:
     def start(self, name: str) -> None:
         with self.lock:
             now = time.perf_counter()
-            if self.depth == 0:
+            self.depth += 1
+            if self.depth == 1:  # a kernel called from Python (not a callee it compiles)
                 self.kernel, self.kernel_started = name, now
                 if self.started is None:
                     self.started = now
                     self._write(self.first_line(name) + "\n")
                 if self.tty:
                     self._write(self.bar(now))
-            self.depth += 1
 
     def end(self, name: str) -> None:
         with self.lock:
@@ -147,7 +151,7 @@ class Progress:
                 self.estimated_s += self.table[name]
             self.all_s = now - self.started
             if self.tty:
-                self._write(self.bar(now))
+                self._write(ERASE)
 
     def tick(self) -> None:
         with self.lock:
@@ -159,11 +163,6 @@ class Progress:
             return None
         return (f"softpond: compiled {self.n} kernel{'s' if self.n != 1 else ''} in {self.all_s:.1f} s; "
                 "later runs load them from the cache")
-
-    def close(self) -> None:
-        if self.tty and self.started is not None:
-            self._write("\n")  # the bar's line ends
-
 
 @contextmanager
 def announce(out):
@@ -200,4 +199,3 @@ def announce(out):
         stop.set()
         if tty:
             thread.join()
-        progress.close()
