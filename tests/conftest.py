@@ -45,15 +45,17 @@ class _Outermost(event.Listener):
 
 def _called() -> set:
     """(kernel, argument types) of every softpond kernel called from Python in this process:
-    those compiled at such a call, and those loaded from the cache at one (numba counts a cache
-    hit only there; a callee loads inside its caller)."""
+    those compiled at such a call, and those of listed kernels loaded from the cache (numba
+    counts a cache hit at a call from Python, and for a callee only while its caller compiles:
+    so the hits of kernels the list does not name at all, the callees, are left out)."""
     from numba.core.registry import CPUDispatcher
 
     found = {c for c in _compiled if c[0].startswith("softpond.")}
+    names = {k for k, _ in _listed()}
     for name, mod in list(sys.modules.items()):
         if name.startswith("softpond."):
             for obj in list(vars(mod).values()):
-                if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == name:
+                if isinstance(obj, CPUDispatcher) and f"{name}.{obj.py_func.__qualname__}" in names:
                     found |= {(f"{name}.{obj.py_func.__qualname__}", sig) for sig, n in obj._cache_hits.items() if n}
     return found
 

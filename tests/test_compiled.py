@@ -155,6 +155,7 @@ def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
     from softpond.texture import Texture
 
     from softpond.framesetup import frame_setup
+    from softpond.jit import readonly
 
     scene, t = golden.case_scene(golden.select(["default"])[0])
     frame = render(scene, time=t, size=(32, 32), skip=False)
@@ -168,6 +169,7 @@ def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
         table = attribute_table(mesh)[0]
         poisoned = table.copy()
         poisoned[:, columns(mesh)["uv"]] = np.inf
+        poisoned = readonly(poisoned)  # as the passes hand a table: the signature the warm-up compiled
         pixels = main.pixels(name)
         outs = {}
         for label, tab in (("kernel", table), ("fallback", poisoned)):
