@@ -518,62 +518,102 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
             res.passed = False
             res.reasons.append("a PNG preview cannot decide: write .npy")
         return res, None
-    quant = kind == "color" and (profile.quantize or ref_png or test_png)
-    if quant:
-        r8 = r if ref_png else to_unorm8(r)
-        t8 = t if test_png else to_unorm8(t)
-        rf, tf = r8.astype(np.float64) / 255.0, t8.astype(np.float64) / 255.0
-        res.quantized = True
-    else:
+    v = _Values.of(r, t, kind, profile, ref_png, test_png)
+    res.quantized = v.quant
+    dom, msk, counted, hidden = _regions(res, r.shape[:2], domain, mask, profile)
+    with np.errstate(invalid="ignore"):
+        diff = v.rf - v.tf
+    diff[bad_px] = np.inf  # quantization took NaN to 0 and -inf to 0: they stay beyond everything
+    dmax = np.abs(diff).max(axis=2)
+    amb = np.zeros(r.shape[:2], bool)  # counted pixels where another texel is conforming
+    if alternative is not None and not profile.exact:
+        amb = np.asarray(alternative[0], bool) & dom & ~msk
+        dmax = _accept_alternatives(res, alternative[1], amb, v, bad_px, diff, dmax, profile)
+    lsb = dmax * 255.0
+    if profile.exact:
+        _exact_verdict(res, r, t, v, ref_png or test_png, bad_px, dom)
+    _statistics(res, diff, dmax, lsb, counted, hidden, amb, profile)
+    if flip and kind == "color" and r.shape[2] == 3 and res.counted_pixels and not res.nonfinite_pixels:
+        _flip_metrics(res, v, counted)
+    if not profile.exact:
+        _profile_verdict(res, profile)
+    heat = np.where(dom, lsb, np.nan)
+    heat = np.where(dom & msk, -1.0, heat)
+    return res, heat
+
+
+@dataclass
+class _Values:
+    """Both sides as compared: float64 in [0, 1] for colour (their 8-bit values when quantized:
+    the profile's ``quantize`` or a PNG side), the values themselves for the other kinds."""
+
+    rf: np.ndarray
+    tf: np.ndarray
+    quant: bool
+    r8: np.ndarray | None = None
+    t8: np.ndarray | None = None
+
+    @staticmethod
+    def of(r, t, kind, profile, ref_png: bool, test_png: bool) -> _Values:
+        if kind == "color" and (profile.quantize or ref_png or test_png):
+            r8 = r if ref_png else to_unorm8(r)
+            t8 = t if test_png else to_unorm8(t)
+            return _Values(r8.astype(np.float64) / 255.0, t8.astype(np.float64) / 255.0, True, r8, t8)
         rf = (r.astype(np.float64) / 255.0) if ref_png else r.astype(np.float64)
         tf = (t.astype(np.float64) / 255.0) if test_png else t.astype(np.float64)
-    h, w = r.shape[:2]
-    dom = np.ones((h, w), bool) if domain is None else np.asarray(domain, bool)
-    msk = np.zeros((h, w), bool) if (mask is None or not profile.edge_mask) else np.asarray(mask, bool)
+        return _Values(rf, tf, False)
+
+
+def _regions(res: StageResult, shape, domain, mask, profile):
+    """The stage's domain, the edge mask (the profile's), the pixels counted (the domain less
+    the mask) and those hidden (in the domain, masked), counted into ``res``."""
+    dom = np.ones(shape, bool) if domain is None else np.asarray(domain, bool)
+    msk = np.zeros(shape, bool) if (mask is None or not profile.edge_mask) else np.asarray(mask, bool)
     counted = dom & ~msk
     res.domain_pixels = int(dom.sum())
     res.masked_pixels = int((dom & msk).sum())
     res.counted_pixels = int(counted.sum())
-    hidden = dom & msk
+    return dom, msk, counted, dom & msk
 
+
+def _accept_alternatives(res: StageResult, values, amb, v: _Values, bad_px, diff, dmax, profile):
+    """At an ambiguous counted pixel (``amb``), a test value beyond the tolerance of the
+    reference's but within it of the conforming alternative's is judged against the
+    alternative's: ``diff`` takes its difference there (in place); the new per-pixel maximum."""
+    a = _as_hwc(values)
+    af = to_unorm8(a).astype(np.float64) / 255.0 if v.quant else a.astype(np.float64)
     with np.errstate(invalid="ignore"):
-        diff = rf - tf
-    diff[bad_px] = np.inf  # quantization took NaN to 0 and -inf to 0: they stay beyond everything
-    d = np.abs(diff)
-    dmax = d.max(axis=2)
-    lsb = dmax * 255.0
-    amb = np.zeros((h, w), bool)  # counted pixels where another texel is conforming
-    if alternative is not None and not profile.exact:
-        amb = np.asarray(alternative[0], bool) & dom & ~msk
-        a = _as_hwc(alternative[1])
-        af = to_unorm8(a).astype(np.float64) / 255.0 if quant else a.astype(np.float64)
-        with np.errstate(invalid="ignore"):
-            adiff = af - tf
-        adiff[bad_px] = np.inf
-        alsb = np.abs(adiff).max(axis=2) * 255.0
-        take = amb & (lsb > profile.tolerance + 1e-6) & (alsb <= profile.tolerance + 1e-6)
-        res.ambiguous_pixels = int(amb.sum())
-        res.ambiguous_accepted = int(take.sum())
-        diff[take] = adiff[take]  # judged against the conforming other texel's value
-        d = np.abs(diff)
-        dmax = d.max(axis=2)
-        lsb = dmax * 255.0
-    if profile.exact:
-        if quant:
-            same = r8 == t8
-        elif r.dtype == t.dtype and not (ref_png or test_png):
-            same = (r.view(np.uint8 if r.dtype.itemsize == 1 else f"u{r.dtype.itemsize}")
-                    == t.view(np.uint8 if t.dtype.itemsize == 1 else f"u{t.dtype.itemsize}"))
-        else:
-            same = rf == tf
-        bad = (~same.all(axis=2) | bad_px) & dom
-        res.share_beyond = float(bad.sum() / max(res.counted_pixels, 1))
-        if bad.any():
-            res.passed = False
-            res.reasons.append(f"{int(bad.sum())} pixels differ")
+        adiff = af - v.tf
+    adiff[bad_px] = np.inf
+    alsb = np.abs(adiff).max(axis=2) * 255.0
+    take = amb & (dmax * 255.0 > profile.tolerance + 1e-6) & (alsb <= profile.tolerance + 1e-6)
+    res.ambiguous_pixels = int(amb.sum())
+    res.ambiguous_accepted = int(take.sum())
+    diff[take] = adiff[take]  # judged against the conforming other texel's value
+    return np.abs(diff).max(axis=2)
+
+
+def _exact_verdict(res: StageResult, r, t, v: _Values, png: bool, bad_px, dom) -> None:
+    """The exact profile: every value of the domain identical (float bits, or 8-bit values)."""
+    if v.quant:
+        same = v.r8 == v.t8
+    elif r.dtype == t.dtype and not png:
+        same = (r.view(np.uint8 if r.dtype.itemsize == 1 else f"u{r.dtype.itemsize}")
+                == t.view(np.uint8 if t.dtype.itemsize == 1 else f"u{t.dtype.itemsize}"))
+    else:
+        same = v.rf == v.tf
+    bad = (~same.all(axis=2) | bad_px) & dom
+    res.share_beyond = float(bad.sum() / max(res.counted_pixels, 1))
+    if bad.any():
+        res.passed = False
+        res.reasons.append(f"{int(bad.sum())} pixels differ")
+
+
+def _statistics(res: StageResult, diff, dmax, lsb, counted, hidden, amb, profile) -> None:
+    """The counted pixels' metrics (max, RMSE, PSNR, the shares within 2/255 and beyond the
+    tolerance, the departing pixels) and what the mask hid."""
     if res.counted_pixels:
-        dc = dmax[counted]
-        res.max_abs = float(dc.max())
+        res.max_abs = float(dmax[counted].max())
         sq = diff[counted]
         mse = float(np.mean(sq * sq))
         res.rmse = math.sqrt(mse)
@@ -587,33 +627,35 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
             res.share_beyond = float(np.mean(lsb[counted] > profile.tolerance + eps))
         res.departing_pixels = int((lsb[counted] > diagnose.DEPART + eps).sum())
     if hidden.any():  # not judged, but reported: what the mask hid, and its worst
-        dh = dmax[hidden]
-        res.masked_max_abs = float(dh.max())
+        res.masked_max_abs = float(dmax[hidden].max())
         res.masked_beyond = int((lsb[hidden] > profile.tolerance + 1e-6).sum())
-    if flip and kind == "color" and r.shape[2] == 3 and res.counted_pixels and not res.nonfinite_pixels:
-        # uncounted pixels (outside the domain, masked) take the reference's value, so that
-        # FLIP's spatial filters do not spread their differences onto counted neighbours
-        fm = _flip(np.clip(rf, 0, 1), np.clip(np.where(counted[..., None], tf, rf), 0, 1))
-        if fm is not None:
-            vals = fm[counted]
-            res.flip_mean = float(vals.mean())
-            res.flip_p95 = float(np.percentile(vals, 95))
-            res.flip_p99 = float(np.percentile(vals, 99))
-    if not profile.exact:
-        if res.share_beyond > profile.max_share_beyond:
-            res.passed = False
-            res.reasons.append(
-                f"{100 * res.share_beyond:.3g}% of pixels beyond {profile.tolerance}/255 (limit {100 * profile.max_share_beyond:.3g}%)"
-            )
-        if profile.flip_mean_max is not None and res.flip_mean is not None and res.flip_mean > profile.flip_mean_max:
-            res.passed = False
-            res.reasons.append(f"FLIP mean {res.flip_mean:.4f} > {profile.flip_mean_max}")
-        if profile.flip_p99_max is not None and res.flip_p99 is not None and res.flip_p99 > profile.flip_p99_max:
-            res.passed = False
-            res.reasons.append(f"FLIP p99 {res.flip_p99:.4f} > {profile.flip_p99_max}")
-    heat = np.where(dom, lsb, np.nan)
-    heat = np.where(dom & msk, -1.0, heat)
-    return res, heat
+
+
+def _flip_metrics(res: StageResult, v: _Values, counted) -> None:
+    """FLIP's mean and percentiles over the counted pixels (none without flip-evaluator)."""
+    # uncounted pixels (outside the domain, masked) take the reference's value, so that
+    # FLIP's spatial filters do not spread their differences onto counted neighbours
+    fm = _flip(np.clip(v.rf, 0, 1), np.clip(np.where(counted[..., None], v.tf, v.rf), 0, 1))
+    if fm is not None:
+        vals = fm[counted]
+        res.flip_mean = float(vals.mean())
+        res.flip_p95 = float(np.percentile(vals, 95))
+        res.flip_p99 = float(np.percentile(vals, 99))
+
+
+def _profile_verdict(res: StageResult, profile) -> None:
+    """A tolerance profile's limits: the share beyond the tolerance, FLIP's mean and p99."""
+    if res.share_beyond > profile.max_share_beyond:
+        res.passed = False
+        res.reasons.append(
+            f"{100 * res.share_beyond:.3g}% of pixels beyond {profile.tolerance}/255 (limit {100 * profile.max_share_beyond:.3g}%)"
+        )
+    if profile.flip_mean_max is not None and res.flip_mean is not None and res.flip_mean > profile.flip_mean_max:
+        res.passed = False
+        res.reasons.append(f"FLIP mean {res.flip_mean:.4f} > {profile.flip_mean_max}")
+    if profile.flip_p99_max is not None and res.flip_p99 is not None and res.flip_p99 > profile.flip_p99_max:
+        res.passed = False
+        res.reasons.append(f"FLIP p99 {res.flip_p99:.4f} > {profile.flip_p99_max}")
 
 
 RANGE_SLACK = 1.0 / 255.0  # a float target may overshoot its nominal range by rounding; one 8-bit step
