@@ -78,7 +78,8 @@ def who(out):
 import numpy as np
 numba.set_num_threads(2)
 seen = {}
-for kind, limit in threads.SERIAL_BELOW.items():
+for kind in threads.SERIAL_BELOW:
+    limit = threads.serial_below(kind, 2)
     with threads.sized(kind, limit - 1):
         inside_small = numba.get_num_threads()
         ids = np.zeros(4096, np.int64)
@@ -93,13 +94,14 @@ try:
 except KeyError:
     pass
 seen["after_error"] = numba.get_num_threads()
+seen["limits"] = [threads.SERIAL_BELOW["pixels"]] + [threads.serial_below("pixels", n) for n in (1, 2, 4, 16)]
 print(json.dumps(seen))
 """
 
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs two cores for a pool of two threads")
 def test_a_small_kernel_runs_on_the_calling_thread_and_the_pool_comes_back():
-    """``threads.sized``: below its kind's limit the block's parallel kernels run on the calling
+    """``threads.sized``: below its kind's limit for the pool (``serial_below``) the block's parallel kernels run on the calling
     thread alone (numba's thread id 0 for every iteration), at the limit the pool is used; the
     thread count is restored after the block, also when the block raises."""
     base = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
@@ -108,6 +110,8 @@ def test_a_small_kernel_runs_on_the_calling_thread_and_the_pool_comes_back():
     assert proc.returncode == 0, proc.stderr[-2000:]
     seen = json.loads(proc.stdout.strip().splitlines()[-1])
     assert seen.pop("after_error") == 2
+    base, *limits = seen.pop("limits")
+    assert limits == [base, base, base // 2, base // 8]  # a larger pool shares smaller work
     for kind, (inside_small, small_ids, inside_large, after) in seen.items():
         assert inside_small == 1 and small_ids == [0], (kind, seen[kind])
         assert inside_large == 2 and after == 2, (kind, seen[kind])

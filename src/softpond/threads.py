@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import os
 import threading
-from contextlib import contextmanager
 
 # libgomp's spin iterations before a waiting thread sleeps; measured by scripts/thread_load.py
 # (docs/performance.md, "Threads under load")
@@ -84,38 +83,55 @@ def start_pool() -> str:
 
 # -- small kernels on the calling thread -----------------------------------------------------------
 
-# Items below which a parallel kernel runs on the calling thread alone, per kind of work: about
-# 50-100 us of serial work on this machine type (scripts/kernel_times.py). Waking the pool for less
-# costs more than it saves where the machine is quiet, and where other processes share the cores
-# each parallel kernel ends at a barrier that may wait a whole timeslice (milliseconds) for a thread
-# the kernel scheduler set aside: a frame runs some forty kernels, most of them this small
-# (docs/performance.md, "Small kernels on the calling thread").
+# Items below which a parallel kernel runs on the calling thread alone, per kind of work, for a
+# pool of 2 threads; a pool of n threads shares work n/2 times as large as well, so its limit is
+# 2/n of these. About 50-100 us of serial work on this machine type (scripts/kernel_times.py):
+# waking the pool for less costs more than it saves where the machine is quiet, and where other
+# processes share the cores each parallel kernel ends at a barrier that may wait a whole
+# timeslice (milliseconds) for a thread the kernel scheduler set aside; a frame runs some forty
+# kernels, most of them this small (docs/performance.md, "Small kernels on the calling thread").
 SERIAL_BELOW = {
-    "texels": 1 << 20,  # filling a target: a memset per item
-    "points": 1 << 15,  # transforming a position
+    "texels": 1 << 18,  # filling a target: a store per item (a fresh buffer's first touch faults its pages)
+    "points": 1 << 14,  # transforming a position
     "vertices": 4096,  # a vertex's clip codes and screen position
     "triangles": 8192,  # a triangle's setup
     "pixels": 1024,  # shading a pixel
 }
 
 
-@contextmanager
-def sized(kind: str, items: int):
-    """Run the parallel kernels called in the block on the calling thread alone when ``items``
-    of work of this ``kind`` (``SERIAL_BELOW``) are too few to share. numba's parallel loop then
-    runs its one chunk on the caller and no other thread wakes. The bits do not depend on it
-    (no kernel's result depends on the threads: module docstring)."""
-    from numba.np.ufunc.parallel import get_num_threads, set_num_threads  # numba's own (``numba.*`` re-exports)
+def serial_below(kind: str, threads: int) -> int:
+    """``SERIAL_BELOW[kind]`` for a pool of ``threads`` (2/n of the 2-thread limit)."""
+    return SERIAL_BELOW[kind] * 2 // max(threads, 2)
 
-    if items >= SERIAL_BELOW[kind]:
-        yield
-        return
-    n = get_num_threads()
-    if n == 1:
-        yield
-        return
-    set_num_threads(1)
-    try:
-        yield
-    finally:
-        set_num_threads(n)
+
+class sized:
+    """``with sized(kind, items):`` runs the parallel kernels called in the block on the calling
+    thread alone when ``items`` of work of this ``kind`` are too few to share among the pool's
+    threads (``serial_below``). numba's parallel loop then runs its one chunk on the caller and
+    no other thread wakes. The bits do not depend on it (no kernel's result depends on the
+    threads: module docstring). A class, not a generator: a frame enters it some forty times,
+    and work at or above the 2-thread limit is shared without asking numba for the pool's size."""
+
+    __slots__ = ("kind", "items", "restore")
+
+    def __init__(self, kind: str, items: int):
+        self.kind, self.items, self.restore = kind, items, 0
+
+    def __enter__(self):
+        if self.items >= SERIAL_BELOW[self.kind]:  # shared by any pool (its limit is at most this)
+            return self
+        from numba.np.ufunc.parallel import get_num_threads, set_num_threads  # numba's own (``numba.*`` re-exports)
+
+        n = get_num_threads()
+        if n > 1 and self.items < serial_below(self.kind, n):
+            set_num_threads(1)
+            self.restore = n
+        return self
+
+    def __exit__(self, *exc):
+        if self.restore:
+            from numba.np.ufunc.parallel import set_num_threads
+
+            set_num_threads(self.restore)
+            self.restore = 0
+        return False
