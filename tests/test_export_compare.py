@@ -406,7 +406,13 @@ def test_kit_masks_cover_the_water_lookups_of_map_edges(kit):
     out, m, scene, frame = kit
     masks = compare.kit_masks(out)
     assert set(masks) == set(m["stages"])
-    main = compare.edge_mask(frame.passes["main"].vis.tri_id, compare._pass_triangles(out, m, m["passes"][2]))
+    def pass_mask(name, p):  # the pass's edge mask and the pixels sub-pixel snapping may move (tools.subpixel)
+        mask = compare.edge_mask(frame.passes[name].vis.tri_id, compare._pass_triangles(out, m, p))
+        if p.get("subpixel_mask"):
+            mask |= np.load(out / p["subpixel_mask"]) > 0
+        return mask
+
+    main = pass_mask("main", m["passes"][2])
     assert np.array_equal(masks["scene"], main)
     water = frame["water_mask"] > 0
     extra = masks["final"] & ~main
@@ -415,8 +421,7 @@ def test_kit_masks_cover_the_water_lookups_of_map_edges(kit):
     # a water pixel gains exactly when its bilinear lookup touches a masked texel of a map
     look = frame["projected_uv"] + frame["perturbation"]
     mw, mh = m["map_size"]
-    edges = [compare.edge_mask(frame.passes[n].vis.tri_id, compare._pass_triangles(out, m, p))
-             for n, p in (("refraction", m["passes"][0]), ("reflection", m["passes"][1]))]
+    edges = [pass_mask(n, p) for n, p in (("refraction", m["passes"][0]), ("reflection", m["passes"][1]))]
     ys, xs = np.nonzero(water & ~main)
     for y, x in zip(ys[::7], xs[::7]):
         i0 = int(np.floor(look[y, x, 0] * mw - 0.5))
