@@ -429,8 +429,8 @@ def linear_block(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au,
     """``linear_px`` at pixels 0..n-1 of ``u``, ``v``, ``lam`` (n = len(u)) into ``out[:, :n]``,
     the same bits: the compiled shaders' lookups, a chunk of pixels at a time.
 
-    Per block of LINEAR_BLOCK pixels, in loops over the pixels that LLVM runs in SIMD: the
-    taps (``_block_taps``: each pixel's levels, per level the texel coordinate along u, then
+    Per block of LINEAR_BLOCK pixels, in branch-free loops over the pixels (which LLVM may run
+    in SIMD: scripts/vector_loops.py counts what it does): the taps (``_block_taps``: each pixel's levels, per level the texel coordinate along u, then
     along v, then the four taps' flat offsets; the few pixels whose taps leave the texture
     addressed one at a time), then the blends (``_block_blend``), reading their texels straight
     from the texture (gathers). No loop writes more than four rows (past that LLVM gives up on
