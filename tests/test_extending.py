@@ -248,9 +248,9 @@ def test_the_blends_are_written_once():
                 defined.setdefault(node.name, []).append(str(path.relative_to(ROOT)))
     assert defined == {name: ["src/softpond/shading/formulas.py"] for name in BLENDS}, defined
     assert water_kernel.formulas.murk_mix is water.murk_mix and water_kernel.formulas.final_mix is water.final_mix
-    chunk = ast.unparse(next(n for n in ast.walk(ast.parse((SRC / "shading" / "water_kernel.py").read_text()))
-                             if isinstance(n, ast.FunctionDef) and n.name == "_water_chunk"))
-    assert "formulas.murk_mix(" in chunk and "formulas.final_mix(" in chunk
+    shade = ast.unparse(next(n for n in ast.walk(ast.parse((SRC / "shading" / "water_kernel.py").read_text()))
+                             if isinstance(n, ast.FunctionDef) and n.name == "_shade"))  # the chunk's steps 6-8
+    assert "formulas.murk_mix(" in shade and "formulas.final_mix(" in shade
     restated = {str(p.relative_to(ROOT)): _blend_restatements(ast.parse(p.read_text())) for p in sorted(SRC.rglob("*.py"))}
     assert not {k: v for k, v in restated.items() if v}
 

@@ -73,41 +73,60 @@ def _water_kernel(frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stage
 
 @njit
 def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod, outs, stages, bad):
-    """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_water_kernel``."""
-    pixels, tri_id, bary, off, tris = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris
-    table, cu = frags.table, frags.cols
-    out, mask = outs
-    st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec = stages
-    wave_tri = u.wave_trilinear
-    ts = u.tex_scale
-    w0_w, w0_h = np.float32(wave0.widths[0]), np.float32(wave0.heights[0])  # level 0's size
-    w1_w, w1_h = np.float32(wave1.widths[0]), np.float32(wave1.heights[0])
-    same_lod = w0_w == w1_w and w0_h == w1_h and wave0.lmax == wave1.lmax
-    pair = map_lod.reflection == map_lod.refraction and same_layout(refl, refr)  # the two maps' lookups as one
-    ex0, ey0, ez0 = u.eye
-    lx, ly, lz = u.to_light
+    """Pixels ``pixels[start:stop]`` (at most CHUNK) of ``_water_kernel``, in the paper's steps.
+
+    Each step is a function of its own over the chunk's rows: loops over the pixels, gathers apart
+    from arithmetic, at most four rows written per loop (LLVM runs those in SIMD), and the
+    lookups of a map at once (``kernel_common.lookup``: the sampler's bits)."""
     n = stop - start
     t0 = np.empty((wave0.channels, CHUNK), dtype=np.float32)
     t1 = np.empty((wave1.channels, CHUNK), dtype=np.float32)
     tr = np.empty((refl.channels, CHUNK), dtype=np.float32)
     tf = np.empty((refr.channels, CHUNK), dtype=np.float32)
     tb = np.empty((bmap.channels, CHUNK), dtype=np.float32)
-    # Per pixel, what the second loop needs of the first: the normal, the light term s, the
-    # two pow bases and exponents' results, the eye vector; a flag for pixels skipped.
-    sc = np.empty((_N_SCRATCH, CHUNK), dtype=np.float32)
-    ok = np.empty(CHUNK, dtype=np.bool_)
-    fine = np.empty(CHUNK, dtype=np.bool_)
+    sc = np.empty((_N_SCRATCH, CHUNK), dtype=np.float32)  # the steps' rows (_NX ... _SB)
+    ok = np.empty(CHUNK, dtype=np.bool_)  # the pixel is shaded (its lookups are finite)
     # The lookups' coordinates and LODs (``LOOK_*`` rows; 0, a valid lookup, where a pixel is
-    # skipped): the chunk's lookups of a map run at once (sampler.linear_block, the sampler's
-    # bits, its blends in SIMD). ``look0``, ``look1``: the wave maps', then the reflection and
-    # refraction maps' (the same coordinates, each map's LOD), then ``look0`` the bias map's.
+    # skipped). ``look0``, ``look1``: the wave maps', then the reflection and refraction maps'
+    # (the same coordinates, each map's LOD), then ``look0`` the bias map's.
     look0 = np.empty((LOOK_ROWS, CHUNK), dtype=np.float32)
     look1 = np.empty((LOOK_ROWS, CHUNK), dtype=np.float32)
-    # 1-2: the scrolling wave maps' coordinates and LODs: the uv footprint
-    # (uv_footprint_block), then the LODs and the finiteness test in SIMD loops.
-    gathered = np.empty((GATHER_ROWS, CHUNK), dtype=np.float32)
-    fp = np.empty((FP_ROWS, CHUNK), dtype=np.float32)
-    uv_footprint_block(frags, start, n, cu, ts, gathered, fp)
+    gathered = np.empty((GATHER_ROWS, CHUNK), dtype=np.float32)  # each pixel's triangle
+    fp = np.empty((FP_ROWS, CHUNK), dtype=np.float32)  # the uv and its footprint
+    # 1: the scrolling wave maps
+    uv_footprint_block(frags, start, n, frags.cols, u.tex_scale, gathered, fp)
+    _wave_lookups_at(wave0, wave1, u, fp, n, look0, look1, ok, bad)
+    lookup(wave0, look0, n, u.wave_trilinear, _WRAP, _WRAP, t0)
+    lookup(wave1, look1, n, u.wave_trilinear, _WRAP, _WRAP, t1)
+    # 2-3: the averaged normal, the eye vector, the bases of the two pows, then the pows over the
+    # chunk at once (detmath.pow_s32_block: pow_s32's bits in SIMD)
+    _normal_and_bases(frags, start, n, t0, t1, gathered, u, sc)
+    detmath.pow_s32_block(sc[_R_EYE, :n], u.spec_power, sc[_SPEC, :n])
+    detmath.pow_s32_block(sc[_C, :n], u.refract_power, sc[_FRES, :n])
+    # 4-6: the projective coordinates perturbed by the ripple, then the two maps' lookups
+    _map_lookups_at(u, map_lod, sc, n, ok, look0, look1, bad)
+    if map_lod.reflection == map_lod.refraction and same_layout(refl, refr):  # the taps found once
+        lookup_pair(refl, refr, look0, n, u.map_trilinear, _CLAMP, _CLAMP, tr, tf)
+    else:
+        lookup(refl, look0, n, u.map_trilinear, _CLAMP, _CLAMP, tr)
+        lookup(refr, look1, n, u.map_trilinear, _CLAMP, _CLAMP, tf)
+    if u.bias_map:  # the bias map at the uv, bilinear level 0 (look0 free again: the lookups are done)
+        _bias_lookup_at(fp, n, ok, look0, bad)
+        lookup(bmap, look0, n, _NO_MIPS, _CLAMP, _CLAMP, tb)
+    # 6-8: the murk blend, the Fresnel weight, the specular term, the final colour; the writes
+    _shade(u, sc, tr, tf, tb, n)
+    _write(frags.pixels, start, n, ok, sc, tr, tf, outs, stages)
+
+
+@njit
+def _wave_lookups_at(wave0, wave1, u, fp, n, look0, look1, ok, bad):
+    """Steps 1-2's lookups: the wave maps' LODs from the footprint (trilinear maps; the second
+    map's is the first's where size and levels are), then their coordinates, the uv scrolled by
+    the wave map offsets; ``ok`` false and ``bad`` set where the footprint is not finite."""
+    wave_tri = u.wave_trilinear
+    w0_w, w0_h = np.float32(wave0.widths[0]), np.float32(wave0.heights[0])  # level 0's size
+    w1_w, w1_h = np.float32(wave1.widths[0]), np.float32(wave1.heights[0])
+    same_lod = w0_w == w1_w and w0_h == w1_h and wave0.lmax == wave1.lmax
     for j in range(n):
         lam0 = _F0
         lam1 = _F0
@@ -134,11 +153,16 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
     for j in range(n):
         if not ok[j]:
             bad[0] = 1
-    lookup(wave0, look0, n, wave_tri, _WRAP, _WRAP, t0)  # the two wave maps
-    lookup(wave1, look1, n, wave_tri, _WRAP, _WRAP, t1)
-    # Loop 2: the averaged normal, 3 the bases of the two pows. Its gathers first (the world
-    # position; loop 3's clip position from the footprint's), then its arithmetic in a loop of its own, which
-    # LLVM vectorizes; every pixel (a skipped one's values are defined and unused).
+
+
+@njit
+def _normal_and_bases(frags, start, n, t0, t1, gathered, u, sc):
+    """Steps 2-3 into ``sc``: the world position's gathers and the clip position (from the
+    footprint's gathers), then in SIMD loops the averaged normal, the vector to the eye, and
+    the bases of the specular and Fresnel pows with the light term ``s``."""
+    pixels, tri_id, bary, off, tris, table = frags.pixels, frags.tri_id, frags.bary, frags.off, frags.tris, frags.table
+    ex0, ey0, ez0 = u.eye
+    lx, ly, lz = u.to_light
     for j in range(n):
         i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
         sc[_EX, j] = interp(table, i0, i1, i2, b0, b1, b2, _X)
@@ -165,9 +189,14 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
         sc[_R_EYE, j] = fmax(formulas.dot3(rx, ry, rz, tx, ty, tz), _F0)
         sc[_S, j] = fmax(ln, _F0)
         sc[_C, j] = fmax(formulas.dot3(tx, ty, tz, nx, ny, nz), _F0)
-    # The two pows over the chunk at once: detmath.pow_s32_block, pow_s32's bits in SIMD.
-    detmath.pow_s32_block(sc[_R_EYE, :n], u.spec_power, sc[_SPEC, :n])
-    detmath.pow_s32_block(sc[_C, :n], u.refract_power, sc[_FRES, :n])
+
+
+@njit
+def _map_lookups_at(u, map_lod, sc, n, ok, look0, look1, bad):
+    """Steps 4-6's coordinates: the projective texture coordinates, the ripple perturbation
+    with the v-edge modulation, the maps' coordinates and LODs; ``ok`` false and ``bad`` set where
+    they are not finite."""
+    fine = np.empty(CHUNK, dtype=np.bool_)
     for j in range(n):  # 4: projective texture coordinates
         sc[_PU, j] = formulas.projected_u(sc[_CX, j], sc[_CW, j])
         sc[_PV, j] = formulas.projected_v(sc[_CY, j], sc[_CW, j])
@@ -190,25 +219,29 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
         if ok[j] and not fine[j]:
             bad[0] = 1
             ok[j] = False
-    # reflection, refraction: both at the same coordinates
-    if pair:  # the same coordinates, LOD and layout: the taps found once
-        lookup_pair(refl, refr, look0, n, u.map_trilinear, _CLAMP, _CLAMP, tr, tf)
-    else:
-        lookup(refl, look0, n, u.map_trilinear, _CLAMP, _CLAMP, tr)
-        lookup(refr, look1, n, u.map_trilinear, _CLAMP, _CLAMP, tf)
-    if u.bias_map:  # the bias map at the uv, bilinear level 0 (look0 free again: the lookups are done)
-        for j in range(n):
-            look0[LOOK_U, j] = _F0
-            look0[LOOK_V, j] = _F0
-            look0[LOOK_LOD, j] = _F0
-            if ok[j]:
-                if np.isfinite(fp[FP_U, j]) and np.isfinite(fp[FP_V, j]):
-                    look0[LOOK_U, j] = fp[FP_U, j]
-                    look0[LOOK_V, j] = fp[FP_V, j]
-                else:
-                    bad[0] = 1
-                    ok[j] = False
-        lookup(bmap, look0, n, _NO_MIPS, _CLAMP, _CLAMP, tb)
+
+
+@njit
+def _bias_lookup_at(fp, n, ok, look0, bad):
+    """The bias map's coordinates: the uv, at level 0; ``ok`` false and ``bad`` set where the uv
+    is not finite."""
+    for j in range(n):
+        look0[LOOK_U, j] = _F0
+        look0[LOOK_V, j] = _F0
+        look0[LOOK_LOD, j] = _F0
+        if ok[j]:
+            if np.isfinite(fp[FP_U, j]) and np.isfinite(fp[FP_V, j]):
+                look0[LOOK_U, j] = fp[FP_U, j]
+                look0[LOOK_V, j] = fp[FP_V, j]
+            else:
+                bad[0] = 1
+                ok[j] = False
+
+
+@njit
+def _shade(u, sc, tr, tf, tb, n):
+    """Steps 6-8: the murk blend on the refracted colour (in place), the Fresnel weight with its
+    bias and falloff, the specular term, the final colour (``shading.formulas``)."""
     if u.murk > _F0:  # 6: the murk blend, on the refracted colour in place
         for c in range(3):
             for j in range(n):
@@ -232,6 +265,13 @@ def _water_chunk(start, stop, frags, wave0, wave1, refl, refr, bmap, u, map_lod,
         for j in range(n):
             sc[_OR + c, j] = formulas.final_mix(tr[c, j], tf[c, j], sc[_WT, j], sc[_S, j], sc[_SR + c, j], d[c], a[c],
                                                 ld[c], la[c], luna)
+
+
+@njit
+def _write(pixels, start, n, ok, sc, tr, tf, outs, stages):
+    """The shaded pixels' colour and mask, and each stage the frame asks for."""
+    out, mask = outs
+    st_normal, st_puv, st_pert, st_refr, st_refl, st_fres, st_spec = stages
     for j in range(n):
         if not ok[j]:
             continue
