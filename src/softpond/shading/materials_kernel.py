@@ -31,6 +31,10 @@ _EPS = np.float32(1e-20)
 _WRAP = np.int64(ADDRESS_MODES["wrap"])  # the sampler's table's mode, typed int64 as linear_block takes it
 _MIPS = np.bool_(True)  # typed bool: one specialization of linear_block
 _NO_MIPS = np.bool_(False)
+# Rows of the textured chunk's attributes: the normal, then the colour in its rows 0-2; the height y.
+(_NX, _NY, _NZ, _PY) = range(4)
+# Rows of the terrain stack's lookup: sand, grass, rock from these rows on (three channels each).
+_SAND_T, _GRASS_T, _ROCK_T = 0, 3, 6
 # Rows of the terrain chunk's weights: mud, grass, rock (_terrain_lookups reads grass and rock).
 (_MUD_W, _GRASS_W, _ROCK_W) = range(3)
 _TERRAIN_ROWS = 3
@@ -44,7 +48,7 @@ def _n_dot_l(attr, n, to_light, ndl):
     """``materials._lit``'s n . L of the chunk's normals (``attr`` rows 0-2), renormalized, into
     ``ndl``; ``to_light`` the ``Light`` record's."""
     for j in range(n):
-        nx, ny, nz = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
+        nx, ny, nz = normalize(attr[_NX, j], attr[_NY, j], attr[_NZ, j], _EPS)
         ndl[j] = formulas.dot3(nx, ny, nz, to_light[0], to_light[1], to_light[2])
 
 
@@ -105,12 +109,12 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
     for j in range(n):
         if not ok[j]:
             bad[0] = 1  # the sampler refuses it: the caller runs the reference, which says so
-    attr = np.empty((4, CHUNK), dtype=np.float32)  # the normal and y, then the colour
+    attr = np.empty((_PY + 1, CHUNK), dtype=np.float32)  # the normal and y, then the colour
     for j in range(n):
         i0, i1, i2, b0, b1, b2 = corner(pixels[start + j], tri_id, bary, off, tris)
         for c in range(3):
-            attr[c, j] = interp(table, i0, i1, i2, b0, b1, b2, col_normal + c)
-        attr[3, j] = interp(table, i0, i1, i2, b0, b1, b2, col_y)
+            attr[_NX + c, j] = interp(table, i0, i1, i2, b0, b1, b2, col_normal + c)
+        attr[_PY, j] = interp(table, i0, i1, i2, b0, b1, b2, col_y)
     to_light, ambient, diffuse, k_a = light.to_light, light.ambient, light.diffuse, surf.ambient_k
     ndl = np.empty(CHUNK, dtype=np.float32)  # the renormalized normal's n . L
     if not terrain:
@@ -123,21 +127,21 @@ def _textured_chunk(start, stop, frags, tex, base, surf, light, terrain, out, ba
         mud_e, grass_e, rock_e, slope_e = ss[MUD], ss[GRASS], ss[ROCK], ss[SLOPE]
         wts = np.empty((_TERRAIN_ROWS, CHUNK), dtype=np.float32)
         for j in range(n):  # the normal, normalized once here for the slope weight and kept for the shader
-            attr[0, j], attr[1, j], attr[2, j] = normalize(attr[0, j], attr[1, j], attr[2, j], _EPS)
+            attr[_NX, j], attr[_NY, j], attr[_NZ, j] = normalize(attr[_NX, j], attr[_NY, j], attr[_NZ, j], _EPS)
         for j in range(n):  # the layers' weights
-            py = attr[3, j]
+            py = attr[_PY, j]
             mud = formulas.smoothstep(py, mud_e[0], mud_e[1], mud_e[2] != 0)
             wts[_MUD_W, j] = mud
             wts[_GRASS_W, j] = formulas.smoothstep(py, grass_e[0], grass_e[1], grass_e[2] != 0)
             wts[_ROCK_W, j] = formulas.rock_weight(formulas.smoothstep(py, rock_e[0], rock_e[1], rock_e[2] != 0),
-                                                   formulas.smoothstep(attr[1, j], slope_e[0], slope_e[1],
+                                                   formulas.smoothstep(attr[_NY, j], slope_e[0], slope_e[1],
                                                                        slope_e[2] != 0), mud)
         _terrain_lookups(tex, base, look, wts, n, tmp)
         _n_dot_l(attr, n, to_light, ndl)
         for c in range(3):  # the layers blended and lit, channel by channel
             for j in range(n):
-                sand = formulas.mud_tinted(tmp[c, j], surf.mud_tint[c], wts[_MUD_W, j])
-                color = formulas.terrain_color(sand, tmp[3 + c, j], tmp[6 + c, j], wts[_GRASS_W, j], wts[_ROCK_W, j])
+                sand = formulas.mud_tinted(tmp[_SAND_T + c, j], surf.mud_tint[c], wts[_MUD_W, j])
+                color = formulas.terrain_color(sand, tmp[_GRASS_T + c, j], tmp[_ROCK_T + c, j], wts[_GRASS_W, j], wts[_ROCK_W, j])
                 attr[c, j] = formulas.lit(color, ndl[j], ambient[c], k_a, diffuse[c])
     for j in range(n):
         if ok[j]:
@@ -164,7 +168,7 @@ def _terrain_lookups(tex, base, look, wts, n, tmp):
         return
     if counts[0] == 0 and base.channels == 3:  # every pixel sand only (the refraction map's)
         lookup(base, look, n, _MIPS, _WRAP, _WRAP, tmp[:3])
-        tmp[3:, :n] = _F0
+        tmp[_GRASS_T:, :n] = _F0
         return
     packed_look = np.empty((LOOK_ROWS, CHUNK), dtype=np.float32)
     for s in range(2):

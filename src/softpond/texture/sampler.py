@@ -422,6 +422,14 @@ def linear_px(packed, offsets, widths, heights, nc, u, v, lam, trilinear, au, av
 
 
 LINEAR_BLOCK = 64  # pixels per pass of linear_block: its rows stay in L1
+# Rows of linear_block's scratch (_block_scratch): the weights (g, f) of levels k and k + 1; a
+# level's width, height and first texel; the weights (a, b) along u and v; the taps 00, 10, 01,
+# 11 (column, row); whether both taps along u, along v are inside the texture.
+_G, _F = 0, 1
+_WIDTH, _HEIGHT, _FIRST = 0, 1, 2
+_A, _B = 0, 1
+_T00, _T10, _T01, _T11 = 0, 1, 2, 3
+_ALONG_U, _ALONG_V = 0, 1
 
 
 @njit
@@ -476,40 +484,40 @@ def _block_taps(offsets, widths, heights, nc, u, v, lam, trilinear, au, av, s0, 
     m = min(LINEAR_BLOCK, u.shape[0] - s0)
     for j in range(m):
         k, f, g = _levels(lam[s0 + j], trilinear, nmax)
-        gf[0, j] = g
-        gf[1, j] = f
+        gf[_G, j] = g
+        gf[_F, j] = f
         k1 = k + 1 if f > _F0 else k
-        size[0, 0, j], size[1, 0, j], size[2, 0, j] = widths[k], heights[k], offsets[k]
-        size[0, 1, j], size[1, 1, j], size[2, 1, j] = widths[k1], heights[k1], offsets[k1]
+        size[_WIDTH, 0, j], size[_HEIGHT, 0, j], size[_FIRST, 0, j] = widths[k], heights[k], offsets[k]
+        size[_WIDTH, 1, j], size[_HEIGHT, 1, j], size[_FIRST, 1, j] = widths[k1], heights[k1], offsets[k1]
     two = False
     for j in range(m):
-        two = two or gf[1, j] > _F0
+        two = two or gf[_F, j] > _F0
     for lv in range(2 if two else 1):
         for j in range(m):
-            w = size[0, lv, j]
+            w = size[_WIDTH, lv, j]
             x = _axis_x(u[s0 + j], w, au, False)
             f = np.floor(x)
             ix[j] = np.int64(f)
-            wts[lv, 0, j] = x - f
-            inside[0, j] = ix[j] >= 0 and ix[j] + 1 < w
+            wts[lv, _A, j] = x - f
+            inside[_ALONG_U, j] = ix[j] >= 0 and ix[j] + 1 < w
         for j in range(m):
-            h = size[1, lv, j]
+            h = size[_HEIGHT, lv, j]
             y = _axis_x(v[s0 + j], h, av, False)
             f = np.floor(y)
             iy[j] = np.int64(f)
-            wts[lv, 1, j] = y - f
-            inside[1, j] = iy[j] >= 0 and iy[j] + 1 < h
+            wts[lv, _B, j] = y - f
+            inside[_ALONG_V, j] = iy[j] >= 0 and iy[j] + 1 < h
         for j in range(m):
-            row = size[0, lv, j] * nc
-            r0 = size[2, lv, j] + iy[j] * row
-            offs[lv, 0, j] = r0 + ix[j] * nc
-            offs[lv, 1, j] = r0 + ix[j] * nc + nc
-            offs[lv, 2, j] = r0 + row + ix[j] * nc
-            offs[lv, 3, j] = r0 + row + ix[j] * nc + nc
+            row = size[_WIDTH, lv, j] * nc
+            r0 = size[_FIRST, lv, j] + iy[j] * row
+            offs[lv, _T00, j] = r0 + ix[j] * nc
+            offs[lv, _T10, j] = r0 + ix[j] * nc + nc
+            offs[lv, _T01, j] = r0 + row + ix[j] * nc
+            offs[lv, _T11, j] = r0 + row + ix[j] * nc + nc
         for j in range(m):
-            if not (inside[0, j] and inside[1, j]):
-                (offs[lv, 0, j], offs[lv, 1, j], offs[lv, 2, j], offs[lv, 3, j],
-                 _, _) = _bilerp_taps(size[2, lv, j], size[0, lv, j], size[1, lv, j], nc, u[s0 + j], v[s0 + j],
+            if not (inside[_ALONG_U, j] and inside[_ALONG_V, j]):
+                (offs[lv, _T00, j], offs[lv, _T10, j], offs[lv, _T01, j], offs[lv, _T11, j],
+                 _, _) = _bilerp_taps(size[_FIRST, lv, j], size[_WIDTH, lv, j], size[_HEIGHT, lv, j], nc, u[s0 + j], v[s0 + j],
                                       au, av)
     return m, two
 
@@ -520,21 +528,21 @@ def _block_blend(packed, nc, scratch, s0, m, two, out):
     into ``out[:, s0:s0 + m]``, channel by channel; a block whose pixels all have one level (a
     bilinear lookup: the sky's clouds, the water's maps; a magnified trilinear one) neither
     reads nor blends a second."""
-    gf, wts, offs = scratch[0], scratch[5], scratch[6]
+    gf, _, _, _, _, wts, offs = scratch
     if not two:
         for c in range(nc):
             for j in range(m):
-                out[c, s0 + j] = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], packed[offs[0, 0, j] + c],
-                                                   packed[offs[0, 1, j] + c], packed[offs[0, 2, j] + c],
-                                                   packed[offs[0, 3, j] + c])
+                out[c, s0 + j] = gf[_G, j] * _blend(wts[0, _A, j], wts[0, _B, j], packed[offs[0, _T00, j] + c],
+                                                    packed[offs[0, _T10, j] + c], packed[offs[0, _T01, j] + c],
+                                                    packed[offs[0, _T11, j] + c])
         return
     for c in range(nc):
         for j in range(m):
-            r = gf[0, j] * _blend(wts[0, 0, j], wts[0, 1, j], packed[offs[0, 0, j] + c], packed[offs[0, 1, j] + c],
-                                  packed[offs[0, 2, j] + c], packed[offs[0, 3, j] + c])
-            s1 = _blend(wts[1, 0, j], wts[1, 1, j], packed[offs[1, 0, j] + c], packed[offs[1, 1, j] + c],
-                        packed[offs[1, 2, j] + c], packed[offs[1, 3, j] + c])
-            out[c, s0 + j] = r + gf[1, j] * s1 if gf[1, j] > _F0 else r
+            r = gf[_G, j] * _blend(wts[0, _A, j], wts[0, _B, j], packed[offs[0, _T00, j] + c], packed[offs[0, _T10, j] + c],
+                                   packed[offs[0, _T01, j] + c], packed[offs[0, _T11, j] + c])
+            s1 = _blend(wts[1, _A, j], wts[1, _B, j], packed[offs[1, _T00, j] + c], packed[offs[1, _T10, j] + c],
+                        packed[offs[1, _T01, j] + c], packed[offs[1, _T11, j] + c])
+            out[c, s0 + j] = r + gf[_F, j] * s1 if gf[_F, j] > _F0 else r
 
 
 @njit(parallel=True)
