@@ -65,7 +65,7 @@ def test_the_kit_marks_what_the_precision_allows_and_carries_the_other_texels_st
     # The share over the pixels the agreement counts (the water outside the edge mask): four
     # nearest coordinates a pixel (two maps, u and v), each ambiguous within 2^-8 texel of either
     # side of a boundary, mark 1 - (1 - 2^-7)^4 = 3.09% of evenly spread lookups, whatever 3% a
-    # limit says (docs/porting.md, "Conforming nearest lookups"); within 4 sigma of it here.
+    # limit says (docs/porting.md, "What still differs, and why"); within 4 sigma of it here.
     counted_water = water & ~masks["wave_normal"]
     expected = 1 - (1 - 2.0 ** (1 - ambiguity.SUBTEXEL_BITS)) ** 4
     share = (marked & counted_water).sum() / counted_water.sum()

@@ -81,11 +81,11 @@ def test_a_kernel_compiles_again_when_a_module_it_imports_changes(tmp_path):
 
 
 def test_the_cache_stamp_covers_what_the_shaders_import():
-    """The water kernel's stamp covers the sampler, the kernels' shared helpers and detmath
-    (the callees it compiles in), and no module that only the command line imports."""
+    """The water kernel's stamp covers the sampler, the kernels' shared helpers, the formulas
+    and detmath (the callees it compiles in), and no module that only the command line imports."""
     root = os.path.dirname(softpond.__file__)
     seen = {os.path.relpath(f, root) for f in kernelcache.sources(os.path.join(root, "shading", "water_kernel.py"))}
-    assert {"texture/sampler.py", "shading/kernel_common.py", "detmath.py", "shading/water.py", "jit.py", "kernelcache.py"} <= seen
+    assert {"texture/sampler.py", "shading/kernel_common.py", "detmath.py", "shading/formulas.py", "jit.py", "kernelcache.py"} <= seen
     assert "cli.py" not in seen and "tools/bench.py" not in seen
 
 
