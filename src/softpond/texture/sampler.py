@@ -127,17 +127,25 @@ def _axis_x(t, n, mode, quant):
     return (_XMAX if x > _F0 else -_XMAX) if far else x
 
 
-@njit
-def _linear_axis(t, n, mode, quant):
-    """Linear Sample Addressing along one axis: (index0, index1, weight of index1):
-    ``i0 = floor(x)``, ``a = x - i0`` (exact in float32) of ``_axis_x``'s x, the indices
-    addressed where they leave [0, n)."""
+@njit(inline="always")
+def _axis_taps(t, n, mode, quant):
+    """The first tap along one axis before addressing, ``i0 = floor(x)`` of ``_axis_x``'s x,
+    the weight of the second ``a = x - i0`` (exact in float32), and whether both taps lie in
+    [0, n) (branch-free, for ``linear_block``'s loops)."""
     x = _axis_x(t, n, mode, quant)
     f = np.floor(x)
     i0 = np.int64(f)
-    if i0 >= 0 and i0 + 1 < n:  # both taps inside: the common case, no addressing
-        return i0, i0 + 1, x - f
-    return _address(i0, n, mode), _address(i0 + 1, n, mode), x - f
+    return i0, x - f, i0 >= 0 and i0 + 1 < n
+
+
+@njit
+def _linear_axis(t, n, mode, quant):
+    """Linear Sample Addressing along one axis: (index0, index1, weight of index1), the
+    indices of ``_axis_taps`` addressed where they leave [0, n)."""
+    i0, a, inside = _axis_taps(t, n, mode, quant)
+    if inside:  # the common case, no addressing
+        return i0, i0 + 1, a
+    return _address(i0, n, mode), _address(i0 + 1, n, mode), a
 
 
 @njit
@@ -494,19 +502,9 @@ def _block_taps(offsets, widths, heights, nc, u, v, lam, trilinear, au, av, s0, 
         two = two or gf[_F, j] > _F0
     for lv in range(2 if two else 1):
         for j in range(m):
-            w = size[_WIDTH, lv, j]
-            x = _axis_x(u[s0 + j], w, au, False)
-            f = np.floor(x)
-            ix[j] = np.int64(f)
-            wts[lv, _A, j] = x - f
-            inside[_ALONG_U, j] = ix[j] >= 0 and ix[j] + 1 < w
+            ix[j], wts[lv, _A, j], inside[_ALONG_U, j] = _axis_taps(u[s0 + j], size[_WIDTH, lv, j], au, False)
         for j in range(m):
-            h = size[_HEIGHT, lv, j]
-            y = _axis_x(v[s0 + j], h, av, False)
-            f = np.floor(y)
-            iy[j] = np.int64(f)
-            wts[lv, _B, j] = y - f
-            inside[_ALONG_V, j] = iy[j] >= 0 and iy[j] + 1 < h
+            iy[j], wts[lv, _B, j], inside[_ALONG_V, j] = _axis_taps(v[s0 + j], size[_HEIGHT, lv, j], av, False)
         for j in range(m):
             row = size[_WIDTH, lv, j] * nc
             r0 = size[_FIRST, lv, j] + iy[j] * row
