@@ -275,3 +275,19 @@ def test_sand_only_terrain_lookups_keep_the_bits(layers):
     assert _diff_stages(ref, fast) == []
     refraction = fast.passes["refraction"]
     assert refraction.pixels("terrain").size > 1000  # the under-water terrain was shaded
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_final_clamp_is_numpys_saturate(dtype):
+    """The frame's final colour is clamped by a kernel (``image.saturate_in_place``, one pass
+    on all threads) with the NumPy reference's bits: NaN kept, -0 to +0, infinities clamped."""
+    from softpond.image import saturate_in_place
+    from softpond.shading.water import saturate
+
+    x = (np.random.default_rng(7).standard_normal(70001) * 2).astype(dtype)
+    x[:8] = [np.nan, -0.0, 0.0, 1.0, np.inf, -np.inf, np.nextafter(dtype(1), dtype(2)), -1e-30]
+    want = saturate(x.copy())
+    got = saturate_in_place(x.copy())
+    assert got.dtype == dtype and got.tobytes() == want.tobytes()
+    with pytest.raises(ValueError, match="saturate_in_place"):
+        saturate_in_place(x[::2])

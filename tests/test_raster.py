@@ -496,14 +496,16 @@ def test_band_count_does_not_change_bits(monkeypatch, n_bands):
 
 
 def test_in_band_is_any_row_of_the_band():
-    from softpond.raster.rasterize import BAND_SHIFT, _in_band
+    from softpond.raster.rasterize import BAND_SHIFT, _in_band, _set_rows
 
-    for n_bands in (1, 2, 3, 7):
+    rows = np.empty(3, dtype=np.int64)
+    for n_bands in (1, 2, 3, 7, 16):
         for band in range(n_bands):
             for py0 in range(-3, 70, 5):
                 for py1 in range(py0 - 2, 90, 3):
                     want = any(((r >> BAND_SHIFT) % n_bands) == band for r in range(py0, py1 + 1))
-                    assert _in_band(py0, py1, band, n_bands) == want, (n_bands, band, py0, py1)
+                    _set_rows(py0, py1, n_bands, rows)
+                    assert _in_band(rows, band, n_bands) == want, (n_bands, band, py0, py1)
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,9 @@ from __future__ import annotations
 import io
 
 import numpy as np
+from . import threads
 from .jit import njit, prange
+from .shading import formulas
 from PIL import Image, ImageDraw
 
 _F0, _F1, _HALF, _F255 = np.float32(0.0), np.float32(1.0), np.float32(0.5), np.float32(255.0)
@@ -42,6 +44,25 @@ def _unorm8_kernel(x):
                 v = v if v < _F1 else _F1  # np.minimum(v, 1)
                 q = np.uint8(v * _F255 + _HALF)  # truncation, as astype(uint8)
                 x[i, j, c] = np.float32(q) / _F255
+
+
+@njit(parallel=True)
+def _saturate_kernel(flat):
+    step = 1 << 14
+    for c in prange((flat.shape[0] + step - 1) // step):
+        for i in range(c * step, min(flat.shape[0], c * step + step)):
+            flat[i] = formulas.saturate(flat[i])
+
+
+def saturate_in_place(x: np.ndarray) -> np.ndarray:
+    """``x`` (a C-contiguous float32 or float64 array) clamped to [0, 1] in place and
+    returned, by ``formulas.saturate`` (NaN kept), on all threads: the frame's final colour,
+    one pass instead of NumPy's two over the whole frame."""
+    if not (isinstance(x, np.ndarray) and x.dtype in (np.float32, np.float64) and x.flags.c_contiguous):
+        raise ValueError(f"saturate_in_place takes a C-contiguous float array, got {getattr(x, 'dtype', x)!r}")
+    with threads.sized("texels", x.size):
+        _saturate_kernel(x.reshape(-1))
+    return x
 
 
 def quantize_unorm8(x: np.ndarray) -> np.ndarray:

@@ -25,13 +25,13 @@ from . import stages as stage_table
 from .framesetup import (  # noqa: F401 - the preamble, importable from here as before
     TIME_LEFT_OUT, FrameSetup, Sizes, apply_overrides, check_time, frame_scene, frame_setup, override_section, setup_of,
 )
-from .image import quantize_unorm8, to_unorm8
+from .image import quantize_unorm8, saturate_in_place, to_unorm8
 from .passes import CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, rasterize_pass, shade_pass
 from .raster import buffers, filled, interpolate
 from .scene.checks import show_value
 from .scene.model import Scene
 from .shading import path as shading_path
-from .shading.water import MAP_READERS, saturate, weightless_map
+from .shading.water import MAP_READERS, weightless_map
 from .texture import Texture, projective_uv_bounds
 from .threads import start_pool
 
@@ -328,7 +328,7 @@ def render(scene: Scene | FrameSetup | None = None, time: float = TIME_LEFT_OUT,
     t0 = _time.perf_counter()
     w, h = sizes.main
     final = box_downsample(shaded.color.reshape(h, w, 3), rs.supersample)
-    final = saturate(final, out=final)  # in place: the shaded colour is no stage of its own
+    final = saturate_in_place(final)  # in place: the shaded colour is no stage of its own
     ms["finish"] = (_time.perf_counter() - t0) * 1e3
     stages = {
         **_map_stages("refraction", maps.get("refraction"), sizes.maps),

@@ -10,7 +10,8 @@ out):
    centres at +0.5 and y down (D3D: ``X = (x/w + 1)·W/2``, ``Y = (1 - y/w)·H/2``), then snap to
    exactly 8 fractional bits with round-half-to-even. Orientation, culling and zero-area
    rejection are decided on the snapped positions, in exact integers.
-2. **Clip** the triangles that cross a plane. Those that cross the near, far or guard-band
+2. **Clip** the triangles that cross a plane, once each, in parallel (``_piece_kernel``, into
+   ``Pieces``, which every band of the scan reads). Those that cross the near, far or guard-band
    planes are clipped against them in homogeneous clip space (``clip.clip_polygon``,
    Sutherland-Hodgman), then the polygon is fan-triangulated and each piece set up like 1.
    User clip planes never create vertices: a triangle (or a fan piece of a near/far-clipped
@@ -41,6 +42,7 @@ as float32; the depth test compares float32 values.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -68,8 +70,8 @@ _WEIGHT_SLACK = 0.01  # screen weights below -0.01 at a covered centre: the snap
 BARY_EPS = _WEIGHT_SLACK / (1.0 - _WEIGHT_SLACK) + 2.0**-22
 _NONFINITE_BIT = 1 << 31
 _FIXED_MASK = (1 << N_FIXED_PLANES) - 1
-# per-thread counters filled by the scan
-_S_PIXELS, _S_CLIP_GONE, _S_CLIP_CULLED, _S_CLIP_DEGENERATE, _S_CLIP_DRAWN = 0, 1, 2, 3, 4
+# what setup did with a clipped triangle (Pieces.fate; 0: a user-cut one, no clipping)
+_S_CLIP_GONE, _S_CLIP_CULLED, _S_CLIP_DEGENERATE, _S_CLIP_DRAWN = 1, 2, 3, 4
 _N_SCAN_STATS = 5
 
 
@@ -315,91 +317,93 @@ def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
     written = 0
     n_extra = n_cuts + n_holes
     sx = px0 * SUBPIXEL + half
-    for py in range(py0, py1 + 1):
-        if ((py >> BAND_SHIFT) % n_bands) != band:
-            continue
-        sy = py * SUBPIXEL + half
-        cy = py + 0.5
-        e0 = (X2 - X1) * (sy - Y1) - (Y2 - Y1) * (sx - X1) + b0
-        e1 = (X0 - X2) * (sy - Y2) - (Y0 - Y2) * (sx - X2) + b1
-        e2 = (X1 - X0) * (sy - Y0) - (Y1 - Y0) * (sx - X0) + b2
-        lo, hi = px0, px1
-        if px1 - px0 > 16:  # wide rows: jump to the span the edges allow (tests stay exact)
-            lo, hi = _row_span(e0, dx0, px0, lo, hi)
-            lo, hi = _row_span(e1, dx1, px0, lo, hi)
-            lo, hi = _row_span(e2, dx2, px0, lo, hi)
-            if lo > hi:
-                continue
-            k = lo - px0
-            e0 += k * dx0
-            e1 += k * dx1
-            e2 += k * dx2
-        for px in range(lo, hi + 1):
-            inside = e0 > 0 and e1 > 0 and e2 > 0
-            if inside and n_extra > 0:
-                inside = _inside_extra(cuts, n_cuts, holes, n_holes, px * SUBPIXEL + half, sy)
-            if inside:
-                cx = px + 0.5
-                l0 = ((fx2 - fx1) * (cy - fy1) - (fy2 - fy1) * (cx - fx1)) * inv_farea
-                l1 = ((fx0 - fx2) * (cy - fy2) - (fy0 - fy2) * (cx - fx2)) * inv_farea
-                l2 = ((fx1 - fx0) * (cy - fy0) - (fy1 - fy0) * (cx - fx0)) * inv_farea
-                if not (l0 > -_WEIGHT_SLACK and l1 > -_WEIGHT_SLACK and l2 > -_WEIGHT_SLACK):
-                    # A sliver that snapping widened: the unsnapped triangle is far from this
-                    # covered centre and would extrapolate; the snapped weights are in [0, 1].
-                    l0 = (e0 - b0) * inv_area
-                    l1 = (e1 - b1) * inv_area
-                    l2 = (e2 - b2) * inv_area
-                z = (l0 * z0 + l1 * z1) + l2 * z2
-                z = min(max(z, 0.0), 1.0)
-                zf = np.float32(z)
-                d = depth[py, px]
-                if depth_func == 2 or (depth_func == 0 and zf < d) or (depth_func == 1 and zf <= d):
-                    # Perspective weights b_i = q_i / sum q_j, q_i = l_i / w_i. A centre that
-                    # only snapping covers has a small negative l_i, which a much larger 1/w_i
-                    # can amplify until it cancels the sum (the weights then blow up). So the
-                    # negative part may be at most _WEIGHT_SLACK of the positive part, in this
-                    # piece's weights or else in the original triangle's (a fan piece of a
-                    # clipped polygon extrapolates exactly across its inner edges); past both it
-                    # is dropped (the centre clamped onto the piece's edge). Every weight is
-                    # then in [-s/(1-s), 1 + s/(1-s)], s = _WEIGHT_SLACK, by construction, and
-                    # in [0, 1] wherever the centre is inside (docs/stability.md, "Bounded
-                    # barycentrics"). Pixels within the bound keep their operations and bits.
-                    q0 = l0 * iw0
-                    q1 = l1 * iw1
-                    q2 = l2 * iw2
-                    qs = (q0 + q1) + q2
-                    qn = (min(q0, 0.0) + min(q1, 0.0)) + min(q2, 0.0)
-                    if -qn > _WEIGHT_SLACK * (qs - qn) and _outside_original(q0, q1, q2, vb):
-                        q0 = max(q0, 0.0)
-                        q1 = max(q1, 0.0)
-                        q2 = max(q2, 0.0)
+    # The band's own blocks of rows, without a test per row: the first block at or after py0's
+    # whose index is ``band`` modulo n_bands, then every n_bands-th.
+    first = (py0 >> BAND_SHIFT) + (band - (py0 >> BAND_SHIFT)) % n_bands
+    for blk in range(first, (py1 >> BAND_SHIFT) + 1, n_bands):
+        for py in range(max(py0, blk << BAND_SHIFT), min(py1, ((blk + 1) << BAND_SHIFT) - 1) + 1):
+            sy = py * SUBPIXEL + half
+            cy = py + 0.5
+            e0 = (X2 - X1) * (sy - Y1) - (Y2 - Y1) * (sx - X1) + b0
+            e1 = (X0 - X2) * (sy - Y2) - (Y0 - Y2) * (sx - X2) + b1
+            e2 = (X1 - X0) * (sy - Y0) - (Y1 - Y0) * (sx - X0) + b2
+            lo, hi = px0, px1
+            if px1 - px0 > 16:  # wide rows: jump to the span the edges allow (tests stay exact)
+                lo, hi = _row_span(e0, dx0, px0, lo, hi)
+                lo, hi = _row_span(e1, dx1, px0, lo, hi)
+                lo, hi = _row_span(e2, dx2, px0, lo, hi)
+                if lo > hi:
+                    continue
+                k = lo - px0
+                e0 += k * dx0
+                e1 += k * dx1
+                e2 += k * dx2
+            for px in range(lo, hi + 1):
+                inside = e0 > 0 and e1 > 0 and e2 > 0
+                if inside and n_extra > 0:
+                    inside = _inside_extra(cuts, n_cuts, holes, n_holes, px * SUBPIXEL + half, sy)
+                if inside:
+                    cx = px + 0.5
+                    l0 = ((fx2 - fx1) * (cy - fy1) - (fy2 - fy1) * (cx - fx1)) * inv_farea
+                    l1 = ((fx0 - fx2) * (cy - fy2) - (fy0 - fy2) * (cx - fx2)) * inv_farea
+                    l2 = ((fx1 - fx0) * (cy - fy0) - (fy1 - fy0) * (cx - fx0)) * inv_farea
+                    if not (l0 > -_WEIGHT_SLACK and l1 > -_WEIGHT_SLACK and l2 > -_WEIGHT_SLACK):
+                        # A sliver that snapping widened: the unsnapped triangle is far from this
+                        # covered centre and would extrapolate; the snapped weights are in [0, 1].
+                        l0 = (e0 - b0) * inv_area
+                        l1 = (e1 - b1) * inv_area
+                        l2 = (e2 - b2) * inv_area
+                    z = (l0 * z0 + l1 * z1) + l2 * z2
+                    z = min(max(z, 0.0), 1.0)
+                    zf = np.float32(z)
+                    d = depth[py, px]
+                    if depth_func == 2 or (depth_func == 0 and zf < d) or (depth_func == 1 and zf <= d):
+                        # Perspective weights b_i = q_i / sum q_j, q_i = l_i / w_i. A centre that
+                        # only snapping covers has a small negative l_i, which a much larger 1/w_i
+                        # can amplify until it cancels the sum (the weights then blow up). So the
+                        # negative part may be at most _WEIGHT_SLACK of the positive part, in this
+                        # piece's weights or else in the original triangle's (a fan piece of a
+                        # clipped polygon extrapolates exactly across its inner edges); past both it
+                        # is dropped (the centre clamped onto the piece's edge). Every weight is
+                        # then in [-s/(1-s), 1 + s/(1-s)], s = _WEIGHT_SLACK, by construction, and
+                        # in [0, 1] wherever the centre is inside (docs/stability.md, "Bounded
+                        # barycentrics"). Pixels within the bound keep their operations and bits.
+                        q0 = l0 * iw0
+                        q1 = l1 * iw1
+                        q2 = l2 * iw2
                         qs = (q0 + q1) + q2
-                    if not (qs > 0.0 and qs < np.inf):  # underflow, or an overflowing weight
-                        # the snapped weights (e_i - bias_i) / area: >= 0 exactly (a covered
-                        # centre), summing to 1
-                        a0 = (e0 - b0) * inv_area
-                        a1 = (e1 - b1) * inv_area
-                        a2 = (e2 - b2) * inv_area
-                        q0 = a0 * iw0
-                        q1 = a1 * iw1
-                        q2 = a2 * iw2
-                        qs = (q0 + q1) + q2
-                        if not (qs > 0.0 and qs < np.inf):  # a 1/w overflowed (w < 1e-308)
-                            q0, q1, q2 = a0, a1, a2  # the snapped screen-space weights
+                        qn = (min(q0, 0.0) + min(q1, 0.0)) + min(q2, 0.0)
+                        if -qn > _WEIGHT_SLACK * (qs - qn) and _outside_original(q0, q1, q2, vb):
+                            q0 = max(q0, 0.0)
+                            q1 = max(q1, 0.0)
+                            q2 = max(q2, 0.0)
                             qs = (q0 + q1) + q2
-                    s = 1.0 / qs
-                    q0 *= s
-                    q1 *= s
-                    q2 *= s
-                    tri_id[py, px] = out_id
-                    bary[py, px, 0] = np.float32((q0 * vb[0, 0] + q1 * vb[1, 0]) + q2 * vb[2, 0])
-                    bary[py, px, 1] = np.float32((q0 * vb[0, 1] + q1 * vb[1, 1]) + q2 * vb[2, 1])
-                    if depth_write:
-                        depth[py, px] = zf
-                    written += 1
-            e0 += dx0
-            e1 += dx1
-            e2 += dx2
+                        if not (qs > 0.0 and qs < np.inf):  # underflow, or an overflowing weight
+                            # the snapped weights (e_i - bias_i) / area: >= 0 exactly (a covered
+                            # centre), summing to 1
+                            a0 = (e0 - b0) * inv_area
+                            a1 = (e1 - b1) * inv_area
+                            a2 = (e2 - b2) * inv_area
+                            q0 = a0 * iw0
+                            q1 = a1 * iw1
+                            q2 = a2 * iw2
+                            qs = (q0 + q1) + q2
+                            if not (qs > 0.0 and qs < np.inf):  # a 1/w overflowed (w < 1e-308)
+                                q0, q1, q2 = a0, a1, a2  # the snapped screen-space weights
+                                qs = (q0 + q1) + q2
+                        s = 1.0 / qs
+                        q0 *= s
+                        q1 *= s
+                        q2 *= s
+                        tri_id[py, px] = out_id
+                        bary[py, px, 0] = np.float32((q0 * vb[0, 0] + q1 * vb[1, 0]) + q2 * vb[2, 0])
+                        bary[py, px, 1] = np.float32((q0 * vb[0, 1] + q1 * vb[1, 1]) + q2 * vb[2, 1])
+                        if depth_write:
+                            depth[py, px] = zf
+                        written += 1
+                e0 += dx0
+                e1 += dx1
+                e2 += dx2
     return written
 
 
@@ -520,23 +524,30 @@ def _rows_of(Y0, Y1, Y2, scissor):
 
 
 @njit
-def _in_band(py0, py1, band, n_bands):
-    """Whether one of the rows py0..py1 belongs to ``band`` (rows in interleaved bands of
-    2**BAND_SHIFT, band b owning the blocks with index % n_bands == b)."""
-    if py0 > py1:
+def _set_rows(py0, py1, n_bands, out):
+    """``out`` = (py0, py1, the band of py0's block): what ``_in_band`` reads. Setup stores it
+    once per triangle, so that each band of the scan tests a triangle without a division."""
+    out[0] = py0
+    out[1] = py1
+    out[2] = (py0 >> BAND_SHIFT) % n_bands
+
+
+@njit
+def _in_band(rows, band, n_bands):
+    """Whether one of the rows ``rows[0]..rows[1]`` belongs to ``band`` (rows in interleaved
+    bands of 2**BAND_SHIFT, band b owning the blocks with index % n_bands == b; ``rows[2]`` the
+    band of the first block, ``_set_rows``): the blocks spanned reach ``band`` from the first's."""
+    if rows[0] > rows[1]:
         return False
-    b0 = py0 >> BAND_SHIFT
-    b1 = py1 >> BAND_SHIFT
-    if b1 - b0 + 1 >= n_bands:
-        return True
-    for b in range(b0, b1 + 1):
-        if b % n_bands == band:
-            return True
-    return False
+    spanned = (rows[1] >> BAND_SHIFT) - (rows[0] >> BAND_SHIFT)  # blocks after the first
+    ahead = band - rows[2]
+    if ahead < 0:
+        ahead += n_bands
+    return ahead <= spanned
 
 
 @njit(parallel=True)
-def _triangle_kernel(tris, outcode, vx, vy, cull, scissor, status, rows):
+def _triangle_kernel(tris, outcode, vx, vy, cull, scissor, n_bands, status, rows):
     """Per triangle: discard, reject, send to clipping, cull, or mark ready (+ orientation).
 
     status: _READY / _USER_CUT with bit 3 set when v1 and v2 must be swapped for a positive
@@ -544,12 +555,23 @@ def _triangle_kernel(tris, outcode, vx, vy, cull, scissor, status, rows):
     whose bounding box holds no pixel centre of the scissor is rejected here (``_SCISSORED``),
     before the scan: a map pass limited to the water's scissor then costs the triangles that
     reach it, not every band's setup of every triangle (issue 15). ``rows[t]``: the first and
-    last pixel row a ready triangle may cover (``_rows_of``), so that a band skips, before any
+    last pixel row a ready triangle may cover (``_rows_of``) and the band of the first
+    (``_set_rows``), so that a band skips, before any
     setup, the triangles none of whose rows it owns: with small triangles most of them, and
     the scan's setup, done by every band, would otherwise not shrink with threads.
+
+    Returns the triangles with a vertex index outside ``outcode`` (``draw`` refuses the draw
+    then, before the scan): checked here, where the indices are read anyway, rather than by two
+    NumPy passes over the index array per draw.
     """
+    n = outcode.shape[0]
+    out_of_range = 0
     for t in prange(tris.shape[0]):
         i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
+        if not (0 <= i0 < n and 0 <= i1 < n and 0 <= i2 < n):
+            status[t] = _REJECTED
+            out_of_range += 1
+            continue
         c0, c1, c2 = outcode[i0], outcode[i1], outcode[i2]
         if (c0 | c1 | c2) & _NONFINITE_BIT:
             status[t] = _NONFINITE
@@ -568,7 +590,9 @@ def _triangle_kernel(tris, outcode, vx, vy, cull, scissor, status, rows):
             else:
                 st = _USER_CUT if (c0 | c1 | c2) else _READY
                 status[t] = st | (_SWAP if area < 0 else 0)
-                rows[t, 0], rows[t, 1] = _rows_of(vy[i0], vy[i1], vy[i2], scissor)
+                py0, py1 = _rows_of(vy[i0], vy[i1], vy[i2], scissor)
+                _set_rows(py0, py1, n_bands, rows[t])
+    return out_of_range
 
 
 @njit
@@ -603,8 +627,215 @@ def _fan_holes(PX, PY, n, total, holes):
     return m
 
 
+class Pieces(NamedTuple):
+    """What setup leaves the scan of the draw's triangles that a plane cuts (``_piece_kernel``):
+    each of them once, as the fan pieces the scan draws, instead of once per band.
+
+    ``S`` such triangles (status ``_NEEDS_CLIP`` or ``_USER_CUT``), at most ``P = MAX_POLY - 2``
+    pieces each; a piece's fields are what ``_scan_triangle`` takes.
+    """
+
+    of: np.ndarray  # (M,) int64: the draw's triangle t's row in the tables below, -1 for the others
+    tri: np.ndarray  # (S,) int64: the triangle of each row, in draw order
+    fate: np.ndarray  # (S,) int64: a clipped triangle's _S_CLIP_* count it adds to (0: a user cut one)
+    count: np.ndarray  # (S,) int64: its pieces to scan (0: nothing to draw)
+    rows: np.ndarray  # (S, 3) int64: the first and last pixel row its pieces may cover, and the
+    # band of the first (``_set_rows``)
+    xs: np.ndarray  # (S, P, 3) int64: the piece's snapped X, in scan order (positive area)
+    ys: np.ndarray  # (S, P, 3) int64: and Y
+    f: np.ndarray  # (S, P, 6) float64: the unsnapped screen positions (x0, y0, x1, y1, x2, y2)
+    zs: np.ndarray  # (S, P, 3) float64: the window depths
+    iws: np.ndarray  # (S, P, 3) float64: the 1/w
+    vb: np.ndarray  # (S, P, 3, 3) float64: each vertex's barycentrics in the original triangle
+    n_cuts: np.ndarray  # (S, P) int64: the user planes' cut edges of the piece (``_user_cuts``)
+    cuts: np.ndarray  # (S, P, MAX_USER_PLANES, 5) int64: those edges (Xa, Ya, Xb, Yb, bias)
+    n_holes: np.ndarray  # (S,) int64: the flipped fan pieces of a clipped polygon (``_fan_holes``)
+    holes: np.ndarray  # (S, 3 * MAX_POLY, 5) int64: their edges, three per hole
+
+
+_PIECE_CHUNK = 16  # cut triangles per parallel iteration: the scratch is allocated once per chunk
+
+
+@njit
+def _cut_triangles(status, of, tri, counts):
+    """The draw's triangles that a plane cuts, in order: ``tri[:S]``, and ``of[t]`` each one's
+    row (-1 for the others); returns S. Serial: the rows are a running count. ``counts[c]``:
+    the triangles of each setup status code c (``RasterStats``)."""
+    n = 0
+    counts[:] = 0
+    for t in range(status.shape[0]):
+        st = status[t] & 7
+        counts[st] += 1
+        if st == _NEEDS_CLIP or st == _USER_CUT:
+            of[t] = n
+            tri[n] = t
+            n += 1
+        else:
+            of[t] = -1
+    return n
+
+
 @njit(parallel=True)
-def _scan_kernel(geometry, screen, view, state, n_bands, target, scan_stats):
+def _piece_kernel(geometry, screen, view, scissor, n_bands, pieces):
+    """Setup of the triangles a plane cuts (``_piece_chunk``), in chunks of _PIECE_CHUNK."""
+    n = pieces.tri.shape[0]
+    for c in prange((n + _PIECE_CHUNK - 1) // _PIECE_CHUNK):
+        _piece_chunk(c * _PIECE_CHUNK, min(n, (c + 1) * _PIECE_CHUNK), geometry, screen, view, scissor, n_bands,
+                     pieces)
+
+
+@njit
+def _piece_chunk(s0, s1, geometry, screen, view, scissor, n_bands, pieces):
+    """Rows ``s0:s1`` of ``pieces``: each triangle becomes a polygon, and the polygon the fan
+    pieces the scan draws (``_fan_pieces``).
+
+    A user-cut triangle (``_USER_CUT``: inside the fixed planes) is itself, its vertices in the
+    scan's orientation. One that crosses a fixed plane is clipped against the near, far and
+    guard-band planes in clip space (``clip_polygon``), projected and snapped, oriented and
+    culled as a whole (exact int64 fan areas); its flipped fan pieces become holes. The user
+    planes never create vertices: each piece gets their cut edges (``_user_cuts``)."""
+    pos, tris, status, tri_rows = geometry
+    vx, vy, vf, vz, viw = screen
+    planes, width, height, depth_gl, cull = view
+    poly = np.empty((MAX_POLY, 4))
+    pbary = np.empty((MAX_POLY, 3))
+    tmp_poly = np.empty((MAX_POLY, 4))
+    tmp_bary = np.empty((MAX_POLY, 3))
+    PX = np.empty(MAX_POLY, dtype=np.int64)
+    PY = np.empty(MAX_POLY, dtype=np.int64)
+    PF = np.empty((MAX_POLY, 2))
+    PZ = np.empty(MAX_POLY)
+    PW = np.empty(MAX_POLY)
+    fixed = planes[:N_FIXED_PLANES]
+    for s in range(s0, s1):
+        t = pieces.tri[s]
+        pieces.count[s] = 0
+        pieces.n_holes[s] = 0
+        pieces.fate[s] = 0
+        if status[t] & 7 == _USER_CUT:
+            swap = (status[t] & _SWAP) != 0
+            for k in range(3):  # scan order: v1 and v2 swapped for a positive area
+                kk = k if not swap or k == 0 else 3 - k
+                i = tris[t, kk]
+                for c in range(4):
+                    poly[k, c] = pos[i, c]
+                for c in range(3):
+                    pbary[k, c] = 1.0 if c == kk else 0.0
+                PX[k] = vx[i]
+                PY[k] = vy[i]
+                PF[k, 0] = vf[i, 0]
+                PF[k, 1] = vf[i, 1]
+                PZ[k] = vz[i]
+                PW[k] = viw[i]
+            _fan_pieces(s, 3, np.int64(1), (PX, PY, PF, PZ, PW, pbary, poly), view, scissor, n_bands, pieces)
+            continue
+        for k in range(3):
+            i = tris[t, k]
+            for c in range(4):
+                poly[k, c] = pos[i, c]
+            for c in range(3):
+                pbary[k, c] = 1.0 if c == k else 0.0
+        n = clip_polygon(fixed, 0, poly, pbary, 3, tmp_poly, tmp_bary)
+        if n == 0:
+            pieces.fate[s] = _S_CLIP_GONE
+            continue
+        degenerate_w = False
+        for k in range(n):
+            if not (poly[k, 3] > 0.0):
+                degenerate_w = True  # a vertex at the eye point: no screen position
+                break
+            PX[k], PY[k], PF[k, 0], PF[k, 1], PZ[k], PW[k] = _project(
+                poly[k, 0], poly[k, 1], poly[k, 2], poly[k, 3], width, height, depth_gl
+            )
+        if degenerate_w:
+            pieces.fate[s] = _S_CLIP_DEGENERATE
+            continue
+        # Orientation of the whole polygon (exact: a sum of int64 fan areas).
+        total = np.int64(0)
+        for k in range(1, n - 1):
+            total += (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
+        if total == 0:
+            pieces.fate[s] = _S_CLIP_DEGENERATE
+            continue
+        if (cull == 1 and total > 0) or (cull == 2 and total < 0):
+            pieces.fate[s] = _S_CLIP_CULLED
+            continue
+        pieces.fate[s] = _S_CLIP_DRAWN
+        pieces.n_holes[s] = _fan_holes(PX, PY, n, total, pieces.holes[s])
+        _fan_pieces(s, n, total, (PX, PY, PF, PZ, PW, pbary, poly), view, scissor, n_bands, pieces)
+
+
+@njit
+def _fan_pieces(s, n, total, polygon, view, scissor, n_bands, pieces):
+    """The fan pieces from vertex 0 of the snapped polygon ``polygon`` = (PX, PY, PF, PZ, PW,
+    pbary, poly), ``n`` vertices of orientation ``total``, into row ``s`` of ``pieces``.
+
+    Zero-area pieces cover nothing and flipped ones are holes (``_fan_holes``); each other one is
+    stored oriented positive, with its vertices' barycentrics in the original triangle and the
+    cut edges of the user planes across it, unless those keep nothing of it."""
+    PX, PY, PF, PZ, PW, pbary, poly = polygon
+    planes, width, height, depth_gl, cull = view
+    tv = np.empty((3, 4))
+    pt = np.empty(4)
+    m = 0
+    r0 = np.int64(1) << 62
+    r1 = -r0
+    for k in range(1, n - 1):
+        a = (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
+        if a == 0 or (a > 0) != (total > 0):
+            continue
+        j1, j2 = (k, k + 1) if a > 0 else (k + 1, k)
+        for c in range(4):
+            tv[0, c] = poly[0, c]
+            tv[1, c] = poly[j1, c]
+            tv[2, c] = poly[j2, c]
+        n_cuts = _user_cuts(tv, planes, width, height, depth_gl, pt, pieces.cuts[s, m])
+        if n_cuts < 0:
+            continue
+        pieces.n_cuts[s, m] = n_cuts
+        for v, j in enumerate((0, j1, j2)):
+            pieces.xs[s, m, v] = PX[j]
+            pieces.ys[s, m, v] = PY[j]
+            pieces.f[s, m, 2 * v] = PF[j, 0]
+            pieces.f[s, m, 2 * v + 1] = PF[j, 1]
+            pieces.zs[s, m, v] = PZ[j]
+            pieces.iws[s, m, v] = PW[j]
+            for c in range(3):
+                pieces.vb[s, m, v, c] = pbary[j, c]
+        y0, y1 = _rows_of(PY[0], PY[j1], PY[j2], scissor)
+        r0 = min(r0, y0)
+        r1 = max(r1, y1)
+        m += 1
+    pieces.count[s] = m
+    _set_rows(r0, r1, n_bands, pieces.rows[s])
+
+
+def _pieces(geometry, screen, view, scissor, n_bands, counts) -> Pieces:
+    """``Pieces`` for a draw after setup (``_triangle_kernel``): the triangles a plane cuts,
+    set up once for every band (``_piece_kernel``); ``counts``: the triangles of each setup
+    status, filled on the way (``_cut_triangles``)."""
+    status = geometry[2]
+    m = status.shape[0]
+    of = np.empty(m, dtype=np.int64)
+    tri = np.empty(m, dtype=np.int64)
+    n = _cut_triangles(status, of, tri, counts)
+    p = MAX_POLY - 2
+    i64 = np.int64
+    pieces = Pieces(
+        of=of, tri=tri[:n], fate=np.empty(n, i64), count=np.empty(n, i64), rows=np.empty((n, 3), i64),
+        xs=np.empty((n, p, 3), i64), ys=np.empty((n, p, 3), i64), f=np.empty((n, p, 6)),
+        zs=np.empty((n, p, 3)), iws=np.empty((n, p, 3)), vb=np.empty((n, p, 3, 3)),
+        n_cuts=np.empty((n, p), i64), cuts=np.empty((n, p, MAX_USER_PLANES, 5), i64),
+        n_holes=np.empty(n, i64), holes=np.empty((n, 3 * MAX_POLY, 5), i64),
+    )
+    if n:
+        with threads.sized("triangles", n * 16):  # a cut triangle's setup: some 16 others'
+            _piece_kernel(geometry, screen, view, scissor, n_bands, pieces)
+    return pieces
+
+
+@njit(parallel=True)
+def _scan_kernel(geometry, screen, pieces, state, n_bands, target, pixels):
     """One band of rows per parallel iteration. The band's work is a serial function of its
     own (``_scan_band``), so numba's parfor passes see only this loop (it halves the cold
     compile time; the arithmetic is the same).
@@ -613,137 +844,89 @@ def _scan_kernel(geometry, screen, view, state, n_bands, target, scan_stats):
     clip-space vertices, triangles, their setup status (``_triangle_kernel``) and the rows each
     triangle may cover (``_rows_of``, which skips a band none of them is in); ``screen`` = (vx, vy, vf,
     vz, viw) the vertices' snapped and float screen positions, depths and 1/w
-    (``_vertex_kernel``); ``view`` = (planes, width, height, depth_gl, cull); ``state`` =
-    (scissor, depth_func, depth_write, id_offset); ``target`` = (tri_id, bary, depth)."""
+    (``_vertex_kernel``); ``pieces`` the triangles a plane cuts, set up (``Pieces``);
+    ``state`` = (scissor, depth_func, depth_write, id_offset); ``target`` = (tri_id, bary,
+    depth). ``pixels[band]``: the fragments the band wrote."""
     for band in prange(n_bands):
-        _scan_band(np.int64(band), geometry, screen, view, state, n_bands, target, scan_stats)
+        pixels[band] = _scan_band(np.int64(band), geometry, screen, pieces, state, n_bands, target)
 
 
 @njit
-def _scan_band(band, geometry, screen, view, state, n_bands, target, scan_stats):
-    """The triangles of one draw, in order, over the rows of ``band`` (``_scan_kernel``).
+def _scan_band(band, geometry, screen, pieces, state, n_bands, target):
+    """The triangles of one draw, in order, over the rows of ``band`` (``_scan_kernel``); the
+    fragments written.
 
-    Each triangle becomes a polygon first: a ready one is itself (its vertices, as the scan's
-    orientation orders them, from the vertex setup); one that crosses a fixed plane is
-    clipped, projected and snapped here. Then every fan piece of the polygon goes through the
-    one call of ``_scan_triangle``, which numba inlines: a call would pass the target's
-    arrays and count references to them per triangle, atomics that the threads contend for."""
+    A ready triangle is scanned from the vertex setup, its vertices in the scan's orientation;
+    one that a plane cuts, as its pieces (``Pieces``). Each goes through the one call of
+    ``_scan_triangle``, which numba inlines: a call would pass the target's arrays and count
+    references to them per triangle, atomics that the threads contend for."""
     pos, tris, status, tri_rows = geometry
     vx, vy, vf, vz, viw = screen
-    planes, width, height, depth_gl, cull = view
     scissor, depth_func, depth_write, id_offset = state
-    rows = (scissor, np.int64(band), n_bands)
+    rows = (scissor, band, n_bands)
     test = (depth_func, depth_write)
-    poly = np.empty((MAX_POLY, 4))
-    pbary = np.empty((MAX_POLY, 3))
-    tmp_poly = np.empty((MAX_POLY, 4))
-    tmp_bary = np.empty((MAX_POLY, 3))
-    PX = np.empty(MAX_POLY, dtype=np.int64)
-    PY = np.empty(MAX_POLY, dtype=np.int64)
-    PF = np.empty((MAX_POLY, 2))
-    pf = np.empty(6)
-    PZ = np.empty(MAX_POLY)
-    PW = np.empty(MAX_POLY)
+    xs = np.empty(3, dtype=np.int64)
+    ys = np.empty(3, dtype=np.int64)
+    f = np.empty(6)
+    zs = np.empty(3)
+    iws = np.empty(3)
     vb = np.empty((3, 3))
     cuts = np.zeros((MAX_USER_PLANES, 5), dtype=np.int64)
     holes = np.zeros((3 * MAX_POLY, 5), dtype=np.int64)
-    tv = np.empty((3, 4))
-    pt = np.empty(4)
-    fixed = planes[:N_FIXED_PLANES]
+    written = 0
     for t in range(tris.shape[0]):
         st = status[t] & 7
-        out_id = np.int32(t + id_offset)
-        if st == _READY or st == _USER_CUT:
-            if not _in_band(tri_rows[t, 0], tri_rows[t, 1], band, n_bands):
+        s = np.int64(-1)
+        n_holes = np.int64(0)
+        if st == _READY:
+            if not _in_band(tri_rows[t], band, n_bands):
                 continue  # the scan would write none of this band's rows
             swap = (status[t] & _SWAP) != 0
-            user_cut = st == _USER_CUT
             for k in range(3):  # scan order: v1 and v2 swapped for a positive area
                 kk = k if not swap or k == 0 else 3 - k
                 i = tris[t, kk]
-                if user_cut:
-                    for c in range(4):
-                        poly[k, c] = pos[i, c]
+                xs[k] = vx[i]
+                ys[k] = vy[i]
+                f[2 * k] = vf[i, 0]
+                f[2 * k + 1] = vf[i, 1]
+                zs[k] = vz[i]
+                iws[k] = viw[i]
                 for c in range(3):
                     vb[k, c] = 1.0 if c == kk else 0.0
-                PX[k] = vx[i]
-                PY[k] = vy[i]
-                PF[k, 0] = vf[i, 0]
-                PF[k, 1] = vf[i, 1]
-                PZ[k] = vz[i]
-                PW[k] = viw[i]
-            n = 3
-            total = np.int64(1)  # positive, as every piece: the setup oriented it
-            n_holes = np.int64(0)
-            clipped = False
-        elif st == _NEEDS_CLIP:
-            for k in range(3):
-                i = tris[t, k]
-                for c in range(4):
-                    poly[k, c] = pos[i, c]
-                for c in range(3):
-                    pbary[k, c] = 1.0 if c == k else 0.0
-            # Near, far and guard band geometrically; the user planes below, as cut edges
-            # of each piece, exactly as for the triangles that need no other clipping.
-            n = clip_polygon(fixed, 0, poly, pbary, 3, tmp_poly, tmp_bary)
-            if n == 0:
-                scan_stats[band, _S_CLIP_GONE] += 1
+            n_pieces = 1
+        elif st == _NEEDS_CLIP or st == _USER_CUT:
+            s = pieces.of[t]
+            n_pieces = pieces.count[s]
+            if n_pieces == 0 or not _in_band(pieces.rows[s], band, n_bands):
                 continue
-            degenerate_w = False
-            for k in range(n):
-                if not (poly[k, 3] > 0.0):
-                    degenerate_w = True  # a vertex at the eye point: no screen position
-                    break
-                PX[k], PY[k], PF[k, 0], PF[k, 1], PZ[k], PW[k] = _project(
-                    poly[k, 0], poly[k, 1], poly[k, 2], poly[k, 3], width, height, depth_gl
-                )
-            if degenerate_w:
-                scan_stats[band, _S_CLIP_DEGENERATE] += 1
-                continue
-            # Orientation of the whole polygon (exact: a sum of int64 fan areas).
-            total = np.int64(0)
-            for k in range(1, n - 1):
-                total += (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
-            if total == 0:
-                scan_stats[band, _S_CLIP_DEGENERATE] += 1
-                continue
-            if (cull == 1 and total > 0) or (cull == 2 and total < 0):
-                scan_stats[band, _S_CLIP_CULLED] += 1
-                continue
-            scan_stats[band, _S_CLIP_DRAWN] += 1
-            n_holes = _fan_holes(PX, PY, n, total, holes)
-            user_cut = True
-            clipped = True
+            n_holes = pieces.n_holes[s]
+            for r in range(3 * n_holes):
+                for c in range(5):
+                    holes[r, c] = pieces.holes[s, r, c]
         else:
             continue
-        for k in range(1, n - 1):
-            a = (PX[k] - PX[0]) * (PY[k + 1] - PY[0]) - (PX[k + 1] - PX[0]) * (PY[k] - PY[0])
-            # Zero-area pieces cover nothing; flipped ones are holes (_fan_holes).
-            if a == 0 or (a > 0) != (total > 0):
-                continue
-            j1, j2 = (k, k + 1) if a > 0 else (k + 1, k)
-            if clipped:  # the piece's vertices in the original triangle (a ready one's: set above)
-                for c in range(3):
-                    vb[0, c] = pbary[0, c]
-                    vb[1, c] = pbary[j1, c]
-                    vb[2, c] = pbary[j2, c]
-            for c in range(2):
-                pf[c] = PF[0, c]
-                pf[2 + c] = PF[j1, c]
-                pf[4 + c] = PF[j2, c]
-            n_cuts = 0
-            if user_cut:
-                for c in range(4):
-                    tv[0, c] = poly[0, c]
-                    tv[1, c] = poly[j1, c]
-                    tv[2, c] = poly[j2, c]
-                n_cuts = _user_cuts(tv, planes, width, height, depth_gl, pt, cuts)
-                if n_cuts < 0:
-                    continue
-            scan_stats[band, _S_PIXELS] += _scan_triangle(
-                (PX[0], PX[j1], PX[j2]), (PY[0], PY[j1], PY[j2]), pf, (PZ[0], PZ[j1], PZ[j2]),
-                (PW[0], PW[j1], PW[j2]), vb, (cuts, n_cuts, holes, n_holes), out_id, rows, test, target,
+        out_id = np.int32(t + id_offset)
+        for p in range(n_pieces):
+            n_cuts = np.int64(0)
+            if s >= 0:
+                for k in range(3):
+                    xs[k] = pieces.xs[s, p, k]
+                    ys[k] = pieces.ys[s, p, k]
+                    zs[k] = pieces.zs[s, p, k]
+                    iws[k] = pieces.iws[s, p, k]
+                    for c in range(3):
+                        vb[k, c] = pieces.vb[s, p, k, c]
+                for c in range(6):
+                    f[c] = pieces.f[s, p, c]
+                n_cuts = pieces.n_cuts[s, p]
+                for q in range(n_cuts):
+                    for c in range(5):
+                        cuts[q, c] = pieces.cuts[s, p, q, c]
+            written += _scan_triangle(
+                (xs[0], xs[1], xs[2]), (ys[0], ys[1], ys[2]), f, (zs[0], zs[1], zs[2]),
+                (iws[0], iws[1], iws[2]), vb, (cuts, n_cuts, holes, n_holes), out_id, rows, test, target,
             )
+    return written
 
 
 # ----------------------------------------------------------------------------------------------
@@ -758,13 +941,12 @@ def _check_positions(positions) -> np.ndarray:
     return np.ascontiguousarray(positions)
 
 
-def _check_triangles(triangles, n_vertices: int) -> np.ndarray:
+def _check_triangles(triangles) -> np.ndarray:
+    """The index array's type and shape; its range is checked in setup (``_triangle_kernel``)."""
     if not isinstance(triangles, np.ndarray) or triangles.dtype != np.int32:
         raise ValueError(f"triangles must be an int32 numpy array, got {getattr(triangles, 'dtype', type(triangles))}")
     if triangles.ndim != 2 or triangles.shape[1] != 3:
         raise ValueError(f"triangles must have shape (M, 3), got {triangles.shape}")
-    if triangles.size and (triangles.min() < 0 or triangles.max() >= n_vertices):
-        raise ValueError(f"triangles index out of range 0..{n_vertices - 1}")
     return readonly(np.ascontiguousarray(triangles))  # one specialization of the kernels (jit.readonly)
 
 
@@ -818,7 +1000,7 @@ def draw(
     if not isinstance(vis, Visibility):
         raise ValueError(f"vis must be a Visibility, got {type(vis).__name__}")
     positions = _check_positions(positions)
-    triangles = _check_triangles(triangles, positions.shape[0])
+    triangles = _check_triangles(triangles)
     if cull not in CULL_MODES:
         raise ValueError(f"cull must be one of {sorted(CULL_MODES)}, got {cull!r}")
     if depth_test not in DEPTH_TESTS:
@@ -843,29 +1025,31 @@ def draw(
     viw = np.zeros(n, dtype=np.float64)
     with threads.sized("vertices", n):
         _vertex_kernel(positions, planes, width, height, depth_gl, outcode, vx, vy, vf, vz, viw)
-    status = np.zeros(m, dtype=np.int8)
-    tri_rows = np.empty((m, 2), dtype=np.int64)  # set for the ready triangles only
-    with threads.sized("triangles", m):
-        _triangle_kernel(triangles, outcode, vx, vy, CULL_MODES[cull], sc, status, tri_rows)
     n_bands = max(1, numba.get_num_threads())
-    scan_stats = np.zeros((n_bands, _N_SCAN_STATS), dtype=np.int64)
+    status = np.zeros(m, dtype=np.int8)
+    tri_rows = np.empty((m, 3), dtype=np.int64)  # set for the ready triangles only (_set_rows)
+    with threads.sized("triangles", m):
+        out_of_range = _triangle_kernel(triangles, outcode, vx, vy, CULL_MODES[cull], sc, n_bands, status, tri_rows)
+    if out_of_range:
+        raise ValueError(f"triangles index out of range 0..{n - 1}")
+    geometry = (positions, triangles, status, tri_rows)
+    screen = (vx, vy, vf, vz, viw)
+    counts = np.empty(8, dtype=np.int64)
+    pieces = _pieces(geometry, screen, (planes, width, height, depth_gl, CULL_MODES[cull]), sc, n_bands, counts)
+    pixels = np.zeros(n_bands, dtype=np.int64)
     if sc[0] < sc[2] and sc[1] < sc[3]:
-        _scan_kernel((positions, triangles, status, tri_rows), (vx, vy, vf, vz, viw),
-                     (planes, width, height, depth_gl, CULL_MODES[cull]),
-                     (sc, DEPTH_TESTS[depth_test], bool(depth_write), int(id_offset)), n_bands,
-                     (vis.tri_id, vis.bary, vis.depth), scan_stats)
-    counts = np.bincount(status & 7, minlength=8)
-    # every band clips every clipped triangle: band 0's clip counters are the triangle counts
-    clip_row = scan_stats[0]
+        _scan_kernel(geometry, screen, pieces, (sc, DEPTH_TESTS[depth_test], bool(depth_write), int(id_offset)),
+                     n_bands, (vis.tri_id, vis.bary, vis.depth), pixels)
+    clip = np.bincount(pieces.fate, minlength=_N_SCAN_STATS)  # the clipped triangles' fates
     return RasterStats(
         triangles=m,
-        drawn=int(counts[_READY] + counts[_USER_CUT] + clip_row[_S_CLIP_DRAWN]),
+        drawn=int(counts[_READY] + counts[_USER_CUT] + clip[_S_CLIP_DRAWN]),
         clipped=int(counts[_NEEDS_CLIP] + counts[_USER_CUT]),
-        rejected=int(counts[_REJECTED] + counts[_SCISSORED] + clip_row[_S_CLIP_GONE]),
-        culled=int(counts[_CULLED] + clip_row[_S_CLIP_CULLED]),
-        degenerate=int(counts[_DEGENERATE] + clip_row[_S_CLIP_DEGENERATE]),
+        rejected=int(counts[_REJECTED] + counts[_SCISSORED] + clip[_S_CLIP_GONE]),
+        culled=int(counts[_CULLED] + clip[_S_CLIP_CULLED]),
+        degenerate=int(counts[_DEGENERATE] + clip[_S_CLIP_DEGENERATE]),
         discarded_nonfinite=int(counts[_NONFINITE]),
-        pixels_written=int(scan_stats[:, _S_PIXELS].sum()),
+        pixels_written=int(pixels.sum()),
     )
 
 

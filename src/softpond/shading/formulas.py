@@ -96,6 +96,12 @@ def _select_scalar(cond, a, b):
         return lambda cond, a, b: a if cond else b
 
 
+@register_jitable
+def saturate(x):
+    """HLSL ``saturate``: ``x`` clamped to [0, 1], a NaN kept (the frame's final colour)."""
+    return minimum(maximum(x, _ZERO), _ONE)
+
+
 # -- vectors -----------------------------------------------------------------------------------
 
 @register_jitable
