@@ -170,18 +170,24 @@ _CLEAR_IS_UNORM8 = bool(np.all(np.divide(to_unorm8(np.asarray(CLEAR_COLOR, np.fl
                                          dtype=np.float32) == np.asarray(CLEAR_COLOR, np.float32)))
 
 
+def _rasterize(setup: FrameSetup, name: str, scissor=None) -> PassResult:
+    """The visibility of the pass ``name`` as its plan draws it (``setup.plans``), inside
+    ``scissor`` (None: whole), without the meshes wholly outside when skipping."""
+    plan, rs = setup.plans[name], setup.scene.render
+    return rasterize_pass(name, plan.meshes, plan.matrix, plan.size, depth=rs.depth, clip_plane=plan.clip_plane,
+                          flip_cull=plan.flip_cull, scissor=scissor, skip=rs.skip,
+                          outside=plan.outside(rs.depth) if rs.skip else None)
+
+
 def _render_maps(setup: FrameSetup, scissor, names=("refraction", "reflection")) -> dict[str, PassResult]:
     """The refraction and reflection maps (paper §2.1, §2.2), or those of ``names``, each stored
     as its target stores it (``map_format``: 8 bits per channel as a GPU's RGBA8 target, or float32)."""
     maps = {}
     rs = setup.scene.render
     for name in names:
-        plan = setup.plans[name]
         t0 = _time.perf_counter()
-        result = rasterize_pass(name, plan.meshes, plan.matrix, setup.sizes.maps, depth=rs.depth,
-                                clip_plane=plan.clip_plane, flip_cull=plan.flip_cull, scissor=scissor, skip=rs.skip,
-                                outside=plan.outside(rs.depth) if rs.skip else None)
-        color = shade_pass(result, plan.meshes, setup)
+        result = _rasterize(setup, name, scissor)
+        color = shade_pass(result, setup.plans[name].meshes, setup)
         if rs.map_format == "unorm8":
             if scissor is not None and _CLEAR_IS_UNORM8:  # outside the scissor: the clear colour, unchanged by it
                 x0, y0, x1, y1 = scissor
@@ -254,6 +260,110 @@ def check_stages(stages) -> tuple[str, ...]:
     return tuple(n for n in stage_table.NAMES if n in names or n == "final")
 
 
+@dataclass
+class _Maps:
+    """What the maps step (paper §2.1, §2.2) drew: the maps by name, the scissor they were drawn
+    in (None: whole), the map no water pixel weighs when one was left out (``weightless_map``'s
+    ``(name, sure)``, None: none) and the skips of the step so far."""
+
+    results: dict[str, PassResult]
+    scissor: tuple[int, int, int, int] | None
+    weightless: tuple[str, bool] | None
+    skipped: list[str]
+
+
+def _draw_maps(setup: FrameSetup, water: list[VisibleWater], wanted) -> _Maps:
+    """Step 2: the maps, only where the visible water samples them when skipping, and not a map
+    that no water pixel weighs (``water.weightless_map``) unless a kept stage reads it."""
+    scene, rs = setup.scene, setup.scene.render
+    weightless = weightless_map(scene.water) if rs.skip and water else None
+    if weightless is not None and any(k in wanted for k in MAP_READERS[weightless[0]]):
+        weightless = None
+    if not water and rs.skip:
+        return _Maps({}, None, weightless, list(skip_table.NO_WATER))
+    scissor = None
+    if rs.skip:
+        per_mesh = [projective_uv_bounds(f.clip) for f in water]
+        bounds = np.stack([np.min([b[0] for b in per_mesh], axis=0), np.max([b[1] for b in per_mesh], axis=0)])
+        scissor = _map_scissor(bounds, scene.water.ripple_scale, setup.sizes.maps)
+    names = tuple(n for n in ("refraction", "reflection") if weightless is None or n != weightless[0])
+    return _Maps(_render_maps(setup, scissor, names), scissor, weightless, [])
+
+
+def _water_shader(setup: FrameSetup, main: PassResult, water: list[VisibleWater], maps: _Maps, wanted,
+                  ms: dict) -> tuple[np.ndarray, WaterPixels]:
+    """Steps 3 and 4 (paper §2.3-§4): the main pass's materials (the water excluded), then the
+    water shader over them; a map left out that a pixel weighs after all (or whose weight is NaN)
+    is drawn and the water shaded again (the water overwrites its pixels, it never reads the
+    scene colour under them). Records their times in ``ms``."""
+    t0 = _time.perf_counter()
+    scene_color = shade_pass(main, setup.plans["main"].meshes, setup)
+    ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
+    t0 = _time.perf_counter()
+    unsure = maps.weightless is not None and not maps.weightless[1]  # the fresnel stage tells
+    water_stages = tuple(k for k in stage_table.WATER_STAGES if k in wanted or (unsure and k == "fresnel"))
+    keep_scene = "scene" in wanted
+    shaded = _shade_water(water, maps.results, scene_color, setup, main, water_stages, keep_scene=keep_scene)
+    if unsure and np.any(shaded.stages["fresnel"]):
+        maps.results.update(_render_maps(setup, maps.scissor, (maps.weightless[0],)))
+        shaded = _shade_water(water, maps.results, scene_color, setup, main, water_stages, keep_scene=keep_scene)
+        maps.weightless = None
+    if maps.weightless is not None:
+        maps.skipped.append(skip_table.weightless(f"{maps.weightless[0]}_map"))
+    if "fresnel" not in wanted:
+        shaded.stages.pop("fresnel", None)
+    if "water_shader" not in maps.skipped:  # a skipped shader has no time: what ran was filling its zeros
+        ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
+    ms.update({f"{name}_map": p.ms["total"] for name, p in maps.results.items()})
+    return scene_color, shaded
+
+
+def _frame_stages(setup: FrameSetup, main: PassResult, maps: _Maps, scene_color: np.ndarray, shaded: WaterPixels,
+                  wanted, ms: dict) -> dict[str, np.ndarray]:
+    """Step 5: the kept stages, in the table's order, ``final`` the shaded colour box-filtered
+    to the output size and saturated (its time in ``ms["finish"]``)."""
+    t0 = _time.perf_counter()
+    sizes = setup.sizes
+    w, h = sizes.main
+    final = box_downsample(shaded.color.reshape(h, w, 3), setup.scene.render.supersample)
+    final = saturate(final, out=final)  # in place: the shaded colour is no stage of its own
+    ms["finish"] = (_time.perf_counter() - t0) * 1e3
+    stages = {
+        **_map_stages("refraction", maps.results.get("refraction"), sizes.maps),
+        **_map_stages("reflection", maps.results.get("reflection"), sizes.maps),
+        "scene": scene_color,
+        "depth": main.vis.depth,
+        "water_mask": shaded.mask.reshape(h, w),
+        **{k: v.reshape(h, w) if v.shape[1] == 1 else v.reshape(h, w, -1) for k, v in shaded.stages.items()},
+        "final": final,
+    }
+    assert tuple(k for k in stages if k in wanted) == wanted  # the table's order is the frame's
+    return {k: stages[k] for k in wanted}
+
+
+def _frame_stats(setup: FrameSetup, passes: dict[str, PassResult], maps: _Maps, shaded: WaterPixels, wanted,
+                 ms: dict, total_ms: float) -> dict:
+    """``Frame.stats``: the times per stage and per step, what was skipped, the passes' counts,
+    the sizes, the scissor and the camera."""
+    skipped = maps.skipped
+    if maps.scissor is not None:
+        skipped = skipped + [skip_table.scissored(f"{name}_map", maps.scissor) for name in maps.results]
+    sizes = setup.sizes
+    return {
+        "ms": {**{k: ms.get(STAGE_STEPS[k], 0.0) for k in wanted}, "total": total_ms},  # per stage
+        "ms_by_step": {**ms, "total": total_ms},  # per step (a pass, a shader): what each cost
+        "skipped": skipped + [skip_table.culled(p.name, m) for p in passes.values() for m in p.skipped],
+        "raster": {p.name: dataclasses.asdict(p.stats) for p in passes.values()},
+        "water_pixels": int(shaded.mask.sum()),
+        "size": sizes.output,
+        "internal_size": sizes.main,
+        "map_size": sizes.maps,
+        "map_scissor": maps.scissor,  # None: the whole map
+        "shaded_by": {p.name: dict(p.shaded_by) for p in passes.values()},  # RenderSettings.shading
+        "camera": setup.camera_record(),  # on its path at this time, overrides applied
+    }
+
+
 def render(scene: Scene | FrameSetup | None = None, time: float = TIME_LEFT_OUT, *, stages="all", **overrides) -> Frame:
     """Render one frame of ``scene`` (the embedded default when None) at ``time`` seconds, or
     the frame of a ``FrameSetup`` (``frame_setup``), which has its own time and settings (then
@@ -273,89 +383,14 @@ def render(scene: Scene | FrameSetup | None = None, time: float = TIME_LEFT_OUT,
     wanted = check_stages(stages)
     setup = setup_of(scene, time, overrides, stages=wanted != ("final",), caller="render")
     start_pool()  # numba's threads, with a bounded spin at the barriers (softpond.threads), once
-    scene, sizes, plans = setup.scene, setup.sizes, setup.plans
-    rs = scene.render
     ms: dict[str, float] = {}
-
     # 1. Main-pass visibility: the scene, then the water (paper §2, last step).
-    plan = plans["main"]
-    main = rasterize_pass("main", plan.meshes, plan.matrix, sizes.main, depth=rs.depth, skip=rs.skip,
-                          outside=plan.outside(rs.depth) if rs.skip else None)
+    main = _rasterize(setup, "main")
     ms["main_raster"] = main.ms["raster"]
     water = _visible_water(main, setup)
-
-    # 2. The maps (paper §2.1, §2.2), only where the visible water samples them when skipping.
-    maps: dict[str, PassResult] = {}
-    scissor, skipped = None, []
-    # a map that no water pixel weighs (water.weightless_map), unless a kept stage reads it
-    weightless = weightless_map(scene.water) if rs.skip and water else None
-    if weightless is not None and any(k in wanted for k in MAP_READERS[weightless[0]]):
-        weightless = None
-    if water or not rs.skip:
-        if rs.skip:
-            per_mesh = [projective_uv_bounds(f.clip) for f in water]
-            bounds = np.stack([np.min([b[0] for b in per_mesh], axis=0), np.max([b[1] for b in per_mesh], axis=0)])
-            scissor = _map_scissor(bounds, scene.water.ripple_scale, sizes.maps)
-        names = tuple(n for n in ("refraction", "reflection") if weightless is None or n != weightless[0])
-        maps = _render_maps(setup, scissor, names)
-    else:
-        skipped += list(skip_table.NO_WATER)
-
-    # 3. The main pass's materials, then 4. the water shader (paper §2.3-§4).
-    t0 = _time.perf_counter()
-    scene_color = shade_pass(main, plans["main"].meshes, setup)  # the water excluded
-    ms["main_shade"] = (_time.perf_counter() - t0) * 1e3
-    t0 = _time.perf_counter()
-    water_stages = tuple(k for k in stage_table.WATER_STAGES if k in wanted)
-    if weightless is not None and not weightless[1] and "fresnel" not in water_stages:
-        water_stages = tuple(k for k in stage_table.WATER_STAGES if k in wanted or k == "fresnel")
-    shaded = _shade_water(water, maps, scene_color, setup, main, water_stages, keep_scene="scene" in wanted)
-    if weightless is not None and not weightless[1] and np.any(shaded.stages["fresnel"]):
-        # a pixel weighs the map after all (or a weight is NaN): draw it and shade again; the
-        # water overwrites its pixels, it never reads the scene colour under them
-        maps.update(_render_maps(setup, scissor, (weightless[0],)))
-        shaded = _shade_water(water, maps, scene_color, setup, main, water_stages, keep_scene="scene" in wanted)
-        weightless = None
-    if weightless is not None:
-        skipped += [skip_table.weightless(f"{weightless[0]}_map")]
-    if "fresnel" not in wanted:
-        shaded.stages.pop("fresnel", None)
-    if "water_shader" not in skipped:  # a skipped shader has no time: what ran was filling its zeros
-        ms["water_shader"] = (_time.perf_counter() - t0) * 1e3
-    ms.update({f"{name}_map": p.ms["total"] for name, p in maps.items()})
-
-    # 5. The stages, in the table's order.
-    t0 = _time.perf_counter()
-    w, h = sizes.main
-    final = box_downsample(shaded.color.reshape(h, w, 3), rs.supersample)
-    final = saturate(final, out=final)  # in place: the shaded colour is no stage of its own
-    ms["finish"] = (_time.perf_counter() - t0) * 1e3
-    stages = {
-        **_map_stages("refraction", maps.get("refraction"), sizes.maps),
-        **_map_stages("reflection", maps.get("reflection"), sizes.maps),
-        "scene": scene_color,
-        "depth": main.vis.depth,
-        "water_mask": shaded.mask.reshape(h, w),
-        **{k: v.reshape(h, w) if v.shape[1] == 1 else v.reshape(h, w, -1) for k, v in shaded.stages.items()},
-        "final": final,
-    }
-    assert tuple(k for k in stages if k in wanted) == wanted  # the table's order is the frame's
-    stages = {k: stages[k] for k in wanted}
-    passes = {"main": main, **maps}
-    if scissor is not None:
-        skipped += [skip_table.scissored(f"{name}_map", scissor) for name in maps]
-    total_ms = (_time.perf_counter() - t_start) * 1e3
-    stats = {
-        "ms": {**{k: ms.get(STAGE_STEPS[k], 0.0) for k in wanted}, "total": total_ms},  # per stage
-        "ms_by_step": {**ms, "total": total_ms},  # per step (a pass, a shader): what each cost
-        "skipped": skipped + [skip_table.culled(p.name, m) for p in passes.values() for m in p.skipped],
-        "raster": {p.name: dataclasses.asdict(p.stats) for p in passes.values()},
-        "water_pixels": int(shaded.mask.sum()),
-        "size": sizes.output,
-        "internal_size": sizes.main,
-        "map_size": sizes.maps,
-        "map_scissor": scissor,  # None: the whole map
-        "shaded_by": {p.name: dict(p.shaded_by) for p in passes.values()},  # RenderSettings.shading
-        "camera": setup.camera_record(),  # on its path at this time, overrides applied
-    }
-    return Frame(final=final, stages=stages, stats=stats, passes=passes)
+    maps = _draw_maps(setup, water, wanted)  # 2. the maps
+    scene_color, shaded = _water_shader(setup, main, water, maps, wanted, ms)  # 3. materials, 4. water
+    stages = _frame_stages(setup, main, maps, scene_color, shaded, wanted, ms)  # 5. the stages
+    passes = {"main": main, **maps.results}
+    stats = _frame_stats(setup, passes, maps, shaded, wanted, ms, (_time.perf_counter() - t_start) * 1e3)
+    return Frame(final=stages["final"], stages=stages, stats=stats, passes=passes)
