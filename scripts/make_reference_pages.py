@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from softpond import pipeline, skips, stages
+from softpond.shading import materials
 from softpond.scene import checks, config, default_scene, files, meshfile, model, usermeshes, validate
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -190,6 +191,16 @@ table that is not there is refused with the list of those that are.
   that mesh with the NumPy shader (the compiled kernel is built for the default state only;
   `frame.stats["shaded_by"]` names the path), and the port kit's sampler of its texture says the
   same.
+- `material = "unlit"` shows that same base colour (texture times colour, through the same
+  sampler) as it is: no light, no ambient factor, so `color = [0.25, 0.5, 0.75]` renders as
+  exactly those values, whatever `[light]` says (the `textured` material multiplies it by
+  `light.ambient * {materials.TEXTURED_AMBIENT:g} + light.diffuse * max(n . L, 0)`). For emissive or known content: a sign,
+  a screen, a colour chart. It has no compiled kernel: an unlit mesh is always shaded by the NumPy
+  shader (`frame.stats["shaded_by"]` says `numpy`; the same bits either way, only slower). The
+  physical water (`render --physical`, `softpond.physical`) shades the rays that hit it with the
+  same shader, so there it emits its colour and nothing else. The port specification has no
+  unlit shader: `softpond export` refuses a scene with an unlit mesh, naming it, before it writes
+  anything.
 - A closed mesh (every edge of its triangles shared by exactly two, vertices joined where their
   positions are equal) of which more than half (by the volume its faces enclose about its centre)
   faces inward was most likely written with its winding reversed: its inside would show, lit from
@@ -215,7 +226,7 @@ table that is not there is refused with the list of those that are.
   (nodes, meshes, primitives, accessors, ... together), {meshfile.MAX_GLTF_NODES} nodes, and {meshfile.MAX_PARTS} parts
   (each node with a mesh adds one mesh per primitive; an OBJ at most {meshfile.MAX_PARTS} `usemtl` groups);
   the `[[mesh]]` tables of a scene add at most {usermeshes.MAX_MESHES} meshes together.
-- An image is read and decoded only for a mesh drawn `textured` with it: not an MTL's materials
+- An image is read and decoded only for a mesh drawn `textured` or `unlit` with it: not an MTL's materials
   that no `usemtl` group with faces uses, a glTF's images that no primitive of its scene uses, a
   file's texture that the table's `texture` replaces, nor any texture of a `column` mesh or of the
   water. Each textured mesh's image counts towards the scene's limit on decoded pixels ("Limits

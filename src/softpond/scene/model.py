@@ -24,6 +24,9 @@ from . import checks
 DEMO_LIGHT_DIR = (0.0, -1.0, -3.0)
 DEMO_WAVE_VELOCITY0 = (0.09, 0.06)
 DEMO_WAVE_VELOCITY1 = (-0.05, 0.08)
+# The materials that sample a mesh's own texture (``Mesh.texture``, its base colour): ``textured``
+# lights it as the columns are, ``unlit`` shows it as it is (shading.materials).
+OWN_TEXTURE_MATERIALS = ("textured", "unlit")
 
 
 @dataclass
@@ -34,12 +37,13 @@ class Mesh:
     indices: (M, 3) int32, clockwise when seen from the front side (D3D9).
     attributes: per-vertex float32 arrays (N, k) by name, e.g. ``normal`` (N,3), ``uv`` (N,2);
         the material's shader says which it reads.
-    material: the name of the material shader (``terrain``, ``column``, ``textured``, ``sky``,
-        ``water``).
+    material: the name of the material shader (``terrain``, ``column``, ``textured``, ``unlit``,
+        ``sky``, ``water``).
     cull: ``"ccw"`` (cull counter-clockwise = back faces, the D3D9 default), ``"cw"`` or
         ``"none"`` (two-sided, e.g. the sky seen from inside).
-    texture: the name in ``Scene.textures`` of the texture a ``textured`` mesh samples (its
-        base colour); None for the other materials, whose textures are fixed.
+    texture: the name in ``Scene.textures`` of the texture a ``textured`` or ``unlit`` mesh
+        samples (its base colour, ``OWN_TEXTURE_MATERIALS``); None for the other materials,
+        whose textures are fixed.
     """
 
     name: str

@@ -2,8 +2,9 @@
 
 Each ``[[mesh]]`` table (docs/scenes.md) names a mesh ``file`` (``scene.meshfile`` reads it) and
 where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``),
-how it is drawn (``material``, ``cull``) and what colours it (``texture`` and ``color`` replace the
-file's base-colour texture and factor); or, with ``water = true``, that it is the water surface
+how it is drawn (``material``: ``textured``, lit; ``unlit``, its colour as it is; ``column``;
+and ``cull``) and what colours it (``texture`` and ``color`` replace the file's base-colour
+texture and factor); or, with ``water = true``, that it is the water surface
 instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed),
 or a mesh whose file's normals mostly point against its faces' fronts (lit from behind), is
 warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS``
@@ -11,7 +12,7 @@ declare the keys for ``config.SCHEMA`` and the reference page; ``build`` turns t
 tables into ``Mesh`` objects and their textures.
 
 A file of several parts (glTF primitives, OBJ ``usemtl`` groups) gives one mesh per part,
-named ``NAME.0``, ``NAME.1``, ... (just ``NAME`` for one). A ``textured`` mesh samples its own
+named ``NAME.0``, ``NAME.1``, ... (just ``NAME`` for one). A ``textured`` or ``unlit`` mesh samples its own
 texture, ``NAME.base_color`` in ``Scene.textures``: the base-colour texture's 8-bit values / 255
 (as the terrain's textures: no sRGB decoding) times the colour factor, in float32, mipmapped;
 a part without a texture gets a 1 x 1 texture of its factor. The file's own sampler settings
@@ -36,7 +37,7 @@ from .errors import SceneError, SceneWarning
 from .checks import show_value
 from .files import EncodedImage, confined
 from .meshfile import MAX_MESH_VERTICES, MAX_PARTS, place, placement_matrix, read_mesh_file
-from .model import Mesh
+from .model import OWN_TEXTURE_MATERIALS, Mesh
 
 MAX_ENTRIES = 64  # [[mesh]] tables in one scene file
 MAX_MESHES = MAX_PARTS  # the meshes they add together (a file of several parts adds one per part)
@@ -66,7 +67,7 @@ SCHEMA = {
     "scale": _scale,
     "rotate_y_deg": checks.finite,
     "translate": checks.vector(3),
-    "material": checks.choice("textured", "column"),
+    "material": checks.choice("textured", "column", "unlit"),
     "texture": checks.path,
     "color": checks.vector(3, checks.unit),
     "cull": checks.choice("ccw", "cw", "none"),
@@ -86,16 +87,18 @@ FILE_KEYS = {
                                     "x' = x cos + z sin, z' = z cos - x sin"),
     ("mesh", "translate"): ((0.0, 0.0, 0.0), "then a translation, world units"),
     ("mesh", "material"): ("textured", "textured: the mesh's base-colour texture times its colour, lit as the "
-                                       "columns; column: the columns' stone"),
-    ("mesh", "texture"): (None, "an 8-bit PNG replacing the file's base-colour texture (textured only)"),
+                                       "columns; column: the columns' stone; unlit: the base-colour texture times "
+                                       "its colour as it is, no light (emissive: signs, screens, known content)"),
+    ("mesh", "texture"): (None, "an 8-bit PNG replacing the file's base-colour texture (textured and unlit only)"),
     ("mesh", "color"): (None, "the base-colour factor, replacing the file's baseColorFactor or Kd (default: "
-                              "the file's, else white; textured only)"),
+                              "the file's, else white; textured and unlit only)"),
     ("mesh", "cull"): ("ccw", "the winding culled after the conversion to softpond's clockwise front faces: "
                               "ccw (back faces), cw, or none (two-sided)"),
     ("mesh", "filter"): (samplers.TEXTURED_FILTER, "the texture's filter: nearest, bilinear, or trilinear "
-                                                   "(mipmapped; textured only)"),
+                                                   "(mipmapped; textured and unlit only)"),
     ("mesh", "address"): (samplers.TEXTURED_ADDRESS, "the texture's address mode where its uv leave 0..1: wrap "
-                                                     "(repeat), clamp (the edge texel) or mirror (textured only)"),
+                                                     "(repeat), clamp (the edge texel) or mirror (textured and "
+                                                     "unlit only)"),
     ("mesh", "water"): (False, "this mesh is the water surface instead of the [water] grid: it must lie on the "
                                "plane y = [water] height and face up; its uv (or, without uv, x and z "
                                "stretched over its bounds) carry the wave maps"),
@@ -255,7 +258,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
         for mesh_name, part in zip(own, parts):
             pos, idx, normal, uv = place(part, placement, f"{src}: {where} file: {mesh_path}")
             tex = None
-            if material == "textured":
+            if material in OWN_TEXTURE_MATERIALS:
                 tex = texture_name(mesh_name)
                 wanted.append((tex, f"{src}: {where} texture" if image is not None else f"{src}: {where} file",
                                image if image is not None else part.image, e.get("color", part.color)))

@@ -19,7 +19,7 @@ from . import checks, samplers
 from .errors import SceneError
 from .checks import show_value
 from .materialmaps import SKY_KEYS
-from .model import Camera, Light, Material, RenderSettings, Water
+from .model import OWN_TEXTURE_MATERIALS, Camera, Light, Material, RenderSettings, Water
 
 MAX_BUFFER_BYTES = 16 * 2**30  # the peak, within the 24 GiB of the machines this project runs on
 # Peak memory per pixel, from ``python scripts/measure_memory.py`` (docs/stability.md, "Memory")
@@ -108,15 +108,16 @@ def check_scene(scene) -> None:
             raise SceneError(f"scene.texture_samplers[{show_value(name, 40)}]: expected (filter, address): "
                              f"{samplers.MESH_FILTER.desc}; {samplers.MESH_ADDRESS.desc}, got {show_value(state)}")
     for mesh in scene.meshes:
-        if mesh.material != "textured":
+        if mesh.material not in OWN_TEXTURE_MATERIALS:
             continue
         tex = scene.textures.get(mesh.texture) if isinstance(mesh.texture, str) else None
         if tex is None or tex.channels < 3:
-            raise SceneError(f"scene.meshes {show_value(mesh.name)}: material 'textured' needs Mesh.texture to name "
-                             f"an RGB texture of scene.textures, got {show_value(mesh.texture)}")
-        missing = [k for k in ("normal", "uv") if k not in mesh.attributes]
+            raise SceneError(f"scene.meshes {show_value(mesh.name)}: material {mesh.material!r} needs Mesh.texture "
+                             f"to name an RGB texture of scene.textures, got {show_value(mesh.texture)}")
+        reads = ("uv",) if mesh.material == "unlit" else ("normal", "uv")  # unlit: no light, no normal
+        missing = [k for k in reads if k not in mesh.attributes]
         if missing:
-            raise SceneError(f"scene.meshes {show_value(mesh.name)}: material 'textured' needs the attribute "
+            raise SceneError(f"scene.meshes {show_value(mesh.name)}: material {mesh.material!r} needs the attribute "
                              f"{missing[0]}")
 
 

@@ -4,9 +4,13 @@
 These colour what the reflection and refraction maps capture (paper §2.1, §2.2) and the frame
 around the water: ``terrain`` (sand / grass / rock layers by height and slope, a darker muddy
 floor under the water so the refraction is visible), ``column`` (stone), ``textured`` (the
-column's shader with a mesh's own base-colour texture, for the meshes of scene files) and
-``sky`` (gradient, fBm clouds, haze below the horizon). The water itself is shaded by
-``shading.water``.
+column's shader with a mesh's own base-colour texture, for the meshes of scene files),
+``unlit`` (that texture as it is, no lighting: emissive content) and ``sky`` (gradient, fBm
+clouds, haze below the horizon). The water itself is shaded by ``shading.water``.
+
+``unlit`` has no compiled kernel (``materials_kernel.supports`` covers terrain, column,
+textured and sky), so it is always shaded here; the physical reference (``softpond.physical``)
+shades its ray hits with these shaders too, so there an unlit mesh emits its colour.
 
 Lit materials use per-pixel diffuse lighting of the directional light (as in [Luna06]):
 ``colour * (light.ambient * k_a + light.diffuse * max(n . -L, 0))`` with n the renormalized
@@ -16,7 +20,7 @@ interpolated normal. Layer weights are smoothstep polynomials; everything is flo
 ``shade(material, frag, scene)`` gets ``frag``, a ``passes.Fragments``: the interpolated mesh
 attributes by name (P, k), ``position`` (P, 3), and the screen derivatives ``dx``/``dy`` of the
 2-component ones. Reads: terrain: position, normal, uv and its derivatives; column and
-textured: normal, uv and its derivatives; sky: direction.
+textured: normal, uv and its derivatives; unlit: uv and its derivatives; sky: direction.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..raster import channel_rows
-from ..scene.model import Scene
+from ..scene.model import OWN_TEXTURE_MATERIALS, Scene
 from ..scene.samplers import TERRAIN_LAYERS, samplers, texture_sampler
 from ..texture import Texture
 from . import formulas
@@ -162,6 +166,16 @@ def _textured(frag, scene: Scene, u, texture: str) -> np.ndarray:
                 channel_rows(frag.attributes["normal"]), u.light, c.ambient_k)
 
 
+def _unlit(frag, scene: Scene, u, texture: str) -> np.ndarray:
+    """The mesh's own texture ``scene.textures[texture]`` (its base colour) as it is, at the
+    textured material's tile and through its sampler: no light term, so the colour a file or a
+    table's ``color`` gives is the colour shown (the textured material's is scaled by
+    ``light.ambient * TEXTURED_AMBIENT + light.diffuse * max(n . L, 0)``)."""
+    out = _rows(len(frag))
+    out.T[...] = _tex(scene, texture, frag, "uv", u.textured.tile, sampler=texture_sampler(scene, texture))
+    return out
+
+
 def _sky(frag, scene: Scene, u) -> np.ndarray:
     p = u.sky
     d = _normalize(channel_rows(frag.attributes["direction"]))
@@ -178,20 +192,21 @@ def _sky(frag, scene: Scene, u) -> np.ndarray:
     return out
 
 
-SHADERS = {"terrain": _terrain, "column": _column, "textured": _textured, "sky": _sky}
+SHADERS = {"terrain": _terrain, "column": _column, "textured": _textured, "unlit": _unlit, "sky": _sky}
 
 
 def shade(material: str, frag, scene: Scene, texture: str | None, uniforms) -> np.ndarray:
     """(P, 3) float32 linear RGB of ``material`` at P fragments (``passes.Fragments``);
-    ``texture``: the mesh's texture (``Mesh.texture``), which ``textured`` samples;
+    ``texture``: the mesh's texture (``Mesh.texture``), which ``textured`` and ``unlit`` sample;
     ``uniforms``: the frame's ``shading.uniforms.FrameUniforms`` (``frame_uniforms``; the
     materials read no time or size). The frame builds the records, the shader only reads them."""
     try:
         shader = SHADERS[material]
     except KeyError:
         raise ValueError(f"no shader for material {material!r} (have {sorted(SHADERS)})") from None
-    if material == "textured" and texture is None:
-        raise ValueError("material 'textured' needs the mesh's texture (Mesh.texture)")
+    own = material in OWN_TEXTURE_MATERIALS
+    if own and texture is None:
+        raise ValueError(f"material {material!r} needs the mesh's texture (Mesh.texture)")
     if len(frag) == 0:
         return np.zeros((0, 3), dtype=F32)
-    return shader(frag, scene, uniforms, texture) if material == "textured" else shader(frag, scene, uniforms)
+    return shader(frag, scene, uniforms, texture) if own else shader(frag, scene, uniforms)

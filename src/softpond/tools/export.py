@@ -463,6 +463,7 @@ def write_kit(scene, time: float | None, out_dir, *, label: str = "scene", frame
     from ..framesetup import setup_of
 
     setup = setup_of(scene, time, {}, stages=True, caller="write_kit", left_out=None)
+    _check_kit_materials(setup.scene)
     if frame is not None and (tuple(frame.stats["internal_size"]) != setup.sizes.main
                               or frame.stats["camera"] != setup.camera_record()):
         raise ValueError("write_kit: frame is not the frame of this scene at this time (its camera or size differ); "
@@ -493,6 +494,20 @@ def write_kit(scene, time: float | None, out_dir, *, label: str = "scene", frame
         atomic_write_bytes(out / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
     say(f"softpond: wrote the kit to {shown}")
     return manifest
+
+
+# The materials of a scene softpond renders that the port specification (spec.md) defines no
+# shader for, so no port could render a kit of them: refused before anything is written.
+NOT_IN_SPEC = {"unlit": "the unlit material (docs/scenes.md, [[mesh]] material) is softpond's own: the port "
+                        "specification has no shader for it"}
+
+
+def _check_kit_materials(scene) -> None:
+    """ValueError naming the first mesh whose material is in ``NOT_IN_SPEC``."""
+    for m in scene.meshes:
+        if m.material in NOT_IN_SPEC:
+            raise ValueError(f"export: mesh {m.name!r}: material {m.material!r}: {NOT_IN_SPEC[m.material]}, so no "
+                             "port could render this kit; export the scene with that mesh textured or left out")
 
 
 def _write_ambiguity(setup, frame, out, write_npy) -> dict | None:
