@@ -185,7 +185,23 @@ table that is not there is refused with the list of those that are.
   `vt` v runs up, so softpond uses 1 - v.
 - A file of several parts (glTF primitives, OBJ `usemtl` groups) gives one mesh per part: `NAME.0`,
   `NAME.1`, ... A part without normals gets area-weighted vertex normals; one without uv samples its
-  texture at (0, 0). The `textured` material is the columns' lit shader with the mesh's own texture:
+  texture at (0, 0). `color` as a list colours every part; as a table it colours the parts by the
+  name of their material in the file (an OBJ's `usemtl` name, a glTF material's `name`, else
+  `materials[k]`, its place in the file's `materials`), and the parts of a material it does not
+  name keep the file's colour:
+
+  ```toml
+  [[mesh]]
+  file = "boat.glb"
+  material = "textured"
+  color = {{ hull = [0.9, 0.9, 0.85], sail = [0.8, 0.1, 0.1] }}
+  ```
+
+  A name that is no material of the file's parts is refused, naming it with the names there are
+  (`scene.toml: [[mesh]] 1 color: 'sial': no part of boat.glb has that material (its parts'
+  materials: 'hull', 'sail')`). OBJ `g` and `o` groups are not read: the parts are its `usemtl`
+  groups. `--set 'mesh.boat.color={{sail = [0, 0, 1]}}'` and a sweep's values replace the whole
+  table. The `textured` material is the columns' lit shader with the mesh's own texture:
   the base-colour texture's 8-bit values / 255 (no sRGB decoding, as the terrain's textures) times the
   colour factor, mipmapped. A table's `filter` or `address` other than trilinear and wrap shades
   that mesh with the NumPy shader (the compiled kernel is built for the default state only;

@@ -3,7 +3,9 @@ parent transforms between ``[[mesh]]`` tables and linked keys in a product sweep
 
 - ``material = "unlit"`` shows the base colour as it is (no light), on the NumPy path (no kernel),
   and the physical water's rays that hit it bring back that colour; ``softpond export`` refuses
-  it, naming the mesh, before it writes anything.
+  it, naming the mesh, before it writes anything;
+- ``color`` as a table colours a file's parts by their material (OBJ ``usemtl``, glTF material
+  name), the others keep the file's; an unknown name is refused naming it.
 """
 
 from __future__ import annotations
@@ -114,3 +116,83 @@ def test_an_unlit_python_mesh_needs_its_texture(tmp_path):
                                              for m in scene.meshes])
     with pytest.raises(SceneError, match="material 'unlit' needs Mesh.texture"):
         softpond.render(bad)
+
+
+# ------------------------------------------------------------------------------ colours per part
+
+_TWO_PARTS = """mtllib two.mtl
+v -4 -4 0
+v 0 -4 0
+v 0 4 0
+v -4 4 0
+v 0 -4 0
+v 4 -4 0
+v 4 4 0
+v 0 4 0
+vt 0 0
+vn 0 0 1
+usemtl hull
+f 1/1/1 2/1/1 3/1/1 4/1/1
+usemtl sail
+f 5/1/1 6/1/1 7/1/1 8/1/1
+"""  # two halves of the quad, one material each
+_TWO_MTL = "newmtl hull\nKd 0.2 0.3 0.4\nnewmtl sail\nKd 0.9 0.9 0.9\n"
+
+
+def _boat(folder: Path, color: str) -> Path:
+    return _scene(folder, _VIEW + f'[[mesh]]\nfile = "two.obj"\nname = "boat"\ncull = "none"\nmaterial = "unlit"\n{color}',
+                  {"two.obj": _TWO_PARTS, "two.mtl": _TWO_MTL})
+
+
+def _halves(frame):
+    """The colour at the middle of the frame's left and right halves (x is to the right: the
+    file's x, mirrored by the z flip seen from -z, puts part x < 0 on the right)."""
+    return tuple(frame.final[16, 10]), tuple(frame.final[16, 22])
+
+
+def test_a_color_table_colours_each_material_of_an_obj_and_keeps_the_others(tmp_path):
+    f = np.float32
+    file_colors = _halves(softpond.render(load_scene(_boat(tmp_path / "a", ""))))
+    assert sorted(file_colors) == sorted([tuple(f((0.2, 0.3, 0.4))), tuple(f((0.9, 0.9, 0.9)))])
+    sail = file_colors.index(tuple(f((0.9, 0.9, 0.9))))
+    table = _halves(softpond.render(load_scene(_boat(tmp_path / "b", "color = { sail = [0.8, 0.1, 0.1] }\n"))))
+    assert table[sail] == tuple(f((0.8, 0.1, 0.1))) and table[1 - sail] == file_colors[1 - sail]
+    every = _halves(softpond.render(load_scene(_boat(tmp_path / "c", "color = [0.5, 0.5, 0.5]\n"))))
+    assert every == (tuple(f((0.5, 0.5, 0.5))),) * 2  # a list still colours every part
+    # --set replaces the table, as a sweep's value does
+    scene = load_scene(_boat(tmp_path / "b", "color = { sail = [0.8, 0.1, 0.1] }\n"),
+                       ["mesh.boat.color={hull = [0.0, 1.0, 0.0]}"])
+    swapped = _halves(softpond.render(scene))
+    assert swapped[1 - sail] == tuple(f((0.0, 1.0, 0.0))) and swapped[sail] == file_colors[sail]
+
+
+@pytest.mark.parametrize("color, needle", [
+    ("color = { sial = [0.8, 0.1, 0.1] }\n", ("[[mesh]] 1 color: 'sial': no part of",
+                                               "(its parts' materials: 'hull', 'sail')")),
+    ("color = { sail = [2.0, 0.1, 0.1] }\n", ("[[mesh]] 1 color: expected a list of 3 numbers, each a number in "
+                                               "[0, 1], or a table of them by the file's material names",)),
+    ("color = {}\n", ("[[mesh]] 1 color: expected a list of 3 numbers",)),
+])
+def test_a_bad_color_table_is_refused_naming_the_key_and_the_name(tmp_path, color, needle):
+    with pytest.raises(SceneError) as e:
+        load_scene(_boat(tmp_path / "a", color))
+    for n in needle:
+        assert n in str(e.value), (n, str(e.value))
+
+
+def test_a_color_table_keys_a_gltfs_parts_by_their_material_name(tmp_path):
+    pytest.importorskip("pygltflib")
+    from softpond.resources import examples_dir
+
+    (tmp_path / "cove.glb").write_bytes((examples_dir() / "gltf_scene" / "cove.glb").read_bytes())
+
+    def base_colors(color):
+        scene = _scene(tmp_path, f'[[mesh]]\nfile = "cove.glb"\nmaterial = "unlit"\n{color}', {})
+        s = load_scene(scene)
+        return {m.name: s.textures[m.texture].levels[0] for m in s.meshes if m.texture}
+
+    before = base_colors("")
+    after = base_colors("color = { paint = [1.0, 0.0, 0.0] }\n")
+    changed = [n for n in before if not np.array_equal(before[n], after[n])]
+    assert changed == ["cove.1"]  # the one primitive of the material named paint
+    assert not after["cove.1"][..., 1:].any() and after["cove.1"][..., 0].any()

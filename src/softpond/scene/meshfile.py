@@ -76,7 +76,9 @@ class Part:
     ``positions`` (N, 3), ``normal`` (N, 3) or None, ``uv`` (N, 2) or None (softpond's
     orientation: v down), all float64; ``indices`` (M, 3) int64; ``image`` the base-colour
     texture, still encoded (``files.EncodedImage``: ``image.pixels()`` decodes it), or None;
-    ``color`` the base-colour factor (RGB).
+    ``color`` the base-colour factor (RGB); ``material`` the file's name of the part's material
+    (OBJ: the ``usemtl`` name; glTF: the material's ``name``, else ``materials[k]``), None for a
+    part without one: a ``[[mesh]]`` table's ``color`` table is keyed by it.
     """
 
     label: str  # where in the file, for messages: "meshes[0].primitives[1]", "usemtl wood"
@@ -87,6 +89,7 @@ class Part:
     image: EncodedImage | None = None
     color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     matrix: np.ndarray = field(default_factory=linalg.identity)
+    material: str | None = None
 
 
 def read_mesh_file(path, allow=()) -> list[Part]:
@@ -447,9 +450,10 @@ def _primitive_part(g: _Gltf, node_k: int, mesh_k: int, prim_k: int, prim, matri
         idx = np.arange(n, dtype=np.int64)
     if len(idx) % 3:
         raise SceneError(f"{p}: {label}: {len(idx)} indices, not a whole number of triangles")
-    color, image = (1.0, 1.0, 1.0), None
+    color, image, material = (1.0, 1.0, 1.0), None, None
     if prim.material is not None:
         mat = _item(g.doc.materials, prim.material, p, "materials")
+        material = mat.name if isinstance(mat.name, str) and mat.name else f"materials[{prim.material}]"
         pbr = mat.pbrMetallicRoughness
         mw = f"materials[{prim.material}].pbrMetallicRoughness"
         if pbr is not None and pbr.baseColorFactor not in (None, []):
@@ -465,7 +469,7 @@ def _primitive_part(g: _Gltf, node_k: int, mesh_k: int, prim_k: int, prim, matri
             if tex.source is None:
                 raise SceneError(f"{p}: textures[{info.index}]: no source image")
             image = g.image(tex.source, f"{mw}.baseColorTexture")
-    return Part(label, pos, idx.reshape(-1, 3), normal, uv, image, color, matrix)
+    return Part(label, pos, idx.reshape(-1, 3), normal, uv, image, color, matrix, material)
 
 
 def prescan(text: bytes, path) -> str:
@@ -711,5 +715,6 @@ def read_obj(path, allow=()) -> list[Part]:
         normal = pn[refs[:, 2]] if g["has_n"] else None
         color, image = materials.get(name, ((1.0, 1.0, 1.0), None))
         parts.append(Part(f"usemtl {name}" if name else "faces", pv[refs[:, 0]], np.frombuffer(g["tris"], np.int64)
-                          .reshape(-1, 3).copy(), normal, np.ascontiguousarray(uv, dtype=np.float64), image, color))
+                          .reshape(-1, 3).copy(), normal, np.ascontiguousarray(uv, dtype=np.float64), image, color,
+                          material=name or None))
     return parts

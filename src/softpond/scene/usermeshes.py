@@ -4,7 +4,7 @@ Each ``[[mesh]]`` table (docs/scenes.md) names a mesh ``file`` (``scene.meshfile
 where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``),
 how it is drawn (``material``: ``textured``, lit; ``unlit``, its colour as it is; ``column``;
 and ``cull``) and what colours it (``texture`` and ``color`` replace the file's base-colour
-texture and factor); or, with ``water = true``, that it is the water surface
+texture and factor; ``color`` as a table, by the name of each part's material in the file); or, with ``water = true``, that it is the water surface
 instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed),
 or a mesh whose file's normals mostly point against its faces' fronts (lit from behind), is
 warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS``
@@ -61,6 +61,27 @@ def _scale(v):
         raise checks.Bad(_scale.desc) from None
 
 
+_RGB = checks.vector(3, checks.unit)
+
+
+@checks.described(f"{_RGB.desc}, or a table of them by the file's material names (OBJ usemtl, glTF material "
+                  "name, else materials[k])")
+def _color(v):
+    """One colour for every part, or a table: material name -> the colour of the parts of that
+    material (``meshfile.Part.material``; ``build`` holds the names to the file's)."""
+    if not isinstance(v, dict):
+        try:
+            return _RGB(v)
+        except checks.Bad:
+            raise checks.Bad(_color.desc) from None
+    if not v or len(v) > MAX_MESHES:
+        raise checks.Bad(_color.desc)
+    try:
+        return {name: _RGB(c) for name, c in v.items()}
+    except checks.Bad:
+        raise checks.Bad(_color.desc) from None
+
+
 SCHEMA = {
     "file": checks.path,
     "name": _name,
@@ -69,7 +90,7 @@ SCHEMA = {
     "translate": checks.vector(3),
     "material": checks.choice("textured", "column", "unlit"),
     "texture": checks.path,
-    "color": checks.vector(3, checks.unit),
+    "color": _color,
     "cull": checks.choice("ccw", "cw", "none"),
     "filter": samplers.MESH_FILTER,
     "address": samplers.MESH_ADDRESS,
@@ -91,7 +112,9 @@ FILE_KEYS = {
                                        "its colour as it is, no light (emissive: signs, screens, known content)"),
     ("mesh", "texture"): (None, "an 8-bit PNG replacing the file's base-colour texture (textured and unlit only)"),
     ("mesh", "color"): (None, "the base-colour factor, replacing the file's baseColorFactor or Kd (default: "
-                              "the file's, else white; textured and unlit only)"),
+                              "the file's, else white; textured and unlit only); a table colours the parts of "
+                              "each material it names, the others keep the file's (`color = { sail = [0.9, 0.1, "
+                              "0.1] }`)"),
     ("mesh", "cull"): ("ccw", "the winding culled after the conversion to softpond's clockwise front faces: "
                               "ccw (back faces), cw, or none (two-sided)"),
     ("mesh", "filter"): (samplers.TEXTURED_FILTER, "the texture's filter: nearest, bilinear, or trilinear "
@@ -185,6 +208,22 @@ def _warn_if_inward(src: str, where: str, name: str, placed: list[Mesh], own_nor
 
 
 
+def _part_colors(where: str, path, parts, given) -> list[tuple]:
+    """Each part's base-colour factor: the table's ``color`` for all (a colour), or by the
+    part's material name (a table: every name must be a material of the file's parts, else
+    SceneError naming it and listing theirs), else the file's own."""
+    if given is None:
+        return [p.color for p in parts]
+    if not isinstance(given, dict):
+        return [given] * len(parts)
+    known = sorted({p.material for p in parts if p.material is not None})
+    unknown = [k for k in given if k not in known]
+    if unknown:
+        raise SceneError(f"{where}: {show_value(unknown[0], 40)}: no part of {path} has that material (its "
+                         f"parts' materials: {', '.join(map(show_value, known)) if known else 'none'})")
+    return [given.get(p.material, p.color) for p in parts]
+
+
 def _textures(wanted: list[tuple[str, str, EncodedImage | None, tuple]]) -> dict[str, Texture]:
     """The textures of the textured meshes, ``wanted`` as (texture name, the table's key that
     names the image, for errors, the image or None, the colour factor): every image counted
@@ -245,6 +284,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
         vertices += sum(len(p.positions) for p in parts)
         if vertices > MAX_MESH_VERTICES:
             raise SceneError(f"{src}: {where}: more than {MAX_MESH_VERTICES} vertices in the scene's meshes")
+        colors = _part_colors(f"{src}: {where} color", mesh_path, parts, e.get("color"))
         name = entry_name(i, e)
         own = [name] if len(parts) == 1 else [f"{name}.{k}" for k in range(len(parts))]
         taken = [n for n in own if n in names]
@@ -255,13 +295,13 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
         placement = placement_matrix(e.get("scale", 1.0), e.get("rotate_y_deg", 0.0), e.get("translate", (0.0,) * 3))
         material = "water" if water else e.get("material", "textured")
         placed = []
-        for mesh_name, part in zip(own, parts):
+        for mesh_name, part, color in zip(own, parts, colors):
             pos, idx, normal, uv = place(part, placement, f"{src}: {where} file: {mesh_path}")
             tex = None
             if material in OWN_TEXTURE_MATERIALS:
                 tex = texture_name(mesh_name)
                 wanted.append((tex, f"{src}: {where} texture" if image is not None else f"{src}: {where} file",
-                               image if image is not None else part.image, e.get("color", part.color)))
+                               image if image is not None else part.image, color))
                 if "filter" in e or "address" in e:
                     sampled[tex] = (e.get("filter", samplers.TEXTURED_FILTER), e.get("address", samplers.TEXTURED_ADDRESS))
             placed.append(Mesh(mesh_name, pos, idx, {"normal": normal, "uv": uv}, material, e.get("cull", "ccw"), tex))
