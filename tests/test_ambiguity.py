@@ -13,7 +13,7 @@ import pytest
 
 from softpond.framesetup import setup_of
 from softpond.pipeline import render
-from softpond.image import write_npy
+from softpond.image import to_unorm8, write_npy
 from softpond.shading import ambiguity
 from softpond.tools import compare, export
 
@@ -50,6 +50,52 @@ def test_neighbour_moves_only_lookups_near_a_boundary():
     assert ambiguity.neighbour(coord, w, w, bits=None)[1].all()
 
 
+def test_a_marked_pixel_is_ambiguous_only_where_the_alternative_can_decide():
+    """Of the marked pixels, those whose two conforming answers agree within the tolerance are
+    not ambiguous (either passes); a port's value is judged against the nearer answer."""
+    prof = compare.PROFILES["gpu-8bit"]
+    tol = prof.tolerance
+    steps = np.full((4, 8, 3), 100)
+    alt = steps.copy()
+    alt[0, :4] += 1  # four marked pixels one step from the reference: not ambiguous
+    alt[1, :2] += 10  # two far apart: ambiguous
+    alt[2, 0] += tol  # the tolerance apart, and the port one step further: passes through it alone
+    marked = np.zeros((4, 8), bool)
+    marked[0, :4] = marked[1, :2] = marked[2, 0] = True
+    test = alt.copy()  # a port that read the other texel wherever one is conforming
+    test[2, 0] += 1
+    ref, alt, test = ((a / 255).astype(np.float32) for a in (steps, alt, test))
+    res, _ = compare.compare_arrays("final", ref, test, prof, alternative=(marked, alt), flip=False)
+    assert (res.ambiguous_pixels, res.ambiguous_accepted) == (3, 3)
+    assert res.max_abs == pytest.approx(1 / 255)  # every pixel within a step of a conforming answer
+    assert res.share_within_2 == res.share_within_2_unambiguous == 1.0 and res.passed
+    # the reference itself: only the answers' own distance makes a pixel ambiguous
+    res, _ = compare.compare_arrays("final", ref, ref, prof, alternative=(marked, alt), flip=False)
+    assert (res.ambiguous_pixels, res.ambiguous_accepted) == (2, 0)
+
+
+def test_the_ambiguity_stays_under_3_percent_of_every_stage(kit, tmp_path):
+    """issue 37's limit, over each stage's counted pixels: the marked pixels where a conforming
+    GPU's answer (the kit's alternative) lies beyond the tolerance of softpond's; the band of
+    2^-8 texel alone marks 3.03% of wave_nearest's."""
+    out, *_ = kit
+    m = export.load_manifest(out)
+    rep = compare.run(out, _port(out, tmp_path / "same"), flip=False)
+    tol = compare.PROFILES["gpu-8bit"].tolerance
+    refs = {n: (out / m["stages"][n]["npy"], np.load(out / m["stages"][n]["npy"]), False) for n in m["stages"]}
+    domains = compare.water_domains(np.load(out / m["stages"]["water_mask"]["npy"]) > 0)
+    masks = compare.kit_masks(out, m)
+    for name, (marked, alt) in compare.kit_alternatives(out, m, refs).items():
+        r, ref = rep["stages"][name], refs[name][1]
+        if r["kind"] == "color":
+            alt, ref = to_unorm8(alt).astype(np.float64) / 255, to_unorm8(ref).astype(np.float64) / 255
+        apart = np.abs(alt - ref).reshape(*ref.shape[:2], -1).max(axis=2) * 255 > tol + 1e-6
+        counted = domains.get(name, True) & ~masks.get(name, np.zeros(marked.shape, bool))
+        assert r["ambiguous_pixels"] == (marked & apart & counted).sum(), name
+        assert r["ambiguous_pixels"] < 0.03 * r["counted_pixels"], (name, r["ambiguous_pixels"], r["counted_pixels"])
+    assert rep["stages"]["wave_normal"]["ambiguous_pixels"] > 0.02 * rep["stages"]["wave_normal"]["counted_pixels"]
+
+
 def test_the_kit_marks_what_the_precision_allows_and_carries_the_other_texels_stages(kit):
     out, *_ = kit
     m = export.load_manifest(out)
@@ -78,15 +124,19 @@ def test_the_kit_marks_what_the_precision_allows_and_carries_the_other_texels_st
 
 def test_the_agreement_outside_the_ambiguity_leaves_out_only_its_pixels(kit, tmp_path):
     """share_within_2_unambiguous (docs/porting.md's tables): a port that takes the other texel
-    at every marked pixel is 100% within 2/255 outside the ambiguity, though not over all the
-    counted pixels; one that is also wrong at an unmarked pixel is not."""
+    at every marked pixel is judged at its distance to the nearer conforming answer, 0 in every
+    stage, also where the two answers are within the tolerance of each other (where the stage
+    is not ambiguous in effect); one that is also wrong at an unmarked pixel is not 100% within
+    2/255 outside the ambiguity."""
     out, *_ = kit
     m = export.load_manifest(out)
     refs = {n: (out / m["stages"][n]["npy"], np.load(out / m["stages"][n]["npy"]), False) for n in m["stages"]}
     alts = compare.kit_alternatives(out, m, refs)
     rep = compare.run(out, _port(out, tmp_path / "other", alts), flip=False)
+    for name in alts:
+        r = rep["stages"][name]
+        assert r["max_abs"] == 0.0 and r["share_within_2"] == r["share_within_2_unambiguous"] == 1.0, name
     r = rep["stages"]["wave_normal"]
-    assert r["share_within_2"] < 1.0 and r["share_within_2_unambiguous"] == 1.0
     assert r["ambiguous_pixels"] > 0.02 * r["counted_pixels"]
     amb, alt = alts["wave_normal"]
     masks = compare.kit_masks(out, m)

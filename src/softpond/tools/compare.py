@@ -55,9 +55,11 @@ Profiles (``PROFILES``; docs/porting.md says why):
 Conforming-lookup ambiguity (a kit's manifest ``ambiguity``, spec.md "Conforming nearest
 lookups", ``kit_alternatives``): where a point-sampled wave lookup lies within 2^-8 texel of a
 texel boundary, the texel across it is a conforming answer too; at those pixels (every stage the
-other texel changes, as the edge mask's stages inherit it) a value within the tolerance of the
-kit's alternative is accepted and counted ("ambiguous, accepted"), under every profile but
-``exact``; no tolerance changes.
+other texel changes, as the edge mask's stages inherit it) TEST is judged against the nearer of
+the two answers, under every profile but ``exact``; no tolerance changes. A pixel counts as
+ambiguous only where the alternative can decide (its answer beyond the tolerance of the
+reference's, or TEST passing through it alone), and the accepted ones are counted ("ambiguous,
+accepted").
 
 Where a port first departs (``diagnose.first_departing``, docs/porting.md, "Troubleshooting"):
 besides the first stage beyond the profile, the report names the first stage, in pipeline
@@ -144,7 +146,9 @@ class StageResult:
     masked_max_abs: float = 0.0  # the worst difference the edge mask hid (its pixels are not judged)
     masked_beyond: int = 0  # masked pixels beyond the tolerance
     departing_pixels: int = 0  # counted pixels beyond diagnose.DEPART/255: where a port departs (diagnose)
-    ambiguous_pixels: int = 0  # counted pixels where another texel is conforming (kit_alternatives)
+    # counted pixels where the conforming other texel can decide (_judge_alternatives): its answer
+    # more than the tolerance from the reference's, or the value passes through it alone
+    ambiguous_pixels: int = 0
     ambiguous_accepted: int = 0  # of those, judged against the alternative: within it, beyond the reference
     max_abs: float = 0.0
     rmse: float = 0.0
@@ -490,10 +494,9 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
                    domain=None, mask=None, flip=True, alternative=None):
     """Compare one stage -> (StageResult, per-pixel max channel difference in 1/255 or None).
 
-    ``alternative``: (ambiguous (H, W) bool, values) of a conforming-lookup ambiguity
-    (``kit_alternatives``): at an ambiguous counted pixel, a TEST value beyond the tolerance of
-    the reference's but within it of the alternative's is judged against the alternative
-    (``ambiguous_accepted``); the tolerance itself never changes.
+    ``alternative``: (marked (H, W) bool, values) of a conforming-lookup ambiguity
+    (``kit_alternatives``): at a marked counted pixel TEST is judged against the nearer of the
+    two conforming answers (``_judge_alternatives``); the tolerance itself never changes.
 
     Any non-finite value of TEST fails the stage, whatever its kind, profile or region
     (docs/porting.md, "Exit codes"): it decides even where the profile only reports the kind,
@@ -525,10 +528,10 @@ def compare_arrays(name, ref, test, profile: Profile, *, kind=None, ref_png=Fals
         diff = v.rf - v.tf
     diff[bad_px] = np.inf  # quantization took NaN to 0 and -inf to 0: they stay beyond everything
     dmax = np.abs(diff).max(axis=2)
-    amb = np.zeros(r.shape[:2], bool)  # counted pixels where another texel is conforming
+    amb = np.zeros(r.shape[:2], bool)  # counted pixels where the conforming other texel can decide
     if alternative is not None and not profile.exact:
-        amb = np.asarray(alternative[0], bool) & dom & ~msk
-        dmax = _accept_alternatives(res, alternative[1], amb, v, bad_px, diff, dmax, profile)
+        marked = np.asarray(alternative[0], bool) & dom & ~msk
+        dmax, amb = _judge_alternatives(res, alternative[1], marked, v, bad_px, diff, dmax, profile)
     lsb = dmax * 255.0
     if profile.exact:
         _exact_verdict(res, r, t, v, ref_png or test_png, bad_px, dom)
@@ -576,21 +579,35 @@ def _regions(res: StageResult, shape, domain, mask, profile):
     return dom, msk, counted, dom & msk
 
 
-def _accept_alternatives(res: StageResult, values, amb, v: _Values, bad_px, diff, dmax, profile):
-    """At an ambiguous counted pixel (``amb``), a test value beyond the tolerance of the
-    reference's but within it of the conforming alternative's is judged against the
-    alternative's: ``diff`` takes its difference there (in place); the new per-pixel maximum."""
+def _judge_alternatives(res: StageResult, values, marked, v: _Values, bad_px, diff, dmax, profile):
+    """At a marked counted pixel (``marked``: the kit's conforming other texel changes the stage
+    there) TEST is judged against the nearer of the two conforming answers, the reference's and
+    the alternative's, as dEQP's lookup verifier accepts any texel a conforming GPU may read:
+    ``diff`` takes the alternative's difference where that is the smaller (in place), so every
+    statistic and the verdict measure the distance to a conforming answer.
+
+    Ambiguous (``ambiguous_pixels``: the share docs/porting.md holds under 3%, and the pixels the
+    agreement's ``share_within_2_unambiguous`` leaves out) are the marked pixels where the
+    alternative can decide: where its answer is more than the tolerance from the reference's (a
+    conforming GPU's answer can fail against the reference alone), and where TEST passes only
+    through it (``ambiguous_accepted``: beyond the tolerance of the reference, within it of the
+    alternative). A marked pixel whose two answers agree within the tolerance is not ambiguous in
+    effect: either answer passes. Returns (the new per-pixel maximum, the ambiguous pixels)."""
     a = _as_hwc(values)
     af = to_unorm8(a).astype(np.float64) / 255.0 if v.quant else a.astype(np.float64)
     with np.errstate(invalid="ignore"):
         adiff = af - v.tf
     adiff[bad_px] = np.inf
-    alsb = np.abs(adiff).max(axis=2) * 255.0
-    take = amb & (dmax * 255.0 > profile.tolerance + 1e-6) & (alsb <= profile.tolerance + 1e-6)
-    res.ambiguous_pixels = int(amb.sum())
+    amax = np.abs(adiff).max(axis=2)
+    tol = (profile.tolerance + 1e-6) / 255.0
+    apart = marked & (np.abs(af - v.rf).max(axis=2) > tol)  # the two conforming answers
+    take = marked & (dmax > tol) & (amax <= tol)
+    nearer = marked & (amax < dmax)
+    diff[nearer] = adiff[nearer]
+    ambiguous = apart | take
+    res.ambiguous_pixels = int(ambiguous.sum())
     res.ambiguous_accepted = int(take.sum())
-    diff[take] = adiff[take]  # judged against the conforming other texel's value
-    return np.abs(diff).max(axis=2)
+    return np.abs(diff).max(axis=2), ambiguous
 
 
 def _exact_verdict(res: StageResult, r, t, v: _Values, png: bool, bad_px, dom) -> None:
