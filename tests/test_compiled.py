@@ -143,9 +143,10 @@ def test_non_finite_lookup_is_flagged_for_the_reference():
             assert ok is (not poison), (name, poison)
 
 
-def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
+def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup(monkeypatch):
     """``shading.path`` runs the fallback itself: a kernel that flags a coordinate (its table
-    poisoned) sends the same pixels to the reference, which writes the kernel's bits over them."""
+    poisoned) sends the same pixels to the reference, which writes the kernel's bits over them;
+    the path builds the fragments itself, only for the reference."""
     from types import SimpleNamespace
 
     from softpond.passes import attribute_table, fragments
@@ -175,20 +176,20 @@ def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
         for label, tab in (("kernel", table), ("fallback", poisoned)):
             made = []
 
-            def blocks(clip=name == "water"):
+            def counted(*args, **kwargs):
                 made.append(1)
-                return fragments(main, mesh, pixels, derivatives=scene.render.derivatives, clip=clip).blocks(1000)
+                return fragments(*args, **kwargs)
 
+            monkeypatch.setattr(path, "attribute_table", lambda m, tab=tab: (tab, None))
+            monkeypatch.setattr(path, "fragments", counted)
             if name == "water":
                 out = SimpleNamespace(color=np.zeros((32 * 32, 3), np.float32), mask=np.zeros(32 * 32, np.float32),
                                       stages={"fresnel": np.zeros((32 * 32, 1), np.float32)})
-                used = path.shade_water(mesh, scene, main, pixels, refl, refr, t, out, u.water, via=path.water(scene),
-                                        table=lambda tab=tab: tab, blocks=blocks)
+                used = path.shade_water(mesh, scene, main, pixels, refl, refr, t, out, u.water, via=path.water(scene))
                 outs[label] = (out.color, out.mask, out.stages["fresnel"])
             else:
                 color = np.zeros((32 * 32, 3), np.float32)
-                used = path.shade_material(mesh, scene, main, pixels, color, u, via=path.material(mesh, scene),
-                                           table=lambda tab=tab: tab, blocks=blocks)
+                used = path.shade_material(mesh, scene, main, pixels, color, u, via=path.material(mesh, scene))
                 outs[label] = (color,)
             assert used == ("compiled" if label == "kernel" else "numpy"), (name, label)
             assert bool(made) is (label == "fallback"), (name, label)  # fragments only for the reference

@@ -26,7 +26,8 @@ from .framesetup import (  # noqa: F401 - the preamble, importable from here as 
     TIME_LEFT_OUT, FrameSetup, Sizes, apply_overrides, check_time, frame_scene, frame_setup, override_section, setup_of,
 )
 from .image import quantize_unorm8, to_unorm8
-from .passes import CLEAR_COLOR, SHADE_BLOCK, Fragments, PassResult, attribute_table, fragments, rasterize_pass, shade_pass
+from .fragments import Fragments, fragments
+from .passes import CLEAR_COLOR, PassResult, rasterize_pass, shade_pass
 from .raster import buffers, filled, interpolate
 from .scene.checks import show_value
 from .scene.model import Scene
@@ -137,13 +138,6 @@ class VisibleWater:
     def __len__(self) -> int:
         return self.pixels.shape[0]
 
-    def fragments(self, main: PassResult, scene: Scene) -> Fragments:
-        """The full fragments (with clip positions) for the NumPy shader, made once: a second
-        shading of the frame (a weightless map drawn after all) reuses them."""
-        if self.frag is None:
-            self.frag = fragments(main, self.mesh, self.pixels, derivatives=scene.render.derivatives, clip=True)
-        return self.frag
-
 
 def _visible_water(main: PassResult, setup: FrameSetup) -> list[VisibleWater]:
     """The fragments of every water mesh the main pass drew, with their clip positions."""
@@ -230,7 +224,7 @@ def _shade_water(water: list[VisibleWater], maps: dict[str, PassResult], scene_c
     for vw in water:
         main.shaded_by[vw.mesh.name] = shading_path.shade_water(
             vw.mesh, scene, main, vw.pixels, refl, refr, setup.time, out, setup.uniforms.water, via=setup.water_path,
-            table=lambda: attribute_table(vw.mesh)[0], blocks=lambda: vw.fragments(main, scene).blocks(SHADE_BLOCK))
+            frag=vw.frag)
     return out
 
 

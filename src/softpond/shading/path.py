@@ -10,16 +10,17 @@ lookup coordinate that is not finite reports it, and ``shade_material`` / ``shad
 run the reference over the same pixels, whose sampler names the problem. The callers (``passes.shade_pass``, ``pipeline._shade_water``) call
 these and record the path they return.
 
-The fragments the reference shaders take and the attribute table the kernels take are the
-passes' (``passes.fragments``, ``passes.attribute_table``), one layer up: the callers hand them
-in as functions, called only for the path that needs them, so no fragment is interpolated for a
-kernel and no table is built for the reference.
+The inputs each path reads are built here, one layer below the passes and above the module
+that makes them (``softpond.fragments``): the attribute table for a kernel, the fragments for
+the reference, each only for the path that needs it (no fragment is interpolated for a kernel,
+no table built for the reference), so the data flows one way: passes -> path -> shader.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..fragments import SHADE_BLOCK, attribute_table, fragments
 from ..raster import scatter_rows
 from ..scene.terrain import height_at
 from . import materials as reference
@@ -39,44 +40,50 @@ def water(scene) -> str:
     return "compiled" if scene.render.shading == "compiled" and water_kernel.supports(scene) else "numpy"
 
 
-def shade_material(mesh, scene, result, pixels, color, uniforms, *, via, table, blocks) -> str:
+def shade_material(mesh, scene, result, pixels, color, uniforms, *, via) -> str:
     """Shade ``mesh``'s ``pixels`` (flat indices) of the pass ``result`` into ``color``
     ((H*W, 3) float32) by the path ``via`` (what ``material`` picks: the frame setup asks it
     once per scene, ``FrameSetup.material_path``), and the reference where the kernel meets a
     coordinate that is not finite; returns the path that shaded them.
 
-    ``uniforms``: the frame's ``FrameUniforms``; ``table()``: the mesh's attribute table
-    (``passes.attribute_table``), for the kernel; ``blocks()``: the mesh's fragments at
-    ``pixels`` in blocks (``passes.Fragments``), for the reference."""
+    ``uniforms``: the frame's ``FrameUniforms``. The kernel reads the mesh's attribute table
+    (``fragments.attribute_table``), the reference its fragments at ``pixels``, interpolated
+    here block by block."""
     if via == "compiled" and (
             pixels.size == 0
-            or materials_kernel.shade(mesh.material, result, mesh, table(), pixels, scene, color, uniforms)):
+            or materials_kernel.shade(mesh.material, result, mesh, attribute_table(mesh)[0], pixels, scene, color,
+                                      uniforms)):
         return "compiled"
-    for frag in blocks():
+    for i in range(0, pixels.shape[0], SHADE_BLOCK):
+        frag = fragments(result, mesh, pixels[i:i + SHADE_BLOCK], derivatives=scene.render.derivatives)
         scatter_rows(color, frag.pixels, reference.shade(mesh.material, frag, scene, mesh.texture, uniforms).T)
     return "numpy"
 
 
-def shade_water(mesh, scene, main, pixels, refl, refr, time: float, out, uniforms, *, via, table, blocks) -> str:
+def shade_water(mesh, scene, main, pixels, refl, refr, time: float, out, uniforms, *, via, frag=None) -> str:
     """The water shader (paper §2.3-§4) over ``mesh``'s ``pixels`` of the main pass ``main``,
     into ``out`` (``pipeline.WaterPixels``: the (H*W, 3) colour, the mask, the stages), by the
     path ``via`` (what ``water`` picks, once per scene: ``FrameSetup.water_path``), and the
     reference where the kernel meets a coordinate that is not finite; returns the path that
     shaded them.
 
-    ``refl``/``refr``: the maps as Textures; ``uniforms``: the frame's ``Water`` record;
-    ``table()`` and ``blocks()`` as ``shade_material``'s (the fragments with their clip
-    positions). The depth falloff reads the terrain's height under each pixel."""
+    ``refl``/``refr``: the maps as Textures; ``uniforms``: the frame's ``Water`` record; the
+    kernel reads the attribute table as ``shade_material``'s; ``frag``: the fragments at
+    ``pixels`` with their clip positions when the caller made them for the reference (``pipeline._visible_water``), else
+    made here if the reference runs. The depth falloff reads the terrain's height under each pixel."""
     if via == "compiled" and water_kernel.shade(
-            main, mesh, table(), pixels, scene, refl, refr, out.color, out.mask, out.stages or None, uniforms):
+            main, mesh, attribute_table(mesh)[0], pixels, scene, refl, refr, out.color, out.mask, out.stages or None,
+            uniforms):
         return "compiled"
-    for frag in blocks():
+    if frag is None:
+        frag = fragments(main, mesh, pixels, derivatives=scene.render.derivatives, clip=True)
+    for block in frag.blocks(SHADE_BLOCK):
         ground = None
         if scene.water.depth_falloff > 0.0 and scene.terrain_height is not None:
-            ground = height_at(scene.terrain_height, scene.terrain_extent, frag.position[:, 0], frag.position[:, 2])
-        shaded = water_reference.shade_water(frag, scene, refr, refl, time, terrain_height=ground, uniforms=uniforms)
-        scatter_rows(out.color, frag.pixels, shaded["color"])
-        out.mask[frag.pixels] = np.float32(1.0)
+            ground = height_at(scene.terrain_height, scene.terrain_extent, block.position[:, 0], block.position[:, 2])
+        shaded = water_reference.shade_water(block, scene, refr, refl, time, terrain_height=ground, uniforms=uniforms)
+        scatter_rows(out.color, block.pixels, shaded["color"])
+        out.mask[block.pixels] = np.float32(1.0)
         for k, arr in out.stages.items():  # channels-first rows into the (H*W, k) stages
-            scatter_rows(arr, frag.pixels, shaded[k])
+            scatter_rows(arr, block.pixels, shaded[k])
     return "numpy"
