@@ -123,7 +123,10 @@ The sky dome's shader reads these: a gradient from `horizon` to `zenith` as the 
 Python, `softpond.scene.default_scene(sky={"zenith": (0.3, 0.2, 0.4)})`; `render()` holds a scene's
 `sky` to the same checks. `--set sky.zenith=0.3,0.2,0.4` and a sweep's `"sky.cloud_cover" = [[0.3, 0.6],
 [0.6, 0.9]]` reach them as any key. The time of day has no key of its own: it is the sky's colours
-together with the `[light]` (its direction and colours), as in this dusk:
+together with the `[light]` (its direction and colours). An hour alone does not give the sun's
+direction (that needs a latitude, a date and which way north lies, none of which the pond has),
+and this sky is a gradient, not an atmosphere, so its colours do not follow from the sun's height
+either; `[light] direction` is the sun's direction itself, in world axes. A dusk:
 
 ```toml
 [sky]
@@ -137,6 +140,10 @@ direction = [0.3, -0.15, -1]
 diffuse = [1.0, 0.62, 0.4]
 ambient = [0.45, 0.4, 0.5]
 ```
+
+A sweep through the day varies these together: `[sweep] link` (docs/scale.md, "Sweep files") makes
+the light's and the sky's keys one axis of the product, so each time of day is one item and not
+every mixture of noon's light with dusk's sky.
 """}
 
 # What a page says after the rows of an array of tables (how its entries combine).
@@ -157,6 +164,30 @@ scale = 1.4
 rotate_y_deg = 22.5
 translate = [-12, -3, -8]
 ```
+
+A table with `parent` moves with another: its `scale`, `rotate_y_deg` and `translate` place it in
+the parent's frame (as if the parent stood at the origin, unturned and unscaled), then the
+parent's own placement applies, and so up a chain of parents (a flag on a sail on a boat). So the
+boat's `translate` or `rotate_y_deg`, set in the file, with `--set` or swept, carries the sail
+along:
+
+```toml
+[[mesh]]
+file = "boat.glb"
+name = "boat"
+rotate_y_deg = 30
+translate = [-25, 1.8, -15]
+
+[[mesh]]
+file = "sail.obj"
+parent = "boat"          # 2.5 above the boat's deck, whichever way the boat turns
+translate = [0, 2.5, 0]
+```
+
+A parent must name another table (`[[mesh]] 2 parent: 'bot': no [[mesh]] table of that name (the
+tables: boat, sail)`), and a chain must end at a table without one (`[[mesh]] 2 parent: 'boat': the
+parents loop (boat -> sail -> boat); ...`). Only the placement is inherited: each table keeps its
+own file, material, colours and culling.
 
 `--set` and sweeps reach a table of the scene file as `mesh.N.KEY` (N = 0 for the file's first
 `[[mesh]]` table, which errors call `[[mesh]] 1`) or `mesh.NAME.KEY` (the table's `name`, else its

@@ -5,7 +5,11 @@ parent transforms between ``[[mesh]]`` tables and linked keys in a product sweep
   and the physical water's rays that hit it bring back that colour; ``softpond export`` refuses
   it, naming the mesh, before it writes anything;
 - ``color`` as a table colours a file's parts by their material (OBJ ``usemtl``, glTF material
-  name), the others keep the file's; an unknown name is refused naming it.
+  name), the others keep the file's; an unknown name is refused naming it;
+- ``parent`` places a table in another's frame (the sail moves, turns and scales with its boat),
+  refused naming the key when the parent is missing or the chain loops;
+- a product sweep's ``[sweep] link`` makes keys vary together (one axis), checked before anything
+  renders.
 """
 
 from __future__ import annotations
@@ -196,3 +200,112 @@ def test_a_color_table_keys_a_gltfs_parts_by_their_material_name(tmp_path):
     changed = [n for n in before if not np.array_equal(before[n], after[n])]
     assert changed == ["cove.1"]  # the one primitive of the material named paint
     assert not after["cove.1"][..., 1:].any() and after["cove.1"][..., 0].any()
+
+
+# ------------------------------------------------------------------------------ parent transforms
+
+_TRIANGLE = "v -1 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvn 0 0 1\nf 1/1/1 2/1/1 3/1/1\n"
+
+
+def _fleet(folder: Path, boat: str, sail: str, extra: str = "") -> Path:
+    return _scene(folder, "[objects]\nterrain = false\n" + extra +
+                  f'[[mesh]]\nfile = "tri.obj"\nname = "boat"\n{boat}[[mesh]]\nfile = "tri.obj"\nname = "sail"\n{sail}',
+                  {"tri.obj": _TRIANGLE})
+
+
+def _positions(scene, name):
+    return next(m for m in scene.meshes if m.name == name).positions.astype(np.float64)
+
+
+def test_a_child_table_moves_turns_and_scales_with_its_parent(tmp_path):
+    sail = 'parent = "boat"\nscale = 0.5\ntranslate = [0, 2, 0]\n'
+    still = load_scene(_fleet(tmp_path / "a", "", sail))
+    moved = load_scene(_fleet(tmp_path / "b", "rotate_y_deg = 90\ntranslate = [10, 0, 0]\n", sail))
+    # the sail's own placement, in the boat's frame: the file's (-1, 0, 0) flipped in z, halved, raised
+    assert np.allclose(_positions(still, "sail")[0], (-0.5, 2.0, 0.0))
+    # then the boat's: a quarter turn about +y (x' = x cos + z sin, z' = z cos - x sin) and 10 along x
+    assert np.allclose(_positions(moved, "sail"), [(10 + p[2], p[1], -p[0]) for p in _positions(still, "sail")],
+                       atol=1e-5)
+    assert np.allclose(_positions(moved, "boat"), [(10 + p[2], p[1], -p[0]) for p in _positions(still, "boat")],
+                       atol=1e-5)
+    # a sweep or --set of the boat's key moves the sail too
+    swept = load_scene(_fleet(tmp_path / "a", "", sail), ["mesh.boat.translate=0,0,5"])
+    assert np.allclose(_positions(swept, "sail"), _positions(still, "sail") + (0, 0, 5), atol=1e-6)
+    # chains: a flag on the sail moves with the boat
+    flag = load_scene(_scene(tmp_path / "c", "[objects]\nterrain = false\n"
+                             '[[mesh]]\nfile = "tri.obj"\nname = "flag"\nparent = "sail"\ntranslate = [0, 1, 0]\n'
+                             '[[mesh]]\nfile = "tri.obj"\nname = "boat"\ntranslate = [10, 0, 0]\n'
+                             f'[[mesh]]\nfile = "tri.obj"\nname = "sail"\n{sail}', {"tri.obj": _TRIANGLE}))
+    # (-1, 1, 0) in the sail's frame, which the sail's scale halves too, then raised by 2, then 10 along x
+    assert np.allclose(_positions(flag, "flag")[0], (10 - 0.5, 2.0 + 0.5, 0.0))
+
+
+@pytest.mark.parametrize("boat, sail, needles", [
+    ("", 'parent = "bot"\n', ("[[mesh]] 2 parent: 'bot': no [[mesh]] table of that name (the tables: boat, sail)",)),
+    ('parent = "sail"\n', 'parent = "boat"\n', ("[[mesh]] 2 parent: 'boat': the parents loop (boat -> sail -> boat)",)),
+    ('parent = "boat"\n', "", ("[[mesh]] 1 parent: 'boat': the parents loop (boat -> boat)",)),
+    ("", "parent = 3\n", ("[[mesh]] 2 parent: expected a name of 1 to 40 letters",)),
+])
+def test_a_bad_parent_is_refused_naming_the_table_and_key(tmp_path, boat, sail, needles):
+    with pytest.raises(SceneError) as e:
+        load_scene(_fleet(tmp_path / "a", boat, sail))
+    for n in needles:
+        assert n in str(e.value), (n, str(e.value))
+
+
+# ------------------------------------------------------------------------------ linked sweep keys
+
+def _sweep_file(folder: Path, sweep: str, params: str) -> Path:
+    folder.mkdir(exist_ok=True)
+    path = folder / "sweep.toml"
+    path.write_text(f'output = "ds"\n[sweep]\n{sweep}[sweep.params]\n{params}size = ["16x16"]\n')
+    return path
+
+
+_DUSK = ('"light.direction" = [[0, -1, -3], [0.3, -0.15, -1]]\n'
+         '"sky.horizon" = [[0.72, 0.82, 0.93], [0.93, 0.55, 0.32]]\ntime = [0.0, 1.0, 2.0]\n')
+
+
+def test_linked_keys_vary_together_as_one_axis_of_the_product(tmp_path):
+    from softpond.tools.sweep import load_sweep
+
+    items, keys, _, info = load_sweep(_sweep_file(tmp_path, 'link = [["light.direction", "sky.horizon"]]\n', _DUSK))
+    got = [(it.params["light.direction"], it.params["sky.horizon"], it.params["time"]) for it in items]
+    noon, dusk = ([0, -1, -3], [0.72, 0.82, 0.93]), ([0.3, -0.15, -1], [0.93, 0.55, 0.32])
+    # 2 x 3 items, not 2 x 2 x 3: the direction and the horizon side by side, time the fastest
+    assert got == [(*pair, t) for pair in (noon, dusk) for t in (0.0, 1.0, 2.0)]
+    assert keys == ["light.direction", "sky.horizon", "time", "size"] and info["link"] == [["light.direction",
+                                                                                             "sky.horizon"]]
+    unlinked, _, _, _ = load_sweep(_sweep_file(tmp_path / "u", "", _DUSK))
+    assert len(unlinked) == 12
+
+
+@pytest.mark.parametrize("sweep, params, needle", [
+    ('link = [["light.direction", "sky.zenith"]]\n', _DUSK,
+     "[sweep] link[0]: sky.zenith is not a key of [sweep.params]"),
+    ('link = [["light.direction", "time"]]\n', _DUSK,
+     "[sweep] link[0]: linked keys need lists of one length: time has 3 values, light.direction 2"),
+    ('link = [["light.direction", "sky.horizon"], ["sky.horizon", "time"]]\n', _DUSK,
+     "[sweep] link[1]: sky.horizon is in link[0] already"),
+    ('link = ["light.direction"]\n', _DUSK, "[sweep] link: expected a list of groups of 2 or more"),
+    ('mode = "list"\nlink = [["light.direction", "sky.horizon"]]\n', _DUSK.replace(", 2.0]", "]"),
+     '[sweep] link: only with mode = "product"'),
+])
+def test_a_bad_link_fails_before_anything_renders(tmp_path, capsys, sweep, params, needle):
+    code, err = run(["sweep", _sweep_file(tmp_path, sweep, params), "--workers", "0", "-q"], capsys)
+    assert code == 2 and len(err) == 1 and needle in err[0], (code, err)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_the_linked_sweep_of_the_scale_page_has_the_items_it_says(tmp_path):
+    import re
+
+    from softpond.tools.sweep import load_sweep
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "scale.md").read_text()
+    block = re.search(r"```toml\n(\s*\[sweep\]\n\s*link = .*?)```", page, re.S).group(1)
+    count = re.search(r"is (\d+) x (\d+) = (\d+) items", page)
+    text = "\n".join(line.strip() for line in block.splitlines())
+    (tmp_path / "sweep.toml").write_text(f'output = "ds"\n{text}size = ["16x16"]\n')
+    items = load_sweep(tmp_path / "sweep.toml")[0]
+    assert len(items) == int(count.group(3)) == int(count.group(1)) * int(count.group(2))

@@ -1,11 +1,12 @@
 """A scene file's own meshes: the ``[[mesh]]`` tables, each a glTF or OBJ file placed in the world.
 
 Each ``[[mesh]]`` table (docs/scenes.md) names a mesh ``file`` (``scene.meshfile`` reads it) and
-where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``),
+where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``;
+with ``parent``, in the frame of another table, whose placement then applies: ``_placements``),
 how it is drawn (``material``: ``textured``, lit; ``unlit``, its colour as it is; ``column``;
 and ``cull``) and what colours it (``texture`` and ``color`` replace the file's base-colour
-texture and factor; ``color`` as a table, by the name of each part's material in the file); or, with ``water = true``, that it is the water surface
-instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed),
+texture and factor; ``color`` as a table, by the name of each part's material in the file); or,
+with ``water = true``, that it is the water surface instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed),
 or a mesh whose file's normals mostly point against its faces' fronts (lit from behind), is
 warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS``
 declare the keys for ``config.SCHEMA`` and the reference page; ``build`` turns the checked
@@ -31,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import linalg
 from ..texture import Texture
 from . import checks, samplers
 from .errors import SceneError, SceneWarning
@@ -96,6 +98,7 @@ SCHEMA = {
     "address": samplers.MESH_ADDRESS,
     "water": checks.boolean,
     "warn_inward": checks.boolean,
+    "parent": _name,
 }
 REQUIRED = ("file",)
 FILE_KEYS = {
@@ -125,6 +128,9 @@ FILE_KEYS = {
     ("mesh", "water"): (False, "this mesh is the water surface instead of the [water] grid: it must lie on the "
                                "plane y = [water] height and face up; its uv (or, without uv, x and z "
                                "stretched over its bounds) carry the wave maps"),
+    ("mesh", "parent"): (None, "the name of another [[mesh]] table this one moves with: its scale, rotate_y_deg "
+                               "and translate place it in the parent's frame, then the parent's placement "
+                               "applies (a sail that moves with its boat); parents may chain, never loop"),
     ("mesh", "warn_inward"): (True, "warn when the mesh is closed and most of it faces inward (a file with its "
                                     "winding reversed: its inside would show), or when most of the file's normals "
                                     "point against its faces' fronts (it would be lit from behind); false silences "
@@ -208,6 +214,36 @@ def _warn_if_inward(src: str, where: str, name: str, placed: list[Mesh], own_nor
 
 
 
+def _placements(src: str, entries: list[dict]) -> list[np.ndarray]:
+    """Each table's world placement (row vectors): its own ``scale``, ``rotate_y_deg`` and
+    ``translate`` (``meshfile.placement_matrix``), then its ``parent``'s world placement, up the
+    chain. A parent that names no table, or a chain that comes back to a table, is refused
+    naming the table's key."""
+    names = {}
+    for i, e in enumerate(entries):
+        names.setdefault(entry_name(i, e), i)  # a name given twice is refused by build ("is taken")
+    local = [placement_matrix(e.get("scale", 1.0), e.get("rotate_y_deg", 0.0), e.get("translate", (0.0,) * 3))
+             for e in entries]
+    world: dict[int, np.ndarray] = {}
+    for i in range(len(entries)):
+        chain = [i]  # i, its parent, the parent's parent, ... up to a table placed already or one without
+        while chain[-1] not in world and entries[chain[-1]].get("parent") is not None:
+            k = chain[-1]
+            parent = entries[k]["parent"]
+            where = f"{src}: [[mesh]] {k + 1} parent: {show_value(parent)}"
+            if parent not in names:
+                raise SceneError(f"{where}: no [[mesh]] table of that name (the tables: {', '.join(names)})")
+            j = names[parent]
+            if j in chain:
+                loop = " -> ".join(entry_name(x, entries[x]) for x in (*chain[chain.index(j):], j))
+                raise SceneError(f"{where}: the parents loop ({loop}); a chain of parents ends at a table without one")
+            chain.append(j)
+        m = world.setdefault(chain[-1], local[chain[-1]])
+        for k in reversed(chain[:-1]):
+            m = world[k] = linalg.mul(local[k], m)
+    return [world[i] for i in range(len(entries))]
+
+
 def _part_colors(where: str, path, parts, given) -> list[tuple]:
     """Each part's base-colour factor: the table's ``color`` for all (a colour), or by the
     part's material name (a table: every name must be a material of the file's parts, else
@@ -258,6 +294,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
     waters = [i for i, e in enumerate(entries) if e.get("water")]
     if len(waters) > 1:
         raise SceneError(f"{src}: [[mesh]] {waters[1] + 1} water: only one mesh can be the water")
+    placements = _placements(src, entries)
 
 
     for i, e in enumerate(entries):
@@ -292,7 +329,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
             raise SceneError(f"{src}: {where} name: {show_value(taken[0])} is taken (by another mesh, or one of "
                              f"{', '.join(RESERVED)}); give a name")
         names.update(own)
-        placement = placement_matrix(e.get("scale", 1.0), e.get("rotate_y_deg", 0.0), e.get("translate", (0.0,) * 3))
+        placement = placements[i]
         material = "water" if water else e.get("material", "textured")
         placed = []
         for mesh_name, part, color in zip(own, parts, colors):

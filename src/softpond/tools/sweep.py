@@ -8,6 +8,7 @@ A sweep file (docs/scale.md, "Sweep files"; examples/sweep/sweep.toml)::
 
     [sweep]
     mode = "product"            # every combination (the last key varies fastest), or "list"
+    link = [["light.direction", "sky.horizon"]]  # optional: keys that vary together (one axis)
     [sweep.params]
     "water.refract_bias" = [-0.5, 0.0, 0.5]
     time = [0.0, 1.5]
@@ -17,7 +18,9 @@ A sweep file (docs/scale.md, "Sweep files"; examples/sweep/sweep.toml)::
 or ``[W, H]``) or any scene file key as ``table.key`` (docs/scenes.md; a sub-table's key as
 ``water.material.spec_power``; a ``[[mesh]]`` table's as ``mesh.N.key`` or ``mesh.NAME.key``,
 ``config.key_check``). ``mode = "list"`` takes the lists side by side (all of one length): item
-i has every key's i-th value. Relative paths (``scene``, ``output``, path values)
+i has every key's i-th value. In a product, ``link`` groups keys that vary together, side by
+side as in a list, one axis of the product (``_axes``): a light's direction with the sky's
+colours (a time of day), a boat's and its sail's positions. Relative paths (``scene``, ``output``, path values)
 resolve against the sweep file's folder, and stay in it (``files.confined``): ``output`` always
 (a downloaded sweep file must not write over a data set elsewhere; ``-o`` is the user's choice),
 the files read unless ``--allow-folder`` allows their folder.
@@ -38,6 +41,7 @@ from pathlib import Path
 from ..cliargs import CliError, add_allow_folder, allow_folders, parse_size, progress
 
 MODES = ("product", "list")
+SWEEP_KEYS = ("mode", "params", "link")  # the [sweep] table's keys
 TOP_KEYS = ("scene", "output", "stages", "sweep")
 SPECIAL = ("time", "size")  # parameter keys that are not scene keys
 OUTPUT_HINT = "a sweep file's output lies inside its folder; give -o FOLDER to write elsewhere"
@@ -102,6 +106,43 @@ def _scene_check(src: str, key: str):
     return check
 
 
+def _axes(src: str, link, values: dict) -> list[list[str]]:
+    """The axes of a product sweep: each ``[sweep] link`` group (keys of ``[sweep.params]`` whose
+    lists, all of one length, vary together: item i of the axis takes every key's i-th value) is
+    one axis, every other key one of its own; in the order of their first key in
+    ``[sweep.params]``, so the last varies fastest. CliError naming the group or key that is
+    wrong: not a list of lists of 2 or more keys, a key that is not a parameter, one in two
+    groups, lists of different lengths."""
+    from ..scene.checks import show_value
+
+    where = f"{src}: [sweep] link"
+    if not isinstance(link, list) or not all(isinstance(g, list) and len(g) >= 2 and all(isinstance(k, str) for k in g)
+                                             for g in link):
+        raise CliError(f"{where}: expected a list of groups of 2 or more [sweep.params] keys that vary together, "
+                       f"e.g. [[\"light.direction\", \"sky.horizon\"]], got {show_value(link)}")
+    group_of: dict[str, int] = {}
+    for g, group in enumerate(link):
+        for k in group:
+            if k not in values:
+                raise CliError(f"{where}[{g}]: {_shown(k)} is not a key of [sweep.params] (its keys: "
+                               f"{', '.join(map(_shown, values))})")
+            if k in group_of:
+                raise CliError(f"{where}[{g}]: {_shown(k)} is in link[{group_of[k]}] already (a key varies on one axis)")
+            group_of[k] = g
+            if len(values[k]) != len(values[group[0]]):
+                raise CliError(f"{where}[{g}]: linked keys need lists of one length: {_shown(k)} has "
+                               f"{len(values[k])} values, {_shown(group[0])} {len(values[group[0]])}")
+    axes, seen = [], set()
+    for k in values:
+        if k in group_of:
+            if group_of[k] not in seen:
+                seen.add(group_of[k])
+                axes.append([x for x in values if group_of.get(x) == group_of[k]])
+        else:
+            axes.append([k])
+    return axes
+
+
 def load_sweep(path, output=None, allow=()):
     """(items, param keys, data set folder, info) of a sweep file, every item checked. Its
     ``scene`` and path values lie in its folder or an ``allow``-ed one (``files.confined``), its
@@ -145,8 +186,8 @@ def load_sweep(path, output=None, allow=()):
     if not isinstance(sweep, dict):
         raise CliError(f"{src}: expected a [sweep] table with [sweep.params]")
     for k in sweep:
-        if k not in ("mode", "params"):
-            raise CliError(f"{src}: [sweep] {show_value(k, 40)}: unknown key (known: mode, params)")
+        if k not in SWEEP_KEYS:
+            raise CliError(f"{src}: [sweep] {show_value(k, 40)}: unknown key (known: {', '.join(SWEEP_KEYS)})")
     mode = sweep.get("mode", "product")
     if mode not in MODES:
         raise CliError(f"{src}: [sweep] mode: expected one of {', '.join(map(repr, MODES))}, got {show_value(mode)}")
@@ -167,6 +208,8 @@ def load_sweep(path, output=None, allow=()):
             values[key] = [str(confined(v, base, f"{src}: [sweep.params] {_shown(key)}: value {i}", allow))
                            for i, v in enumerate(values[key])]
     keys = list(values)
+    if mode == "list" and "link" in sweep:
+        raise CliError(f"{src}: [sweep] link: only with mode = \"product\" (a list sweep takes every key side by side)")
     if mode == "list":
         n = len(values[keys[0]])
         for k in keys[1:]:
@@ -175,10 +218,14 @@ def load_sweep(path, output=None, allow=()):
                                f"{len(values[k])} values, {_shown(keys[0])} has {n}")
         rows = [dict(zip(keys, vs)) for vs in zip(*(values[k] for k in keys))]
     else:
-        n = math.prod(len(v) for v in values.values())
+        axes = _axes(src, sweep.get("link", []), values)
+        n = math.prod(len(values[axis[0]]) for axis in axes)
         if n > batch.MAX_ITEMS:
             raise CliError(f"{src}: [sweep.params]: the product has {n} items, more than {batch.MAX_ITEMS}")
-        rows = [dict(zip(keys, vs)) for vs in itertools.product(*(values[k] for k in keys))]
+        rows = []
+        for picks in itertools.product(*(range(len(values[axis[0]])) for axis in axes)):
+            at = {k: i for axis, i in zip(axes, picks) for k in axis}
+            rows.append({k: values[k][at[k]] for k in keys})
 
     scene_sha = batch.file_sha256(scene)
     items = []
@@ -193,7 +240,7 @@ def load_sweep(path, output=None, allow=()):
 
     items = batch.check_items(items, where)
     info = {"made_by": "softpond sweep", "sweep": str(path.absolute()), "mode": mode, "params": values,
-            "scene": scene, "stages": stages}
+            **({"link": sweep["link"]} if "link" in sweep else {}), "scene": scene, "stages": stages}
     return items, keys, output, info
 
 
