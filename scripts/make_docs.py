@@ -91,19 +91,33 @@ def render_frames() -> dict[str, softpond.Frame]:
 # the images
 
 
-MAP_SIZE = (256, 256)
-MAP_BOX = (30, 14, 250, 234)  # the plotted square, pixels
+MAP_SIZE = (512, 530)
+MAP_BOX = (40, 14, 500, 474)  # the plotted square, pixels (460 px for 160 world units)
 MAP_RANGE = (-80.0, 80.0)  # world x and z shown (the pond, its shore and the default camera)
+MAP_CONTOUR = 5.0  # land height contours, world units above the water
+MAP_FADE = 0.45  # ground and water the camera does not frame: blended this far towards white
+WATER_RGB = ((150.0, 200.0, 235.0), (30.0, 70.0, 140.0), 8.0)  # shallow, deep, the depth that is deepest
+LAND_RGB = ((150.0, 190.0, 110.0), (150.0, 120.0, 90.0), 30.0)  # at the water, high, the height that is highest
+
+
+def _ramp(value, ramp) -> np.ndarray:
+    """(..., 3) colours of a map ramp (low colour, high colour, the value of the high one)."""
+    low, high, top = ramp
+    t = np.clip(np.asarray(value, dtype=np.float64) / top, 0.0, 1.0)[..., None]
+    return (1.0 - t) * np.array(low) + t * np.array(high)
 
 
 def figure_pond_map(layout=None) -> np.ndarray:
     """Top-down map of the default pond (docs/scenes.md, "Units and the map of the default pond"),
     drawn from ``softpond.scene.default.pond_layout``: x to the right, z up, as a camera looking
     straight down (-y) with up = +z sees it. Ground below the water plane in blues (darker is
-    deeper) inside the water grid, land in greens to browns, the shore (waterline) in black, the
-    water grid's edge dashed, the columns as grey discs of their base radius, the camera's eye
-    and the line to its target in red."""
-    from softpond.scene.default import pond_layout
+    deeper) inside the water grid, land in greens to browns by its height above the water, with
+    a contour every ``MAP_CONTOUR``; the shore (waterline) in black, labelled; the water grid's
+    edge dashed; the columns as grey discs of their base radius; the camera's eye, the line to
+    its target, and its field of view: the ground and water it frames in the default picture
+    (``scene.default.in_view``) at full colour inside a red outline, the rest faded. A legend
+    below gives the two colour ramps."""
+    from softpond.scene.default import in_view, pond_layout
     from softpond.scene.terrain import height_at
 
     lay = pond_layout() if layout is None else layout
@@ -114,15 +128,25 @@ def figure_pond_map(layout=None) -> np.ndarray:
     px = MAP_RANGE[0] + (np.arange(x0, x1) + 0.5 - x0) / (x1 - x0) * (MAP_RANGE[1] - MAP_RANGE[0])
     pz = MAP_RANGE[1] - (np.arange(y0, y1) + 0.5 - y0) / (y1 - y0) * (MAP_RANGE[1] - MAP_RANGE[0])
     gx, gz = np.meshgrid(px, pz)
-    h = height_at(scene.terrain_height, scene.terrain_extent, gx, gz) - lay["water_height"]
+    ground = height_at(scene.terrain_height, scene.terrain_extent, gx, gz)
+    h = ground - lay["water_height"]
     gx0, gz0, gx1, gz1 = lay["water_grid"]
     wet = (h < 0.0) & (gx >= gx0) & (gx <= gx1) & (gz >= gz0) & (gz <= gz1)
-    deep = np.clip(-h / 8.0, 0.0, 1.0)[..., None]
-    high = np.clip(h / 30.0, 0.0, 1.0)[..., None]
-    water_rgb = (1.0 - deep) * np.array([150.0, 200.0, 235.0]) + deep * np.array([30.0, 70.0, 140.0])
-    land_rgb = (1.0 - high) * np.array([150.0, 190.0, 110.0]) + high * np.array([150.0, 120.0, 90.0])
-    rgb = np.where(wet[..., None], water_rgb, land_rgb).astype(np.uint8)
-    p.img.paste(Image.fromarray(rgb), (x0, y0))
+    rgb = np.where(wet[..., None], _ramp(-h, WATER_RGB), _ramp(h, LAND_RGB))
+    band = np.floor(np.maximum(h, 0.0) / MAP_CONTOUR)
+    contour = np.zeros_like(wet)
+    contour[:, 1:] |= band[:, 1:] != band[:, :-1]
+    contour[1:, :] |= band[1:, :] != band[:-1, :]
+    contour &= (h > 0.0) & ~wet
+    rgb[contour] *= 0.7
+    # what the default picture frames: the surface (water, or ground above it) under each pixel
+    surface = np.stack([gx, np.where(wet, lay["water_height"], ground), gz], axis=-1).reshape(-1, 3)
+    seen = in_view(scene, surface).reshape(gx.shape)
+    rgb = np.where(seen[..., None], rgb, (1.0 - MAP_FADE) * rgb + MAP_FADE * 255.0)
+    p.img.paste(Image.fromarray(np.round(rgb).astype(np.uint8)), (x0, y0))
+    edge = np.zeros_like(seen)
+    edge[:, 1:] |= seen[:, 1:] != seen[:, :-1]
+    edge[1:, :] |= seen[1:, :] != seen[:-1, :]
     ticks = (-80, -40, 0, 40, 80)
     for t in ticks[1:-1]:
         p.draw.line((p.px(t), y0, p.px(t), y1), fill=(235, 235, 235))
@@ -132,9 +156,14 @@ def figure_pond_map(layout=None) -> np.ndarray:
         p.text((x0 - 3, p.py(t) - 5), f"{t}", anchor="r")
     p.text((x1 - 2, y1 + 12), "x", anchor="r")
     p.text((2, y0 - 12), "z")
-    for x, z in lay["shore"]["points"]:  # the waterline
+    for j, i in zip(*np.nonzero(edge)):  # the field of view's outline
+        p.draw.point((x0 + i, y0 + j), fill=MARK_COLOR)
+    shore = lay["shore"]["points"]
+    for x, z in shore:  # the waterline
         if MAP_RANGE[0] <= x <= MAP_RANGE[1] and MAP_RANGE[0] <= z <= MAP_RANGE[1]:
             p.draw.point((p.px(x), p.py(z)), fill=(0, 0, 0))
+    east = shore[np.argmax(shore[:, 0])]  # the label beside the loop's easternmost point
+    p.text((p.px(east[0]) + 6, p.py(east[1]) - 5), f"shore (y = {lay['water_height']:g})")
     a, b, c, d = p.px(gx0), p.py(gz1), p.px(gx1), p.py(gz0)
     for k in range(a, c, 6):
         p.draw.line((k, b, min(k + 3, c), b), fill=(255, 255, 255))
@@ -152,8 +181,20 @@ def figure_pond_map(layout=None) -> np.ndarray:
     p.draw.line((ex, ez, tx, tz), fill=MARK_COLOR)
     p.draw.ellipse((ex - 3, ez - 3, ex + 3, ez + 3), fill=MARK_COLOR)
     p.draw.rectangle((tx - 1, tz - 1, tx + 1, tz + 1), fill=MARK_COLOR)
-    p.text((ex + 5, ez - 2), "eye", fill=MARK_COLOR)
+    fx, fy = lay["fov_deg"]
+    w, hh = scene.render.size
+    p.text((ex + 6, ez - 2), f"eye; in view: {fx:g} x {fy:g} deg at {w}x{hh}", fill=MARK_COLOR)
     p.draw.rectangle((x0, y0, x1, y1), outline=(0, 0, 0))
+    # the legend: the two ramps, their ends labelled
+    for row, (ramp, label) in enumerate(((WATER_RGB, "water depth"), (LAND_RGB, "land above the water"))):
+        ly = y1 + 26 + 14 * row
+        lx0, lx1 = x0 + 150, x0 + 290
+        for k in range(lx0, lx1):
+            p.draw.line((k, ly, k, ly + 9), fill=tuple(int(round(c)) for c in _ramp((k - lx0) / (lx1 - lx0 - 1)
+                                                                                       * ramp[2], ramp)))
+        p.text((x0, ly - 1), label)
+        p.text((lx0 - 4, ly - 1), "0", anchor="r")
+        p.text((lx1 + 4, ly - 1), f"{ramp[2]:g} or more" + (f"; contours every {MAP_CONTOUR:g}" if row else ""))
     return p.array()
 
 
@@ -609,13 +650,22 @@ def check_links(md: Path) -> list[str]:
 # build / check
 
 
+IMAGE_SIDE = 256  # docs/img images are small PNGs, at most this many pixels a side ...
+IMAGE_SIDES = {"pond_map.png": max(MAP_SIZE)}  # ... but the map, which places are read off to a unit or two
+
+
+def image_side(name: str) -> int:
+    """The most pixels a side docs/img/``name`` may have."""
+    return IMAGE_SIDES.get(name, IMAGE_SIDE)
+
+
 def build(img_dir: Path) -> dict:
     """Render, write every image into ``img_dir`` and return the generated texts and images."""
     frames = render_frames()
     images = make_images(frames)
     for name, arr in images.items():
-        if max(arr.shape[:2]) > 256:
-            raise ValueError(f"{name}: {arr.shape[1]}x{arr.shape[0]} is larger than 256")
+        if max(arr.shape[:2]) > image_side(name):
+            raise ValueError(f"{name}: {arr.shape[1]}x{arr.shape[0]} is larger than {image_side(name)}")
         write_png(img_dir / name, arr)
     texts = {
         "walkthrough.md": fill_sections(WALKTHROUGH.read_text(), sections(frames)),

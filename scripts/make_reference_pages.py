@@ -315,10 +315,22 @@ def _xyz(v) -> str:
     return "(" + ", ".join(f"{float(c):g}" for c in v) + ")"
 
 
+def _make_docs():
+    """scripts/make_docs.py as a module (it draws the map this page describes)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_docs", Path(__file__).resolve().parent / "make_docs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def units_markdown() -> str:
     """Units, axes, and where the default pond's parts are (``scene.default.pond_layout``)."""
     from softpond.scene.default import default_scene, pond_layout
     from softpond.scene.terrain import height_at
+
+    MAP_CONTOUR = _make_docs().MAP_CONTOUR  # the map's (scripts/make_docs.py draws it)
 
     lay = pond_layout()
     scene = default_scene()
@@ -331,6 +343,9 @@ def units_markdown() -> str:
     r0, r1 = lay["shore"]["radius"]
     wh = lay["water_height"]
     cam = lay["camera"]
+    land = float(np.max(scene.terrain_height)) - wh
+    fov_x, fov_y = lay["fov_deg"]
+    size = scene.render.size
     rows = [f"| column {k} | ({c['x']:g}, {c['z']:g}) | {c['base_radius']:g} / {c['top_radius']:g} | "
             f"{c['top_y']:g} ({c['top_y'] - wh:g} above the water) | {c['water_depth']:.1f} |"
             for k, c in enumerate(lay["columns"])]
@@ -349,18 +364,26 @@ runs to the right and z up the map.
 
 The map (made by `python scripts/make_docs.py` from the scene itself,
 `softpond.scene.default.pond_layout`) shows the pond, its shore and the default camera:
-ground below the water in blues (darker is deeper), land in greens and browns, the shore (where
-the terrain crosses the water plane) in black, the water grid's edge dashed, the columns as grey
-discs with their numbers, the default camera's eye and the line to its target in red.
+ground below the water in blues (darker is deeper), land in greens and browns by its height
+above the water (the legend gives both ramps; a contour every {MAP_CONTOUR:g} units of height),
+the shore (where the terrain crosses the water plane) as a black loop, the water grid's edge
+dashed, the columns as grey discs with their numbers, the default camera's eye and the line to
+its target in red. The camera's field of view is what it frames of the ground and water in the
+default picture: at full colour inside the red outline, faded outside it (what stands in front,
+a column or a hill, is not considered). In Python, `softpond.scene.default.in_view(scene,
+points)` says which world points a scene's camera frames: a mesh placed where it is False is out
+of the picture.
 
 | what | where (world units) |
 | --- | --- |
 | terrain | x, z in {tx0:g}..{tx1:g} (`terrain_extent`; a `[terrain] heightmap` spans the same) |
 | water plane | y = {wh:g} (`[water] height`) |
 | water grid | x in {gx0:g}..{gx1:g}, z in {gz0:g}..{gz1:g} (`[water] grid` x `spacing`, centred on the origin) |
-| shore | {r0:.0f} to {r1:.0f} from the origin; the floor inside lies up to {floor:.1f} below the water |
+| shore | the waterline, where the terrain crosses the water plane, around the origin: {r0:.0f} from it at the nearest and {r1:.0f} at the farthest; the floor inside lies up to {floor:.1f} below the water |
+| land | outside the shore, rising to {land:.0f} above the water at the terrain's highest |
 | camera eye | {_xyz(cam.eye)}, {cam.eye[1] - wh:g} above the water |
 | camera target | {_xyz(cam.target)} |
+| camera field of view | {fov_y:g}° vertical (`[camera] fov_y_deg`), {fov_x:g}° horizontal in the default {size[0]} x {size[1]} picture (2 atan(tan(fov_y / 2) W / H): wider for a wider picture) |
 
 | column | centre (x, z) | radius base / top | top y | water depth at the centre |
 | --- | --- | --- | --- | --- |

@@ -309,3 +309,80 @@ def test_the_linked_sweep_of_the_scale_page_has_the_items_it_says(tmp_path):
     (tmp_path / "sweep.toml").write_text(f'output = "ds"\n{text}size = ["16x16"]\n')
     items = load_sweep(tmp_path / "sweep.toml")[0]
     assert len(items) == int(count.group(3)) == int(count.group(1)) * int(count.group(2))
+
+
+# ------------------------------------------------------------------------------ the pond map
+
+def _make_docs():
+    import importlib.util
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_docs.py"
+    spec = importlib.util.spec_from_file_location("make_docs", script)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("make_docs", module)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _off_axis(scene, degrees: float, distance: float) -> np.ndarray:
+    """The water point ``distance`` from the eye (top-down), ``degrees`` to the left of the view."""
+    eye, target = np.asarray(scene.camera.eye), np.asarray(scene.camera.target)
+    d = (target - eye)[[0, 2]] / np.hypot(*(target - eye)[[0, 2]])
+    a = np.radians(degrees)
+    x, z = eye[[0, 2]] + distance * np.array([d[0] * np.cos(a) - d[1] * np.sin(a), d[0] * np.sin(a) + d[1] * np.cos(a)])
+    return np.array([x, scene.water.height, z])
+
+
+def test_in_view_frames_what_the_picture_shows():
+    from softpond.scene import default_scene
+    from softpond.scene.default import in_view, pond_layout
+
+    scene = default_scene()
+    fov_x, fov_y = pond_layout(scene)["fov_deg"]
+    assert (fov_x, fov_y) == pytest.approx((45.0, 45.0))  # a square picture
+    half = fov_x / 2  # at this shallow pitch the framed water reaches nearly the horizontal half angle
+    inside = [_off_axis(scene, a, r) for a in (-half + 3, 0.0, half - 3) for r in (50.0, 80.0)]
+    outside = [_off_axis(scene, a, r) for a in (-41.0, half + 3, 41.0) for r in (50.0, 80.0)]
+    assert in_view(scene, np.array(inside)).all() and not in_view(scene, np.array(outside)).any()
+    assert not in_view(scene, np.array([scene.camera.eye]) - (0, 1, 0)).any()  # below the eye: under the picture
+    wide = in_view(scene, np.array(outside[2:4]), size=(2048, 512))  # 4:1: 2 atan(4 tan 22.5) = 117 degrees wide
+    assert wide.all()
+
+
+def test_the_map_outlines_the_field_of_view_and_labels_the_shore_and_heights():
+    from softpond.figures import MARK_COLOR
+    from softpond.scene import default_scene
+    from softpond.scene.default import pond_layout
+
+    md = _make_docs()
+    img = md.figure_pond_map()
+    assert img.shape[:2] == md.MAP_SIZE[::-1] and max(md.MAP_SIZE) > 256  # more than 256 px for the 160 units
+    plot = md.Plot(md.MAP_SIZE, md.MAP_RANGE, md.MAP_RANGE, md.MAP_BOX)
+    scene = default_scene()
+
+    def at(p):
+        return img[plot.py(p[2]), plot.px(p[0])].astype(int)
+
+    # from the target out to a point 41 degrees off the axis, the outline is crossed once: red
+    target, off = np.array(scene.camera.target, float), _off_axis(scene, 41.0, 60.0)
+    path = [at(target + s * (off - target)) for s in np.linspace(0.05, 1.0, 400)]
+    assert any(tuple(c) == MARK_COLOR for c in path)
+    # outside it the ground is faded towards white: lighter than the same kind of ground inside
+    from softpond.scene.default import in_view
+
+    framed, unframed = _off_axis(scene, 8.0, 60.0), np.array([-35.0, scene.water.height, 15.0])  # open water, off the red lines
+    assert in_view(scene, np.array([framed])).all() and not in_view(scene, np.array([unframed])).any()
+    inside, outside = at(framed), at(unframed)
+    assert inside[2] > inside[0] and outside[2] > outside[0]  # blue: water
+    assert inside.sum() < outside.sum()  # the framed one at full colour, the other faded
+    # the shore's label, in black beside the loop's easternmost point
+    shore = pond_layout()["shore"]["points"]
+    ex, ez = shore[np.argmax(shore[:, 0])]
+    label = img[plot.py(ez) - 5:plot.py(ez) + 6, plot.px(ex) + 6:plot.px(ex) + 90]
+    assert (label.max(axis=-1) == 0).sum() > 40
+    # the legend: both ramps' ends, deep water and high land, in their colours
+    legend = img[md.MAP_BOX[3] + 26:, :].reshape(-1, 3)
+    for ramp in (md.WATER_RGB, md.LAND_RGB):
+        for end in (ramp[0], ramp[1]):
+            assert (np.abs(legend.astype(int) - np.round(end)).max(axis=1) <= 1).any(), end

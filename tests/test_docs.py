@@ -61,7 +61,7 @@ def test_images_are_small_pngs(built):
     out, out_dir = built
     for p in out_dir.glob("*.png"):
         with Image.open(p) as im:
-            assert im.format == "PNG" and max(im.size) <= 256, p.name
+            assert im.format == "PNG" and max(im.size) <= make_docs.image_side(p.name), p.name
 
 
 def test_every_image_is_linked_and_every_link_has_an_image():

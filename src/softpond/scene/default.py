@@ -159,12 +159,28 @@ def waterline(heights: np.ndarray, extent, height: float) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 2))
 
 
+def in_view(scene: Scene, points, size=None) -> np.ndarray:
+    """(N,) bool: which world points (N, 3) the camera of ``scene`` frames in a picture of
+    ``size`` (W, H; the scene's ``[render] size`` when None): in front of it, between the near
+    and far planes and inside the picture's edges. What stands in front of a point is not
+    considered. The pond map draws the ground and water it frames (docs/scenes.md)."""
+    from .. import linalg
+    from ..passes import camera_matrices
+
+    size = scene.render.size if size is None else size
+    view, proj = camera_matrices(scene, size)
+    x, y, z, w = linalg.transform_points(points, linalg.mul(view, proj)).T
+    z_lo = -w if scene.render.depth == "gl" else 0.0
+    return (w > 0.0) & (np.abs(x) <= w) & (np.abs(y) <= w) & (z >= z_lo) & (z <= w)
+
+
 def pond_layout(scene: Scene | None = None) -> dict:
     """Where things are in a pond scene (the default one when None), top-down, in world units:
     the terrain's and the water grid's extents (x0, z0, x1, z1), the water height, the shore
     (``waterline``) and its distances from the origin, the columns (x, z, base and top radius,
-    top y, water depth at the centre), the camera's eye and target. docs/scenes.md ("Units and
-    the map of the default pond") and its map figure are made from this."""
+    top y, water depth at the centre), the camera's eye and target and its fields of view in
+    degrees (``fov_deg``: horizontal and vertical, for the scene's render size). docs/scenes.md
+    ("Units and the map of the default pond") and its map figure are made from this."""
     from .objects import COLUMNS
     from .terrain import height_at
 
@@ -174,6 +190,9 @@ def pond_layout(scene: Scene | None = None) -> dict:
     half_x, half_z = 0.5 * (nx - 1) * w.spacing, 0.5 * (nz - 1) * w.spacing
     layout = {"terrain_extent": scene.terrain_extent, "water_height": float(w.height),
               "water_grid": (-half_x, -half_z, half_x, half_z), "camera": scene.camera, "columns": [], "shore": None}
+    width, height = scene.render.size
+    fov_x = 2.0 * np.arctan(np.tan(0.5 * scene.camera.fov_y) * width / height)
+    layout["fov_deg"] = (float(np.degrees(fov_x)), float(np.degrees(scene.camera.fov_y)))
     if scene.terrain_height is not None:
         shore = waterline(scene.terrain_height, scene.terrain_extent, w.height)
         r = np.sqrt(shore[:, 0] * shore[:, 0] + shore[:, 1] * shore[:, 1])
