@@ -218,7 +218,7 @@ def cmd_frames(args) -> int:
 COMMAND_MODULES: dict[str, tuple[str, ...]] = {
     "softpond.tools.export": ("export",), "softpond.tools.compare": ("compare",),
     "softpond.tools.golden": ("golden",), "softpond.tools.bench": ("bench",), "softpond.tools.sweep": ("sweep",),
-    "softpond.tools.shipped": ("examples", "port"), "softpond.tools.warmup": ("warmup",),
+    "softpond.tools.shipped": ("examples", "port", "docs"), "softpond.tools.warmup": ("warmup",),
     "softpond.tools.portcheck": ("port-check",), "softpond.tools.portlint": ("port-lint",),
 }
 

@@ -12,7 +12,11 @@ a source tree (an installed wheel has none):
 - ``golden/``: the golden records that ``softpond golden check`` compares against;
 - ``ports/gl``, ``ports/wgpu``: the reference GPU ports, standalone scripts that do not import
   softpond (``softpond port NAME KIT OUT`` runs one; ``bench`` and scripts/port_agreement.py
-  find them here).
+  find them here);
+- ``docs/``: the documentation pages, which the spec and the ports' READMEs link to as
+  ``docs/PAGE`` relative to ``data/`` (``softpond docs PAGE`` prints where one is). In a checkout
+  ``data/docs`` is a symbolic link to the checkout's ``docs/``; a wheel holds a copy (setuptools
+  follows the link), so the same relative links lead to the pages in both.
 """
 
 from __future__ import annotations
@@ -34,6 +38,11 @@ PORTS = {"gl": "ports/gl/render.py", "wgpu": "ports/wgpu/render.py", "webgl": "p
 def data_dir() -> Path:
     """The package's data folder on disk (a wheel installs it as plain files)."""
     return Path(str(files("softpond") / "data"))
+
+
+def docs_dir() -> Path:
+    """The documentation pages (module docstring: a link in a checkout, a copy in a wheel)."""
+    return data_dir() / "docs"
 
 
 def spec_path() -> Path:

@@ -438,7 +438,9 @@ def _shell_quote(path: str) -> str:
 
 def spec_for_kit() -> str:
     """The port specification (softpond/data/spec.md, shipped in the package) as the last part
-    of the kit's README.md, its headings one level down: a kit stands alone."""
+    of the kit's README.md, its headings one level down: a kit stands alone (the spec names
+    softpond's pages in words and by ``softpond docs PAGE``, never by a link that would lead
+    nowhere from a kit)."""
     from ..resources import spec_path
 
     text = spec_path().read_text()

@@ -6,6 +6,9 @@
 textures beside them), with ``EXAMPLES_MARKER``: the hash of every file it wrote. Run again on
 that folder it replaces it as a whole (the examples of this softpond) while nothing in it has
 changed; once a file was edited, added or removed it refuses, naming them, and says what to do.
+``softpond docs`` prints where the documentation pages are (shipped with the package, so the
+links of the spec, the ports' READMEs and a kit's README lead somewhere from an install);
+``softpond docs PAGE`` where that page is (``porting`` or ``porting.md``);
 ``softpond port NAME`` prints where the port's render.py is;
 ``softpond port NAME KIT OUT [ARGS...]`` runs it with this Python (the ports are standalone
 scripts: they import moderngl or wgpu, never softpond) and ends with its exit code; when this
@@ -116,8 +119,31 @@ def _cmd_port(args) -> int:
     return subprocess.call([sys.executable, str(script), *args.args])
 
 
+def _cmd_docs(args) -> int:
+    from ..cliargs import CliError
+    from ..resources import docs_dir
+
+    folder = docs_dir()
+    if args.page is None:
+        print(folder)
+        return 0
+    name = args.page if args.page.endswith(".md") else f"{args.page}.md"
+    page = folder / name
+    if "/" in name or "\\" in name or not page.is_file():
+        pages = ", ".join(sorted(p.stem for p in folder.glob("*.md")))
+        raise CliError(f"docs: {args.page!r}: no such page (the pages: {pages})")
+    print(page)
+    return 0
+
+
 def register(subparsers) -> None:
     from .. import resources
+
+    d = subparsers.add_parser("docs", help="print where the documentation pages (or one of them) are installed",
+                              description="Without PAGE: the folder of softpond's documentation pages, shipped with "
+                                          "it. With PAGE (porting, or porting.md): that page's path.")
+    d.add_argument("page", nargs="?", metavar="PAGE", help="a page of the documentation, e.g. porting")
+    d.set_defaults(func=_cmd_docs)
 
     e = subparsers.add_parser("examples", help="list the shipped example scenes, or copy them into DIR",
                               description="Without DIR: the example scenes (example:NAME names one "
