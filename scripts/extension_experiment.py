@@ -16,16 +16,19 @@ says what changed; the kernel caches come along, so only kernels whose sources c
 the script
 
 1. makes each hand edit of ``RECIPE`` (the scene key, the record field, the formula, the NumPy
-   shader, the kernel's ``supports``, the probe's and the stage table's words, the float64
-   oracle, the spec's formula, the three ports, the formulas' test), each at a named anchor:
-   a missing anchor is an error naming the file and what it looked for;
+   shader, the stage table's words, the float64 oracle, the spec's formula, the three ports),
+   each at a named anchor: a missing anchor is an error naming the file and what it looked for.
+   What one source drives is not edited: the kernel leaves a water setting it does not know to
+   the NumPy shader (``shading.path.KERNEL_WATER_SETTINGS``), the probe's row reads the stage
+   table's words, the formulas' test makes a case of every formula from its signature;
 2. runs ``spec_fingerprints.py --update`` (the spec's sections re-read after the recipe's edit of
    the formula: it stamps the fingerprints) and the generators (``scripts/regenerate.py``: the
    reference pages, the spec's tables, the API page);
 3. checks the option end to end in the copy: a scene file's key and its refusal of a bad value,
    ``render(sun_glint=...)`` changing the ``specular`` and ``final`` stages (the NumPy shader,
-   which the kernel's ``supports`` sends it to) and nothing at 0, the kit's ``water`` and
-   ``uniforms`` tables, the checks the test suite holds the change to (every formula has a
+   which ``shading.path.water`` sends a setting the kernel does not know to) and nothing at 0,
+   the kit's ``water`` and ``uniforms`` tables, the probe's words, the formula's compiled bits
+   against its rows', the checks the test suite holds the change to (every formula has a
    case, the spec and its tables, the readers of the water's record, ``kernels.json`` named
    stale with its command), and ``regenerate.py --check``;
 4. counts the files ``git status`` names: those ``RECIPE`` edited by hand and those the
@@ -95,14 +98,6 @@ RECIPE = (
          "    specular = formulas.specular(s, spec_t, c3(u.specular))\n",
          "    specular = formulas.sun_glint(formulas.specular(s, spec_t, c3(u.specular)), u.sun_glint)\n",
          "the NumPy shader calls it"),
-    Edit("src/softpond/shading/water_kernel.py",
-         "and not w.depth_falloff > 0.0",
-         "and not w.depth_falloff > 0.0 and not w.sun_glint > 0.0",
-         "the kernel's `supports()` sends a glinting scene to the NumPy shader"),
-    Edit("src/softpond/probe.py",
-         '"specular = t mtrl.spec light.spec"',
-         '"specular = t mtrl.spec light.spec (1 + sun_glint)"',
-         "`--probe`'s row names the formula (its value is the shader's)"),
     Edit("src/softpond/stages.py",
          '"the specular term t * material spec * light spec (dark',
          '"the specular term t * material spec * light spec * (1 + sun glint) (dark',
@@ -145,9 +140,6 @@ RECIPE = (
          "and formula"),
     Edit("src/softpond/data/ports/webgl/port.js",
          "u_murk: w.murk,", "u_murk: w.murk, u_sun_glint: w.sun_glint,", "its upload from the kit"),
-    Edit("tests/test_formulas.py",
-         '"murk_mix": "fff",', '"murk_mix": "fff", "sun_glint": "ff",',
-         "the formula's case (its compiled bits against its rows')"),
 )
 
 # What the generators write, and the command of each (scripts/regenerate.py's names)
@@ -184,8 +176,13 @@ check("a glint of 0.5 brightens the specular stage on the water",
       bool((glint.stages["specular"][water] > plain.stages["specular"][water]).any()))
 check("... and the frame", not np.array_equal(glint.final, plain.final))
 check("a glint of 0 changes no bit", all(np.array_equal(zero.stages[n], plain.stages[n]) for n in plain.stages))
-check("a glinting scene's water is shaded by the NumPy shader (supports())",
+check("a glinting scene's water is shaded by the NumPy shader (shading.path.KERNEL_WATER_SETTINGS)",
       frame_setup(scene, 0.0, size=(48, 36), sun_glint=0.5).water_path == "numpy")
+check("... and a scene at 0 by the kernel", frame_setup(scene, 0.0, size=(48, 36)).water_path == "compiled")
+from softpond.probe import probe
+y, x = (int(v[0]) for v in np.nonzero(water))
+rows = probe(frame_setup(scene, 0.0, size=(48, 36), sun_glint=0.5), (x, y)).rows
+check("the probe's specular row names the glint", any("sun glint" in r[3] for r in rows if r[1] == "specular"))
 with tempfile.TemporaryDirectory() as tmp:
     (Path(tmp) / "glint.toml").write_text("[water]\nsun_glint = 0.25\n")
     check("the scene file key", load_scene(Path(tmp) / "glint.toml").water.sun_glint == 0.25)
@@ -203,7 +200,8 @@ with tempfile.TemporaryDirectory() as tmp:
 sys.path.insert(0, "tests")
 sys.path.insert(0, "scripts")
 import test_formulas, test_extending, spec_fingerprints
-suite = [test_formulas.test_every_formula_has_a_case,
+suite = [test_formulas.test_every_boolean_argument_is_a_formulas_parameter,
+         lambda: test_formulas.test_the_compiled_formula_gives_the_rows_bits("sun_glint"),
          test_extending.test_the_page_lists_the_files_that_read_the_water_record,
          test_extending.test_every_field_is_read_where_its_formula_is,
          test_extending.test_the_blends_are_written_once]

@@ -50,6 +50,29 @@ def test_unsupported_settings_fall_back_with_the_same_bits():
         assert _diff_stages(ref, fast) == [], settings
 
 
+def test_a_water_setting_the_kernel_does_not_know_sends_the_water_to_the_reference():
+    """A ``[water]`` setting added after the kernel (not in ``KERNEL_WATER_SETTINGS``) sends a
+    scene that sets it to the reference, and leaves a scene at its default on the kernel."""
+    import dataclasses
+
+    from softpond.scene import default_scene
+    from softpond.shading import path
+
+    scene = default_scene()
+
+    @dataclasses.dataclass
+    class Newer(type(scene.water)):
+        glow: float = 0.0
+
+    base = {f.name: getattr(scene.water, f.name) for f in dataclasses.fields(scene.water)}
+    at_default = dataclasses.replace(scene, water=Newer(**base))
+    assert path.water(at_default) == "compiled"
+    moved = dataclasses.replace(scene, water=Newer(**base, glow=0.5))
+    assert path.unknown_to_kernel(moved.water) == ["glow"]
+    assert path.water(moved) == "numpy"
+    assert path.KERNEL_WATER_SETTINGS <= {f.name for f in dataclasses.fields(scene.water)}  # names that exist
+
+
 def test_shading_setting_is_checked_before_any_work():
     with pytest.raises(ValueError, match="shading"):
         render(size=(8, 8), shading="fast")

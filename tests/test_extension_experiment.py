@@ -20,9 +20,13 @@ def test_the_pages_table_is_the_experiments():
     page = (ROOT / "docs" / "extending.md").read_text()
     block = proc.stdout[proc.stdout.index("<!-- extension-experiment:begin -->"):]
     assert block.rstrip("\n") in page
-    for listed in ("src/softpond/stages.py", "src/softpond/probe.py", "src/softpond/tools/stress.py", "docs/api.md",
+    for listed in ("src/softpond/stages.py", "src/softpond/tools/stress.py", "docs/api.md",
                    "src/softpond/data/kernels.json"):  # the places the last experiment found only by grep
         assert f"`{listed}`" in block
+    # what one source drives is no hand edit: the probe's words are the stage table's, the kernel
+    # leaves a setting it does not know to the reference, the formulas' test makes every case
+    for driven in ("src/softpond/probe.py", "src/softpond/shading/water_kernel.py", "tests/test_formulas.py"):
+        assert f"`{driven}`" not in block
 
 
 def test_a_place_left_out_fails_the_experiment_naming_what_broke(tmp_path):

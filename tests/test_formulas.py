@@ -1,6 +1,7 @@
 """shading.formulas: each per-pixel formula, compiled with ``njit(formula)`` for float32 scalars
 as a kernel compiles it, gives the bits of the NumPy path on rows, value by value, including
-NaN, infinities and signed zeros; and a formula added without a case here fails the table."""
+NaN, infinities and signed zeros; a formula added is a case here by its signature (its float
+arguments rows, ``BOOLEAN_ARGS`` its boolean ones)."""
 
 from __future__ import annotations
 
@@ -15,15 +16,9 @@ from softpond.shading import formulas
 F32 = np.float32
 HELPERS = {"maximum", "minimum", "clip", "select"}  # the elementwise helpers, tested on their own below
 
-# formula -> its arguments: "f" a float32 row, "b" a boolean uniform (both values are tried)
-ARGS = {
-    "dot3": "ffffff", "lerp": "fff", "smoothstep": "fffb", "lit": "fffff", "mud_tinted": "fff",
-    "rock_weight": "fff", "terrain_color": "fffff", "sky_rise": "f", "cloud_coord": "fff", "cloud_cover": "ff",
-    "sky_color": "fffffff", "reflect": "fff", "specular": "fff", "projected_u": "ff", "projected_v": "ff",
-    "v_perturb_mod": "f", "perturbation_u": "ff", "perturbation_v": "fff", "fresnel_bias": "fff",
-    "refract_weight": "ff", "water_depth": "ff", "eye_distance": "fff", "falloff": "fff", "murk_mix": "fff",
-    "final_mix": "fffffffffb",
-}
+# Every argument of a formula is a float32 row, but these, boolean uniforms (both values are
+# tried): a new formula of float arguments is a case here with no edit (docs/extending.md).
+BOOLEAN_ARGS = {"smoothstep": {"step"}, "final_mix": {"luna_demo"}}
 SPECIAL = np.array([0.0, -0.0, 1.0, -1.0, 0.5, 2.0, 1e-30, -1e-30, 3e38, np.inf, -np.inf, np.nan], F32)
 
 
@@ -52,15 +47,25 @@ def _same_bits(a, b) -> np.ndarray:
     return (a.view(np.uint32) == b.view(np.uint32)) | (np.isnan(a) & np.isnan(b))
 
 
-def test_every_formula_has_a_case():
-    assert _formulas() == sorted(ARGS), "a formula of shading/formulas.py needs its arguments in ARGS"
+def _kinds(name: str) -> str:
+    """The formula's arguments: "f" a float32 row, "b" a boolean uniform (``BOOLEAN_ARGS``)."""
+    return "".join("b" if p in BOOLEAN_ARGS.get(name, ()) else "f"
+                   for p in inspect.signature(getattr(formulas, name)).parameters)
 
 
-@pytest.mark.parametrize("name", sorted(ARGS))
+def test_every_boolean_argument_is_a_formulas_parameter():
+    for name, params in BOOLEAN_ARGS.items():
+        assert name in _formulas(), f"BOOLEAN_ARGS names {name}, which shading/formulas.py does not define"
+        missing = params - set(inspect.signature(getattr(formulas, name)).parameters)
+        assert not missing, f"BOOLEAN_ARGS: {name} has no parameter {sorted(missing)}"
+    assert all("f" in _kinds(n) for n in _formulas()), "a formula without a float row has no case"
+
+
+@pytest.mark.parametrize("name", _formulas())
 def test_the_compiled_formula_gives_the_rows_bits(name):
     fn = getattr(formulas, name)
     compiled = njit(fn, error_model="numpy")  # as softpond.jit compiles the kernels
-    kinds = ARGS[name]
+    kinds = _kinds(name)
     for flag in (False, True):
         rows = iter(_rows(kinds, 160, seed=len(name)))
         args = [next(rows) if k == "f" else flag for k in kinds]

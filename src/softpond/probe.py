@@ -274,7 +274,9 @@ def _specular_rows(p: Probe, setup, frag, normal, out):
     p.add("specular", "r = 2 (L.n) n - L", r)
     p.add("specular", "r.toEye", _dot(r, to_eye),
           f"t = pow(max(r.toEye, 0), {setup.scene.water.material.spec_power:g}), 0 where s = 0")
-    p.add("specular", "specular = t mtrl.spec light.spec", out["specular"][:, 0], "", "specular", (p.y, p.x))
+    from .stages import BY_NAME  # the stage's formula in the stage table's words, not restated here
+
+    p.add("specular", "specular", out["specular"][:, 0], BY_NAME["specular"].meaning, "specular", (p.y, p.x))
     return to_eye
 
 

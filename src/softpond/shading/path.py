@@ -18,6 +18,8 @@ no table built for the reference), so the data flows one way: passes -> path -> 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..fragments import SHADE_BLOCK, attribute_table, fragments
@@ -35,9 +37,36 @@ def material(mesh, scene) -> str:
     return "compiled" if scene.render.shading == "compiled" and covered else "numpy"
 
 
+# The ``[water]`` settings the compiled water kernel was written for (``shading.water_kernel``).
+# A scene that moves any other water setting off its default (an option added after the kernel,
+# docs/extending.md) has its water shaded by the reference, which reads the record by name: the
+# kernel never draws a setting it does not know as if it were not set, and a new option needs no
+# edit of the kernel to be drawn right.
+KERNEL_WATER_SETTINGS = frozenset((
+    "height", "grid", "spacing", "tex_scale", "wave_velocity0", "wave_velocity1", "refract_bias", "refract_power",
+    "ripple_scale", "material", "profile", "impurity_color", "murk", "bias_map", "bias_map_scale", "depth_falloff",
+    "distance_falloff", "wave_map0", "wave_map1",
+))
+
+
+def unknown_to_kernel(water_settings) -> list[str]:
+    """The water settings ``KERNEL_WATER_SETTINGS`` does not name that are off their defaults."""
+    out = []
+    for f in dataclasses.fields(water_settings):
+        if f.name in KERNEL_WATER_SETTINGS:
+            continue
+        default = f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
+        if default is dataclasses.MISSING or not np.array_equal(np.asarray(getattr(water_settings, f.name)),
+                                                                np.asarray(default)):
+            out.append(f.name)
+    return out
+
+
 def water(scene) -> str:
-    """"compiled" or "numpy": the path that shades ``scene``'s water."""
-    return "compiled" if scene.render.shading == "compiled" and water_kernel.supports(scene) else "numpy"
+    """"compiled" or "numpy": the path that shades ``scene``'s water (the reference also for a
+    water setting the kernel does not know, ``KERNEL_WATER_SETTINGS``)."""
+    covered = water_kernel.supports(scene) and not unknown_to_kernel(scene.water)
+    return "compiled" if scene.render.shading == "compiled" and covered else "numpy"
 
 
 def shade_material(mesh, scene, result, pixels, color, uniforms, *, via) -> str:
