@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 import softpond
-from softpond.cli import main as cli_main
+from cli_helper import run
+from script_helper import load_script
 from softpond.scene import SceneError, load_scene
 
 _QUAD = """v -4 -4 0
@@ -37,14 +38,6 @@ f 1/1/1 2/2/1 3/3/1 4/4/1
 _VIEW = ("[objects]\nterrain = false\nsky = false\n[water]\nheight = -50\n[camera]\neye = [0, 0, -10]\n"
          "target = [0, 0, 0]\n[render]\nsize = [32, 32]\n")
 COLOR = (0.25, 0.5, 0.75)
-
-
-def run(argv, capsys):
-    try:
-        code = cli_main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    return code, capsys.readouterr().err.strip().splitlines()
 
 
 def _scene(folder: Path, toml: str, files: dict[str, str]) -> Path:
@@ -313,18 +306,6 @@ def test_the_linked_sweep_of_the_scale_page_has_the_items_it_says(tmp_path):
 
 # ------------------------------------------------------------------------------ the pond map
 
-def _make_docs():
-    import importlib.util
-    import sys
-
-    script = Path(__file__).resolve().parents[1] / "scripts" / "make_docs.py"
-    spec = importlib.util.spec_from_file_location("make_docs", script)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("make_docs", module)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _off_axis(scene, degrees: float, distance: float) -> np.ndarray:
     """The water point ``distance`` from the eye (top-down), ``degrees`` to the left of the view."""
     eye, target = np.asarray(scene.camera.eye), np.asarray(scene.camera.target)
@@ -355,7 +336,7 @@ def test_the_map_outlines_the_field_of_view_and_labels_the_shore_and_heights():
     from softpond.scene import default_scene
     from softpond.scene.default import pond_layout
 
-    md = _make_docs()
+    md = load_script("make_docs")
     img = md.figure_pond_map()
     assert img.shape[:2] == md.MAP_SIZE[::-1] and max(md.MAP_SIZE) > 256  # more than 256 px for the 160 units
     plot = md.Plot(md.MAP_SIZE, md.MAP_RANGE, md.MAP_RANGE, md.MAP_BOX)

@@ -16,20 +16,13 @@ import pytest
 from PIL import Image
 
 from softpond.cli import main as cli_main
+from cli_helper import run
 from softpond.resources import examples_dir
 from softpond.tools import batch
 from softpond.scene import SceneError, load_scene
 
 EXAMPLES = examples_dir()
 OBJ = EXAMPLES / "obj_scene" / "lighthouse.obj"
-
-
-def run(argv, capsys):
-    try:
-        code = cli_main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    return code, capsys.readouterr().err.strip().splitlines()
 
 
 def one_line_error(code, err, *needles):
