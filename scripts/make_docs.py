@@ -115,9 +115,10 @@ def figure_pond_map(layout=None) -> np.ndarray:
     a contour every ``MAP_CONTOUR``; the shore (waterline) in black, labelled; the water grid's
     edge dashed; the columns as grey discs of their base radius; the camera's eye, the line to
     its target, and its field of view: the ground and water it frames in the default picture
-    (``scene.default.in_view``) at full colour inside a red outline, the rest faded. A legend
+    (``passes.in_view``) at full colour inside a red outline, the rest faded. A legend
     below gives the two colour ramps."""
-    from softpond.scene.default import in_view, pond_layout
+    from softpond.passes import in_view
+    from softpond.scene.default import pond_layout
     from softpond.scene.terrain import height_at
 
     lay = pond_layout() if layout is None else layout

@@ -370,7 +370,7 @@ the shore (where the terrain crosses the water plane) as a black loop, the water
 dashed, the columns as grey discs with their numbers, the default camera's eye and the line to
 its target in red. The camera's field of view is what it frames of the ground and water in the
 default picture: at full colour inside the red outline, faded outside it (what stands in front,
-a column or a hill, is not considered). In Python, `softpond.scene.default.in_view(scene,
+a column or a hill, is not considered). In Python, `softpond.passes.in_view(scene,
 points)` says which world points a scene's camera frames: a mesh placed where it is False is out
 of the picture.
 

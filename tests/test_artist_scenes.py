@@ -317,7 +317,8 @@ def _off_axis(scene, degrees: float, distance: float) -> np.ndarray:
 
 def test_in_view_frames_what_the_picture_shows():
     from softpond.scene import default_scene
-    from softpond.scene.default import in_view, pond_layout
+    from softpond.passes import in_view
+    from softpond.scene.default import pond_layout
 
     scene = default_scene()
     fov_x, fov_y = pond_layout(scene)["fov_deg"]
@@ -350,7 +351,7 @@ def test_the_map_outlines_the_field_of_view_and_labels_the_shore_and_heights():
     path = [at(target + s * (off - target)) for s in np.linspace(0.05, 1.0, 400)]
     assert any(tuple(c) == MARK_COLOR for c in path)
     # outside it the ground is faded towards white: lighter than the same kind of ground inside
-    from softpond.scene.default import in_view
+    from softpond.passes import in_view
 
     framed, unframed = _off_axis(scene, 8.0, 60.0), np.array([-35.0, scene.water.height, 15.0])  # open water, off the red lines
     assert in_view(scene, np.array([framed])).all() and not in_view(scene, np.array([unframed])).any()

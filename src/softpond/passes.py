@@ -89,6 +89,19 @@ def camera_matrices(scene: Scene, size: tuple[int, int]) -> tuple[np.ndarray, np
     return view, proj
 
 
+def in_view(scene: Scene, points, size=None) -> np.ndarray:
+    """(N,) bool: which world points (N, 3) the camera of ``scene`` frames in a picture of
+    ``size`` (W, H; the scene's ``[render] size`` when None), through ``camera_matrices``: in
+    front of it, between the near and far planes and inside the picture's edges. What stands in
+    front of a point is not considered. The pond map draws the ground and water it frames
+    (docs/scenes.md); a mesh placed where it is False is out of the picture."""
+    size = scene.render.size if size is None else size
+    view, proj = camera_matrices(scene, size)
+    x, y, z, w = linalg.transform_points(points, linalg.mul(view, proj)).T
+    z_lo = -w if scene.render.depth == "gl" else 0.0
+    return (w > 0.0) & (np.abs(x) <= w) & (np.abs(y) <= w) & (z >= z_lo) & (z <= w)
+
+
 def camera_record(scene: Scene, size: tuple[int, int]) -> dict:
     """The camera a frame was drawn with, as plain data (``Frame.stats["camera"]``, a data set
     item's record): eye, target, up, ``fov_y`` (radians), near, far, and the view and projection

@@ -159,21 +159,6 @@ def waterline(heights: np.ndarray, extent, height: float) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 2))
 
 
-def in_view(scene: Scene, points, size=None) -> np.ndarray:
-    """(N,) bool: which world points (N, 3) the camera of ``scene`` frames in a picture of
-    ``size`` (W, H; the scene's ``[render] size`` when None): in front of it, between the near
-    and far planes and inside the picture's edges. What stands in front of a point is not
-    considered. The pond map draws the ground and water it frames (docs/scenes.md)."""
-    from .. import linalg
-    from ..passes import camera_matrices
-
-    size = scene.render.size if size is None else size
-    view, proj = camera_matrices(scene, size)
-    x, y, z, w = linalg.transform_points(points, linalg.mul(view, proj)).T
-    z_lo = -w if scene.render.depth == "gl" else 0.0
-    return (w > 0.0) & (np.abs(x) <= w) & (np.abs(y) <= w) & (z >= z_lo) & (z <= w)
-
-
 def pond_layout(scene: Scene | None = None) -> dict:
     """Where things are in a pond scene (the default one when None), top-down, in world units:
     the terrain's and the water grid's extents (x0, z0, x1, z1), the water height, the shore

@@ -139,12 +139,6 @@ def _cmd_docs(args) -> int:
 def register(subparsers) -> None:
     from .. import resources
 
-    d = subparsers.add_parser("docs", help="print where the documentation pages (or one of them) are installed",
-                              description="Without PAGE: the folder of softpond's documentation pages, shipped with "
-                                          "it. With PAGE (porting, or porting.md): that page's path.")
-    d.add_argument("page", nargs="?", metavar="PAGE", help="a page of the documentation, e.g. porting")
-    d.set_defaults(func=_cmd_docs)
-
     e = subparsers.add_parser("examples", help="list the shipped example scenes, or copy them into DIR",
                               description="Without DIR: the example scenes (example:NAME names one "
                                           "wherever a scene file goes). With DIR: copy them there.")
@@ -159,3 +153,8 @@ def register(subparsers) -> None:
     p.add_argument("args", nargs=argparse.REMAINDER, metavar="KIT OUT ...",
                    help="the port's arguments (python render.py --help lists them)")
     p.set_defaults(func=_cmd_port)
+    d = subparsers.add_parser("docs", help="print where the documentation pages (or one of them) are installed",
+                              description="Without PAGE: the folder of softpond's documentation pages, shipped with "
+                                          "it. With PAGE (porting, or porting.md): that page's path.")
+    d.add_argument("page", nargs="?", metavar="PAGE", help="a page of the documentation, e.g. porting")
+    d.set_defaults(func=_cmd_docs)
