@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from softpond import pipeline, skips, stages
+from softpond.shading import materials
 from softpond.scene import checks, config, default_scene, files, meshfile, model, usermeshes, validate
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -122,7 +123,10 @@ The sky dome's shader reads these: a gradient from `horizon` to `zenith` as the 
 Python, `softpond.scene.default_scene(sky={"zenith": (0.3, 0.2, 0.4)})`; `render()` holds a scene's
 `sky` to the same checks. `--set sky.zenith=0.3,0.2,0.4` and a sweep's `"sky.cloud_cover" = [[0.3, 0.6],
 [0.6, 0.9]]` reach them as any key. The time of day has no key of its own: it is the sky's colours
-together with the `[light]` (its direction and colours), as in this dusk:
+together with the `[light]` (its direction and colours). An hour alone does not give the sun's
+direction (that needs a latitude, a date and which way north lies, none of which the pond has),
+and this sky is a gradient, not an atmosphere, so its colours do not follow from the sun's height
+either; `[light] direction` is the sun's direction itself, in world axes. A dusk:
 
 ```toml
 [sky]
@@ -136,6 +140,10 @@ direction = [0.3, -0.15, -1]
 diffuse = [1.0, 0.62, 0.4]
 ambient = [0.45, 0.4, 0.5]
 ```
+
+A sweep through the day varies these together: `[sweep] link` (docs/scale.md, "Sweep files") makes
+the light's and the sky's keys one axis of the product, so each time of day is one item and not
+every mixture of noon's light with dusk's sky.
 """}
 
 # What a page says after the rows of an array of tables (how its entries combine).
@@ -156,6 +164,30 @@ scale = 1.4
 rotate_y_deg = 22.5
 translate = [-12, -3, -8]
 ```
+
+A table with `parent` moves with another: its `scale`, `rotate_y_deg` and `translate` place it in
+the parent's frame (as if the parent stood at the origin, unturned and unscaled), then the
+parent's own placement applies, and so up a chain of parents (a flag on a sail on a boat). So the
+boat's `translate` or `rotate_y_deg`, set in the file, with `--set` or swept, carries the sail
+along:
+
+```toml
+[[mesh]]
+file = "boat.glb"
+name = "boat"
+rotate_y_deg = 30
+translate = [-25, 1.8, -15]
+
+[[mesh]]
+file = "sail.obj"
+parent = "boat"          # 2.5 above the boat's deck, whichever way the boat turns
+translate = [0, 2.5, 0]
+```
+
+A parent must name another table (`[[mesh]] 2 parent: 'bot': no [[mesh]] table of that name (the
+tables: boat, sail)`), and a chain must end at a table without one (`[[mesh]] 2 parent: 'boat': the
+parents loop (boat -> sail -> boat); ...`). Only the placement is inherited: each table keeps its
+own file, material, colours and culling.
 
 `--set` and sweeps reach a table of the scene file as `mesh.N.KEY` (N = 0 for the file's first
 `[[mesh]]` table, which errors call `[[mesh]] 1`) or `mesh.NAME.KEY` (the table's `name`, else its
@@ -184,12 +216,38 @@ table that is not there is refused with the list of those that are.
   `vt` v runs up, so softpond uses 1 - v.
 - A file of several parts (glTF primitives, OBJ `usemtl` groups) gives one mesh per part: `NAME.0`,
   `NAME.1`, ... A part without normals gets area-weighted vertex normals; one without uv samples its
-  texture at (0, 0). The `textured` material is the columns' lit shader with the mesh's own texture:
+  texture at (0, 0). `color` as a list colours every part; as a table it colours the parts by the
+  name of their material in the file (an OBJ's `usemtl` name, a glTF material's `name`, else
+  `materials[k]`, its place in the file's `materials`), and the parts of a material it does not
+  name keep the file's colour:
+
+  ```toml
+  [[mesh]]
+  file = "boat.glb"
+  material = "textured"
+  color = {{ hull = [0.9, 0.9, 0.85], sail = [0.8, 0.1, 0.1] }}
+  ```
+
+  A name that is no material of the file's parts is refused, naming it with the names there are
+  (`scene.toml: [[mesh]] 1 color: 'sial': no part of boat.glb has that material (its parts'
+  materials: 'hull', 'sail')`). OBJ `g` and `o` groups are not read: the parts are its `usemtl`
+  groups. `--set 'mesh.boat.color={{sail = [0, 0, 1]}}'` and a sweep's values replace the whole
+  table. The `textured` material is the columns' lit shader with the mesh's own texture:
   the base-colour texture's 8-bit values / 255 (no sRGB decoding, as the terrain's textures) times the
   colour factor, mipmapped. A table's `filter` or `address` other than trilinear and wrap shades
   that mesh with the NumPy shader (the compiled kernel is built for the default state only;
   `frame.stats["shaded_by"]` names the path), and the port kit's sampler of its texture says the
   same.
+- `material = "unlit"` shows that same base colour (texture times colour, through the same
+  sampler) as it is: no light, no ambient factor, so `color = [0.25, 0.5, 0.75]` renders as
+  exactly those values, whatever `[light]` says (the `textured` material multiplies it by
+  `light.ambient * {materials.TEXTURED_AMBIENT:g} + light.diffuse * max(n . L, 0)`). For emissive or known content: a sign,
+  a screen, a colour chart. It has no compiled kernel: an unlit mesh is always shaded by the NumPy
+  shader (`frame.stats["shaded_by"]` says `numpy`; the same bits either way, only slower). The
+  physical water (`render --physical`, `softpond.physical`) shades the rays that hit it with the
+  same shader, so there it emits its colour and nothing else. The port specification has no
+  unlit shader: `softpond export` refuses a scene with an unlit mesh, naming it, before it writes
+  anything.
 - A closed mesh (every edge of its triangles shared by exactly two, vertices joined where their
   positions are equal) of which more than half (by the volume its faces enclose about its centre)
   faces inward was most likely written with its winding reversed: its inside would show, lit from
@@ -215,7 +273,7 @@ table that is not there is refused with the list of those that are.
   (nodes, meshes, primitives, accessors, ... together), {meshfile.MAX_GLTF_NODES} nodes, and {meshfile.MAX_PARTS} parts
   (each node with a mesh adds one mesh per primitive; an OBJ at most {meshfile.MAX_PARTS} `usemtl` groups);
   the `[[mesh]]` tables of a scene add at most {usermeshes.MAX_MESHES} meshes together.
-- An image is read and decoded only for a mesh drawn `textured` with it: not an MTL's materials
+- An image is read and decoded only for a mesh drawn `textured` or `unlit` with it: not an MTL's materials
   that no `usemtl` group with faces uses, a glTF's images that no primitive of its scene uses, a
   file's texture that the table's `texture` replaces, nor any texture of a `column` mesh or of the
   water. Each textured mesh's image counts towards the scene's limit on decoded pixels ("Limits
@@ -257,10 +315,22 @@ def _xyz(v) -> str:
     return "(" + ", ".join(f"{float(c):g}" for c in v) + ")"
 
 
+def _make_docs():
+    """scripts/make_docs.py as a module (it draws the map this page describes)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_docs", Path(__file__).resolve().parent / "make_docs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def units_markdown() -> str:
     """Units, axes, and where the default pond's parts are (``scene.default.pond_layout``)."""
     from softpond.scene.default import default_scene, pond_layout
     from softpond.scene.terrain import height_at
+
+    MAP_CONTOUR = _make_docs().MAP_CONTOUR  # the map's (scripts/make_docs.py draws it)
 
     lay = pond_layout()
     scene = default_scene()
@@ -273,6 +343,9 @@ def units_markdown() -> str:
     r0, r1 = lay["shore"]["radius"]
     wh = lay["water_height"]
     cam = lay["camera"]
+    land = float(np.max(scene.terrain_height)) - wh
+    fov_x, fov_y = lay["fov_deg"]
+    size = scene.render.size
     rows = [f"| column {k} | ({c['x']:g}, {c['z']:g}) | {c['base_radius']:g} / {c['top_radius']:g} | "
             f"{c['top_y']:g} ({c['top_y'] - wh:g} above the water) | {c['water_depth']:.1f} |"
             for k, c in enumerate(lay["columns"])]
@@ -291,18 +364,26 @@ runs to the right and z up the map.
 
 The map (made by `python scripts/make_docs.py` from the scene itself,
 `softpond.scene.default.pond_layout`) shows the pond, its shore and the default camera:
-ground below the water in blues (darker is deeper), land in greens and browns, the shore (where
-the terrain crosses the water plane) in black, the water grid's edge dashed, the columns as grey
-discs with their numbers, the default camera's eye and the line to its target in red.
+ground below the water in blues (darker is deeper), land in greens and browns by its height
+above the water (the legend gives both ramps; a contour every {MAP_CONTOUR:g} units of height),
+the shore (where the terrain crosses the water plane) as a black loop, the water grid's edge
+dashed, the columns as grey discs with their numbers, the default camera's eye and the line to
+its target in red. The camera's field of view is what it frames of the ground and water in the
+default picture: at full colour inside the red outline, faded outside it (what stands in front,
+a column or a hill, is not considered). In Python, `softpond.passes.in_view(scene,
+points)` says which world points a scene's camera frames: a mesh placed where it is False is out
+of the picture.
 
 | what | where (world units) |
 | --- | --- |
 | terrain | x, z in {tx0:g}..{tx1:g} (`terrain_extent`; a `[terrain] heightmap` spans the same) |
 | water plane | y = {wh:g} (`[water] height`) |
 | water grid | x in {gx0:g}..{gx1:g}, z in {gz0:g}..{gz1:g} (`[water] grid` x `spacing`, centred on the origin) |
-| shore | {r0:.0f} to {r1:.0f} from the origin; the floor inside lies up to {floor:.1f} below the water |
+| shore | the waterline, where the terrain crosses the water plane, around the origin: {r0:.0f} from it at the nearest and {r1:.0f} at the farthest; the floor inside lies up to {floor:.1f} below the water |
+| land | outside the shore, rising to {land:.0f} above the water at the terrain's highest |
 | camera eye | {_xyz(cam.eye)}, {cam.eye[1] - wh:g} above the water |
 | camera target | {_xyz(cam.target)} |
+| camera field of view | {fov_y:g}° vertical (`[camera] fov_y_deg`), {fov_x:g}° horizontal in the default {size[0]} x {size[1]} picture (2 atan(tan(fov_y / 2) W / H): wider for a wider picture) |
 
 | column | centre (x, z) | radius base / top | top y | water depth at the centre |
 | --- | --- | --- | --- | --- |

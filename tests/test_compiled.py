@@ -50,6 +50,29 @@ def test_unsupported_settings_fall_back_with_the_same_bits():
         assert _diff_stages(ref, fast) == [], settings
 
 
+def test_a_water_setting_the_kernel_does_not_know_sends_the_water_to_the_reference():
+    """A ``[water]`` setting added after the kernel (not in ``KERNEL_WATER_SETTINGS``) sends a
+    scene that sets it to the reference, and leaves a scene at its default on the kernel."""
+    import dataclasses
+
+    from softpond.scene import default_scene
+    from softpond.shading import path
+
+    scene = default_scene()
+
+    @dataclasses.dataclass
+    class Newer(type(scene.water)):
+        glow: float = 0.0
+
+    base = {f.name: getattr(scene.water, f.name) for f in dataclasses.fields(scene.water)}
+    at_default = dataclasses.replace(scene, water=Newer(**base))
+    assert path.water(at_default) == "compiled"
+    moved = dataclasses.replace(scene, water=Newer(**base, glow=0.5))
+    assert path.unknown_to_kernel(moved.water) == ["glow"]
+    assert path.water(moved) == "numpy"
+    assert path.KERNEL_WATER_SETTINGS <= {f.name for f in dataclasses.fields(scene.water)}  # names that exist
+
+
 def test_shading_setting_is_checked_before_any_work():
     with pytest.raises(ValueError, match="shading"):
         render(size=(8, 8), shading="fast")
@@ -143,9 +166,10 @@ def test_non_finite_lookup_is_flagged_for_the_reference():
             assert ok is (not poison), (name, poison)
 
 
-def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
+def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup(monkeypatch):
     """``shading.path`` runs the fallback itself: a kernel that flags a coordinate (its table
-    poisoned) sends the same pixels to the reference, which writes the kernel's bits over them."""
+    poisoned) sends the same pixels to the reference, which writes the kernel's bits over them;
+    the path builds the fragments itself, only for the reference."""
     from types import SimpleNamespace
 
     from softpond.passes import attribute_table, fragments
@@ -175,20 +199,20 @@ def test_the_path_runs_the_reference_where_the_kernel_flags_a_lookup():
         for label, tab in (("kernel", table), ("fallback", poisoned)):
             made = []
 
-            def blocks(clip=name == "water"):
+            def counted(*args, **kwargs):
                 made.append(1)
-                return fragments(main, mesh, pixels, derivatives=scene.render.derivatives, clip=clip).blocks(1000)
+                return fragments(*args, **kwargs)
 
+            monkeypatch.setattr(path, "attribute_table", lambda m, tab=tab: (tab, None))
+            monkeypatch.setattr(path, "fragments", counted)
             if name == "water":
                 out = SimpleNamespace(color=np.zeros((32 * 32, 3), np.float32), mask=np.zeros(32 * 32, np.float32),
                                       stages={"fresnel": np.zeros((32 * 32, 1), np.float32)})
-                used = path.shade_water(mesh, scene, main, pixels, refl, refr, t, out, u.water, via=path.water(scene),
-                                        table=lambda tab=tab: tab, blocks=blocks)
+                used = path.shade_water(mesh, scene, main, pixels, refl, refr, t, out, u.water, via=path.water(scene))
                 outs[label] = (out.color, out.mask, out.stages["fresnel"])
             else:
                 color = np.zeros((32 * 32, 3), np.float32)
-                used = path.shade_material(mesh, scene, main, pixels, color, u, via=path.material(mesh, scene),
-                                           table=lambda tab=tab: tab, blocks=blocks)
+                used = path.shade_material(mesh, scene, main, pixels, color, u, via=path.material(mesh, scene))
                 outs[label] = (color,)
             assert used == ("compiled" if label == "kernel" else "numpy"), (name, label)
             assert bool(made) is (label == "fallback"), (name, label)  # fragments only for the reference

@@ -1,17 +1,19 @@
 """A scene file's own meshes: the ``[[mesh]]`` tables, each a glTF or OBJ file placed in the world.
 
 Each ``[[mesh]]`` table (docs/scenes.md) names a mesh ``file`` (``scene.meshfile`` reads it) and
-where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``),
-how it is drawn (``material``, ``cull``) and what colours it (``texture`` and ``color`` replace the
-file's base-colour texture and factor); or, with ``water = true``, that it is the water surface
-instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed),
+where it goes (``scale``, then ``rotate_y_deg`` about +y, then ``translate``: ``meshfile.place``;
+with ``parent``, in the frame of another table, whose placement then applies: ``_placements``),
+how it is drawn (``material``: ``textured``, lit; ``unlit``, its colour as it is; ``column``;
+and ``cull``) and what colours it (``texture`` and ``color`` replace the file's base-colour
+texture and factor; ``color`` as a table, by the name of each part's material in the file); or,
+with ``water = true``, that it is the water surface instead of the ``[water]`` grid. A closed mesh that faces mostly inward (its winding reversed),
 or a mesh whose file's normals mostly point against its faces' fronts (lit from behind), is
 warned of (``SceneWarning``) unless ``warn_inward = false``. ``SCHEMA`` and ``FILE_KEYS``
 declare the keys for ``config.SCHEMA`` and the reference page; ``build`` turns the checked
 tables into ``Mesh`` objects and their textures.
 
 A file of several parts (glTF primitives, OBJ ``usemtl`` groups) gives one mesh per part,
-named ``NAME.0``, ``NAME.1``, ... (just ``NAME`` for one). A ``textured`` mesh samples its own
+named ``NAME.0``, ``NAME.1``, ... (just ``NAME`` for one). A ``textured`` or ``unlit`` mesh samples its own
 texture, ``NAME.base_color`` in ``Scene.textures``: the base-colour texture's 8-bit values / 255
 (as the terrain's textures: no sRGB decoding) times the colour factor, in float32, mipmapped;
 a part without a texture gets a 1 x 1 texture of its factor. The file's own sampler settings
@@ -30,13 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import linalg
 from ..texture import Texture
 from . import checks, samplers
 from .errors import SceneError, SceneWarning
 from .checks import show_value
 from .files import EncodedImage, confined
 from .meshfile import MAX_MESH_VERTICES, MAX_PARTS, place, placement_matrix, read_mesh_file
-from .model import Mesh
+from .model import OWN_TEXTURE_MATERIALS, Mesh
 
 MAX_ENTRIES = 64  # [[mesh]] tables in one scene file
 MAX_MESHES = MAX_PARTS  # the meshes they add together (a file of several parts adds one per part)
@@ -60,20 +63,42 @@ def _scale(v):
         raise checks.Bad(_scale.desc) from None
 
 
+_RGB = checks.vector(3, checks.unit)
+
+
+@checks.described(f"{_RGB.desc}, or a table of them by the file's material names (OBJ usemtl, glTF material "
+                  "name, else materials[k])")
+def _color(v):
+    """One colour for every part, or a table: material name -> the colour of the parts of that
+    material (``meshfile.Part.material``; ``build`` holds the names to the file's)."""
+    if not isinstance(v, dict):
+        try:
+            return _RGB(v)
+        except checks.Bad:
+            raise checks.Bad(_color.desc) from None
+    if not v or len(v) > MAX_MESHES:
+        raise checks.Bad(_color.desc)
+    try:
+        return {name: _RGB(c) for name, c in v.items()}
+    except checks.Bad:
+        raise checks.Bad(_color.desc) from None
+
+
 SCHEMA = {
     "file": checks.path,
     "name": _name,
     "scale": _scale,
     "rotate_y_deg": checks.finite,
     "translate": checks.vector(3),
-    "material": checks.choice("textured", "column"),
+    "material": checks.choice("textured", "column", "unlit"),
     "texture": checks.path,
-    "color": checks.vector(3, checks.unit),
+    "color": _color,
     "cull": checks.choice("ccw", "cw", "none"),
     "filter": samplers.MESH_FILTER,
     "address": samplers.MESH_ADDRESS,
     "water": checks.boolean,
     "warn_inward": checks.boolean,
+    "parent": _name,
 }
 REQUIRED = ("file",)
 FILE_KEYS = {
@@ -86,19 +111,26 @@ FILE_KEYS = {
                                     "x' = x cos + z sin, z' = z cos - x sin"),
     ("mesh", "translate"): ((0.0, 0.0, 0.0), "then a translation, world units"),
     ("mesh", "material"): ("textured", "textured: the mesh's base-colour texture times its colour, lit as the "
-                                       "columns; column: the columns' stone"),
-    ("mesh", "texture"): (None, "an 8-bit PNG replacing the file's base-colour texture (textured only)"),
+                                       "columns; column: the columns' stone; unlit: the base-colour texture times "
+                                       "its colour as it is, no light (emissive: signs, screens, known content)"),
+    ("mesh", "texture"): (None, "an 8-bit PNG replacing the file's base-colour texture (textured and unlit only)"),
     ("mesh", "color"): (None, "the base-colour factor, replacing the file's baseColorFactor or Kd (default: "
-                              "the file's, else white; textured only)"),
+                              "the file's, else white; textured and unlit only); a table colours the parts of "
+                              "each material it names, the others keep the file's (`color = { sail = [0.9, 0.1, "
+                              "0.1] }`)"),
     ("mesh", "cull"): ("ccw", "the winding culled after the conversion to softpond's clockwise front faces: "
                               "ccw (back faces), cw, or none (two-sided)"),
     ("mesh", "filter"): (samplers.TEXTURED_FILTER, "the texture's filter: nearest, bilinear, or trilinear "
-                                                   "(mipmapped; textured only)"),
+                                                   "(mipmapped; textured and unlit only)"),
     ("mesh", "address"): (samplers.TEXTURED_ADDRESS, "the texture's address mode where its uv leave 0..1: wrap "
-                                                     "(repeat), clamp (the edge texel) or mirror (textured only)"),
+                                                     "(repeat), clamp (the edge texel) or mirror (textured and "
+                                                     "unlit only)"),
     ("mesh", "water"): (False, "this mesh is the water surface instead of the [water] grid: it must lie on the "
                                "plane y = [water] height and face up; its uv (or, without uv, x and z "
                                "stretched over its bounds) carry the wave maps"),
+    ("mesh", "parent"): (None, "the name of another [[mesh]] table this one moves with: its scale, rotate_y_deg "
+                               "and translate place it in the parent's frame, then the parent's placement "
+                               "applies (a sail that moves with its boat); parents may chain, never loop"),
     ("mesh", "warn_inward"): (True, "warn when the mesh is closed and most of it faces inward (a file with its "
                                     "winding reversed: its inside would show), or when most of the file's normals "
                                     "point against its faces' fronts (it would be lit from behind); false silences "
@@ -182,6 +214,52 @@ def _warn_if_inward(src: str, where: str, name: str, placed: list[Mesh], own_nor
 
 
 
+def _placements(src: str, entries: list[dict]) -> list[np.ndarray]:
+    """Each table's world placement (row vectors): its own ``scale``, ``rotate_y_deg`` and
+    ``translate`` (``meshfile.placement_matrix``), then its ``parent``'s world placement, up the
+    chain. A parent that names no table, or a chain that comes back to a table, is refused
+    naming the table's key."""
+    names = {}
+    for i, e in enumerate(entries):
+        names.setdefault(entry_name(i, e), i)  # a name given twice is refused by build ("is taken")
+    local = [placement_matrix(e.get("scale", 1.0), e.get("rotate_y_deg", 0.0), e.get("translate", (0.0,) * 3))
+             for e in entries]
+    world: dict[int, np.ndarray] = {}
+    for i in range(len(entries)):
+        chain = [i]  # i, its parent, the parent's parent, ... up to a table placed already or one without
+        while chain[-1] not in world and entries[chain[-1]].get("parent") is not None:
+            k = chain[-1]
+            parent = entries[k]["parent"]
+            where = f"{src}: [[mesh]] {k + 1} parent: {show_value(parent)}"
+            if parent not in names:
+                raise SceneError(f"{where}: no [[mesh]] table of that name (the tables: {', '.join(names)})")
+            j = names[parent]
+            if j in chain:
+                loop = " -> ".join(entry_name(x, entries[x]) for x in (*chain[chain.index(j):], j))
+                raise SceneError(f"{where}: the parents loop ({loop}); a chain of parents ends at a table without one")
+            chain.append(j)
+        m = world.setdefault(chain[-1], local[chain[-1]])
+        for k in reversed(chain[:-1]):
+            m = world[k] = linalg.mul(local[k], m)
+    return [world[i] for i in range(len(entries))]
+
+
+def _part_colors(where: str, path, parts, given) -> list[tuple]:
+    """Each part's base-colour factor: the table's ``color`` for all (a colour), or by the
+    part's material name (a table: every name must be a material of the file's parts, else
+    SceneError naming it and listing theirs), else the file's own."""
+    if given is None:
+        return [p.color for p in parts]
+    if not isinstance(given, dict):
+        return [given] * len(parts)
+    known = sorted({p.material for p in parts if p.material is not None})
+    unknown = [k for k in given if k not in known]
+    if unknown:
+        raise SceneError(f"{where}: {show_value(unknown[0], 40)}: no part of {path} has that material (its "
+                         f"parts' materials: {', '.join(map(show_value, known)) if known else 'none'})")
+    return [given.get(p.material, p.color) for p in parts]
+
+
 def _textures(wanted: list[tuple[str, str, EncodedImage | None, tuple]]) -> dict[str, Texture]:
     """The textures of the textured meshes, ``wanted`` as (texture name, the table's key that
     names the image, for errors, the image or None, the colour factor): every image counted
@@ -216,6 +294,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
     waters = [i for i, e in enumerate(entries) if e.get("water")]
     if len(waters) > 1:
         raise SceneError(f"{src}: [[mesh]] {waters[1] + 1} water: only one mesh can be the water")
+    placements = _placements(src, entries)
 
 
     for i, e in enumerate(entries):
@@ -242,6 +321,7 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
         vertices += sum(len(p.positions) for p in parts)
         if vertices > MAX_MESH_VERTICES:
             raise SceneError(f"{src}: {where}: more than {MAX_MESH_VERTICES} vertices in the scene's meshes")
+        colors = _part_colors(f"{src}: {where} color", mesh_path, parts, e.get("color"))
         name = entry_name(i, e)
         own = [name] if len(parts) == 1 else [f"{name}.{k}" for k in range(len(parts))]
         taken = [n for n in own if n in names]
@@ -249,16 +329,16 @@ def build(src: str, entries: list[dict], base: Path, water_height: float,
             raise SceneError(f"{src}: {where} name: {show_value(taken[0])} is taken (by another mesh, or one of "
                              f"{', '.join(RESERVED)}); give a name")
         names.update(own)
-        placement = placement_matrix(e.get("scale", 1.0), e.get("rotate_y_deg", 0.0), e.get("translate", (0.0,) * 3))
+        placement = placements[i]
         material = "water" if water else e.get("material", "textured")
         placed = []
-        for mesh_name, part in zip(own, parts):
+        for mesh_name, part, color in zip(own, parts, colors):
             pos, idx, normal, uv = place(part, placement, f"{src}: {where} file: {mesh_path}")
             tex = None
-            if material == "textured":
+            if material in OWN_TEXTURE_MATERIALS:
                 tex = texture_name(mesh_name)
                 wanted.append((tex, f"{src}: {where} texture" if image is not None else f"{src}: {where} file",
-                               image if image is not None else part.image, e.get("color", part.color)))
+                               image if image is not None else part.image, color))
                 if "filter" in e or "address" in e:
                     sampled[tex] = (e.get("filter", samplers.TEXTURED_FILTER), e.get("address", samplers.TEXTURED_ADDRESS))
             placed.append(Mesh(mesh_name, pos, idx, {"normal": normal, "uv": uv}, material, e.get("cull", "ccw"), tex))
