@@ -12,15 +12,11 @@ data flows one way, from the passes through the paths to the shaders.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .raster import bary_derivatives, interpolate, interpolate_derivatives
 from .scene.model import Mesh
-
-if TYPE_CHECKING:  # the pass whose buffers are read (passes imports this module)
-    from .passes import PassResult
 
 
 @dataclass
@@ -77,9 +73,12 @@ def attribute_table(mesh: Mesh) -> tuple[np.ndarray, list[int]]:
     return mesh.frozen_cache("attribute_table", build)
 
 
-def fragments(result: PassResult, mesh: Mesh, pixels: np.ndarray | None = None,
+def fragments(result, mesh: Mesh, pixels: np.ndarray | None = None,
               derivatives: str = "quad", clip: bool = False) -> Fragments:
     """``mesh``'s fragments in a pass: all the pixels it covers, or ``pixels`` (flat indices).
+
+    ``result``: the pass whose buffers are read (a ``passes.PassResult``; not imported here:
+    passes imports this module, and an import back, even for type checkers, is a circle).
 
     ``clip``: also interpolate the clip position (the water's projective texture coordinate).
     """
