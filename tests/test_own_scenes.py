@@ -441,8 +441,9 @@ def test_the_pipeline_writes_skip_entries_only_through_the_table():
     # every place the pipeline adds to stats["skipped"] goes through softpond.skips (no literal entry)
     root = Path(__file__).resolve().parents[1] / "src" / "softpond"
     text = (root / "pipeline.py").read_text()
-    lines = [ln for ln in text.splitlines() if "skipped" in ln and ("+=" in ln or '"skipped":' in ln)]
-    assert len(lines) == 4 and all("skip_table." in ln for ln in lines), lines
+    adds = ("skipped +=", "skipped.append(", "skipped + [", "_Maps(")  # every way an entry gets in
+    lines = [ln for ln in text.splitlines() if any(a in ln for a in adds) and not ln.rstrip().endswith("[])")]
+    assert len(lines) >= 4 and all("skip_table." in ln for ln in lines), lines
     assert "outside the scissor {" not in text and ":outside" not in text
     passes = (root / "passes.py").read_text()
     assert [ln.strip() for ln in passes.splitlines() if "skipped.append" in ln] == ["result.skipped.append(mesh.name)"]
