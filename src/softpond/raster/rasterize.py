@@ -42,6 +42,7 @@ as float32; the depth test compares float32 values.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from functools import lru_cache
 from typing import NamedTuple
 
 import numba
@@ -162,7 +163,10 @@ class RasterStats:
     pixels_written: int = 0  # fragments that passed the depth test
 
     def __add__(self, other: RasterStats) -> RasterStats:
-        return RasterStats(**{f.name: getattr(self, f.name) + getattr(other, f.name) for f in fields(self)})
+        return RasterStats(*[getattr(self, n) + getattr(other, n) for n in _STAT_NAMES])
+
+
+_STAT_NAMES = tuple(f.name for f in fields(RasterStats))  # in field order (a pass adds one per draw)
 
 
 def _check_size(width, height) -> tuple[int, int]:
@@ -814,24 +818,36 @@ def _pieces(geometry, screen, view, scissor, n_bands, counts) -> Pieces:
     """``Pieces`` for a draw after setup (``_triangle_kernel``): the triangles a plane cuts,
     set up once for every band (``_piece_kernel``); ``counts``: the triangles of each setup
     status, filled on the way (``_cut_triangles``)."""
+    global _NO_PIECES
     status = geometry[2]
     m = status.shape[0]
     of = np.empty(m, dtype=np.int64)
     tri = np.empty(m, dtype=np.int64)
     n = _cut_triangles(status, of, tri, counts)
+    if n == 0:  # no plane cuts the draw: kept empty tables (the scan reads none of them)
+        if _NO_PIECES is None:
+            _NO_PIECES = _piece_tables(of, np.empty(0, np.int64), 0)
+        return _NO_PIECES._replace(of=of)
+    pieces = _piece_tables(of, tri, n)
+    with threads.sized("triangles", n * 16):  # a cut triangle's setup: some 16 others'
+        _piece_kernel(geometry, screen, view, scissor, n_bands, pieces)
+    return pieces
+
+
+_NO_PIECES: Pieces | None = None
+
+
+def _piece_tables(of, tri, n: int) -> Pieces:
+    """``Pieces`` with ``n`` rows, unset (``_piece_kernel`` fills them)."""
     p = MAX_POLY - 2
     i64 = np.int64
-    pieces = Pieces(
+    return Pieces(
         of=of, tri=tri[:n], fate=np.empty(n, i64), count=np.empty(n, i64), rows=np.empty((n, 3), i64),
         xs=np.empty((n, p, 3), i64), ys=np.empty((n, p, 3), i64), f=np.empty((n, p, 6)),
         zs=np.empty((n, p, 3)), iws=np.empty((n, p, 3)), vb=np.empty((n, p, 3, 3)),
         n_cuts=np.empty((n, p), i64), cuts=np.empty((n, p, MAX_USER_PLANES, 5), i64),
         n_holes=np.empty(n, i64), holes=np.empty((n, 3 * MAX_POLY, 5), i64),
     )
-    if n:
-        with threads.sized("triangles", n * 16):  # a cut triangle's setup: some 16 others'
-            _piece_kernel(geometry, screen, view, scissor, n_bands, pieces)
-    return pieces
 
 
 @njit(parallel=True)
@@ -950,6 +966,17 @@ def _check_triangles(triangles) -> np.ndarray:
     return readonly(np.ascontiguousarray(triangles))  # one specialization of the kernels (jit.readonly)
 
 
+@lru_cache(maxsize=16)
+def _kept_planes(width: int, height: int, depth: str) -> np.ndarray:
+    return readonly(fixed_planes(width, height, depth))
+
+
+def _fixed_planes(width: int, height: int, depth: str) -> np.ndarray:
+    """``clip.fixed_planes``, built once per target size and copied (a writeable array, as the
+    kernels' one signature takes it; the copy is cheaper than building it again)."""
+    return _kept_planes(width, height, depth).copy()
+
+
 def _check_planes(clip_planes) -> np.ndarray:
     if clip_planes is None:
         return np.zeros((0, 4), dtype=np.float64)
@@ -1010,7 +1037,9 @@ def draw(
     if not (0 <= int(id_offset) and int(id_offset) + triangles.shape[0] < 2**31):
         raise ValueError(f"id_offset out of range: {id_offset}")
     width, height = vis.width, vis.height
-    planes = np.concatenate([fixed_planes(width, height, depth), _check_planes(clip_planes)])
+    planes = _fixed_planes(width, height, depth)
+    if clip_planes is not None:
+        planes = np.concatenate([planes, _check_planes(clip_planes)])
     sc = _check_scissor(scissor, width, height)
     m = triangles.shape[0]
     if m == 0:
@@ -1040,16 +1069,18 @@ def draw(
     if sc[0] < sc[2] and sc[1] < sc[3]:
         _scan_kernel(geometry, screen, pieces, (sc, DEPTH_TESTS[depth_test], bool(depth_write), int(id_offset)),
                      n_bands, (vis.tri_id, vis.bary, vis.depth), pixels)
-    clip = np.bincount(pieces.fate, minlength=_N_SCAN_STATS)  # the clipped triangles' fates
+    counts = counts.tolist()
+    # the clipped triangles' fates
+    clip = np.bincount(pieces.fate, minlength=_N_SCAN_STATS).tolist() if pieces.fate.size else [0] * _N_SCAN_STATS
     return RasterStats(
         triangles=m,
-        drawn=int(counts[_READY] + counts[_USER_CUT] + clip[_S_CLIP_DRAWN]),
-        clipped=int(counts[_NEEDS_CLIP] + counts[_USER_CUT]),
-        rejected=int(counts[_REJECTED] + counts[_SCISSORED] + clip[_S_CLIP_GONE]),
-        culled=int(counts[_CULLED] + clip[_S_CLIP_CULLED]),
-        degenerate=int(counts[_DEGENERATE] + clip[_S_CLIP_DEGENERATE]),
-        discarded_nonfinite=int(counts[_NONFINITE]),
-        pixels_written=int(pixels.sum()),
+        drawn=counts[_READY] + counts[_USER_CUT] + clip[_S_CLIP_DRAWN],
+        clipped=counts[_NEEDS_CLIP] + counts[_USER_CUT],
+        rejected=counts[_REJECTED] + counts[_SCISSORED] + clip[_S_CLIP_GONE],
+        culled=counts[_CULLED] + clip[_S_CLIP_CULLED],
+        degenerate=counts[_DEGENERATE] + clip[_S_CLIP_DEGENERATE],
+        discarded_nonfinite=counts[_NONFINITE],
+        pixels_written=sum(pixels.tolist()),
     )
 
 
