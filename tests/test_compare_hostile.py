@@ -501,18 +501,37 @@ def test_two_images_check_the_test_header_first_too(tmp_path):
 @pytest.mark.parametrize("args", [
     ["--profile", "lenient"], ["--tolerance", "x"], ["--bogus"], [], ["--json-please"], ["--stages"],
 ])
-def test_every_usage_error_under_json_prints_the_json_object(kit, tmp_path, args):
+def test_every_usage_error_under_json_prints_the_json_object(kit, tmp_path, capsys, args):
     """docs/porting.md promises a JSON object with exit 2 under --json; argparse's usage errors
-    printed nothing on stdout. `--js` is argparse's abbreviation of --json: JSON too."""
+    printed nothing on stdout. `--js` is argparse's abbreviation of --json: JSON too. In this
+    process, through ``cli.main`` (the command's own parser and its exit 2); the next test runs
+    one in a real process."""
     positional = [] if args == [] else [kit, _port(kit, tmp_path / "t", ["final"])]
+
+    def usage_error(*argv):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as e:
+            cli_main(["compare", *map(str, argv)])
+        out, err = capsys.readouterr()
+        return e.value.code, out, err
+
     for flag in ("--json", "--js"):
-        p = _softpond("compare", *positional, flag, *args)
-        assert p.returncode == 2, (args, p.stdout, p.stderr)
-        rep = _strict_json(p.stdout)
+        code, out, err = usage_error(*positional, flag, *args)
+        assert code == 2, (args, out, err)
+        rep = _strict_json(out)
         assert rep["exit_code"] == 2 and rep["passed"] is False and rep["error"], rep
-        assert rep["error"] in p.stderr and "usage: softpond" in p.stderr  # the same error, as argparse says it
-    p = _softpond("compare", *positional, *args)  # without --json: stdout stays empty
-    assert p.returncode == 2 and p.stdout == ""
+        assert rep["error"] in err and "usage: softpond" in err  # the same error, as argparse says it
+    code, out, err = usage_error(*positional, *args)  # without --json: stdout stays empty
+    assert code == 2 and out == ""
+
+
+def test_a_usage_error_under_json_in_a_real_process(kit, tmp_path):
+    """The process itself exits 2 with the JSON object on stdout (``python -m softpond``)."""
+    p = _softpond("compare", kit, _port(kit, tmp_path / "t", ["final"]), "--json", "--bogus")
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    rep = _strict_json(p.stdout)
+    assert rep["exit_code"] == 2 and rep["passed"] is False and "--bogus" in rep["error"], rep
+    assert rep["error"] in p.stderr and "usage: softpond" in p.stderr
 
 
 def test_a_file_that_is_no_npy_is_named_as_such_not_as_pickled_objects(kit, tmp_path):
