@@ -1,24 +1,45 @@
 """Fixtures the whole suite shares: the kernels warmed before the first test (and the kernels a
 test calls that the warm-up does not compile, named in the summary), and the port kits of
-tests/test_gl_port.py and tests/test_wgpu_port.py."""
+tests/test_gl_port.py and tests/test_wgpu_port.py.
 
+The suite runs on several processes with pytest-xdist (README's ``-n 2``) as well as on one: the
+warm-up then runs once, in the controller, before the workers start, the kits are exported once
+for all workers, and the summary gathers every worker's list."""
+
+import fcntl
 import functools
+import os
+import subprocess
 import sys
 
 import pytest
 from numba.core import event
 
 
+def _warm() -> None:
+    from softpond.tools import warmup
+
+    warmup.warm(jobs=None, say=lambda msg: None)
+
+
+def pytest_sessionstart(session):
+    """Under xdist the controller warms the kernels before it starts the workers (xdist starts
+    them in its own, later, sessionstart): two workers warming a cold cache at once would compile
+    every kernel twice, on two processes each."""
+    if session.config.pluginmanager.hasplugin("dsession"):
+        _warm()
+
+
 @pytest.fixture(scope="session", autouse=True)
-def _warm_kernels():
+def _warm_kernels(request):
     """Every kernel a command can need compiled (or loaded from the cache) before the first test,
     as ``softpond warmup`` does: in a fresh clone the cache is cold, and a command that compiles
     prints the first run's notice on stderr, so without this whether a test's command says one
     line or several would depend on which test ran first. tests/test_warmup.py tests the notice
-    and the warm-up themselves, each on a cache of its own."""
-    from softpond.tools import warmup
-
-    warmup.warm(jobs=None, say=lambda msg: None)
+    and the warm-up themselves, each on a cache of its own. An xdist worker finds them in the
+    cache its controller filled (``pytest_sessionstart``)."""
+    if not hasattr(request.config, "workerinput"):
+        _warm()
     with event.install_listener("numba:compile", _Outermost()):
         yield
 
@@ -86,6 +107,18 @@ def _listed() -> frozenset:
         return frozenset()
 
 
+def pytest_sessionfinish(session):
+    """An xdist worker hands its list to the controller, whose summary names them."""
+    if hasattr(session.config, "workeroutput"):
+        session.config.workeroutput["softpond_unlisted"] = _unlisted
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """The controller's side of ``pytest_sessionfinish`` (an xdist hook: absent without xdist)."""
+    _unlisted.extend(tuple(x) for x in getattr(node, "workeroutput", {}).get("softpond_unlisted", []))
+
+
 def pytest_terminal_summary(terminalreporter):
     if _unlisted:
         terminalreporter.section("kernels called with types softpond warmup does not compile (a cold cache "
@@ -99,17 +132,47 @@ from softpond.tools import export
 
 @pytest.fixture(scope="session")
 def kits(tmp_path_factory):
-    """case -> exported kit folder, each case exported once per session (the GL and the WebGPU
+    """case -> exported kit folder, each case exported once per run (the GL and the WebGPU
     port's modules judge the same cases: a kit is 0.6 s or more each, 40 cases). The kits are
-    inputs no test writes: a test that alters one copies it first (``_edited_kit``)."""
-    root = tmp_path_factory.mktemp("kits")
-    made = {}
+    inputs no test writes: a test that alters one copies it first (``_edited_kit``). Under xdist
+    the workers share one folder (their base temporary folders' parent, one per run), and a
+    lock per case makes the first worker that asks export it while another waits for it;
+    ``write_kit`` switches a whole kit in at once, so a kit that is there is complete."""
+    base = tmp_path_factory.getbasetemp()
+    root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "kits"
+    root.mkdir(exist_ok=True)
 
     def get(case):
-        if case not in made:
-            scene, t, label = export.resolve_case(case)
-            export.write_kit(scene, t, root / case / "kit", label=label)
-            made[case] = root / case / "kit"
-        return made[case]
+        kit = root / case / "kit"
+        (root / case).mkdir(exist_ok=True)
+        with open(root / case / ".lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not (kit / "manifest.json").is_file():
+                scene, t, label = export.resolve_case(case)
+                export.write_kit(scene, t, kit, label=label)
+        return kit
 
     return get
+
+
+@pytest.fixture
+def run_cli(capsys):
+    """``run_cli(*ARGS)``: ``softpond ARGS`` in this process through ``cli.main`` (the same
+    parser, commands and exit codes, argparse's SystemExit included), as a CompletedProcess of
+    its exit code, stdout and stderr. For checks of what a command prints and returns, where a
+    real process adds only an interpreter's start and softpond's imports (a second or more a
+    command, much more under load); a test about the process itself (its exit status, signals,
+    what it leaves running) runs one."""
+    from softpond.cli import main
+
+    def run(*args):
+        argv = [str(a) for a in args]
+        capsys.readouterr()
+        try:
+            code = main(argv)
+        except SystemExit as e:
+            code = e.code
+        out, err = capsys.readouterr()
+        return subprocess.CompletedProcess(["softpond", *argv], code, out, err)
+
+    return run
