@@ -78,6 +78,7 @@ def test_bad_probe_coordinates_are_refused(text):
 
 
 def _softpond(*args):
+    """``softpond ARGS`` in a real process (the other tests run the command in this one, ``run_cli``)."""
     return subprocess.run([sys.executable, "-m", "softpond", *map(str, args)], capture_output=True, text=True,
                           env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
 
@@ -96,12 +97,12 @@ def _kit_and_port(tmp_path, case, size=None, edit=None):
     return kit, port.parent, m
 
 
-def test_compare_probe_puts_the_ports_values_beside_the_stages(tmp_path):
+def test_compare_probe_puts_the_ports_values_beside_the_stages(tmp_path, run_cli):
     kit, _, m = _kit_and_port(tmp_path, "fig5_perturbed",
                               edit=lambda n, a: np.clip(1.0 - a, 0, 1) if n == "reflect_color" else a)
     water = np.load(kit / m["stages"]["water_mask"]["npy"])
     y, x = (int(v[0]) for v in np.nonzero(water > 0))
-    p = _softpond("compare", kit, tmp_path / "port", "--probe", f"{x},{y}", "--no-flip")
+    p = run_cli("compare", kit, tmp_path / "port", "--probe", f"{x},{y}", "--no-flip")
     assert p.returncode == 0, p.stderr  # reflect_color only reports under gpu-8bit
     assert "first stage beyond tolerance (pipeline order): reflect_color" in p.stdout
     text = p.stdout[p.stdout.index("softpond probe:"):]
@@ -110,11 +111,11 @@ def test_compare_probe_puts_the_ports_values_beside_the_stages(tmp_path):
     assert lines[i + 1].strip().startswith("port") and "|d| 0 " not in lines[i + 1]
     j = next(k for k, ln in enumerate(lines) if ln.strip().startswith("refract_color "))
     assert lines[j + 1].strip().startswith("port") and "|d| 0 (0.00/255)" in lines[j + 1]
-    js = _softpond("compare", kit, tmp_path / "port", "--probe", f"{x},{y}", "--no-flip", "--json")
+    js = run_cli("compare", kit, tmp_path / "port", "--probe", f"{x},{y}", "--no-flip", "--json")
     rows = json.loads(js.stdout)["probe"]["rows"]
     rc = [r for r in rows if r["stage"] == "reflect_color"][0]
     assert np.allclose(rc["port"], 1.0 - np.asarray(rc["value"]), atol=1e-6)
-    bad = _softpond("compare", kit, tmp_path / "port", "--probe", "9999,0", "--json")
+    bad = run_cli("compare", kit, tmp_path / "port", "--probe", "9999,0", "--json")
     assert bad.returncode == 2 and "outside the kit's 160x120 main pass" in json.loads(bad.stdout)["error"]
 
 
@@ -126,7 +127,7 @@ def test_render_probe_prints_the_pixel(tmp_path):
     assert p.returncode == 2 and "outside the 48x36 pass" in p.stderr and not (tmp_path / "y.png").exists()
 
 
-def test_render_probe_on_a_flyover_is_the_pixel_of_the_frame_render_draws(tmp_path):
+def test_render_probe_on_a_flyover_is_the_pixel_of_the_frame_render_draws(tmp_path, run_cli):
     # the command's probe reads the setup its render draws (the camera on its path at --time,
     # then --size): the same text as the probe of that setup in this process, and not that of
     # the scene's own [camera], which the path moves
@@ -138,7 +139,7 @@ def test_render_probe_on_a_flyover_is_the_pixel_of_the_frame_render_draws(tmp_pa
     frame = render(setup, stages="all")
     xy = _water_pixels(frame, 1)[0]
     here = probe_mod.format_probe(probe_mod.probe(setup, xy, frame=frame, case=str(example_path("animation"))))
-    p = _softpond("render", "example:animation", "--time", "1.25", "--size", "48x36", "-o", tmp_path / "f.png",
+    p = run_cli("render", "example:animation", "--time", "1.25", "--size", "48x36", "-o", tmp_path / "f.png",
                   "--probe", f"{xy[0]},{xy[1]}", "-q")
     assert p.returncode == 0, p.stderr
     assert p.stdout.rstrip("\n") == here.rstrip("\n")
@@ -171,7 +172,7 @@ def test_a_lookups_texels_and_weights_give_the_samplers_value(filt, address, uv)
 # ---------------------------------------------------------------------------- issue 36
 
 
-def test_compare_probe_takes_main_pass_pixels_as_render_probe_does(tmp_path):
+def test_compare_probe_takes_main_pass_pixels_as_render_probe_does(tmp_path, run_cli):
     """A supersampled kit: compare --probe refused a pixel of its 2x main pass as outside the
     output frame, which render --probe accepts (issue 36)."""
     kit, port, m = _kit_and_port(tmp_path, "supersample_2", size=(48, 36))
@@ -181,14 +182,14 @@ def test_compare_probe_takes_main_pass_pixels_as_render_probe_does(tmp_path):
     ys, xs = np.nonzero(water)
     y, x = int(ys[-1]), int(xs[-1])
     assert x >= 48 or y >= 36  # beyond the output frame, inside the main pass
-    p = _softpond("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
+    p = run_cli("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
     assert p.returncode == 0, p.stderr
     assert f"softpond probe: pixel {x},{y}" in p.stdout and f"output pixel {x // 2},{y // 2}" in p.stdout
-    bad = _softpond("compare", kit, port, "--probe", "96,0", "--no-flip")
+    bad = run_cli("compare", kit, port, "--probe", "96,0", "--no-flip")
     assert bad.returncode == 2 and "outside the kit's 96x72 main pass" in bad.stderr
 
 
-def test_compare_probe_says_where_compare_does_not_judge(tmp_path):
+def test_compare_probe_says_where_compare_does_not_judge(tmp_path, run_cli):
     """At a water pixel `scene` is not judged (its domain is the kit's dry pixels): the probe
     printed a 225/255 difference there as if it counted. Now it says so, on that line and in
     the JSON; a stage judged there has no note."""
@@ -200,27 +201,27 @@ def test_compare_probe_says_where_compare_does_not_judge(tmp_path):
     masks = compare.kit_masks(kit)
     ys, xs = np.nonzero(water & ~masks["final"][:water.shape[0], :water.shape[1]] & ~masks["fresnel"])
     x, y = int(xs[0]), int(ys[0])
-    p = _softpond("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
+    p = run_cli("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
     lines = p.stdout[p.stdout.index("softpond probe:"):].splitlines()
     i = next(k for k, ln in enumerate(lines) if ln.strip().startswith("scene "))
     assert lines[i + 1].strip().startswith("port") and "|d| 0 " not in lines[i + 1]
     assert "not judged here (outside the stage's domain" in lines[i + 1], lines[i + 1]
     j = next(k for k, ln in enumerate(lines) if ln.strip().startswith("fresnel "))
     assert lines[j + 1].strip().startswith("port") and "not judged" not in lines[j + 1]
-    rows = json.loads(_softpond("compare", kit, port, "--probe", f"{x},{y}", "--no-flip", "--json").stdout)["probe"]["rows"]
+    rows = json.loads(run_cli("compare", kit, port, "--probe", f"{x},{y}", "--no-flip", "--json").stdout)["probe"]["rows"]
     by_stage = {r["stage"]: r for r in rows if r.get("port") is not None and r["name"] == r["stage"]}
     assert by_stage["scene"]["judged"] is False and "domain" in by_stage["scene"]["not_judged"]
     assert by_stage["fresnel"]["judged"] is True and "not_judged" not in by_stage["fresnel"]
     # an edge-masked water pixel: fresnel is not judged there (the edge mask), and says so
     ys, xs = np.nonzero(water & masks["fresnel"])
     x, y = int(xs[0]), int(ys[0])
-    p = _softpond("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
+    p = run_cli("compare", kit, port, "--probe", f"{x},{y}", "--no-flip")
     lines = p.stdout[p.stdout.index("softpond probe:"):].splitlines()
     j = next(k for k, ln in enumerate(lines) if ln.strip().startswith("fresnel "))
     assert "not judged here (the edge mask)" in lines[j + 1], lines[j + 1]
 
 
-def test_compare_probe_reads_only_the_stages_compared(tmp_path):
+def test_compare_probe_reads_only_the_stages_compared(tmp_path, run_cli):
     """--probe read every stage of the kit from TEST, --stages or not: a junk file left out by
     --stages ended the run as "pickled objects" (issue 36)."""
     kit, port, m = _kit_and_port(tmp_path, "fig5_perturbed")
@@ -228,7 +229,7 @@ def test_compare_probe_reads_only_the_stages_compared(tmp_path):
     water = np.load(kit / m["stages"]["water_mask"]["npy"]) > 0
     ys, xs = np.nonzero(water)
     names = "refraction_map,reflection_map,fresnel,final"
-    p = _softpond("compare", kit, port, "--stages", names, "--probe", f"{xs[0]},{ys[0]}", "--no-flip")
+    p = run_cli("compare", kit, port, "--stages", names, "--probe", f"{xs[0]},{ys[0]}", "--no-flip")
     assert p.returncode == 0, p.stderr
     probe_text = p.stdout[p.stdout.index("softpond probe:"):]
     lines = probe_text.splitlines()
@@ -236,16 +237,16 @@ def test_compare_probe_reads_only_the_stages_compared(tmp_path):
     assert not lines[i + 1].strip().startswith("port")  # scene was not compared: no port value
     j = next(k for k, ln in enumerate(lines) if ln.strip().startswith("fresnel "))
     assert lines[j + 1].strip().startswith("port")
-    p = _softpond("compare", kit, port, "--probe", f"{xs[0]},{ys[0]}", "--no-flip")  # scene compared: named
+    p = run_cli("compare", kit, port, "--probe", f"{xs[0]},{ys[0]}", "--no-flip")  # scene compared: named
     assert p.returncode == 2 and "scene.npy: not a .npy file" in p.stderr and "pickle" not in p.stderr
 
 
 @pytest.mark.parametrize("command", ["render", "compare"])
-def test_a_negative_probe_is_refused_by_name_not_as_a_missing_argument(tmp_path, command):
+def test_a_negative_probe_is_refused_by_name_not_as_a_missing_argument(tmp_path, command, run_cli):
     """`--probe -1,0` was argparse's "expected one argument"."""
     args = (["render", "--size", "48x36", "-o", tmp_path / "x.png"] if command == "render"
             else ["compare", tmp_path, tmp_path / "t"])
-    p = _softpond(*args, "--probe", "-1,0")
+    p = run_cli(*args, "--probe", "-1,0")
     assert p.returncode == 2 and "--probe: X,Y must be >= 0, got '-1,0'" in p.stderr, p.stderr
     assert "expected one argument" not in p.stderr
 
