@@ -11,7 +11,9 @@ them one after another) and times each draw's scan and its setup of the cut tria
 ``--repeats`` frames. The difference, divided by the extra bands, is what each band adds: at N
 threads, the part of the scan that does not shrink.
 
-    python scripts/scan_bands.py [--bands 16] [--repeats 7] [--size 512]
+    python scripts/scan_bands.py [--bands 16] [--repeats 7] [--size 512] [--src OTHER/src]
+
+``--src`` measures another checkout's softpond (an earlier commit's ``src`` folder) instead.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import sys
 import time
 import types
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+SRC = os.path.join(os.path.dirname(__file__), "..", "src")
 
 
 def measure(bands: int, repeats: int, size: int) -> list[float]:
@@ -70,7 +72,11 @@ def main(argv=None) -> int:
     ap.add_argument("--bands", type=int, default=16)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--src", default=SRC, help="the src folder of the checkout to measure (default: this one's)")
     args = ap.parse_args(argv)
+    if not os.path.isdir(os.path.join(args.src, "softpond")):
+        ap.error(f"--src: {args.src} has no softpond package")
+    sys.path.insert(0, args.src)
     if args.bands < 2 or args.repeats < 1:
         ap.error("--bands must be at least 2 and --repeats at least 1")
     one = sum(measure(1, args.repeats, args.size))
