@@ -66,12 +66,13 @@ def _entries(cache: Path, name: str) -> tuple[Path, Path]:
 
 @pytest.fixture
 def filled(tmp_path):
-    """A package whose two kernels were compiled into an empty cache by a first process."""
+    """A package whose two kernels were compiled into an empty cache by a first process. That
+    the entries load is shown by each test's own runs (its last loads both), so no second
+    process here."""
     _package(tmp_path)
     cache = tmp_path / "cache"
     env = {"NUMBA_CACHE_DIR": str(cache)}
     _ok(_run(tmp_path, env), "0 0")
-    _ok(_run(tmp_path, env), "1 1")  # the second process loads both
     return tmp_path, cache, env
 
 
