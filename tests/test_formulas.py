@@ -107,7 +107,8 @@ def test_the_table_check_is_not_vacuous():
         return c - murk * c + murk_color  # (1 - murk) c + murk_color, expanded
 
     rows = _rows("fff", 160, seed=1)
-    got = np.array([njit(restated, error_model="numpy")(*[r[i] for r in rows]) for i in range(160)], F32)
+    restated = njit(restated, error_model="numpy")  # once: a new dispatcher per row compiled it 160 times
+    got = np.array([restated(*[r[i] for r in rows]) for i in range(160)], F32)
     with np.errstate(all="ignore"):
         assert not _same_bits(formulas.murk_mix(*rows), got).all()
 
