@@ -124,7 +124,8 @@ def run_cases(names: list[str], work: Path, args) -> dict[str, dict]:
 
 def port_renderer(port_json: Path) -> tuple[str | None, str | None]:
     """What the port ran on, from its ``port.json``: the renderer (GL_RENDERER, the WebGPU
-    adapter) and its version (GL_VERSION, which names the driver; the adapter's description)."""
+    adapter) and its version (GL_VERSION, which names the driver; the adapter's description;
+    the browser's, for a page)."""
     try:
         info = json.loads(port_json.read_text())
     except (OSError, ValueError):
@@ -132,7 +133,9 @@ def port_renderer(port_json: Path) -> tuple[str | None, str | None]:
     if not isinstance(info, dict):
         return None, None
     adapter = info.get("adapter") if isinstance(info.get("adapter"), dict) else {}
-    return info.get("renderer"), info.get("gl_version") or adapter.get("description")
+    version = ", ".join(v for v in (info.get("gl_version") or adapter.get("description"), info.get("browser"))
+                        if isinstance(v, str) and v)
+    return info.get("renderer"), version or None
 
 
 def machine() -> dict:
@@ -276,9 +279,10 @@ def where(result: dict) -> str:
     """Where and when a run ran, from its record's ``machine``."""
     m = result["machine"]
     gpus = "; ".join(f"{g['name']}, driver {g['driver']}" for g in m.get("gpu") or [])
-    version = f" ({result['renderer_version']})" if result.get("renderer_version") else ""
-    return (f"{m['date']}, {result['renderer']}{version}{'; GPU ' + gpus if gpus else ''}; CPU {m['cpu']} "
-            f"({m['cores']} cores); Python {m['python']}, numpy {m['numpy']}, numba {m['numba']}, softpond {m['softpond']}")
+    v = result.get("renderer_version")
+    version = f"; version {v}" if v and v not in result["renderer"] else ""  # a WebGPU adapter's name holds it
+    return (f"{m['date']}{version}{'; GPU ' + gpus if gpus else ''}; CPU {m['cpu']} ({m['cores']} cores); "
+            f"Python {m['python']}, numpy {m['numpy']}, numba {m['numba']}, softpond {m['softpond']}")
 
 
 def verdict_lines(result: dict, table: dict[str, dict]) -> list[str]:
@@ -319,9 +323,10 @@ def _worst_row(table: dict[str, dict], key: str, stages) -> tuple:
 def runs_table(results: list[dict]) -> str:
     """One row a run: cases passing, the worst stage, ``final``'s figures, the colour stages'
     largest difference and the ambiguity's largest share."""
-    lines = ["| run | cases passing `gpu-8bit` | worst stage within 2/255 outside the ambiguity | "
-             "`final` beyond 3/255: worst | `final` FLIP mean: worst | colour stages' largest difference | "
-             "ambiguity: largest share |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| run (`python scripts/port_agreement.py ...`) | on | cases passing `gpu-8bit` | "
+             "worst stage within 2/255 outside the ambiguity | `final` beyond 3/255: worst | `final` FLIP mean: worst | "
+             "colour stages' largest difference | ambiguity: largest share |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for res in results:
         table = summarize(res["cases"])
         colour = [s for s, r in table.items() if r["kind"] == "color"]
@@ -332,7 +337,8 @@ def runs_table(results: list[dict]) -> str:
         flip = "-" if not f or f["flip_mean_mean"] is None else f"{f['flip'][0]:.4f} ({f['flip'][1]})"
         passing = sum(r["passed"] for r in res["cases"].values())
         lines.append(
-            f"| {run_label(res)} | {passing} / {len(res['cases'])} | "
+            f"| `{res['command'].removeprefix('python scripts/port_agreement.py ')}` | {res['renderer']} | "
+            f"{passing} / {len(res['cases'])} | "
             + ("every stage 100.00%" if w[0] >= 0.99995 else f"`{w[1]}` {100 * w[0]:.2f}% ({w[2]})") + " | "
             + (f"{100 * f['beyond'][0]:.3f}% ({f['beyond'][1]})" if f else "-") + f" | {flip} | "
             f"{m[0] * 255:.1f}/255 (`{m[1]}`, {m[2]}) | "
@@ -368,6 +374,26 @@ def measure(args) -> dict:
     return dict(command=rerun_command(args), port=args.port, renderer=renderer, renderer_version=version,
                 options=" ".join(port_options(args)), edge_mask=not args.no_edge_mask, flip=compare._flip_available(),
                 elapsed_s=round(elapsed, 1), machine=machine(), cases=record(reports))
+
+
+def in_repo(path: str) -> str | None:
+    """``path`` relative to the repository, or None when it lies outside."""
+    try:
+        return Path(path).resolve().relative_to(ROOT).as_posix()
+    except ValueError:
+        return None
+
+
+def rerun_doc(args, result: dict, name: str, default: str) -> str:
+    """The command that writes the section again: from the record when the repository holds it
+    (a run on another machine: docs/agreement/), else the run itself."""
+    page = in_repo(args.write_doc) or args.write_doc
+    record = in_repo(args.from_json) if args.from_json else None
+    if record:
+        line = f"python scripts/port_agreement.py --from-json {record} --write-doc {page}"
+    else:
+        line = f"{result['command']} --write-doc {page}"
+    return line + ("" if name == default else f" --section {name}")
 
 
 def main(argv=None) -> int:
@@ -407,8 +433,10 @@ def main(argv=None) -> int:
         text = runs_table([load_record(f, "--runs-table") for f in args.runs_table])
         print(text)
         if args.write_doc:
-            rerun = "python scripts/port_agreement.py --runs-table " + " ".join(args.runs_table) + f" --write-doc {args.write_doc}"
-            replace_section(args.write_doc, args.section or "agreement-runs", f"{text}\n\nRerun: `{rerun}`.")
+            names = " ".join(Path(f).name for f in args.runs_table)
+            rerun = (f"each row's run with `--json NAME.json`, then `python scripts/port_agreement.py --runs-table "
+                     f"{names} --write-doc {in_repo(args.write_doc) or args.write_doc}`")
+            replace_section(args.write_doc, args.section or "agreement-runs", f"{text}\n\nRerun: {rerun}.")
         return 0
     if args.from_json:
         if args.cases:
@@ -435,14 +463,9 @@ def main(argv=None) -> int:
     print()
     print("\n".join(verdict_lines(result, table)))
     if args.write_doc:
-        if args.from_json:
-            rerun = f"python scripts/port_agreement.py --from-json {args.from_json} --write-doc {args.write_doc}"
-        else:
-            rerun = f"{result['command']} --write-doc {args.write_doc}"
-        name = args.section or f"agreement-{result['port'] if result['port'] in PORTS or result['port'] == 'webgl' else 'port'}"
-        if args.section:
-            rerun += f" --section {args.section}"
-        replace_section(args.write_doc, name, section(result, table, rerun))
+        default = f"agreement-{result['port'] if result['port'] in PORTS or result['port'] == 'webgl' else 'port'}"
+        name = args.section or default
+        replace_section(args.write_doc, name, section(result, table, rerun_doc(args, result, name, default)))
     return 1 if any(not r["passed"] for r in result["cases"].values()) else 0
 
 
