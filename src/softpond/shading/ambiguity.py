@@ -4,8 +4,10 @@ A nearest (point-sampled) lookup reads texel ``floor(u W)``. A GPU computes ``u 
 point after its own interpolation, with as few as 4 sub-texel bits (Vulkan's minimum
 ``subTexelPrecisionBits``; D3D11 requires 8), so where ``u W`` lies within the hardware's
 precision of a texel boundary either neighbour is a conforming answer (dEQP's texture lookup
-verifier accepts any texel in that range). softpond's spec (spec.md, "Conforming nearest
-lookups") states the precision a port is held to: ``SUBTEXEL_BITS``, 8 as D3D11.
+verifier bounds the texel coordinate by ``2^-bits`` either way and accepts any texel in that
+range). softpond's spec (spec.md, "Conforming nearest lookups") states the precision a port is
+held to: ``SUBTEXEL_BITS``, 8 as D3D11 (and NVIDIA's drivers); Vulkan's 4 would mark about 41%
+of evenly spread lookups of the four nearest coordinates a water pixel has, 8 marks 3.09%.
 
 The reference marks those lookups and computes what the other texel gives: inside
 ``alternatives``, a render of the frame moves every marked lookup of the point-sampled wave
@@ -13,7 +15,9 @@ maps to the texel across its boundary (``select``, which ``water.shade_water`` c
 nearest wave lookup), and the block gets the marked main-pass pixels. The NumPy shader runs for nearest wave maps
 (``water_kernel.supports`` leaves them to it), so the hook lives in that shader only. The port
 kit carries the mask and each stage's alternative values (``export``), and ``softpond compare``
-accepts either value at a marked pixel (``compare``, "ambiguous, accepted").
+judges a marked pixel by the difference to the nearer of the two values, counting it as
+ambiguous only where the other texel can decide: its value beyond the tolerance of softpond's
+(``compare._judge_alternatives``, "ambiguous, accepted").
 """
 
 from __future__ import annotations

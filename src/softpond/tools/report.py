@@ -239,8 +239,9 @@ def check_html_target(path, option: str = "--html") -> Path:
 
 
 def ambiguous_cell(r: dict) -> str:
-    """A stage's "ambiguous, accepted" column (text and HTML): N of its M pixels where another
-    texel is conforming were judged against that texel's value, or "-" where there are none."""
+    """A stage's "ambiguous, accepted" column (text and HTML): of its M pixels where a conforming
+    other texel can decide (``compare._judge_alternatives``), N passed through that texel's value
+    alone; "-" where there are none."""
     return f"{r['ambiguous_accepted']} of {r['ambiguous_pixels']}" if r.get("ambiguous_pixels") else "-"
 
 
