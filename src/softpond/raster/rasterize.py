@@ -668,7 +668,7 @@ class Pieces(NamedTuple):
     iws: np.ndarray  # (S, P, 3) float64: the 1/w
     vb: np.ndarray  # (S, P, 3, 3) float64: each vertex's barycentrics in the original triangle
     n_cuts: np.ndarray  # (S, P) int64: the user planes' cut edges of the piece (``_user_cuts``)
-    cuts: np.ndarray  # (S, P, MAX_USER_PLANES, 5) int64: those edges (Xa, Ya, Xb, Yb, bias)
+    cuts: np.ndarray  # (S, P, K, 5) int64: those edges (Xa, Ya, Xb, Yb, bias), K = max(1, user planes)
     n_holes: np.ndarray  # (S,) int64: the flipped fan pieces of a clipped polygon (``_fan_holes``)
     holes: np.ndarray  # (S, 3 * MAX_POLY, 5) int64: their edges, three per hole
 
@@ -726,6 +726,7 @@ def _piece_chunk(s0, s1, geometry, screen, view, scissor, n_bands, pieces):
     PF = np.empty((MAX_POLY, 2))
     PZ = np.empty(MAX_POLY)
     PW = np.empty(MAX_POLY)
+    scratch = (np.empty((3, 4)), np.empty(4))  # _fan_pieces': a piece's clip-space vertices, a cut point
     fixed = planes[:N_FIXED_PLANES]
     for s in range(s0, s1):
         t = pieces.tri[s]
@@ -747,7 +748,7 @@ def _piece_chunk(s0, s1, geometry, screen, view, scissor, n_bands, pieces):
                 PF[k, 1] = vf[i, 1]
                 PZ[k] = vz[i]
                 PW[k] = viw[i]
-            _fan_pieces(s, 3, np.int64(1), (PX, PY, PF, PZ, PW, pbary, poly), view, scissor, n_bands, pieces)
+            _fan_pieces(s, 3, np.int64(1), (PX, PY, PF, PZ, PW, pbary, poly), scratch, view, scissor, n_bands, pieces)
             continue
         for k in range(3):
             i = tris[t, k]
@@ -782,11 +783,11 @@ def _piece_chunk(s0, s1, geometry, screen, view, scissor, n_bands, pieces):
             continue
         pieces.fate[s] = _S_CLIP_DRAWN
         pieces.n_holes[s] = _fan_holes(PX, PY, n, total, pieces.holes[s])
-        _fan_pieces(s, n, total, (PX, PY, PF, PZ, PW, pbary, poly), view, scissor, n_bands, pieces)
+        _fan_pieces(s, n, total, (PX, PY, PF, PZ, PW, pbary, poly), scratch, view, scissor, n_bands, pieces)
 
 
 @njit
-def _fan_pieces(s, n, total, polygon, view, scissor, n_bands, pieces):
+def _fan_pieces(s, n, total, polygon, scratch, view, scissor, n_bands, pieces):
     """The fan pieces from vertex 0 of the snapped polygon ``polygon`` = (PX, PY, PF, PZ, PW,
     pbary, poly), ``n`` vertices of orientation ``total``, into row ``s`` of ``pieces``.
 
@@ -795,8 +796,7 @@ def _fan_pieces(s, n, total, polygon, view, scissor, n_bands, pieces):
     cut edges of the user planes across it, unless those keep nothing of it."""
     PX, PY, PF, PZ, PW, pbary, poly = polygon
     planes, width, height, depth_gl, cull = view
-    tv = np.empty((3, 4))
-    pt = np.empty(4)
+    tv, pt = scratch
     m = 0
     r0 = np.int64(1) << 62
     r1 = -r0
@@ -842,9 +842,9 @@ def _pieces(geometry, screen, view, scissor, n_bands, counts) -> Pieces:
     n = _cut_triangles(status, of, tri, counts)
     if n == 0:  # no plane cuts the draw: kept empty tables (the scan reads none of them)
         if _NO_PIECES is None:
-            _NO_PIECES = _piece_tables(of, np.empty(0, np.int64), 0)
+            _NO_PIECES = _piece_tables(of, np.empty(0, np.int64), 0, 1)
         return _NO_PIECES._replace(of=of)
-    pieces = _piece_tables(of, tri, n)
+    pieces = _piece_tables(of, tri, n, max(1, view[0].shape[0] - N_FIXED_PLANES))
     with threads.sized("triangles", n * 16):  # a cut triangle's setup: some 16 others'
         _piece_kernel(geometry, screen, view, scissor, n_bands, pieces)
     return pieces
@@ -853,16 +853,20 @@ def _pieces(geometry, screen, view, scissor, n_bands, counts) -> Pieces:
 _NO_PIECES: Pieces | None = None
 
 
-def _piece_tables(of, tri, n: int) -> Pieces:
-    """``Pieces`` with ``n`` rows, unset (``_piece_kernel`` fills them)."""
+def _piece_tables(of, tri, n: int, k: int) -> Pieces:
+    """``Pieces`` with ``n`` rows and room for ``k`` user planes' cuts, unset (``_piece_kernel``
+    fills them). The tables are some kilobytes per row: kept between frames (``buffers.empty``),
+    so that a frame does not fault their pages in again."""
     p = MAX_POLY - 2
     i64 = np.int64
+    f64 = np.float64
+    table = buffers.empty
     return Pieces(
         of=of, tri=tri[:n], fate=np.empty(n, i64), count=np.empty(n, i64), rows=np.empty((n, 3), i64),
-        xs=np.empty((n, p, 3), i64), ys=np.empty((n, p, 3), i64), f=np.empty((n, p, 6)),
-        zs=np.empty((n, p, 3)), iws=np.empty((n, p, 3)), vb=np.empty((n, p, 3, 3)),
-        n_cuts=np.empty((n, p), i64), cuts=np.empty((n, p, MAX_USER_PLANES, 5), i64),
-        n_holes=np.empty(n, i64), holes=np.empty((n, 3 * MAX_POLY, 5), i64),
+        xs=table((n, p, 3), i64), ys=table((n, p, 3), i64), f=table((n, p, 6), f64),
+        zs=table((n, p, 3), f64), iws=table((n, p, 3), f64), vb=table((n, p, 3, 3), f64),
+        n_cuts=table((n, p), i64), cuts=table((n, p, k, 5), i64),
+        n_holes=np.empty(n, i64), holes=table((n, 3 * MAX_POLY, 5), i64),
     )
 
 
