@@ -266,67 +266,6 @@ def _outside_original(q0, q1, q2, vb):
 
 
 @njit(inline="always")
-def _screen_weights(cx, cy, f, inv_farea, snapped, inv_area):
-    """The screen-space weights (l0, l1, l2) of the pixel centre (cx, cy) in the unsnapped
-    triangle ``f`` = (x0, y0, x1, y1, x2, y2) of area 1/inv_farea (``_scan_triangle``), or the
-    snapped ones, ``snapped`` = the edge functions less their top-left bias, times inv_area."""
-    fx0, fy0, fx1, fy1, fx2, fy2 = f
-    l0 = ((fx2 - fx1) * (cy - fy1) - (fy2 - fy1) * (cx - fx1)) * inv_farea
-    l1 = ((fx0 - fx2) * (cy - fy2) - (fy0 - fy2) * (cx - fx2)) * inv_farea
-    l2 = ((fx1 - fx0) * (cy - fy0) - (fy1 - fy0) * (cx - fx0)) * inv_farea
-    if not (l0 > -_WEIGHT_SLACK and l1 > -_WEIGHT_SLACK and l2 > -_WEIGHT_SLACK):
-        # A sliver that snapping widened: the unsnapped triangle is far from this covered
-        # centre and would extrapolate; the snapped weights are in [0, 1].
-        l0 = snapped[0] * inv_area
-        l1 = snapped[1] * inv_area
-        l2 = snapped[2] * inv_area
-    return l0, l1, l2
-
-
-@njit(inline="always")
-def _perspective_weights(l, snapped, inv_area, iws, vb):
-    """The perspective-correct weights (q0, q1, q2), summing to 1, of a covered centre with
-    screen weights ``l`` (``_screen_weights``) in a piece whose vertices have 1/w ``iws`` and
-    barycentrics ``vb`` in the original triangle; ``snapped``, ``inv_area``: the snapped weights'
-    numerators and scale, the fallback.
-
-    b_i = q_i / sum q_j, q_i = l_i / w_i. A centre that only snapping covers has a small negative
-    l_i, which a much larger 1/w_i can amplify until it cancels the sum (the weights then blow
-    up). So the negative part may be at most _WEIGHT_SLACK of the positive part, in this piece's
-    weights or else in the original triangle's (a fan piece of a clipped polygon extrapolates
-    exactly across its inner edges); past both it is dropped (the centre clamped onto the piece's
-    edge). Every weight is then in [-s/(1-s), 1 + s/(1-s)], s = _WEIGHT_SLACK, by construction,
-    and in [0, 1] wherever the centre is inside (docs/stability.md, "Bounded barycentrics").
-    Pixels within the bound keep their operations and bits."""
-    l0, l1, l2 = l
-    iw0, iw1, iw2 = iws
-    q0 = l0 * iw0
-    q1 = l1 * iw1
-    q2 = l2 * iw2
-    qs = (q0 + q1) + q2
-    qn = (min(q0, 0.0) + min(q1, 0.0)) + min(q2, 0.0)
-    if -qn > _WEIGHT_SLACK * (qs - qn) and _outside_original(q0, q1, q2, vb):
-        q0 = max(q0, 0.0)
-        q1 = max(q1, 0.0)
-        q2 = max(q2, 0.0)
-        qs = (q0 + q1) + q2
-    if not (qs > 0.0 and qs < np.inf):  # underflow, or an overflowing weight
-        # the snapped weights (e_i - bias_i) / area: >= 0 exactly (a covered centre), summing to 1
-        a0 = snapped[0] * inv_area
-        a1 = snapped[1] * inv_area
-        a2 = snapped[2] * inv_area
-        q0 = a0 * iw0
-        q1 = a1 * iw1
-        q2 = a2 * iw2
-        qs = (q0 + q1) + q2
-        if not (qs > 0.0 and qs < np.inf):  # a 1/w overflowed (w < 1e-308)
-            q0, q1, q2 = a0, a1, a2  # the snapped screen-space weights
-            qs = (q0 + q1) + q2
-    s = 1.0 / qs
-    return q0 * s, q1 * s, q2 * s
-
-
-@njit(inline="always")
 def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
     """Scan one snapped triangle of positive area over the rows this thread owns.
 
@@ -349,6 +288,7 @@ def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
     X0, X1, X2 = xs
     Y0, Y1, Y2 = ys
     z0, z1, z2 = zs
+    iw0, iw1, iw2 = iws
     cuts, n_cuts, holes, n_holes = extra
     scissor, band, n_bands = rows
     depth_func, depth_write = test
@@ -407,14 +347,58 @@ def _scan_triangle(xs, ys, f, zs, iws, vb, extra, out_id, rows, test, target):
                 if inside and n_extra > 0:
                     inside = _inside_extra(cuts, n_cuts, holes, n_holes, px * SUBPIXEL + half, sy)
                 if inside:
-                    l0, l1, l2 = _screen_weights(px + 0.5, cy, (fx0, fy0, fx1, fy1, fx2, fy2), inv_farea,
-                                                 (e0 - b0, e1 - b1, e2 - b2), inv_area)
+                    cx = px + 0.5
+                    l0 = ((fx2 - fx1) * (cy - fy1) - (fy2 - fy1) * (cx - fx1)) * inv_farea
+                    l1 = ((fx0 - fx2) * (cy - fy2) - (fy0 - fy2) * (cx - fx2)) * inv_farea
+                    l2 = ((fx1 - fx0) * (cy - fy0) - (fy1 - fy0) * (cx - fx0)) * inv_farea
+                    if not (l0 > -_WEIGHT_SLACK and l1 > -_WEIGHT_SLACK and l2 > -_WEIGHT_SLACK):
+                        # A sliver that snapping widened: the unsnapped triangle is far from this
+                        # covered centre and would extrapolate; the snapped weights are in [0, 1].
+                        l0 = (e0 - b0) * inv_area
+                        l1 = (e1 - b1) * inv_area
+                        l2 = (e2 - b2) * inv_area
                     z = (l0 * z0 + l1 * z1) + l2 * z2
                     z = min(max(z, 0.0), 1.0)
                     zf = np.float32(z)
                     d = depth[py, px]
                     if depth_func == 2 or (depth_func == 0 and zf < d) or (depth_func == 1 and zf <= d):
-                        q0, q1, q2 = _perspective_weights((l0, l1, l2), (e0 - b0, e1 - b1, e2 - b2), inv_area, iws, vb)
+                        # Perspective weights b_i = q_i / sum q_j, q_i = l_i / w_i. A centre that
+                        # only snapping covers has a small negative l_i, which a much larger 1/w_i
+                        # can amplify until it cancels the sum (the weights then blow up). So the
+                        # negative part may be at most _WEIGHT_SLACK of the positive part, in this
+                        # piece's weights or else in the original triangle's (a fan piece of a
+                        # clipped polygon extrapolates exactly across its inner edges); past both it
+                        # is dropped (the centre clamped onto the piece's edge). Every weight is
+                        # then in [-s/(1-s), 1 + s/(1-s)], s = _WEIGHT_SLACK, by construction, and
+                        # in [0, 1] wherever the centre is inside (docs/stability.md, "Bounded
+                        # barycentrics"). Pixels within the bound keep their operations and bits.
+                        q0 = l0 * iw0
+                        q1 = l1 * iw1
+                        q2 = l2 * iw2
+                        qs = (q0 + q1) + q2
+                        qn = (min(q0, 0.0) + min(q1, 0.0)) + min(q2, 0.0)
+                        if -qn > _WEIGHT_SLACK * (qs - qn) and _outside_original(q0, q1, q2, vb):
+                            q0 = max(q0, 0.0)
+                            q1 = max(q1, 0.0)
+                            q2 = max(q2, 0.0)
+                            qs = (q0 + q1) + q2
+                        if not (qs > 0.0 and qs < np.inf):  # underflow, or an overflowing weight
+                            # the snapped weights (e_i - bias_i) / area: >= 0 exactly (a covered
+                            # centre), summing to 1
+                            a0 = (e0 - b0) * inv_area
+                            a1 = (e1 - b1) * inv_area
+                            a2 = (e2 - b2) * inv_area
+                            q0 = a0 * iw0
+                            q1 = a1 * iw1
+                            q2 = a2 * iw2
+                            qs = (q0 + q1) + q2
+                            if not (qs > 0.0 and qs < np.inf):  # a 1/w overflowed (w < 1e-308)
+                                q0, q1, q2 = a0, a1, a2  # the snapped screen-space weights
+                                qs = (q0 + q1) + q2
+                        s = 1.0 / qs
+                        q0 *= s
+                        q1 *= s
+                        q2 *= s
                         tri_id[py, px] = out_id
                         bary[py, px, 0] = np.float32((q0 * vb[0, 0] + q1 * vb[1, 0]) + q2 * vb[2, 0])
                         bary[py, px, 1] = np.float32((q0 * vb[0, 1] + q1 * vb[1, 1]) + q2 * vb[2, 1])
