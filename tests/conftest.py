@@ -11,9 +11,19 @@ import functools
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from numba.core import event
+
+# Every process a test starts runs this tree's softpond, as the tests themselves do (pyproject's
+# pythonpath = ["src"]). Without it a child that imports softpond, or the softpond command, ran
+# the installed copy: on CI (pip install '.[test]', not editable) that copy's kernel cache is
+# cold, and the first children compiled every kernel again, a second warm-up spread over the
+# tests. The installed product is checked by .ci/installed.
+_SRC = str(Path(__file__).resolve().parents[1] / "src")
+if _SRC not in os.environ.get("PYTHONPATH", "").split(os.pathsep):
+    os.environ["PYTHONPATH"] = os.pathsep.join([_SRC, *filter(None, [os.environ.get("PYTHONPATH")])])
 
 
 def _warm() -> None:
