@@ -488,6 +488,8 @@ def test_port_check_junit_of_the_gl_port_passing_and_broken(kits, work):
     shaders = _edited_shaders(work, "junit_reflect", "water.frag", "vec3 reflect_col = sample_map(u_reflect_map, look);",
                               "vec3 reflect_col = texture(u_reflect_map, look).rgb;")
     env = {**os.environ, "EGL_PLATFORM": os.environ.get("EGL_PLATFORM", "surfaceless"), "PYTHONPATH": str(ROOT / "src")}
+    for c in cases:  # the session's kits: port-check checks them whole and reuses them instead of exporting
+        shutil.copytree(kits(c), work / "pc_kits" / c)
     for label, extra, code in (("good", [], 0), ("broken", ["--shader-dir", str(shaders)], 1)):
         out = work / f"port_check_{label}"
         proc = subprocess.run([sys.executable, "-m", "softpond", "port-check", "-o", str(out), "--cases", ",".join(cases),
