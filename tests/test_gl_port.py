@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from port_batch import run_port_batch
 from softpond import resources
 from softpond.tools import compare, export, golden
 
@@ -68,11 +69,22 @@ def report_of(kit, out, **kw):
     return rep, compare.format_report(rep)
 
 
+@pytest.fixture(scope="module")
+def every_case(kits, work):
+    """case -> (exit code, what it printed) of the port on the case's kit into work/CASE/gl,
+    every golden case rendered by one process of the port (``port_batch``)."""
+    env = {**os.environ, "EGL_PLATFORM": os.environ.get("EGL_PLATFORM", "surfaceless")}
+    cases = golden.case_names()
+    runs = run_port_batch(PORT, [(kits(c), work / c / "gl") for c in cases], env)
+    return {c: runs[work / c / "gl"] for c in cases}
+
+
 @pytest.mark.parametrize("case", golden.case_names())
-def test_gl_port_agrees_with_softpond(case, kits, work):
+def test_gl_port_agrees_with_softpond(case, kits, work, every_case):
     kit = kits(case)
     out = work / case / "gl"
-    run_port(kit, out)
+    code, said = every_case[case]
+    assert code == 0, said
     rep, text = report_of(kit, out)
     assert set(rep["stages"]) == set(export.STAGE_INFO) and not rep["missing"]
     assert rep["passed"], text

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from port_batch import run_port_batch
 from softpond import resources
 from softpond.tools import compare, export, golden
 
@@ -90,12 +91,22 @@ def _last_line(proc) -> str:
     return lines[0]
 
 
+@pytest.fixture(scope="module")
+def every_case(kits, work):
+    """case -> (exit code, what it printed) of the port on the case's kit into work/CASE/wgpu,
+    every golden case rendered by one process of the port (``port_batch``)."""
+    cases = golden.case_names()
+    runs = run_port_batch(PORT, [(kits(c), work / c / "wgpu") for c in cases])
+    return {c: runs[work / c / "wgpu"] for c in cases}
+
+
 @needs_port
 @pytest.mark.parametrize("case", golden.case_names())
-def test_wgpu_port_agrees_with_softpond(case, kits, work):
+def test_wgpu_port_agrees_with_softpond(case, kits, work, every_case):
     kit = kits(case)
     out = work / case / "wgpu"
-    proc = run_port(kit, out)
+    code, said = every_case[case]
+    assert code == 0, said
     rep, text = report_of(kit, out)
     assert set(rep["stages"]) == set(export.STAGE_INFO) and not rep["missing"]
     assert rep["passed"], text
@@ -107,7 +118,7 @@ def test_wgpu_port_agrees_with_softpond(case, kits, work):
     stored = json.loads((kit / "manifest.json").read_text())["map_samplers"]["refraction_map"]["stored_as"]
     assert info["map_format"] == stored
     assert np.load(out / "stages/refraction_map.npy").dtype == (np.float32 if stored == "float32" else np.uint8)
-    assert info["adapter"]["device"] in info["renderer"] and info["renderer"] in proc.stderr  # named, both places
+    assert info["adapter"]["device"] in info["renderer"] and info["renderer"] in said  # named, both places
 
 
 @needs_port
