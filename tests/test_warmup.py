@@ -94,13 +94,14 @@ def test_the_lists_check_names_a_stale_record_and_passes_on_the_shipped_list():
 
 
 def test_the_list_is_what_the_commands_call(tmp_path):
-    # twice in fresh processes: the first fills the cache where it is cold, the second loads
-    # every kernel, and numba counts a cache hit only for a kernel called from Python
+    # in a fresh process on the cache the session's warm-up filled with every listed kernel
+    # (conftest): each loads, and numba counts a cache hit only for a kernel called from Python.
+    # A kernel the list lacks compiles there and is seen by its compile event (so are the callees
+    # it loads while it compiles: the list is stale then anyway, and the test fails either way)
     code = "import json; from softpond.tools import warmup; print(json.dumps(warmup.called_kernels()))"
-    for _ in range(2):
-        proc = subprocess.run([sys.executable, "-c", code], env=ENV, cwd=tmp_path, capture_output=True, text=True,
-                              timeout=1800)
-        assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = subprocess.run([sys.executable, "-c", code], env=ENV, cwd=tmp_path, capture_output=True, text=True,
+                          timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     called = {(k["kernel"], k["args"]) for k in json.loads(proc.stdout.splitlines()[-1])}
     listed = {(k["kernel"], k["args"]) for k in warmup.kernel_list()}
     assert called == listed, ("src/softpond/data/kernels.json is stale: run python scripts/kernel_signatures.py",
