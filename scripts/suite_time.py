@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import shlex
 import subprocess
 import sys
@@ -72,24 +73,32 @@ def run(here: bool) -> dict:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=where, capture_output=True, text=True,
                               check=True).stdout.strip()
         load = os.getloadavg()[0]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         proc = subprocess.run(argv, cwd=where, capture_output=True, text=True)
         wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        load_after = os.getloadavg()[0]
+    # the CPU time of the suite's processes (those it waited for): what other work on the cores
+    # does not add to, unlike the wall time; on N idle cores the wall time is at least CPU / N
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     sys.stderr.write(proc.stdout[-4000:])
     return {"command": command, "ran": " ".join(["python", *argv[1:]]), "commit": head, "fresh_clone": not here,
             "exit_code": proc.returncode, "closing_line": closing_line(proc.stdout), "wall_s": round(wall, 1),
-            "minutes": round(wall / 60, 2), "cpu": cpu_name(), "cpus": os.cpu_count(), "load_before": round(load, 2)}
+            "minutes": round(wall / 60, 2), "cpu_s": round(cpu, 1), "cpu": cpu_name(), "cpus": os.cpu_count(), "load_before": round(load, 2),
+            "load_after": round(load_after, 2)}
 
 
 def markdown(r: dict) -> str:
     where = "a fresh clone (empty kernel cache)" if r["fresh_clone"] else "the checkout (its kernel cache as it was)"
+    cpu = f"{r['cpu_s'] / 60:.1f}" if "cpu_s" in r else "–"
     return "\n".join([
-        "| run (`python scripts/suite_time.py`) | minutes | pytest's closing line |",
-        "| --- | ---: | --- |",
-        f"| `{r['ran']}` in {where}, commit {r['commit']} | {r['minutes']:.1f} | {r['closing_line']} |",
+        "| run (`python scripts/suite_time.py`) | minutes | CPU minutes, all its processes | pytest's closing line |",
+        "| --- | ---: | ---: | --- |",
+        f"| `{r['ran']}` in {where}, commit {r['commit']} | {r['minutes']:.1f} | {cpu} | {r['closing_line']} |",
         "",
         f"{r['cpu']}, {r['cpus']} CPUs; the machine's 1-minute load average before the run (other work on it): "
-        f"{r['load_before']:.2f}. The command is README's test command less its `pip install` (target ≤ 6 min on "
+        f"{r['load_before']:.2f}" + (f", at its end {r['load_after']:.2f}" if "load_after" in r else "") + ". The command is README's test command less its `pip install` (target ≤ 6 min on "
         "CI's quiet 2-core machine, issue 34).",
     ])
 
