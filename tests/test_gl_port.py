@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from port_batch import run_port_batch
 from softpond import resources
 from softpond.tools import compare, export, golden
 
@@ -68,11 +69,22 @@ def report_of(kit, out, **kw):
     return rep, compare.format_report(rep)
 
 
+@pytest.fixture(scope="module")
+def every_case(kits, work):
+    """case -> (exit code, what it printed) of the port on the case's kit into work/CASE/gl,
+    every golden case rendered by one process of the port (``port_batch``)."""
+    env = {**os.environ, "EGL_PLATFORM": os.environ.get("EGL_PLATFORM", "surfaceless")}
+    cases = golden.case_names()
+    runs = run_port_batch(PORT, [(kits(c), work / c / "gl") for c in cases], env)
+    return {c: runs[work / c / "gl"] for c in cases}
+
+
 @pytest.mark.parametrize("case", golden.case_names())
-def test_gl_port_agrees_with_softpond(case, kits, work):
+def test_gl_port_agrees_with_softpond(case, kits, work, every_case):
     kit = kits(case)
     out = work / case / "gl"
-    run_port(kit, out)
+    code, said = every_case[case]
+    assert code == 0, said
     rep, text = report_of(kit, out)
     assert set(rep["stages"]) == set(export.STAGE_INFO) and not rep["missing"]
     assert rep["passed"], text
@@ -488,6 +500,8 @@ def test_port_check_junit_of_the_gl_port_passing_and_broken(kits, work):
     shaders = _edited_shaders(work, "junit_reflect", "water.frag", "vec3 reflect_col = sample_map(u_reflect_map, look);",
                               "vec3 reflect_col = texture(u_reflect_map, look).rgb;")
     env = {**os.environ, "EGL_PLATFORM": os.environ.get("EGL_PLATFORM", "surfaceless"), "PYTHONPATH": str(ROOT / "src")}
+    for c in cases:  # the session's kits: port-check checks them whole and reuses them instead of exporting
+        shutil.copytree(kits(c), work / "pc_kits" / c)
     for label, extra, code in (("good", [], 0), ("broken", ["--shader-dir", str(shaders)], 1)):
         out = work / f"port_check_{label}"
         proc = subprocess.run([sys.executable, "-m", "softpond", "port-check", "-o", str(out), "--cases", ",".join(cases),
