@@ -8,8 +8,9 @@ clone of this checkout's committed HEAD (``git clone``: as CI's clone, an empty 
 nothing earlier runs left; uncommitted changes are not in it). Prints the wall time in minutes,
 pytest's closing line, the CPU and the machine's 1-minute load average before the run (other
 work on the cores makes the run slower; the table says it). ``--here`` runs in this checkout
-instead (its kernel cache as it is). Exits with pytest's status: a failing or empty suite is no
-figure (``--write-doc`` then writes nothing).
+instead (its kernel cache as it is). Exits with pytest's status; a run in which no test passed
+is no figure (``--write-doc`` then writes nothing), and a failing one is written with pytest's
+closing line, which names its failures.
 
     python scripts/suite_time.py [--here] [--json] [--write-doc docs/performance.md] [--from-json RUN.json]
 """
@@ -115,15 +116,16 @@ def main() -> int:
         print(json.dumps(result))
     else:
         print(markdown(result))
-    if result["exit_code"] != 0 or not re.search(r"\d+ passed", result["closing_line"]):
-        print(f"suite_time: the suite did not pass (exit {result['exit_code']}: {result['closing_line'] or 'no summary'});"
-              " no figure written", file=sys.stderr)
-        return result["exit_code"] or 1
-    if args.write_doc:
+    ran = re.search(r"\d+ passed", result["closing_line"])
+    if args.write_doc and ran:  # a run that failed is written with its closing line, which says so
         sys.path.insert(0, str(ROOT / "src"))
         from softpond.tools.docpage import replace_section
 
         replace_section(args.write_doc, "suite_time", markdown(result))
+    if result["exit_code"] != 0 or not ran:
+        print(f"suite_time: the suite did not pass (exit {result['exit_code']}: {result['closing_line'] or 'no summary'})"
+              + ("" if ran else "; nothing written"), file=sys.stderr)
+        return result["exit_code"] or 1
     return 0
 
 
