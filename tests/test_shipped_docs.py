@@ -76,9 +76,12 @@ def test_the_wheel_carries_the_pages_the_readmes_link_to(tmp_path):
     tar = subprocess.run(["tar", "--null", "-T", "-", "-cf", "-"], input=files, cwd=ROOT, capture_output=True,
                          check=True).stdout
     subprocess.run(["tar", "-xf", "-", "-C", str(src)], input=tar, check=True)
-    subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-build-isolation", "--no-deps", "-q",
-                    "-w", str(tmp_path / "wheel")], check=True, capture_output=True,
-                   env={k: v for k, v in os.environ.items() if k != "SOFTPOND_SHIP_KERNELS"})
+    # the pure-Python wheel (no shipped kernels), in pip's own build environment of pyproject's
+    # build requirements: the test's venv need not have setuptools or wheel (a fresh CI venv does not)
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "-q",
+                            "-w", str(tmp_path / "wheel")], capture_output=True, text=True,
+                           env={k: v for k, v in os.environ.items() if k != "SOFTPOND_SHIP_KERNELS"})
+    assert built.returncode == 0, built.stderr[-2000:]
     (wheel,) = (tmp_path / "wheel").glob("softpond-*.whl")
     with zipfile.ZipFile(wheel) as z:
         names = set(z.namelist())
