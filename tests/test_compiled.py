@@ -306,7 +306,7 @@ def test_the_final_clamp_is_numpys_saturate(dtype):
     """The frame's final colour is clamped by a kernel (``image.saturate_in_place``, one pass
     on all threads) with the NumPy reference's bits: NaN kept, -0 to +0, infinities clamped."""
     from softpond.image import saturate_in_place
-    from softpond.shading.water import saturate
+    from softpond.shading.formulas import saturate
 
     x = (np.random.default_rng(7).standard_normal(70001) * 2).astype(dtype)
     x[:8] = [np.nan, -0.0, 0.0, 1.0, np.inf, -np.inf, np.nextafter(dtype(1), dtype(2)), -1e-30]

@@ -35,7 +35,8 @@ from ..passes import CLEAR_COLOR, Fragments, attribute_table, camera_matrices, f
 from ..pipeline import box_downsample, render
 from ..scene.model import Scene
 from ..shading import materials
-from ..shading.water import light_term, murk_blend, saturate, water_color
+from ..shading.formulas import saturate
+from ..shading.water import light_term, murk_blend, water_color
 from . import bvh as bvh_mod
 from .optics import WATER_IOR
 from .trace import trace_water

@@ -256,7 +256,7 @@ def fresnel_bias(refract_bias, bias_map_scale, texel):
 def refract_weight(bias, powered):
     """Step 7, the paper's ``refractWt = saturate(bias + pow(max(toEye.n, 0), refract_power))``,
     ``powered`` the pow's result."""
-    return minimum(maximum(bias + powered, _ZERO), _ONE)
+    return saturate(bias + powered)
 
 
 @register_jitable

@@ -89,14 +89,6 @@ def to_tangent(v):
     return out
 
 
-def saturate(x, out=None):
-    """HLSL ``saturate``: clamp to [0, 1], keeping the dtype (into ``out`` if given, which may
-    be ``x`` itself: the frame's final colour is clamped in place, no new full-size array)."""
-    x = np.asarray(x)
-    one = x.dtype.type(1.0) if x.dtype.kind == "f" else F32(1.0)
-    return np.minimum(np.maximum(x, one - one, out=out), one, out=out)
-
-
 def fresnel_weight(cos_theta, refract_bias, refract_power):
     """The paper's §4 refraction weight ``saturate(b + pow(max(cos θ, 0), p))``.
 
